@@ -1,0 +1,1 @@
+"""Observers of a co-simulation run: they read values, never write them."""

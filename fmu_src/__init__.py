@@ -1,0 +1,1 @@
+"""Model code and FMU slaves of the five-bar co-simulation units."""

@@ -1,0 +1,116 @@
+"""Build the FMUs: stage the model under a unique name, run pythonfmu, check the result.
+
+`fivebar build --out DIR` calls `build_fmus`. Each FMU bundles a copy of `fmu_src/model` and
+`fmi_glue.py` as the package `fivebar_bundle_<hash>` (hash of those sources and the slave),
+and its slave module as `fivebar_<kind>_<hash>`: FMUs built from different sources never
+share code inside one Python process, FMUs built from the same sources share identical code.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import shutil
+import sys
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+
+SOURCE_DIR = Path(__file__).resolve().parent
+
+
+@dataclass(frozen=True)
+class FmuKind:
+    kind: str  # "plant" or "controller"
+    model_identifier: str
+    slave_file: str
+
+
+PLANT = FmuKind("plant", "FiveBarPlant", "plant_slave.py")
+CONTROLLER = FmuKind("controller", "FiveBarController", "controller_slave.py")
+KINDS = (PLANT, CONTROLLER)
+
+
+def _bundled_sources(source_dir: Path) -> list[Path]:
+    files = sorted((source_dir / "model").glob("*.py")) + [source_dir / "fmi_glue.py"]
+    missing = [f for f in files if not f.is_file()]
+    if missing:
+        raise FileNotFoundError(f"model sources missing: {', '.join(map(str, missing))}")
+    return files
+
+
+def source_digest(source_dir: Path = SOURCE_DIR, kinds: tuple[FmuKind, ...] = KINDS) -> str:
+    """SHA-256 (hex) over the bundled model sources and the slave modules."""
+    h = hashlib.sha256()
+    paths = _bundled_sources(source_dir) + [source_dir / k.slave_file for k in kinds]
+    for path in paths:
+        if path.is_file():
+            h.update(path.relative_to(source_dir).as_posix().encode())
+            h.update(b"\0")
+            h.update(path.read_bytes())
+    return h.hexdigest()
+
+
+def _stage(source_dir: Path, kind: FmuKind, stage: Path) -> tuple[Path, Path, str]:
+    digest = source_digest(source_dir, (kind,))[:16]
+    package = f"fivebar_bundle_{digest}"
+    pkg_dir = stage / package
+    (pkg_dir / "model").mkdir(parents=True)
+    for src in _bundled_sources(source_dir):
+        shutil.copy2(src, pkg_dir / src.relative_to(source_dir))
+    (pkg_dir / "__init__.py").write_text(
+        f'"""Model code bundled into {kind.model_identifier} (sources {digest})."""\n'
+    )
+    slave_src = (source_dir / kind.slave_file).read_text()
+    marker = 'MODEL_PACKAGE = "fmu_src"'
+    if marker not in slave_src:
+        raise RuntimeError(f"{kind.slave_file} lacks the line {marker!r} the build rewrites")
+    slave = stage / f"fivebar_{kind.kind}_{digest}.py"
+    slave.write_text(slave_src.replace(marker, f'MODEL_PACKAGE = "{package}"'))
+    return slave, pkg_dir, digest
+
+
+def build_fmu(kind: FmuKind, out_dir: Path, source_dir: Path = SOURCE_DIR) -> Path:
+    """Build one FMU into out_dir and return its path; fmpy validation must pass."""
+    from pythonfmu.builder import FmuBuilder
+
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    target = out_dir / f"{kind.model_identifier}.fmu"
+    saved_path, saved_modules = list(sys.path), set(sys.modules)
+    with tempfile.TemporaryDirectory(prefix="fivebar_stage_") as tmp:
+        stage = Path(tmp)
+        slave, pkg_dir, digest = _stage(Path(source_dir), kind, stage)
+        (stage / "bundle.json").write_text(json.dumps(
+            {"kind": kind.kind, "package": pkg_dir.name, "slave_module": slave.stem,
+             "source_sha256": source_digest(Path(source_dir), (kind,))}, indent=2))
+        partial = out_dir / f".{kind.model_identifier}.partial.fmu"
+        try:
+            FmuBuilder.build_FMU(slave, dest=partial,
+                                 project_files=[pkg_dir, stage / "bundle.json"])
+        finally:
+            # pythonfmu imports the slave in this process: undo that, so that loading the
+            # FMU here later runs the FMU's own copy from its resources
+            sys.path[:] = saved_path
+            for name in set(sys.modules) - saved_modules:
+                if name.startswith((pkg_dir.name, slave.stem)):
+                    del sys.modules[name]
+    problems = validate(partial)
+    if problems:
+        partial.unlink()
+        raise RuntimeError(f"{kind.model_identifier}: fmpy validation failed: {problems}")
+    partial.replace(target)  # atomic: a reader never sees a half-written FMU
+    return target
+
+
+def validate(fmu: Path) -> list[str]:
+    from fmpy.validation import validate_fmu
+
+    return validate_fmu(str(fmu))
+
+
+def build_fmus(out_dir: Path, source_dir: Path = SOURCE_DIR,
+               kinds: tuple[FmuKind, ...] | None = None) -> list[Path]:
+    """Build the plant and (when its slave exists) the controller FMU."""
+    chosen = kinds or tuple(k for k in KINDS if (Path(source_dir) / k.slave_file).is_file())
+    return [build_fmu(k, out_dir, source_dir) for k in chosen]

@@ -1,0 +1,139 @@
+"""FMI glue shared by the slaves: variable declaration with units, an honest model description.
+
+pythonfmu 0.7.0 writes no units, lists every output as depending on every input (FMI's
+reading of a missing `dependencies` attribute, which makes masters see a false algebraic
+loop) and writes no InitialUnknowns. `ModelSlave.to_xml` fixes all three at build time, from
+what each slave declares: units on every Real, `OUTPUT_DEPENDENCIES` for the direct
+feedthrough, and every output as an initial unknown.
+
+Error policy (pythonfmu's C layer maps every Python exception to fmi2Fatal, so exceptions are
+kept for set-up errors): a failed `do_step` logs the cause at status Error, leaves the state at
+the start of the step and returns fmi2Discard, and keeps doing so until the FMU is reset.
+"""
+
+from __future__ import annotations
+
+import importlib
+from collections.abc import Callable
+from pathlib import Path
+from types import ModuleType
+from typing import Any
+from xml.etree.ElementTree import Element, SubElement
+
+from pythonfmu import Fmi2Causality, Fmi2Slave, Fmi2Variability, Real, String
+from pythonfmu.enums import Fmi2Initial, Fmi2Status
+
+
+def own_module(package: str, name: str, slave_file: str) -> ModuleType:
+    """Import `package.name`, refusing a copy that is not bundled with this slave.
+
+    pythonfmu puts every FMU's resources folder on one shared sys.path and imports by name,
+    so two FMUs bundling a module of the same name would silently share whichever copy was
+    imported first. The build names the bundled package after a hash of its sources
+    (fivebar_bundle_<hash>) and writes that name into the slave; this checks the result.
+    """
+    module = importlib.import_module(f"{package}.{name}")
+    if package != "fmu_src":  # inside an FMU: the code must be the copy bundled with it
+        own_copy = Path(slave_file).resolve().parent / package / (name.replace(".", "/") + ".py")
+        imported = Path(module.__file__)
+        if imported.read_bytes() != own_copy.read_bytes():
+            raise ImportError(
+                f"{package}.{name} was imported from {imported}, which differs from this FMU's "
+                f"own copy {own_copy}; load the two FMUs into separate processes"
+            )
+    return module
+
+
+class ModelSlave(Fmi2Slave):
+    """A pythonfmu slave whose variables all carry a unit and a description."""
+
+    # output name -> names of the inputs it depends on directly (absent: no feedthrough)
+    OUTPUT_DEPENDENCIES: dict[str, tuple[str, ...]] = {}
+
+    def __init__(self, **kwargs: Any) -> None:
+        super().__init__(**kwargs)
+        self._units: dict[str, str] = {}
+        self._failure: str | None = None
+
+    # ------------------------------------------------------------------ declaration
+    def declare_real(
+        self,
+        name: str,
+        causality: Fmi2Causality,
+        unit: str,
+        description: str,
+        getter: Callable[[], float],
+        setter: Callable[[float], None] | None = None,
+        variability: Fmi2Variability | None = None,
+    ) -> None:
+        if causality in (Fmi2Causality.parameter, Fmi2Causality.input):
+            initial = Fmi2Initial.exact if causality == Fmi2Causality.parameter else None
+        else:
+            initial = None
+        self.register_variable(
+            Real(name, causality=causality, description=f"{description} [{unit}]",
+                 variability=variability or (Fmi2Variability.fixed
+                                             if causality == Fmi2Causality.parameter
+                                             else Fmi2Variability.continuous),
+                 initial=initial, getter=getter, setter=setter),
+            nested=False,
+        )
+        self._units[name] = unit
+
+    def declare_string(
+        self, name: str, description: str, getter: Callable[[], str],
+        setter: Callable[[str], None],
+    ) -> None:
+        self.register_variable(
+            String(name, causality=Fmi2Causality.parameter, description=description,
+                   variability=Fmi2Variability.fixed, initial=Fmi2Initial.exact,
+                   getter=getter, setter=setter),
+            nested=False,
+        )
+
+    # ------------------------------------------------------------------ errors
+    def fail_step(self, message: str) -> bool:
+        """Record a step failure: log it at status Error and return False (fmi2Discard)."""
+        self._failure = message
+        self.log(message, Fmi2Status.error)
+        return False
+
+    def refuse_after_failure(self) -> bool:
+        """A later do_step after a failure: say so again rather than continue from garbage."""
+        self.log(f"this instance failed earlier and must be reset: {self._failure}",
+                 Fmi2Status.error)
+        return False
+
+    def log_error(self, message: str) -> None:
+        self.log(message, Fmi2Status.error)
+
+    # ------------------------------------------------------------------ model description
+    def to_xml(self, model_options: dict[str, str] | None = None) -> Element:
+        root = super().to_xml(model_options or {})
+        index_of = {}
+        for i, var in enumerate(self.vars.values(), start=1):
+            index_of[var.name] = i
+        # units on every Real, and their definitions (placed after CoSimulation, per the schema)
+        for sv in root.find("ModelVariables"):
+            real = sv.find("Real")
+            if real is not None and sv.get("name") in self._units:
+                real.set("unit", self._units[sv.get("name")])
+        unit_defs = Element("UnitDefinitions")
+        for unit in sorted(set(self._units.values())):
+            SubElement(unit_defs, "Unit", name=unit)
+        position = list(root).index(root.find("CoSimulation")) + 1
+        root.insert(position, unit_defs)
+        # model structure: declared feedthrough only, and every output as an initial unknown
+        root.remove(root.find("ModelStructure"))
+        structure = SubElement(root, "ModelStructure")
+        outputs = [v for v in self.vars.values() if v.causality == Fmi2Causality.output]
+        if outputs:
+            out_node = SubElement(structure, "Outputs")
+            init_node = SubElement(structure, "InitialUnknowns")
+            for v in outputs:
+                deps = " ".join(str(index_of[n]) for n in self.OUTPUT_DEPENDENCIES.get(v.name, ()))
+                kinds = " ".join("dependent" for _ in self.OUTPUT_DEPENDENCIES.get(v.name, ()))
+                SubElement(out_node, "Unknown", index=str(index_of[v.name]),
+                           dependencies=deps, dependenciesKind=kinds)
+                SubElement(init_node, "Unknown", index=str(index_of[v.name]))
+        return root

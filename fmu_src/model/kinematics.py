@@ -1,0 +1,220 @@
+"""Kinematics of the five-bar: closure (paper eq. 20), its Jacobians, assembly and working modes.
+
+Joint vector q = (th11, th21, th12, th22), absolute angles from the x axis; th11, th21 are
+actuated, th12, th22 passive (METHOD.md section 1). Everything here is scalar `math` code on
+floats: the plant evaluates it thousands of times per simulated second, and numpy's per-call
+overhead on 2-vectors would dominate.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from .errors import SingularConfiguration, UnreachablePose
+from .parameters import FiveBarParameters
+
+ASSEMBLY_MODES = ("up", "down")  # "up": E left of elbow1->elbow2, sin(th22 - th12) > 0
+WORKING_MODES = ("left", "right")  # elbow left/right of the vector base_i -> E
+
+
+def base_points(p: FiveBarParameters) -> tuple[float, float, float, float]:
+    """(b1x, b1y, b2x, b2y): b1 = (-d/2, 0), b2 = (d/2, 0)."""
+    half = 0.5 * p.base_distance
+    return -half, 0.0, half, 0.0
+
+
+def elbows(p: FiveBarParameters, th11: float, th21: float) -> tuple[float, float, float, float]:
+    """Elbow points A1, A2 as (A1x, A1y, A2x, A2y)."""
+    b1x, b1y, b2x, b2y = base_points(p)
+    return (
+        b1x + p.l11 * math.cos(th11),
+        b1y + p.l11 * math.sin(th11),
+        b2x + p.l21 * math.cos(th21),
+        b2y + p.l21 * math.sin(th21),
+    )
+
+
+def chain_tips(p: FiveBarParameters, q) -> tuple[float, float, float, float]:
+    """Tips of the cut-open chains E1, E2 as (E1x, E1y, E2x, E2y)."""
+    th11, th21, th12, th22 = q
+    a1x, a1y, a2x, a2y = elbows(p, th11, th21)
+    return (
+        a1x + p.l12 * math.cos(th12),
+        a1y + p.l12 * math.sin(th12),
+        a2x + p.l22 * math.cos(th22),
+        a2y + p.l22 * math.sin(th22),
+    )
+
+
+def end_effector(p: FiveBarParameters, q) -> tuple[float, float]:
+    """E, taken as the tip of chain 1 (equal to chain 2's tip when the closure holds)."""
+    e1x, e1y, _, _ = chain_tips(p, q)
+    return e1x, e1y
+
+
+def closure_residual(p: FiveBarParameters, q) -> tuple[float, float]:
+    """Phi(q) = E1 - E2 (paper eq. 20) [m]."""
+    e1x, e1y, e2x, e2y = chain_tips(p, q)
+    return e1x - e2x, e1y - e2y
+
+
+def closure_jacobian(p: FiveBarParameters, q) -> np.ndarray:
+    """Phi_q (2x4), columns ordered as q = (th11, th21, th12, th22)."""
+    th11, th21, th12, th22 = q
+    return np.array(
+        [
+            [-p.l11 * math.sin(th11), p.l21 * math.sin(th21),
+             -p.l12 * math.sin(th12), p.l22 * math.sin(th22)],
+            [p.l11 * math.cos(th11), -p.l21 * math.cos(th21),
+             p.l12 * math.cos(th12), -p.l22 * math.cos(th22)],
+        ]
+    )
+
+
+def closure_acceleration_term(p: FiveBarParameters, q, w) -> tuple[float, float]:
+    """gamma = (d/dt Phi_q) q', the velocity-product part of the second derivative of Phi."""
+    th11, th21, th12, th22 = q
+    w11, w21, w12, w22 = w
+    sq11, sq21, sq12, sq22 = w11 * w11, w21 * w21, w12 * w12, w22 * w22
+    gx = -(p.l11 * math.cos(th11) * sq11 - p.l21 * math.cos(th21) * sq21
+           + p.l12 * math.cos(th12) * sq12 - p.l22 * math.cos(th22) * sq22)
+    gy = -(p.l11 * math.sin(th11) * sq11 - p.l21 * math.sin(th21) * sq21
+           + p.l12 * math.sin(th12) * sq12 - p.l22 * math.sin(th22) * sq22)
+    return gx, gy
+
+
+def singularity_measure(q) -> float:
+    """|sin(th12 - th22)| = |det Phi_p| / (l12 l22): 0 at the parallel singularity, 1 at best."""
+    return abs(math.sin(q[2] - q[3]))
+
+
+def assembly_mode(q) -> str:
+    """'up' when E is left of the vector elbow1 -> elbow2, i.e. sin(th22 - th12) > 0."""
+    return "up" if math.sin(q[3] - q[2]) > 0.0 else "down"
+
+
+def _circle_intersection(
+    ax: float, ay: float, ra: float, bx: float, by: float, rb: float, left: bool, what: str
+) -> tuple[float, float]:
+    """Point at distance ra from A and rb from B, left (or right) of the vector A -> B."""
+    dx, dy = bx - ax, by - ay
+    d2 = dx * dx + dy * dy
+    d = math.sqrt(d2)
+    if d > ra + rb or d < abs(ra - rb) or d == 0.0:
+        raise UnreachablePose(
+            f"{what}: distance {d:.6g} m is outside [{abs(ra - rb):.6g}, {ra + rb:.6g}] m, "
+            "so the links cannot close; choose angles or a tip position inside the workspace"
+        )
+    a = (d2 + ra * ra - rb * rb) / (2.0 * d)
+    h = math.sqrt(max(ra * ra - a * a, 0.0))
+    ux, uy = dx / d, dy / d
+    sign = 1.0 if left else -1.0
+    return ax + a * ux - sign * h * uy, ay + a * uy + sign * h * ux
+
+
+def passive_angles(
+    p: FiveBarParameters, th11: float, th21: float, mode: str = "up"
+) -> tuple[float, float]:
+    """Closed-form passive angles (th12, th22) in the given assembly mode, in (-pi, pi]."""
+    a1x, a1y, a2x, a2y = elbows(p, th11, th21)
+    ex, ey = _circle_intersection(
+        a1x, a1y, p.l12, a2x, a2y, p.l22, mode == "up",
+        f"elbows at th11 = {th11:.6g} rad, th21 = {th21:.6g} rad",
+    )
+    return math.atan2(ey - a1y, ex - a1x), math.atan2(ey - a2y, ex - a2x)
+
+
+def solve_passive_newton(
+    p: FiveBarParameters, th11: float, th21: float, guess12: float, guess22: float,
+    tol: float = 1e-15, max_iter: int = 50,
+) -> tuple[float, float, int]:
+    """Newton on Phi(th11, th21, th12, th22) = 0 for the passive angles, from the guesses.
+
+    Returns (th12, th22, iterations). Raises UnreachablePose when it does not converge
+    (no assembly exists near the guess, or none at all).
+    """
+    th12, th22 = guess12, guess22
+    scale = p.l11 + p.l12 + p.l21 + p.l22
+    for it in range(1, max_iter + 1):
+        q = (th11, th21, th12, th22)
+        rx, ry = closure_residual(p, q)
+        # Phi_p = [[-l12 s12, l22 s22], [l12 c12, -l22 c22]], det = l12 l22 sin(th12 - th22)
+        s12, c12, s22, c22 = math.sin(th12), math.cos(th12), math.sin(th22), math.cos(th22)
+        det = p.l12 * p.l22 * math.sin(th12 - th22)
+        if abs(det) < 1e-14 * p.l12 * p.l22:
+            break
+        d12 = (-p.l22 * c22 * rx - p.l22 * s22 * ry) / det
+        d22 = (-p.l12 * c12 * rx - p.l12 * s12 * ry) / det
+        # cap the step: Newton far from the solution may jump between branches
+        norm = math.hypot(d12, d22)
+        if norm > 0.5:
+            d12, d22 = 0.5 * d12 / norm, 0.5 * d22 / norm
+        th12 -= d12
+        th22 -= d22
+        if math.hypot(rx, ry) <= tol * scale and norm < 1e-12:
+            return th12, th22, it
+    rx, ry = closure_residual(p, (th11, th21, th12, th22))
+    if math.hypot(rx, ry) <= 1e-13 * scale:
+        return th12, th22, max_iter
+    raise UnreachablePose(
+        f"no assembly found near the passive guesses th12 = {guess12:.6g}, th22 = {guess22:.6g} "
+        f"rad for th11 = {th11:.6g}, th21 = {th21:.6g} rad "
+        f"(closure residual {math.hypot(rx, ry):.3g} m)"
+    )
+
+
+def passive_rates(p: FiveBarParameters, q, w11: float, w21: float) -> tuple[float, float]:
+    """Passive rates from the velocity constraint Phi_a w_a + Phi_p w_p = 0."""
+    th11, th21, th12, th22 = q
+    det = p.l12 * p.l22 * math.sin(th12 - th22)
+    if det == 0.0:
+        raise SingularConfiguration("passive rates undetermined: distal links are aligned")
+    # v = Phi_a w_a
+    vx = -p.l11 * math.sin(th11) * w11 + p.l21 * math.sin(th21) * w21
+    vy = p.l11 * math.cos(th11) * w11 - p.l21 * math.cos(th21) * w21
+    # w_p = -Phi_p^{-1} v, Phi_p^{-1} = [[-l22 c22, -l22 s22], [-l12 c12, -l12 s12]] / det
+    w12 = (p.l22 * math.cos(th22) * vx + p.l22 * math.sin(th22) * vy) / det
+    w22 = (p.l12 * math.cos(th12) * vx + p.l12 * math.sin(th12) * vy) / det
+    return w12, w22
+
+
+def velocity_residual(p: FiveBarParameters, q, w) -> tuple[float, float]:
+    """Phi_q q' [m/s]."""
+    jac = closure_jacobian(p, q)
+    v = jac @ np.asarray(w, dtype=float)
+    return float(v[0]), float(v[1])
+
+
+def chain_inverse_kinematics(
+    p: FiveBarParameters, chain: int, x: float, y: float, mode: str
+) -> tuple[float, float]:
+    """Angles (th_i1, th_i2) of chain i (1 or 2) that put its tip at (x, y).
+
+    mode 'left' puts the elbow left of the vector base_i -> E, 'right' to its right.
+    """
+    if mode not in WORKING_MODES:
+        raise ValueError(f"working mode {mode!r} must be one of {WORKING_MODES}")
+    b1x, b1y, b2x, b2y = base_points(p)
+    bx, by, l1, l2 = (b1x, b1y, p.l11, p.l12) if chain == 1 else (b2x, b2y, p.l21, p.l22)
+    ax, ay = _circle_intersection(
+        bx, by, l1, x, y, l2, mode == "left",
+        f"tip ({x:.6g}, {y:.6g}) m from the base of chain {chain}",
+    )
+    return math.atan2(ay - by, ax - bx), math.atan2(y - ay, x - ax)
+
+
+def working_mode(p: FiveBarParameters, chain: int, q) -> str:
+    """'left' when chain i's elbow is left of the vector base_i -> E."""
+    b1x, b1y, b2x, b2y = base_points(p)
+    a1x, a1y, a2x, a2y = elbows(p, q[0], q[1])
+    ex, ey = end_effector(p, q)
+    bx, by, ax, ay = (b1x, b1y, a1x, a1y) if chain == 1 else (b2x, b2y, a2x, a2y)
+    cross = (ex - bx) * (ay - by) - (ey - by) * (ax - bx)
+    return "left" if cross > 0.0 else "right"
+
+
+def wrap_near(angle: float, reference: float) -> float:
+    """angle + 2 pi k closest to reference (keeps outputs continuous across +-pi)."""
+    return reference + math.remainder(angle - reference, 2.0 * math.pi)

@@ -1,0 +1,271 @@
+"""Time integration of the five-bar DAE with the closure held to round-off.
+
+Method (METHOD.md section 2): coordinate partitioning. The active angles and rates
+(th11, th21, w11, w21) are integrated as an ODE whose right-hand side solves the constrained
+dynamics (the reduced model, identical to the index-1 solve, see dynamics.py); the passive
+angles and rates are recomputed from the closure Phi = 0 and from Phi_q q' = 0 at every
+evaluation, in the assembly mode fixed at initialisation. The closure therefore holds to
+round-off at every communication point by construction, with no drift to project away.
+
+The integrator is Kutta-Merson 4(3) with adaptive internal steps (error per step below
+`tolerance`), so any communication step the master asks for is integrated accurately.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from .dynamics import constraint_force_from_reduced, kinetic_energy, reduced_model, reduced_terms
+from .errors import ModelError, SingularConfiguration, UnreachablePose
+from .kinematics import (
+    chain_tips,
+    closure_residual,
+    passive_angles,
+    passive_rates,
+    solve_passive_newton,
+    velocity_residual,
+    wrap_near,
+)
+from .parameters import FiveBarParameters
+
+OUTPUT_NAMES = (
+    "theta11", "theta21", "theta12", "theta22",
+    "omega11", "omega21", "omega12", "omega22",
+    "x_E", "y_E", "constraint_x", "constraint_y", "constraint_vx", "constraint_vy",
+    "lambda_x", "lambda_y", "kinetic_energy", "singularity_measure",
+)
+
+
+@dataclass(frozen=True)
+class InitialisationReport:
+    """What consistent initialisation did to the user's start guesses."""
+
+    mode: str
+    theta12: float
+    theta22: float
+    moved12: float  # |theta12 - guess| [rad]
+    moved22: float
+    omega12: float
+    omega22: float
+    newton_iterations: int
+
+    def message(self) -> str:
+        return (
+            f"consistent start: assembly mode '{self.mode}' (sin(theta22 - theta12) "
+            f"{'>' if self.mode == 'up' else '<'} 0); passive angles theta12 = "
+            f"{self.theta12:.12g} rad (guess moved by {self.moved12:.3g} rad), theta22 = "
+            f"{self.theta22:.12g} rad (moved by {self.moved22:.3g} rad) after "
+            f"{self.newton_iterations} Newton iterations; passive rates omega12 = "
+            f"{self.omega12:.6g}, omega22 = {self.omega22:.6g} rad/s from Phi_q q' = 0"
+        )
+
+
+class FiveBarDAE:
+    """The plant's state and its integrator; the FMU slave is a thin wrapper around it."""
+
+    def __init__(
+        self,
+        params: FiveBarParameters,
+        tolerance: float = 1e-10,
+        singularity_threshold: float = 1e-3,
+    ) -> None:
+        if not (tolerance > 0.0 and math.isfinite(tolerance)):
+            raise ModelError(f"integrator tolerance = {tolerance} must be a positive number")
+        if not (0.0 <= singularity_threshold < 1.0):
+            raise ModelError(
+                f"singularity_threshold = {singularity_threshold} must lie in [0, 1)"
+            )
+        self.params = params
+        self.tolerance = tolerance
+        self.singularity_threshold = singularity_threshold
+        self.time = 0.0
+        self._y = (0.0, 0.0, 0.0, 0.0)
+        self._mode_up = True
+        self._passive = (0.0, 0.0)  # last passive angles, for continuous (unwrapped) output
+        self._h = 1e-3  # internal step carried across communication steps
+        self._held_tau = (0.0, 0.0)
+        self._outputs: dict[str, float] | None = None
+        self.internal_steps = 0
+        self.rejected_steps = 0
+
+    # ---------------------------------------------------------------- initialisation
+    def initialise(
+        self, theta11: float, theta21: float, omega11: float, omega21: float,
+        guess12: float, guess22: float, start_time: float = 0.0,
+    ) -> InitialisationReport:
+        """Consistent start: passive angles by Newton from the guesses, rates from Phi_q q' = 0."""
+        values = dict(theta11_start=theta11, theta21_start=theta21, omega11_start=omega11,
+                      omega21_start=omega21, theta12_start=guess12, theta22_start=guess22)
+        for name, value in values.items():
+            if not math.isfinite(value):
+                raise ModelError(f"start value {name} = {value} is not finite")
+        p = self.params
+        try:
+            th12, th22, iterations = solve_passive_newton(p, theta11, theta21, guess12, guess22)
+        except UnreachablePose:
+            # Newton can fail from a poor guess although an assembly exists: take the closed-
+            # form assembly nearest the guess (raises UnreachablePose when none exists).
+            candidates = [passive_angles(p, theta11, theta21, m) for m in ("up", "down")]
+            th12, th22 = min(
+                candidates,
+                key=lambda c: abs(math.remainder(c[0] - guess12, 2 * math.pi))
+                + abs(math.remainder(c[1] - guess22, 2 * math.pi)),
+            )
+            iterations = 0
+        th12, th22 = wrap_near(th12, guess12), wrap_near(th22, guess22)
+        q = (theta11, theta21, th12, th22)
+        self._check_singularity(q, start_time)
+        w12, w22 = passive_rates(p, q, omega11, omega21)
+        self._mode_up = math.sin(th22 - th12) > 0.0
+        self._y = (float(theta11), float(theta21), float(omega11), float(omega21))
+        self._passive = (th12, th22)
+        self.time = float(start_time)
+        self._outputs = None
+        return InitialisationReport(
+            mode="up" if self._mode_up else "down", theta12=th12, theta22=th22,
+            moved12=abs(th12 - guess12), moved22=abs(th22 - guess22),
+            omega12=w12, omega22=w22, newton_iterations=iterations,
+        )
+
+    @property
+    def mode(self) -> str:
+        return "up" if self._mode_up else "down"
+
+    # ---------------------------------------------------------------- dynamics
+    def _check_singularity(self, q, time: float) -> None:
+        measure = abs(math.sin(q[2] - q[3]))
+        if measure < self.singularity_threshold:
+            p = self.params
+            ex1, ey1, _, _ = chain_tips(p, (q[0], q[1], q[2], q[3]))
+            a_gap = math.hypot(
+                p.l11 * math.cos(q[0]) - p.l21 * math.cos(q[1]) - p.base_distance,
+                p.l11 * math.sin(q[0]) - p.l21 * math.sin(q[1]),
+            )
+            what = (
+                "the branch point (both chains fold onto each other: elbows "
+                f"{a_gap:.3g} m apart)" if a_gap < 0.05 * min(p.l11, p.l21)
+                else "a parallel singularity (distal links aligned)"
+            )
+            raise SingularConfiguration(
+                f"at t = {time:.6g} s the mechanism reached {what}: |sin(theta12 - theta22)| = "
+                f"{measure:.3g} < singularity_threshold = {self.singularity_threshold:g}; "
+                "passive rates are not determined there. Reduce the torques or change the "
+                "trajectory so that it stays clear of it"
+            )
+
+    def _rhs(self, th11: float, th21: float, w11: float, w21: float,
+             tau1: float, tau2: float, time: float) -> tuple[float, float, float, float]:
+        th12, th22 = passive_angles(self.params, th11, th21, "up" if self._mode_up else "down")
+        q = (th11, th21, th12, th22)
+        if abs(math.sin(th12 - th22)) < self.singularity_threshold:
+            self._check_singularity(q, time)
+        m11, m12, m22, v1, v2 = reduced_terms(self.params, q, w11, w21)[:5]
+        r1, r2 = tau1 - v1, tau2 - v2
+        det = m11 * m22 - m12 * m12
+        return w11, w21, (m22 * r1 - m12 * r2) / det, (m11 * r2 - m12 * r1) / det
+
+    def _merson_step(self, y, h: float, tau1: float, tau2: float, t: float):
+        """One Kutta-Merson step: (y_new, error estimate)."""
+        f = self._rhs
+        k1 = f(*y, tau1, tau2, t)
+        y2 = [y[i] + h / 3.0 * k1[i] for i in range(4)]
+        k2 = f(*y2, tau1, tau2, t + h / 3.0)
+        y3 = [y[i] + h / 6.0 * (k1[i] + k2[i]) for i in range(4)]
+        k3 = f(*y3, tau1, tau2, t + h / 3.0)
+        y4 = [y[i] + h / 8.0 * (k1[i] + 3.0 * k3[i]) for i in range(4)]
+        k4 = f(*y4, tau1, tau2, t + h / 2.0)
+        y5 = [y[i] + h * (0.5 * k1[i] - 1.5 * k3[i] + 2.0 * k4[i]) for i in range(4)]
+        k5 = f(*y5, tau1, tau2, t + h)
+        y_new = tuple(y[i] + h / 6.0 * (k1[i] + 4.0 * k4[i] + k5[i]) for i in range(4))
+        err = max(
+            abs(h / 30.0 * (2.0 * k1[i] - 9.0 * k3[i] + 8.0 * k4[i] - k5[i])) / (1.0 + abs(y[i]))
+            for i in range(4)
+        )
+        return y_new, err
+
+    def step(self, tau1: float, tau2: float, step_size: float) -> None:
+        """Advance by step_size [s] with the torques held constant (zero-order hold).
+
+        On failure the state is left at the start of the step and the error is raised.
+        """
+        for name, value in (("tau1", tau1), ("tau2", tau2)):
+            if not math.isfinite(value):
+                raise ModelError(
+                    f"input {name} = {value} N.m is not finite at t = {self.time:.6g} s; "
+                    "check the controller's output"
+                )
+        if not (step_size > 0.0 and math.isfinite(step_size)):
+            raise ModelError(f"communication step {step_size} s must be positive and finite")
+        t, y, h = self.time, self._y, self._h
+        t_end = t + step_size
+        tol = self.tolerance
+        while t < t_end:
+            remaining = t_end - t
+            # the step that reaches t_end is clipped (a sliver of round-off is absorbed into
+            # it); the carried step size h is only ever changed by the error control
+            last = h >= remaining * (1.0 - 1e-9)
+            h_try = remaining if last else h
+            try:
+                y_new, err = self._merson_step(y, h_try, tau1, tau2, t)
+            except ModelError:
+                # a trial stage left the assembly: retry smaller before concluding
+                if h_try < 1e-10:
+                    raise
+                h = 0.25 * h_try
+                self.rejected_steps += 1
+                continue
+            if err <= tol or h_try < 1e-12:
+                t = t_end if last else t + h_try
+                y = y_new
+                self.internal_steps += 1
+                grow = 4.0 if err == 0.0 else min(4.0, 0.9 * (tol / err) ** 0.2)
+                proposal = h_try * grow
+                if last and h_try < h:  # a clipped step says little about the carried one
+                    proposal = min(h, proposal) if grow < 1.0 else h
+                h = proposal
+            else:
+                h = h_try * max(0.2, 0.9 * (tol / err) ** 0.2)
+                self.rejected_steps += 1
+        q = self._full_angles(y)
+        self._check_singularity(q, t)
+        self._y, self._h, self.time = y, h, t_end
+        self._held_tau = (tau1, tau2)
+        self._passive = (q[2], q[3])
+        self._outputs = None
+
+    def _full_angles(self, y) -> tuple[float, float, float, float]:
+        th12, th22 = passive_angles(self.params, y[0], y[1], self.mode)
+        return y[0], y[1], wrap_near(th12, self._passive[0]), wrap_near(th22, self._passive[1])
+
+    # ---------------------------------------------------------------- outputs
+    @property
+    def state(self) -> tuple[float, float, float, float]:
+        """(theta11, theta21, omega11, omega21)."""
+        return self._y
+
+    def outputs(self) -> dict[str, float]:
+        """Every plant output at the current communication point (cached until the next step).
+
+        lambda is the constraint force with the torque held over the step that ended here
+        (the left limit), so that no output depends on the current input.
+        """
+        if self._outputs is None:
+            p = self.params
+            q = self._full_angles(self._y)
+            th11, th21, th12, th22 = q
+            w11, w21 = self._y[2], self._y[3]
+            red = reduced_model(p, q, w11, w21)
+            w12, w22 = red.passive_rates
+            w = (w11, w21, w12, w22)
+            a11, a21 = red.accelerations(*self._held_tau)
+            lam = constraint_force_from_reduced(p, q, w, red, a11, a21)
+            phi = closure_residual(p, q)
+            vphi = velocity_residual(p, q, w)
+            ex, ey, _, _ = chain_tips(p, q)
+            self._outputs = dict(zip(OUTPUT_NAMES, (
+                th11, th21, th12, th22, w11, w21, w12, w22, ex, ey, phi[0], phi[1],
+                vphi[0], vphi[1], lam[0], lam[1], kinetic_energy(p, q, w),
+                abs(math.sin(th12 - th22)),
+            ), strict=True))
+        return self._outputs
