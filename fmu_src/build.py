@@ -16,6 +16,8 @@ import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
+from fmu_src.model.control import BASELINE_KP, BASELINE_KV
+
 SOURCE_DIR = Path(__file__).resolve().parent
 
 
@@ -84,10 +86,16 @@ def build_fmu(kind: FmuKind, out_dir: Path, source_dir: Path = SOURCE_DIR) -> Pa
         (stage / "bundle.json").write_text(json.dumps(
             {"kind": kind.kind, "package": pkg_dir.name, "slave_module": slave.stem,
              "source_sha256": source_digest(Path(source_dir), (kind,))}, indent=2))
+        project_files = [pkg_dir, stage / "bundle.json"]
+        if kind is CONTROLLER:
+            # the controller's internal default gains; `fivebar design` rewrites this file
+            # together with the start values in modelDescription.xml
+            (stage / "gains.json").write_text(json.dumps(
+                {"Kp": [list(r) for r in BASELINE_KP], "Kv": [list(r) for r in BASELINE_KV]}))
+            project_files.append(stage / "gains.json")
         partial = out_dir / f".{kind.model_identifier}.partial.fmu"
         try:
-            FmuBuilder.build_FMU(slave, dest=partial,
-                                 project_files=[pkg_dir, stage / "bundle.json"])
+            FmuBuilder.build_FMU(slave, dest=partial, project_files=project_files)
         finally:
             # pythonfmu imports the slave in this process: undo that, so that loading the
             # FMU here later runs the FMU's own copy from its resources

@@ -1,0 +1,231 @@
+"""FiveBarController: computed torque with full 2x2 gains as an FMI 2.0 co-simulation slave.
+
+Only FMI glue lives here; the control law and the reference are in model/ (control.py,
+reference.py), built on the same kinematics and dynamics as the plant.
+
+The torque is a direct-feedthrough output: getters compute it from the current inputs and the
+controller's current time, so a master can evaluate controller then plant within one
+communication point (a sample-and-hold controller with no added delay); `do_step` only
+advances the controller's time.
+"""
+
+from __future__ import annotations
+
+import importlib
+import json
+import math
+from pathlib import Path
+from typing import Any
+
+from pythonfmu import DefaultExperiment, Fmi2Causality, Fmi2Variability
+from pythonfmu.enums import Fmi2Status
+
+# The build replaces "fmu_src" by this FMU's own bundled package (see fmi_glue.own_module).
+MODEL_PACKAGE = "fmu_src"
+
+glue = importlib.import_module(f"{MODEL_PACKAGE}.fmi_glue")
+parameters = glue.own_module(MODEL_PACKAGE, "model.parameters", __file__)
+reference = glue.own_module(MODEL_PACKAGE, "model.reference", __file__)
+control = glue.own_module(MODEL_PACKAGE, "model.control", __file__)
+errors = glue.own_module(MODEL_PACKAGE, "model.errors", __file__)
+
+GAINS_FILE = "gains.json"  # resources/gains.json: the internal default gains (design writes it)
+
+INPUTS = {
+    "theta11": (2.3, "rad", "Measured angle of actuated joint 11"),
+    "theta21": (1.1, "rad", "Measured angle of actuated joint 21"),
+    "omega11": (0.0, "rad/s", "Measured rate of actuated joint 11"),
+    "omega21": (0.0, "rad/s", "Measured rate of actuated joint 21"),
+}
+_ALL_INPUTS = tuple(INPUTS)
+OUTPUTS = {
+    "tau1": ("N.m", "Torque on joint 11: M~(q~d'' - u) + V~", _ALL_INPUTS),
+    "tau2": ("N.m", "Torque on joint 21: M~(q~d'' - u) + V~", _ALL_INPUTS),
+    "theta11_ref": ("rad", "Desired angle of joint 11", ()),
+    "theta21_ref": ("rad", "Desired angle of joint 21", ()),
+    "omega11_ref": ("rad/s", "Desired rate of joint 11", ()),
+    "omega21_ref": ("rad/s", "Desired rate of joint 21", ()),
+    "error1": ("rad", "Tracking error e1 = theta11_ref - theta11", ("theta11",)),
+    "error2": ("rad", "Tracking error e2 = theta21_ref - theta21", ("theta21",)),
+    "error_rate1": ("rad/s", "Error rate e1' = omega11_ref - omega11", ("omega11",)),
+    "error_rate2": ("rad/s", "Error rate e2' = omega21_ref - omega21", ("omega21",)),
+    "u1": ("rad/s2", "Outer-loop command u1 = -(Kp e + Kv e')_1", _ALL_INPUTS),
+    "u2": ("rad/s2", "Outer-loop command u2 = -(Kp e + Kv e')_2", _ALL_INPUTS),
+    "x_ref": ("m", "Desired end-effector position, x", ()),
+    "y_ref": ("m", "Desired end-effector position, y", ()),
+}
+REFERENCE_PARAMETERS = {
+    "center_x": (0.0, "m", "Centre of the reference circle, x"),
+    "center_y": (0.19, "m", "Centre of the reference circle, y"),
+    "radius": (0.01, "m", "Radius of the reference circle"),
+    "angular_rate": (1.0, "rad/s", "Angular rate along the reference circle"),
+    "phase": (0.0, "rad", "Phase of the reference at t = 0"),
+    "tau_max": (0.0, "N.m", "Torque saturation |tau_k| <= tau_max; 0 means no saturation"),
+    "singularity_threshold": (1e-3, "1", "Refuse to reconstruct the passive angles when "
+                                         "|sin(theta12 - theta22)| is below this"),
+    "fault_time": (-1.0, "s", "Fault injection for tests: from this time on the torque "
+                              "outputs are NaN; negative means off"),
+}
+STRING_PARAMETERS = {
+    "assembly_mode": ("up", "Assembly mode used to reconstruct the passive angles: 'up' "
+                            "(sin(theta22 - theta12) > 0) or 'down'"),
+    "working_mode1": ("left", "Working mode of chain 1 on the reference: elbow 'left' or "
+                              "'right' of the vector base -> E"),
+    "working_mode2": ("right", "Working mode of chain 2 on the reference: elbow 'left' or "
+                               "'right' of the vector base -> E"),
+}
+GAIN_NAMES = [(m, i, j) for m in ("Kp", "Kv") for i in (1, 2) for j in (1, 2)]
+
+
+def load_default_gains(resources: str | None) -> dict[str, list[list[float]]]:
+    """The gains the FMU runs when the master sets none: resources/gains.json, else baseline."""
+    path = Path(resources) / GAINS_FILE if resources else None
+    if path is not None and path.is_file():
+        data = json.loads(path.read_text())
+        return {"Kp": [list(map(float, r)) for r in data["Kp"]],
+                "Kv": [list(map(float, r)) for r in data["Kv"]]}
+    return {"Kp": [list(r) for r in control.BASELINE_KP],
+            "Kv": [list(r) for r in control.BASELINE_KV]}
+
+
+class FiveBarController(glue.ModelSlave):
+    """Computed-torque tracking controller for the five-bar (paper eqs. 2-3, 7-8)."""
+
+    author = "fivebar-cosim"
+    description = (
+        "Computed torque on the reduced Lagrange-Euler model of the five-bar with full 2x2 "
+        "outer-loop gains, tracking a circle of the end effector; measures the active joints"
+    )
+    default_experiment = DefaultExperiment(start_time=0.0, stop_time=20.0, step_size=1e-3)
+    OUTPUT_DEPENDENCIES = {name: deps for name, (_, _, deps) in OUTPUTS.items() if deps}
+
+    def __init__(self, **kwargs: Any) -> None:
+        super().__init__(**kwargs)
+        self.values: dict[str, Any] = {k: v[0] for k, v in INPUTS.items()}
+        self.values.update(parameters.FiveBarParameters().as_dict())
+        self.values.update({k: v[0] for k, v in REFERENCE_PARAMETERS.items()})
+        self.values.update({k: v[0] for k, v in STRING_PARAMETERS.items()})
+        gains = load_default_gains(self.resources)
+        for m, i, j in GAIN_NAMES:
+            self.values[f"{m}[{i},{j}]"] = gains[m][i - 1][j - 1]
+        self.time = 0.0
+        self._config = None  # (params, reference, gains) built from the parameters on need
+        self._outputs: dict[str, float] | None = None
+        self._fault_logged = False
+        for name, (_, unit, text) in INPUTS.items():
+            self.declare_real(name, Fmi2Causality.input, unit, text,
+                              getter=self._getter(name), setter=self._input_setter(name))
+        for name, (unit, text, _) in OUTPUTS.items():
+            self.declare_real(name, Fmi2Causality.output, unit, text,
+                              getter=self._output_getter(name))
+        for m, i, j in GAIN_NAMES:
+            name = f"{m}[{i},{j}]"
+            unit = "1/s2" if m == "Kp" else "1/s"
+            self.declare_real(name, Fmi2Causality.parameter, unit,
+                              f"Outer-loop gain {name} in u = -Kp e - Kv e'",
+                              getter=self._getter(name), setter=self._parameter_setter(name),
+                              variability=Fmi2Variability.tunable)
+        for name in parameters.PARAMETER_NAMES:
+            self.declare_real(name, Fmi2Causality.parameter, parameters.UNITS[name],
+                              f"Controller's model: {parameters.DESCRIPTIONS[name]}",
+                              getter=self._getter(name), setter=self._parameter_setter(name))
+        for name, (_, unit, text) in REFERENCE_PARAMETERS.items():
+            self.declare_real(name, Fmi2Causality.parameter, unit, text,
+                              getter=self._getter(name), setter=self._parameter_setter(name))
+        for name, (_, text) in STRING_PARAMETERS.items():
+            self.declare_string(name, text, getter=self._getter(name),
+                                setter=self._parameter_setter(name))
+
+    # --------------------------------------------------------------- variable access
+    def _getter(self, name: str):
+        return lambda: self.values[name]
+
+    def _input_setter(self, name: str):
+        def set_input(value: float) -> None:
+            self.values[name] = value
+            self._outputs = None
+        return set_input
+
+    def _parameter_setter(self, name: str):
+        def set_parameter(value: Any) -> None:
+            self.values[name] = value
+            self._config = None
+            self._outputs = None
+        return set_parameter
+
+    def _output_getter(self, name: str):
+        def get_output() -> float:
+            if self._outputs is None:
+                self._outputs = self._compute()
+            return self._outputs[name]
+        return get_output
+
+    # --------------------------------------------------------------- the control law
+    def _configure(self):
+        v = self.values
+        try:
+            params = parameters.FiveBarParameters(**{n: v[n] for n in parameters.PARAMETER_NAMES})
+            ref = reference.CircleReference(
+                **{n: float(v[n]) for n in ("center_x", "center_y", "radius", "angular_rate",
+                                            "phase")})
+            gains = control.Gains(
+                Kp=tuple(tuple(float(v[f"Kp[{i},{j}]"]) for j in (1, 2)) for i in (1, 2)),
+                Kv=tuple(tuple(float(v[f"Kv[{i},{j}]"]) for j in (1, 2)) for i in (1, 2)))
+            if v["assembly_mode"] not in ("up", "down"):
+                raise errors.InvalidParameter(
+                    f"assembly_mode = {v['assembly_mode']!r} must be 'up' or 'down'")
+            for name in ("tau_max", "singularity_threshold", "fault_time"):
+                if not math.isfinite(v[name]):
+                    raise errors.InvalidParameter(f"parameter {name} = {v[name]} is not finite")
+            reference.check_reference_reachable(params, ref, v["working_mode1"], v["working_mode2"])
+        except errors.ModelError as exc:
+            self.log_error(f"{self.instance_name}: invalid controller set-up: {exc}")
+            raise
+        return params, ref, gains
+
+    def _compute(self) -> dict[str, float]:
+        if self._config is None:
+            self._config = self._configure()
+        params, ref, gains = self._config
+        v, t = self.values, self.time
+        try:
+            qd, qd_dot, qd_ddot = reference.desired_active(
+                params, ref, t, v["working_mode1"], v["working_mode2"])
+            out = control.computed_torque(
+                params, gains, (v["theta11"], v["theta21"]), (v["omega11"], v["omega21"]),
+                qd, qd_dot, qd_ddot, v["assembly_mode"], v["tau_max"],
+                v["singularity_threshold"])
+        except errors.ModelError as exc:
+            self.log_error(f"{self.instance_name}: at t = {t:.6g} s: {exc}")
+            raise
+        tau = out.tau
+        if 0.0 <= v["fault_time"] <= t + 1e-12:
+            if not self._fault_logged:
+                self.log(f"{self.instance_name}: injected fault at t = {t:.6g} s "
+                         f"(fault_time = {v['fault_time']} s): torques are NaN",
+                         Fmi2Status.warning)
+                self._fault_logged = True
+            tau = (math.nan, math.nan)
+        x, y = ref.point(t)[:2]
+        return {
+            "tau1": tau[0], "tau2": tau[1],
+            "theta11_ref": qd[0], "theta21_ref": qd[1],
+            "omega11_ref": qd_dot[0], "omega21_ref": qd_dot[1],
+            "error1": out.error[0], "error2": out.error[1],
+            "error_rate1": out.error_rate[0], "error_rate2": out.error_rate[1],
+            "u1": out.u[0], "u2": out.u[1], "x_ref": x, "y_ref": y,
+        }
+
+    # --------------------------------------------------------------- lifecycle
+    def setup_experiment(self, start_time: float, stop_time=None, tolerance=None) -> None:
+        self.time = float(start_time)
+        self._outputs = None
+
+    def exit_initialization_mode(self) -> None:
+        self._config = self._configure()  # a bad set-up is reported here, before any step
+        self._outputs = None
+
+    def do_step(self, current_time: float, step_size: float) -> bool:
+        self.time = current_time + step_size
+        self._outputs = None
+        return True

@@ -1,0 +1,92 @@
+"""Computed torque on the reduced model (paper eqs. 2-3 and 7-8, METHOD.md section 3).
+
+tau = M~(q~)(q~d'' - u) + V~(q~, q~'),  u = -Kp e - Kv e',  e = q~d - q~,
+so that with a perfect model the error obeys e'' = u = -Kp e - Kv e' (paper eq. 16).
+Only the active joints are measured: the passive angles and rates are reconstructed from
+the closure with the controller's own parameters, in a given assembly mode.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from .dynamics import reduced_terms
+from .errors import InvalidParameter, ModelError, SingularConfiguration
+from .kinematics import passive_angles
+from .parameters import FiveBarParameters
+
+Matrix2 = tuple[tuple[float, float], tuple[float, float]]
+
+BASELINE_KP: Matrix2 = ((1.5, 0.0), (0.0, 1.5))  # paper section IV, ordinary computed torque
+BASELINE_KV: Matrix2 = ((2.5, 0.0), (0.0, 2.5))
+PAPER_KP: Matrix2 = ((1.78, -3.56), (3.56, 1.78))  # paper's LMI gains
+PAPER_KV: Matrix2 = ((2.78, -3.56), (3.56, 2.78))
+
+
+@dataclass(frozen=True)
+class Gains:
+    """Full 2x2 outer-loop gains Kp [1/s^2] and Kv [1/s]."""
+
+    Kp: Matrix2 = BASELINE_KP
+    Kv: Matrix2 = BASELINE_KV
+
+    def __post_init__(self) -> None:
+        for name in ("Kp", "Kv"):
+            m = getattr(self, name)
+            for i in range(2):
+                for j in range(2):
+                    if not math.isfinite(m[i][j]):
+                        raise InvalidParameter(
+                            f"gain {name}[{i + 1},{j + 1}] = {m[i][j]} is not finite; "
+                            "set a finite gain or run `fivebar design`"
+                        )
+
+
+@dataclass(frozen=True)
+class ControlOutput:
+    tau: tuple[float, float]
+    error: tuple[float, float]
+    error_rate: tuple[float, float]
+    u: tuple[float, float]
+    passive: tuple[float, float]
+
+
+def computed_torque(
+    p: FiveBarParameters,
+    gains: Gains,
+    q: tuple[float, float],
+    w: tuple[float, float],
+    qd: tuple[float, float],
+    qd_dot: tuple[float, float],
+    qd_ddot: tuple[float, float],
+    assembly_mode: str = "up",
+    tau_max: float = 0.0,
+    singularity_threshold: float = 1e-3,
+) -> ControlOutput:
+    """The control law on measured active angles q and rates w (tau_max <= 0: no saturation)."""
+    for name, value in (("theta11", q[0]), ("theta21", q[1]),
+                        ("omega11", w[0]), ("omega21", w[1])):
+        if not math.isfinite(value):
+            raise ModelError(f"measurement {name} = {value} is not finite; check the plant")
+    th12, th22 = passive_angles(p, q[0], q[1], assembly_mode)
+    measure = abs(math.sin(th12 - th22))
+    if measure < singularity_threshold:
+        raise SingularConfiguration(
+            f"measured posture th11 = {q[0]:.6g}, th21 = {q[1]:.6g} rad is at a parallel "
+            f"singularity (|sin(theta12 - theta22)| = {measure:.3g}): the passive angles "
+            "cannot be reconstructed reliably there"
+        )
+    m11, m12, m22, v1, v2 = reduced_terms(p, (q[0], q[1], th12, th22), w[0], w[1])[:5]
+    e1, e2 = qd[0] - q[0], qd[1] - q[1]
+    ed1, ed2 = qd_dot[0] - w[0], qd_dot[1] - w[1]
+    kp, kv = gains.Kp, gains.Kv
+    u1 = -(kp[0][0] * e1 + kp[0][1] * e2) - (kv[0][0] * ed1 + kv[0][1] * ed2)
+    u2 = -(kp[1][0] * e1 + kp[1][1] * e2) - (kv[1][0] * ed1 + kv[1][1] * ed2)
+    a1, a2 = qd_ddot[0] - u1, qd_ddot[1] - u2
+    tau1 = m11 * a1 + m12 * a2 + v1
+    tau2 = m12 * a1 + m22 * a2 + v2
+    if tau_max > 0.0:
+        tau1 = max(-tau_max, min(tau_max, tau1))
+        tau2 = max(-tau_max, min(tau_max, tau2))
+    return ControlOutput((tau1, tau2), (e1, e2), (ed1, ed2), (u1, u2), (th12, th22))
