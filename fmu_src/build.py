@@ -122,3 +122,22 @@ def build_fmus(out_dir: Path, source_dir: Path = SOURCE_DIR,
     """Build the plant and (when its slave exists) the controller FMU."""
     chosen = kinds or tuple(k for k in KINDS if (Path(source_dir) / k.slave_file).is_file())
     return [build_fmu(k, out_dir, source_dir) for k in chosen]
+
+
+def host_environment() -> dict[str, str]:
+    """Environment a non-Python FMI host needs to run these FMUs on this machine.
+
+    pythonfmu's binaries do not link libpython: the host must preload it. The embedded
+    interpreter then locates its prefix (and so numpy) from the first `python3` on PATH, so
+    the environment's bin directory (this venv's) must come first.
+    """
+    import os
+    import sysconfig
+
+    libdir = sysconfig.get_config_var("LIBDIR")
+    soname = sysconfig.get_config_var("INSTSONAME") or sysconfig.get_config_var("LDLIBRARY")
+    bindir = str(Path(sys.executable).parent)
+    return {
+        "LD_PRELOAD": str(Path(libdir) / soname),
+        "PATH": bindir + os.pathsep + os.environ.get("PATH", ""),
+    }

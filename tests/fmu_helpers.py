@@ -1,0 +1,80 @@
+"""Small fmpy wrapper for the tests: one FMU instance, variables by name, log captured."""
+
+from __future__ import annotations
+
+import tempfile
+from ctypes import byref
+from pathlib import Path
+
+from fmpy import extract, read_model_description
+from fmpy.fmi2 import (
+    FMU2Slave,
+    fmi2CallbackAllocateMemoryTYPE,
+    fmi2CallbackFreeMemoryTYPE,
+    fmi2CallbackFunctions,
+    fmi2CallbackLoggerTYPE,
+)
+from fmpy.logging import addLoggerProxy
+
+
+class Instance:
+    def __init__(self, fmu: Path, name: str = "inst", start_time: float = 0.0) -> None:
+        self.md = read_model_description(str(fmu))
+        self.unzip = extract(str(fmu), unzipdir=tempfile.mkdtemp(prefix="fmu_test_"))
+        self.vr = {v.name: v.valueReference for v in self.md.modelVariables}
+        self.log: list[tuple[int, str]] = []
+
+        def logger(component, instance, status, category, message):  # noqa: ARG001
+            self.log.append((status, message.decode()))
+
+        self._logger = fmi2CallbackLoggerTYPE(logger)  # kept alive with the instance
+        self.fmu = FMU2Slave(guid=self.md.guid, unzipDirectory=self.unzip,
+                             modelIdentifier=self.md.coSimulation.modelIdentifier,
+                             instanceName=name)
+        from fmpy import calloc, free
+
+        self._callbacks = callbacks = fmi2CallbackFunctions()
+        callbacks.logger = self._logger
+        callbacks.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
+        callbacks.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
+        addLoggerProxy(byref(callbacks))  # formats the C varargs of the FMU's messages
+        self.fmu.instantiate(callbacks=callbacks, loggingOn=True)
+        self.fmu.setupExperiment(startTime=start_time)
+        self.time = start_time
+
+    def set(self, **values: float) -> None:
+        names = list(values)
+        self.fmu.setReal([self.vr[self._fmi(n)] for n in names], [values[n] for n in names])
+
+    def get(self, *names: str) -> list[float]:
+        return self.fmu.getReal([self.vr[self._fmi(n)] for n in names])
+
+    @staticmethod
+    def _fmi(name: str) -> str:
+        # Kp_1_2 -> Kp[1,2] for keyword use
+        if name[:3] in ("Kp_", "Kv_"):
+            return f"{name[:2]}[{name[3]},{name[5]}]"
+        return name
+
+    def enter(self) -> None:
+        self.fmu.enterInitializationMode()
+
+    def exit(self) -> None:
+        self.fmu.exitInitializationMode()
+
+    def initialise(self, **parameters: float) -> None:
+        self.enter()
+        if parameters:
+            self.set(**parameters)
+        self.exit()
+
+    def step(self, h: float) -> None:
+        self.fmu.doStep(currentCommunicationPoint=self.time, communicationStepSize=h)
+        self.time += h
+
+    def messages(self) -> str:
+        return "\n".join(m for _, m in self.log)
+
+    def close(self) -> None:
+        self.fmu.terminate()
+        self.fmu.freeInstance()

@@ -1,0 +1,100 @@
+"""Kinematics: FK/IK round trips, Jacobians against finite differences, assembly modes."""
+
+import math
+
+import numpy as np
+import pytest
+
+from fmu_src.model import kinematics as k
+from fmu_src.model.errors import UnreachablePose
+from fmu_src.model.parameters import FiveBarParameters
+
+P = FiveBarParameters()
+P_SEPARATED = FiveBarParameters(base_distance=0.08, l21=0.11, l22=0.17)
+RNG = np.random.default_rng(20201)
+
+
+def random_assembly(p: FiveBarParameters, mode: str, n: int = 50):
+    """Consistent configurations q in the given assembly mode, sampled over the workspace."""
+    found = []
+    while len(found) < n:
+        th11, th21 = RNG.uniform(-math.pi, math.pi, 2)
+        try:
+            th12, th22 = k.passive_angles(p, th11, th21, mode)
+        except UnreachablePose:
+            continue
+        if abs(math.sin(th12 - th22)) > 0.05:
+            found.append((th11, th21, th12, th22))
+    return found
+
+
+@pytest.mark.parametrize("p", [P, P_SEPARATED])
+@pytest.mark.parametrize("mode", k.ASSEMBLY_MODES)
+def test_passive_angles_close_the_chain_in_the_requested_mode(p, mode) -> None:
+    for q in random_assembly(p, mode):
+        assert max(map(abs, k.closure_residual(p, q))) < 1e-15
+        assert k.assembly_mode(q) == mode
+
+
+@pytest.mark.parametrize("p", [P, P_SEPARATED])
+@pytest.mark.parametrize("mode1", k.WORKING_MODES)
+@pytest.mark.parametrize("mode2", k.WORKING_MODES)
+def test_fk_ik_round_trip_in_every_working_mode(p, mode1, mode2) -> None:
+    for q in random_assembly(p, "up") + random_assembly(p, "down"):
+        x, y = k.end_effector(p, q)
+        th11, th12 = k.chain_inverse_kinematics(p, 1, x, y, mode1)
+        th21, th22 = k.chain_inverse_kinematics(p, 2, x, y, mode2)
+        q_ik = (th11, th21, th12, th22)
+        e1x, e1y, e2x, e2y = k.chain_tips(p, q_ik)
+        assert max(abs(e1x - x), abs(e1y - y), abs(e2x - x), abs(e2y - y)) < 1e-12
+        assert k.working_mode(p, 1, q_ik) == mode1 and k.working_mode(p, 2, q_ik) == mode2
+        # the chain that is in the same working mode as q recovers q's angles
+        if k.working_mode(p, 1, q) == mode1:
+            assert abs(math.remainder(th11 - q[0], 2 * math.pi)) < 1e-12
+            assert abs(math.remainder(th12 - q[2], 2 * math.pi)) < 1e-12
+
+
+def test_jacobian_and_its_rate_term_match_finite_differences() -> None:
+    h = 1e-6
+    for q in random_assembly(P_SEPARATED, "up", 20):
+        q = np.array(q)
+        w = RNG.normal(size=4)
+        jac = k.closure_jacobian(P_SEPARATED, q)
+        fd = np.column_stack([
+            (np.array(k.closure_residual(P_SEPARATED, q + h * e))
+             - np.array(k.closure_residual(P_SEPARATED, q - h * e))) / (2 * h)
+            for e in np.eye(4)])
+        assert np.max(np.abs(jac - fd)) < 1e-9
+        # gamma = d/dt(Phi_q) q' along q(t) = q + t w
+        jdot = (k.closure_jacobian(P_SEPARATED, q + h * w)
+                - k.closure_jacobian(P_SEPARATED, q - h * w)) / (2 * h)
+        assert np.max(np.abs(jdot @ w - np.array(
+            k.closure_acceleration_term(P_SEPARATED, q, w)))) < 1e-8
+
+
+def test_passive_rates_satisfy_the_velocity_constraint() -> None:
+    for q in random_assembly(P, "down", 20):
+        w11, w21 = RNG.normal(size=2)
+        w = (w11, w21, *k.passive_rates(P, q, w11, w21))
+        assert max(map(abs, k.velocity_residual(P, q, w))) < 1e-15
+
+
+def test_newton_from_the_papers_guess_finds_the_up_assembly() -> None:
+    th12, th22, iterations = k.solve_passive_newton(P, 2.3, 1.1, 0.7, 1.9)
+    q = (2.3, 1.1, th12, th22)
+    assert max(map(abs, k.closure_residual(P, q))) < 1e-15
+    assert k.assembly_mode(q) == "up" and iterations < 20
+    # the paper's q(0) = [2.3 1.1 0.7 1.9] violates its own eq. 20 by centimetres
+    assert math.hypot(*k.closure_residual(P, (2.3, 1.1, 0.7, 1.9))) > 0.05
+
+
+def test_unreachable_pose_is_an_error_naming_the_distance() -> None:
+    with pytest.raises(UnreachablePose, match="cannot close"):
+        k.passive_angles(FiveBarParameters(base_distance=0.9), 3.0, 0.0)
+    with pytest.raises(UnreachablePose, match="tip"):
+        k.chain_inverse_kinematics(P, 1, 0.0, 0.5, "left")
+
+
+def test_singularity_measure_vanishes_when_distal_links_align() -> None:
+    assert k.singularity_measure((0.0, 0.0, 1.0, 1.0)) == 0.0
+    assert k.singularity_measure((0.0, 0.0, 0.0, math.pi / 2)) == pytest.approx(1.0)

@@ -1,0 +1,71 @@
+"""The plant's DAE integrator in-process: invariants, step independence, singularity."""
+
+import math
+
+import pytest
+
+from fmu_src.model.errors import ModelError, SingularConfiguration
+from fmu_src.model.parameters import FiveBarParameters
+from fmu_src.model.simulation import FiveBarDAE
+
+PAPER_START = (2.3, 1.1, 0.0, 0.0, 0.7, 1.9)
+
+
+def test_friction_dissipates_exactly_the_power_it_takes() -> None:
+    """T(t) - T(0) = sum tau.dq - integral of w^T F w (trapezoid), friction on all joints."""
+    p = FiveBarParameters(friction11=0.002, friction21=0.001, friction12=0.0005,
+                          friction22=0.0007)
+    dae = FiveBarDAE(p)
+    dae.initialise(2.3, 1.1, 0.1, -0.1, 0.7, 1.9)
+    h, dissipated = 1e-3, 0.0
+
+    def loss() -> float:
+        o = dae.outputs()
+        return (p.friction11 * o["omega11"] ** 2 + p.friction21 * o["omega21"] ** 2
+                + p.friction12 * o["omega12"] ** 2 + p.friction22 * o["omega22"] ** 2)
+
+    t0 = dae.outputs()["kinetic_energy"]
+    for _ in range(2000):
+        before = loss()
+        dae.step(0.0, 0.0, h)
+        dissipated += 0.5 * h * (before + loss())
+    t1 = dae.outputs()["kinetic_energy"]
+    assert t1 < t0
+    assert abs((t0 - t1) - dissipated) < 1e-6 * dissipated
+
+
+def test_initialisation_reports_mode_and_how_far_guesses_moved() -> None:
+    dae = FiveBarDAE(FiveBarParameters())
+    report = dae.initialise(*PAPER_START)
+    assert report.mode == "up"
+    assert report.moved12 == pytest.approx(0.674, abs=1e-3)
+    assert "up" in report.message() and "moved by" in report.message()
+    down = FiveBarDAE(FiveBarParameters()).initialise(2.3, 1.1, 0, 0, -1.1, -1.8)
+    assert down.mode == "down"
+
+
+def test_folding_motion_stops_at_the_branch_point_with_a_clear_error() -> None:
+    """tau = 0.01 [sin t, -cos t] folds the chains onto each other near 6.3 s."""
+    dae = FiveBarDAE(FiveBarParameters())
+    dae.initialise(*PAPER_START)
+    h = 1e-3
+    with pytest.raises(SingularConfiguration, match="branch point") as info:
+        for k in range(20000):
+            t = k * h
+            dae.step(0.01 * math.sin(t), -0.01 * math.cos(t), h)
+    assert 5.0 < dae.time < 7.0
+    assert "singularity_threshold" in str(info.value)
+    # the state was left at the start of the failed step: still a consistent assembly
+    o = dae.outputs()
+    assert abs(o["constraint_x"]) < 1e-12 and o["singularity_measure"] > 0.0
+
+
+def test_non_finite_torque_and_bad_settings_are_refused() -> None:
+    dae = FiveBarDAE(FiveBarParameters())
+    dae.initialise(*PAPER_START)
+    with pytest.raises(ModelError, match="tau2"):
+        dae.step(0.0, math.inf, 1e-3)
+    with pytest.raises(ModelError, match="tolerance"):
+        FiveBarDAE(FiveBarParameters(), tolerance=-1.0)
+    with pytest.raises(ModelError, match="theta12_start"):
+        FiveBarDAE(FiveBarParameters()).initialise(2.3, 1.1, 0, 0, math.nan, 1.9)
