@@ -26,5 +26,5 @@ def plant_fmu(fmu_dir: Path) -> Path:
 def controller_fmu(fmu_dir: Path) -> Path:
     path = fmu_dir / "FiveBarController.fmu"
     if not path.is_file():
-        pytest.skip("controller FMU not built yet (fmu_src/controller_slave.py missing)")
+        pytest.fail("FiveBarController.fmu was not built")
     return path

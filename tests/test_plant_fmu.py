@@ -257,8 +257,14 @@ def c_host(tmp_path_factory) -> Path:
     return exe
 
 
-def run_in_c_host(host: Path, fmu: Path, workdir: Path, steps: int, h: float,
-                  inputs: list[str], outputs: list[str]) -> np.ndarray:
+def host_signal(t: float, bases: list[float], amp: float) -> list[float]:
+    """The inputs the C host applies: base_i + amp sin(t + i pi/2)."""
+    return [b + amp * math.sin(t + i * math.pi / 2) for i, b in enumerate(bases)]
+
+
+def run_in_c_host(host: Path, fmu: Path, workdir: Path, steps: int, h: float, amp: float,
+                  inputs: dict[str, float], outputs: list[str]) -> np.ndarray:
+    """Run `fmu` in the C host; one row per communication point: t, outputs."""
     shutil.unpack_archive(str(fmu), str(workdir), "zip")
     md = read_model_description(str(fmu))
     vr = {v.name: v.valueReference for v in md.modelVariables}
@@ -266,7 +272,8 @@ def run_in_c_host(host: Path, fmu: Path, workdir: Path, steps: int, h: float,
     env = {**os.environ, **host_environment()}
     result = subprocess.run(
         [str(host), str(lib), md.guid, (workdir / "resources").as_uri(), str(steps), str(h),
-         *(str(vr[n]) for n in inputs), *(str(vr[n]) for n in outputs)],
+         str(amp), str(len(inputs)), *(f"{vr[n]}:{b!r}" for n, b in inputs.items()),
+         *(str(vr[n]) for n in outputs)],
         env=env, capture_output=True, text=True, timeout=120)
     assert result.returncode == 0, result.stderr
     return np.loadtxt(result.stdout.splitlines())
@@ -274,13 +281,14 @@ def run_in_c_host(host: Path, fmu: Path, workdir: Path, steps: int, h: float,
 
 def test_a_non_python_host_runs_the_plant(c_host, plant_fmu, tmp_path) -> None:
     outputs = list(STATE[:4]) + ["constraint_x", "kinetic_energy"]
-    table = run_in_c_host(c_host, plant_fmu, tmp_path, 300, 1e-3, ["tau1", "tau2"], outputs)
+    inputs = {"tau1": 0.0, "tau2": 0.0}
+    table = run_in_c_host(c_host, plant_fmu, tmp_path, 300, 1e-3, 0.002, inputs, outputs)
     assert table.shape == (301, 1 + len(outputs))
     plant = Instance(plant_fmu, "reference")
     plant.initialise()
     for k in range(301):
         assert np.allclose(table[k, 1:], plant.get(*outputs), rtol=0, atol=1e-13), k
-        tau = open_loop_torque(k * 1e-3)
-        plant.set(tau1=tau[0], tau2=tau[1])
+        plant.set(**dict(zip(inputs, host_signal(k * 1e-3, [0.0, 0.0], 0.002), strict=True)))
         plant.step(1e-3)
+    assert abs(table[-1, 1] - table[0, 1]) > 1e-6  # the torque really moved it
     plant.close()

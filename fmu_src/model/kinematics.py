@@ -102,6 +102,11 @@ def _circle_intersection(
     dx, dy = bx - ax, by - ay
     d2 = dx * dx + dy * dy
     d = math.sqrt(d2)
+    if d <= 1e-12 * (ra + rb) and ra == rb:
+        raise SingularConfiguration(
+            f"{what}: the two points coincide, the branch point where both chains fold onto "
+            "each other; the closure does not determine the configuration there"
+        )
     if d > ra + rb or d < abs(ra - rb) or d == 0.0:
         raise UnreachablePose(
             f"{what}: distance {d:.6g} m is outside [{abs(ra - rb):.6g}, {ra + rb:.6g}] m, "

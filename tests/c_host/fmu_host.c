@@ -1,8 +1,9 @@
 /* A minimal non-Python FMI 2.0 co-simulation host, used by tests/test_plant_fmu.py.
  *
- * usage: fmu_host BINARY.so GUID RESOURCES_URI STEPS STEP_SIZE VR_IN1 VR_IN2 VR_OUT...
+ * usage: fmu_host BINARY.so GUID RESOURCES_URI STEPS STEP_SIZE AMP N_IN VR:BASE... VR_OUT...
  * Runs instantiate, setupExperiment, enter/exitInitializationMode, then STEPS times
- * setReal(inputs = 0.002 sin t, -0.002 cos t) / doStep / getReal(outputs), terminate, free.
+ * getReal(outputs) / setReal(input_i = BASE_i + AMP sin(t + i pi/2)) / doStep,
+ * then terminate and free.
  * Prints one line per communication point: t followed by the outputs (%.17g).
  */
 #include <dlfcn.h>
@@ -33,7 +34,7 @@ static void logger(fmi2ComponentEnvironment env, fmi2String name, fmi2Status sta
     if ((call) > fmi2Warning) { fprintf(stderr, "%s failed\n", #call); return 4; }
 
 int main(int argc, char **argv) {
-    if (argc < 8) { fprintf(stderr, "usage: see source\n"); return 2; }
+    if (argc < 9) { fprintf(stderr, "usage: see source\n"); return 2; }
     void *lib = dlopen(argv[1], RTLD_NOW | RTLD_LOCAL);
     if (!lib) { fprintf(stderr, "dlopen: %s\n", dlerror()); return 3; }
     LOAD(fmi2Instantiate) LOAD(fmi2SetupExperiment) LOAD(fmi2EnterInitializationMode)
@@ -42,12 +43,23 @@ int main(int argc, char **argv) {
 
     int steps = atoi(argv[4]);
     double h = atof(argv[5]);
-    fmi2ValueReference vr_in[2] = {(fmi2ValueReference)atoi(argv[6]),
-                                   (fmi2ValueReference)atoi(argv[7])};
-    size_t n_out = (size_t)(argc - 8);
+    double amp = atof(argv[6]);
+    size_t n_in = (size_t)atoi(argv[7]);
+    if (argc < 8 + (int)n_in + 1) { fprintf(stderr, "too few arguments\n"); return 2; }
+    fmi2ValueReference *vr_in = calloc(n_in, sizeof *vr_in);
+    double *base = calloc(n_in, sizeof *base), *u = calloc(n_in, sizeof *u);
+    for (size_t i = 0; i < n_in; i++) {
+        unsigned vr;
+        if (sscanf(argv[8 + i], "%u:%lf", &vr, &base[i]) != 2) {
+            fprintf(stderr, "bad input spec %s\n", argv[8 + i]);
+            return 2;
+        }
+        vr_in[i] = vr;
+    }
+    size_t n_out = (size_t)argc - 8 - n_in;
     fmi2ValueReference *vr_out = calloc(n_out, sizeof *vr_out);
     double *out = calloc(n_out, sizeof *out);
-    for (size_t i = 0; i < n_out; i++) vr_out[i] = (fmi2ValueReference)atoi(argv[8 + i]);
+    for (size_t i = 0; i < n_out; i++) vr_out[i] = (fmi2ValueReference)atoi(argv[8 + n_in + i]);
 
     fmi2CallbackFunctions cb = {logger, calloc, free, NULL, NULL};
     fmi2Component c = fmi2Instantiate("c_host", fmi2CoSimulation, argv[2], argv[3], &cb,
@@ -63,8 +75,8 @@ int main(int argc, char **argv) {
         for (size_t i = 0; i < n_out; i++) printf(" %.17g", out[i]);
         printf("\n");
         if (k == steps) break;
-        double u[2] = {0.002 * sin(t), -0.002 * cos(t)};
-        CHECK(fmi2SetReal(c, vr_in, 2, u))
+        for (size_t i = 0; i < n_in; i++) u[i] = base[i] + amp * sin(t + i * 1.5707963267948966);
+        CHECK(fmi2SetReal(c, vr_in, n_in, u))
         CHECK(fmi2DoStep(c, t, h, fmi2True))
     }
     fprintf(stderr, "host: stepping done, terminating\n");
@@ -74,6 +86,9 @@ int main(int argc, char **argv) {
     fprintf(stderr, "host: instance freed\n");
     free(vr_out);
     free(out);
+    free(vr_in);
+    free(base);
+    free(u);
     /* pythonfmu's library destructor finalises the embedded interpreter at process exit and
      * can corrupt the heap there ("free(): corrupted unsorted chunks"), after every FMI call
      * has returned. A host that embeds these FMUs ends its process with _exit, skipping that
