@@ -78,7 +78,7 @@ def constrained_accelerations(
     return sol[:4], sol[4:]
 
 
-@dataclass(frozen=True)
+@dataclass(slots=True)  # not frozen: built on every output evaluation, and frozen init is slow
 class ReducedModel:
     """M~ (2x2, symmetric) and V~ (2,) of M~ q~'' + V~ = tau, with the projection data.
 
@@ -129,12 +129,19 @@ def reduced_model(p: FiveBarParameters, q, w11: float, w21: float) -> ReducedMod
 
 def reduced_terms(p: FiveBarParameters, q, w11: float, w21: float) -> tuple[float, ...]:
     """reduced_model as a flat tuple (M~11, M~12, M~22, V~1, V~2, G11, G12, G21, G22, c1, c2,
-    w12, w22): the integrator's hot path, free of object construction."""
+    w12, w22)."""
     th11, th21, th12, th22 = q
-    s11, c11 = math.sin(th11), math.cos(th11)
-    s21, c21 = math.sin(th21), math.cos(th21)
-    s12, c12 = math.sin(th12), math.cos(th12)
-    s22, c22 = math.sin(th22), math.cos(th22)
+    return reduced_terms_trig(
+        p, math.sin(th11), math.cos(th11), math.sin(th21), math.cos(th21),
+        math.sin(th12), math.cos(th12), math.sin(th22), math.cos(th22), w11, w21)
+
+
+def reduced_terms_trig(
+    p: FiveBarParameters, s11: float, c11: float, s21: float, c21: float,
+    s12: float, c12: float, s22: float, c22: float, w11: float, w21: float,
+) -> tuple[float, ...]:
+    """reduced_terms from the sines and cosines of the joint angles: the integrator's hot
+    path, free of object construction and of trigonometric calls."""
     l11, l12, l21, l22 = p.l11, p.l12, p.l21, p.l22
     det = l12 * l22 * (s12 * c22 - c12 * s22)  # det Phi_p = l12 l22 sin(th12 - th22)
     if det == 0.0:

@@ -96,22 +96,21 @@ def assembly_mode(q) -> str:
 
 
 def _circle_intersection(
-    ax: float, ay: float, ra: float, bx: float, by: float, rb: float, left: bool, what: str
-) -> tuple[float, float]:
-    """Point at distance ra from A and rb from B, left (or right) of the vector A -> B."""
+    ax: float, ay: float, ra: float, bx: float, by: float, rb: float, left: bool
+) -> tuple[float, float] | str:
+    """Point at distance ra from A and rb from B, left (or right) of the vector A -> B.
+
+    Returns a reason string instead when there is none (the callers raise with context;
+    building the message only on failure keeps this hot path cheap).
+    """
     dx, dy = bx - ax, by - ay
     d2 = dx * dx + dy * dy
     d = math.sqrt(d2)
     if d <= 1e-12 * (ra + rb) and ra == rb:
-        raise SingularConfiguration(
-            f"{what}: the two points coincide, the branch point where both chains fold onto "
-            "each other; the closure does not determine the configuration there"
-        )
+        return "coincide"
     if d > ra + rb or d < abs(ra - rb) or d == 0.0:
-        raise UnreachablePose(
-            f"{what}: distance {d:.6g} m is outside [{abs(ra - rb):.6g}, {ra + rb:.6g}] m, "
-            "so the links cannot close; choose angles or a tip position inside the workspace"
-        )
+        return (f"distance {d:.6g} m is outside [{abs(ra - rb):.6g}, {ra + rb:.6g}] m, so the "
+                "links cannot close; choose angles or a tip position inside the workspace")
     a = (d2 + ra * ra - rb * rb) / (2.0 * d)
     h = math.sqrt(max(ra * ra - a * a, 0.0))
     ux, uy = dx / d, dy / d
@@ -119,16 +118,39 @@ def _circle_intersection(
     return ax + a * ux - sign * h * uy, ay + a * uy + sign * h * ux
 
 
+def _no_intersection(reason: str, what: str) -> Exception:
+    if reason == "coincide":
+        return SingularConfiguration(
+            f"{what}: the two points coincide, the branch point where both chains fold onto "
+            "each other; the closure does not determine the configuration there"
+        )
+    return UnreachablePose(f"{what}: {reason}")
+
+
+def passive_directions(
+    p: FiveBarParameters, s11: float, c11: float, s21: float, c21: float, up: bool
+) -> tuple[float, float, float, float]:
+    """(c12, s12, c22, s22): unit vectors of the distal links in the given assembly mode.
+
+    The integrator's hot path: no angle is formed, so no trigonometric call is needed.
+    """
+    b = 0.5 * p.base_distance
+    a1x, a1y = -b + p.l11 * c11, p.l11 * s11
+    a2x, a2y = b + p.l21 * c21, p.l21 * s21
+    e = _circle_intersection(a1x, a1y, p.l12, a2x, a2y, p.l22, up)
+    if isinstance(e, str):
+        th11, th21 = math.atan2(s11, c11), math.atan2(s21, c21)
+        raise _no_intersection(e, f"elbows at th11 = {th11:.6g} rad, th21 = {th21:.6g} rad")
+    return (e[0] - a1x) / p.l12, (e[1] - a1y) / p.l12, (e[0] - a2x) / p.l22, (e[1] - a2y) / p.l22
+
+
 def passive_angles(
     p: FiveBarParameters, th11: float, th21: float, mode: str = "up"
 ) -> tuple[float, float]:
     """Closed-form passive angles (th12, th22) in the given assembly mode, in (-pi, pi]."""
-    a1x, a1y, a2x, a2y = elbows(p, th11, th21)
-    ex, ey = _circle_intersection(
-        a1x, a1y, p.l12, a2x, a2y, p.l22, mode == "up",
-        f"elbows at th11 = {th11:.6g} rad, th21 = {th21:.6g} rad",
-    )
-    return math.atan2(ey - a1y, ex - a1x), math.atan2(ey - a2y, ex - a2x)
+    c12, s12, c22, s22 = passive_directions(
+        p, math.sin(th11), math.cos(th11), math.sin(th21), math.cos(th21), mode == "up")
+    return math.atan2(s12, c12), math.atan2(s22, c22)
 
 
 def solve_passive_newton(
@@ -186,10 +208,14 @@ def passive_rates(p: FiveBarParameters, q, w11: float, w21: float) -> tuple[floa
 
 
 def velocity_residual(p: FiveBarParameters, q, w) -> tuple[float, float]:
-    """Phi_q q' [m/s]."""
-    jac = closure_jacobian(p, q)
-    v = jac @ np.asarray(w, dtype=float)
-    return float(v[0]), float(v[1])
+    """Phi_q q' [m/s] (the product written out: it is evaluated at every output)."""
+    th11, th21, th12, th22 = q
+    w11, w21, w12, w22 = w
+    vx = (-p.l11 * math.sin(th11) * w11 + p.l21 * math.sin(th21) * w21
+          - p.l12 * math.sin(th12) * w12 + p.l22 * math.sin(th22) * w22)
+    vy = (p.l11 * math.cos(th11) * w11 - p.l21 * math.cos(th21) * w21
+          + p.l12 * math.cos(th12) * w12 - p.l22 * math.cos(th22) * w22)
+    return vx, vy
 
 
 def chain_inverse_kinematics(
@@ -203,10 +229,10 @@ def chain_inverse_kinematics(
         raise ValueError(f"working mode {mode!r} must be one of {WORKING_MODES}")
     b1x, b1y, b2x, b2y = base_points(p)
     bx, by, l1, l2 = (b1x, b1y, p.l11, p.l12) if chain == 1 else (b2x, b2y, p.l21, p.l22)
-    ax, ay = _circle_intersection(
-        bx, by, l1, x, y, l2, mode == "left",
-        f"tip ({x:.6g}, {y:.6g}) m from the base of chain {chain}",
-    )
+    elbow = _circle_intersection(bx, by, l1, x, y, l2, mode == "left")
+    if isinstance(elbow, str):
+        raise _no_intersection(elbow, f"tip ({x:.6g}, {y:.6g}) m from the base of chain {chain}")
+    ax, ay = elbow
     return math.atan2(ay - by, ax - bx), math.atan2(y - ay, x - ax)
 
 

@@ -16,12 +16,17 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from .dynamics import constraint_force_from_reduced, kinetic_energy, reduced_model, reduced_terms
+from .dynamics import (
+    constraint_force_from_reduced,
+    kinetic_energy,
+    reduced_model,
+    reduced_terms_trig,
+)
 from .errors import ModelError, SingularConfiguration, UnreachablePose
 from .kinematics import (
     chain_tips,
-    closure_residual,
     passive_angles,
+    passive_directions,
     passive_rates,
     solve_passive_newton,
     velocity_residual,
@@ -156,31 +161,54 @@ class FiveBarDAE:
 
     def _rhs(self, th11: float, th21: float, w11: float, w21: float,
              tau1: float, tau2: float, time: float) -> tuple[float, float, float, float]:
-        th12, th22 = passive_angles(self.params, th11, th21, "up" if self._mode_up else "down")
-        q = (th11, th21, th12, th22)
-        if abs(math.sin(th12 - th22)) < self.singularity_threshold:
-            self._check_singularity(q, time)
-        m11, m12, m22, v1, v2 = reduced_terms(self.params, q, w11, w21)[:5]
+        """(th11', th21', w11', w21') of the coordinate-partitioned ODE."""
+        p = self.params
+        s11, c11, s21, c21 = math.sin(th11), math.cos(th11), math.sin(th21), math.cos(th21)
+        c12, s12, c22, s22 = passive_directions(p, s11, c11, s21, c21, self._mode_up)
+        if abs(s12 * c22 - c12 * s22) < self.singularity_threshold:  # |sin(th12 - th22)|
+            self._check_singularity(
+                (th11, th21, math.atan2(s12, c12), math.atan2(s22, c22)), time)
+        m11, m12, m22, v1, v2 = reduced_terms_trig(
+            p, s11, c11, s21, c21, s12, c12, s22, c22, w11, w21)[:5]
         r1, r2 = tau1 - v1, tau2 - v2
         det = m11 * m22 - m12 * m12
         return w11, w21, (m22 * r1 - m12 * r2) / det, (m11 * r2 - m12 * r1) / det
 
     def _merson_step(self, y, h: float, tau1: float, tau2: float, t: float):
-        """One Kutta-Merson step: (y_new, error estimate)."""
+        """One Kutta-Merson 4(3) step: (y_new, error estimate).
+
+        The state is (th11, th21, w11, w21) and the angles' derivatives are the rates, so
+        those components are written out instead of looping over four entries.
+        """
         f = self._rhs
-        k1 = f(*y, tau1, tau2, t)
-        y2 = [y[i] + h / 3.0 * k1[i] for i in range(4)]
-        k2 = f(*y2, tau1, tau2, t + h / 3.0)
-        y3 = [y[i] + h / 6.0 * (k1[i] + k2[i]) for i in range(4)]
-        k3 = f(*y3, tau1, tau2, t + h / 3.0)
-        y4 = [y[i] + h / 8.0 * (k1[i] + 3.0 * k3[i]) for i in range(4)]
-        k4 = f(*y4, tau1, tau2, t + h / 2.0)
-        y5 = [y[i] + h * (0.5 * k1[i] - 1.5 * k3[i] + 2.0 * k4[i]) for i in range(4)]
-        k5 = f(*y5, tau1, tau2, t + h)
-        y_new = tuple(y[i] + h / 6.0 * (k1[i] + 4.0 * k4[i] + k5[i]) for i in range(4))
-        err = max(
-            abs(h / 30.0 * (2.0 * k1[i] - 9.0 * k3[i] + 8.0 * k4[i] - k5[i])) / (1.0 + abs(y[i]))
-            for i in range(4)
+        a0, b0, c0, d0 = y
+        _, _, k1c, k1d = f(a0, b0, c0, d0, tau1, tau2, t)
+        k1a, k1b = c0, d0
+        r = h / 3.0
+        k2a, k2b = c0 + r * k1c, d0 + r * k1d
+        _, _, k2c, k2d = f(a0 + r * k1a, b0 + r * k1b, k2a, k2b, tau1, tau2, t + r)
+        r = h / 6.0
+        k3a, k3b = c0 + r * (k1c + k2c), d0 + r * (k1d + k2d)
+        _, _, k3c, k3d = f(a0 + r * (k1a + k2a), b0 + r * (k1b + k2b), k3a, k3b,
+                           tau1, tau2, t + h / 3.0)
+        r = h / 8.0
+        k4a, k4b = c0 + r * (k1c + 3.0 * k3c), d0 + r * (k1d + 3.0 * k3d)
+        _, _, k4c, k4d = f(a0 + r * (k1a + 3.0 * k3a), b0 + r * (k1b + 3.0 * k3b), k4a, k4b,
+                           tau1, tau2, t + 0.5 * h)
+        k5a = c0 + h * (0.5 * k1c - 1.5 * k3c + 2.0 * k4c)
+        k5b = d0 + h * (0.5 * k1d - 1.5 * k3d + 2.0 * k4d)
+        _, _, k5c, k5d = f(a0 + h * (0.5 * k1a - 1.5 * k3a + 2.0 * k4a),
+                           b0 + h * (0.5 * k1b - 1.5 * k3b + 2.0 * k4b), k5a, k5b,
+                           tau1, tau2, t + h)
+        r = h / 6.0
+        y_new = (a0 + r * (k1a + 4.0 * k4a + k5a), b0 + r * (k1b + 4.0 * k4b + k5b),
+                 c0 + r * (k1c + 4.0 * k4c + k5c), d0 + r * (k1d + 4.0 * k4d + k5d))
+        r = h / 30.0
+        err = max(  # Merson's estimate, relative to 1 + |y|
+            abs(r * (2.0 * k1a - 9.0 * k3a + 8.0 * k4a - k5a)) / (1.0 + abs(a0)),
+            abs(r * (2.0 * k1b - 9.0 * k3b + 8.0 * k4b - k5b)) / (1.0 + abs(b0)),
+            abs(r * (2.0 * k1c - 9.0 * k3c + 8.0 * k4c - k5c)) / (1.0 + abs(c0)),
+            abs(r * (2.0 * k1d - 9.0 * k3d + 8.0 * k4d - k5d)) / (1.0 + abs(d0)),
         )
         return y_new, err
 
@@ -260,11 +288,10 @@ class FiveBarDAE:
             w = (w11, w21, w12, w22)
             a11, a21 = red.accelerations(*self._held_tau)
             lam = constraint_force_from_reduced(p, q, w, red, a11, a21)
-            phi = closure_residual(p, q)
             vphi = velocity_residual(p, q, w)
-            ex, ey, _, _ = chain_tips(p, q)
+            ex, ey, ex2, ey2 = chain_tips(p, q)  # Phi = E1 - E2 (eq. 20)
             self._outputs = dict(zip(OUTPUT_NAMES, (
-                th11, th21, th12, th22, w11, w21, w12, w22, ex, ey, phi[0], phi[1],
+                th11, th21, th12, th22, w11, w21, w12, w22, ex, ey, ex - ex2, ey - ey2,
                 vphi[0], vphi[1], lam[0], lam[1], kinetic_energy(p, q, w),
                 abs(math.sin(th12 - th22)),
             ), strict=True))
