@@ -160,6 +160,11 @@ class FiveBarController(glue.ModelSlave):
             return self._outputs[name]
         return get_output
 
+    def real_values(self) -> tuple[dict[str, float], ...]:
+        if self._outputs is None:
+            self._outputs = self._compute()
+        return self._outputs, self.values
+
     # --------------------------------------------------------------- the control law
     def _configure(self):
         v = self.values

@@ -91,6 +91,34 @@ class ModelSlave(Fmi2Slave):
             nested=False,
         )
 
+    # ------------------------------------------------------------------ fast access
+    # pythonfmu's get_real/set_real check every variable's type and call one Python closure
+    # per variable; a master reads every output at every step, so the slaves read whole
+    # dictionaries instead. Names are resolved once, per value reference.
+    def real_values(self) -> tuple[dict[str, float], ...]:
+        """Dictionaries holding the current value of every Real, by name (slaves override)."""
+        raise NotImplementedError
+
+    def get_real(self, vrs: list[int]) -> list[float]:
+        names = self._real_names()
+        sources = self.real_values()
+        try:
+            picked = [names[vr] for vr in vrs]
+        except KeyError as exc:
+            raise TypeError(f"value reference {exc.args[0]} is not a Real variable") from None
+        if len(sources) == 1:
+            (first,) = sources
+            return [first[n] for n in picked]
+        first, second = sources
+        return [first[n] if n in first else second[n] for n in picked]
+
+    def _real_names(self) -> dict[int, str]:
+        names = getattr(self, "_names_by_vr", None)
+        if names is None:
+            names = self._names_by_vr = {
+                vr: v.name for vr, v in self.vars.items() if isinstance(v, Real)}
+        return names
+
     # ------------------------------------------------------------------ errors
     def fail_step(self, message: str) -> bool:
         """Record a step failure: log it at status Error and return False (fmi2Discard)."""

@@ -112,6 +112,11 @@ class FiveBarPlant(glue.ModelSlave):
             return self.dae.outputs()[name]
         return get_output
 
+    def real_values(self) -> tuple[dict[str, float], ...]:
+        if self.dae is None:
+            self._initialise()
+        return self.dae.outputs(), self.values
+
     # --------------------------------------------------------------- lifecycle
     def _initialise(self) -> None:
         v = self.values

@@ -17,9 +17,9 @@ import math
 from dataclasses import dataclass
 
 from .dynamics import (
+    ReducedModel,
     constraint_force_from_reduced,
     kinetic_energy,
-    reduced_model,
     reduced_terms_trig,
 )
 from .errors import ModelError, SingularConfiguration, UnreachablePose
@@ -91,6 +91,7 @@ class FiveBarDAE:
         self._h = 1e-3  # internal step carried across communication steps
         self._held_tau = (0.0, 0.0)
         self._outputs: dict[str, float] | None = None
+        self._terms_at_state: tuple[float, ...] | None = None
         self.internal_steps = 0
         self.rejected_steps = 0
 
@@ -127,6 +128,7 @@ class FiveBarDAE:
         self._passive = (th12, th22)
         self.time = float(start_time)
         self._outputs = None
+        self._terms_at_state = None
         return InitialisationReport(
             mode="up" if self._mode_up else "down", theta12=th12, theta22=th22,
             moved12=abs(th12 - guess12), moved22=abs(th22 - guess22),
@@ -159,30 +161,45 @@ class FiveBarDAE:
                 "trajectory so that it stays clear of it"
             )
 
-    def _rhs(self, th11: float, th21: float, w11: float, w21: float,
-             tau1: float, tau2: float, time: float) -> tuple[float, float, float, float]:
-        """(th11', th21', w11', w21') of the coordinate-partitioned ODE."""
+    def _terms(self, th11: float, th21: float, w11: float, w21: float, time: float):
+        """reduced_terms at an active state, through the closure in the fixed assembly mode.
+
+        The one path by which the integrator and the outputs evaluate the dynamics, so that
+        reusing the outputs' evaluation as the next step's first stage changes no bit.
+        """
         p = self.params
         s11, c11, s21, c21 = math.sin(th11), math.cos(th11), math.sin(th21), math.cos(th21)
         c12, s12, c22, s22 = passive_directions(p, s11, c11, s21, c21, self._mode_up)
         if abs(s12 * c22 - c12 * s22) < self.singularity_threshold:  # |sin(th12 - th22)|
             self._check_singularity(
                 (th11, th21, math.atan2(s12, c12), math.atan2(s22, c22)), time)
-        m11, m12, m22, v1, v2 = reduced_terms_trig(
-            p, s11, c11, s21, c21, s12, c12, s22, c22, w11, w21)[:5]
+        return reduced_terms_trig(p, s11, c11, s21, c21, s12, c12, s22, c22, w11, w21)
+
+    def _rhs(self, th11: float, th21: float, w11: float, w21: float,
+             tau1: float, tau2: float, time: float) -> tuple[float, float, float, float]:
+        """(th11', th21', w11', w21') of the coordinate-partitioned ODE."""
+        m11, m12, m22, v1, v2 = self._terms(th11, th21, w11, w21, time)[:5]
         r1, r2 = tau1 - v1, tau2 - v2
         det = m11 * m22 - m12 * m12
         return w11, w21, (m22 * r1 - m12 * r2) / det, (m11 * r2 - m12 * r1) / det
 
-    def _merson_step(self, y, h: float, tau1: float, tau2: float, t: float):
+    def _merson_step(self, y, h: float, tau1: float, tau2: float, t: float, terms0=None):
         """One Kutta-Merson 4(3) step: (y_new, error estimate).
 
         The state is (th11, th21, w11, w21) and the angles' derivatives are the rates, so
-        those components are written out instead of looping over four entries.
+        those components are written out instead of looping over four entries. `terms0`,
+        when given, are the reduced terms at y (from the outputs): the first stage then costs
+        a 2x2 solve instead of an evaluation of the dynamics.
         """
         f = self._rhs
         a0, b0, c0, d0 = y
-        _, _, k1c, k1d = f(a0, b0, c0, d0, tau1, tau2, t)
+        if terms0 is None:
+            _, _, k1c, k1d = f(a0, b0, c0, d0, tau1, tau2, t)
+        else:
+            m11, m12, m22, v1, v2 = terms0
+            r1, r2 = tau1 - v1, tau2 - v2
+            det = m11 * m22 - m12 * m12
+            k1c, k1d = (m22 * r1 - m12 * r2) / det, (m11 * r2 - m12 * r1) / det
         k1a, k1b = c0, d0
         r = h / 3.0
         k2a, k2b = c0 + r * k1c, d0 + r * k1d
@@ -226,6 +243,7 @@ class FiveBarDAE:
         if not (step_size > 0.0 and math.isfinite(step_size)):
             raise ModelError(f"communication step {step_size} s must be positive and finite")
         t, y, h = self.time, self._y, self._h
+        terms0 = self._terms_at_state  # valid for y until the first internal step is taken
         t_end = t + step_size
         tol = self.tolerance
         while t < t_end:
@@ -235,7 +253,7 @@ class FiveBarDAE:
             last = h >= remaining * (1.0 - 1e-9)
             h_try = remaining if last else h
             try:
-                y_new, err = self._merson_step(y, h_try, tau1, tau2, t)
+                y_new, err = self._merson_step(y, h_try, tau1, tau2, t, terms0)
             except ModelError:
                 # a trial stage left the assembly: retry smaller before concluding
                 if h_try < 1e-10:
@@ -246,6 +264,7 @@ class FiveBarDAE:
             if err <= tol or h_try < 1e-12:
                 t = t_end if last else t + h_try
                 y = y_new
+                terms0 = None
                 self.internal_steps += 1
                 grow = 4.0 if err == 0.0 else min(4.0, 0.9 * (tol / err) ** 0.2)
                 proposal = h_try * grow
@@ -261,6 +280,7 @@ class FiveBarDAE:
         self._held_tau = (tau1, tau2)
         self._passive = (q[2], q[3])
         self._outputs = None
+        self._terms_at_state = None
 
     def _full_angles(self, y) -> tuple[float, float, float, float]:
         th12, th22 = passive_angles(self.params, y[0], y[1], self.mode)
@@ -283,7 +303,10 @@ class FiveBarDAE:
             q = self._full_angles(self._y)
             th11, th21, th12, th22 = q
             w11, w21 = self._y[2], self._y[3]
-            red = reduced_model(p, q, w11, w21)
+            terms = self._terms(th11, th21, w11, w21, self.time)
+            self._terms_at_state = terms[:5]
+            red = ReducedModel(*terms[:5], g=terms[5:9], c=terms[9:11],
+                               passive_rates=terms[11:13])
             w12, w22 = red.passive_rates
             w = (w11, w21, w12, w22)
             a11, a21 = red.accelerations(*self._held_tau)
