@@ -101,7 +101,7 @@ class FiveBarController(glue.ModelSlave):
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__(**kwargs)
-        self.values: dict[str, Any] = {k: v[0] for k, v in INPUTS.items()}
+        self.values.update({k: v[0] for k, v in INPUTS.items()})
         self.values.update(parameters.FiveBarParameters().as_dict())
         self.values.update({k: v[0] for k, v in REFERENCE_PARAMETERS.items()})
         self.values.update({k: v[0] for k, v in STRING_PARAMETERS.items()})
@@ -114,51 +114,39 @@ class FiveBarController(glue.ModelSlave):
         self._fault_logged = False
         for name, (_, unit, text) in INPUTS.items():
             self.declare_real(name, Fmi2Causality.input, unit, text,
-                              getter=self._getter(name), setter=self._input_setter(name))
+                              getter=self.value_getter(name),
+                              setter=self.value_setter(name, self._input_changed))
         for name, (unit, text, _) in OUTPUTS.items():
             self.declare_real(name, Fmi2Causality.output, unit, text,
-                              getter=self._output_getter(name))
+                              getter=self.output_getter(name))
         for m, i, j in GAIN_NAMES:
             name = f"{m}[{i},{j}]"
             unit = "1/s2" if m == "Kp" else "1/s"
             self.declare_real(name, Fmi2Causality.parameter, unit,
                               f"Outer-loop gain {name} in u = -Kp e - Kv e'",
-                              getter=self._getter(name), setter=self._parameter_setter(name),
+                              getter=self.value_getter(name),
+                              setter=self.value_setter(name, self._parameter_changed),
                               variability=Fmi2Variability.tunable)
         for name in parameters.PARAMETER_NAMES:
             self.declare_real(name, Fmi2Causality.parameter, parameters.UNITS[name],
                               f"Controller's model: {parameters.DESCRIPTIONS[name]}",
-                              getter=self._getter(name), setter=self._parameter_setter(name))
+                              getter=self.value_getter(name),
+                              setter=self.value_setter(name, self._parameter_changed))
         for name, (_, unit, text) in REFERENCE_PARAMETERS.items():
             self.declare_real(name, Fmi2Causality.parameter, unit, text,
-                              getter=self._getter(name), setter=self._parameter_setter(name))
+                              getter=self.value_getter(name),
+                              setter=self.value_setter(name, self._parameter_changed))
         for name, (_, text) in STRING_PARAMETERS.items():
-            self.declare_string(name, text, getter=self._getter(name),
-                                setter=self._parameter_setter(name))
+            self.declare_string(name, text, getter=self.value_getter(name),
+                                setter=self.value_setter(name, self._parameter_changed))
 
     # --------------------------------------------------------------- variable access
-    def _getter(self, name: str):
-        return lambda: self.values[name]
+    def _input_changed(self) -> None:
+        self._outputs = None  # direct feedthrough: the torque follows the inputs at once
 
-    def _input_setter(self, name: str):
-        def set_input(value: float) -> None:
-            self.values[name] = value
-            self._outputs = None
-        return set_input
-
-    def _parameter_setter(self, name: str):
-        def set_parameter(value: Any) -> None:
-            self.values[name] = value
-            self._config = None
-            self._outputs = None
-        return set_parameter
-
-    def _output_getter(self, name: str):
-        def get_output() -> float:
-            if self._outputs is None:
-                self._outputs = self._compute()
-            return self._outputs[name]
-        return get_output
+    def _parameter_changed(self) -> None:
+        self._config = None
+        self._outputs = None
 
     def real_values(self) -> tuple[dict[str, float], ...]:
         if self._outputs is None:

@@ -52,8 +52,23 @@ class ModelSlave(Fmi2Slave):
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__(**kwargs)
+        self.values: dict[str, Any] = {}  # inputs and parameters, by FMI name
         self._units: dict[str, str] = {}
         self._failure: str | None = None
+
+    # ------------------------------------------------------------------ variable access
+    def value_getter(self, name: str) -> Callable[[], Any]:
+        return lambda: self.values[name]
+
+    def value_setter(self, name: str, on_change: Callable[[], None]) -> Callable[[Any], None]:
+        """Store into self.values and tell the slave what the change invalidates."""
+        def set_value(value: Any) -> None:
+            self.values[name] = value
+            on_change()
+        return set_value
+
+    def output_getter(self, name: str) -> Callable[[], float]:
+        return lambda: self.real_values()[0][name]
 
     # ------------------------------------------------------------------ declaration
     def declare_real(

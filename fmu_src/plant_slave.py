@@ -69,7 +69,7 @@ class FiveBarPlant(glue.ModelSlave):
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__(**kwargs)
-        self.values: dict[str, float] = {"tau1": 0.0, "tau2": 0.0}
+        self.values.update({"tau1": 0.0, "tau2": 0.0})
         self.values.update(parameters.FiveBarParameters().as_dict())
         self.values.update({k: v[0] for k, v in START_PARAMETERS.items()})
         self.dae = None  # built from the parameters on first need (init mode or later)
@@ -77,40 +77,26 @@ class FiveBarPlant(glue.ModelSlave):
         for name, unit in (("tau1", "N.m"), ("tau2", "N.m")):
             self.declare_real(name, Fmi2Causality.input, unit,
                               f"Torque on actuated joint {name[-1]}1, held over the step",
-                              getter=self._value_getter(name), setter=self._value_setter(name))
+                              getter=self.value_getter(name),
+                              setter=self.value_setter(name, self._input_changed))
         for name, (unit, text) in OUTPUTS.items():
             self.declare_real(name, Fmi2Causality.output, unit, text,
-                              getter=self._output_getter(name))
+                              getter=self.output_getter(name))
         for name in parameters.PARAMETER_NAMES:
             self.declare_real(name, Fmi2Causality.parameter, parameters.UNITS[name],
-                              parameters.DESCRIPTIONS[name], getter=self._value_getter(name),
-                              setter=self._parameter_setter(name))
+                              parameters.DESCRIPTIONS[name], getter=self.value_getter(name),
+                              setter=self.value_setter(name, self._parameter_changed))
         for name, (_, unit, text) in START_PARAMETERS.items():
             self.declare_real(name, Fmi2Causality.parameter, unit, text,
-                              getter=self._value_getter(name),
-                              setter=self._parameter_setter(name))
+                              getter=self.value_getter(name),
+                              setter=self.value_setter(name, self._parameter_changed))
 
     # --------------------------------------------------------------- variable access
-    def _value_getter(self, name: str):
-        return lambda: self.values[name]
+    def _input_changed(self) -> None:
+        pass  # no output depends on the current torque (no direct feedthrough)
 
-    def _value_setter(self, name: str):
-        def set_value(value: float) -> None:
-            self.values[name] = value
-        return set_value
-
-    def _parameter_setter(self, name: str):
-        def set_parameter(value: float) -> None:
-            self.values[name] = value
-            self.dae = None  # the consistent start depends on every parameter
-        return set_parameter
-
-    def _output_getter(self, name: str):
-        def get_output() -> float:
-            if self.dae is None:
-                self._initialise()
-            return self.dae.outputs()[name]
-        return get_output
+    def _parameter_changed(self) -> None:
+        self.dae = None  # the consistent start depends on every parameter
 
     def real_values(self) -> tuple[dict[str, float], ...]:
         if self.dae is None:
