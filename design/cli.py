@@ -1,0 +1,170 @@
+"""`fivebar design`: design (or check) outer-loop gains, verify them, write them into the
+controller FMU.
+
+Exit codes: 0 done; 2 bad input, infeasible specification or bad FMU (message on stderr,
+naming the quantity and, for an infeasible specification, the best feasible value);
+3 the certificate was rejected by the independent verification (nothing is written).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from fmu_src.model.errors import ModelError
+
+from .config import METHODS, RESTRICTION_KINDS, Box, DesignConfig
+from .errors import DesignError, DesignRejected, SpecificationError
+
+EXIT_OK, EXIT_ERROR, EXIT_REJECTED = 0, 2, 3
+
+
+def add_design_arguments(parser: argparse.ArgumentParser) -> None:
+    """The `fivebar design` options (cosim/cli.py wires them to `run_design`)."""
+    parser.add_argument("--method", choices=METHODS, default="theorem1",
+                        help="theorem1: the paper's LMIs (eqs. 14-15); lyapunov: standard "
+                             "state-feedback synthesis with a full Lyapunov matrix "
+                             "(default: theorem1)")
+    parser.add_argument("--restrictions", choices=RESTRICTION_KINDS, default="paper",
+                        help="theorem1's restriction: the paper's Taylor R1, its exact "
+                             "sum-to-product factorisation, or none (default: paper)")
+    parser.add_argument("--no-finsler", action="store_true",
+                        help="theorem1 with every Finsler multiplier N_j = 0 (Remark 1)")
+    parser.add_argument("--diagonal", action="store_true", help="restrict Kp, Kv to diagonal")
+    decay = parser.add_mutually_exclusive_group()
+    decay.add_argument("--decay-rate", type=float, metavar="A",
+                       help="certified decay rate alpha [1/s], V' <= -2 alpha V "
+                            f"(default {DesignConfig.decay_rate:g})")
+    decay.add_argument("--max-decay", action="store_true",
+                       help="bisect for the largest certifiable decay rate")
+    parser.add_argument("--max-input", type=float, metavar="U",
+                        help="bound |u_k| <= U [rad/s^2] on an invariant ellipsoid containing "
+                             "the initial errors (Remark 2)")
+    parser.add_argument("--initial-error", type=float, nargs=4, action="append",
+                        metavar=("E1", "E2", "ED1", "ED2"),
+                        help="a vertex of the initial-error set [rad, rad/s] (repeatable; "
+                             "default: the paper scenario's e(0), e'(0))")
+    parser.add_argument("--box", type=float, nargs=4,
+                        metavar=("TH11_LO", "TH11_HI", "TH21_LO", "TH21_HI"),
+                        help="intervals [rad] of the actual and desired active angles "
+                             "(default: the paper's 0 pi 0 pi)")
+    parser.add_argument("--term-bounds", type=float, nargs="+", metavar="Z",
+                        help="bounds of the restriction terms, LO HI per term (z1 .. z4), "
+                             "instead of computing them over the box")
+    parser.add_argument("--check-gains", nargs="+", metavar="GAIN",
+                        help="certify given gains instead of designing: 'paper', 'baseline', "
+                             "or KP11 KP12 KP21 KP22 KV11 KV12 KV21 KV22; reports the "
+                             "largest decay rate the certificate proves")
+    parser.add_argument("--solver", choices=("clarabel", "scs"), default="clarabel",
+                        help="conic solver (default: clarabel)")
+    parser.add_argument("--margin", type=float, default=DesignConfig.margin,
+                        help="strict LMIs are posed as <= -margin I "
+                             f"(default {DesignConfig.margin:g})")
+    parser.add_argument("--controller", type=Path, metavar="FMU",
+                        help="write the gains into this FiveBarController.fmu")
+    parser.add_argument("--out", type=Path, metavar="design.json",
+                        help="write the JSON design record here")
+
+
+def config_from_args(args: argparse.Namespace) -> DesignConfig:
+    from .check_gains import parse_gains
+
+    bounds = None
+    if args.term_bounds is not None:
+        if len(args.term_bounds) % 2:
+            raise SpecificationError("--term-bounds takes pairs LO HI, one per term")
+        bounds = tuple(zip(args.term_bounds[::2], args.term_bounds[1::2], strict=True))
+    box = Box() if args.box is None else Box((args.box[0], args.box[1]),
+                                             (args.box[2], args.box[3]))
+    return DesignConfig(
+        method=args.method, restrictions=args.restrictions, finsler=not args.no_finsler,
+        diagonal=args.diagonal,
+        decay_rate=DesignConfig.decay_rate if args.decay_rate is None else args.decay_rate,
+        max_decay=args.max_decay, max_input=args.max_input,
+        initial_errors=tuple(tuple(e) for e in args.initial_error or ()),
+        box=box, term_bounds=bounds,
+        check_gains=None if args.check_gains is None else parse_gains(args.check_gains),
+        solver=args.solver.upper(), margin=args.margin)
+
+
+def _matrix(m) -> str:
+    return "[" + "; ".join(" ".join(f"{x:10.6g}" for x in row) for row in m) + "]"
+
+
+def summary(result) -> str:
+    """Human-readable account of a verified result."""
+    from .api import proven_decay_text
+
+    c, ver, t = result.config, result.verification, result.timings
+    finsler = c.finsler and result.restrictions is not None and result.restrictions.m > 0
+    what = (f"{c.method}" + (f", restrictions {c.restrictions}, "
+                             f"{'Finsler' if finsler else 'N = 0'}"
+                             if c.method == "theorem1" else "")
+            + (", diagonal gains" if c.diagonal else ""))
+    lines = [
+        f"{'checked given gains' if result.mode == 'check' else 'designed'} with {what}: "
+        + (f"{result.n_vertices} vertices, {result.n_lmis} grouped LMIs (15)"
+           if c.method == "theorem1" else f"{result.n_lmis} LMIs")
+        + f", solver {c.solver} ({result.attempt.status})",
+        f"  certified decay rate {proven_decay_text(result)} 1/s; the closed loop decays at "
+        f"{-max(z.real for z in ver.eigenvalues):.6g} 1/s",
+        f"  Kp = {_matrix(result.Kp)}",
+        f"  Kv = {_matrix(result.Kv)}",
+        "  eigenvalues " + ", ".join(f"{z.real:.4g}{z.imag:+.4g}j" for z in ver.eigenvalues),
+        f"  verification passed ({len(ver.checks)} checks), min LMI margin {ver.min_margin:.3g}",
+    ]
+    if result.input_bound is not None:
+        lines.append(f"  certified |u_k| <= {result.input_bound:.6g} rad/s^2 on the invariant "
+                     f"ellipsoid (asked {c.max_input:g}); simulated peak "
+                     f"{ver.simulated_input_peak:.6g}")
+    lines.append(f"  time: build {t.build:.3f} s, compile {t.compile:.3f} s, solve {t.solve:.3f}"
+                 f" s ({t.n_solves} solves, {t.solver:.3f} s in the solver), verify "
+                 f"{t.verify:.3f} s")
+    lines += [f"  warning: {w}" for w in ver.warnings]
+    return "\n".join(lines)
+
+
+def run_design(args: argparse.Namespace) -> int:
+    """Run `fivebar design` with parsed arguments; returns the exit code."""
+    from .api import design
+    from .fmu_writer import check_controller_fmu, write_gains
+    from .record import write_record
+
+    try:
+        config = config_from_args(args)
+        if args.controller is not None:
+            check_controller_fmu(args.controller)  # fail before the work, not after
+        result = design(config)
+    except DesignRejected as exc:
+        print(f"fivebar design: {exc}", file=sys.stderr)
+        if args.controller is not None:
+            print(f"fivebar design: {args.controller} was not changed", file=sys.stderr)
+        return EXIT_REJECTED
+    except (DesignError, ModelError) as exc:
+        print(f"fivebar design: error: {exc}", file=sys.stderr)
+        return EXIT_ERROR
+    print(summary(result))
+    record = result.record
+    try:
+        if args.out is not None:
+            write_record(args.out, record)
+            print(f"wrote {args.out}")
+        if args.controller is not None:
+            write_gains(args.controller, result.Kp, result.Kv, record)
+            print(f"wrote the gains into {args.controller}")
+    except (DesignError, OSError) as exc:
+        print(f"fivebar design: error: {exc}", file=sys.stderr)
+        return EXIT_ERROR
+    return EXIT_OK
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="fivebar design", description=__doc__,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    add_design_arguments(parser)
+    return run_design(parser.parse_args(argv))
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,129 @@
+"""What a design run is asked to do: plain, validated data (no behaviour beyond checks)."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from fmu_src.model.parameters import FiveBarParameters
+from fmu_src.model.reference import CircleReference
+
+from .errors import SpecificationError
+
+METHODS = ("theorem1", "lyapunov")
+RESTRICTION_KINDS = ("paper", "exact", "none")
+SOLVERS = ("CLARABEL", "SCS")
+
+Matrix = tuple[tuple[float, float], tuple[float, float]]
+PAPER_INITIAL_ACTIVE = (2.3, 1.1)  # th11(0), th21(0) [rad], rates 0 (paper section IV)
+
+# q_bar = (th11, th21, th11_d, th21_d): actual and desired active angles (paper eq. 10)
+QBAR_NAMES = ("th11", "th21", "th11_d", "th21_d")
+
+
+def _interval(name: str, value: tuple[float, float]) -> tuple[float, float]:
+    try:
+        lo, hi = (float(v) for v in value)
+    except (TypeError, ValueError):
+        raise SpecificationError(f"box interval {name} = {value!r} must be two numbers") from None
+    if not (math.isfinite(lo) and math.isfinite(hi)):
+        raise SpecificationError(
+            f"box interval {name} = [{lo}, {hi}] rad is not finite; give finite bounds")
+    if not lo < hi:
+        raise SpecificationError(
+            f"box interval {name} = [{lo}, {hi}] rad is empty; the lower bound must be below "
+            "the upper bound")
+    return lo, hi
+
+
+@dataclass(frozen=True)
+class Box:
+    """Intervals of the active angles [rad]; they bound both the actual and the desired angle
+    (the compact set Omega of Theorem 1). Default: the paper's [0, pi] for both joints."""
+
+    th11: tuple[float, float] = (0.0, math.pi)
+    th21: tuple[float, float] = (0.0, math.pi)
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "th11", _interval("th11", self.th11))
+        object.__setattr__(self, "th21", _interval("th21", self.th21))
+
+    def intervals(self) -> np.ndarray:
+        """(4, 2) array of [lo, hi] for q_bar = (th11, th21, th11_d, th21_d)."""
+        return np.array([self.th11, self.th21, self.th11, self.th21])
+
+
+def _finite(name: str, value: float, unit: str) -> float:
+    value = float(value)
+    if not math.isfinite(value):
+        raise SpecificationError(f"{name} = {value} is not finite; give a finite value in {unit}")
+    return value
+
+
+@dataclass(frozen=True)
+class DesignConfig:
+    """A design (or gain-check) request. Defaults: Theorem 1 on the paper's box with its Taylor
+    restriction, decay rate 0.5 1/s, no input bound, Clarabel."""
+
+    method: str = "theorem1"
+    restrictions: str = "paper"
+    finsler: bool = True  # False: all N_j = 0 (Remark 1)
+    diagonal: bool = False  # diagonal Kp, Kv
+    decay_rate: float = 0.5  # alpha [1/s] in V' <= -2 alpha V (Remark 2)
+    max_decay: bool = False  # bisect for the largest certifiable alpha instead
+    max_input: float | None = None  # u_max [rad/s^2]: |u_k| <= u_max on the invariant ellipsoid
+    initial_errors: tuple[tuple[float, float, float, float], ...] = ()  # () = paper scenario's
+    box: Box = field(default_factory=Box)
+    term_bounds: tuple[tuple[float, float], ...] | None = None  # None: computed over the box
+    check_gains: tuple[Matrix, Matrix] | None = None  # (Kp, Kv): certify these, do not design
+    solver: str = "CLARABEL"
+    margin: float = 1e-6  # strict LMIs are posed as <= -margin I
+    params: FiveBarParameters = field(default_factory=FiveBarParameters)
+    reference: CircleReference = field(default_factory=CircleReference)
+    initial_active: tuple[float, float] = PAPER_INITIAL_ACTIVE
+
+    def __post_init__(self) -> None:
+        if self.method not in METHODS:
+            raise SpecificationError(f"method {self.method!r} must be one of {METHODS}")
+        if self.restrictions not in RESTRICTION_KINDS:
+            raise SpecificationError(
+                f"restrictions {self.restrictions!r} must be one of {RESTRICTION_KINDS}")
+        solver = str(self.solver).upper()
+        if solver not in SOLVERS:
+            raise SpecificationError(f"solver {self.solver!r} must be one of {SOLVERS}")
+        object.__setattr__(self, "solver", solver)
+        alpha = _finite("decay rate", self.decay_rate, "1/s")
+        if alpha < 0.0:
+            raise SpecificationError(f"decay rate = {alpha} 1/s must not be negative")
+        object.__setattr__(self, "decay_rate", alpha)
+        if self.max_input is not None:
+            u = _finite("max input", self.max_input, "rad/s^2")
+            if u <= 0.0:
+                raise SpecificationError(f"max input = {u} rad/s^2 must be positive")
+            object.__setattr__(self, "max_input", u)
+        margin = _finite("margin", self.margin, "(LMI units)")
+        if margin <= 0.0:
+            raise SpecificationError(f"margin = {margin} must be positive (strict LMIs)")
+        errors = tuple(tuple(_finite("initial error", v, "rad, rad/s") for v in e)
+                       for e in self.initial_errors)
+        if any(len(e) != 4 for e in errors):
+            raise SpecificationError("each initial error must be (e1, e2, e1', e2')")
+        object.__setattr__(self, "initial_errors", errors)
+        if self.check_gains is not None:
+            kp, kv = (np.asarray(m, dtype=float) for m in self.check_gains)
+            if kp.shape != (2, 2) or kv.shape != (2, 2) or not np.all(np.isfinite([kp, kv])):
+                raise SpecificationError("gains to check must be finite 2x2 matrices Kp, Kv")
+
+
+def default_initial_errors(config: DesignConfig) -> np.ndarray:
+    """The initial-error set's vertices, rows (e1, e2, e1', e2'); by default the one of the
+    paper's scenario: e(0) = q~d(0) - q~(0), e'(0) = q~d'(0) (the robot starts at rest)."""
+    if config.initial_errors:
+        return np.array(config.initial_errors, dtype=float)
+    from fmu_src.model.reference import desired_active
+
+    qd, qd_dot, _ = desired_active(config.params, config.reference, 0.0)
+    q0 = config.initial_active
+    return np.array([[qd[0] - q0[0], qd[1] - q0[1], qd_dot[0], qd_dot[1]]])
