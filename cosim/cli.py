@@ -3,10 +3,24 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
+import subprocess
 import sys
 from pathlib import Path
 
+from .errors import CosimError
 
+SHIPPED_SCENARIO = Path(__file__).resolve().parent / "scenarios" / "paper.toml"
+BASELINE = ("controller.Kp[1,1]=1.5", "controller.Kp[1,2]=0", "controller.Kp[2,1]=0",
+            "controller.Kp[2,2]=1.5", "controller.Kv[1,1]=2.5", "controller.Kv[1,2]=0",
+            "controller.Kv[2,1]=0", "controller.Kv[2,2]=2.5")
+
+
+def say(message: str) -> None:
+    print(f"fivebar: {message}", file=sys.stderr, flush=True)
+
+
+# ---------------------------------------------------------------------------- build / design
 def _cmd_build(args: argparse.Namespace) -> int:
     from fmu_src.build import build_fmus
 
@@ -15,18 +29,195 @@ def _cmd_build(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_design(args: argparse.Namespace) -> int:
+    return _design(args.design_args)
+
+
+def _design(argv: list[str]) -> int:
+    """Delegates to design.cli, imported only here (cvxpy is slow to import)."""
+    from .cache import design_available
+
+    if not design_available():
+        say("the design stage is not in this checkout yet (design/cli.py, issue 4, is "
+            "missing); `fivebar design` will work once it lands")
+        return 2
+    from design.cli import add_design_arguments, run_design
+
+    parser = argparse.ArgumentParser(prog="fivebar design",
+                                     description="Design the gains by LMIs (Theorem 1 of the "
+                                     "paper) and write them into the controller FMU")
+    add_design_arguments(parser)
+    return run_design(parser.parse_args(argv))
+
+
+# ---------------------------------------------------------------------------- run
+def _scenario_from_args(args: argparse.Namespace):
+    from .cache import ensure_fmus
+    from .scenario import load_scenario, with_overrides
+
+    fmu_dir = Path(args.fmu_dir) if args.fmu_dir else None
+    if args.scenario:
+        scenario = load_scenario(Path(args.scenario), fmu_dir=fmu_dir)
+    else:
+        if fmu_dir is None:
+            fmu_dir = ensure_fmus(say)
+        say(f"running the shipped paper scenario with the FMUs in {fmu_dir}")
+        scenario = load_scenario(SHIPPED_SCENARIO, fmu_dir=fmu_dir)
+    return with_overrides(scenario, args.set, args.stop_time, args.step)
+
+
+def _cmd_run(args: argparse.Namespace) -> int:
+    from .runner import run
+    from .summary import format_summaries
+
+    scenario = _scenario_from_args(args)
+    out = None if args.no_log else Path(args.out)
+    outcome = run(scenario, out, background_log=False if args.inline_log else None,
+                  progress=not args.quiet, verbose=args.verbose)
+    result = outcome.result
+    if outcome.summary and not args.quiet:
+        print(format_summaries([scenario.name], [outcome.summary]))
+    if out is not None and out.exists():
+        held = f" (communication points t = {scenario.start_time:g} .. {result.t_end:.9g} s)"
+        print(f"wrote {out}{held if result.error else ''}")
+    if result.error is not None:
+        print(f"error: {result.error}", file=sys.stderr)
+        return getattr(result.error, "exit_code", 1)
+    return 0
+
+
+# ---------------------------------------------------------------------------- plot / info
+def _cmd_plot(args: argparse.Namespace) -> int:
+    from .plot import plot_file
+
+    written, skipped = plot_file(Path(args.run), Path(args.out))
+    for path in written:
+        print(f"wrote {path}")
+    for note in skipped:
+        say(f"skipped {note}")
+    return 0 if written else 1
+
+
+def _cmd_info(args: argparse.Namespace) -> int:
+    from .info import info
+
+    print(info(Path(args.run)))
+    return 0
+
+
+# ---------------------------------------------------------------------------- demo
+def _cmd_demo(args: argparse.Namespace) -> int:
+    """Build, design, run the paper's scenario with designed and baseline gains, plot, compare."""
+    from fmu_src.build import build_fmus
+
+    from .cache import design_gains
+    from .info import run_summary
+    from .plot import plot_comparison, plot_run
+    from .runlog import read_run
+    from .summary import format_summaries
+
+    out = Path(args.out).resolve()
+    out.mkdir(parents=True, exist_ok=True)
+    say(f"1/4 building the FMUs into {out}")
+    for path in build_fmus(out):
+        say(f"    wrote {path}")
+    say("2/4 designing the gains (LMIs), written into FiveBarController.fmu")
+    with contextlib.redirect_stdout(sys.stderr):  # stdout carries the comparison only
+        designed = design_gains(out / "FiveBarController.fmu", out / "design.json", say)
+    runs = {"designed gains" if designed else "built-in gains": ("designed.mcap", ()),
+            "baseline": ("baseline.mcap", BASELINE)}
+    say("3/4 running the paper's scenario with each set of gains")
+    for label, (name, overrides) in runs.items():
+        command = [sys.executable, "-m", "cosim.cli", "run", str(SHIPPED_SCENARIO),
+                   "--fmu-dir", str(out), "--out", str(out / name), "--quiet"]
+        if args.stop_time is not None:
+            command += ["--stop-time", repr(args.stop_time)]
+        if overrides:
+            command += ["--set", *overrides]
+        say(f"    {label}: fivebar run ... --out {out / name}"
+            + (" --set Kp = diag(1.5, 1.5), Kv = diag(2.5, 2.5)" if overrides else ""))
+        code = subprocess.run(command, stdout=sys.stderr).returncode
+        if code != 0:
+            raise CosimError(f"the {label} run failed (exit code {code}); see above")
+    say("4/4 drawing the figures")
+    logs = {label: read_run(out / name) for label, (name, _) in runs.items()}
+    for label, log in logs.items():
+        figures = out / "figures" / Path(runs[label][0]).stem
+        written, _ = plot_run(log, figures)
+        say(f"    {label}: {len(written)} figures in {figures}")
+    comparison = plot_comparison(logs, out / "figures" / "tracking_error_comparison.png")
+    if comparison:
+        say(f"    comparison: {comparison}")
+    summaries = [run_summary(log) for log in logs.values()]
+    print(format_summaries(list(logs), summaries))
+    return 0
+
+
+# ---------------------------------------------------------------------------- parser
 def make_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="fivebar", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
+
     build = sub.add_parser("build", help="build FiveBarPlant.fmu and FiveBarController.fmu")
     build.add_argument("--out", default=".", help="output directory (default: current)")
     build.set_defaults(func=_cmd_build)
+
+    design = sub.add_parser("design", add_help=False,
+                            help="design the gains by LMIs and write them into the controller "
+                                 "FMU (`fivebar design --help` for its options)")
+    design.add_argument("design_args", nargs=argparse.REMAINDER)
+    design.set_defaults(func=_cmd_design)
+
+    run = sub.add_parser("run", help="co-simulate a scenario and log it to MCAP")
+    run.add_argument("scenario", nargs="?",
+                     help="scenario TOML file (default: the shipped paper scenario, with FMUs "
+                          "built and designed into a per-user cache)")
+    run.add_argument("--out", default="run.mcap", help="MCAP file to write (default: run.mcap)")
+    run.add_argument("--stop-time", type=float, help="override the scenario's stop time [s]")
+    run.add_argument("--step", type=float, help="override the communication step [s]")
+    run.add_argument("--set", action="extend", nargs="+", default=[],
+                     metavar="INSTANCE.NAME=VALUE",
+                     help="set a parameter before initialisation, e.g. "
+                          "--set 'controller.Kp[1,1]=1.5' (repeatable)")
+    run.add_argument("--fmu-dir", help="directory for the scenario's relative FMU paths")
+    run.add_argument("--no-log", action="store_true", help="run without writing an MCAP file")
+    run.add_argument("--inline-log", action="store_true",
+                     help="encode and write the log in this process (default: in a writer "
+                          "process, on the other core, when there is one)")
+    run.add_argument("--quiet", action="store_true", help="no progress bar, no summary")
+    run.add_argument("--verbose", action="store_true", help="print every FMU log line")
+    run.set_defaults(func=_cmd_run)
+
+    plot = sub.add_parser("plot", help="draw the paper's figures from a run's MCAP file")
+    plot.add_argument("run", metavar="RUN.mcap")
+    plot.add_argument("--out", default="figures", help="output directory (default: figures)")
+    plot.set_defaults(func=_cmd_plot)
+
+    info = sub.add_parser("info", help="topics, counts and summary of a run's MCAP file")
+    info.add_argument("run", metavar="RUN.mcap")
+    info.set_defaults(func=_cmd_info)
+
+    demo = sub.add_parser("demo", help="the whole chain: build, design, run designed and "
+                                       "baseline gains, plot, compare")
+    demo.add_argument("--out", default="out", help="output directory (default: out)")
+    demo.add_argument("--stop-time", type=float, help="shorter runs, e.g. for a smoke test [s]")
+    demo.set_defaults(func=_cmd_demo)
     return parser
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = make_parser().parse_args(argv)
-    return args.func(args)
+    argv = sys.argv[1:] if argv is None else list(argv)
+    try:
+        if argv[:1] == ["design"]:  # its options belong to design.cli's own parser
+            return _design(argv[1:])
+        args = make_parser().parse_args(argv)
+        return args.func(args)
+    except CosimError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return exc.exit_code
+    except KeyboardInterrupt:
+        print("error: interrupted", file=sys.stderr)
+        return 130
 
 
 if __name__ == "__main__":

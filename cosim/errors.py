@@ -1,0 +1,46 @@
+"""The master's errors: each message names the quantity at fault and, where it can, the fix."""
+
+from __future__ import annotations
+
+
+class CosimError(Exception):
+    """Base class of every error the master reports to the user (never as a traceback)."""
+
+    exit_code = 1
+
+
+class ScenarioError(CosimError):
+    """The scenario is wrong: found before any FMU is loaded."""
+
+    exit_code = 2
+
+
+class FmuArchiveError(ScenarioError):
+    """An FMU file is missing, unreadable or unsafe to extract."""
+
+
+class SimulationError(CosimError):
+    """An FMU failed while the system ran (or was being set up).
+
+    Carries the instance, the simulation time, the FMI function and status, and the FMU's own
+    log lines, so that the message alone explains what happened.
+    """
+
+    def __init__(self, message: str, instance: str | None = None, time: float | None = None,
+                 function: str | None = None, status: int | None = None,
+                 log_lines: tuple[str, ...] = ()) -> None:
+        self.instance = instance
+        self.time = time
+        self.function = function
+        self.status = status
+        self.log_lines = tuple(log_lines)
+        text = message
+        if self.log_lines:
+            text += "\n  the FMU said:\n" + "\n".join(f"    {line}" for line in self.log_lines)
+        super().__init__(text)
+
+
+class Interrupted(CosimError):
+    """The run was stopped by a signal (Ctrl-C or SIGTERM); the log file is finished."""
+
+    exit_code = 130

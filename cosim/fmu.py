@@ -1,0 +1,295 @@
+"""One FMU: the archive (checked, hashed, described) and a running co-simulation slave.
+
+`FmuArchive` reads an FMU without running anything: it refuses unsafe zip entries, hashes the
+file and parses modelDescription.xml. `Slave` extracts the archive into a private temporary
+directory, loads it with fmpy's FMU2Slave and exposes the raw `fmi2GetReal`/`fmi2SetReal`/
+`fmi2DoStep` functions for the hot loop (fmpy's Pythonic wrappers allocate ctypes arrays on
+every call and raise on the status; the master checks the status itself).
+"""
+
+from __future__ import annotations
+
+import atexit
+import ctypes
+import hashlib
+import shutil
+import stat
+import tempfile
+import zipfile
+from collections import deque
+from dataclasses import dataclass, field
+from pathlib import Path, PurePosixPath
+from typing import Any
+
+from .errors import FmuArchiveError, SimulationError
+
+STATUS_NAMES = ("OK", "Warning", "Discard", "Error", "Fatal", "Pending")
+OK, WARNING, DISCARD, ERROR, FATAL = 0, 1, 2, 3, 4
+LOG_LINES_KEPT = 40
+
+
+def status_name(status: int) -> str:
+    return f"fmi2{STATUS_NAMES[status]}" if 0 <= status < len(STATUS_NAMES) else f"status {status}"
+
+
+def check_zip_entries(path: Path, zf: zipfile.ZipFile) -> None:
+    """Refuse entries that would land outside the extraction directory, or links."""
+    for info in zf.infolist():
+        name = info.filename
+        pure = PurePosixPath(name)
+        if (
+            "\\" in name
+            or name.startswith("/")
+            or (len(name) > 1 and name[1] == ":")
+            or any(part == ".." for part in pure.parts)
+        ):
+            raise FmuArchiveError(
+                f"{path}: refusing to extract the FMU: entry {name!r} is an absolute path or "
+                "climbs out of the archive with '..'; rebuild the FMU or obtain it from a "
+                "trusted source"
+            )
+        mode = info.external_attr >> 16
+        if stat.S_ISLNK(mode):
+            raise FmuArchiveError(
+                f"{path}: refusing to extract the FMU: entry {name!r} is a symbolic link"
+            )
+
+
+@dataclass
+class FmuArchive:
+    """An FMU file, checked and described, not yet extracted or loaded."""
+
+    path: Path
+    sha256: str
+    model_description: Any  # fmpy.model_description.ModelDescription
+    variables: dict[str, Any] = field(repr=False)
+    resources: dict[str, bytes] = field(default_factory=dict, repr=False)
+
+    @property
+    def guid(self) -> str:
+        return self.model_description.guid
+
+    @property
+    def model_identifier(self) -> str:
+        return self.model_description.coSimulation.modelIdentifier
+
+    @classmethod
+    def open(cls, path: Path, wanted_resources: tuple[str, ...] = ("design.json",)) -> FmuArchive:
+        from fmpy import read_model_description
+
+        path = Path(path)
+        if not path.is_file():
+            raise FmuArchiveError(
+                f"FMU {path} does not exist; build it with `fivebar build --out DIR` and give "
+                "--fmu-dir DIR (relative FMU paths are taken from there, else from the "
+                "scenario file's folder), or fix the path in the scenario"
+            )
+        data = path.read_bytes()
+        try:
+            with zipfile.ZipFile(path) as zf:
+                check_zip_entries(path, zf)
+                names = set(zf.namelist())
+                if "modelDescription.xml" not in names:
+                    raise FmuArchiveError(f"{path} is not an FMU: it has no modelDescription.xml")
+                resources = {
+                    r: zf.read(f"resources/{r}") for r in wanted_resources
+                    if f"resources/{r}" in names
+                }
+        except zipfile.BadZipFile as exc:
+            raise FmuArchiveError(f"{path} is not an FMU (not a zip archive: {exc})") from None
+        try:
+            md = read_model_description(str(path), validate=True)
+        except Exception as exc:  # noqa: BLE001 - fmpy raises plain Exception on bad XML
+            raise FmuArchiveError(f"{path}: invalid modelDescription.xml: {exc}") from None
+        if md.fmiVersion != "2.0" or md.coSimulation is None:
+            raise FmuArchiveError(
+                f"{path}: the master runs FMI 2.0 co-simulation FMUs; this one is FMI "
+                f"{md.fmiVersion}{'' if md.coSimulation else ' without co-simulation'}"
+            )
+        return cls(path=path, sha256=hashlib.sha256(data).hexdigest(), model_description=md,
+                   variables={v.name: v for v in md.modelVariables}, resources=resources)
+
+
+class Slave:
+    """A loaded, instantiated FMU with its raw FMI functions and its own log."""
+
+    def __init__(self, name: str, archive: FmuArchive, on_log=None) -> None:
+        self.name = name
+        self.archive = archive
+        self.log_lines: deque[str] = deque(maxlen=LOG_LINES_KEPT)
+        self._on_log = on_log
+        self._dir: Path | None = None
+        self._fmu = None
+        self.component = None
+        self.initialised = False
+        self.failed = False
+
+    # ------------------------------------------------------------------ loading
+    def load(self) -> None:
+        from fmpy import calloc, free
+        from fmpy.fmi2 import (
+            FMU2Slave,
+            fmi2CallbackAllocateMemoryTYPE,
+            fmi2CallbackFreeMemoryTYPE,
+            fmi2CallbackFunctions,
+            fmi2CallbackLoggerTYPE,
+        )
+        from fmpy.logging import addLoggerProxy
+
+        _LIVE[self.name] = self
+        self._dir = Path(tempfile.mkdtemp(prefix=f"fivebar_{self.name}_"))  # mode 0700
+        with zipfile.ZipFile(self.archive.path) as zf:
+            check_zip_entries(self.archive.path, zf)  # the file may have changed since
+            zf.extractall(self._dir)
+        md = self.archive.model_description
+        callbacks = fmi2CallbackFunctions()
+        callbacks.logger = fmi2CallbackLoggerTYPE(self._logger)
+        callbacks.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
+        callbacks.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
+        addLoggerProxy(ctypes.byref(callbacks))
+        self._callbacks = callbacks  # kept alive as long as the instance
+        try:
+            fmu = FMU2Slave(guid=md.guid, unzipDirectory=str(self._dir),
+                            modelIdentifier=self.archive.model_identifier,
+                            instanceName=self.name)
+        except Exception as exc:  # noqa: BLE001 - fmpy raises plain Exception
+            raise SimulationError(f"{self.name}: cannot load {self.archive.path}: {exc}",
+                                  instance=self.name) from None
+        self._fmu = fmu
+        try:
+            fmu.instantiate(callbacks=callbacks, loggingOn=True)
+        except Exception:  # noqa: BLE001
+            raise SimulationError(
+                f"{self.name}: fmi2Instantiate failed for {self.archive.path}",
+                instance=self.name, function="fmi2Instantiate",
+                log_lines=tuple(self.log_lines)) from None
+        self.component = fmu.component
+        functions = fmu._functions  # the C functions, bound once by fmpy at load
+        self.fmi2GetReal = functions["fmi2GetReal"]
+        self.fmi2SetReal = functions["fmi2SetReal"]
+        self.fmi2DoStep = functions["fmi2DoStep"]
+        self._functions = functions
+
+    def _logger(self, env, instance_name, status, category, message) -> None:
+        # fmpy's native logger proxy (which formats the variadic arguments) keeps a single
+        # callback for the process, so route each line by the instance name it carries
+        name = instance_name.decode("utf-8", "replace") if instance_name else self.name
+        (_LIVE.get(name) or self)._record(status, message)
+
+    def _record(self, status: int, message: bytes | None) -> None:
+        text = message.decode("utf-8", "replace") if message else ""
+        self.log_lines.append(f"[{STATUS_NAMES[status] if 0 <= status < 6 else status}] {text}")
+        if self._on_log is not None:
+            self._on_log(self.name, status, text)
+
+    # ------------------------------------------------------------------ calls
+    def check(self, status: int, function: str, time: float | None) -> None:
+        """Raise SimulationError for Discard, Error, Fatal (and Pending); Warning is logged."""
+        if status == OK:
+            return
+        if status == WARNING:
+            if self._on_log is not None:
+                at = f" at t = {time:.9g} s" if time is not None else ""
+                self._on_log(self.name, WARNING, f"(master) {function} returned fmi2Warning{at}")
+            return
+        self.failed = True
+        at = f" at t = {time:.9g} s" if time is not None else ""
+        raise SimulationError(
+            f"{self.name}: {function} returned {status_name(status)}{at}; the run stops here",
+            instance=self.name, time=time, function=function, status=status,
+            log_lines=tuple(self.log_lines))
+
+    def call(self, function: str, *args, time: float | None = None) -> int:
+        status = self._functions[function](self.component, *args)
+        self.check(status, function, time)
+        return status
+
+    def set_value(self, variable: Any, value: Any) -> None:
+        """Set one parameter (or input start value) of any type before initialisation."""
+        vr = (ctypes.c_uint * 1)(variable.valueReference)
+        kind = variable.type
+        if kind == "Real":
+            buf, fn = (ctypes.c_double * 1)(float(value)), "fmi2SetReal"
+        elif kind in ("Integer", "Enumeration"):
+            buf, fn = (ctypes.c_int * 1)(int(value)), "fmi2SetInteger"
+        elif kind == "Boolean":
+            buf, fn = (ctypes.c_int * 1)(1 if value else 0), "fmi2SetBoolean"
+        elif kind == "String":
+            buf, fn = (ctypes.c_char_p * 1)(str(value).encode("utf-8")), "fmi2SetString"
+        else:
+            raise SimulationError(f"{self.name}.{variable.name}: cannot set a {kind} variable",
+                                  instance=self.name)
+        status = self._functions[fn](self.component, vr, 1, buf)
+        if status > WARNING:
+            self.check(status, f"{fn}({variable.name} = {value!r})", None)
+
+    def get_values(self, variables: list[Any]) -> dict[str, Any]:
+        """Read variables of any type (not for the hot loop)."""
+        out: dict[str, Any] = {}
+        for v in variables:
+            vr = (ctypes.c_uint * 1)(v.valueReference)
+            if v.type == "Real":
+                buf, fn = (ctypes.c_double * 1)(), "fmi2GetReal"
+            elif v.type in ("Integer", "Enumeration", "Boolean"):
+                buf, fn = (ctypes.c_int * 1)(), (
+                    "fmi2GetBoolean" if v.type == "Boolean" else "fmi2GetInteger")
+            elif v.type == "String":
+                buf, fn = (ctypes.c_char_p * 1)(), "fmi2GetString"
+            else:
+                continue
+            self.call(fn, vr, 1, buf)
+            value = buf[0]
+            if v.type == "String":
+                value = value.decode("utf-8") if value is not None else ""
+            elif v.type == "Boolean":
+                value = bool(value)
+            out[v.name] = value
+        return out
+
+    # ------------------------------------------------------------------ teardown
+    @property
+    def is_pythonfmu(self) -> bool:
+        tool = self.archive.model_description.generationTool or ""
+        return tool.lower().startswith("pythonfmu")
+
+    def close(self) -> None:
+        """Terminate and free the instance, except for pythonfmu FMUs; never unload a library.
+
+        pythonfmu 0.7.0 FMUs run inside this interpreter, and their teardown is fragile:
+        after fmi2Terminate, or after removing the extracted files, the next fmi2Instantiate
+        in the process crashes, and freeing instances can corrupt the heap at exit ("corrupted
+        double-linked list"; see NTNU-IHB/PythonFMU#213, fixed upstream, unreleased). Their
+        instances, libraries and extracted files therefore stay alive until the process exits
+        (the master runs one system per process, the demo and tests a few).
+        """
+        fmu, self._fmu = self._fmu, None
+        if fmu is None or self.component is None:
+            return
+        if self.is_pythonfmu:
+            _KEPT_ALIVE.append((fmu, self._callbacks, self._dir))
+            self.component = None
+            return
+        try:
+            if self.initialised and not self.failed:
+                self._functions["fmi2Terminate"](self.component)
+            self._functions["fmi2FreeInstance"](self.component)
+        finally:
+            self.component = None
+            _KEPT_ALIVE.append((fmu, self._callbacks, None))
+            if self._dir is not None:
+                shutil.rmtree(self._dir, ignore_errors=True)
+                self._dir = None
+
+
+def _remove_extracted() -> None:
+    for _, _, directory in _KEPT_ALIVE:
+        if directory is not None:
+            shutil.rmtree(directory, ignore_errors=True)
+
+
+# the slave currently loaded under each instance name (log routing)
+_LIVE: dict[str, Slave] = {}
+
+# instances and callbacks that must outlive their Slave (see Slave.close)
+_KEPT_ALIVE: list[tuple[Any, Any, Path | None]] = []
+atexit.register(_remove_extracted)

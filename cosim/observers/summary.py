@@ -1,0 +1,76 @@
+"""Keeps the summary's variables at every communication point and reports at the end."""
+
+from __future__ import annotations
+
+import time
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from ..errors import ScenarioError
+from ..summary import SummarySpec, summarize
+from . import Observer
+
+if TYPE_CHECKING:
+    from ..execution import Execution
+    from ..system import SystemPlan
+
+
+def summary_variables(spec: SummarySpec, plan: SystemPlan) -> set[tuple[str, str]]:
+    """The outputs the summary reads, checked against the system (before anything runs)."""
+    wanted = set()
+    for name in spec.variables:
+        inst, _, var = name.partition(".")
+        if inst not in plan.instances or var not in plan.instances[inst].outputs:
+            raise ScenarioError(f"[summary] {name}: not a Real output of the scenario's "
+                                "instances")
+        wanted.add((inst, var))
+    return wanted
+
+
+class SummaryObserver(Observer):
+    def __init__(self, spec: SummarySpec) -> None:
+        self.spec = spec
+        self.rows: list[tuple[float, ...]] = []
+        self.wall_start: float | None = None
+        self.wall_time = 0.0
+        self.t_start = self.t_end = 0.0
+        self.result: dict[str, str] = {}
+
+    def simulation_initialized(self, execution: Execution) -> None:
+        alg = execution.algorithm
+        self.units = {}
+        self.sources = []
+        for name in self.spec.variables:
+            inst, _, var = name.partition(".")
+            self.sources.append((alg.values[inst], alg.index[inst][var]))
+            self.units[name] = execution.plan.instances[inst].variable(var).unit or ""
+        self.t_start = self.t_end = execution.t
+
+    def step_complete(self, k: int, t: float) -> None:
+        if k == 0:
+            self.wall_start = time.perf_counter()
+        self.rows.append((t,) + tuple(values[i] for values, i in self.sources))
+        self.t_end = t
+
+    def simulation_finished(self, execution: Execution, error: BaseException | None) -> None:
+        if self.wall_start is not None:
+            self.wall_time = time.perf_counter() - self.wall_start
+        self.result = self.compute()
+
+    def compute(self) -> dict[str, str]:
+        if not self.rows:  # failed before the first communication point
+            return {}
+        data = np.array(self.rows, dtype=float)
+        index = {name: i + 1 for i, name in enumerate(self.spec.variables)}
+
+        def column(name: str):
+            return data[:, 0], data[:, index[name]], self.units[name]
+
+        out = summarize(self.spec, column)
+        simulated = self.t_end - self.t_start
+        out["simulated"] = f"{simulated:.6g} s"
+        out["wall time"] = f"{self.wall_time:.3g} s"
+        if self.wall_time > 0:
+            out["faster than real time"] = f"{simulated / self.wall_time:.3g}x"
+        return out

@@ -1,0 +1,188 @@
+"""The paper's figures, drawn from a run's MCAP file alone (PNG, units on every axis).
+
+- fig2_tracking.png: both active angles against their references (the paper's Fig. 2);
+- fig3_torques_closure.png: the torques and the closure residual (the paper's Fig. 3);
+- tracking_error.png: |e| on a log scale;
+- end_effector.png: the end-effector path against the reference circle.
+Variables are found by their FMI names (the FMUs' interface is a contract), in whichever
+instance's topic carries them; units come from the topics' JSON schemas.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from .errors import CosimError
+from .runlog import RunLog, read_run
+
+DPI = 130
+
+
+def _pyplot():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    plt.rcParams.update({"figure.autolayout": True, "axes.grid": True, "grid.alpha": 0.3,
+                         "font.size": 10})
+    return plt
+
+
+def _series(log: RunLog, name: str) -> tuple[np.ndarray, np.ndarray, str] | None:
+    found = log.find(name)
+    if found is None:
+        return None
+    topic, field = found
+    return topic.times, topic.column(field), topic.unit(field)
+
+
+def _need(log: RunLog, *names: str) -> list[tuple[np.ndarray, np.ndarray, str]] | None:
+    series = [_series(log, n) for n in names]
+    return None if any(s is None for s in series) else series
+
+
+def _label(quantity: str, unit: str) -> str:
+    return f"{quantity} [{unit}]" if unit else quantity
+
+
+def _positive(values: np.ndarray) -> np.ndarray:
+    """|values| with exact zeros hidden (a log axis cannot show them)."""
+    a = np.abs(values)
+    return np.where(a > 0, a, np.nan)
+
+
+def _window_max(t: np.ndarray, v: np.ndarray, width: float) -> tuple[np.ndarray, np.ndarray]:
+    """Maximum of v over consecutive windows of `width` seconds (keeps round-off readable)."""
+    if len(t) < 2:
+        return t, v
+    per = max(1, int(round(width / max(t[1] - t[0], 1e-15))))
+    n = len(v) // per
+    if n == 0:
+        return t, v
+    head = v[: n * per].reshape(n, per)
+    peaks = np.nanmax(np.where(np.isnan(head), -np.inf, head), axis=1)
+    return t[: n * per : per] + 0.5 * width, peaks
+
+
+def _title(log: RunLog, what: str) -> str:
+    return f"{what} — {log.path.name}"
+
+
+def plot_run(log: RunLog, out_dir: Path) -> tuple[list[Path], list[str]]:
+    """Draw every figure whose variables the log holds; returns (written, skipped notes)."""
+    plt = _pyplot()
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    written: list[Path] = []
+    skipped: list[str] = []
+
+    def save(fig, name: str) -> None:
+        path = out_dir / name
+        fig.savefig(path, dpi=DPI)
+        plt.close(fig)
+        written.append(path)
+
+    s = _need(log, "theta11", "theta11_ref", "theta21", "theta21_ref")
+    if s:
+        fig, axes = plt.subplots(2, 1, figsize=(8, 6), sharex=True)
+        for ax, (actual, ref), joint in zip(axes, ((s[0], s[1]), (s[2], s[3])), ("11", "21"),
+                                            strict=True):
+            ax.plot(ref[0], ref[1], "k--", lw=1.2, label=f"reference theta{joint}_d")
+            ax.plot(actual[0], actual[1], lw=1.5, label=f"theta{joint}")
+            ax.set_ylabel(_label(f"theta{joint}", actual[2]))
+            ax.legend(loc="best")
+        axes[-1].set_xlabel("time t [s]")
+        axes[0].set_title(_title(log, "Fig. 2: tracking of the active joints"))
+        save(fig, "fig2_tracking.png")
+    else:
+        skipped.append("fig2_tracking.png: needs theta11, theta21 and their references")
+
+    s = _need(log, "tau1", "tau2")
+    c = _need(log, "constraint_x", "constraint_y")
+    if s and c:
+        fig, axes = plt.subplots(2, 1, figsize=(8, 6), sharex=True)
+        for (t, v, _), name in zip(s, ("tau1", "tau2"), strict=True):
+            axes[0].plot(t, v, lw=1.2, label=name)
+        axes[0].set_ylabel(_label("torque", s[0][2]))
+        axes[0].legend(loc="best")
+        t, norm = c[0][0], np.hypot(c[0][1], c[1][1])
+        tw, peak = _window_max(t, norm, 0.1)
+        axes[1].semilogy(tw, _positive(peak), lw=1.2, label="max |Phi| per 0.1 s")
+        axes[1].axhline(np.finfo(float).eps * 0.5, color="0.5", ls=":", lw=1,
+                        label="half machine epsilon (1.1e-16)")
+        top = np.nanmax(peak) if len(peak) and np.isfinite(np.nanmax(peak)) else 1e-16
+        axes[1].set_ylim(1e-18, max(1e-10, 10 * top))
+        axes[1].set_ylabel(_label("closure residual |Phi|", c[0][2]))
+        axes[1].set_title(f"largest |Phi| over the run: {np.nanmax(norm):.3g} {c[0][2]}",
+                          fontsize=9)
+        axes[1].set_xlabel("time t [s]")
+        axes[1].legend(loc="best")
+        axes[0].set_title(_title(log, "Fig. 3: torques and closure residual"))
+        save(fig, "fig3_torques_closure.png")
+    else:
+        skipped.append("fig3_torques_closure.png: needs tau1, tau2, constraint_x, constraint_y")
+
+    s = _need(log, "error1", "error2")
+    if s:
+        fig, ax = plt.subplots(figsize=(8, 4))
+        for (t, v, _), name in zip(s, ("|e1|", "|e2|"), strict=True):
+            ax.semilogy(t, _positive(v), lw=1.0, label=name)
+        ax.set_ylabel(_label("tracking error |e|", s[0][2]))
+        ax.set_xlabel("time t [s]")
+        ax.legend(loc="best")
+        ax.set_title(_title(log, "Tracking error"))
+        save(fig, "tracking_error.png")
+    else:
+        skipped.append("tracking_error.png: needs error1, error2")
+
+    s = _need(log, "x_E", "y_E")
+    r = _need(log, "x_ref", "y_ref")
+    if s:
+        fig, ax = plt.subplots(figsize=(6.5, 6))
+        ax.plot(s[0][1], s[1][1], lw=1.2, label="end effector E")
+        if r:
+            ax.plot(r[0][1], r[1][1], "k--", lw=1.4, zorder=3, label="reference circle")
+        ax.plot(s[0][1][:1], s[1][1][:1], "o", label="start")
+        ax.set_aspect("equal", adjustable="datalim")
+        ax.set_xlabel(_label("x", s[0][2]))
+        ax.set_ylabel(_label("y", s[1][2]))
+        ax.legend(loc="best")
+        ax.set_title(_title(log, "End-effector path"))
+        save(fig, "end_effector.png")
+    else:
+        skipped.append("end_effector.png: needs x_E, y_E")
+    return written, skipped
+
+
+def plot_file(path: Path, out_dir: Path) -> tuple[list[Path], list[str]]:
+    log = read_run(path)
+    if not any(t.count for t in log.topics.values()):
+        raise CosimError(f"{path} holds no messages to plot")
+    return plot_run(log, out_dir)
+
+
+def plot_comparison(logs: dict[str, RunLog], out: Path) -> Path | None:
+    """|e| of several runs on one log-scale figure (the demo: designed vs baseline gains)."""
+    plt = _pyplot()
+    fig, axes = plt.subplots(2, 1, figsize=(8, 6), sharex=True)
+    unit = ""
+    for label, log in logs.items():
+        for ax, name in zip(axes, ("error1", "error2"), strict=True):
+            s = _series(log, name)
+            if s is None:
+                plt.close(fig)
+                return None
+            ax.semilogy(s[0], _positive(s[1]), lw=1.0, label=label)
+            unit = s[2]
+    for ax, name in zip(axes, ("|e1|", "|e2|"), strict=True):
+        ax.set_ylabel(_label(name, unit))
+        ax.legend(loc="best")
+    axes[-1].set_xlabel("time t [s]")
+    axes[0].set_title("Tracking error: " + " vs ".join(logs))
+    Path(out).parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out, dpi=DPI)
+    plt.close(fig)
+    return Path(out)

@@ -1,0 +1,239 @@
+"""A scenario is plain data: named FMU instances, their parameters, connections, the time grid.
+
+The TOML format (see cosim/scenarios/paper.toml)::
+
+    connections = ["plant.theta11 -> controller.theta11", ...]
+
+    [simulation]
+    start_time = 0.0
+    stop_time = 20.0
+    step = 1e-3
+
+    [instances.plant]
+    fmu = "FiveBarPlant.fmu"          # relative to the scenario file (or to --fmu-dir)
+    parameters = { theta11_start = 2.3 }
+
+    [scene]      # optional: draw a five-bar in Foxglove's 3D panel
+    [summary]    # optional: which variables the end-of-run summary reports
+
+Loading checks only the file itself; `system.build_system` checks it against the FMUs.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+import tomllib
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Any
+
+from .errors import ScenarioError
+
+NAME = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*$")
+CONNECTION = re.compile(r"^\s*([^.\s]+)\.(\S+)\s*->\s*([^.\s]+)\.(\S+)\s*$")
+Value = float | int | bool | str
+
+
+@dataclass(frozen=True)
+class Connection:
+    source: str  # instance
+    output: str  # variable
+    target: str
+    input: str
+
+    def __str__(self) -> str:
+        return f"{self.source}.{self.output} -> {self.target}.{self.input}"
+
+
+@dataclass(frozen=True)
+class InstanceSpec:
+    name: str
+    fmu: Path
+    parameters: dict[str, Value] = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class Scenario:
+    name: str
+    instances: tuple[InstanceSpec, ...]
+    connections: tuple[Connection, ...]
+    start_time: float = 0.0
+    stop_time: float = 1.0
+    step: float = 1e-3
+    scene: dict[str, Any] | None = None
+    summary: dict[str, Any] | None = None
+    source: Path | None = None  # the file it was read from
+    text: str = ""  # the file's text, attached to the log
+
+    @property
+    def steps(self) -> int:
+        """N: communication points are t_k = start + k h, k = 0..N."""
+        return round((self.stop_time - self.start_time) / self.step)
+
+    def instance(self, name: str) -> InstanceSpec:
+        for spec in self.instances:
+            if spec.name == name:
+                return spec
+        raise KeyError(name)
+
+    def as_dict(self) -> dict[str, Any]:
+        return {
+            "name": self.name,
+            "source": str(self.source) if self.source else None,
+            "start_time": self.start_time, "stop_time": self.stop_time, "step": self.step,
+            "steps": self.steps,
+            "instances": {s.name: {"fmu": str(s.fmu), "parameters": dict(s.parameters)}
+                          for s in self.instances},
+            "connections": [str(c) for c in self.connections],
+            "scene": self.scene, "summary": self.summary,
+        }
+
+
+def _where(path: Path | None) -> str:
+    return f"{path}: " if path else ""
+
+
+def _number(value: Any, what: str, path: Path | None) -> float:
+    if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
+        raise ScenarioError(f"{_where(path)}{what} = {value!r} must be a finite number")
+    return float(value)
+
+
+def parse_connection(text: Any, path: Path | None = None) -> Connection:
+    match = CONNECTION.match(text) if isinstance(text, str) else None
+    if not match:
+        raise ScenarioError(
+            f"{_where(path)}connection {text!r} is not of the form "
+            "'instance.output -> instance.input'"
+        )
+    return Connection(*match.groups())
+
+
+def parse_scenario(data: dict[str, Any], path: Path | None = None, text: str = "",
+                   fmu_dir: Path | None = None) -> Scenario:
+    """Build a Scenario from parsed TOML; FMU paths are resolved against fmu_dir (default:
+    the scenario file's directory, else the working directory)."""
+    known = {"simulation", "instances", "connections", "scene", "summary"}
+    unknown = sorted(set(data) - known)
+    if unknown:
+        raise ScenarioError(
+            f"{_where(path)}unknown top-level key(s) {', '.join(unknown)}; expected "
+            f"{', '.join(sorted(known))}"
+        )
+    sim = data.get("simulation", {})
+    if not isinstance(sim, dict):
+        raise ScenarioError(f"{_where(path)}[simulation] must be a table")
+    unknown = sorted(set(sim) - {"name", "start_time", "stop_time", "step"})
+    if unknown:
+        raise ScenarioError(f"{_where(path)}unknown key(s) in [simulation]: {', '.join(unknown)}"
+                            "; expected name, start_time, stop_time, step")
+    base = Path(fmu_dir) if fmu_dir else (path.parent if path else Path.cwd())
+    instances_data = data.get("instances")
+    if not isinstance(instances_data, dict) or not instances_data:
+        raise ScenarioError(f"{_where(path)}no [instances.NAME] table: a scenario needs at least "
+                            "one FMU instance")
+    instances = []
+    for name, spec in instances_data.items():
+        if not NAME.match(name):
+            raise ScenarioError(f"{_where(path)}instance name {name!r} must be an identifier "
+                                "(letters, digits, underscore)")
+        if not isinstance(spec, dict) or "fmu" not in spec:
+            raise ScenarioError(f"{_where(path)}[instances.{name}] needs fmu = \"PATH.fmu\"")
+        unknown = sorted(set(spec) - {"fmu", "parameters"})
+        if unknown:
+            raise ScenarioError(f"{_where(path)}unknown key(s) in [instances.{name}]: "
+                                f"{', '.join(unknown)}; expected fmu, parameters")
+        params = spec.get("parameters", {})
+        if not isinstance(params, dict):
+            raise ScenarioError(f"{_where(path)}[instances.{name}.parameters] must be a table")
+        for key, value in params.items():
+            if not isinstance(value, bool | int | float | str):
+                raise ScenarioError(f"{_where(path)}{name}.{key} = {value!r}: a parameter value "
+                                    "must be a number, a boolean or a string")
+        fmu = Path(spec["fmu"]).expanduser()
+        instances.append(InstanceSpec(name, fmu if fmu.is_absolute() else base / fmu,
+                                      dict(params)))
+    raw = data.get("connections", [])
+    if not isinstance(raw, list):
+        raise ScenarioError(f"{_where(path)}connections must be a list of "
+                            "'instance.output -> instance.input' strings")
+    connections = tuple(parse_connection(c, path) for c in raw)
+    start = _number(sim.get("start_time", 0.0), "start_time", path)
+    stop = _number(sim.get("stop_time", 1.0), "stop_time", path)
+    step = _number(sim.get("step", 1e-3), "step", path)
+    for section in ("scene", "summary"):
+        if section in data and not isinstance(data[section], dict):
+            raise ScenarioError(f"{_where(path)}[{section}] must be a table")
+    scenario = Scenario(
+        name=str(sim.get("name", path.stem if path else "scenario")),
+        instances=tuple(instances), connections=connections,
+        start_time=start, stop_time=stop, step=step,
+        scene=data.get("scene"), summary=data.get("summary"), source=path, text=text,
+    )
+    check_time_grid(scenario)
+    return scenario
+
+
+def check_time_grid(s: Scenario) -> None:
+    if not s.step > 0.0:
+        raise ScenarioError(f"step = {s.step} s must be positive")
+    if not s.stop_time > s.start_time:
+        raise ScenarioError(
+            f"stop_time = {s.stop_time} s must be after start_time = {s.start_time} s")
+    n = (s.stop_time - s.start_time) / s.step
+    if abs(n - round(n)) > 1e-6 * max(1.0, n):
+        raise ScenarioError(
+            f"the horizon {s.stop_time - s.start_time} s is not a whole number of steps of "
+            f"{s.step} s; choose a step that divides it"
+        )
+
+
+def load_scenario(path: Path, fmu_dir: Path | None = None) -> Scenario:
+    path = Path(path)
+    if not path.is_file():
+        raise ScenarioError(f"scenario file {path} does not exist")
+    text = path.read_text()
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ScenarioError(f"{path}: not valid TOML: {exc}") from None
+    return parse_scenario(data, path=path, text=text, fmu_dir=fmu_dir)
+
+
+def parse_assignment(text: str) -> tuple[str, str, str]:
+    """'instance.name=value' -> (instance, name, raw value)."""
+    head, sep, value = text.partition("=")
+    instance, dot, name = head.strip().partition(".")
+    if not sep or not dot or not instance or not name:
+        hint = ("; put the scenario file before --set, which takes every value after it"
+                if text.endswith(".toml") else "")
+        raise ScenarioError(f"--set {text!r} is not of the form instance.name=value "
+                            f"(e.g. --set 'controller.Kp[1,1]=1.5'){hint}")
+    return instance, name.strip(), value.strip()
+
+
+def with_overrides(s: Scenario, assignments: list[str] | None = None,
+                   stop_time: float | None = None, step: float | None = None) -> Scenario:
+    """Apply command-line overrides; values stay strings until typed against the FMU."""
+    instances = {spec.name: dict(spec.parameters) for spec in s.instances}
+    for text in assignments or []:
+        instance, name, value = parse_assignment(text)
+        if instance not in instances:
+            raise ScenarioError(
+                f"--set {text!r}: no instance named {instance!r}; the scenario has "
+                f"{', '.join(instances)}"
+            )
+        instances[instance][name] = RawValue(value)
+    new = replace(
+        s,
+        instances=tuple(replace(spec, parameters=instances[spec.name]) for spec in s.instances),
+        stop_time=s.stop_time if stop_time is None else float(stop_time),
+        step=s.step if step is None else float(step),
+    )
+    check_time_grid(new)
+    return new
+
+
+class RawValue(str):
+    """A value given on the command line: typed later, from the FMU's declared type."""

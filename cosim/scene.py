@@ -1,0 +1,175 @@
+"""The five-bar drawn for Foxglove's 3D panel: `foxglove.SceneUpdate` messages in JSON.
+
+Links are line strips (base -> elbow -> end effector, one per chain), joints are spheres, the
+reference circle is a line loop, and the end effector's recent trace is a line strip.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from collections import deque
+from dataclasses import dataclass
+
+LINE_STRIP, LINE_LOOP = 0, 1
+FRAME = "world"
+
+CHAIN_COLORS = ({"r": 0.12, "g": 0.47, "b": 0.71, "a": 1.0},
+                {"r": 0.84, "g": 0.15, "b": 0.16, "a": 1.0})
+JOINT_COLOR = {"r": 0.2, "g": 0.2, "b": 0.2, "a": 1.0}
+REFERENCE_COLOR = {"r": 0.17, "g": 0.63, "b": 0.17, "a": 0.8}
+TRACE_COLOR = {"r": 1.0, "g": 0.5, "b": 0.05, "a": 1.0}
+IDENTITY = {"position": {"x": 0.0, "y": 0.0, "z": 0.0},
+            "orientation": {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0}}
+
+
+@dataclass(frozen=True)
+class Geometry:
+    l11: float
+    l12: float
+    l21: float
+    l22: float
+    base_distance: float = 0.0
+    center_x: float | None = None  # reference circle, if known
+    center_y: float | None = None
+    radius: float | None = None
+
+
+def _point(x: float, y: float) -> dict[str, float]:
+    return {"x": x, "y": y, "z": 0.0}
+
+
+def _drawn(x: float, y: float) -> str:
+    """A point of a long polyline (trace, circle) as JSON text, to 0.1 um: the polylines are
+    serialised once per point, not once per message, and take a third of the bytes."""
+    return f'{{"x":{round(x, 7)!r},"y":{round(y, 7)!r},"z":0}}'
+
+
+_TRACE, _CIRCLE = "@trace-points@", "@circle-points@"  # placeholders in the JSON text
+
+
+def _line(kind: int, points: list[dict[str, float]] | str, color: dict,
+          thickness: float) -> dict:
+    return {"type": kind, "pose": IDENTITY, "thickness": thickness, "scale_invariant": False,
+            "points": points, "color": color, "colors": [], "indices": []}
+
+
+def _sphere(x: float, y: float, diameter: float, color: dict) -> dict:
+    return {"pose": {"position": _point(x, y), "orientation": IDENTITY["orientation"]},
+            "size": {"x": diameter, "y": diameter, "z": diameter}, "color": color}
+
+
+def _entity(entity_id: str, t_ns: int, lines=(), spheres=()) -> dict:
+    sec, nsec = divmod(t_ns, 1_000_000_000)
+    return {"timestamp": {"sec": sec, "nsec": nsec}, "frame_id": FRAME, "id": entity_id,
+            "lifetime": {"sec": 0, "nsec": 0}, "frame_locked": False, "metadata": [],
+            "arrows": [], "cubes": [], "spheres": list(spheres), "cylinders": [],
+            "lines": list(lines), "triangles": [], "texts": [], "models": []}
+
+
+class FiveBarScene:
+    """Builds one SceneUpdate per call from the joint angles (absolute, from the x axis)."""
+
+    def __init__(self, geometry: Geometry, trace_points: int = 200) -> None:
+        self.g = geometry
+        self.trace: deque[str] = deque(maxlen=trace_points)
+        size = geometry.l11 + geometry.l12
+        self.link_width = 0.02 * size
+        self.joint_size = 0.05 * size
+        self._circle = None
+        if geometry.radius is not None and geometry.center_x is not None:
+            n, cx, cy, r = 96, geometry.center_x, geometry.center_y, geometry.radius
+            self._circle = "[" + ",".join(
+                _drawn(cx + r * math.cos(2 * math.pi * i / n),
+                       cy + r * math.sin(2 * math.pi * i / n)) for i in range(n)) + "]"
+
+    def update(self, t_ns: int, th11: float, th21: float, th12: float, th22: float,
+               ref: tuple[float, float] | None = None) -> bytes:
+        g = self.g
+        b1x, b2x = -0.5 * g.base_distance, 0.5 * g.base_distance
+        a1x, a1y = b1x + g.l11 * math.cos(th11), g.l11 * math.sin(th11)
+        a2x, a2y = b2x + g.l21 * math.cos(th21), g.l21 * math.sin(th21)
+        ex, ey = a1x + g.l12 * math.cos(th12), a1y + g.l12 * math.sin(th12)
+        e2x, e2y = a2x + g.l22 * math.cos(th22), a2y + g.l22 * math.sin(th22)
+        if not all(math.isfinite(v) for v in (ex, ey, e2x, e2y)):
+            return b""
+        self.trace.append(_drawn(ex, ey))
+        w, j = self.link_width, self.joint_size
+        entities = [
+            _entity("mechanism", t_ns, lines=[
+                _line(LINE_STRIP, [_point(b1x, 0.0), _point(a1x, a1y), _point(ex, ey)],
+                      CHAIN_COLORS[0], w),
+                _line(LINE_STRIP, [_point(b2x, 0.0), _point(a2x, a2y), _point(e2x, e2y)],
+                      CHAIN_COLORS[1], w),
+            ], spheres=[_sphere(x, y, j, JOINT_COLOR)
+                        for x, y in ((b1x, 0.0), (b2x, 0.0), (a1x, a1y), (a2x, a2y))]
+            + [_sphere(ex, ey, 0.8 * j, TRACE_COLOR)]),
+            _entity("trace", t_ns, lines=[_line(LINE_STRIP, _TRACE, TRACE_COLOR, 0.3 * w)]),
+        ]
+        if self._circle is not None:
+            spheres = [] if ref is None else [_sphere(ref[0], ref[1], 0.5 * j, REFERENCE_COLOR)]
+            entities.append(_entity("reference", t_ns, spheres=spheres, lines=[
+                _line(LINE_LOOP, _CIRCLE, REFERENCE_COLOR, 0.3 * w)]))
+        text = json.dumps({"deletions": [], "entities": entities}, separators=(",", ":"))
+        text = text.replace(f'"{_TRACE}"', "[" + ",".join(self.trace) + "]", 1)
+        if self._circle is not None:
+            text = text.replace(f'"{_CIRCLE}"', self._circle, 1)
+        return text.encode()
+
+
+# ----------------------------------------------------------------------------- the JSON schema
+def _obj(title: str, props: dict, description: str = "") -> dict:
+    return {"title": title, "description": description, "type": "object", "properties": props,
+            "required": list(props)}
+
+
+_NUM = {"type": "number"}
+_XYZ = {k: _NUM for k in "xyz"}
+_VECTOR3 = _obj("foxglove.Vector3", _XYZ)
+_POINT3 = _obj("foxglove.Point3", _XYZ)
+_QUAT = _obj("foxglove.Quaternion", {k: _NUM for k in "xyzw"})
+_POSE = _obj("foxglove.Pose", {"position": _VECTOR3, "orientation": _QUAT})
+_COLOR = _obj("foxglove.Color", {k: _NUM for k in "rgba"})
+_TIME = {"type": "object", "title": "time",
+         "properties": {"sec": {"type": "integer", "minimum": 0},
+                        "nsec": {"type": "integer", "minimum": 0, "maximum": 999999999}}}
+_DURATION = {"type": "object", "title": "duration",
+             "properties": {"sec": {"type": "integer"},
+                            "nsec": {"type": "integer", "minimum": 0, "maximum": 999999999}}}
+_LINE = _obj("foxglove.LinePrimitive", {
+    "type": {"title": "foxglove.LineType", "description": "0 LINE_STRIP, 1 LINE_LOOP, 2 LINE_LIST",
+             "oneOf": [{"title": "LINE_STRIP", "const": 0}, {"title": "LINE_LOOP", "const": 1},
+                       {"title": "LINE_LIST", "const": 2}]},
+    "pose": _POSE, "thickness": _NUM, "scale_invariant": {"type": "boolean"},
+    "points": {"type": "array", "items": _POINT3}, "color": _COLOR,
+    "colors": {"type": "array", "items": _COLOR},
+    "indices": {"type": "array", "items": {"type": "integer", "minimum": 0}},
+}, "A primitive representing a series of points connected by lines")
+_SPHERE = _obj("foxglove.SpherePrimitive", {"pose": _POSE, "size": _VECTOR3, "color": _COLOR},
+               "A primitive representing a sphere or ellipsoid")
+_ANY_ARRAY = {"type": "array", "items": {"type": "object"}}
+_ENTITY = _obj("foxglove.SceneEntity", {
+    "timestamp": _TIME, "frame_id": {"type": "string"}, "id": {"type": "string"},
+    "lifetime": _DURATION, "frame_locked": {"type": "boolean"},
+    "metadata": {"type": "array", "items": _obj("foxglove.KeyValuePair", {
+        "key": {"type": "string"}, "value": {"type": "string"}})},
+    "arrows": _ANY_ARRAY, "cubes": _ANY_ARRAY, "spheres": {"type": "array", "items": _SPHERE},
+    "cylinders": _ANY_ARRAY, "lines": {"type": "array", "items": _LINE},
+    "triangles": _ANY_ARRAY, "texts": _ANY_ARRAY, "models": _ANY_ARRAY,
+}, "A visual element in a 3D scene")
+SCENE_UPDATE_SCHEMA = _obj("foxglove.SceneUpdate", {
+    "deletions": {"type": "array", "items": {"type": "object"}},
+    "entities": {"type": "array", "items": _ENTITY},
+}, "An update to the entities displayed in a 3D scene")
+
+LOG_SCHEMA = _obj("foxglove.Log", {
+    "timestamp": _TIME,
+    "level": {"title": "foxglove.LogLevel", "description": "1 DEBUG, 2 INFO, 3 WARNING, "
+              "4 ERROR, 5 FATAL", "type": "integer", "minimum": 0, "maximum": 5},
+    "message": {"type": "string"}, "name": {"type": "string"}, "file": {"type": "string"},
+    "line": {"type": "integer", "minimum": 0},
+}, "A log message")
+
+
+def schema_bytes(schema: dict) -> bytes:
+    return json.dumps(schema, separators=(",", ":")).encode()

@@ -1,0 +1,98 @@
+"""The end-of-run summary: tracking error, torques, closure residual, speed.
+
+The scenario's [summary] table names the variables (`instance.variable`); the same function
+computes the figures during a run (from the values the observer kept) and afterwards from an
+MCAP file (`fivebar info`), so both report the same numbers.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+from .errors import ScenarioError
+
+Column = Callable[[str], tuple[np.ndarray, np.ndarray, str]]  # name -> (t, values, unit)
+
+
+@dataclass(frozen=True)
+class SummarySpec:
+    tracking_error: tuple[str, ...] = ()
+    torque: tuple[str, ...] = ()
+    closure: tuple[str, ...] = ()
+    settle_time: float | None = None
+
+    @classmethod
+    def from_dict(cls, data: dict | None) -> SummarySpec:
+        if not data:
+            return cls()
+        known = {"tracking_error", "torque", "closure", "settle_time"}
+        unknown = sorted(set(data) - known)
+        if unknown:
+            raise ScenarioError(f"unknown key(s) in [summary]: {', '.join(unknown)}; expected "
+                                f"{', '.join(sorted(known))}")
+        lists = {}
+        for key in ("tracking_error", "torque", "closure"):
+            names = data.get(key, [])
+            if not isinstance(names, list) or not all(
+                    isinstance(n, str) and "." in n for n in names):
+                raise ScenarioError(f"[summary] {key} must be a list of 'instance.variable'")
+            lists[key] = tuple(names)
+        settle = data.get("settle_time")
+        if settle is not None and (isinstance(settle, bool) or
+                                   not isinstance(settle, int | float)):
+            raise ScenarioError(f"[summary] settle_time = {settle!r} must be a number [s]")
+        return cls(settle_time=None if settle is None else float(settle), **lists)
+
+    @property
+    def variables(self) -> tuple[str, ...]:
+        return self.tracking_error + self.torque + self.closure
+
+
+def _g(x: float, unit: str) -> str:
+    return f"{x:.3g} {unit}".strip() if math.isfinite(x) else "n/a"
+
+
+def summarize(spec: SummarySpec, column: Column) -> dict[str, str]:
+    """Labelled figures; a variable that is missing (or a run with no data) is skipped."""
+    out: dict[str, str] = {}
+    for name in spec.tracking_error:
+        t, e, unit = column(name)
+        if not len(e):
+            continue
+        short = name.split(".", 1)[1]
+        out[f"final |{short}|"] = _g(abs(e[-1]), unit)
+        out[f"RMS {short}"] = _g(float(np.sqrt(np.nanmean(e * e))), unit)
+        if spec.settle_time is not None:
+            late = np.abs(e[t >= spec.settle_time - 1e-9])
+            out[f"max |{short}| from {spec.settle_time:g} s"] = (
+                _g(float(np.nanmax(late)), unit) if len(late) else "n/a (run ended before)")
+    for name in spec.torque:
+        _, tau, unit = column(name)
+        if len(tau):
+            short = name.split(".", 1)[1]
+            out[f"peak |{short}|"] = _g(float(np.nanmax(np.abs(tau))), unit)
+    if spec.closure:
+        parts = [column(n) for n in spec.closure]
+        if all(len(p[1]) for p in parts):
+            norm = np.sqrt(sum(p[1] ** 2 for p in parts))
+            out["largest closure residual"] = _g(float(np.nanmax(norm)), parts[0][2])
+    return out
+
+
+def format_summaries(titles: list[str], summaries: list[dict[str, str]]) -> str:
+    """Side-by-side table of one or more summaries (rows: the union of labels)."""
+    labels: list[str] = []
+    for s in summaries:
+        labels += [k for k in s if k not in labels]
+    width = max([len(label) for label in labels] + [0]) + 2
+    cols = [max([len(t)] + [len(s.get(label, "")) for label in labels]) + 2
+            for t, s in zip(titles, summaries, strict=True)]
+    lines = [" " * width + "".join(t.rjust(c) for t, c in zip(titles, cols, strict=True))]
+    for label in labels:
+        lines.append(label.ljust(width) + "".join(
+            s.get(label, "-").rjust(c) for s, c in zip(summaries, cols, strict=True)))
+    return "\n".join(lines)

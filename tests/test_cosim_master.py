@@ -1,0 +1,100 @@
+"""The master on the paper's system: call order, trajectory against the model's own loop,
+tracking and closure with the paper's gains."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from cosim.execution import Execution
+from cosim.observers.memory import MemoryRecorder
+from cosim.reference_loop import closed_loop
+from cosim.scenario import load_scenario, with_overrides
+from cosim.system import Get, Set, build_system, open_archives
+from fmu_src.model.control import PAPER_KP, PAPER_KV, Gains
+
+SCENARIO = Path(__file__).resolve().parents[1] / "cosim" / "scenarios" / "paper.toml"
+PAPER_GAINS = [f"controller.{m}[{i},{j}]={g[i - 1][j - 1]!r}"
+               for m, g in (("Kp", PAPER_KP), ("Kv", PAPER_KV)) for i in (1, 2) for j in (1, 2)]
+RECORDED = ["plant.theta11", "plant.theta21", "controller.error1", "controller.error2",
+            "controller.tau1", "controller.tau2", "plant.constraint_x", "plant.constraint_y",
+            "plant.tau1", "plant.tau2", "controller.theta11"]
+
+
+def run_master(fmu_dir: Path, stop_time: float, overrides: list[str]) -> MemoryRecorder:
+    scenario = with_overrides(load_scenario(SCENARIO, fmu_dir=fmu_dir), overrides, stop_time)
+    plan = build_system(scenario, open_archives(scenario), observe_all=True)
+    recorder = MemoryRecorder(RECORDED)
+    result = Execution(scenario, plan, [recorder], log_printer=None).run()
+    assert result.error is None, result.error
+    assert result.steps == scenario.steps
+    return recorder
+
+
+@pytest.fixture(scope="module")
+def paper_runs(fmu_dir: Path, controller_fmu: Path):
+    """The 20 s paper scenario with the paper's LMI gains: master and in-process loop."""
+    master = run_master(fmu_dir, 20.0, PAPER_GAINS)
+    loop = closed_loop(20.0, 1e-3, Gains(Kp=PAPER_KP, Kv=PAPER_KV))
+    return master, loop
+
+
+def test_call_order_follows_feedthrough(fmu_dir: Path, controller_fmu: Path) -> None:
+    """Plant outputs (no feedthrough) first, then the controller's inputs, its torque (direct
+    feedthrough), then the plant's inputs: a sample-and-hold loop with no added delay."""
+    scenario = load_scenario(SCENARIO, fmu_dir=fmu_dir)
+    plan = build_system(scenario, open_archives(scenario), observe_all=False)
+    kinds = [(type(op).__name__, op.instance) for op in plan.operations]
+    assert kinds == [("Get", "plant"), ("Set", "controller"), ("Get", "controller"),
+                     ("Set", "plant")]
+    assert set(plan.operations[0].names) == {"theta11", "theta21", "omega11", "omega21"}
+    assert set(plan.operations[2].names) == {"tau1", "tau2"}
+    full = build_system(scenario, open_archives(scenario), observe_all=True)
+    gets = [op for op in full.operations if isinstance(op, Get)]
+    # logging reads every output in the same two calls, no extra round trip
+    assert len(gets) == 2 and len(gets[0].names) == 18 and len(gets[1].names) == 14
+    assert isinstance(full.operations[-1], Set)
+
+
+def test_trajectory_equals_in_process_loop(paper_runs) -> None:
+    master, loop = paper_runs
+    assert master.t.shape == loop.t.shape
+    np.testing.assert_allclose(master.t, loop.t, rtol=0, atol=1e-12)
+    for j, name in enumerate(("plant.theta11", "plant.theta21")):
+        assert np.max(np.abs(master[name] - loop.theta[:, j])) < 1e-9
+    for j, name in enumerate(("controller.tau1", "controller.tau2")):
+        assert np.max(np.abs(master[name] - loop.tau[:, j])) < 1e-9
+
+
+def test_inputs_are_held_and_transferred(paper_runs) -> None:
+    master, _ = paper_runs
+    # what the plant received at t_k is what the controller computed at t_k
+    np.testing.assert_array_equal(master["plant.tau1"], master["controller.tau1"])
+    np.testing.assert_array_equal(master["plant.tau2"], master["controller.tau2"])
+    np.testing.assert_array_equal(master["controller.theta11"], master["plant.theta11"])
+
+
+def test_paper_gains_track_and_keep_the_closure(paper_runs) -> None:
+    master, _ = paper_runs
+    late = master.t >= 10.0 - 1e-9
+    e = np.hypot(master["controller.error1"], master["controller.error2"])
+    assert e[0] > 0.1  # the start is far from the reference: the test is not vacuous
+    assert np.max(np.abs(master["controller.error1"][late])) < 2e-4
+    assert np.max(np.abs(master["controller.error2"][late])) < 2e-4
+    closure = np.hypot(master["plant.constraint_x"], master["plant.constraint_y"])
+    assert np.max(closure) < 1e-12
+
+
+def test_baseline_gains_also_converge_but_differently(fmu_dir: Path, controller_fmu: Path,
+                                                      paper_runs) -> None:
+    """--set overrides reach the FMU: the baseline gains give another trajectory."""
+    baseline = run_master(fmu_dir, 2.0, [
+        "controller.Kp[1,1]=1.5", "controller.Kp[1,2]=0", "controller.Kp[2,1]=0",
+        "controller.Kp[2,2]=1.5", "controller.Kv[1,1]=2.5", "controller.Kv[1,2]=0",
+        "controller.Kv[2,1]=0", "controller.Kv[2,2]=2.5"])
+    loop = closed_loop(2.0, 1e-3, Gains())
+    assert np.max(np.abs(baseline["plant.theta11"] - loop.theta[:, 0])) < 1e-9
+    master, _ = paper_runs
+    assert np.max(np.abs(baseline["plant.theta11"] - master["plant.theta11"][:2001])) > 1e-3
