@@ -45,29 +45,28 @@ def cache_key() -> str:
     return hashlib.sha256(f"{source_digest()}:{design_sources_digest()}".encode()).hexdigest()[:16]
 
 
-def design_available() -> bool:
-    return (PROJECT / "design" / "cli.py").is_file()
+# The design the demo and the cache write into the controller (README, "Design"): the sound
+# Lyapunov synthesis with decay rate 1.5 1/s and |u_k| <= 10 rad/s^2 for the paper's initial
+# error. Theorem 1's structured Lyapunov matrix caps any certified decay rate below 1, so its
+# gains could not beat the paper's baseline (decay rate 1), and on the paper's box its Finsler
+# relaxation is vacuous anyway (METHOD.md, "Soundness").
+DEMO_DESIGN = ("--method", "lyapunov", "--decay-rate", "1.5", "--max-input", "10")
 
 
-def design_gains(controller: Path, record: Path, say: Callable[[str], None]) -> bool:
-    """Run the design stage on the controller FMU (writes the gains into it); False when the
-    design stage is not in this checkout."""
-    if not design_available():
-        say("the design stage (design/cli.py) is not in this checkout yet: the controller keeps "
-            "its built-in baseline gains Kp = diag(1.5, 1.5), Kv = diag(2.5, 2.5)")
-        return False
+def design_gains(controller: Path, record: Path) -> None:
+    """Run the design stage on the controller FMU: writes the gains into it and the record."""
     import argparse
 
     from design.cli import add_design_arguments, run_design
 
     parser = argparse.ArgumentParser(prog="fivebar design")
     add_design_arguments(parser)
-    args = parser.parse_args(["--controller", str(controller), "--out", str(record)])
+    args = parser.parse_args([*DEMO_DESIGN, "--controller", str(controller),
+                              "--out", str(record)])
     code = run_design(args)
     if code != 0:
         raise CosimError(f"designing the gains for {controller} failed (exit code {code}); "
                          "see the message above")
-    return True
 
 
 def ensure_fmus(say: Callable[[str], None] = print) -> Path:
@@ -88,10 +87,9 @@ def ensure_fmus(say: Callable[[str], None] = print) -> Path:
             raise CosimError("fmu_src/controller_slave.py is missing: the shipped scenario needs "
                              "the controller FMU")
         with contextlib.redirect_stdout(sys.stderr):  # the design report is progress here
-            designed = design_gains(staging / "FiveBarController.fmu",
-                                    staging / "design.json", say)
-        if designed:
-            say("designed the gains into the cached FiveBarController.fmu")
+            design_gains(staging / "FiveBarController.fmu", staging / "design.json")
+        say(f"designed the gains ({' '.join(DEMO_DESIGN)}) into the cached "
+            "FiveBarController.fmu")
         try:
             staging.rename(target)
         except OSError:  # another run published it first

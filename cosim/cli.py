@@ -35,19 +35,9 @@ def _cmd_design(args: argparse.Namespace) -> int:
 
 def _design(argv: list[str]) -> int:
     """Delegates to design.cli, imported only here (cvxpy is slow to import)."""
-    from .cache import design_available
+    from design.cli import main as design_main
 
-    if not design_available():
-        say("the design stage is not in this checkout yet (design/cli.py, issue 4, is "
-            "missing); `fivebar design` will work once it lands")
-        return 2
-    from design.cli import add_design_arguments, run_design
-
-    parser = argparse.ArgumentParser(prog="fivebar design",
-                                     description="Design the gains by LMIs (Theorem 1 of the "
-                                     "paper) and write them into the controller FMU")
-    add_design_arguments(parser)
-    return run_design(parser.parse_args(argv))
+    return design_main(argv)
 
 
 # ---------------------------------------------------------------------------- run
@@ -110,7 +100,7 @@ def _cmd_demo(args: argparse.Namespace) -> int:
     """Build, design, run the paper's scenario with designed and baseline gains, plot, compare."""
     from fmu_src.build import build_fmus
 
-    from .cache import design_gains
+    from .cache import DEMO_DESIGN, design_gains
     from .info import run_summary
     from .plot import plot_comparison, plot_run
     from .runlog import read_run
@@ -121,11 +111,11 @@ def _cmd_demo(args: argparse.Namespace) -> int:
     say(f"1/4 building the FMUs into {out}")
     for path in build_fmus(out):
         say(f"    wrote {path}")
-    say("2/4 designing the gains (LMIs), written into FiveBarController.fmu")
+    say(f"2/4 designing the gains (fivebar design {' '.join(DEMO_DESIGN)}), written into "
+        "FiveBarController.fmu")
     with contextlib.redirect_stdout(sys.stderr):  # stdout carries the comparison only
-        designed = design_gains(out / "FiveBarController.fmu", out / "design.json", say)
-    runs = {"designed gains" if designed else "built-in gains": ("designed.mcap", ()),
-            "baseline": ("baseline.mcap", BASELINE)}
+        design_gains(out / "FiveBarController.fmu", out / "design.json")
+    runs = {"designed gains": ("designed.mcap", ()), "baseline": ("baseline.mcap", BASELINE)}
     say("3/4 running the paper's scenario with each set of gains")
     for label, (name, overrides) in runs.items():
         command = [sys.executable, "-m", "cosim.cli", "run", str(SHIPPED_SCENARIO),

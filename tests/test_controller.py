@@ -14,8 +14,8 @@ from fmu_helpers import Instance
 from scipy.linalg import expm
 from test_plant_fmu import c_host, host_signal, run_in_c_host  # noqa: F401  (fixture)
 
+from cosim.reference_loop import closed_loop
 from fmu_src.model import kinematics as k
-from fmu_src.model.closed_loop import LoopSettings, run_closed_loop
 from fmu_src.model.control import PAPER_KP, PAPER_KV, Gains, computed_torque
 from fmu_src.model.dynamics import constrained_accelerations
 from fmu_src.model.parameters import FiveBarParameters
@@ -159,8 +159,7 @@ def test_fmu_loop_equals_the_model_loop_and_the_linear_error_system(plant_fmu, c
     stop, h = 3.0, 1e-3
     gains = gain_values(PAPER_KP, PAPER_KV)
     fmi = couple(plant_fmu, controller_fmu, gains, stop, h)
-    direct = run_closed_loop(LoopSettings(gains=Gains(Kp=PAPER_KP, Kv=PAPER_KV),
-                                          stop_time=stop, step=h))
+    direct = closed_loop(stop, h, gains=Gains(Kp=PAPER_KP, Kv=PAPER_KV))
     assert np.max(np.abs(fmi["theta11"] - direct.theta[:, 0])) < 1e-9
     assert np.max(np.abs(fmi["theta21"] - direct.theta[:, 1])) < 1e-9
     # e'' = -Kp e - Kv e' (paper eq. 16): the sampled error follows expm(A t) x0, up to the
