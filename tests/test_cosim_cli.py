@@ -20,7 +20,6 @@ STOP = 2.0
 STEP = 1e-3
 N = round(STOP / STEP)
 SHIPPED = Path(__file__).resolve().parents[1] / "cosim" / "scenarios" / "paper.toml"
-DESIGN_AVAILABLE = (Path(__file__).resolve().parents[1] / "design" / "cli.py").is_file()
 
 
 def fivebar(*args: str, cwd: Path, env: dict | None = None, check: bool = True):
@@ -40,7 +39,7 @@ def pipeline(tmp_path_factory: pytest.TempPathFactory, controller_fmu: Path):
     out = {"work": work}
     out["build"] = fivebar("build", "--out", ".", cwd=work)
     out["design"] = fivebar("design", "--controller", "FiveBarController.fmu", "--out",
-                            "design.json", cwd=work, check=DESIGN_AVAILABLE)
+                            "design.json", cwd=work)
     shutil.copy(SHIPPED, work / "paper.toml")
     out["run"] = fivebar("run", "paper.toml", "--stop-time", str(STOP), "--out", "run.mcap",
                          cwd=work)
@@ -62,11 +61,7 @@ def read_mcap(path: Path):
 def test_commands_succeed(pipeline) -> None:
     work = pipeline["work"]
     assert {"FiveBarPlant.fmu", "FiveBarController.fmu"} <= {p.name for p in work.iterdir()}
-    if DESIGN_AVAILABLE:
-        assert pipeline["design"].returncode == 0
-    else:  # until issue 4 lands, a clear message and no traceback
-        assert pipeline["design"].returncode == 2
-        assert "design/cli.py" in pipeline["design"].stderr
+    assert pipeline["design"].returncode == 0
     assert "Traceback" not in pipeline["run"].stderr
     assert "largest closure residual" in pipeline["run"].stdout
     assert "faster than real time" in pipeline["run"].stdout
@@ -168,10 +163,7 @@ def test_metadata_and_attachments(pipeline) -> None:
     import zipfile
 
     with zipfile.ZipFile(work / "FiveBarController.fmu") as zf:
-        has_design = "resources/design.json" in zf.namelist()
-        if has_design:
-            assert attachments["controller/design.json"] == zf.read("resources/design.json")
-    assert has_design == DESIGN_AVAILABLE
+        assert attachments["controller/design.json"] == zf.read("resources/design.json")
 
 
 def test_shipped_scenario_uses_the_cache(tmp_path, controller_fmu) -> None:
@@ -192,7 +184,7 @@ def test_shipped_scenario_uses_the_cache(tmp_path, controller_fmu) -> None:
 def test_demo_runs_the_whole_chain(tmp_path, controller_fmu) -> None:
     proc = fivebar("demo", "--out", "out", "--stop-time", "1", cwd=tmp_path)
     out = tmp_path / "out"
-    label = "designed gains" if DESIGN_AVAILABLE else "built-in gains"
+    label = "designed gains"
     header = proc.stdout.splitlines()[0]
     assert label in header and "baseline" in header
     rows = {line[:28].strip(): line for line in proc.stdout.splitlines()[1:]}
@@ -210,3 +202,11 @@ def test_demo_runs_the_whole_chain(tmp_path, controller_fmu) -> None:
         "parameters"]
     assert float(params["Kp[1,1]"]) == 1.5 and float(params["Kv[2,2]"]) == 2.5
     assert float(params["Kp[1,2]"]) == 0.0
+    # and the designed run ran the gains the design stage wrote (sound method, alpha = 1.5)
+    record = json.loads((out / "design.json").read_text())
+    assert record["method"] == "lyapunov" and record["verdict"] == "accepted"
+    _, _, metadata, _ = read_mcap(out / "designed.mcap")
+    params = json.loads(metadata["fivebar.run"]["scenario"])["instances"]["controller"][
+        "parameters"]
+    kp = [[float(params[f"Kp[{i},{j}]"]) for j in (1, 2)] for i in (1, 2)]
+    assert kp == record["gains"]["Kp"]  # 17 significant digits survive the round trip
