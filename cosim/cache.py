@@ -3,9 +3,12 @@
 `fivebar run` without a scenario file needs FiveBarPlant.fmu and FiveBarController.fmu. They
 are built from this checkout's fmu_src (and their gains designed) into
 `$XDG_CACHE_HOME/fivebar-cosim/fmus-<key>` (default ~/.cache; `FIVEBAR_CACHE_DIR` overrides
-the root), where the key hashes the FMU sources and the design stage's sources, so a changed
-checkout never runs stale FMUs. A directory is only ever published complete (built in a
-temporary sibling, then renamed).
+the root), where the key hashes everything the cached files are made from: the FMU sources,
+the build script, the design stage's sources, the design options used here (DEMO_DESIGN) and
+the versions of the tools that generate or solve (pythonfmu, cvxpy, clarabel, numpy); so a
+changed checkout never runs stale FMUs. A directory is only ever published complete (built
+in a temporary sibling, then renamed); an incomplete one (say, a file deleted by hand) is
+rebuilt.
 """
 
 from __future__ import annotations
@@ -39,10 +42,25 @@ def design_sources_digest() -> str:
     return h.hexdigest()
 
 
+def _tool_versions() -> str:
+    from importlib.metadata import PackageNotFoundError, version
+
+    found = []
+    for name in ("pythonfmu", "cvxpy", "clarabel", "numpy"):
+        try:
+            found.append(f"{name}={version(name)}")
+        except PackageNotFoundError:
+            found.append(f"{name}=?")
+    return ",".join(found)
+
+
 def cache_key() -> str:
     from fmu_src.build import source_digest
 
-    return hashlib.sha256(f"{source_digest()}:{design_sources_digest()}".encode()).hexdigest()[:16]
+    build_script = (PROJECT / "fmu_src" / "build.py").read_bytes()
+    parts = [source_digest(), hashlib.sha256(build_script).hexdigest(),
+             design_sources_digest(), " ".join(DEMO_DESIGN), _tool_versions()]
+    return hashlib.sha256("\n".join(parts).encode()).hexdigest()[:16]
 
 
 # The design the demo and the cache write into the controller (README, "Design"): the sound
@@ -90,11 +108,15 @@ def ensure_fmus(say: Callable[[str], None] = print) -> Path:
             design_gains(staging / "FiveBarController.fmu", staging / "design.json")
         say(f"designed the gains ({' '.join(DEMO_DESIGN)}) into the cached "
             "FiveBarController.fmu")
+        if target.exists() and not all((target / n).is_file() for n in FMU_NAMES):
+            say(f"replacing the incomplete cache entry {target}")
+            shutil.rmtree(target, ignore_errors=True)
         try:
             staging.rename(target)
         except OSError:  # another run published it first
             if not all((target / n).is_file() for n in FMU_NAMES):
-                raise
+                raise CosimError(f"could not publish the FMU cache {target}; remove it and "
+                                 "run again") from None
     finally:
         if staging.exists():
             shutil.rmtree(staging, ignore_errors=True)

@@ -126,6 +126,10 @@ class Execution:
             error = exc
         except OSError as exc:  # e.g. the log's disk is full, or its writer died
             error = CosimError(f"I/O error while running: {exc}")
+        except BaseException as exc:  # a bug: the log must say the run failed, then re-raise
+            error = CosimError(f"internal error at t = {self.t:.9g} s: "
+                               f"{type(exc).__name__}: {exc}")
+            raise
         finally:
             self._restore_signal_handlers(previous)
             if isinstance(error, KeyboardInterrupt):

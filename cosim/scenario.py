@@ -176,6 +176,9 @@ def parse_scenario(data: dict[str, Any], path: Path | None = None, text: str = "
 
 
 def check_time_grid(s: Scenario) -> None:
+    if not s.start_time >= 0.0:
+        # MCAP log times are unsigned nanoseconds since t = 0
+        raise ScenarioError(f"start_time = {s.start_time} s must not be negative")
     if not s.step > 0.0:
         raise ScenarioError(f"step = {s.step} s must be positive")
     if not s.stop_time > s.start_time:

@@ -77,6 +77,10 @@ def config_from_args(args: argparse.Namespace) -> DesignConfig:
         bounds = tuple(zip(args.term_bounds[::2], args.term_bounds[1::2], strict=True))
     box = Box() if args.box is None else Box((args.box[0], args.box[1]),
                                              (args.box[2], args.box[3]))
+    if args.check_gains is not None and (args.decay_rate is not None or args.max_decay):
+        raise SpecificationError(
+            "--check-gains finds the largest decay rate the given gains prove: drop "
+            "--decay-rate / --max-decay (they ask for a design)")
     return DesignConfig(
         method=args.method, restrictions=args.restrictions, finsler=not args.no_finsler,
         diagonal=args.diagonal,

@@ -111,6 +111,12 @@ class DesignConfig:
         if any(len(e) != 4 for e in errors):
             raise SpecificationError("each initial error must be (e1, e2, e1', e2')")
         object.__setattr__(self, "initial_errors", errors)
+        if self.check_gains is not None and self.max_input is not None:
+            # a checked certificate says nothing about the inputs: refuse rather than
+            # accept (and write) gains whose input bound nobody checked
+            raise SpecificationError(
+                "--check-gains certifies decay rates only; it does not check --max-input for "
+                "given gains: drop --max-input, or design gains with it")
         if self.check_gains is not None:
             kp, kv = (np.asarray(m, dtype=float) for m in self.check_gains)
             if kp.shape != (2, 2) or kv.shape != (2, 2) or not np.all(np.isfinite([kp, kv])):

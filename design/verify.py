@@ -229,10 +229,15 @@ def verify_theorem1(values: dict[str, np.ndarray], restrictions: Restrictions, a
     free = -lam_max(base)
     v.restriction_free_margin = free
     v.relies_on_restriction = free <= 0.0
-    if finsler and v.relies_on_restriction:
-        v.warnings.append(
-            f"He(P A_cl) + 2 alpha P has max eigenvalue {-free:.3g} >= 0: " +
-            RESTRICTION_WARNING)
+    if finsler:
+        # The restriction is not implied by the mechanism (METHOD.md, Soundness): a P that
+        # decreases only where it holds proves nothing about the error system, so the
+        # certificate must also stand without it (which makes a decay rate or input bound
+        # derived from P trustworthy), whatever the eigenvalues say about these gains.
+        v.add("Lyapunov decrease without the restriction", not v.relies_on_restriction, free,
+              f"He(P A_cl) + 2 alpha P has max eigenvalue {-free:.3g} "
+              + (">= 0: V decreases only where the restriction holds"
+                 if v.relies_on_restriction else "< 0"))
     if u_max is not None:
         rho, sigma = float(values["rho"]), float(values["sigma"])
         m = np.hstack([-p2 @ kp, -p2 @ kv])

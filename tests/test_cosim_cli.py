@@ -178,6 +178,27 @@ def test_shipped_scenario_uses_the_cache(tmp_path, controller_fmu) -> None:
     cached = list((tmp_path / "cache").glob("fmus-*/FiveBarPlant.fmu"))
     assert len(cached) == 1
     assert (tmp_path / "a.mcap").stat().st_size > 0 and (tmp_path / "b.mcap").exists()
+    cached[0].unlink()  # a damaged entry is rebuilt, not trusted
+    third = fivebar("run", "--stop-time", "0.2", "--out", "c.mcap", "--quiet", cwd=tmp_path,
+                    env=env)
+    assert "replacing the incomplete cache entry" in third.stderr
+    assert cached[0].is_file()
+
+
+def test_cache_key_follows_everything_the_cached_fmus_are_made_from(monkeypatch) -> None:
+    import fmu_src.build
+    from cosim import cache
+
+    key = cache.cache_key()
+    assert cache.cache_key() == key  # deterministic
+    monkeypatch.setattr(cache, "DEMO_DESIGN", ("--method", "lyapunov", "--decay-rate", "0.3"))
+    assert cache.cache_key() != key
+    monkeypatch.undo()
+    monkeypatch.setattr(fmu_src.build, "source_digest", lambda *a, **k: "changed sources")
+    assert cache.cache_key() != key
+    monkeypatch.undo()
+    monkeypatch.setattr(cache, "_tool_versions", lambda: "pythonfmu=9.9")
+    assert cache.cache_key() != key
 
 
 @pytest.mark.slow

@@ -16,6 +16,8 @@ from mcap.reader import make_reader
 
 from cosim.runlog import read_run
 
+pytestmark = pytest.mark.slow  # subprocess runs of the master, several seconds each
+
 SHIPPED = Path(__file__).resolve().parents[1] / "cosim" / "scenarios" / "paper.toml"
 STEP = 1e-3
 
@@ -65,7 +67,7 @@ def test_truncated_file_yields_complete_chunks(tmp_path, fmu_dir, controller_fmu
     assert proc.returncode == 0, proc.stderr
     data = (tmp_path / "full.mcap").read_bytes()
     full = read_run(tmp_path / "full.mcap")
-    assert full.complete and full.chunks >= 6  # chunks of 0.5 s of simulation
+    assert full.complete and full.chunks >= 12  # chunks close every 0.25 s of simulation
     previous = -1
     for fraction in (0.15, 0.5, 0.77, 0.999):
         cut = tmp_path / f"cut{fraction}.mcap"

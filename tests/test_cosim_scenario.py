@@ -136,6 +136,8 @@ def test_missing_fmu(tmp_path, fmu_dir) -> None:
     ("[simulation]\nstop_time = 1.0\nstep = 0.3\n[instances.a]\nfmu='a.fmu'\n",
      "not a whole number of steps"),
     ("[simulation]\nstep = -1.0\n[instances.a]\nfmu='a.fmu'\n", "must be positive"),
+    ("[simulation]\nstart_time = -0.5\nstop_time = 1.0\nstep = 0.5\n[instances.a]\nfmu='a.fmu'\n",
+     "start_time = -0.5 s must not be negative"),
     ("[simulation]\nstop_time = 1.0\n", "no \\[instances.NAME\\]"),
     ("[instances.a]\npath = 'a.fmu'\n", "needs fmu ="),
     ("connections = ['a.y => b.u']\n[instances.a]\nfmu='a.fmu'\n", "is not of the form"),

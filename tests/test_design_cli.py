@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 from test_design_fmu_writer import make_mini_fmu
 
-from design.cli import add_design_arguments, main, run_design
+from design.cli import add_design_arguments, main
 from design.fmu_writer import GAIN_VARIABLES, read_design_record, read_start_values
 
 UNSTABLE = ["-1", "0", "0", "-1", "2.5", "0", "0", "2.5"]  # Kp = -I: not Hurwitz
@@ -35,7 +35,6 @@ def test_the_flags_of_the_issue_parse():
     assert args.check_gains == ["paper"] and args.controller == Path("c.fmu")
     with pytest.raises(SystemExit):  # --decay-rate and --max-decay exclude each other
         parser.parse_args(["--decay-rate", "1", "--max-decay"])
-    assert run_design is not None
 
 
 def test_default_design_writes_a_complete_record(capsys, tmp_path: Path):
@@ -102,6 +101,21 @@ def test_missing_or_wrong_kind_fmu_is_a_clear_error(capsys, tmp_path: Path):
     assert code == 2 and "not a controller FMU" in err
 
 
+@pytest.mark.parametrize("extra, cause", [
+    (["--max-input", "0.001"], "does not check --max-input"),
+    (["--decay-rate", "0.3"], "drop --decay-rate"),
+])
+def test_check_gains_refuses_specifications_it_does_not_check(capsys, tmp_path, extra, cause):
+    """Given gains are certified for decay rate only: an input bound nobody checked must not
+    come back as 'accepted' and be written into the FMU."""
+    fmu = make_mini_fmu(tmp_path / "Mini.fmu")
+    before = fmu.read_bytes()
+    code, _, err = run(capsys, "--method", "lyapunov", "--check-gains", "paper", *extra,
+                       "--controller", str(fmu))
+    assert code == 2 and cause in err
+    assert fmu.read_bytes() == before
+
+
 def test_plant_fmu_is_refused_as_controller(capsys, plant_fmu: Path):
     before = plant_fmu.read_bytes()
     code, _, err = run(capsys, "--controller", str(plant_fmu))
@@ -132,3 +146,16 @@ def test_rejected_design_is_explained_and_not_written(capsys, tmp_path: Path):
     assert "restriction" in err and "may not hold for this error" in err
     assert f"{fmu} was not changed" in err
     assert fmu.read_bytes() == before and not out_path.exists()
+
+
+def test_hurwitz_gains_whose_certificate_leans_on_the_restriction_are_refused(capsys, tmp_path):
+    """On a tight box the Finsler certificate's P decreases only where R1 e = 0 holds; the
+    gains may still be stable, but the certificate proves nothing: not written."""
+    fmu = make_mini_fmu(tmp_path / "Mini.fmu")
+    before = fmu.read_bytes()
+    code, _, err = run(capsys, "--box", "2.3", "3.1", "0.1", "1.2", "--decay-rate", "0.2",
+                       "--controller", str(fmu))
+    assert code == 3
+    assert "'Lyapunov decrease without the restriction' failed" in err
+    assert "may not hold for this error" in err
+    assert fmu.read_bytes() == before

@@ -84,7 +84,6 @@ def test_theorem1_on_the_papers_box_is_feasible_hurwitz_and_verified(paper_desig
     assert r.verification.passed
     assert max_real(r.Kp, r.Kv) <= -0.5
     assert r.verification.min_margin > 0.0
-    assert r.attempt.solver_time < 0.5  # issue target 0.1 s; loose here, see the benchmark
 
 
 def test_on_the_papers_box_the_finsler_relaxation_is_vacuous(paper_design):
