@@ -110,6 +110,7 @@ class FiveBarController(glue.ModelSlave):
             self.values[f"{m}[{i},{j}]"] = gains[m][i - 1][j - 1]
         self.time = 0.0
         self._config = None  # (params, reference, gains) built from the parameters on need
+        self._checked_reference = None  # what check_reference_reachable last accepted
         self._outputs: dict[str, float] | None = None
         self._fault_logged = False
         for name, (_, unit, text) in INPUTS.items():
@@ -125,20 +126,21 @@ class FiveBarController(glue.ModelSlave):
             self.declare_real(name, Fmi2Causality.parameter, unit,
                               f"Outer-loop gain {name} in u = -Kp e - Kv e'",
                               getter=self.value_getter(name),
-                              setter=self.value_setter(name, self._parameter_changed),
+                              setter=self.parameter_setter(name, self._parameter_changed,
+                                                           tunable=True),
                               variability=Fmi2Variability.tunable)
         for name in parameters.PARAMETER_NAMES:
             self.declare_real(name, Fmi2Causality.parameter, parameters.UNITS[name],
                               f"Controller's model: {parameters.DESCRIPTIONS[name]}",
                               getter=self.value_getter(name),
-                              setter=self.value_setter(name, self._parameter_changed))
+                              setter=self.parameter_setter(name, self._parameter_changed))
         for name, (_, unit, text) in REFERENCE_PARAMETERS.items():
             self.declare_real(name, Fmi2Causality.parameter, unit, text,
                               getter=self.value_getter(name),
-                              setter=self.value_setter(name, self._parameter_changed))
+                              setter=self.parameter_setter(name, self._parameter_changed))
         for name, (_, text) in STRING_PARAMETERS.items():
             self.declare_string(name, text, getter=self.value_getter(name),
-                                setter=self.value_setter(name, self._parameter_changed))
+                                setter=self.parameter_setter(name, self._parameter_changed))
 
     # --------------------------------------------------------------- variable access
     def _input_changed(self) -> None:
@@ -170,7 +172,27 @@ class FiveBarController(glue.ModelSlave):
             for name in ("tau_max", "singularity_threshold", "fault_time"):
                 if not math.isfinite(v[name]):
                     raise errors.InvalidParameter(f"parameter {name} = {v[name]} is not finite")
-            reference.check_reference_reachable(params, ref, v["working_mode1"], v["working_mode2"])
+            if v["tau_max"] < 0.0:
+                raise errors.InvalidParameter(
+                    f"tau_max = {v['tau_max']} N.m must not be negative (0 = no saturation)")
+            if not 0.0 < v["singularity_threshold"] < 1.0:
+                raise errors.InvalidParameter(
+                    f"singularity_threshold = {v['singularity_threshold']} must lie in (0, 1)")
+            # the reachability check samples a whole revolution: only redo it when the
+            # geometry or the reference changed (not when a tunable gain did)
+            key = (params, ref, v["working_mode1"], v["working_mode2"],
+                   v["singularity_threshold"])
+            if key != self._checked_reference:
+                ref_mode = reference.check_reference_reachable(
+                    params, ref, v["working_mode1"], v["working_mode2"],
+                    singularity_threshold=v["singularity_threshold"])
+                if ref_mode != v["assembly_mode"]:
+                    raise errors.InvalidParameter(
+                        f"working modes ({v['working_mode1']}, {v['working_mode2']}) put the "
+                        f"reference in assembly mode '{ref_mode}' but assembly_mode = "
+                        f"'{v['assembly_mode']}': the robot cannot track it without crossing a "
+                        "singularity; make them agree")
+                self._checked_reference = key
         except errors.ModelError as exc:
             self.log_error(f"{self.instance_name}: invalid controller set-up: {exc}")
             raise
@@ -217,8 +239,17 @@ class FiveBarController(glue.ModelSlave):
     def exit_initialization_mode(self) -> None:
         self._config = self._configure()  # a bad set-up is reported here, before any step
         self._outputs = None
+        self.initialised = True
 
     def do_step(self, current_time: float, step_size: float) -> bool:
+        if not (math.isfinite(current_time) and math.isfinite(step_size) and step_size > 0.0):
+            return self.fail_step(
+                f"{self.instance_name}: doStep(t = {current_time!r} s, h = {step_size!r} s): the "
+                "time must be finite and the step positive")
+        if abs(current_time - self.time) > 1e-9 * max(1.0, abs(current_time)):
+            return self.fail_step(
+                f"{self.instance_name}: doStep at t = {current_time!r} s but the controller is "
+                f"at t = {self.time!r} s; communication points must follow each other")
         self.time = current_time + step_size
         self._outputs = None
         return True

@@ -8,7 +8,7 @@ feedthrough, and every output as an initial unknown.
 
 Error policy (pythonfmu's C layer maps every Python exception to fmi2Fatal, so exceptions are
 kept for set-up errors): a failed `do_step` logs the cause at status Error, leaves the state at
-the start of the step and returns fmi2Discard, and keeps doing so until the FMU is reset.
+the start of the step and returns fmi2Discard; the master may retry or stop.
 """
 
 from __future__ import annotations
@@ -54,7 +54,7 @@ class ModelSlave(Fmi2Slave):
         super().__init__(**kwargs)
         self.values: dict[str, Any] = {}  # inputs and parameters, by FMI name
         self._units: dict[str, str] = {}
-        self._failure: str | None = None
+        self.initialised = False  # set by exit_initialization_mode; reset re-creates us
 
     # ------------------------------------------------------------------ variable access
     def value_getter(self, name: str) -> Callable[[], Any]:
@@ -66,6 +66,21 @@ class ModelSlave(Fmi2Slave):
             self.values[name] = value
             on_change()
         return set_value
+
+    def parameter_setter(self, name: str, on_change: Callable[[], None],
+                         tunable: bool = False) -> Callable[[Any], None]:
+        """A setter for a parameter: a fixed one is refused once initialised (FMI 2.0 allows
+        it only before; silently rebuilding the start from it would rewind the state)."""
+        def set_parameter(value: Any) -> None:
+            if self.initialised and not tunable:
+                message = (f"{self.instance_name}: parameter {name} is fixed and cannot be set "
+                           "after initialisation; set it before fmi2ExitInitializationMode "
+                           "(or reset the instance)")
+                self.log_error(message)
+                raise ValueError(message)
+            self.values[name] = value
+            on_change()
+        return set_parameter
 
     def output_getter(self, name: str) -> Callable[[], float]:
         return lambda: self.real_values()[0][name]
@@ -136,15 +151,10 @@ class ModelSlave(Fmi2Slave):
 
     # ------------------------------------------------------------------ errors
     def fail_step(self, message: str) -> bool:
-        """Record a step failure: log it at status Error and return False (fmi2Discard)."""
-        self._failure = message
+        """A step that could not be taken: log the cause at status Error and return False
+        (fmi2Discard). The slave's state stays at the start of the step, so the master may
+        retry (smaller, or with corrected inputs) or stop."""
         self.log(message, Fmi2Status.error)
-        return False
-
-    def refuse_after_failure(self) -> bool:
-        """A later do_step after a failure: say so again rather than continue from garbage."""
-        self.log(f"this instance failed earlier and must be reset: {self._failure}",
-                 Fmi2Status.error)
         return False
 
     def log_error(self, message: str) -> None:

@@ -85,11 +85,11 @@ class FiveBarPlant(glue.ModelSlave):
         for name in parameters.PARAMETER_NAMES:
             self.declare_real(name, Fmi2Causality.parameter, parameters.UNITS[name],
                               parameters.DESCRIPTIONS[name], getter=self.value_getter(name),
-                              setter=self.value_setter(name, self._parameter_changed))
+                              setter=self.parameter_setter(name, self._parameter_changed))
         for name, (_, unit, text) in START_PARAMETERS.items():
             self.declare_real(name, Fmi2Causality.parameter, unit, text,
                               getter=self.value_getter(name),
-                              setter=self.value_setter(name, self._parameter_changed))
+                              setter=self.parameter_setter(name, self._parameter_changed))
 
     # --------------------------------------------------------------- variable access
     def _input_changed(self) -> None:
@@ -128,11 +128,10 @@ class FiveBarPlant(glue.ModelSlave):
 
     def exit_initialization_mode(self) -> None:
         self._initialise()
+        self.initialised = True
         self.log(f"{self.instance_name}: {self.report.message()}")
 
     def do_step(self, current_time: float, step_size: float) -> bool:
-        if self._failure is not None:
-            return self.refuse_after_failure()
         if self.dae is None:
             self._initialise()
         if abs(current_time - self.dae.time) > 1e-9 * max(1.0, abs(current_time)):

@@ -16,18 +16,26 @@ from fmpy.fmi2 import (
 )
 from fmpy.logging import addLoggerProxy
 
+_LOGS: dict[str, list[tuple[int, str]]] = {}  # FMI instance name -> its log lines
+
+
+def _route(component, instance, status, category, message) -> None:  # noqa: ARG001
+    """fmpy's logger proxy keeps one callback per process: route every line by the name of
+    the instance that logged it, so each Instance sees its own messages only."""
+    _LOGS.setdefault(instance.decode(), []).append((status, message.decode()))
+
+
+_LOGGER = fmi2CallbackLoggerTYPE(_route)
+
 
 class Instance:
     def __init__(self, fmu: Path, name: str = "inst", start_time: float = 0.0) -> None:
         self.md = read_model_description(str(fmu))
         self.unzip = extract(str(fmu), unzipdir=tempfile.mkdtemp(prefix="fmu_test_"))
         self.vr = {v.name: v.valueReference for v in self.md.modelVariables}
-        self.log: list[tuple[int, str]] = []
-
-        def logger(component, instance, status, category, message):  # noqa: ARG001
-            self.log.append((status, message.decode()))
-
-        self._logger = fmi2CallbackLoggerTYPE(logger)  # kept alive with the instance
+        name = f"{name}#{len(_LOGS)}"  # unique, so that logs cannot mix between instances
+        self.log = _LOGS[name] = []
+        self._logger = _LOGGER
         self.fmu = FMU2Slave(guid=self.md.guid, unzipDirectory=self.unzip,
                              modelIdentifier=self.md.coSimulation.modelIdentifier,
                              instanceName=name)

@@ -73,6 +73,19 @@ def test_computed_torque_gives_the_commanded_acceleration_on_the_full_dae():
                            atol=1e-14)
 
 
+def test_a_reference_crossing_pi_gives_no_2pi_jump_in_the_error():
+    """IK angles live in (-pi, pi], the plant's are continuous: the error is the shortest
+    angular difference (a circle left of the bases puts theta11_ref across pi)."""
+    ref = CircleReference(center_x=-0.1, center_y=0.18, radius=0.01)
+    angles = [desired_active(P, ref, t)[0][0] for t in np.linspace(0, 2 * math.pi, 200)]
+    assert max(angles) > 3.1 and min(angles) < -3.1  # the reference does cross pi
+    qd, qd_dot, qd_ddot = desired_active(P, ref, 3.3)
+    measured = (qd[0] + 2 * math.pi - 0.01 if qd[0] < 0 else qd[0] - 2 * math.pi + 0.01,
+                qd[1])  # the same posture, one turn away, 0.01 rad off
+    out = computed_torque(P, Gains(), measured, qd_dot, qd, qd_dot, qd_ddot)
+    assert abs(out.error[0]) == pytest.approx(0.01, abs=1e-12)
+
+
 def test_saturation_limits_the_torque():
     qd, qd_dot, qd_ddot = desired_active(P, REF, 0.0)
     out = computed_torque(P, Gains(Kp=((50.0, 0), (0, 50.0))), (2.3, 1.1), (0.0, 0.0),
@@ -84,7 +97,6 @@ def test_saturation_limits_the_torque():
 def test_fmpy_validation_and_declared_feedthrough(controller_fmu: Path) -> None:
     assert validate_fmu(str(controller_fmu)) == []
     md = read_model_description(str(controller_fmu))
-    index = {v.name: i for i, v in enumerate(md.modelVariables)}
     deps = {u.variable.name: sorted(d.name for d in u.dependencies) for u in md.outputs}
     assert deps["tau1"] == deps["tau2"] == deps["u1"] == sorted(ACTIVE)
     assert deps["error1"] == ["theta11"] and deps["error_rate2"] == ["omega21"]
@@ -98,7 +110,6 @@ def test_fmpy_validation_and_declared_feedthrough(controller_fmu: Path) -> None:
         assert names[name].causality == "parameter"
     assert names["theta11"].start == "2.3" and names["theta21"].start == "1.1"
     assert all(v.unit for v in md.modelVariables if v.type == "Real")
-    assert index  # the variables are indexed in order
 
 
 def test_internal_default_gains_equal_the_model_description(controller_fmu: Path) -> None:
@@ -162,17 +173,27 @@ def test_fmu_loop_equals_the_model_loop_and_the_linear_error_system(plant_fmu, c
     direct = closed_loop(stop, h, gains=Gains(Kp=PAPER_KP, Kv=PAPER_KV))
     assert np.max(np.abs(fmi["theta11"] - direct.theta[:, 0])) < 1e-9
     assert np.max(np.abs(fmi["theta21"] - direct.theta[:, 1])) < 1e-9
-    # e'' = -Kp e - Kv e' (paper eq. 16): the sampled error follows expm(A t) x0, up to the
-    # O(h) effect of holding the torque over each step
-    a = np.block([[np.zeros((2, 2)), np.eye(2)], [-np.array(PAPER_KP), -np.array(PAPER_KV)]])
+    # e'' = u, u = -Kp e - Kv e' (paper eqs. 9, 16), sampled with a hold: u_k held over each
+    # step gives x_k+1 = (Ad - Bd K) x_k. The torque, not u, is what is held, so the FMU loop
+    # differs from it by the variation of M~ and V~ within a step; the continuous flow
+    # expm(A t) x0 is further off (the hold's O(h) delay).
+    kp, kv = np.array(PAPER_KP), np.array(PAPER_KV)
     x0 = np.array([fmi["error1"][0], fmi["error2"][0], fmi["error_rate1"][0],
                    fmi["error_rate2"][0]])
-    step_map = expm(a * h)
-    x, worst = x0.copy(), 0.0
+    i2, z2 = np.eye(2), np.zeros((2, 2))
+    ad = np.block([[i2, h * i2], [z2, i2]])
+    bd = np.vstack([0.5 * h * h * i2, h * i2])
+    held = ad - bd @ np.hstack([kp, kv])
+    flow = expm(np.block([[z2, i2], [-kp, -kv]]) * h)
+    x_held, x_flow, worst_held, worst_flow = x0.copy(), x0.copy(), 0.0, 0.0
     for kk in range(len(fmi["error1"])):
-        worst = max(worst, abs(x[0] - fmi["error1"][kk]), abs(x[1] - fmi["error2"][kk]))
-        x = step_map @ x
-    assert worst < 5e-3 * np.max(np.abs(x0))
+        e_fmu = np.array([fmi["error1"][kk], fmi["error2"][kk]])
+        worst_held = max(worst_held, np.max(np.abs(x_held[:2] - e_fmu)))
+        worst_flow = max(worst_flow, np.max(np.abs(x_flow[:2] - e_fmu)))
+        x_held, x_flow = held @ x_held, flow @ x_flow
+    scale = np.max(np.abs(x0))
+    assert worst_held < 1e-4 * scale
+    assert worst_flow < 2e-3 * scale
 
 
 @pytest.mark.slow
@@ -232,3 +253,39 @@ def test_a_non_python_host_runs_the_controller(c_host, controller_fmu, tmp_path)
         ctrl.set(**dict(zip(bases, values, strict=True)))
         ctrl.step(1e-3)
     ctrl.close()
+
+
+def test_controller_refuses_bad_communication_points(controller_fmu) -> None:
+    ctrl = Instance(controller_fmu, "steps")
+    ctrl.initialise()
+    for t, h, cause in ((math.nan, 1e-3, "must be finite"), (0.0, -5.0, "step positive"),
+                        (100.0, 1e-3, "communication points must follow")):
+        with pytest.raises(FMICallException, match="discard"):
+            ctrl.fmu.doStep(currentCommunicationPoint=t, communicationStepSize=h)
+        assert cause in ctrl.messages()
+    ctrl.step(1e-3)  # the right time still works
+    assert ctrl.get("x_ref")[0] == pytest.approx(REF.point(1e-3)[0], abs=1e-15)
+
+
+def test_assembly_mode_that_cannot_track_the_reference_is_refused(controller_fmu) -> None:
+    """The default working modes put the paper's reference in the 'up' assembly."""
+    ctrl = Instance(controller_fmu, "modes")
+    ctrl.enter()
+    ctrl.fmu.setString([ctrl.vr["assembly_mode"]], ["down"])
+    with pytest.raises(FMICallException):
+        ctrl.exit()
+    assert "reference in assembly mode 'up' but assembly_mode = 'down'" in ctrl.messages()
+
+
+def test_gains_are_tunable_during_the_run_but_fixed_parameters_are_not(controller_fmu):
+    ctrl = Instance(controller_fmu, "tune")
+    ctrl.initialise()
+    ctrl.step(1e-3)
+    e1, e2, ed1, ed2, u1 = ctrl.get("error1", "error2", "error_rate1", "error_rate2", "u1")
+    ctrl.set(Kp_1_1=10.0)
+    u1_new = ctrl.get("u1")[0]
+    assert u1_new == pytest.approx(-(10.0 * e1 + 0.0 * e2) - (2.5 * ed1), rel=1e-12)
+    assert u1_new != u1
+    with pytest.raises(FMICallException):
+        ctrl.set(radius=0.02)
+    assert "radius is fixed and cannot be set after initialisation" in ctrl.messages()

@@ -48,10 +48,13 @@ def test_fk_ik_round_trip_in_every_working_mode(p, mode1, mode2) -> None:
         e1x, e1y, e2x, e2y = k.chain_tips(p, q_ik)
         assert max(abs(e1x - x), abs(e1y - y), abs(e2x - x), abs(e2y - y)) < 1e-12
         assert k.working_mode(p, 1, q_ik) == mode1 and k.working_mode(p, 2, q_ik) == mode2
-        # the chain that is in the same working mode as q recovers q's angles
+        # a chain that is in the same working mode as q recovers q's angles
         if k.working_mode(p, 1, q) == mode1:
             assert abs(math.remainder(th11 - q[0], 2 * math.pi)) < 1e-12
             assert abs(math.remainder(th12 - q[2], 2 * math.pi)) < 1e-12
+        if k.working_mode(p, 2, q) == mode2:
+            assert abs(math.remainder(th21 - q[1], 2 * math.pi)) < 1e-12
+            assert abs(math.remainder(th22 - q[3], 2 * math.pi)) < 1e-12
 
 
 def test_jacobian_and_its_rate_term_match_finite_differences() -> None:

@@ -69,3 +69,27 @@ def test_non_finite_torque_and_bad_settings_are_refused() -> None:
         FiveBarDAE(FiveBarParameters(), tolerance=-1.0)
     with pytest.raises(ModelError, match="theta12_start"):
         FiveBarDAE(FiveBarParameters()).initialise(2.3, 1.1, 0, 0, math.nan, 1.9)
+
+
+def test_the_start_takes_the_assembly_nearest_the_guesses() -> None:
+    """Plain Newton from these guesses lands on the far 'up' assembly (2.5 rad away); the
+    'down' one is 0.84 rad away and is the one METHOD.md asks for."""
+    report = FiveBarDAE(FiveBarParameters()).initialise(2.3, 1.1, 0, 0, -1.1, -0.942)
+    assert report.mode == "down"
+    assert report.moved12 + report.moved22 < 0.9
+
+
+def test_a_step_at_the_singularity_fails_in_bounded_work() -> None:
+    """With the smallest allowed threshold the step-size floor ends the step (no hang, no
+    acceptance of steps that miss the tolerance); a zero threshold is refused."""
+    with pytest.raises(ModelError, match="singularity_threshold"):
+        FiveBarDAE(FiveBarParameters(), singularity_threshold=0.0)
+    dae = FiveBarDAE(FiveBarParameters(), singularity_threshold=1e-6)
+    dae.initialise(*PAPER_START)
+    h = 1e-3
+    with pytest.raises(SingularConfiguration, match="singularity"):
+        for k in range(20000):
+            t = k * h
+            dae.step(0.01 * math.sin(t), -0.01 * math.cos(t), h)
+    assert 6.0 < dae.time < 6.5
+    assert abs(dae.outputs()["constraint_x"]) < 1e-12  # still at the start of the failed step

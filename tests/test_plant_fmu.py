@@ -201,10 +201,42 @@ def test_non_finite_torque_fails_the_step_with_the_cause(plant_fmu: Path) -> Non
         plant.step(1e-3)
     assert "tau1 = nan" in plant.messages()
     assert plant.get(*STATE) == before  # nothing garbage was integrated
+    # fmi2Discard: the state was kept, so the master may retry with a corrected input, and
+    # the retry gives exactly what an instance that never saw the NaN gives
     plant.set(tau1=0.0)
+    plant.step(1e-3)
+    clean = Instance(plant_fmu, "clean")
+    clean.initialise()
+    clean.step(1e-3)
+    clean.set(tau1=0.0)
+    clean.step(1e-3)
+    assert plant.get(*STATE) == clean.get(*STATE)
+
+
+def test_fixed_parameters_cannot_be_changed_after_initialisation(plant_fmu: Path) -> None:
+    """FMI 2.0 allows it only before; rebuilding the start from it would rewind the state."""
+    plant = Instance(plant_fmu, "fixed")
+    plant.initialise()
+    for _ in range(100):
+        plant.set(tau1=0.002)
+        plant.step(1e-3)
+    before = plant.get(*STATE)
     with pytest.raises(FMICallException):
-        plant.step(1e-3)  # the failure is sticky until reset
-    assert "must be reset" in plant.messages()
+        plant.set(l11=0.11)
+    assert "l11 is fixed and cannot be set after initialisation" in plant.messages()
+    assert plant.get(*STATE) == before and plant.get("l11") == [0.102]
+    plant.step(1e-3)  # and the run goes on
+
+
+def test_a_discarded_step_can_be_retried_smaller(plant_fmu: Path) -> None:
+    plant = Instance(plant_fmu, "retry")
+    plant.initialise()
+    plant.set(tau1=0.01, tau2=-0.01)
+    with pytest.raises(FMICallException, match="discard"):
+        plant.step(10.0)  # folds into the branch point at about 2.7 s
+    assert "branch point" in plant.messages()
+    plant.step(1.0)  # the same time, a smaller step: fine
+    assert plant.time == 1.0 and plant.get("singularity_measure")[0] > 0.1
 
 
 def test_a_step_into_the_branch_point_is_refused(plant_fmu: Path) -> None:

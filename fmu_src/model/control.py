@@ -78,7 +78,10 @@ def computed_torque(
             "cannot be reconstructed reliably there"
         )
     m11, m12, m22, v1, v2 = reduced_terms(p, (q[0], q[1], th12, th22), w[0], w[1])[:5]
-    e1, e2 = qd[0] - q[0], qd[1] - q[1]
+    # the IK gives desired angles in (-pi, pi] while the plant's angles are continuous: the
+    # error is the shortest angular difference, so a reference crossing pi is no 2 pi jump
+    e1 = math.remainder(qd[0] - q[0], 2.0 * math.pi)
+    e2 = math.remainder(qd[1] - q[1], 2.0 * math.pi)
     ed1, ed2 = qd_dot[0] - w[0], qd_dot[1] - w[1]
     kp, kv = gains.Kp, gains.Kv
     u1 = -(kp[0][0] * e1 + kp[0][1] * e2) - (kv[0][0] * ed1 + kv[0][1] * ed2)

@@ -82,20 +82,41 @@ def desired_active(
 
 def check_reference_reachable(
     p: FiveBarParameters, ref: CircleReference, mode1: str = "left", mode2: str = "right",
-    samples: int = 720,
-) -> None:
-    """Raise UnreachablePose / SingularConfiguration if any point of the circle is not reachable
-    by both chains in their working modes (checked on `samples` points of one revolution)."""
+    samples: int = 720, singularity_threshold: float = 1e-3,
+) -> str:
+    """Check one revolution of the circle (`samples` points) and return the assembly mode of
+    the desired posture ('up' or 'down').
+
+    Raises UnreachablePose where a chain cannot reach the circle in its working mode, and
+    SingularConfiguration where the desired posture reaches a parallel singularity (its
+    assembly mode would have to change there, which no controller can track through).
+    """
+    mode = None
     for k in range(samples + 1):
         a = 2.0 * math.pi * k / samples
         t = (a - ref.phase) / ref.angular_rate if ref.angular_rate != 0.0 else 0.0
+        x, y = ref.point(t)[:2]
         try:
             desired_active(p, ref, t, mode1, mode2)
         except UnreachablePose as exc:
-            x, y = ref.point(t)[:2]
             raise UnreachablePose(
                 f"the reference circle (centre ({ref.center_x}, {ref.center_y}) m, radius "
                 f"{ref.radius} m) leaves the workspace at ({x:.4g}, {y:.4g}) m: {exc}"
             ) from None
+        th12 = chain_inverse_kinematics(p, 1, x, y, mode1)[1]
+        th22 = chain_inverse_kinematics(p, 2, x, y, mode2)[1]
+        measure = math.sin(th22 - th12)
+        if abs(measure) < singularity_threshold:
+            raise SingularConfiguration(
+                f"the reference reaches a parallel singularity at ({x:.4g}, {y:.4g}) m "
+                f"(|sin(theta12 - theta22)| = {abs(measure):.3g}); move or shrink the circle"
+            )
+        here = "up" if measure > 0.0 else "down"
+        if mode is not None and here != mode:
+            raise SingularConfiguration(
+                f"the reference changes assembly mode at ({x:.4g}, {y:.4g}) m; move or shrink "
+                "the circle")
+        mode = here
         if ref.angular_rate == 0.0:
             break
+    return mode

@@ -34,6 +34,8 @@ from .kinematics import (
 )
 from .parameters import FiveBarParameters
 
+MAX_INTERNAL_STEPS = 100_000  # per communication step: beyond this the step is refused
+
 OUTPUT_NAMES = (
     "theta11", "theta21", "theta12", "theta22",
     "omega11", "omega21", "omega12", "omega22",
@@ -61,7 +63,8 @@ class InitialisationReport:
             f"{'>' if self.mode == 'up' else '<'} 0); passive angles theta12 = "
             f"{self.theta12:.12g} rad (guess moved by {self.moved12:.3g} rad), theta22 = "
             f"{self.theta22:.12g} rad (moved by {self.moved22:.3g} rad) after "
-            f"{self.newton_iterations} Newton iterations; passive rates omega12 = "
+            f"{self.newton_iterations} Newton iterations from the nearest closed-form "
+            f"assembly; passive rates omega12 = "
             f"{self.omega12:.6g}, omega22 = {self.omega22:.6g} rad/s from Phi_q q' = 0"
         )
 
@@ -77,9 +80,11 @@ class FiveBarDAE:
     ) -> None:
         if not (tolerance > 0.0 and math.isfinite(tolerance)):
             raise ModelError(f"integrator tolerance = {tolerance} must be a positive number")
-        if not (0.0 <= singularity_threshold < 1.0):
+        if not (1e-6 <= singularity_threshold < 1.0):
+            # below ~1e-6 the passive rates blow up before the check fires and the
+            # integrator grinds to a halt instead of failing
             raise ModelError(
-                f"singularity_threshold = {singularity_threshold} must lie in [0, 1)"
+                f"singularity_threshold = {singularity_threshold} must lie in [1e-6, 1)"
             )
         self.params = params
         self.tolerance = tolerance
@@ -100,25 +105,32 @@ class FiveBarDAE:
         self, theta11: float, theta21: float, omega11: float, omega21: float,
         guess12: float, guess22: float, start_time: float = 0.0,
     ) -> InitialisationReport:
-        """Consistent start: passive angles by Newton from the guesses, rates from Phi_q q' = 0."""
+        """Consistent start: the assembly nearest the guesses, polished by Newton on the closure;
+        passive rates from Phi_q q' = 0."""
         values = dict(theta11_start=theta11, theta21_start=theta21, omega11_start=omega11,
                       omega21_start=omega21, theta12_start=guess12, theta22_start=guess22)
         for name, value in values.items():
             if not math.isfinite(value):
                 raise ModelError(f"start value {name} = {value} is not finite")
         p = self.params
-        try:
-            th12, th22, iterations = solve_passive_newton(p, theta11, theta21, guess12, guess22)
-        except UnreachablePose:
-            # Newton can fail from a poor guess although an assembly exists: take the closed-
-            # form assembly nearest the guess (raises UnreachablePose when none exists).
-            candidates = [passive_angles(p, theta11, theta21, m) for m in ("up", "down")]
-            th12, th22 = min(
-                candidates,
-                key=lambda c: abs(math.remainder(c[0] - guess12, 2 * math.pi))
-                + abs(math.remainder(c[1] - guess22, 2 * math.pi)),
-            )
-            iterations = 0
+        # the assembly nearest the guesses (both closed-form assemblies, wrapped distance),
+        # then Newton on the closure from it: round-off residual, and never the far
+        # assembly that plain Newton from a poor guess can land on
+        candidates = []
+        for mode in ("up", "down"):
+            try:
+                candidates.append(passive_angles(p, theta11, theta21, mode))
+            except UnreachablePose:
+                continue
+        if not candidates:
+            passive_angles(p, theta11, theta21, "up")  # raises, naming the distances
+        near12, near22 = min(
+            candidates,
+            key=lambda c: abs(math.remainder(c[0] - guess12, 2 * math.pi))
+            + abs(math.remainder(c[1] - guess22, 2 * math.pi)),
+        )
+        th12, th22, iterations = solve_passive_newton(
+            p, theta11, theta21, wrap_near(near12, guess12), wrap_near(near22, guess22))
         th12, th22 = wrap_near(th12, guess12), wrap_near(th22, guess22)
         q = (theta11, theta21, th12, th22)
         self._check_singularity(q, start_time)
@@ -246,25 +258,36 @@ class FiveBarDAE:
         terms0 = self._terms_at_state  # valid for y until the first internal step is taken
         t_end = t + step_size
         tol = self.tolerance
+        steps, stage_error = 0, None
         while t < t_end:
             remaining = t_end - t
             # the step that reaches t_end is clipped (a sliver of round-off is absorbed into
             # it); the carried step size h is only ever changed by the error control
             last = h >= remaining * (1.0 - 1e-9)
             h_try = remaining if last else h
+            h_min = 1e-12 * max(1.0, abs(t))
+            steps += 1
+            if steps > MAX_INTERNAL_STEPS or h_try < h_min:
+                if stage_error is not None:  # the trial stages kept leaving the assembly
+                    raise stage_error
+                q = self._full_angles(y)
+                raise SingularConfiguration(
+                    f"at t = {t:.9g} s the integrator needed steps below {h_try:.3g} s "
+                    f"({steps} internal steps in this communication step) to meet tolerance "
+                    f"{tol:g}: the motion is at a singularity of the dynamics "
+                    f"(|sin(theta12 - theta22)| = {abs(math.sin(q[2] - q[3])):.3g})")
             try:
                 y_new, err = self._merson_step(y, h_try, tau1, tau2, t, terms0)
-            except ModelError:
+            except ModelError as exc:
                 # a trial stage left the assembly: retry smaller before concluding
-                if h_try < 1e-10:
-                    raise
+                stage_error = exc
                 h = 0.25 * h_try
                 self.rejected_steps += 1
                 continue
-            if err <= tol or h_try < 1e-12:
+            if err <= tol:
                 t = t_end if last else t + h_try
                 y = y_new
-                terms0 = None
+                terms0, stage_error = None, None
                 self.internal_steps += 1
                 grow = 4.0 if err == 0.0 else min(4.0, 0.9 * (tol / err) ** 0.2)
                 proposal = h_try * grow
