@@ -93,3 +93,17 @@ def test_a_step_at_the_singularity_fails_in_bounded_work() -> None:
             dae.step(0.01 * math.sin(t), -0.01 * math.cos(t), h)
     assert 6.0 < dae.time < 6.5
     assert abs(dae.outputs()["constraint_x"]) < 1e-12  # still at the start of the failed step
+
+
+def test_unequal_distal_links_meet_a_parallel_singularity_not_the_branch_point() -> None:
+    """With l22 != l12 the elbows can never coincide; the folding motion ends where the distal
+    links align, and the message says which singularity it is."""
+    dae = FiveBarDAE(FiveBarParameters(l22=0.14))
+    dae.initialise(*PAPER_START)
+    h = 1e-3
+    with pytest.raises(SingularConfiguration, match="parallel singularity") as info:
+        for k in range(20000):
+            t = k * h
+            dae.step(0.01 * math.sin(t), -0.01 * math.cos(t), h)
+    assert "branch point" not in str(info.value)
+    assert 1.0 < dae.time < 20.0
