@@ -11,6 +11,13 @@ from fmu_src.model.simulation import FiveBarDAE
 PAPER_START = (2.3, 1.1, 0.0, 0.0, 0.7, 1.9)
 
 
+def fold(dae: FiveBarDAE, h: float = 1e-3) -> None:
+    """20 s of the open-loop torque 0.01 [sin t, -cos t], which folds the chains."""
+    for k in range(round(20.0 / h)):
+        t = k * h
+        dae.step(0.01 * math.sin(t), -0.01 * math.cos(t), h)
+
+
 def test_friction_dissipates_exactly_the_power_it_takes() -> None:
     """T(t) - T(0) = sum tau.dq - integral of w^T F w (trapezoid), friction on all joints."""
     p = FiveBarParameters(friction11=0.002, friction21=0.001, friction12=0.0005,
@@ -48,11 +55,8 @@ def test_folding_motion_stops_at_the_branch_point_with_a_clear_error() -> None:
     """tau = 0.01 [sin t, -cos t] folds the chains onto each other near 6.3 s."""
     dae = FiveBarDAE(FiveBarParameters())
     dae.initialise(*PAPER_START)
-    h = 1e-3
     with pytest.raises(SingularConfiguration, match="branch point") as info:
-        for k in range(20000):
-            t = k * h
-            dae.step(0.01 * math.sin(t), -0.01 * math.cos(t), h)
+        fold(dae)
     assert 5.0 < dae.time < 7.0
     assert "singularity_threshold" in str(info.value)
     # the state was left at the start of the failed step: still a consistent assembly
@@ -86,11 +90,8 @@ def test_a_step_at_the_singularity_fails_in_bounded_work() -> None:
         FiveBarDAE(FiveBarParameters(), singularity_threshold=0.0)
     dae = FiveBarDAE(FiveBarParameters(), singularity_threshold=1e-6)
     dae.initialise(*PAPER_START)
-    h = 1e-3
     with pytest.raises(SingularConfiguration, match="singularity"):
-        for k in range(20000):
-            t = k * h
-            dae.step(0.01 * math.sin(t), -0.01 * math.cos(t), h)
+        fold(dae)
     assert 6.0 < dae.time < 6.5
     assert abs(dae.outputs()["constraint_x"]) < 1e-12  # still at the start of the failed step
 
@@ -100,10 +101,7 @@ def test_unequal_distal_links_meet_a_parallel_singularity_not_the_branch_point()
     links align, and the message says which singularity it is."""
     dae = FiveBarDAE(FiveBarParameters(l22=0.14))
     dae.initialise(*PAPER_START)
-    h = 1e-3
     with pytest.raises(SingularConfiguration, match="parallel singularity") as info:
-        for k in range(20000):
-            t = k * h
-            dae.step(0.01 * math.sin(t), -0.01 * math.cos(t), h)
+        fold(dae)
     assert "branch point" not in str(info.value)
     assert 1.0 < dae.time < 20.0

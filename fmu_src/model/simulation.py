@@ -25,6 +25,7 @@ from .dynamics import (
 from .errors import ModelError, SingularConfiguration, UnreachablePose
 from .kinematics import (
     chain_tips,
+    elbows,
     passive_angles,
     passive_directions,
     passive_rates,
@@ -156,11 +157,8 @@ class FiveBarDAE:
         measure = abs(math.sin(q[2] - q[3]))
         if measure < self.singularity_threshold:
             p = self.params
-            ex1, ey1, _, _ = chain_tips(p, (q[0], q[1], q[2], q[3]))
-            a_gap = math.hypot(
-                p.l11 * math.cos(q[0]) - p.l21 * math.cos(q[1]) - p.base_distance,
-                p.l11 * math.sin(q[0]) - p.l21 * math.sin(q[1]),
-            )
+            a1x, a1y, a2x, a2y = elbows(p, q[0], q[1])
+            a_gap = math.hypot(a2x - a1x, a2y - a1y)
             what = (
                 "the branch point (both chains fold onto each other: elbows "
                 f"{a_gap:.3g} m apart)" if a_gap < 0.05 * min(p.l11, p.l21)
