@@ -57,8 +57,9 @@ def _tool_versions() -> str:
 def cache_key() -> str:
     from fmu_src.build import source_digest
 
-    build_script = (PROJECT / "fmu_src" / "build.py").read_bytes()
-    parts = [source_digest(), hashlib.sha256(build_script).hexdigest(),
+    build_steps = b"".join((PROJECT / "fmu_src" / name).read_bytes()
+                           for name in ("build.py", "exit_fix.py"))
+    parts = [source_digest(), hashlib.sha256(build_steps).hexdigest(),
              design_sources_digest(), " ".join(DEMO_DESIGN), _tool_versions()]
     return hashlib.sha256("\n".join(parts).encode()).hexdigest()[:16]
 

@@ -256,11 +256,12 @@ class Slave:
         """Terminate and free the instance, except for pythonfmu FMUs; never unload a library.
 
         pythonfmu 0.7.0 FMUs run inside this interpreter, and their teardown is fragile:
-        after fmi2Terminate, or after removing the extracted files, the next fmi2Instantiate
-        in the process crashes, and freeing instances can corrupt the heap at exit ("corrupted
-        double-linked list"; see NTNU-IHB/PythonFMU#213, fixed upstream, unreleased). Their
-        instances, libraries and extracted files therefore stay alive until the process exits
-        (the master runs one system per process, the demo and tests a few).
+        once an instance has been terminated and freed, the next fmi2Instantiate of the same
+        FMU in the process crashes (segmentation fault). Their instances, libraries and
+        extracted files therefore stay alive until the process exits (the master runs one
+        system per process, the demo and tests a few). The crash *at* exit that 0.7.0 also
+        has (a use-after-free in its library destructor) is removed by the build
+        (fmu_src/exit_fix.py).
         """
         fmu, self._fmu = self._fmu, None
         if fmu is None or self.component is None:

@@ -16,6 +16,7 @@ import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
+from fmu_src.exit_fix import patch_fmu
 from fmu_src.model.control import BASELINE_KP, BASELINE_KV
 
 SOURCE_DIR = Path(__file__).resolve().parent
@@ -103,7 +104,12 @@ def build_fmu(kind: FmuKind, out_dir: Path, source_dir: Path = SOURCE_DIR) -> Pa
             for name in set(sys.modules) - saved_modules:
                 if name.startswith((pkg_dir.name, slave.stem)):
                     del sys.modules[name]
-    problems = validate(partial)
+    try:
+        patch_fmu(partial)  # pythonfmu 0.7.0's use-after-free at exit; see exit_fix.py
+        problems = validate(partial)
+    except BaseException:
+        partial.unlink(missing_ok=True)
+        raise
     if problems:
         partial.unlink()
         raise RuntimeError(f"{kind.model_identifier}: fmpy validation failed: {problems}")

@@ -11,7 +11,6 @@
 #include <stdarg.h>
 #include <stdio.h>
 #include <stdlib.h>
-#include <unistd.h>
 
 #include "fmi2Functions.h"
 
@@ -89,11 +88,7 @@ int main(int argc, char **argv) {
     free(vr_in);
     free(base);
     free(u);
-    /* pythonfmu's library destructor finalises the embedded interpreter at process exit and
-     * can corrupt the heap there ("free(): corrupted unsorted chunks"), after every FMI call
-     * has returned. A host that embeds these FMUs ends its process with _exit, skipping that
-     * destructor (see README, "Using the FMUs from another tool"). */
-    fflush(stdout);
-    fflush(stderr);
-    _exit(0);
+    /* A normal exit: the build removes pythonfmu 0.7.0's use-after-free in its library
+     * destructor (fmu_src/exit_fix.py), so the host needs no _exit. */
+    return 0;
 }
