@@ -9,7 +9,6 @@ every call and raise on the status; the master checks the status itself).
 
 from __future__ import annotations
 
-import atexit
 import ctypes
 import hashlib
 import shutil
@@ -247,50 +246,31 @@ class Slave:
         return out
 
     # ------------------------------------------------------------------ teardown
-    @property
-    def is_pythonfmu(self) -> bool:
-        tool = self.archive.model_description.generationTool or ""
-        return tool.lower().startswith("pythonfmu")
-
     def close(self) -> None:
-        """Terminate and free the instance, except for pythonfmu FMUs; never unload a library.
+        """Terminate and free the instance and remove its extracted files; never unload a
+        library (pythonfmu's worker thread and the log callbacks must outlive the instance).
 
-        pythonfmu 0.7.0 FMUs run inside this interpreter, and their teardown is fragile:
-        once an instance has been terminated and freed, the next fmi2Instantiate of the same
-        FMU in the process crashes (segmentation fault). Their instances, libraries and
-        extracted files therefore stay alive until the process exits (the master runs one
-        system per process, the demo and tests a few). The crash *at* exit that 0.7.0 also
-        has (a use-after-free in its library destructor) is removed by the build
-        (fmu_src/exit_fix.py).
+        pythonfmu 0.7.0 re-executes the slave's source at every fmi2Instantiate in the
+        namespace of its first import; the slaves tolerate that namespace naming a removed
+        extraction (fmi_glue.own_module), so an FMU can be instantiated again after this.
         """
         fmu, self._fmu = self._fmu, None
-        if fmu is None or self.component is None:
-            return
-        if self.is_pythonfmu:
-            _KEPT_ALIVE.append((fmu, self._callbacks, self._dir))
-            self.component = None
-            return
         try:
-            if self.initialised and not self.failed:
-                self._functions["fmi2Terminate"](self.component)
-            self._functions["fmi2FreeInstance"](self.component)
+            if fmu is not None and self.component is not None:
+                if self.initialised and not self.failed:
+                    self._functions["fmi2Terminate"](self.component)
+                self._functions["fmi2FreeInstance"](self.component)
         finally:
             self.component = None
-            _KEPT_ALIVE.append((fmu, self._callbacks, None))
+            if fmu is not None:
+                _KEPT_ALIVE.append((fmu, self._callbacks))
             if self._dir is not None:
                 shutil.rmtree(self._dir, ignore_errors=True)
                 self._dir = None
 
 
-def _remove_extracted() -> None:
-    for _, _, directory in _KEPT_ALIVE:
-        if directory is not None:
-            shutil.rmtree(directory, ignore_errors=True)
-
-
 # the slave currently loaded under each instance name (log routing)
 _LIVE: dict[str, Slave] = {}
 
-# instances and callbacks that must outlive their Slave (see Slave.close)
-_KEPT_ALIVE: list[tuple[Any, Any, Path | None]] = []
-atexit.register(_remove_extracted)
+# loaded libraries and their callbacks, which outlive their Slave (see Slave.close)
+_KEPT_ALIVE: list[tuple[Any, Any]] = []

@@ -13,6 +13,7 @@ the start of the step and returns fmi2Discard; the master may retry or stop.
 
 from __future__ import annotations
 
+import hashlib
 import importlib
 from collections.abc import Callable
 from pathlib import Path
@@ -33,15 +34,29 @@ def own_module(package: str, name: str, slave_file: str) -> ModuleType:
     (fivebar_bundle_<hash>) and writes that name into the slave; this checks the result.
     """
     module = importlib.import_module(f"{package}.{name}")
-    if package != "fmu_src":  # inside an FMU: the code must be the copy bundled with it
-        own_copy = Path(slave_file).resolve().parent / package / (name.replace(".", "/") + ".py")
-        imported = Path(module.__file__)
-        if imported.read_bytes() != own_copy.read_bytes():
-            raise ImportError(
-                f"{package}.{name} was imported from {imported}, which differs from this FMU's "
-                f"own copy {own_copy}; load the two FMUs into separate processes"
-            )
+    if package == "fmu_src":  # running from the source tree, not inside an FMU
+        return module
+    slave = Path(slave_file).resolve()
+    if not slave.is_file():
+        # pythonfmu 0.7.0 re-executes the slave's source at every fmi2Instantiate in the
+        # namespace of its first import, whose __file__ names the first extraction; a host
+        # may have deleted that since (fmpy's simulate_fmu does after each run). The module
+        # name carries the hash of the sources, and they were checked at that first import.
+        return module
+    own_copy = slave.parent / package / (name.replace(".", "/") + ".py")
+    imported = getattr(module, "__bundle_sha256__", None)
+    if imported is None:  # digest of what was imported, taken while its file exists
+        imported = module.__bundle_sha256__ = _sha256(Path(module.__file__))
+    if not own_copy.is_file() or imported != _sha256(own_copy):
+        raise ImportError(
+            f"{package}.{name} was imported from {module.__file__}, which differs from this "
+            f"FMU's own copy {own_copy}; load the two FMUs into separate processes"
+        )
     return module
+
+
+def _sha256(path: Path) -> str:
+    return hashlib.sha256(path.read_bytes()).hexdigest()
 
 
 class ModelSlave(Fmi2Slave):

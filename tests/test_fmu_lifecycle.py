@@ -1,4 +1,8 @@
-"""The FMUs leave their host cleanly at process exit.
+"""The FMUs survive their host's lifecycle: instantiated again after a run, and at exit.
+
+pythonfmu 0.7.0 re-executes the slave's source at every fmi2Instantiate in the namespace of
+its first import; with that import's extraction deleted (fmpy's simulate_fmu deletes it after
+each run) the second simulate_fmu segfaulted until the slaves tolerated it.
 
 pythonfmu 0.7.0's Linux binary decrements a reference count inside freed memory at exit
 (fmu_src/exit_fix.py); on CI that aborted a run after its log was written ("corrupted
@@ -9,6 +13,7 @@ pythonfmu's own binary still shows the fault (so the check can fail).
 
 from __future__ import annotations
 
+import json
 import os
 import re
 import shutil
@@ -122,3 +127,27 @@ def test_pythonfmus_own_binary_shows_the_fault_the_build_removes(
             out.writestr(info, data)
     found = invalid_accesses_in([unpatched], tmp_path, "unpatched")
     assert any("finalizePythonInterpreter" in r and "free'd" in r for r in found), found
+
+
+SIMULATE_THRICE = """
+import json, sys
+from fmpy import simulate_fmu
+finals = []
+for run in range(3):
+    result = simulate_fmu(sys.argv[1], stop_time=0.05, output_interval=1e-3,
+                          start_values={"tau1": 0.01} if "Plant" in sys.argv[1] else {})
+    finals.append([float(result[name][-1]) for name in result.dtype.names[1:]])
+print(json.dumps(finals))
+"""
+
+
+@pytest.mark.parametrize("kind", ["FiveBarPlant", "FiveBarController"])
+def test_simulate_fmu_runs_again_in_the_same_process(fmu_dir: Path, kind: str) -> None:
+    """Each run extracts, instantiates, terminates, frees and deletes its extraction."""
+    proc = subprocess.run([sys.executable, "-c", SIMULATE_THRICE, str(fmu_dir / f"{kind}.fmu")],
+                          capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, f"exit {proc.returncode}: {proc.stderr[-2000:]}"
+
+    first, *others = json.loads(proc.stdout)
+    assert all(other == first for other in others)
+    assert len(first) > 1 and any(v != 0.0 for v in first)
