@@ -122,6 +122,7 @@ class Slave:
         self.component = None
         self.initialised = False
         self.failed = False
+        self.fatal = False  # after fmi2Fatal no function may be called, not even FreeInstance
 
     # ------------------------------------------------------------------ loading
     def load(self) -> None:
@@ -192,6 +193,7 @@ class Slave:
                 self._on_log(self.name, WARNING, f"(master) {function} returned fmi2Warning{at}")
             return
         self.failed = True
+        self.fatal = self.fatal or status == FATAL
         at = f" at t = {time:.9g} s" if time is not None else ""
         raise SimulationError(
             f"{self.name}: {function} returned {status_name(status)}{at}; the run stops here",
@@ -247,8 +249,9 @@ class Slave:
 
     # ------------------------------------------------------------------ teardown
     def close(self) -> None:
-        """Terminate and free the instance and remove its extracted files; never unload a
-        library (pythonfmu's worker thread and the log callbacks must outlive the instance).
+        """Terminate (unless a call failed) and free (unless one returned fmi2Fatal) the
+        instance and remove its extracted files; never unload a library (pythonfmu's worker
+        thread and the log callbacks must outlive the instance).
 
         pythonfmu 0.7.0 re-executes the slave's source at every fmi2Instantiate in the
         namespace of its first import; the slaves tolerate that namespace naming a removed
@@ -256,7 +259,7 @@ class Slave:
         """
         fmu, self._fmu = self._fmu, None
         try:
-            if fmu is not None and self.component is not None:
+            if fmu is not None and self.component is not None and not self.fatal:
                 if self.initialised and not self.failed:
                     self._functions["fmi2Terminate"](self.component)
                 self._functions["fmi2FreeInstance"](self.component)

@@ -98,3 +98,20 @@ def test_baseline_gains_also_converge_but_differently(fmu_dir: Path, controller_
     assert np.max(np.abs(baseline["plant.theta11"] - loop.theta[:, 0])) < 1e-9
     master, _ = paper_runs
     assert np.max(np.abs(baseline["plant.theta11"] - master["plant.theta11"][:2001])) > 1e-3
+
+
+def test_a_second_run_in_the_process_repeats_the_first_and_leaves_no_files(
+        fmu_dir: Path, controller_fmu: Path, tmp_path: Path, monkeypatch) -> None:
+    """The master terminates and frees the instances and removes their extractions after a
+    run; instantiating the same FMUs again (pythonfmu re-executes the slave source in the
+    namespace of its first import) gives the same trajectory."""
+    import tempfile
+
+    monkeypatch.setattr(tempfile, "tempdir", str(tmp_path))
+    first = run_master(fmu_dir, 0.05, PAPER_GAINS)
+    assert list(tmp_path.iterdir()) == []
+    second = run_master(fmu_dir, 0.05, PAPER_GAINS)
+    assert list(tmp_path.iterdir()) == []
+    for name in RECORDED:
+        np.testing.assert_array_equal(first[name], second[name], err_msg=name)
+    assert np.ptp(first["controller.tau1"]) > 0.0
