@@ -61,6 +61,8 @@ def symbol_file_offset(elf: bytes, symbol: bytes) -> int:
         st_name, _info, _other, shndx, value, _size = struct.unpack_from("<IBBHQQ", elf, at)
         start = strtab_offset + st_name
         if elf[start:start + len(symbol) + 1] == symbol + b"\0":
+            if not 0 < shndx < len(sections):
+                raise ExitFixError(f"symbol {symbol.decode()} is not defined in a section")
             _, _, addr, offset, _, _ = sections[shndx]
             return value - addr + offset
     raise ExitFixError(f"symbol {symbol.decode()} not found")
