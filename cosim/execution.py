@@ -143,8 +143,12 @@ class Execution:
                     error = error or CosimError(
                         f"{type(o).__name__} failed at the end of the run: "
                         f"{type(exc).__name__}: {exc}")
-            for slave in self.slaves.values():
-                slave.close()
+            for slave in self.slaves.values():  # each one is freed, whatever the others do
+                try:
+                    slave.close()
+                except Exception as exc:  # noqa: BLE001 - report it, free the rest
+                    error = error or CosimError(
+                        f"{slave.name}: freeing the instance failed: {type(exc).__name__}: {exc}")
         return RunResult(self.k, self.t, wall, error)
 
     def _loop(self) -> float:

@@ -250,8 +250,9 @@ class Slave:
     # ------------------------------------------------------------------ teardown
     def close(self) -> None:
         """Terminate (unless a call failed) and free (unless one returned fmi2Fatal) the
-        instance and remove its extracted files; never unload a library (pythonfmu's worker
-        thread and the log callbacks must outlive the instance).
+        instance and remove its extracted files; never unload a library (the log callbacks
+        must outlive it; pythonfmu's library could not be unloaded anyway: glibc marks it
+        NODELETE because it defines STB_GNU_UNIQUE symbols).
 
         pythonfmu 0.7.0 re-executes the slave's source at every fmi2Instantiate in the
         namespace of its first import; the slaves tolerate that namespace naming a removed
@@ -261,8 +262,10 @@ class Slave:
         try:
             if fmu is not None and self.component is not None and not self.fatal:
                 if self.initialised and not self.failed:
-                    self._functions["fmi2Terminate"](self.component)
-                self._functions["fmi2FreeInstance"](self.component)
+                    status = self._functions["fmi2Terminate"](self.component)
+                    self.fatal = status == FATAL
+                if not self.fatal:
+                    self._functions["fmi2FreeInstance"](self.component)
         finally:
             self.component = None
             if fmu is not None:

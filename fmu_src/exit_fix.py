@@ -10,11 +10,14 @@ then decrements a reference count inside freed memory. valgrind shows it on ever
 __run_exit_handlers"); whenever the freed block has been reused it corrupts the heap and
 the host aborts ("corrupted double-linked list"), a few percent of runs on CI.
 
-The destructor is redundant on Linux: the static destructor of `pyState` already runs both at
-exit and at `dlclose` (through `__cxa_finalize`, right after the ELF destructors). So the build
-turns `onLibraryUnload` into a bare `ret`. Only this function's first jump is changed, and only
-after checking that the bytes are exactly the expected `endbr64; jmp rel32`; any other binary
-is refused with a message, never patched blindly. The Windows binary needs no change: there
+The destructor is redundant on Linux: the static destructor of `pyState` does the same work,
+at exit and (were the library ever unloaded) at `dlclose`, through `__cxa_finalize` from the
+library's last ELF destructor. In practice the library is never unloaded: it defines
+`STB_GNU_UNIQUE` symbols (libstdc++'s <regex>), which makes glibc mark it NODELETE. So the
+build turns `onLibraryUnload` into a bare `ret`. Only this function's first jump is changed,
+and only after checking that it is a registered ELF destructor whose bytes are exactly the
+expected `endbr64; jmp rel32`; any other binary is refused with a message, never patched
+blindly. The Windows binary needs no change: there
 `DllMain(DLL_PROCESS_DETACH)` runs before the DLL's static destructors.
 """
 
@@ -27,6 +30,7 @@ from pathlib import Path
 UNLOAD_SYMBOL = b"_ZN12_GLOBAL__N_115onLibraryUnloadEv"  # (anonymous)::onLibraryUnload()
 ENDBR64 = b"\xf3\x0f\x1e\xfa"
 JMP_REL32, RET = 0xE9, 0xC3
+STT_FUNC, SHT_RELA, R_X86_64_RELATIVE = 2, 4, 8
 LINUX_BINARY_DIR = "binaries/linux64/"
 
 
@@ -50,27 +54,65 @@ def _sections(elf: bytes) -> list[tuple[str, int, int, int, int, int]]:
     return [(name(s[0]), s[1], s[3], s[4], s[5], s[6]) for s in raw]
 
 
-def symbol_file_offset(elf: bytes, symbol: bytes) -> int:
-    """File offset of a function symbol, looked up in the (unstripped) .symtab."""
-    sections = _sections(elf)
+def _symbol(elf: bytes, sections: list, symbol: bytes) -> tuple[int, int]:
+    """(address, file offset) of the one function symbol of that name in .symtab."""
     symtab = next((s for s in sections if s[0] == ".symtab"), None)
     if symtab is None:
         raise ExitFixError("the binary has no .symtab (stripped)")
     strtab_offset = sections[symtab[5]][3]
+    found = []
     for at in range(symtab[3], symtab[3] + symtab[4], 24):
-        st_name, _info, _other, shndx, value, _size = struct.unpack_from("<IBBHQQ", elf, at)
+        st_name, info, _other, shndx, value, _size = struct.unpack_from("<IBBHQQ", elf, at)
         start = strtab_offset + st_name
-        if elf[start:start + len(symbol) + 1] == symbol + b"\0":
-            if not 0 < shndx < len(sections):
-                raise ExitFixError(f"symbol {symbol.decode()} is not defined in a section")
-            _, _, addr, offset, _, _ = sections[shndx]
-            return value - addr + offset
-    raise ExitFixError(f"symbol {symbol.decode()} not found")
+        if elf[start:start + len(symbol) + 1] == symbol + b"\0" and info & 0xF == STT_FUNC:
+            found.append((shndx, value))
+    if len(found) != 1:
+        raise ExitFixError(f"{len(found)} function symbols {symbol.decode()} (expected 1)")
+    shndx, value = found[0]
+    if not 0 < shndx < len(sections):
+        raise ExitFixError(f"symbol {symbol.decode()} is not defined in a section")
+    _, _, addr, offset, _, _ = sections[shndx]
+    return value, value - addr + offset
+
+
+def _destructors(elf: bytes, sections: list) -> set[int]:
+    """Addresses in .fini_array (through R_X86_64_RELATIVE relocations, as in a PIC library)."""
+    fini = next((s for s in sections if s[0] == ".fini_array"), None)
+    if fini is None:
+        return set()
+    lo, hi = fini[2], fini[2] + fini[4]
+    found = set()
+    for _name, kind, _addr, offset, size, _link in sections:
+        if kind != SHT_RELA:
+            continue
+        for at in range(offset, offset + size, 24):
+            r_offset, r_info, r_addend = struct.unpack_from("<QQq", elf, at)
+            if lo <= r_offset < hi and r_info & 0xFFFFFFFF == R_X86_64_RELATIVE:
+                found.add(r_addend)
+    return found
+
+
+def symbol_file_offset(elf: bytes, symbol: bytes) -> int:
+    """File offset of a function symbol, looked up in the (unstripped) .symtab."""
+    try:
+        return _symbol(elf, _sections(elf), symbol)[1]
+    except (struct.error, IndexError, ValueError, UnicodeDecodeError) as exc:
+        raise ExitFixError(f"malformed ELF file ({exc})") from None
 
 
 def patch_library(elf: bytes) -> tuple[bytes, bool]:
-    """Return (patched binary, whether it changed); already-patched binaries are unchanged."""
-    at = symbol_file_offset(elf, UNLOAD_SYMBOL)
+    """Return (patched binary, whether it changed); already-patched binaries are unchanged.
+
+    The function must be exactly the expected one: a registered ELF destructor (its address
+    is in .fini_array) starting with `endbr64; jmp rel32` (or, patched, `endbr64; ret`)."""
+    try:
+        sections = _sections(elf)
+        address, at = _symbol(elf, sections, UNLOAD_SYMBOL)
+        destructors = _destructors(elf, sections)
+    except (struct.error, IndexError, ValueError, UnicodeDecodeError) as exc:
+        raise ExitFixError(f"malformed ELF file ({exc})") from None
+    if address not in destructors:
+        raise ExitFixError("onLibraryUnload is not registered in .fini_array")
     if elf[at:at + 4] != ENDBR64 or elf[at + 4] not in (JMP_REL32, RET):
         raise ExitFixError(
             f"onLibraryUnload starts with {elf[at:at + 5].hex()}, not endbr64 + jmp"
@@ -102,8 +144,11 @@ def patch_fmu(fmu: Path) -> list[str]:
         rewritten.append((info, data))
     if changed:
         tmp = fmu.with_name(fmu.name + ".exitfix")
-        with zipfile.ZipFile(tmp, "w", zipfile.ZIP_DEFLATED) as out:
-            for info, data in rewritten:
-                out.writestr(info, data)
-        tmp.replace(fmu)
+        try:
+            with zipfile.ZipFile(tmp, "w", zipfile.ZIP_DEFLATED) as out:
+                for info, data in rewritten:
+                    out.writestr(info, data)
+            tmp.replace(fmu)
+        finally:
+            tmp.unlink(missing_ok=True)
     return changed

@@ -31,7 +31,9 @@ def own_module(package: str, name: str, slave_file: str) -> ModuleType:
     pythonfmu puts every FMU's resources folder on one shared sys.path and imports by name,
     so two FMUs bundling a module of the same name would silently share whichever copy was
     imported first. The build names the bundled package after a hash of its sources
-    (fivebar_bundle_<hash>) and writes that name into the slave; this checks the result.
+    (fivebar_bundle_<hash>) and writes that name into the slave; this checks the result
+    against the copy next to the slave file the namespace names, i.e. the copy of the FMU
+    that first imported this slave module in the process (see the comment below).
     """
     module = importlib.import_module(f"{package}.{name}")
     if package == "fmu_src":  # running from the source tree, not inside an FMU
@@ -49,8 +51,9 @@ def own_module(package: str, name: str, slave_file: str) -> ModuleType:
         imported = module.__bundle_sha256__ = _sha256(Path(module.__file__))
     if not own_copy.is_file() or imported != _sha256(own_copy):
         raise ImportError(
-            f"{package}.{name} was imported from {module.__file__}, which differs from this "
-            f"FMU's own copy {own_copy}; load the two FMUs into separate processes"
+            f"{package}.{name} was imported from {module.__file__}, which differs from the "
+            f"copy bundled with this slave, {own_copy}; load the two FMUs into separate "
+            "processes"
         )
     return module
 

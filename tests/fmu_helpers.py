@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import re
 import tempfile
 from ctypes import byref
 from pathlib import Path
@@ -86,3 +87,11 @@ class Instance:
     def close(self) -> None:
         self.fmu.terminate()
         self.fmu.freeInstance()
+
+
+def invalid_accesses_in_fmu_binaries(valgrind_log: str) -> list[str]:
+    """valgrind error records (invalid read/write/free) with a frame in an FMU binary."""
+    records = re.split(r"\n==\d+== \n", valgrind_log)
+    return [r for r in records
+            if re.search(r"Invalid (read|write|free)", r)
+            and re.search(r"binaries/linux64/\w+\.so", r)]

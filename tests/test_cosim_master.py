@@ -100,18 +100,39 @@ def test_baseline_gains_also_converge_but_differently(fmu_dir: Path, controller_
     assert np.max(np.abs(baseline["plant.theta11"] - master["plant.theta11"][:2001])) > 1e-3
 
 
+
+SECOND_RUN = """
+import json, sys, tempfile
+from pathlib import Path
+sys.path.insert(0, sys.argv[3])
+from test_cosim_master import PAPER_GAINS, RECORDED, run_master
+tempfile.tempdir = sys.argv[2]
+runs = []
+for _ in range(2):
+    recorder = run_master(Path(sys.argv[1]), 0.05, PAPER_GAINS)
+    runs.append({name: recorder[name].tolist() for name in RECORDED})
+    runs[-1]["left"] = [p.name for p in Path(sys.argv[2]).iterdir()]
+print(json.dumps(runs))
+"""
+
+
 def test_a_second_run_in_the_process_repeats_the_first_and_leaves_no_files(
-        fmu_dir: Path, controller_fmu: Path, tmp_path: Path, monkeypatch) -> None:
+        fmu_dir: Path, controller_fmu: Path, tmp_path: Path) -> None:
     """The master terminates and frees the instances and removes their extractions after a
     run; instantiating the same FMUs again (pythonfmu re-executes the slave source in the
-    namespace of its first import) gives the same trajectory."""
-    import tempfile
+    namespace of its first import) gives the same trajectory. In a subprocess: a regression
+    is a segmentation fault."""
+    import json
+    import subprocess
+    import sys
 
-    monkeypatch.setattr(tempfile, "tempdir", str(tmp_path))
-    first = run_master(fmu_dir, 0.05, PAPER_GAINS)
-    assert list(tmp_path.iterdir()) == []
-    second = run_master(fmu_dir, 0.05, PAPER_GAINS)
-    assert list(tmp_path.iterdir()) == []
-    for name in RECORDED:
-        np.testing.assert_array_equal(first[name], second[name], err_msg=name)
-    assert np.ptp(first["controller.tau1"]) > 0.0
+    scratch = tmp_path / "tmp"
+    scratch.mkdir()
+    proc = subprocess.run(
+        [sys.executable, "-c", SECOND_RUN, str(fmu_dir), str(scratch), str(Path(__file__).parent)],
+        capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, f"exit {proc.returncode}: {proc.stderr[-2000:]}"
+    first, second = json.loads(proc.stdout.splitlines()[-1])
+    assert first.pop("left") == [] and second.pop("left") == []
+    assert first == second
+    assert max(first["controller.tau1"]) > min(first["controller.tau1"])

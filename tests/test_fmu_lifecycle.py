@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import json
 import os
-import re
 import shutil
 import subprocess
 import sys
@@ -24,6 +23,7 @@ from pathlib import Path
 
 import pytest
 import pythonfmu
+from fmu_helpers import invalid_accesses_in_fmu_binaries
 
 from fmu_src.exit_fix import (
     ENDBR64,
@@ -71,6 +71,8 @@ def test_an_unexpected_binary_is_refused_not_patched(tmp_path: Path) -> None:
         patch_library(other)
     with pytest.raises(ExitFixError, match="not a little-endian 64-bit ELF"):
         patch_library(b"MZ" + bytes(100))
+    with pytest.raises(ExitFixError, match="malformed ELF file"):
+        patch_library(original[:4096])  # truncated
     fmu = tmp_path / "Other.fmu"
     with zipfile.ZipFile(fmu, "w") as zf:
         zf.writestr("binaries/linux64/Other.so", other)
@@ -103,10 +105,7 @@ def invalid_accesses_in(fmus: list[Path], tmp_path: Path, tag: str) -> list[str]
         capture_output=True, text=True, timeout=600,
         env={**os.environ, "PYTHONMALLOC": "malloc"})  # let valgrind see every allocation
     assert proc.returncode == 0 and f"simulated {len(fmus)}" in proc.stdout, proc.stderr[-2000:]
-    records = re.split(r"\n==\d+== \n", log.read_text())
-    return [r for r in records
-            if re.search(r"Invalid (read|write|free)", r)
-            and re.search(r"binaries/linux64/\w+\.so", r)]
+    return invalid_accesses_in_fmu_binaries(log.read_text())
 
 
 @pytest.mark.slow

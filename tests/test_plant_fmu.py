@@ -13,7 +13,7 @@ import pytest
 from fmpy import read_model_description
 from fmpy.fmi1 import FMICallException
 from fmpy.validation import validate_fmu
-from fmu_helpers import Instance
+from fmu_helpers import Instance, invalid_accesses_in_fmu_binaries
 
 from fmu_src.build import PLANT, SOURCE_DIR, build_fmu, host_environment
 from fmu_src.model.parameters import FiveBarParameters
@@ -295,16 +295,18 @@ def host_signal(t: float, bases: list[float], amp: float) -> list[float]:
 
 
 def run_in_c_host(host: Path, fmu: Path, workdir: Path, steps: int, h: float, amp: float,
-                  inputs: dict[str, float], outputs: list[str]) -> np.ndarray:
-    """Run `fmu` in the C host; one row per communication point: t, outputs."""
+                  inputs: dict[str, float], outputs: list[str],
+                  prefix: tuple[str, ...] = (), env: dict[str, str] | None = None) -> np.ndarray:
+    """Run `fmu` in the C host (under `prefix`, e.g. valgrind); one row per communication
+    point: t, outputs."""
     shutil.unpack_archive(str(fmu), str(workdir), "zip")
     md = read_model_description(str(fmu))
     vr = {v.name: v.valueReference for v in md.modelVariables}
     lib = workdir / "binaries" / "linux64" / f"{md.coSimulation.modelIdentifier}.so"
-    env = {**os.environ, **host_environment()}
+    env = {**os.environ, **host_environment(), **(env or {})}
     result = subprocess.run(
-        [str(host), str(lib), md.guid, (workdir / "resources").as_uri(), str(steps), str(h),
-         str(amp), str(len(inputs)), *(f"{vr[n]}:{b!r}" for n, b in inputs.items()),
+        [*prefix, str(host), str(lib), md.guid, (workdir / "resources").as_uri(), str(steps),
+         str(h), str(amp), str(len(inputs)), *(f"{vr[n]}:{b!r}" for n, b in inputs.items()),
          *(str(vr[n]) for n in outputs)],
         env=env, capture_output=True, text=True, timeout=120)
     assert result.returncode == 0, result.stderr
@@ -324,3 +326,19 @@ def test_a_non_python_host_runs_the_plant(c_host, plant_fmu, tmp_path) -> None:
         plant.step(1e-3)
     assert abs(table[-1, 1] - table[0, 1]) > 1e-6  # the torque really moved it
     plant.close()
+
+
+
+@pytest.mark.slow
+def test_the_c_host_exits_without_invalid_access_in_the_fmu(c_host, plant_fmu, tmp_path) -> None:
+    """In a C host the FMU's PyState owns the interpreter and finalises it at exit."""
+    valgrind = shutil.which("valgrind")
+    if valgrind is None:
+        pytest.fail("valgrind is required for the exit check (apt-get install valgrind)")
+    log = tmp_path / "valgrind.txt"
+    table = run_in_c_host(c_host, plant_fmu, tmp_path / "fmu", 20, 1e-3, 0.002,
+                          {"tau1": 0.0, "tau2": 0.0}, ["theta11"],
+                          prefix=(valgrind, f"--log-file={log}"),
+                          env={"PYTHONMALLOC": "malloc"})
+    assert table.shape == (21, 2)
+    assert invalid_accesses_in_fmu_binaries(log.read_text()) == []
