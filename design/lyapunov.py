@@ -18,7 +18,7 @@ from dataclasses import dataclass, field
 import cvxpy as cp
 import numpy as np
 
-from .solving import Attempt, Timings, compile_problem, solve_problem
+from .solving import Attempt, Timings, compile_problem, solve_at
 from .verify import A_OPEN, B_IN, closed_loop
 
 I4 = np.eye(4)
@@ -73,10 +73,7 @@ class LyapunovProblem:
         compile_problem(self.problem, solver, self.timings)
 
     def solve(self, alpha: float) -> Attempt:
-        self.alpha.value = alpha
-        status, solver_time, iters = solve_problem(self.problem, self.solver, self.timings)
-        values = self._values() if status == "optimal" else None
-        return Attempt(alpha, status, values, solver_time=solver_time, iterations=iters)
+        return solve_at(self.problem, self.alpha, alpha, self.solver, self.timings, self._values)
 
     def _values(self) -> dict[str, np.ndarray]:
         v = {k: np.asarray(e.value, dtype=float) for k, e in self.expressions.items()}

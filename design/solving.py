@@ -83,6 +83,15 @@ def solve_problem(problem: cp.Problem, solver: str, timings: Timings) -> tuple[s
     return status, solver_time, iterations
 
 
+def solve_at(problem: cp.Problem, alpha_parameter: cp.Parameter, alpha: float, solver: str,
+             timings: Timings, values: Callable[[], dict[str, np.ndarray]]) -> Attempt:
+    """Solve a compiled problem at decay rate alpha; `values()` reads an optimal solution."""
+    alpha_parameter.value = alpha
+    status, solver_time, iters = solve_problem(problem, solver, timings)
+    found = values() if status == OPTIMAL else None
+    return Attempt(alpha, status, found, solver_time=solver_time, iterations=iters)
+
+
 def bisect_decay(attempt_at: Callable[[float], Attempt], hi: float = 1.0,
                  rel_tol: float = 1e-3, limit: float = 1e3) -> tuple[Attempt | None, float]:
     """Largest alpha in [0, limit] with a feasible attempt, to relative tolerance rel_tol.

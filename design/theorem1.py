@@ -22,7 +22,7 @@ import cvxpy as cp
 import numpy as np
 
 from .restrictions import N_ERROR, Restrictions
-from .solving import Attempt, Timings, compile_problem, solve_problem
+from .solving import Attempt, Timings, compile_problem, solve_at
 
 I2 = np.eye(N_ERROR)
 I4 = np.eye(2 * N_ERROR)
@@ -166,10 +166,7 @@ class Theorem1Problem:
         compile_problem(self.problem, solver, self.timings)
 
     def _solve_once(self, alpha: float) -> Attempt:
-        self.alpha.value = alpha
-        status, solver_time, iters = solve_problem(self.problem, self.solver, self.timings)
-        values = self._values() if status == "optimal" else None
-        return Attempt(alpha, status, values, solver_time=solver_time, iterations=iters)
+        return solve_at(self.problem, self.alpha, alpha, self.solver, self.timings, self._values)
 
     def solve(self, alpha: float) -> Attempt:
         """Solve at decay rate alpha; with an input bound, search sigma until feasible."""
