@@ -17,7 +17,7 @@ import math
 from pathlib import Path
 from typing import Any
 
-from pythonfmu import DefaultExperiment, Fmi2Causality, Fmi2Variability
+from pythonfmu import DefaultExperiment
 from pythonfmu.enums import Fmi2Status
 
 # The build replaces "fmu_src" by this FMU's own bundled package (see fmi_glue.own_module).
@@ -114,33 +114,20 @@ class FiveBarController(glue.ModelSlave):
         self._outputs: dict[str, float] | None = None
         self._fault_logged = False
         for name, (_, unit, text) in INPUTS.items():
-            self.declare_real(name, Fmi2Causality.input, unit, text,
-                              getter=self.value_getter(name),
-                              setter=self.value_setter(name, self._input_changed))
+            self.declare_input(name, unit, text)
         for name, (unit, text, _) in OUTPUTS.items():
-            self.declare_real(name, Fmi2Causality.output, unit, text,
-                              getter=self.output_getter(name))
+            self.declare_output(name, unit, text)
         for m, i, j in GAIN_NAMES:
             name = f"{m}[{i},{j}]"
-            unit = "1/s2" if m == "Kp" else "1/s"
-            self.declare_real(name, Fmi2Causality.parameter, unit,
-                              f"Outer-loop gain {name} in u = -Kp e - Kv e'",
-                              getter=self.value_getter(name),
-                              setter=self.parameter_setter(name, self._parameter_changed,
-                                                           tunable=True),
-                              variability=Fmi2Variability.tunable)
+            self.declare_parameter(name, "1/s2" if m == "Kp" else "1/s",
+                                   f"Outer-loop gain {name} in u = -Kp e - Kv e'", tunable=True)
         for name in parameters.PARAMETER_NAMES:
-            self.declare_real(name, Fmi2Causality.parameter, parameters.UNITS[name],
-                              f"Controller's model: {parameters.DESCRIPTIONS[name]}",
-                              getter=self.value_getter(name),
-                              setter=self.parameter_setter(name, self._parameter_changed))
+            self.declare_parameter(name, parameters.UNITS[name],
+                                   f"Controller's model: {parameters.DESCRIPTIONS[name]}")
         for name, (_, unit, text) in REFERENCE_PARAMETERS.items():
-            self.declare_real(name, Fmi2Causality.parameter, unit, text,
-                              getter=self.value_getter(name),
-                              setter=self.parameter_setter(name, self._parameter_changed))
+            self.declare_parameter(name, unit, text)
         for name, (_, text) in STRING_PARAMETERS.items():
-            self.declare_string(name, text, getter=self.value_getter(name),
-                                setter=self.parameter_setter(name, self._parameter_changed))
+            self.declare_string_parameter(name, text)
 
     # --------------------------------------------------------------- variable access
     def _input_changed(self) -> None:

@@ -128,16 +128,37 @@ class ModelSlave(Fmi2Slave):
         )
         self._units[name] = unit
 
-    def declare_string(
-        self, name: str, description: str, getter: Callable[[], str],
-        setter: Callable[[str], None],
-    ) -> None:
+    def declare_input(self, name: str, unit: str, description: str) -> None:
+        self.declare_real(name, Fmi2Causality.input, unit, description,
+                          getter=self.value_getter(name),
+                          setter=self.value_setter(name, self._input_changed))
+
+    def declare_output(self, name: str, unit: str, description: str) -> None:
+        self.declare_real(name, Fmi2Causality.output, unit, description,
+                          getter=self.output_getter(name))
+
+    def declare_parameter(self, name: str, unit: str, description: str,
+                          tunable: bool = False) -> None:
+        self.declare_real(name, Fmi2Causality.parameter, unit, description,
+                          getter=self.value_getter(name),
+                          setter=self.parameter_setter(name, self._parameter_changed, tunable),
+                          variability=Fmi2Variability.tunable if tunable else None)
+
+    def declare_string_parameter(self, name: str, description: str) -> None:
         self.register_variable(
             String(name, causality=Fmi2Causality.parameter, description=description,
                    variability=Fmi2Variability.fixed, initial=Fmi2Initial.exact,
-                   getter=getter, setter=setter),
+                   getter=self.value_getter(name),
+                   setter=self.parameter_setter(name, self._parameter_changed)),
             nested=False,
         )
+
+    # what a set invalidates: the declare_* setters above call these (slaves override)
+    def _input_changed(self) -> None:
+        """An input was set (nothing to drop without direct feedthrough)."""
+
+    def _parameter_changed(self) -> None:
+        """A parameter was set: drop whatever was built from the parameters."""
 
     # ------------------------------------------------------------------ fast access
     # pythonfmu's get_real/set_real check every variable's type and call one Python closure

@@ -8,7 +8,7 @@ from __future__ import annotations
 import importlib
 from typing import Any
 
-from pythonfmu import DefaultExperiment, Fmi2Causality
+from pythonfmu import DefaultExperiment
 
 # The build replaces "fmu_src" by this FMU's own bundled package (see fmi_glue.own_module).
 MODEL_PACKAGE = "fmu_src"
@@ -74,27 +74,17 @@ class FiveBarPlant(glue.ModelSlave):
         self.values.update({k: v[0] for k, v in START_PARAMETERS.items()})
         self.dae = None  # built from the parameters on first need (init mode or later)
         self.report = None
-        for name, unit in (("tau1", "N.m"), ("tau2", "N.m")):
-            self.declare_real(name, Fmi2Causality.input, unit,
-                              f"Torque on actuated joint {name[-1]}1, held over the step",
-                              getter=self.value_getter(name),
-                              setter=self.value_setter(name, self._input_changed))
+        for name in ("tau1", "tau2"):  # no output depends on them (no direct feedthrough)
+            self.declare_input(name, "N.m",
+                               f"Torque on actuated joint {name[-1]}1, held over the step")
         for name, (unit, text) in OUTPUTS.items():
-            self.declare_real(name, Fmi2Causality.output, unit, text,
-                              getter=self.output_getter(name))
+            self.declare_output(name, unit, text)
         for name in parameters.PARAMETER_NAMES:
-            self.declare_real(name, Fmi2Causality.parameter, parameters.UNITS[name],
-                              parameters.DESCRIPTIONS[name], getter=self.value_getter(name),
-                              setter=self.parameter_setter(name, self._parameter_changed))
+            self.declare_parameter(name, parameters.UNITS[name], parameters.DESCRIPTIONS[name])
         for name, (_, unit, text) in START_PARAMETERS.items():
-            self.declare_real(name, Fmi2Causality.parameter, unit, text,
-                              getter=self.value_getter(name),
-                              setter=self.parameter_setter(name, self._parameter_changed))
+            self.declare_parameter(name, unit, text)
 
     # --------------------------------------------------------------- variable access
-    def _input_changed(self) -> None:
-        pass  # no output depends on the current torque (no direct feedthrough)
-
     def _parameter_changed(self) -> None:
         self.dae = None  # the consistent start depends on every parameter
 
