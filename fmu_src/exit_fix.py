@@ -32,6 +32,8 @@ ENDBR64 = b"\xf3\x0f\x1e\xfa"
 JMP_REL32, RET = 0xE9, 0xC3
 STT_FUNC, SHT_RELA, R_X86_64_RELATIVE = 2, 4, 8
 LINUX_BINARY_DIR = "binaries/linux64/"
+# what reading a truncated or corrupt ELF file raises (reported as ExitFixError)
+MALFORMED = (struct.error, IndexError, ValueError, UnicodeDecodeError)
 
 
 class ExitFixError(RuntimeError):
@@ -96,7 +98,7 @@ def symbol_file_offset(elf: bytes, symbol: bytes) -> int:
     """File offset of a function symbol, looked up in the (unstripped) .symtab."""
     try:
         return _symbol(elf, _sections(elf), symbol)[1]
-    except (struct.error, IndexError, ValueError, UnicodeDecodeError) as exc:
+    except MALFORMED as exc:
         raise ExitFixError(f"malformed ELF file ({exc})") from None
 
 
@@ -109,7 +111,7 @@ def patch_library(elf: bytes) -> tuple[bytes, bool]:
         sections = _sections(elf)
         address, at = _symbol(elf, sections, UNLOAD_SYMBOL)
         destructors = _destructors(elf, sections)
-    except (struct.error, IndexError, ValueError, UnicodeDecodeError) as exc:
+    except MALFORMED as exc:
         raise ExitFixError(f"malformed ELF file ({exc})") from None
     if address not in destructors:
         raise ExitFixError("onLibraryUnload is not registered in .fini_array")

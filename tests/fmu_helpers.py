@@ -3,10 +3,12 @@
 from __future__ import annotations
 
 import re
+import shutil
 import tempfile
 from ctypes import byref
 from pathlib import Path
 
+import pytest
 from fmpy import extract, read_model_description
 from fmpy.fmi2 import (
     FMU2Slave,
@@ -87,6 +89,17 @@ class Instance:
     def close(self) -> None:
         self.fmu.terminate()
         self.fmu.freeInstance()
+
+
+VALGRIND_ENV = {"PYTHONMALLOC": "malloc"}  # let valgrind see every allocation
+
+
+def valgrind_prefix(log: Path) -> tuple[str, ...]:
+    """The command prefix that runs a host under valgrind, logging to `log`."""
+    valgrind = shutil.which("valgrind")
+    if valgrind is None:
+        pytest.fail("valgrind is required for the exit check (apt-get install valgrind)")
+    return (valgrind, f"--log-file={log}", "--num-callers=12")
 
 
 def invalid_accesses_in_fmu_binaries(valgrind_log: str) -> list[str]:

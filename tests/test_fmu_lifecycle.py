@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import json
 import os
-import shutil
 import subprocess
 import sys
 import zipfile
@@ -23,7 +22,7 @@ from pathlib import Path
 
 import pytest
 import pythonfmu
-from fmu_helpers import invalid_accesses_in_fmu_binaries
+from fmu_helpers import VALGRIND_ENV, invalid_accesses_in_fmu_binaries, valgrind_prefix
 
 from fmu_src.exit_fix import (
     ENDBR64,
@@ -93,17 +92,12 @@ print("simulated", len(sys.argv) - 1)
 
 def invalid_accesses_in(fmus: list[Path], tmp_path: Path, tag: str) -> list[str]:
     """valgrind error records (invalid read/write/free) with a frame in an FMU binary."""
-    valgrind = shutil.which("valgrind")
-    if valgrind is None:
-        pytest.fail("valgrind is required for the exit check (apt-get install valgrind)")
     log = tmp_path / f"valgrind-{tag}.txt"
     probe = tmp_path / "probe.py"
     probe.write_text(PROBE)
     proc = subprocess.run(
-        [valgrind, f"--log-file={log}", "--num-callers=12", sys.executable, str(probe),
-         *map(str, fmus)],
-        capture_output=True, text=True, timeout=600,
-        env={**os.environ, "PYTHONMALLOC": "malloc"})  # let valgrind see every allocation
+        [*valgrind_prefix(log), sys.executable, str(probe), *map(str, fmus)],
+        capture_output=True, text=True, timeout=600, env={**os.environ, **VALGRIND_ENV})
     assert proc.returncode == 0 and f"simulated {len(fmus)}" in proc.stdout, proc.stderr[-2000:]
     return invalid_accesses_in_fmu_binaries(log.read_text())
 

@@ -13,7 +13,12 @@ import pytest
 from fmpy import read_model_description
 from fmpy.fmi1 import FMICallException
 from fmpy.validation import validate_fmu
-from fmu_helpers import Instance, invalid_accesses_in_fmu_binaries
+from fmu_helpers import (
+    VALGRIND_ENV,
+    Instance,
+    invalid_accesses_in_fmu_binaries,
+    valgrind_prefix,
+)
 
 from fmu_src.build import PLANT, SOURCE_DIR, build_fmu, host_environment
 from fmu_src.model.parameters import FiveBarParameters
@@ -332,13 +337,9 @@ def test_a_non_python_host_runs_the_plant(c_host, plant_fmu, tmp_path) -> None:
 @pytest.mark.slow
 def test_the_c_host_exits_without_invalid_access_in_the_fmu(c_host, plant_fmu, tmp_path) -> None:
     """In a C host the FMU's PyState owns the interpreter and finalises it at exit."""
-    valgrind = shutil.which("valgrind")
-    if valgrind is None:
-        pytest.fail("valgrind is required for the exit check (apt-get install valgrind)")
     log = tmp_path / "valgrind.txt"
     table = run_in_c_host(c_host, plant_fmu, tmp_path / "fmu", 20, 1e-3, 0.002,
                           {"tau1": 0.0, "tau2": 0.0}, ["theta11"],
-                          prefix=(valgrind, f"--log-file={log}"),
-                          env={"PYTHONMALLOC": "malloc"})
+                          prefix=valgrind_prefix(log), env=VALGRIND_ENV)
     assert table.shape == (21, 2)
     assert invalid_accesses_in_fmu_binaries(log.read_text()) == []
