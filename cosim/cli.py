@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -42,36 +43,50 @@ def _design(argv: list[str]) -> int:
 
 # ---------------------------------------------------------------------------- run
 def _scenario_from_args(args: argparse.Namespace):
+    """The scenario with the command line's overrides, every check that needs no FMU done
+    before the shipped scenario's FMUs are built into the cache."""
     from .cache import ensure_fmus
     from .scenario import load_scenario, with_overrides
 
     fmu_dir = Path(args.fmu_dir) if args.fmu_dir else None
-    if args.scenario:
-        scenario = load_scenario(Path(args.scenario), fmu_dir=fmu_dir)
-    else:
+    path = Path(args.scenario) if args.scenario else SHIPPED_SCENARIO
+
+    def load(directory: Path | None):
+        return with_overrides(load_scenario(path, fmu_dir=directory), args.set, args.stop_time,
+                              args.step)
+
+    scenario = load(fmu_dir)
+    if not args.scenario:
         if fmu_dir is None:
             fmu_dir = ensure_fmus(say)
+            scenario = load(fmu_dir)
         say(f"running the shipped paper scenario with the FMUs in {fmu_dir}")
-        scenario = load_scenario(SHIPPED_SCENARIO, fmu_dir=fmu_dir)
-    return with_overrides(scenario, args.set, args.stop_time, args.step)
+    return scenario
 
 
 def _cmd_run(args: argparse.Namespace) -> int:
-    from .runner import run
+    from .runner import check_out_path, describe_log, run
     from .summary import format_summaries
 
-    scenario = _scenario_from_args(args)
     out = None if args.no_log else Path(args.out)
+    if out is not None:
+        check_out_path(out)
+    scenario = _scenario_from_args(args)
     outcome = run(scenario, out, background_log=False if args.inline_log else None,
-                  progress=not args.quiet, verbose=args.verbose)
+                  progress=not args.quiet, verbose=args.verbose,
+                  allow_large=args.allow_large_run)
     result = outcome.result
     if outcome.summary and not args.quiet:
         print(format_summaries([scenario.name], [outcome.summary]))
-    if out is not None and out.exists():
-        held = f" (communication points t = {scenario.start_time:g} .. {result.t_end:.9g} s)"
-        print(f"wrote {out}{held if result.error else ''}")
-    if result.error is not None:
+    if result.error is not None:  # the cause first
         print(f"error: {result.error}", file=sys.stderr)
+    if out is not None:
+        report = describe_log(out, outcome, scenario.start_time)
+        if outcome.log is not None:
+            print(report, flush=True)
+        else:
+            say(report)
+    if result.error is not None:
         return getattr(result.error, "exit_code", 1)
     return 0
 
@@ -80,11 +95,13 @@ def _cmd_run(args: argparse.Namespace) -> int:
 def _cmd_plot(args: argparse.Namespace) -> int:
     from .plot import plot_file
 
-    written, skipped = plot_file(Path(args.run), Path(args.out))
+    written, skipped, notes = plot_file(Path(args.run), Path(args.out))
     for path in written:
         print(f"wrote {path}")
     for note in skipped:
         say(f"skipped {note}")
+    for note in notes:
+        say(note)
     return 0 if written else 1
 
 
@@ -104,9 +121,11 @@ def _cmd_demo(args: argparse.Namespace) -> int:
     from .info import run_summary
     from .plot import plot_comparison, plot_run
     from .runlog import read_run
+    from .scenario import load_scenario, with_overrides
     from .summary import format_summaries
 
     out = Path(args.out).resolve()
+    with_overrides(load_scenario(SHIPPED_SCENARIO, fmu_dir=out), stop_time=args.stop_time)
     out.mkdir(parents=True, exist_ok=True)
     say(f"1/4 building the FMUs into {out}")
     for path in build_fmus(out):
@@ -121,7 +140,7 @@ def _cmd_demo(args: argparse.Namespace) -> int:
         command = [sys.executable, "-m", "cosim.cli", "run", str(SHIPPED_SCENARIO),
                    "--fmu-dir", str(out), "--out", str(out / name), "--quiet"]
         if args.stop_time is not None:
-            command += ["--stop-time", repr(args.stop_time)]
+            command += ["--stop-time", args.stop_time]
         if overrides:
             command += ["--set", *overrides]
         say(f"    {label}: fivebar run ... --out {out / name}"
@@ -139,7 +158,10 @@ def _cmd_demo(args: argparse.Namespace) -> int:
     if comparison:
         say(f"    comparison: {comparison}")
     summaries = [run_summary(log) for log in logs.values()]
-    print(format_summaries(list(logs), summaries))
+    table = format_summaries(list(logs), summaries)
+    (out / "summary.txt").write_text(table + "\n")
+    say(f"    summaries side by side: {out / 'summary.txt'} (and below)")
+    print(table)
     return 0
 
 
@@ -163,8 +185,9 @@ def make_parser() -> argparse.ArgumentParser:
                      help="scenario TOML file (default: the shipped paper scenario, with FMUs "
                           "built and designed into a per-user cache)")
     run.add_argument("--out", default="run.mcap", help="MCAP file to write (default: run.mcap)")
-    run.add_argument("--stop-time", type=float, help="override the scenario's stop time [s]")
-    run.add_argument("--step", type=float, help="override the communication step [s]")
+    run.add_argument("--stop-time", metavar="SECONDS",
+                     help="override the scenario's stop time [s]")
+    run.add_argument("--step", metavar="SECONDS", help="override the communication step [s]")
     run.add_argument("--set", action="extend", nargs="+", default=[],
                      metavar="INSTANCE.NAME=VALUE",
                      help="set a parameter before initialisation, e.g. "
@@ -174,6 +197,9 @@ def make_parser() -> argparse.ArgumentParser:
     run.add_argument("--inline-log", action="store_true",
                      help="encode and write the log in this process (default: in a writer "
                           "process, on the other core, when there is one)")
+    run.add_argument("--allow-large-run", action="store_true",
+                     help="run even when the estimated log exceeds 10 GB or the estimated run "
+                          "time 1 h (refused otherwise, before anything is loaded)")
     run.add_argument("--quiet", action="store_true", help="no progress bar, no summary")
     run.add_argument("--verbose", action="store_true", help="print every FMU log line")
     run.set_defaults(func=_cmd_run)
@@ -190,7 +216,8 @@ def make_parser() -> argparse.ArgumentParser:
     demo = sub.add_parser("demo", help="the whole chain: build, design, run designed and "
                                        "baseline gains, plot, compare")
     demo.add_argument("--out", default="out", help="output directory (default: out)")
-    demo.add_argument("--stop-time", type=float, help="shorter runs, e.g. for a smoke test [s]")
+    demo.add_argument("--stop-time", metavar="SECONDS",
+                      help="shorter runs, e.g. for a smoke test [s]")
     demo.set_defaults(func=_cmd_demo)
     return parser
 
@@ -208,6 +235,10 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("error: interrupted", file=sys.stderr)
         return 130
+    except BrokenPipeError:  # the reader went away (`fivebar info RUN | head`): stop quietly
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())  # nothing more to flush at exit
+        return 141  # what a shell reports for a process ended by SIGPIPE
 
 
 if __name__ == "__main__":

@@ -22,21 +22,25 @@ class FmuArchiveError(ScenarioError):
 class SimulationError(CosimError):
     """An FMU failed while the system ran (or was being set up).
 
-    Carries the instance, the simulation time, the FMI function and status, and the FMU's own
-    log lines, so that the message alone explains what happened.
+    The message leads with the FMU's own explanation (`cause`: the lines it logged at status
+    Error, or Fatal when it logged no Error), then the master's account in parentheses: the
+    instance, the FMI function, its status, the time. The FMU's other log lines (pythonfmu's
+    generic "Fatal py exception encountered", info lines) are kept in `log_lines` and shown
+    only by `--verbose`.
     """
 
     def __init__(self, message: str, instance: str | None = None, time: float | None = None,
                  function: str | None = None, status: int | None = None,
-                 log_lines: tuple[str, ...] = ()) -> None:
+                 log_lines: tuple[str, ...] = (), cause: tuple[str, ...] = ()) -> None:
         self.instance = instance
         self.time = time
         self.function = function
         self.status = status
         self.log_lines = tuple(log_lines)
+        self.cause = tuple(cause)
         text = message
-        if self.log_lines:
-            text += "\n  the FMU said:\n" + "\n".join(f"    {line}" for line in self.log_lines)
+        if self.cause:
+            text = "\n".join(self.cause) + f"\n  ({message})"
         super().__init__(text)
 
 

@@ -73,10 +73,16 @@ class Execution:
 
     # ------------------------------------------------------------------ set-up
     def initialize(self) -> None:
+        """Load, set the parameters, initialise. A bad set-up is usually refused by the first
+        call that needs the FMU's model: for this project's FMUs that is fmi2GetReal in
+        initialisation mode (the master reads the outputs to feed the inputs before
+        fmi2ExitInitializationMode), and the failure message says which call it was."""
         s = self.scenario
+        self.warn_free_inputs()
         for name, inst in self.plan.instances.items():
             slave = Slave(name, inst.archive, on_log=self._on_log)
             self.slaves[name] = slave
+            slave.phase = "during set-up, before initialisation"
             slave.load()
             for pname, value in inst.parameters.items():
                 slave.set_value(inst.variable(pname), value)
@@ -87,15 +93,35 @@ class Execution:
         for slave in self.slaves.values():
             slave.call("fmi2EnterInitializationMode", time=s.start_time)
             slave.initialised = True
+            slave.phase = "during set-up, in initialisation mode"
         self.algorithm.transfer(s.start_time)
         for slave in self.slaves.values():
             slave.call("fmi2ExitInitializationMode", time=s.start_time)
+        for slave in self.slaves.values():
+            slave.phase = "during set-up, after initialisation"
         self.algorithm.read_unconnected_inputs()
         self.algorithm.transfer(s.start_time)
         for name, inst in self.plan.instances.items():
             md = inst.archive.model_description
             params = [v for v in md.modelVariables if v.causality == "parameter"]
             self.parameter_values[name] = self.slaves[name].get_values(params)
+        for slave in self.slaves.values():
+            slave.phase = ""
+
+    def warn_free_inputs(self) -> None:
+        """Warn once, at the start, for every input that nothing drives: it keeps its start
+        value for the whole run, which is rarely what a scenario means."""
+        for name, inst in self.plan.instances.items():
+            for var in inst.archive.model_description.modelVariables:
+                if var.causality != "input" or var.name in inst.connected_inputs or (
+                        var.name in inst.parameters):
+                    continue
+                unit = var.unit or (var.declaredType.unit if var.declaredType else None)
+                start = " ".join(str(x) for x in (var.start, unit) if x is not None)
+                self._on_log(name, WARNING,
+                             f"(master) input {var.name} is driven by no connection and set by "
+                             f"no parameter: it keeps its start value {start or '(none)'} for "
+                             "the whole run; connect it or set it in the scenario")
 
     # ------------------------------------------------------------------ stepping
     def step(self) -> None:

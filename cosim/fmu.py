@@ -11,10 +11,12 @@ from __future__ import annotations
 
 import ctypes
 import hashlib
+import io
 import shutil
 import stat
 import tempfile
 import zipfile
+import zlib
 from collections import deque
 from dataclasses import dataclass, field
 from pathlib import Path, PurePosixPath
@@ -23,6 +25,9 @@ from typing import Any
 from .errors import FmuArchiveError, SimulationError
 
 STATUS_NAMES = ("OK", "Warning", "Discard", "Error", "Fatal", "Pending")
+# what reading a damaged zip entry raises: bad CRC, bad deflate data, truncated data, an
+# unknown compression method
+DAMAGED_ENTRY = (zipfile.BadZipFile, zlib.error, EOFError, NotImplementedError, ValueError)
 OK, WARNING, DISCARD, ERROR, FATAL = 0, 1, 2, 3, 4
 LOG_LINES_KEPT = 40
 
@@ -54,6 +59,20 @@ def check_zip_entries(path: Path, zf: zipfile.ZipFile) -> None:
             )
 
 
+def check_zip_data(path: Path, zf: zipfile.ZipFile) -> None:
+    """Read every entry to its end, so that its CRC is checked: a damaged binary is refused
+    here, in one line, not as a traceback when the FMU is extracted."""
+    for info in zf.infolist():
+        try:
+            with zf.open(info) as f:
+                while f.read(1 << 20):
+                    pass
+        except DAMAGED_ENTRY as exc:
+            raise FmuArchiveError(
+                f"{path}: the FMU is damaged: entry {info.filename!r} cannot be read ({exc}); "
+                "rebuild it (`fivebar build`) or copy it again") from None
+
+
 @dataclass
 class FmuArchive:
     """An FMU file, checked and described, not yet extracted or loaded."""
@@ -83,13 +102,17 @@ class FmuArchive:
                 "--fmu-dir DIR (relative FMU paths are taken from there, else from the "
                 "scenario file's folder), or fix the path in the scenario"
             )
-        data = path.read_bytes()
         try:
-            with zipfile.ZipFile(path) as zf:
+            data = path.read_bytes()
+        except OSError as exc:
+            raise FmuArchiveError(f"{path}: cannot read the FMU: {exc.strerror}") from None
+        try:
+            with zipfile.ZipFile(io.BytesIO(data)) as zf:
                 check_zip_entries(path, zf)
                 names = set(zf.namelist())
                 if "modelDescription.xml" not in names:
                     raise FmuArchiveError(f"{path} is not an FMU: it has no modelDescription.xml")
+                check_zip_data(path, zf)
                 resources = {
                     r: zf.read(f"resources/{r}") for r in wanted_resources
                     if f"resources/{r}" in names
@@ -115,7 +138,8 @@ class Slave:
     def __init__(self, name: str, archive: FmuArchive, on_log=None) -> None:
         self.name = name
         self.archive = archive
-        self.log_lines: deque[str] = deque(maxlen=LOG_LINES_KEPT)
+        self.log_records: deque[tuple[int, str]] = deque(maxlen=LOG_LINES_KEPT)
+        self.phase = ""  # e.g. "in initialisation mode", for the failure message
         self._on_log = on_log
         self._dir: Path | None = None
         self._fmu = None
@@ -138,9 +162,14 @@ class Slave:
 
         _LIVE[self.name] = self
         self._dir = Path(tempfile.mkdtemp(prefix=f"fivebar_{self.name}_"))  # mode 0700
-        with zipfile.ZipFile(self.archive.path) as zf:
-            check_zip_entries(self.archive.path, zf)  # the file may have changed since
-            zf.extractall(self._dir)
+        try:
+            with zipfile.ZipFile(self.archive.path) as zf:
+                check_zip_entries(self.archive.path, zf)  # the file may have changed since
+                check_zip_data(self.archive.path, zf)
+                zf.extractall(self._dir)
+        except (OSError, zipfile.BadZipFile) as exc:
+            raise FmuArchiveError(f"{self.archive.path}: cannot extract the FMU: {exc}; it "
+                                  "changed after it was checked") from None
         md = self.archive.model_description
         callbacks = fmi2CallbackFunctions()
         callbacks.logger = fmi2CallbackLoggerTYPE(self._logger)
@@ -162,7 +191,7 @@ class Slave:
             raise SimulationError(
                 f"{self.name}: fmi2Instantiate failed for {self.archive.path}",
                 instance=self.name, function="fmi2Instantiate",
-                log_lines=tuple(self.log_lines)) from None
+                log_lines=self.log_lines, cause=self.cause_lines()) from None
         self.component = fmu.component
         functions = fmu._functions  # the C functions, bound once by fmpy at load
         self.fmi2GetReal = functions["fmi2GetReal"]
@@ -178,9 +207,26 @@ class Slave:
 
     def _record(self, status: int, message: bytes | None) -> None:
         text = message.decode("utf-8", "replace") if message else ""
-        self.log_lines.append(f"[{STATUS_NAMES[status] if 0 <= status < 6 else status}] {text}")
+        self.log_records.append((status, text))
         if self._on_log is not None:
             self._on_log(self.name, status, text)
+
+    @property
+    def log_lines(self) -> tuple[str, ...]:
+        """The FMU's recent log lines, each with its status."""
+        return tuple(f"[{STATUS_NAMES[s] if 0 <= s < 6 else s}] {text}"
+                     for s, text in self.log_records)
+
+    def cause_lines(self) -> tuple[str, ...]:
+        """What the FMU said went wrong: its Error (or Discard) lines; failing those, its
+        Fatal lines (pythonfmu adds a generic Fatal line to every Python exception)."""
+        for wanted in ((ERROR, DISCARD), (FATAL,)):
+            lines = [text for status, text in self.log_records if status in wanted]
+            if lines:
+                prefix = f"{self.name}: "
+                return tuple(prefix + (t[len(prefix):] if t.startswith(prefix) else t)
+                             for t in lines)
+        return ()
 
     # ------------------------------------------------------------------ calls
     def check(self, status: int, function: str, time: float | None) -> None:
@@ -195,10 +241,15 @@ class Slave:
         self.failed = True
         self.fatal = self.fatal or status == FATAL
         at = f" at t = {time:.9g} s" if time is not None else ""
+        phase = f" {self.phase}" if self.phase else ""
+        cause = self.cause_lines()
+        more = ("--verbose shows every line the FMUs logged" if cause else
+                "the FMU logged no explanation; --verbose shows its log")
         raise SimulationError(
-            f"{self.name}: {function} returned {status_name(status)}{at}; the run stops here",
+            f"{self.name}: {function} returned {status_name(status)}{at}{phase}; the run stops "
+            f"here; {more}",
             instance=self.name, time=time, function=function, status=status,
-            log_lines=tuple(self.log_lines))
+            log_lines=self.log_lines, cause=cause)
 
     def call(self, function: str, *args, time: float | None = None) -> int:
         status = self._functions[function](self.component, *args)

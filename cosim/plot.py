@@ -157,11 +157,31 @@ def plot_run(log: RunLog, out_dir: Path) -> tuple[list[Path], list[str]]:
     return written, skipped
 
 
-def plot_file(path: Path, out_dir: Path) -> tuple[list[Path], list[str]]:
+def plot_file(path: Path, out_dir: Path) -> tuple[list[Path], list[str], list[str]]:
+    """(figures written, figures skipped, notes on where the data stops early)."""
     log = read_run(path)
     if not any(t.count for t in log.topics.values()):
         raise CosimError(f"{path} holds no messages to plot")
-    return plot_run(log, out_dir)
+    written, skipped = plot_run(log, out_dir)
+    return written, skipped, ends_early(log)
+
+
+def ends_early(log: RunLog) -> list[str]:
+    """Say so when the figures stop before the run's horizon: a damaged (or cut) file, or a
+    run that failed or was interrupted."""
+    ends = [t.log_times[-1] for t in log.topics.values()
+            if t.count and t.name not in ("/scene", "/log")]
+    t_end = max(ends) / 1e9 if ends else 0.0
+    if not log.complete:
+        return [f"the figures stop at t = {t_end:.9g} s: {log.path} is damaged there "
+                f"({log.problem}); everything before that is plotted"]
+    recorded = log.metadata.get("fivebar.summary", {})
+    status = recorded.get("status", "ok")
+    if status != "ok":
+        cause = recorded.get("error", "").split("\n")[0]
+        return [f"the figures stop at t = {t_end:.9g} s, where the run ended ({status}"
+                + (f": {cause}" if cause else "") + ")"]
+    return []
 
 
 def plot_comparison(logs: dict[str, RunLog], out: Path) -> Path | None:

@@ -100,6 +100,9 @@ class RunLog:
 
 def read_run(path: Path) -> RunLog:
     path = Path(path)
+    if path.is_dir():
+        raise CosimError(f"{path} is a directory, not an MCAP file; give a run's log file, "
+                         f"e.g. {path / 'run.mcap'}")
     if not path.is_file():
         raise CosimError(f"{path} does not exist")
     log = RunLog(path=path, size=path.stat().st_size)

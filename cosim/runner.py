@@ -6,14 +6,25 @@ import os
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from .errors import ScenarioError
 from .execution import Execution, RunResult, print_fmu_log
 from .observers import Observer
 from .observers.mcap_logger import McapLogger, check_scene
 from .observers.progress import ProgressBar
+from .observers.recorder import partial_path
 from .observers.summary import SummaryObserver, summary_variables
 from .scenario import Scenario
 from .summary import SummarySpec
 from .system import SystemPlan, build_system, open_archives
+
+# Run-size estimates, measured on the paper's system (2 instances, 38 logged values per
+# communication point; README, "Benchmarks"): 13.4 MB of MCAP for 20 001 points, /scene
+# included, i.e. 17.6 bytes per logged value and point; 75 us per step with logging,
+# 70 without, i.e. about 40 us per instance and step.
+LOG_BYTES_PER_VALUE = 17.6
+SECONDS_PER_INSTANCE_STEP = 40e-6
+MAX_LOG_BYTES = 10e9  # refused above this unless --allow-large-run
+MAX_RUN_SECONDS = 3600.0
 
 
 @dataclass
@@ -22,6 +33,52 @@ class RunOutcome:
     summary: dict[str, str] = field(default_factory=dict)
     plan: SystemPlan | None = None
     execution: Execution | None = None
+    log: Path | None = None  # the log file this run wrote (None: none was written)
+    replaced: bool = False  # it replaced an earlier file of that name
+    log_started: bool = False  # the log file was opened (the run got past set-up)
+
+
+def _size(n: float) -> str:
+    for unit, scale in (("TB", 1e12), ("GB", 1e9), ("MB", 1e6), ("kB", 1e3)):
+        if n >= scale:
+            return f"{n / scale:.3g} {unit}"
+    return f"{n:.0f} B"
+
+
+def _duration(seconds: float) -> str:
+    for unit, scale in (("d", 86400.0), ("h", 3600.0), ("min", 60.0)):
+        if seconds >= scale:
+            return f"{seconds / scale:.3g} {unit}"
+    return f"{seconds:.2g} s"
+
+
+def estimate(scenario: Scenario, plan: SystemPlan, log: bool) -> tuple[float, float]:
+    """(log bytes, run seconds) expected for the run, from its step count."""
+    values = sum(len(inst.log_names) for inst in plan.instances.values())
+    n = scenario.steps + 1
+    return (n * values * LOG_BYTES_PER_VALUE if log else 0.0,
+            scenario.steps * len(plan.instances) * SECONDS_PER_INSTANCE_STEP)
+
+
+def check_run_size(scenario: Scenario, plan: SystemPlan, log: bool) -> None:
+    """Refuse, before anything is loaded, a run whose log or run time would be far beyond
+    what anyone runs by accident (e.g. --stop-time 1e6: 670 GB of log)."""
+    size, seconds = estimate(scenario, plan, log)
+    if size <= MAX_LOG_BYTES and seconds <= MAX_RUN_SECONDS:
+        return
+    fixes = ["take a larger --step or a shorter --stop-time"]
+    if size > MAX_LOG_BYTES:
+        fixes.append("run with --no-log (no log file)")
+    fixes.append("or pass --allow-large-run to run it anyway")
+    log_text = f"write about {_size(size)} of log and " if log else ""
+    raise ScenarioError(
+        f"this run is too large to start unasked: {scenario.steps:,} steps "
+        f"({scenario.stop_time - scenario.start_time:g} s at a step of {scenario.step:g} s) "
+        f"would {log_text}take about {_duration(seconds)} (estimated at "
+        f"{LOG_BYTES_PER_VALUE:g} bytes per logged value and step and "
+        f"{SECONDS_PER_INSTANCE_STEP * 1e6:g} us per instance and step, as measured for the "
+        f"paper's system); the limits are {_size(MAX_LOG_BYTES)} of log and "
+        f"{_duration(MAX_RUN_SECONDS)} of run time. {'; '.join(fixes).capitalize()}")
 
 
 def prepare(scenario: Scenario, log: bool = True) -> tuple[SystemPlan, SummarySpec]:
@@ -44,23 +101,72 @@ def cores_available() -> int:
         return os.cpu_count() or 1
 
 
+def check_out_path(out: Path) -> None:
+    """The log's file name, checked before anything runs."""
+    out = Path(out)
+    if out.is_dir():
+        raise ScenarioError(f"--out {out} is a directory; give the log's file name, e.g. "
+                            f"--out {out / 'run.mcap'}")
+    for parent in out.parents:
+        if parent.exists():
+            if not parent.is_dir():
+                raise ScenarioError(f"--out {out}: {parent} is a file, not a directory")
+            break
+
+
 def run(scenario: Scenario, out: Path | None, background_log: bool | None = None,
         progress: bool = True, verbose: bool = False,
-        extra_observers: tuple[Observer, ...] = ()) -> RunOutcome:
+        extra_observers: tuple[Observer, ...] = (), allow_large: bool = False) -> RunOutcome:
     """Check and run the scenario; out=None runs without logging. The log is written by a
-    writer process when a second core is available (background_log=None decides so)."""
+    writer process when a second core is available (background_log=None decides so).
+
+    The log is written to `partial_path(out)` and renamed to `out` when it is finished,
+    whatever ended the run once it was set up; a run that fails during set-up writes
+    nothing and leaves an existing `out` as it was (RunOutcome.log says which happened)."""
     if background_log is None:
         background_log = cores_available() >= 2
+    if out is not None:
+        check_out_path(Path(out))
     plan, spec = prepare(scenario, log=out is not None)
+    if not allow_large:
+        check_run_size(scenario, plan, log=out is not None)
     summary = SummaryObserver(spec)
     observers: list[Observer] = [summary, *extra_observers]
+    logger = None
+    existed = False
     if out is not None:
         Path(out).parent.mkdir(parents=True, exist_ok=True)
-        observers.append(McapLogger(Path(out), background=background_log,
-                                    summary_source=lambda: summary.result))
+        existed = Path(out).exists()
+        logger = McapLogger(Path(out), background=background_log,
+                            summary_source=lambda: summary.result)
+        observers.append(logger)
     if progress:
         observers.append(ProgressBar())
     execution = Execution(scenario, plan, observers,
                           log_printer=lambda i, s, m: print_fmu_log(i, s, m, verbose))
     result = execution.run()
-    return RunOutcome(result, summary.result, plan, execution)
+    written = logger.written if logger is not None else None
+    return RunOutcome(result, summary.result, plan, execution, log=written,
+                      replaced=existed and written is not None,
+                      log_started=logger is not None and logger.started)
+
+
+def describe_log(out: Path, outcome: RunOutcome, start_time: float) -> str:
+    """One line on what this run did to the file named by --out (and to an earlier one)."""
+    result = outcome.result
+    if outcome.log is not None:
+        text = f"wrote {out}"
+        if result.error is not None:
+            status = "interrupted" if result.error.exit_code == 130 else "failed"
+            text += (f": the log of this {status} run, communication points t = "
+                     f"{start_time:g} .. {result.t_end:.9g} s")
+        if outcome.replaced:
+            text += f" (it replaced the earlier {Path(out).name})"
+        return text
+    kept = f"the earlier {out} is unchanged" if Path(out).exists() else "no file was created"
+    partial = partial_path(out)
+    if outcome.log_started:  # set up, but the writer failed
+        where = f"; what was written is in {partial}" if partial.exists() else ""
+        return f"{out} not written: its log could not be finished{where}; {kept}"
+    return (f"{out} not written: the run failed during set-up, before the first "
+            f"communication point; {kept}")

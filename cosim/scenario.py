@@ -31,6 +31,10 @@ from typing import Any
 from .errors import ScenarioError
 
 NAME = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*$")
+# a number as the command line may give it: plain decimal, optional exponent, or TOML's
+# inf/nan words; no underscores (Python's float() reads "0_1" as 1.0), no hex, no spaces
+DECIMAL = re.compile(r"^[+-]?(\d+\.?\d*|\.\d+)([eE][+-]?\d+)?$|^[+-]?(inf|nan)$")
+INTEGER = re.compile(r"^[+-]?\d+$")
 CONNECTION = re.compile(r"^\s*([^.\s]+)\.(\S+)\s*->\s*([^.\s]+)\.(\S+)\s*$")
 Value = float | int | bool | str
 
@@ -95,9 +99,19 @@ def _where(path: Path | None) -> str:
 
 
 def _number(value: Any, what: str, path: Path | None) -> float:
-    if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
-        raise ScenarioError(f"{_where(path)}{what} = {value!r} must be a finite number")
+    """A number from the file (its range is checked by check_time_grid, with the overrides)."""
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        raise ScenarioError(f"{_where(path)}{what} = {value!r} must be a number")
     return float(value)
+
+
+def parse_decimal(text: str, what: str) -> float:
+    """A number given as text on the command line: plain decimal only (see DECIMAL)."""
+    if not DECIMAL.match(text.strip()):
+        raise ScenarioError(f"{what} {text!r} is not a plain decimal number; give digits with "
+                            "an optional point and exponent, e.g. 1.5, -0.25 or 2e-3 (no "
+                            "underscores)")
+    return float(text)
 
 
 def parse_connection(text: Any, path: Path | None = None) -> Connection:
@@ -171,25 +185,38 @@ def parse_scenario(data: dict[str, Any], path: Path | None = None, text: str = "
         start_time=start, stop_time=stop, step=step,
         scene=data.get("scene"), summary=data.get("summary"), source=path, text=text,
     )
-    check_time_grid(scenario)
+    check_time_grid(scenario, where=_where(path))
     return scenario
 
 
-def check_time_grid(s: Scenario) -> None:
+def check_time_grid(s: Scenario, given: dict[str, str] | None = None, where: str = "") -> None:
+    """The one rule for the time grid, whether its values come from the file or from the
+    command line (`given` names the option that set a value, for the message)."""
+    def name(key: str) -> str:
+        origin = f" (from {given[key]})" if given and key in given else ""
+        return f"{where}{key} = {getattr(s, key)} s{origin}"
+
+    for key in ("start_time", "stop_time", "step"):
+        if not math.isfinite(getattr(s, key)):
+            raise ScenarioError(f"{name(key)} must be a finite number")
     if not s.start_time >= 0.0:
         # MCAP log times are unsigned nanoseconds since t = 0
-        raise ScenarioError(f"start_time = {s.start_time} s must not be negative")
+        raise ScenarioError(f"{name('start_time')} must not be negative")
     if not s.step > 0.0:
-        raise ScenarioError(f"step = {s.step} s must be positive")
+        raise ScenarioError(f"{name('step')} must be positive")
     if not s.stop_time > s.start_time:
-        raise ScenarioError(
-            f"stop_time = {s.stop_time} s must be after start_time = {s.start_time} s")
-    n = (s.stop_time - s.start_time) / s.step
+        raise ScenarioError(f"{name('stop_time')} must be after start_time = "
+                            f"{s.start_time} s")
+    horizon = s.stop_time - s.start_time
+    n = horizon / s.step
     if abs(n - round(n)) > 1e-6 * max(1.0, n):
         raise ScenarioError(
-            f"the horizon {s.stop_time - s.start_time} s is not a whole number of steps of "
+            f"{where}the horizon {horizon} s is not a whole number of steps of "
             f"{s.step} s; choose a step that divides it"
         )
+    if round(n) < 1:
+        raise ScenarioError(f"{name('step')} is longer than the horizon {horizon} s; choose a "
+                            "step that divides it")
 
 
 def load_scenario(path: Path, fmu_dir: Path | None = None) -> Scenario:
@@ -217,9 +244,12 @@ def parse_assignment(text: str) -> tuple[str, str, str]:
 
 
 def with_overrides(s: Scenario, assignments: list[str] | None = None,
-                   stop_time: float | None = None, step: float | None = None) -> Scenario:
-    """Apply command-line overrides; values stay strings until typed against the FMU."""
+                   stop_time: float | str | None = None,
+                   step: float | str | None = None) -> Scenario:
+    """Apply command-line overrides (checked by the same rules as the file); --set values
+    stay strings until typed against the FMU, --stop-time and --step may be given as text."""
     instances = {spec.name: dict(spec.parameters) for spec in s.instances}
+    given: dict[tuple[str, str], str] = {}
     for text in assignments or []:
         instance, name, value = parse_assignment(text)
         if instance not in instances:
@@ -227,14 +257,22 @@ def with_overrides(s: Scenario, assignments: list[str] | None = None,
                 f"--set {text!r}: no instance named {instance!r}; the scenario has "
                 f"{', '.join(instances)}"
             )
+        if (instance, name) in given:
+            raise ScenarioError(
+                f"--set {instance}.{name} is given twice ({given[instance, name]!r}, then "
+                f"{value!r}); give each parameter once")
+        given[instance, name] = value
         instances[instance][name] = RawValue(value)
+    times = {"stop_time": (stop_time, "--stop-time"), "step": (step, "--step")}
+    values = {key: getattr(s, key) if value is None else
+              parse_decimal(value, option) if isinstance(value, str) else float(value)
+              for key, (value, option) in times.items()}
     new = replace(
         s,
         instances=tuple(replace(spec, parameters=instances[spec.name]) for spec in s.instances),
-        stop_time=s.stop_time if stop_time is None else float(stop_time),
-        step=s.step if step is None else float(step),
+        **values,
     )
-    check_time_grid(new)
+    check_time_grid(new, given={k: option for k, (v, option) in times.items() if v is not None})
     return new
 
 

@@ -18,7 +18,7 @@ from typing import Any
 
 from .errors import ScenarioError
 from .fmu import FmuArchive
-from .scenario import RawValue, Scenario, Value
+from .scenario import DECIMAL, INTEGER, RawValue, Scenario, Value
 
 SETTABLE_CAUSALITIES = ("parameter", "input")
 
@@ -79,6 +79,12 @@ def coerce(instance: str, variable: Any, value: Value) -> Value:
         return typed
     if kind not in _EXAMPLES:
         raise ScenarioError(f"{where}: variables of type {kind} are not supported by the master")
+    if raw and kind in ("Real", "Integer", "Enumeration") and value.strip() and (
+            value.strip()[0] in "+-.0123456789"):
+        example = "1.5, -0.25 or 2e-3" if kind == "Real" else "3 or -2"
+        raise ScenarioError(f"--set {where}={value}: {value!r} is not a plain decimal "
+                            f"{'number' if kind == 'Real' else 'integer'}; {where} is a "
+                            f"{kind}, give e.g. {example} (no underscores)")
     raise ScenarioError(f"{where} = {value!r}: type mismatch, {where} is a {kind}; give "
                         f"{_EXAMPLES[kind]}")
 
@@ -89,14 +95,16 @@ _EXAMPLES = {"Real": "a number", "Integer": "an integer", "Enumeration": "an int
 
 def _typed(kind: str, value: Value, raw: bool) -> Value | None:
     """The value typed as `kind`, or None when it does not fit."""
-    try:
-        if kind == "Real" and not isinstance(value, bool) and (raw or not isinstance(value, str)):
-            return float(value)
-        if kind in ("Integer", "Enumeration") and not isinstance(value, bool | float) and (
-                raw or not isinstance(value, str)):
-            return int(value)
-    except ValueError:
-        return None
+    if raw:  # command-line text: plain decimal only (Python's float() also takes "0_1")
+        if kind == "Real":
+            return float(value) if DECIMAL.match(value.strip()) else None
+        if kind in ("Integer", "Enumeration"):
+            return int(value) if INTEGER.match(value.strip()) else None
+    elif kind == "Real" and isinstance(value, int | float) and not isinstance(value, bool):
+        return float(value)
+    elif kind in ("Integer", "Enumeration") and isinstance(value, int) and not isinstance(
+            value, bool):
+        return int(value)
     if kind == "Boolean":
         if raw and value.lower() in ("true", "1", "false", "0"):
             return value.lower() in ("true", "1")

@@ -48,8 +48,9 @@ def test_fault_stops_the_run_and_keeps_the_log(tmp_path, fmu_dir, controller_fmu
     assert proc.returncode == 1
     err = proc.stderr
     assert "Traceback" not in err
-    assert "error: plant: fmi2DoStep(t = 1 s, h = 0.001 s) returned fmi2Discard" in err
-    assert "input tau1 = nan N.m is not finite" in err  # the FMU's own log line
+    # the FMU's own explanation first, then the master's account of the call
+    assert "error: plant: step from t = 1 s failed: input tau1 = nan N.m is not finite" in err
+    assert "(plant: fmi2DoStep(t = 1 s, h = 0.001 s) returned fmi2Discard at t = 1 s" in err
     assert "injected fault" in err  # the controller's warning was shown
     summary, messages, metadata = read_complete(tmp_path / "fault.mcap")
     for topic in ("/plant", "/controller"):
@@ -105,7 +106,7 @@ def wait_for_chunks(path: Path, proc: subprocess.Popen, min_bytes: int = 400_000
 @pytest.mark.parametrize("signum", [signal.SIGTERM, signal.SIGINT])
 def test_signal_finishes_the_file(tmp_path, fmu_dir, controller_fmu, signum) -> None:
     proc = start_long_run(tmp_path, fmu_dir)
-    wait_for_chunks(tmp_path / "long.mcap", proc)
+    wait_for_chunks(tmp_path / "long.partial.mcap", proc)  # renamed once finished
     proc.send_signal(signum)
     _, err = proc.communicate(timeout=60)
     assert proc.returncode == 130
@@ -120,27 +121,32 @@ def test_signal_finishes_the_file(tmp_path, fmu_dir, controller_fmu, signum) -> 
 def test_killed_master_still_gets_its_file_finished(tmp_path, fmu_dir, controller_fmu) -> None:
     """SIGKILL on the master: the writer process reads the end of the pipe and finishes."""
     proc = start_long_run(tmp_path, fmu_dir)
-    wait_for_chunks(tmp_path / "long.mcap", proc)
+    wait_for_chunks(tmp_path / "long.partial.mcap", proc)
     os.kill(proc.pid, signal.SIGKILL)
     proc.communicate(timeout=60)
     deadline = time.monotonic() + 30
-    while not read_run(tmp_path / "long.mcap").complete:
+    # the writer finishes the file and renames it to the name asked for
+    while not (tmp_path / "long.mcap").exists():
         assert time.monotonic() < deadline, "the writer did not finish the file"
         time.sleep(0.1)
+    assert not (tmp_path / "long.partial.mcap").exists()
     _, messages, metadata = read_complete(tmp_path / "long.mcap")
     assert metadata["fivebar.summary"]["status"] == "incomplete"
     assert len([m for t, m in messages if t == "/plant"]) > 500
 
 
 def test_killed_inline_writer_leaves_complete_chunks(tmp_path, fmu_dir, controller_fmu) -> None:
-    """SIGKILL with the log written in-process: a truncated file, read up to its last chunk."""
+    """SIGKILL with the log written in-process: a truncated file, read up to its last chunk,
+    under the name that says it was never finished; the earlier long.mcap is untouched."""
+    (tmp_path / "long.mcap").write_bytes(b"an earlier run's log")
     proc = start_long_run(tmp_path, fmu_dir, "--inline-log")
-    wait_for_chunks(tmp_path / "long.mcap", proc)
+    wait_for_chunks(tmp_path / "long.partial.mcap", proc)
     os.killpg(proc.pid, signal.SIGKILL)
     proc.communicate(timeout=60)
-    info = run("info", "long.mcap", cwd=tmp_path)
+    assert (tmp_path / "long.mcap").read_bytes() == b"an earlier run's log"
+    info = run("info", "long.partial.mcap", cwd=tmp_path)
     assert info.returncode == 0 and "TRUNCATED" in info.stdout
-    log = read_run(tmp_path / "long.mcap")
+    log = read_run(tmp_path / "long.partial.mcap")
     assert log.chunks >= 1 and log.topics["/plant"].count >= 500
     assert log.topics["/plant"].count == log.topics["/controller"].count
 

@@ -28,7 +28,7 @@ from typing import TYPE_CHECKING, Any
 
 from ..errors import CosimError, Interrupted, ScenarioError
 from . import Observer
-from .recorder import McapRecorder
+from .recorder import McapRecorder, partial_path
 
 if TYPE_CHECKING:
     from ..execution import Execution
@@ -174,6 +174,8 @@ class McapLogger(Observer):
             self.sink = ProcessSink()
         self.t = 0.0
         self._early_log: list[tuple[str, int, str]] = []  # lines logged before set-up
+        self.written: Path | None = None  # the finished file, once renamed to `path`
+        self.started = False  # the file was opened (the run got past set-up)
 
     # ------------------------------------------------------------------ set-up
     def simulation_initialized(self, execution: Execution) -> None:
@@ -200,7 +202,8 @@ class McapLogger(Observer):
         self.batch_address = ctypes.addressof(self.batch)
         self.pending, self.k0 = 0, 0
         setup = {
-            "path": str(self.path), "start_time": scenario.start_time, "step": scenario.step,
+            "path": str(partial_path(self.path)), "final_path": str(self.path),
+            "start_time": scenario.start_time, "step": scenario.step,
             "steps": scenario.steps, "topics": topics, "chunk_seconds": self.chunk_seconds,
             "compression": self.compression,
             "metadata": {"fivebar.run": self.run_metadata(execution)},
@@ -209,6 +212,7 @@ class McapLogger(Observer):
         }
         if self.sink is None:
             self.sink = InlineSink()
+        self.started = True
         self.sink.start(setup)
         self.t = scenario.start_time
         for line in self._early_log:
@@ -323,3 +327,4 @@ class McapLogger(Observer):
             summary["error"] = str(error)
         sink, self.sink = self.sink, None
         sink.finish(summary)
+        self.written = self.path

@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import time
 from pathlib import Path
 from typing import Any
@@ -64,6 +65,9 @@ class McapRecorder:
     def __init__(self, setup: dict[str, Any]) -> None:
         self.setup = setup
         self.path = Path(setup["path"])
+        # the file is written under this name and renamed to final_path once finished, so
+        # that a file of the final name is always a finished log (see partial_path)
+        self.final_path = Path(setup["final_path"]) if setup.get("final_path") else None
         self.start_time = float(setup["start_time"])
         self.step = float(setup["step"])
         self.chunk_seconds = float(setup.get("chunk_seconds", 0.25))
@@ -173,3 +177,13 @@ class McapRecorder:
             "status": "incomplete", "error": "the master stopped without finishing the run"})
         self.writer.finish()
         self._file.close()
+        if self.final_path is not None:
+            os.replace(self.path, self.final_path)
+
+
+def partial_path(path: Path) -> Path:
+    """Where the log of a run is written until it is finished: run.mcap -> run.partial.mcap.
+    Only a killed writer leaves a file under this name (readable up to its last chunk)."""
+    path = Path(path)
+    return path.with_name(f"{path.stem}.partial{path.suffix}" if path.suffix
+                          else f"{path.name}.partial")

@@ -36,6 +36,15 @@ from .kinematics import (
 from .parameters import FiveBarParameters
 
 MAX_INTERNAL_STEPS = 100_000  # per communication step: beyond this the step is refused
+# internal steps shorter than this (relative to max(1 s, |t|)) are below what float64 time
+# can resolve and are refused; a communication step shorter than it is refused up front
+TIME_RESOLUTION = 1e-12
+# Bounds that no mechanism reaches, used only to explain a refused step: above them the
+# cause is the input (or a parameter), not the dynamics
+MAX_PHYSICAL_TORQUE = 1e9  # N.m
+MAX_PHYSICAL_ACCELERATION = 1e9  # rad/s^2
+# "near a singularity": |sin(theta12 - theta22)| below this (about 3 degrees from aligned)
+NEAR_SINGULARITY = 0.05
 
 OUTPUT_NAMES = (
     "theta11", "theta21", "theta12", "theta22",
@@ -252,6 +261,13 @@ class FiveBarDAE:
                 )
         if not (step_size > 0.0 and math.isfinite(step_size)):
             raise ModelError(f"communication step {step_size} s must be positive and finite")
+        resolution = TIME_RESOLUTION * max(1.0, abs(self.time))
+        if step_size < resolution:
+            raise ModelError(
+                f"communication step {step_size:.3g} s at t = {self.time:.9g} s is below the "
+                f"integrator's time resolution there ({resolution:.3g} s = "
+                f"{TIME_RESOLUTION:g} x max(1 s, |t|)); take a communication step of at least "
+                f"{resolution:.3g} s")
         t, y, h = self.time, self._y, self._h
         terms0 = self._terms_at_state  # valid for y until the first internal step is taken
         t_end = t + step_size
@@ -263,17 +279,12 @@ class FiveBarDAE:
             # it); the carried step size h is only ever changed by the error control
             last = h >= remaining * (1.0 - 1e-9)
             h_try = remaining if last else h
-            h_min = 1e-12 * max(1.0, abs(t))
+            h_min = TIME_RESOLUTION * max(1.0, abs(t))
             steps += 1
             if steps > MAX_INTERNAL_STEPS or h_try < h_min:
                 if stage_error is not None:  # the trial stages kept leaving the assembly
                     raise stage_error
-                q = self._full_angles(y)
-                raise SingularConfiguration(
-                    f"at t = {t:.9g} s the integrator needed steps below {h_try:.3g} s "
-                    f"({steps} internal steps in this communication step) to meet tolerance "
-                    f"{tol:g}: the motion is at a singularity of the dynamics "
-                    f"(|sin(theta12 - theta22)| = {abs(math.sin(q[2] - q[3])):.3g})")
+                raise self._refused_step(y, t, tau1, tau2, h_try, steps, step_size)
             try:
                 y_new, err = self._merson_step(y, h_try, tau1, tau2, t, terms0)
             except ModelError as exc:
@@ -302,6 +313,50 @@ class FiveBarDAE:
         self._passive = (q[2], q[3])
         self._outputs = None
         self._terms_at_state = None
+
+    def _refused_step(self, y, t: float, tau1: float, tau2: float, h_try: float,
+                      steps: int, step_size: float) -> ModelError:
+        """Why the error control gave up, said as it is: a torque or an acceleration beyond
+        any physical range, a singularity (only near one), a communication step too long
+        for the internal step count, or dynamics too fast for the tolerance."""
+        q = self._full_angles(y)
+        measure = abs(math.sin(q[2] - q[3]))
+        tol = self.tolerance
+        grind = (f"the integrator needed internal steps below {h_try:.3g} s ({steps} in this "
+                 f"communication step) to meet tolerance {tol:g}")
+        try:
+            acc = self._rhs(*y, tau1, tau2, t)[2:]
+            peak = max(abs(a) for a in acc) if all(math.isfinite(a) for a in acc) else math.inf
+        except ModelError:  # the assembly is lost at the state itself: a singularity
+            peak = math.nan
+        torque = max(abs(tau1), abs(tau2))
+        if torque > MAX_PHYSICAL_TORQUE:
+            return ModelError(
+                f"at t = {t:.9g} s the input torque (tau1 = {tau1:.3g} N.m, tau2 = "
+                f"{tau2:.3g} N.m) is beyond any physical range (above "
+                f"{MAX_PHYSICAL_TORQUE:g} N.m): {grind}. Check the torques sent to the plant "
+                "(the controller's gains, its tau_max)")
+        if measure < NEAR_SINGULARITY or math.isnan(peak):
+            return SingularConfiguration(
+                f"at t = {t:.9g} s {grind}: the motion is at a singularity of the dynamics "
+                f"(|sin(theta12 - theta22)| = {measure:.3g}, below {NEAR_SINGULARITY:g}); "
+                "reduce the torques or change the trajectory so that it stays clear of it")
+        if peak > MAX_PHYSICAL_ACCELERATION:
+            return ModelError(
+                f"at t = {t:.9g} s the torques tau1 = {tau1:.3g} N.m, tau2 = {tau2:.3g} N.m "
+                f"give joint accelerations of {peak:.3g} rad/s^2, beyond any physical range "
+                f"(above {MAX_PHYSICAL_ACCELERATION:g} rad/s^2): {grind}. Check the torques "
+                "and the plant's masses and inertias")
+        if steps > MAX_INTERNAL_STEPS:
+            return ModelError(
+                f"at t = {t:.9g} s the communication step of {step_size:.3g} s needs more than "
+                f"{MAX_INTERNAL_STEPS} internal steps (of about {h_try:.3g} s) to meet "
+                f"tolerance {tol:g}; take a shorter communication step")
+        return ModelError(
+            f"at t = {t:.9g} s {grind}, clear of any singularity (|sin(theta12 - theta22)| = "
+            f"{measure:.3g}) with joint accelerations of {peak:.3g} rad/s^2: the motion "
+            "changes faster than the tolerance can follow; loosen tolerance or check the "
+            "inputs")
 
     def _full_angles(self, y) -> tuple[float, float, float, float]:
         th12, th22 = passive_angles(self.params, y[0], y[1], self.mode)
