@@ -217,6 +217,7 @@ def test_demo_runs_the_whole_chain(tmp_path, controller_fmu) -> None:
         assert summary.statistics.message_count > 2000
         assert len(list((out / "figures" / name).glob("*.png"))) == 4
     assert (out / "figures" / "tracking_error_comparison.png").stat().st_size > 10_000
+    assert (out / "summary.txt").read_text() == proc.stdout  # the side-by-side summary, kept
     # the baseline run really ran the baseline gains
     _, _, metadata, _ = read_mcap(out / "baseline.mcap")
     params = json.loads(metadata["fivebar.run"]["scenario"])["instances"]["controller"][
