@@ -96,6 +96,9 @@ class FmuArchive:
         from fmpy import read_model_description
 
         path = Path(path)
+        if path.is_dir():
+            raise FmuArchiveError(f"FMU {path} is a directory; the master reads FMU archives: "
+                                  "give the .fmu file (`fivebar build --out DIR` makes them)")
         if not path.is_file():
             raise FmuArchiveError(
                 f"FMU {path} does not exist; build it with `fivebar build --out DIR` and give "
@@ -118,7 +121,9 @@ class FmuArchive:
                     if f"resources/{r}" in names
                 }
         except zipfile.BadZipFile as exc:
-            raise FmuArchiveError(f"{path} is not an FMU (not a zip archive: {exc})") from None
+            raise FmuArchiveError(f"{path} is not an FMU, or is damaged: not a zip archive "
+                                  f"({exc}); rebuild it (`fivebar build`) or copy it again"
+                                  ) from None
         try:
             md = read_model_description(str(path), validate=True)
         except Exception as exc:  # noqa: BLE001 - fmpy raises plain Exception on bad XML

@@ -157,7 +157,8 @@ def describe_log(out: Path, outcome: RunOutcome, start_time: float) -> str:
     if outcome.log is not None:
         text = f"wrote {out}"
         if result.error is not None:
-            status = "interrupted" if result.error.exit_code == 130 else "failed"
+            status = ("interrupted" if getattr(result.error, "exit_code", 1) == 130
+                      else "failed")
             text += (f": the log of this {status} run, communication points t = "
                      f"{start_time:g} .. {result.t_end:.9g} s")
         if outcome.replaced:

@@ -15,8 +15,9 @@ from pathlib import Path
 import pytest
 
 from cosim import runner
-from cosim.errors import ScenarioError
+from cosim.errors import FmuArchiveError, ScenarioError
 from cosim.execution import Execution
+from cosim.fmu import FmuArchive
 from cosim.plot import ends_early
 from cosim.runlog import read_run
 from cosim.scenario import load_scenario, parse_scenario, with_overrides
@@ -182,6 +183,13 @@ def test_a_damaged_fmu_is_one_line_naming_the_entry(tmp_path, fmu_dir, controlle
     assert len(lines) == 1, proc.stderr
     assert lines[0].startswith(f"error: {bad / 'FiveBarPlant.fmu'}: the FMU is damaged: entry "
                                f"'{entry}' cannot be read (Bad CRC-32")
+
+
+def test_an_fmu_path_naming_a_directory_is_called_one(tmp_path) -> None:
+    (tmp_path / "X.fmu").mkdir()
+    with pytest.raises(FmuArchiveError, match=r"X\.fmu is a directory; the master reads FMU "
+                                              r"archives: give the \.fmu file"):
+        FmuArchive.open(tmp_path / "X.fmu")
 
 
 def test_a_setup_error_shows_its_cause_first_and_once(tmp_path, fmu_dir, controller_fmu) -> None:
