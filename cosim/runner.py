@@ -66,7 +66,7 @@ def check_run_size(scenario: Scenario, plan: SystemPlan, log: bool) -> None:
     size, seconds = estimate(scenario, plan, log)
     if size <= MAX_LOG_BYTES and seconds <= MAX_RUN_SECONDS:
         return
-    fixes = ["take a larger --step or a shorter --stop-time"]
+    fixes = ["Take a larger --step or a shorter --stop-time"]
     if size > MAX_LOG_BYTES:
         fixes.append("run with --no-log (no log file)")
     fixes.append("or pass --allow-large-run to run it anyway")
@@ -78,7 +78,7 @@ def check_run_size(scenario: Scenario, plan: SystemPlan, log: bool) -> None:
         f"{LOG_BYTES_PER_VALUE:g} bytes per logged value and step and "
         f"{SECONDS_PER_INSTANCE_STEP * 1e6:g} us per instance and step, as measured for the "
         f"paper's system); the limits are {_size(MAX_LOG_BYTES)} of log and "
-        f"{_duration(MAX_RUN_SECONDS)} of run time. {'; '.join(fixes).capitalize()}")
+        f"{_duration(MAX_RUN_SECONDS)} of run time. {'; '.join(fixes)}")
 
 
 def prepare(scenario: Scenario, log: bool = True) -> tuple[SystemPlan, SummarySpec]:
