@@ -337,14 +337,17 @@ class FiveBarDAE:
                 f"{MAX_PHYSICAL_TORQUE:g} N.m): {grind}. Check the torques sent to the plant "
                 "(the controller's gains, its tau_max)")
         if measure < NEAR_SINGULARITY or math.isnan(peak):
+            near = (f"below {NEAR_SINGULARITY:g}" if measure < NEAR_SINGULARITY
+                    else "and the assembly is lost at this state")
             return SingularConfiguration(
                 f"at t = {t:.9g} s {grind}: the motion is at a singularity of the dynamics "
-                f"(|sin(theta12 - theta22)| = {measure:.3g}, below {NEAR_SINGULARITY:g}); "
+                f"(|sin(theta12 - theta22)| = {measure:.3g}, {near}); "
                 "reduce the torques or change the trajectory so that it stays clear of it")
         if peak > MAX_PHYSICAL_ACCELERATION:
+            size = f"{peak:.3g} rad/s^2" if math.isfinite(peak) else "non-finite values"
             return ModelError(
                 f"at t = {t:.9g} s the torques tau1 = {tau1:.3g} N.m, tau2 = {tau2:.3g} N.m "
-                f"give joint accelerations of {peak:.3g} rad/s^2, beyond any physical range "
+                f"give joint accelerations of {size}, beyond any physical range "
                 f"(above {MAX_PHYSICAL_ACCELERATION:g} rad/s^2): {grind}. Check the torques "
                 "and the plant's masses and inertias")
         if steps > MAX_INTERNAL_STEPS:
