@@ -3,14 +3,15 @@
 One run: restrictions and bounds (Theorem 1), the LMI problem (built and compiled once),
 one solve or a bisection on the decay rate (re-solves with new parameter values), then the
 independent verification. A certificate that fails verification raises `DesignRejected`; an
-infeasible specification raises `InfeasibleSpecification` with the best feasible value.
+infeasible specification raises `InfeasibleSpecification` with the best value that a fresh
+run verifies.
 """
 
 from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -24,12 +25,13 @@ from .errors import (
 )
 from .lyapunov import LyapunovOptions, build_lyapunov, build_lyapunov_check
 from .restrictions import Restrictions, check_box_covers, five_bar_restrictions
-from .solving import Attempt, Timings, bisect_decay
+from .solving import Attempt, Timings, bisect_decay, ceil_significant, floor_significant
 from .theorem1 import Theorem1Options, build_theorem1
 from .verify import (
     Verification,
     closed_loop,
     ellipsoid_peak_input,
+    lyapunov_matrix,
     verify_lyapunov,
     verify_theorem1,
 )
@@ -106,61 +108,130 @@ def _method_text(config: DesignConfig) -> str:
             f"{'Finsler' if config.finsler else 'N = 0'})")
 
 
+def _largest_verified(config: DesignConfig, problem, restrictions: Restrictions | None,
+                      initial_errors: np.ndarray, hi: float
+                      ) -> tuple[Attempt | None, Verification | None, float]:
+    """Largest decay rate whose certificate passes the independent verification.
+
+    Bisects on the solver's feasibility first (the common case: its largest rate verifies);
+    if that rate's certificate is rejected, bisects again below it on "solves and verifies",
+    so a rate the solver accepts but the verification refuses (an unsound Finsler
+    certificate, a rate beyond the solver's accuracy) is never the answer. Returns (attempt,
+    its verification, smallest rate found to fail); (None, None, 0) if none verifies, the
+    verification being then that of the solver's largest rate, if it had one."""
+    checked: dict[float, Verification] = {}
+
+    def verified_at(alpha: float) -> Attempt:
+        attempt = problem.solve(alpha)
+        if attempt.feasible:
+            checked[alpha] = _verify(config, attempt, restrictions, initial_errors,
+                                     problem.timings)
+            if not checked[alpha].passed:
+                return Attempt(alpha, "optimal, but rejected by the verification")
+        return attempt
+
+    best, failed = bisect_decay(problem.solve, hi=hi, limit=DECAY_LIMIT)
+    if best is None:
+        return None, None, 0.0
+    verification = _verify(config, best, restrictions, initial_errors, problem.timings)
+    if verification.passed:
+        return best, verification, failed
+    lower, failed = bisect_decay(verified_at, hi=best.alpha, limit=best.alpha)
+    if lower is None:
+        return None, verification, 0.0
+    return lower, checked[lower.alpha], failed
+
+
+def _confirmed(config: DesignConfig, candidates) -> float | None:
+    """The first candidate specification for which a fresh `fivebar design` run (exactly
+    what the user runs next) passes the verification; candidates: (value, config) pairs."""
+    for value, trial in candidates:
+        try:
+            _design(trial, diagnose=False)
+        except DesignError:
+            continue
+        return value
+    return None
+
+
+def _suggested_decay_rate(config: DesignConfig, best: float) -> float | None:
+    """A decay rate to suggest: best rounded down to 6 digits (it prints exactly), then
+    lower ones, each confirmed by a fresh run."""
+    values = dict.fromkeys(floor_significant(best * f) for f in (1.0, 0.999, 0.99, 0.9))
+    return _confirmed(config, ((a, replace(config, decay_rate=a)) for a in values if a > 0))
+
+
 def _best_input_bound(config: DesignConfig, problem, alpha: float,
                       initial_errors: np.ndarray) -> float | None:
-    """Smallest certifiable u_max at decay rate alpha (for the infeasibility message)."""
+    """Smallest input bound at decay rate alpha that a fresh run certifies and verifies
+    (for the infeasibility message), to 1 %."""
     if config.method == "lyapunov":
         free = build_lyapunov(LyapunovOptions(config.diagonal, config.margin), initial_errors)
         free.compile(config.solver)
         attempt = free.solve(alpha)
-        return float(attempt.values["input_bound"]) if attempt.feasible else None
-    saved, u, feasible_u = problem.u_max, config.max_input, None
-    try:  # theorem1: the input bound enters through rho = u_max^2 / sigma, no recompile
-        while u < U_SEARCH_LIMIT:
-            u *= 2.0
-            problem.u_max = u
-            if problem.solve(alpha).feasible:
-                feasible_u = u
-                break
-        if feasible_u is None:
+        if not attempt.feasible:
             return None
-        lo = feasible_u / 2.0
-        while feasible_u - lo > 1e-2 * feasible_u:  # a diagnosis: 1 % is enough
-            mid = 0.5 * (lo + feasible_u)
-            problem.u_max = mid
-            if problem.solve(alpha).feasible:
-                feasible_u = mid
-            else:
-                lo = mid
-        return feasible_u
-    finally:
-        problem.u_max = saved
+        found = float(attempt.values["input_bound"])
+    else:
+        saved, u, found = problem.u_max, config.max_input, None
+        try:  # theorem1: the input bound enters through rho = u_max^2 / sigma, no recompile
+            while u < U_SEARCH_LIMIT:
+                u *= 2.0
+                problem.u_max = u
+                if problem.solve(alpha).feasible:
+                    found = u
+                    break
+            if found is None:
+                return None
+            lo = found / 2.0
+            while found - lo > 1e-2 * found:  # a diagnosis: 1 % is enough
+                mid = 0.5 * (lo + found)
+                problem.u_max = mid
+                if problem.solve(alpha).feasible:
+                    found = mid
+                else:
+                    lo = mid
+        finally:
+            problem.u_max = saved
+    values = dict.fromkeys(ceil_significant(found * f) for f in (1.0, 1.001, 1.01, 1.1))
+    return _confirmed(config, ((u, replace(config, max_input=u)) for u in values))
 
 
-def _infeasible(config: DesignConfig, problem, attempt: Attempt,
+def _infeasible(config: DesignConfig, problem, attempt: Attempt, restrictions,
                 initial_errors: np.ndarray) -> InfeasibleSpecification:
-    """Name the failed specification and its best feasible value."""
+    """Name the failed specification and its best value that passes the verification."""
     alpha = config.decay_rate
     method = _method_text(config)
-    best, _ = bisect_decay(problem.solve, hi=max(alpha, 1e-3), limit=DECAY_LIMIT)
-    if best is not None:
+    best, _, _ = _largest_verified(config, problem, restrictions, initial_errors,
+                                   hi=max(alpha, 1e-3))
+    suggestion = None if best is None else _suggested_decay_rate(config, best.alpha)
+    if suggestion is not None:
         spec = "--decay-rate" + (f" (with --max-input {config.max_input:g})"
                                  if config.max_input is not None else "")
         return InfeasibleSpecification(
-            spec, alpha, best.alpha,
+            spec, alpha, suggestion,
             f"{method}; solver status at the request: {attempt.status}")
     if config.max_input is not None:
         best_u = _best_input_bound(config, problem, alpha, initial_errors)
         return InfeasibleSpecification(
             f"--max-input (at --decay-rate {alpha:g})", config.max_input, best_u,
-            f"{method}; no decay rate is certifiable within this input bound")
-    return InfeasibleSpecification("--decay-rate", alpha, None,
-                                   f"{method}: the LMIs are infeasible even at alpha = 0")
+            f"{method}; no decay rate is certifiable within this input bound",
+            best_is="smallest")
+    return InfeasibleSpecification(
+        "--decay-rate", alpha, None,
+        f"{method}: " + ("no decay rate, not even 0, has a certificate that passes the "
+                         "verification" if best is None else
+                         f"the largest verified rate {best.alpha:.6g} and the values below "
+                         "it tried failed a fresh run's verification"))
 
 
 # ------------------------------------------------------------------------ the entry point
 def design(config: DesignConfig) -> DesignResult:
     """Design (or check) gains as `config` asks; the result has passed verification."""
+    return _design(config, diagnose=True)
+
+
+def _design(config: DesignConfig, diagnose: bool) -> DesignResult:
     timings = Timings()
     initial_errors = default_initial_errors(config)
     checking = config.check_gains is not None
@@ -176,8 +247,10 @@ def design(config: DesignConfig) -> DesignResult:
 
     bracket = None
     if checking or config.max_decay:
-        best, infeasible_alpha = bisect_decay(problem.solve, hi=1.0, limit=DECAY_LIMIT)
-        if best is None:
+        # the largest rate that passes the verification, not the solver's largest
+        attempt, verification, failed = _largest_verified(config, problem, restrictions,
+                                                          initial_errors, hi=1.0)
+        if attempt is None and verification is None:
             status = problem.solve(0.0).status
             if checking:
                 kp, kv = (np.asarray(g, dtype=float) for g in config.check_gains)
@@ -189,15 +262,20 @@ def design(config: DesignConfig) -> DesignResult:
             raise InfeasibleSpecification(
                 "--max-decay", 0.0, None,
                 f"{_method_text(config)}: infeasible even at alpha = 0 (status {status})")
-        attempt, bracket = best, (best.alpha, infeasible_alpha)
+        if attempt is None:  # no rate verifies: report the solver's largest one's failure
+            attempt = problem.solve(0.0)
+            if attempt.feasible:
+                verification = _verify(config, attempt, restrictions, initial_errors, timings)
+        else:
+            bracket = (attempt.alpha, failed)
     else:
         attempt = problem.solve(config.decay_rate)
         if not attempt.feasible:
-            raise _infeasible(config, problem, attempt, initial_errors)
-
-    start = time.perf_counter()
-    verification = _verify(config, attempt, restrictions, initial_errors)
-    timings.verify += time.perf_counter() - start
+            if not diagnose:
+                raise InfeasibleSpecification("--decay-rate", config.decay_rate, None,
+                                              "not diagnosed")
+            raise _infeasible(config, problem, attempt, restrictions, initial_errors)
+        verification = _verify(config, attempt, restrictions, initial_errors, timings)
     values = attempt.values
     input_bound = None
     if config.max_input is not None and not checking:
@@ -209,9 +287,10 @@ def design(config: DesignConfig) -> DesignResult:
                           timings, restrictions, n_vertices, n_lmis, initial_errors,
                           input_bound)
     if not verification.passed:
+        every = " at every decay rate down to 0" if (checking or config.max_decay) else ""
         raise DesignRejected(
-            f"design rejected by the independent verification ({config.method}, alpha = "
-            f"{attempt.alpha:.6g}): {verification.explanation()}", result)
+            f"design rejected by the independent verification{every} ({config.method}, "
+            f"alpha = {attempt.alpha:.6g}): {verification.explanation()}", result)
     return result
 
 
@@ -220,12 +299,20 @@ def _lyapunov_matrix(values: dict[str, np.ndarray]) -> np.ndarray:
         return values["P"]
     if "Q" in values:
         return np.linalg.inv(values["Q"])
-    p1, p2 = values["P1"], values["P2"]
-    return np.block([[p1, p2], [p2, p2]])
+    return lyapunov_matrix(values)
 
 
 def _verify(config: DesignConfig, attempt: Attempt, restrictions: Restrictions | None,
-            initial_errors: np.ndarray) -> Verification:
+            initial_errors: np.ndarray, timings: Timings) -> Verification:
+    start = time.perf_counter()
+    try:
+        return _verify_once(config, attempt, restrictions, initial_errors)
+    finally:
+        timings.verify += time.perf_counter() - start
+
+
+def _verify_once(config: DesignConfig, attempt: Attempt, restrictions: Restrictions | None,
+                 initial_errors: np.ndarray) -> Verification:
     alpha = attempt.alpha
     u_max = None if config.check_gains is not None else config.max_input
     if config.method == "theorem1":

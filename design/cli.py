@@ -1,9 +1,10 @@
 """`fivebar design`: design (or check) outer-loop gains, verify them, write them into the
 controller FMU.
 
-Exit codes: 0 done; 2 bad input, infeasible specification or bad FMU (message on stderr,
-naming the quantity and, for an infeasible specification, the best feasible value);
-3 the certificate was rejected by the independent verification (nothing is written).
+Exit codes: 0 done; 2 bad input, infeasible specification, bad FMU or an output that cannot
+be written (message on stderr, naming the quantity and, for an infeasible specification, the
+best value found that passes the independent verification); 3 the certificate was rejected
+by the independent verification (nothing is written).
 """
 
 from __future__ import annotations
@@ -26,7 +27,7 @@ def add_design_arguments(parser: argparse.ArgumentParser) -> None:
                         help="theorem1: the paper's LMIs (eqs. 14-15); lyapunov: standard "
                              "state-feedback synthesis with a full Lyapunov matrix "
                              "(default: theorem1)")
-    parser.add_argument("--restrictions", choices=RESTRICTION_KINDS, default="paper",
+    parser.add_argument("--restrictions", choices=RESTRICTION_KINDS,
                         help="theorem1's restriction: the paper's Taylor R1, its exact "
                              "sum-to-product factorisation, or none (default: paper)")
     parser.add_argument("--no-finsler", action="store_true",
@@ -56,7 +57,15 @@ def add_design_arguments(parser: argparse.ArgumentParser) -> None:
                         help="certify given gains instead of designing: 'paper', 'baseline', "
                              "or KP11 KP12 KP21 KP22 KV11 KV12 KV21 KV22; reports the "
                              "largest decay rate the certificate proves")
-    parser.add_argument("--solver", choices=("clarabel", "scs"), default="clarabel",
+    parser.add_argument("--check-certificate", metavar="CERT",
+                        help="evaluate a given Theorem 1 certificate instead of solving: "
+                             "'paper' (the paper's published P1, P2, M1, M2, with N = 0) or a "
+                             "JSON file {\"P1\": [[a, b], [c, d]], \"P2\": ..., \"M1\": ..., "
+                             "\"M2\": ..., \"N\": [N_0, ..., N_{2^p - 1}]} (2x2 matrices; N "
+                             "optional, one 4 x m multiplier per vertex of --restrictions, "
+                             "absent means N = 0); checks (14) and (15) at every vertex and "
+                             "reports the largest decay rate they prove")
+    parser.add_argument("--solver", choices=("clarabel", "scs"),
                         help="conic solver (default: clarabel)")
     parser.add_argument("--margin", type=float, default=DesignConfig.margin,
                         help="strict LMIs are posed as <= -margin I "
@@ -67,9 +76,51 @@ def add_design_arguments(parser: argparse.ArgumentParser) -> None:
                         help="write the JSON design record here")
 
 
+def _unused_flags(args: argparse.Namespace) -> list[str]:
+    """'FLAG (why it is not used)' for every given flag the requested run ignores."""
+    unused = []
+    if args.check_certificate is not None:
+        why = "--check-certificate evaluates the given P1, P2, M1, M2, N; no solver runs"
+        unused += [f"{flag} ({reason})" for flag, given, reason in (
+            ("--method lyapunov", args.method == "lyapunov",
+             "the certificate is Theorem 1's"),
+            ("--no-finsler", args.no_finsler, "the certificate's N is given; leave it out of "
+                                              "the file for N = 0"),
+            ("--diagonal", args.diagonal, "nothing is designed"),
+            ("--decay-rate", args.decay_rate is not None, "the decay rate is what it reports"),
+            ("--max-decay", args.max_decay, "the decay rate is what it reports"),
+            ("--max-input", args.max_input is not None, "it checks no input bound"),
+            ("--check-gains", args.check_gains is not None, "check one thing at a time"),
+            ("--solver", args.solver is not None, why),
+            ("--controller", args.controller is not None,
+             "it writes no gains; use --check-gains with them to write them"),
+        ) if given]
+    elif args.method == "lyapunov":
+        unused += [f"{flag} (--method lyapunov {reason})" for flag, given, reason in (
+            ("--restrictions", args.restrictions is not None, "uses no restriction"),
+            ("--no-finsler", args.no_finsler, "has no Finsler multipliers"),
+            ("--box", args.box is not None, "certifies for all angles, not on a box"),
+            ("--term-bounds", args.term_bounds is not None, "has no restriction terms"),
+        ) if given]
+    elif args.restrictions == "none":
+        unused += [f"{flag} (--restrictions none {reason})" for flag, given, reason in (
+            ("--no-finsler", args.no_finsler, "leaves no Finsler multiplier to set to 0"),
+            ("--term-bounds", args.term_bounds is not None, "has no terms to bound"),
+        ) if given]
+    if args.check_gains is not None and args.diagonal:
+        unused.append("--diagonal (--check-gains certifies the given gains as they are; "
+                      "nothing is made diagonal)")
+    return unused
+
+
 def config_from_args(args: argparse.Namespace) -> DesignConfig:
     from .check_gains import parse_gains
 
+    unused = _unused_flags(args)
+    if unused:
+        raise SpecificationError(
+            "not used by this run, so refused rather than ignored: " + "; ".join(unused)
+            + "; drop " + ("it" if len(unused) == 1 else "them"))
     bounds = None
     if args.term_bounds is not None:
         if len(args.term_bounds) % 2:
@@ -82,14 +133,15 @@ def config_from_args(args: argparse.Namespace) -> DesignConfig:
             "--check-gains finds the largest decay rate the given gains prove: drop "
             "--decay-rate / --max-decay (they ask for a design)")
     return DesignConfig(
-        method=args.method, restrictions=args.restrictions, finsler=not args.no_finsler,
+        method=args.method, restrictions=args.restrictions or DesignConfig.restrictions,
+        finsler=not args.no_finsler,
         diagonal=args.diagonal,
         decay_rate=DesignConfig.decay_rate if args.decay_rate is None else args.decay_rate,
         max_decay=args.max_decay, max_input=args.max_input,
         initial_errors=tuple(tuple(e) for e in args.initial_error or ()),
         box=box, term_bounds=bounds,
         check_gains=None if args.check_gains is None else parse_gains(args.check_gains),
-        solver=args.solver.upper(), margin=args.margin)
+        solver=(args.solver or DesignConfig.solver).upper(), margin=args.margin)
 
 
 def _matrix(m) -> str:
@@ -101,16 +153,18 @@ def summary(result) -> str:
     from .api import proven_decay_text
 
     c, ver, t = result.config, result.verification, result.timings
-    finsler = c.finsler and result.restrictions is not None and result.restrictions.m > 0
     what = (f"{c.method}" + (f", restrictions {c.restrictions}, "
-                             f"{'Finsler' if finsler else 'N = 0'}"
+                             f"{'Finsler' if ver.finsler else 'N = 0'}"
                              if c.method == "theorem1" else "")
             + (", diagonal gains" if c.diagonal else ""))
+    doing = {"check": "checked given gains", "design": "designed",
+             "certificate": f"checked the certificate {c.check_certificate}"}[result.mode]
     lines = [
-        f"{'checked given gains' if result.mode == 'check' else 'designed'} with {what}: "
+        f"{doing} with {what}: "
         + (f"{result.n_vertices} vertices, {result.n_lmis} grouped LMIs (15)"
            if c.method == "theorem1" else f"{result.n_lmis} LMIs")
-        + f", solver {c.solver} ({result.attempt.status})",
+        + (f", solver {c.solver} ({result.attempt.status})" if result.mode != "certificate"
+           else ": (14) and every grouped (15) evaluated at every vertex, no solver"),
         f"  certified decay rate {proven_decay_text(result)} 1/s; the closed loop decays at "
         f"{-max(z.real for z in ver.eigenvalues):.6g} 1/s",
         f"  Kp = {_matrix(result.Kp)}",
@@ -133,13 +187,22 @@ def run_design(args: argparse.Namespace) -> int:
     """Run `fivebar design` with parsed arguments; returns the exit code."""
     from .api import design
     from .fmu_writer import check_controller_fmu, write_gains
+    from .output import check_writable
     from .record import write_record
 
     try:
         config = config_from_args(args)
+        # every output is checked before the work, not after it
         if args.controller is not None:
-            check_controller_fmu(args.controller)  # fail before the work, not after
-        result = design(config)
+            check_controller_fmu(args.controller)
+        if args.out is not None:
+            check_writable(args.out, "the design record")
+        if args.check_certificate is not None:
+            from .certificate import check_certificate, load_certificate
+
+            result = check_certificate(load_certificate(args.check_certificate), config)
+        else:
+            result = design(config)
     except DesignRejected as exc:
         print(f"fivebar design: {exc}", file=sys.stderr)
         if args.controller is not None:
@@ -150,13 +213,13 @@ def run_design(args: argparse.Namespace) -> int:
         return EXIT_ERROR
     print(summary(result))
     record = result.record
-    try:
-        if args.out is not None:
-            write_record(args.out, record)
-            print(f"wrote {args.out}")
+    try:  # the FMU first, the record last: a record never claims a design the FMU lacks
         if args.controller is not None:
             write_gains(args.controller, result.Kp, result.Kv, record)
             print(f"wrote the gains into {args.controller}")
+        if args.out is not None:
+            write_record(args.out, record)
+            print(f"wrote {args.out}")
     except (DesignError, OSError) as exc:
         print(f"fivebar design: error: {exc}", file=sys.stderr)
         return EXIT_ERROR

@@ -78,6 +78,7 @@ class DesignConfig:
     box: Box = field(default_factory=Box)
     term_bounds: tuple[tuple[float, float], ...] | None = None  # None: computed over the box
     check_gains: tuple[Matrix, Matrix] | None = None  # (Kp, Kv): certify these, do not design
+    check_certificate: str | None = None  # name of a given certificate being checked (record)
     solver: str = "CLARABEL"
     margin: float = 1e-6  # strict LMIs are posed as <= -margin I
     params: FiveBarParameters = field(default_factory=FiveBarParameters)

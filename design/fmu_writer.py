@@ -5,7 +5,8 @@ Kp[i,j], Kv[i,j] in modelDescription.xml (the rest of the file is kept byte for 
 controller's internal defaults resources/gains.json (read at instantiation, so a master that
 sets no parameter runs the new gains), and the design record resources/design.json. A new
 archive is written next to the old one, validated with fmpy, and moved over it with
-os.replace: a failure at any point leaves the old FMU untouched.
+os.replace: a failure at any point leaves the old FMU untouched. An FMU the master's archive
+check refuses (absolute or '..' entries, links) is not touched.
 """
 
 from __future__ import annotations
@@ -13,7 +14,6 @@ from __future__ import annotations
 import json
 import os
 import re
-import shutil
 import xml.etree.ElementTree as ET
 import zipfile
 from pathlib import Path
@@ -21,7 +21,13 @@ from xml.sax.saxutils import unescape
 
 import numpy as np
 
-from .errors import FmuError
+from .errors import FmuError, OutputError
+from .output import (
+    check_writable,
+    partial_path,
+    remove_stale_partials,
+    replace_atomically,
+)
 
 GAIN_VARIABLES = tuple(f"{m}[{i},{j}]" for m in ("Kp", "Kv") for i in (1, 2) for j in (1, 2))
 MODEL_DESCRIPTION = "modelDescription.xml"
@@ -39,13 +45,30 @@ def _format(x: float) -> str:
     return format(float(x), ".17g")  # 17 significant digits: the double round-trips
 
 
+def _check_entries(fmu: Path, z: zipfile.ZipFile) -> None:
+    """The master's archive check (cosim.fmu): an FMU it would refuse to extract (absolute
+    or '..' entries, links) is not rewritten either."""
+    from cosim.errors import FmuArchiveError
+    from cosim.fmu import check_zip_entries
+
+    try:
+        check_zip_entries(fmu, z)
+    except FmuArchiveError as exc:
+        raise FmuError(f"not writing the gains into {fmu}, the master's archive check "
+                       f"refuses it: {exc}") from None
+
+
 def _read_model_description(fmu: Path) -> tuple[bytes, ET.Element]:
     fmu = Path(fmu)
+    if fmu.is_dir():
+        raise FmuError(f"controller FMU {fmu} is a directory, not an FMU file; give the path "
+                       "of FiveBarController.fmu (`fivebar build --out DIR` writes it there)")
     if not fmu.is_file():
         raise FmuError(f"controller FMU {fmu} does not exist; build it with `fivebar build`")
     if not zipfile.is_zipfile(fmu):
         raise FmuError(f"{fmu} is not an FMU: it is not a zip archive")
     with zipfile.ZipFile(fmu) as z:
+        _check_entries(fmu, z)
         try:
             xml = z.read(MODEL_DESCRIPTION)
         except KeyError:
@@ -90,9 +113,11 @@ def read_design_record(fmu: Path) -> dict:
 
 
 def check_controller_fmu(fmu: Path) -> None:
-    """Raise FmuError unless fmu is a zip with a modelDescription declaring the gains."""
+    """Raise FmuError unless fmu is a safe zip with a modelDescription declaring the gains,
+    and OutputError unless it can be replaced."""
     _, root = _read_model_description(fmu)
     _gain_elements(fmu, root)
+    check_writable(fmu, "the controller FMU")
 
 
 def _attributes(text: str) -> dict[str, str]:
@@ -174,25 +199,21 @@ def write_gains(fmu: Path, Kp: np.ndarray, Kv: np.ndarray, record: dict) -> None
         GAINS_ENTRY: json.dumps({"Kp": kp.tolist(), "Kv": kv.tolist()}).encode(),
         DESIGN_ENTRY: (json.dumps(record, indent=2) + "\n").encode(),
     }
-    tmp = fmu.with_name(f".{fmu.name}.{os.getpid()}.partial.fmu")
+    remove_stale_partials(fmu)  # a killed earlier write's leftover
+    tmp = partial_path(fmu)
     try:
-        _write_archive(fmu, tmp, replacements)
+        try:
+            _write_archive(fmu, tmp, replacements)
+        except OSError as exc:
+            raise OutputError(f"cannot write the controller FMU {fmu}: {exc.strerror or exc} "
+                              f"writing {tmp.name}; it was not changed") from None
         written = read_start_values(tmp)
         if any(written[n] != values[n] for n in GAIN_VARIABLES):
             raise FmuError(f"{fmu}: the start values did not round-trip: {written}")
         problems = _validate(tmp)
         if problems:
             raise FmuError(f"{fmu}: fmpy validation of the new FMU failed: {problems}")
-        shutil.copymode(fmu, tmp)
-        os.replace(tmp, fmu)  # atomic on POSIX and Windows (same directory)
+        replace_atomically(tmp, fmu, "the controller FMU")
     finally:
         if tmp.exists():
             tmp.unlink()
-    try:  # make the rename durable
-        dir_fd = os.open(fmu.parent, os.O_RDONLY)
-        try:
-            os.fsync(dir_fd)
-        finally:
-            os.close(dir_fd)
-    except OSError:
-        pass

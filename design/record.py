@@ -91,19 +91,21 @@ def design_record(result: DesignResult) -> dict[str, Any]:
             "restrictions": c.restrictions if c.method == "theorem1" else None,
             "finsler": c.finsler if c.method == "theorem1" else None,
             "diagonal": c.diagonal,
-            "decay_rate": None if (c.max_decay or result.mode == "check") else c.decay_rate,
+            "decay_rate": None if (c.max_decay or result.mode != "design") else c.decay_rate,
             "max_decay": c.max_decay,
             "max_input": c.max_input,
             "margin": c.margin,
             "initial_errors": result.initial_errors,
             "check_gains": c.check_gains,
+            "check_certificate": c.check_certificate,
         },
         "restrictions": _restrictions(result),
         "n_vertices": result.n_vertices,
         "n_lmis": result.n_lmis,
-        "solver": {"name": c.solver, "status": result.attempt.status,
-                   "iterations": result.attempt.iterations,
-                   "versions": {p: _version(p) for p in ("cvxpy", "clarabel", "scs")}},
+        "solver": None if result.mode == "certificate" else {  # a given one: no solver ran
+            "name": c.solver, "status": result.attempt.status,
+            "iterations": result.attempt.iterations,
+            "versions": {p: _version(p) for p in ("cvxpy", "clarabel", "scs")}},
         "timings": result.timings.as_dict(),
         "decay_rate": {
             "certified": result.decay_rate,
@@ -127,6 +129,8 @@ def design_record(result: DesignResult) -> dict[str, Any]:
 
 
 def write_record(path: Path, record: dict[str, Any]) -> None:
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(json.dumps(record, indent=2) + "\n")
+    """Write the record atomically (a partial file, then a rename): never half a record."""
+    from .output import write_bytes_atomically
+
+    write_bytes_atomically(Path(path), (json.dumps(record, indent=2) + "\n").encode(),
+                           "the design record")

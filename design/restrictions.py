@@ -33,7 +33,15 @@ from .config import QBAR_NAMES, Box
 from .errors import SpecificationError
 
 N_ERROR = 2  # dimension of e (two active joints); the state is [e; e'] in R^4
-TERM_BOUND_TOL = 1e-9  # given bounds may miss the computed range by this much (round-off)
+# One rule for "a term value lies within its bounds", used both to accept given bounds
+# (the computed range must lie within them) and by the verification (every sampled value
+# must): a round-off allowance, nothing more.
+TERM_BOUND_TOL = 1e-12
+
+
+def outside_bounds(z: np.ndarray, bounds: np.ndarray) -> np.ndarray:
+    """Which of the values z (..., p) leave their bounds (p, 2), by more than round-off."""
+    return (z < bounds[:, 0] - TERM_BOUND_TOL) | (z > bounds[:, 1] + TERM_BOUND_TOL)
 
 
 @dataclass(frozen=True)
@@ -160,11 +168,12 @@ def _checked_bounds(terms: tuple[BoundedTerm, ...], box: Box,
     for t, (lo, hi), (clo, chi) in zip(terms, given_arr, computed, strict=True):
         if lo > hi:
             raise SpecificationError(f"bounds of {t.name} = [{lo}, {hi}] are reversed")
-        if lo > clo + TERM_BOUND_TOL or hi < chi - TERM_BOUND_TOL:
+        if np.any(outside_bounds(np.array([[clo], [chi]]), np.array([[lo, hi]]))):
             raise SpecificationError(
-                f"bounds of {t.name} = [{lo:.6g}, {hi:.6g}] do not contain its range "
-                f"[{clo:.6g}, {chi:.6g}] over the box, so the polytope (eq. 13) would not "
-                "represent the restriction; widen them or let them be computed")
+                f"bounds of {t.name} = [{float(lo)!r}, {float(hi)!r}] do not contain its range "
+                f"[{float(clo)!r}, {float(chi)!r}] over the box (allowance {TERM_BOUND_TOL:g}), so the "
+                "polytope (eq. 13) would not represent the restriction; widen them or let "
+                "them be computed")
     return given_arr
 
 

@@ -120,3 +120,20 @@ def bisect_decay(attempt_at: Callable[[float], Attempt], hi: float = 1.0,
         else:
             hi = mid
     return best, hi
+
+
+def floor_significant(x: float, digits: int = 6) -> float:
+    """x rounded down to `digits` significant digits: a value that prints exactly with
+    '{:.6g}' and does not exceed x (a suggested decay rate must not be above the proven)."""
+    if x <= 0.0 or not math.isfinite(x):
+        return x
+    scale = 10.0 ** (digits - 1 - math.floor(math.log10(x)))
+    return math.floor(x * scale) / scale
+
+
+def ceil_significant(x: float, digits: int = 6) -> float:
+    """x rounded up to `digits` significant digits (a suggested bound must not be below)."""
+    if x <= 0.0 or not math.isfinite(x):
+        return x
+    scale = 10.0 ** (digits - 1 - math.floor(math.log10(x)))
+    return math.ceil(x * scale) / scale

@@ -20,9 +20,9 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
-from scipy.linalg import expm
+from scipy.linalg import eigh, expm
 
-from .restrictions import N_ERROR, Restrictions
+from .restrictions import N_ERROR, Restrictions, outside_bounds
 
 A_OPEN = np.block([[np.zeros((2, 2)), np.eye(2)], [np.zeros((2, 2)), np.zeros((2, 2))]])
 B_IN = np.vstack([np.zeros((2, 2)), np.eye(2)])
@@ -95,7 +95,9 @@ def lam_min(x: np.ndarray) -> float:
     return float(np.linalg.eigvalsh(0.5 * (x + x.T))[0])
 
 
-def check_status(v: Verification, status: str) -> None:
+def check_status(v: Verification, status: str | None) -> None:
+    if status is None:  # a given certificate (--check-certificate): no solver ran
+        return
     v.add("solver status", status == "optimal", None,
           f"solver status is {status!r}; only 'optimal' is accepted")
 
@@ -107,8 +109,12 @@ def check_eigenvalues(v: Verification, kp: np.ndarray, kv: np.ndarray, alpha: fl
     tol = EIG_TOL * (1.0 + alpha)
     hurwitz = worst < -tol if alpha == 0.0 else worst <= -alpha + tol
     text = ", ".join(f"{z.real:.6g}{z.imag:+.6g}j" for z in v.eigenvalues)
-    detail = (f"eigenvalues of [[0, I], [-Kp, -Kv]] are {text}; max Re = {worst:.6g} "
-              f"{'<=' if hurwitz else '>'} -alpha = {-alpha:.6g}")
+    digits = 6  # enough digits that the printed comparison is the one made
+    while digits < 17 and f"{worst:.{digits}g}" == f"{-alpha:.{digits}g}":
+        digits += 2
+    detail = (f"eigenvalues of [[0, I], [-Kp, -Kv]] are {text}; max Re = {worst:.{digits}g} "
+              f"{'<=' if hurwitz else '>'} -alpha = {-alpha or 0.0:.{digits}g}"
+              + (f" + {tol:.2g} (round-off allowance)" if alpha > 0.0 else ""))
     if worst >= 0.0:
         detail += " (not Hurwitz: the closed loop is unstable)"
     elif not hurwitz:
@@ -173,21 +179,10 @@ def _product_key(bits_i: tuple[int, ...], bits_j: tuple[int, ...]) -> tuple:
     return tuple(tuple(sorted(pair)) for pair in zip(bits_i, bits_j, strict=True))
 
 
-def verify_theorem1(values: dict[str, np.ndarray], restrictions: Restrictions, alpha: float,
-                    status: str, margin: float, finsler: bool,
-                    initial_errors: np.ndarray, u_max: float | None = None,
-                    seed: int = 0) -> Verification:
-    v = Verification(finsler=finsler)
-    p1, p2, kp, kv = values["P1"], values["P2"], values["Kp"], values["Kv"]
-    n_all = values["N"]  # (2^p, 2n, m)
-    p = np.block([[p1, p2], [p2, p2]])
-    pa = p @ closed_loop(kp, kv)  # = [[M1, P1 + M2], [M1, P2 + M2]] with M = -P2 K
-    base = he(pa) + 2.0 * alpha * p
-    check_status(v, status)
-    check_eigenvalues(v, kp, kv, alpha)
-    check_margin(v, "positivity (14)", lam_min(p), 0.5 * margin, "P = [[P1, P2], [P2, P2]] > 0")
-
-    # (15): accumulate He(P A_cl + N_j R_i) + 2 alpha P over every ordered vertex pair
+def grouped_restriction_terms(restrictions: Restrictions, n_all: np.ndarray
+                              ) -> list[np.ndarray]:
+    """For every group g of vertex pairs with the same product w_i w_j (eq. 15), the mean
+    (1/|g|) sum_{(i, j) in g} He(N_j R_i); a group's LMI is He(P A_cl) + 2 alpha P + this."""
     vr = restrictions.vertex_matrices()
     bits = [restrictions.vertex_bits(i) for i in range(restrictions.n_vertices)]
     sums: dict[tuple, np.ndarray] = {}
@@ -195,12 +190,53 @@ def verify_theorem1(values: dict[str, np.ndarray], restrictions: Restrictions, a
     for i, bi in enumerate(bits):
         for j, bj in enumerate(bits):
             key = _product_key(bi, bj)
-            term = base + he(n_all[j] @ vr[i]) if restrictions.m else base
+            term = he(n_all[j] @ vr[i]) if restrictions.m else np.zeros((4, 4))
             sums[key] = sums.get(key, 0.0) + term
             counts[key] = counts.get(key, 0) + 1
-    grouped = min(-lam_max(s) / counts[k] for k, s in sums.items())
+    return [s / counts[k] for k, s in sums.items()]
+
+
+def lyapunov_matrix(values: dict[str, np.ndarray]) -> np.ndarray:
+    """P = [[P1, P2], [P2, P2]] of eq. (14)."""
+    p1, p2 = values["P1"], values["P2"]
+    return np.block([[p1, p2], [p2, p2]])
+
+
+def certified_decay_rate(values: dict[str, np.ndarray], restrictions: Restrictions,
+                         margin: float) -> float:
+    """Largest alpha for which (15) holds at every vertex with margin >= margin / 2 (the
+    verification's requirement), for the given P1, P2, gains and N; -inf if (14) fails.
+
+    Each group's LMI X_g + 2 alpha P <= -(margin/2) I is linear in alpha with P > 0, so its
+    largest alpha is the smallest generalised eigenvalue of (-(X_g + margin/2 I), 2 P)."""
+    p = lyapunov_matrix(values)
+    if lam_min(p) < 0.5 * margin:
+        return -np.inf
+    pa = p @ closed_loop(values["Kp"], values["Kv"])
+    shift = he(pa) + 0.5 * margin * np.eye(4)
+    return min(float(eigh(-(shift + h), 2.0 * p, eigvals_only=True)[0])
+               for h in grouped_restriction_terms(restrictions, values["N"]))
+
+
+def verify_theorem1(values: dict[str, np.ndarray], restrictions: Restrictions, alpha: float,
+                    status: str | None, margin: float, finsler: bool,
+                    initial_errors: np.ndarray, u_max: float | None = None,
+                    seed: int = 0) -> Verification:
+    v = Verification(finsler=finsler)
+    p2, kp, kv = values["P2"], values["Kp"], values["Kv"]
+    n_all = values["N"]  # (2^p, 2n, m)
+    p = lyapunov_matrix(values)
+    pa = p @ closed_loop(kp, kv)  # = [[M1, P1 + M2], [M1, P2 + M2]] with M = -P2 K
+    base = he(pa) + 2.0 * alpha * p
+    check_status(v, status)
+    check_eigenvalues(v, kp, kv, alpha)
+    check_margin(v, "positivity (14)", lam_min(p), 0.5 * margin, "P = [[P1, P2], [P2, P2]] > 0")
+
+    # (15): He(P A_cl) + 2 alpha P plus each group's mean of He(N_j R_i)
+    groups = grouped_restriction_terms(restrictions, n_all)
+    grouped = min(-lam_max(base + h) for h in groups)
     check_margin(v, "grouped LMIs (15) at every vertex", grouped, 0.5 * margin,
-                 f"{len(sums)} grouped LMIs over {restrictions.n_vertices} vertices")
+                 f"{len(groups)} grouped LMIs over {restrictions.n_vertices} vertices")
 
     # (17) at sampled points: N(q_bar) = sum_j w_j N_j, R(q_bar) with the true terms
     box = restrictions.box.intervals()
@@ -210,8 +246,7 @@ def verify_theorem1(values: dict[str, np.ndarray], restrictions: Restrictions, a
     outside, mats = None, ([] if restrictions.m else [base])  # base: no restriction at all
     for q in points if restrictions.m else ():
         z = restrictions.term_values(q)
-        lo, hi = restrictions.bounds[:, 0], restrictions.bounds[:, 1]
-        if np.any(z < lo - 1e-12) or np.any(z > hi + 1e-12):
+        if np.any(outside_bounds(z, restrictions.bounds)):
             outside = (q, z)
             break
         n_q = np.tensordot(restrictions.vertex_weights(q), n_all, axes=1)
