@@ -72,7 +72,7 @@ def test_infeasible_specification_names_it_and_the_best_value(capsys):
     code, _, err = run(capsys, "--decay-rate", "1.5")
     assert code == 2
     assert "infeasible specification --decay-rate = 1.5" in err
-    assert "best feasible value is 0.99" in err
+    assert "the largest value found that passes the independent verification is 0.99" in err
 
 
 @pytest.mark.parametrize(("argv", "message"), [

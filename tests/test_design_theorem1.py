@@ -102,7 +102,7 @@ def test_structured_lyapunov_matrix_caps_the_decay_rate_below_one():
         design(DesignConfig(decay_rate=1.5))
     assert info.value.specification == "--decay-rate"
     assert 0.99 < info.value.best < 1.0
-    assert "best feasible value is 0.99" in str(info.value)
+    assert "value found that passes the independent verification is 0.99" in str(info.value)
     best = design(DesignConfig(max_decay=True))
     assert 0.99 < best.decay_rate < 1.0 and best.verification.passed
 
