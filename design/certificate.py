@@ -74,10 +74,13 @@ def parse_certificate(source: str, data: object) -> Certificate:
     mats = {k: _matrix(source, k, data[k], (N_ERROR, N_ERROR)) for k in MATRICES}
     n = data.get("N")
     if n is not None:
-        n = np.asarray(n, dtype=float) if isinstance(n, list) else None
-        if n is None or n.ndim != 3:
+        try:
+            n = np.asarray(n, dtype=float) if isinstance(n, list) else None
+        except (TypeError, ValueError):
+            n = None
+        if n is None or n.ndim != 3 or not np.all(np.isfinite(n)):
             raise SpecificationError(f"--check-certificate {source}: N must be a list of "
-                                     "4 x m matrices, one per vertex")
+                                     "finite 4 x m matrices, one per vertex")
     return Certificate(source, **mats, N=n)
 
 
@@ -108,11 +111,11 @@ def load_certificate(source: str) -> Certificate:
 
 def _values(cert: Certificate, restrictions: Restrictions) -> dict[str, np.ndarray]:
     p1, p2 = 0.5 * (cert.P1 + cert.P1.T), 0.5 * (cert.P2 + cert.P2.T)
-    if np.linalg.eigvalsh(p2)[0] <= 0.0:
+    if not np.linalg.cond(p2) < 1e12:  # (14) needs P2 > 0; an indefinite one fails there
         raise SpecificationError(
-            f"--check-certificate {cert.name}: P2 is not positive definite (eigenvalues "
-            f"{np.round(np.linalg.eigvalsh(p2), 6).tolist()}), so (14) fails and the gains "
-            "-P2^-1 M are not defined by it")
+            f"--check-certificate {cert.name}: P2 is singular (eigenvalues "
+            f"{np.linalg.eigvalsh(p2).tolist()}), so the gains Kp = -P2^-1 M1, "
+            "Kv = -P2^-1 M2 are not defined")
     shape = (restrictions.n_vertices, 2 * N_ERROR, restrictions.m)
     if cert.N is None:
         n = np.zeros(shape)

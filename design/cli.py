@@ -38,7 +38,8 @@ def add_design_arguments(parser: argparse.ArgumentParser) -> None:
                        help="certified decay rate alpha [1/s], V' <= -2 alpha V "
                             f"(default {DesignConfig.decay_rate:g})")
     decay.add_argument("--max-decay", action="store_true",
-                       help="bisect for the largest certifiable decay rate")
+                       help="bisect for the largest certifiable decay rate that passes the "
+                            "independent verification")
     parser.add_argument("--max-input", type=float, metavar="U",
                         help="bound |u_k| <= U [rad/s^2] on an invariant ellipsoid containing "
                              "the initial errors (Remark 2)")
@@ -52,19 +53,24 @@ def add_design_arguments(parser: argparse.ArgumentParser) -> None:
                              "(default: the paper's 0 pi 0 pi)")
     parser.add_argument("--term-bounds", type=float, nargs="+", metavar="Z",
                         help="bounds of the restriction terms, LO HI per term (z1 .. z4), "
-                             "instead of computing them over the box")
+                             "instead of computing them over the box; they must contain the "
+                             "computed range (to 1e-12, the rule the verification applies)")
     parser.add_argument("--check-gains", nargs="+", metavar="GAIN",
                         help="certify given gains instead of designing: 'paper', 'baseline', "
                              "or KP11 KP12 KP21 KP22 KV11 KV12 KV21 KV22; reports the "
-                             "largest decay rate the certificate proves")
+                             "largest decay rate whose certificate passes the independent "
+                             "verification")
     parser.add_argument("--check-certificate", metavar="CERT",
                         help="evaluate a given Theorem 1 certificate instead of solving: "
                              "'paper' (the paper's published P1, P2, M1, M2, with N = 0) or a "
                              "JSON file {\"P1\": [[a, b], [c, d]], \"P2\": ..., \"M1\": ..., "
-                             "\"M2\": ..., \"N\": [N_0, ..., N_{2^p - 1}]} (2x2 matrices; N "
-                             "optional, one 4 x m multiplier per vertex of --restrictions, "
-                             "absent means N = 0); checks (14) and (15) at every vertex and "
-                             "reports the largest decay rate they prove")
+                             "\"M2\": ..., \"N\": [N_0, ..., N_{2^p - 1}]} (2x2 matrices, "
+                             "the symmetric parts of P1, P2 are used; N optional: one 4 x m "
+                             "multiplier per vertex of --restrictions, vertex j's binary "
+                             "digits, z1 first, picking each term's lower (0) or upper (1) "
+                             "bound; absent means N = 0); evaluates (14) and (15) at every "
+                             "vertex, reports the largest decay rate they prove and runs the "
+                             "independent verification at it")
     parser.add_argument("--solver", choices=("clarabel", "scs"),
                         help="conic solver (default: clarabel)")
     parser.add_argument("--margin", type=float, default=DesignConfig.margin,
@@ -176,9 +182,12 @@ def summary(result) -> str:
         lines.append(f"  certified |u_k| <= {result.input_bound:.6g} rad/s^2 on the invariant "
                      f"ellipsoid (asked {c.max_input:g}); simulated peak "
                      f"{ver.simulated_input_peak:.6g}")
-    lines.append(f"  time: build {t.build:.3f} s, compile {t.compile:.3f} s, solve {t.solve:.3f}"
-                 f" s ({t.n_solves} solves, {t.solver:.3f} s in the solver), verify "
-                 f"{t.verify:.3f} s")
+    if result.mode == "certificate":
+        lines.append(f"  time: build {t.build:.3f} s, verify {t.verify:.3f} s")
+    else:
+        lines.append(f"  time: build {t.build:.3f} s, compile {t.compile:.3f} s, solve "
+                     f"{t.solve:.3f} s ({t.n_solves} solves, {t.solver:.3f} s in the solver), "
+                     f"verify {t.verify:.3f} s")
     lines += [f"  warning: {w}" for w in ver.warnings]
     return "\n".join(lines)
 

@@ -170,10 +170,10 @@ def _checked_bounds(terms: tuple[BoundedTerm, ...], box: Box,
             raise SpecificationError(f"bounds of {t.name} = [{lo}, {hi}] are reversed")
         if np.any(outside_bounds(np.array([[clo], [chi]]), np.array([[lo, hi]]))):
             raise SpecificationError(
-                f"bounds of {t.name} = [{float(lo)!r}, {float(hi)!r}] do not contain its range "
-                f"[{float(clo)!r}, {float(chi)!r}] over the box (allowance {TERM_BOUND_TOL:g}), so the "
-                "polytope (eq. 13) would not represent the restriction; widen them or let "
-                "them be computed")
+                f"bounds of {t.name} = [{float(lo)!r}, {float(hi)!r}] do not contain its "
+                f"range [{float(clo)!r}, {float(chi)!r}] over the box (allowance "
+                f"{TERM_BOUND_TOL:g}), so the polytope (eq. 13) would not represent the "
+                "restriction; widen them or let them be computed")
     return given_arr
 
 
