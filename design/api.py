@@ -45,7 +45,7 @@ class DesignResult:
     """A verified design (or gain check) and everything the record reports."""
 
     config: DesignConfig
-    mode: str  # "design" or "check"
+    mode: str  # "design", "check" (given gains) or "certificate" (a given certificate)
     Kp: np.ndarray
     Kv: np.ndarray
     decay_rate: float  # certified alpha
@@ -287,10 +287,12 @@ def _design(config: DesignConfig, diagnose: bool) -> DesignResult:
                           timings, restrictions, n_vertices, n_lmis, initial_errors,
                           input_bound)
     if not verification.passed:
-        every = " at every decay rate down to 0" if (checking or config.max_decay) else ""
+        searched = checking or config.max_decay  # the bisection found no verified rate
         raise DesignRejected(
-            f"design rejected by the independent verification{every} ({config.method}, "
-            f"alpha = {attempt.alpha:.6g}): {verification.explanation()}", result)
+            "design rejected by the independent verification"
+            + (" at every decay rate tried, down to 0" if searched else "")
+            + f" ({config.method}, alpha = {attempt.alpha:.6g}): {verification.explanation()}",
+            result)
     return result
 
 
