@@ -194,6 +194,7 @@ def test_the_suggested_decay_rate_passes_when_asked_for(capsys, argv):
     assert f"certified decay rate alpha = {float(suggested):.6g} 1/s" in out
 
 
+@pytest.mark.slow  # a bisection with a verification per step, a few seconds
 def test_the_suggested_input_bound_passes_when_asked_for(capsys):
     code, _, err = run(capsys, "--decay-rate", "0.5", "--max-input", "0.5")
     assert code == 2 and "infeasible specification --max-input" in err
@@ -314,6 +315,7 @@ def test_help_documents_the_certificate_file():
 
 
 # ------------------------------------------------------------------ --check-gains' rate
+@pytest.mark.slow  # a bisection with a verification per step, a few seconds
 def test_check_gains_on_the_tight_box_reports_the_largest_verified_rate(capsys):
     """Kp = 0.5 I, Kv = 2.5 I decay at 0.219; the Finsler LMIs on the tight box accept 1.499
     (unsound), which the verification rejects: the answer is the largest rate it passes."""
