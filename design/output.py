@@ -10,6 +10,7 @@ write of the same target.
 from __future__ import annotations
 
 import os
+import tempfile
 from pathlib import Path
 
 from .errors import OutputError
@@ -77,9 +78,8 @@ def check_writable(path: Path, what: str) -> None:
             raise OutputError(f"cannot write {what} {path}: cannot create folders in "
                               f"{ancestor} (permission denied)")
         return
-    probe = partial_path(path)
-    try:  # the partial file is where the new content goes first: try creating it
-        fd = os.open(probe, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
+    try:  # the partial file goes in the same folder first: try creating a file there
+        fd, probe = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".probe", dir=parent)
         os.close(fd)
         os.unlink(probe)
     except OSError as exc:

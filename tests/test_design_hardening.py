@@ -10,6 +10,7 @@ import os
 import re
 import shutil
 import subprocess
+import sys
 import zipfile
 from pathlib import Path
 
@@ -116,12 +117,29 @@ def test_an_unwritable_controller_fmu_is_refused_before_solving(capsys, tmp_path
 def test_a_killed_writes_leftover_partial_files_are_removed_by_the_next_write(capsys,
                                                                               tmp_path):
     fmu = make_mini_fmu(tmp_path / "Mini.fmu")
+    before = fmu.read_bytes()
+    # a real write, killed after its partial archive is complete and before the rename
+    script = (
+        "import sys, time\n"
+        "import design.fmu_writer as w\n"
+        "def hang(path):\n"
+        "    print('validating', flush=True)\n"
+        "    time.sleep(600)\n"
+        "w._validate = hang\n"
+        f"w.write_gains({str(fmu)!r}, [[1, 0], [0, 1]], [[2, 0], [0, 2]], {{}})\n")
+    writer = subprocess.Popen([sys.executable, "-c", script], stdout=subprocess.PIPE,
+                              cwd=Path(__file__).resolve().parents[1], text=True)
+    try:
+        assert writer.stdout.readline() == "validating\n"
+    finally:
+        writer.kill()
+        writer.wait()
+        writer.stdout.close()
+    assert partials(tmp_path) == [f".Mini.fmu.{writer.pid}.partial.fmu"]
+    assert fmu.read_bytes() == before  # the kill left the old FMU whole
     out = tmp_path / "design.json"
-    pid = dead_pid()
-    stale = [tmp_path / f".Mini.fmu.{pid}.partial.fmu",
-             tmp_path / f".design.json.{pid}.partial.json"]
-    for p in stale:
-        p.write_bytes(b"half an archive")
+    stale_record = tmp_path / f".design.json.{dead_pid()}.partial.json"
+    stale_record.write_text('{"half a')
     running = tmp_path / f".Mini.fmu.{os.getppid()}.partial.fmu"  # a live writer's: kept
     running.write_bytes(b"in progress")
     code, _, _ = run(capsys, *LYAPUNOV, "--controller", str(fmu), "--out", str(out))
