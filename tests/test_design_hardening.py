@@ -222,6 +222,16 @@ def test_the_suggested_input_bound_passes_when_asked_for(capsys):
     assert code == 0, err
 
 
+def test_a_suggestion_is_only_made_once_a_fresh_run_passes_with_it():
+    """The rounded suggestion is confirmed by running it: a value no run certifies (here
+    1000 1/s and the values just below, beyond the solver) is never suggested."""
+    from design.api import _suggested_decay_rate
+
+    config = DesignConfig(method="lyapunov")
+    assert _suggested_decay_rate(config, 1.0) == 1.0
+    assert _suggested_decay_rate(config, 1000.0) is None
+
+
 # ------------------------------------------------------------------ one rule for term bounds
 COMPUTED = [-0.102 * np.pi, 0.0, 0.0, 0.102 * np.pi]  # z1, z2 over [0, pi] (paper's Taylor R1)
 Z34 = ["-0.4013498244555572", "0.10199999999999998", "-0.10199999999999998",
