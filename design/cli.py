@@ -113,7 +113,7 @@ def _unused_flags(args: argparse.Namespace) -> list[str]:
             ("--no-finsler", args.no_finsler, "leaves no Finsler multiplier to set to 0"),
             ("--term-bounds", args.term_bounds is not None, "has no terms to bound"),
         ) if given]
-    if args.check_gains is not None and args.diagonal:
+    if args.check_certificate is None and args.check_gains is not None and args.diagonal:
         unused.append("--diagonal (--check-gains certifies the given gains as they are; "
                       "nothing is made diagonal)")
     return unused

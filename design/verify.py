@@ -112,13 +112,18 @@ def check_eigenvalues(v: Verification, kp: np.ndarray, kv: np.ndarray, alpha: fl
     digits = 6  # enough digits that the printed comparison is the one made
     while digits < 17 and f"{worst:.{digits}g}" == f"{-alpha:.{digits}g}":
         digits += 2
+    if alpha == 0.0:
+        bound = f"{'<' if hurwitz else '>='} -{tol:.2g} (negative beyond round-off)"
+    else:
+        bound = (f"{'<=' if hurwitz else '>'} -alpha = {-alpha:.{digits}g} (+ {tol:.2g} "
+                 "round-off allowance)")
     detail = (f"eigenvalues of [[0, I], [-Kp, -Kv]] are {text}; max Re = {worst:.{digits}g} "
-              f"{'<=' if hurwitz else '>'} -alpha = {-alpha or 0.0:.{digits}g}"
-              + (f" + {tol:.2g} (round-off allowance)" if alpha > 0.0 else ""))
+              + bound)
     if worst >= 0.0:
         detail += " (not Hurwitz: the closed loop is unstable)"
     elif not hurwitz:
-        detail += f" (the gains decay at {-worst:.6g} 1/s, not at the certified {alpha:.6g})"
+        detail += (f" (the gains decay at {-worst:.{digits}g} 1/s, not at the certified "
+                   f"{alpha:.{digits}g})")
     v.add("closed-loop eigenvalues", hurwitz, worst, detail)
 
 

@@ -371,3 +371,16 @@ def test_a_design_whose_simulated_error_leaves_the_envelope_is_rejected():
     failed = {c.name: c for c in bad.failures()}
     assert "simulated decay" in failed and not bad.passed
     assert 1.0 < failed["simulated decay"].value < 10.0
+
+
+def test_a_failed_eigenvalue_check_prints_numbers_that_differ():
+    """'max Re = -133.9 > -alpha = -133.9' was printed for a real (small) shortfall: the
+    message carries enough digits to show the comparison it made."""
+    from design.verify import Verification, check_eigenvalues
+
+    v = Verification()
+    check_eigenvalues(v, 2.0 * np.eye(2), 3.0 * np.eye(2), 1.0 + 1e-6)  # eigenvalues -1, -2
+    assert not v.passed
+    shown = re.search(r"max Re = (\S+) > -alpha = (\S+) ", v.checks[0].detail).groups()
+    assert shown[0] != shown[1]
+    assert float(shown[0]) > float(shown[1])
