@@ -67,7 +67,7 @@ def reference() -> np.ndarray:
 
 def test_default_tolerance_reaches_the_reference_solution(reference) -> None:
     """Measured: 4.2e-10 at the default 1e-10 after 3 s of 0.5 s steps (the state moves by
-    3 rad); an integrator at 1000 x its tolerance gives 4.2e-7."""
+    3 rad); an integrator at 1000 x its tolerance gives 3.9e-7."""
     states = plant_run(P_ASYM, 0.5, 3.0)
     assert np.max(np.abs(states[-1] - states[0])) > 1.0  # it really moved
     assert np.max(np.abs(states - reference)) < 20 * DEFAULT_TOLERANCE
