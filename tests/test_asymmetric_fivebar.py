@@ -15,6 +15,7 @@ from independent_model import (
     P_ASYM,
     PLANT_PARAMETERS_ASYM,
     REF_ASYM,
+    REFERENCE_PARAMETERS_ASYM,
     START_ASYM,
     jacobian,
     kinetic_energy,
@@ -28,7 +29,7 @@ from independent_model import (
 
 from fmu_src.model import dynamics as d
 from fmu_src.model import kinematics as k
-from fmu_src.model.reference import check_reference_reachable
+from fmu_src.model.reference import check_reference_reachable, desired_active
 from fmu_src.model.simulation import FiveBarDAE
 
 RNG = np.random.default_rng(8)
@@ -186,3 +187,60 @@ def test_plant_fmu_constraint_force_uses_the_torque_it_received(plant_fmu: Path)
         plant.set(tau1=-5.0 * tau[0], tau2=3.0 * tau[1])
         check_outputs(dict(zip(names, plant.get(*names), strict=True)), tau)
     plant.close()
+
+
+# ------------------------------------------------------------------ the reference
+def circle(t: float) -> tuple[float, float]:
+    """E_d(t) = centre + radius (cos(rate t + phase), sin(rate t + phase))."""
+    a = REF_ASYM.angular_rate * t + REF_ASYM.phase
+    return (REF_ASYM.center_x + REF_ASYM.radius * math.cos(a),
+            REF_ASYM.center_y + REF_ASYM.radius * math.sin(a))
+
+
+def test_reference_at_a_non_unit_rate_and_a_phase_matches_finite_differences() -> None:
+    """rate 1.7 rad/s, phase 0.4 rad: the chain rule's factors and the phase's sign show."""
+    ref, h = REF_ASYM, 1e-5
+    assert ref.angular_rate != 1.0 and ref.phase != 0.0
+    for t in np.linspace(0.0, 2 * math.pi / ref.angular_rate, 29):
+        x, y, xd, yd, xdd, ydd = ref.point(t)
+        assert (x, y) == pytest.approx(circle(t), abs=1e-15)
+        before, after = ref.point(t - h), ref.point(t + h)
+        assert (after[0] - before[0]) / (2 * h) == pytest.approx(xd, abs=1e-9)
+        assert (after[1] - before[1]) / (2 * h) == pytest.approx(yd, abs=1e-9)
+        assert (after[2] - before[2]) / (2 * h) == pytest.approx(xdd, abs=1e-9)
+        assert (after[3] - before[3]) / (2 * h) == pytest.approx(ydd, abs=1e-9)
+        qd, qd_dot, qd_ddot = desired_active(P_ASYM, ref, t)
+        # both chains put their tip on the circle at the phase-shifted angle
+        th12 = k.chain_inverse_kinematics(P_ASYM, 1, x, y, "left")[1]
+        th22 = k.chain_inverse_kinematics(P_ASYM, 2, x, y, "right")[1]
+        e = tips(P_ASYM, (qd[0], qd[1], th12, th22))
+        assert np.allclose(e, (*circle(t), *circle(t)), rtol=0, atol=1e-14)
+        lo, hi = desired_active(P_ASYM, ref, t - h), desired_active(P_ASYM, ref, t + h)
+        for i in range(2):
+            fd_rate = math.remainder(hi[0][i] - lo[0][i], 2 * math.pi) / (2 * h)
+            assert fd_rate == pytest.approx(qd_dot[i], abs=1e-8)
+            assert (hi[1][i] - lo[1][i]) / (2 * h) == pytest.approx(qd_ddot[i], abs=1e-8)
+    assert max(abs(v) for v in desired_active(P_ASYM, ref, 1.0)[2]) > 0.01  # not vacuous
+
+
+def test_controller_fmu_reference_at_a_non_unit_rate_and_a_phase(controller_fmu: Path) -> None:
+    ctrl = Instance(controller_fmu, "ref")
+    ctrl.initialise(**P_ASYM.as_dict(), **REFERENCE_PARAMETERS_ASYM)
+    names = ("x_ref", "y_ref", "theta11_ref", "theta21_ref", "omega11_ref", "omega21_ref")
+    h, rows = 1e-4, []
+    for _ in range(3):  # the first communication points, then a later stretch
+        for _ in range(3):
+            rows.append((ctrl.time, *ctrl.get(*names)))
+            ctrl.step(h)
+        ctrl.step(0.7)
+    ctrl.close()
+    for t, x, y, *_ in rows:
+        assert (x, y) == pytest.approx(circle(t), abs=1e-15)
+    for j in range(0, len(rows), 3):
+        (t0, *a), _, (t2, *b) = rows[j:j + 3]
+        qd, qd_dot, _ = desired_active(P_ASYM, REF_ASYM, 0.5 * (t0 + t2))
+        for i in range(2):
+            assert (b[2 + i] - a[2 + i]) / (t2 - t0) == pytest.approx(rows[j + 1][5 + i],
+                                                                      abs=1e-6)
+            assert rows[j + 1][5 + i] == pytest.approx(qd_dot[i], abs=1e-12)
+            assert rows[j + 1][3 + i] == pytest.approx(qd[i], abs=1e-12)
