@@ -61,7 +61,14 @@ def read_mcap(path: Path):
 def test_commands_succeed(pipeline) -> None:
     work = pipeline["work"]
     assert {"FiveBarPlant.fmu", "FiveBarController.fmu"} <= {p.name for p in work.iterdir()}
-    assert pipeline["design"].returncode == 0
+    # the design stage wrote an accepted design and put its gains into the controller FMU
+    import zipfile
+
+    record = json.loads((work / "design.json").read_text())
+    assert record["verdict"] == "accepted"
+    with zipfile.ZipFile(work / "FiveBarController.fmu") as zf:
+        gains = json.loads(zf.read("resources/gains.json"))
+    assert gains["Kp"] == record["gains"]["Kp"] and gains["Kv"] == record["gains"]["Kv"]
     assert "Traceback" not in pipeline["run"].stderr
     assert "largest closure residual" in pipeline["run"].stdout
     assert "faster than real time" in pipeline["run"].stdout

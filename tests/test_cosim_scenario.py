@@ -89,14 +89,27 @@ GOOD = ["plant.theta11 -> controller.theta11", "plant.theta21 -> controller.thet
 
 
 def check(tmp_path: Path, fmu_dir: Path, connections: list[str], body: str = PAPER,
-          overrides: list[str] | None = None) -> None:
+          overrides: list[str] | None = None):
     scenario = load_scenario(write_scenario(tmp_path, fmu_dir, body, connections))
-    prepare(with_overrides(scenario, overrides))
+    return prepare(with_overrides(scenario, overrides))
 
 
 def test_good_scenario_passes_the_checks(tmp_path, fmu_dir, controller_fmu) -> None:
-    check(tmp_path, fmu_dir, GOOD, overrides=["controller.Kp[1,1]=2", "plant.l11=0.11",
-                                              "controller.assembly_mode=up"])
+    """The checked plan carries the overrides typed against the FMUs, the connections, and
+    the feedthrough order (plant outputs, controller, plant inputs)."""
+    plan, _ = check(tmp_path, fmu_dir, GOOD, overrides=[
+        "controller.Kp[1,1]=2", "plant.l11=0.11", "controller.assembly_mode=up"])
+    controller, plant = plan.instances["controller"], plan.instances["plant"]
+    assert controller.parameters == {"Kp[1,1]": 2.0, "assembly_mode": "up"}
+    assert type(controller.parameters["Kp[1,1]"]) is float
+    assert type(controller.parameters["assembly_mode"]) is str
+    assert plant.parameters == {"l11": 0.11} and type(plant.parameters["l11"]) is float
+    assert controller.connected_inputs == {n: ("plant", n) for n in (
+        "theta11", "theta21", "omega11", "omega21")}
+    assert plant.connected_inputs == {"tau1": ("controller", "tau1"),
+                                      "tau2": ("controller", "tau2")}
+    assert [(type(op).__name__, op.instance) for op in plan.operations] == [
+        ("Get", "plant"), ("Set", "controller"), ("Get", "controller"), ("Set", "plant")]
 
 
 @pytest.mark.parametrize("connections, overrides, message", [
