@@ -5,8 +5,18 @@ from __future__ import annotations
 from pathlib import Path
 
 import pytest
+from fmu_helpers import discard_instances
 
 from fmu_src.build import build_fmus
+
+
+@pytest.fixture(autouse=True)
+def no_leftover_extractions():
+    """Every fmu_helpers.Instance a test made is freed and its extraction removed after the
+    test, closed or not; an extraction that stays behind is an error of that test."""
+    yield
+    left = discard_instances()
+    assert left == [], f"FMU extractions left in the temporary folder: {left}"
 
 
 @pytest.fixture(scope="session")

@@ -31,10 +31,16 @@ def _route(component, instance, status, category, message) -> None:  # noqa: ARG
 _LOGGER = fmi2CallbackLoggerTYPE(_route)
 
 
+EXTRACTION_PREFIX = "fmu_test_"
+_INSTANCES: list[Instance] = []  # every Instance made, so that their extractions can go
+
+
 class Instance:
     def __init__(self, fmu: Path, name: str = "inst", start_time: float = 0.0) -> None:
         self.md = read_model_description(str(fmu))
-        self.unzip = extract(str(fmu), unzipdir=tempfile.mkdtemp(prefix="fmu_test_"))
+        self.unzip = extract(str(fmu), unzipdir=tempfile.mkdtemp(prefix=EXTRACTION_PREFIX))
+        self.closed = False
+        _INSTANCES.append(self)
         self.vr = {v.name: v.valueReference for v in self.md.modelVariables}
         name = f"{name}#{len(_LOGS)}"  # unique, so that logs cannot mix between instances
         self.log = _LOGS[name] = []
@@ -87,8 +93,31 @@ class Instance:
         return "\n".join(m for _, m in self.log)
 
     def close(self) -> None:
-        self.fmu.terminate()
-        self.fmu.freeInstance()
+        """Terminate and free the instance, and remove its extraction (once)."""
+        if self.closed:
+            return
+        self.closed = True
+        try:
+            self.fmu.terminate()
+            self.fmu.freeInstance()
+        finally:
+            shutil.rmtree(self.unzip, ignore_errors=True)
+
+    def discard(self) -> None:
+        """After a test: remove the extraction of an instance the test left open. The
+        instance itself is not freed: freeing every instance the tests leave open (some
+        after their slave raised) made test_controller.py segfault in a later garbage
+        collection (pythonfmu 0.7.0). Its library is mapped, so its files can go."""
+        if not self.closed:
+            shutil.rmtree(self.unzip, ignore_errors=True)
+
+
+def discard_instances() -> list[str]:
+    """Remove the extractions of every Instance (closed ones removed theirs at close);
+    returns the extraction folders that are left on disk (empty unless removing failed)."""
+    for inst in _INSTANCES:
+        inst.discard()
+    return [inst.unzip for inst in _INSTANCES if Path(inst.unzip).exists()]
 
 
 VALGRIND_ENV = {"PYTHONMALLOC": "malloc"}  # let valgrind see every allocation
@@ -98,7 +127,8 @@ def valgrind_prefix(log: Path) -> tuple[str, ...]:
     """The command prefix that runs a host under valgrind, logging to `log`."""
     valgrind = shutil.which("valgrind")
     if valgrind is None:
-        pytest.fail("valgrind is required for the exit check (apt-get install valgrind)")
+        pytest.skip("valgrind is not installed (not on PATH): this exit check runs the host "
+                    "under valgrind; install it with `apt-get install valgrind`")
     return (valgrind, f"--log-file={log}", "--num-callers=12")
 
 
