@@ -144,3 +144,17 @@ def active_rhs(p: FiveBarParameters, tau, up: bool = True):
         qdd, _ = kkt_solve(p, q, w, tau)
         return np.array([y[2], y[3], qdd[0], qdd[1]])
     return f
+
+
+def open_loop_torque(t: float) -> tuple[float, float]:
+    """A torque [N.m] that drives P_ASYM from START_ASYM through 3 rad in a few seconds,
+    clear of its singularities."""
+    return 0.02 * math.sin(1.3 * t + 0.2), -0.015 * math.cos(0.9 * t)
+
+
+# --set overrides that put the shipped paper scenario on P_ASYM, START_ASYM and REF_ASYM
+ASYMMETRIC_OVERRIDES = (
+    [f"plant.{n}={v!r}" for n, v in PLANT_PARAMETERS_ASYM.items()]
+    + [f"controller.{n}={v!r}" for n, v in
+       {**P_ASYM.as_dict(), **REFERENCE_PARAMETERS_ASYM}.items()]
+)

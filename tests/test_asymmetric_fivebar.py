@@ -21,6 +21,7 @@ from independent_model import (
     kinetic_energy,
     kkt_solve,
     mass_matrix,
+    open_loop_torque,
     passive_angles,
     passive_rates,
     tips,
@@ -112,10 +113,6 @@ def test_model_dynamics_match_the_independent_kkt_solve(mode) -> None:
 
 
 # ------------------------------------------------------------------ the plant, in process
-def torque(t: float) -> tuple[float, float]:
-    return 0.02 * math.sin(1.3 * t + 0.2), -0.015 * math.cos(0.9 * t)
-
-
 def check_outputs(o: dict[str, float], tau: tuple[float, float]) -> None:
     """Outputs of the plant against the independent model, lambda with the held torque."""
     q = tuple(o[n] for n in STATE[:4])
@@ -139,7 +136,7 @@ def test_plant_outputs_and_constraint_force_follow_the_independent_model() -> No
     check_outputs(o, (0.0, 0.0))  # no torque was held yet
     h = 1e-2
     for k_ in range(150):
-        tau = torque(k_ * h)
+        tau = open_loop_torque(k_ * h)
         dae.step(*tau, h)
         check_outputs(dae.outputs(), tau)
     # it moved: the check is not made at rest
@@ -160,7 +157,7 @@ def test_energy_balance_with_torque_and_friction_on_every_joint() -> None:
     h, work, dissipated = 1e-3, 0.0, 0.0
     t0 = dae.outputs()["kinetic_energy"]
     for k_ in range(2000):
-        tau = torque(k_ * h)
+        tau = open_loop_torque(k_ * h)
         before, q0 = loss(), dae.state[:2]
         dae.step(*tau, h)
         work += tau[0] * (dae.state[0] - q0[0]) + tau[1] * (dae.state[1] - q0[1])
@@ -178,7 +175,7 @@ def test_plant_fmu_constraint_force_uses_the_torque_it_received(plant_fmu: Path)
     check_outputs(dict(zip(names, plant.get(*names), strict=True)), (0.0, 0.0))
     h = 1e-2
     for k_ in range(100):
-        tau = torque(k_ * h)
+        tau = open_loop_torque(k_ * h)
         plant.set(tau1=tau[0], tau2=tau[1])
         plant.step(h)
         check_outputs(dict(zip(names, plant.get(*names), strict=True)), tau)

@@ -12,14 +12,7 @@ from pathlib import Path
 import matplotlib.figure
 import numpy as np
 import pytest
-from independent_model import (
-    P_ASYM,
-    PLANT_PARAMETERS_ASYM,
-    REF_ASYM,
-    REFERENCE_PARAMETERS_ASYM,
-    passive_rates,
-    tips,
-)
+from independent_model import ASYMMETRIC_OVERRIDES, P_ASYM, REF_ASYM, passive_rates, tips
 from mcap.reader import make_reader
 
 from cosim.cli import main as fivebar
@@ -34,10 +27,7 @@ ANGLES = ("theta11", "theta21", "theta12", "theta22")
 
 @pytest.fixture(scope="module")
 def asymmetric_run(tmp_path_factory, fmu_dir: Path, controller_fmu: Path) -> Path:
-    overrides = [f"plant.{n}={v!r}" for n, v in PLANT_PARAMETERS_ASYM.items()]
-    overrides += [f"controller.{n}={v!r}" for n, v in
-                  {**P_ASYM.as_dict(), **REFERENCE_PARAMETERS_ASYM}.items()]
-    scenario = with_overrides(load_scenario(SCENARIO, fmu_dir=fmu_dir), overrides,
+    scenario = with_overrides(load_scenario(SCENARIO, fmu_dir=fmu_dir), ASYMMETRIC_OVERRIDES,
                               stop_time=STOP)
     out = tmp_path_factory.mktemp("asym") / "run.mcap"
     outcome = run(scenario, out, background_log=False, progress=False)

@@ -18,6 +18,7 @@ from independent_model import (
     START_ASYM,
     active_rhs,
     kinetic_energy,
+    open_loop_torque,
     passive_angles,
     passive_rates,
 )
@@ -29,10 +30,6 @@ from fmu_src.model.simulation import FiveBarDAE
 DEFAULT_TOLERANCE = FiveBarDAE(FiveBarParameters()).tolerance
 
 
-def torque(t: float) -> tuple[float, float]:
-    return 0.02 * math.sin(1.3 * t + 0.2), -0.015 * math.cos(0.9 * t)
-
-
 def reference_run(p: FiveBarParameters, step: float, stop: float, free: bool = False
                   ) -> np.ndarray:
     """(th11, th21, w11, w21) at every communication point, by DOP853 at rtol = atol = 1e-13
@@ -40,7 +37,7 @@ def reference_run(p: FiveBarParameters, step: float, stop: float, free: bool = F
     y = np.array(START_ASYM[:4], dtype=float)
     rows = [y]
     for k in range(round(stop / step)):
-        tau = (0.0, 0.0) if free else torque(k * step)
+        tau = (0.0, 0.0) if free else open_loop_torque(k * step)
         sol = solve_ivp(active_rhs(p, tau), (0.0, step), y, method="DOP853", rtol=1e-13,
                         atol=1e-13)
         assert sol.success, sol.message
@@ -55,7 +52,7 @@ def plant_run(p: FiveBarParameters, step: float, stop: float, tolerance: float |
     dae.initialise(*START_ASYM)
     rows = [dae.state]
     for k in range(round(stop / step)):
-        dae.step(*((0.0, 0.0) if free else torque(k * step)), step)
+        dae.step(*((0.0, 0.0) if free else open_loop_torque(k * step)), step)
         rows.append(dae.state)
     return np.array(rows)
 
@@ -113,7 +110,7 @@ def test_the_plant_fmu_integrates_to_its_tolerance_parameter(plant_fmu: Path, re
         plant.initialise(**PLANT_PARAMETERS_ASYM, tolerance=tolerance)
         rows = [plant.get("theta11", "theta21", "omega11", "omega21")]
         for k in range(6):
-            tau = torque(k * 0.5)
+            tau = open_loop_torque(k * 0.5)
             plant.set(tau1=tau[0], tau2=tau[1])
             plant.step(0.5)
             rows.append(plant.get("theta11", "theta21", "omega11", "omega21"))
@@ -151,7 +148,7 @@ def test_long_and_short_communication_steps_agree() -> None:
     dae.initialise(*START_ASYM)
     fine = [dae.state]
     for k in range(6):
-        tau = torque(k * 0.5)
+        tau = open_loop_torque(k * 0.5)
         for _ in range(500):
             dae.step(*tau, 1e-3)
         fine.append(dae.state)
@@ -165,8 +162,8 @@ def test_the_reference_solution_is_itself_consistent() -> None:
     y = np.array(START_ASYM[:4], dtype=float)
     loose = [y]
     for k in range(2):
-        sol = solve_ivp(active_rhs(P_ASYM, torque(k * 0.5)), (0.0, 0.5), y, method="DOP853",
-                        rtol=1e-12, atol=1e-12)
+        sol = solve_ivp(active_rhs(P_ASYM, open_loop_torque(k * 0.5)), (0.0, 0.5), y,
+                        method="DOP853", rtol=1e-12, atol=1e-12)
         y = sol.y[:, -1]
         loose.append(y)
     assert np.max(np.abs(np.array(loose) - tight)) < 1e-11

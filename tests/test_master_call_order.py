@@ -14,12 +14,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from independent_model import (
-    P_ASYM,
-    PLANT_PARAMETERS_ASYM,
-    REF_ASYM,
-    REFERENCE_PARAMETERS_ASYM,
-)
+from independent_model import ASYMMETRIC_OVERRIDES, P_ASYM, REF_ASYM
 
 from cosim import fmu as fmu_module
 from cosim.execution import Execution
@@ -64,10 +59,7 @@ def record_calls(slave: fmu_module.Slave, calls: list[tuple]) -> None:
 @pytest.fixture(scope="module")
 def executed(fmu_dir: Path, controller_fmu: Path):
     """The calls of a 60-step run of the paper's loop on the asymmetric robot."""
-    overrides = [f"plant.{n}={v!r}" for n, v in PLANT_PARAMETERS_ASYM.items()]
-    overrides += [f"controller.{n}={v!r}" for n, v in
-                  {**P_ASYM.as_dict(), **REFERENCE_PARAMETERS_ASYM}.items()]
-    overrides += [f"controller.{m}[{i},{j}]={g[i - 1][j - 1]!r}"
+    overrides = ASYMMETRIC_OVERRIDES + [f"controller.{m}[{i},{j}]={g[i - 1][j - 1]!r}"
                   for m, g in (("Kp", PAPER_KP), ("Kv", PAPER_KV)) for i in (1, 2)
                   for j in (1, 2)]
     scenario = with_overrides(load_scenario(SCENARIO, fmu_dir=fmu_dir), overrides,
