@@ -1,4 +1,4 @@
-"""The `fivebar` command line: build, design, run, plot, info, demo."""
+"""The `fivebar` command line: build, design, run, export-ssp, plot, info, demo."""
 
 from __future__ import annotations
 
@@ -7,9 +7,10 @@ import contextlib
 import os
 import subprocess
 import sys
+import tempfile
 from pathlib import Path
 
-from .errors import CosimError
+from .errors import CosimError, ScenarioError
 
 SHIPPED_SCENARIO = Path(__file__).resolve().parent / "scenarios" / "paper.toml"
 BASELINE = ("controller.Kp[1,1]=1.5", "controller.Kp[1,2]=0", "controller.Kp[2,1]=0",
@@ -42,14 +43,24 @@ def _design(argv: list[str]) -> int:
 
 
 # ---------------------------------------------------------------------------- run
-def _scenario_from_args(args: argparse.Namespace):
+def _scenario_from_args(args: argparse.Namespace, stack: contextlib.ExitStack | None = None,
+                        verb: str = "running"):
     """The scenario with the command line's overrides, every check that needs no FMU done
-    before the shipped scenario's FMUs are built into the cache."""
+    before the shipped scenario's FMUs are built into the cache. An .ssp file's FMUs are
+    extracted into a directory that `stack` removes."""
     from .cache import ensure_fmus
     from .scenario import load_scenario, with_overrides
+    from .ssp_import import is_ssp, read_ssp
 
     fmu_dir = Path(args.fmu_dir) if args.fmu_dir else None
     path = Path(args.scenario) if args.scenario else SHIPPED_SCENARIO
+    if stack is not None and is_ssp(path):
+        if fmu_dir is not None:
+            raise ScenarioError(f"--fmu-dir does not apply to {path}: an SSP file carries "
+                                "its FMUs")
+        into = Path(stack.enter_context(tempfile.TemporaryDirectory(prefix="fivebar-ssp-")))
+        return with_overrides(read_ssp(path, into, args.stop_time, args.step), args.set,
+                              args.stop_time, args.step)
 
     def load(directory: Path | None):
         return with_overrides(load_scenario(path, fmu_dir=directory), args.set, args.stop_time,
@@ -60,18 +71,23 @@ def _scenario_from_args(args: argparse.Namespace):
         if fmu_dir is None:
             fmu_dir = ensure_fmus(say)
             scenario = load(fmu_dir)
-        say(f"running the shipped paper scenario with the FMUs in {fmu_dir}")
+        say(f"{verb} the shipped paper scenario with the FMUs in {fmu_dir}")
     return scenario
 
 
 def _cmd_run(args: argparse.Namespace) -> int:
+    with contextlib.ExitStack() as stack:  # removes an .ssp file's extracted FMUs
+        return _run(args, stack)
+
+
+def _run(args: argparse.Namespace, stack: contextlib.ExitStack) -> int:
     from .runner import check_out_path, describe_log, run
     from .summary import format_summaries
 
     out = None if args.no_log else Path(args.out)
     if out is not None:
         check_out_path(out)
-    scenario = _scenario_from_args(args)
+    scenario = _scenario_from_args(args, stack)
     outcome = run(scenario, out, background_log=False if args.inline_log else None,
                   progress=not args.quiet, verbose=args.verbose,
                   allow_large=args.allow_large_run)
@@ -88,6 +104,25 @@ def _cmd_run(args: argparse.Namespace) -> int:
             say(report)
     if result.error is not None:
         return getattr(result.error, "exit_code", 1)
+    return 0
+
+
+# ---------------------------------------------------------------------------- export-ssp
+def _cmd_export_ssp(args: argparse.Namespace) -> int:
+    from .scenario import load_scenario, with_overrides
+    from .ssp_export import export_ssp, with_native_fmus
+
+    if Path(args.scenario or "").suffix.lower() == ".ssp":
+        raise ScenarioError(f"{args.scenario} is an SSP file already; export-ssp takes a "
+                            "scenario TOML file")
+    if args.native:  # the native FMUs replace the scenario's: no pythonfmu build needed
+        path = Path(args.scenario) if args.scenario else SHIPPED_SCENARIO
+        scenario = with_native_fmus(with_overrides(
+            load_scenario(path, fmu_dir=Path(args.fmu_dir) if args.fmu_dir else None),
+            args.set, args.stop_time, args.step))
+    else:
+        scenario = _scenario_from_args(args, verb="exporting")
+    print(f"wrote {export_ssp(scenario, Path(args.out))}")
     return 0
 
 
@@ -182,8 +217,8 @@ def make_parser() -> argparse.ArgumentParser:
 
     run = sub.add_parser("run", help="co-simulate a scenario and log it to MCAP")
     run.add_argument("scenario", nargs="?",
-                     help="scenario TOML file (default: the shipped paper scenario, with FMUs "
-                          "built and designed into a per-user cache)")
+                     help="scenario TOML file or SSP archive (.ssp) (default: the shipped "
+                          "paper scenario, with FMUs built and designed into a per-user cache)")
     run.add_argument("--out", default="run.mcap", help="MCAP file to write (default: run.mcap)")
     run.add_argument("--stop-time", metavar="SECONDS",
                      help="override the scenario's stop time [s]")
@@ -203,6 +238,24 @@ def make_parser() -> argparse.ArgumentParser:
     run.add_argument("--quiet", action="store_true", help="no progress bar, no summary")
     run.add_argument("--verbose", action="store_true", help="print every FMU log line")
     run.set_defaults(func=_cmd_run)
+
+    export = sub.add_parser("export-ssp", help="write a scenario as an SSP 1.0 archive "
+                                               "(FMUs, connections, parameters, experiment) "
+                                               "for other masters")
+    export.add_argument("scenario", nargs="?",
+                        help="scenario TOML file (default: the shipped paper scenario, with "
+                             "the FMUs built and designed into the per-user cache)")
+    export.add_argument("--out", default="system.ssp",
+                        help="SSP file to write (default: system.ssp)")
+    export.add_argument("--native", action="store_true",
+                        help="export native FMUs (no Python inside) instead of pythonfmu ones")
+    export.add_argument("--stop-time", metavar="SECONDS",
+                        help="override the scenario's stop time [s]")
+    export.add_argument("--step", metavar="SECONDS", help="override the communication step [s]")
+    export.add_argument("--set", action="extend", nargs="+", default=[],
+                        metavar="INSTANCE.NAME=VALUE", help="set a parameter, as for run")
+    export.add_argument("--fmu-dir", help="directory for the scenario's relative FMU paths")
+    export.set_defaults(func=_cmd_export_ssp)
 
     plot = sub.add_parser("plot", help="draw the paper's figures from a run's MCAP file")
     plot.add_argument("run", metavar="RUN.mcap")
