@@ -23,6 +23,7 @@ from cosim.system import build_system, open_archives
 SCENARIO = Path(__file__).resolve().parents[1] / "cosim" / "scenarios" / "paper.toml"
 STRINGS = ["controller.assembly_mode=up", "controller.working_mode1=left",
            "controller.working_mode2=right"]
+PHASE = "controller.phase=0.12345678901234568"  # 17 significant digits must survive
 
 
 def paper(fmu_dir: Path, overrides: list[str] = (), stop_time: float | None = None):
@@ -32,7 +33,7 @@ def paper(fmu_dir: Path, overrides: list[str] = (), stop_time: float | None = No
 @pytest.fixture(scope="module")
 def exported(fmu_dir: Path, controller_fmu: Path, tmp_path_factory: pytest.TempPathFactory):
     """The paper scenario with the paper's LMI gains and the string parameters set."""
-    scenario = paper(fmu_dir, PAPER_GAINS + STRINGS)
+    scenario = paper(fmu_dir, PAPER_GAINS + STRINGS + [PHASE])
     return scenario, export_ssp(scenario, tmp_path_factory.mktemp("ssp") / "system.ssp")
 
 
@@ -92,8 +93,8 @@ def test_archive_says_what_the_scenario_says(exported, fmu_dir: Path) -> None:
                 assert (kind, text) == ("String", value)
             else:
                 assert kind == "Real" and float(text) == float(value), name
-    assert ssv_values(files["resources/controller.ssv"])["Kp[1,2]"] == (
-        "Real", repr(float(scenario.instance("controller").parameters["Kp[1,2]"])))
+    assert ssv_values(files["resources/controller.ssv"])["phase"] == (
+        "Real", "0.12345678901234568")
 
 
 def test_connected_inputs_start_at_the_consistent_initial_state(exported) -> None:
