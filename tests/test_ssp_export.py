@@ -138,12 +138,12 @@ def test_read_back_gives_the_same_scenario(exported, tmp_path: Path) -> None:
     assert back.name == "paper"
 
 
-def _rewrite(path: Path, out: Path, edit) -> Path:
-    """A copy of the archive with its SSD edited by edit(root)."""
+def _rewrite(path: Path, out: Path, edit, member: str = SSD_NAME) -> Path:
+    """A copy of the archive with one XML member (the SSD) edited by edit(root)."""
     files = members(path)
-    root = etree.fromstring(files[SSD_NAME])
+    root = etree.fromstring(files[member])
     edit(root)
-    files[SSD_NAME] = etree.tostring(root)
+    files[member] = etree.tostring(root)
     with zipfile.ZipFile(out, "w") as zf:
         for name, data in files.items():
             zf.writestr(name, data)
@@ -273,3 +273,23 @@ def test_cli_refusals(argv: list[str], message: str, capsys: pytest.CaptureFixtu
     assert main(argv) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and message in err[0], err
+
+
+def test_string_parameters_reach_the_fmu(exported, tmp_path: Path,
+                                         capsys: pytest.CaptureFixture) -> None:
+    """An ssv:String is applied, not dropped: assembly_mode = 'down' edited into the
+    controller's set (the working modes put the reference in 'up') makes the controller
+    refuse its set-up, with its own explanation."""
+    _, path = exported
+
+    def down(root):
+        for p in root.iterfind("ssv:Parameters/ssv:Parameter", NS):
+            if p.get("name") == "assembly_mode":
+                p.find("ssv:String", NS).set("value", "down")
+
+    ssp = _rewrite(path, tmp_path / "down.ssp", down, member="resources/controller.ssv")
+    assert read_ssp(ssp, tmp_path / "x").instance("controller").parameters[
+        "assembly_mode"] == "down"
+    assert main(["run", str(ssp), "--no-log", "--quiet", "--stop-time", "0.1"]) == 1
+    err = capsys.readouterr().err
+    assert "assembly_mode = 'down'" in err and "make them agree" in err

@@ -90,10 +90,27 @@ try:
     error = None
 except Exception as exc:
     error = str(exc)
-print(json.dumps({"error": error, "last": handed[-1],
+print(json.dumps({"error": error, "last": handed[-1] if handed else None,
                   "theta11_start": {p.name: p.value for p in parameters.parameters}[
                       "controller.theta11"]}))
 """
+
+
+def fmpy_as_it_is(ssp: Path, tmp_path: Path) -> dict:
+    """FMPy's simulate_ssp for 10 steps in a process of its own (FMPy leaves a failed run's
+    instances unfreed and their extracted files behind, here in tmp_path): its error and
+    the inputs of the last component it stepped."""
+    import json
+    import os
+    import subprocess
+
+    env = dict(os.environ, TMPDIR=str(tmp_path),
+               PYTHONPATH=os.pathsep.join([str(Path(__file__).parent),
+                                           os.environ.get("PYTHONPATH", "")]))
+    proc = subprocess.run([sys.executable, "-c", AS_IT_IS, str(ssp)], capture_output=True,
+                          text=True, env=env, timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    return json.loads(proc.stdout.strip().splitlines()[-1])
 
 
 def test_fmpy_as_it_is_hands_the_controller_zero_angles(system, tmp_path: Path) -> None:
@@ -101,25 +118,26 @@ def test_fmpy_as_it_is_hands_the_controller_zero_angles(system, tmp_path: Path) 
     from the SSD (SSP 1.0 has none on connectors) and, before every doStep, overwrites each
     input with its connector: the start values it was given in the parameter set
     (controller.theta11 = 2.3) are replaced by 0 at the first step. The controller then
-    refuses its first output: at theta = 0 the five-bar cannot close. Run in a process of
-    its own: FMPy leaves the failed instances and their extracted files (here in tmp_path)."""
-    import json
-    import os
-    import subprocess
-
+    refuses its first output: at theta = 0 the five-bar cannot close."""
     _, ssp, _ = system
-    env = dict(os.environ, TMPDIR=str(tmp_path),
-               PYTHONPATH=os.pathsep.join([str(Path(__file__).parent),
-                                           os.environ.get("PYTHONPATH", "")]))
-    proc = subprocess.run([sys.executable, "-c", AS_IT_IS, str(ssp)], capture_output=True,
-                          text=True, env=env, timeout=300)
-    assert proc.returncode == 0, proc.stderr
-    report = json.loads(proc.stdout.strip().splitlines()[-1])
+    report = fmpy_as_it_is(ssp, tmp_path)
     assert float(report["theta11_start"]) == 2.3
     assert report["error"] == "fmi2GetReal failed with status 4 (fatal)."
     name, time, inputs = report["last"]
     assert (name, time) == ("controller", 0.0)
     assert inputs == {"theta11": 0.0, "theta21": 0.0, "omega11": 0.0, "omega21": 0.0}
+
+
+def test_fmpy_cannot_set_string_parameters(fmu_dir: Path, controller_fmu: Path,
+                                           tmp_path: Path) -> None:
+    """FMPy's set_value knows Real, Integer, Enumeration and Boolean: a parameter set with
+    an ssv:String (assembly_mode) stops simulate_ssp before the first step."""
+    scenario = with_overrides(load_scenario(SCENARIO, fmu_dir=fmu_dir),
+                              ["controller.assembly_mode=up"], 0.01)
+    ssp = export_ssp(scenario, tmp_path / "strings.ssp")
+    report = fmpy_as_it_is(ssp, tmp_path)
+    assert report["error"] == "Unsupported type: String"
+    assert report["last"] is None
 
 
 def fmpy_with_start_values(ssp: Path, monkeypatch) -> np.ndarray:
