@@ -20,6 +20,7 @@ import json
 import zipfile
 from pathlib import Path, PurePosixPath
 from typing import Any
+from urllib.parse import unquote
 
 from lxml import etree
 
@@ -57,6 +58,7 @@ def _member(zf: zipfile.ZipFile, path: Path, name: str, what: str) -> bytes:
 
 def _resolve(base: str, source: str, path: Path, what: str) -> str:
     """A relative URI of the SSD, as a name in the archive (no scheme, no '..' out of it)."""
+    source = unquote(source)  # an xs:anyURI: "My%20Model.fmu"
     if ":" in source.split("/")[0] or source.startswith("/"):
         raise _refuse(path, f"{what} {source!r} outside the archive")
     parts: list[str] = []
@@ -204,7 +206,7 @@ def read_ssp(path: Path, into: Path, stop_time: str | None = None,
         if given is not None:  # checked with the file's other values (with_overrides again)
             sim[key] = parse_decimal(given, option)
         elif key not in sim:
-            what = "a stop time (DefaultExperiment stopTime)" if key == "stop_time" else (
+            what = "stop time (DefaultExperiment stopTime)" if key == "stop_time" else (
                 "communication step (SSP 1.0 has none; this master reads a FixedStepMaster "
                 "stepSize annotation)")
             raise ScenarioError(f"{path} gives no {what}; give {option}")

@@ -293,3 +293,15 @@ def test_string_parameters_reach_the_fmu(exported, tmp_path: Path,
     assert main(["run", str(ssp), "--no-log", "--quiet", "--stop-time", "0.1"]) == 1
     err = capsys.readouterr().err
     assert "assembly_mode = 'down'" in err and "make them agree" in err
+
+
+def test_a_set_up_the_fmus_refuse_is_not_exported(fmu_dir: Path, controller_fmu: Path,
+                                                  tmp_path: Path,
+                                                  capsys: pytest.CaptureFixture) -> None:
+    """The export initialises the system (for the start values): a set-up the controller
+    refuses stops it with the controller's explanation, and no file is written."""
+    out = tmp_path / "bad.ssp"
+    assert main(["export-ssp", str(SCENARIO), "--fmu-dir", str(fmu_dir), "--out", str(out),
+                 "--set", "controller.assembly_mode=down"]) == 1
+    assert "assembly_mode = 'down'" in capsys.readouterr().err
+    assert list(tmp_path.iterdir()) == []
