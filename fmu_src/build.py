@@ -13,6 +13,8 @@ import json
 import shutil
 import sys
 import tempfile
+import xml.etree.ElementTree as ET
+import zipfile
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -106,6 +108,8 @@ def build_fmu(kind: FmuKind, out_dir: Path, source_dir: Path = SOURCE_DIR) -> Pa
                     del sys.modules[name]
     try:
         patch_fmu(partial)  # pythonfmu 0.7.0's use-after-free at exit; see exit_fix.py
+        _rewrite_entry(partial, MODEL_DESCRIPTION,
+                       finish_model_description(_read_entry(partial, MODEL_DESCRIPTION)))
         problems = validate(partial)
     except BaseException:
         partial.unlink(missing_ok=True)
@@ -115,6 +119,74 @@ def build_fmu(kind: FmuKind, out_dir: Path, source_dir: Path = SOURCE_DIR) -> Pa
         raise RuntimeError(f"{kind.model_identifier}: fmpy validation failed: {problems}")
     partial.replace(target)  # atomic: a reader never sees a half-written FMU
     return target
+
+
+MODEL_DESCRIPTION = "modelDescription.xml"
+
+# SI base-unit exponents of every unit the FMUs declare (FMI 2.0 <BaseUnit>): hosts can
+# then check and convert units. Torque N.m = kg.m2/s2 (no rad: it is not an energy per angle).
+BASE_UNITS: dict[str, dict[str, int]] = {
+    "1": {},
+    "s": {"s": 1},
+    "1/s": {"s": -1},
+    "1/s2": {"s": -2},
+    "m": {"m": 1},
+    "m/s": {"m": 1, "s": -1},
+    "kg": {"kg": 1},
+    "kg.m2": {"kg": 1, "m": 2},
+    "N": {"kg": 1, "m": 1, "s": -2},
+    "N.m": {"kg": 1, "m": 2, "s": -2},
+    "N.m.s/rad": {"kg": 1, "m": 2, "s": -1, "rad": -1},
+    "J": {"kg": 1, "m": 2, "s": -2},
+    "rad": {"rad": 1},
+    "rad/s": {"rad": 1, "s": -1},
+    "rad/s2": {"rad": 1, "s": -2},
+}
+
+
+def finish_model_description(xml: bytes) -> bytes:
+    """What pythonfmu cannot write: SI base units, and the true initial dependencies.
+
+    - every <Unit> gets a <BaseUnit> with its SI exponents (BASE_UNITS);
+    - every InitialUnknown gets `dependencies`: its output's direct inputs (ModelStructure/
+      Outputs) and every parameter. Without the attribute FMI 2.0 reads "depends on all",
+      the plant's torque inputs included, which with the controller's feedthrough makes
+      masters such as OMSimulator report a false algebraic loop at initialisation.
+    """
+    root = ET.fromstring(xml)
+    for unit in root.iter("Unit"):
+        name = unit.get("name")
+        if name not in BASE_UNITS:
+            raise ValueError(f"unit {name!r} has no SI base units in fmu_src/build.py BASE_UNITS")
+        for child in list(unit):
+            unit.remove(child)
+        ET.SubElement(unit, "BaseUnit", {k: str(v) for k, v in BASE_UNITS[name].items()})
+    variables = list(root.find("ModelVariables"))
+    parameters = [i for i, v in enumerate(variables, start=1) if v.get("causality") == "parameter"]
+    structure = root.find("ModelStructure")
+    direct = {u.get("index"): [int(i) for i in u.get("dependencies", "").split()]
+              for u in structure.find("Outputs") or ()}
+    initial = structure.find("InitialUnknowns")
+    for unknown in initial if initial is not None else ():
+        deps = sorted(set(direct.get(unknown.get("index"), [])) | set(parameters))
+        unknown.set("dependencies", " ".join(map(str, deps)))
+        unknown.set("dependenciesKind", " ".join("dependent" for _ in deps))
+    ET.indent(root, "\t")
+    return ET.tostring(root, encoding="UTF-8", xml_declaration=True) + b"\n"
+
+
+def _read_entry(fmu: Path, name: str) -> bytes:
+    with zipfile.ZipFile(fmu) as z:
+        return z.read(name)
+
+
+def _rewrite_entry(fmu: Path, name: str, data: bytes) -> None:
+    """Replace one entry of the archive (written to a sibling, then moved over it)."""
+    tmp = fmu.with_name(fmu.name + ".tmp")
+    with zipfile.ZipFile(fmu) as zin, zipfile.ZipFile(tmp, "w", zipfile.ZIP_DEFLATED) as zout:
+        for info in zin.infolist():
+            zout.writestr(info, data if info.filename == name else zin.read(info))
+    tmp.replace(fmu)
 
 
 def validate(fmu: Path) -> list[str]:

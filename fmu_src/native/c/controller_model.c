@@ -1,0 +1,283 @@
+/* FiveBarController: computed torque with full 2x2 gains on the reduced model.
+ *
+ * A mirror of fmu_src/controller_slave.py: the torque is a direct-feedthrough output computed
+ * from the current inputs at the controller's current time; fmi2DoStep only advances time.
+ * The internal default gains are read from resources/gains.json at instantiation (the file
+ * `fivebar design` rewrites), as the Python slave does.
+ */
+#include <math.h>
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+
+#include "fmi2_glue.h"
+#include "messages.h"
+
+static const fmi2ValueReference GAIN_VRS[8] = {vr_Kp_1_1, vr_Kp_1_2, vr_Kp_2_1, vr_Kp_2_2,
+                                               vr_Kv_1_1, vr_Kv_1_2, vr_Kv_2_1, vr_Kv_2_2};
+static const char *const GAIN_NAMES[8] = {"Kp[1,1]", "Kp[1,2]", "Kp[2,1]", "Kp[2,2]",
+                                          "Kv[1,1]", "Kv[1,2]", "Kv[2,1]", "Kv[2,2]"};
+
+/* ------------------------------------------------------------------ resources/gains.json */
+static const char *skip_space(const char *s) {
+    while (*s == ' ' || *s == '\t' || *s == '\n' || *s == '\r') s++;
+    return s;
+}
+
+static const char *expect(const char *s, char c) {
+    s = skip_space(s);
+    return *s == c ? s + 1 : NULL;
+}
+
+/* {"Kp": [[a, b], [c, d]], "Kv": [[...], [...]]}: the matrix named key, row-major */
+static int parse_matrix(const char *text, const char *key, double out[4]) {
+    char quoted[8];
+    snprintf(quoted, sizeof quoted, "\"%s\"", key);
+    const char *s = strstr(text, quoted);
+    if (s == NULL) return 0;
+    s = expect(s + strlen(quoted), ':');
+    if (s) s = expect(s, '[');
+    for (int i = 0; s && i < 2; i++) {
+        if (i == 1) s = expect(s, ',');
+        if (s) s = expect(s, '[');
+        for (int j = 0; s && j < 2; j++) {
+            if (j == 1) s = expect(s, ',');
+            if (s == NULL) break;
+            char *end;
+            out[2 * i + j] = strtod(skip_space(s), &end);
+            s = end == skip_space(s) ? NULL : end;
+        }
+        if (s) s = expect(s, ']');
+    }
+    if (s) s = expect(s, ']');
+    return s != NULL;
+}
+
+static fmi2Status read_default_gains(ModelInstance *m) {
+    if (m->resources == NULL) return fmi2OK; /* no resources: the start values stand */
+    size_t size = strlen(m->resources) + sizeof "/gains.json";
+    char *path = malloc(size);
+    if (path == NULL) return fmi2Error;
+    snprintf(path, size, "%s/gains.json", m->resources);
+    FILE *f = fopen(path, "rb");
+    if (f == NULL) { /* like the Python slave: no file, the baseline gains */
+        free(path);
+        return fmi2OK;
+    }
+    char text[4096], message[MESSAGE_CAPACITY];
+    size_t n = fread(text, 1, sizeof text - 1, f);
+    fclose(f);
+    text[n] = '\0';
+    double kp[4], kv[4];
+    if (!parse_matrix(text, "Kp", kp) || !parse_matrix(text, "Kv", kv)) {
+        format_message(message, sizeof message, MSG_GAINS_FILE, m->name, path,
+                       "expected {\"Kp\": [[., .], [., .]], \"Kv\": [[., .], [., .]]}");
+        log_message(m, fmi2Error, message);
+        free(path);
+        return fmi2Error;
+    }
+    free(path);
+    for (int k = 0; k < 4; k++) {
+        m->start_real[GAIN_VRS[k]] = kp[k];
+        m->start_real[GAIN_VRS[4 + k]] = kv[k];
+    }
+    return fmi2OK;
+}
+
+/* ------------------------------------------------------------------ set-up (_configure) */
+static int parse_working_mode(const char *text) {
+    return strcmp(text, "left") == 0 ? 1 : strcmp(text, "right") == 0 ? 0 : -1;
+}
+
+static FbStatus configure(ModelInstance *m, char *why) {
+    ModelData *c = &m->data.model;
+    const double *r = m->data.real;
+    static const int parameter_vrs[FB_N_PARAMETERS] = PARAMETER_VRS;
+    double values[FB_N_PARAMETERS];
+    for (int i = 0; i < FB_N_PARAMETERS; i++) values[i] = r[parameter_vrs[i]];
+    FbStatus status = fb_make_parameters(&c->params, values, why);
+    if (status != FB_OK) return status;
+    const double ref[5] = {r[vr_center_x], r[vr_center_y], r[vr_radius], r[vr_angular_rate],
+                           r[vr_phase]};
+    if ((status = fb_make_reference(&c->reference, ref, why)) != FB_OK) return status;
+    for (int k = 0; k < 8; k++) {
+        if (!isfinite(r[GAIN_VRS[k]])) {
+            format_message(why, MESSAGE_CAPACITY, MSG_GAIN_NOT_FINITE, GAIN_NAMES[k],
+                           r[GAIN_VRS[k]]);
+            return FB_MODEL_ERROR;
+        }
+        (k < 4 ? c->kp : c->kv)[k % 4] = r[GAIN_VRS[k]];
+    }
+    const char *assembly = m->data.string[vr_assembly_mode - STRING_VR_OFFSET];
+    const char *mode1 = m->data.string[vr_working_mode1 - STRING_VR_OFFSET];
+    const char *mode2 = m->data.string[vr_working_mode2 - STRING_VR_OFFSET];
+    if (strcmp(assembly, "up") != 0 && strcmp(assembly, "down") != 0) {
+        format_message(why, MESSAGE_CAPACITY, MSG_ASSEMBLY_MODE, assembly);
+        return FB_MODEL_ERROR;
+    }
+    static const char *const finite_names[3] = {"tau_max", "singularity_threshold", "fault_time"};
+    const double finite_values[3] = {r[vr_tau_max], r[vr_singularity_threshold],
+                                     r[vr_fault_time]};
+    for (int k = 0; k < 3; k++) {
+        if (!isfinite(finite_values[k])) {
+            format_message(why, MESSAGE_CAPACITY, MSG_CONTROLLER_NOT_FINITE, finite_names[k],
+                           finite_values[k]);
+            return FB_MODEL_ERROR;
+        }
+    }
+    if (r[vr_tau_max] < 0.0) {
+        format_message(why, MESSAGE_CAPACITY, MSG_TAU_MAX, r[vr_tau_max]);
+        return FB_MODEL_ERROR;
+    }
+    double threshold = r[vr_singularity_threshold];
+    if (!(0.0 < threshold && threshold < 1.0)) {
+        format_message(why, MESSAGE_CAPACITY, MSG_CONTROLLER_THRESHOLD, threshold);
+        return FB_MODEL_ERROR;
+    }
+    c->up = strcmp(assembly, "up") == 0;
+    /* the reachability check samples a whole revolution: only redo it when the geometry,
+     * the reference or the modes changed (not when a tunable gain did) */
+    double key[N_CHECK_KEY];
+    memmove(key, values, sizeof values);
+    memmove(key + FB_N_PARAMETERS, ref, sizeof ref);
+    key[N_CHECK_KEY - 1] = threshold;
+    int same = c->checked_valid && strcmp(c->checked_modes[0], mode1) == 0
+               && strcmp(c->checked_modes[1], mode2) == 0;
+    for (int k = 0; same && k < N_CHECK_KEY; k++) same = key[k] == c->checked_key[k];
+    if (!same) {
+        static const char *const mode_names[2] = {"working_mode1", "working_mode2"};
+        const char *modes[2] = {mode1, mode2};
+        for (int k = 0; k < 2; k++) {
+            if (parse_working_mode(modes[k]) < 0) {
+                format_message(why, MESSAGE_CAPACITY, MSG_WORKING_MODE, mode_names[k], modes[k]);
+                return FB_MODEL_ERROR;
+            }
+        }
+        int ref_up;
+        status = fb_check_reference_reachable(&c->params, &c->reference,
+                                              parse_working_mode(mode1),
+                                              parse_working_mode(mode2), threshold, &ref_up,
+                                              why);
+        if (status != FB_OK) return status;
+        if (ref_up != c->up) {
+            format_message(why, MESSAGE_CAPACITY, MSG_MODES_DISAGREE, mode1, mode2,
+                           ref_up ? "up" : "down", assembly);
+            return FB_MODEL_ERROR;
+        }
+        memmove(c->checked_key, key, sizeof key);
+        snprintf(c->checked_modes[0], STRING_CAPACITY, "%s", mode1);
+        snprintf(c->checked_modes[1], STRING_CAPACITY, "%s", mode2);
+        c->checked_valid = 1;
+    }
+    c->left1 = parse_working_mode(mode1);
+    c->left2 = parse_working_mode(mode2);
+    return FB_OK;
+}
+
+static fmi2Status ensure_configured(ModelInstance *m) {
+    char why[MESSAGE_CAPACITY], text[MESSAGE_CAPACITY];
+    if (m->data.model.config_valid) return fmi2OK;
+    if (configure(m, why) != FB_OK) {
+        format_message(text, sizeof text, MSG_CONTROLLER_SETUP, m->name, why);
+        log_message(m, fmi2Error, text);
+        return fmi2Error;
+    }
+    m->data.model.config_valid = 1;
+    return fmi2OK;
+}
+
+/* ------------------------------------------------------------------ model callbacks */
+fmi2Status model_instantiate(ModelInstance *m) {
+    return read_default_gains(m);
+}
+
+void model_reset(ModelInstance *m) {
+    memset(&m->data.model, 0, sizeof m->data.model);
+}
+
+void model_changed(ModelInstance *m, fmi2ValueReference vr) {
+    /* direct feedthrough: the torque follows the inputs at once */
+    if (vr >= STRING_VR_OFFSET || REAL_VARIABLES[vr].causality == CAUSALITY_PARAMETER)
+        m->data.model.config_valid = 0;
+    m->data.model.outputs_valid = 0;
+}
+
+fmi2Status model_update_outputs(ModelInstance *m) {
+    ModelData *c = &m->data.model;
+    if (c->outputs_valid) return fmi2OK;
+    fmi2Status status = ensure_configured(m);
+    if (status != fmi2OK) return status;
+    double *r = m->data.real, t = c->time;
+    double qd[2], qd_dot[2], qd_ddot[2], out[FB_N_CONTROL], point[6];
+    char why[MESSAGE_CAPACITY], text[MESSAGE_CAPACITY];
+    const double q[2] = {r[vr_theta11], r[vr_theta21]}, w[2] = {r[vr_omega11], r[vr_omega21]};
+    FbStatus fb = fb_desired_active(&c->params, &c->reference, t, c->left1, c->left2, qd,
+                                    qd_dot, qd_ddot, why);
+    if (fb == FB_OK)
+        fb = fb_computed_torque(&c->params, c->kp, c->kv, q, w, qd, qd_dot, qd_ddot, c->up,
+                                r[vr_tau_max], r[vr_singularity_threshold], out, why);
+    if (fb != FB_OK) {
+        format_message(text, sizeof text, MSG_CONTROLLER_AT, m->name, t, why);
+        log_message(m, fmi2Error, text);
+        return fmi2Error;
+    }
+    double tau1 = out[0], tau2 = out[1];
+    if (0.0 <= r[vr_fault_time] && r[vr_fault_time] <= t + 1e-12) {
+        if (!c->fault_logged) {
+            format_message(text, sizeof text, MSG_FAULT, m->name, t, r[vr_fault_time]);
+            log_message(m, fmi2Warning, text);
+            c->fault_logged = 1;
+        }
+        tau1 = tau2 = NAN;
+    }
+    fb_reference_point(&c->reference, t, point);
+    r[vr_tau1] = tau1;
+    r[vr_tau2] = tau2;
+    r[vr_theta11_ref] = qd[0];
+    r[vr_theta21_ref] = qd[1];
+    r[vr_omega11_ref] = qd_dot[0];
+    r[vr_omega21_ref] = qd_dot[1];
+    r[vr_error1] = out[2];
+    r[vr_error2] = out[3];
+    r[vr_error_rate1] = out[4];
+    r[vr_error_rate2] = out[5];
+    r[vr_u1] = out[6];
+    r[vr_u2] = out[7];
+    r[vr_x_ref] = point[0];
+    r[vr_y_ref] = point[1];
+    c->outputs_valid = 1;
+    return fmi2OK;
+}
+
+fmi2Status model_setup_experiment(ModelInstance *m, double start_time) {
+    m->data.model.time = start_time;
+    m->data.model.outputs_valid = 0;
+    return fmi2OK;
+}
+
+fmi2Status model_exit_initialization(ModelInstance *m) {
+    m->data.model.config_valid = 0; /* a bad set-up is reported here, before any step */
+    fmi2Status status = ensure_configured(m);
+    m->data.model.outputs_valid = 0;
+    return status;
+}
+
+fmi2Status model_do_step(ModelInstance *m, double current_time, double step_size) {
+    ModelData *c = &m->data.model;
+    char text[MESSAGE_CAPACITY];
+    if (!(isfinite(current_time) && isfinite(step_size) && step_size > 0.0)) {
+        format_message(text, sizeof text, MSG_CONTROLLER_BAD_STEP, m->name, current_time,
+                       step_size);
+        log_message(m, fmi2Error, text);
+        return fmi2Discard;
+    }
+    if (fabs(current_time - c->time) > 1e-9 * py_max(1.0, fabs(current_time))) {
+        format_message(text, sizeof text, MSG_CONTROLLER_NOT_FOLLOWING, m->name, current_time,
+                       c->time);
+        log_message(m, fmi2Error, text);
+        return fmi2Discard;
+    }
+    c->time = current_time + step_size;
+    c->outputs_valid = 0;
+    return fmi2OK;
+}

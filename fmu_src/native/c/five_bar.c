@@ -1,0 +1,481 @@
+/* The five-bar's mechanics: a mirror of the modules of fmu_src/model (see five_bar.h). */
+#include "five_bar.h"
+
+#include <math.h>
+#include <string.h>
+
+#include "messages.h"
+
+/* ------------------------------------------------------------------ parameters.py */
+static const char *const PARAMETER_NAMES[FB_N_PARAMETERS] = {
+#define FB_NAME(name, unit) #name,
+    FB_PARAMETERS(FB_NAME)
+#undef FB_NAME
+};
+static const char *const PARAMETER_UNITS[FB_N_PARAMETERS] = {
+#define FB_UNIT(name, unit) unit,
+    FB_PARAMETERS(FB_UNIT)
+#undef FB_UNIT
+};
+
+FbStatus fb_make_parameters(FiveBarParams *p, const double values[FB_N_PARAMETERS], char *why) {
+    static const int positive[] = FB_POSITIVE_ORDER;
+    static const int nonnegative[] = FB_NONNEGATIVE_ORDER;
+    for (int i = 0; i < FB_N_PARAMETERS; i++) {
+        if (!isfinite(values[i])) {
+            format_message(why, MESSAGE_CAPACITY, MSG_PARAMETER_NOT_FINITE, PARAMETER_NAMES[i],
+                           values[i], PARAMETER_UNITS[i]);
+            return FB_MODEL_ERROR;
+        }
+    }
+    for (size_t k = 0; k < sizeof positive / sizeof positive[0]; k++) {
+        int i = positive[k];
+        if (values[i] <= 0.0) {
+            format_message(why, MESSAGE_CAPACITY, MSG_PARAMETER_NOT_POSITIVE,
+                           PARAMETER_NAMES[i], values[i], PARAMETER_UNITS[i]);
+            return FB_MODEL_ERROR;
+        }
+    }
+    for (size_t k = 0; k < sizeof nonnegative / sizeof nonnegative[0]; k++) {
+        int i = nonnegative[k];
+        if (values[i] < 0.0) {
+            format_message(why, MESSAGE_CAPACITY, MSG_PARAMETER_NEGATIVE, PARAMETER_NAMES[i],
+                           values[i], PARAMETER_UNITS[i]);
+            return FB_MODEL_ERROR;
+        }
+    }
+    int i = 0;
+#define FB_ASSIGN(name, unit) p->name = values[i++];
+    FB_PARAMETERS(FB_ASSIGN)
+#undef FB_ASSIGN
+    p->alpha1 = p->m11 * (p->r11 * p->r11) + p->Iz11 + p->m12 * (p->l11 * p->l11);
+    p->beta1 = p->m12 * p->l11 * p->r12;
+    p->delta1 = p->m12 * (p->r12 * p->r12) + p->Iz12;
+    p->alpha2 = p->m21 * (p->r21 * p->r21) + p->Iz21 + p->m22 * (p->l21 * p->l21);
+    p->beta2 = p->m22 * p->l21 * p->r22;
+    p->delta2 = p->m22 * (p->r22 * p->r22) + p->Iz22;
+    return FB_OK;
+}
+
+/* ------------------------------------------------------------------ kinematics.py */
+enum { CIRCLES_MEET = 0, CIRCLES_COINCIDE, CIRCLES_APART };
+
+/* _circle_intersection: the point at ra from A and rb from B, left (right) of A -> B */
+static int circle_intersection(double ax, double ay, double ra, double bx, double by,
+                               double rb, int left, double *x, double *y, char *reason) {
+    double dx = bx - ax, dy = by - ay;
+    double d2 = dx * dx + dy * dy;
+    double d = sqrt(d2);
+    if (d <= 1e-12 * (ra + rb) && ra == rb) return CIRCLES_COINCIDE;
+    if (d > ra + rb || d < fabs(ra - rb) || d == 0.0) {
+        format_message(reason, MESSAGE_CAPACITY, MSG_NO_INTERSECTION, d, fabs(ra - rb), ra + rb);
+        return CIRCLES_APART;
+    }
+    double a = (d2 + ra * ra - rb * rb) / (2.0 * d);
+    double h = sqrt(py_max(ra * ra - a * a, 0.0));
+    double ux = dx / d, uy = dy / d;
+    double sign = left ? 1.0 : -1.0;
+    *x = ax + a * ux - sign * h * uy;
+    *y = ay + a * uy + sign * h * ux;
+    return CIRCLES_MEET;
+}
+
+/* _no_intersection: the exception for a failed circle_intersection, prefixed by `what` */
+static FbStatus no_intersection(int outcome, const char *reason, const char *what, char *why) {
+    if (outcome == CIRCLES_COINCIDE) {
+        format_message(why, MESSAGE_CAPACITY, MSG_COINCIDE, what);
+        return FB_SINGULAR;
+    }
+    format_message(why, MESSAGE_CAPACITY, "{s}: {s}", what, reason);
+    return FB_UNREACHABLE;
+}
+
+FbStatus fb_passive_directions(const FiveBarParams *p, double s11, double c11, double s21,
+                               double c21, int up, double dir[4], char *why) {
+    double b = 0.5 * p->base_distance;
+    double a1x = -b + p->l11 * c11, a1y = p->l11 * s11;
+    double a2x = b + p->l21 * c21, a2y = p->l21 * s21;
+    double ex, ey;
+    char reason[MESSAGE_CAPACITY];
+    int outcome = circle_intersection(a1x, a1y, p->l12, a2x, a2y, p->l22, up, &ex, &ey, reason);
+    if (outcome != CIRCLES_MEET) {
+        char what[MESSAGE_CAPACITY];
+        format_message(what, sizeof what, MSG_ELBOWS_AT, atan2(s11, c11), atan2(s21, c21));
+        return no_intersection(outcome, reason, what, why);
+    }
+    dir[0] = (ex - a1x) / p->l12; /* c12 */
+    dir[1] = (ey - a1y) / p->l12; /* s12 */
+    dir[2] = (ex - a2x) / p->l22; /* c22 */
+    dir[3] = (ey - a2y) / p->l22; /* s22 */
+    return FB_OK;
+}
+
+FbStatus fb_passive_angles(const FiveBarParams *p, double th11, double th21, int up,
+                           double *th12, double *th22, char *why) {
+    double dir[4];
+    FbStatus status = fb_passive_directions(p, sin(th11), cos(th11), sin(th21), cos(th21), up,
+                                            dir, why);
+    if (status != FB_OK) return status;
+    *th12 = atan2(dir[1], dir[0]);
+    *th22 = atan2(dir[3], dir[2]);
+    return FB_OK;
+}
+
+void fb_elbows(const FiveBarParams *p, double th11, double th21, double a[4]) {
+    double half = 0.5 * p->base_distance;
+    a[0] = -half + p->l11 * cos(th11);
+    a[1] = 0.0 + p->l11 * sin(th11);
+    a[2] = half + p->l21 * cos(th21);
+    a[3] = 0.0 + p->l21 * sin(th21);
+}
+
+void fb_chain_tips(const FiveBarParams *p, const double q[4], double e[4]) {
+    double a[4];
+    fb_elbows(p, q[0], q[1], a);
+    e[0] = a[0] + p->l12 * cos(q[2]);
+    e[1] = a[1] + p->l12 * sin(q[2]);
+    e[2] = a[2] + p->l22 * cos(q[3]);
+    e[3] = a[3] + p->l22 * sin(q[3]);
+}
+
+static void closure_residual(const FiveBarParams *p, const double q[4], double *rx, double *ry) {
+    double e[4];
+    fb_chain_tips(p, q, e);
+    *rx = e[0] - e[2];
+    *ry = e[1] - e[3];
+}
+
+FbStatus fb_solve_passive_newton(const FiveBarParams *p, double th11, double th21,
+                                 double guess12, double guess22, double *th12_out,
+                                 double *th22_out, int *iterations, char *why) {
+    const double tol = 1e-15;
+    const int max_iter = 50;
+    double th12 = guess12, th22 = guess22, rx, ry;
+    double scale = p->l11 + p->l12 + p->l21 + p->l22;
+    for (int it = 1; it <= max_iter; it++) {
+        double q[4] = {th11, th21, th12, th22};
+        closure_residual(p, q, &rx, &ry);
+        double s12 = sin(th12), c12 = cos(th12), s22 = sin(th22), c22 = cos(th22);
+        double det = p->l12 * p->l22 * sin(th12 - th22);
+        if (fabs(det) < 1e-14 * p->l12 * p->l22) break;
+        double d12 = (-p->l22 * c22 * rx - p->l22 * s22 * ry) / det;
+        double d22 = (-p->l12 * c12 * rx - p->l12 * s12 * ry) / det;
+        double norm = hypot(d12, d22); /* cap the step: Newton may jump between branches */
+        if (norm > 0.5) {
+            d12 = 0.5 * d12 / norm;
+            d22 = 0.5 * d22 / norm;
+        }
+        th12 -= d12;
+        th22 -= d22;
+        if (hypot(rx, ry) <= tol * scale && norm < 1e-12) {
+            *th12_out = th12;
+            *th22_out = th22;
+            *iterations = it;
+            return FB_OK;
+        }
+    }
+    double q[4] = {th11, th21, th12, th22};
+    closure_residual(p, q, &rx, &ry);
+    if (hypot(rx, ry) <= 1e-13 * scale) {
+        *th12_out = th12;
+        *th22_out = th22;
+        *iterations = max_iter;
+        return FB_OK;
+    }
+    format_message(why, MESSAGE_CAPACITY, MSG_NEWTON_FAILED, guess12, guess22, th11, th21,
+                   hypot(rx, ry));
+    return FB_UNREACHABLE;
+}
+
+FbStatus fb_passive_rates(const FiveBarParams *p, const double q[4], double w11, double w21,
+                          double *w12, double *w22, char *why) {
+    double det = p->l12 * p->l22 * sin(q[2] - q[3]);
+    if (det == 0.0) {
+        format_message(why, MESSAGE_CAPACITY, "passive rates undetermined: distal links are "
+                                              "aligned");
+        return FB_SINGULAR;
+    }
+    double vx = -p->l11 * sin(q[0]) * w11 + p->l21 * sin(q[1]) * w21;
+    double vy = p->l11 * cos(q[0]) * w11 - p->l21 * cos(q[1]) * w21;
+    *w12 = (p->l22 * cos(q[3]) * vx + p->l22 * sin(q[3]) * vy) / det;
+    *w22 = (p->l12 * cos(q[2]) * vx + p->l12 * sin(q[2]) * vy) / det;
+    return FB_OK;
+}
+
+void fb_velocity_residual(const FiveBarParams *p, const double q[4], const double w[4],
+                          double v[2]) {
+    v[0] = (-p->l11 * sin(q[0]) * w[0] + p->l21 * sin(q[1]) * w[1]
+            - p->l12 * sin(q[2]) * w[2] + p->l22 * sin(q[3]) * w[3]);
+    v[1] = (p->l11 * cos(q[0]) * w[0] - p->l21 * cos(q[1]) * w[1]
+            + p->l12 * cos(q[2]) * w[2] - p->l22 * cos(q[3]) * w[3]);
+}
+
+double fb_wrap_near(double angle, double reference) {
+    return reference + remainder(angle - reference, TWO_PI);
+}
+
+/* ------------------------------------------------------------------ dynamics.py */
+FbStatus fb_reduced_terms_trig(const FiveBarParams *p, double s11, double c11, double s21,
+                               double c21, double s12, double c12, double s22, double c22,
+                               double w11, double w21, double t[FB_N_TERMS], char *why) {
+    double l11 = p->l11, l12 = p->l12, l21 = p->l21, l22 = p->l22;
+    double det = l12 * l22 * (s12 * c22 - c12 * s22); /* det Phi_p = l12 l22 sin(th12 - th22) */
+    if (det == 0.0) {
+        format_message(why, MESSAGE_CAPACITY, "reduced model undefined: distal links are "
+                                              "aligned");
+        return FB_SINGULAR;
+    }
+    /* -Phi_p^{-1} = [[l22 c22, l22 s22], [l12 c12, l12 s12]] / det; G = -Phi_p^{-1} Phi_a */
+    double i11 = l22 * c22 / det, i12 = l22 * s22 / det;
+    double i21 = l12 * c12 / det, i22 = l12 * s12 / det;
+    double g11 = i11 * (-l11 * s11) + i12 * (l11 * c11);
+    double g12 = i11 * (l21 * s21) + i12 * (-l21 * c21);
+    double g21 = i21 * (-l11 * s11) + i22 * (l11 * c11);
+    double g22 = i21 * (l21 * s21) + i22 * (-l21 * c21);
+    double w12 = g11 * w11 + g12 * w21;
+    double w22 = g21 * w11 + g22 * w21;
+    /* gamma = (d/dt Phi_q) q';  c = -Phi_p^{-1} gamma */
+    double sq11 = w11 * w11, sq21 = w21 * w21, sq12 = w12 * w12, sq22 = w22 * w22;
+    double gx = -(l11 * c11 * sq11 - l21 * c21 * sq21 + l12 * c12 * sq12 - l22 * c22 * sq22);
+    double gy = -(l11 * s11 * sq11 - l21 * s21 * sq21 + l12 * s12 * sq12 - l22 * s22 * sq22);
+    double cp1 = i11 * gx + i12 * gy;
+    double cp2 = i21 * gx + i22 * gy;
+    double a1 = p->alpha1, b1 = p->beta1, d1 = p->delta1;
+    double a2 = p->alpha2, b2 = p->beta2, d2 = p->delta2;
+    double bc1 = b1 * (c11 * c12 + s11 * s12); /* b1 cos(th11 - th12) */
+    double bc2 = b2 * (c21 * c22 + s21 * s22);
+    double bs1 = b1 * (s11 * c12 - c11 * s12); /* b1 sin(th11 - th12) */
+    double bs2 = b2 * (s21 * c22 - c21 * s22);
+    /* M~ = diag(a) + Db G + G^T Db + G^T diag(d) G (paper eq. 8) */
+    double mt11 = a1 + 2.0 * bc1 * g11 + d1 * g11 * g11 + d2 * g21 * g21;
+    double mt12 = bc1 * g12 + bc2 * g21 + d1 * g11 * g12 + d2 * g21 * g22;
+    double mt22 = a2 + 2.0 * bc2 * g22 + d1 * g12 * g12 + d2 * g22 * g22;
+    /* r = M [0; c] + V + F q' in active (ra) and passive (rp) rows; V~ = ra + G^T rp */
+    double ra1 = bc1 * cp1 + bs1 * sq12 + p->friction11 * w11;
+    double ra2 = bc2 * cp2 + bs2 * sq22 + p->friction21 * w21;
+    double rp1 = d1 * cp1 - bs1 * sq11 + p->friction12 * w12;
+    double rp2 = d2 * cp2 - bs2 * sq21 + p->friction22 * w22;
+    t[0] = mt11; t[1] = mt12; t[2] = mt22;
+    t[3] = ra1 + g11 * rp1 + g21 * rp2;
+    t[4] = ra2 + g12 * rp1 + g22 * rp2;
+    t[5] = g11; t[6] = g12; t[7] = g21; t[8] = g22;
+    t[9] = cp1; t[10] = cp2; t[11] = w12; t[12] = w22;
+    return FB_OK;
+}
+
+FbStatus fb_reduced_terms(const FiveBarParams *p, const double q[4], double w11, double w21,
+                          double terms[FB_N_TERMS], char *why) {
+    return fb_reduced_terms_trig(p, sin(q[0]), cos(q[0]), sin(q[1]), cos(q[1]), sin(q[2]),
+                                 cos(q[2]), sin(q[3]), cos(q[3]), w11, w21, terms, why);
+}
+
+void fb_reduced_accelerations(const double t[FB_N_TERMS], double tau1, double tau2,
+                              double *a11, double *a21) {
+    double r1 = tau1 - t[3], r2 = tau2 - t[4];
+    double det = t[0] * t[2] - t[1] * t[1];
+    *a11 = (t[2] * r1 - t[1] * r2) / det;
+    *a21 = (t[0] * r2 - t[1] * r1) / det;
+}
+
+FbStatus fb_constraint_force(const FiveBarParams *p, const double q[4], const double w[4],
+                             const double t[FB_N_TERMS], double a11, double a21,
+                             double lambda[2], char *why) {
+    double b1 = p->beta1, d1 = p->delta1, b2 = p->beta2, d2 = p->delta2;
+    double a12 = t[5] * a11 + t[6] * a21 + t[9];
+    double a22 = t[7] * a11 + t[8] * a21 + t[10];
+    double r1 = b1 * cos(q[0] - q[2]) * a11 + d1 * a12 - b1 * sin(q[0] - q[2]) * (w[0] * w[0]);
+    double r2 = b2 * cos(q[1] - q[3]) * a21 + d2 * a22 - b2 * sin(q[1] - q[3]) * (w[1] * w[1]);
+    r1 += p->friction12 * w[2];
+    r2 += p->friction22 * w[3];
+    /* Phi_p^T = [[-l12 s12, l12 c12], [l22 s22, -l22 c22]] */
+    double m11 = -p->l12 * sin(q[2]), m12 = p->l12 * cos(q[2]);
+    double m21 = p->l22 * sin(q[3]), m22 = -p->l22 * cos(q[3]);
+    double det = m11 * m22 - m12 * m21;
+    if (det == 0.0) {
+        format_message(why, MESSAGE_CAPACITY, "constraint force undetermined: distal links are "
+                                              "aligned");
+        return FB_SINGULAR;
+    }
+    lambda[0] = (m22 * r1 - m12 * r2) / det;
+    lambda[1] = (m11 * r2 - m21 * r1) / det;
+    return FB_OK;
+}
+
+double fb_kinetic_energy(const FiveBarParams *p, const double q[4], const double w[4]) {
+    return (0.5 * p->alpha1 * w[0] * w[0] + p->beta1 * cos(q[0] - q[2]) * w[0] * w[2]
+            + 0.5 * p->delta1 * w[2] * w[2]
+            + 0.5 * p->alpha2 * w[1] * w[1] + p->beta2 * cos(q[1] - q[3]) * w[1] * w[3]
+            + 0.5 * p->delta2 * w[3] * w[3]);
+}
+
+/* ------------------------------------------------------------------ reference.py */
+FbStatus fb_make_reference(CircleReference *ref, const double v[5], char *why) {
+    static const char *const names[5] = {"center_x", "center_y", "radius", "angular_rate",
+                                         "phase"};
+    for (int i = 0; i < 5; i++) {
+        if (!isfinite(v[i])) {
+            format_message(why, MESSAGE_CAPACITY, MSG_REFERENCE_NOT_FINITE, names[i], v[i]);
+            return FB_MODEL_ERROR;
+        }
+    }
+    if (v[2] < 0.0) {
+        format_message(why, MESSAGE_CAPACITY, MSG_REFERENCE_RADIUS, v[2]);
+        return FB_MODEL_ERROR;
+    }
+    ref->center_x = v[0]; ref->center_y = v[1]; ref->radius = v[2];
+    ref->angular_rate = v[3]; ref->phase = v[4];
+    return FB_OK;
+}
+
+void fb_reference_point(const CircleReference *ref, double t, double out[6]) {
+    double a = ref->angular_rate * t + ref->phase;
+    double c = cos(a), s = sin(a);
+    double r = ref->radius, w = ref->angular_rate;
+    out[0] = ref->center_x + r * c;
+    out[1] = ref->center_y + r * s;
+    out[2] = -r * w * s;
+    out[3] = r * w * c;
+    out[4] = -r * w * w * c;
+    out[5] = -r * w * w * s;
+}
+
+/* _chain_rates: active rate and acceleration of chain i from the tip's motion */
+static FbStatus chain_rates(double l1, double l2, double th1, double th2, double xd, double yd,
+                            double xdd, double ydd, int chain, double *w1_out, double *a1_out,
+                            char *why) {
+    double s1 = sin(th1), c1 = cos(th1), s2 = sin(th2), c2 = cos(th2);
+    double det = l1 * l2 * (c1 * s2 - s1 * c2);
+    if (fabs(det) < 1e-9 * l1 * l2) {
+        format_message(why, MESSAGE_CAPACITY, MSG_SERIAL_SINGULARITY, chain);
+        return FB_SINGULAR;
+    }
+    double w1 = (l2 * c2 * xd + l2 * s2 * yd) / det;
+    double w2 = (-l1 * c1 * xd - l1 * s1 * yd) / det;
+    double bx = xdd + l1 * c1 * w1 * w1 + l2 * c2 * w2 * w2;
+    double by = ydd + l1 * s1 * w1 * w1 + l2 * s2 * w2 * w2;
+    *w1_out = w1;
+    *a1_out = (l2 * c2 * bx + l2 * s2 * by) / det;
+    return FB_OK;
+}
+
+FbStatus fb_chain_inverse_kinematics(const FiveBarParams *p, int chain, double x, double y,
+                                     int left, double *th1, double *th2, char *why) {
+    double half = 0.5 * p->base_distance;
+    double bx = chain == 1 ? -half : half, by = 0.0;
+    double l1 = chain == 1 ? p->l11 : p->l21, l2 = chain == 1 ? p->l12 : p->l22;
+    double ax, ay;
+    char reason[MESSAGE_CAPACITY];
+    int outcome = circle_intersection(bx, by, l1, x, y, l2, left, &ax, &ay, reason);
+    if (outcome != CIRCLES_MEET) {
+        char what[MESSAGE_CAPACITY];
+        format_message(what, sizeof what, MSG_TIP_FROM_BASE, x, y, chain);
+        return no_intersection(outcome, reason, what, why);
+    }
+    *th1 = atan2(ay - by, ax - bx);
+    *th2 = atan2(y - ay, x - ax);
+    return FB_OK;
+}
+
+FbStatus fb_desired_active(const FiveBarParams *p, const CircleReference *ref, double t,
+                           int left1, int left2, double qd[2], double qd_dot[2],
+                           double qd_ddot[2], char *why) {
+    double pt[6], th11 = NAN, th12 = NAN, th21 = NAN, th22 = NAN;
+    fb_reference_point(ref, t, pt);
+    FbStatus status = fb_chain_inverse_kinematics(p, 1, pt[0], pt[1], left1, &th11, &th12, why);
+    if (status == FB_OK)
+        status = fb_chain_inverse_kinematics(p, 2, pt[0], pt[1], left2, &th21, &th22, why);
+    if (status == FB_OK)
+        status = chain_rates(p->l11, p->l12, th11, th12, pt[2], pt[3], pt[4], pt[5], 1,
+                             &qd_dot[0], &qd_ddot[0], why);
+    if (status == FB_OK)
+        status = chain_rates(p->l21, p->l22, th21, th22, pt[2], pt[3], pt[4], pt[5], 2,
+                             &qd_dot[1], &qd_ddot[1], why);
+    qd[0] = th11;
+    qd[1] = th21;
+    return status;
+}
+
+FbStatus fb_check_reference_reachable(const FiveBarParams *p, const CircleReference *ref,
+                                      int left1, int left2, double singularity_threshold,
+                                      int *up, char *why) {
+    const int samples = 720;
+    int mode = -1; /* none yet */
+    for (int k = 0; k <= samples; k++) {
+        double a = TWO_PI * k / samples; /* = 2.0 * math.pi * k / samples */
+        double t = ref->angular_rate != 0.0 ? (a - ref->phase) / ref->angular_rate : 0.0;
+        double pt[6], qd[2], qd_dot[2], qd_ddot[2], th1, th12, th22;
+        fb_reference_point(ref, t, pt);
+        double x = pt[0], y = pt[1];
+        char inner[MESSAGE_CAPACITY];
+        FbStatus status = fb_desired_active(p, ref, t, left1, left2, qd, qd_dot, qd_ddot, inner);
+        if (status == FB_UNREACHABLE) {
+            format_message(why, MESSAGE_CAPACITY, MSG_REFERENCE_LEAVES, ref->center_x,
+                           ref->center_y, ref->radius, x, y, inner);
+            return FB_UNREACHABLE;
+        }
+        if (status != FB_OK) {
+            memcpy(why, inner, MESSAGE_CAPACITY);
+            return status;
+        }
+        fb_chain_inverse_kinematics(p, 1, x, y, left1, &th1, &th12, inner);
+        fb_chain_inverse_kinematics(p, 2, x, y, left2, &th1, &th22, inner);
+        double measure = sin(th22 - th12);
+        if (fabs(measure) < singularity_threshold) {
+            format_message(why, MESSAGE_CAPACITY, MSG_REFERENCE_SINGULAR, x, y, fabs(measure));
+            return FB_SINGULAR;
+        }
+        int here = measure > 0.0;
+        if (mode >= 0 && here != mode) {
+            format_message(why, MESSAGE_CAPACITY, MSG_REFERENCE_MODE_CHANGE, x, y);
+            return FB_SINGULAR;
+        }
+        mode = here;
+        if (ref->angular_rate == 0.0) break;
+    }
+    *up = mode;
+    return FB_OK;
+}
+
+/* ------------------------------------------------------------------ control.py */
+FbStatus fb_computed_torque(const FiveBarParams *p, const double kp[4], const double kv[4],
+                            const double q[2], const double w[2], const double qd[2],
+                            const double qd_dot[2], const double qd_ddot[2], int up,
+                            double tau_max, double singularity_threshold,
+                            double out[FB_N_CONTROL], char *why) {
+    static const char *const names[4] = {"theta11", "theta21", "omega11", "omega21"};
+    const double measured[4] = {q[0], q[1], w[0], w[1]};
+    for (int i = 0; i < 4; i++) {
+        if (!isfinite(measured[i])) {
+            format_message(why, MESSAGE_CAPACITY, MSG_MEASUREMENT_NOT_FINITE, names[i],
+                           measured[i]);
+            return FB_MODEL_ERROR;
+        }
+    }
+    double th12, th22, terms[FB_N_TERMS];
+    FbStatus status = fb_passive_angles(p, q[0], q[1], up, &th12, &th22, why);
+    if (status != FB_OK) return status;
+    double measure = fabs(sin(th12 - th22));
+    if (measure < singularity_threshold) {
+        format_message(why, MESSAGE_CAPACITY, MSG_MEASURED_SINGULAR, q[0], q[1], measure);
+        return FB_SINGULAR;
+    }
+    const double full[4] = {q[0], q[1], th12, th22};
+    status = fb_reduced_terms(p, full, w[0], w[1], terms, why);
+    if (status != FB_OK) return status;
+    /* the shortest angular difference: a reference crossing pi is no 2 pi jump */
+    double e1 = remainder(qd[0] - q[0], TWO_PI);
+    double e2 = remainder(qd[1] - q[1], TWO_PI);
+    double ed1 = qd_dot[0] - w[0], ed2 = qd_dot[1] - w[1];
+    double u1 = -(kp[0] * e1 + kp[1] * e2) - (kv[0] * ed1 + kv[1] * ed2);
+    double u2 = -(kp[2] * e1 + kp[3] * e2) - (kv[2] * ed1 + kv[3] * ed2);
+    double a1 = qd_ddot[0] - u1, a2 = qd_ddot[1] - u2;
+    double tau1 = terms[0] * a1 + terms[1] * a2 + terms[3];
+    double tau2 = terms[1] * a1 + terms[2] * a2 + terms[4];
+    if (tau_max > 0.0) {
+        tau1 = py_max(-tau_max, py_min(tau_max, tau1));
+        tau2 = py_max(-tau_max, py_min(tau_max, tau2));
+    }
+    out[0] = tau1; out[1] = tau2; out[2] = e1; out[3] = e2; out[4] = ed1; out[5] = ed2;
+    out[6] = u1; out[7] = u2; out[8] = th12; out[9] = th22;
+    return FB_OK;
+}

@@ -1,0 +1,97 @@
+/* The five-bar's mechanics in C: kinematics, reduced dynamics, reference and control law.
+ *
+ * A line-by-line mirror of fmu_src/model/{parameters,kinematics,dynamics,reference,control}.py
+ * (same formulas, same order of floating-point operations, same checks and messages), held
+ * to the Python model by tests/test_native_model.py at thousands of random states. The
+ * parameter list itself is generated from the Python dataclass (five_bar_parameters.h).
+ *
+ * Functions that can fail return a FbStatus and write the reason into `why`
+ * (MESSAGE_CAPACITY bytes), as the Python model raises an exception with that text.
+ */
+#ifndef FIVEBAR_FIVE_BAR_H
+#define FIVEBAR_FIVE_BAR_H
+
+#include "five_bar_parameters.h"
+#include "text_format.h"
+
+typedef enum { /* the Python model's exception classes (fmu_src/model/errors.py) */
+    FB_OK = 0,
+    FB_MODEL_ERROR,   /* ModelError, InvalidParameter */
+    FB_UNREACHABLE,   /* UnreachablePose */
+    FB_SINGULAR       /* SingularConfiguration */
+} FbStatus;
+
+typedef struct {
+#define FB_FIELD(name, unit) double name;
+    FB_PARAMETERS(FB_FIELD)
+#undef FB_FIELD
+    /* chain_inertia_constants: T_i = 1/2 alpha_i w1^2 + beta_i C_i w1 w2 + 1/2 delta_i w2^2 */
+    double alpha1, beta1, delta1, alpha2, beta2, delta2;
+} FiveBarParams;
+
+typedef struct {
+    double center_x, center_y, radius, angular_rate, phase;
+} CircleReference;
+
+#define TWO_PI 6.283185307179586
+
+/* Python's min(a, b) and max(a, b): the first argument unless the second is smaller
+ * (larger); so a NaN second argument is never chosen. */
+static inline double py_min(double a, double b) { return b < a ? b : a; }
+static inline double py_max(double a, double b) { return b > a ? b : a; }
+
+/* parameters.py */
+FbStatus fb_make_parameters(FiveBarParams *p, const double values[FB_N_PARAMETERS], char *why);
+
+/* kinematics.py */
+FbStatus fb_passive_directions(const FiveBarParams *p, double s11, double c11, double s21,
+                               double c21, int up, double dir[4], char *why);
+FbStatus fb_passive_angles(const FiveBarParams *p, double th11, double th21, int up,
+                           double *th12, double *th22, char *why);
+FbStatus fb_solve_passive_newton(const FiveBarParams *p, double th11, double th21,
+                                 double guess12, double guess22, double *th12, double *th22,
+                                 int *iterations, char *why);
+FbStatus fb_passive_rates(const FiveBarParams *p, const double q[4], double w11, double w21,
+                          double *w12, double *w22, char *why);
+void fb_elbows(const FiveBarParams *p, double th11, double th21, double a[4]);
+void fb_chain_tips(const FiveBarParams *p, const double q[4], double e[4]);
+void fb_velocity_residual(const FiveBarParams *p, const double q[4], const double w[4],
+                          double v[2]);
+double fb_wrap_near(double angle, double reference);
+
+/* dynamics.py: reduced_terms_trig as (M~11, M~12, M~22, V~1, V~2, G11, G12, G21, G22, c1, c2,
+ * w12, w22), the constraint force and the kinetic energy */
+#define FB_N_TERMS 13
+FbStatus fb_reduced_terms_trig(const FiveBarParams *p, double s11, double c11, double s21,
+                               double c21, double s12, double c12, double s22, double c22,
+                               double w11, double w21, double terms[FB_N_TERMS], char *why);
+FbStatus fb_reduced_terms(const FiveBarParams *p, const double q[4], double w11, double w21,
+                          double terms[FB_N_TERMS], char *why);
+void fb_reduced_accelerations(const double terms[FB_N_TERMS], double tau1, double tau2,
+                              double *a11, double *a21);
+FbStatus fb_constraint_force(const FiveBarParams *p, const double q[4], const double w[4],
+                             const double terms[FB_N_TERMS], double a11, double a21,
+                             double lambda[2], char *why);
+double fb_kinetic_energy(const FiveBarParams *p, const double q[4], const double w[4]);
+
+/* reference.py; working modes: 1 = "left", 0 = "right" */
+FbStatus fb_make_reference(CircleReference *ref, const double values[5], char *why);
+void fb_reference_point(const CircleReference *ref, double t, double point[6]);
+FbStatus fb_chain_inverse_kinematics(const FiveBarParams *p, int chain, double x, double y,
+                                     int left, double *th1, double *th2, char *why);
+FbStatus fb_desired_active(const FiveBarParams *p, const CircleReference *ref, double t,
+                           int left1, int left2, double qd[2], double qd_dot[2],
+                           double qd_ddot[2], char *why);
+FbStatus fb_check_reference_reachable(const FiveBarParams *p, const CircleReference *ref,
+                                      int left1, int left2, double singularity_threshold,
+                                      int *up, char *why);
+
+/* control.py: computed torque; out = (tau1, tau2, e1, e2, ed1, ed2, u1, u2, th12, th22) */
+#define FB_N_CONTROL 10
+FbStatus fb_computed_torque(const FiveBarParams *p, const double kp[4], const double kv[4],
+                            const double q[2], const double w[2], const double qd[2],
+                            const double qd_dot[2], const double qd_ddot[2], int up,
+                            double tau_max, double singularity_threshold,
+                            double out[FB_N_CONTROL], char *why);
+
+#endif
