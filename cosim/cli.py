@@ -22,9 +22,24 @@ def say(message: str) -> None:
 
 # ---------------------------------------------------------------------------- build / design
 def _cmd_build(args: argparse.Namespace) -> int:
+    if args.native:
+        return _build_native(Path(args.out))
     from fmu_src.build import build_fmus
 
     for path in build_fmus(Path(args.out)):
+        print(f"wrote {path}")
+    return 0
+
+
+def _build_native(out: Path) -> int:
+    from fmu_src.native.build import NoCompilerError, build_native_fmus
+
+    try:
+        paths = build_native_fmus(out)
+    except NoCompilerError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    for path in paths:
         print(f"wrote {path}")
     return 0
 
@@ -150,6 +165,9 @@ def make_parser() -> argparse.ArgumentParser:
 
     build = sub.add_parser("build", help="build FiveBarPlant.fmu and FiveBarController.fmu")
     build.add_argument("--out", default=".", help="output directory (default: current)")
+    build.add_argument("--native", action="store_true",
+                       help="build the native (C) FMUs instead: same variables, no Python at "
+                            "run time (needs a C compiler)")
     build.set_defaults(func=_cmd_build)
 
     design = sub.add_parser("design", add_help=False,
