@@ -27,10 +27,11 @@ MODEL_FILES = {"plant": ("plant_model.c", "plant_model.h"),
                "controller": ("controller_model.c", "controller_model.h")}
 FMI_HEADERS = ("fmi2Functions.h", "fmi2FunctionTypes.h", "fmi2TypesPlatform.h")
 GENERATED = ("five_bar_parameters.h", "model_config.h", "model_variables.c")
-# ISO C99, no contraction into fused multiply-adds: the same rounding as the Python model,
-# operation for operation; only the FMI functions are exported.
-CFLAGS = ("-std=c99", "-O2", "-fPIC", "-shared", "-ffp-contract=off", "-fno-fast-math",
-          "-fvisibility=hidden", "-Wall", "-Wextra")
+# ISO C99, no contraction into fused multiply-adds and pow(x, 2.0) kept a call to libm's pow
+# (which Python's x**2 calls, and which may differ from x * x in the last bit): the same
+# rounding as the Python model, operation for operation. Only the FMI functions are exported.
+ROUNDING_FLAGS = ("-std=c99", "-O2", "-ffp-contract=off", "-fno-fast-math", "-fno-builtin-pow")
+CFLAGS = (*ROUNDING_FLAGS, "-fPIC", "-shared", "-fvisibility=hidden", "-Wall", "-Wextra")
 RESOURCE_FILES = {"controller": ("gains.json",)}  # copied from the pythonfmu FMU's resources
 
 

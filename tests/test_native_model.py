@@ -1,0 +1,307 @@
+"""The hand-written C model (fmu_src/native/c/five_bar.c and the plant's integrator) held to
+the Python model at thousands of random states: every output to 1e-12 relative, every
+refusal with the same class and message."""
+
+from __future__ import annotations
+
+import ctypes
+import math
+import subprocess
+import zipfile
+from pathlib import Path
+
+import numpy as np
+import pytest
+from fmpy import extract, read_model_description
+from fmpy.fmi2 import FMU2Slave
+from native_helpers import native_dir  # noqa: F401  (fixture)
+
+from fmu_src.model import control, dynamics, kinematics, reference
+from fmu_src.model.errors import ModelError, SingularConfiguration, UnreachablePose
+from fmu_src.model.parameters import PARAMETER_NAMES, FiveBarParameters
+from fmu_src.model.simulation import OUTPUT_NAMES, FiveBarDAE
+from fmu_src.native.build import ROUNDING_FLAGS, find_compiler
+
+RTOL = 1e-12
+N_STATES = 3000
+STATUS = {0: None, 1: ModelError, 2: UnreachablePose, 3: SingularConfiguration}
+SUBCLASSES = (UnreachablePose, SingularConfiguration)
+D = ctypes.c_double
+DP = ctypes.POINTER(ctypes.c_double)
+
+
+class Params(ctypes.Structure):
+    _fields_ = [(n, D) for n in PARAMETER_NAMES] + [
+        (n, D) for n in ("alpha1", "beta1", "delta1", "alpha2", "beta2", "delta2")]
+
+
+class Reference(ctypes.Structure):
+    _fields_ = [(n, D) for n in ("center_x", "center_y", "radius", "angular_rate", "phase")]
+
+
+@pytest.fixture(scope="module")
+def lib(native_dir: Path, tmp_path_factory) -> ctypes.CDLL:  # noqa: F811
+    """five_bar.c compiled from the native FMU's own sources, every function visible."""
+    src = tmp_path_factory.mktemp("five_bar")
+    with zipfile.ZipFile(native_dir / "FiveBarPlant.fmu") as z:
+        for name in z.namelist():
+            if name.startswith("sources/"):
+                (src / Path(name).name).write_bytes(z.read(name))
+    out = src / "five_bar_test.so"
+    subprocess.run([find_compiler(), *ROUNDING_FLAGS, "-fPIC", "-shared", f"-I{src}", "-o", str(out), str(src / "five_bar.c"),
+                    str(src / "text_format.c"), "-lm"], check=True)
+    return ctypes.CDLL(str(out))
+
+
+def random_parameters(rng: np.random.Generator) -> FiveBarParameters:
+    u = rng.uniform
+    return FiveBarParameters(
+        l11=u(0.08, 0.13), l12=u(0.15, 0.22), l21=u(0.08, 0.13), l22=u(0.15, 0.22),
+        m11=u(0.5, 1.5), m12=u(0.5, 1.5), m21=u(0.5, 1.5), m22=u(0.5, 1.5),
+        Iz11=u(1e-3, 4e-3), Iz12=u(1e-3, 4e-3), Iz21=u(1e-3, 4e-3), Iz22=u(1e-3, 4e-3),
+        r11=u(0.02, 0.1), r12=u(0.02, 0.1), r21=u(0.02, 0.1), r22=u(0.02, 0.1),
+        base_distance=u(0.0, 0.05) * (rng.random() < 0.5),
+        friction11=u(0, 0.02), friction21=u(0, 0.02), friction12=u(0, 0.02),
+        friction22=u(0, 0.02))
+
+
+def c_params(lib, p: FiveBarParameters) -> Params:
+    out, why = Params(), ctypes.create_string_buffer(2048)
+    values = (D * len(PARAMETER_NAMES))(*(getattr(p, n) for n in PARAMETER_NAMES))
+    assert lib.fb_make_parameters(ctypes.byref(out), values, why) == 0, why.value
+    return out
+
+
+def close(c, py) -> bool:
+    c, py = np.asarray(c, dtype=float), np.asarray(py, dtype=float)
+    return bool(np.all((c == py) | (np.abs(c - py) <= RTOL * np.abs(py))))
+
+
+def same_kind(status: int, kind) -> bool:
+    """The C status is the Python exception's class (FB_MODEL_ERROR: ModelError or
+    InvalidParameter; FB_UNREACHABLE: UnreachablePose; FB_SINGULAR: SingularConfiguration)."""
+    if status == 1:
+        return kind is not None and issubclass(kind, ModelError) and not issubclass(
+            kind, SUBCLASSES)
+    return STATUS[status] is kind
+
+
+def outcome(call):
+    """(exception class or None, message or result) of a Python model call."""
+    try:
+        return None, call()
+    except ModelError as exc:
+        return type(exc), str(exc)
+
+
+def test_parameters_and_their_checks_agree(lib) -> None:
+    rng = np.random.default_rng(1)
+    why = ctypes.create_string_buffer(2048)
+    for _ in range(N_STATES):
+        values = {n: rng.uniform(0.01, 1.0) for n in PARAMETER_NAMES}
+        bad = rng.choice(PARAMETER_NAMES, size=rng.integers(0, 3))
+        for n in bad:
+            values[n] = rng.choice([-rng.uniform(0, 1), 0.0, math.nan, math.inf, -0.0])
+        kind, text = outcome(lambda v=values: FiveBarParameters(**v))
+        out = Params()
+        status = lib.fb_make_parameters(
+            ctypes.byref(out), (D * 21)(*(values[n] for n in PARAMETER_NAMES)), why)
+        assert same_kind(status, kind), (status, kind)
+        if kind is None:
+            derived = [x for chain in text.chain_inertia_constants for x in chain]
+            assert [getattr(out, n) for n in ("alpha1", "beta1", "delta1", "alpha2", "beta2",
+                                              "delta2")] == derived
+        else:
+            assert why.value.decode() == text
+
+
+def test_kinematics_and_reduced_dynamics_agree_at_random_states(lib) -> None:
+    rng = np.random.default_rng(2)
+    why = ctypes.create_string_buffer(2048)
+    terms, out4, out2 = (D * 13)(), (D * 4)(), (D * 2)()
+    for _ in range(N_STATES):
+        p = random_parameters(rng)
+        cp = c_params(lib, p)
+        q = tuple(rng.uniform(-math.pi, math.pi, 4))
+        w = tuple(rng.normal(0.0, 2.0, 4))
+        assert lib.fb_reduced_terms(ctypes.byref(cp), (D * 4)(*q), D(w[0]), D(w[1]), terms,
+                                    why) == 0
+        py_terms = dynamics.reduced_terms(p, q, w[0], w[1])
+        assert close(list(terms), py_terms)
+        red = dynamics.reduced_model(p, q, w[0], w[1])
+        a = tuple(rng.normal(0.0, 5.0, 2))
+        full_w = (w[0], w[1], *py_terms[11:13])
+        assert lib.fb_constraint_force(ctypes.byref(cp), (D * 4)(*q), (D * 4)(*full_w), terms,
+                                       D(a[0]), D(a[1]), out2, why) == 0
+        assert close(list(out2), dynamics.constraint_force_from_reduced(p, q, full_w, red, *a))
+        lib.fb_kinetic_energy.restype = D
+        assert close(lib.fb_kinetic_energy(ctypes.byref(cp), (D * 4)(*q), (D * 4)(*w)),
+                     dynamics.kinetic_energy(p, q, w))
+        lib.fb_velocity_residual(ctypes.byref(cp), (D * 4)(*q), (D * 4)(*w), out2)
+        assert close(list(out2), kinematics.velocity_residual(p, q, w))
+        lib.fb_chain_tips(ctypes.byref(cp), (D * 4)(*q), out4)
+        assert close(list(out4), kinematics.chain_tips(p, q))
+
+
+def test_assembly_and_newton_agree_including_refusals(lib) -> None:
+    rng = np.random.default_rng(3)
+    why = ctypes.create_string_buffer(2048)
+    th12, th22, iterations = D(), D(), ctypes.c_int()
+    refused = 0
+    for _ in range(N_STATES):
+        p = random_parameters(rng)
+        cp = c_params(lib, p)
+        th11, th21 = rng.uniform(-math.pi, math.pi, 2)
+        for up in (1, 0):
+            kind, result = outcome(lambda u=up: kinematics.passive_angles(
+                p, th11, th21, "up" if u else "down"))
+            status = lib.fb_passive_angles(ctypes.byref(cp), D(th11), D(th21), up,
+                                           ctypes.byref(th12), ctypes.byref(th22), why)
+            assert same_kind(status, kind), (status, kind)
+            if kind is None:
+                assert close([th12.value, th22.value], result)
+            else:
+                refused += 1
+                assert why.value.decode() == result
+        g12, g22 = rng.uniform(-math.pi, math.pi, 2)
+        kind, result = outcome(lambda: kinematics.solve_passive_newton(p, th11, th21, g12, g22))
+        status = lib.fb_solve_passive_newton(ctypes.byref(cp), D(th11), D(th21), D(g12),
+                                             D(g22), ctypes.byref(th12), ctypes.byref(th22),
+                                             ctypes.byref(iterations), why)
+        assert same_kind(status, kind), (status, kind)
+        if kind is None:
+            assert close([th12.value, th22.value], result[:2]) and iterations.value == result[2]
+        else:
+            assert why.value.decode() == result
+    assert refused > 100  # the random states do exercise the refusals
+
+
+def random_reference(rng) -> reference.CircleReference:
+    return reference.CircleReference(
+        center_x=rng.uniform(-0.03, 0.03), center_y=rng.uniform(0.12, 0.26),
+        radius=rng.uniform(0.0, 0.05), angular_rate=rng.uniform(-2.0, 2.0),
+        phase=rng.uniform(-math.pi, math.pi))
+
+
+def c_reference(lib, ref) -> Reference:
+    out, why = Reference(), ctypes.create_string_buffer(2048)
+    values = (D * 5)(ref.center_x, ref.center_y, ref.radius, ref.angular_rate, ref.phase)
+    assert lib.fb_make_reference(ctypes.byref(out), values, why) == 0
+    return out
+
+
+def test_reference_and_control_law_agree_at_random_states(lib) -> None:
+    rng = np.random.default_rng(4)
+    why = ctypes.create_string_buffer(2048)
+    qd, qd_dot, qd_ddot, out = (D * 2)(), (D * 2)(), (D * 2)(), (D * 10)()
+    for k in range(N_STATES):
+        p, ref = random_parameters(rng), random_reference(rng)
+        cp, cref = c_params(lib, p), c_reference(lib, ref)
+        t = rng.uniform(0.0, 20.0)
+        modes = tuple(rng.integers(0, 2, 2))
+        names = tuple("left" if m else "right" for m in modes)
+        kind, result = outcome(lambda: reference.desired_active(p, ref, t, *names))
+        status = lib.fb_desired_active(ctypes.byref(cp), ctypes.byref(cref), D(t), int(modes[0]),
+                                       int(modes[1]), qd, qd_dot, qd_ddot, why)
+        assert same_kind(status, kind), (status, kind)
+        if kind is not None:
+            assert why.value.decode() == result
+            continue
+        assert close([*qd, *qd_dot, *qd_ddot], [x for v in result for x in v])
+        gains = rng.normal(0.0, 3.0, (2, 4))
+        g = control.Gains(Kp=tuple(map(tuple, gains[0].reshape(2, 2))),
+                          Kv=tuple(map(tuple, gains[1].reshape(2, 2))))
+        # measurements near the reference, sometimes far from it (unassemblable)
+        q = tuple(np.array(result[0]) + rng.normal(0.0, 0.05 if k % 4 else 1.0, 2))
+        w = tuple(rng.normal(0.0, 1.0, 2))
+        up = int(rng.integers(0, 2))
+        tau_max = rng.choice([0.0, rng.uniform(0.0, 0.05)])
+        kind, py = outcome(lambda: control.computed_torque(
+            p, g, q, w, *result, "up" if up else "down", tau_max))
+        status = lib.fb_computed_torque(
+            ctypes.byref(cp), (D * 4)(*gains[0]), (D * 4)(*gains[1]), (D * 2)(*q), (D * 2)(*w),
+            qd, qd_dot, qd_ddot, up, D(tau_max), D(1e-3), out, why)
+        assert same_kind(status, kind), (status, kind)
+        if kind is None:
+            assert close(list(out), [*py.tau, *py.error, *py.error_rate, *py.u, *py.passive])
+        else:
+            assert why.value.decode() == py
+
+
+def test_reference_reachability_check_agrees(lib) -> None:
+    rng = np.random.default_rng(5)
+    why, up = ctypes.create_string_buffer(2048), ctypes.c_int()
+    verdicts = set()
+    for _ in range(60):
+        p, ref = random_parameters(rng), random_reference(rng)
+        cp, cref = c_params(lib, p), c_reference(lib, ref)
+        modes = tuple(int(m) for m in rng.integers(0, 2, 2))
+        kind, result = outcome(lambda: reference.check_reference_reachable(
+            p, ref, *("left" if m else "right" for m in modes)))
+        status = lib.fb_check_reference_reachable(ctypes.byref(cp), ctypes.byref(cref),
+                                                  modes[0], modes[1], D(1e-3),
+                                                  ctypes.byref(up), why)
+        assert same_kind(status, kind), (status, kind)
+        verdicts.add(kind)
+        if kind is None:
+            assert ("up" if up.value else "down") == result
+        else:
+            assert why.value.decode() == result
+    assert len(verdicts) >= 2
+
+
+# ------------------------------------------------------------------ the integrator, via the FMU
+class Slave:
+    """One native plant instance, reset between cases (the FMU is extracted once)."""
+
+    def __init__(self, fmu: Path, tmp: Path) -> None:
+        md = read_model_description(str(fmu))
+        self.vr = {v.name: v.valueReference for v in md.modelVariables}
+        self.slave = FMU2Slave(guid=md.guid, unzipDirectory=extract(str(fmu), str(tmp)),
+                               modelIdentifier=md.coSimulation.modelIdentifier,
+                               instanceName="random")
+        self.slave.instantiate(loggingOn=False)
+
+    def start(self, values: dict[str, float]) -> None:
+        self.slave.reset()
+        self.slave.setupExperiment(startTime=0.0)
+        self.slave.enterInitializationMode()
+        self.slave.setReal([self.vr[n] for n in values], list(values.values()))
+        self.slave.exitInitializationMode()
+
+    def get(self, names) -> list[float]:
+        return self.slave.getReal([self.vr[n] for n in names])
+
+
+def test_the_plant_integrator_agrees_with_the_python_dae(native_dir: Path, tmp_path) -> None:  # noqa: F811
+    """Random geometry, start, torques and communication steps: every output after each of
+    a few steps equals FiveBarDAE's; a refused step is refused by both."""
+    rng = np.random.default_rng(6)
+    plant = Slave(native_dir / "FiveBarPlant.fmu", tmp_path)
+    compared = failed = 0
+    while compared < 600:
+        p = random_parameters(rng)
+        start = dict(theta11_start=rng.uniform(1.6, 3.0), theta21_start=rng.uniform(0.1, 1.5),
+                     omega11_start=rng.normal(0, 0.5), omega21_start=rng.normal(0, 0.5),
+                     theta12_start=rng.uniform(0.5, 1.5), theta22_start=rng.uniform(1.5, 2.5))
+        dae = FiveBarDAE(p)
+        try:
+            dae.initialise(*start.values())
+        except ModelError:
+            continue
+        plant.start({**p.as_dict(), **start})
+        for _ in range(3):
+            tau = rng.normal(0.0, 0.05, 2)
+            h = rng.choice([1e-3, rng.uniform(1e-4, 5e-2)])
+            plant.slave.setReal([plant.vr["tau1"], plant.vr["tau2"]], list(tau))
+            t0 = dae.time
+            kind, _ = outcome(lambda t=tau, s=h: dae.step(t[0], t[1], s))
+            status = plant.slave.fmi2DoStep(plant.slave.component, D(t0), D(h), 1)
+            if kind is not None:
+                assert status == 2  # fmi2Discard
+                failed += 1
+                break
+            assert status == 0
+            assert close(plant.get(OUTPUT_NAMES), list(dae.outputs().values()))
+            compared += 1
+    assert compared >= 600
