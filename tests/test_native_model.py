@@ -48,8 +48,9 @@ def lib(native_dir: Path, tmp_path_factory) -> ctypes.CDLL:  # noqa: F811
             if name.startswith("sources/"):
                 (src / Path(name).name).write_bytes(z.read(name))
     out = src / "five_bar_test.so"
-    subprocess.run([find_compiler(), *ROUNDING_FLAGS, "-fPIC", "-shared", f"-I{src}", "-o", str(out), str(src / "five_bar.c"),
-                    str(src / "text_format.c"), "-lm"], check=True)
+    subprocess.run([find_compiler(), *ROUNDING_FLAGS, "-fPIC", "-shared", f"-I{src}", "-o",
+                    str(out), str(src / "five_bar.c"), str(src / "text_format.c"), "-lm"],
+                   check=True)
     return ctypes.CDLL(str(out))
 
 
@@ -86,10 +87,10 @@ def same_kind(status: int, kind) -> bool:
     return STATUS[status] is kind
 
 
-def outcome(call):
+def outcome(function, *args):
     """(exception class or None, message or result) of a Python model call."""
     try:
-        return None, call()
+        return None, function(*args)
     except ModelError as exc:
         return type(exc), str(exc)
 
@@ -102,7 +103,7 @@ def test_parameters_and_their_checks_agree(lib) -> None:
         bad = rng.choice(PARAMETER_NAMES, size=rng.integers(0, 3))
         for n in bad:
             values[n] = rng.choice([-rng.uniform(0, 1), 0.0, math.nan, math.inf, -0.0])
-        kind, text = outcome(lambda v=values: FiveBarParameters(**v))
+        kind, text = outcome(lambda v: FiveBarParameters(**v), values)
         out = Params()
         status = lib.fb_make_parameters(
             ctypes.byref(out), (D * 21)(*(values[n] for n in PARAMETER_NAMES)), why)
@@ -153,8 +154,8 @@ def test_assembly_and_newton_agree_including_refusals(lib) -> None:
         cp = c_params(lib, p)
         th11, th21 = rng.uniform(-math.pi, math.pi, 2)
         for up in (1, 0):
-            kind, result = outcome(lambda u=up: kinematics.passive_angles(
-                p, th11, th21, "up" if u else "down"))
+            kind, result = outcome(kinematics.passive_angles, p, th11, th21,
+                                   "up" if up else "down")
             status = lib.fb_passive_angles(ctypes.byref(cp), D(th11), D(th21), up,
                                            ctypes.byref(th12), ctypes.byref(th22), why)
             assert same_kind(status, kind), (status, kind)
@@ -164,7 +165,7 @@ def test_assembly_and_newton_agree_including_refusals(lib) -> None:
                 refused += 1
                 assert why.value.decode() == result
         g12, g22 = rng.uniform(-math.pi, math.pi, 2)
-        kind, result = outcome(lambda: kinematics.solve_passive_newton(p, th11, th21, g12, g22))
+        kind, result = outcome(kinematics.solve_passive_newton, p, th11, th21, g12, g22)
         status = lib.fb_solve_passive_newton(ctypes.byref(cp), D(th11), D(th21), D(g12),
                                              D(g22), ctypes.byref(th12), ctypes.byref(th22),
                                              ctypes.byref(iterations), why)
@@ -200,7 +201,7 @@ def test_reference_and_control_law_agree_at_random_states(lib) -> None:
         t = rng.uniform(0.0, 20.0)
         modes = tuple(rng.integers(0, 2, 2))
         names = tuple("left" if m else "right" for m in modes)
-        kind, result = outcome(lambda: reference.desired_active(p, ref, t, *names))
+        kind, result = outcome(reference.desired_active, p, ref, t, *names)
         status = lib.fb_desired_active(ctypes.byref(cp), ctypes.byref(cref), D(t), int(modes[0]),
                                        int(modes[1]), qd, qd_dot, qd_ddot, why)
         assert same_kind(status, kind), (status, kind)
@@ -216,8 +217,8 @@ def test_reference_and_control_law_agree_at_random_states(lib) -> None:
         w = tuple(rng.normal(0.0, 1.0, 2))
         up = int(rng.integers(0, 2))
         tau_max = rng.choice([0.0, rng.uniform(0.0, 0.05)])
-        kind, py = outcome(lambda: control.computed_torque(
-            p, g, q, w, *result, "up" if up else "down", tau_max))
+        kind, py = outcome(control.computed_torque, p, g, q, w, *result,
+                           "up" if up else "down", tau_max)
         status = lib.fb_computed_torque(
             ctypes.byref(cp), (D * 4)(*gains[0]), (D * 4)(*gains[1]), (D * 2)(*q), (D * 2)(*w),
             qd, qd_dot, qd_ddot, up, D(tau_max), D(1e-3), out, why)
@@ -236,8 +237,8 @@ def test_reference_reachability_check_agrees(lib) -> None:
         p, ref = random_parameters(rng), random_reference(rng)
         cp, cref = c_params(lib, p), c_reference(lib, ref)
         modes = tuple(int(m) for m in rng.integers(0, 2, 2))
-        kind, result = outcome(lambda: reference.check_reference_reachable(
-            p, ref, *("left" if m else "right" for m in modes)))
+        kind, result = outcome(reference.check_reference_reachable, p, ref,
+                               *("left" if m else "right" for m in modes))
         status = lib.fb_check_reference_reachable(ctypes.byref(cp), ctypes.byref(cref),
                                                   modes[0], modes[1], D(1e-3),
                                                   ctypes.byref(up), why)
@@ -295,7 +296,7 @@ def test_the_plant_integrator_agrees_with_the_python_dae(native_dir: Path, tmp_p
             h = rng.choice([1e-3, rng.uniform(1e-4, 5e-2)])
             plant.slave.setReal([plant.vr["tau1"], plant.vr["tau2"]], list(tau))
             t0 = dae.time
-            kind, _ = outcome(lambda t=tau, s=h: dae.step(t[0], t[1], s))
+            kind, _ = outcome(dae.step, tau[0], tau[1], h)
             status = plant.slave.fmi2DoStep(plant.slave.component, D(t0), D(h), 1)
             if kind is not None:
                 assert status == 2  # fmi2Discard

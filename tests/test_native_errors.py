@@ -1,0 +1,187 @@
+"""Same behaviour, same errors: every check of the pythonfmu FMUs gives the same message
+through the logger in the native FMUs, with fmi2Error for a bad set-up (pythonfmu can only
+say fmi2Fatal) and fmi2Discard for a step that cannot be taken (as pythonfmu does)."""
+
+from __future__ import annotations
+
+import math
+import re
+from collections.abc import Callable
+from pathlib import Path
+
+import pytest
+from fmpy.fmi1 import FMICallException
+from fmu_helpers import Instance
+from native_helpers import native_dir  # noqa: F401  (fixture)
+
+OK, WARNING, DISCARD, ERROR, FATAL = range(5)
+
+
+def attempt(call: Callable[[], object]) -> int:
+    """The status of an FMI call through fmpy (which raises above fmi2Warning)."""
+    try:
+        call()
+    except FMICallException as exc:
+        return exc.status
+    return OK
+
+
+def run_case(fmu: Path, script: Callable[[Instance], int]) -> tuple[int, list[tuple[int, str]]]:
+    inst = Instance(fmu, "case")
+    status = script(inst)
+    # the lines a user reads: warnings and errors (pythonfmu adds its own Fatal traceback)
+    return status, [(s, re.sub(r"case#\d+", "case", m)) for s, m in inst.log
+                    if s in (WARNING, ERROR)]
+
+
+def set_up(**values) -> Callable[[Instance], int]:
+    """Parameters set in initialisation mode, then fmi2ExitInitializationMode."""
+    def script(inst: Instance) -> int:
+        inst.enter()
+        strings = {k: v for k, v in values.items() if isinstance(v, str)}
+        reals = {k: v for k, v in values.items() if not isinstance(v, str)}
+        if reals:
+            inst.set(**reals)
+        for name, value in strings.items():
+            inst.fmu.setString([inst.vr[name]], [value])
+        return attempt(inst.exit)
+    return script
+
+
+def after_start(action: Callable[[Instance], object]) -> Callable[[Instance], int]:
+    def script(inst: Instance) -> int:
+        inst.initialise()
+        return attempt(lambda: action(inst))
+    return script
+
+
+def step_at(t: float, h: float) -> Callable[[Instance], object]:
+    return lambda inst: inst.fmu.doStep(currentCommunicationPoint=t, communicationStepSize=h)
+
+
+def measured(**values) -> Callable[[Instance], object]:
+    def action(inst: Instance) -> object:
+        inst.set(**values)
+        return inst.get("tau1", "tau2")
+    return action
+
+
+PLANT_SETUP = {
+    "negative length": dict(l11=-1.0),
+    "NaN mass": dict(m12=math.nan),
+    "zero tolerance": dict(tolerance=0.0),
+    "tiny singularity threshold": dict(singularity_threshold=1e-9),
+    "infinite guess": dict(theta12_start=math.inf),
+    "no assembly": dict(l12=0.05, l22=0.05),
+    "elbows coincide": dict(theta11_start=1.0, theta21_start=1.0),
+    "start at the branch point": dict(theta11_start=1.0, theta21_start=1.0 + 1e-4),
+}
+PLANT_STEPS = {
+    "non-finite torque": lambda inst: (inst.set(tau1=math.nan), step_at(0.0, 1e-3)(inst)),
+    "communication points skip": step_at(0.5, 1e-3),
+    "negative step": step_at(0.0, -1e-3),
+}
+CONTROLLER_SETUP = {
+    "assembly mode": dict(assembly_mode="sideways"),
+    "working mode": dict(working_mode1="middle"),
+    "negative saturation": dict(tau_max=-1.0),
+    "NaN gain": {"Kp_1_2": math.nan},
+    "negative radius": dict(radius=-0.01),
+    "unreachable reference": dict(center_y=0.4),
+    "threshold": dict(singularity_threshold=1.5),
+    "NaN fault time": dict(fault_time=math.nan),
+    "modes disagree": dict(assembly_mode="down"),
+}
+CONTROLLER_USE = {
+    "measured theta = 0 (no assembly exists)": measured(theta11=0.0, theta21=0.0),
+    "non-finite measurement": measured(omega21=math.inf),
+    "measurement at a singularity": measured(theta11=1.0, theta21=1.0 + 1e-5),
+}
+CONTROLLER_STEPS = {
+    "communication points skip": step_at(1.0, 1e-3),
+    "zero step": step_at(0.0, 0.0),
+    "NaN time": step_at(math.nan, 1e-3),
+}
+
+
+def _compare(native: Path, python: Path, script, expected_native: int,
+             expected_python: tuple[int, ...]) -> None:
+    n_status, n_lines = run_case(native, script)
+    p_status, p_lines = run_case(python, script)
+    assert p_status in expected_python, p_lines
+    assert n_status == expected_native, n_lines
+    assert n_lines == p_lines
+    assert n_lines, "the refusal must say why"
+
+
+@pytest.mark.parametrize("case", PLANT_SETUP)
+def test_plant_set_up_errors(native_dir: Path, plant_fmu: Path, case: str) -> None:  # noqa: F811
+    _compare(native_dir / "FiveBarPlant.fmu", plant_fmu, set_up(**PLANT_SETUP[case]),
+             ERROR, (FATAL,))
+
+
+@pytest.mark.parametrize("case", PLANT_STEPS)
+def test_plant_steps_that_cannot_be_taken_are_discarded(native_dir: Path, plant_fmu: Path,  # noqa: F811
+                                                         case: str) -> None:
+    _compare(native_dir / "FiveBarPlant.fmu", plant_fmu, after_start(PLANT_STEPS[case]),
+             DISCARD, (DISCARD,))
+
+
+@pytest.mark.parametrize("case", CONTROLLER_SETUP)
+def test_controller_set_up_errors(native_dir: Path, controller_fmu: Path, case: str) -> None:  # noqa: F811
+    _compare(native_dir / "FiveBarController.fmu", controller_fmu,
+             set_up(**CONTROLLER_SETUP[case]), ERROR, (FATAL,))
+
+
+@pytest.mark.parametrize("case", CONTROLLER_USE)
+def test_controller_refuses_impossible_measurements(
+        native_dir: Path, controller_fmu: Path, case: str) -> None:  # noqa: F811
+    _compare(native_dir / "FiveBarController.fmu", controller_fmu,
+             after_start(CONTROLLER_USE[case]), ERROR, (FATAL,))
+
+
+@pytest.mark.parametrize("case", CONTROLLER_STEPS)
+def test_controller_steps_that_cannot_be_taken_are_discarded(
+        native_dir: Path, controller_fmu: Path, case: str) -> None:  # noqa: F811
+    _compare(native_dir / "FiveBarController.fmu", controller_fmu,
+             after_start(CONTROLLER_STEPS[case]), DISCARD, (DISCARD,))
+
+
+@pytest.mark.parametrize("name", ["FiveBarPlant.fmu", "FiveBarController.fmu"])
+def test_fixed_parameters_are_refused_after_initialisation(
+        native_dir: Path, fmu_dir: Path, name: str) -> None:  # noqa: F811
+    script = after_start(lambda inst: inst.set(l11=0.2))
+    _compare(native_dir / name, fmu_dir / name, script, ERROR, (FATAL,))
+    # and the native instance goes on: the refusal changed nothing
+    inst = Instance(native_dir / name, "goes_on")
+    inst.initialise()
+    assert attempt(lambda: inst.set(l11=0.2)) == ERROR
+    assert inst.get("l11") == [0.102]
+    inst.step(1e-3)
+    inst.close()
+
+
+def test_fault_injection_warns_once_with_the_same_message(native_dir: Path,  # noqa: F811
+                                                          controller_fmu: Path) -> None:
+    def script(inst: Instance) -> int:
+        inst.initialise(fault_time=0.002)
+        for _ in range(4):
+            inst.get("tau1")
+            inst.step(1e-3)
+        return OK if all(math.isnan(x) for x in inst.get("tau1", "tau2")) else ERROR
+    _compare(native_dir / "FiveBarController.fmu", controller_fmu, script, OK, (OK,))
+
+
+def test_native_only_refusals_return_error_not_fatal(native_dir: Path) -> None:  # noqa: F811
+    """What pythonfmu answers with fmi2Fatal ('NoneType' object is not callable, a
+    TypeError): an output set, an unknown value reference, a call out of order."""
+    inst = Instance(native_dir / "FiveBarController.fmu", "native_only")
+    inst.initialise()
+    assert attempt(lambda: inst.set(tau1=1.0)) == ERROR
+    assert attempt(lambda: inst.fmu.getReal([999])) == ERROR
+    assert attempt(inst.fmu.enterInitializationMode) == ERROR
+    assert "tau1 is an output" in inst.messages()
+    assert "value reference 999 is not a Real variable" in inst.messages()
+    assert "fmi2EnterInitializationMode is not allowed" in inst.messages()
+    assert inst.get("x_ref") == [0.01]  # still usable
+    inst.close()
