@@ -22,15 +22,14 @@ from fmu_src.native import description
 
 C_DIR = Path(__file__).resolve().parent / "c"
 COMMON_SOURCES = ("text_format.c", "five_bar.c", "fmi2_glue.c")
-COMMON_HEADERS = ("glibc_compat.h", "text_format.h", "five_bar.h", "fmi2_glue.h", "messages.h")
+COMMON_HEADERS = ("portable.h", "text_format.h", "five_bar.h", "fmi2_glue.h", "messages.h")
 MODEL_FILES = {"plant": ("plant_model.c", "plant_model.h"),
                "controller": ("controller_model.c", "controller_model.h")}
 FMI_HEADERS = ("fmi2Functions.h", "fmi2FunctionTypes.h", "fmi2TypesPlatform.h")
 GENERATED = ("five_bar_parameters.h", "model_config.h", "model_variables.c")
-# ISO C99, no contraction into fused multiply-adds and pow(x, 2.0) kept a call to libm's pow
-# (which Python's x**2 calls, and which may differ from x * x in the last bit): the same
-# rounding as the Python model, operation for operation. Only the FMI functions are exported.
-ROUNDING_FLAGS = ("-std=c99", "-O2", "-ffp-contract=off", "-fno-fast-math", "-fno-builtin-pow")
+# ISO C99 and no contraction into fused multiply-adds: the same rounding as the Python model,
+# operation for operation (see c/portable.h). Only the FMI functions are exported.
+ROUNDING_FLAGS = ("-std=c99", "-O2", "-ffp-contract=off", "-fno-fast-math")
 CFLAGS = (*ROUNDING_FLAGS, "-fPIC", "-shared", "-fvisibility=hidden", "-Wall", "-Wextra")
 RESOURCE_FILES = {"controller": ("gains.json",)}  # copied from the pythonfmu FMU's resources
 

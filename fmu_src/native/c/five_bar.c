@@ -6,6 +6,11 @@
 
 #include "messages.h"
 
+/* Python's x**2 calls libm's pow, which may differ from x * x in the last bit; a call
+ * through a volatile pointer cannot be folded into x * x by any compiler or flag. */
+static double (*volatile const libm_pow)(double, double) = pow;
+static double py_square(double x) { return libm_pow(x, 2.0); }
+
 /* ------------------------------------------------------------------ parameters.py */
 static const char *const PARAMETER_NAMES[FB_N_PARAMETERS] = {
 #define FB_NAME(name, unit) #name,
@@ -48,13 +53,12 @@ FbStatus fb_make_parameters(FiveBarParams *p, const double values[FB_N_PARAMETER
 #define FB_ASSIGN(name, unit) p->name = values[i++];
     FB_PARAMETERS(FB_ASSIGN)
 #undef FB_ASSIGN
-    /* pow(x, 2.0), not x * x: Python's x**2 calls libm's pow, which may round differently */
-    p->alpha1 = p->m11 * pow(p->r11, 2.0) + p->Iz11 + p->m12 * pow(p->l11, 2.0);
+    p->alpha1 = p->m11 * py_square(p->r11) + p->Iz11 + p->m12 * py_square(p->l11);
     p->beta1 = p->m12 * p->l11 * p->r12;
-    p->delta1 = p->m12 * pow(p->r12, 2.0) + p->Iz12;
-    p->alpha2 = p->m21 * pow(p->r21, 2.0) + p->Iz21 + p->m22 * pow(p->l21, 2.0);
+    p->delta1 = p->m12 * py_square(p->r12) + p->Iz12;
+    p->alpha2 = p->m21 * py_square(p->r21) + p->Iz21 + p->m22 * py_square(p->l21);
     p->beta2 = p->m22 * p->l21 * p->r22;
-    p->delta2 = p->m22 * pow(p->r22, 2.0) + p->Iz22;
+    p->delta2 = p->m22 * py_square(p->r22) + p->Iz22;
     return FB_OK;
 }
 
@@ -284,8 +288,8 @@ FbStatus fb_constraint_force(const FiveBarParams *p, const double q[4], const do
     double b1 = p->beta1, d1 = p->delta1, b2 = p->beta2, d2 = p->delta2;
     double a12 = t[5] * a11 + t[6] * a21 + t[9];
     double a22 = t[7] * a11 + t[8] * a21 + t[10];
-    double r1 = b1 * cos(q[0] - q[2]) * a11 + d1 * a12 - b1 * sin(q[0] - q[2]) * pow(w[0], 2.0);
-    double r2 = b2 * cos(q[1] - q[3]) * a21 + d2 * a22 - b2 * sin(q[1] - q[3]) * pow(w[1], 2.0);
+    double r1 = b1 * cos(q[0] - q[2]) * a11 + d1 * a12 - b1 * sin(q[0] - q[2]) * py_square(w[0]);
+    double r2 = b2 * cos(q[1] - q[3]) * a21 + d2 * a22 - b2 * sin(q[1] - q[3]) * py_square(w[1]);
     r1 += p->friction12 * w[2];
     r2 += p->friction22 * w[3];
     /* Phi_p^T = [[-l12 s12, l12 c12], [l22 s22, -l22 c22]] */

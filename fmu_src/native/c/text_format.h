@@ -4,7 +4,7 @@
 
 #include <stddef.h>
 
-#include "glibc_compat.h"
+#include "portable.h"
 
 #define MESSAGE_CAPACITY 2048
 
