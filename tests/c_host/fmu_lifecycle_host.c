@@ -30,52 +30,55 @@ static void logger(fmi2ComponentEnvironment env, fmi2String name, fmi2Status sta
 }
 
 #define LOAD(name)                                                              \
-    name = (name##TYPE *)dlsym(lib, #name);                                     \
-    if (!name) { fprintf(stderr, "missing symbol %s\n", #name); return 3; }
+    F.name = (fmi2##name##TYPE *)dlsym(lib, "fmi2" #name);                      \
+    if (!F.name) { fprintf(stderr, "missing symbol fmi2%s\n", #name); return 3; }
 
 #define CHECK(call)                                                             \
     if ((call) > fmi2Warning) { fprintf(stderr, "%s failed\n", #call); exit(4); }
 
-static fmi2InstantiateTYPE *fmi2Instantiate;
-static fmi2SetupExperimentTYPE *fmi2SetupExperiment;
-static fmi2EnterInitializationModeTYPE *fmi2EnterInitializationMode;
-static fmi2ExitInitializationModeTYPE *fmi2ExitInitializationMode;
-static fmi2SetRealTYPE *fmi2SetReal;
-static fmi2GetRealTYPE *fmi2GetReal;
-static fmi2DoStepTYPE *fmi2DoStep;
-static fmi2TerminateTYPE *fmi2Terminate;
-static fmi2ResetTYPE *fmi2Reset;
-static fmi2FreeInstanceTYPE *fmi2FreeInstance;
-static fmi2GetFMUstateTYPE *fmi2GetFMUstate;
-static fmi2SetFMUstateTYPE *fmi2SetFMUstate;
-static fmi2FreeFMUstateTYPE *fmi2FreeFMUstate;
-static fmi2SerializedFMUstateSizeTYPE *fmi2SerializedFMUstateSize;
-static fmi2SerializeFMUstateTYPE *fmi2SerializeFMUstate;
-static fmi2DeSerializeFMUstateTYPE *fmi2DeSerializeFMUstate;
+/* the FMU's functions, looked up by name (the header declares fmi2* itself) */
+static struct {
+    fmi2InstantiateTYPE *Instantiate;
+    fmi2SetupExperimentTYPE *SetupExperiment;
+    fmi2EnterInitializationModeTYPE *EnterInitializationMode;
+    fmi2ExitInitializationModeTYPE *ExitInitializationMode;
+    fmi2SetRealTYPE *SetReal;
+    fmi2GetRealTYPE *GetReal;
+    fmi2DoStepTYPE *DoStep;
+    fmi2TerminateTYPE *Terminate;
+    fmi2ResetTYPE *Reset;
+    fmi2FreeInstanceTYPE *FreeInstance;
+    fmi2GetFMUstateTYPE *GetFMUstate;
+    fmi2SetFMUstateTYPE *SetFMUstate;
+    fmi2FreeFMUstateTYPE *FreeFMUstate;
+    fmi2SerializedFMUstateSizeTYPE *SerializedFMUstateSize;
+    fmi2SerializeFMUstateTYPE *SerializeFMUstate;
+    fmi2DeSerializeFMUstateTYPE *DeSerializeFMUstate;
+} F;
 
 static size_t n_in, n_out;
 static fmi2ValueReference *vr_in, *vr_out;
 static double *base, *u, *out, h, amp;
 
 static void initialise(fmi2Component c) {
-    CHECK(fmi2SetupExperiment(c, fmi2False, 0.0, 0.0, fmi2False, 0.0))
-    CHECK(fmi2EnterInitializationMode(c))
-    CHECK(fmi2ExitInitializationMode(c))
+    CHECK(F.SetupExperiment(c, fmi2False, 0.0, 0.0, fmi2False, 0.0))
+    CHECK(F.EnterInitializationMode(c))
+    CHECK(F.ExitInitializationMode(c))
 }
 
 /* steps first..last-1, printing every point first..last; saves the state at `save` */
 static void run(fmi2Component c, char tag, int first, int last, int save, fmi2FMUstate *state) {
     for (int k = first; k <= last; k++) {
         double t = k * h; /* time from the step count, never summed */
-        if (k == save) CHECK(fmi2GetFMUstate(c, state))
-        CHECK(fmi2GetReal(c, vr_out, n_out, out))
+        if (k == save) CHECK(F.GetFMUstate(c, state))
+        CHECK(F.GetReal(c, vr_out, n_out, out))
         printf("%c %.17g", tag, t);
         for (size_t i = 0; i < n_out; i++) printf(" %.17g", out[i]);
         printf("\n");
         if (k == last) break;
         for (size_t i = 0; i < n_in; i++) u[i] = base[i] + amp * sin(t + i * 1.5707963267948966);
-        CHECK(fmi2SetReal(c, vr_in, n_in, u))
-        CHECK(fmi2DoStep(c, t, h, fmi2True))
+        CHECK(F.SetReal(c, vr_in, n_in, u))
+        CHECK(F.DoStep(c, t, h, fmi2True))
     }
 }
 
@@ -83,11 +86,11 @@ int main(int argc, char **argv) {
     if (argc < 9) { fprintf(stderr, "usage: see source\n"); return 2; }
     void *lib = dlopen(argv[1], RTLD_NOW | RTLD_LOCAL);
     if (!lib) { fprintf(stderr, "dlopen: %s\n", dlerror()); return 3; }
-    LOAD(fmi2Instantiate) LOAD(fmi2SetupExperiment) LOAD(fmi2EnterInitializationMode)
-    LOAD(fmi2ExitInitializationMode) LOAD(fmi2SetReal) LOAD(fmi2GetReal) LOAD(fmi2DoStep)
-    LOAD(fmi2Terminate) LOAD(fmi2Reset) LOAD(fmi2FreeInstance) LOAD(fmi2GetFMUstate)
-    LOAD(fmi2SetFMUstate) LOAD(fmi2FreeFMUstate) LOAD(fmi2SerializedFMUstateSize)
-    LOAD(fmi2SerializeFMUstate) LOAD(fmi2DeSerializeFMUstate)
+    LOAD(Instantiate) LOAD(SetupExperiment) LOAD(EnterInitializationMode)
+    LOAD(ExitInitializationMode) LOAD(SetReal) LOAD(GetReal) LOAD(DoStep)
+    LOAD(Terminate) LOAD(Reset) LOAD(FreeInstance) LOAD(GetFMUstate)
+    LOAD(SetFMUstate) LOAD(FreeFMUstate) LOAD(SerializedFMUstateSize)
+    LOAD(SerializeFMUstate) LOAD(DeSerializeFMUstate)
 
     int steps = atoi(argv[4]);
     h = atof(argv[5]);
@@ -108,37 +111,37 @@ int main(int argc, char **argv) {
     for (size_t i = 0; i < n_out; i++) vr_out[i] = (fmi2ValueReference)atoi(argv[8 + n_in + i]);
 
     fmi2CallbackFunctions cb = {logger, calloc, free, NULL, NULL};
-    fmi2Component c = fmi2Instantiate("lifecycle", fmi2CoSimulation, argv[2], argv[3], &cb,
+    fmi2Component c = F.Instantiate("lifecycle", fmi2CoSimulation, argv[2], argv[3], &cb,
                                       fmi2False, fmi2False);
     if (!c) { fprintf(stderr, "fmi2Instantiate returned NULL\n"); return 5; }
     fmi2FMUstate saved = NULL, restored = NULL;
     initialise(c);
     run(c, 'A', 0, steps, steps / 2, &saved);
     size_t size;
-    CHECK(fmi2SerializedFMUstateSize(c, saved, &size))
+    CHECK(F.SerializedFMUstateSize(c, saved, &size))
     fmi2Byte *bytes = malloc(size);
-    CHECK(fmi2SerializeFMUstate(c, saved, bytes, size))
-    CHECK(fmi2FreeFMUstate(c, &saved))
+    CHECK(F.SerializeFMUstate(c, saved, bytes, size))
+    CHECK(F.FreeFMUstate(c, &saved))
 
-    CHECK(fmi2Reset(c))
+    CHECK(F.Reset(c))
     initialise(c);
     run(c, 'B', 0, steps, -1, NULL);
 
-    CHECK(fmi2DeSerializeFMUstate(c, bytes, size, &restored))
-    CHECK(fmi2SetFMUstate(c, restored))
-    CHECK(fmi2FreeFMUstate(c, &restored))
+    CHECK(F.DeSerializeFMUstate(c, bytes, size, &restored))
+    CHECK(F.SetFMUstate(c, restored))
+    CHECK(F.FreeFMUstate(c, &restored))
     run(c, 'C', steps / 2, steps, -1, NULL);
-    CHECK(fmi2Terminate(c))
-    fmi2FreeInstance(c);
+    CHECK(F.Terminate(c))
+    F.FreeInstance(c);
     free(bytes);
 
-    c = fmi2Instantiate("lifecycle", fmi2CoSimulation, argv[2], argv[3], &cb, fmi2False,
+    c = F.Instantiate("lifecycle", fmi2CoSimulation, argv[2], argv[3], &cb, fmi2False,
                         fmi2False);
     if (!c) { fprintf(stderr, "second fmi2Instantiate returned NULL\n"); return 5; }
     initialise(c);
     run(c, 'D', 0, steps, -1, NULL);
-    CHECK(fmi2Terminate(c))
-    fmi2FreeInstance(c);
+    CHECK(F.Terminate(c))
+    F.FreeInstance(c);
     dlclose(lib);
     free(vr_in); free(base); free(u); free(vr_out); free(out);
     return 0;
