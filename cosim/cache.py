@@ -8,7 +8,8 @@ the build script, the design stage's sources, the design options used here (DEMO
 the versions of the tools that generate or solve (pythonfmu, cvxpy, clarabel, numpy); so a
 changed checkout never runs stale FMUs. A directory is only ever published complete (built
 in a temporary sibling, then renamed); an incomplete one (say, a file deleted by hand) is
-rebuilt.
+rebuilt. The native (C) FMUs (`fivebar run --native`) live beside them in
+`native-fmus-<key>`, whose key also hashes the C sources and the compiler used.
 """
 
 from __future__ import annotations
@@ -54,13 +55,17 @@ def _tool_versions() -> str:
     return ",".join(found)
 
 
-def cache_key() -> str:
+def cache_key(native: bool = False) -> str:
     from fmu_src.build import source_digest
 
     build_steps = b"".join((PROJECT / "fmu_src" / name).read_bytes()
                            for name in ("build.py", "exit_fix.py"))
     parts = [source_digest(), hashlib.sha256(build_steps).hexdigest(),
              design_sources_digest(), " ".join(DEMO_DESIGN), _tool_versions()]
+    if native:
+        from fmu_src.native.build import find_compiler, sources_digest
+
+        parts += [sources_digest(), str(find_compiler())]
     return hashlib.sha256("\n".join(parts).encode()).hexdigest()[:16]
 
 
@@ -88,20 +93,33 @@ def design_gains(controller: Path, record: Path) -> None:
                          "see the message above")
 
 
-def ensure_fmus(say: Callable[[str], None] = print) -> Path:
-    """The cache directory holding both FMUs for this checkout, built on first use."""
-    from fmu_src.build import build_fmus
+def _build(native: bool, out: Path) -> list[Path]:
+    if not native:
+        from fmu_src.build import build_fmus
 
+        return build_fmus(out)
+    from fmu_src.native.build import NoCompilerError, build_native_fmus
+
+    try:
+        return build_native_fmus(out)
+    except NoCompilerError as exc:
+        raise CosimError(str(exc)) from None
+
+
+def ensure_fmus(say: Callable[[str], None] = print, native: bool = False) -> Path:
+    """The cache directory holding both FMUs for this checkout, built on first use
+    (native: the C FMUs of `fivebar build --native`)."""
     root = cache_root()
-    target = root / f"fmus-{cache_key()}"
+    kind = "native " if native else ""
+    target = root / f"{'native-' if native else ''}fmus-{cache_key(native)}"
     if all((target / n).is_file() for n in FMU_NAMES):
         return target
     root.mkdir(parents=True, exist_ok=True)
-    say(f"building the FMUs for this checkout into the cache {target} (once per source "
+    say(f"building the {kind}FMUs for this checkout into the cache {target} (once per source "
         "version)")
     staging = Path(tempfile.mkdtemp(prefix=".building-", dir=root))
     try:
-        built = build_fmus(staging)
+        built = _build(native, staging)
         if {p.name for p in built} != set(FMU_NAMES):
             raise CosimError("fmu_src/controller_slave.py is missing: the shipped scenario needs "
                              "the controller FMU")

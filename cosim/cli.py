@@ -8,7 +8,9 @@ import subprocess
 import sys
 from pathlib import Path
 
-from .errors import CosimError
+import numpy as np
+
+from .errors import CosimError, ScenarioError
 
 SHIPPED_SCENARIO = Path(__file__).resolve().parent / "scenarios" / "paper.toml"
 BASELINE = ("controller.Kp[1,1]=1.5", "controller.Kp[1,2]=0", "controller.Kp[2,1]=0",
@@ -61,11 +63,14 @@ def _scenario_from_args(args: argparse.Namespace):
     from .scenario import load_scenario, with_overrides
 
     fmu_dir = Path(args.fmu_dir) if args.fmu_dir else None
+    if args.native and (args.scenario or fmu_dir):
+        raise ScenarioError("--native runs the shipped paper scenario with native FMUs from the "
+                            "cache; give no scenario file and no --fmu-dir with it")
     if args.scenario:
         scenario = load_scenario(Path(args.scenario), fmu_dir=fmu_dir)
     else:
         if fmu_dir is None:
-            fmu_dir = ensure_fmus(say)
+            fmu_dir = ensure_fmus(say, native=args.native)
         say(f"running the shipped paper scenario with the FMUs in {fmu_dir}")
         scenario = load_scenario(SHIPPED_SCENARIO, fmu_dir=fmu_dir)
     return with_overrides(scenario, args.set, args.stop_time, args.step)
@@ -112,7 +117,8 @@ def _cmd_info(args: argparse.Namespace) -> int:
 
 # ---------------------------------------------------------------------------- demo
 def _cmd_demo(args: argparse.Namespace) -> int:
-    """Build, design, run the paper's scenario with designed and baseline gains, plot, compare."""
+    """Build, design, run the paper's scenario with designed and baseline gains, plot, compare;
+    and the designed run again with the native (C) FMUs, side by side."""
     from fmu_src.build import build_fmus
 
     from .cache import DEMO_DESIGN, design_gains
@@ -126,36 +132,64 @@ def _cmd_demo(args: argparse.Namespace) -> int:
     say(f"1/4 building the FMUs into {out}")
     for path in build_fmus(out):
         say(f"    wrote {path}")
+    native = _demo_native_fmus(out / "native")
     say(f"2/4 designing the gains (fivebar design {' '.join(DEMO_DESIGN)}), written into "
         "FiveBarController.fmu")
     with contextlib.redirect_stdout(sys.stderr):  # stdout carries the comparison only
         design_gains(out / "FiveBarController.fmu", out / "design.json")
-    runs = {"designed gains": ("designed.mcap", ()), "baseline": ("baseline.mcap", BASELINE)}
-    say("3/4 running the paper's scenario with each set of gains")
-    for label, (name, overrides) in runs.items():
+        if native is not None:
+            design_gains(native / "FiveBarController.fmu", native / "design.json")
+    runs = {"designed gains": ("designed.mcap", (), out),
+            "baseline": ("baseline.mcap", BASELINE, out)}
+    if native is not None:
+        runs["designed, native FMUs"] = ("designed-native.mcap", (), native)
+    say("3/4 running the paper's scenario with each set of gains"
+        + (" (and the designed gains with the native FMUs)" if native else ""))
+    for label, (name, overrides, fmu_dir) in runs.items():
         command = [sys.executable, "-m", "cosim.cli", "run", str(SHIPPED_SCENARIO),
-                   "--fmu-dir", str(out), "--out", str(out / name), "--quiet"]
+                   "--fmu-dir", str(fmu_dir), "--out", str(out / name), "--quiet"]
         if args.stop_time is not None:
             command += ["--stop-time", repr(args.stop_time)]
         if overrides:
             command += ["--set", *overrides]
-        say(f"    {label}: fivebar run ... --out {out / name}"
+        say(f"    {label}: fivebar run ... --fmu-dir {fmu_dir} --out {out / name}"
             + (" --set Kp = diag(1.5, 1.5), Kv = diag(2.5, 2.5)" if overrides else ""))
         code = subprocess.run(command, stdout=sys.stderr).returncode
         if code != 0:
             raise CosimError(f"the {label} run failed (exit code {code}); see above")
     say("4/4 drawing the figures")
-    logs = {label: read_run(out / name) for label, (name, _) in runs.items()}
-    for label, log in logs.items():
+    logs = {label: read_run(out / name) for label, (name, _, _) in runs.items()}
+    gains_logs = {label: logs[label] for label in ("designed gains", "baseline")}
+    for label, log in gains_logs.items():
         figures = out / "figures" / Path(runs[label][0]).stem
         written, _ = plot_run(log, figures)
         say(f"    {label}: {len(written)} figures in {figures}")
-    comparison = plot_comparison(logs, out / "figures" / "tracking_error_comparison.png")
+    comparison = plot_comparison(gains_logs, out / "figures" / "tracking_error_comparison.png")
     if comparison:
         say(f"    comparison: {comparison}")
     summaries = [run_summary(log) for log in logs.values()]
     print(format_summaries(list(logs), summaries))
+    if native is not None:
+        python_log, native_log = logs["designed gains"], logs["designed, native FMUs"]
+        gap = max(float(np.max(np.abs(python_log.column(n)[1] - native_log.column(n)[1])))
+                  for n in ("controller.error1", "controller.error2"))
+        print(f"pythonfmu and native FMUs: largest difference in the tracking error {gap:.3g} "
+              "rad (same trajectories); compare their wall times above")
     return 0
+
+
+def _demo_native_fmus(out: Path) -> Path | None:
+    """The native FMUs for the demo's side-by-side run, or None (said why) without a compiler."""
+    from fmu_src.native.build import NoCompilerError, build_native_fmus
+
+    try:
+        paths = build_native_fmus(out)
+    except NoCompilerError as exc:
+        say(f"    skipping the native FMUs: {exc}")
+        return None
+    for path in paths:
+        say(f"    wrote {path} (native)")
+    return out
 
 
 # ---------------------------------------------------------------------------- parser
@@ -188,6 +222,9 @@ def make_parser() -> argparse.ArgumentParser:
                      help="set a parameter before initialisation, e.g. "
                           "--set 'controller.Kp[1,1]=1.5' (repeatable)")
     run.add_argument("--fmu-dir", help="directory for the scenario's relative FMU paths")
+    run.add_argument("--native", action="store_true",
+                     help="run the shipped paper scenario with the native (C) FMUs, built and "
+                          "designed into the per-user cache on first use")
     run.add_argument("--no-log", action="store_true", help="run without writing an MCAP file")
     run.add_argument("--inline-log", action="store_true",
                      help="encode and write the log in this process (default: in a writer "
