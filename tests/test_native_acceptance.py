@@ -254,3 +254,47 @@ def test_the_fmus_own_sources_compile_into_a_binary_that_runs_the_same(
                                         output=["theta11", "theta12", "omega22", "lambda_x"])
     for key in ("theta11", "theta12", "omega22", "lambda_x"):
         assert np.array_equal(results["rebuilt"][key], results["shipped"][key]), key
+
+
+def paper_tracking_error(plant: Instance, controller: Instance, jacobi: bool) -> np.ndarray:
+    """|e1|, |e2| at every point of the 20 s paper loop (h = 1e-3) driven from fmpy: the
+    sequential order of the master (plant outputs, controller, its torque into the plant in
+    the same point) or a parallel-stepping (Jacobi) host that sets every input from the
+    outputs all slaves had at the start of the exchange (libcosim, ecos)."""
+    measured = ["theta11", "theta21", "omega11", "omega21"]
+    errors = []
+    for k in range(20_000):
+        t = k * 1e-3
+        y = plant.get(*measured)
+        if jacobi:
+            tau = controller.get("tau1", "tau2")  # from the inputs of the previous exchange
+            controller.set(**dict(zip(measured, y, strict=True)))
+        else:
+            controller.set(**dict(zip(measured, y, strict=True)))
+            tau = controller.get("tau1", "tau2")
+        plant.set(tau1=tau[0], tau2=tau[1])
+        errors.append(controller.get("error1", "error2"))
+        for inst in (plant, controller):
+            inst.fmu.doStep(currentCommunicationPoint=t, communicationStepSize=1e-3)
+    return np.abs(np.array(errors))
+
+
+@pytest.mark.slow
+def test_a_jacobi_host_lags_the_torque_one_step_as_the_readme_says(
+        native_dir: Path, tmp_path: Path, capsys) -> None:  # noqa: F811
+    """With the designed gains of `fivebar run` the error from 10 s on is ~1e-5 rad in the
+    master's sequential order and ~1e-4 rad in a Jacobi host (README, "Native FMUs")."""
+    from cosim.cache import design_gains
+
+    shutil.copytree(native_dir, tmp_path / "fmus")
+    design_gains(tmp_path / "fmus" / NAMES[1], tmp_path / "design.json")
+    capsys.readouterr()
+    peaks = {}
+    for jacobi in (False, True):
+        plant = Instance(tmp_path / "fmus" / NAMES[0], "plant")
+        controller = Instance(tmp_path / "fmus" / NAMES[1], "controller")
+        plant.initialise()
+        controller.initialise()
+        peaks[jacobi] = paper_tracking_error(plant, controller, jacobi)[10_000:].max()
+    assert 5e-6 < peaks[False] < 3e-5
+    assert 5e-5 < peaks[True] < 5e-4
