@@ -14,27 +14,22 @@
 #include "messages.h"
 
 
-#define ALL_STATES                                                                          \
-    (STATE_INSTANTIATED | STATE_INITIALIZATION_MODE | STATE_STEP_COMPLETE | STATE_STEP_FAILED \
-     | STATE_TERMINATED | STATE_ERROR)
+#define ALL_STATES                                                                     \
+    (STATE_INSTANTIATED | STATE_INITIALIZATION_MODE | STATE_STEP_COMPLETE | STATE_TERMINATED)
 #define MASK_SETUP_EXPERIMENT STATE_INSTANTIATED
 #define MASK_ENTER_INITIALIZATION STATE_INSTANTIATED
 #define MASK_EXIT_INITIALIZATION STATE_INITIALIZATION_MODE
-#define MASK_DO_STEP (STATE_STEP_COMPLETE | STATE_STEP_FAILED)
-#define MASK_SET (STATE_INSTANTIATED | STATE_INITIALIZATION_MODE | STATE_STEP_COMPLETE \
-                  | STATE_STEP_FAILED)
+#define MASK_DO_STEP STATE_STEP_COMPLETE
+#define MASK_SET (STATE_INSTANTIATED | STATE_INITIALIZATION_MODE | STATE_STEP_COMPLETE)
 #define MASK_GET ALL_STATES
-#define MASK_TERMINATE (STATE_INITIALIZATION_MODE | STATE_STEP_COMPLETE | STATE_STEP_FAILED \
-                        | STATE_ERROR)
+#define MASK_TERMINATE (STATE_INITIALIZATION_MODE | STATE_STEP_COMPLETE)
 
 static const char *state_name(ModelState state) {
     switch (state) {
     case STATE_INSTANTIATED: return "instantiated";
     case STATE_INITIALIZATION_MODE: return "initialization mode";
     case STATE_STEP_COMPLETE: return "step complete";
-    case STATE_STEP_FAILED: return "step failed";
-    case STATE_TERMINATED: return "terminated";
-    default: return "error";
+    default: return "terminated";
     }
 }
 
@@ -422,11 +417,9 @@ fmi2Status fmi2DoStep(fmi2Component c, fmi2Real currentCommunicationPoint,
     ModelInstance *m = c;
     (void)noSetFMUStatePriorToCurrentPoint;
     if (m == NULL || !allowed(m, "fmi2DoStep", MASK_DO_STEP)) return fmi2Error;
-    fmi2Status status = model_do_step(m, currentCommunicationPoint, communicationStepSize);
-    /* a discarded step leaves the state at the start of the step: the master may retry */
-    m->data.state = status == fmi2OK ? STATE_STEP_COMPLETE : STATE_STEP_FAILED;
-    if (status == fmi2Discard) m->data.state = STATE_STEP_COMPLETE;
-    return status;
+    /* a discarded step leaves the state at the start of the step (the instance stays in
+     * "step complete"): the master may retry, smaller or with other inputs, or stop */
+    return model_do_step(m, currentCommunicationPoint, communicationStepSize);
 }
 
 fmi2Status fmi2CancelStep(fmi2Component c) {

@@ -13,10 +13,8 @@
 typedef enum { /* lifecycle states; each fmi2 function lists the ones it is allowed in */
     STATE_INSTANTIATED = 1 << 0,
     STATE_INITIALIZATION_MODE = 1 << 1,
-    STATE_STEP_COMPLETE = 1 << 2,
-    STATE_STEP_FAILED = 1 << 3, /* a step was discarded: the state is the one before it */
-    STATE_TERMINATED = 1 << 4,
-    STATE_ERROR = 1 << 5
+    STATE_STEP_COMPLETE = 1 << 2, /* also after a discarded step: the state before it */
+    STATE_TERMINATED = 1 << 3
 } ModelState;
 
 /* Everything fmi2GetFMUstate saves: plain data, no pointers, so a copy is a memcpy and the
