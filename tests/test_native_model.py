@@ -12,8 +12,14 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from fmpy import extract, read_model_description
-from fmpy.fmi2 import FMU2Slave
+from fmpy import calloc, extract, free, read_model_description
+from fmpy.fmi2 import (
+    FMU2Slave,
+    fmi2CallbackAllocateMemoryTYPE,
+    fmi2CallbackFreeMemoryTYPE,
+    fmi2CallbackFunctions,
+    fmi2CallbackLoggerTYPE,
+)
 from native_helpers import native_dir  # noqa: F401  (fixture)
 
 from fmu_src.model import control, dynamics, kinematics, reference
@@ -306,3 +312,84 @@ def test_the_plant_integrator_agrees_with_the_python_dae(native_dir: Path, tmp_p
             assert close(plant.get(OUTPUT_NAMES), list(dae.outputs().values()))
             compared += 1
     assert compared >= 600
+
+
+# ------------------------------------------------------------------ the controller, via the FMU
+@pytest.mark.slow
+def test_the_controller_fmu_agrees_with_the_python_slave_at_random_states(
+        native_dir: Path, tmp_path) -> None:  # noqa: F811
+    """Random geometry, reference, gains, saturation, modes, measurements and times: the
+    native controller's 14 outputs equal the pythonfmu slave's (run in-process), and a set-up
+    or measurement it refuses is refused by both with the same message."""
+    from fmu_src.controller_slave import FiveBarController
+
+    rng = np.random.default_rng(7)
+    fmu = native_dir / "FiveBarController.fmu"
+    md = read_model_description(str(fmu))
+    vr = {v.name: v.valueReference for v in md.modelVariables}
+    outputs = [v.name for v in md.modelVariables if v.causality == "output"]
+    output_vrs = (ctypes.c_uint * len(outputs))(*(vr[n] for n in outputs))
+    native = FMU2Slave(guid=md.guid, unzipDirectory=extract(str(fmu), str(tmp_path)),
+                       modelIdentifier=md.coSimulation.modelIdentifier, instanceName="x")
+    log: list[str] = []
+
+    def record(component, instance, status, category, message) -> None:  # noqa: ARG001
+        log.append(message.decode())
+
+    callbacks = fmi2CallbackFunctions()
+    callbacks.logger = fmi2CallbackLoggerTYPE(record)
+    callbacks.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
+    callbacks.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
+    native.instantiate(callbacks=callbacks, loggingOn=True)
+    compared = refused = 0
+    for _ in range(1000):
+        p = random_parameters(rng) if rng.random() < 0.7 else FiveBarParameters()
+        reals = {**p.as_dict(), "center_x": rng.uniform(-0.02, 0.02),
+                 "center_y": rng.uniform(0.16, 0.22), "radius": rng.uniform(0.0, 0.03),
+                 "angular_rate": rng.uniform(-2, 2), "phase": rng.uniform(-3, 3),
+                 "tau_max": rng.choice([0.0, rng.uniform(0.0, 0.05)])}
+        reals.update({f"{m}[{i},{j}]": rng.normal(0, 3) for m in ("Kp", "Kv") for i in (1, 2)
+                      for j in (1, 2)})
+        strings = {"assembly_mode": str(rng.choice(["up", "down"])),
+                   "working_mode1": str(rng.choice(["left", "right"])),
+                   "working_mode2": str(rng.choice(["left", "right"]))}
+        python = FiveBarController(instance_name="x", resources=None)
+        native.reset()
+        native.setupExperiment(startTime=0.0)
+        native.enterInitializationMode()
+        for name, value in reals.items():
+            python.set_real([vr[name]], [float(value)])
+        native.setReal([vr[n] for n in reals], [float(v) for v in reals.values()])
+        for name, value in strings.items():
+            python.set_string([vr[name]], [value])
+        native.setString([vr[n] for n in strings], list(strings.values()))
+        log.clear()
+        kind, message = outcome(python.exit_initialization_mode)
+        status = native.dll.fmi2ExitInitializationMode(ctypes.c_void_p(native.component))
+        if kind is not None:
+            assert status == 3 and log == [m.msg for m in python.log_queue if m.status == 3]
+            refused += 1
+            continue
+        assert status == 0
+        t = 0.0
+        for _ in range(2):
+            measured = {"theta11": rng.uniform(1.5, 3.0), "theta21": rng.uniform(0.0, 1.5),
+                        "omega11": rng.normal(0, 1), "omega21": rng.normal(0, 1)}
+            python.set_real([vr[n] for n in measured], list(measured.values()))
+            native.setReal([vr[n] for n in measured], list(measured.values()))
+            log.clear()
+            kind, values = outcome(python.get_real, [vr[n] for n in outputs])
+            out = (D * len(outputs))()
+            status = native.dll.fmi2GetReal(ctypes.c_void_p(native.component), output_vrs,
+                                            len(outputs), out)
+            if kind is not None:
+                assert status == 3 and log[-1] == python.log_queue[-1].msg
+                refused += 1
+                break
+            assert status == 0 and close(list(out), values)
+            compared += 1
+            h = rng.uniform(1e-3, 2.0)
+            python.do_step(t, h)
+            native.doStep(t, h)
+            t += h
+    assert compared > 800 and refused > 50
