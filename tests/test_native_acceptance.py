@@ -224,36 +224,48 @@ def test_valgrind_sees_no_invalid_access_and_no_leak_over_the_lifecycle(
     assert re.search(r"definitely lost: 0 bytes|All heap blocks were freed", text), text
 
 
+def _compile_with_cc(unzipped: Path) -> None:
+    root = ET.parse(unzipped / "modelDescription.xml").getroot()
+    listed = [f.get("name") for f in root.find("CoSimulation/SourceFiles")]
+    binary = unzipped / "binaries" / "linux64" / "FiveBarPlant.so"
+    binary.parent.mkdir(parents=True, exist_ok=True)
+    compiled = subprocess.run(
+        [find_compiler(), "-shared", "-fPIC", "-O2", "-Wall", "-Wextra", "-Werror",
+         f"-I{unzipped / 'sources'}", "-o", str(binary),
+         *(str(unzipped / "sources" / f) for f in listed), "-lm"],
+        capture_output=True, text=True)
+    assert compiled.returncode == 0, compiled.stderr
+
+
+def _compile_with_fmpy(unzipped: Path) -> None:
+    from fmpy.build import build_platform_binary
+
+    if shutil.which("cmake") is None:
+        pytest.skip("cmake is not installed: fmpy's build_platform_binary needs it")
+    build_platform_binary(str(unzipped.resolve()))
+
+
+@pytest.mark.parametrize("compile_sources", [_compile_with_cc, _compile_with_fmpy],
+                         ids=["cc of the listed files", "fmpy build_platform_binary"])
 def test_the_fmus_own_sources_compile_into_a_binary_that_runs_the_same(
-        native_dir: Path, tmp_path: Path) -> None:  # noqa: F811
+        native_dir: Path, tmp_path: Path, compile_sources) -> None:  # noqa: F811
     """What a user on another platform does: compile the files listed in <SourceFiles> from
-    sources/, with nothing but a C compiler and the FMU (plain -O2, no project flags)."""
-    results = {}
-    for variant in ("shipped", "rebuilt"):
-        unzipped = tmp_path / variant
-        work = tmp_path / f"{variant}.fmu"
-        shutil.copy2(native_dir / NAMES[0], work)
-        if variant == "rebuilt":
-            shutil.unpack_archive(str(work), str(unzipped), "zip")
-            root = ET.parse(unzipped / "modelDescription.xml").getroot()
-            listed = [f.get("name") for f in root.find("CoSimulation/SourceFiles")]
-            binary = unzipped / "binaries" / "linux64" / "FiveBarPlant.so"
-            binary.unlink()
-            compiled = subprocess.run(
-                [find_compiler(), "-shared", "-fPIC", "-O2", "-Wall", "-Wextra", "-Werror",
-                 f"-I{unzipped / 'sources'}", "-o", str(binary),
-                 *(str(unzipped / "sources" / f) for f in listed), "-lm"],
-                capture_output=True, text=True)
-            assert compiled.returncode == 0, compiled.stderr
-            with zipfile.ZipFile(work, "w") as z:
-                for path in sorted(unzipped.rglob("*")):
-                    if path.is_file():
-                        z.write(path, path.relative_to(unzipped).as_posix())
-        results[variant] = simulate_fmu(str(work), stop_time=3.0,
-                                        start_values={"omega11_start": 0.5},
-                                        output=["theta11", "theta12", "omega22", "lambda_x"])
-    for key in ("theta11", "theta12", "omega22", "lambda_x"):
-        assert np.array_equal(results["rebuilt"][key], results["shipped"][key]), key
+    sources/ with nothing but a compiler and the FMU (plain -O2, or fmpy's CMake project)."""
+    outputs = ["theta11", "theta12", "omega22", "lambda_x"]
+    unzipped = tmp_path / "unzipped"
+    shutil.unpack_archive(str(native_dir / NAMES[0]), str(unzipped), "zip")
+    shutil.rmtree(unzipped / "binaries")
+    compile_sources(unzipped)
+    rebuilt = tmp_path / "FiveBarPlant.fmu"
+    with zipfile.ZipFile(rebuilt, "w") as z:
+        for path in sorted(unzipped.rglob("*")):
+            if path.is_file():
+                z.write(path, path.relative_to(unzipped).as_posix())
+    runs = [simulate_fmu(str(fmu), stop_time=3.0, start_values={"omega11_start": 0.5},
+                         output=outputs) for fmu in (native_dir / NAMES[0], rebuilt)]
+    for key in outputs:
+        assert np.array_equal(runs[1][key], runs[0][key]), key
+    assert np.ptp(runs[0]["theta11"]) > 1e-3
 
 
 def paper_tracking_error(plant: Instance, controller: Instance, jacobi: bool) -> np.ndarray:

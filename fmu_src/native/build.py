@@ -30,7 +30,9 @@ GENERATED = ("five_bar_parameters.h", "model_config.h", "model_variables.c")
 # ISO C99 and no contraction into fused multiply-adds: the same rounding as the Python model,
 # operation for operation (see c/portable.h). Only the FMI functions are exported.
 ROUNDING_FLAGS = ("-std=c99", "-O2", "-ffp-contract=off", "-fno-fast-math")
-CFLAGS = (*ROUNDING_FLAGS, "-fPIC", "-shared", "-fvisibility=hidden", "-Wall", "-Wextra")
+# FIVEBAR_OLDEST_GLIBC: bind the oldest glibc symbol versions (c/portable.h)
+CFLAGS = (*ROUNDING_FLAGS, "-fPIC", "-shared", "-fvisibility=hidden", "-Wall", "-Wextra",
+          "-DFIVEBAR_OLDEST_GLIBC")
 RESOURCE_FILES = {"controller": ("gains.json",)}  # copied from the pythonfmu FMU's resources
 
 
