@@ -28,7 +28,6 @@ from __future__ import annotations
 import json
 import math
 import zipfile
-from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -42,21 +41,6 @@ from .system import SystemPlan, build_system, open_archives
 
 SSD, SSC, SSV = (f"{{{NS[prefix]}}}" for prefix in ("ssd", "ssc", "ssv"))  # lxml's {ns}tag
 FB = f"{{{FIVEBAR_NS}}}"
-
-
-def native_fmus(scenario: Scenario) -> dict[str, Path]:
-    """instance -> the native (no Python inside) FMU to export in place of its FMU.
-
-    `fivebar build --native` is not part of this build; until it is, --native is refused."""
-    raise ScenarioError("native FMUs are not available in this build (no `fivebar build "
-                        "--native`); export without --native")
-
-
-def with_native_fmus(scenario: Scenario) -> Scenario:
-    """The scenario with each instance's FMU replaced by its native build."""
-    fmus = native_fmus(scenario)
-    return replace(scenario, instances=tuple(replace(spec, fmu=fmus[spec.name])
-                                             for spec in scenario.instances))
 
 
 def consistent_start(scenario: Scenario, plan: SystemPlan) -> dict[tuple[str, str], float]:

@@ -262,7 +262,7 @@ def test_cli_export_and_run_an_ssp(fmu_dir: Path, controller_fmu: Path, tmp_path
 
 
 @pytest.mark.parametrize(("argv", "message"), [
-    (["export-ssp", "--native"], "native FMUs are not available in this build"),
+    (["export-ssp", "scenario.toml", "--native"], "--native runs the shipped paper scenario"),
     (["export-ssp", "x.ssp"], "is an SSP file already"),
     (["run", "x.ssp", "--fmu-dir", "d"], "--fmu-dir does not apply"),
     (["run", "missing.ssp"], "SSP file missing.ssp does not exist"),
