@@ -48,9 +48,9 @@ def set_up(**values) -> Callable[[Instance], int]:
     return script
 
 
-def after_start(action: Callable[[Instance], object]) -> Callable[[Instance], int]:
+def after_start(action: Callable[[Instance], object], **start) -> Callable[[Instance], int]:
     def script(inst: Instance) -> int:
-        inst.initialise()
+        inst.initialise(**start)
         return attempt(lambda: action(inst))
     return script
 
@@ -80,7 +80,24 @@ PLANT_STEPS = {
     "non-finite torque": lambda inst: (inst.set(tau1=math.nan), step_at(0.0, 1e-3)(inst)),
     "communication points skip": step_at(0.5, 1e-3),
     "negative step": step_at(0.0, -1e-3),
+    # the integrator gives up; the message names the cause (not "singularity" far from one)
+    "torque beyond any physical range": lambda inst: (inst.set(tau1=1e306, tau2=-5e305),
+                                                      step_at(0.0, 1e-3)(inst)),
+    "step below the time resolution": step_at(0.0, 1e-15),
+    "accelerations beyond any physical range": lambda inst: (inst.set(tau1=1e6, tau2=1e6),
+                                                             step_at(0.0, 1e-3)(inst)),
 }
+PLANT_STEP_CAUSES = {
+    "torque beyond any physical range": "the input torque (tau1 = 1e+306 N.m, tau2 = "
+                                        "-5e+305 N.m) is beyond any physical range",
+    "step below the time resolution": "below the integrator's time resolution",
+    "accelerations beyond any physical range": "give joint accelerations of 4.92e+20 rad/s^2, "
+                                               "beyond any physical range",
+}
+# the masses and inertias are tiny, so a torque below the torque bound still gives
+# accelerations beyond any physical range
+PLANT_STEP_PARAMETERS = {"accelerations beyond any physical range": {
+    n: 1e-15 for n in ("m11", "m12", "m21", "m22", "Iz11", "Iz12", "Iz21", "Iz22")}}
 CONTROLLER_SETUP = {
     "assembly mode": dict(assembly_mode="sideways"),
     "working mode": dict(working_mode1="middle"),
@@ -105,13 +122,14 @@ CONTROLLER_STEPS = {
 
 
 def _compare(native: Path, python: Path, script, expected_native: int,
-             expected_python: tuple[int, ...]) -> None:
+             expected_python: tuple[int, ...]) -> str:
     n_status, n_lines = run_case(native, script)
     p_status, p_lines = run_case(python, script)
     assert p_status in expected_python, p_lines
     assert n_status == expected_native, n_lines
     assert n_lines == p_lines
     assert n_lines, "the refusal must say why"
+    return n_lines[-1][1]
 
 
 @pytest.mark.parametrize("case", PLANT_SETUP)
@@ -123,8 +141,11 @@ def test_plant_set_up_errors(native_dir: Path, plant_fmu: Path, case: str) -> No
 @pytest.mark.parametrize("case", PLANT_STEPS)
 def test_plant_steps_that_cannot_be_taken_are_discarded(native_dir: Path, plant_fmu: Path,  # noqa: F811
                                                          case: str) -> None:
-    _compare(native_dir / "FiveBarPlant.fmu", plant_fmu, after_start(PLANT_STEPS[case]),
-             DISCARD, (DISCARD,))
+    said = _compare(native_dir / "FiveBarPlant.fmu", plant_fmu,
+                    after_start(PLANT_STEPS[case], **PLANT_STEP_PARAMETERS.get(case, {})),
+                    DISCARD, (DISCARD,))
+    if case in PLANT_STEP_CAUSES:  # the cause, and not "singularity" far from one
+        assert PLANT_STEP_CAUSES[case] in said and "singularity" not in said, said
 
 
 @pytest.mark.parametrize("case", CONTROLLER_SETUP)
