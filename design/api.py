@@ -58,6 +58,7 @@ class DesignResult:
     n_lmis: int
     initial_errors: np.ndarray
     input_bound: float | None  # certified max |u_k| on the invariant ellipsoid, if asked
+    robust: dict | None = None  # --method robust: box, polytope, bound, measured worst case
 
     @property
     def values(self) -> dict[str, np.ndarray]:
@@ -232,6 +233,10 @@ def design(config: DesignConfig) -> DesignResult:
 
 
 def _design(config: DesignConfig, diagnose: bool) -> DesignResult:
+    if config.method == "robust":
+        from .robust_design import robust_design
+
+        return robust_design(config)
     timings = Timings()
     initial_errors = default_initial_errors(config)
     checking = config.check_gains is not None

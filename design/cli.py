@@ -23,10 +23,19 @@ EXIT_OK, EXIT_ERROR, EXIT_REJECTED = 0, 2, 3
 
 def add_design_arguments(parser: argparse.ArgumentParser) -> None:
     """The `fivebar design` options (cosim/cli.py wires them to `run_design`)."""
-    parser.add_argument("--method", choices=METHODS, default="theorem1",
+    parser.add_argument("--method", choices=METHODS,
                         help="theorem1: the paper's LMIs (eqs. 14-15); lyapunov: standard "
-                             "state-feedback synthesis with a full Lyapunov matrix "
-                             "(default: theorem1)")
+                             "state-feedback synthesis with a full Lyapunov matrix; robust: "
+                             "gains with a certified error bound for every plant in an "
+                             "uncertainty box (docs/robust.md) (default: theorem1, or robust "
+                             "when an uncertainty is given)")
+    uncertain = parser.add_mutually_exclusive_group()
+    uncertain.add_argument("--mass-uncertainty", type=float, metavar="F",
+                           help="robust: every mass and inertia of the plant within ±F "
+                                "(a fraction, e.g. 0.2) of the controller's model")
+    uncertain.add_argument("--uncertainty", action="append", metavar="plant.NAME=±P%",
+                           help="robust: plant.NAME (a mass or inertia) within ±P %% of the "
+                                "controller's model (repeatable)")
     parser.add_argument("--restrictions", choices=RESTRICTION_KINDS,
                         help="theorem1's restriction: the paper's Taylor R1, its exact "
                              "sum-to-product factorisation, or none (default: paper)")
@@ -85,6 +94,22 @@ def add_design_arguments(parser: argparse.ArgumentParser) -> None:
 def _unused_flags(args: argparse.Namespace) -> list[str]:
     """'FLAG (why it is not used)' for every given flag the requested run ignores."""
     unused = []
+    uncertainty = args.mass_uncertainty is not None or args.uncertainty is not None
+    if uncertainty and args.method in ("theorem1", "lyapunov"):
+        unused.append(f"--mass-uncertainty / --uncertainty (--method {args.method} certifies "
+                      "the nominal model; use --method robust)")
+    if args.check_certificate is not None and (uncertainty or args.method == "robust"):
+        unused.append("--method robust / --mass-uncertainty / --uncertainty "
+                      "(--check-certificate evaluates a Theorem 1 certificate)")
+    if args.check_certificate is None and _method(args) == "robust":
+        unused += [f"{flag} (--method robust {reason})" for flag, given, reason in (
+            ("--restrictions", args.restrictions is not None, "uses no restriction"),
+            ("--no-finsler", args.no_finsler, "has no Finsler multipliers"),
+            ("--box", args.box is not None, "bounds the error around the reference in its "
+                                            "own error box (docs/robust.md)"),
+            ("--term-bounds", args.term_bounds is not None, "has no restriction terms"),
+            ("--max-decay", args.max_decay, "minimises the error bound at a given decay rate"),
+        ) if given]
     if args.check_certificate is not None:
         why = "--check-certificate evaluates the given P1, P2, M1, M2, N; no solver runs"
         unused += [f"{flag} ({reason})" for flag, given, reason in (
@@ -101,6 +126,8 @@ def _unused_flags(args: argparse.Namespace) -> list[str]:
             ("--controller", args.controller is not None,
              "it writes no gains; use --check-gains with them to write them"),
         ) if given]
+    elif _method(args) == "robust":
+        pass
     elif args.method == "lyapunov":
         unused += [f"{flag} (--method lyapunov {reason})" for flag, given, reason in (
             ("--restrictions", args.restrictions is not None, "uses no restriction"),
@@ -117,6 +144,27 @@ def _unused_flags(args: argparse.Namespace) -> list[str]:
         unused.append("--diagonal (--check-gains certifies the given gains as they are; "
                       "nothing is made diagonal)")
     return unused
+
+
+def _method(args: argparse.Namespace) -> str:
+    """--method, or robust when an uncertainty is given, else theorem1."""
+    if args.method is not None:
+        return args.method
+    if args.mass_uncertainty is not None or args.uncertainty is not None:
+        return "robust"
+    return DesignConfig.method
+
+
+def _uncertainty(args: argparse.Namespace) -> tuple[tuple[str, float], ...]:
+    from .uncertainty import mass_uncertainty, parse_uncertainty
+
+    if args.mass_uncertainty is not None:
+        if not 0.0 <= args.mass_uncertainty < 1.0:
+            raise SpecificationError(
+                f"--mass-uncertainty {args.mass_uncertainty:g} must be a fraction in [0, 1) "
+                "(0.2 for ±20 %)")
+        return mass_uncertainty(args.mass_uncertainty)
+    return parse_uncertainty(args.uncertainty or [])
 
 
 def config_from_args(args: argparse.Namespace) -> DesignConfig:
@@ -139,7 +187,8 @@ def config_from_args(args: argparse.Namespace) -> DesignConfig:
             "--check-gains finds the largest decay rate the given gains prove: drop "
             "--decay-rate / --max-decay (they ask for a design)")
     return DesignConfig(
-        method=args.method, restrictions=args.restrictions or DesignConfig.restrictions,
+        method=_method(args), uncertainty=_uncertainty(args),
+        restrictions=args.restrictions or DesignConfig.restrictions,
         finsler=not args.no_finsler,
         diagonal=args.diagonal,
         decay_rate=DesignConfig.decay_rate if args.decay_rate is None else args.decay_rate,
@@ -165,6 +214,8 @@ def summary(result) -> str:
             + (", diagonal gains" if c.diagonal else ""))
     doing = {"check": "checked given gains", "design": "designed",
              "certificate": f"checked the certificate {c.check_certificate}"}[result.mode]
+    if c.method == "robust":
+        return _robust_summary(result, doing)
     lines = [
         f"{doing} with {what}: "
         + (f"{result.n_vertices} vertices, {result.n_lmis} grouped LMIs (15)"
@@ -189,6 +240,42 @@ def summary(result) -> str:
                      f"{t.solve:.3f} s ({t.n_solves} solves, {t.solver:.3f} s in the solver), "
                      f"verify {t.verify:.3f} s")
     lines += [f"  warning: {w}" for w in ver.warnings]
+    return "\n".join(lines)
+
+
+def _robust_summary(result, doing: str) -> str:
+    c, ver, t, r = result.config, result.verification, result.timings, result.robust
+    box = ", ".join(f"{n}=±{100 * f:g}%" for n, f in r["uncertainty"].items() if f > 0) \
+        or "no uncertainty"
+    pol = r["polytope"]
+    lines = [f"{doing} with robust over {box}: {result.n_vertices} vertices of Delta, "
+             f"{result.n_lmis} LMIs, solver {c.solver} ({result.attempt.status}, "
+             f"{t.n_solves} solves)"]
+    if r["certified_bound_rad"] is None:
+        lines.append("  no uncertainty: the error converges (the Lyapunov design's problem)")
+    else:
+        lines += [
+            f"  error box |e_k| <= {pol['error_box']['rho_rad']:g} rad, |e'_k| <= "
+            f"{pol['error_box']['rho_v_rad_per_s']:g} rad/s; disturbance |w| <= "
+            f"{pol['wbar']:.4g} rad/s^2",
+            f"  certified ultimate bound |e|_2 <= {r['certified_bound_rad']:.6g} rad "
+            f"(lam = {r['lam']:.4g} 1/s)"]
+    if result.mode == "design":
+        lines.append(f"  certified decay rate alpha = {result.decay_rate:.6g} 1/s at every "
+                     "vertex")
+    lines += [f"  Kp = {_matrix(result.Kp)}", f"  Kv = {_matrix(result.Kv)}"]
+    if result.input_bound is not None:
+        lines.append(f"  certified |u_k| <= {result.input_bound:.6g} rad/s^2 on the invariant "
+                     f"ellipsoid holding the initial errors (asked {r['max_input_used']:g}"
+                     + (", the default" if r["max_input_default"] else "") + ")")
+    m = r["measured"]
+    if m is not None:
+        lines.append(f"  co-simulated at {len(m['vertices'])} plants (native FMUs): worst max "
+                     f"|e|_2 = {m['worst_max_error_rad']:.6g} rad on [{m['window_s'][0]:g}, "
+                     f"{m['window_s'][1]:g}] s, peak |tau| = {m['peak_torque_Nm']:.4g} N.m")
+    lines.append(f"  verification passed ({len(ver.checks)} checks)")
+    lines.append(f"  time: build {t.build:.3f} s, compile {t.compile:.3f} s, solve "
+                 f"{t.solve:.3f} s ({t.solver:.3f} s in the solver), verify {t.verify:.3f} s")
     return "\n".join(lines)
 
 

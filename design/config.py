@@ -12,7 +12,7 @@ from fmu_src.model.reference import CircleReference
 
 from .errors import SpecificationError
 
-METHODS = ("theorem1", "lyapunov")
+METHODS = ("theorem1", "lyapunov", "robust")
 RESTRICTION_KINDS = ("paper", "exact", "none")
 SOLVERS = ("CLARABEL", "SCS")
 
@@ -84,6 +84,10 @@ class DesignConfig:
     params: FiveBarParameters = field(default_factory=FiveBarParameters)
     reference: CircleReference = field(default_factory=CircleReference)
     initial_active: tuple[float, float] = PAPER_INITIAL_ACTIVE
+    # robust (docs/robust.md): ((NAME, F), ...) relative errors of the plant's masses and
+    # inertias; cosimulate=False skips the co-simulation at the vertices (tests of the LMIs)
+    uncertainty: tuple[tuple[str, float], ...] = ()
+    cosimulate: bool = True
 
     def __post_init__(self) -> None:
         if self.method not in METHODS:
@@ -112,6 +116,10 @@ class DesignConfig:
         if any(len(e) != 4 for e in errors):
             raise SpecificationError("each initial error must be (e1, e2, e1', e2')")
         object.__setattr__(self, "initial_errors", errors)
+        if self.uncertainty and self.method != "robust":
+            raise SpecificationError(
+                f"an uncertainty box is only used by --method robust, not {self.method} "
+                "(which certifies the nominal model)")
         if self.check_gains is not None and self.max_input is not None:
             # a checked certificate says nothing about the inputs: refuse rather than
             # accept (and write) gains whose input bound nobody checked

@@ -57,6 +57,8 @@ def _certificate(result: DesignResult) -> dict[str, Any]:
                   "sum_frobenius_norm": sum(norms)},
             **({"rho": v["rho"], "sigma": v["sigma"]} if "rho" in v else {}),
         }
+    if "lam" in v:  # robust (docs/robust.md R9-R14)
+        return {"P": v["P"], "lam": v["lam"], "c0": v["c0"], "gamma": v["gamma"]}
     if "Q" in v:
         return {"Q": v["Q"], "Y": v["Y"], "gamma": v["gamma"], "P": np.linalg.inv(v["Q"])}
     return {"P": v["P"]}
@@ -125,6 +127,8 @@ def design_record(result: DesignResult) -> dict[str, Any]:
                    for k in ver.checks],
         "warnings": ver.warnings,
     }
+    if result.robust is not None:  # docs/robust.md: the box, the bound, the measured worst
+        record["robust"] = result.robust
     return _json(record)
 
 

@@ -1,0 +1,245 @@
+"""Robust synthesis: gains whose error is ultimately bounded for every plant in the box.
+
+docs/robust.md, section 4. State x = [e; e'], x' = A x + B G u + B w (R5) with u = K x,
+K = Y Q^-1 = -[Kp Kv] (the Lyapunov method's convention, design/lyapunov.py), G in the
+polytope of G_v = I - Delta_v (R7) and |w| <= wbar (R8). For V = x' Q^-1 x:
+  (R9)  Q > 0
+  (R10) He(A Q + B G_v Y) + 2 alpha Q < 0                       every vertex v
+  (R11) [[He(A Q + B G_v Y) + lam Q, wbar B], [wbar B', -lam I]] <= 0   every vertex v
+  (R12) Q[e, e] <= gamma I, Q_kk <= rho^2, Q_(k+2)(k+2) <= rho_v^2
+  (R14) [[c0, x0'], [x0, Q]] >= 0, [[U^2 / c0, e_k' Y], [Y' e_k, Q]] >= 0
+minimising gamma (|e|_2 <= sqrt(gamma) on {V <= 1}); lam and c0 enter bilinearly and are
+searched, each trial a solve of the compiled problem with new parameter values. With no
+uncertainty the problem is the Lyapunov design's (R9, R10 at G = I, its ellipsoid and input
+LMIs), minimising the certified peak input. A gain check fixes K and solves for P = Q^-1.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+
+import cvxpy as cp
+import numpy as np
+
+from .lyapunov import CROSS_JOINT, decay_lmi, ellipsoid_lmis, he, input_lmis
+from .solving import Attempt, Timings, compile_problem, solve_problem
+from .uncertainty import MismatchPolytope
+from .verify import A_OPEN, B_IN
+
+DEFAULT_MAX_INPUT = 10.0  # rad/s^2: without --max-input the gains would grow without limit
+LAM_GRID = np.logspace(-2.0, 1.5, 8)  # dissipation rates tried first (1/s)
+C0_GRID = np.logspace(0.0, 10.0, 11)  # initial-error levels tried first
+GOLDEN_STEPS = 8
+
+
+@dataclass(frozen=True)
+class RobustOptions:
+    diagonal: bool = False
+    margin: float = 1e-6
+
+
+@dataclass
+class RobustProblem:
+    problem: cp.Problem
+    expressions: dict[str, cp.Expression]
+    parameters: dict[str, cp.Parameter]
+    polytope: MismatchPolytope
+    u_max: float
+    fixed_gains: tuple[np.ndarray, np.ndarray] | None = None
+    timings: Timings = field(default_factory=Timings)
+    solver: str = "CLARABEL"
+    n_lmis: int = 0
+    diagonal: bool = False
+    trials: list[tuple[float, float, float]] = field(default_factory=list)  # lam, c0, gamma
+
+    def compile(self, solver: str) -> None:
+        self.solver = solver
+        compile_problem(self.problem, solver, self.timings)
+
+    def _trial(self, alpha: float, lam: float, c0: float) -> Attempt:
+        par = self.parameters
+        par["alpha"].value = alpha
+        if "lam" in par:
+            par["lam"].value = lam
+        if "c0" in par:
+            par["c0"].value = c0
+            par["u2_over_c0"].value = self.u_max**2 / c0
+        status, solver_time, iters = solve_problem(self.problem, self.solver, self.timings)
+        values = self._values(lam, c0) if status == "optimal" else None
+        attempt = Attempt(alpha, status, values, solver_time=solver_time, iterations=iters)
+        self.trials.append((lam, c0, float(values["gamma"]) if values else math.inf))
+        return attempt
+
+    def solve(self, alpha: float) -> Attempt:
+        """The best trial over the searched lam (and c0) at decay rate alpha."""
+        if "lam" not in self.parameters:  # zero uncertainty: the Lyapunov design, one solve
+            return self._trial(alpha, 0.0, 1.0)
+        best: dict[tuple[float, float], Attempt] = {}
+
+        def cost(lam: float, c0: float) -> float:
+            key = (lam, c0)
+            if key not in best:
+                best[key] = self._trial(alpha, lam, c0)
+            a = best[key]
+            return float(a.values["gamma"]) if a.feasible else math.inf
+
+        lam, c0 = 1.0, 1.0
+        if "c0" in self.parameters:
+            c0 = _line_search(lambda c: cost(lam, c), C0_GRID)
+        lam = _line_search(lambda x: cost(x, c0), LAM_GRID)
+        if "c0" in self.parameters:
+            c0 = _line_search(lambda c: cost(lam, c), C0_GRID, around=c0)
+        feasible = [a for a in best.values() if a.feasible]
+        if not feasible:
+            return best[(lam, c0)]
+        return min(feasible, key=lambda a: float(a.values["gamma"]))
+
+    def _values(self, lam: float, c0: float) -> dict[str, np.ndarray]:
+        v = {k: np.asarray(e.value, dtype=float) for k, e in self.expressions.items()}
+        v["lam"], v["c0"] = np.array(lam), np.array(c0)
+        if self.fixed_gains is not None:
+            v["Kp"], v["Kv"] = (np.array(g, dtype=float) for g in self.fixed_gains)
+            v["P"] = 0.5 * (v["P"] + v["P"].T)
+            v["Q"] = np.linalg.inv(v["P"])
+        else:
+            v["Q"] = 0.5 * (v["Q"] + v["Q"].T)
+            k = np.linalg.solve(v["Q"], v["Y"].T).T  # K = Y Q^-1
+            v["Kp"], v["Kv"] = -k[:, :2], -k[:, 2:]
+            if self.diagonal:
+                v["Kp"], v["Kv"] = np.diag(np.diag(v["Kp"])), np.diag(np.diag(v["Kv"]))
+            v["P"] = np.linalg.inv(v["Q"])
+        if "gamma_u" in v:
+            v["input_bound"] = np.sqrt(max(float(v["gamma_u"]), 0.0))
+        # the bound stated is the one the returned numbers prove (the solver's gamma can be
+        # below it by its tolerance): max |e|_2 on {x' Q^-1 x <= 1} with Q = P^-1
+        reach = float(np.linalg.eigvalsh(np.linalg.inv(v["P"])[:2, :2])[-1])
+        v["bound"] = np.sqrt(max(float(v["gamma"]), reach, 0.0))
+        return v
+
+
+def _line_search(cost, grid: np.ndarray, around: float | None = None) -> float:
+    """Minimise cost over a log-spaced grid, then golden section on log x between the best
+    point's neighbours (cost may be inf where infeasible). around: refine only near it."""
+    if around is not None:
+        grid = around * np.logspace(-1.0, 1.0, 3)
+    logs = np.log(grid)
+    values = [cost(float(x)) for x in grid]
+    i = int(np.argmin(values))
+    if not math.isfinite(values[i]):
+        return float(grid[i])
+    lo, hi = logs[max(i - 1, 0)], logs[min(i + 1, len(grid) - 1)]
+    ratio = (math.sqrt(5.0) - 1.0) / 2.0
+    a, b = hi - ratio * (hi - lo), lo + ratio * (hi - lo)
+    fa, fb = cost(math.exp(a)), cost(math.exp(b))
+    for _ in range(GOLDEN_STEPS):
+        if fa <= fb:
+            hi, b, fb = b, a, fa
+            a = hi - ratio * (hi - lo)
+            fa = cost(math.exp(a))
+        else:
+            lo, a, fa = a, b, fb
+            b = lo + ratio * (hi - lo)
+            fb = cost(math.exp(b))
+    candidates = [(values[i], logs[i]), (fa, a), (fb, b)]
+    return float(math.exp(min(candidates)[1]))
+
+
+def _bound_lmi(derivative: cp.Expression, lam_x: cp.Expression, coupling: np.ndarray,
+               lam: cp.Parameter, margin: float) -> cp.Constraint:
+    """(R11): [[derivative + lam X, coupling], [coupling', -lam I]] <= -margin I."""
+    return cp.bmat([[derivative + lam_x, coupling], [coupling.T, -lam * np.eye(2)]]) \
+        << -margin * np.eye(6)
+
+
+def _box_lmis(q: cp.Expression, polytope: MismatchPolytope, gamma: cp.Expression,
+              margin: float) -> list[cp.Constraint]:
+    """(R12): |e|_2^2 <= gamma on {x' Q^-1 x <= 1}, and that set inside the error box."""
+    rho, rho_v = polytope.error_box
+    return [q[:2, :2] << gamma * np.eye(2)] + [q[k, k] <= rho**2 - margin for k in (0, 1)] \
+        + [q[k, k] <= rho_v**2 - margin for k in (2, 3)]
+
+
+def build_robust(polytope: MismatchPolytope, options: RobustOptions,
+                 initial_errors: np.ndarray, u_max: float | None) -> RobustProblem:
+    """Synthesis (module docstring)."""
+    start = time.perf_counter()
+    m = options.margin
+    q = cp.Variable((4, 4), symmetric=True, name="Q")
+    y = cp.Variable((2, 4), name="Y")
+    alpha = cp.Parameter(nonneg=True, name="alpha", value=0.0)
+    parameters = {"alpha": alpha}
+    expressions = {"Q": q, "Y": y}
+    gains = polytope.vertex_gains()
+    constraints = [q >> m * np.eye(4)]
+    for g in gains:  # (R10): B G_v Y = B (G_v Y)
+        constraints += decay_lmi(q, g @ y, alpha, m)
+    x0 = np.asarray(initial_errors, dtype=float)
+    if polytope.box.is_zero:  # the Lyapunov design exactly (docs/robust.md, zero uncertainty)
+        gamma_u = cp.Variable(nonneg=True, name="gamma_u")
+        constraints += ellipsoid_lmis(q, x0, m) + input_lmis(q, y, gamma_u, m)
+        if u_max is not None:
+            constraints.append(gamma_u <= u_max**2)
+        expressions["gamma_u"] = gamma_u
+        expressions["gamma"] = gamma_u * 0.0  # no ultimate bound: the error converges
+        objective = gamma_u
+        n_lmis = 2 + len(x0) + 2
+    else:
+        lam = cp.Parameter(nonneg=True, name="lam", value=1.0)
+        c0 = cp.Parameter(nonneg=True, name="c0", value=1.0)
+        u2c = cp.Parameter(nonneg=True, name="u2_over_c0", value=1.0)
+        parameters.update(lam=lam, c0=c0, u2_over_c0=u2c)
+        gamma = cp.Variable(nonneg=True, name="gamma")
+        coupling = polytope.wbar * B_IN
+        for g in gains:
+            constraints.append(_bound_lmi(he(A_OPEN @ q + B_IN @ g @ y), lam * q, coupling,
+                                          lam, m))
+        constraints += _box_lmis(q, polytope, gamma, m)
+        c0m = cp.reshape(c0, (1, 1), order="C")
+        constraints += [cp.bmat([[c0m, x[None, :]], [x[:, None], q]]) >> m * np.eye(5)
+                        for x in x0]  # (R14)
+        constraints += input_lmis(q, y, u2c, m)
+        expressions["gamma"] = gamma
+        objective = gamma
+        n_lmis = 1 + 2 * len(gains) + 1 + len(x0) + 2
+    if options.diagonal:  # joint 1 and joint 2 decoupled in Q and in Y = K Q
+        constraints += [q[i, j] == 0 for i, j in CROSS_JOINT]
+        constraints += [y[0, 1] == 0, y[0, 3] == 0, y[1, 0] == 0, y[1, 2] == 0]
+    problem = cp.Problem(cp.Minimize(objective), constraints)
+    result = RobustProblem(problem, expressions, parameters, polytope,
+                           DEFAULT_MAX_INPUT if u_max is None else u_max, n_lmis=n_lmis,
+                           diagonal=options.diagonal)
+    result.timings.build += time.perf_counter() - start
+    return result
+
+
+def build_robust_check(kp: np.ndarray, kv: np.ndarray, polytope: MismatchPolytope,
+                       options: RobustOptions) -> RobustProblem:
+    """Gain check: P with (R11), (R12) for the fixed K = -[Kp Kv] (Schur complements in P:
+    [[gamma I, [I 0]], [[I 0]', P]] >= 0 and [[rho^2, e_k'], [e_k, P]] >= 0)."""
+    start = time.perf_counter()
+    m = options.margin
+    p = cp.Variable((4, 4), symmetric=True, name="P")
+    gamma = cp.Variable(nonneg=True, name="gamma")
+    alpha = cp.Parameter(nonneg=True, name="alpha", value=0.0)
+    lam = cp.Parameter(nonneg=True, name="lam", value=1.0)
+    k = np.hstack([np.asarray(kp, dtype=float), np.asarray(kv, dtype=float)])
+    constraints = [p >> m * np.eye(4)]
+    for g in polytope.vertex_gains():
+        a_cl = A_OPEN - B_IN @ g @ k
+        constraints.append(he(p @ a_cl) + 2 * alpha * p << -m * np.eye(4))  # (R10)
+        constraints.append(_bound_lmi(he(p @ a_cl), lam * p, p @ (polytope.wbar * B_IN),
+                                      lam, m))
+    c = np.hstack([np.eye(2), np.zeros((2, 2))])
+    constraints.append(cp.bmat([[gamma * np.eye(2), c], [c.T, p]]) >> 0)
+    rho, rho_v = polytope.error_box
+    for kk, r in ((0, rho), (1, rho), (2, rho_v), (3, rho_v)):
+        unit = np.eye(4)[:, kk:kk + 1]
+        constraints.append(cp.bmat([[np.array([[r**2]]), unit.T], [unit, p]]) >> 0)
+    problem = cp.Problem(cp.Minimize(gamma), constraints)
+    result = RobustProblem(problem, {"P": p, "gamma": gamma}, {"alpha": alpha, "lam": lam},
+                           polytope, math.inf, fixed_gains=(np.asarray(kp), np.asarray(kv)),
+                           n_lmis=1 + 2 * polytope.n_vertices + 5)
+    result.timings.build += time.perf_counter() - start
+    return result

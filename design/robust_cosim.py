@@ -1,0 +1,115 @@
+"""The nonlinear closed loop at the vertices of the parameter box (docs/robust.md, section 5).
+
+Each vertex is one run of the shipped paper scenario through the co-simulation master
+(`cosim.runner.run`, no log) with the native FMUs of the per-user cache: the plant is given the
+vertex's masses and inertias with `plant.NAME` overrides, the controller keeps the nominal
+model and runs the gains under test (`controller.Kp[i,j]`, `Kv[i,j]` overrides). Measured on
+the scenario's settle window [settle_time, stop_time]: max |e|_2, whether the error stays in
+the error box (the certificate's precondition), and the peak |tau_k| over the whole run.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import multiprocessing
+import sys
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from fmu_src.model.parameters import FiveBarParameters
+
+PROJECT = Path(__file__).resolve().parents[1]
+SCENARIO = PROJECT / "cosim" / "scenarios" / "paper.toml"
+# what the master observes without a log (the summary's variables); e' is the central
+# difference of e (O(h^2), ample for the error-box check)
+RECORDED = ("controller.error1", "controller.error2", "controller.tau1", "controller.tau2")
+
+
+@dataclass(frozen=True)
+class VertexRun:
+    """One co-simulated plant of the box: its relative errors and what was measured."""
+
+    d: tuple[float, ...]
+    plant: dict[str, float]
+    max_error: float  # max |e|_2 on the settle window [rad]
+    max_error_rate: float  # max |e'_k| on the window [rad/s]
+    max_error_component: float  # max |e_k| on the window [rad]
+    peak_torque: float  # max |tau_k| over the whole run [N.m]
+    window: tuple[float, float]
+    failure: str | None = None  # the run itself failed (the message)
+
+
+def native_fmu_dir() -> Path:
+    """The cached native FMUs (built on first use; progress goes to stderr)."""
+    from cosim.cache import ensure_fmus
+
+    with contextlib.redirect_stdout(sys.stderr):
+        return ensure_fmus(say=lambda s: print(f"fivebar design: {s}", file=sys.stderr),
+                           native=True)
+
+
+def _assignments(kp: np.ndarray, kv: np.ndarray, plant: dict[str, float]) -> list[str]:
+    out = [f"plant.{n}={v!r}" for n, v in plant.items()]
+    for name, m in (("Kp", kp), ("Kv", kv)):
+        out += [f"controller.{name}[{i + 1},{j + 1}]={float(m[i][j])!r}"
+                for i in range(2) for j in range(2)]
+    return out
+
+
+def run_vertex(fmu_dir: Path, kp: np.ndarray, kv: np.ndarray, plant: dict[str, float],
+               d: tuple[float, ...]) -> VertexRun:
+    """The paper scenario with this plant and these gains, measured on its settle window."""
+    from cosim.errors import CosimError
+    from cosim.observers.memory import MemoryRecorder
+    from cosim.runner import run
+    from cosim.scenario import load_scenario, with_overrides
+
+    scenario = with_overrides(load_scenario(SCENARIO, fmu_dir=fmu_dir),
+                              _assignments(kp, kv, plant))
+    settle = float(scenario.summary.get("settle_time", 0.5 * scenario.stop_time))
+    window = (settle, scenario.stop_time)
+    recorder = MemoryRecorder(list(RECORDED))
+    try:
+        outcome = run(scenario, None, progress=False, extra_observers=(recorder,))
+        failure = None if outcome.result.error is None else str(outcome.result.error)
+    except CosimError as exc:
+        failure = str(exc)
+    if failure is not None:
+        nan = float("nan")
+        return VertexRun(d, plant, nan, nan, nan, nan, window, failure)
+    t = recorder.t
+    late = t >= settle - 1e-9
+    e = np.stack([recorder[n] for n in RECORDED[:2]], axis=1)
+    ed = np.gradient(e, t, axis=0)
+    tau = np.stack([recorder[n] for n in RECORDED[2:]], axis=1)
+    return VertexRun(d, plant, float(np.max(np.linalg.norm(e[late], axis=1))),
+                     float(np.max(np.abs(ed[late]))), float(np.max(np.abs(e[late]))),
+                     float(np.max(np.abs(tau))), window)
+
+
+def _run_packed(args) -> VertexRun:
+    return run_vertex(*args)
+
+
+def run_vertices(kp: np.ndarray, kv: np.ndarray, names: tuple[str, ...],
+                 vertices: np.ndarray, nominal: FiveBarParameters,
+                 workers: int | None = None) -> list[VertexRun]:
+    """Every vertex (rows of relative errors d over `names`), on as many processes as there
+    are cores (each run is independent: its own FMU instances)."""
+    from cosim.runner import cores_available
+
+    fmu_dir = native_fmu_dir()
+    jobs = []
+    for d in vertices:
+        plant = {n: getattr(nominal, n) * (1.0 + float(dk))
+                 for n, dk in zip(names, d, strict=True)}
+        jobs.append((fmu_dir, np.asarray(kp), np.asarray(kv), plant, tuple(map(float, d))))
+    workers = min(workers or cores_available(), len(jobs))
+    if workers <= 1:
+        return [_run_packed(j) for j in jobs]
+    context = multiprocessing.get_context("fork")  # the workers inherit the loaded modules
+    with ProcessPoolExecutor(workers, mp_context=context) as pool:
+        return list(pool.map(_run_packed, jobs, chunksize=max(1, len(jobs) // (4 * workers))))

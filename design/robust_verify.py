@@ -1,0 +1,151 @@
+"""Independent verification of a robust design (docs/robust.md; design/verify.py's rules).
+
+Nothing reuses the cvxpy expressions: everything is rebuilt in numpy from the returned
+gains, P = Q^-1, lam, c0, gamma and the polytope. Checks:
+  - solver status "optimal";
+  - closed-loop eigenvalues of A - B G_v K at every vertex: max Re <= -alpha;
+  - (R9)-(R12), (R14) re-evaluated at every vertex, in the P form (the solver's were in Q);
+  - fresh random points of Theta x Omega x reference (another seed than the bounds'): the
+    true Delta inside its intervals, |w| <= wbar, and (R10), (R11) with the true G;
+  - the nominal linear error system simulated from the initial errors (verify.py);
+  - then (api) the nonlinear closed loop at every vertex of Theta: max |e|_2 on the settle
+    window within the certified bound and the error inside the box (robust_cosim.py).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from fmu_src.model.parameters import FiveBarParameters
+from fmu_src.model.reference import CircleReference
+
+from .robust_cosim import VertexRun
+from .uncertainty import MismatchPolytope, random_mismatch
+from .verify import (
+    A_OPEN,
+    B_IN,
+    EIG_TOL,
+    Verification,
+    check_margin,
+    check_simulation,
+    check_status,
+    he,
+    lam_max,
+    lam_min,
+)
+
+N_FRESH = 400  # fresh random points of the boxes
+FRESH_SEED = 12345
+REL_TOL = 1e-9  # round-off allowance on the recomputed bounds
+
+
+def closed_loops(kp: np.ndarray, kv: np.ndarray, gains: list[np.ndarray]) -> list[np.ndarray]:
+    """A - B G K, K = [Kp Kv] (u = -K x), for each G."""
+    k = np.hstack([kp, kv])
+    return [A_OPEN - B_IN @ g @ k for g in gains]
+
+
+def bound_lmi(p: np.ndarray, a_cl: np.ndarray, lam: float, wbar: float) -> np.ndarray:
+    """(R11) in the P form: [[He(P A_cl) + lam P, wbar P B], [wbar B' P, -lam I]]."""
+    c = wbar * p @ B_IN
+    return np.block([[he(p @ a_cl) + lam * p, c], [c.T, -lam * np.eye(2)]])
+
+
+def vertex_name(run: VertexRun) -> str:
+    return ", ".join(f"{n}={v:.6g}" for n, v in run.plant.items()) or "the nominal plant"
+
+
+def verify_robust(values: dict[str, np.ndarray], polytope: MismatchPolytope, alpha: float,
+                  status: str, margin: float, initial_errors: np.ndarray,
+                  u_max: float | None, nominal: FiveBarParameters,
+                  reference: CircleReference) -> Verification:
+    v = Verification(finsler=False)
+    kp, kv, p = values["Kp"], values["Kv"], values["P"]
+    lam, c0, bound = float(values["lam"]), float(values["c0"]), float(values["bound"])
+    gains = polytope.vertex_gains()
+    check_status(v, status)
+    loops = closed_loops(kp, kv, gains)
+    eig = [np.linalg.eigvals(a) for a in loops]
+    worst = max(float(np.max(e.real)) for e in eig)
+    nominal_eig = np.linalg.eigvals(closed_loops(kp, kv, [np.eye(2)])[0])
+    v.eigenvalues = nominal_eig[np.argsort(-nominal_eig.real)]
+    which = int(np.argmax([np.max(e.real) for e in eig]))
+    tol = EIG_TOL * (1.0 + alpha)
+    v.add("closed-loop eigenvalues at every vertex", worst <= -alpha + tol and worst < 0.0,
+          worst, f"max Re of the eigenvalues of A - B G_v K over the {len(gains)} vertices is "
+                 f"{worst:.6g} (vertex {which}), required <= -alpha = {-alpha:.6g}")
+    check_margin(v, "positivity (R9)", lam_min(p), 0.0, "P = Q^-1 > 0")
+    check_margin(v, "decay (R10) at every vertex",
+                 min(-lam_max(he(p @ a) + 2.0 * alpha * p) for a in loops), 0.0,
+                 f"He(P A_cl,v) + 2 alpha P < 0 at the {len(gains)} vertices")
+    q = np.linalg.inv(p)
+    if not polytope.box.is_zero:
+        check_margin(v, "ultimate bound (R11) at every vertex",
+                     min(-lam_max(bound_lmi(p, a, lam, polytope.wbar)) for a in loops),
+                     -REL_TOL * lam_max(p), f"lam = {lam:.6g}, wbar = {polytope.wbar:.6g}")
+        reach = lam_max(q[:2, :2])
+        v.add("error bound (R12)", np.sqrt(reach) <= bound, np.sqrt(reach),
+              f"max |e|_2 on {{x' P x <= 1}} = {np.sqrt(reach):.6g} rad, certified "
+              f"{bound:.6g}")
+        rho, rho_v = polytope.error_box
+        box_ratio = max(max(np.sqrt(q[k, k]) / rho for k in (0, 1)),
+                        max(np.sqrt(q[k, k]) / rho_v for k in (2, 3)))
+        v.add("ultimate set inside the error box (R12)", box_ratio <= 1.0, box_ratio,
+              f"largest |x_k| on {{x' P x <= 1}} is {box_ratio:.4g} of the box's half-width")
+        deltas, ws = random_mismatch(nominal, reference, polytope.box, polytope.error_box,
+                                     N_FRESH, FRESH_SEED)
+        inside, what = polytope.contains(deltas, ws)
+        v.add("polytope covers fresh samples (R7, R8)", inside, float(np.max(ws)),
+              f"{N_FRESH} random points of the parameter box, the error box and the "
+              f"reference: {what}")
+        fresh = closed_loops(kp, kv, [np.eye(2) - d for d in deltas])
+        check_margin(v, "(R10), (R11) at the fresh samples' true G",
+                     min(min(-lam_max(he(p @ a) + 2.0 * alpha * p) for a in fresh),
+                         min(-lam_max(bound_lmi(p, a, lam, polytope.wbar)) for a in fresh)),
+                     -REL_TOL * lam_max(p), f"{N_FRESH} points")
+    if u_max is not None or polytope.box.is_zero:
+        level = max(float(x @ p @ x) for x in initial_errors)
+        k = np.hstack([kp, kv])
+        peak = float(np.sqrt(max(level, c0 if not polytope.box.is_zero else 1.0)
+                             * np.max(np.diag(k @ q @ k.T))))
+        values["certified_input"] = np.array(peak)
+        if not polytope.box.is_zero:
+            v.add("initial errors in {V <= c0} (R14)", level <= c0 * (1.0 + REL_TOL), level,
+                  f"max x0' P x0 = {level:.6g}, c0 = {c0:.6g}")
+        if u_max is not None:
+            v.add("input bound (R14)", peak <= u_max * (1.0 + 1e-6), peak,
+                  f"max |u_k| on the invariant ellipsoid holding the initial errors = "
+                  f"{peak:.6g} rad/s^2, u_max = {u_max:.6g}")
+    check_simulation(v, kp, kv, p, alpha, initial_errors, None)
+    return v
+
+
+def check_vertex_runs(v: Verification, runs: list[VertexRun], bound: float | None,
+                      polytope: MismatchPolytope) -> None:
+    """The nonlinear closed loop at every vertex: no failure, error in the box on the
+    window, max |e|_2 within the certified bound (None: nothing certified to compare)."""
+    rho, rho_v = polytope.error_box
+    for i, r in enumerate(runs):
+        name = f"vertex {i} ({vertex_name(r)})"
+        if r.failure is not None:
+            v.add("co-simulation at every vertex", False, None,
+                  f"{name}: the run failed: {r.failure}")
+            return
+        if not polytope.box.is_zero and (r.max_error_component > rho
+                                         or r.max_error_rate > rho_v):
+            v.add("co-simulation at every vertex", False, r.max_error_component,
+                  f"{name}: on [{r.window[0]:g}, {r.window[1]:g}] s the error leaves the box "
+                  f"(max |e_k| {r.max_error_component:.3g} rad vs {rho}, max |e'_k| "
+                  f"{r.max_error_rate:.3g} rad/s vs {rho_v}): the certificate does not apply")
+            return
+        if bound is not None and r.max_error > bound:
+            v.add("co-simulation at every vertex", False, r.max_error,
+                  f"{name}: measured max |e|_2 = {r.max_error:.6g} rad on "
+                  f"[{r.window[0]:g}, {r.window[1]:g}] s exceeds the certified bound "
+                  f"{bound:.6g} rad")
+            return
+    worst = max(runs, key=lambda r: r.max_error)
+    v.add("co-simulation at every vertex", True, worst.max_error,
+          f"{len(runs)} plants: worst max |e|_2 = {worst.max_error:.6g} rad on "
+          f"[{worst.window[0]:g}, {worst.window[1]:g}] s at {vertex_name(worst)}"
+          + (f", certified {bound:.6g}" if bound is not None else ""))
