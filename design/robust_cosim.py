@@ -1,7 +1,8 @@
 """The nonlinear closed loop at the vertices of the parameter box (docs/robust.md, section 5).
 
 Each vertex is one run of the shipped paper scenario through the co-simulation master
-(`cosim.runner.run`, no log) with the native FMUs of the per-user cache: the plant is given the
+(`cosim.Execution` as `cosim.runner.run` drives it, no log, no summary or progress observer:
+one observer recording the four variables measured) with the native FMUs of the per-user cache: the plant is given the
 vertex's masses and inertias with `plant.NAME` overrides, the controller keeps the nominal
 model and runs the gains under test (`controller.Kp[i,j]`, `Kv[i,j]` overrides). Measured on
 the scenario's settle window [settle_time, stop_time]: max |e|_2, whether the error stays in
@@ -63,9 +64,10 @@ def run_vertex(fmu_dir: Path, kp: np.ndarray, kv: np.ndarray, plant: dict[str, f
                d: tuple[float, ...]) -> VertexRun:
     """The paper scenario with this plant and these gains, measured on its settle window."""
     from cosim.errors import CosimError
+    from cosim.execution import Execution
     from cosim.observers.memory import MemoryRecorder
-    from cosim.runner import run
     from cosim.scenario import load_scenario, with_overrides
+    from cosim.system import build_system, open_archives
 
     scenario = with_overrides(load_scenario(SCENARIO, fmu_dir=fmu_dir),
                               _assignments(kp, kv, plant))
@@ -73,8 +75,11 @@ def run_vertex(fmu_dir: Path, kp: np.ndarray, kv: np.ndarray, plant: dict[str, f
     window = (settle, scenario.stop_time)
     recorder = MemoryRecorder(list(RECORDED))
     try:
-        outcome = run(scenario, None, progress=False, extra_observers=(recorder,))
-        failure = None if outcome.result.error is None else str(outcome.result.error)
+        observed = {tuple(n.split(".", 1)) for n in RECORDED}
+        plan = build_system(scenario, open_archives(scenario), observe_all=False,
+                            observed=observed)
+        result = Execution(scenario, plan, [recorder], log_printer=None).run()
+        failure = None if result.error is None else str(result.error)
     except CosimError as exc:
         failure = str(exc)
     if failure is not None:
