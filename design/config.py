@@ -116,6 +116,10 @@ class DesignConfig:
         if any(len(e) != 4 for e in errors):
             raise SpecificationError("each initial error must be (e1, e2, e1', e2')")
         object.__setattr__(self, "initial_errors", errors)
+        if self.uncertainty:
+            from .uncertainty import ParameterBox
+
+            ParameterBox(self.uncertainty)  # names and fractions checked before anything runs
         if self.uncertainty and self.method != "robust":
             raise SpecificationError(
                 f"an uncertainty box is only used by --method robust, not {self.method} "

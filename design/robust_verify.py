@@ -106,8 +106,10 @@ def verify_robust(values: dict[str, np.ndarray], polytope: MismatchPolytope, alp
     if u_max is not None or polytope.box.is_zero:
         level = max(float(x @ p @ x) for x in initial_errors)
         k = np.hstack([kp, kv])
-        peak = float(np.sqrt(max(level, c0 if not polytope.box.is_zero else 1.0)
-                             * np.max(np.diag(k @ q @ k.T))))
+        # the smallest invariant level set holding x0: {V <= level} without a disturbance,
+        # {V <= max(level, 1)} with one (R13: only levels >= 1 are invariant)
+        c = level if polytope.box.is_zero else max(level, 1.0)
+        peak = float(np.sqrt(c * np.max(np.diag(k @ q @ k.T))))
         values["certified_input"] = np.array(peak)
         if not polytope.box.is_zero:
             v.add("initial errors in {V <= c0} (R14)", level <= c0 * (1.0 + REL_TOL), level,

@@ -1,0 +1,254 @@
+"""Issue 12: the robust design (docs/robust.md): the error system with a wrong inertial model,
+its polytope, the certified bound, and the co-simulation that checks it."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import shutil
+import zipfile
+
+import numpy as np
+import pytest
+from test_design_cli import run
+
+from design.api import design
+from design.cli import add_design_arguments, config_from_args
+from design.config import DesignConfig
+from design.errors import SpecificationError
+from design.robust_cosim import VertexRun, run_vertices
+from design.robust_verify import check_vertex_runs, closed_loops
+from design.uncertainty import (
+    ParameterBox,
+    error_grid,
+    mismatch,
+    mismatch_polytope,
+    parse_uncertainty,
+    random_mismatch,
+    sample_configurations,
+)
+from design.verify import Verification
+from fmu_src.model.control import Gains, computed_torque
+from fmu_src.model.dynamics import reduced_model
+from fmu_src.model.kinematics import passive_angles
+from fmu_src.model.parameters import FiveBarParameters
+from fmu_src.model.reference import CircleReference, desired_active
+
+NOMINAL = FiveBarParameters()
+REF = CircleReference()
+SIX = ("m11", "m12", "m21", "m22", "Iz12", "Iz22")  # masses and distal inertias (issue 12)
+TWO = ParameterBox((("m12", 0.2), ("m22", 0.2)))
+
+
+def parse(*argv: str) -> argparse.Namespace:
+    parser = argparse.ArgumentParser()
+    add_design_arguments(parser)
+    return parser.parse_args(list(argv))
+
+
+# ------------------------------------------------------------------ the error system (R1-R6)
+def test_the_reduced_model_is_linear_in_the_masses_and_inertias():
+    """(R6): M^ + sum d_k dM/dd_k and the rate quadratics rebuild the plant's own M~, V~."""
+    box = ParameterBox(tuple((n, 0.3) for n in ("m11", "m12", "Iz21", "Iz22")))
+    rng = np.random.default_rng(3)
+    s = sample_configurations(NOMINAL, REF, box, np.array([0.7, 2.9]),
+                              np.array([[0.02, -0.03], [-0.04, 0.01]]))
+    for _ in range(5):
+        d = (2 * rng.random(4) - 1) * 0.3
+        plant = box.plant(NOMINAL, d)
+        r = rng.normal(size=2)
+        for c, (t, e) in enumerate([(0.7, (0.02, -0.03)), (0.7, (-0.04, 0.01)),
+                                    (2.9, (0.02, -0.03)), (2.9, (-0.04, 0.01))]):
+            qd = desired_active(NOMINAL, REF, t)[0]
+            th11, th21 = qd[0] - e[0], qd[1] - e[1]
+            q4 = (th11, th21, *passive_angles(NOMINAL, th11, th21, "up"))
+            true, hat = reduced_model(plant, q4, *r), reduced_model(NOMINAL, q4, *r)
+            m = s.m_hat[c] + np.tensordot(d, s.m_k[c], axes=1)
+            assert np.allclose(m, true.mass, rtol=1e-12, atol=1e-15)
+            mono = np.array([r[0] ** 2, r[0] * r[1], r[1] ** 2])
+            dv = np.tensordot(d, s.v_k[c] @ mono, axes=1)
+            assert np.allclose(dv, true.velocity - hat.velocity, rtol=1e-10, atol=1e-16)
+            assert np.max(np.abs(true.velocity - hat.velocity)) > 1e-6  # not vacuous
+
+
+def test_the_error_system_with_mismatch_is_what_the_plant_does():
+    """(R4): e'' = G u + w with the plant's true acceleration under the controller's torque
+    (nominal model), at random states, plants and gains."""
+    box = ParameterBox(tuple((n, 0.25) for n in SIX))
+    rng = np.random.default_rng(7)
+    for _ in range(6):
+        t = float(rng.random() * 6.0)
+        e = (2 * rng.random(2) - 1) * 0.04
+        ed = (2 * rng.random(2) - 1) * 0.15
+        d = (2 * rng.random(6) - 1) * 0.25
+        plant = box.plant(NOMINAL, d)
+        kp, kv = rng.normal(size=(2, 2)) + 3 * np.eye(2), rng.normal(size=(2, 2)) + 2 * np.eye(2)
+        qd, qd_dot, qd_ddot = desired_active(NOMINAL, REF, t)
+        q = (qd[0] - e[0], qd[1] - e[1])
+        w = (qd_dot[0] - ed[0], qd_dot[1] - ed[1])
+        out = computed_torque(NOMINAL, Gains(tuple(map(tuple, kp)), tuple(map(tuple, kv))),
+                              q, w, qd, qd_dot, qd_ddot)
+        q4 = (*q, *passive_angles(NOMINAL, *q, "up"))
+        acc = reduced_model(plant, q4, *w).accelerations(*out.tau)
+        e_ddot = np.array(qd_ddot) - np.array(acc)
+        s = sample_configurations(NOMINAL, REF, box, np.array([t]), e[None])
+        delta, _ = mismatch(s, d[None], ed[None])
+        m = s.m_hat[0] + np.tensordot(d, s.m_k[0], axes=1)
+        mono = np.array([w[0] ** 2, w[0] * w[1], w[1] ** 2])
+        dist = delta[0, 0] @ qd_ddot + np.linalg.solve(m, np.tensordot(d, s.v_k[0] @ mono,
+                                                                       axes=1))
+        u = np.array(out.u)
+        assert np.allclose(e_ddot, (np.eye(2) - delta[0, 0]) @ u + dist, rtol=1e-9,
+                           atol=1e-12)
+        assert np.max(np.abs(delta[0, 0])) > 1e-3  # a real mismatch
+
+
+def test_the_polytope_covers_fresh_samples_and_vanishes_without_uncertainty():
+    poly = mismatch_polytope(NOMINAL, REF, ParameterBox(tuple((n, 0.2) for n in SIX)))
+    deltas, ws = random_mismatch(NOMINAL, REF, poly.box, poly.error_box, 300, seed=99)
+    inside, what = poly.contains(deltas, ws)
+    assert inside, what
+    assert 0.9 * poly.wbar / 1.1 >= 0.5 * np.max(ws)  # the bound is not absurdly loose
+    zero = mismatch_polytope(NOMINAL, REF, ParameterBox())
+    assert zero.n_vertices == 1 and zero.wbar == 0.0
+    assert np.array_equal(zero.vertex_gains()[0], np.eye(2))
+
+
+@pytest.mark.parametrize(("text", "expected"), [
+    ("plant.m12=±20%", ("m12", 0.2)), ("plant.Iz22=+-5%", ("Iz22", 0.05))])
+def test_uncertainty_specs_parse(text, expected):
+    assert parse_uncertainty([text]) == (expected,)
+
+
+@pytest.mark.parametrize(("argv", "message"), [
+    (["--method", "robust", "--uncertainty", "plant.l11=±20%"], "only the masses and inertias"),
+    (["--method", "robust", "--uncertainty", "plant.m12=20"], "not of the form plant.NAME=±P%"),
+    (["--method", "robust", "--uncertainty", "plant.m12=±120%"], "must lie in [0, 100) %"),
+    (["--method", "robust", "--mass-uncertainty", "1.5"], "must be a fraction in [0, 1)"),
+    (["--method", "lyapunov", "--mass-uncertainty", "0.2"], "use --method robust"),
+    (["--method", "robust", "--box", "2.3", "3", "0.2", "1.2"], "--box (--method robust"),
+    (["--method", "robust", "--max-decay"], "--max-decay (--method robust"),
+    (["--method", "robust", "--restrictions", "exact"], "--restrictions (--method robust"),
+    (["--check-certificate", "paper", "--mass-uncertainty", "0.2"], "--check-certificate"),
+    (["--check-gains", "paper", "--mass-uncertainty", "0.2", "--max-input", "3"],
+     "--check-gains certifies"),
+])
+def test_bad_or_unused_robust_flags_are_refused_with_the_reason(argv, message):
+    with pytest.raises(SpecificationError) as info:
+        config_from_args(parse(*argv))
+    assert message in str(info.value)
+
+
+def test_the_two_uncertainty_forms_exclude_each_other_and_imply_robust():
+    with pytest.raises(SystemExit):
+        parse("--mass-uncertainty", "0.2", "--uncertainty", "plant.m12=±20%")
+    config = config_from_args(parse("--check-gains", "paper", "--uncertainty",
+                                    "plant.m12=±20%"))
+    assert config.method == "robust" and config.uncertainty == (("m12", 0.2),)
+    assert len(config_from_args(parse("--mass-uncertainty", "0.1")).uncertainty) == 8
+
+
+# ------------------------------------------------------------------ the synthesis
+def test_zero_uncertainty_reduces_to_the_lyapunov_design():
+    lyap = design(DesignConfig(method="lyapunov", decay_rate=1.5, max_input=10.0))
+    rob = design(DesignConfig(method="robust", decay_rate=1.5, max_input=10.0,
+                              cosimulate=False))
+    assert rob.decay_rate == lyap.decay_rate == 1.5
+    assert rob.n_vertices == 1
+    for a, b in ((rob.Kp, lyap.Kp), (rob.Kv, lyap.Kv)):
+        assert np.allclose(a, b, rtol=1e-6, atol=1e-8), (a, b)
+    assert rob.input_bound == pytest.approx(lyap.input_bound, rel=1e-6)
+    assert rob.robust["certified_bound_rad"] is None
+
+
+def test_the_certified_bound_holds_for_every_vertex_and_constant_disturbance():
+    """Independent of the LMIs: the linear error system at every vertex G_v driven by a
+    constant w of norm wbar (any direction) settles at e = (G_v Kp)^-1 w, which must lie
+    within the certified bound; the vertices' closed loops decay at the certified rate."""
+    r = design(DesignConfig(method="robust", uncertainty=TWO.fractions, decay_rate=0.5,
+                            cosimulate=False))
+    bound = r.robust["certified_bound_rad"]
+    poly = mismatch_polytope(NOMINAL, REF, TWO)
+    assert r.robust["polytope"]["wbar"] == pytest.approx(poly.wbar)
+    worst = 0.0
+    for g, a_cl in zip(poly.vertex_gains(), closed_loops(r.Kp, r.Kv, poly.vertex_gains()),
+                       strict=True):
+        assert np.max(np.linalg.eigvals(a_cl).real) <= -0.5 + 1e-8
+        for angle in np.linspace(0, 2 * np.pi, 24, endpoint=False):
+            w = poly.wbar * np.array([np.cos(angle), np.sin(angle)])
+            worst = max(worst, float(np.linalg.norm(np.linalg.solve(g @ r.Kp, w))))
+    assert worst <= bound
+    assert worst >= 0.2 * bound  # and the bound is not vacuous: within a factor 5
+    names = [c.name for c in r.verification.checks]
+    assert "polytope covers fresh samples (R7, R8)" in names
+    assert "ultimate bound (R11) at every vertex" in names
+
+
+def test_a_vertex_beyond_the_certified_bound_is_named():
+    poly = mismatch_polytope(NOMINAL, REF, TWO)
+    runs = [VertexRun((-0.2, -0.2), {"m12": 0.96, "m22": 0.96}, 1e-3, 1e-3, 1e-3, 0.1,
+                      (10.0, 20.0)),
+            VertexRun((-0.2, 0.2), {"m12": 0.96, "m22": 1.44}, 5e-3, 1e-3, 4e-3, 0.1,
+                      (10.0, 20.0))]
+    v = Verification()
+    check_vertex_runs(v, runs, 4e-3, poly)
+    assert not v.passed
+    assert "vertex 1 (m12=0.96, m22=1.44)" in v.explanation()
+    assert "exceeds the certified bound" in v.explanation()
+    v = Verification()
+    check_vertex_runs(v, runs, 6e-3, poly)
+    assert v.passed and v.checks[-1].value == 5e-3
+
+
+# ------------------------------------------------------------------ end to end
+@pytest.mark.slow
+def test_check_gains_paper_under_mismatch_reports_a_bound_the_cosimulation_keeps(capsys,
+                                                                                  tmp_path):
+    out = tmp_path / "check.json"
+    code, text, err = run(capsys, "--check-gains", "paper", "--uncertainty", "plant.m12=±20%",
+                          "--uncertainty", "plant.m22=±20%", "--out", str(out))
+    assert code == 0, err
+    record = json.loads(out.read_text())["robust"]
+    bound = record["certified_bound_rad"]
+    measured = record["measured"]
+    assert len(measured["vertices"]) == 4
+    assert 1e-3 < measured["worst_max_error_rad"] <= bound  # the mismatch shows, and is held
+    assert f"certified ultimate bound |e|_2 <= {bound:.6g} rad" in text
+
+
+@pytest.mark.slow
+def test_robust_design_writes_the_box_bound_and_measured_worst_case_into_the_fmu(
+        capsys, tmp_path, controller_fmu):
+    fmu = tmp_path / "FiveBarController.fmu"
+    shutil.copy2(controller_fmu, fmu)
+    code, text, err = run(capsys, "--method", "robust", "--uncertainty", "plant.m12=±20%",
+                          "--max-input", "10", "--controller", str(fmu))
+    assert code == 0, err
+    with zipfile.ZipFile(fmu) as z:
+        record = json.loads(z.read("resources/design.json"))
+    rob = record["robust"]
+    assert rob["uncertainty"] == {"plant.m12": 0.2}
+    assert rob["measured"]["worst_max_error_rad"] <= rob["certified_bound_rad"]
+    assert record["method"] == "robust" and record["verdict"] == "accepted"
+
+
+@pytest.mark.slow
+def test_monte_carlo_mass_mismatch_stays_inside_the_certified_bound():
+    """A bounded stand-in for issue 11's study: 20 plants with the masses and distal inertias
+    drawn uniformly within ±20 % (seed fixed), native FMUs through the master, the robust
+    gains of that box: no sample exceeds the certified bound, and they beat the paper's."""
+    box = ParameterBox(tuple((n, 0.2) for n in SIX))
+    r = design(DesignConfig(method="robust", uncertainty=box.fractions, decay_rate=0.5,
+                            cosimulate=False))
+    bound = r.robust["certified_bound_rad"]
+    samples = (2 * np.random.default_rng(2026).random((20, 6)) - 1) * 0.2
+    runs = run_vertices(r.Kp, r.Kv, box.names, samples, NOMINAL)
+    from fmu_src.model.control import PAPER_KP, PAPER_KV
+
+    paper = run_vertices(np.array(PAPER_KP), np.array(PAPER_KV), box.names, samples, NOMINAL)
+    worst = max(x.max_error for x in runs)
+    assert all(x.failure is None for x in runs + paper)
+    assert worst <= bound
+    assert worst < max(x.max_error for x in paper)
+    assert not math.isnan(worst)
