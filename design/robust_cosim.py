@@ -1,12 +1,13 @@
 """The nonlinear closed loop at the vertices of the parameter box (docs/robust.md, section 5).
 
 Each vertex is one run of the shipped paper scenario through the co-simulation master
-(`cosim.Execution` as `cosim.runner.run` drives it, no log, no summary or progress observer:
-one observer recording the four variables measured) with the native FMUs of the per-user cache: the plant is given the
-vertex's masses and inertias with `plant.NAME` overrides, the controller keeps the nominal
-model and runs the gains under test (`controller.Kp[i,j]`, `Kv[i,j]` overrides). Measured on
-the scenario's settle window [settle_time, stop_time]: max |e|_2, whether the error stays in
-the error box (the certificate's precondition), and the peak |tau_k| over the whole run.
+(`cosim.Execution` as `cosim.runner.run` drives it, but with no log, summary or progress
+observer: one observer recording the four variables measured), with the native FMUs of the
+per-user cache. The plant gets the vertex's masses and inertias (`plant.NAME` overrides),
+the controller keeps the nominal model and runs the gains under test (`controller.Kp[i,j]`,
+`Kv[i,j]` overrides). Measured on the scenario's settle window [settle_time, stop_time]:
+max |e|_2, whether the error stays in the error box (the certificate's precondition); and
+the peak |tau_k| over the whole run.
 """
 
 from __future__ import annotations

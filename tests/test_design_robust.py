@@ -21,7 +21,6 @@ from design.robust_cosim import VertexRun, run_vertices
 from design.robust_verify import check_vertex_runs, closed_loops
 from design.uncertainty import (
     ParameterBox,
-    error_grid,
     mismatch,
     mismatch_polytope,
     parse_uncertainty,
@@ -93,7 +92,7 @@ def test_the_error_system_with_mismatch_is_what_the_plant_does():
         acc = reduced_model(plant, q4, *w).accelerations(*out.tau)
         e_ddot = np.array(qd_ddot) - np.array(acc)
         s = sample_configurations(NOMINAL, REF, box, np.array([t]), e[None])
-        delta, _ = mismatch(s, d[None], ed[None])
+        delta, w_norm = mismatch(s, d[None], ed[None])
         m = s.m_hat[0] + np.tensordot(d, s.m_k[0], axes=1)
         mono = np.array([w[0] ** 2, w[0] * w[1], w[1] ** 2])
         dist = delta[0, 0] @ qd_ddot + np.linalg.solve(m, np.tensordot(d, s.v_k[0] @ mono,
@@ -101,6 +100,9 @@ def test_the_error_system_with_mismatch_is_what_the_plant_does():
         u = np.array(out.u)
         assert np.allclose(e_ddot, (np.eye(2) - delta[0, 0]) @ u + dist, rtol=1e-9,
                            atol=1e-12)
+        # the disturbance the polytope bounds is this one: |e'' - G u|
+        assert w_norm[0, 0] == pytest.approx(
+            np.linalg.norm(e_ddot - (np.eye(2) - delta[0, 0]) @ u), rel=1e-8)
         assert np.max(np.abs(delta[0, 0])) > 1e-3  # a real mismatch
 
 
@@ -183,6 +185,18 @@ def test_the_certified_bound_holds_for_every_vertex_and_constant_disturbance():
     names = [c.name for c in r.verification.checks]
     assert "polytope covers fresh samples (R7, R8)" in names
     assert "ultimate bound (R11) at every vertex" in names
+
+
+def test_the_decay_rate_is_certified_at_every_vertex():
+    """(R10) at every G_v, not only at G = I: a box wide enough (±60 %) that the ultimate
+    bound's own decay (lam / 2) does not imply it."""
+    alpha, wide = 1.0, ParameterBox(tuple((n, 0.6) for n in ("m12", "Iz12", "m22", "Iz22")))
+    r = design(DesignConfig(method="robust", uncertainty=wide.fractions, decay_rate=alpha,
+                            max_input=40.0, cosimulate=False))
+    poly = mismatch_polytope(NOMINAL, REF, wide)
+    worst = max(np.max(np.linalg.eigvals(a).real)
+                for a in closed_loops(r.Kp, r.Kv, poly.vertex_gains()))
+    assert worst <= -alpha + 1e-8
 
 
 def test_a_vertex_beyond_the_certified_bound_is_named():
