@@ -49,8 +49,8 @@ OUTPUTS = {
     "error2": ("rad", "Tracking error e2 = theta21_ref - theta21", ("theta21",)),
     "error_rate1": ("rad/s", "Error rate e1' = omega11_ref - omega11", ("omega11",)),
     "error_rate2": ("rad/s", "Error rate e2' = omega21_ref - omega21", ("omega21",)),
-    "u1": ("rad/s2", "Outer-loop command u1 = -(Kp e + Kv e')_1", _ALL_INPUTS),
-    "u2": ("rad/s2", "Outer-loop command u2 = -(Kp e + Kv e')_2", _ALL_INPUTS),
+    "u1": ("rad/s2", "Outer-loop command u1 = -(Kp e + Kv e' + Ki z)_1", _ALL_INPUTS),
+    "u2": ("rad/s2", "Outer-loop command u2 = -(Kp e + Kv e' + Ki z)_2", _ALL_INPUTS),
     "x_ref": ("m", "Desired end-effector position, x", ()),
     "y_ref": ("m", "Desired end-effector position, y", ()),
 }
@@ -75,6 +75,7 @@ STRING_PARAMETERS = {
                                "'right' of the vector base -> E"),
 }
 GAIN_NAMES = [(m, i, j) for m in ("Kp", "Kv") for i in (1, 2) for j in (1, 2)]
+INTEGRAL_NAMES = [("Ki", i, j) for i in (1, 2) for j in (1, 2)]  # default 0: no integral
 
 
 def load_default_gains(resources: str | None) -> dict[str, list[list[float]]]:
@@ -108,7 +109,11 @@ class FiveBarController(glue.ModelSlave):
         gains = load_default_gains(self.resources)
         for m, i, j in GAIN_NAMES:
             self.values[f"{m}[{i},{j}]"] = gains[m][i - 1][j - 1]
+        for m, i, j in INTEGRAL_NAMES:
+            self.values[f"{m}[{i},{j}]"] = 0.0
         self.time = 0.0
+        self.integral = [0.0, 0.0]  # z = int(e) dt, advanced by do_step while Ki != 0
+        self._saturated = False
         self._config = None  # (params, reference, gains) built from the parameters on need
         self._checked_reference = None  # what check_reference_reachable last accepted
         self._outputs: dict[str, float] | None = None
@@ -121,6 +126,11 @@ class FiveBarController(glue.ModelSlave):
             name = f"{m}[{i},{j}]"
             self.declare_parameter(name, "1/s2" if m == "Kp" else "1/s",
                                    f"Outer-loop gain {name} in u = -Kp e - Kv e'", tunable=True)
+        for m, i, j in INTEGRAL_NAMES:
+            name = f"{m}[{i},{j}]"
+            self.declare_parameter(name, "1/s3", f"Integral gain {name} in u = -Kp e - Kv e' "
+                                   "- Ki int(e); 0 (default) means no integral action; the "
+                                   "integral is held while tau_max saturates", tunable=True)
         for name in parameters.PARAMETER_NAMES:
             self.declare_parameter(name, parameters.UNITS[name],
                                    f"Controller's model: {parameters.DESCRIPTIONS[name]}")
@@ -152,7 +162,8 @@ class FiveBarController(glue.ModelSlave):
                                             "phase")})
             gains = control.Gains(
                 Kp=tuple(tuple(float(v[f"Kp[{i},{j}]"]) for j in (1, 2)) for i in (1, 2)),
-                Kv=tuple(tuple(float(v[f"Kv[{i},{j}]"]) for j in (1, 2)) for i in (1, 2)))
+                Kv=tuple(tuple(float(v[f"Kv[{i},{j}]"]) for j in (1, 2)) for i in (1, 2)),
+                Ki=tuple(tuple(float(v[f"Ki[{i},{j}]"]) for j in (1, 2)) for i in (1, 2)))
             if v["assembly_mode"] not in ("up", "down"):
                 raise errors.InvalidParameter(
                     f"assembly_mode = {v['assembly_mode']!r} must be 'up' or 'down'")
@@ -196,11 +207,12 @@ class FiveBarController(glue.ModelSlave):
             out = control.computed_torque(
                 params, gains, (v["theta11"], v["theta21"]), (v["omega11"], v["omega21"]),
                 qd, qd_dot, qd_ddot, v["assembly_mode"], v["tau_max"],
-                v["singularity_threshold"])
+                v["singularity_threshold"], tuple(self.integral))
         except errors.ModelError as exc:
             self.log_error(f"{self.instance_name}: at t = {t:.6g} s: {exc}")
             raise
         tau = out.tau
+        self._saturated = out.saturated
         if 0.0 <= v["fault_time"] <= t + 1e-12:
             if not self._fault_logged:
                 self.log(f"{self.instance_name}: injected fault at t = {t:.6g} s "
@@ -221,6 +233,7 @@ class FiveBarController(glue.ModelSlave):
     # --------------------------------------------------------------- lifecycle
     def setup_experiment(self, start_time: float, stop_time=None, tolerance=None) -> None:
         self.time = float(start_time)
+        self.integral = [0.0, 0.0]
         self._outputs = None
 
     def exit_initialization_mode(self) -> None:
@@ -237,6 +250,19 @@ class FiveBarController(glue.ModelSlave):
             return self.fail_step(
                 f"{self.instance_name}: doStep at t = {current_time!r} s but the controller is "
                 f"at t = {self.time!r} s; communication points must follow each other")
+        if self._config is None:
+            self._config = self._configure()
+        if self._config[2].integral:
+            # z += h e(t_k) (the error at the step's start, from the inputs the torque used),
+            # held while a torque is clipped at tau_max (conditional-integration anti-windup)
+            try:
+                out = self.real_values()[0]
+            except errors.ModelError as exc:
+                return self.fail_step(f"{self.instance_name}: doStep at t = {self.time:.6g} "
+                                      f"s: the integral needs the error: {exc}")
+            if not self._saturated:
+                self.integral = [self.integral[0] + step_size * out["error1"],
+                                 self.integral[1] + step_size * out["error2"]]
         self.time = current_time + step_size
         self._outputs = None
         return True

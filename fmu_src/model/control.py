@@ -1,7 +1,9 @@
 """Computed torque on the reduced model (paper eqs. 2-3 and 7-8, METHOD.md section 3).
 
-tau = M~(q~)(q~d'' - u) + V~(q~, q~'),  u = -Kp e - Kv e',  e = q~d - q~,
-so that with a perfect model the error obeys e'' = u = -Kp e - Kv e' (paper eq. 16).
+tau = M~(q~)(q~d'' - u) + V~(q~, q~'),  u = -Kp e - Kv e' - Ki z,  e = q~d - q~,
+so that with a perfect model the error obeys e'' = u = -Kp e - Kv e' (paper eq. 16) when
+Ki = 0 (the default). z = int(e) is the controller's integral state (docs/robust.md,
+integral action), held by the FMU and advanced by its do_step.
 Only the active joints are measured: the passive angles and rates are reconstructed from
 the closure with the controller's own parameters, in a given assembly mode.
 """
@@ -22,17 +24,23 @@ BASELINE_KP: Matrix2 = ((1.5, 0.0), (0.0, 1.5))  # paper section IV, ordinary co
 BASELINE_KV: Matrix2 = ((2.5, 0.0), (0.0, 2.5))
 PAPER_KP: Matrix2 = ((1.78, -3.56), (3.56, 1.78))  # paper's LMI gains
 PAPER_KV: Matrix2 = ((2.78, -3.56), (3.56, 2.78))
+ZERO_KI: Matrix2 = ((0.0, 0.0), (0.0, 0.0))  # no integral action: today's law exactly
 
 
 @dataclass(frozen=True)
 class Gains:
-    """Full 2x2 outer-loop gains Kp [1/s^2] and Kv [1/s]."""
+    """Full 2x2 outer-loop gains Kp [1/s^2], Kv [1/s] and integral gain Ki [1/s^3]."""
 
     Kp: Matrix2 = BASELINE_KP
     Kv: Matrix2 = BASELINE_KV
+    Ki: Matrix2 = ZERO_KI
+
+    @property
+    def integral(self) -> bool:
+        return any(k != 0.0 for row in self.Ki for k in row)
 
     def __post_init__(self) -> None:
-        for name in ("Kp", "Kv"):
+        for name in ("Kp", "Kv", "Ki"):
             m = getattr(self, name)
             for i in range(2):
                 for j in range(2):
@@ -50,6 +58,7 @@ class ControlOutput:
     error_rate: tuple[float, float]
     u: tuple[float, float]
     passive: tuple[float, float]
+    saturated: bool = False  # a torque was clipped at tau_max (anti-windup: z is held)
 
 
 def computed_torque(
@@ -63,8 +72,10 @@ def computed_torque(
     assembly_mode: str = "up",
     tau_max: float = 0.0,
     singularity_threshold: float = 1e-3,
+    integral: tuple[float, float] = (0.0, 0.0),
 ) -> ControlOutput:
-    """The control law on measured active angles q and rates w (tau_max <= 0: no saturation)."""
+    """The control law on measured active angles q and rates w (tau_max <= 0: no saturation);
+    integral is the state z = int(e) dt that Ki multiplies."""
     for name, value in (("theta11", q[0]), ("theta21", q[1]),
                         ("omega11", w[0]), ("omega21", w[1])):
         if not math.isfinite(value):
@@ -86,10 +97,19 @@ def computed_torque(
     kp, kv = gains.Kp, gains.Kv
     u1 = -(kp[0][0] * e1 + kp[0][1] * e2) - (kv[0][0] * ed1 + kv[0][1] * ed2)
     u2 = -(kp[1][0] * e1 + kp[1][1] * e2) - (kv[1][0] * ed1 + kv[1][1] * ed2)
-    a1, a2 = qd_ddot[0] - u1, qd_ddot[1] - u2
+    # -Ki z enters as q~d'' + Ki z - u_PD, the order the C mirror computes it in; with
+    # Ki = 0 both additions are of +0.0, so the torque is today's to the bit
+    ki, z = gains.Ki, integral
+    kiz1 = ki[0][0] * z[0] + ki[0][1] * z[1]
+    kiz2 = ki[1][0] * z[0] + ki[1][1] * z[1]
+    a1, a2 = (qd_ddot[0] + kiz1) - u1, (qd_ddot[1] + kiz2) - u2
+    u1, u2 = u1 - kiz1, u2 - kiz2
     tau1 = m11 * a1 + m12 * a2 + v1
     tau2 = m12 * a1 + m22 * a2 + v2
+    saturated = False
     if tau_max > 0.0:
+        saturated = abs(tau1) >= tau_max or abs(tau2) >= tau_max
         tau1 = max(-tau_max, min(tau_max, tau1))
         tau2 = max(-tau_max, min(tau_max, tau2))
-    return ControlOutput((tau1, tau2), (e1, e2), (ed1, ed2), (u1, u2), (th12, th22))
+    return ControlOutput((tau1, tau2), (e1, e2), (ed1, ed2), (u1, u2), (th12, th22),
+                         saturated)

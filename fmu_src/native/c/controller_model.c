@@ -17,6 +17,8 @@ static const fmi2ValueReference GAIN_VRS[8] = {vr_Kp_1_1, vr_Kp_1_2, vr_Kp_2_1, 
                                                vr_Kv_1_1, vr_Kv_1_2, vr_Kv_2_1, vr_Kv_2_2};
 static const char *const GAIN_NAMES[8] = {"Kp[1,1]", "Kp[1,2]", "Kp[2,1]", "Kp[2,2]",
                                           "Kv[1,1]", "Kv[1,2]", "Kv[2,1]", "Kv[2,2]"};
+static const fmi2ValueReference KI_VRS[4] = {vr_Ki_1_1, vr_Ki_1_2, vr_Ki_2_1, vr_Ki_2_2};
+static const char *const KI_NAMES[4] = {"Ki[1,1]", "Ki[1,2]", "Ki[2,1]", "Ki[2,2]"};
 
 /* ------------------------------------------------------------------ resources/gains.json */
 static const char *skip_space(const char *s) {
@@ -107,6 +109,16 @@ static FbStatus configure(ModelInstance *m, char *why) {
             return FB_MODEL_ERROR;
         }
         (k < 4 ? c->kp : c->kv)[k % 4] = r[GAIN_VRS[k]];
+    }
+    c->integral_on = 0;
+    for (int k = 0; k < 4; k++) {
+        if (!isfinite(r[KI_VRS[k]])) {
+            format_message(why, MESSAGE_CAPACITY, MSG_GAIN_NOT_FINITE, KI_NAMES[k],
+                           r[KI_VRS[k]]);
+            return FB_MODEL_ERROR;
+        }
+        c->ki[k] = r[KI_VRS[k]];
+        c->integral_on |= c->ki[k] != 0.0;
     }
     const char *assembly = m->data.string[vr_assembly_mode - STRING_VR_OFFSET];
     const char *mode1 = m->data.string[vr_working_mode1 - STRING_VR_OFFSET];
@@ -213,15 +225,24 @@ fmi2Status model_update_outputs(ModelInstance *m) {
     const double q[2] = {r[vr_theta11], r[vr_theta21]}, w[2] = {r[vr_omega11], r[vr_omega21]};
     FbStatus fb = fb_desired_active(&c->params, &c->reference, t, c->left1, c->left2, qd,
                                     qd_dot, qd_ddot, why);
+    /* -Ki z enters as q~d'' + Ki z - u_PD (control.py computes it in the same order) */
+    const double *ki = c->ki, *z = c->integral;
+    double kiz1 = ki[0] * z[0] + ki[1] * z[1], kiz2 = ki[2] * z[0] + ki[3] * z[1];
+    const double shifted[2] = {qd_ddot[0] + kiz1, qd_ddot[1] + kiz2};
     if (fb == FB_OK)
-        fb = fb_computed_torque(&c->params, c->kp, c->kv, q, w, qd, qd_dot, qd_ddot, c->up,
+        fb = fb_computed_torque(&c->params, c->kp, c->kv, q, w, qd, qd_dot, shifted, c->up,
                                 r[vr_tau_max], r[vr_singularity_threshold], out, why);
     if (fb != FB_OK) {
         format_message(text, sizeof text, MSG_CONTROLLER_AT, m->name, t, why);
         log_message(m, fmi2Error, text);
         return fmi2Error;
     }
+    out[6] -= kiz1;
+    out[7] -= kiz2;
     double tau1 = out[0], tau2 = out[1];
+    /* clipped exactly when the unclipped torque reached tau_max (control.py's rule) */
+    c->saturated = r[vr_tau_max] > 0.0
+                   && (fabs(tau1) >= r[vr_tau_max] || fabs(tau2) >= r[vr_tau_max]);
     if (0.0 <= r[vr_fault_time] && r[vr_fault_time] <= t + 1e-12) {
         if (!c->fault_logged) {
             format_message(text, sizeof text, MSG_FAULT, m->name, t, r[vr_fault_time]);
@@ -251,6 +272,7 @@ fmi2Status model_update_outputs(ModelInstance *m) {
 
 fmi2Status model_setup_experiment(ModelInstance *m, double start_time) {
     m->data.model.time = start_time;
+    m->data.model.integral[0] = m->data.model.integral[1] = 0.0;
     m->data.model.outputs_valid = 0;
     return fmi2OK;
 }
@@ -276,6 +298,16 @@ fmi2Status model_do_step(ModelInstance *m, double current_time, double step_size
                        c->time);
         log_message(m, fmi2Error, text);
         return fmi2Discard;
+    }
+    if (ensure_configured(m) != fmi2OK) return fmi2Error;
+    if (c->integral_on) {
+        /* z += h e(t_k), held while a torque is clipped (conditional-integration
+         * anti-windup); the outputs at t_k are the ones the torque used */
+        if (model_update_outputs(m) != fmi2OK) return fmi2Discard;
+        if (!c->saturated) {
+            c->integral[0] = c->integral[0] + step_size * m->data.real[vr_error1];
+            c->integral[1] = c->integral[1] + step_size * m->data.real[vr_error2];
+        }
     }
     c->time = current_time + step_size;
     c->outputs_valid = 0;

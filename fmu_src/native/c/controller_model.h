@@ -11,7 +11,10 @@ typedef struct {
     int config_valid; /* (params, reference, gains) built from the parameters on need */
     FiveBarParams params;
     CircleReference reference;
-    double kp[4], kv[4]; /* row-major */
+    double kp[4], kv[4], ki[4]; /* row-major */
+    int integral_on; /* some Ki != 0: do_step advances the integral */
+    double integral[2]; /* z = int(e) dt, part of the FMU state */
+    int saturated; /* the last outputs clipped a torque at tau_max: z is held */
     int up, left1, left2;
     /* what check_reference_reachable last accepted: the geometry, the reference, the
      * threshold and the working modes (redone only when one of them changes) */
