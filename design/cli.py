@@ -36,6 +36,9 @@ def add_design_arguments(parser: argparse.ArgumentParser) -> None:
     uncertain.add_argument("--uncertainty", action="append", metavar="plant.NAME=±P%",
                            help="robust: plant.NAME (a mass or inertia) within ±P %% of the "
                                 "controller's model (repeatable)")
+    parser.add_argument("--integral", action="store_true",
+                        help="robust: integral action u = -Kp e - Kv e' - Ki int(e), the "
+                             "error state augmented with int(e); Ki is written with the gains")
     parser.add_argument("--restrictions", choices=RESTRICTION_KINDS,
                         help="theorem1's restriction: the paper's Taylor R1, its exact "
                              "sum-to-product factorisation, or none (default: paper)")
@@ -187,7 +190,7 @@ def config_from_args(args: argparse.Namespace) -> DesignConfig:
             "--check-gains finds the largest decay rate the given gains prove: drop "
             "--decay-rate / --max-decay (they ask for a design)")
     return DesignConfig(
-        method=_method(args), uncertainty=_uncertainty(args),
+        method=_method(args), uncertainty=_uncertainty(args), integral=args.integral,
         restrictions=args.restrictions or DesignConfig.restrictions,
         finsler=not args.no_finsler,
         diagonal=args.diagonal,
@@ -264,6 +267,8 @@ def _robust_summary(result, doing: str) -> str:
         lines.append(f"  certified decay rate alpha = {result.decay_rate:.6g} 1/s at every "
                      "vertex")
     lines += [f"  Kp = {_matrix(result.Kp)}", f"  Kv = {_matrix(result.Kv)}"]
+    if "Ki" in result.values:
+        lines.append(f"  Ki = {_matrix(result.values['Ki'])}")
     if result.input_bound is not None:
         lines.append(f"  certified |u_k| <= {result.input_bound:.6g} rad/s^2 on the invariant "
                      f"ellipsoid holding the initial errors (asked {r['max_input_used']:g}"
@@ -311,7 +316,7 @@ def run_design(args: argparse.Namespace) -> int:
     record = result.record
     try:  # the FMU first, the record last: a record never claims a design the FMU lacks
         if args.controller is not None:
-            write_gains(args.controller, result.Kp, result.Kv, record)
+            write_gains(args.controller, result.Kp, result.Kv, record, result.values.get("Ki"))
             print(f"wrote the gains into {args.controller}")
         if args.out is not None:
             write_record(args.out, record)

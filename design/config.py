@@ -88,6 +88,7 @@ class DesignConfig:
     # inertias; cosimulate=False skips the co-simulation at the vertices (tests of the LMIs)
     uncertainty: tuple[tuple[str, float], ...] = ()
     cosimulate: bool = True
+    integral: bool = False  # robust: u = -Kp e - Kv e' - Ki int(e), state [z; e; e']
 
     def __post_init__(self) -> None:
         if self.method not in METHODS:
@@ -120,6 +121,11 @@ class DesignConfig:
             from .uncertainty import ParameterBox
 
             ParameterBox(self.uncertainty)  # names and fractions checked before anything runs
+        if self.integral and (self.method != "robust" or self.check_gains is not None
+                              or self.diagonal):
+            raise SpecificationError(
+                "--integral designs Ki with --method robust only (not with --check-gains, "
+                "which takes Kp and Kv, nor --diagonal)")
         if self.uncertainty and self.method != "robust":
             raise SpecificationError(
                 f"an uncertainty box is only used by --method robust, not {self.method} "

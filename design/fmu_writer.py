@@ -30,6 +30,9 @@ from .output import (
 )
 
 GAIN_VARIABLES = tuple(f"{m}[{i},{j}]" for m in ("Kp", "Kv") for i in (1, 2) for j in (1, 2))
+# integral gains (issue 12); written when the controller declares them (0 without --integral,
+# so a gain written over an earlier integral design leaves no stale Ki behind)
+INTEGRAL_VARIABLES = tuple(f"Ki[{i},{j}]" for i in (1, 2) for j in (1, 2))
 MODEL_DESCRIPTION = "modelDescription.xml"
 GAINS_ENTRY = "resources/gains.json"
 DESIGN_ENTRY = "resources/design.json"
@@ -184,19 +187,31 @@ def _write_archive(src: Path, dst: Path, replacements: dict[str, bytes]) -> None
         os.fsync(f.fileno())
 
 
-def write_gains(fmu: Path, Kp: np.ndarray, Kv: np.ndarray, record: dict) -> None:  # noqa: N803
-    """Write Kp, Kv (and the design record) into the controller FMU, atomically."""
+def write_gains(fmu: Path, Kp: np.ndarray, Kv: np.ndarray, record: dict,  # noqa: N803
+                Ki: np.ndarray | None = None) -> None:  # noqa: N803
+    """Write Kp, Kv, Ki (0 if None; only into a controller that declares Ki[i,j]) and the
+    design record into the controller FMU, atomically."""
     fmu = Path(fmu)
     kp, kv = np.asarray(Kp, dtype=float), np.asarray(Kv, dtype=float)
-    if kp.shape != (2, 2) or kv.shape != (2, 2) or not np.all(np.isfinite([kp, kv])):
-        raise FmuError("gains must be finite 2x2 matrices Kp, Kv")
+    ki = np.zeros((2, 2)) if Ki is None else np.asarray(Ki, dtype=float)
+    if (kp.shape != (2, 2) or kv.shape != (2, 2) or ki.shape != (2, 2)
+            or not np.all(np.isfinite([kp, kv, ki]))):
+        raise FmuError("gains must be finite 2x2 matrices Kp, Kv (and Ki)")
     xml_bytes, root = _read_model_description(fmu)
     _gain_elements(fmu, root)
     values = _gains_dict(kp, kv)
+    declared = {v.get("name") for v in root.iter("ScalarVariable")}
+    gains_json = {"Kp": kp.tolist(), "Kv": kv.tolist()}
+    if all(n in declared for n in INTEGRAL_VARIABLES):
+        values.update(zip(INTEGRAL_VARIABLES, ki.ravel().tolist(), strict=True))
+        gains_json["Ki"] = ki.tolist()
+    elif Ki is not None and np.any(ki != 0.0):
+        raise FmuError(f"{fmu} declares no integral gains Ki[i,j]: rebuild it with this "
+                       "version (`fivebar build`) to write an --integral design")
     new_xml = set_start_values(xml_bytes.decode("utf-8"), values).encode("utf-8")
     replacements = {
         MODEL_DESCRIPTION: new_xml,
-        GAINS_ENTRY: json.dumps({"Kp": kp.tolist(), "Kv": kv.tolist()}).encode(),
+        GAINS_ENTRY: json.dumps(gains_json).encode(),
         DESIGN_ENTRY: (json.dumps(record, indent=2) + "\n").encode(),
     }
     remove_stale_partials(fmu)  # a killed earlier write's leftover

@@ -37,15 +37,18 @@ def he(x: cp.Expression) -> cp.Expression:
 
 
 def decay_lmi(q: cp.Expression, y: cp.Expression, alpha: cp.Parameter,
-              margin: float) -> list[cp.Constraint]:
-    """He(A Q + B Y) + 2 alpha Q < 0."""
-    return [he(A_OPEN @ q + B_IN @ y) + 2 * alpha * q << -margin * I4]
+              margin: float, a: np.ndarray = A_OPEN, b: np.ndarray = B_IN
+              ) -> list[cp.Constraint]:
+    """He(A Q + B Y) + 2 alpha Q < 0 (A, B: the error system's, or another's, e.g. the
+    integral-augmented one of design/robust.py)."""
+    return [he(a @ q + b @ y) + 2 * alpha * q << -margin * np.eye(a.shape[0])]
 
 
 def ellipsoid_lmis(q: cp.Expression, initial_errors: np.ndarray,
                    margin: float) -> list[cp.Constraint]:
     """x0' Q^-1 x0 < 1 for every initial error (Schur complement)."""
-    return [cp.bmat([[np.ones((1, 1)), x0[None, :]], [x0[:, None], q]]) >> margin * np.eye(5)
+    n = q.shape[0] + 1
+    return [cp.bmat([[np.ones((1, 1)), x0[None, :]], [x0[:, None], q]]) >> margin * np.eye(n)
             for x0 in initial_errors]
 
 
@@ -53,7 +56,8 @@ def input_lmis(q: cp.Expression, y: cp.Expression, gamma: cp.Expression,
                margin: float) -> list[cp.Constraint]:
     """|u_k|^2 = |e_k' Y Q^-1 x|^2 < gamma on {x' Q^-1 x <= 1}."""
     g = cp.reshape(gamma, (1, 1), order="C")
-    return [cp.bmat([[g, y[k:k + 1, :]], [y[k:k + 1, :].T, q]]) >> margin * np.eye(5)
+    n = q.shape[0] + 1
+    return [cp.bmat([[g, y[k:k + 1, :]], [y[k:k + 1, :].T, q]]) >> margin * np.eye(n)
             for k in range(2)]
 
 

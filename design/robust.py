@@ -28,6 +28,31 @@ from .solving import Attempt, Timings, compile_problem, solve_problem
 from .uncertainty import MismatchPolytope
 from .verify import A_OPEN, B_IN
 
+# --integral: the state [z; e; e'] with z = int(e) dt, z' = e, u = -Ki z - Kp e - Kv e'
+A_INTEGRAL = np.block([[np.zeros((2, 2)), np.eye(2), np.zeros((2, 2))],
+                       [np.zeros((2, 4)), np.eye(2)], [np.zeros((2, 6))]])
+B_INTEGRAL = np.vstack([np.zeros((4, 2)), np.eye(2)])
+
+
+def error_system(integral: bool) -> tuple[np.ndarray, np.ndarray, int]:
+    """(A, B, index of e in the state): [e; e'] or, with integral action, [z; e; e']."""
+    return (A_INTEGRAL, B_INTEGRAL, 2) if integral else (A_OPEN, B_IN, 0)
+
+
+def split_gains(k: np.ndarray) -> dict[str, np.ndarray]:
+    """u = K x = -[Ki] Kp Kv] x: the gain matrices of a 2 x 4 or 2 x 6 K."""
+    out = {"Kp": -k[:, -4:-2], "Kv": -k[:, -2:]}
+    if k.shape[1] == 6:
+        out["Ki"] = -k[:, :2]
+    return out
+
+
+def full_gain(values: dict[str, np.ndarray]) -> np.ndarray:
+    """K = -[Ki Kp Kv] (or -[Kp Kv]) from the gains."""
+    parts = ([values["Ki"]] if "Ki" in values else []) + [values["Kp"], values["Kv"]]
+    return -np.hstack(parts)
+
+
 DEFAULT_MAX_INPUT = 10.0  # rad/s^2: without --max-input the gains would grow without limit
 LAM_GRID = np.logspace(-2.0, 1.5, 8)  # dissipation rates tried first (1/s)
 C0_GRID = np.logspace(0.0, 10.0, 11)  # initial-error levels tried first
@@ -106,7 +131,7 @@ class RobustProblem:
         else:
             v["Q"] = 0.5 * (v["Q"] + v["Q"].T)
             k = np.linalg.solve(v["Q"], v["Y"].T).T  # K = Y Q^-1
-            v["Kp"], v["Kv"] = -k[:, :2], -k[:, 2:]
+            v.update(split_gains(k))
             if self.diagonal:
                 v["Kp"], v["Kv"] = np.diag(np.diag(v["Kp"])), np.diag(np.diag(v["Kv"]))
             v["P"] = np.linalg.inv(v["Q"])
@@ -114,7 +139,8 @@ class RobustProblem:
             v["input_bound"] = np.sqrt(max(float(v["gamma_u"]), 0.0))
         # the bound stated is the one the returned numbers prove (the solver's gamma can be
         # below it by its tolerance): max |e|_2 on {x' Q^-1 x <= 1} with Q = P^-1
-        reach = float(np.linalg.eigvalsh(np.linalg.inv(v["P"])[:2, :2])[-1])
+        i = 2 if "Ki" in v else 0  # e's place in the state
+        reach = float(np.linalg.eigvalsh(np.linalg.inv(v["P"])[i:i + 2, i:i + 2])[-1])
         v["bound"] = np.sqrt(max(float(v["gamma"]), reach, 0.0))
         return v
 
@@ -149,33 +175,41 @@ def _line_search(cost, grid: np.ndarray, around: float | None = None) -> float:
 def _bound_lmi(derivative: cp.Expression, lam_x: cp.Expression, coupling: np.ndarray,
                lam: cp.Parameter, margin: float) -> cp.Constraint:
     """(R11): [[derivative + lam X, coupling], [coupling', -lam I]] <= -margin I."""
+    n = coupling.shape[0] + 2
     return cp.bmat([[derivative + lam_x, coupling], [coupling.T, -lam * np.eye(2)]]) \
-        << -margin * np.eye(6)
+        << -margin * np.eye(n)
 
 
 def _box_lmis(q: cp.Expression, polytope: MismatchPolytope, gamma: cp.Expression,
-              margin: float) -> list[cp.Constraint]:
-    """(R12): |e|_2^2 <= gamma on {x' Q^-1 x <= 1}, and that set inside the error box."""
+              margin: float, i: int) -> list[cp.Constraint]:
+    """(R12): |e|_2^2 <= gamma on {x' Q^-1 x <= 1}, and that set inside the error box
+    (e at state indices i, i + 1; e' after it)."""
     rho, rho_v = polytope.error_box
-    return [q[:2, :2] << gamma * np.eye(2)] + [q[k, k] <= rho**2 - margin for k in (0, 1)] \
-        + [q[k, k] <= rho_v**2 - margin for k in (2, 3)]
+    return [q[i:i + 2, i:i + 2] << gamma * np.eye(2)] \
+        + [q[k, k] <= rho**2 - margin for k in (i, i + 1)] \
+        + [q[k, k] <= rho_v**2 - margin for k in (i + 2, i + 3)]
 
 
 def build_robust(polytope: MismatchPolytope, options: RobustOptions,
-                 initial_errors: np.ndarray, u_max: float | None) -> RobustProblem:
-    """Synthesis (module docstring)."""
+                 initial_errors: np.ndarray, u_max: float | None,
+                 integral: bool = False) -> RobustProblem:
+    """Synthesis (module docstring); integral: on the state [z; e; e'] (z(0) = 0)."""
     start = time.perf_counter()
     m = options.margin
-    q = cp.Variable((4, 4), symmetric=True, name="Q")
-    y = cp.Variable((2, 4), name="Y")
+    a, b, i = error_system(integral)
+    n = a.shape[0]
+    q = cp.Variable((n, n), symmetric=True, name="Q")
+    y = cp.Variable((2, n), name="Y")
     alpha = cp.Parameter(nonneg=True, name="alpha", value=0.0)
     parameters = {"alpha": alpha}
     expressions = {"Q": q, "Y": y}
     gains = polytope.vertex_gains()
-    constraints = [q >> m * np.eye(4)]
+    constraints = [q >> m * np.eye(n)]
     for g in gains:  # (R10): B G_v Y = B (G_v Y)
-        constraints += decay_lmi(q, g @ y, alpha, m)
+        constraints += decay_lmi(q, g @ y, alpha, m, a, b)
     x0 = np.asarray(initial_errors, dtype=float)
+    if integral:  # the integral starts at 0
+        x0 = np.hstack([np.zeros((len(x0), 2)), x0])
     if polytope.box.is_zero:  # the Lyapunov design exactly (docs/robust.md, zero uncertainty)
         gamma_u = cp.Variable(nonneg=True, name="gamma_u")
         constraints += ellipsoid_lmis(q, x0, m) + input_lmis(q, y, gamma_u, m)
@@ -191,19 +225,18 @@ def build_robust(polytope: MismatchPolytope, options: RobustOptions,
         u2c = cp.Parameter(nonneg=True, name="u2_over_c0", value=1.0)
         parameters.update(lam=lam, c0=c0, u2_over_c0=u2c)
         gamma = cp.Variable(nonneg=True, name="gamma")
-        coupling = polytope.wbar * B_IN
+        coupling = polytope.wbar * b
         for g in gains:
-            constraints.append(_bound_lmi(he(A_OPEN @ q + B_IN @ g @ y), lam * q, coupling,
-                                          lam, m))
-        constraints += _box_lmis(q, polytope, gamma, m)
+            constraints.append(_bound_lmi(he(a @ q + b @ g @ y), lam * q, coupling, lam, m))
+        constraints += _box_lmis(q, polytope, gamma, m, i)
         c0m = cp.reshape(c0, (1, 1), order="C")
-        constraints += [cp.bmat([[c0m, x[None, :]], [x[:, None], q]]) >> m * np.eye(5)
+        constraints += [cp.bmat([[c0m, x[None, :]], [x[:, None], q]]) >> m * np.eye(n + 1)
                         for x in x0]  # (R14)
         constraints += input_lmis(q, y, u2c, m)
         expressions["gamma"] = gamma
         objective = gamma
         n_lmis = 1 + 2 * len(gains) + 1 + len(x0) + 2
-    if options.diagonal:  # joint 1 and joint 2 decoupled in Q and in Y = K Q
+    if options.diagonal and not integral:  # joints decoupled in Q and in Y = K Q
         constraints += [q[i, j] == 0 for i, j in CROSS_JOINT]
         constraints += [y[0, 1] == 0, y[0, 3] == 0, y[1, 0] == 0, y[1, 2] == 0]
     problem = cp.Problem(cp.Minimize(objective), constraints)

@@ -53,16 +53,18 @@ def native_fmu_dir() -> Path:
                            native=True)
 
 
-def _assignments(kp: np.ndarray, kv: np.ndarray, plant: dict[str, float]) -> list[str]:
+def _assignments(kp: np.ndarray, kv: np.ndarray, plant: dict[str, float],
+                 ki: np.ndarray | None = None) -> list[str]:
     out = [f"plant.{n}={v!r}" for n, v in plant.items()]
-    for name, m in (("Kp", kp), ("Kv", kv)):
+    gains = (("Kp", kp), ("Kv", kv)) + ((("Ki", ki),) if ki is not None else ())
+    for name, m in gains:
         out += [f"controller.{name}[{i + 1},{j + 1}]={float(m[i][j])!r}"
                 for i in range(2) for j in range(2)]
     return out
 
 
 def run_vertex(fmu_dir: Path, kp: np.ndarray, kv: np.ndarray, plant: dict[str, float],
-               d: tuple[float, ...]) -> VertexRun:
+               d: tuple[float, ...], ki: np.ndarray | None = None) -> VertexRun:
     """The paper scenario with this plant and these gains, measured on its settle window."""
     from cosim.errors import CosimError
     from cosim.execution import Execution
@@ -71,7 +73,7 @@ def run_vertex(fmu_dir: Path, kp: np.ndarray, kv: np.ndarray, plant: dict[str, f
     from cosim.system import build_system, open_archives
 
     scenario = with_overrides(load_scenario(SCENARIO, fmu_dir=fmu_dir),
-                              _assignments(kp, kv, plant))
+                              _assignments(kp, kv, plant, ki))
     settle = float(scenario.summary.get("settle_time", 0.5 * scenario.stop_time))
     window = (settle, scenario.stop_time)
     recorder = MemoryRecorder(list(RECORDED))
@@ -102,7 +104,7 @@ def _run_packed(args) -> VertexRun:
 
 def run_vertices(kp: np.ndarray, kv: np.ndarray, names: tuple[str, ...],
                  vertices: np.ndarray, nominal: FiveBarParameters,
-                 workers: int | None = None) -> list[VertexRun]:
+                 workers: int | None = None, ki: np.ndarray | None = None) -> list[VertexRun]:
     """Every vertex (rows of relative errors d over `names`), on as many processes as there
     are cores (each run is independent: its own FMU instances)."""
     from cosim.runner import cores_available
@@ -112,7 +114,8 @@ def run_vertices(kp: np.ndarray, kv: np.ndarray, names: tuple[str, ...],
     for d in vertices:
         plant = {n: getattr(nominal, n) * (1.0 + float(dk))
                  for n, dk in zip(names, d, strict=True)}
-        jobs.append((fmu_dir, np.asarray(kp), np.asarray(kv), plant, tuple(map(float, d))))
+        jobs.append((fmu_dir, np.asarray(kp), np.asarray(kv), plant, tuple(map(float, d)),
+                     None if ki is None else np.asarray(ki)))
     workers = min(workers or cores_available(), len(jobs))
     if workers <= 1:
         return [_run_packed(j) for j in jobs]

@@ -34,7 +34,7 @@ def robust_design(config: DesignConfig):
         kp, kv = (np.asarray(g, dtype=float) for g in config.check_gains)
         problem = build_robust_check(kp, kv, polytope, options)
     else:
-        problem = build_robust(polytope, options, initial_errors, u_max)
+        problem = build_robust(polytope, options, initial_errors, u_max, config.integral)
     timings.build += problem.timings.build
     problem.timings = timings
     problem.compile(config.solver)
@@ -64,12 +64,13 @@ def robust_design(config: DesignConfig):
     if verification.passed and config.cosimulate:
         runs = run_vertices(values["Kp"], values["Kv"], box.names,
                             box.vertices() if not box.is_zero else np.zeros((1, 0)),
-                            config.params)
+                            config.params, ki=values.get("Ki"))
         check_vertex_runs(verification, runs, bound, polytope)
     timings.verify += time.perf_counter() - start
     worst = max(runs, key=lambda r: r.max_error) if runs else None
     robust = {
         "uncertainty": box.describe(),
+        "integral": config.integral,
         "polytope": polytope.describe(),
         "certified_bound_rad": bound,
         "lam": float(values["lam"]),

@@ -19,11 +19,10 @@ import numpy as np
 from fmu_src.model.parameters import FiveBarParameters
 from fmu_src.model.reference import CircleReference
 
+from .robust import error_system
 from .robust_cosim import VertexRun
 from .uncertainty import MismatchPolytope, random_mismatch
 from .verify import (
-    A_OPEN,
-    B_IN,
     EIG_TOL,
     Verification,
     check_margin,
@@ -39,15 +38,18 @@ FRESH_SEED = 12345
 REL_TOL = 1e-9  # round-off allowance on the recomputed bounds
 
 
-def closed_loops(kp: np.ndarray, kv: np.ndarray, gains: list[np.ndarray]) -> list[np.ndarray]:
-    """A - B G K, K = [Kp Kv] (u = -K x), for each G."""
-    k = np.hstack([kp, kv])
-    return [A_OPEN - B_IN @ g @ k for g in gains]
+def closed_loops(kp: np.ndarray, kv: np.ndarray, gains: list[np.ndarray],
+                 ki: np.ndarray | None = None) -> list[np.ndarray]:
+    """A - B G K, K = [Kp Kv] (u = -K x), or on [z; e; e'] with K = [Ki Kp Kv], for each G."""
+    a, b, _ = error_system(ki is not None)
+    k = np.hstack(([ki] if ki is not None else []) + [kp, kv])
+    return [a - b @ g @ k for g in gains]
 
 
 def bound_lmi(p: np.ndarray, a_cl: np.ndarray, lam: float, wbar: float) -> np.ndarray:
     """(R11) in the P form: [[He(P A_cl) + lam P, wbar P B], [wbar B' P, -lam I]]."""
-    c = wbar * p @ B_IN
+    b = error_system(a_cl.shape[0] == 6)[1]
+    c = wbar * p @ b
     return np.block([[he(p @ a_cl) + lam * p, c], [c.T, -lam * np.eye(2)]])
 
 
@@ -60,14 +62,17 @@ def verify_robust(values: dict[str, np.ndarray], polytope: MismatchPolytope, alp
                   u_max: float | None, nominal: FiveBarParameters,
                   reference: CircleReference) -> Verification:
     v = Verification(finsler=False)
-    kp, kv, p = values["Kp"], values["Kv"], values["P"]
+    kp, kv, p, ki = values["Kp"], values["Kv"], values["P"], values.get("Ki")
     lam, c0, bound = float(values["lam"]), float(values["c0"]), float(values["bound"])
+    i = error_system(ki is not None)[2]  # e's place in the state
+    if ki is not None:  # the integral starts at 0
+        initial_errors = np.hstack([np.zeros((len(initial_errors), 2)), initial_errors])
     gains = polytope.vertex_gains()
     check_status(v, status)
-    loops = closed_loops(kp, kv, gains)
+    loops = closed_loops(kp, kv, gains, ki)
     eig = [np.linalg.eigvals(a) for a in loops]
     worst = max(float(np.max(e.real)) for e in eig)
-    nominal_eig = np.linalg.eigvals(closed_loops(kp, kv, [np.eye(2)])[0])
+    nominal_eig = np.linalg.eigvals(closed_loops(kp, kv, [np.eye(2)], ki)[0])
     v.eigenvalues = nominal_eig[np.argsort(-nominal_eig.real)]
     which = int(np.argmax([np.max(e.real) for e in eig]))
     tol = EIG_TOL * (1.0 + alpha)
@@ -83,13 +88,13 @@ def verify_robust(values: dict[str, np.ndarray], polytope: MismatchPolytope, alp
         check_margin(v, "ultimate bound (R11) at every vertex",
                      min(-lam_max(bound_lmi(p, a, lam, polytope.wbar)) for a in loops),
                      -REL_TOL * lam_max(p), f"lam = {lam:.6g}, wbar = {polytope.wbar:.6g}")
-        reach = lam_max(q[:2, :2])
+        reach = lam_max(q[i:i + 2, i:i + 2])
         v.add("error bound (R12)", np.sqrt(reach) <= bound, np.sqrt(reach),
               f"max |e|_2 on {{x' P x <= 1}} = {np.sqrt(reach):.6g} rad, certified "
               f"{bound:.6g}")
         rho, rho_v = polytope.error_box
-        box_ratio = max(max(np.sqrt(q[k, k]) / rho for k in (0, 1)),
-                        max(np.sqrt(q[k, k]) / rho_v for k in (2, 3)))
+        box_ratio = max(max(np.sqrt(q[k, k]) / rho for k in (i, i + 1)),
+                        max(np.sqrt(q[k, k]) / rho_v for k in (i + 2, i + 3)))
         v.add("ultimate set inside the error box (R12)", box_ratio <= 1.0, box_ratio,
               f"largest |x_k| on {{x' P x <= 1}} is {box_ratio:.4g} of the box's half-width")
         deltas, ws = random_mismatch(nominal, reference, polytope.box, polytope.error_box,
@@ -98,14 +103,14 @@ def verify_robust(values: dict[str, np.ndarray], polytope: MismatchPolytope, alp
         v.add("polytope covers fresh samples (R7, R8)", inside, float(np.max(ws)),
               f"{N_FRESH} random points of the parameter box, the error box and the "
               f"reference: {what}")
-        fresh = closed_loops(kp, kv, [np.eye(2) - d for d in deltas])
+        fresh = closed_loops(kp, kv, [np.eye(2) - d for d in deltas], ki)
         check_margin(v, "(R10), (R11) at the fresh samples' true G",
                      min(min(-lam_max(he(p @ a) + 2.0 * alpha * p) for a in fresh),
                          min(-lam_max(bound_lmi(p, a, lam, polytope.wbar)) for a in fresh)),
                      -REL_TOL * lam_max(p), f"{N_FRESH} points")
     if u_max is not None or polytope.box.is_zero:
         level = max(float(x @ p @ x) for x in initial_errors)
-        k = np.hstack([kp, kv])
+        k = np.hstack(([ki] if ki is not None else []) + [kp, kv])
         # the smallest invariant level set holding x0: {V <= level} without a disturbance,
         # {V <= max(level, 1)} with one (R13: only levels >= 1 are invariant)
         c = level if polytope.box.is_zero else max(level, 1.0)
@@ -118,7 +123,8 @@ def verify_robust(values: dict[str, np.ndarray], polytope: MismatchPolytope, alp
             v.add("input bound (R14)", peak <= u_max * (1.0 + 1e-6), peak,
                   f"max |u_k| on the invariant ellipsoid holding the initial errors = "
                   f"{peak:.6g} rad/s^2, u_max = {u_max:.6g}")
-    check_simulation(v, kp, kv, p, alpha, initial_errors, None)
+    if ki is None:  # verify.py's simulation is of [e; e']; the co-simulation covers both
+        check_simulation(v, kp, kv, p, alpha, initial_errors, None)
     return v
 
 

@@ -83,10 +83,12 @@ def load_default_gains(resources: str | None) -> dict[str, list[list[float]]]:
     path = Path(resources) / GAINS_FILE if resources else None
     if path is not None and path.is_file():
         data = json.loads(path.read_text())
-        return {"Kp": [list(map(float, r)) for r in data["Kp"]],
-                "Kv": [list(map(float, r)) for r in data["Kv"]]}
+        gains = {m: [list(map(float, r)) for r in data[m]] for m in ("Kp", "Kv")}
+        gains["Ki"] = [list(map(float, r)) for r in data.get("Ki", control.ZERO_KI)]
+        return gains
     return {"Kp": [list(r) for r in control.BASELINE_KP],
-            "Kv": [list(r) for r in control.BASELINE_KV]}
+            "Kv": [list(r) for r in control.BASELINE_KV],
+            "Ki": [list(r) for r in control.ZERO_KI]}
 
 
 class FiveBarController(glue.ModelSlave):
@@ -110,7 +112,7 @@ class FiveBarController(glue.ModelSlave):
         for m, i, j in GAIN_NAMES:
             self.values[f"{m}[{i},{j}]"] = gains[m][i - 1][j - 1]
         for m, i, j in INTEGRAL_NAMES:
-            self.values[f"{m}[{i},{j}]"] = 0.0
+            self.values[f"{m}[{i},{j}]"] = gains[m][i - 1][j - 1]
         self.time = 0.0
         self.integral = [0.0, 0.0]  # z = int(e) dt, advanced by do_step while Ki != 0
         self._saturated = False

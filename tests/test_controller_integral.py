@@ -153,3 +153,23 @@ def test_the_integral_is_held_while_the_torque_saturates(backend, controller_fmu
         c.close()
     assert np.max(np.abs(runs["held"])) <= 1e-15
     assert np.max(np.abs(runs["free"])) > 1e-3
+
+
+@pytest.mark.parametrize("backend", ["python", "native"])
+def test_written_integral_gains_are_the_controllers_defaults(backend, controller_fmu,
+                                                             native_dir, tmp_path):  # noqa: F811
+    """resources/gains.json's Ki (fivebar design --integral) is what both back-ends run."""
+    import shutil
+
+    from design.fmu_writer import write_gains
+
+    src = controller_fmu if backend == "python" else native_dir / "FiveBarController.fmu"
+    fmu = tmp_path / "FiveBarController.fmu"
+    shutil.copy2(src, fmu)
+    ki = np.array([[0.7, -0.2], [0.1, 0.9]])
+    write_gains(fmu, np.diag([2.0, 3.0]), np.diag([2.5, 3.5]), {"test": True}, ki)
+    c = Instance(fmu, "c")
+    c.initialise()
+    assert c.get("Ki[1,1]", "Ki[1,2]", "Ki[2,1]", "Ki[2,2]") == ki.ravel().tolist()
+    assert c.get("Kp[2,2]", "Kv[2,2]") == [3.0, 3.5]
+    c.close()

@@ -199,6 +199,23 @@ def test_the_decay_rate_is_certified_at_every_vertex():
     assert worst <= -alpha + 1e-8
 
 
+def test_integral_action_removes_a_constant_disturbance_at_every_vertex():
+    """--integral: on [z; e; e'] the vertices' closed loops decay at alpha and a constant w
+    leaves no steady error (z absorbs it), while the PD design keeps (G Kp)^-1 w."""
+    r = design(DesignConfig(method="robust", uncertainty=TWO.fractions, decay_rate=0.5,
+                            integral=True, cosimulate=False))
+    ki = r.values["Ki"]
+    assert np.max(np.abs(ki)) > 0.1
+    poly = mismatch_polytope(NOMINAL, REF, TWO)
+    b = np.vstack([np.zeros((4, 2)), np.eye(2)])
+    for a_cl in closed_loops(r.Kp, r.Kv, poly.vertex_gains(), ki):
+        assert np.max(np.linalg.eigvals(a_cl).real) <= -0.5 + 1e-8
+        x_ss = -np.linalg.solve(a_cl, b @ np.array([poly.wbar, -poly.wbar]))
+        assert np.max(np.abs(x_ss[2:])) <= 1e-12 * poly.wbar  # e = e' = 0
+        assert np.max(np.abs(x_ss[:2])) > 1e-4  # the integral holds the disturbance
+    assert r.robust["integral"] and r.robust["certified_bound_rad"] > 0
+
+
 def test_a_vertex_beyond_the_certified_bound_is_named():
     poly = mismatch_polytope(NOMINAL, REF, TWO)
     runs = [VertexRun((-0.2, -0.2), {"m12": 0.96, "m22": 0.96}, 1e-3, 1e-3, 1e-3, 0.1,
@@ -245,6 +262,35 @@ def test_robust_design_writes_the_box_bound_and_measured_worst_case_into_the_fmu
     assert rob["uncertainty"] == {"plant.m12": 0.2}
     assert rob["measured"]["worst_max_error_rad"] <= rob["certified_bound_rad"]
     assert record["method"] == "robust" and record["verdict"] == "accepted"
+
+
+@pytest.mark.slow
+def test_an_integral_design_writes_ki_that_both_controllers_run(capsys, tmp_path,
+                                                               controller_fmu):
+    from fmu_helpers import Instance
+
+    from design.fmu_writer import read_internal_gains
+
+    fmu = tmp_path / "FiveBarController.fmu"
+    shutil.copy2(controller_fmu, fmu)
+    code, text, err = run(capsys, "--method", "robust", "--uncertainty", "plant.m12=±20%",
+                          "--integral", "--controller", str(fmu))
+    assert code == 0, err
+    ki = np.array(read_internal_gains(fmu)["Ki"])
+    assert np.max(np.abs(ki)) > 0.1 and "Ki = [" in text
+    with zipfile.ZipFile(fmu) as z:
+        record = json.loads(z.read("resources/design.json"))
+    assert np.array_equal(np.array(record["gains"]["Ki"]), ki)
+    c = Instance(fmu, "c")
+    c.initialise()
+    assert np.array_equal(np.array(c.get("Ki[1,1]", "Ki[1,2]", "Ki[2,1]", "Ki[2,2]")),
+                          ki.ravel())
+    c.close()
+    # written again without --integral: Ki back to 0, not left stale
+    code, _, err = run(capsys, "--method", "lyapunov", "--decay-rate", "1.5", "--controller",
+                       str(fmu))
+    assert code == 0, err
+    assert read_internal_gains(fmu)["Ki"] == [[0.0, 0.0], [0.0, 0.0]]
 
 
 @pytest.mark.slow

@@ -78,10 +78,19 @@ static fmi2Status read_default_gains(ModelInstance *m) {
         free(path);
         return fmi2Error;
     }
+    double ki[4] = {0.0, 0.0, 0.0, 0.0};
+    if (strstr(text, "\"Ki\"") != NULL && !parse_matrix(text, "Ki", ki)) {
+        format_message(message, sizeof message, MSG_GAINS_FILE, m->name, path,
+                       "expected \"Ki\": [[., .], [., .]]");
+        log_message(m, fmi2Error, message);
+        free(path);
+        return fmi2Error;
+    }
     free(path);
     for (int k = 0; k < 4; k++) {
         m->start_real[GAIN_VRS[k]] = kp[k];
         m->start_real[GAIN_VRS[4 + k]] = kv[k];
+        m->start_real[KI_VRS[k]] = ki[k]; /* no "Ki" in the file: 0, as in the Python slave */
     }
     return fmi2OK;
 }
