@@ -64,7 +64,8 @@ def _assignments(kp: np.ndarray, kv: np.ndarray, plant: dict[str, float],
 
 
 def run_vertex(fmu_dir: Path, kp: np.ndarray, kv: np.ndarray, plant: dict[str, float],
-               d: tuple[float, ...], ki: np.ndarray | None = None) -> VertexRun:
+               d: tuple[float, ...], ki: np.ndarray | None = None,
+               extra: tuple[str, ...] = ()) -> VertexRun:
     """The paper scenario with this plant and these gains, measured on its settle window."""
     from cosim.errors import CosimError
     from cosim.execution import Execution
@@ -73,7 +74,7 @@ def run_vertex(fmu_dir: Path, kp: np.ndarray, kv: np.ndarray, plant: dict[str, f
     from cosim.system import build_system, open_archives
 
     scenario = with_overrides(load_scenario(SCENARIO, fmu_dir=fmu_dir),
-                              _assignments(kp, kv, plant, ki))
+                              _assignments(kp, kv, plant, ki) + list(extra))
     settle = float(scenario.summary.get("settle_time", 0.5 * scenario.stop_time))
     window = (settle, scenario.stop_time)
     recorder = MemoryRecorder(list(RECORDED))
@@ -104,9 +105,11 @@ def _run_packed(args) -> VertexRun:
 
 def run_vertices(kp: np.ndarray, kv: np.ndarray, names: tuple[str, ...],
                  vertices: np.ndarray, nominal: FiveBarParameters,
-                 workers: int | None = None, ki: np.ndarray | None = None) -> list[VertexRun]:
+                 workers: int | None = None, ki: np.ndarray | None = None,
+                 extra: tuple[str, ...] = ()) -> list[VertexRun]:
     """Every vertex (rows of relative errors d over `names`), on as many processes as there
-    are cores (each run is independent: its own FMU instances)."""
+    are cores (each run is independent: its own FMU instances); extra: more `--set`-style
+    assignments for every run (e.g. 'controller.tau_max=0.1')."""
     from cosim.runner import cores_available
 
     fmu_dir = native_fmu_dir()
@@ -115,7 +118,7 @@ def run_vertices(kp: np.ndarray, kv: np.ndarray, names: tuple[str, ...],
         plant = {n: getattr(nominal, n) * (1.0 + float(dk))
                  for n, dk in zip(names, d, strict=True)}
         jobs.append((fmu_dir, np.asarray(kp), np.asarray(kv), plant, tuple(map(float, d)),
-                     None if ki is None else np.asarray(ki)))
+                     None if ki is None else np.asarray(ki), tuple(extra)))
     workers = min(workers or cores_available(), len(jobs))
     if workers <= 1:
         return [_run_packed(j) for j in jobs]

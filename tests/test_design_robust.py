@@ -296,19 +296,26 @@ def test_an_integral_design_writes_ki_that_both_controllers_run(capsys, tmp_path
 @pytest.mark.slow
 def test_monte_carlo_mass_mismatch_stays_inside_the_certified_bound():
     """A bounded stand-in for issue 11's study: 20 plants with the masses and distal inertias
-    drawn uniformly within ±20 % (seed fixed), native FMUs through the master, the robust
-    gains of that box: no sample exceeds the certified bound, and they beat the paper's."""
-    box = ParameterBox(tuple((n, 0.2) for n in SIX))
-    r = design(DesignConfig(method="robust", uncertainty=box.fractions, decay_rate=0.5,
-                            cosimulate=False))
-    bound = r.robust["certified_bound_rad"]
-    samples = (2 * np.random.default_rng(2026).random((20, 6)) - 1) * 0.2
-    runs = run_vertices(r.Kp, r.Kv, box.names, samples, NOMINAL)
+    drawn uniformly within ±20 % (seed fixed), native FMUs through the master, the controller
+    saturating at tau_max = 0.1 N.m, robust gains of that box designed with --max-input 40:
+    no sample exceeds the certified bound, the worst max |e|_2 on [10, 20] s is below
+    1e-3 rad (issue 12's acceptance figure) with peak |tau| <= 0.1 N.m, and below the paper
+    gains' worst case on the same plants."""
     from fmu_src.model.control import PAPER_KP, PAPER_KV
 
-    paper = run_vertices(np.array(PAPER_KP), np.array(PAPER_KV), box.names, samples, NOMINAL)
-    worst = max(x.max_error for x in runs)
+    box = ParameterBox(tuple((n, 0.2) for n in SIX))
+    r = design(DesignConfig(method="robust", uncertainty=box.fractions, decay_rate=0.5,
+                            max_input=40.0, cosimulate=False))
+    bound = r.robust["certified_bound_rad"]
+    samples = (2 * np.random.default_rng(2026).random((20, 6)) - 1) * 0.2
+    saturate = ("controller.tau_max=0.1",)
+    runs = run_vertices(r.Kp, r.Kv, box.names, samples, NOMINAL, extra=saturate)
+    paper = run_vertices(np.array(PAPER_KP), np.array(PAPER_KV), box.names, samples, NOMINAL,
+                         extra=saturate)
     assert all(x.failure is None for x in runs + paper)
+    worst = max(x.max_error for x in runs)
     assert worst <= bound
-    assert worst < max(x.max_error for x in paper)
+    assert worst <= 1e-3
+    assert max(x.peak_torque for x in runs) <= 0.1
+    assert worst < 0.5 * max(x.max_error for x in paper)
     assert not math.isnan(worst)
