@@ -112,6 +112,11 @@ def test_the_polytope_covers_fresh_samples_and_vanishes_without_uncertainty():
     inside, what = poly.contains(deltas, ws)
     assert inside, what
     assert 0.9 * poly.wbar / 1.1 >= 0.5 * np.max(ws)  # the bound is not absurdly loose
+    # and a sample outside is named: Delta beyond its interval, |w| beyond wbar
+    inside, what = poly.contains(deltas * 3.0, ws)
+    assert not inside and what.startswith("Delta_") and "leaves" in what
+    inside, what = poly.contains(deltas, ws * 0 + 1.01 * poly.wbar)
+    assert not inside and "exceeds wbar" in what
     zero = mismatch_polytope(NOMINAL, REF, ParameterBox())
     assert zero.n_vertices == 1 and zero.wbar == 0.0
     assert np.array_equal(zero.vertex_gains()[0], np.eye(2))
