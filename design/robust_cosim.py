@@ -21,6 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
+from cosim.observers import Observer
 from fmu_src.model.parameters import FiveBarParameters
 
 PROJECT = Path(__file__).resolve().parents[1]
@@ -53,6 +54,24 @@ def native_fmu_dir() -> Path:
                            native=True)
 
 
+class _FourValues(Observer):
+    """What MemoryRecorder does for the four RECORDED variables, without its generator per
+    step (a fifth of a run's time went to it)."""
+
+    def __init__(self) -> None:
+        self.rows: list[tuple[float, float, float, float, float]] = []
+
+    def simulation_initialized(self, execution) -> None:
+        alg = execution.algorithm
+        (self._a, self._i), (self._b, self._j), (self._c, self._k), (self._d, self._m) = [
+            (alg.values[n.split(".")[0]], alg.index[n.split(".")[0]][n.split(".")[1]])
+            for n in RECORDED]
+
+    def step_complete(self, k: int, t: float) -> None:
+        self.rows.append((t, self._a[self._i], self._b[self._j], self._c[self._k],
+                          self._d[self._m]))
+
+
 def _assignments(kp: np.ndarray, kv: np.ndarray, plant: dict[str, float],
                  ki: np.ndarray | None = None) -> list[str]:
     out = [f"plant.{n}={v!r}" for n, v in plant.items()]
@@ -69,7 +88,6 @@ def run_vertex(fmu_dir: Path, kp: np.ndarray, kv: np.ndarray, plant: dict[str, f
     """The paper scenario with this plant and these gains, measured on its settle window."""
     from cosim.errors import CosimError
     from cosim.execution import Execution
-    from cosim.observers.memory import MemoryRecorder
     from cosim.scenario import load_scenario, with_overrides
     from cosim.system import build_system, open_archives
 
@@ -77,7 +95,7 @@ def run_vertex(fmu_dir: Path, kp: np.ndarray, kv: np.ndarray, plant: dict[str, f
                               _assignments(kp, kv, plant, ki) + list(extra))
     settle = float(scenario.summary.get("settle_time", 0.5 * scenario.stop_time))
     window = (settle, scenario.stop_time)
-    recorder = MemoryRecorder(list(RECORDED))
+    recorder = _FourValues()
     try:
         observed = {tuple(n.split(".", 1)) for n in RECORDED}
         plan = build_system(scenario, open_archives(scenario), observe_all=False,
@@ -89,11 +107,10 @@ def run_vertex(fmu_dir: Path, kp: np.ndarray, kv: np.ndarray, plant: dict[str, f
     if failure is not None:
         nan = float("nan")
         return VertexRun(d, plant, nan, nan, nan, nan, window, failure)
-    t = recorder.t
+    rows = np.array(recorder.rows)
+    t, e, tau = rows[:, 0], rows[:, 1:3], rows[:, 3:5]
     late = t >= settle - 1e-9
-    e = np.stack([recorder[n] for n in RECORDED[:2]], axis=1)
     ed = np.gradient(e, t, axis=0)
-    tau = np.stack([recorder[n] for n in RECORDED[2:]], axis=1)
     return VertexRun(d, plant, float(np.max(np.linalg.norm(e[late], axis=1))),
                      float(np.max(np.abs(ed[late]))), float(np.max(np.abs(e[late]))),
                      float(np.max(np.abs(tau))), window)
