@@ -48,10 +48,18 @@ class VertexRun:
 def native_fmu_dir() -> Path:
     """The cached native FMUs (built on first use; progress goes to stderr)."""
     from cosim.cache import ensure_fmus
+    from cosim.errors import CosimError
 
-    with contextlib.redirect_stdout(sys.stderr):
-        return ensure_fmus(say=lambda s: print(f"fivebar design: {s}", file=sys.stderr),
-                           native=True)
+    from .errors import SpecificationError
+
+    try:
+        with contextlib.redirect_stdout(sys.stderr):
+            return ensure_fmus(say=lambda s: print(f"fivebar design: {s}", file=sys.stderr),
+                               native=True)
+    except CosimError as exc:  # e.g. no C compiler: say so, exit 2, nothing written
+        raise SpecificationError(
+            f"the robust verification co-simulates with the native FMUs, which could not be "
+            f"built: {exc}") from None
 
 
 class _FourValues(Observer):

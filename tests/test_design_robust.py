@@ -324,3 +324,16 @@ def test_monte_carlo_mass_mismatch_stays_inside_the_certified_bound():
     assert max(x.peak_torque for x in runs) <= 0.1
     assert worst < 0.5 * max(x.max_error for x in paper)
     assert not math.isnan(worst)
+
+
+def test_without_native_fmus_the_robust_design_says_why_and_exits_2(capsys, monkeypatch):
+    import cosim.cache
+    from cosim.errors import CosimError
+
+    def no_compiler(*args, **kwargs):
+        raise CosimError("no C compiler found: set $CC or install cc, gcc or clang")
+
+    monkeypatch.setattr(cosim.cache, "ensure_fmus", no_compiler)
+    code, _, err = run(capsys, "--method", "robust", "--uncertainty", "plant.m12=±10%")
+    assert code == 2
+    assert "co-simulates with the native FMUs" in err and "no C compiler" in err
