@@ -9,7 +9,7 @@ import subprocess
 import sys
 from pathlib import Path
 
-from .errors import CosimError
+from .errors import CosimError, ScenarioError
 
 SHIPPED_SCENARIO = Path(__file__).resolve().parent / "scenarios" / "paper.toml"
 BASELINE = ("controller.Kp[1,1]=1.5", "controller.Kp[1,2]=0", "controller.Kp[2,1]=0",
@@ -69,12 +69,14 @@ def _cmd_run(args: argparse.Namespace) -> int:
     from .summary import format_summaries
 
     out = None if args.no_log else Path(args.out)
+    live = _live_options(args)
     if out is not None:
         check_out_path(out)
     scenario = _scenario_from_args(args)
     outcome = run(scenario, out, background_log=False if args.inline_log else None,
                   progress=not args.quiet, verbose=args.verbose,
-                  allow_large=args.allow_large_run)
+                  allow_large=args.allow_large_run, log_encoding=args.log_encoding, live=live,
+                  live_rate=args.live_rate)
     result = outcome.result
     if outcome.summary and not args.quiet:
         print(format_summaries([scenario.name], [outcome.summary]))
@@ -89,6 +91,29 @@ def _cmd_run(args: argparse.Namespace) -> int:
     if result.error is not None:
         return getattr(result.error, "exit_code", 1)
     return 0
+
+
+def _live_options(args: argparse.Namespace) -> dict | None:
+    """--live [--port P] [--live-rate R], checked before anything runs."""
+    if not args.live:
+        given = [flag for flag, value in (("--port", args.port), ("--live-rate", args.live_rate))
+                 if value is not None]
+        if given:
+            raise ScenarioError(f"{' and '.join(given)} only apply to the live view: add --live")
+        args.live_rate = 0.0
+        return None
+    if args.no_log:
+        raise ScenarioError("--live serves the run as it is logged (the file is written too): "
+                            "drop --no-log")
+    if args.live_rate is None:
+        args.live_rate = 1.0
+    if not (args.live_rate >= 0 and args.live_rate < float("inf")):
+        raise ScenarioError(f"--live-rate {args.live_rate:g}: give a multiple of real time "
+                            ">= 0 (1: real time, 0: as fast as the run goes)")
+    port = 8765 if args.port is None else args.port
+    if not 0 <= port <= 65535:
+        raise ScenarioError(f"--port {port}: give a TCP port 0..65535 (0: any free port)")
+    return {"host": "127.0.0.1", "port": port}
 
 
 # ---------------------------------------------------------------------------- plot / info
@@ -197,6 +222,18 @@ def make_parser() -> argparse.ArgumentParser:
     run.add_argument("--inline-log", action="store_true",
                      help="encode and write the log in this process (default: in a writer "
                           "process, on the other core, when there is one)")
+    run.add_argument("--log-encoding", choices=("protobuf", "json"), default="protobuf",
+                     help="message encoding of the log: protobuf (default; decoded by Foxglove "
+                          "and the mcap readers from the schemas in the file) or json (the "
+                          "JSON encoding of earlier versions)")
+    run.add_argument("--live", action="store_true",
+                     help="also serve the run to the Foxglove app over its WebSocket protocol "
+                          "while it runs (the file is still written); prints the URL to open")
+    run.add_argument("--port", type=int, metavar="P",
+                     help="TCP port of the live view on 127.0.0.1 (default 8765; 0: any free "
+                          "port)")
+    run.add_argument("--live-rate", type=float, metavar="R",
+                     help="pace the live run to R x real time (default 1; 0: not paced)")
     run.add_argument("--allow-large-run", action="store_true",
                      help="run even when the estimated log exceeds 10 GB or the estimated run "
                           "time 1 h (refused otherwise, before anything is loaded)")

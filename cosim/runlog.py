@@ -3,7 +3,12 @@
 Records are read one by one with their declared length; a record cut short by the end of the
 file, or a chunk whose CRC does not match, ends the reading: everything before it (every
 complete chunk) is kept and `complete` is False. Records come from the mcap package's own
-record classes.
+record classes; protobuf messages are decoded by mcap-protobuf-support's decoder, JSON ones
+by the json module.
+
+A topic's `schema` is the JSON schema of the JSON encoding; for the protobuf encoding it is
+built from the channel's `fivebar.fields` metadata (FMI name -> field, unit, causality,
+description), so that both encodings read back the same way, keyed by FMI names.
 """
 
 from __future__ import annotations
@@ -37,6 +42,7 @@ class Topic:
     publish_times: list[int] = field(default_factory=list)
     sequences: list[int] = field(default_factory=list)
     payloads: list[bytes] = field(default_factory=list, repr=False)
+    decoder: Any = field(default=None, repr=False)  # protobuf: bytes -> message
     _rows: list[dict[str, Any]] | None = field(default=None, repr=False)
 
     @property
@@ -50,8 +56,16 @@ class Topic:
 
     @property
     def rows(self) -> list[dict[str, Any]]:
+        """Each message as {FMI name: value} (JSON: as written, non-finite values null)."""
         if self._rows is None:
-            self._rows = [json.loads(p) for p in self.payloads]
+            if self.decoder is None:
+                self._rows = [json.loads(p) for p in self.payloads]
+            else:
+                pairs = [(n, p["field"]) for n, p in self.schema.get("properties", {}).items()]
+                self._rows = []
+                for payload in self.payloads:
+                    message = self.decoder(payload)
+                    self._rows.append({n: getattr(message, f) for n, f in pairs})
         return self._rows
 
     @property
@@ -182,11 +196,17 @@ def _add(log: RunLog, record: Any, schemas: dict[int, Schema],
         channels[record.id] = record
         schema = schemas.get(record.schema_id)
         parsed: dict[str, Any] = {}
+        decoder = None
         if schema is not None and schema.encoding == "jsonschema":
             parsed = json.loads(schema.data)
+        elif schema is not None and "fivebar.fields" in record.metadata:
+            parsed = {"title": schema.name, "properties": {
+                f["name"]: {k: f[k] for k in ("field", "unit", "causality", "description")}
+                for f in json.loads(record.metadata["fivebar.fields"])}}
+            decoder = _protobuf_decoder(record.message_encoding, schema)
         log.topics.setdefault(record.topic, Topic(
             name=record.topic, schema_name=schema.name if schema else "", schema=parsed,
-            message_encoding=record.message_encoding))
+            message_encoding=record.message_encoding, decoder=decoder))
     elif isinstance(record, Message):
         channel = channels.get(record.channel_id)
         if channel is None:
@@ -196,3 +216,14 @@ def _add(log: RunLog, record: Any, schemas: dict[int, Schema],
         topic.publish_times.append(record.publish_time)
         topic.sequences.append(record.sequence)
         topic.payloads.append(bytes(record.data))
+
+
+def _protobuf_decoder(message_encoding: str, schema: Schema):
+    from mcap_protobuf.decoder import DecoderFactory
+
+    decoder = DecoderFactory().decoder_for(message_encoding, schema)
+    if decoder is None:
+        raise CosimError(f"channel schema {schema.name!r} ({schema.encoding}) carries "
+                         f"fivebar.fields but its messages are {message_encoding!r}: "
+                         "not a fivebar protobuf log")
+    return decoder

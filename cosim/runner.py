@@ -9,6 +9,7 @@ from pathlib import Path
 from .errors import ScenarioError
 from .execution import Execution, RunResult, print_fmu_log
 from .observers import Observer
+from .observers.live import LivePacer
 from .observers.mcap_logger import McapLogger, check_scene
 from .observers.progress import ProgressBar
 from .observers.recorder import partial_path
@@ -116,9 +117,13 @@ def check_out_path(out: Path) -> None:
 
 def run(scenario: Scenario, out: Path | None, background_log: bool | None = None,
         progress: bool = True, verbose: bool = False,
-        extra_observers: tuple[Observer, ...] = (), allow_large: bool = False) -> RunOutcome:
+        extra_observers: tuple[Observer, ...] = (), allow_large: bool = False,
+        log_encoding: str = "protobuf", live: dict | None = None,
+        live_rate: float = 1.0) -> RunOutcome:
     """Check and run the scenario; out=None runs without logging. The log is written by a
-    writer process when a second core is available (background_log=None decides so).
+    writer process when a second core is available (background_log=None decides so), in
+    `log_encoding` ("protobuf" or "json"). `live` ({"host", "port"}) also serves the run over
+    the Foxglove WebSocket protocol, paced to `live_rate` x real time (0: not paced).
 
     The log is written to `partial_path(out)` and renamed to `out` when it is finished,
     whatever ended the run once it was set up; a run that fails during set-up writes
@@ -138,8 +143,11 @@ def run(scenario: Scenario, out: Path | None, background_log: bool | None = None
         Path(out).parent.mkdir(parents=True, exist_ok=True)
         existed = Path(out).exists()
         logger = McapLogger(Path(out), background=background_log,
-                            summary_source=lambda: summary.result)
+                            summary_source=lambda: summary.result, encoding=log_encoding,
+                            live=live)
         observers.append(logger)
+        if live is not None and live_rate > 0:
+            observers.append(LivePacer(live_rate))
     if progress:
         observers.append(ProgressBar())
     execution = Execution(scenario, plan, observers,

@@ -1,7 +1,10 @@
-"""The five-bar drawn for Foxglove's 3D panel: `foxglove.SceneUpdate` messages in JSON.
+"""The five-bar drawn for Foxglove's 3D panel: `foxglove.SceneUpdate` messages, in JSON or
+in protobuf (the Foxglove SDK's typed messages, the schema of foxglove-schemas-protobuf).
 
 Links are line strips (base -> elbow -> end effector, one per chain), joints are spheres, the
-reference circle is a line loop, and the end effector's recent trace is a line strip.
+reference circle is a line loop, and the end effector's recent trace is a line strip. Both
+encodings draw the same scene; JSON rounds the polylines' points to 0.1 um, protobuf keeps
+every double.
 """
 
 from __future__ import annotations
@@ -10,6 +13,8 @@ import json
 import math
 from collections import deque
 from dataclasses import dataclass
+
+import foxglove.messages as _pb
 
 LINE_STRIP, LINE_LOOP = 0, 1
 FRAME = "world"
@@ -68,20 +73,24 @@ def _entity(entity_id: str, t_ns: int, lines=(), spheres=()) -> dict:
 
 
 class FiveBarScene:
-    """Builds one SceneUpdate per call from the joint angles (absolute, from the x axis)."""
+    """Builds one SceneUpdate per call from the joint angles (absolute, from the x axis);
+    `encoding` is "json" or "protobuf"."""
 
-    def __init__(self, geometry: Geometry, trace_points: int = 200) -> None:
+    def __init__(self, geometry: Geometry, trace_points: int = 200,
+                 encoding: str = "json") -> None:
         self.g = geometry
-        self.trace: deque[str] = deque(maxlen=trace_points)
+        self.protobuf = encoding == "protobuf"
+        self.trace: deque = deque(maxlen=trace_points)
         size = geometry.l11 + geometry.l12
         self.link_width = 0.02 * size
         self.joint_size = 0.05 * size
         self._circle = None
         if geometry.radius is not None and geometry.center_x is not None:
             n, cx, cy, r = 96, geometry.center_x, geometry.center_y, geometry.radius
-            self._circle = "[" + ",".join(
-                _drawn(cx + r * math.cos(2 * math.pi * i / n),
-                       cy + r * math.sin(2 * math.pi * i / n)) for i in range(n)) + "]"
+            circle = [(cx + r * math.cos(2 * math.pi * i / n),
+                       cy + r * math.sin(2 * math.pi * i / n)) for i in range(n)]
+            self._circle = (_pb_points(circle) if self.protobuf else
+                            "[" + ",".join(_drawn(x, y) for x, y in circle) + "]")
 
     def update(self, t_ns: int, th11: float, th21: float, th12: float, th22: float,
                ref: tuple[float, float] | None = None) -> bytes:
@@ -93,17 +102,22 @@ class FiveBarScene:
         e2x, e2y = a2x + g.l22 * math.cos(th22), a2y + g.l22 * math.sin(th22)
         if not all(math.isfinite(v) for v in (ex, ey, e2x, e2y)):
             return b""
+        chains = ([(b1x, 0.0), (a1x, a1y), (ex, ey)], [(b2x, 0.0), (a2x, a2y), (e2x, e2y)])
+        joints = [(b1x, 0.0), (b2x, 0.0), (a1x, a1y), (a2x, a2y)]
+        if self.protobuf:
+            self.trace.append(_pb.Point3(x=ex, y=ey, z=0.0))
+            return self._protobuf(t_ns, chains, joints, (ex, ey), ref)
         self.trace.append(_drawn(ex, ey))
+        return self._json(t_ns, chains, joints, (ex, ey), ref)
+
+    def _json(self, t_ns, chains, joints, tip, ref) -> bytes:
         w, j = self.link_width, self.joint_size
         entities = [
             _entity("mechanism", t_ns, lines=[
-                _line(LINE_STRIP, [_point(b1x, 0.0), _point(a1x, a1y), _point(ex, ey)],
-                      CHAIN_COLORS[0], w),
-                _line(LINE_STRIP, [_point(b2x, 0.0), _point(a2x, a2y), _point(e2x, e2y)],
-                      CHAIN_COLORS[1], w),
-            ], spheres=[_sphere(x, y, j, JOINT_COLOR)
-                        for x, y in ((b1x, 0.0), (b2x, 0.0), (a1x, a1y), (a2x, a2y))]
-            + [_sphere(ex, ey, 0.8 * j, TRACE_COLOR)]),
+                _line(LINE_STRIP, [_point(x, y) for x, y in chain], color, w)
+                for chain, color in zip(chains, CHAIN_COLORS, strict=True)
+            ], spheres=[_sphere(x, y, j, JOINT_COLOR) for x, y in joints]
+            + [_sphere(*tip, 0.8 * j, TRACE_COLOR)]),
             _entity("trace", t_ns, lines=[_line(LINE_STRIP, _TRACE, TRACE_COLOR, 0.3 * w)]),
         ]
         if self._circle is not None:
@@ -115,6 +129,50 @@ class FiveBarScene:
         if self._circle is not None:
             text = text.replace(f'"{_CIRCLE}"', self._circle, 1)
         return text.encode()
+
+    def _protobuf(self, t_ns, chains, joints, tip, ref) -> bytes:
+        """The same entities as `_json`, as the SDK's typed messages."""
+        w, j = self.link_width, self.joint_size
+        m = _pb
+        upright = m.Quaternion(x=0.0, y=0.0, z=0.0, w=1.0)
+        identity = m.Pose(position=m.Vector3(x=0.0, y=0.0, z=0.0), orientation=upright)
+        sec, nsec = divmod(t_ns, 1_000_000_000)
+        stamp = m.Timestamp(sec=sec, nsec=nsec)
+
+        def color(c: dict) -> object:
+            return m.Color(r=c["r"], g=c["g"], b=c["b"], a=c["a"])
+
+        def line(kind, points, c, thickness):
+            return m.LinePrimitive(type=kind, pose=identity, thickness=thickness,
+                                   points=points, color=color(c))
+
+        def sphere(x, y, d, c):
+            return m.SpherePrimitive(pose=m.Pose(position=m.Vector3(x=x, y=y, z=0.0),
+                                                 orientation=upright),
+                                     size=m.Vector3(x=d, y=d, z=d), color=color(c))
+
+        def entity(entity_id, lines=(), spheres=()):
+            return m.SceneEntity(timestamp=stamp, frame_id=FRAME, id=entity_id,
+                                 lifetime=m.Duration(sec=0, nsec=0), lines=list(lines),
+                                 spheres=list(spheres))
+
+        strip, loop = m.LinePrimitiveLineType.LineStrip, m.LinePrimitiveLineType.LineLoop
+        entities = [
+            entity("mechanism", lines=[line(strip, _pb_points(chain), c, w)
+                                       for chain, c in zip(chains, CHAIN_COLORS, strict=True)],
+                   spheres=[sphere(x, y, j, JOINT_COLOR) for x, y in joints]
+                   + [sphere(*tip, 0.8 * j, TRACE_COLOR)]),
+            entity("trace", lines=[line(strip, list(self.trace), TRACE_COLOR, 0.3 * w)]),
+        ]
+        if self._circle is not None:
+            spheres = [] if ref is None else [sphere(ref[0], ref[1], 0.5 * j, REFERENCE_COLOR)]
+            entities.append(entity("reference", spheres=spheres,
+                                   lines=[line(loop, self._circle, REFERENCE_COLOR, 0.3 * w)]))
+        return m.SceneUpdate(entities=entities).encode()
+
+
+def _pb_points(points) -> list:
+    return [_pb.Point3(x=x, y=y, z=0.0) for x, y in points]
 
 
 # ----------------------------------------------------------------------------- the JSON schema

@@ -3,8 +3,8 @@
 In the hot loop it only copies the algorithm's value buffer (every instance side by side) into
 a batch, one memmove per step; every `batch_steps` steps the batch goes to the recorder. By
 default the recorder runs in a writer process (`python -m cosim.observers.writer_process`),
-fed through a pipe, so that JSON encoding and MCAP writing run on the other core;
-`background=False` runs it inline.
+fed through a pipe, so that encoding and MCAP writing (and the live view's server, if any)
+run on the other core; `background=False` runs it inline.
 
 The writer process sits in its own process group: Ctrl-C in a terminal reaches the master
 only, which stops between steps and tells the writer to finish. If the master dies (even by
@@ -42,7 +42,9 @@ PIPE_BYTES = 128 * 1024
 CHUNK_SECONDS = 0.25  # simulated time per MCAP chunk: what a killed writer can lose at most
 BATCH_SECONDS = 0.1  # simulated time per batch of rows sent to the writer
 ROWS = struct.Struct("<QI")  # k0, count
-DISTRIBUTIONS = ("fivebar-cosim", "fmpy", "pythonfmu", "mcap", "numpy", "scipy", "cvxpy")
+LIVE_BATCH_SECONDS = 0.04  # with a live view: 25 batches per simulated second reach the viewer
+DISTRIBUTIONS = ("fivebar-cosim", "fmpy", "pythonfmu", "mcap", "foxglove-sdk", "protobuf",
+                 "numpy", "scipy", "cvxpy")
 
 
 def tool_versions() -> dict[str, str]:
@@ -162,8 +164,15 @@ class McapLogger(Observer):
     def __init__(self, path: Path, background: bool = True,
                  chunk_seconds: float = CHUNK_SECONDS, batch_seconds: float = BATCH_SECONDS,
                  compression: str = "lz4",
-                 summary_source=None) -> None:
+                 summary_source=None, encoding: str = "protobuf",
+                 live: dict[str, Any] | None = None) -> None:
+        """encoding: "protobuf" (default) or "json"; live: None, or {"host", "port"} to serve
+        the run over the Foxglove WebSocket protocol while it is written."""
         self.path = Path(path)
+        self.encoding = encoding
+        self.live = live
+        if live is not None:
+            batch_seconds = min(batch_seconds, LIVE_BATCH_SECONDS)
         self.background = background
         self.chunk_seconds = chunk_seconds
         self.batch_seconds = batch_seconds
@@ -205,7 +214,8 @@ class McapLogger(Observer):
             "path": str(partial_path(self.path)), "final_path": str(self.path),
             "start_time": scenario.start_time, "step": scenario.step,
             "steps": scenario.steps, "topics": topics, "chunk_seconds": self.chunk_seconds,
-            "compression": self.compression,
+            "compression": self.compression, "encoding": self.encoding, "live": self.live,
+            "batch_steps": self.batch_steps,
             "metadata": {"fivebar.run": self.run_metadata(execution)},
             "attachments": self.attachments(execution),
             "scene": self.scene_setup(execution, topics),

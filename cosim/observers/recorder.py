@@ -1,11 +1,19 @@
-"""Writes the run's MCAP file: one JSON topic per instance, /scene, /log, metadata, attachments.
+"""Writes the run's MCAP file: one topic per instance, /scene, /log, metadata, attachments.
 
 `McapRecorder` does the encoding and the writing, from rows of float64 values (one row per
 communication point, every instance's values side by side). It runs either in the master's
 process or, by default, in a writer process of its own (see `mcap_logger.py`), so that the
-JSON encoding and the mcap writer use the machine's second core.
+encoding and the writer use the machine's second core. With `live` set it also serves the
+messages over the Foxglove WebSocket protocol (the Foxglove SDK's server).
 
-Layout (the contract that `fivebar plot` and `fivebar info` read):
+Layout (the contract that `fivebar plot` and `fivebar info` read), in the encoding `protobuf`
+(the default, written by the Foxglove SDK's native MCAP writer):
+- topic `/<instance>`, schema `fivebar.<model identifier>` (protobuf, see `encodings.py`):
+  one double per logged FMI variable; channel metadata `fivebar.fields` gives each field's
+  FMI name, unit, causality and description. log_time = publish_time = round(t_k * 1e9) ns;
+  sequence = k + 1 (the SDK numbers a channel's messages from 1).
+- `/scene`: foxglove.SceneUpdate, `/log`: foxglove.Log (protobuf) with the FMUs' log lines.
+and in the encoding `json` (`--log-encoding json`, written by the mcap package's writer):
 - topic `/<instance>`, message encoding `json`, schema encoding `jsonschema` named after the
   FMU's model identifier: a flat object keyed by FMI names, the instance's Real outputs and
   inputs at t_k (non-finite values as null); the schema gives each field's unit, causality and
@@ -22,18 +30,22 @@ from __future__ import annotations
 import json
 import math
 import os
+import sys
 import time
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 from mcap.writer import CompressionType, Writer
 
 from ..scene import LOG_SCHEMA, SCENE_UPDATE_SCHEMA, FiveBarScene, Geometry, schema_bytes
+from .encodings import ProtoRows, fields_metadata, file_descriptor_set, schema_name
 
 COMPRESSION = {"lz4": CompressionType.LZ4, "zstd": CompressionType.ZSTD,
                "none": CompressionType.NONE}
 LOG_LEVELS = {0: 2, 1: 3, 2: 3, 3: 4, 4: 5, 5: 3}  # FMI status -> foxglove.LogLevel
 WALL_CHUNK_SECONDS = 1.0
+ENCODINGS = ("protobuf", "json")
 
 
 def instance_schema(title: str, fields: list[dict[str, str]]) -> dict[str, Any]:
@@ -59,8 +71,129 @@ def encode_slow(names: list[str], values: list[float]) -> bytes:
                       separators=(",", ":")).encode()
 
 
+class McapOut:
+    """The mcap package's writer (the JSON encoding: today's files, byte for byte)."""
+
+    def __init__(self, path: Path, compression: str, chunk_bytes: int) -> None:
+        self._file = open(path, "wb")  # noqa: SIM115 - closed in finish()
+        self.writer = Writer(self._file, chunk_size=chunk_bytes,
+                             compression=COMPRESSION[compression])
+        self.writer.start(profile="", library="fivebar-cosim")
+        self.add = self.writer.add_message  # (channel, log_time, data, publish_time, sequence)
+        self._schemas: dict[tuple[str, str], int] = {}
+
+    def channel(self, topic: str, schema: tuple[str, str, bytes], message_encoding: str,
+                metadata: dict[str, str] | None = None) -> int:
+        key = schema[:2]
+        if key not in self._schemas:
+            self._schemas[key] = self.writer.register_schema(*schema)
+        return self.writer.register_channel(topic, message_encoding, self._schemas[key],
+                                            metadata=metadata or {})
+
+    def metadata(self, name: str, data: dict[str, str]) -> None:
+        self.writer.add_metadata(name, data)
+
+    def attach(self, name: str, media_type: str, data: bytes) -> None:
+        self.writer.add_attachment(create_time=time.time_ns(), log_time=0, name=name,
+                                   media_type=media_type, data=data)
+
+    def flush(self) -> None:
+        self.writer.flush()  # finishes the chunk and hands it to the OS
+
+    def tick(self, t_ns: int) -> None:
+        pass
+
+    def finish(self) -> None:
+        self.writer.finish()
+        self._file.close()
+
+
+class FoxgloveOut:
+    """The Foxglove SDK: one context, whose channels go to its native MCAP writer (`path`)
+    and/or to its WebSocket server (`live`: {"host", "port"}), one `log` call for both."""
+
+    def __init__(self, path: Path | None, compression: str, chunk_bytes: int,
+                 live: dict[str, Any] | None = None) -> None:
+        import foxglove
+        from foxglove.mcap import MCAPCompression, MCAPWriteOptions
+
+        self._fox = foxglove
+        self.context = foxglove.Context()
+        self.mcap = None
+        if path is not None:
+            codec = {"lz4": MCAPCompression.Lz4, "zstd": MCAPCompression.Zstd,
+                     "none": None}[compression]
+            options = MCAPWriteOptions(compression=codec, chunk_size=chunk_bytes)
+            self.mcap = foxglove.open_mcap(path, allow_overwrite=True, context=self.context,
+                                           writer_options=options)
+        self.server = None
+        if live is not None:
+            self.server = foxglove.start_server(
+                name="fivebar", host=live.get("host", "127.0.0.1"), port=int(live["port"]),
+                context=self.context, capabilities=[foxglove.Capability.Time])
+            host = live.get("host", "127.0.0.1")
+            print(f"fivebar: live view on ws://{host}:{self.server.port} (Foxglove WebSocket); "
+                  f"open {self.server.app_url()}", file=sys.stderr, flush=True)
+        self._channels: list[Any] = []  # kept alive: a channel closes when collected
+
+    def channel(self, topic: str, schema: tuple[str, str, bytes], message_encoding: str,
+                metadata: dict[str, str] | None = None) -> Any:
+        name, encoding, data = schema
+        channel = self._fox.Channel(
+            topic, schema=self._fox.Schema(name=name, encoding=encoding, data=data),
+            message_encoding=message_encoding, context=self.context, metadata=metadata or {})
+        self._channels.append(channel)
+        return channel.base
+
+    @staticmethod
+    def add(channel: Any, log_time: int, data: bytes, publish_time: int, sequence: int) -> None:
+        channel.log(data, log_time, None)  # the SDK sets publish_time = log_time, its sequence
+
+    def metadata(self, name: str, data: dict[str, str]) -> None:
+        if self.mcap is not None:
+            self.mcap.write_metadata(name, data)
+
+    def attach(self, name: str, media_type: str, data: bytes) -> None:
+        if self.mcap is not None:
+            self.mcap.attach(log_time=0, create_time=time.time_ns(), name=name,
+                             media_type=media_type, data=data)
+
+    def flush(self) -> None:
+        if self.mcap is not None:
+            self.mcap.flush()
+
+    def tick(self, t_ns: int) -> None:
+        """The viewer's clock follows the simulated time."""
+        if self.server is not None:
+            self.server.broadcast_time(t_ns)
+
+    def finish(self) -> None:
+        if self.mcap is not None:
+            self.mcap.close()
+        if self.server is not None:
+            self.server.stop()
+
+
+def _log_payload_json(t_ns: int, level: int, instance: str, message: str) -> bytes:
+    sec, nsec = divmod(t_ns, 1_000_000_000)
+    return json.dumps({"timestamp": {"sec": sec, "nsec": nsec}, "level": level,
+                       "message": message, "name": instance, "file": "", "line": 0}).encode()
+
+
+def _log_payload_protobuf(t_ns: int, level: int, instance: str, message: str) -> bytes:
+    from foxglove.messages import Log, LogLevel, Timestamp
+
+    sec, nsec = divmod(t_ns, 1_000_000_000)
+    levels = (LogLevel.Unknown, LogLevel.Debug, LogLevel.Info, LogLevel.Warning,
+              LogLevel.Error, LogLevel.Fatal)
+    return Log(timestamp=Timestamp(sec=sec, nsec=nsec), level=levels[level], message=message,
+               name=instance).encode()
+
+
 class McapRecorder:
-    """The MCAP side of the logger; `setup` describes topics, metadata and attachments."""
+    """The MCAP side of the logger; `setup` describes topics, metadata and attachments,
+    `setup["encoding"]` ("protobuf", the default, or "json") the messages, `setup["live"]`
+    (None, or {"host", "port"}) the live view."""
 
     def __init__(self, setup: dict[str, Any]) -> None:
         self.setup = setup
@@ -71,48 +204,72 @@ class McapRecorder:
         self.start_time = float(setup["start_time"])
         self.step = float(setup["step"])
         self.chunk_seconds = float(setup.get("chunk_seconds", 0.25))
-        self._file = open(self.path, "wb")  # noqa: SIM115 - closed in finish()
-        self.writer = Writer(self._file, chunk_size=setup.get("chunk_bytes", 64 * 2**20),
-                             compression=COMPRESSION[setup.get("compression", "lz4")])
-        self.writer.start(profile="", library="fivebar-cosim")
-        self.topics: list[tuple[int, int, int, str, list[str]]] = []
-        schema_ids: dict[str, int] = {}
+        self.encoding = setup.get("encoding", "protobuf")
+        if self.encoding not in ENCODINGS:
+            raise ValueError(f"log encoding {self.encoding!r}: expected one of "
+                             f"{', '.join(ENCODINGS)}")
+        binary = self.encoding == "protobuf"
+        compression = setup.get("compression", "lz4")
+        chunk_bytes = setup.get("chunk_bytes", 64 * 2**20)
+        live = setup.get("live")
+        if binary:  # one SDK context: the file and the live view from the same log call
+            self.outs: list[Any] = [FoxgloveOut(self.path, compression, chunk_bytes, live)]
+        else:
+            self.outs = [McapOut(self.path, compression, chunk_bytes)]
+            if live is not None:
+                self.outs.append(FoxgloveOut(None, compression, chunk_bytes, live))
+        self.file_out = self.outs[0]
+        # per instance topic: (channels (one per out), lo, hi, JSON template or protobuf
+        # encoder, FMI names)
+        self.topics: list[tuple[list[Any], int, int, Any, list[str]]] = []
         for topic in setup["topics"]:
             fields = topic["fields"]
-            name = topic["schema_name"]
-            if name not in schema_ids:
-                schema_ids[name] = self.writer.register_schema(
-                    name, "jsonschema", schema_bytes(instance_schema(name, fields)))
-            channel = self.writer.register_channel(
-                topic["topic"], "json", schema_ids[name],
-                metadata={"instance": topic["instance"], "fmu": topic.get("fmu", "")})
             names = [f["name"] for f in fields]
-            template = "{" + ",".join(f'"{n}":%r' for n in names) + "}"
-            self.topics.append((channel, topic["offset"], topic["offset"] + len(names),
-                                template, names))
-        self.log_channel = self.writer.register_channel(
-            "/log", "json", self.writer.register_schema("foxglove.Log", "jsonschema",
-                                                        schema_bytes(LOG_SCHEMA)))
+            meta = {"instance": topic["instance"], "fmu": topic.get("fmu", "")}
+            if binary:
+                schema = (schema_name(topic["schema_name"]), "protobuf",
+                          file_descriptor_set(topic["schema_name"], fields))
+                meta["fivebar.fields"] = fields_metadata(fields)
+                coder: Any = ProtoRows(len(names), int(setup.get("batch_steps", 1000)))
+            else:
+                schema = (topic["schema_name"], "jsonschema",
+                          schema_bytes(instance_schema(topic["schema_name"], fields)))
+                coder = "{" + ",".join(f'"{n}":%r' for n in names) + "}"
+            channels = [out.channel(topic["topic"], schema, self.encoding, meta)
+                        for out in self.outs]
+            self.topics.append((channels, topic["offset"], topic["offset"] + len(names),
+                                coder, names))
+        if binary:
+            from foxglove.messages import Log, SceneUpdate
+
+            log_schema = _schema_of(Log)
+            scene_schema = _schema_of(SceneUpdate)
+            self._log_payload = _log_payload_protobuf
+        else:
+            log_schema = ("foxglove.Log", "jsonschema", schema_bytes(LOG_SCHEMA))
+            scene_schema = ("foxglove.SceneUpdate", "jsonschema",
+                            schema_bytes(SCENE_UPDATE_SCHEMA))
+            self._log_payload = _log_payload_json
+        self.log_channels = [out.channel("/log", log_schema, self.encoding) for out in self.outs]
         self.log_sequence = 0
         self.scene = None
         scene = setup.get("scene")
         if scene:
-            self.scene_channel = self.writer.register_channel(
-                "/scene", "json", self.writer.register_schema(
-                    "foxglove.SceneUpdate", "jsonschema", schema_bytes(SCENE_UPDATE_SCHEMA)))
+            self.scene_channels = [out.channel("/scene", scene_schema, self.encoding)
+                                   for out in self.outs]
             self.scene = FiveBarScene(Geometry(**scene["geometry"]),
-                                      trace_points=int(scene.get("trace_points", 200)))
+                                      trace_points=int(scene.get("trace_points", 200)),
+                                      encoding=self.encoding)
             self.scene_every = max(1, int(scene["every"]))
             self.scene_angles = scene["angles"]
             self.scene_ref = scene.get("ref")
             self.scene_sequence = 0
             self.last_step = int(setup.get("steps", -1))
         for name, data in setup.get("metadata", {}).items():
-            self.writer.add_metadata(name, data)
+            self.file_out.metadata(name, data)
         for name, media_type, data in setup.get("attachments", []):
-            self.writer.add_attachment(create_time=time.time_ns(), log_time=0, name=name,
-                                       media_type=media_type, data=data)
-        self.writer.flush()
+            self.file_out.attach(name, media_type, data)
+        self.file_out.flush()
         self._chunk_t0 = self.start_time
         self._chunk_wall = time.monotonic()
         self.rows_written = 0
@@ -121,64 +278,97 @@ class McapRecorder:
     # ------------------------------------------------------------------ data
     def rows(self, k0: int, count: int, data: Any) -> None:
         """`count` rows of values for k = k0 .. k0 + count - 1 (data: flat float64 buffer)."""
+        if self.encoding == "json":
+            self._rows_json(k0, count, data)
+        else:
+            self._rows_protobuf(k0, count, data)
+        self.rows_written += count
+        if count:
+            self.t_last = self.start_time + (k0 + count - 1) * self.step
+            t_ns = round(self.t_last * 1e9)
+            for out in self.outs:
+                out.tick(t_ns)
+        if time.monotonic() - self._chunk_wall >= WALL_CHUNK_SECONDS and self.t_last is not None:
+            self._close_chunk(self.t_last)
+
+    def _rows_json(self, k0: int, count: int, data: Any) -> None:
         values = data.tolist() if hasattr(data, "tolist") else list(data)
         width = len(values) // count if count else 0
-        add = self.writer.add_message
         start, h = self.start_time, self.step
         for r in range(count):
             k = k0 + r
             t = start + k * h
             t_ns = round(t * 1e9)
             row = values[r * width:(r + 1) * width]
-            for channel, lo, hi, template, names in self.topics:
+            for channels, lo, hi, template, names in self.topics:
                 vals = row[lo:hi]
                 if math.isfinite(sum(vals)):
                     payload = (template % tuple(vals)).encode()
                 else:
                     payload = encode_slow(names, vals)
-                add(channel, t_ns, payload, t_ns, k)
-            if self.scene is not None and (k % self.scene_every == 0 or k == self.last_step):
-                self._scene(t_ns, row)
-            if k == 0 or t - self._chunk_t0 >= self.chunk_seconds - 0.5 * h:
-                # the first chunk closes at t_0: it carries the schemas and channels, so even
-                # a file cut right after it tells what its topics are
-                self._close_chunk(t)
-        self.rows_written += count
-        if count:
-            self.t_last = start + (k0 + count - 1) * h
-        if time.monotonic() - self._chunk_wall >= WALL_CHUNK_SECONDS and self.t_last is not None:
-            self._close_chunk(self.t_last)
+                for out, channel in zip(self.outs, channels, strict=True):
+                    out.add(channel, t_ns, payload, t_ns, k)
+            self._after_row(k, t, t_ns, row)
 
-    def _scene(self, t_ns: int, row: list[float]) -> None:
+    def _rows_protobuf(self, k0: int, count: int, data: Any) -> None:
+        values = np.frombuffer(data, dtype="<f8") if not isinstance(data, list) else \
+            np.asarray(data, dtype="<f8")
+        values = values.reshape(count, -1) if count else values.reshape(0, 0)
+        encoded = [(channels[0], coder.encode(values[:, lo:hi]), coder.size)
+                   for channels, lo, hi, coder, _ in self.topics]
+        add = self.file_out.add
+        start, h = self.start_time, self.step
+        for r in range(count):
+            k = k0 + r
+            t = start + k * h
+            t_ns = round(t * 1e9)
+            for channel, blob, size in encoded:
+                add(channel, t_ns, blob[r * size:(r + 1) * size], t_ns, k)
+            self._after_row(k, t, t_ns, values[r])
+
+    def _after_row(self, k: int, t: float, t_ns: int, row: Any) -> None:
+        if self.scene is not None and (k % self.scene_every == 0 or k == self.last_step):
+            self._scene(t_ns, row)
+        if k == 0 or t - self._chunk_t0 >= self.chunk_seconds - 0.5 * self.step:
+            # the first chunk closes at t_0: it carries the schemas and channels, so even
+            # a file cut right after it tells what its topics are
+            self._close_chunk(t)
+
+    def _scene(self, t_ns: int, row: Any) -> None:
         a = self.scene_angles
-        ref = (row[self.scene_ref[0]], row[self.scene_ref[1]]) if self.scene_ref else None
-        payload = self.scene.update(t_ns, row[a[0]], row[a[1]], row[a[2]], row[a[3]], ref)
+        ref = ((float(row[self.scene_ref[0]]), float(row[self.scene_ref[1]]))
+               if self.scene_ref else None)
+        payload = self.scene.update(t_ns, float(row[a[0]]), float(row[a[1]]), float(row[a[2]]),
+                                    float(row[a[3]]), ref)
         if payload:
-            self.writer.add_message(self.scene_channel, t_ns, payload, t_ns,
-                                    self.scene_sequence)
+            for out, channel in zip(self.outs, self.scene_channels, strict=True):
+                out.add(channel, t_ns, payload, t_ns, self.scene_sequence)
             self.scene_sequence += 1
 
     def _close_chunk(self, t: float) -> None:
-        self.writer.flush()  # finishes the chunk and hands it to the OS
+        self.file_out.flush()  # finishes the chunk and hands it to the OS
         self._chunk_t0 = t
         self._chunk_wall = time.monotonic()
 
     def log(self, t: float, instance: str, status: int, message: str) -> None:
         t_ns = max(0, round(t * 1e9))
-        sec, nsec = divmod(t_ns, 1_000_000_000)
-        payload = json.dumps({"timestamp": {"sec": sec, "nsec": nsec},
-                              "level": LOG_LEVELS.get(status, 2), "message": message,
-                              "name": instance, "file": "", "line": 0}).encode()
-        self.writer.add_message(self.log_channel, t_ns, payload, t_ns, self.log_sequence)
+        payload = self._log_payload(t_ns, LOG_LEVELS.get(status, 2), instance, message)
+        for out, channel in zip(self.outs, self.log_channels, strict=True):
+            out.add(channel, t_ns, payload, t_ns, self.log_sequence)
         self.log_sequence += 1
 
     def finish(self, summary: dict[str, str] | None) -> None:
-        self.writer.add_metadata("fivebar.summary", summary or {
+        self.file_out.metadata("fivebar.summary", summary or {
             "status": "incomplete", "error": "the master stopped without finishing the run"})
-        self.writer.finish()
-        self._file.close()
+        for out in self.outs:
+            out.finish()
         if self.final_path is not None:
             os.replace(self.path, self.final_path)
+
+
+def _schema_of(message_type: Any) -> tuple[str, str, bytes]:
+    schema = message_type.get_schema()
+    return schema.name, schema.encoding, bytes(schema.data)
 
 
 def partial_path(path: Path) -> Path:
