@@ -99,7 +99,8 @@ def _live_options(args: argparse.Namespace) -> dict | None:
         given = [flag for flag, value in (("--port", args.port), ("--live-rate", args.live_rate))
                  if value is not None]
         if given:
-            raise ScenarioError(f"{' and '.join(given)} only apply to the live view: add --live")
+            raise ScenarioError(f"{' and '.join(given)} {'is' if len(given) == 1 else 'are'} "
+                                "for the live view only: add --live")
         args.live_rate = 0.0
         return None
     if args.no_log:

@@ -19,10 +19,10 @@ from .summary import SummarySpec
 from .system import SystemPlan, build_system, open_archives
 
 # Run-size estimates, measured on the paper's system (2 instances, 38 logged values per
-# communication point; README, "Benchmarks"): 13.4 MB of MCAP for 20 001 points, /scene
-# included, i.e. 17.6 bytes per logged value and point; 75 us per step with logging,
-# 70 without, i.e. about 40 us per instance and step.
-LOG_BYTES_PER_VALUE = 17.6
+# communication point; README, "Benchmarks"): 13.4 MB of JSON MCAP for 20 001 points, /scene
+# included, i.e. 17.6 bytes per logged value and point (protobuf: 7.9 MB, 10.4 bytes);
+# 75 us per step with logging, 70 without, i.e. about 40 us per instance and step.
+LOG_BYTES_PER_VALUE = {"protobuf": 10.4, "json": 17.6}
 SECONDS_PER_INSTANCE_STEP = 40e-6
 MAX_LOG_BYTES = 10e9  # refused above this unless --allow-large-run
 MAX_RUN_SECONDS = 3600.0
@@ -53,18 +53,20 @@ def _duration(seconds: float) -> str:
     return f"{seconds:.2g} s"
 
 
-def estimate(scenario: Scenario, plan: SystemPlan, log: bool) -> tuple[float, float]:
+def estimate(scenario: Scenario, plan: SystemPlan, log: bool,
+             encoding: str = "protobuf") -> tuple[float, float]:
     """(log bytes, run seconds) expected for the run, from its step count."""
     values = sum(len(inst.log_names) for inst in plan.instances.values())
     n = scenario.steps + 1
-    return (n * values * LOG_BYTES_PER_VALUE if log else 0.0,
+    return (n * values * LOG_BYTES_PER_VALUE[encoding] if log else 0.0,
             scenario.steps * len(plan.instances) * SECONDS_PER_INSTANCE_STEP)
 
 
-def check_run_size(scenario: Scenario, plan: SystemPlan, log: bool) -> None:
+def check_run_size(scenario: Scenario, plan: SystemPlan, log: bool,
+                   encoding: str = "protobuf") -> None:
     """Refuse, before anything is loaded, a run whose log or run time would be far beyond
     what anyone runs by accident (e.g. --stop-time 1e6: 670 GB of log)."""
-    size, seconds = estimate(scenario, plan, log)
+    size, seconds = estimate(scenario, plan, log, encoding)
     if size <= MAX_LOG_BYTES and seconds <= MAX_RUN_SECONDS:
         return
     fixes = ["take a larger --step or a shorter --stop-time"]
@@ -76,7 +78,7 @@ def check_run_size(scenario: Scenario, plan: SystemPlan, log: bool) -> None:
         f"this run is too large to start unasked: {scenario.steps:,} steps "
         f"({scenario.stop_time - scenario.start_time:g} s at a step of {scenario.step:g} s) "
         f"would {log_text}take about {_duration(seconds)} (estimated at "
-        f"{LOG_BYTES_PER_VALUE:g} bytes per logged value and step and "
+        f"{LOG_BYTES_PER_VALUE[encoding]:g} bytes per logged value and step ({encoding}) and "
         f"{SECONDS_PER_INSTANCE_STEP * 1e6:g} us per instance and step, as measured for the "
         f"paper's system); the limits are {_size(MAX_LOG_BYTES)} of log and "
         f"{_duration(MAX_RUN_SECONDS)} of run time. {'; '.join(fixes).capitalize()}")
@@ -134,7 +136,7 @@ def run(scenario: Scenario, out: Path | None, background_log: bool | None = None
         check_out_path(Path(out))
     plan, spec = prepare(scenario, log=out is not None)
     if not allow_large:
-        check_run_size(scenario, plan, log=out is not None)
+        check_run_size(scenario, plan, log=out is not None, encoding=log_encoding)
     summary = SummaryObserver(spec)
     observers: list[Observer] = [summary, *extra_observers]
     logger = None

@@ -41,7 +41,10 @@ def pipeline(tmp_path_factory: pytest.TempPathFactory, controller_fmu: Path):
     out["design"] = fivebar("design", "--controller", "FiveBarController.fmu", "--out",
                             "design.json", cwd=work)
     shutil.copy(SHIPPED, work / "paper.toml")
+    # --log-encoding json: these tests hold the JSON log to its layout (test_cosim_binlog.py
+    # checks the protobuf default against it)
     out["run"] = fivebar("run", "paper.toml", "--stop-time", str(STOP), "--out", "run.mcap",
+                         "--log-encoding", "json",
                          cwd=work)
     out["plot"] = fivebar("plot", "run.mcap", "--out", "figures", cwd=work)
     out["info"] = fivebar("info", "run.mcap", cwd=work)

@@ -60,6 +60,7 @@ def test_non_finite_values_are_logged_as_null(tmp_path: Path) -> None:
     fields = [{"name": n, "unit": "rad", "description": "d", "causality": "output"}
               for n in ("a", "b")]
     setup = {"path": str(tmp_path / "x.mcap"), "start_time": 0.0, "step": 0.5, "steps": 2,
+             "encoding": "json",
              "topics": [{"topic": "/x", "instance": "x", "schema_name": "X", "fields": fields,
                          "offset": 0}]}
     recorder = McapRecorder(setup)
