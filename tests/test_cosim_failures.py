@@ -11,6 +11,7 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 from mcap.reader import make_reader
 
@@ -62,9 +63,11 @@ def test_fault_stops_the_run_and_keeps_the_log(tmp_path, fmu_dir, controller_fmu
     assert any(b"not finite" in m.data for m in logs)
 
 
-def test_truncated_file_yields_complete_chunks(tmp_path, fmu_dir, controller_fmu) -> None:
+@pytest.mark.parametrize("encoding", ["protobuf", "json"])
+def test_truncated_file_yields_complete_chunks(tmp_path, fmu_dir, controller_fmu,
+                                               encoding) -> None:
     proc = run("run", str(SHIPPED), "--fmu-dir", str(fmu_dir), "--stop-time", "3",
-               "--out", "full.mcap", "--quiet", cwd=tmp_path)
+               "--out", "full.mcap", "--quiet", "--log-encoding", encoding, cwd=tmp_path)
     assert proc.returncode == 0, proc.stderr
     data = (tmp_path / "full.mcap").read_bytes()
     full = read_run(tmp_path / "full.mcap")
@@ -118,9 +121,11 @@ def test_signal_finishes_the_file(tmp_path, fmu_dir, controller_fmu, signum) -> 
     assert plant == [round(k * STEP * 1e9) for k in range(len(plant))] and len(plant) > 500
 
 
-def test_killed_master_still_gets_its_file_finished(tmp_path, fmu_dir, controller_fmu) -> None:
+@pytest.mark.parametrize("encoding", ["protobuf", "json"])
+def test_killed_master_still_gets_its_file_finished(tmp_path, fmu_dir, controller_fmu,
+                                                    encoding) -> None:
     """SIGKILL on the master: the writer process reads the end of the pipe and finishes."""
-    proc = start_long_run(tmp_path, fmu_dir)
+    proc = start_long_run(tmp_path, fmu_dir, "--log-encoding", encoding)
     wait_for_chunks(tmp_path / "long.partial.mcap", proc)
     os.kill(proc.pid, signal.SIGKILL)
     proc.communicate(timeout=60)
@@ -130,9 +135,14 @@ def test_killed_master_still_gets_its_file_finished(tmp_path, fmu_dir, controlle
         assert time.monotonic() < deadline, "the writer did not finish the file"
         time.sleep(0.1)
     assert not (tmp_path / "long.partial.mcap").exists()
-    _, messages, metadata = read_complete(tmp_path / "long.mcap")
+    summary, messages, metadata = read_complete(tmp_path / "long.mcap")
     assert metadata["fivebar.summary"]["status"] == "incomplete"
     assert len([m for t, m in messages if t == "/plant"]) > 500
+    assert {c.message_encoding for c in summary.channels.values()} == {encoding}
+    log = read_run(tmp_path / "long.mcap")  # decoded: every row of every t_k up to the kill
+    plant = log.topics["/plant"]
+    assert plant.log_times == [round(k * STEP * 1e9) for k in range(plant.count)]
+    assert np.isfinite(plant.column("theta11")).all()
 
 
 def test_killed_inline_writer_leaves_complete_chunks(tmp_path, fmu_dir, controller_fmu) -> None:
