@@ -47,11 +47,12 @@ WRITER_CPU: list[float] = []  # CPU seconds of each writer process (children's r
 
 
 def master_run(fmu_dir: Path, stop: float, log: str | None, out: Path,
-               observe_all: bool = True) -> float:
-    """Loop wall time [s] of one run: log in (None, 'process', 'inline')."""
+               observe_all: bool = True, encoding: str = "protobuf") -> float:
+    """Loop wall time [s] of one run: log in (None, 'process', 'inline'), in `encoding`."""
     scenario = with_overrides(load_scenario(SCENARIO, fmu_dir=fmu_dir), stop_time=stop)
     plan = build_system(scenario, open_archives(scenario), observe_all=observe_all)
-    observers = [] if log is None else [McapLogger(out, background=(log == "process"))]
+    observers = [] if log is None else [McapLogger(out, background=(log == "process"),
+                                                   encoding=encoding)]
     execution = Execution(scenario, plan, observers, log_printer=None)
     before = resource.getrusage(resource.RUSAGE_CHILDREN)
     result = execution.run()

@@ -314,17 +314,24 @@ class McapRecorder:
         values = np.frombuffer(data, dtype="<f8") if not isinstance(data, list) else \
             np.asarray(data, dtype="<f8")
         values = values.reshape(count, -1) if count else values.reshape(0, 0)
-        encoded = [(channels[0], coder.encode(values[:, lo:hi]), coder.size)
+        # the whole batch encoded at once; then, per message, a slice handed straight to the
+        # SDK channel's native log (log_time; the SDK sets publish_time and the sequence)
+        encoded = [(channels[0].log, coder.encode(values[:, lo:hi]), coder.size)
                    for channels, lo, hi, coder, _ in self.topics]
-        add = self.file_out.add
         start, h = self.start_time, self.step
+        every = self.scene_every if self.scene is not None else 0
+        last = self.last_step if self.scene is not None else -1
+        threshold = self.chunk_seconds - 0.5 * h
         for r in range(count):
             k = k0 + r
             t = start + k * h
             t_ns = round(t * 1e9)
-            for channel, blob, size in encoded:
-                add(channel, t_ns, blob[r * size:(r + 1) * size], t_ns, k)
-            self._after_row(k, t, t_ns, values[r])
+            for log, blob, size in encoded:
+                log(blob[r * size:(r + 1) * size], t_ns, None)
+            # the checks of _after_row, inline: it is called for 1 row in 40 here
+            if (every and (k % every == 0 or k == last)) or k == 0 or (
+                    t - self._chunk_t0 >= threshold):
+                self._after_row(k, t, t_ns, values[r])
 
     def _after_row(self, k: int, t: float, t_ns: int, row: Any) -> None:
         if self.scene is not None and (k % self.scene_every == 0 or k == self.last_step):

@@ -1,0 +1,241 @@
+"""The MCAP log: protobuf (the default) against JSON, and ros2msg + CDR for the choice.
+
+Run: .venv/bin/python benchmarks/bench_log.py [--repeats 3] [--stop-time 20]
+     (or `make bench`)
+
+In one run, on the values of a real run of the paper's scenario (the pythonfmu FMUs; the
+native FMUs are built on another branch and are not measured here):
+1. encode cost per message, a /plant message (20 doubles): JSON (%r template), protobuf (the
+   batch encoder of cosim/observers/encodings.py), CDR (header + the row's bytes);
+2. write cost per message: the mcap package's Writer.add_message against the Foxglove SDK's
+   Channel.log (its native MCAP writer);
+3. encode + write per message in the writer: the recorder on the instance topics, JSON
+   (mcap writer) against protobuf (SDK), and the bytes per simulated second of each;
+4. the writer process's CPU per step over a whole logged run (/scene at 25 Hz included);
+5. the paper's run fully logged (writer process, each encoding) against the same run
+   without logging: the loop's wall time, x real time and what the log adds.
+The minimum of the repeats is the least disturbed figure (the machine is shared).
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+from bench_cosim import WRITER_CPU, master_run
+from mcap.writer import CompressionType, Writer
+
+from cosim.observers.encodings import ProtoRows
+from cosim.observers.recorder import McapRecorder
+from cosim.runlog import read_run
+from fmu_src.build import build_fmus
+
+CDR_HEADER = b"\x00\x01\x00\x00"  # CDR, little endian: float64 fields need no padding after
+BATCH = 100  # rows per batch, as the logger sends them (0.1 s at h = 1e-3)
+
+
+def best_of(repeats: int, fn) -> float:
+    return min(fn() for _ in range(repeats))
+
+
+def rows_of(path: Path) -> tuple[np.ndarray, list[dict]]:
+    """Every logged value of a run as a (points, width) array, and the recorder's topics."""
+    log = read_run(path)
+    columns, topics, offset = [], [], 0
+    for name in ("/plant", "/controller"):
+        topic = log.topics[name]
+        columns += [topic.column(f) for f in topic.fields]
+        topics.append({"topic": name, "instance": name[1:],
+                       "schema_name": topic.schema_name.split(".")[-1], "offset": offset,
+                       "fields": [{"name": f, "unit": topic.unit(f), "description": "",
+                                   "causality": ""} for f in topic.fields]})
+        offset += len(topic.fields)
+    return np.column_stack(columns), topics
+
+
+def encode_costs(rows: np.ndarray, width: int, repeats: int) -> dict[str, float]:
+    """us per /plant-sized message (the first `width` values of each row)."""
+    values = rows[:, :width]
+    n = values.shape[0] - values.shape[0] % BATCH
+    template = "{" + ",".join(f'"v{i}":%r' for i in range(width)) + "}"
+    as_lists = values.tolist()
+
+    def json_text() -> float:
+        a = time.perf_counter()
+        for row in as_lists[:n]:
+            (template % tuple(row)).encode()
+        return time.perf_counter() - a
+
+    coder = ProtoRows(width, BATCH)
+
+    def protobuf() -> float:
+        a = time.perf_counter()
+        for k0 in range(0, n, BATCH):
+            blob, size = coder.encode(values[k0:k0 + BATCH]), coder.size
+            for r in range(BATCH):
+                blob[r * size:(r + 1) * size]
+        return time.perf_counter() - a
+
+    def cdr() -> float:
+        a = time.perf_counter()
+        for k0 in range(0, n, BATCH):
+            raw, size = values[k0:k0 + BATCH].tobytes(), 8 * width
+            for r in range(BATCH):
+                CDR_HEADER + raw[r * size:(r + 1) * size]
+        return time.perf_counter() - a
+
+    return {name: best_of(repeats, fn) / n * 1e6 for name, fn in
+            (("JSON", json_text), ("protobuf", protobuf), ("CDR", cdr))}
+
+
+def write_costs(payload: bytes, n: int, repeats: int) -> dict[str, float]:
+    """us per message handed to each writer (lz4 chunks, closed every 250 messages)."""
+    import foxglove
+    from foxglove.mcap import MCAPCompression, MCAPWriteOptions
+
+    def mcap_writer() -> float:
+        with tempfile.TemporaryDirectory() as tmp, open(Path(tmp) / "m.mcap", "wb") as f:
+            w = Writer(f, chunk_size=64 * 2**20, compression=CompressionType.LZ4)
+            w.start()
+            channel = w.register_channel("/x", "protobuf", w.register_schema(
+                "x", "protobuf", b""))
+            a = time.perf_counter()
+            for k in range(n):
+                w.add_message(channel, k, payload, k, k)
+                if k % 250 == 0:
+                    w.flush()
+            elapsed = time.perf_counter() - a
+            w.finish()
+        return elapsed
+
+    def sdk_writer() -> float:
+        with tempfile.TemporaryDirectory() as tmp:
+            context = foxglove.Context()
+            w = foxglove.open_mcap(Path(tmp) / "s.mcap", context=context,
+                                   writer_options=MCAPWriteOptions(
+                                       compression=MCAPCompression.Lz4, chunk_size=64 * 2**20))
+            channel = foxglove.Channel("/x", schema=foxglove.Schema(
+                name="x", encoding="protobuf", data=b""), message_encoding="protobuf",
+                context=context).base
+            a = time.perf_counter()
+            for k in range(n):
+                channel.log(payload, k, None)
+                if k % 250 == 0:
+                    w.flush()
+            elapsed = time.perf_counter() - a
+            w.close()
+        return elapsed
+
+    return {"mcap Writer.add_message": best_of(repeats, mcap_writer) / n * 1e6,
+            "Foxglove SDK Channel.log": best_of(repeats, sdk_writer) / n * 1e6}
+
+
+def recorder_costs(rows: np.ndarray, topics: list[dict], step: float,
+                   repeats: int) -> dict[str, dict[str, float]]:
+    """The recorder on the instance topics (everything the writer does but /scene)."""
+    count = rows.shape[0] - rows.shape[0] % BATCH
+    flat = np.ascontiguousarray(rows[:count])
+    messages = count * len(topics)
+    out = {}
+    for encoding in ("json", "protobuf"):
+        elapsed, size = math.inf, 0
+        for _ in range(repeats):
+            with tempfile.TemporaryDirectory() as tmp:
+                path = Path(tmp) / "r.mcap"
+                recorder = McapRecorder({
+                    "path": str(path), "start_time": 0.0, "step": step,
+                    "steps": count - 1, "topics": topics, "encoding": encoding,
+                    "batch_steps": BATCH})
+                a = time.perf_counter()
+                for k0 in range(0, count, BATCH):
+                    recorder.rows(k0, BATCH, memoryview(flat[k0:k0 + BATCH]).cast("B").cast("d"))
+                elapsed = min(elapsed, time.perf_counter() - a)
+                recorder.finish({"status": "ok"})
+                size = path.stat().st_size
+        out[encoding] = {"us per message": elapsed / messages * 1e6,
+                         "us per step": elapsed / count * 1e6,
+                         "kB per simulated second": size / (count * step) / 1e3}
+    return out
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--stop-time", type=float, default=20.0)
+    args = parser.parse_args()
+    stop, repeats = args.stop_time, args.repeats
+    step = 1e-3
+    steps = round(stop / step)
+    with tempfile.TemporaryDirectory(prefix="bench_log_") as tmp:
+        work = Path(tmp)
+        build_fmus(work)
+        master_run(work, min(stop, 5.0), "inline", work / "values.mcap")
+        rows, topics = rows_of(work / "values.mcap")
+        width = len(topics[0]["fields"])
+
+        print(f"1. encode, one /plant message ({width} doubles, a run's values) [us/message]:")
+        enc = encode_costs(rows, width, repeats)
+        for name, us in enc.items():
+            print(f"  {name:9s} {us:6.2f}   ({enc['JSON'] / us:5.1f}x faster than JSON)")
+        template = "{" + ",".join(f'"{f["name"]}":%r' for f in topics[0]["fields"]) + "}"
+        sizes = {"JSON": len((template % tuple(rows[len(rows) // 2, :width])).encode()),
+                 "protobuf": ProtoRows(width, 1).size, "CDR": len(CDR_HEADER) + 8 * width}
+        print("  bytes per message: " + ", ".join(f"{k} {v}" for k, v in sizes.items()))
+
+        payload = ProtoRows(width, 1).encode(rows[:1, :width])
+        print("2. write, one message of that size [us/message]:")
+        wr = write_costs(payload, 40_000, repeats)
+        for name, us in wr.items():
+            print(f"  {name:26s} {us:6.2f}")
+        ratio = wr["mcap Writer.add_message"] / wr["Foxglove SDK Channel.log"]
+        print(f"  ratio: the SDK writes {ratio:.1f}x faster")
+
+        print("3. encode + write in the writer (the recorder, instance topics, lz4):")
+        rec = recorder_costs(rows, topics, step, repeats)
+        for encoding, c in rec.items():
+            print(f"  {encoding:9s} {c['us per message']:6.2f} us/message  "
+                  f"{c['us per step']:6.2f} us/step  "
+                  f"{c['kB per simulated second']:7.1f} kB per simulated second")
+        js, pb = rec["json"], rec["protobuf"]
+        print(f"  ratio JSON / protobuf: {js['us per message'] / pb['us per message']:.1f}x the "
+              f"time, {js['kB per simulated second'] / pb['kB per simulated second']:.2f}x the "
+              "bytes")
+
+        print(f"4./5. the paper's run, {stop:g} s at h = 1e-3 ({steps} steps), pythonfmu FMUs, "
+              f"{repeats} repeats (loop wall time, min):")
+        cases = {"no log": None, "json": "json", "protobuf": "protobuf"}
+        walls: dict[str, list[float]] = {k: [] for k in cases}
+        cpu: dict[str, list[float]] = {k: [] for k in cases if cases[k]}
+        files: dict[str, int] = {}
+        for _ in range(repeats):
+            for name, encoding in cases.items():
+                out = work / f"{name}.mcap"
+                before = len(WRITER_CPU)
+                walls[name].append(master_run(work, stop, None if encoding is None
+                                              else "process", out,
+                                              encoding=encoding or "protobuf"))
+                if encoding:
+                    cpu[name].append(WRITER_CPU[before])
+                    files[name] = out.stat().st_size
+        base = min(walls["no log"])
+        for name, values in walls.items():
+            b = min(values)
+            line = (f"  {name:9s} {b:6.2f} s  {b / steps * 1e6:6.1f} us/step  "
+                    f"{stop / b:6.1f}x real time")
+            if name in cpu:
+                line += (f"  log adds {100 * (b / base - 1):+5.1f} %  writer CPU "
+                         f"{min(cpu[name]) / steps * 1e6:5.1f} us/step  "
+                         f"file {files[name] / 1e6:5.1f} MB")
+            print(line)
+        print("  native FMUs: not on this branch (another helper builds them); "
+              "rerun this benchmark there.")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
