@@ -163,6 +163,27 @@ def recorder_costs(rows: np.ndarray, topics: list[dict], step: float,
     return out
 
 
+def scene_costs(rows: np.ndarray, repeats: int) -> dict[str, float]:
+    """us per /scene message (the paper's geometry, a 6.5 s trace at 25 Hz: 162 points)."""
+    from cosim.scene import FiveBarScene, Geometry
+
+    geometry = Geometry(l11=0.1, l12=0.15, l21=0.1, l22=0.15, base_distance=0.1,
+                        center_x=0.0, center_y=0.19, radius=0.01)
+    angles = rows[::40, :4].tolist()
+    out = {}
+    for encoding in ("json", "protobuf"):
+        def draw(encoding: str = encoding) -> float:
+            scene = FiveBarScene(geometry, trace_points=163, encoding=encoding)
+            for th in angles[:163]:  # fill the trace first: the cost of a full one
+                scene.update(0, *th)
+            a = time.perf_counter()
+            for i, th in enumerate(angles):
+                scene.update(i, *th, (0.0, 0.19))
+            return time.perf_counter() - a
+        out[encoding] = best_of(repeats, draw) / len(angles) * 1e6
+    return out
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeats", type=int, default=3)
@@ -205,6 +226,15 @@ def main() -> int:
         print(f"  ratio JSON / protobuf: {js['us per message'] / pb['us per message']:.1f}x the "
               f"time, {js['kB per simulated second'] / pb['kB per simulated second']:.2f}x the "
               "bytes")
+
+        sc = scene_costs(rows, repeats)
+        print("  /scene (25 Hz, 162-point trace): " + ", ".join(
+            f"{k} {v:.0f} us/message = {v * 25 * step:.1f} us/step" for k, v in sc.items()))
+        for encoding in ("json", "protobuf"):
+            before = len(WRITER_CPU)
+            master_run(work, 0.01, "process", work / "startup.mcap", encoding=encoding)
+            print(f"  writer process start-up and set-up ({encoding}, a 10-step run): "
+                  f"{WRITER_CPU[before]:.2f} s of CPU")
 
         print(f"4./5. the paper's run, {stop:g} s at h = 1e-3 ({steps} steps), pythonfmu FMUs, "
               f"{repeats} repeats (loop wall time, min):")

@@ -137,20 +137,26 @@ def test_a_run_far_too_large_is_refused_with_the_figures(tmp_path, fmu_dir,
     proc = fivebar(*paper(fmu_dir, "--stop-time", "1e6", "--out", "big.mcap"), cwd=tmp_path)
     assert proc.returncode == 2
     err = proc.stderr
-    assert "1,000,000,000 steps" in err and "669 GB of log" in err and "22.2 h" in err
+    assert "1,000,000,000 steps" in err and "395 GB of log" in err and "22.2 h" in err
     assert "--no-log" in err and "--allow-large-run" in err and "larger --step" in err
     assert not (tmp_path / "big.mcap").exists() and not (tmp_path / "big.partial.mcap").exists()
+    # the JSON log is estimated at its own size per value
+    js = fivebar(*paper(fmu_dir, "--stop-time", "1e6", "--out", "big.mcap", "--log-encoding",
+                        "json"), cwd=tmp_path)
+    assert js.returncode == 2 and "669 GB of log" in js.stderr
 
 
 def test_the_log_size_estimate_is_what_a_run_writes(tmp_path, fmu_dir, controller_fmu,
                                                     monkeypatch) -> None:
     scenario = with_overrides(load_scenario(SHIPPED, fmu_dir=fmu_dir), stop_time=1.0)
     plan, _ = runner.prepare(scenario)
-    size, seconds = runner.estimate(scenario, plan, log=True)
-    outcome = runner.run(scenario, tmp_path / "one.mcap", progress=False)
-    assert outcome.result.ok
-    written = (tmp_path / "one.mcap").stat().st_size
-    assert 0.8 < size / written < 1.25, (size, written)
+    for encoding in ("json", "protobuf"):  # the protobuf default last: used below
+        size, seconds = runner.estimate(scenario, plan, log=True, encoding=encoding)
+        outcome = runner.run(scenario, tmp_path / "one.mcap", progress=False,
+                             log_encoding=encoding)
+        assert outcome.result.ok
+        written = (tmp_path / "one.mcap").stat().st_size
+        assert 0.8 < size / written < 1.25, (encoding, size, written)
     assert seconds == pytest.approx(1000 * 2 * 40e-6)
     # above the limit: refused unless allowed
     monkeypatch.setattr(runner, "MAX_LOG_BYTES", size / 2)
