@@ -114,6 +114,16 @@ def _live_options(args: argparse.Namespace) -> dict | None:
     port = 8765 if args.port is None else args.port
     if not 0 <= port <= 65535:
         raise ScenarioError(f"--port {port}: give a TCP port 0..65535 (0: any free port)")
+    if port:
+        import socket
+
+        with socket.socket() as probe:  # taken now: say so before anything runs
+            try:
+                probe.bind(("127.0.0.1", port))
+            except OSError as exc:
+                raise ScenarioError(f"--port {port}: 127.0.0.1:{port} is not free "
+                                    f"({exc.strerror}); pass another --port, or --port 0 for "
+                                    "any free one") from None
     return {"host": "127.0.0.1", "port": port}
 
 

@@ -305,12 +305,15 @@ def _subscribe(ws, topic: str) -> dict:
     raise AssertionError(f"{topic} was never advertised")
 
 
-def test_live_view_serves_the_values_of_the_file(tmp_path, fmu_dir, controller_fmu) -> None:
+@pytest.mark.parametrize("encoding", ["protobuf", "json"])
+def test_live_view_serves_the_values_of_the_file(tmp_path, fmu_dir, controller_fmu,
+                                                 encoding) -> None:
     """A real WebSocket client subscribes to /plant while the run goes (paced to real time),
     decodes the messages with the advertised schema: the file's values at the same t_k."""
     from websockets.sync.client import connect
 
-    proc, port = _start_live(fmu_dir, tmp_path, "--port", str(_free_port()))
+    proc, port = _start_live(fmu_dir, tmp_path, "--port", str(_free_port()),
+                             "--log-encoding", encoding)
     received: list[tuple[int, bytes]] = []
     try:
         with connect(f"ws://127.0.0.1:{port}", subprotocols=["foxglove.sdk.v1"],
@@ -330,20 +333,31 @@ def test_live_view_serves_the_values_of_the_file(tmp_path, fmu_dir, controller_f
             proc.communicate()
     assert proc.returncode == 0, err
     assert len(received) == 200
-    schema = Schema(id=1, name=channel["schemaName"], encoding=channel["schemaEncoding"],
-                    data=base64.b64decode(channel["schema"]))
-    assert channel["encoding"] == "protobuf" and channel["schemaName"] == "fivebar.FiveBarPlant"
-    decode = DecoderFactory().decoder_for("protobuf", schema)
     plant = read_run(tmp_path / "live.mcap").topics["/plant"]
     assert plant.count == N + 1  # the file is still written, whole
-    index = {t: i for i, t in enumerate(plant.log_times)}
+    assert channel["encoding"] == plant.message_encoding == encoding
+    assert channel["schemaName"] == plant.schema_name
     names = plant.fields
-    fields = field_names(names)
+    if encoding == "protobuf":
+        schema = Schema(id=1, name=channel["schemaName"], encoding=channel["schemaEncoding"],
+                        data=base64.b64decode(channel["schema"]))
+        message_of = DecoderFactory().decoder_for("protobuf", schema)
+        fields = field_names(names)
+
+        def decode(payload: bytes) -> list:
+            message = message_of(payload)
+            return [getattr(message, f) for f in fields]
+    else:
+        assert json.loads(channel["schema"])["properties"].keys() == set(names)
+
+        def decode(payload: bytes) -> list:
+            row = json.loads(payload)
+            return [row[n] for n in names]
+    index = {t: i for i, t in enumerate(plant.log_times)}
     for log_time, payload in received:
         k = index[log_time]  # every message is one of the file's t_k ...
-        message = decode(payload)
         # ... with the file's values, field by field
-        assert [getattr(message, f) for f in fields] == [plant.rows[k][n] for n in names]
+        assert decode(payload) == [plant.rows[k][n] for n in names]
     times = [t for t, _ in received]
     assert times == sorted(times) and len(set(times)) == len(times)
     summary = read_run(tmp_path / "live.mcap").metadata["fivebar.summary"]
@@ -379,6 +393,28 @@ def test_viewers_that_leave_or_stall_never_break_the_run(tmp_path, fmu_dir,
     assert log.complete and log.metadata["fivebar.summary"]["status"] == "ok"
     assert log.topics["/plant"].count == log.topics["/controller"].count == round(
         stop / STEP) + 1
+
+
+def test_a_port_in_use_is_refused(tmp_path) -> None:
+    """Before the run by the command line; and by the writer itself (the port taken in
+    between), before it creates the file."""
+    with socket.socket() as busy:
+        busy.bind(("127.0.0.1", 0))
+        busy.listen()
+        port = busy.getsockname()[1]
+        proc = subprocess.run([sys.executable, "-m", "cosim.cli", "run", "--out", "x.mcap",
+                               "--live", "--port", str(port)], cwd=tmp_path,
+                              capture_output=True, text=True, timeout=60)
+        assert proc.returncode == 2, proc.stderr
+        assert (f"--port {port}: 127.0.0.1:{port} is not free" in proc.stderr
+                and "--port 0 for any free one" in proc.stderr)
+        for encoding in ("protobuf", "json"):
+            setup = {"path": str(tmp_path / f"{encoding}.mcap"), "start_time": 0.0,
+                     "step": 0.5, "steps": 2, "encoding": encoding, "topics": [],
+                     "live": {"host": "127.0.0.1", "port": port}}
+            with pytest.raises(RuntimeError, match=f"cannot listen on 127.0.0.1:{port}"):
+                McapRecorder(setup)
+    assert sorted(p.name for p in tmp_path.iterdir()) == []
 
 
 @pytest.mark.parametrize("args, message", [

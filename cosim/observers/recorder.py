@@ -119,6 +119,19 @@ class FoxgloveOut:
 
         self._fox = foxglove
         self.context = foxglove.Context()
+        self.server = None
+        if live is not None:  # first: a port in use leaves no file behind
+            host, port = live.get("host", "127.0.0.1"), int(live["port"])
+            try:
+                self.server = foxglove.start_server(
+                    name="fivebar", host=host, port=port, context=self.context,
+                    capabilities=[foxglove.Capability.Time])
+            except RuntimeError as exc:
+                raise RuntimeError(f"the live view cannot listen on {host}:{port} ({exc}); "
+                                   "pass another --port, or --port 0 for any free one"
+                                   ) from None
+            print(f"fivebar: live view on ws://{host}:{self.server.port} (Foxglove WebSocket); "
+                  f"open {self.server.app_url()}", file=sys.stderr, flush=True)
         self.mcap = None
         if path is not None:
             codec = {"lz4": MCAPCompression.Lz4, "zstd": MCAPCompression.Zstd,
@@ -126,14 +139,6 @@ class FoxgloveOut:
             options = MCAPWriteOptions(compression=codec, chunk_size=chunk_bytes)
             self.mcap = foxglove.open_mcap(path, allow_overwrite=True, context=self.context,
                                            writer_options=options)
-        self.server = None
-        if live is not None:
-            self.server = foxglove.start_server(
-                name="fivebar", host=live.get("host", "127.0.0.1"), port=int(live["port"]),
-                context=self.context, capabilities=[foxglove.Capability.Time])
-            host = live.get("host", "127.0.0.1")
-            print(f"fivebar: live view on ws://{host}:{self.server.port} (Foxglove WebSocket); "
-                  f"open {self.server.app_url()}", file=sys.stderr, flush=True)
         self._channels: list[Any] = []  # kept alive: a channel closes when collected
 
     def channel(self, topic: str, schema: tuple[str, str, bytes], message_encoding: str,
@@ -214,10 +219,9 @@ class McapRecorder:
         live = setup.get("live")
         if binary:  # one SDK context: the file and the live view from the same log call
             self.outs: list[Any] = [FoxgloveOut(self.path, compression, chunk_bytes, live)]
-        else:
-            self.outs = [McapOut(self.path, compression, chunk_bytes)]
-            if live is not None:
-                self.outs.append(FoxgloveOut(None, compression, chunk_bytes, live))
+        else:  # the live view's server first: a port in use leaves no file behind
+            server = [FoxgloveOut(None, compression, chunk_bytes, live)] if live else []
+            self.outs = [McapOut(self.path, compression, chunk_bytes), *server]
         self.file_out = self.outs[0]
         # per instance topic: (channels (one per out), lo, hi, JSON template or protobuf
         # encoder, FMI names)
