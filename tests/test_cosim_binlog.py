@@ -168,6 +168,22 @@ def test_field_names_are_mangled_stably_and_decode() -> None:
     assert [(m["name"], m["field"]) for m in meta] == list(zip(names, mangled, strict=True))
 
 
+def test_schema_bytes_are_what_protobuf_serializes() -> None:
+    """The hand-written FileDescriptorSet is google.protobuf's own, byte for byte."""
+    from google.protobuf import descriptor_pb2
+
+    names = ["theta11", "Kp[1,1]", *[f"v{i}" for i in range(20)]]
+    fields = [{"name": n, "unit": "", "causality": "output", "description": ""} for n in names]
+    fds = descriptor_pb2.FileDescriptorSet()
+    f = fds.file.add(name="fivebar/Odd.proto", package="fivebar", syntax="proto3")
+    message = f.message_type.add(name="Odd")
+    for number, (fmi, name) in enumerate(zip(names, field_names(names), strict=True), 1):
+        message.field.add(name=name, number=number, json_name=fmi,
+                          type=descriptor_pb2.FieldDescriptorProto.TYPE_DOUBLE,
+                          label=descriptor_pb2.FieldDescriptorProto.LABEL_OPTIONAL)
+    assert file_descriptor_set("Odd", fields) == fds.SerializeToString()
+
+
 def test_non_finite_values_in_both_encodings(tmp_path: Path) -> None:
     """protobuf keeps NaN and infinities; JSON writes null (read back as NaN)."""
     fields = [{"name": n, "unit": "rad", "description": "d", "causality": "output"}

@@ -29,7 +29,6 @@ import json
 import re
 
 import numpy as np
-from google.protobuf import descriptor_pb2
 
 PACKAGE = "fivebar"
 _IDENT = re.compile(r"[A-Za-z][A-Za-z0-9_]*\Z")
@@ -64,24 +63,46 @@ def schema_name(model_identifier: str) -> str:
 
 
 def file_descriptor_set(model_identifier: str, fields: list[dict[str, str]]) -> bytes:
-    """The serialized FileDescriptorSet of an instance topic's message (MCAP schema data)."""
+    """The serialized FileDescriptorSet of an instance topic's message (MCAP schema data).
+
+    Written by hand, field by field in number order as protobuf serializes it (the test
+    compares it with google.protobuf's descriptor_pb2, byte for byte): importing
+    descriptor_pb2 would add 20 ms of CPU (a tenth) to the writer process's start-up."""
     if len(fields) > MAX_FIELDS:
         raise ValueError(f"{model_identifier}: {len(fields)} logged variables; the protobuf "
                          f"encoding takes at most {MAX_FIELDS}: log it with --log-encoding json")
-    fds = descriptor_pb2.FileDescriptorSet()
-    f = fds.file.add()
-    f.name = f"{PACKAGE}/{model_identifier}.proto"
-    f.package = PACKAGE
-    f.syntax = "proto3"
-    message = f.message_type.add()
-    message.name = model_identifier
+    message = _string(1, model_identifier)  # DescriptorProto.name
     for number, (spec, name) in enumerate(
             zip(fields, field_names([s["name"] for s in fields]), strict=True), start=1):
-        fd = message.field.add()
-        fd.name, fd.number, fd.json_name = name, number, spec["name"]
-        fd.type = descriptor_pb2.FieldDescriptorProto.TYPE_DOUBLE
-        fd.label = descriptor_pb2.FieldDescriptorProto.LABEL_OPTIONAL
-    return fds.SerializeToString()
+        # FieldDescriptorProto: name 1, number 3, label 4 (LABEL_OPTIONAL = 1),
+        # type 5 (TYPE_DOUBLE = 1), json_name 10
+        field = (_string(1, name) + _key(3, 0) + _varint(number) + _key(4, 0) + _varint(1)
+                 + _key(5, 0) + _varint(1) + _string(10, spec["name"]))
+        message += _bytes(2, field)  # DescriptorProto.field
+    file = (_string(1, f"{PACKAGE}/{model_identifier}.proto") + _string(2, PACKAGE)
+            + _bytes(4, message) + _string(12, "proto3"))  # FileDescriptorProto
+    return _bytes(1, file)  # FileDescriptorSet.file
+
+
+def _varint(value: int) -> bytes:
+    out = bytearray()
+    while value >= 0x80:
+        out.append(value & 0x7F | 0x80)
+        value >>= 7
+    out.append(value)
+    return bytes(out)
+
+
+def _key(number: int, wire_type: int) -> bytes:
+    return _varint(number << 3 | wire_type)
+
+
+def _bytes(number: int, payload: bytes) -> bytes:
+    return _key(number, 2) + _varint(len(payload)) + payload
+
+
+def _string(number: int, text: str) -> bytes:
+    return _bytes(number, text.encode())
 
 
 def fields_metadata(fields: list[dict[str, str]]) -> str:
@@ -93,12 +114,7 @@ def fields_metadata(fields: list[dict[str, str]]) -> str:
 
 
 def _tag(number: int) -> bytes:
-    value, out = (number << 3) | 1, bytearray()  # wire type 1: 64-bit
-    while value >= 0x80:
-        out.append(value & 0x7F | 0x80)
-        value >>= 7
-    out.append(value)
-    return bytes(out)
+    return _key(number, 1)  # wire type 1: 64-bit
 
 
 class ProtoRows:
