@@ -142,7 +142,8 @@ def recorder_costs(log_path: Path, steps: int = 5000) -> dict[str, dict[str, flo
     setup_topics, offset = [], 0
     for topic, names in fields:
         setup_topics.append({"topic": topic.name, "instance": topic.name[1:],
-                             "schema_name": topic.schema_name, "offset": offset,
+                             # the model identifier ("fivebar.X" in a protobuf log)
+                             "schema_name": topic.schema_name.split(".")[-1], "offset": offset,
                              "fields": [{"name": f, "unit": topic.unit(f), "description": "",
                                          "causality": ""} for f in names]})
         offset += len(names)

@@ -182,6 +182,8 @@ def test_schema_bytes_are_what_protobuf_serializes() -> None:
                           type=descriptor_pb2.FieldDescriptorProto.TYPE_DOUBLE,
                           label=descriptor_pb2.FieldDescriptorProto.LABEL_OPTIONAL)
     assert file_descriptor_set("Odd", fields) == fds.SerializeToString()
+    with pytest.raises(ValueError, match="'fivebar.Odd' is not an identifier"):
+        file_descriptor_set("fivebar.Odd", fields)
 
 
 def test_non_finite_values_in_both_encodings(tmp_path: Path) -> None:

@@ -68,6 +68,9 @@ def file_descriptor_set(model_identifier: str, fields: list[dict[str, str]]) -> 
     Written by hand, field by field in number order as protobuf serializes it (the test
     compares it with google.protobuf's descriptor_pb2, byte for byte): importing
     descriptor_pb2 would add 20 ms of CPU (a tenth) to the writer process's start-up."""
+    if not _IDENT.match(model_identifier):
+        raise ValueError(f"model identifier {model_identifier!r} is not an identifier: it "
+                         "cannot name a protobuf message; log with --log-encoding json")
     if len(fields) > MAX_FIELDS:
         raise ValueError(f"{model_identifier}: {len(fields)} logged variables; the protobuf "
                          f"encoding takes at most {MAX_FIELDS}: log it with --log-encoding json")
