@@ -131,43 +131,48 @@ class FiveBarScene:
         return text.encode()
 
     def _protobuf(self, t_ns, chains, joints, tip, ref) -> bytes:
-        """The same entities as `_json`, as the SDK's typed messages."""
+        """The same entities as `_json`, as the SDK's typed messages (the constant parts,
+        colours, poses and the reference circle, built once: converting them is most of the
+        cost of a message)."""
         w, j = self.link_width, self.joint_size
         m = _pb
-        upright = m.Quaternion(x=0.0, y=0.0, z=0.0, w=1.0)
-        identity = m.Pose(position=m.Vector3(x=0.0, y=0.0, z=0.0), orientation=upright)
+        if not hasattr(self, "_pbc"):
+            upright = m.Quaternion(x=0.0, y=0.0, z=0.0, w=1.0)
+            identity = m.Pose(position=m.Vector3(x=0.0, y=0.0, z=0.0), orientation=upright)
+            colors = {id(c): m.Color(r=c["r"], g=c["g"], b=c["b"], a=c["a"]) for c in (
+                *CHAIN_COLORS, JOINT_COLOR, REFERENCE_COLOR, TRACE_COLOR)}
+            circle = None if self._circle is None else m.LinePrimitive(
+                type=m.LinePrimitiveLineType.LineLoop, pose=identity, thickness=0.3 * w,
+                points=self._circle, color=colors[id(REFERENCE_COLOR)])
+            self._pbc = (upright, identity, colors, circle, m.Duration(sec=0, nsec=0))
+        upright, identity, colors, circle, forever = self._pbc
         sec, nsec = divmod(t_ns, 1_000_000_000)
         stamp = m.Timestamp(sec=sec, nsec=nsec)
+        strip = m.LinePrimitiveLineType.LineStrip
 
-        def color(c: dict) -> object:
-            return m.Color(r=c["r"], g=c["g"], b=c["b"], a=c["a"])
-
-        def line(kind, points, c, thickness):
-            return m.LinePrimitive(type=kind, pose=identity, thickness=thickness,
-                                   points=points, color=color(c))
+        def line(points, c, thickness):
+            return m.LinePrimitive(type=strip, pose=identity, thickness=thickness,
+                                   points=points, color=colors[id(c)])
 
         def sphere(x, y, d, c):
             return m.SpherePrimitive(pose=m.Pose(position=m.Vector3(x=x, y=y, z=0.0),
                                                  orientation=upright),
-                                     size=m.Vector3(x=d, y=d, z=d), color=color(c))
+                                     size=m.Vector3(x=d, y=d, z=d), color=colors[id(c)])
 
         def entity(entity_id, lines=(), spheres=()):
             return m.SceneEntity(timestamp=stamp, frame_id=FRAME, id=entity_id,
-                                 lifetime=m.Duration(sec=0, nsec=0), lines=list(lines),
-                                 spheres=list(spheres))
+                                 lifetime=forever, lines=list(lines), spheres=list(spheres))
 
-        strip, loop = m.LinePrimitiveLineType.LineStrip, m.LinePrimitiveLineType.LineLoop
         entities = [
-            entity("mechanism", lines=[line(strip, _pb_points(chain), c, w)
+            entity("mechanism", lines=[line(_pb_points(chain), c, w)
                                        for chain, c in zip(chains, CHAIN_COLORS, strict=True)],
                    spheres=[sphere(x, y, j, JOINT_COLOR) for x, y in joints]
                    + [sphere(*tip, 0.8 * j, TRACE_COLOR)]),
-            entity("trace", lines=[line(strip, list(self.trace), TRACE_COLOR, 0.3 * w)]),
+            entity("trace", lines=[line(list(self.trace), TRACE_COLOR, 0.3 * w)]),
         ]
-        if self._circle is not None:
+        if circle is not None:
             spheres = [] if ref is None else [sphere(ref[0], ref[1], 0.5 * j, REFERENCE_COLOR)]
-            entities.append(entity("reference", spheres=spheres,
-                                   lines=[line(loop, self._circle, REFERENCE_COLOR, 0.3 * w)]))
+            entities.append(entity("reference", spheres=spheres, lines=[circle]))
         return m.SceneUpdate(entities=entities).encode()
 
 
