@@ -334,8 +334,10 @@ def test_live_view_serves_the_values_of_the_file(tmp_path, fmu_dir, controller_f
                              "--log-encoding", encoding)
     received: list[tuple[int, bytes]] = []
     try:
+        # max_queue=None: frames keep being read after the last recv, so that the close
+        # handshake is not stuck behind unread messages (websockets pauses reading otherwise)
         with connect(f"ws://127.0.0.1:{port}", subprotocols=["foxglove.sdk.v1"],
-                     open_timeout=30, max_size=None) as ws:
+                     open_timeout=30, max_size=None, max_queue=None) as ws:
             channel = _subscribe(ws, "/plant")
             deadline = time.monotonic() + 60
             while len(received) < 200 and time.monotonic() < deadline:
@@ -394,8 +396,10 @@ def test_viewers_that_leave_or_stall_never_break_the_run(tmp_path, fmu_dir,
                              "--stop-time", str(stop))
     url = f"ws://127.0.0.1:{port}"
     try:
+        # close_timeout: leaving, the stalled client does not wait for a close handshake
+        # stuck behind the messages it never read
         with connect(url, subprotocols=["foxglove.sdk.v1"], open_timeout=30, max_size=None,
-                     max_queue=1) as stalled:
+                     max_queue=1, close_timeout=1) as stalled:
             _subscribe(stalled, "/plant")
             with connect(url, subprotocols=["foxglove.sdk.v1"], open_timeout=30) as quick:
                 _subscribe(quick, "/controller")
