@@ -387,19 +387,26 @@ def test_live_view_serves_the_values_of_the_file(tmp_path, fmu_dir, controller_f
 
 def test_viewers_that_leave_or_stall_never_break_the_run(tmp_path, fmu_dir,
                                                          controller_fmu) -> None:
-    """Unpaced, one client subscribes and never reads again (the server's queue for it
-    fills), another connects and leaves at once: the run finishes and its file is whole."""
+    """One client subscribes and never reads again (the server's queue for it fills),
+    another connects and leaves at once: the run finishes and its file is whole. Paced to
+    4x real time, so that the viewers come while it runs (2.5 s); still 4000 /plant
+    messages a second."""
     from websockets.sync.client import connect
 
     stop = 10.0
-    proc, port = _start_live(fmu_dir, tmp_path, "--port", "0", "--live-rate", "0",
+    proc, port = _start_live(fmu_dir, tmp_path, "--port", "0", "--live-rate", "4",
                              "--stop-time", str(stop))
     url = f"ws://127.0.0.1:{port}"
     try:
-        # close_timeout: leaving, the stalled client does not wait for a close handshake
-        # stuck behind the messages it never read
-        with connect(url, subprotocols=["foxglove.sdk.v1"], open_timeout=30, max_size=None,
-                     max_queue=1, close_timeout=1) as stalled:
+        # a 4 KiB receive buffer and a queue of one frame: the 1.9 MB of /plant this run
+        # sends cannot go anywhere once the client stops reading (the run must not wait);
+        # close_timeout: leaving, it does not wait for a close handshake stuck behind the
+        # messages it never read
+        sock = socket.socket()
+        sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4096)
+        sock.connect(("127.0.0.1", port))
+        with connect(url, sock=sock, subprotocols=["foxglove.sdk.v1"], open_timeout=30,
+                     max_size=None, max_queue=1, close_timeout=1) as stalled:
             _subscribe(stalled, "/plant")
             with connect(url, subprotocols=["foxglove.sdk.v1"], open_timeout=30) as quick:
                 _subscribe(quick, "/controller")
