@@ -5,7 +5,8 @@
 - tracking_error.png: |e| on a log scale;
 - end_effector.png: the end-effector path against the reference circle.
 Variables are found by their FMI names (the FMUs' interface is a contract), in whichever
-instance's topic carries them; units come from the topics' JSON schemas.
+instance's topic carries them; units come from the topics' schemas (JSON) or channel
+metadata (protobuf), see cosim/runlog.py.
 """
 
 from __future__ import annotations

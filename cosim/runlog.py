@@ -95,7 +95,7 @@ class RunLog:
     attachments: dict[str, tuple[str, bytes]] = field(default_factory=dict)
 
     def find(self, name: str) -> tuple[Topic, str] | None:
-        """The first JSON topic (other than /scene, /log) with a field of that name."""
+        """The first instance topic (not /scene, /log) with a field of that FMI name."""
         for topic in self.topics.values():
             if topic.name in ("/scene", "/log"):
                 continue
