@@ -204,9 +204,11 @@ class McapRecorder:
             self._after_row(k, t, t_ns, row)
 
     def _rows_protobuf(self, k0: int, count: int, data: Any) -> None:
-        values = np.frombuffer(data, dtype="<f8") if not isinstance(data, list) else \
-            np.asarray(data, dtype="<f8")
-        values = values.reshape(count, -1) if count else values.reshape(0, 0)
+        if not count:
+            return
+        values = np.asarray(data, dtype="<f8") if isinstance(data, list) else np.frombuffer(
+            data, dtype="<f8")
+        values = values.reshape(count, -1)
         # the whole batch encoded at once; then, per message, a slice handed straight to the
         # SDK channel's native log (log_time; the SDK sets publish_time and the sequence)
         encoded = [(channels[0].log, coder.encode(values[:, lo:hi]), coder.size)
