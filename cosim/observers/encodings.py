@@ -17,7 +17,7 @@ The FMI name itself is the field's `json_name` (so protobuf's JSON mapping print
 names), and the channel's metadata `fivebar.fields` lists, per field, the FMI name, the field
 name, unit, causality and description (a JSON array).
 
-Encoding (no protobuf library in the hot path): a message is, for each field in order, its
+Encoding (no protobuf library, the schema below too): a message is, for each field in order, its
 tag (varint of number << 3 | 1, one byte up to field 15, two up to 2047) and the value as 8
 little-endian bytes. A batch of rows is encoded at once into a preset byte array in which the
 tags never change: one strided copy per tag width.
