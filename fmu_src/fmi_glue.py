@@ -88,14 +88,18 @@ class ModelSlave(Fmi2Slave):
     def parameter_setter(self, name: str, on_change: Callable[[], None],
                          tunable: bool = False) -> Callable[[Any], None]:
         """A setter for a parameter: a fixed one is refused once initialised (FMI 2.0 allows
-        it only before; silently rebuilding the start from it would rewind the state)."""
+        it only before; silently rebuilding the start from it would rewind the state).
+
+        The refusal is logged at status Error and the value is not applied, but the setter
+        does not raise: pythonfmu 0.7.0 turns any exception into fmi2Fatal, after which FMI
+        forbids every further call on the instance (a host that went on crashed), whereas
+        the refused value changes nothing. The native FMUs return fmi2Error here."""
         def set_parameter(value: Any) -> None:
             if self.initialised and not tunable:
-                message = (f"{self.instance_name}: parameter {name} is fixed and cannot be set "
-                           "after initialisation; set it before fmi2ExitInitializationMode "
-                           "(or reset the instance)")
-                self.log_error(message)
-                raise ValueError(message)
+                self.log_error(f"{self.instance_name}: parameter {name} is fixed and cannot be "
+                               "set after initialisation; set it before "
+                               "fmi2ExitInitializationMode (or reset the instance)")
+                return
             self.values[name] = value
             on_change()
         return set_parameter

@@ -172,7 +172,9 @@ def test_controller_steps_that_cannot_be_taken_are_discarded(
 def test_fixed_parameters_are_refused_after_initialisation(
         native_dir: Path, fmu_dir: Path, name: str) -> None:  # noqa: F811
     script = after_start(lambda inst: inst.set(l11=0.2))
-    _compare(native_dir / name, fmu_dir / name, script, ERROR, (FATAL,))
+    # pythonfmu can only raise (fmi2Fatal) or return fmi2OK: its setter logs the refusal at
+    # status Error and returns, so the instance stays usable, as the native one does
+    _compare(native_dir / name, fmu_dir / name, script, ERROR, (OK,))
     # and the native instance goes on: the refusal changed nothing
     inst = Instance(native_dir / name, "goes_on")
     inst.initialise()
