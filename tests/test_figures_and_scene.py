@@ -30,7 +30,9 @@ def asymmetric_run(tmp_path_factory, fmu_dir: Path, controller_fmu: Path) -> Pat
     scenario = with_overrides(load_scenario(SCENARIO, fmu_dir=fmu_dir), ASYMMETRIC_OVERRIDES,
                               stop_time=STOP)
     out = tmp_path_factory.mktemp("asym") / "run.mcap"
-    outcome = run(scenario, out, background_log=False, progress=False)
+    # JSON: the scene is read as text below; tests/test_cosim_binlog.py shows that the
+    # protobuf log (the default) draws the same scene
+    outcome = run(scenario, out, background_log=False, progress=False, log_encoding="json")
     assert outcome.result.error is None, outcome.result.error
     return out
 
