@@ -287,7 +287,8 @@ def test_gains_are_tunable_during_the_run_but_fixed_parameters_are_not(controlle
     assert u1_new == pytest.approx(-(10.0 * e1 + 0.0 * e2) - (2.5 * ed1), rel=1e-12)
     assert u1_new != u1
     ctrl.set(radius=0.02)  # refused at status Error, not fmi2Fatal: the instance goes on
-    assert (3, f"{ctrl.fmu.instanceName}: parameter radius is fixed and cannot be set after initialisation; set it "
-            "before fmi2ExitInitializationMode (or reset the instance)") in ctrl.log
+    assert (3, f"{ctrl.fmu.instanceName}: parameter radius is fixed and cannot be set "
+            "after initialisation; set it before fmi2ExitInitializationMode (or reset "
+            "the instance)") in ctrl.log
     assert ctrl.get("radius") == [0.01]  # unchanged: the reference still uses 0.01 m
     ctrl.step(1e-3)

@@ -227,8 +227,9 @@ def test_fixed_parameters_cannot_be_changed_after_initialisation(plant_fmu: Path
         plant.step(1e-3)
     before = plant.get(*STATE)
     plant.set(l11=0.11)  # refused at status Error, not fmi2Fatal: the instance goes on
-    assert (3, f"{plant.fmu.instanceName}: parameter l11 is fixed and cannot be set after initialisation; set it "
-            "before fmi2ExitInitializationMode (or reset the instance)") in plant.log
+    assert (3, f"{plant.fmu.instanceName}: parameter l11 is fixed and cannot be set "
+            "after initialisation; set it before fmi2ExitInitializationMode (or reset "
+            "the instance)") in plant.log
     assert plant.get(*STATE) == before and plant.get("l11") == [0.102]
     plant.step(1e-3)  # and the run goes on
 
