@@ -1,4 +1,4 @@
-"""The `fivebar` command line: build, design, run, plot, info, demo."""
+"""The `fivebar` command line: build, design, run, sweep, plot, info, demo."""
 
 from __future__ import annotations
 
@@ -89,6 +89,13 @@ def _cmd_run(args: argparse.Namespace) -> int:
     if result.error is not None:
         return getattr(result.error, "exit_code", 1)
     return 0
+
+
+# ---------------------------------------------------------------------------- sweep
+def _cmd_sweep(args: argparse.Namespace) -> int:
+    from .sweep import sweep_main
+
+    return sweep_main(args, say)
 
 
 # ---------------------------------------------------------------------------- plot / info
@@ -203,6 +210,29 @@ def make_parser() -> argparse.ArgumentParser:
     run.add_argument("--quiet", action="store_true", help="no progress bar, no summary")
     run.add_argument("--verbose", action="store_true", help="print every FMU log line")
     run.set_defaults(func=_cmd_run)
+
+    sweep = sub.add_parser("sweep", help="run a study of many runs (parameter sweep or Monte "
+                                          "Carlo) on a Dask cluster, results as Parquet")
+    sweep.add_argument("study", metavar="STUDY.toml",
+                       help="study file (e.g. cosim/studies/mass_mismatch.toml)")
+    sweep.add_argument("--out", default="results.parquet",
+                       help="results file, one row per run (default: results.parquet)")
+    sweep.add_argument("--scheduler", metavar="ADDRESS",
+                       help="submit to this Dask scheduler, e.g. tcp://host:8786 (default: a "
+                            "local cluster)")
+    sweep.add_argument("--workers", type=int, metavar="N",
+                       help="worker processes of the local cluster (default: one per core)")
+    sweep.add_argument("--resume", action="store_true",
+                       help="keep the runs already in --out and run only the others")
+    sweep.add_argument("--log-runs", metavar="DIR",
+                       help="write every run's MCAP log into DIR (on the worker's machine)")
+    sweep.add_argument("--compare", nargs="+", metavar="CONTROLLER.fmu",
+                       help="run every sample with each of these controller FMUs")
+    sweep.add_argument("--fmu-dir", help="directory for the scenario's relative FMU paths")
+    sweep.add_argument("--figures", metavar="DIR",
+                       help="directory for the figures (default: OUT-figures beside --out)")
+    sweep.add_argument("--quiet", action="store_true", help="no progress bar")
+    sweep.set_defaults(func=_cmd_sweep)
 
     plot = sub.add_parser("plot", help="draw the paper's figures from a run's MCAP file")
     plot.add_argument("run", metavar="RUN.mcap")

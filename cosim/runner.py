@@ -36,6 +36,7 @@ class RunOutcome:
     log: Path | None = None  # the log file this run wrote (None: none was written)
     replaced: bool = False  # it replaced an earlier file of that name
     log_started: bool = False  # the log file was opened (the run got past set-up)
+    metrics: dict[str, float] = field(default_factory=dict)  # summary.metric_values
 
 
 def _size(n: float) -> str:
@@ -148,7 +149,8 @@ def run(scenario: Scenario, out: Path | None, background_log: bool | None = None
     written = logger.written if logger is not None else None
     return RunOutcome(result, summary.result, plan, execution, log=written,
                       replaced=existed and written is not None,
-                      log_started=logger is not None and logger.started)
+                      log_started=logger is not None and logger.started,
+                      metrics=summary.metrics)
 
 
 def describe_log(out: Path, outcome: RunOutcome, start_time: float) -> str:

@@ -56,6 +56,36 @@ def _g(x: float, unit: str) -> str:
     return f"{x:.3g} {unit}".strip() if math.isfinite(x) else "n/a"
 
 
+def _late(t: np.ndarray, values: np.ndarray, settle_time: float | None) -> np.ndarray:
+    """The values from settle_time on (all of them without a settle time)."""
+    return values if settle_time is None else values[t >= settle_time - 1e-9]
+
+
+def _largest(values: list[float]) -> float:
+    finite = [v for v in values if not math.isnan(v)]
+    return max(finite) if finite else math.nan
+
+
+def metric_values(spec: SummarySpec, column: Column) -> dict[str, float]:
+    """The summary's figures as numbers, one per quantity (the worse joint of the two): what
+    `fivebar sweep` records per run. NaN where a variable has no data."""
+    errors = [column(n)[:2] for n in spec.tracking_error]
+    errors = [(t, e) for t, e in errors if len(e)]
+    torques = [column(n)[1] for n in spec.torque]
+    closure = [column(n)[1] for n in spec.closure]
+    late = [np.abs(_late(t, e, spec.settle_time)) for t, e in errors]
+    out = {
+        "max_error": _largest([float(np.nanmax(x)) if len(x) else math.nan for x in late]),
+        "rms_error": _largest([float(np.sqrt(np.nanmean(e * e))) for _, e in errors]),
+        "final_error": _largest([float(abs(e[-1])) for _, e in errors]),
+        "peak_torque": _largest([float(np.nanmax(np.abs(tau))) for tau in torques if len(tau)]),
+        "max_closure": math.nan,
+    }
+    if closure and all(len(c) for c in closure):
+        out["max_closure"] = float(np.nanmax(np.sqrt(sum(c ** 2 for c in closure))))
+    return out
+
+
 def summarize(spec: SummarySpec, column: Column) -> dict[str, str]:
     """Labelled figures; a variable that is missing (or a run with no data) is skipped."""
     out: dict[str, str] = {}
@@ -67,7 +97,7 @@ def summarize(spec: SummarySpec, column: Column) -> dict[str, str]:
         out[f"final |{short}|"] = _g(abs(e[-1]), unit)
         out[f"RMS {short}"] = _g(float(np.sqrt(np.nanmean(e * e))), unit)
         if spec.settle_time is not None:
-            late = np.abs(e[t >= spec.settle_time - 1e-9])
+            late = np.abs(_late(t, e, spec.settle_time))
             out[f"max |{short}| from {spec.settle_time:g} s"] = (
                 _g(float(np.nanmax(late)), unit) if len(late) else "n/a (run ended before)")
     for name in spec.torque:

@@ -8,7 +8,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from ..errors import ScenarioError
-from ..summary import SummarySpec, summarize
+from ..summary import SummarySpec, metric_values, summarize
 from . import Observer
 
 if TYPE_CHECKING:
@@ -36,6 +36,7 @@ class SummaryObserver(Observer):
         self.wall_time = 0.0
         self.t_start = self.t_end = 0.0
         self.result: dict[str, str] = {}
+        self.metrics: dict[str, float] = {}  # the same figures as numbers (fivebar sweep)
 
     def simulation_initialized(self, execution: Execution) -> None:
         alg = execution.algorithm
@@ -57,17 +58,22 @@ class SummaryObserver(Observer):
         if self.wall_start is not None:
             self.wall_time = time.perf_counter() - self.wall_start
         self.result = self.compute()
+        if self.rows:
+            self.metrics = metric_values(self.spec, self._columns())
 
-    def compute(self) -> dict[str, str]:
-        if not self.rows:  # failed before the first communication point
-            return {}
+    def _columns(self):
         data = np.array(self.rows, dtype=float)
         index = {name: i + 1 for i, name in enumerate(self.spec.variables)}
 
         def column(name: str):
             return data[:, 0], data[:, index[name]], self.units[name]
 
-        out = summarize(self.spec, column)
+        return column
+
+    def compute(self) -> dict[str, str]:
+        if not self.rows:  # failed before the first communication point
+            return {}
+        out = summarize(self.spec, self._columns())
         simulated = self.t_end - self.t_start
         out["simulated"] = f"{simulated:.6g} s"
         out["wall time"] = f"{self.wall_time:.3g} s"
