@@ -139,18 +139,26 @@ def test_failing_samples_become_rows_with_their_message(tmp_path, fmu_dir) -> No
                      '"plant.m12" = [1.0, 1.3]\n')
     out = tmp_path / "r.parquet"
     mark = new_mark()
-    proc = run_sweep(study, "--out", out, "--fmu-dir", fmu_dir, "--workers", "1", mark=mark)
+    logs = tmp_path / "logs"
+    proc = run_sweep(study, "--out", out, "--fmu-dir", fmu_dir, "--workers", "1",
+                     "--log-runs", logs, mark=mark)
     assert proc.returncode == 0, proc.stderr
     rows = read_rows(out)
     assert len(rows) == 4
+    spec = SummarySpec.from_dict(_paper_summary())
     for row in rows:
+        log = logs / f"run-{row['sample']:05d}.mcap"
         if row["plant.theta21_start"] == 2.3:
             assert row["status"] == "failed"
             assert "the two points coincide" in row["message"]
             assert row["message"].startswith("plant: cannot initialise the plant")
+            assert not log.exists()  # failed at set-up: no log, as with fivebar run
         else:
             assert row["status"] == "ok" and row["message"] == "", row["message"]
             assert row["rms_error"] > 0
+            # --log-runs kept the run's log, and it holds this very run
+            assert same(metric_values(spec, read_run(log).column)["rms_error"],
+                        row["rms_error"])
     assert "2 run(s) failed" in proc.stdout
     assert wait_until_gone(mark) == []
 
