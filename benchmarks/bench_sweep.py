@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import argparse
 import logging
+import os
 import statistics
 import sys
 import tempfile
@@ -94,7 +95,9 @@ def main() -> None:
     fmu_dir = ensure_fmus(lambda m: print(m, file=sys.stderr))
     plan = shortened(args.samples, args.stop_time, fmu_dir)
     n = len(plan.tasks)
-    print(f"study: {STUDY.name}, {n} runs of {args.stop_time:g} s (designed gains)")
+    print(f"study: {STUDY.name}, {n} runs of {args.stop_time:g} s (designed gains); load "
+          f"average before: {os.getloadavg()[0]:.2f} on {os.cpu_count()} cores (other "
+          "processes' load takes cores from the workers)")
     times: dict[str, list[float]] = {"loop": [], "1 worker": [], "2 workers": []}
     start_up = {}
     overhead_noop = 0.0
@@ -105,7 +108,7 @@ def main() -> None:
         for workers in (1, 2):
             started = time.perf_counter()
             cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
-                                   dashboard_address=None, silence_logs=logging.ERROR)
+                                   dashboard_address=":0", silence_logs=logging.ERROR)
             start_up[workers] = time.perf_counter() - started
             clusters[workers] = cluster
             sweep(plan, cluster.scheduler_address, out)  # warm-up: children, FMUs loaded
@@ -128,6 +131,7 @@ def main() -> None:
     speedup = best["1 worker"] / best["2 workers"]
     run_time = best["loop"] / n
     per_task = (best["1 worker"] - best["loop"]) / n
+    print(f"load average after: {os.getloadavg()[0]:.2f}")
     print(f"cluster start-up: 1 worker {start_up[1]:.2f} s, 2 workers {start_up[2]:.2f} s")
     print(f"2 workers / 1 worker: {speedup:.2f}x (target >= 1.8x); 2 workers / loop: "
           f"{best['loop'] / best['2 workers']:.2f}x")

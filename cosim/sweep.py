@@ -257,7 +257,7 @@ def connect(scheduler: str | None, workers: int | None, say: Callable[[str], Non
     say(f"starting a local Dask cluster of {n} worker process{'es' if n > 1 else ''}, one "
         "thread each")
     cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
-                           dashboard_address=None, silence_logs=logging.ERROR)
+                           dashboard_address=":0", silence_logs=logging.ERROR)
     return Client(cluster), cluster
 
 
