@@ -1,4 +1,4 @@
-"""The `fivebar` command line: build, design, run, sweep, plot, info, demo."""
+"""The `fivebar` command line: build, design, run, sweep, export-ssp, plot, info, demo."""
 
 from __future__ import annotations
 
@@ -7,9 +7,12 @@ import contextlib
 import os
 import subprocess
 import sys
+import tempfile
 from pathlib import Path
 
-from .errors import CosimError
+import numpy as np
+
+from .errors import CosimError, ScenarioError
 
 SHIPPED_SCENARIO = Path(__file__).resolve().parent / "scenarios" / "paper.toml"
 BASELINE = ("controller.Kp[1,1]=1.5", "controller.Kp[1,2]=0", "controller.Kp[2,1]=0",
@@ -23,9 +26,24 @@ def say(message: str) -> None:
 
 # ---------------------------------------------------------------------------- build / design
 def _cmd_build(args: argparse.Namespace) -> int:
+    if args.native:
+        return _build_native(Path(args.out))
     from fmu_src.build import build_fmus
 
     for path in build_fmus(Path(args.out)):
+        print(f"wrote {path}")
+    return 0
+
+
+def _build_native(out: Path) -> int:
+    from fmu_src.native.build import NoCompilerError, build_native_fmus
+
+    try:
+        paths = build_native_fmus(out)
+    except NoCompilerError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    for path in paths:
         print(f"wrote {path}")
     return 0
 
@@ -42,14 +60,28 @@ def _design(argv: list[str]) -> int:
 
 
 # ---------------------------------------------------------------------------- run
-def _scenario_from_args(args: argparse.Namespace):
+def _scenario_from_args(args: argparse.Namespace, stack: contextlib.ExitStack | None = None,
+                        verb: str = "running"):
     """The scenario with the command line's overrides, every check that needs no FMU done
-    before the shipped scenario's FMUs are built into the cache."""
+    before the shipped scenario's FMUs are built into the cache. An .ssp file's FMUs are
+    extracted into a directory that `stack` removes."""
     from .cache import ensure_fmus
     from .scenario import load_scenario, with_overrides
+    from .ssp_import import is_ssp, read_ssp
 
     fmu_dir = Path(args.fmu_dir) if args.fmu_dir else None
+    native = getattr(args, "native", False)
+    if native and (args.scenario or fmu_dir):
+        raise ScenarioError("--native runs the shipped paper scenario with native FMUs from the "
+                            "cache; give no scenario file and no --fmu-dir with it")
     path = Path(args.scenario) if args.scenario else SHIPPED_SCENARIO
+    if stack is not None and is_ssp(path):
+        if fmu_dir is not None:
+            raise ScenarioError(f"--fmu-dir does not apply to {path}: an SSP file carries "
+                                "its FMUs")
+        into = Path(stack.enter_context(tempfile.TemporaryDirectory(prefix="fivebar-ssp-")))
+        return with_overrides(read_ssp(path, into, args.stop_time, args.step), args.set,
+                              args.stop_time, args.step)
 
     def load(directory: Path | None):
         return with_overrides(load_scenario(path, fmu_dir=directory), args.set, args.stop_time,
@@ -58,20 +90,25 @@ def _scenario_from_args(args: argparse.Namespace):
     scenario = load(fmu_dir)
     if not args.scenario:
         if fmu_dir is None:
-            fmu_dir = ensure_fmus(say)
+            fmu_dir = ensure_fmus(say, native=native)
             scenario = load(fmu_dir)
-        say(f"running the shipped paper scenario with the FMUs in {fmu_dir}")
+        say(f"{verb} the shipped paper scenario with the FMUs in {fmu_dir}")
     return scenario
 
 
 def _cmd_run(args: argparse.Namespace) -> int:
+    with contextlib.ExitStack() as stack:  # removes an .ssp file's extracted FMUs
+        return _run(args, stack)
+
+
+def _run(args: argparse.Namespace, stack: contextlib.ExitStack) -> int:
     from .runner import check_out_path, describe_log, run
     from .summary import format_summaries
 
     out = None if args.no_log else Path(args.out)
     if out is not None:
         check_out_path(out)
-    scenario = _scenario_from_args(args)
+    scenario = _scenario_from_args(args, stack)
     outcome = run(scenario, out, background_log=False if args.inline_log else None,
                   progress=not args.quiet, verbose=args.verbose,
                   allow_large=args.allow_large_run)
@@ -98,6 +135,19 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
     return sweep_main(args, say)
 
 
+# ---------------------------------------------------------------------------- export-ssp
+def _cmd_export_ssp(args: argparse.Namespace) -> int:
+    from .ssp_export import export_ssp
+
+    if Path(args.scenario or "").suffix.lower() == ".ssp":
+        raise ScenarioError(f"{args.scenario} is an SSP file already; export-ssp takes a "
+                            "scenario TOML file")
+    # --native: the shipped scenario with the cached, designed native FMUs (as `run --native`)
+    scenario = _scenario_from_args(args, verb="exporting")
+    print(f"wrote {export_ssp(scenario, Path(args.out))}")
+    return 0
+
+
 # ---------------------------------------------------------------------------- plot / info
 def _cmd_plot(args: argparse.Namespace) -> int:
     from .plot import plot_file
@@ -121,7 +171,8 @@ def _cmd_info(args: argparse.Namespace) -> int:
 
 # ---------------------------------------------------------------------------- demo
 def _cmd_demo(args: argparse.Namespace) -> int:
-    """Build, design, run the paper's scenario with designed and baseline gains, plot, compare."""
+    """Build, design, run the paper's scenario with designed and baseline gains, plot, compare;
+    and the designed run again with the native (C) FMUs, side by side."""
     from fmu_src.build import build_fmus
 
     from .cache import DEMO_DESIGN, design_gains
@@ -137,39 +188,67 @@ def _cmd_demo(args: argparse.Namespace) -> int:
     say(f"1/4 building the FMUs into {out}")
     for path in build_fmus(out):
         say(f"    wrote {path}")
+    native = _demo_native_fmus(out / "native")
     say(f"2/4 designing the gains (fivebar design {' '.join(DEMO_DESIGN)}), written into "
         "FiveBarController.fmu")
     with contextlib.redirect_stdout(sys.stderr):  # stdout carries the comparison only
         design_gains(out / "FiveBarController.fmu", out / "design.json")
-    runs = {"designed gains": ("designed.mcap", ()), "baseline": ("baseline.mcap", BASELINE)}
-    say("3/4 running the paper's scenario with each set of gains")
-    for label, (name, overrides) in runs.items():
+        if native is not None:
+            design_gains(native / "FiveBarController.fmu", native / "design.json")
+    runs = {"designed gains": ("designed.mcap", (), out),
+            "baseline": ("baseline.mcap", BASELINE, out)}
+    if native is not None:
+        runs["designed, native FMUs"] = ("designed-native.mcap", (), native)
+    say("3/4 running the paper's scenario with each set of gains"
+        + (" (and the designed gains with the native FMUs)" if native else ""))
+    for label, (name, overrides, fmu_dir) in runs.items():
         command = [sys.executable, "-m", "cosim.cli", "run", str(SHIPPED_SCENARIO),
-                   "--fmu-dir", str(out), "--out", str(out / name), "--quiet"]
+                   "--fmu-dir", str(fmu_dir), "--out", str(out / name), "--quiet"]
         if args.stop_time is not None:
             command += ["--stop-time", args.stop_time]
         if overrides:
             command += ["--set", *overrides]
-        say(f"    {label}: fivebar run ... --out {out / name}"
+        say(f"    {label}: fivebar run ... --fmu-dir {fmu_dir} --out {out / name}"
             + (" --set Kp = diag(1.5, 1.5), Kv = diag(2.5, 2.5)" if overrides else ""))
         code = subprocess.run(command, stdout=sys.stderr).returncode
         if code != 0:
             raise CosimError(f"the {label} run failed (exit code {code}); see above")
     say("4/4 drawing the figures")
-    logs = {label: read_run(out / name) for label, (name, _) in runs.items()}
-    for label, log in logs.items():
+    logs = {label: read_run(out / name) for label, (name, _, _) in runs.items()}
+    gains_logs = {label: logs[label] for label in ("designed gains", "baseline")}
+    for label, log in gains_logs.items():
         figures = out / "figures" / Path(runs[label][0]).stem
         written, _ = plot_run(log, figures)
         say(f"    {label}: {len(written)} figures in {figures}")
-    comparison = plot_comparison(logs, out / "figures" / "tracking_error_comparison.png")
+    comparison = plot_comparison(gains_logs, out / "figures" / "tracking_error_comparison.png")
     if comparison:
         say(f"    comparison: {comparison}")
     summaries = [run_summary(log) for log in logs.values()]
     table = format_summaries(list(logs), summaries)
+    if native is not None:
+        python_log, native_log = logs["designed gains"], logs["designed, native FMUs"]
+        gap = max(float(np.max(np.abs(python_log.column(n)[1] - native_log.column(n)[1])))
+                  for n in ("controller.error1", "controller.error2"))
+        table += (f"\npythonfmu and native FMUs: largest difference in the tracking error "
+                  f"{gap:.3g} rad (same trajectories); compare their wall times above")
     (out / "summary.txt").write_text(table + "\n")
     say(f"    summaries side by side: {out / 'summary.txt'} (and below)")
     print(table)
     return 0
+
+
+def _demo_native_fmus(out: Path) -> Path | None:
+    """The native FMUs for the demo's side-by-side run, or None (said why) without a compiler."""
+    from fmu_src.native.build import NoCompilerError, build_native_fmus
+
+    try:
+        paths = build_native_fmus(out)
+    except NoCompilerError as exc:
+        say(f"    skipping the native FMUs: {exc}")
+        return None
+    for path in paths:
+        say(f"    wrote {path} (native)")
+    return out
 
 
 # ---------------------------------------------------------------------------- parser
@@ -179,6 +258,9 @@ def make_parser() -> argparse.ArgumentParser:
 
     build = sub.add_parser("build", help="build FiveBarPlant.fmu and FiveBarController.fmu")
     build.add_argument("--out", default=".", help="output directory (default: current)")
+    build.add_argument("--native", action="store_true",
+                       help="build the native (C) FMUs instead: same variables, no Python at "
+                            "run time (needs a C compiler)")
     build.set_defaults(func=_cmd_build)
 
     design = sub.add_parser("design", add_help=False,
@@ -189,8 +271,8 @@ def make_parser() -> argparse.ArgumentParser:
 
     run = sub.add_parser("run", help="co-simulate a scenario and log it to MCAP")
     run.add_argument("scenario", nargs="?",
-                     help="scenario TOML file (default: the shipped paper scenario, with FMUs "
-                          "built and designed into a per-user cache)")
+                     help="scenario TOML file or SSP archive (.ssp) (default: the shipped "
+                          "paper scenario, with FMUs built and designed into a per-user cache)")
     run.add_argument("--out", default="run.mcap", help="MCAP file to write (default: run.mcap)")
     run.add_argument("--stop-time", metavar="SECONDS",
                      help="override the scenario's stop time [s]")
@@ -200,6 +282,9 @@ def make_parser() -> argparse.ArgumentParser:
                      help="set a parameter before initialisation, e.g. "
                           "--set 'controller.Kp[1,1]=1.5' (repeatable)")
     run.add_argument("--fmu-dir", help="directory for the scenario's relative FMU paths")
+    run.add_argument("--native", action="store_true",
+                     help="run the shipped paper scenario with the native (C) FMUs, built and "
+                          "designed into the per-user cache on first use")
     run.add_argument("--no-log", action="store_true", help="run without writing an MCAP file")
     run.add_argument("--inline-log", action="store_true",
                      help="encode and write the log in this process (default: in a writer "
@@ -233,6 +318,25 @@ def make_parser() -> argparse.ArgumentParser:
                        help="directory for the figures (default: OUT-figures beside --out)")
     sweep.add_argument("--quiet", action="store_true", help="no progress bar")
     sweep.set_defaults(func=_cmd_sweep)
+
+
+    export = sub.add_parser("export-ssp", help="write a scenario as an SSP 1.0 archive "
+                                               "(FMUs, connections, parameters, experiment) "
+                                               "for other masters")
+    export.add_argument("scenario", nargs="?",
+                        help="scenario TOML file (default: the shipped paper scenario, with "
+                             "the FMUs built and designed into the per-user cache)")
+    export.add_argument("--out", default="system.ssp",
+                        help="SSP file to write (default: system.ssp)")
+    export.add_argument("--native", action="store_true",
+                        help="export native FMUs (no Python inside) instead of pythonfmu ones")
+    export.add_argument("--stop-time", metavar="SECONDS",
+                        help="override the scenario's stop time [s]")
+    export.add_argument("--step", metavar="SECONDS", help="override the communication step [s]")
+    export.add_argument("--set", action="extend", nargs="+", default=[],
+                        metavar="INSTANCE.NAME=VALUE", help="set a parameter, as for run")
+    export.add_argument("--fmu-dir", help="directory for the scenario's relative FMU paths")
+    export.set_defaults(func=_cmd_export_ssp)
 
     plot = sub.add_parser("plot", help="draw the paper's figures from a run's MCAP file")
     plot.add_argument("run", metavar="RUN.mcap")
