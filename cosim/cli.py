@@ -314,6 +314,9 @@ def make_parser() -> argparse.ArgumentParser:
     sweep.add_argument("--compare", nargs="+", metavar="CONTROLLER.fmu",
                        help="run every sample with each of these controller FMUs")
     sweep.add_argument("--fmu-dir", help="directory for the scenario's relative FMU paths")
+    sweep.add_argument("--native", action="store_true",
+                       help="run the study's shipped paper scenario on the native (C) FMUs, "
+                            "built and designed into the per-user cache")
     sweep.add_argument("--figures", metavar="DIR",
                        help="directory for the figures (default: OUT-figures beside --out)")
     sweep.add_argument("--quiet", action="store_true", help="no progress bar")

@@ -323,11 +323,18 @@ def load(args: Any, say: Callable[[str], None]) -> Study:
     from .study import load_study
 
     fmu_dir = Path(args.fmu_dir) if args.fmu_dir else None
+    native = getattr(args, "native", False)
     study = load_study(Path(args.study), fmu_dir=fmu_dir)
-    if study.scenario_argument in (None, "paper") and fmu_dir is None:
-        fmu_dir = ensure_fmus(say)
+    shipped = study.scenario_argument in (None, "paper")
+    if native and (fmu_dir is not None or not shipped):
+        raise ScenarioError("--native runs the study on the shipped paper scenario with the "
+                            "cached native FMUs; give a study with scenario = \"paper\" and "
+                            "no --fmu-dir (or give native FMUs with --fmu-dir, without --native)")
+    if shipped and fmu_dir is None:
+        fmu_dir = ensure_fmus(say, native=native)
         study = load_study(Path(args.study), fmu_dir=fmu_dir)
-        say(f"the study runs the shipped paper scenario with the FMUs in {fmu_dir}")
+        say(f"the study runs the shipped paper scenario with the {'native ' if native else ''}"
+            f"FMUs in {fmu_dir}")
     return study
 
 
