@@ -4,13 +4,17 @@ workers, against the same runs in a plain loop in one process; the scheduling ov
 Run: .venv/bin/python benchmarks/bench_sweep.py [--samples 16] [--stop-time 2] [--repeats 2]
      (or `make bench`)
 
+With the pythonfmu FMUs and with the native (C) ones (`fivebar sweep --native`); the plain
+loop runs in a fresh process for each kind.
 The study is cosim/studies/mass_mismatch.toml (six masses and inertias ±20 % around the
 controller's model) with its designed gains only, `--samples` samples of `--stop-time` s.
 Each cluster is started before the clock starts (its start-up is shown apart) and runs the
 study once to warm up (the worker's child process starts and loads the FMUs once per worker)
-before the timed repeats. The overhead per task is measured twice: the sweep on one worker
-against the loop (the same runs, so what is left is Dask, the child's pipe, the results
-file), and Dask alone (a task that does nothing).
+before the timed repeats. The overhead per task is measured twice: on one worker, the study's
+wall time less the sum of its runs' own wall times (the `wall_time` column, measured in the
+child around the run), i.e. Dask, the pipe to the child and the results file; and Dask alone
+(a task that does nothing). The first is immune to the load that other processes put on the
+shared machine between configurations, which the difference "1 worker - loop" is not.
 """
 
 from __future__ import annotations
@@ -19,6 +23,7 @@ import argparse
 import logging
 import os
 import statistics
+import subprocess
 import sys
 import tempfile
 import time
@@ -35,6 +40,7 @@ from cosim.study import load_study, parse_study  # noqa: E402
 from cosim.sweep import ResultsFile, execute, make_plan  # noqa: E402
 
 STUDY = PROJECT / "cosim" / "studies" / "mass_mismatch.toml"
+KINDS = ("pythonfmu", "native")
 
 
 def shortened(samples: int, stop: float, fmu_dir: Path):
@@ -59,7 +65,10 @@ def loop(plan) -> float:
     return time.perf_counter() - started
 
 
-def sweep(plan, address: str, out: Path) -> float:
+OUTSIDE_RUNS: dict[str, list[float]] = {}  # per kind: seconds per task outside the runs
+
+
+def sweep(plan, address: str, out: Path, kind: str | None = None) -> float:
     out.unlink(missing_ok=True)
     results = ResultsFile(out, plan.study.names)
     started = time.perf_counter()
@@ -68,6 +77,9 @@ def sweep(plan, address: str, out: Path) -> float:
     elapsed = time.perf_counter() - started
     if failed or done != len(plan.tasks):
         raise SystemExit(f"benchmark sweep: {failed} of {done} runs failed")
+    if kind is not None:  # one worker: the time no run was running, per task
+        inside = sum(row["wall_time"] for row in results.rows)
+        OUTSIDE_RUNS.setdefault(kind, []).append((elapsed - inside) / done)
     return elapsed
 
 
@@ -83,40 +95,63 @@ def dask_overhead(client, n: int = 400) -> float:
     return (time.perf_counter() - started) / n
 
 
+def fmu_dir_of(kind: str) -> Path:
+    return ensure_fmus(lambda m: print(m, file=sys.stderr), native=(kind == "native"))
+
+
+def loop_in_fresh_process(kind: str, samples: int, stop: float) -> float:
+    """The plain loop in a fresh interpreter: pythonfmu and native FMUs of one model
+    identifier are not mixed in one process (see cosim/sweep_worker.py)."""
+    done = subprocess.run([sys.executable, __file__, "--loop-only", kind, "--samples",
+                           str(samples), "--stop-time", str(stop)], capture_output=True,
+                          text=True, check=True)
+    return float(done.stdout.split()[-1])
+
+
 def main() -> None:
     parser = argparse.ArgumentParser()
     parser.add_argument("--samples", type=int, default=16)
     parser.add_argument("--stop-time", type=float, default=2.0)
     parser.add_argument("--repeats", type=int, default=2)
+    parser.add_argument("--loop-only", choices=KINDS, help=argparse.SUPPRESS)
     args = parser.parse_args()
+    if args.loop_only:
+        plan = shortened(args.samples, args.stop_time, fmu_dir_of(args.loop_only))
+        loop(replace(plan, tasks=plan.tasks[:2]))  # warm: imports, first FMU load
+        print(loop(plan))
+        return
     from distributed import Client, LocalCluster
 
     logging.getLogger("distributed").setLevel(logging.ERROR)
-    fmu_dir = ensure_fmus(lambda m: print(m, file=sys.stderr))
-    plan = shortened(args.samples, args.stop_time, fmu_dir)
-    n = len(plan.tasks)
+    plans = {kind: shortened(args.samples, args.stop_time, fmu_dir_of(kind)) for kind in KINDS}
+    n = len(plans["pythonfmu"].tasks)
     print(f"study: {STUDY.name}, {n} runs of {args.stop_time:g} s (designed gains); load "
           f"average before: {os.getloadavg()[0]:.2f} on {os.cpu_count()} cores (other "
           "processes' load takes cores from the workers)")
-    times: dict[str, list[float]] = {"loop": [], "1 worker": [], "2 workers": []}
+    configurations = ("loop", "1 worker", "2 workers")
+    times = {(k, c): [] for k in KINDS for c in configurations}
     start_up = {}
     overhead_noop = 0.0
     with tempfile.TemporaryDirectory() as tmp:
         out = Path(tmp) / "r.parquet"
-        loop(replace(plan, tasks=plan.tasks[:2]))  # warm: imports, first FMU load
         clusters = {}
-        for workers in (1, 2):
-            started = time.perf_counter()
-            cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
-                                   dashboard_address=":0", silence_logs=logging.ERROR)
-            start_up[workers] = time.perf_counter() - started
-            clusters[workers] = cluster
-            sweep(plan, cluster.scheduler_address, out)  # warm-up: children, FMUs loaded
         try:
+            for workers in (1, 2):
+                started = time.perf_counter()
+                clusters[workers] = LocalCluster(
+                    n_workers=workers, threads_per_worker=1, processes=True,
+                    dashboard_address=":0", silence_logs=logging.ERROR)
+                start_up[workers] = time.perf_counter() - started
+                for plan in plans.values():  # warm-up: children started, FMUs loaded
+                    sweep(plan, clusters[workers].scheduler_address, out)
             for _ in range(args.repeats):  # interleaved: the machine is shared
-                times["loop"].append(loop(plan))
-                times["1 worker"].append(sweep(plan, clusters[1].scheduler_address, out))
-                times["2 workers"].append(sweep(plan, clusters[2].scheduler_address, out))
+                for kind, plan in plans.items():
+                    times[kind, "loop"].append(
+                        loop_in_fresh_process(kind, args.samples, args.stop_time))
+                    times[kind, "1 worker"].append(
+                        sweep(plan, clusters[1].scheduler_address, out, kind))
+                    times[kind, "2 workers"].append(
+                        sweep(plan, clusters[2].scheduler_address, out))
             with Client(clusters[1].scheduler_address) as client:
                 dask_overhead(client, 50)
                 overhead_noop = dask_overhead(client)
@@ -124,22 +159,26 @@ def main() -> None:
             for cluster in clusters.values():
                 cluster.close()
     best = {k: min(v) for k, v in times.items()}
-    print(f"{'configuration':<24}{'wall [s]':>10}{'runs/s':>9}{'s/run':>8}   (median wall)")
-    for name, t in best.items():
-        print(f"{name:<24}{t:>10.2f}{n / t:>9.2f}{t / n:>8.3f}   "
-              f"({statistics.median(times[name]):.2f})")
-    speedup = best["1 worker"] / best["2 workers"]
-    run_time = best["loop"] / n
-    per_task = (best["1 worker"] - best["loop"]) / n
     print(f"load average after: {os.getloadavg()[0]:.2f}")
     print(f"cluster start-up: 1 worker {start_up[1]:.2f} s, 2 workers {start_up[2]:.2f} s")
-    print(f"2 workers / 1 worker: {speedup:.2f}x (target >= 1.8x); 2 workers / loop: "
-          f"{best['loop'] / best['2 workers']:.2f}x")
-    print(f"overhead per task, sweep on 1 worker - loop: {per_task * 1e3:.1f} ms = "
-          f"{100 * per_task / run_time:.1f} % of a {args.stop_time:g} s run "
-          f"({run_time:.3f} s in the loop; target < 5 %)")
+    print(f"{'FMUs':<11}{'configuration':<14}{'wall [s]':>9}{'runs/s':>9}{'s/run':>8}"
+          "   (median wall)")
+    for (kind, name), t in best.items():
+        print(f"{kind:<11}{name:<14}{t:>9.2f}{n / t:>9.2f}{t / n:>8.3f}   "
+              f"({statistics.median(times[kind, name]):.2f})")
+    for kind in KINDS:
+        speedup = best[kind, "1 worker"] / best[kind, "2 workers"]
+        run_time = best[kind, "loop"] / n
+        outside = min(OUTSIDE_RUNS[kind])
+        print(f"{kind}: 2 workers / 1 worker {speedup:.2f}x (target >= 1.8x), 2 workers / "
+              f"loop {best[kind, 'loop'] / best[kind, '2 workers']:.2f}x; overhead per task "
+              f"on 1 worker (study's wall time - its runs' wall times) {outside * 1e3:.1f} ms "
+              f"= {100 * outside / run_time:.1f} % of a {args.stop_time:g} s run "
+              f"({run_time * 1e3:.0f} ms in the loop; target < 5 %)")
+    py_run = best["pythonfmu", "loop"] / n
     print(f"overhead per task, Dask alone (a task doing nothing, 1 worker): "
-          f"{overhead_noop * 1e3:.2f} ms = {100 * overhead_noop / run_time:.2f} % of that run")
+          f"{overhead_noop * 1e3:.2f} ms = {100 * overhead_noop / py_run:.2f} % of a pythonfmu "
+          f"{args.stop_time:g} s run")
 
 
 if __name__ == "__main__":
