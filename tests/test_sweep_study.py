@@ -167,3 +167,21 @@ def test_a_sample_is_set_exactly_by_its_assignments(tmp_path, fmu_dir) -> None:
         typed = build_system(s, archives, observe_all=False).instances["plant"].parameters
         assert typed["m12"] == sample["plant.m12"] and typed["Iz12"] == sample["plant.Iz12"]
         assert not math.isnan(typed["m12"])
+
+
+def test_the_shipped_study_is_the_one_the_readme_describes(fmu_dir) -> None:
+    from cosim.study import SHIPPED_STUDIES
+    from fmu_src.model.parameters import FiveBarParameters
+
+    study = load_study(SHIPPED_STUDIES / "mass_mismatch.toml", fmu_dir=fmu_dir)
+    plan = sweep.make_plan(study)
+    assert len(plan.samples) == 200 and len(plan.tasks) == 600
+    assert [v.label for v in plan.variants] == ["baseline", "paper", "designed"]
+    assert plan.study.scenario.stop_time == 20.0
+    model = FiveBarParameters()
+    for v in plan.study.vary:  # ±20 % around the controller's model (its FMU's defaults)
+        name = v.parameter
+        assert v.instance == "plant" and name in ("m11", "m12", "m21", "m22", "Iz12", "Iz22")
+        assert (v.low, v.high) == pytest.approx((0.8 * getattr(model, name),
+                                                 1.2 * getattr(model, name)))
+    assert len({t.key for t in plan.tasks}) == 600
