@@ -15,6 +15,7 @@ import json
 import logging
 import math
 import os
+import re
 import sys
 import time
 from collections.abc import Callable
@@ -28,6 +29,7 @@ from .study import METRICS, Study, check_study, draw, gain_sets, resolve, sample
 from .sweep_worker import FmuDelivery, RunTask, run_task
 
 RESULT_COLUMNS = ("status", "message", *METRICS, "wall_time")
+SCHEDULER_ADDRESS = re.compile(r"^([a-z]+://)?(\[[0-9a-fA-F:]+\]|[^\s:/\[\]]+):\d{1,5}$")
 RETRIES = 2  # a task whose worker is lost is given to another worker this many times
 WRITE_EVERY = 1.0  # seconds between rewrites of the results file
 
@@ -240,7 +242,7 @@ def connect(scheduler: str | None, workers: int | None, say: Callable[[str], Non
     if scheduler:
         try:
             client = Client(scheduler, timeout="20s")
-        except (OSError, TimeoutError) as exc:
+        except (OSError, TimeoutError, ValueError) as exc:
             raise CosimError(f"--scheduler {scheduler}: cannot reach a Dask scheduler there "
                              f"({exc}); start one with `dask scheduler` and give its "
                              "tcp://host:port") from None
@@ -350,6 +352,10 @@ def sweep_main(args: Any, say: Callable[[str], None] = print) -> int:
                             "not hold yet, or give another --out")
     if args.workers is not None and args.workers < 1:
         raise ScenarioError(f"--workers {args.workers} must be at least 1")
+    if args.scheduler and not SCHEDULER_ADDRESS.match(args.scheduler):
+        raise ScenarioError(f"--scheduler {args.scheduler!r} is not a scheduler's address; give "
+                            "it as tcp://host:port, e.g. tcp://127.0.0.1:8786 (what `dask "
+                            "scheduler` prints)")
     if args.workers is not None and args.scheduler:
         raise ScenarioError("--workers starts a local cluster of that size; with --scheduler "
                             "the cluster's own workers run the study: give one of the two")
