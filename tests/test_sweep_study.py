@@ -185,3 +185,47 @@ def test_the_shipped_study_is_the_one_the_readme_describes(fmu_dir) -> None:
         assert (v.low, v.high) == pytest.approx((0.8 * getattr(model, name),
                                                  1.2 * getattr(model, name)))
     assert len({t.key for t in plan.tasks}) == 600
+
+
+BAD_OPTIONS = {
+    "scheduler not an address": (["--scheduler", "nonsense"], "tcp://host:port"),
+    "no workers": (["--workers", "0"], "--workers 0 must be at least 1"),
+    "workers with a scheduler": (["--workers", "2", "--scheduler", "tcp://127.0.0.1:8786"],
+                                 "give one of the two"),
+    "out a directory": (["--out", "."], "is a directory"),
+}
+
+
+@pytest.mark.parametrize("case", list(BAD_OPTIONS), ids=list(BAD_OPTIONS))
+def test_bad_options_are_refused_before_any_task(case, tmp_path, fmu_dir, monkeypatch,
+                                                 capsys) -> None:
+    options, needle = BAD_OPTIONS[case]
+
+    def no_cluster(*args, **kwargs):
+        raise AssertionError("a cluster was started despite a bad option")
+
+    monkeypatch.setattr(sweep, "connect", no_cluster)
+    study = write(tmp_path, '[vary]\n"plant.m12" = [1.0]\n')
+    argv = ["sweep", str(study), "--fmu-dir", str(fmu_dir)]
+    if "--out" not in options:
+        argv += ["--out", str(tmp_path / "r.parquet")]
+    assert main(argv + options) == 2
+    err = capsys.readouterr().err
+    assert needle in err and err.startswith("error: ")
+
+
+@pytest.mark.slow
+def test_an_unreachable_scheduler_is_one_line(tmp_path, fmu_dir, capsys) -> None:
+    import socket
+
+    with socket.socket() as s:  # a port nobody listens on
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    study = write(tmp_path, '[vary]\n"plant.m12" = [1.0]\n')
+    out = tmp_path / "r.parquet"
+    code = main(["sweep", str(study), "--fmu-dir", str(fmu_dir), "--out", str(out),
+                 "--scheduler", f"tcp://127.0.0.1:{port}"])
+    err = capsys.readouterr().err
+    assert code == 1
+    assert f"--scheduler tcp://127.0.0.1:{port}: cannot reach a Dask scheduler there" in err
+    assert not out.exists()
