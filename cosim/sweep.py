@@ -28,9 +28,11 @@ from .scenario import Scenario, with_overrides
 from .study import METRICS, Study, check_study, draw, gain_sets, resolve, sample_assignments
 from .sweep_worker import FmuDelivery, RunTask, run_task
 
-RESULT_COLUMNS = ("status", "message", *METRICS, "wall_time")
 SCHEDULER_ADDRESS = re.compile(r"^([a-z]+://)?(\[[0-9a-fA-F:]+\]|[^\s:/\[\]]+):\d{1,5}$")
-RETRIES = 2  # a task whose worker is lost is given to another worker this many times
+# A task that raises (outside its run: a run's own failure is a row) is tried again this many
+# times (distributed's `retries`); a lost worker's tasks are rescheduled by the scheduler
+# itself, up to its `allowed-failures` (3 by default), then end as KilledWorker: a failed row.
+RETRIES = 2
 WRITE_EVERY = 1.0  # seconds between rewrites of the results file
 
 
