@@ -106,12 +106,14 @@ def _run(args: argparse.Namespace, stack: contextlib.ExitStack) -> int:
     from .summary import format_summaries
 
     out = None if args.no_log else Path(args.out)
+    live = _live_options(args)
     if out is not None:
         check_out_path(out)
     scenario = _scenario_from_args(args, stack)
     outcome = run(scenario, out, background_log=False if args.inline_log else None,
                   progress=not args.quiet, verbose=args.verbose,
-                  allow_large=args.allow_large_run)
+                  allow_large=args.allow_large_run, log_encoding=args.log_encoding, live=live,
+                  live_rate=args.live_rate)
     result = outcome.result
     if outcome.summary and not args.quiet:
         print(format_summaries([scenario.name], [outcome.summary]))
@@ -126,6 +128,40 @@ def _run(args: argparse.Namespace, stack: contextlib.ExitStack) -> int:
     if result.error is not None:
         return getattr(result.error, "exit_code", 1)
     return 0
+
+
+def _live_options(args: argparse.Namespace) -> dict | None:
+    """--live [--port P] [--live-rate R], checked before anything runs."""
+    if not args.live:
+        given = [flag for flag, value in (("--port", args.port), ("--live-rate", args.live_rate))
+                 if value is not None]
+        if given:
+            raise ScenarioError(f"{' and '.join(given)} {'is' if len(given) == 1 else 'are'} "
+                                "for the live view only: add --live")
+        args.live_rate = 0.0
+        return None
+    if args.no_log:
+        raise ScenarioError("--live serves the run as it is logged (the file is written too): "
+                            "drop --no-log")
+    if args.live_rate is None:
+        args.live_rate = 1.0
+    if not (args.live_rate >= 0 and args.live_rate < float("inf")):
+        raise ScenarioError(f"--live-rate {args.live_rate:g}: give a multiple of real time "
+                            ">= 0 (1: real time, 0: as fast as the run goes)")
+    port = 8765 if args.port is None else args.port
+    if not 0 <= port <= 65535:
+        raise ScenarioError(f"--port {port}: give a TCP port 0..65535 (0: any free port)")
+    if port:
+        import socket
+
+        with socket.socket() as probe:  # taken now: say so before anything runs
+            try:
+                probe.bind(("127.0.0.1", port))
+            except OSError as exc:
+                raise ScenarioError(f"--port {port}: 127.0.0.1:{port} is not free "
+                                    f"({exc.strerror}); pass another --port, or --port 0 for "
+                                    "any free one") from None
+    return {"host": "127.0.0.1", "port": port}
 
 
 # ---------------------------------------------------------------------------- sweep
@@ -289,6 +325,18 @@ def make_parser() -> argparse.ArgumentParser:
     run.add_argument("--inline-log", action="store_true",
                      help="encode and write the log in this process (default: in a writer "
                           "process, on the other core, when there is one)")
+    run.add_argument("--log-encoding", choices=("protobuf", "json"), default="protobuf",
+                     help="message encoding of the log: protobuf (default; decoded by Foxglove "
+                          "and the mcap readers from the schemas in the file) or json (the "
+                          "JSON encoding of earlier versions)")
+    run.add_argument("--live", action="store_true",
+                     help="also serve the run to the Foxglove app over its WebSocket protocol "
+                          "while it runs (the file is still written); prints the URL to open")
+    run.add_argument("--port", type=int, metavar="P",
+                     help="TCP port of the live view on 127.0.0.1 (default 8765; 0: any free "
+                          "port)")
+    run.add_argument("--live-rate", type=float, metavar="R",
+                     help="pace the live run to R x real time (default 1; 0: not paced)")
     run.add_argument("--allow-large-run", action="store_true",
                      help="run even when the estimated log exceeds 10 GB or the estimated run "
                           "time 1 h (refused otherwise, before anything is loaded)")

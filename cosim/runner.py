@@ -9,6 +9,7 @@ from pathlib import Path
 from .errors import ScenarioError
 from .execution import Execution, RunResult, print_fmu_log
 from .observers import Observer
+from .observers.live import LivePacer
 from .observers.mcap_logger import McapLogger, check_scene
 from .observers.progress import ProgressBar
 from .observers.recorder import partial_path
@@ -18,10 +19,10 @@ from .summary import SummarySpec
 from .system import SystemPlan, build_system, open_archives
 
 # Run-size estimates, measured on the paper's system (2 instances, 38 logged values per
-# communication point; README, "Benchmarks"): 13.4 MB of MCAP for 20 001 points, /scene
-# included, i.e. 17.6 bytes per logged value and point; 75 us per step with logging,
-# 70 without, i.e. about 40 us per instance and step.
-LOG_BYTES_PER_VALUE = 17.6
+# communication point; README, "Benchmarks"): 13.4 MB of JSON MCAP for 20 001 points, /scene
+# included, i.e. 17.6 bytes per logged value and point (protobuf: 7.9 MB, 10.4 bytes);
+# 75 us per step with logging, 70 without, i.e. about 40 us per instance and step.
+LOG_BYTES_PER_VALUE = {"protobuf": 10.4, "json": 17.6}
 SECONDS_PER_INSTANCE_STEP = 40e-6
 MAX_LOG_BYTES = 10e9  # refused above this unless --allow-large-run
 MAX_RUN_SECONDS = 3600.0
@@ -53,18 +54,20 @@ def _duration(seconds: float) -> str:
     return f"{seconds:.2g} s"
 
 
-def estimate(scenario: Scenario, plan: SystemPlan, log: bool) -> tuple[float, float]:
+def estimate(scenario: Scenario, plan: SystemPlan, log: bool,
+             encoding: str = "protobuf") -> tuple[float, float]:
     """(log bytes, run seconds) expected for the run, from its step count."""
     values = sum(len(inst.log_names) for inst in plan.instances.values())
     n = scenario.steps + 1
-    return (n * values * LOG_BYTES_PER_VALUE if log else 0.0,
+    return (n * values * LOG_BYTES_PER_VALUE[encoding] if log else 0.0,
             scenario.steps * len(plan.instances) * SECONDS_PER_INSTANCE_STEP)
 
 
-def check_run_size(scenario: Scenario, plan: SystemPlan, log: bool) -> None:
+def check_run_size(scenario: Scenario, plan: SystemPlan, log: bool,
+                   encoding: str = "protobuf") -> None:
     """Refuse, before anything is loaded, a run whose log or run time would be far beyond
     what anyone runs by accident (e.g. --stop-time 1e6: 670 GB of log)."""
-    size, seconds = estimate(scenario, plan, log)
+    size, seconds = estimate(scenario, plan, log, encoding)
     if size <= MAX_LOG_BYTES and seconds <= MAX_RUN_SECONDS:
         return
     fixes = ["Take a larger --step or a shorter --stop-time"]
@@ -76,7 +79,7 @@ def check_run_size(scenario: Scenario, plan: SystemPlan, log: bool) -> None:
         f"this run is too large to start unasked: {scenario.steps:,} steps "
         f"({scenario.stop_time - scenario.start_time:g} s at a step of {scenario.step:g} s) "
         f"would {log_text}take about {_duration(seconds)} (estimated at "
-        f"{LOG_BYTES_PER_VALUE:g} bytes per logged value and step and "
+        f"{LOG_BYTES_PER_VALUE[encoding]:g} bytes per logged value and step ({encoding}) and "
         f"{SECONDS_PER_INSTANCE_STEP * 1e6:g} us per instance and step, as measured for the "
         f"paper's system); the limits are {_size(MAX_LOG_BYTES)} of log and "
         f"{_duration(MAX_RUN_SECONDS)} of run time. {'; '.join(fixes)}")
@@ -117,9 +120,13 @@ def check_out_path(out: Path) -> None:
 
 def run(scenario: Scenario, out: Path | None, background_log: bool | None = None,
         progress: bool = True, verbose: bool = False,
-        extra_observers: tuple[Observer, ...] = (), allow_large: bool = False) -> RunOutcome:
+        extra_observers: tuple[Observer, ...] = (), allow_large: bool = False,
+        log_encoding: str = "protobuf", live: dict | None = None,
+        live_rate: float = 1.0) -> RunOutcome:
     """Check and run the scenario; out=None runs without logging. The log is written by a
-    writer process when a second core is available (background_log=None decides so).
+    writer process when a second core is available (background_log=None decides so), in
+    `log_encoding` ("protobuf" or "json"). `live` ({"host", "port"}) also serves the run over
+    the Foxglove WebSocket protocol, paced to `live_rate` x real time (0: not paced).
 
     The log is written to `partial_path(out)` and renamed to `out` when it is finished,
     whatever ended the run once it was set up; a run that fails during set-up writes
@@ -130,7 +137,7 @@ def run(scenario: Scenario, out: Path | None, background_log: bool | None = None
         check_out_path(Path(out))
     plan, spec = prepare(scenario, log=out is not None)
     if not allow_large:
-        check_run_size(scenario, plan, log=out is not None)
+        check_run_size(scenario, plan, log=out is not None, encoding=log_encoding)
     summary = SummaryObserver(spec)
     observers: list[Observer] = [summary, *extra_observers]
     logger = None
@@ -139,8 +146,11 @@ def run(scenario: Scenario, out: Path | None, background_log: bool | None = None
         Path(out).parent.mkdir(parents=True, exist_ok=True)
         existed = Path(out).exists()
         logger = McapLogger(Path(out), background=background_log,
-                            summary_source=lambda: summary.result)
+                            summary_source=lambda: summary.result, encoding=log_encoding,
+                            live=live)
         observers.append(logger)
+        if live is not None and live_rate > 0:
+            observers.append(LivePacer(live_rate))
     if progress:
         observers.append(ProgressBar())
     execution = Execution(scenario, plan, observers,
