@@ -1,4 +1,4 @@
-"""The `fivebar` command line: build, design, run, export-ssp, plot, info, demo."""
+"""The `fivebar` command line: build, design, run, sweep, export-ssp, plot, info, demo."""
 
 from __future__ import annotations
 
@@ -106,12 +106,14 @@ def _run(args: argparse.Namespace, stack: contextlib.ExitStack) -> int:
     from .summary import format_summaries
 
     out = None if args.no_log else Path(args.out)
+    live = _live_options(args)
     if out is not None:
         check_out_path(out)
     scenario = _scenario_from_args(args, stack)
     outcome = run(scenario, out, background_log=False if args.inline_log else None,
                   progress=not args.quiet, verbose=args.verbose,
-                  allow_large=args.allow_large_run)
+                  allow_large=args.allow_large_run, log_encoding=args.log_encoding, live=live,
+                  live_rate=args.live_rate)
     result = outcome.result
     if outcome.summary and not args.quiet:
         print(format_summaries([scenario.name], [outcome.summary]))
@@ -126,6 +128,47 @@ def _run(args: argparse.Namespace, stack: contextlib.ExitStack) -> int:
     if result.error is not None:
         return getattr(result.error, "exit_code", 1)
     return 0
+
+
+def _live_options(args: argparse.Namespace) -> dict | None:
+    """--live [--port P] [--live-rate R], checked before anything runs."""
+    if not args.live:
+        given = [flag for flag, value in (("--port", args.port), ("--live-rate", args.live_rate))
+                 if value is not None]
+        if given:
+            raise ScenarioError(f"{' and '.join(given)} {'is' if len(given) == 1 else 'are'} "
+                                "for the live view only: add --live")
+        args.live_rate = 0.0
+        return None
+    if args.no_log:
+        raise ScenarioError("--live serves the run as it is logged (the file is written too): "
+                            "drop --no-log")
+    if args.live_rate is None:
+        args.live_rate = 1.0
+    if not (args.live_rate >= 0 and args.live_rate < float("inf")):
+        raise ScenarioError(f"--live-rate {args.live_rate:g}: give a multiple of real time "
+                            ">= 0 (1: real time, 0: as fast as the run goes)")
+    port = 8765 if args.port is None else args.port
+    if not 0 <= port <= 65535:
+        raise ScenarioError(f"--port {port}: give a TCP port 0..65535 (0: any free port)")
+    if port:
+        import socket
+
+        with socket.socket() as probe:  # taken now: say so before anything runs
+            try:
+                probe.bind(("127.0.0.1", port))
+            except OSError as exc:
+                raise ScenarioError(f"--port {port}: 127.0.0.1:{port} is not free "
+                                    f"({exc.strerror}); pass another --port, or --port 0 for "
+                                    "any free one") from None
+    return {"host": "127.0.0.1", "port": port}
+
+
+# ---------------------------------------------------------------------------- sweep
+def _cmd_sweep(args: argparse.Namespace) -> int:
+    from .sweep import sweep_main
+
+    return sweep_main(args, say)
 
 
 # ---------------------------------------------------------------------------- export-ssp
@@ -282,12 +325,51 @@ def make_parser() -> argparse.ArgumentParser:
     run.add_argument("--inline-log", action="store_true",
                      help="encode and write the log in this process (default: in a writer "
                           "process, on the other core, when there is one)")
+    run.add_argument("--log-encoding", choices=("protobuf", "json"), default="protobuf",
+                     help="message encoding of the log: protobuf (default; decoded by Foxglove "
+                          "and the mcap readers from the schemas in the file) or json (the "
+                          "JSON encoding of earlier versions)")
+    run.add_argument("--live", action="store_true",
+                     help="also serve the run to the Foxglove app over its WebSocket protocol "
+                          "while it runs (the file is still written); prints the URL to open")
+    run.add_argument("--port", type=int, metavar="P",
+                     help="TCP port of the live view on 127.0.0.1 (default 8765; 0: any free "
+                          "port)")
+    run.add_argument("--live-rate", type=float, metavar="R",
+                     help="pace the live run to R x real time (default 1; 0: not paced)")
     run.add_argument("--allow-large-run", action="store_true",
                      help="run even when the estimated log exceeds 10 GB or the estimated run "
                           "time 1 h (refused otherwise, before anything is loaded)")
     run.add_argument("--quiet", action="store_true", help="no progress bar, no summary")
     run.add_argument("--verbose", action="store_true", help="print every FMU log line")
     run.set_defaults(func=_cmd_run)
+
+    sweep = sub.add_parser("sweep", help="run a study of many runs (parameter sweep or Monte "
+                                          "Carlo) on a Dask cluster, results as Parquet")
+    sweep.add_argument("study", metavar="STUDY.toml",
+                       help="study file (e.g. cosim/studies/mass_mismatch.toml)")
+    sweep.add_argument("--out", default="results.parquet",
+                       help="results file, one row per run (default: results.parquet)")
+    sweep.add_argument("--scheduler", metavar="ADDRESS",
+                       help="submit to this Dask scheduler, e.g. tcp://host:8786 (default: a "
+                            "local cluster)")
+    sweep.add_argument("--workers", type=int, metavar="N",
+                       help="worker processes of the local cluster (default: one per core)")
+    sweep.add_argument("--resume", action="store_true",
+                       help="keep the runs already in --out and run only the others")
+    sweep.add_argument("--log-runs", metavar="DIR",
+                       help="write every run's MCAP log into DIR (on the worker's machine)")
+    sweep.add_argument("--compare", nargs="+", metavar="CONTROLLER.fmu",
+                       help="run every sample with each of these controller FMUs")
+    sweep.add_argument("--fmu-dir", help="directory for the scenario's relative FMU paths")
+    sweep.add_argument("--native", action="store_true",
+                       help="run the study's shipped paper scenario on the native (C) FMUs, "
+                            "built and designed into the per-user cache")
+    sweep.add_argument("--figures", metavar="DIR",
+                       help="directory for the figures (default: OUT-figures beside --out)")
+    sweep.add_argument("--quiet", action="store_true", help="no progress bar")
+    sweep.set_defaults(func=_cmd_sweep)
+
 
     export = sub.add_parser("export-ssp", help="write a scenario as an SSP 1.0 archive "
                                                "(FMUs, connections, parameters, experiment) "
