@@ -2,7 +2,7 @@
 
 Run: .venv/bin/python benchmarks/sympy_vs_handwritten.py   (needs sympy; not run by run_all)
 Derives the reduced dynamics (M~, V~ of paper eqs. 7-8) symbolically from the cut-open
-chains (METHOD.md sections 1-3), generates C with common-subexpression elimination, and
+chains (docs/method.md sections 1-3), generates C with common-subexpression elimination, and
 times it against the hand-written fb_reduced_terms_trig (fmu_src/native/c/five_bar.c) on
 the same random states, reporting the difference from the Python model.
 """

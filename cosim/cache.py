@@ -73,7 +73,7 @@ def cache_key(native: bool = False) -> str:
 # Lyapunov synthesis with decay rate 1.5 1/s and |u_k| <= 10 rad/s^2 for the paper's initial
 # error. Theorem 1's structured Lyapunov matrix caps any certified decay rate below 1, so its
 # gains could not beat the paper's baseline (decay rate 1), and on the paper's box its Finsler
-# relaxation is vacuous anyway (METHOD.md, "Soundness").
+# relaxation is vacuous anyway (docs/method.md, "Soundness").
 DEMO_DESIGN = ("--method", "lyapunov", "--decay-rate", "1.5", "--max-input", "10")
 
 

@@ -13,7 +13,7 @@ index v has bits (i_1, ..., i_p) read as the binary digits of v, i_1 first (pape
 Provided for the five-bar, in the active coordinates q~ = (th11, th21) of the reduced error:
 the paper's Taylor-truncated R1 (section IV), the exact sum-to-product factorisation of the
 same active-angle expression, and none. Neither restriction is implied by the mechanism in
-reduced coordinates (METHOD.md, "Soundness"); verify.py checks every design without them.
+reduced coordinates (docs/method.md, "Soundness"); verify.py checks every design without them.
 """
 
 from __future__ import annotations

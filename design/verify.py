@@ -1,4 +1,4 @@
-"""Independent verification of a design, in numpy, after the solver (METHOD.md, "Soundness").
+"""Independent verification of a design, in numpy, after the solver (docs/method.md, "Soundness").
 
 Nothing here reuses the cvxpy expressions: the LMIs are rebuilt from the returned numbers.
 Checks, each reported with its value:
@@ -32,7 +32,7 @@ N_INTERIOR = 400  # random interior points of the box (plus its corners)
 RESTRICTION_WARNING = (
     "this Finsler certificate uses the restriction R(q_bar) [e; e'] = 0, which may not hold "
     "for this error: in reduced coordinates the two active angles are independent, so the "
-    "restriction is not implied by the mechanism (METHOD.md, Soundness)")
+    "restriction is not implied by the mechanism (docs/method.md, Soundness)")
 
 
 @dataclass(frozen=True)
@@ -270,7 +270,7 @@ def verify_theorem1(values: dict[str, np.ndarray], restrictions: Restrictions, a
     v.restriction_free_margin = free
     v.relies_on_restriction = free <= 0.0
     if finsler:
-        # The restriction is not implied by the mechanism (METHOD.md, Soundness): a P that
+        # The restriction is not implied by the mechanism (docs/method.md, Soundness): a P that
         # decreases only where it holds proves nothing about the error system, so the
         # certificate must also stand without it (which makes a decay rate or input bound
         # derived from P trustworthy), whatever the eigenvalues say about these gains.

@@ -1,4 +1,4 @@
-"""An asymmetric five-bar and the mechanics of METHOD.md sections 1-2 written out again in
+"""An asymmetric five-bar and the mechanics of docs/method.md sections 1-2 written out again in
 numpy, independently of fmu_src/model, for the tests to check the model against.
 
 The paper's example has equal chains (l11 = l21, l12 = l22), both bases at the origin, no
@@ -40,7 +40,8 @@ REFERENCE_PARAMETERS_ASYM = {"center_x": REF_ASYM.center_x, "center_y": REF_ASYM
 
 
 def mass_matrix(p: FiveBarParameters, q) -> np.ndarray:
-    """M(q) of the cut-open chains, from T_i (METHOD.md section 1), q = (th11, th21, th12, th22)."""
+    """M(q) of the cut-open chains, from T_i (docs/method.md section 1),
+    q = (th11, th21, th12, th22)."""
     m = np.zeros((4, 4))
     for i, (a, b) in enumerate(((0, 2), (1, 3))):  # chain i: active index a, passive index b
         c = "12"[i]
@@ -101,7 +102,7 @@ def passive_rates(p: FiveBarParameters, q, w11: float, w21: float) -> np.ndarray
 
 def kkt_solve(p: FiveBarParameters, q, w, tau) -> tuple[np.ndarray, np.ndarray]:
     """(q'', lambda) from [[M, -Phi_q^T], [Phi_q, 0]] [q''; lambda] = [B tau - V - F q'; -gamma]
-    (METHOD.md section 2)."""
+    (docs/method.md section 2)."""
     jac = jacobian(p, q)
     kkt = np.zeros((6, 6))
     kkt[:4, :4] = mass_matrix(p, q)

@@ -1,6 +1,6 @@
 """Kinematics, dynamics and the plant on an asymmetric five-bar (unequal proximal and distal
 links, unequal inertia, bases apart, friction on every joint), checked against the numpy
-restatement of METHOD.md in independent_model.py; the constraint force against an
+restatement of docs/method.md in independent_model.py; the constraint force against an
 independent index-1 (KKT) solve with the torque that was applied."""
 
 from __future__ import annotations

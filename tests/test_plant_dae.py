@@ -77,7 +77,7 @@ def test_non_finite_torque_and_bad_settings_are_refused() -> None:
 
 def test_the_start_takes_the_assembly_nearest_the_guesses() -> None:
     """Plain Newton from these guesses lands on the far 'up' assembly (2.5 rad away); the
-    'down' one is 0.84 rad away and is the one METHOD.md asks for."""
+    'down' one is 0.84 rad away and is the one docs/method.md asks for."""
     report = FiveBarDAE(FiveBarParameters()).initialise(2.3, 1.1, 0, 0, -1.1, -0.942)
     assert report.mode == "down"
     assert report.moved12 + report.moved22 < 0.9

@@ -1,4 +1,4 @@
-"""Computed torque on the reduced model (paper eqs. 2-3 and 7-8, METHOD.md section 3).
+"""Computed torque on the reduced model (paper eqs. 2-3 and 7-8, docs/method.md section 3).
 
 tau = M~(q~)(q~d'' - u) + V~(q~, q~'),  u = -Kp e - Kv e' - Ki z,  e = q~d - q~,
 so that with a perfect model the error obeys e'' = u = -Kp e - Kv e' (paper eq. 16) when

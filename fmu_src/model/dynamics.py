@@ -1,10 +1,10 @@
 """Dynamics of the five-bar: cut-open chains (paper eq. 19), the index-1 solve, reduced model.
 
 Two formulations of the same mechanics, kept side by side on purpose:
-- the full DAE M q'' + V + F q' = B tau + Phi_q^T lambda, Phi = 0 (METHOD.md section 2),
+- the full DAE M q'' + V + F q' = B tau + Phi_q^T lambda, Phi = 0 (docs/method.md section 2),
   solved at acceleration level with numpy; it is the reference and gives lambda;
 - the reduced model M~ q~'' + V~ = tau in the active angles q~ = (th11, th21)
-  (paper eqs. 7-8, METHOD.md section 3), scalar code used by the plant's integrator and by
+  (paper eqs. 7-8, docs/method.md section 3), scalar code used by the plant's integrator and by
   the controller. The tests check that both give the same active accelerations.
 """
 
@@ -59,7 +59,8 @@ def constrained_accelerations(
 ) -> tuple[np.ndarray, np.ndarray]:
     """Index-1 solve of the DAE: (q'' (4,), lambda (2,)).
 
-    [[M, -Phi_q^T], [Phi_q, 0]] [q''; lambda] = [B tau - V - F q'; -gamma]  (METHOD.md section 2).
+    [[M, -Phi_q^T], [Phi_q, 0]] [q''; lambda] = [B tau - V - F q'; -gamma]
+    (docs/method.md section 2).
     lambda is the force [N] that chain 2 exerts on chain 1 at E (chain 2 feels -lambda).
     """
     from .kinematics import closure_acceleration_term, closure_jacobian
@@ -115,7 +116,7 @@ class ReducedModel:
 
 
 def reduced_model(p: FiveBarParameters, q, w11: float, w21: float) -> ReducedModel:
-    """Reduced dynamics on the active angles (paper eqs. 7-8, METHOD.md section 3).
+    """Reduced dynamics on the active angles (paper eqs. 7-8, docs/method.md section 3).
 
     M~ = S^T M S and V~ = S^T (M S' q~' + V + F q') with S = [I; -Phi_p^{-1} Phi_a].
     Raises SingularConfiguration where Phi_p is singular (distal links aligned).

@@ -1,7 +1,7 @@
 """Kinematics of the five-bar: closure (paper eq. 20), its Jacobians, assembly and working modes.
 
 Joint vector q = (th11, th21, th12, th22), absolute angles from the x axis; th11, th21 are
-actuated, th12, th22 passive (METHOD.md section 1). Everything here is scalar `math` code on
+actuated, th12, th22 passive (docs/method.md section 1). Everything here is scalar `math` code on
 floats: the plant evaluates it thousands of times per simulated second, and numpy's per-call
 overhead on 2-vectors would dominate.
 """

@@ -1,4 +1,4 @@
-"""Physical parameters of the planar five-bar (METHOD.md section 1, paper section IV)."""
+"""Physical parameters of the planar five-bar (docs/method.md section 1, paper section IV)."""
 
 from __future__ import annotations
 
@@ -101,7 +101,7 @@ class FiveBarParameters:
 
     @cached_property
     def chain_inertia_constants(self) -> tuple[tuple[float, ...], tuple[float, ...]]:
-        """((alpha1, beta1, delta1), (alpha2, beta2, delta2)) of METHOD.md section 1:
+        """((alpha1, beta1, delta1), (alpha2, beta2, delta2)) of docs/method.md section 1:
         T_i = 1/2 alpha_i w_i1^2 + beta_i C_i w_i1 w_i2 + 1/2 delta_i w_i2^2."""
         return (
             (

@@ -1,6 +1,6 @@
 """Time integration of the five-bar DAE with the closure held to round-off.
 
-Method (METHOD.md section 2): coordinate partitioning. The active angles and rates
+Method (docs/method.md section 2): coordinate partitioning. The active angles and rates
 (th11, th21, w11, w21) are integrated as an ODE whose right-hand side solves the constrained
 dynamics (the reduced model, identical to the index-1 solve, see dynamics.py); the passive
 angles and rates are recomputed from the closure Phi = 0 and from Phi_q q' = 0 at every
