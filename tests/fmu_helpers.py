@@ -138,3 +138,25 @@ def invalid_accesses_in_fmu_binaries(valgrind_log: str) -> list[str]:
     return [r for r in records
             if re.search(r"Invalid (read|write|free)", r)
             and re.search(r"binaries/linux64/\w+\.so", r)]
+
+
+SHIPPED_SCENARIO = Path(__file__).resolve().parents[1] / "cosim" / "scenarios" / "paper.toml"
+
+
+def run_shipped_scenario(fmu_dir: Path, stop_time: float, overrides: list[str],
+                         recorded: list[str]):
+    """The shipped paper scenario (h = 1e-3) through the master with the FMUs in fmu_dir,
+    recording `recorded` (instance.variable) at every communication point."""
+    from cosim.execution import Execution
+    from cosim.observers.memory import MemoryRecorder
+    from cosim.scenario import load_scenario, with_overrides
+    from cosim.system import build_system, open_archives
+
+    scenario = with_overrides(load_scenario(SHIPPED_SCENARIO, fmu_dir=fmu_dir), overrides,
+                              stop_time)
+    plan = build_system(scenario, open_archives(scenario), observe_all=True)
+    recorder = MemoryRecorder(recorded)
+    result = Execution(scenario, plan, [recorder], log_printer=None).run()
+    assert result.error is None, result.error
+    assert result.steps == scenario.steps
+    return recorder

@@ -7,11 +7,11 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from fmu_helpers import run_shipped_scenario
 
-from cosim.execution import Execution
 from cosim.observers.memory import MemoryRecorder
 from cosim.reference_loop import closed_loop
-from cosim.scenario import load_scenario, with_overrides
+from cosim.scenario import load_scenario
 from cosim.system import Get, Set, build_system, open_archives
 from fmu_src.model.control import PAPER_KP, PAPER_KV, Gains
 
@@ -24,13 +24,7 @@ RECORDED = ["plant.theta11", "plant.theta21", "controller.error1", "controller.e
 
 
 def run_master(fmu_dir: Path, stop_time: float, overrides: list[str]) -> MemoryRecorder:
-    scenario = with_overrides(load_scenario(SCENARIO, fmu_dir=fmu_dir), overrides, stop_time)
-    plan = build_system(scenario, open_archives(scenario), observe_all=True)
-    recorder = MemoryRecorder(RECORDED)
-    result = Execution(scenario, plan, [recorder], log_printer=None).run()
-    assert result.error is None, result.error
-    assert result.steps == scenario.steps
-    return recorder
+    return run_shipped_scenario(fmu_dir, stop_time, overrides, RECORDED)
 
 
 @pytest.fixture(scope="module")

@@ -17,16 +17,12 @@ import pytest
 from fmpy import read_model_description, simulate_fmu
 from fmpy.fmi1 import FMICallException
 from fmpy.validation import validate_fmu
-from fmu_helpers import Instance
+from fmu_helpers import Instance, run_shipped_scenario
 from native_helpers import NAMES, mixed_dir, native_dir  # noqa: F401  (fixture)
 
-from cosim.execution import Execution
 from cosim.observers.memory import MemoryRecorder
-from cosim.scenario import load_scenario, with_overrides
-from cosim.system import build_system, open_archives
 from fmu_src.native.build import find_compiler
 
-SCENARIO = Path(__file__).resolve().parents[1] / "cosim" / "scenarios" / "paper.toml"
 HOSTS = Path(__file__).resolve().parent / "c_host"
 ANGLES = [f"plant.theta{j}" for j in ("11", "21", "12", "22")]
 RATES = [f"plant.omega{j}" for j in ("11", "21", "12", "22")]
@@ -38,13 +34,7 @@ RECORDED = ANGLES + RATES + TORQUES + CLOSURE
 
 def run_paper(fmu_dir: Path, stop_time: float = 20.0) -> MemoryRecorder:
     """The shipped paper scenario (h = 1e-3) through the master, recording RECORDED."""
-    scenario = with_overrides(load_scenario(SCENARIO, fmu_dir=fmu_dir), [], stop_time)
-    plan = build_system(scenario, open_archives(scenario), observe_all=True)
-    recorder = MemoryRecorder(RECORDED)
-    result = Execution(scenario, plan, [recorder], log_printer=None).run()
-    assert result.error is None, result.error
-    assert result.steps == scenario.steps
-    return recorder
+    return run_shipped_scenario(fmu_dir, stop_time, [], RECORDED)
 
 
 @pytest.fixture(scope="module")
