@@ -110,14 +110,24 @@ def build_fmu(kind: FmuKind, out_dir: Path, source_dir: Path = SOURCE_DIR) -> Pa
         patch_fmu(partial)  # pythonfmu 0.7.0's use-after-free at exit; see exit_fix.py
         _rewrite_entry(partial, MODEL_DESCRIPTION,
                        finish_model_description(_read_entry(partial, MODEL_DESCRIPTION)))
+    except BaseException:
+        partial.unlink(missing_ok=True)
+        raise
+    return publish_validated(partial, target, kind.model_identifier)
+
+
+def publish_validated(partial: Path, target: Path, label: str) -> Path:
+    """fmpy-validate the FMU written at `partial`, then move it over `target` atomically (a
+    reader never sees a half-written FMU); an FMU that fails is removed, never published."""
+    try:
         problems = validate(partial)
     except BaseException:
         partial.unlink(missing_ok=True)
         raise
     if problems:
         partial.unlink()
-        raise RuntimeError(f"{kind.model_identifier}: fmpy validation failed: {problems}")
-    partial.replace(target)  # atomic: a reader never sees a half-written FMU
+        raise RuntimeError(f"{label}: fmpy validation failed: {problems}")
+    partial.replace(target)
     return target
 
 

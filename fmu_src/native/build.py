@@ -131,15 +131,10 @@ def build_native_fmu(kind: python_build.FmuKind, out_dir: Path) -> Path:
                     z.write(path, f"sources/{path.name}")
                 for name, data in resources.items():
                     z.writestr(name, data)
-            problems = python_build.validate(partial)
         except BaseException:
             partial.unlink(missing_ok=True)
             raise
-    if problems:
-        partial.unlink()
-        raise RuntimeError(f"{kind.model_identifier} (native): fmpy validation failed: {problems}")
-    partial.replace(target)  # atomic: a reader never sees a half-written FMU
-    return target
+    return python_build.publish_validated(partial, target, f"{kind.model_identifier} (native)")
 
 
 def build_native_fmus(out_dir: Path) -> list[Path]:
