@@ -10,8 +10,6 @@ import sys
 import tempfile
 from pathlib import Path
 
-import numpy as np
-
 from .errors import CosimError, ScenarioError
 
 SHIPPED_SCENARIO = Path(__file__).resolve().parent / "scenarios" / "paper.toml"
@@ -102,18 +100,26 @@ def _cmd_run(args: argparse.Namespace) -> int:
 
 
 def _run(args: argparse.Namespace, stack: contextlib.ExitStack) -> int:
-    from .runner import check_out_path, describe_log, run
+    from .runner import check_out_path, describe_log, run, start_writer
     from .summary import format_summaries
 
     out = None if args.no_log else Path(args.out)
     live = _live_options(args)
     if out is not None:
         check_out_path(out)
-    scenario = _scenario_from_args(args, stack)
+    # the writer process boots while the scenario loads (and, for the shipped scenario, its
+    # FMUs are checked in the cache): its start-up then costs the run nothing
+    writer = start_writer(out, inline=args.inline_log)
+    try:
+        scenario = _scenario_from_args(args, stack)
+    except BaseException:
+        if writer is not None:
+            writer.close()
+        raise
     outcome = run(scenario, out, background_log=False if args.inline_log else None,
                   progress=not args.quiet, verbose=args.verbose,
                   allow_large=args.allow_large_run, log_encoding=args.log_encoding, live=live,
-                  live_rate=args.live_rate)
+                  live_rate=args.live_rate, writer=writer)
     result = outcome.result
     if outcome.summary and not args.quiet:
         print(format_summaries([scenario.name], [outcome.summary]))
@@ -263,6 +269,8 @@ def _cmd_demo(args: argparse.Namespace) -> int:
     table = format_summaries(list(logs), summaries)
     if native is not None:
         python_log, native_log = logs["designed gains"], logs["designed, native FMUs"]
+        import numpy as np
+
         gap = max(float(np.max(np.abs(python_log.column(n)[1] - native_log.column(n)[1])))
                   for n in ("controller.error1", "controller.error2"))
         table += (f"\npythonfmu and native FMUs: largest difference in the tracking error "

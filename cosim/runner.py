@@ -10,7 +10,7 @@ from .errors import ScenarioError
 from .execution import Execution, RunResult, print_fmu_log
 from .observers import Observer
 from .observers.live import LivePacer
-from .observers.mcap_logger import McapLogger, check_scene
+from .observers.mcap_logger import McapLogger, ProcessSink, check_scene
 from .observers.progress import ProgressBar
 from .observers.recorder import partial_path
 from .observers.summary import SummaryObserver, summary_variables
@@ -122,22 +122,32 @@ def run(scenario: Scenario, out: Path | None, background_log: bool | None = None
         progress: bool = True, verbose: bool = False,
         extra_observers: tuple[Observer, ...] = (), allow_large: bool = False,
         log_encoding: str = "protobuf", live: dict | None = None,
-        live_rate: float = 1.0) -> RunOutcome:
+        live_rate: float = 1.0, writer: ProcessSink | None = None) -> RunOutcome:
     """Check and run the scenario; out=None runs without logging. The log is written by a
     writer process when a second core is available (background_log=None decides so), in
     `log_encoding` ("protobuf" or "json"). `live` ({"host", "port"}) also serves the run over
     the Foxglove WebSocket protocol, paced to `live_rate` x real time (0: not paced).
+    `writer`: a writer process started earlier (see `start_writer`), used for the log and
+    closed by this call whatever happens.
 
     The log is written to `partial_path(out)` and renamed to `out` when it is finished,
     whatever ended the run once it was set up; a run that fails during set-up writes
     nothing and leaves an existing `out` as it was (RunOutcome.log says which happened)."""
-    if background_log is None:
-        background_log = cores_available() >= 2
-    if out is not None:
-        check_out_path(Path(out))
-    plan, spec = prepare(scenario, log=out is not None)
-    if not allow_large:
-        check_run_size(scenario, plan, log=out is not None, encoding=log_encoding)
+    if writer is not None and (out is None or background_log is False):
+        writer.close()
+        raise ValueError("a writer process was given to a run without a background log")
+    try:
+        if background_log is None:
+            background_log = writer is not None or cores_available() >= 2
+        if out is not None:
+            check_out_path(Path(out))
+        plan, spec = prepare(scenario, log=out is not None)
+        if not allow_large:
+            check_run_size(scenario, plan, log=out is not None, encoding=log_encoding)
+    except BaseException:
+        if writer is not None:
+            writer.close()  # it got no set-up: it exits, writing nothing
+        raise
     summary = SummaryObserver(spec)
     observers: list[Observer] = [summary, *extra_observers]
     logger = None
@@ -147,7 +157,7 @@ def run(scenario: Scenario, out: Path | None, background_log: bool | None = None
         existed = Path(out).exists()
         logger = McapLogger(Path(out), background=background_log,
                             summary_source=lambda: summary.result, encoding=log_encoding,
-                            live=live)
+                            live=live, sink=writer)
         observers.append(logger)
         if live is not None and live_rate > 0:
             observers.append(LivePacer(live_rate))
@@ -161,6 +171,14 @@ def run(scenario: Scenario, out: Path | None, background_log: bool | None = None
                       replaced=existed and written is not None,
                       log_started=logger is not None and logger.started,
                       metrics=summary.metrics)
+
+
+def start_writer(out: Path | None, inline: bool = False) -> ProcessSink | None:
+    """The writer process for a run that will log to `out` in the background, started now so
+    that it boots while the scenario and the FMUs load (None: no log, or no second core)."""
+    if out is None or inline or cores_available() < 2:
+        return None
+    return ProcessSink()
 
 
 def describe_log(out: Path, outcome: RunOutcome, start_time: float) -> str:

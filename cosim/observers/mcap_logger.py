@@ -19,7 +19,6 @@ import json
 import os
 import pickle
 import platform
-import struct
 import subprocess
 import sys
 import time
@@ -29,19 +28,18 @@ from typing import TYPE_CHECKING, Any
 from ..errors import CosimError, Interrupted, ScenarioError
 from . import Observer
 from .recorder import McapRecorder, partial_path
+from .writer_process import FRAME, READY, ROWS
 
 if TYPE_CHECKING:
     from ..execution import Execution
     from ..system import SystemPlan
 
-FRAME = struct.Struct("<cI")  # kind, payload length
 # 128 KiB of pipe (Linux default 64 KiB): rides out the writer's short pauses (a chunk being
 # compressed, the other core busy for a moment) without stalling the master, and still holds
 # under half a second of the paper's rows, which bounds what a killed writer can lose
 PIPE_BYTES = 128 * 1024
 CHUNK_SECONDS = 0.25  # simulated time per MCAP chunk: what a killed writer can lose at most
 BATCH_SECONDS = 0.1  # simulated time per batch of rows sent to the writer
-ROWS = struct.Struct("<QI")  # k0, count
 LIVE_BATCH_SECONDS = 0.04  # with a live view: 25 batches per simulated second reach the viewer
 DISTRIBUTIONS = ("fivebar-cosim", "fmpy", "pythonfmu", "mcap", "foxglove-sdk", "protobuf",
                  "numpy", "scipy", "cvxpy")
@@ -109,17 +107,30 @@ class InlineSink:
         self.recorder.finish(summary)
 
 
+def writer_env() -> dict[str, str]:
+    """The writer process's environment. It starts with -S (no site: 15 ms less start-up)
+    on exactly this process's module path, this package first; and with one BLAS thread,
+    since it does no linear algebra (numpy's OpenBLAS otherwise starts a thread per core at
+    import, 0.1 s of CPU taken from the master)."""
+    package_root = str(Path(__file__).resolve().parents[2])
+    path = [package_root] + [p for p in sys.path if p and p != package_root]
+    return {**os.environ, "PYTHONPATH": os.pathsep.join(path), "OPENBLAS_NUM_THREADS": "1",
+            "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
+
+
 class ProcessSink:
-    """Runs the recorder in a writer process fed through a pipe."""
+    """Runs the recorder in a writer process fed through a pipe.
+
+    Create it as early as possible (`fivebar run` does so before it loads the scenario): the
+    process boots while the master loads. `start` sends the set-up and waits for the
+    writer's READY (see writer_process.py); `ready_wait` is how long that wait was."""
 
     def __init__(self) -> None:
         self.proc = subprocess.Popen(
-            [sys.executable, "-m", "cosim.observers.writer_process"],
-            stdin=subprocess.PIPE, process_group=0,
-            env={**os.environ, "PYTHONPATH": os.pathsep.join(
-                [str(Path(__file__).resolve().parents[2])]
-                + [p for p in os.environ.get("PYTHONPATH", "").split(os.pathsep) if p])})
+            [sys.executable, "-S", "-m", "cosim.observers.writer_process"],
+            stdin=subprocess.PIPE, stdout=subprocess.PIPE, process_group=0, env=writer_env())
         self.fd = self.proc.stdin.fileno()
+        self.ready_wait = 0.0
         try:
             import fcntl
 
@@ -128,21 +139,44 @@ class ProcessSink:
             pass  # not Linux: the default pipe works, with less slack
 
     def _send(self, kind: bytes, payload: bytes) -> None:
-        data = memoryview(FRAME.pack(kind, len(payload)) + payload)
+        self._send_raw(FRAME.pack(kind, len(payload)) + payload)
+
+    def _send_raw(self, frame: bytes | memoryview) -> None:
+        data = memoryview(frame)
         try:
             while data:
                 written = os.write(self.fd, data)
                 data = data[written:]
         except BrokenPipeError:
-            code = self.proc.wait()
-            raise CosimError(f"the MCAP writer process stopped (exit code {code}); its "
-                             "message is above") from None
+            self._stopped()
+
+    def _stopped(self) -> None:
+        code = self.proc.wait()
+        raise CosimError(f"the MCAP writer process stopped (exit code {code}); its "
+                         "message is above") from None
 
     def start(self, setup: dict[str, Any]) -> None:
         self._send(b"S", pickle.dumps(setup))
+        waited = time.perf_counter()
+        answer = os.read(self.proc.stdout.fileno(), 1)
+        self.ready_wait = time.perf_counter() - waited
+        if answer != READY:  # it failed to set up (and said why on stderr), or died
+            self.close()
+            raise CosimError(f"the MCAP writer process could not set up the log (exit code "
+                             f"{self.proc.returncode}); its message is above")
 
     def rows(self, k0: int, count: int, data: memoryview) -> None:
-        self._send(b"R", ROWS.pack(k0, count) + bytes(data))
+        """One R frame, written from the batch itself (no copy of the values)."""
+        raw = data.cast("B")
+        head = FRAME.pack(b"R", ROWS.size + raw.nbytes) + ROWS.pack(k0, count)
+        try:
+            written = os.writev(self.fd, (head, raw))
+        except BrokenPipeError:
+            self._stopped()
+        if written < len(head):  # a partial write (a signal): the rest
+            self._send_raw(head[written:] + bytes(raw))
+        elif written < len(head) + raw.nbytes:
+            self._send_raw(raw[written - len(head):])
 
     def log(self, t: float, instance: str, status: int, message: str) -> None:
         self._send(b"L", pickle.dumps((t, instance, status, message)))
@@ -151,11 +185,22 @@ class ProcessSink:
         try:
             self._send(b"F", pickle.dumps(summary))
         finally:
-            self.proc.stdin.close()
-            code = self.proc.wait()
+            code = self.close()
         if code != 0:
             raise CosimError(f"the MCAP writer process failed (exit code {code}); its message "
                              "is above")
+
+    def close(self) -> int:
+        """End the pipe and wait for the process: a writer that got no set-up frame exits
+        writing nothing; one that did finishes its file. Returns its exit code."""
+        if not self.proc.stdin.closed:
+            try:
+                self.proc.stdin.close()
+            except BrokenPipeError:
+                pass
+        code = self.proc.wait()
+        self.proc.stdout.close()
+        return code
 
 
 class McapLogger(Observer):
@@ -165,9 +210,10 @@ class McapLogger(Observer):
                  chunk_seconds: float = CHUNK_SECONDS, batch_seconds: float = BATCH_SECONDS,
                  compression: str = "lz4",
                  summary_source=None, encoding: str = "protobuf",
-                 live: dict[str, Any] | None = None) -> None:
+                 live: dict[str, Any] | None = None, sink: ProcessSink | None = None) -> None:
         """encoding: "protobuf" (default) or "json"; live: None, or {"host", "port"} to serve
-        the run over the Foxglove WebSocket protocol while it is written."""
+        the run over the Foxglove WebSocket protocol while it is written; sink: a writer
+        process started earlier (background=True), which this logger then owns."""
         self.path = Path(path)
         self.encoding = encoding
         self.live = live
@@ -179,9 +225,10 @@ class McapLogger(Observer):
         self.compression = compression
         self.summary_source = summary_source  # callable -> dict[str, str], or None
         self.sink: InlineSink | ProcessSink | None = None
+        if sink is not None and not background:
+            raise ValueError("a writer process was given to an inline logger")
         if background:  # start early: the interpreter boots while the FMUs load
-            self.sink = ProcessSink()
-        self.t = 0.0
+            self.sink = sink or ProcessSink()
         self._early_log: list[tuple[str, int, str]] = []  # lines logged before set-up
         self.written: Path | None = None  # the finished file, once renamed to `path`
         self.started = False  # the file was opened (the run got past set-up)
@@ -204,12 +251,12 @@ class McapLogger(Observer):
             assert alg.offsets[name] == offset  # the algorithm's buffer has the same layout
             offset += len(fields)
         self.width = offset
-        self.source = ctypes.addressof(alg.buffer)
+        # the algorithm's buffer holds exactly this point's logged values, instances in order
+        self.algorithm_buffer = (ctypes.c_double * offset).from_buffer(alg.buffer)
         self.row_bytes = offset * 8
         self.batch_steps = max(1, min(1000, round(self.batch_seconds / scenario.step)))
         self.batch = (ctypes.c_double * max(1, self.width * self.batch_steps))()
-        self.batch_address = ctypes.addressof(self.batch)
-        self.pending, self.k0 = 0, 0
+        self.start_time, self.step = scenario.start_time, scenario.step
         setup = {
             "path": str(partial_path(self.path)), "final_path": str(self.path),
             "start_time": scenario.start_time, "step": scenario.step,
@@ -222,11 +269,15 @@ class McapLogger(Observer):
         }
         if self.sink is None:
             self.sink = InlineSink()
+        try:
+            self.sink.start(setup)
+        except BaseException:
+            self.sink = None  # nothing to finish: the log was never set up
+            raise
         self.started = True
-        self.sink.start(setup)
-        self.t = scenario.start_time
+        self.step_complete, self._flush_rows, self._last_k = self._hot_path()
         for line in self._early_log:
-            self.sink.log(self.t, *line)
+            self.sink.log(scenario.start_time, *line)
         self._early_log = []
 
     def run_metadata(self, execution: Execution) -> dict[str, str]:
@@ -296,35 +347,64 @@ class McapLogger(Observer):
 
     # ------------------------------------------------------------------ hot path
     def step_complete(self, k: int, t: float) -> None:
-        if self.pending == 0:
-            self.k0 = k
-        ctypes.memmove(self.batch_address + self.pending * self.row_bytes, self.source,
-                       self.row_bytes)
-        self.pending += 1
-        self.t = t
-        if self.pending == self.batch_steps:
-            self._flush_rows()
+        """Before set-up nothing is logged; `simulation_initialized` replaces this method by
+        the closure of `_hot_path`."""
 
     def _flush_rows(self) -> None:
-        if self.pending and self.sink is not None:
-            view = memoryview(self.batch).cast("B")[:self.pending * self.width * 8].cast("d")
-            self.sink.rows(self.k0, self.pending, view)
-        self.pending = 0
+        pass
+
+    def _hot_path(self):
+        """(step_complete, flush, last k): the per-step copy as a closure over local
+        variables, one copy of the algorithm's value buffer into the batch per communication
+        point and, every `batch_steps` points, the batch to the sink. Rows are consecutive k
+        (the execution calls step_complete for k = 0, 1, 2, ...), so the row of k is k - k0.
+
+        The copy is a memoryview slice assignment into a view of the row made in advance:
+        0.09 us, against 0.49 us for ctypes.memmove (which converts its three arguments on
+        every call); on the paper's native run (6 us a step) this copy is the logger's
+        whole cost in the master."""
+        row_bytes = self.row_bytes
+        source = memoryview(self.algorithm_buffer).cast("B")
+        batch = memoryview(self.batch).cast("B")
+        rows = [batch[r * row_bytes:(r + 1) * row_bytes] for r in range(self.batch_steps)]
+        last_row = self.batch_steps - 1
+        sink = self.sink
+        k0, next_k = 0, 0
+
+        def step_complete(k: int, t: float) -> None:
+            nonlocal k0, next_k
+            row = k - k0
+            rows[row][:] = source
+            next_k = k + 1
+            if row == last_row:
+                sink.rows(k0, row + 1, batch[:(row + 1) * row_bytes].cast("d"))
+                k0 = next_k
+
+        def flush() -> None:
+            nonlocal k0
+            if next_k > k0:
+                sink.rows(k0, next_k - k0, batch[:(next_k - k0) * row_bytes].cast("d"))
+                k0 = next_k
+
+        def last_k() -> int:
+            return next_k - 1
+
+        return step_complete, flush, last_k
 
     def fmu_log(self, instance: str, status: int, message: str) -> None:
-        if self.sink is None or not hasattr(self, "width"):
+        if self.sink is None or not self.started:
             self._early_log.append((instance, status, message))  # written once set up
             return
         self._flush_rows()
-        self.sink.log(self.t, instance, status, message)
+        self.sink.log(self.start_time + max(0, self._last_k()) * self.step, instance, status,
+                      message)
 
     def simulation_finished(self, execution: Execution, error: BaseException | None) -> None:
         if self.sink is None:
             return
-        if not hasattr(self, "width"):  # failed before the log was set up
+        if not self.started:  # failed before the log was set up
             if isinstance(self.sink, ProcessSink):
-                self.sink.proc.stdin.close()
-                self.sink.proc.wait()
+                self.sink.close()
             self.sink = None
             return
         self._flush_rows()

@@ -12,19 +12,20 @@ import time
 from pathlib import Path
 from typing import Any
 
-from mcap.writer import CompressionType, Writer
-
-COMPRESSION = {"lz4": CompressionType.LZ4, "zstd": CompressionType.ZSTD,
-               "none": CompressionType.NONE}
-
 
 class McapOut:
     """The mcap package's writer (the JSON encoding: today's files, byte for byte)."""
 
     def __init__(self, path: Path, compression: str, chunk_bytes: int) -> None:
+        # imported here: the default encoding never needs it, and it costs the writer
+        # process 30-60 ms of start-up (mcap imports importlib.metadata)
+        from mcap.writer import CompressionType, Writer
+
+        codec = {"lz4": CompressionType.LZ4, "zstd": CompressionType.ZSTD,
+                 "none": CompressionType.NONE}[compression]
         self._file = open(path, "wb")  # noqa: SIM115 - closed in finish()
         self.writer = Writer(self._file, chunk_size=chunk_bytes,
-                             compression=COMPRESSION[compression])
+                             compression=codec)
         self.writer.start(profile="", library="fivebar-cosim")
         self.add = self.writer.add_message  # (channel, log_time, data, publish_time, sequence)
         self._schemas: dict[tuple[str, str], int] = {}

@@ -3,16 +3,29 @@
 Frames are `kind (1 byte) | length (uint32) | payload`: S setup (pickle), R rows (k0 uint64,
 count uint32, float64 values), L log line (pickle), F finish (pickle). At the end of the pipe
 without F (the master died), the file is finished all the same, marked incomplete.
+
+Start-up, then the handshake: the process imports everything it will need (the recorder,
+numpy, the Foxglove SDK and its messages) as soon as it starts, before the set-up frame, so
+that this 0.15-0.25 s of CPU overlaps the master's own start-up and the loading of the
+FMUs. Once the set-up frame is done (the file is open, schemas and metadata written, the
+live view listening) it writes one byte, READY, to its stdout: the master waits for it
+before the first step, so that a writer still booting never stalls the run loop through a
+full pipe, and a writer that cannot set up (a file it cannot create, a port in use) is
+reported before the run starts.
 """
 
 from __future__ import annotations
 
+import contextlib
+import os
 import pickle
 import signal
+import struct
 import sys
 
-from .mcap_logger import FRAME, ROWS
-from .recorder import McapRecorder
+FRAME = struct.Struct("<cI")  # kind, payload length
+ROWS = struct.Struct("<QI")  # k0, count
+READY = b"R"  # written to stdout once the set-up frame is done
 
 
 def _read(stream, n: int) -> bytes | None:
@@ -20,10 +33,27 @@ def _read(stream, n: int) -> bytes | None:
     return data if data is not None and len(data) == n else None
 
 
+def warm_imports() -> None:
+    """Everything the set-up frame and the first rows need, imported now."""
+    import numpy  # noqa: F401
+
+    from . import recorder  # noqa: F401  (mcap, the scene)
+    try:
+        import foxglove  # noqa: F401
+        import foxglove.mcap  # noqa: F401
+        import foxglove.messages  # noqa: F401
+    except ImportError:  # reported by the recorder, if the encoding needs it
+        pass
+
+
 def main() -> int:
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the master decides when to stop
+    warm_imports()
+    from .recorder import McapRecorder
+
     stream = sys.stdin.buffer
     recorder: McapRecorder | None = None
+    setup: dict | None = None
     try:
         while True:
             header = _read(stream, FRAME.size)
@@ -34,7 +64,9 @@ def main() -> int:
             if payload is None:
                 break
             if kind == b"S":
-                recorder = McapRecorder(pickle.loads(payload))
+                setup = pickle.loads(payload)
+                recorder = McapRecorder(setup)
+                _say_ready()
             elif recorder is None:
                 raise RuntimeError(f"frame {kind!r} before the set-up frame")
             elif kind == b"R":
@@ -51,11 +83,27 @@ def main() -> int:
             recorder.finish(None)
         return 0
     except Exception as exc:  # noqa: BLE001 - report, never a traceback to the user
-        where = f" writing {recorder.path}" if recorder is not None else ""
+        where = (f" writing {recorder.path}" if recorder is not None else
+                 f" creating {setup['path']}" if setup is not None else "")
         print(f"error: the MCAP writer failed{where}: {type(exc).__name__}: {exc}",
               file=sys.stderr)
+        if recorder is None and setup is not None:  # set-up failed: leave no half file
+            with contextlib.suppress(OSError):
+                os.remove(setup["path"])
         return 1
 
 
+def _say_ready() -> None:
+    try:
+        os.write(sys.stdout.fileno(), READY)
+    except OSError:  # the master is gone: the run's end of the pipe tells the rest
+        pass
+
+
 if __name__ == "__main__":
-    sys.exit(main())
+    code = main()
+    # the file is finished (or the error reported): exit without the interpreter's
+    # teardown (10-30 ms with numpy and the SDK loaded), which the master would wait for
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(code)
