@@ -1,26 +1,35 @@
 """The MCAP log: protobuf (the default) against JSON, and ros2msg + CDR for the choice.
 
-Run: .venv/bin/python benchmarks/bench_log.py [--repeats 3] [--stop-time 20]
+Run: .venv/bin/python benchmarks/bench_log.py [--repeats 5] [--stop-time 20]
      (or `make bench`)
 
-In one run, on the values of a real run of the paper's scenario (the pythonfmu FMUs; the
-native FMUs are built on another branch and are not measured here):
+In one run, on the values of a real run of the paper's scenario:
 1. encode cost per message, a /plant message (20 doubles): JSON (%r template), protobuf (the
    batch encoder of cosim/observers/encodings.py), CDR (header + the row's bytes);
 2. write cost per message: the mcap package's Writer.add_message against the Foxglove SDK's
    Channel.log (its native MCAP writer);
 3. encode + write per message in the writer: the recorder on the instance topics, JSON
-   (mcap writer) against protobuf (SDK), and the bytes per simulated second of each;
-4. the writer process's CPU per step over a whole logged run (/scene at 25 Hz included);
-5. the paper's run fully logged (writer process, each encoding) against the same run
-   without logging: the loop's wall time, x real time and what the log adds.
-The minimum of the repeats is the least disturbed figure (the machine is shared).
+   (mcap writer) against protobuf (SDK), and the bytes per simulated second of each; the
+   writer process's start-up;
+4. the paper's 20 s run fully logged, with the native FMUs and with the pythonfmu FMUs,
+   each against the same run without logging, interleaved: the run loop's wall time, x real
+   time and what the log adds to it; the whole run (set-up, loop, finishing the file) and
+   what the log adds to that; the writer process's CPU per step; and where the log's time
+   goes (the master's copy into the batch, measured with a sink that discards the batches;
+   the pipe and the other core; the wait for the writer at the start; finishing the file).
+   The writer process is started before the scenario is loaded, as `fivebar run` does;
+5. `fivebar run --native` end to end in a fresh process, logged and not.
+The minimum of the repeats is the least disturbed figure (the machine is shared); the
+median is shown too.
 """
 
 from __future__ import annotations
 
 import argparse
 import math
+import resource
+import statistics
+import subprocess
 import sys
 import tempfile
 import time
@@ -30,10 +39,16 @@ import numpy as np
 from bench_cosim import WRITER_CPU, master_run
 from mcap.writer import CompressionType, Writer
 
+import cosim.observers.mcap_logger as mcap_logger
+from cosim.cache import ensure_fmus
 from cosim.observers.encodings import ProtoRows
 from cosim.observers.recorder import McapRecorder
 from cosim.runlog import read_run
+from cosim.runner import run, start_writer
+from cosim.scenario import load_scenario, with_overrides
 from fmu_src.build import build_fmus
+
+SCENARIO = Path(__file__).resolve().parents[1] / "cosim" / "scenarios" / "paper.toml"
 
 CDR_HEADER = b"\x00\x01\x00\x00"  # CDR, little endian: float64 fields need no padding after
 BATCH = 100  # rows per batch, as the logger sends them (0.1 s at h = 1e-3)
@@ -184,14 +199,159 @@ def scene_costs(rows: np.ndarray, repeats: int) -> dict[str, float]:
     return out
 
 
+class DiscardingSink:
+    """A sink that drops the batches: what the log costs the master alone."""
+
+    def start(self, setup: dict) -> None:
+        pass
+
+    def rows(self, k0: int, count: int, data: memoryview) -> None:
+        pass
+
+    def log(self, *line) -> None:
+        pass
+
+    def finish(self, summary: dict) -> None:
+        pass
+
+
+def one_run(scenario, case: str, out: Path) -> dict[str, float]:
+    """One run of `scenario`: case in (no log, master only, protobuf, protobuf inline, json).
+    The writer process is started before the run is set up, as `fivebar run` starts it."""
+    timings: dict[str, float] = {}
+    writer = None
+    if case in ("protobuf", "json"):
+        writer = start_writer(out)
+        time.sleep(0.2)  # `fivebar run` loads the scenario meanwhile (0.1-0.3 s)
+    original = mcap_logger.InlineSink
+    if case == "master only":
+        mcap_logger.InlineSink = DiscardingSink
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
+    finish = mcap_logger.McapLogger.simulation_finished
+
+    def timed_finish(logger, execution, error) -> None:
+        a = time.perf_counter()
+        finish(logger, execution, error)
+        timings["finish"] = time.perf_counter() - a
+
+    mcap_logger.McapLogger.simulation_finished = timed_finish
+    try:
+        a = time.perf_counter()
+        outcome = run(scenario, None if case == "no log" else out, progress=False,
+                      background_log=writer is not None if case != "no log" else None,
+                      log_encoding="json" if case == "json" else "protobuf", writer=writer)
+        timings["whole"] = time.perf_counter() - a
+    finally:
+        mcap_logger.InlineSink = original
+        mcap_logger.McapLogger.simulation_finished = finish
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    if outcome.result.error is not None:
+        raise SystemExit(f"benchmark run failed ({case}): {outcome.result.error}")
+    timings["loop"] = outcome.result.wall_time
+    if writer is not None:
+        timings["ready wait"] = writer.ready_wait
+        timings["writer cpu"] = (after.ru_utime + after.ru_stime - before.ru_utime
+                                 - before.ru_stime)
+    return timings
+
+
+def writer_startup_cpu() -> float:
+    """CPU seconds of a writer process that starts, imports what it needs and exits."""
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
+    mcap_logger.ProcessSink().close()
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return after.ru_utime + after.ru_stime - before.ru_utime - before.ru_stime
+
+
+def full_runs(kind: str, stop: float, repeats: int, work: Path) -> None:
+    """Section 4 for one kind of FMU: every case interleaved, `repeats` times."""
+    step = 1e-3
+    steps = round(stop / step)
+    fmu_dir = ensure_fmus(lambda m: print(m, file=sys.stderr), native=(kind == "native"))
+    scenario = with_overrides(load_scenario(SCENARIO, fmu_dir=fmu_dir), stop_time=stop)
+    cases = ("no log", "master only", "protobuf", "protobuf inline", "json")
+    got: dict[str, list[dict[str, float]]] = {c: [] for c in cases}
+    sizes: dict[str, int] = {}
+    one_run(scenario, "protobuf", work / "warm.mcap")  # page cache, FMU load paths
+    for _ in range(repeats):
+        for case in cases:
+            out = work / f"{kind}-{case.replace(' ', '-')}.mcap"
+            got[case].append(one_run(scenario, case, out))
+            if case != "no log" and case != "master only":
+                sizes[case] = out.stat().st_size
+    startup = min(writer_startup_cpu() for _ in range(repeats))
+
+    def low(case: str, key: str) -> float:
+        return min(t[key] for t in got[case])
+
+    def mid(case: str, key: str) -> float:
+        return statistics.median(t[key] for t in got[case])
+
+    base_loop, base_whole = low("no log", "loop"), low("no log", "whole")
+    print(f"4. the paper's run, {stop:g} s at h = 1e-3 ({steps} steps), {kind} FMUs, "
+          f"{repeats} repeats interleaved; loop = the run loop, whole = set-up + loop + "
+          "finishing the file (min, median):")
+    for case in cases:
+        lo, md = low(case, "loop"), mid(case, "loop")
+        line = (f"  {case:15s} loop {lo:6.3f} s ({md:6.3f})  {stop / lo:6.1f}x real time"
+                f"  {lo / steps * 1e6:6.2f} us/step")
+        if case != "no log":
+            line += f"  log adds {100 * (lo / base_loop - 1):+6.1f} % to the loop"
+        whole = low(case, "whole")
+        line += f"   whole {whole:6.3f} s"
+        if case != "no log":
+            line += f" ({1e3 * (whole - base_whole):+5.0f} ms)"
+        print(line)
+    print("  files: " + ", ".join(f"{c} {n / 1e6:.1f} MB" for c, n in sizes.items()))
+    pb = "protobuf"
+    cpu = low(pb, "writer cpu")
+    print(f"  writer process (protobuf): {cpu:.3f} s of CPU in all = "
+          f"{cpu / steps * 1e6:.1f} us/step; of it start-up {startup:.3f} s, so "
+          f"{max(0.0, cpu - startup) / steps * 1e6:.1f} us/step for the rows (2 messages a "
+          f"step, /scene at 25 Hz) = {max(0.0, cpu - startup) / (2 * steps) * 1e6:.2f} "
+          "us/message")
+    copy = low("master only", "loop") - base_loop
+    pipe = low(pb, "loop") - low("master only", "loop")
+    print(f"  where the log's time goes (protobuf, writer process; minima): in the loop, "
+          f"the master's copy into the batch {1e3 * copy:+.1f} ms "
+          f"({copy / steps * 1e6:+.2f} us/step), the pipe and the other core busy "
+          f"{1e3 * pipe:+.1f} ms; outside it, waiting for the writer to be ready "
+          f"{1e3 * low(pb, 'ready wait'):.1f} ms (median {1e3 * mid(pb, 'ready wait'):.1f}), "
+          f"finishing the file {1e3 * low(pb, 'finish'):.1f} ms "
+          f"(median {1e3 * mid(pb, 'finish'):.1f})")
+
+
+def command_runs(stop: float, repeats: int, work: Path) -> None:
+    """Section 5: `fivebar run --native` as a user runs it, in a fresh process each time."""
+    cases = {"--no-log": ["--no-log"], "logged (default)": ["--out", str(work / "cli.mcap")],
+             "--inline-log": ["--out", str(work / "cli.mcap"), "--inline-log"]}
+    walls: dict[str, list[float]] = {c: [] for c in cases}
+    for _ in range(repeats):
+        for case, extra in cases.items():
+            a = time.perf_counter()
+            subprocess.run([sys.executable, "-m", "cosim.cli", "run", "--native", "--quiet",
+                            "--stop-time", f"{stop:g}", *extra], check=True,
+                           capture_output=True, cwd=work)
+            walls[case].append(time.perf_counter() - a)
+    base = min(walls["--no-log"])
+    print(f"5. `fivebar run --native --stop-time {stop:g}` end to end in a fresh process "
+          f"(interpreter start, imports, loading, the run, the file finished), {repeats} "
+          "repeats interleaved (min, median):")
+    for case, values in walls.items():
+        lo = min(values)
+        line = f"  {case:17s} {lo:6.3f} s ({statistics.median(values):6.3f})"
+        if case != "--no-log":
+            line += f"  {1e3 * (lo - base):+5.0f} ms ({100 * (lo / base - 1):+5.1f} %)"
+        print(line)
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--repeats", type=int, default=5)
     parser.add_argument("--stop-time", type=float, default=20.0)
     args = parser.parse_args()
     stop, repeats = args.stop_time, args.repeats
     step = 1e-3
-    steps = round(stop / step)
     with tempfile.TemporaryDirectory(prefix="bench_log_") as tmp:
         work = Path(tmp)
         build_fmus(work)
@@ -236,34 +396,9 @@ def main() -> int:
             print(f"  writer process start-up and set-up ({encoding}, a 10-step run): "
                   f"{WRITER_CPU[before]:.2f} s of CPU")
 
-        print(f"4./5. the paper's run, {stop:g} s at h = 1e-3 ({steps} steps), pythonfmu FMUs, "
-              f"{repeats} repeats (loop wall time, min):")
-        cases = {"no log": None, "json": "json", "protobuf": "protobuf"}
-        walls: dict[str, list[float]] = {k: [] for k in cases}
-        cpu: dict[str, list[float]] = {k: [] for k in cases if cases[k]}
-        files: dict[str, int] = {}
-        for _ in range(repeats):
-            for name, encoding in cases.items():
-                out = work / f"{name}.mcap"
-                before = len(WRITER_CPU)
-                walls[name].append(master_run(work, stop, None if encoding is None
-                                              else "process", out,
-                                              encoding=encoding or "protobuf"))
-                if encoding:
-                    cpu[name].append(WRITER_CPU[before])
-                    files[name] = out.stat().st_size
-        base = min(walls["no log"])
-        for name, values in walls.items():
-            b = min(values)
-            line = (f"  {name:9s} {b:6.2f} s  {b / steps * 1e6:6.1f} us/step  "
-                    f"{stop / b:6.1f}x real time")
-            if name in cpu:
-                line += (f"  log adds {100 * (b / base - 1):+5.1f} %  writer CPU "
-                         f"{min(cpu[name]) / steps * 1e6:5.1f} us/step  "
-                         f"file {files[name] / 1e6:5.1f} MB")
-            print(line)
-        print("  native FMUs: not on this branch (another helper builds them); "
-              "rerun this benchmark there.")
+        for kind in ("native", "pythonfmu"):
+            full_runs(kind, stop, repeats, work)
+        command_runs(stop, repeats, work)
     return 0
 
 

@@ -4,7 +4,10 @@ In the hot loop it only copies the algorithm's value buffer (every instance side
 a batch, one memmove per step; every `batch_steps` steps the batch goes to the recorder. By
 default the recorder runs in a writer process (`python -m cosim.observers.writer_process`),
 fed through a pipe, so that encoding and MCAP writing (and the live view's server, if any)
-run on the other core; `background=False` runs it inline.
+run on the other core; `background=False` runs it inline. The writer process boots while
+the master loads (`fivebar run` starts it before it loads the scenario) and answers the
+set-up frame with READY; the master waits for that before the first step (see
+writer_process.py).
 
 The writer process sits in its own process group: Ctrl-C in a terminal reaches the master
 only, which stops between steps and tells the writer to finish. If the master dies (even by
