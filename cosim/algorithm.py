@@ -40,7 +40,7 @@ class FixedStepAlgorithm:
         self.start_time = start_time
         self.step_size = step
         # one contiguous buffer, instances side by side in plan order: an observer copies a
-        # whole communication point with one memmove
+        # whole communication point with one copy
         sizes = {name: len(inst.log_names) for name, inst in plan.instances.items()}
         self.buffer = (Double * max(1, sum(sizes.values())))()
         self.offsets: dict[str, int] = {}

@@ -1,7 +1,7 @@
 """The MCAP observer: copies each communication point's values and hands them to a recorder.
 
 In the hot loop it only copies the algorithm's value buffer (every instance side by side) into
-a batch, one memmove per step; every `batch_steps` steps the batch goes to the recorder. By
+a batch, one copy per step; every `batch_steps` steps the batch goes to the recorder. By
 default the recorder runs in a writer process (`python -m cosim.observers.writer_process`),
 fed through a pipe, so that encoding and MCAP writing (and the live view's server, if any)
 run on the other core; `background=False` runs it inline. The writer process boots while
