@@ -11,6 +11,7 @@ early is closed, writing nothing, when the run never gets to use it.
 
 from __future__ import annotations
 
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -22,6 +23,7 @@ from cosim import cli
 from cosim import runner as runner_module
 from cosim.execution import Execution
 from cosim.manipulators import Manipulator
+from cosim.observers import mcap_logger
 from cosim.observers.mcap_logger import McapLogger, ProcessSink
 from cosim.observers.memory import MemoryRecorder
 from cosim.observers.recorder import partial_path
@@ -127,3 +129,20 @@ def test_a_writer_given_to_a_run_that_does_not_log_is_refused_and_closed(fmu_dir
     with pytest.raises(ValueError, match="without a background log"):
         run(scenario(fmu_dir, 0.01), None, progress=False, writer=sink)
     assert sink.proc.returncode == 0
+
+
+def test_a_writer_that_hangs_at_set_up_is_stopped_with_a_clear_error(tmp_path, fmu_dir,
+                                                                     monkeypatch) -> None:
+    """A writer that reads its set-up and never answers (here a process that only sleeps)
+    is stopped after READY_SECONDS: the run ends at set-up, no step taken, and says what to
+    do, instead of waiting forever."""
+    monkeypatch.setattr(mcap_logger, "READY_SECONDS", 0.5)
+    sink = ProcessSink([sys.executable, "-c", "import time; time.sleep(60)"])
+    out = tmp_path / "run.mcap"
+    outcome = run(scenario(fmu_dir, 1.0), out, progress=False, writer=sink)
+    error = str(outcome.result.error)
+    assert outcome.result.steps == 0, error
+    assert "was not ready 0.5 s after it got the log's set-up" in error
+    assert "--inline-log" in error
+    assert sink.proc.returncode is not None  # stopped and waited for
+    assert not out.exists()

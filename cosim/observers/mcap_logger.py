@@ -43,6 +43,7 @@ if TYPE_CHECKING:
 PIPE_BYTES = 128 * 1024
 CHUNK_SECONDS = 0.25  # simulated time per MCAP chunk: what a killed writer can lose at most
 BATCH_SECONDS = 0.1  # simulated time per batch of rows sent to the writer
+READY_SECONDS = 120.0  # a writer that is not ready by then (it boots in 0.1-0.3 s) is hung
 LIVE_BATCH_SECONDS = 0.04  # with a live view: 25 batches per simulated second reach the viewer
 DISTRIBUTIONS = ("fivebar-cosim", "fmpy", "pythonfmu", "mcap", "foxglove-sdk", "protobuf",
                  "numpy", "scipy", "cvxpy")
@@ -128,9 +129,11 @@ class ProcessSink:
     process boots while the master loads. `start` sends the set-up and waits for the
     writer's READY (see writer_process.py); `ready_wait` is how long that wait was."""
 
-    def __init__(self) -> None:
+    def __init__(self, command: list[str] | None = None) -> None:
+        """command: the writer's command line (default: this interpreter running
+        cosim.observers.writer_process)."""
         self.proc = subprocess.Popen(
-            [sys.executable, "-S", "-m", "cosim.observers.writer_process"],
+            command or [sys.executable, "-S", "-m", "cosim.observers.writer_process"],
             stdin=subprocess.PIPE, stdout=subprocess.PIPE, process_group=0, env=writer_env())
         self.fd = self.proc.stdin.fileno()
         self.ready_wait = 0.0
@@ -161,12 +164,29 @@ class ProcessSink:
     def start(self, setup: dict[str, Any]) -> None:
         self._send(b"S", pickle.dumps(setup))
         waited = time.perf_counter()
-        answer = os.read(self.proc.stdout.fileno(), 1)
+        answer = self._answer(READY_SECONDS)
         self.ready_wait = time.perf_counter() - waited
+        if answer is None:  # hung: a run that never starts must not wait forever
+            self.proc.kill()
+            self.close()
+            raise CosimError(f"the MCAP writer process was not ready {READY_SECONDS:g} s after "
+                             "it got the log's set-up; it was stopped. Run again, or log in "
+                             "this process with --inline-log")
         if answer != READY:  # it failed to set up (and said why on stderr), or died
             self.close()
             raise CosimError(f"the MCAP writer process could not set up the log (exit code "
                              f"{self.proc.returncode}); its message is above")
+
+    def _answer(self, timeout: float) -> bytes | None:
+        """The writer's one-byte answer (b"" if it exited), or None after `timeout` s."""
+        fd = self.proc.stdout.fileno()
+        try:
+            import select
+
+            ready, _, _ = select.select([fd], [], [], timeout)
+        except (ImportError, OSError, ValueError):  # no select on pipes here: just wait
+            ready = [fd]
+        return os.read(fd, 1) if ready else None
 
     def rows(self, k0: int, count: int, data: memoryview) -> None:
         """One R frame, written from the batch itself (no copy of the values)."""
