@@ -255,16 +255,10 @@ def one_run(scenario, case: str, out: Path) -> dict[str, float]:
     return timings
 
 
-def writer_startup_cpu() -> float:
-    """CPU seconds of a writer process that starts, imports what it needs and exits."""
-    before = resource.getrusage(resource.RUSAGE_CHILDREN)
-    mcap_logger.ProcessSink().close()
-    after = resource.getrusage(resource.RUSAGE_CHILDREN)
-    return after.ru_utime + after.ru_stime - before.ru_utime - before.ru_stime
-
-
-def full_runs(kind: str, stop: float, repeats: int, work: Path) -> None:
-    """Section 4 for one kind of FMU: every case interleaved, `repeats` times."""
+def full_runs(kind: str, stop: float, repeats: int, work: Path, fixed_cpu: float) -> None:
+    """Section 4 for one kind of FMU: every case interleaved, `repeats` times. fixed_cpu:
+    the writer's CPU for a 10-step protobuf run (start-up, set-up, finishing the file), the
+    part of its CPU that does not grow with the run (section 3)."""
     step = 1e-3
     steps = round(stop / step)
     fmu_dir = ensure_fmus(lambda m: print(m, file=sys.stderr), native=(kind == "native"))
@@ -279,7 +273,6 @@ def full_runs(kind: str, stop: float, repeats: int, work: Path) -> None:
             got[case].append(one_run(scenario, case, out))
             if case != "no log" and case != "master only":
                 sizes[case] = out.stat().st_size
-    startup = min(writer_startup_cpu() for _ in range(repeats))
 
     def low(case: str, key: str) -> float:
         return min(t[key] for t in got[case])
@@ -306,9 +299,10 @@ def full_runs(kind: str, stop: float, repeats: int, work: Path) -> None:
     pb = "protobuf"
     cpu = low(pb, "writer cpu")
     print(f"  writer process (protobuf): {cpu:.3f} s of CPU in all = "
-          f"{cpu / steps * 1e6:.1f} us/step; of it start-up {startup:.3f} s, so "
-          f"{max(0.0, cpu - startup) / steps * 1e6:.1f} us/step for the rows (2 messages a "
-          f"step, /scene at 25 Hz) = {max(0.0, cpu - startup) / (2 * steps) * 1e6:.2f} "
+          f"{cpu / steps * 1e6:.1f} us/step; of it start-up, set-up and finish (a 10-step "
+          f"run) {fixed_cpu:.3f} s, so "
+          f"{max(0.0, cpu - fixed_cpu) / steps * 1e6:.1f} us/step for the rows (2 messages a "
+          f"step, /scene at 25 Hz) = {max(0.0, cpu - fixed_cpu) / (2 * steps) * 1e6:.2f} "
           "us/message")
     copy = low("master only", "loop") - base_loop
     pipe = low(pb, "loop") - low("master only", "loop")
@@ -390,14 +384,17 @@ def main() -> int:
         sc = scene_costs(rows, repeats)
         print("  /scene (25 Hz, 162-point trace): " + ", ".join(
             f"{k} {v:.0f} us/message = {v * 25 * step:.1f} us/step" for k, v in sc.items()))
+        fixed_cpu: dict[str, float] = {}
         for encoding in ("json", "protobuf"):
             before = len(WRITER_CPU)
-            master_run(work, 0.01, "process", work / "startup.mcap", encoding=encoding)
-            print(f"  writer process start-up and set-up ({encoding}, a 10-step run): "
-                  f"{WRITER_CPU[before]:.2f} s of CPU")
+            for _ in range(repeats):
+                master_run(work, 0.01, "process", work / "startup.mcap", encoding=encoding)
+            fixed_cpu[encoding] = min(WRITER_CPU[before:])
+            print(f"  writer process start-up, set-up and finish ({encoding}, a 10-step run, "
+                  f"min of {repeats}): {fixed_cpu[encoding]:.2f} s of CPU")
 
         for kind in ("native", "pythonfmu"):
-            full_runs(kind, stop, repeats, work)
+            full_runs(kind, stop, repeats, work, fixed_cpu["protobuf"])
         command_runs(stop, repeats, work)
     return 0
 
