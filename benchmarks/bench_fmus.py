@@ -41,14 +41,20 @@ def load(fmu: Path, name: str) -> tuple[FMU2Slave, dict[str, int]]:
     return slave, {v.name: v.valueReference for v in md.modelVariables}
 
 
-def bench_plant(fmu: Path) -> dict[str, float]:
+def time_plant_direct() -> float:
+    """Seconds for N steps of the plant's Python model with every output evaluated (what
+    the FMU's getters do), without FMI."""
     dae = FiveBarDAE(FiveBarParameters())
     dae.initialise(2.3, 1.1, 0.0, 0.0, 0.7, 1.9)
     t0 = time.perf_counter()
     for k in range(N):
         dae.step(*torque(k), H)
         dae.outputs()
-    direct = time.perf_counter() - t0
+    return time.perf_counter() - t0
+
+
+def bench_plant(fmu: Path) -> dict[str, float]:
+    direct = time_plant_direct()
 
     slave, vr = load(fmu, "plant")
     outs = [vr[n] for n in OUTPUT_NAMES]

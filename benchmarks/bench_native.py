@@ -13,12 +13,12 @@ real time through the master.
 from __future__ import annotations
 
 import ctypes
-import math
 import subprocess
 import tempfile
 import time
 from pathlib import Path
 
+from bench_fmus import STOP, H, N, time_plant_direct, torque
 from fmpy import extract, read_model_description
 from fmpy.fmi2 import FMU2Slave
 
@@ -30,22 +30,15 @@ from fmu_src.build import build_fmus
 from fmu_src.model.control import Gains, computed_torque
 from fmu_src.model.parameters import FiveBarParameters
 from fmu_src.model.reference import CircleReference, desired_active
-from fmu_src.model.simulation import OUTPUT_NAMES, FiveBarDAE
+from fmu_src.model.simulation import OUTPUT_NAMES
 from fmu_src.native.build import build_native_fmus, find_compiler, fmi_headers_dir
 
-H, STOP = 1e-3, 20.0
-N = round(STOP / H)
 HERE = Path(__file__).resolve().parent
 SCENARIO = HERE.parent / "cosim" / "scenarios" / "paper.toml"
 CONTROLLER_INPUTS = ("theta11", "theta21", "omega11", "omega21")
 CONTROLLER_OUTPUTS = ("tau1", "tau2", "theta11_ref", "theta21_ref", "omega11_ref",
                       "omega21_ref", "error1", "error2", "error_rate1", "error_rate2", "u1",
                       "u2", "x_ref", "y_ref")
-
-
-def torque(k: int) -> tuple[float, float]:
-    t = k * H
-    return 0.002 * math.sin(t), -0.002 * math.cos(t)
 
 
 def best_of(runs: int, measure) -> float:
@@ -80,13 +73,7 @@ class Raw:
 
 
 def time_plant_python() -> float:
-    dae = FiveBarDAE(FiveBarParameters())
-    dae.initialise(2.3, 1.1, 0.0, 0.0, 0.7, 1.9)
-    t0 = time.perf_counter()
-    for k in range(N):
-        dae.step(*torque(k), H)
-        dae.outputs()
-    return (time.perf_counter() - t0) / N
+    return time_plant_direct() / N
 
 
 def time_plant_fmu(raw: Raw, steps: int = N) -> float:
