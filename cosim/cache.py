@@ -69,7 +69,7 @@ def cache_key(native: bool = False) -> str:
     return hashlib.sha256("\n".join(parts).encode()).hexdigest()[:16]
 
 
-# The design the demo and the cache write into the controller (README, "Design"): the sound
+# The design the demo and the cache write into the controller (docs/design.md): the sound
 # Lyapunov synthesis with decay rate 1.5 1/s and |u_k| <= 10 rad/s^2 for the paper's initial
 # error. Theorem 1's structured Lyapunov matrix caps any certified decay rate below 1, so its
 # gains could not beat the paper's baseline (decay rate 1), and on the paper's box its Finsler

@@ -19,7 +19,7 @@ from .summary import SummarySpec
 from .system import SystemPlan, build_system, open_archives
 
 # Run-size estimates, measured on the paper's system (2 instances, 38 logged values per
-# communication point; README, "Benchmarks"): 13.4 MB of JSON MCAP for 20 001 points, /scene
+# communication point; docs/benchmarks.md): 13.4 MB of JSON MCAP for 20 001 points, /scene
 # included, i.e. 17.6 bytes per logged value and point (protobuf: 7.9 MB, 10.4 bytes);
 # 75 us per step with logging, 70 without, i.e. about 40 us per instance and step.
 LOG_BYTES_PER_VALUE = {"protobuf": 10.4, "json": 17.6}

@@ -14,7 +14,7 @@ The archive holds
   set is named after the scenario (ecos applies the sets of the name passed to its init).
 
 Bindings sit on the components, not the system: ecos (libcosim's SSP reading) applies only
-component-level bindings; FMPy's simulate_ssp applies none (README, "SSP export").
+component-level bindings; FMPy's simulate_ssp applies none (docs/ssp.md).
 
 SSP 1.0 has no start value on a connector (ssc:Real carries a unit only); an input's start
 value is set through a parameter binding, which SSP 1.0 applies "before entering

@@ -8,7 +8,7 @@ with the client, only this package installed.
 
 The run itself happens in a child process of the worker (`python -m cosim.sweep_worker`), one
 per set of FMUs, kept for the worker's life: pythonfmu FMUs of different sources must not
-share a process (their binaries have the same name and STB_GNU_UNIQUE symbols, README "How
+share a process (their binaries have the same name and STB_GNU_UNIQUE symbols, docs/running.md "How
 the master steps"), and an FMU that crashes its process then costs one failed row, not the
 worker. The child reads requests on stdin and answers on a private copy of its stdout (the
 FMUs' own prints go to stderr); it exits when the worker closes the pipe, even when the

@@ -1,8 +1,9 @@
-"""README tables generated from the FMUs' own model descriptions (never typed by hand).
+"""The variable tables of docs/fmus.md, generated from the FMUs' model descriptions
+(never typed by hand).
 
-`python -m fmu_src.docs README.md` rebuilds the FMUs in a temporary folder and rewrites the
+`python -m fmu_src.docs [docs/fmus.md]` rebuilds the FMUs in a temporary folder and rewrites the
 blocks between `<!-- BEGIN <model> variables -->` and `<!-- END <model> variables -->`.
-tests/test_readme.py fails when the README and the FMUs disagree.
+tests/test_readme.py fails when that page and the FMUs disagree.
 """
 
 from __future__ import annotations
@@ -44,13 +45,13 @@ def render(readme: str, blocks: dict[str, str]) -> str:
             rf"(<!-- BEGIN {model} variables -->\n)(?:.*?\n)?(<!-- END {model} variables -->)",
             re.DOTALL)
         if not pattern.search(readme):
-            raise ValueError(f"README has no block for {model}")
+            raise ValueError(f"the page has no variable block for {model}")
         readme = pattern.sub(lambda m, t=table: m.group(1) + t + "\n" + m.group(2), readme)
     return readme
 
 
 def main(argv: list[str]) -> int:
-    readme = Path(argv[0] if argv else "README.md")
+    readme = Path(argv[0] if argv else "docs/fmus.md")
     with tempfile.TemporaryDirectory() as tmp:
         build_fmus(Path(tmp))
         readme.write_text(render(readme.read_text(), tables(Path(tmp))))

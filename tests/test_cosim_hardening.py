@@ -264,9 +264,9 @@ def test_every_undriven_input_is_warned_once(fmu_dir, controller_fmu) -> None:
         m for i, m in lines if i == "plant" and "tau2" in m)
 
 
-def test_the_readme_scenario_snippet_drives_every_input(fmu_dir, controller_fmu) -> None:
-    text = (ROOT / "README.md").read_text()
-    section = text[text.index("### Scenario files"):text.index("### How the master steps")]
+def test_the_documented_scenario_snippet_drives_every_input(fmu_dir, controller_fmu) -> None:
+    text = (ROOT / "docs" / "running.md").read_text()
+    section = text[text.index("## Scenario files"):text.index("## How the master steps")]
     snippet = re.search(r"```toml\n(.*?)```", section, re.S).group(1)
     data = tomllib.loads(snippet)
     for table in ("scene", "summary"):  # shown empty in the snippet, with their keys named
