@@ -137,10 +137,12 @@ def _run(args: argparse.Namespace, stack: contextlib.ExitStack) -> int:
 
 
 def _live_options(args: argparse.Namespace) -> dict | None:
-    """--live [--port P] [--live-rate R], checked before anything runs."""
+    """--live [--host H] [--port P] [--live-rate R], checked before anything runs."""
+    from .observers.live import DEFAULT_HOST, DEFAULT_PORT, check_address, is_loopback
+
     if not args.live:
-        given = [flag for flag, value in (("--port", args.port), ("--live-rate", args.live_rate))
-                 if value is not None]
+        given = [flag for flag, value in (("--host", args.host), ("--port", args.port),
+                                          ("--live-rate", args.live_rate)) if value is not None]
         if given:
             raise ScenarioError(f"{' and '.join(given)} {'is' if len(given) == 1 else 'are'} "
                                 "for the live view only: add --live")
@@ -154,20 +156,15 @@ def _live_options(args: argparse.Namespace) -> dict | None:
     if not (args.live_rate >= 0 and args.live_rate < float("inf")):
         raise ScenarioError(f"--live-rate {args.live_rate:g}: give a multiple of real time "
                             ">= 0 (1: real time, 0: as fast as the run goes)")
-    port = 8765 if args.port is None else args.port
+    port = DEFAULT_PORT if args.port is None else args.port
     if not 0 <= port <= 65535:
         raise ScenarioError(f"--port {port}: give a TCP port 0..65535 (0: any free port)")
-    if port:
-        import socket
-
-        with socket.socket() as probe:  # taken now: say so before anything runs
-            try:
-                probe.bind(("127.0.0.1", port))
-            except OSError as exc:
-                raise ScenarioError(f"--port {port}: 127.0.0.1:{port} is not free "
-                                    f"({exc.strerror}); pass another --port, or --port 0 for "
-                                    "any free one") from None
-    return {"host": "127.0.0.1", "port": port}
+    host = check_address(DEFAULT_HOST if args.host is None else args.host, port)
+    if not is_loopback(host):
+        say(f"warning: --host {args.host}: the live view has no authentication and no "
+            "encryption: anyone who can reach this machine on its port can watch the run; "
+            "use it on a network you trust only")
+    return {"host": host, "port": port}
 
 
 # ---------------------------------------------------------------------------- sweep
@@ -340,9 +337,12 @@ def make_parser() -> argparse.ArgumentParser:
     run.add_argument("--live", action="store_true",
                      help="also serve the run to the Foxglove app over its WebSocket protocol "
                           "while it runs (the file is still written); prints the URL to open")
+    run.add_argument("--host", metavar="H",
+                     help="address the live view listens on (default 127.0.0.1: this machine "
+                          "only; 0.0.0.0: all its addresses, for a viewer on another machine; "
+                          "the stream is not authenticated)")
     run.add_argument("--port", type=int, metavar="P",
-                     help="TCP port of the live view on 127.0.0.1 (default 8765; 0: any free "
-                          "port)")
+                     help="TCP port of the live view (default 8765; 0: any free port)")
     run.add_argument("--live-rate", type=float, metavar="R",
                      help="pace the live run to R x real time (default 1; 0: not paced)")
     run.add_argument("--allow-large-run", action="store_true",

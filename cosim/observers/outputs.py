@@ -69,7 +69,7 @@ class FoxgloveOut:
         self.context = foxglove.Context()
         self.server = None
         if live is not None:  # first: a port in use leaves no file behind
-            host, port = live.get("host", "127.0.0.1"), int(live["port"])
+            host, port = live.get("host", "127.0.0.1"), int(live["port"])  # numeric
             try:
                 self.server = foxglove.start_server(
                     name="fivebar", host=host, port=port, context=self.context,
@@ -78,8 +78,9 @@ class FoxgloveOut:
                 raise RuntimeError(f"the live view cannot listen on {host}:{port} ({exc}); "
                                    "pass another --port, or --port 0 for any free one"
                                    ) from None
-            print(f"fivebar: live view on ws://{host}:{self.server.port} (Foxglove WebSocket); "
-                  f"open {self.server.app_url()}", file=sys.stderr, flush=True)
+            from .live import announcement
+
+            print(announcement(host, self.server.port), file=sys.stderr, flush=True)
         self.mcap = None
         if path is not None:
             codec = {"lz4": MCAPCompression.Lz4, "zstd": MCAPCompression.Zstd,
