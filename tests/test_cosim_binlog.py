@@ -1,22 +1,18 @@
-"""The log's two encodings (protobuf, the default, and JSON) and the live view (issue 10).
+"""The log's two encodings (protobuf, the default, and JSON) (issue 10).
 
 One run of the shipped scenario in each encoding, read back with the mcap package's reader
 and its protobuf decoder (mcap-protobuf-support) or the json module: the same values at every
 t_k, the same schema information, the same scene; the file's promises (metadata first and
-last, attachments, chunks every 0.25 s); the live view over a real WebSocket client.
+last, attachments, chunks every 0.25 s). The live view: tests/test_live_view.py.
 """
 
 from __future__ import annotations
 
-import base64
 import json
 import math
 import re
-import socket
-import struct
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
@@ -281,180 +277,3 @@ def test_info_and_plot_read_the_protobuf_log(runs) -> None:
     assert figures and all(f in js_info for f in figures)  # the same summary figures
     fivebar("plot", "pb.mcap", "--out", "figures", cwd=work)
     assert len(list((work / "figures").glob("*.png"))) == 4
-
-
-# ----------------------------------------------------------------------------- live view
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-def _start_live(fmu_dir: Path, cwd: Path, *extra: str) -> tuple[subprocess.Popen, int]:
-    proc = subprocess.Popen([sys.executable, "-m", "cosim.cli", *paper(
-        fmu_dir, "--out", "live.mcap", "--live", *extra)], cwd=cwd, stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE, text=True)
-    deadline = time.monotonic() + 120
-    line = ""
-    while time.monotonic() < deadline:
-        line = proc.stderr.readline()
-        match = re.search(r"live view on ws://127\.0\.0\.1:(\d+) .*open (https://\S+)", line)
-        if match:
-            assert "ds.url=ws%3A%2F%2F127.0.0.1%3A" + match.group(1) in match.group(2)
-            return proc, int(match.group(1))
-        if not line and proc.poll() is not None:
-            break
-    proc.kill()
-    raise AssertionError(f"no live view URL printed: {line!r} {proc.communicate()}")
-
-
-def _subscribe(ws, topic: str) -> dict:
-    """Read serverInfo/advertise until `topic` is advertised; subscribe to it (id 1)."""
-    deadline = time.monotonic() + 30
-    while time.monotonic() < deadline:
-        frame = ws.recv(timeout=30)
-        if isinstance(frame, str):
-            op = json.loads(frame)
-            for channel in op.get("channels", []) if op["op"] == "advertise" else []:
-                if channel["topic"] == topic:
-                    ws.send(json.dumps({"op": "subscribe",
-                                        "subscriptions": [{"id": 1, "channelId": channel["id"]}]}))
-                    return channel
-    raise AssertionError(f"{topic} was never advertised")
-
-
-@pytest.mark.parametrize("encoding", ["protobuf", "json"])
-def test_live_view_serves_the_values_of_the_file(tmp_path, fmu_dir, controller_fmu,
-                                                 encoding) -> None:
-    """A real WebSocket client subscribes to /plant while the run goes (paced to real time),
-    decodes the messages with the advertised schema: the file's values at the same t_k."""
-    from websockets.sync.client import connect
-
-    proc, port = _start_live(fmu_dir, tmp_path, "--port", str(_free_port()),
-                             "--log-encoding", encoding)
-    received: list[tuple[int, bytes]] = []
-    try:
-        # max_queue=None: frames keep being read after the last recv, so that the close
-        # handshake is not stuck behind unread messages (websockets pauses reading otherwise)
-        with connect(f"ws://127.0.0.1:{port}", subprotocols=["foxglove.sdk.v1"],
-                     open_timeout=30, max_size=None, max_queue=None) as ws:
-            channel = _subscribe(ws, "/plant")
-            deadline = time.monotonic() + 60
-            while len(received) < 200 and time.monotonic() < deadline:
-                frame = ws.recv(timeout=30)
-                if isinstance(frame, bytes) and frame[0] == 1:  # MessageData
-                    subscription, log_time = struct.unpack_from("<IQ", frame, 1)
-                    assert subscription == 1
-                    received.append((log_time, frame[13:]))
-        out, err = proc.communicate(timeout=120)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.communicate()
-    assert proc.returncode == 0, err
-    assert len(received) == 200
-    plant = read_run(tmp_path / "live.mcap").topics["/plant"]
-    assert plant.count == N + 1  # the file is still written, whole
-    assert channel["encoding"] == plant.message_encoding == encoding
-    assert channel["schemaName"] == plant.schema_name
-    names = plant.fields
-    if encoding == "protobuf":
-        schema = Schema(id=1, name=channel["schemaName"], encoding=channel["schemaEncoding"],
-                        data=base64.b64decode(channel["schema"]))
-        message_of = DecoderFactory().decoder_for("protobuf", schema)
-        fields = field_names(names)
-
-        def decode(payload: bytes) -> list:
-            message = message_of(payload)
-            return [getattr(message, f) for f in fields]
-    else:
-        assert json.loads(channel["schema"])["properties"].keys() == set(names)
-
-        def decode(payload: bytes) -> list:
-            row = json.loads(payload)
-            return [row[n] for n in names]
-    index = {t: i for i, t in enumerate(plant.log_times)}
-    for log_time, payload in received:
-        k = index[log_time]  # every message is one of the file's t_k ...
-        # ... with the file's values, field by field
-        assert decode(payload) == [plant.rows[k][n] for n in names]
-    times = [t for t, _ in received]
-    assert times == sorted(times) and len(set(times)) == len(times)
-    summary = read_run(tmp_path / "live.mcap").metadata["fivebar.summary"]
-    # paced to real time: the run cannot have gone faster than the simulated second
-    assert float(summary["wall time"].split()[0]) >= 0.9 * STOP
-
-
-def test_viewers_that_leave_or_stall_never_break_the_run(tmp_path, fmu_dir,
-                                                         controller_fmu) -> None:
-    """One client subscribes and never reads again (the server's queue for it fills),
-    another connects and leaves at once: the run finishes and its file is whole. Paced to
-    4x real time, so that the viewers come while it runs (2.5 s); still 4000 /plant
-    messages a second."""
-    from websockets.sync.client import connect
-
-    stop = 10.0
-    proc, port = _start_live(fmu_dir, tmp_path, "--port", "0", "--live-rate", "4",
-                             "--stop-time", str(stop))
-    url = f"ws://127.0.0.1:{port}"
-    try:
-        # a 4 KiB receive buffer and a queue of one frame: the 1.9 MB of /plant this run
-        # sends cannot go anywhere once the client stops reading (the run must not wait);
-        # close_timeout: leaving, it does not wait for a close handshake stuck behind the
-        # messages it never read
-        sock = socket.socket()
-        sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4096)
-        sock.connect(("127.0.0.1", port))
-        with connect(url, sock=sock, subprotocols=["foxglove.sdk.v1"], open_timeout=30,
-                     max_size=None, max_queue=1, close_timeout=1) as stalled:
-            _subscribe(stalled, "/plant")
-            with connect(url, subprotocols=["foxglove.sdk.v1"], open_timeout=30) as quick:
-                _subscribe(quick, "/controller")
-            assert proc.poll() is None  # the viewers came while the run went on
-            out, err = proc.communicate(timeout=300)  # `stalled` is never read again
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.communicate()
-    assert proc.returncode == 0, err
-    assert "Traceback" not in err
-    log = read_run(tmp_path / "live.mcap")
-    assert log.complete and log.metadata["fivebar.summary"]["status"] == "ok"
-    assert log.topics["/plant"].count == log.topics["/controller"].count == round(
-        stop / STEP) + 1
-
-
-def test_a_port_in_use_is_refused(tmp_path) -> None:
-    """Before the run by the command line; and by the writer itself (the port taken in
-    between), before it creates the file."""
-    with socket.socket() as busy:
-        busy.bind(("127.0.0.1", 0))
-        busy.listen()
-        port = busy.getsockname()[1]
-        proc = subprocess.run([sys.executable, "-m", "cosim.cli", "run", "--out", "x.mcap",
-                               "--live", "--port", str(port)], cwd=tmp_path,
-                              capture_output=True, text=True, timeout=60)
-        assert proc.returncode == 2, proc.stderr
-        assert (f"--port {port}: 127.0.0.1:{port} is not free" in proc.stderr
-                and "--port 0 for any free one" in proc.stderr)
-        for encoding in ("protobuf", "json"):
-            setup = {"path": str(tmp_path / f"{encoding}.mcap"), "start_time": 0.0,
-                     "step": 0.5, "steps": 2, "encoding": encoding, "topics": [],
-                     "live": {"host": "127.0.0.1", "port": port}}
-            with pytest.raises(RuntimeError, match=f"cannot listen on 127.0.0.1:{port}"):
-                McapRecorder(setup)
-    assert sorted(p.name for p in tmp_path.iterdir()) == []
-
-
-@pytest.mark.parametrize("args, message", [
-    (["--port", "9000"], "--port is for the live view only: add --live"),
-    (["--live-rate", "2"], "--live-rate is for the live view only: add --live"),
-    (["--live", "--no-log"], "drop --no-log"),
-    (["--live", "--live-rate", "-1"], "--live-rate -1: give a multiple of real time >= 0"),
-    (["--live", "--port", "70000"], "--port 70000: give a TCP port 0..65535"),
-])
-def test_live_flags_are_checked_before_the_run(tmp_path, args, message) -> None:
-    proc = subprocess.run([sys.executable, "-m", "cosim.cli", "run", "--out", "x.mcap", *args],
-                          cwd=tmp_path, capture_output=True, text=True, timeout=60)
-    assert proc.returncode == 2 and message in proc.stderr, proc.stderr
-    assert not (tmp_path / "x.mcap").exists()
