@@ -32,7 +32,7 @@ from mcap_protobuf.decoder import DecoderFactory
 
 from cosim import cli
 from cosim.observers.encodings import field_names
-from cosim.observers.live import AHEAD_SECONDS, SUBPROTOCOL, viewer_urls
+from cosim.observers.live import AHEAD_SECONDS, SUBPROTOCOL, announcement, viewer_urls
 from cosim.observers.recorder import McapRecorder
 from cosim.runlog import read_run
 
@@ -242,7 +242,7 @@ class NodeClient:
 
     def next(self) -> dict:
         line = self.events.get(timeout=WAIT + 10)  # the client stops itself after 120 s
-        assert line is not None, f"node client ended: {self.proc.communicate(timeout=WAIT)}"
+        assert line is not None, f"node client ended: {self.proc.stderr.read()}"
         return json.loads(line)
 
     def close(self) -> int:
@@ -275,30 +275,30 @@ def test_foxgloves_typescript_client_receives_the_values_of_the_file(
     _assert_file_values(tmp_path / "live.mcap", event["channel"], received, "protobuf")
 
 
+@pytest.mark.parametrize("client", ["python", "typescript"])
 def test_a_client_asking_for_the_older_subprotocol_is_refused(tmp_path, fmu_dir,
-                                                              controller_fmu) -> None:
+                                                              controller_fmu, client) -> None:
     """What the README and the printed line say: foxglove.websocket.v1 alone (the TypeScript
     client's default, and older Foxglove and Lichtblick releases) gets HTTP 400."""
     from websockets.exceptions import InvalidStatus
     from websockets.sync.client import connect
 
-    node = shutil.which("node") and (JS / "node_modules" / "@foxglove").is_dir()
+    if client == "typescript":
+        _node_client()
     with LiveRun(tmp_path, paper(fmu_dir, "--port", "0", "--live-rate", "1000")) as run:
         ws_url = run.announced()["ws"]
         run.gate()
-        with pytest.raises(InvalidStatus) as refused:
-            connect(ws_url, subprotocols=["foxglove.websocket.v1"], open_timeout=WAIT)
-        assert refused.value.response.status_code == 400
-        if node:
-            client = NodeClient(ws_url, "default", "/plant", 1)
-            event = client.next()
-            assert client.close() == 1
+        if client == "python":
+            with pytest.raises(InvalidStatus) as refused:
+                connect(ws_url, subprotocols=["foxglove.websocket.v1"], open_timeout=WAIT)
+            assert refused.value.response.status_code == 400
+        else:
+            node = NodeClient(ws_url, "default", "/plant", 1)
+            event = node.next()
+            assert node.close() == 1
             assert event["event"] == "error" and "400" in event["message"], event
         run.release()
         assert run.finish() == 0, run.stderr
-    if not node:
-        pytest.skip("refused for the Python client; Foxglove's TypeScript client not tried: "
-                    "it needs node and `make test` (npm ci in tests/js)")
 
 
 def test_viewers_that_leave_or_stall_never_break_the_run(tmp_path, fmu_dir,
@@ -424,6 +424,9 @@ def test_the_link_is_foxgloves_documented_deep_link() -> None:
         link = urlsplit(viewer_urls(host, 8765)[1])
         assert (link.scheme, link.netloc, link.path) == ("https", "app.foxglove.dev", "/~/view")
         assert parse_qs(link.query) == {"ds": ["foxglove-websocket"], "ds.url": [ws]}
+    # listening on every address: the printed 0.0.0.0 is not where a viewer connects
+    assert "this machine's address in place of 0.0.0.0" in announcement("0.0.0.0", 8765)
+    assert "in place of" not in announcement("127.0.0.1", 8765)
 
 
 def test_a_port_in_use_is_refused(tmp_path) -> None:
