@@ -66,8 +66,16 @@ def check_address(host: str, port: int) -> str:
     return address
 
 
+def _ip(address: str) -> ipaddress.IPv4Address | ipaddress.IPv6Address | None:
+    try:
+        return ipaddress.ip_address(address.split("%")[0])  # without an IPv6 zone
+    except ValueError:  # a host name (given to `runner.run` directly)
+        return None
+
+
 def is_loopback(address: str) -> bool:
-    return ipaddress.ip_address(address.split("%")[0]).is_loopback
+    ip = _ip(address)
+    return ip is not None and ip.is_loopback
 
 
 def viewer_urls(host: str, port: int) -> tuple[str, str]:
@@ -79,8 +87,9 @@ def viewer_urls(host: str, port: int) -> tuple[str, str]:
 def announcement(host: str, port: int) -> str:
     """The line `fivebar run --live` prints once the server listens."""
     ws, link = viewer_urls(host, port)
-    anywhere = ("; from another machine, this machine's address in place of "
-                f"{host}" if ipaddress.ip_address(host.split("%")[0]).is_unspecified else "")
+    ip = _ip(host)
+    anywhere = (f"; from another machine, this machine's address in place of {host}"
+                if ip is not None and ip.is_unspecified else "")
     return (f"fivebar: live view on {ws} (Foxglove WebSocket, subprotocol {SUBPROTOCOL} only: "
             "Foxglove and Lichtblick releases before late 2025 ask for foxglove.websocket.v1 "
             f"and are refused{anywhere}); open {link}")

@@ -75,7 +75,8 @@ class FoxgloveOut:
                     name="fivebar", host=host, port=port, context=self.context,
                     capabilities=[foxglove.Capability.Time])
             except RuntimeError as exc:
-                raise RuntimeError(f"the live view cannot listen on {host}:{port} ({exc}); "
+                where = f"[{host}]:{port}" if ":" in host else f"{host}:{port}"
+                raise RuntimeError(f"the live view cannot listen on {where} ({exc}); "
                                    "pass another --port, or --port 0 for any free one"
                                    ) from None
             from .live import announcement
