@@ -138,7 +138,9 @@ class LiveRun:
 
 
 def _subscribe(ws, topic: str) -> dict:
-    """Read serverInfo/advertise until `topic` is advertised; subscribe to it (id 1)."""
+    """Read serverInfo/advertise until `topic` is advertised; subscribe to it (id 1). Returns
+    once the server answered a ping sent after the subscription: it reads a connection's
+    frames in order, so it has the subscription before the run is let go."""
     deadline = time.monotonic() + WAIT
     while time.monotonic() < deadline:
         frame = ws.recv(timeout=WAIT)
@@ -148,6 +150,7 @@ def _subscribe(ws, topic: str) -> dict:
                 if channel["topic"] == topic:
                     ws.send(json.dumps({"op": "subscribe",
                                         "subscriptions": [{"id": 1, "channelId": channel["id"]}]}))
+                    assert ws.ping().wait(WAIT), "no pong"
                     return channel
     raise AssertionError(f"{topic} was never advertised")
 

@@ -6,10 +6,11 @@
 //
 // SUBPROTOCOL "default" is the client's own default (FoxgloveClient.SUPPORTED_SUBPROTOCOL).
 // Prints one JSON object per line: {"event": "subscribed", "channel": ...} once TOPIC is
-// advertised and subscribed to, {"event": "messages", "messages": [[log time in ns as a
-// string, base64 payload], ...]} after COUNT messages of it (then exits 0), or
-// {"event": "error", "message": ...} on an error or a close before that (exit 1). Exit 2 if
-// none of that happened within 120 s: the script never outlives its test.
+// advertised and subscribed to (and a ping sent after the subscription is answered),
+// {"event": "messages", "messages": [[log time in ns as a string, base64 payload], ...]}
+// after COUNT messages of it (then exits 0), or {"event": "error", "message": ...} on an
+// error or a close before that (exit 1). Exit 2 if none of that happened within 120 s:
+// the script never outlives its test.
 const { FoxgloveClient } = require("@foxglove/ws-protocol");
 const WebSocket = require("ws");
 
@@ -30,7 +31,8 @@ const timer = setTimeout(() => {
   say({ event: "error", message: "timed out after 120 s" }, 2);
 }, 120000);
 
-const client = new FoxgloveClient({ ws: new WebSocket(url, [subprotocol]) });
+const socket = new WebSocket(url, [subprotocol]);
+const client = new FoxgloveClient({ ws: socket });
 const messages = [];
 let subscription;
 let done = false;
@@ -51,7 +53,10 @@ client.on("advertise", (channels) => {
   for (const channel of channels) {
     if (channel.topic === topic && subscription === undefined) {
       subscription = client.subscribe(channel.id);
-      say({ event: "subscribed", channel });
+      // the server reads a connection's frames in order: its pong says it has the
+      // subscription (the test lets the run go only then)
+      socket.once("pong", () => say({ event: "subscribed", channel }));
+      socket.ping();
     }
   }
 });
