@@ -24,6 +24,9 @@ def say(message: str) -> None:
 
 # ---------------------------------------------------------------------------- build / design
 def _cmd_build(args: argparse.Namespace) -> int:
+    from .output_paths import check_output_dir
+
+    check_output_dir(Path(args.out), "--out")
     if args.native:
         return _build_native(Path(args.out))
     from fmu_src.build import build_fmus
@@ -106,7 +109,7 @@ def _run(args: argparse.Namespace, stack: contextlib.ExitStack) -> int:
     out = None if args.no_log else Path(args.out)
     live = _live_options(args)
     if out is not None:
-        check_out_path(out)
+        check_out_path(out, inputs=(Path(args.scenario),) if args.scenario else ())
     # the writer process boots while the scenario loads (and, for the shipped scenario, its
     # FMUs are checked in the cache): its start-up then costs the run nothing
     writer = start_writer(out, inline=args.inline_log)
@@ -172,18 +175,29 @@ def _live_options(args: argparse.Namespace) -> dict | None:
 
 # ---------------------------------------------------------------------------- sweep
 def _cmd_sweep(args: argparse.Namespace) -> int:
+    from .output_paths import check_output_dir, check_output_file
     from .sweep import sweep_main
 
+    # every output, before the study runs (the figures' default folder is beside --out)
+    study, out = (Path(args.study),), Path(args.out)
+    check_output_file(out, "--out", "the results file's name", "results.parquet", study)
+    check_output_dir(Path(args.figures) if args.figures else
+                     out.with_name(out.stem + "-figures"), "--figures", study)
+    if args.log_runs:
+        check_output_dir(Path(args.log_runs), "--log-runs", study)
     return sweep_main(args, say)
 
 
 # ---------------------------------------------------------------------------- export-ssp
 def _cmd_export_ssp(args: argparse.Namespace) -> int:
+    from .output_paths import check_output_file
     from .ssp_export import export_ssp
 
     if Path(args.scenario or "").suffix.lower() == ".ssp":
         raise ScenarioError(f"{args.scenario} is an SSP file already; export-ssp takes a "
                             "scenario TOML file")
+    check_output_file(Path(args.out), "--out", "the archive's file name", "system.ssp",
+                      (Path(args.scenario),) if args.scenario else ())
     # --native: the shipped scenario with the cached, designed native FMUs (as `run --native`)
     scenario = _scenario_from_args(args, verb="exporting")
     print(f"wrote {export_ssp(scenario, Path(args.out))}")
@@ -192,8 +206,10 @@ def _cmd_export_ssp(args: argparse.Namespace) -> int:
 
 # ---------------------------------------------------------------------------- plot / info
 def _cmd_plot(args: argparse.Namespace) -> int:
+    from .output_paths import check_output_dir
     from .plot import plot_file
 
+    check_output_dir(Path(args.out), "--out", (Path(args.run),))
     written, skipped, notes = plot_file(Path(args.run), Path(args.out))
     for path in written:
         print(f"wrote {path}")

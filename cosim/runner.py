@@ -14,6 +14,7 @@ from .observers.mcap_logger import McapLogger, ProcessSink, check_scene
 from .observers.progress import ProgressBar
 from .observers.recorder import partial_path
 from .observers.summary import SummaryObserver, summary_variables
+from .output_paths import check_output_file
 from .scenario import Scenario
 from .summary import SummarySpec
 from .system import SystemPlan, build_system, open_archives
@@ -105,17 +106,9 @@ def cores_available() -> int:
         return os.cpu_count() or 1
 
 
-def check_out_path(out: Path) -> None:
+def check_out_path(out: Path, inputs: tuple[Path, ...] = ()) -> None:
     """The log's file name, checked before anything runs."""
-    out = Path(out)
-    if out.is_dir():
-        raise ScenarioError(f"--out {out} is a directory; give the log's file name, e.g. "
-                            f"--out {out / 'run.mcap'}")
-    for parent in out.parents:
-        if parent.exists():
-            if not parent.is_dir():
-                raise ScenarioError(f"--out {out}: {parent} is a file, not a directory")
-            break
+    check_output_file(Path(out), "--out", "the log's file name", "run.mcap", inputs)
 
 
 def run(scenario: Scenario, out: Path | None, background_log: bool | None = None,

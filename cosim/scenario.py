@@ -223,12 +223,36 @@ def load_scenario(path: Path, fmu_dir: Path | None = None) -> Scenario:
     path = Path(path)
     if not path.is_file():
         raise ScenarioError(f"scenario file {path} does not exist")
-    text = path.read_text()
+    text, data = read_toml(path, "scenario file", "give a scenario TOML file")
+    return parse_scenario(data, path=path, text=text, fmu_dir=fmu_dir)
+
+
+# what a binary file given for a TOML file most likely is, by its first bytes
+BINARY_KINDS = ((b"\x89MCAP", "an MCAP log (`fivebar info` and `fivebar plot` read it)"),
+                (b"PK\x03\x04", "a zip archive (an FMU or an SSP file)"))
+
+
+def read_toml(path: Path, what: str, fix: str) -> tuple[str, dict[str, Any]]:
+    """(text, table) of the TOML file `path`, the `what` of the command (e.g. "scenario
+    file"); a file that is not UTF-8 text (a log, an archive given by mistake) is refused
+    in one line ending with `fix`."""
+    path = Path(path)
+    try:
+        raw = path.read_bytes()
+    except OSError as exc:
+        raise ScenarioError(f"{what} {path}: cannot read it ({exc.strerror})") from None
+    try:
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        kind = next((k for magic, k in BINARY_KINDS if raw.startswith(magic)), None)
+        found = (f"it is {kind}" if kind else
+                 f"it is a binary file (byte {exc.start} is not UTF-8 text)")
+        raise ScenarioError(f"{path} is not a {what} (TOML text): {found}; {fix}") from None
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise ScenarioError(f"{path}: not valid TOML: {exc}") from None
-    return parse_scenario(data, path=path, text=text, fmu_dir=fmu_dir)
+    return text, data
 
 
 def parse_assignment(text: str) -> tuple[str, str, str]:

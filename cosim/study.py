@@ -33,7 +33,6 @@ from __future__ import annotations
 import itertools
 import math
 import re
-import tomllib
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -41,7 +40,7 @@ from typing import Any
 import numpy as np
 
 from .errors import ScenarioError
-from .scenario import Scenario, load_scenario, with_overrides
+from .scenario import Scenario, load_scenario, read_toml, with_overrides
 
 SHIPPED_SCENARIOS = {"paper": Path(__file__).resolve().parent / "scenarios" / "paper.toml"}
 SHIPPED_STUDIES = Path(__file__).resolve().parent / "studies"
@@ -277,10 +276,8 @@ def load_study(path: Path, fmu_dir: Path | None = None) -> Study:
         shipped = sorted(p.name for p in SHIPPED_STUDIES.glob("*.toml"))
         hint = f"; shipped studies: {', '.join(shipped)} in {SHIPPED_STUDIES}" if shipped else ""
         raise ScenarioError(f"study file {path} does not exist{hint}")
-    try:
-        data = tomllib.loads(path.read_text())
-    except tomllib.TOMLDecodeError as exc:
-        raise ScenarioError(f"{path}: not valid TOML: {exc}") from None
+    _, data = read_toml(path, "study file", "give a study TOML file (e.g. "
+                        "cosim/studies/mass_mismatch.toml)")
     return parse_study(data, path=path, fmu_dir=fmu_dir)
 
 
