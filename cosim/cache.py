@@ -23,7 +23,7 @@ import tempfile
 from collections.abc import Callable
 from pathlib import Path
 
-from .errors import CosimError
+from .errors import CosimError, MissingToolError
 
 PROJECT = Path(__file__).resolve().parents[1]
 FMU_NAMES = ("FiveBarPlant.fmu", "FiveBarController.fmu")
@@ -63,9 +63,13 @@ def cache_key(native: bool = False) -> str:
     parts = [source_digest(), hashlib.sha256(build_steps).hexdigest(),
              design_sources_digest(), " ".join(DEMO_DESIGN), _tool_versions()]
     if native:
-        from fmu_src.native.build import find_compiler, sources_digest
+        from fmu_src.native.build import NoCompilerError, compiler_command, sources_digest
 
-        parts += [sources_digest(), str(find_compiler())]
+        try:
+            compiler = " ".join(compiler_command())
+        except NoCompilerError:  # said when the build is tried
+            compiler = "none"
+        parts += [sources_digest(), compiler]
     return hashlib.sha256("\n".join(parts).encode()).hexdigest()[:16]
 
 
@@ -103,7 +107,7 @@ def _build(native: bool, out: Path) -> list[Path]:
     try:
         return build_native_fmus(out)
     except NoCompilerError as exc:
-        raise CosimError(str(exc)) from None
+        raise MissingToolError(str(exc)) from None
 
 
 def ensure_fmus(say: Callable[[str], None] = print, native: bool = False) -> Path:
@@ -114,6 +118,13 @@ def ensure_fmus(say: Callable[[str], None] = print, native: bool = False) -> Pat
     target = root / f"{'native-' if native else ''}fmus-{cache_key(native)}"
     if all((target / n).is_file() for n in FMU_NAMES):
         return target
+    if native:  # no compiler: say so in one line before anything is built
+        from fmu_src.native.build import NoCompilerError, compiler_command
+
+        try:
+            compiler_command()
+        except NoCompilerError as exc:
+            raise MissingToolError(str(exc)) from None
     root.mkdir(parents=True, exist_ok=True)
     say(f"building the {kind}FMUs for this checkout into the cache {target} (once per source "
         "version)")

@@ -15,6 +15,14 @@ class ScenarioError(CosimError):
     exit_code = 2
 
 
+class MissingToolError(CosimError):
+    """This machine lacks a tool the command needs (a working C compiler for the native
+    FMUs): found before anything runs, said with how to get it; exit code 2, as for every
+    command (`fivebar build --native`, `run`/`sweep`/`export-ssp --native`, `design`)."""
+
+    exit_code = 2
+
+
 class FmuArchiveError(ScenarioError):
     """An FMU file is missing, unreadable or unsafe to extract."""
 

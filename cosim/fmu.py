@@ -59,9 +59,11 @@ def check_zip_entries(path: Path, zf: zipfile.ZipFile) -> None:
             )
 
 
-def check_zip_data(path: Path, zf: zipfile.ZipFile) -> None:
+def check_zip_data(path: Path, zf: zipfile.ZipFile, what: str = "the FMU",
+                   fix: str = "rebuild it (`fivebar build`)") -> None:
     """Read every entry to its end, so that its CRC is checked: a damaged binary is refused
-    here, in one line, not as a traceback when the FMU is extracted."""
+    here, in one line, not as a traceback when the FMU is extracted. `what` and `fix` name
+    the archive and the command that makes it again (an SSP: `fivebar export-ssp`)."""
     for info in zf.infolist():
         try:
             with zf.open(info) as f:
@@ -69,8 +71,8 @@ def check_zip_data(path: Path, zf: zipfile.ZipFile) -> None:
                     pass
         except DAMAGED_ENTRY as exc:
             raise FmuArchiveError(
-                f"{path}: the FMU is damaged: entry {info.filename!r} cannot be read ({exc}); "
-                "rebuild it (`fivebar build`) or copy it again") from None
+                f"{path}: {what} is damaged: entry {info.filename!r} cannot be read ({exc}); "
+                f"{fix} or copy it again") from None
 
 
 @dataclass

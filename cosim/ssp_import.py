@@ -42,7 +42,13 @@ def _refuse(path: Path, what: str) -> ScenarioError:
 
 
 def _parse(path: Path, xml: bytes, name: str, schema: str) -> Any:
-    errors = schema_errors(xml, schema)
+    try:
+        errors = schema_errors(xml, schema)
+    except etree.XMLSyntaxError as exc:  # a cut or damaged file inside the archive
+        line = f"line {exc.lineno}: " if exc.lineno else ""
+        raise ScenarioError(f"{path}: {name} inside the archive is not well-formed XML "
+                            f"({line}{exc.msg}); the SSP is damaged: export it again "
+                            "(`fivebar export-ssp`) or copy it again") from None
     if errors:
         raise ScenarioError(f"{path}: {name} is not valid SSP 1.0 ({schema}): "
                             + "; ".join(errors[:3]))
@@ -142,7 +148,7 @@ def read_ssp(path: Path, into: Path, stop_time: str | None = None,
     with zf:
         try:
             check_zip_entries(path, zf)
-            check_zip_data(path, zf)
+            check_zip_data(path, zf, "the SSP", "export it again (`fivebar export-ssp`)")
         except FmuArchiveError as exc:  # its wording names an FMU: say it is the SSP
             raise ScenarioError(str(exc).replace("the FMU", "the SSP")) from None
         root = _parse(path, _member(zf, path, SSD_NAME, "the system structure"), SSD_NAME,
@@ -157,6 +163,7 @@ def read_ssp(path: Path, into: Path, stop_time: str | None = None,
                 raise _refuse(path, what)
         instances: dict[str, dict[str, Any]] = {}
         component_sets: list[tuple[str, Any]] = []
+        declared: dict[str, list[str]] = {}  # component: its connectors
         for component in system.findall("ssd:Elements/ssd:Component", NS):
             name = component.get("name")
             if component.get("type", FMU_TYPE) != FMU_TYPE:
@@ -168,6 +175,8 @@ def read_ssp(path: Path, into: Path, stop_time: str | None = None,
             fmu.parent.mkdir(parents=True, exist_ok=True)
             fmu.write_bytes(_member(zf, path, source, f"component {name}'s FMU"))
             instances[name] = {"fmu": str(fmu), "parameters": {}}
+            declared[name] = [c.get("name") for c in
+                              component.findall("ssd:Connectors/ssd:Connector", NS)]
             component_sets += [(name, s) for s in _parameter_sets(zf, path, component,
                                                                    f"component {name}")]
         system_sets = _parameter_sets(zf, path, system, "the system")
@@ -183,6 +192,9 @@ def read_ssp(path: Path, into: Path, stop_time: str | None = None,
                                                                   "Annotations"}
                 if kinds:
                     raise _refuse(path, f"connection {text}: a {', '.join(sorted(kinds))}")
+            for end in ("start", "end"):
+                _check_connector(path, text, declared, c.get(f"{end}Element"),
+                                 c.get(f"{end}Connector"))
             connections.append(text)
             connected.add((c.get("endElement"), c.get("endConnector")))
 
@@ -218,6 +230,20 @@ def read_ssp(path: Path, into: Path, stop_time: str | None = None,
             if element is not None:
                 data[section] = json.loads(element.text)
     return parse_scenario(data, path=path)
+
+
+def _check_connector(path: Path, text: str, declared: dict[str, list[str]], element: str,
+                     connector: str | None) -> None:
+    """A connection joins connectors its components declare (SSP 1.0: a connection's
+    endpoints are connectors of the elements; the FMU's variable is checked later)."""
+    if element not in declared:
+        raise ScenarioError(f"{path}: connection {text}: {element!r} is not a component of "
+                            f"the system (components: {', '.join(declared)})")
+    if connector not in declared[element]:
+        known = ", ".join(declared[element]) or "none"
+        raise ScenarioError(f"{path}: connection {text}: component {element} declares no "
+                            f"connector {connector!r} (its connectors: {known}); declare it "
+                            "in the component's Connectors or fix the connection")
 
 
 def _apply(path: Path, instances: dict[str, dict[str, Any]], pset: Any,

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import hashlib
 import os
+import shlex
 import shutil
 import subprocess
 import tempfile
@@ -37,16 +38,45 @@ RESOURCE_FILES = {"controller": ("gains.json",)}  # copied from the pythonfmu FM
 
 
 class NoCompilerError(RuntimeError):
-    """No C compiler on this machine: the native FMUs cannot be built here."""
+    """No working C compiler here (none found, $CC naming none, or the compiler failed
+    without a word): the native FMUs cannot be built. Callers report it in one line, exit
+    code 2, as a problem of the machine's set-up."""
+
+
+NO_COMPILER = ("no C compiler found: install gcc or clang (or set CC to a C compiler); the "
+               "native FMUs cannot be built without one")
+
+
+def compiler_command() -> list[str]:
+    """The compiler's command: $CC when set (split as a shell would: `CC="ccache gcc"`),
+    which must then exist (it is never silently replaced by another compiler), else cc, gcc
+    or clang on PATH. Raises NoCompilerError naming what is missing."""
+    cc = os.environ.get("CC", "").strip()
+    if cc:
+        try:
+            words = shlex.split(cc)
+        except ValueError as exc:
+            raise NoCompilerError(f"CC={cc!r} cannot be read as a command ({exc}); set CC "
+                                  "to a C compiler, e.g. CC=gcc, or unset it") from None
+        found = shutil.which(words[0])
+        if found is None:
+            why = "not found on PATH" if os.sep not in words[0] else "not an executable file"
+            raise NoCompilerError(f"CC={cc!r}: {words[0]} is {why}; set CC to a C compiler, "
+                                  "e.g. CC=gcc, or unset it to use cc, gcc or clang from PATH")
+        return [found, *words[1:]]
+    for name in ("cc", "gcc", "clang"):
+        found = shutil.which(name)
+        if found:
+            return [found]
+    raise NoCompilerError(NO_COMPILER)
 
 
 def find_compiler() -> str | None:
-    """$CC, else cc, gcc or clang on PATH."""
-    for name in filter(None, (os.environ.get("CC"), "cc", "gcc", "clang")):
-        found = shutil.which(name)
-        if found:
-            return found
-    return None
+    """The compiler's executable (see compiler_command), or None when there is none."""
+    try:
+        return compiler_command()[0]
+    except NoCompilerError:
+        return None
 
 
 def fmi_headers_dir() -> Path:
@@ -72,17 +102,21 @@ def sources_digest() -> str:
 def compile_binary(sources: Path, output: Path, files: list[str]) -> str:
     """Compile the listed files of `sources` into the shared library `output`; returns the
     compiler's warnings (empty when clean)."""
-    compiler = find_compiler()
-    if compiler is None:
-        raise NoCompilerError(
-            "no C compiler found (set CC or install gcc/clang): the native FMUs cannot be built")
+    compiler = compiler_command()
     output.parent.mkdir(parents=True, exist_ok=True)
     result = subprocess.run(
-        [compiler, *CFLAGS, f"-I{sources}", "-o", str(output),
+        [*compiler, *CFLAGS, f"-I{sources}", "-o", str(output),
          *(str(sources / f) for f in files), "-lm"],
         capture_output=True, text=True)
-    if result.returncode != 0:
-        raise RuntimeError(f"compiling {output.name} failed:\n{result.stderr}")
+    said = (result.stderr + result.stdout).strip()
+    if result.returncode != 0 or not output.is_file():
+        where = "CC" if os.environ.get("CC", "").strip() else "the compiler on PATH"
+        # a compiler that fails without a word (CC=false) is not a C compiler: the set-up
+        # is at fault, not the sources; one that explains itself is quoted in full
+        raise NoCompilerError(
+            f"compiling {output.name} with {' '.join(compiler)} failed (exit code "
+            f"{result.returncode}){': ' + said if said else ' and printed nothing'}; check "
+            f"that {where} is a working C compiler (e.g. CC=gcc)")
     return result.stderr
 
 
@@ -106,9 +140,7 @@ def build_native_fmu(kind: python_build.FmuKind, out_dir: Path) -> Path:
     """Build one native FMU into out_dir and return its path; fmpy validation must pass."""
     from fmpy import platform, sharedLibraryExtension
 
-    if find_compiler() is None:
-        raise NoCompilerError(
-            "no C compiler found (set CC or install gcc/clang): the native FMUs cannot be built")
+    compiler_command()  # raises NoCompilerError before anything is built
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     target = out_dir / f"{kind.model_identifier}.fmu"
