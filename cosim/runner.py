@@ -38,6 +38,8 @@ class RunOutcome:
     log: Path | None = None  # the log file this run wrote (None: none was written)
     replaced: bool = False  # it replaced an earlier file of that name
     log_started: bool = False  # the log file was opened (the run got past set-up)
+    before: tuple[int, ...] | None = None  # identity of the file at --out before the run
+    ours: tuple[int, int] | None = None  # (device, inode) of the file this run wrote
     metrics: dict[str, float] = field(default_factory=dict)  # summary.metric_values
 
 
@@ -144,10 +146,10 @@ def run(scenario: Scenario, out: Path | None, background_log: bool | None = None
     summary = SummaryObserver(spec)
     observers: list[Observer] = [summary, *extra_observers]
     logger = None
-    existed = False
+    before = None
     if out is not None:
         Path(out).parent.mkdir(parents=True, exist_ok=True)
-        existed = Path(out).exists()
+        before = file_identity(Path(out))
         logger = McapLogger(Path(out), background=background_log,
                             summary_source=lambda: summary.result, encoding=log_encoding,
                             live=live, sink=writer)
@@ -161,9 +163,21 @@ def run(scenario: Scenario, out: Path | None, background_log: bool | None = None
     result = execution.run()
     written = logger.written if logger is not None else None
     return RunOutcome(result, summary.result, plan, execution, log=written,
-                      replaced=existed and written is not None,
+                      replaced=before is not None and written is not None,
                       log_started=logger is not None and logger.started,
-                      metrics=summary.metrics)
+                      metrics=summary.metrics, before=before,
+                      ours=logger.file_id if logger is not None else None)
+
+
+def file_identity(path: Path) -> tuple[int, ...] | None:
+    """(device, inode, size, mtime in ns) of the file at `path`, None if there is none: what
+    tells whether another process replaced or changed it while this run ran (another run
+    with the same --out renames its own file over it)."""
+    try:
+        st = os.stat(path)
+    except OSError:
+        return None
+    return st.st_dev, st.st_ino, st.st_size, st.st_mtime_ns
 
 
 def start_writer(out: Path | None, inline: bool = False) -> ProcessSink | None:
@@ -177,6 +191,7 @@ def start_writer(out: Path | None, inline: bool = False) -> ProcessSink | None:
 def describe_log(out: Path, outcome: RunOutcome, start_time: float) -> str:
     """One line on what this run did to the file named by --out (and to an earlier one)."""
     result = outcome.result
+    now = file_identity(Path(out))
     if outcome.log is not None:
         text = f"wrote {out}"
         if result.error is not None:
@@ -186,8 +201,20 @@ def describe_log(out: Path, outcome: RunOutcome, start_time: float) -> str:
                      f"{start_time:g} .. {result.t_end:.9g} s")
         if outcome.replaced:
             text += f" (it replaced the earlier {Path(out).name})"
+        if outcome.ours is not None and (now is None or now[:2] != outcome.ours):
+            text += ("; but another process has since replaced or removed it: the file "
+                     f"now at {out} is not this run's log")
         return text
-    kept = f"the earlier {out} is unchanged" if Path(out).exists() else "no file was created"
+    # what is at --out now, said only as far as it is known (another run may have written it)
+    if now is not None and now == outcome.before:
+        kept = f"the earlier {out} is unchanged"
+    elif now is not None:
+        kept = (f"{out} was {'replaced' if outcome.before else 'created'} meanwhile by "
+                "another process, not by this run")
+    elif outcome.before is not None:
+        kept = f"the earlier {out} was removed meanwhile by another process"
+    else:
+        kept = "no file was created"
     partial = partial_path(out)
     if outcome.log_started:  # set up, but the writer failed
         where = f"; what was written is in {partial}" if partial.exists() else ""

@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import zipfile
 from pathlib import Path
 from typing import Any
@@ -169,15 +170,19 @@ def export_ssp(scenario: Scenario, out: Path) -> Path:
     resources = resource_names(scenario)
     ssd = system_description(scenario, plan, resources)
     out.parent.mkdir(parents=True, exist_ok=True)
-    partial = out.with_name(out.name + ".partial")
-    with zipfile.ZipFile(partial, "w", zipfile.ZIP_DEFLATED) as zf:
-        zf.writestr(SSD_NAME, ssd)
-        for name in plan.instances:
-            zf.writestr(ssv_name(name), parameter_set(scenario, plan, name, starts))
-        written = set()
-        for spec in scenario.instances:
-            if resources[spec.name] not in written:
-                zf.write(spec.fmu, resources[spec.name])
-                written.add(resources[spec.name])
-    partial.replace(out)  # never a half-written archive under the name asked for
+    # a name of this process's own: two exports to one --out never write into one file
+    partial = out.with_name(f".{out.name}.{os.getpid()}.partial")
+    try:
+        with zipfile.ZipFile(partial, "w", zipfile.ZIP_DEFLATED) as zf:
+            zf.writestr(SSD_NAME, ssd)
+            for name in plan.instances:
+                zf.writestr(ssv_name(name), parameter_set(scenario, plan, name, starts))
+            written = set()
+            for spec in scenario.instances:
+                if resources[spec.name] not in written:
+                    zf.write(spec.fmu, resources[spec.name])
+                    written.add(resources[spec.name])
+        partial.replace(out)  # never a half-written archive under the name asked for
+    finally:
+        partial.unlink(missing_ok=True)
     return out

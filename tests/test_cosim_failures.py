@@ -109,7 +109,7 @@ def wait_for_chunks(path: Path, proc: subprocess.Popen, min_bytes: int = 400_000
 @pytest.mark.parametrize("signum", [signal.SIGTERM, signal.SIGINT])
 def test_signal_finishes_the_file(tmp_path, fmu_dir, controller_fmu, signum) -> None:
     proc = start_long_run(tmp_path, fmu_dir)
-    wait_for_chunks(tmp_path / "long.partial.mcap", proc)  # renamed once finished
+    wait_for_chunks(tmp_path / f"long.{proc.pid}.partial.mcap", proc)  # renamed once finished
     proc.send_signal(signum)
     _, err = proc.communicate(timeout=60)
     assert proc.returncode == 130
@@ -126,7 +126,7 @@ def test_killed_master_still_gets_its_file_finished(tmp_path, fmu_dir, controlle
                                                     encoding) -> None:
     """SIGKILL on the master: the writer process reads the end of the pipe and finishes."""
     proc = start_long_run(tmp_path, fmu_dir, "--log-encoding", encoding)
-    wait_for_chunks(tmp_path / "long.partial.mcap", proc)
+    wait_for_chunks(tmp_path / f"long.{proc.pid}.partial.mcap", proc)
     os.kill(proc.pid, signal.SIGKILL)
     proc.communicate(timeout=60)
     deadline = time.monotonic() + 30
@@ -134,7 +134,7 @@ def test_killed_master_still_gets_its_file_finished(tmp_path, fmu_dir, controlle
     while not (tmp_path / "long.mcap").exists():
         assert time.monotonic() < deadline, "the writer did not finish the file"
         time.sleep(0.1)
-    assert not (tmp_path / "long.partial.mcap").exists()
+    assert not (tmp_path / f"long.{proc.pid}.partial.mcap").exists()
     summary, messages, metadata = read_complete(tmp_path / "long.mcap")
     assert metadata["fivebar.summary"]["status"] == "incomplete"
     assert len([m for t, m in messages if t == "/plant"]) > 500
@@ -150,13 +150,13 @@ def test_killed_inline_writer_leaves_complete_chunks(tmp_path, fmu_dir, controll
     under the name that says it was never finished; the earlier long.mcap is untouched."""
     (tmp_path / "long.mcap").write_bytes(b"an earlier run's log")
     proc = start_long_run(tmp_path, fmu_dir, "--inline-log")
-    wait_for_chunks(tmp_path / "long.partial.mcap", proc)
+    wait_for_chunks(tmp_path / f"long.{proc.pid}.partial.mcap", proc)
     os.killpg(proc.pid, signal.SIGKILL)
     proc.communicate(timeout=60)
     assert (tmp_path / "long.mcap").read_bytes() == b"an earlier run's log"
-    info = run("info", "long.partial.mcap", cwd=tmp_path)
+    info = run("info", f"long.{proc.pid}.partial.mcap", cwd=tmp_path)
     assert info.returncode == 0 and "TRUNCATED" in info.stdout
-    log = read_run(tmp_path / "long.partial.mcap")
+    log = read_run(tmp_path / f"long.{proc.pid}.partial.mcap")
     assert log.chunks >= 1 and log.topics["/plant"].count >= 500
     assert log.topics["/plant"].count == log.topics["/controller"].count
 

@@ -140,7 +140,7 @@ def test_a_run_far_too_large_is_refused_with_the_figures(tmp_path, fmu_dir,
     err = proc.stderr
     assert "1,000,000,000 steps" in err and "395 GB of log" in err and "22.2 h" in err
     assert "--no-log" in err and "--allow-large-run" in err and "larger --step" in err
-    assert not (tmp_path / "big.mcap").exists() and not (tmp_path / "big.partial.mcap").exists()
+    assert sorted(p.name for p in tmp_path.iterdir()) == []  # no log, no partial file
     # the JSON log is estimated at its own size per value
     js = fivebar(*paper(fmu_dir, "--stop-time", "1e6", "--out", "big.mcap", "--log-encoding",
                         "json"), cwd=tmp_path)

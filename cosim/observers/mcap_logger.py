@@ -255,6 +255,7 @@ class McapLogger(Observer):
         self._early_log: list[tuple[str, int, str]] = []  # lines logged before set-up
         self.written: Path | None = None  # the finished file, once renamed to `path`
         self.started = False  # the file was opened (the run got past set-up)
+        self.file_id: tuple[int, int] | None = None  # (device, inode) of the file written
 
     # ------------------------------------------------------------------ set-up
     def simulation_initialized(self, execution: Execution) -> None:
@@ -298,6 +299,11 @@ class McapLogger(Observer):
             self.sink = None  # nothing to finish: the log was never set up
             raise
         self.started = True
+        try:  # the file this run writes, whatever name it ends under (see runner.describe_log)
+            st = os.stat(setup["path"])
+            self.file_id = (st.st_dev, st.st_ino)
+        except OSError:
+            pass
         self.step_complete, self._flush_rows, self._last_k = self._hot_path()
         for line in self._early_log:
             self.sink.log(scenario.start_time, *line)

@@ -273,9 +273,12 @@ def _schema_of(message_type: Any) -> tuple[str, str, bytes]:
     return schema.name, schema.encoding, bytes(schema.data)
 
 
-def partial_path(path: Path) -> Path:
-    """Where the log of a run is written until it is finished: run.mcap -> run.partial.mcap.
-    Only a killed writer leaves a file under this name (readable up to its last chunk)."""
+def partial_path(path: Path, pid: int | None = None) -> Path:
+    """Where the log of a run is written until it is finished: run.mcap -> run.PID.partial.mcap,
+    PID the master's process id (default: this process), so that two runs given the same
+    --out never write into one file; each renames its own, finished file to `path`. Only a
+    killed writer leaves a file under this name (readable up to its last chunk)."""
     path = Path(path)
-    return path.with_name(f"{path.stem}.partial{path.suffix}" if path.suffix
-                          else f"{path.name}.partial")
+    pid = os.getpid() if pid is None else pid
+    return path.with_name(f"{path.stem}.{pid}.partial{path.suffix}" if path.suffix
+                          else f"{path.name}.{pid}.partial")

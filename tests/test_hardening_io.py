@@ -1,0 +1,238 @@
+"""Issue 20, the inputs and outputs of the commands: concurrent writers of one --out, outputs
+checked before any work, binary or damaged inputs, the compiler rule, leftovers, and
+messages that must say the truth. Every refusal is one line on stderr, exit code 2, no
+traceback and no file left.
+
+Tests run as root, where a read-only folder (chmod) does not stop a write: an output that
+cannot be written is made here by putting it under a regular *file* (`F/out`), which fails
+for every user (ENOTDIR)."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+import zipfile
+from pathlib import Path
+
+import pytest
+
+from cosim.runlog import read_run
+from cosim.scenario import load_scenario
+from cosim.ssp import NS, SSD_NAME
+from cosim.ssp_export import export_ssp
+
+ROOT = Path(__file__).resolve().parents[1]
+SHIPPED = ROOT / "cosim" / "scenarios" / "paper.toml"
+STUDY = ROOT / "cosim" / "studies" / "mass_mismatch.toml"
+
+
+def fivebar(*args: str, cwd: Path, env: dict | None = None,
+            timeout: float = 300) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "cosim.cli", *args], cwd=cwd,
+                          capture_output=True, text=True, timeout=timeout,
+                          env={**os.environ, **(env or {})})
+
+
+def listing(folder: Path) -> list[str]:
+    return sorted(str(p.relative_to(folder)) for p in folder.rglob("*"))
+
+
+def refused(proc: subprocess.CompletedProcess, *wanted: str) -> str:
+    """The one-line refusal the standards ask for; returns the line."""
+    lines = proc.stderr.strip().splitlines()
+    assert proc.returncode == 2, (proc.returncode, proc.stderr)
+    assert "Traceback" not in proc.stderr and len(lines) == 1, proc.stderr
+    for text in wanted:
+        assert text in lines[0], lines[0]
+    return lines[0]
+
+
+# ---------------------------------------------------------------------------- concurrent runs
+def test_two_runs_with_one_out_each_write_their_own_finished_file(tmp_path, fmu_dir,
+                                                                  controller_fmu) -> None:
+    """Two `fivebar run --out same.mcap` at once: each writes a file of its own and renames
+    it, finished, to same.mcap; the file there is one run's complete log, never two runs
+    written into one temporary file (which truncated it, and made the second run report
+    `not written ... unchanged` about a file it had written into)."""
+    common = ("run", str(SHIPPED), "--fmu-dir", str(fmu_dir), "--stop-time", "4", "--quiet",
+              "--out", "same.mcap")
+    kp = {"a": "1", "b": "1.5"}
+    procs = {}
+    for name, value in kp.items():
+        procs[name] = subprocess.Popen(
+            [sys.executable, "-m", "cosim.cli", *common, "--set", f"controller.Kp[1,1]={value}"],
+            cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    outs = {name: p.communicate(timeout=300) for name, p in procs.items()}
+    for name, p in procs.items():
+        out, err = outs[name]
+        assert p.returncode == 0, err
+        assert out.startswith("wrote same.mcap") and "not written" not in err, (out, err)
+    assert listing(tmp_path) == ["same.mcap"]  # no temporary file left behind
+    log = read_run(tmp_path / "same.mcap")
+    assert log.complete and log.topics["/plant"].count == 4001
+    import json
+
+    resolved = json.loads(log.metadata["fivebar.run"]["scenario"])
+    written_by = [n for n, v in kp.items() if float(resolved["instances"]["controller"]
+                                                    ["parameters"]["Kp[1,1]"]) == float(v)]
+    assert len(written_by) == 1
+    # the run whose log is not at same.mcap never says it is, once it was replaced
+    other = outs["b" if written_by == ["a"] else "a"][0]
+    assert other.strip() in ("wrote same.mcap", "wrote same.mcap (it replaced the earlier "
+                             "same.mcap)") or "not this run's log" in other
+
+
+def test_a_run_says_what_another_process_did_to_its_out(tmp_path) -> None:
+    """describe_log tells the truth about --out when this run did not write it: unchanged
+    only when it is the very file that was there before the run."""
+    from cosim.execution import RunResult
+    from cosim.runner import RunOutcome, describe_log, file_identity
+
+    out = tmp_path / "ex.mcap"
+    out.write_bytes(b"an earlier log")
+    before = file_identity(out)
+    failed = RunOutcome(RunResult(t_end=0.0, steps=0, wall_time=0.0, error=RuntimeError("x")),
+                        before=before)
+    assert describe_log(out, failed, 0.0).endswith(f"the earlier {out} is unchanged")
+    (tmp_path / "other").write_bytes(b"another run's log")
+    os.replace(tmp_path / "other", out)  # what another run with this --out does
+    said = describe_log(out, failed, 0.0)
+    assert "unchanged" not in said and "replaced meanwhile by another process" in said
+    out.unlink()
+    assert "removed meanwhile by another process" in describe_log(out, failed, 0.0)
+
+
+# ---------------------------------------------------------------------------- output paths
+OUTPUTS = {
+    "sweep --out": ["sweep", str(STUDY), "--out", "F/r.parquet"],
+    "sweep --figures under a file": ["sweep", str(STUDY), "--figures", "F/figs"],
+    "sweep --figures a file": ["sweep", str(STUDY), "--figures", "small.toml"],
+    "sweep --log-runs": ["sweep", str(STUDY), "--log-runs", "F/logs"],
+    "export-ssp --out": ["export-ssp", "--out", "F/s.ssp"],
+    "build --out": ["build", "--out", "F/fmus"],
+    "build --native --out": ["build", "--native", "--out", "F"],
+    "plot --out under a file": ["plot", "pb.mcap", "--out", "F/figs"],
+    "plot --out the run itself": ["plot", "pb.mcap", "--out", "pb.mcap"],
+    "run --out the scenario itself": ["run", "small.toml", "--out", "small.toml"],
+}
+
+
+@pytest.mark.parametrize("argv", OUTPUTS.values(), ids=OUTPUTS.keys())
+def test_an_output_that_cannot_be_written_is_refused_before_any_work(tmp_path, argv) -> None:
+    (tmp_path / "F").write_text("a regular file: nothing can be created under it\n")
+    (tmp_path / "small.toml").write_text("[simulation]\n")
+    (tmp_path / "pb.mcap").write_bytes(b"\x89MCAP0\r\n")
+    before = {p: p.read_bytes() for p in tmp_path.iterdir()}
+    proc = fivebar(*argv, cwd=tmp_path, env={"FIVEBAR_CACHE_DIR": str(tmp_path / "cache")})
+    flag = next(a for a in argv if a.startswith("--") and a != "--native")
+    line = refused(proc, f"error: {flag} ")
+    assert "F is a file, not a directory" in line or "is the input file itself" in line or (
+        "small.toml is a file, not a directory" in line)
+    assert {p: p.read_bytes() for p in tmp_path.iterdir()} == before  # nothing built, no cache
+
+
+# ---------------------------------------------------------------------------- binary inputs
+@pytest.mark.parametrize("argv, name, what", [
+    (["run", "pb.mcap"], "pb.mcap", "scenario file (TOML text): it is an MCAP log"),
+    (["export-ssp", "bin.toml"], "bin.toml", "scenario file (TOML text): it is a binary file"),
+    (["sweep", "system.ssp"], "system.ssp", "study file (TOML text): it is a zip archive"),
+])
+def test_a_binary_file_given_as_scenario_or_study_is_refused(tmp_path, argv, name,
+                                                             what) -> None:
+    (tmp_path / "pb.mcap").write_bytes(b"\x89MCAP0\r\n\xff\x00\x01")
+    (tmp_path / "bin.toml").write_bytes(bytes(range(256)))
+    with zipfile.ZipFile(tmp_path / "system.ssp", "w") as zf:
+        zf.writestr("SystemStructure.ssd", "<x/>")
+    files = listing(tmp_path)
+    refused(fivebar(*argv, cwd=tmp_path), f"error: {name} is not a {what}")
+    assert listing(tmp_path) == files
+
+
+# ---------------------------------------------------------------------------- damaged SSPs
+@pytest.fixture(scope="module")
+def ssp(fmu_dir: Path, controller_fmu: Path, tmp_path_factory) -> Path:
+    return export_ssp(load_scenario(SHIPPED, fmu_dir=fmu_dir),
+                      tmp_path_factory.mktemp("ssp") / "system.ssp")
+
+
+def rewrite(ssp: Path, out: Path, member: str, edit) -> Path:
+    with zipfile.ZipFile(ssp) as zf:
+        files = {n: zf.read(n) for n in zf.namelist()}
+    files[member] = edit(files[member])
+    with zipfile.ZipFile(out, "w") as zf:
+        for name, data in files.items():
+            zf.writestr(name, data)
+    return out
+
+
+@pytest.mark.parametrize("member", [SSD_NAME, "resources/controller.ssv"])
+def test_malformed_xml_inside_an_ssp_is_named_with_its_line(ssp, tmp_path, member) -> None:
+    with zipfile.ZipFile(ssp) as zf:
+        assert member in zf.namelist()
+    cut = rewrite(ssp, tmp_path / "cut.ssp", member, lambda xml: xml[:len(xml) // 2])
+    line = refused(fivebar("run", str(cut), "--no-log", cwd=tmp_path),
+                   f"{cut}: {member} inside the archive is not well-formed XML (line ",
+                   "fivebar export-ssp")
+    assert "XMLSyntaxError" not in line
+    assert listing(tmp_path) == ["cut.ssp"]
+
+
+def test_a_connection_to_a_connector_the_component_does_not_declare_is_refused(
+        ssp, tmp_path) -> None:
+    """The controller's connector theta11 removed, the connection to it kept: the FMU has the
+    variable, so only the SSD's own declarations can tell (SSP 1.0: a connection joins
+    connectors of the elements)."""
+    from lxml import etree
+
+    def drop_connector(xml: bytes) -> bytes:
+        root = etree.fromstring(xml)
+        for connector in root.iterfind(".//ssd:Component[@name='controller']/ssd:Connectors/"
+                                       "ssd:Connector[@name='theta11']", NS):
+            connector.getparent().remove(connector)
+            return etree.tostring(root)
+        raise AssertionError("the export has no controller connector theta11")
+
+    edited = rewrite(ssp, tmp_path / "edited.ssp", SSD_NAME, drop_connector)
+    refused(fivebar("run", str(edited), "--no-log", cwd=tmp_path),
+            "connection plant.theta11 -> controller.theta11: component controller declares "
+            "no connector 'theta11'")
+
+
+def test_a_damaged_ssp_names_export_ssp_as_the_fix(ssp, tmp_path) -> None:
+    data = bytearray(ssp.read_bytes())
+    with zipfile.ZipFile(ssp) as zf:
+        info = zf.getinfo(SSD_NAME)
+    start = info.header_offset + 30 + len(info.filename) + len(info.extra)
+    data[start + 10] ^= 0xFF  # inside the SSD's compressed data: its CRC fails
+    (tmp_path / "bad.ssp").write_bytes(bytes(data))
+    line = refused(fivebar("run", "bad.ssp", "--no-log", cwd=tmp_path), "the SSP is damaged",
+                   "export it again (`fivebar export-ssp`)")
+    assert "fivebar build" not in line
+
+
+# ---------------------------------------------------------------------------- the compiler rule
+@pytest.mark.parametrize("cc, wanted", [
+    ("false", "compiling FiveBarPlant.so with "),
+    ("/nonexistent/cc", "CC='/nonexistent/cc': /nonexistent/cc is not an executable file"),
+    ("no-such-cc -O2", "CC='no-such-cc -O2': no-such-cc is not found on PATH"),
+])
+def test_a_compiler_that_is_missing_or_fails_is_one_line_exit_2(tmp_path, cc, wanted) -> None:
+    proc = fivebar("build", "--native", "--out", "native", cwd=tmp_path, env={"CC": cc})
+    line = refused(proc, f"error: {wanted}")
+    assert "CC=gcc" in line  # how to fix
+    assert listing(tmp_path) in ([], ["native"])
+
+
+@pytest.mark.parametrize("argv", [
+    ["run", "--native", "--no-log"],
+    ["export-ssp", "--native", "--out", "s.ssp"],
+    ["sweep", str(STUDY), "--native", "--out", "r.parquet"],
+], ids=["run", "export-ssp", "sweep"])
+def test_every_command_refuses_a_missing_compiler_alike(tmp_path, argv) -> None:
+    """One rule: what `build --native` says (exit 2, one line), `run`, `export-ssp` and
+    `sweep --native` say too, before anything is built into the cache."""
+    proc = fivebar(*argv, cwd=tmp_path, env={"CC": "/nonexistent/cc",
+                                              "FIVEBAR_CACHE_DIR": str(tmp_path / "cache")})
+    refused(proc, "error: CC='/nonexistent/cc'", "CC=gcc")
+    assert not list((tmp_path / "cache").glob("*fmus-*"))
