@@ -80,7 +80,10 @@ def _scenario_from_args(args: argparse.Namespace, stack: contextlib.ExitStack | 
         if fmu_dir is not None:
             raise ScenarioError(f"--fmu-dir does not apply to {path}: an SSP file carries "
                                 "its FMUs")
-        into = Path(stack.enter_context(tempfile.TemporaryDirectory(prefix="fivebar-ssp-")))
+        from .fmu import run_dir  # removed by the next run if this one is killed
+
+        into = Path(stack.enter_context(tempfile.TemporaryDirectory(prefix="fivebar-ssp-",
+                                                                    dir=run_dir())))
         return with_overrides(read_ssp(path, into, args.stop_time, args.step), args.set,
                               args.stop_time, args.step)
 

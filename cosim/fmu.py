@@ -9,9 +9,11 @@ every call and raise on the status; the master checks the status itself).
 
 from __future__ import annotations
 
+import atexit
 import ctypes
 import hashlib
 import io
+import os
 import shutil
 import stat
 import tempfile
@@ -30,6 +32,71 @@ STATUS_NAMES = ("OK", "Warning", "Discard", "Error", "Fatal", "Pending")
 DAMAGED_ENTRY = (zipfile.BadZipFile, zlib.error, EOFError, NotImplementedError, ValueError)
 OK, WARNING, DISCARD, ERROR, FATAL = 0, 1, 2, 3, 4
 LOG_LINES_KEPT = 40
+
+
+# ---------------------------------------------------------------------------- the run's folder
+RUN_DIR_PREFIX = "fivebar-run-"
+_run_dir: Path | None = None
+
+
+def _pid_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # someone else's process
+        return True
+    return True
+
+
+def remove_stale_run_dirs(root: Path) -> list[Path]:
+    """Remove the run folders (`fivebar-run-PID`) in `root` that are this user's and whose
+    process is gone: what a run killed by SIGKILL left (its FMUs' extractions, ~1.7 MB)."""
+    removed = []
+    try:
+        entries = list(root.iterdir())
+    except OSError:
+        return removed
+    for entry in entries:
+        pid = entry.name[len(RUN_DIR_PREFIX):]
+        if not (entry.name.startswith(RUN_DIR_PREFIX) and pid.isdigit()):
+            continue
+        try:
+            mine = entry.lstat().st_uid == os.getuid() and entry.is_dir()
+        except OSError:
+            continue
+        if mine and int(pid) != os.getpid() and not _pid_alive(int(pid)):
+            shutil.rmtree(entry, ignore_errors=True)
+            removed.append(entry)
+    return removed
+
+
+def run_dir() -> Path:
+    """This process's folder in the temporary directory (`fivebar-run-PID`, mode 0700), under
+    which every FMU (and an SSP's FMUs) is extracted. It is removed at exit; a process killed
+    by SIGKILL cannot do that, so the next run removes the folders of processes that are
+    gone (remove_stale_run_dirs): one leftover at most, never an accumulation."""
+    global _run_dir
+    if _run_dir is not None and _run_dir.is_dir():
+        return _run_dir
+    root = Path(tempfile.gettempdir())
+    remove_stale_run_dirs(root)
+    path = root / f"{RUN_DIR_PREFIX}{os.getpid()}"
+    try:
+        path.mkdir(mode=0o700)
+    except FileExistsError:  # a dead process of our pid left it, or it is not ours at all
+        st = path.lstat()
+        if not (stat.S_ISDIR(st.st_mode) and st.st_uid == os.getuid()):
+            path = Path(tempfile.mkdtemp(prefix=f"{RUN_DIR_PREFIX}{os.getpid()}-"))
+    if _run_dir is None:
+        atexit.register(_remove_run_dir)
+    _run_dir = path
+    return path
+
+
+def _remove_run_dir() -> None:
+    if _run_dir is not None:
+        shutil.rmtree(_run_dir, ignore_errors=True)
 
 
 def status_name(status: int) -> str:
@@ -168,7 +235,7 @@ class Slave:
         from fmpy.logging import addLoggerProxy
 
         _LIVE[self.name] = self
-        self._dir = Path(tempfile.mkdtemp(prefix=f"fivebar_{self.name}_"))  # mode 0700
+        self._dir = Path(tempfile.mkdtemp(prefix=f"fivebar_{self.name}_", dir=run_dir()))
         try:
             with zipfile.ZipFile(self.archive.path) as zf:
                 check_zip_entries(self.archive.path, zf)  # the file may have changed since

@@ -236,3 +236,43 @@ def test_every_command_refuses_a_missing_compiler_alike(tmp_path, argv) -> None:
                                               "FIVEBAR_CACHE_DIR": str(tmp_path / "cache")})
     refused(proc, "error: CC='/nonexistent/cc'", "CC=gcc")
     assert not list((tmp_path / "cache").glob("*fmus-*"))
+
+
+# ---------------------------------------------------------------------------- leftovers
+def wait_for(condition, proc: subprocess.Popen, what: str, timeout: float = 120.0) -> None:
+    import time
+
+    deadline = time.monotonic() + timeout
+    while not condition():
+        assert proc.poll() is None, proc.communicate()
+        assert time.monotonic() < deadline, what
+        time.sleep(0.05)
+
+
+@pytest.mark.parametrize("kind", ["toml", "ssp"])
+def test_a_killed_runs_extractions_are_removed_by_the_next_run(tmp_path, fmu_dir, ssp,
+                                                               kind) -> None:
+    """SIGKILL leaves the run's folder (its FMUs' extractions) in the temporary directory;
+    the next run removes it, and leaves the temporary directory as it found it."""
+    import signal
+
+    temp = tmp_path / "tmp"
+    temp.mkdir()
+    env = {**os.environ, "TMPDIR": str(temp)}
+    source = [str(ssp)] if kind == "ssp" else [str(SHIPPED), "--fmu-dir", str(fmu_dir)]
+    proc = subprocess.Popen([sys.executable, "-m", "cosim.cli", "run", *source, "--quiet",
+                             "--no-log", "--stop-time", "600", "--allow-large-run"],
+                            cwd=tmp_path, env=env, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+    folder = temp / f"fivebar-run-{proc.pid}"
+    # both instances extracted (and loaded): the run is stepping
+    wait_for(lambda: len(list(folder.glob("fivebar_*"))) == 2, proc, "no extraction seen")
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.communicate(timeout=60)
+    left = sum(p.stat().st_size for p in folder.rglob("*") if p.is_file())
+    assert left > 1e5  # what SIGKILL leaves: the FMUs' binaries and sources
+    again = subprocess.run([sys.executable, "-m", "cosim.cli", "run", *source, "--quiet",
+                            "--no-log", "--stop-time", "0.01"], cwd=tmp_path, env=env,
+                           capture_output=True, text=True, timeout=300)
+    assert again.returncode == 0, again.stderr
+    assert listing(temp) == []
