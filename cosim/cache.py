@@ -151,3 +151,43 @@ def ensure_fmus(say: Callable[[str], None] = print, native: bool = False) -> Pat
         if staging.exists():
             shutil.rmtree(staging, ignore_errors=True)
     return target
+
+
+# ---------------------------------------------------------------------------- sweep-fmus/
+# A sweep worker keeps the FMUs a study sends it in <cache root>/sweep-fmus/<sha256>.fmu
+# (cosim/sweep_worker.py), one file per FMU version: every changed design or build adds one
+# (1-2 MB each). Trimmed whenever a new one is written: an FMU is kept while any of the
+# SWEEP_FMUS_KEPT most recently delivered ones, or while delivered in the last
+# SWEEP_FMUS_IN_USE_DAYS (a study that is running now has its FMUs delivered at its start,
+# which refreshes their time); the others, and any unused for SWEEP_FMUS_MAX_AGE_DAYS, go.
+SWEEP_FMUS_KEPT = 32
+SWEEP_FMUS_IN_USE_DAYS = 1.0
+SWEEP_FMUS_MAX_AGE_DAYS = 30.0
+DAY = 86400.0
+
+
+def trim_sweep_fmus(directory: Path, now: float | None = None) -> list[Path]:
+    """Apply the rule above to `directory` (a sweep worker's FMU cache); also removes the
+    temporary files of writes that were killed (`.fmu-*`, over an hour old). Returns what
+    was removed."""
+    import time
+
+    now = time.time() if now is None else now
+    removed: list[Path] = []
+    try:
+        entries = [(p, p.stat().st_mtime) for p in directory.iterdir() if p.is_file()]
+    except OSError:
+        return removed
+    fmus = sorted(((p, t) for p, t in entries if p.suffix == ".fmu"
+                   and not p.name.startswith(".")), key=lambda e: -e[1])
+    for rank, (path, used) in enumerate(fmus):
+        age = (now - used) / DAY
+        if age > SWEEP_FMUS_MAX_AGE_DAYS or (rank >= SWEEP_FMUS_KEPT
+                                             and age > SWEEP_FMUS_IN_USE_DAYS):
+            removed.append(path)
+    removed += [p for p, t in entries if p.name.startswith(".fmu-") and now - t > 3600]
+    for path in removed:
+        with contextlib.suppress(OSError):
+            path.unlink()
+    return removed
+

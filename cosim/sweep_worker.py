@@ -64,12 +64,16 @@ def cached_fmu(sha256: str, data: bytes) -> Path:
     if hashlib.sha256(data).hexdigest() != sha256:
         raise RuntimeError(f"the FMU received for {sha256[:16]}... does not have that SHA-256")
     if path.is_file() and hashlib.sha256(path.read_bytes()).hexdigest() == sha256:
+        os.utime(path)  # delivered again: in use (cache.trim_sweep_fmus keeps it)
         return path
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=".fmu-")
     with os.fdopen(fd, "wb") as f:
         f.write(data)
     os.replace(tmp, path)
+    from .cache import trim_sweep_fmus
+
+    trim_sweep_fmus(path.parent)
     return path
 
 

@@ -276,3 +276,38 @@ def test_a_killed_runs_extractions_are_removed_by_the_next_run(tmp_path, fmu_dir
                            capture_output=True, text=True, timeout=300)
     assert again.returncode == 0, again.stderr
     assert listing(temp) == []
+
+
+def test_the_sweep_fmu_cache_is_trimmed_when_a_new_fmu_arrives(tmp_path, monkeypatch) -> None:
+    """sweep-fmus/ keeps the 32 most recently delivered FMUs and any delivered within a day;
+    the rest, anything unused for 30 days and killed writes' temporary files go (README,
+    "The cache")."""
+    import hashlib
+    import time
+
+    from cosim import sweep_worker
+
+    monkeypatch.setenv("FIVEBAR_CACHE_DIR", str(tmp_path))
+    folder = tmp_path / "sweep-fmus"
+    folder.mkdir()
+    now = time.time()
+
+    def put(data: bytes, age_days: float, name: str | None = None) -> Path:
+        path = folder / (name or f"{hashlib.sha256(data).hexdigest()}.fmu")
+        path.write_bytes(data)
+        os.utime(path, (now - age_days * 86400, now - age_days * 86400))
+        return path
+
+    two_days = [put(b"fmu %d" % i, 2 + i / 1000) for i in range(34)]  # oldest last
+    ancient = put(b"ancient", 40)
+    recent = put(b"used an hour ago", 1 / 24)
+    killed_write = put(b"half", 2 / 24, ".fmu-abc")
+    writing_now = put(b"half", 0.0, ".fmu-def")
+    # a study delivers one of the two-day-old FMUs again: it counts as just used
+    sweep_worker.cached_fmu(two_days[-1].stem, b"fmu 33")
+    new = sweep_worker.cached_fmu(hashlib.sha256(b"new").hexdigest(), b"new")
+    kept = {p.name for p in folder.iterdir()}
+    # ranks by last delivery: new, two_days[-1], recent, then two_days[0..]: 32 are kept
+    expected = {new, two_days[-1], recent, *two_days[:29], writing_now}
+    assert kept == {p.name for p in expected}
+    assert ancient.name not in kept and killed_write.name not in kept
