@@ -311,3 +311,49 @@ def test_the_sweep_fmu_cache_is_trimmed_when_a_new_fmu_arrives(tmp_path, monkeyp
     expected = {new, two_days[-1], recent, *two_days[:29], writing_now}
     assert kept == {p.name for p in expected}
     assert ancient.name not in kept and killed_write.name not in kept
+
+
+def readme_commands() -> list[str]:
+    import re
+
+    text = (ROOT / "README.md").read_text()
+    found = []
+    for block in re.findall(r"```sh\n(.*?)```", text, re.S):
+        for line in block.splitlines():
+            command = re.match(r"\s*(fivebar (?:run|sweep|export-ssp|plot|build)\b[^#]*)", line)
+            if command:
+                found.append(command.group(1).rstrip(" \\"))
+    return found
+
+
+def test_readme_commands_write_only_where_git_ignores() -> None:
+    """The README's commands, run from the repository root, leave nothing untracked: each
+    output (the --out given, else the command's default, and a sweep's figures beside it) is
+    ignored by .gitignore (out/, *.mcap)."""
+    import re
+
+    from cosim.cli import make_parser
+
+    parser = make_parser()
+    defaults = {name: sub.get_default("out") for name, sub in
+                parser._subparsers._group_actions[0].choices.items()}  # noqa: SLF001
+    outputs = []
+    for command in readme_commands():
+        verb = command.split()[1]
+        given = re.search(r"--out (\S+)", command)
+        out = given.group(1) if given else defaults[verb]
+        outputs.append(out)
+        if verb == "sweep":
+            outputs.append(str(Path(out).with_name(Path(out).stem + "-figures")) + "/x.png")
+            logs = re.search(r"--log-runs (\S+)", command)
+            if logs:
+                outputs.append(logs.group(1))
+        if verb in ("plot", "build"):
+            outputs[-1] = out.rstrip("/") + "/x"
+    assert len(outputs) >= 10
+    proc = subprocess.run(["git", "check-ignore", "--no-index", "--verbose",
+                           "--non-matching", *outputs], cwd=ROOT, capture_output=True,
+                          text=True)
+    tracked = [line.split("\t")[1] for line in proc.stdout.splitlines()
+               if line.startswith("::")]
+    assert tracked == [], f"README commands would leave untracked files: {tracked}"
