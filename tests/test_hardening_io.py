@@ -357,3 +357,30 @@ def test_readme_commands_write_only_where_git_ignores() -> None:
     tracked = [line.split("\t")[1] for line in proc.stdout.splitlines()
                if line.startswith("::")]
     assert tracked == [], f"README commands would leave untracked files: {tracked}"
+
+
+# ---------------------------------------------------------------------------- messages
+def test_json_log_schemas_give_each_unit_once(tmp_path, fmu_dir, controller_fmu) -> None:
+    import json
+
+    from mcap.reader import make_reader
+
+    proc = fivebar("run", str(SHIPPED), "--fmu-dir", str(fmu_dir), "--stop-time", "0.01",
+                   "--quiet", "--log-encoding", "json", "--out", "j.mcap", cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    with open(tmp_path / "j.mcap", "rb") as f:
+        schemas = make_reader(f).get_summary().schemas.values()
+    plant = next(json.loads(s.data) for s in schemas if s.name == "FiveBarPlant")
+    theta = plant["properties"]["theta11"]
+    assert theta["unit"] == "rad"
+    assert theta["description"] == "Angle of actuated joint 11 from the x axis [rad]"
+    for schema in schemas:
+        if s_is_instance(schema):
+            for name, field in json.loads(schema.data)["properties"].items():
+                unit = field["unit"]
+                if unit:
+                    assert field["description"].count(f"[{unit}]") == 1, (name, field)
+
+
+def s_is_instance(schema) -> bool:
+    return schema.encoding == "jsonschema" and schema.name.startswith("FiveBar")

@@ -151,3 +151,14 @@ class ProtoRows:
                               offset=start, strides=(self.size, stride))
             view[...] = values[:, lo:hi]
         return self.buffer[:count].tobytes()
+
+
+def described(description: str, unit: str) -> str:
+    """A field's description with its unit, `... [rad]`: the FMUs' descriptions already end
+    with their unit (`Angle of actuated joint 11 from the x axis [rad]`), which is then not
+    said twice."""
+    description = description.strip()
+    if not unit or description.endswith(f"[{unit}]"):
+        return description
+    return f"{description} [{unit}]".strip()
+

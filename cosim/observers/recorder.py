@@ -37,7 +37,7 @@ from typing import Any
 import numpy as np
 
 from ..scene import LOG_SCHEMA, SCENE_UPDATE_SCHEMA, FiveBarScene, Geometry, schema_bytes
-from .encodings import ProtoRows, fields_metadata, file_descriptor_set, schema_name
+from .encodings import ProtoRows, described, fields_metadata, file_descriptor_set, schema_name
 from .outputs import FoxgloveOut, McapOut
 
 LOG_LEVELS = {0: 2, 1: 3, 2: 3, 3: 4, 4: 5, 5: 3}  # FMI status -> foxglove.LogLevel
@@ -54,7 +54,7 @@ def instance_schema(title: str, fields: list[dict[str, str]]) -> dict[str, Any]:
         "properties": {
             f["name"]: {"type": ["number", "null"], "unit": f["unit"],
                         "causality": f["causality"],
-                        "description": f"{f['description']} [{f['unit']}]".strip()}
+                        "description": described(f["description"], f["unit"])}
             for f in fields
         },
         "required": [f["name"] for f in fields],
