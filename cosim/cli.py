@@ -203,7 +203,7 @@ def _cmd_export_ssp(args: argparse.Namespace) -> int:
                       (Path(args.scenario),) if args.scenario else ())
     # --native: the shipped scenario with the cached, designed native FMUs (as `run --native`)
     scenario = _scenario_from_args(args, verb="exporting")
-    print(f"wrote {export_ssp(scenario, Path(args.out))}")
+    print(f"wrote {export_ssp(scenario, Path(args.out), verbose=args.verbose)}")
     return 0
 
 
@@ -414,6 +414,9 @@ def make_parser() -> argparse.ArgumentParser:
     export.add_argument("--set", action="extend", nargs="+", default=[],
                         metavar="INSTANCE.NAME=VALUE", help="set a parameter, as for run")
     export.add_argument("--fmu-dir", help="directory for the scenario's relative FMU paths")
+    export.add_argument("--verbose", action="store_true",
+                        help="print every line the FMUs log while the system is initialised "
+                             "for its start values")
     export.set_defaults(func=_cmd_export_ssp)
 
     plot = sub.add_parser("plot", help="draw the paper's figures from a run's MCAP file")
@@ -434,12 +437,35 @@ def make_parser() -> argparse.ArgumentParser:
     return parser
 
 
+# options whose value may be a negative number: argparse takes `--step -1e-3` for two options
+# (its test for a negative number misses exponents), so such a value is joined to its option
+NUMBER_OPTIONS = ("--step", "--stop-time", "--live-rate", "--port", "--workers")
+
+
+def _join_negative_numbers(argv: list[str]) -> list[str]:
+    out: list[str] = []
+    for arg in argv:
+        if out and out[-1] in NUMBER_OPTIONS and arg.startswith("-") and _is_number(arg):
+            out[-1] = f"{out[-1]}={arg}"
+        else:
+            out.append(arg)
+    return out
+
+
+def _is_number(text: str) -> bool:
+    try:
+        float(text)
+    except ValueError:
+        return False
+    return True
+
+
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
     try:
         if argv[:1] == ["design"]:  # its options belong to design.cli's own parser
             return _design(argv[1:])
-        args = make_parser().parse_args(argv)
+        args = make_parser().parse_args(_join_negative_numbers(argv))
         return args.func(args)
     except CosimError as exc:
         print(f"error: {exc}", file=sys.stderr)

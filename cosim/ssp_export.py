@@ -35,7 +35,7 @@ from typing import Any
 from lxml import etree
 
 from .errors import ScenarioError
-from .execution import Execution
+from .execution import Execution, print_fmu_log
 from .scenario import Scenario, Value
 from .ssp import ANNOTATION_TYPE, FIVEBAR_NS, FMU_TYPE, NS, SSD_NAME, SSP_TYPES, SSV_TYPE
 from .system import SystemPlan, build_system, open_archives
@@ -44,11 +44,14 @@ SSD, SSC, SSV = (f"{{{NS[prefix]}}}" for prefix in ("ssd", "ssc", "ssv"))  # lxm
 FB = f"{{{FIVEBAR_NS}}}"
 
 
-def consistent_start(scenario: Scenario, plan: SystemPlan) -> dict[tuple[str, str], float]:
+def consistent_start(scenario: Scenario, plan: SystemPlan,
+                     verbose: bool = False) -> dict[tuple[str, str], float]:
     """(instance, input) -> the value our master sets on each connected input at t_0: the
     source's output after the system's initialisation (the plant's consistent angles, the
-    controller's first torque). The FMUs are loaded, initialised and freed."""
-    execution = Execution(scenario, plan, log_printer=None)
+    controller's first torque). The FMUs are loaded, initialised and freed; `verbose`
+    prints every line they log (what a failure's message points to), else only warnings."""
+    execution = Execution(scenario, plan,
+                          log_printer=lambda i, s, m: print_fmu_log(i, s, m, verbose))
     try:
         execution.initialize()
         values = execution.algorithm.values
@@ -158,7 +161,7 @@ def system_description(scenario: Scenario, plan: SystemPlan,
     return etree.tostring(root, xml_declaration=True, encoding="UTF-8", pretty_print=True)
 
 
-def export_ssp(scenario: Scenario, out: Path) -> Path:
+def export_ssp(scenario: Scenario, out: Path, verbose: bool = False) -> Path:
     """Write the scenario as an SSP 1.0 archive; returns its path. Everything is checked
     (and the system initialised once, for the start values) before the file is written."""
     out = Path(out)
@@ -166,7 +169,7 @@ def export_ssp(scenario: Scenario, out: Path) -> Path:
         raise ScenarioError(f"--out {out} is a directory; give the archive's file name, e.g. "
                             f"--out {out / 'system.ssp'}")
     plan = build_system(scenario, open_archives(scenario), observe_all=False)
-    starts = consistent_start(scenario, plan)
+    starts = consistent_start(scenario, plan, verbose)
     resources = resource_names(scenario)
     ssd = system_description(scenario, plan, resources)
     out.parent.mkdir(parents=True, exist_ok=True)

@@ -206,6 +206,16 @@ def _matrix(m) -> str:
     return "[" + "; ".join(" ".join(f"{x:10.6g}" for x in row) for row in m) + "]"
 
 
+def _count(n: int, noun: str) -> str:
+    return f"{n} {noun}{'' if n == 1 else 's'}"
+
+
+def _vertices(n: int) -> str:
+    """2^p vertices for p bounded terms; p = 0 (--restrictions none) has no polytope: the
+    LMIs hold at the one point there is."""
+    return f"{n} vertices" if n != 1 else "no bounded term (a single point, no polytope)"
+
+
 def summary(result) -> str:
     """Human-readable account of a verified result."""
     from .api import proven_decay_text
@@ -221,8 +231,8 @@ def summary(result) -> str:
         return _robust_summary(result, doing)
     lines = [
         f"{doing} with {what}: "
-        + (f"{result.n_vertices} vertices, {result.n_lmis} grouped LMIs (15)"
-           if c.method == "theorem1" else f"{result.n_lmis} LMIs")
+        + (f"{_vertices(result.n_vertices)}, {_count(result.n_lmis, 'grouped LMI')} (15)"
+           if c.method == "theorem1" else _count(result.n_lmis, "LMI"))
         + (f", solver {c.solver} ({result.attempt.status})" if result.mode != "certificate"
            else ": (14) and every grouped (15) evaluated at every vertex, no solver"),
         f"  certified decay rate {proven_decay_text(result)} 1/s; the closed loop decays at "

@@ -384,3 +384,39 @@ def test_json_log_schemas_give_each_unit_once(tmp_path, fmu_dir, controller_fmu)
 
 def s_is_instance(schema) -> bool:
     return schema.encoding == "jsonschema" and schema.name.startswith("FiveBar")
+
+
+def test_export_ssp_has_the_verbose_its_failures_point_to(tmp_path, fmu_dir,
+                                                         controller_fmu) -> None:
+    """A set-up the FMUs refuse: the message says `--verbose shows every line the FMUs
+    logged`, and export-ssp --verbose does show them (pythonfmu's own Fatal line)."""
+    argv = ("export-ssp", str(SHIPPED), "--fmu-dir", str(fmu_dir), "--set", "plant.l11=-1",
+            "--out", "s.ssp")
+    quiet = fivebar(*argv, cwd=tmp_path)
+    assert quiet.returncode == 1 and "--verbose shows every line" in quiet.stderr
+    assert "Fatal py exception" not in quiet.stderr
+    verbose = fivebar(*argv, "--verbose", cwd=tmp_path)
+    assert verbose.returncode == 1 and "Traceback" not in verbose.stderr
+    assert "fatal: plant: Fatal py exception" in verbose.stderr
+    assert listing(tmp_path) == []
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["--step", "-1e-3"], "step = -0.001 s (from --step) must be positive"),
+    (["--stop-time", "-5"], "stop_time = -5.0 s (from --stop-time) must be after start_time"),
+])
+def test_a_negative_number_is_taken_as_an_options_value(tmp_path, fmu_dir, argv,
+                                                        message) -> None:
+    refused(fivebar("run", str(SHIPPED), "--fmu-dir", str(fmu_dir), "--no-log", *argv,
+                    cwd=tmp_path), f"error: {message}")
+
+
+def test_design_without_restrictions_says_what_it_evaluated(tmp_path) -> None:
+    """--restrictions none has no bounded term: no polytope, not "1 vertices"."""
+    proc = fivebar("design", "--restrictions", "none", cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    first = proc.stdout.splitlines()[0]
+    assert "no bounded term (a single point, no polytope), 1 grouped LMI (15)" in first
+    assert "vertices" not in first
+    default = fivebar("design", cwd=tmp_path)
+    assert "16 vertices, 81 grouped LMIs (15)" in default.stdout.splitlines()[0]
