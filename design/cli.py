@@ -294,6 +294,18 @@ def _robust_summary(result, doing: str) -> str:
     return "\n".join(lines)
 
 
+def _check_compiler() -> None:
+    """The robust design co-simulates on native FMUs built with the C compiler: without one
+    it is refused now, in one line (exit 2, as every command does), not after the solve."""
+    from fmu_src.native.build import NoCompilerError, compiler_command
+
+    try:
+        compiler_command()
+    except NoCompilerError as exc:
+        raise SpecificationError(f"the robust verification co-simulates with the native "
+                                 f"FMUs, which need a C compiler: {exc}") from None
+
+
 def run_design(args: argparse.Namespace) -> int:
     """Run `fivebar design` with parsed arguments; returns the exit code."""
     from .api import design
@@ -308,6 +320,8 @@ def run_design(args: argparse.Namespace) -> int:
             check_controller_fmu(args.controller)
         if args.out is not None:
             check_writable(args.out, "the design record")
+        if config.method == "robust" and config.cosimulate:
+            _check_compiler()  # the vertex co-simulations need native FMUs: say so first
         if args.check_certificate is not None:
             from .certificate import check_certificate, load_certificate
 

@@ -228,13 +228,15 @@ def test_a_compiler_that_is_missing_or_fails_is_one_line_exit_2(tmp_path, cc, wa
     ["run", "--native", "--no-log"],
     ["export-ssp", "--native", "--out", "s.ssp"],
     ["sweep", str(STUDY), "--native", "--out", "r.parquet"],
-], ids=["run", "export-ssp", "sweep"])
+    ["design", "--method", "robust", "--mass-uncertainty", "0.2"],
+], ids=["run", "export-ssp", "sweep", "design"])
 def test_every_command_refuses_a_missing_compiler_alike(tmp_path, argv) -> None:
     """One rule: what `build --native` says (exit 2, one line), `run`, `export-ssp` and
-    `sweep --native` say too, before anything is built into the cache."""
+    `sweep --native` and the robust design say too, before anything is built or solved."""
     proc = fivebar(*argv, cwd=tmp_path, env={"CC": "/nonexistent/cc",
                                               "FIVEBAR_CACHE_DIR": str(tmp_path / "cache")})
-    refused(proc, "error: CC='/nonexistent/cc'", "CC=gcc")
+    refused(proc, "error: ", "CC='/nonexistent/cc': /nonexistent/cc is not an executable",
+            "CC=gcc")
     assert not list((tmp_path / "cache").glob("*fmus-*"))
 
 
