@@ -37,6 +37,7 @@ LOG_LINES_KEPT = 40
 # ---------------------------------------------------------------------------- the run's folder
 RUN_DIR_PREFIX = "fivebar-run-"
 _run_dir: Path | None = None
+_atexit_registered: list[bool] = []
 
 
 def _pid_alive(pid: int) -> bool:
@@ -88,10 +89,23 @@ def run_dir() -> Path:
         st = path.lstat()
         if not (stat.S_ISDIR(st.st_mode) and st.st_uid == os.getuid()):
             path = Path(tempfile.mkdtemp(prefix=f"{RUN_DIR_PREFIX}{os.getpid()}-"))
-    if _run_dir is None:
+    if not _atexit_registered:
         atexit.register(_remove_run_dir)
+        _atexit_registered.append(True)
     _run_dir = path
     return path
+
+
+def release_run_dir() -> None:
+    """Remove the run folder once nothing is extracted in it (the last instance closed): a
+    process that runs again (tests, the demo) leaves no folder between its runs."""
+    global _run_dir
+    if _run_dir is not None:
+        try:
+            _run_dir.rmdir()
+        except OSError:  # not empty (another instance, an SSP's FMUs): removed later
+            return
+        _run_dir = None
 
 
 def _remove_run_dir() -> None:
@@ -398,6 +412,7 @@ class Slave:
             if self._dir is not None:
                 shutil.rmtree(self._dir, ignore_errors=True)
                 self._dir = None
+                release_run_dir()
 
 
 # the slave currently loaded under each instance name (log routing)
