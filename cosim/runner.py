@@ -36,7 +36,8 @@ class RunOutcome:
     plan: SystemPlan | None = None
     execution: Execution | None = None
     log: Path | None = None  # the log file this run wrote (None: none was written)
-    replaced: bool = False  # it replaced an earlier file of that name
+    replaced: bool = False  # its rename replaced a file of that name (an earlier log, or
+    # another run's written meanwhile)
     log_started: bool = False  # the log file was opened (the run got past set-up)
     before: tuple[int, ...] | None = None  # identity of the file at --out before the run
     ours: tuple[int, int] | None = None  # (device, inode) of the file this run wrote
@@ -163,7 +164,7 @@ def run(scenario: Scenario, out: Path | None, background_log: bool | None = None
     result = execution.run()
     written = logger.written if logger is not None else None
     return RunOutcome(result, summary.result, plan, execution, log=written,
-                      replaced=before is not None and written is not None,
+                      replaced=written is not None and logger.replaced,
                       log_started=logger is not None and logger.started,
                       metrics=summary.metrics, before=before,
                       ours=logger.file_id if logger is not None else None)
@@ -200,7 +201,8 @@ def describe_log(out: Path, outcome: RunOutcome, start_time: float) -> str:
             text += (f": the log of this {status} run, communication points t = "
                      f"{start_time:g} .. {result.t_end:.9g} s")
         if outcome.replaced:
-            text += f" (it replaced the earlier {Path(out).name})"
+            text += (f" (it replaced the earlier {Path(out).name})" if outcome.before else
+                     f" (it replaced a {Path(out).name} another process wrote meanwhile)")
         if outcome.ours is not None and (now is None or now[:2] != outcome.ours):
             text += ("; but another process has since replaced or removed it: the file "
                      f"now at {out} is not this run's log")

@@ -49,14 +49,16 @@ def refused(proc: subprocess.CompletedProcess, *wanted: str) -> str:
 
 
 # ---------------------------------------------------------------------------- concurrent runs
+@pytest.mark.parametrize("writer", ["process", "inline"])
 def test_two_runs_with_one_out_each_write_their_own_finished_file(tmp_path, fmu_dir,
-                                                                  controller_fmu) -> None:
+                                                                  controller_fmu,
+                                                                  writer) -> None:
     """Two `fivebar run --out same.mcap` at once: each writes a file of its own and renames
     it, finished, to same.mcap; the file there is one run's complete log, never two runs
     written into one temporary file (which truncated it, and made the second run report
     `not written ... unchanged` about a file it had written into)."""
     common = ("run", str(SHIPPED), "--fmu-dir", str(fmu_dir), "--stop-time", "4", "--quiet",
-              "--out", "same.mcap")
+              "--out", "same.mcap", *(["--inline-log"] if writer == "inline" else []))
     kp = {"a": "1", "b": "1.5"}
     procs = {}
     for name, value in kp.items():
@@ -77,10 +79,13 @@ def test_two_runs_with_one_out_each_write_their_own_finished_file(tmp_path, fmu_
     written_by = [n for n, v in kp.items() if float(resolved["instances"]["controller"]
                                                     ["parameters"]["Kp[1,1]"]) == float(v)]
     assert len(written_by) == 1
-    # the run whose log is not at same.mcap never says it is, once it was replaced
+    # the last to rename says it replaced the other's file; the other never says its log
+    # is at same.mcap once it was replaced
+    last = outs[written_by[0]][0]
+    assert last.strip() == ("wrote same.mcap (it replaced a same.mcap another process wrote "
+                            "meanwhile)")
     other = outs["b" if written_by == ["a"] else "a"][0]
-    assert other.strip() in ("wrote same.mcap", "wrote same.mcap (it replaced the earlier "
-                             "same.mcap)") or "not this run's log" in other
+    assert other.strip() == "wrote same.mcap" or "not this run's log" in other
 
 
 def test_a_run_says_what_another_process_did_to_its_out(tmp_path) -> None:

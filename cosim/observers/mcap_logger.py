@@ -31,7 +31,7 @@ from typing import TYPE_CHECKING, Any
 from ..errors import CosimError, Interrupted, ScenarioError
 from . import Observer
 from .recorder import McapRecorder, partial_path
-from .writer_process import FRAME, READY, ROWS
+from .writer_process import FRAME, READY, REPLACED, ROWS
 
 if TYPE_CHECKING:
     from ..execution import Execution
@@ -107,8 +107,8 @@ class InlineSink:
     def log(self, t: float, instance: str, status: int, message: str) -> None:
         self.recorder.log(t, instance, status, message)
 
-    def finish(self, summary: dict[str, str]) -> None:
-        self.recorder.finish(summary)
+    def finish(self, summary: dict[str, str]) -> bool:
+        return self.recorder.finish(summary)
 
 
 def writer_env() -> dict[str, str]:
@@ -204,14 +204,19 @@ class ProcessSink:
     def log(self, t: float, instance: str, status: int, message: str) -> None:
         self._send(b"L", pickle.dumps((t, instance, status, message)))
 
-    def finish(self, summary: dict[str, str]) -> None:
+    def finish(self, summary: dict[str, str]) -> bool:
+        """Send the summary; the writer finishes and renames the file. Returns whether that
+        replaced a file of the final name."""
+        answer = b""
         try:
             self._send(b"F", pickle.dumps(summary))
+            answer = os.read(self.proc.stdout.fileno(), 1)  # b"" if it exited without one
         finally:
             code = self.close()
         if code != 0:
             raise CosimError(f"the MCAP writer process failed (exit code {code}); its message "
                              "is above")
+        return answer == REPLACED
 
     def close(self) -> int:
         """End the pipe and wait for the process: a writer that got no set-up frame exits
@@ -256,6 +261,7 @@ class McapLogger(Observer):
         self.written: Path | None = None  # the finished file, once renamed to `path`
         self.started = False  # the file was opened (the run got past set-up)
         self.file_id: tuple[int, int] | None = None  # (device, inode) of the file written
+        self.replaced = False  # renaming it to `path` replaced a file there
 
     # ------------------------------------------------------------------ set-up
     def simulation_initialized(self, execution: Execution) -> None:
@@ -445,5 +451,5 @@ class McapLogger(Observer):
         if error is not None:
             summary["error"] = str(error)
         sink, self.sink = self.sink, None
-        sink.finish(summary)
+        self.replaced = sink.finish(summary)
         self.written = self.path

@@ -259,13 +259,18 @@ class McapRecorder:
             out.add(channel, t_ns, payload, t_ns, self.log_sequence)
         self.log_sequence += 1
 
-    def finish(self, summary: dict[str, str] | None) -> None:
+    def finish(self, summary: dict[str, str] | None) -> bool:
+        """Finish the file and rename it to the final name; True if that replaced a file
+        (which may be another run's, written meanwhile under the same --out)."""
         self.file_out.metadata("fivebar.summary", summary or {
             "status": "incomplete", "error": "the master stopped without finishing the run"})
         for out in self.outs:
             out.finish()
+        replaced = False
         if self.final_path is not None:
+            replaced = self.final_path.exists()
             os.replace(self.path, self.final_path)
+        return replaced
 
 
 def _schema_of(message_type: Any) -> tuple[str, str, bytes]:

@@ -26,6 +26,9 @@ import sys
 FRAME = struct.Struct("<cI")  # kind, payload length
 ROWS = struct.Struct("<QI")  # k0, count
 READY = b"R"  # written to stdout once the set-up frame is done
+# written once the file is finished and renamed: whether that replaced a file at the final
+# name (the master's "it replaced the earlier ..." must be true when it says it)
+REPLACED, CREATED = b"E", b"N"
 
 
 def _read(stream, n: int) -> bytes | None:
@@ -66,7 +69,7 @@ def main() -> int:
             if kind == b"S":
                 setup = pickle.loads(payload)
                 recorder = McapRecorder(setup)
-                _say_ready()
+                _say(READY)
             elif recorder is None:
                 raise RuntimeError(f"frame {kind!r} before the set-up frame")
             elif kind == b"R":
@@ -75,7 +78,8 @@ def main() -> int:
             elif kind == b"L":
                 recorder.log(*pickle.loads(payload))
             elif kind == b"F":
-                recorder.finish(pickle.loads(payload))
+                replaced = recorder.finish(pickle.loads(payload))
+                _say(REPLACED if replaced else CREATED)
                 return 0
             else:
                 raise RuntimeError(f"unknown frame kind {kind!r}")
@@ -93,9 +97,9 @@ def main() -> int:
         return 1
 
 
-def _say_ready() -> None:
+def _say(answer: bytes) -> None:
     try:
-        os.write(sys.stdout.fileno(), READY)
+        os.write(sys.stdout.fileno(), answer)
     except OSError:  # the master is gone: the run's end of the pipe tells the rest
         pass
 
