@@ -323,7 +323,8 @@ def test_the_sweep_fmu_cache_is_trimmed_when_a_new_fmu_arrives(tmp_path, monkeyp
 def readme_commands() -> list[str]:
     import re
 
-    text = (ROOT / "README.md").read_text()
+    text = "\n".join(p.read_text() for p in [ROOT / "README.md",
+                                              *sorted((ROOT / "docs").glob("*.md"))])
     found = []
     for block in re.findall(r"```sh\n(.*?)```", text, re.S):
         for line in block.splitlines():
@@ -334,7 +335,8 @@ def readme_commands() -> list[str]:
 
 
 def test_readme_commands_write_only_where_git_ignores() -> None:
-    """The README's commands, run from the repository root, leave nothing untracked: each
+    """The commands of the README (and docs/), run from the repository root, leave nothing
+    untracked: each
     output (the --out given, else the command's default, and a sweep's figures beside it) is
     ignored by .gitignore (out/, *.mcap)."""
     import re
@@ -363,7 +365,7 @@ def test_readme_commands_write_only_where_git_ignores() -> None:
                           text=True)
     tracked = [line.split("\t")[1] for line in proc.stdout.splitlines()
                if line.startswith("::")]
-    assert tracked == [], f"README commands would leave untracked files: {tracked}"
+    assert tracked == [], f"documented commands would leave untracked files: {tracked}"
 
 
 # ---------------------------------------------------------------------------- messages
