@@ -24,6 +24,9 @@ def say(message: str) -> None:
 
 # ---------------------------------------------------------------------------- build / design
 def _cmd_build(args: argparse.Namespace) -> int:
+    from .output_paths import check_output_dir
+
+    check_output_dir(Path(args.out), "--out")
     if args.native:
         return _build_native(Path(args.out))
     from fmu_src.build import build_fmus
@@ -77,7 +80,10 @@ def _scenario_from_args(args: argparse.Namespace, stack: contextlib.ExitStack | 
         if fmu_dir is not None:
             raise ScenarioError(f"--fmu-dir does not apply to {path}: an SSP file carries "
                                 "its FMUs")
-        into = Path(stack.enter_context(tempfile.TemporaryDirectory(prefix="fivebar-ssp-")))
+        from .fmu import run_dir  # removed by the next run if this one is killed
+
+        into = Path(stack.enter_context(tempfile.TemporaryDirectory(prefix="fivebar-ssp-",
+                                                                    dir=run_dir())))
         return with_overrides(read_ssp(path, into, args.stop_time, args.step), args.set,
                               args.stop_time, args.step)
 
@@ -106,7 +112,7 @@ def _run(args: argparse.Namespace, stack: contextlib.ExitStack) -> int:
     out = None if args.no_log else Path(args.out)
     live = _live_options(args)
     if out is not None:
-        check_out_path(out)
+        check_out_path(out, inputs=(Path(args.scenario),) if args.scenario else ())
     # the writer process boots while the scenario loads (and, for the shipped scenario, its
     # FMUs are checked in the cache): its start-up then costs the run nothing
     writer = start_writer(out, inline=args.inline_log)
@@ -169,28 +175,41 @@ def _live_options(args: argparse.Namespace) -> dict | None:
 
 # ---------------------------------------------------------------------------- sweep
 def _cmd_sweep(args: argparse.Namespace) -> int:
+    from .output_paths import check_output_dir, check_output_file
     from .sweep import sweep_main
 
+    # every output, before the study runs (the figures' default folder is beside --out)
+    study, out = (Path(args.study),), Path(args.out)
+    check_output_file(out, "--out", "the results file's name", "results.parquet", study)
+    check_output_dir(Path(args.figures) if args.figures else
+                     out.with_name(out.stem + "-figures"), "--figures", study)
+    if args.log_runs:
+        check_output_dir(Path(args.log_runs), "--log-runs", study)
     return sweep_main(args, say)
 
 
 # ---------------------------------------------------------------------------- export-ssp
 def _cmd_export_ssp(args: argparse.Namespace) -> int:
+    from .output_paths import check_output_file
     from .ssp_export import export_ssp
 
     if Path(args.scenario or "").suffix.lower() == ".ssp":
         raise ScenarioError(f"{args.scenario} is an SSP file already; export-ssp takes a "
                             "scenario TOML file")
+    check_output_file(Path(args.out), "--out", "the archive's file name", "system.ssp",
+                      (Path(args.scenario),) if args.scenario else ())
     # --native: the shipped scenario with the cached, designed native FMUs (as `run --native`)
     scenario = _scenario_from_args(args, verb="exporting")
-    print(f"wrote {export_ssp(scenario, Path(args.out))}")
+    print(f"wrote {export_ssp(scenario, Path(args.out), verbose=args.verbose)}")
     return 0
 
 
 # ---------------------------------------------------------------------------- plot / info
 def _cmd_plot(args: argparse.Namespace) -> int:
+    from .output_paths import check_output_dir
     from .plot import plot_file
 
+    check_output_dir(Path(args.out), "--out", (Path(args.run),))
     written, skipped, notes = plot_file(Path(args.run), Path(args.out))
     for path in written:
         print(f"wrote {path}")
@@ -395,6 +414,9 @@ def make_parser() -> argparse.ArgumentParser:
     export.add_argument("--set", action="extend", nargs="+", default=[],
                         metavar="INSTANCE.NAME=VALUE", help="set a parameter, as for run")
     export.add_argument("--fmu-dir", help="directory for the scenario's relative FMU paths")
+    export.add_argument("--verbose", action="store_true",
+                        help="print every line the FMUs log while the system is initialised "
+                             "for its start values")
     export.set_defaults(func=_cmd_export_ssp)
 
     plot = sub.add_parser("plot", help="draw the paper's figures from a run's MCAP file")
@@ -415,12 +437,35 @@ def make_parser() -> argparse.ArgumentParser:
     return parser
 
 
+# options whose value may be a negative number: argparse takes `--step -1e-3` for two options
+# (its test for a negative number misses exponents), so such a value is joined to its option
+NUMBER_OPTIONS = ("--step", "--stop-time", "--live-rate", "--port", "--workers")
+
+
+def _join_negative_numbers(argv: list[str]) -> list[str]:
+    out: list[str] = []
+    for arg in argv:
+        if out and out[-1] in NUMBER_OPTIONS and arg.startswith("-") and _is_number(arg):
+            out[-1] = f"{out[-1]}={arg}"
+        else:
+            out.append(arg)
+    return out
+
+
+def _is_number(text: str) -> bool:
+    try:
+        float(text)
+    except ValueError:
+        return False
+    return True
+
+
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
     try:
         if argv[:1] == ["design"]:  # its options belong to design.cli's own parser
             return _design(argv[1:])
-        args = make_parser().parse_args(argv)
+        args = make_parser().parse_args(_join_negative_numbers(argv))
         return args.func(args)
     except CosimError as exc:
         print(f"error: {exc}", file=sys.stderr)

@@ -206,6 +206,16 @@ def _matrix(m) -> str:
     return "[" + "; ".join(" ".join(f"{x:10.6g}" for x in row) for row in m) + "]"
 
 
+def _count(n: int, noun: str) -> str:
+    return f"{n} {noun}{'' if n == 1 else 's'}"
+
+
+def _vertices(n: int) -> str:
+    """2^p vertices for p bounded terms; p = 0 (--restrictions none) has no polytope: the
+    LMIs hold at the one point there is."""
+    return f"{n} vertices" if n != 1 else "no bounded term (a single point, no polytope)"
+
+
 def summary(result) -> str:
     """Human-readable account of a verified result."""
     from .api import proven_decay_text
@@ -221,8 +231,8 @@ def summary(result) -> str:
         return _robust_summary(result, doing)
     lines = [
         f"{doing} with {what}: "
-        + (f"{result.n_vertices} vertices, {result.n_lmis} grouped LMIs (15)"
-           if c.method == "theorem1" else f"{result.n_lmis} LMIs")
+        + (f"{_vertices(result.n_vertices)}, {_count(result.n_lmis, 'grouped LMI')} (15)"
+           if c.method == "theorem1" else _count(result.n_lmis, "LMI"))
         + (f", solver {c.solver} ({result.attempt.status})" if result.mode != "certificate"
            else ": (14) and every grouped (15) evaluated at every vertex, no solver"),
         f"  certified decay rate {proven_decay_text(result)} 1/s; the closed loop decays at "
@@ -284,6 +294,18 @@ def _robust_summary(result, doing: str) -> str:
     return "\n".join(lines)
 
 
+def _check_compiler() -> None:
+    """The robust design co-simulates on native FMUs built with the C compiler: without one
+    it is refused now, in one line (exit 2, as every command does), not after the solve."""
+    from fmu_src.native.build import NoCompilerError, compiler_command
+
+    try:
+        compiler_command()
+    except NoCompilerError as exc:
+        raise SpecificationError(f"the robust verification co-simulates with the native "
+                                 f"FMUs, which need a C compiler: {exc}") from None
+
+
 def run_design(args: argparse.Namespace) -> int:
     """Run `fivebar design` with parsed arguments; returns the exit code."""
     from .api import design
@@ -298,6 +320,8 @@ def run_design(args: argparse.Namespace) -> int:
             check_controller_fmu(args.controller)
         if args.out is not None:
             check_writable(args.out, "the design record")
+        if config.method == "robust" and config.cosimulate:
+            _check_compiler()  # the vertex co-simulations need native FMUs: say so first
         if args.check_certificate is not None:
             from .certificate import check_certificate, load_certificate
 

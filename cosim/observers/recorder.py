@@ -37,7 +37,7 @@ from typing import Any
 import numpy as np
 
 from ..scene import LOG_SCHEMA, SCENE_UPDATE_SCHEMA, FiveBarScene, Geometry, schema_bytes
-from .encodings import ProtoRows, fields_metadata, file_descriptor_set, schema_name
+from .encodings import ProtoRows, described, fields_metadata, file_descriptor_set, schema_name
 from .outputs import FoxgloveOut, McapOut
 
 LOG_LEVELS = {0: 2, 1: 3, 2: 3, 3: 4, 4: 5, 5: 3}  # FMI status -> foxglove.LogLevel
@@ -54,7 +54,7 @@ def instance_schema(title: str, fields: list[dict[str, str]]) -> dict[str, Any]:
         "properties": {
             f["name"]: {"type": ["number", "null"], "unit": f["unit"],
                         "causality": f["causality"],
-                        "description": f"{f['description']} [{f['unit']}]".strip()}
+                        "description": described(f["description"], f["unit"])}
             for f in fields
         },
         "required": [f["name"] for f in fields],
@@ -259,13 +259,18 @@ class McapRecorder:
             out.add(channel, t_ns, payload, t_ns, self.log_sequence)
         self.log_sequence += 1
 
-    def finish(self, summary: dict[str, str] | None) -> None:
+    def finish(self, summary: dict[str, str] | None) -> bool:
+        """Finish the file and rename it to the final name; True if that replaced a file
+        (which may be another run's, written meanwhile under the same --out)."""
         self.file_out.metadata("fivebar.summary", summary or {
             "status": "incomplete", "error": "the master stopped without finishing the run"})
         for out in self.outs:
             out.finish()
+        replaced = False
         if self.final_path is not None:
+            replaced = self.final_path.exists()
             os.replace(self.path, self.final_path)
+        return replaced
 
 
 def _schema_of(message_type: Any) -> tuple[str, str, bytes]:
@@ -273,9 +278,12 @@ def _schema_of(message_type: Any) -> tuple[str, str, bytes]:
     return schema.name, schema.encoding, bytes(schema.data)
 
 
-def partial_path(path: Path) -> Path:
-    """Where the log of a run is written until it is finished: run.mcap -> run.partial.mcap.
-    Only a killed writer leaves a file under this name (readable up to its last chunk)."""
+def partial_path(path: Path, pid: int | None = None) -> Path:
+    """Where the log of a run is written until it is finished: run.mcap -> run.PID.partial.mcap,
+    PID the master's process id (default: this process), so that two runs given the same
+    --out never write into one file; each renames its own, finished file to `path`. Only a
+    killed writer leaves a file under this name (readable up to its last chunk)."""
     path = Path(path)
-    return path.with_name(f"{path.stem}.partial{path.suffix}" if path.suffix
-                          else f"{path.name}.partial")
+    pid = os.getpid() if pid is None else pid
+    return path.with_name(f"{path.stem}.{pid}.partial{path.suffix}" if path.suffix
+                          else f"{path.name}.{pid}.partial")
