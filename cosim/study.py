@@ -12,7 +12,8 @@ The TOML format (cosim/studies/mass_mismatch.toml is the shipped one)::
     metrics = ["max_error", "rms_error"]   # reported in the summary and figures (default all)
 
     [vary]
-    "plant.m12" = "±20%"                   # uniform within ±20 % of controller.m12
+    "plant.m12" = "±20%"                   # uniform within ±20 % of controller.m12 ("+-20%"
+                                           # too; [0, 100) %, as for `fivebar design`)
     "plant.m22" = [1.0, 1.2, 1.4]          # a list (Monte Carlo: one of them, uniformly)
     "controller.Kp[1,1]" = { min = 1.0, max = 4.0 }             # uniform (grid: add num)
     "plant.m11" = { mean = 0.8, std = 0.05, min = 0.7, max = 0.9 }  # normal, bounds redrawn
@@ -32,13 +33,14 @@ from __future__ import annotations
 
 import itertools
 import math
-import re
 import tomllib
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+from fmu_src.model.relative import parse_percent, spread_problem
 
 from .errors import ScenarioError
 from .scenario import Scenario, load_scenario, with_overrides
@@ -52,7 +54,6 @@ METRICS = {  # name: (unit, what); summary.metric_values computes them
     "peak_torque": ("N.m", "max over both joints of |tau|"),
     "max_closure": ("m", "largest closure residual"),
 }
-RELATIVE = re.compile(r"^\s*(±|\+-|\+/-)\s*(\d+\.?\d*|\.\d+)\s*%\s*$")
 KNOWN_KEYS = {"scenario", "stop_time", "step", "settle_time", "samples", "seed", "relative_to",
               "metrics", "vary", "gains"}
 # named gain sets (fmu_src/model/control.py); {} runs the controller FMU's own gains
@@ -113,14 +114,16 @@ def parse_variation(name: str, spec: Any, where: str, grid: bool) -> Variation:
         raise ScenarioError(f"{what}: a varied name is 'instance.parameter', e.g. "
                             "\"plant.m12\"")
     if isinstance(spec, str):
-        match = RELATIVE.match(spec)
-        if not match:
+        fraction = parse_percent(spec)
+        if fraction is None:
             raise ScenarioError(f"{what} = {spec!r}: a string must be a relative range such "
                                 "as \"±20%\" (or \"+-20%\")")
-        fraction = float(match.group(2)) / 100.0
         if not fraction > 0.0:
             raise ScenarioError(f"{what} = {spec!r}: an empty range; give a positive "
                                 "percentage")
+        problem = spread_problem(fraction)  # the rule of `fivebar design --uncertainty`
+        if problem:
+            raise ScenarioError(f"{what} = {spec!r}: {problem}")
         if grid:
             raise ScenarioError(f"{what} = {spec!r} is drawn at random: give `samples = N` "
                                 "(Monte Carlo), or a grid's points as { min, max, num }")
@@ -128,8 +131,9 @@ def parse_variation(name: str, spec: Any, where: str, grid: bool) -> Variation:
     if isinstance(spec, list):
         if not spec:
             raise ScenarioError(f"{what} = []: an empty list; give at least one value")
-        # integers stay integers: an Integer parameter is set as one ("3", not "3.0")
-        values = tuple(v if isinstance(v, int) and not isinstance(v, bool) else
+        # integers stay integers: an Integer parameter is set as one ("3", not "3.0"); a
+        # string is kept for check_variables, which knows the parameter's type
+        values = tuple(v if isinstance(v, int | str) and not isinstance(v, bool) else
                        _number(v, f"{what} value") for v in spec)
         return Variation(name, values=values)
     if not isinstance(spec, dict):
@@ -273,6 +277,9 @@ def parse_study(data: dict[str, Any], path: Path | None = None,
 
 def load_study(path: Path, fmu_dir: Path | None = None) -> Study:
     path = Path(path)
+    if path.is_dir():
+        raise ScenarioError(f"study file {path} is a directory; give a study's TOML file, e.g. "
+                            f"{SHIPPED_STUDIES / 'mass_mismatch.toml'}")
     if not path.is_file():
         shipped = sorted(p.name for p in SHIPPED_STUDIES.glob("*.toml"))
         hint = f"; shipped studies: {', '.join(shipped)} in {SHIPPED_STUDIES}" if shipped else ""
@@ -304,6 +311,28 @@ def model_value(study: Study, archives: dict[str, Any], parameter: str, what: st
         raise ScenarioError(f"{what}: {instance}.{parameter} = {value!r} gives no relative "
                             "range; give { min, max } instead")
     return value
+
+
+def check_variables(study: Study, archives: dict[str, Any]) -> None:
+    """Every varied name is a parameter its own instance's FMU declares, of a type a study can
+    vary, with values of that type: checked before "±%" looks at the controller's model."""
+    import difflib
+
+    for v in study.vary:
+        archive = archives[v.instance]
+        var = archive.variables.get(v.parameter)
+        if var is None:
+            close = difflib.get_close_matches(v.parameter, list(archive.variables), n=3)
+            hint = f"; did you mean {', '.join(close)}?" if close else ""
+            raise ScenarioError(f"[vary] {v.name!r}: {archive.path.name} (instance "
+                                f"{v.instance}) has no parameter {v.parameter!r}{hint}")
+        if var.type not in ("Real", "Integer"):
+            raise ScenarioError(f"[vary] {v.name!r}: {v.name} is a {var.type}; only Real and "
+                                "Integer parameters can be varied")
+        for x in v.values or ():
+            if isinstance(x, str):
+                raise ScenarioError(f"[vary] {v.name!r} value = {x!r} must be a finite number "
+                                    f"({v.name} is {var.type})")
 
 
 def resolve(study: Study, archives: dict[str, Any]) -> Study:

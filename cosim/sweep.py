@@ -25,7 +25,16 @@ from typing import Any, TextIO
 
 from .errors import CosimError, Interrupted, ScenarioError
 from .scenario import Scenario, with_overrides
-from .study import METRICS, Study, check_study, draw, gain_sets, resolve, sample_assignments
+from .study import (
+    METRICS,
+    Study,
+    check_study,
+    check_variables,
+    draw,
+    gain_sets,
+    resolve,
+    sample_assignments,
+)
 from .sweep_worker import FmuDelivery, RunTask, run_task
 
 SCHEDULER_ADDRESS = re.compile(r"^([a-z]+://)?(\[[0-9a-fA-F:]+\]|[^\s:/\[\]]+):\d{1,5}$")
@@ -80,6 +89,7 @@ def make_plan(study: Study, compare: list[Path] | None = None,
     base = study.scenario
     instance = study.relative_to
     archives = open_archives(base)
+    check_variables(study, archives)
     study = resolve(study, archives)  # "±20%" around the controller's model, from base FMUs
     controllers: list[tuple[str, Path | None]] = [("", None)]
     if compare:

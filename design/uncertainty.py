@@ -22,6 +22,7 @@ from fmu_src.model.errors import ModelError
 from fmu_src.model.kinematics import passive_angles
 from fmu_src.model.parameters import INERTIAS, MASSES, FiveBarParameters
 from fmu_src.model.reference import CircleReference, desired_active
+from fmu_src.model.relative import spread_problem
 
 from .errors import SpecificationError
 
@@ -52,9 +53,9 @@ class ParameterBox:
             if name in seen:
                 raise SpecificationError(f"uncertain parameter plant.{name} is given twice")
             seen.add(name)
-            if not (math.isfinite(f) and 0.0 <= f < 1.0):
-                raise SpecificationError(
-                    f"uncertainty of plant.{name} = ±{100 * f:g} % must lie in [0, 100) %")
+            problem = spread_problem(f)  # the rule a study's "±P%" obeys too
+            if problem:
+                raise SpecificationError(f"uncertainty of plant.{name} = {problem}")
 
     @property
     def names(self) -> tuple[str, ...]:

@@ -1,0 +1,89 @@
+"""Issue 20, the study part: what a hostile new user still broke in `fivebar sweep`, each
+case with the command line (or study file) that showed it."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from cosim import sweep
+from cosim.cli import main
+from cosim.study import load_study, resolve
+from cosim.system import open_archives
+
+
+def write(tmp_path: Path, text: str, name: str = "study.toml") -> Path:
+    path = tmp_path / name
+    path.write_text(text)
+    return path
+
+
+@pytest.fixture
+def no_cluster(monkeypatch):
+    """A refused study must not start a cluster (nor build a plan's tasks)."""
+    def refuse(*args, **kwargs):
+        raise AssertionError("a cluster was started for a study that should be refused")
+
+    monkeypatch.setattr(sweep, "connect", refuse)
+
+
+def refused(tmp_path: Path, fmu_dir: Path, capsys, text: str, *options: str) -> str:
+    out = tmp_path / "r.parquet"
+    code = main(["sweep", str(write(tmp_path, text)), "--out", str(out), "--fmu-dir",
+                 str(fmu_dir), *options])
+    err = capsys.readouterr().err
+    assert code == 2, err
+    assert err.startswith("error: ") and len(err.strip().splitlines()) == 1, err
+    assert not out.exists()
+    return err
+
+
+# ---------------------------------------------------------------------------- messages
+def test_a_relative_range_on_an_unknown_parameter_blames_that_parameter(
+        tmp_path, fmu_dir, capsys, no_cluster) -> None:
+    err = refused(tmp_path, fmu_dir, capsys, 'samples = 2\n[vary]\n"plant.m99" = "±20%"\n')
+    assert "FiveBarPlant.fmu (instance plant) has no parameter 'm99'" in err
+    # not the controller's model, and no advice to use { min, max } (which fails the same way)
+    assert "controller.m99" not in err and "min, max" not in err
+
+
+def test_a_string_parameter_is_refused_as_a_string(tmp_path, fmu_dir, capsys,
+                                                   no_cluster) -> None:
+    err = refused(tmp_path, fmu_dir, capsys,
+                  '[vary]\n"controller.assembly_mode" = ["up", "down"]\n')
+    assert "controller.assembly_mode is a String; only Real and Integer parameters" in err
+    assert "finite number" not in err
+    # a string given for a Real parameter is still a wrong value, named as such
+    err = refused(tmp_path, fmu_dir, capsys, '[vary]\n"plant.m12" = ["1.0"]\n')
+    assert "must be a finite number" in err
+
+
+@pytest.mark.parametrize("spread", ["±150%", "±100%", "+-100%"])
+def test_a_relative_range_obeys_the_rule_of_design(spread, tmp_path, fmu_dir, capsys,
+                                                   no_cluster) -> None:
+    from design.errors import SpecificationError
+    from design.uncertainty import ParameterBox, parse_uncertainty
+
+    err = refused(tmp_path, fmu_dir, capsys, f'samples = 2\n[vary]\n"plant.m12" = "{spread}"\n')
+    assert "must lie in [0, 100) %" in err
+    # the very same rule, and the same words, as `fivebar design --uncertainty`
+    with pytest.raises(SpecificationError) as design:
+        ParameterBox(parse_uncertainty([f"plant.m12={spread}"]))
+    assert str(design.value).partition(" = ")[2] in err
+
+
+def test_plus_minus_written_as_plus_hyphen_is_the_same_range(tmp_path, fmu_dir) -> None:
+    ranges = []
+    for i, sign in enumerate(("±", "+-", "+/-")):
+        study = load_study(write(tmp_path, f'samples = 2\n[vary]\n"plant.m12" = "{sign}20%"\n',
+                                 f"s{i}.toml"), fmu_dir=fmu_dir)
+        v = resolve(study, open_archives(study.scenario)).vary[0]
+        ranges.append((v.low, v.high))
+    assert ranges[0] == ranges[1] == ranges[2] == pytest.approx((0.96, 1.44))
+
+
+def test_a_directory_as_the_study_file_is_said_to_be_one(tmp_path, capsys) -> None:
+    assert main(["sweep", str(tmp_path), "--out", str(tmp_path / "r.parquet")]) == 2
+    err = capsys.readouterr().err
+    assert f"study file {tmp_path} is a directory" in err and "does not exist" not in err
