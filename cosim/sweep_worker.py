@@ -18,6 +18,7 @@ worker is killed.
 from __future__ import annotations
 
 import hashlib
+import math
 import os
 import pickle
 import struct
@@ -102,7 +103,6 @@ class FmuDelivery(WorkerPlugin):
 def run_task(task: RunTask) -> dict[str, Any]:
     """The Dask task: the run's row (status "failed" with the message for any failure of the
     run itself; only a lost worker escapes, and is retried by Dask)."""
-    started = time.perf_counter()
     try:
         paths = {inst: delivered_fmu(sha) for inst, sha in task.fmus.items()}
         scenario = replace(task.scenario, instances=tuple(
@@ -114,7 +114,9 @@ def run_task(task: RunTask) -> dict[str, Any]:
     row = {"sample": task.sample, "gains": task.gains, **task.values,
            "status": answer["status"], "message": answer["message"]}
     row.update(answer["metrics"])
-    row["wall_time"] = answer.get("wall_time", time.perf_counter() - started)
+    # the run's own time, measured around it in the child (README "Results"); not this task's,
+    # which also holds the pipe, a child's start and the FMUs' check: NaN when not known
+    row["wall_time"] = answer.get("wall_time", math.nan)
     row["run_key"] = task.key
     return row
 

@@ -87,3 +87,73 @@ def test_a_directory_as_the_study_file_is_said_to_be_one(tmp_path, capsys) -> No
     assert main(["sweep", str(tmp_path), "--out", str(tmp_path / "r.parquet")]) == 2
     err = capsys.readouterr().err
     assert f"study file {tmp_path} is a directory" in err and "does not exist" not in err
+
+
+# ---------------------------------------------------------------------------- the worker's rows
+PAPER = Path(__file__).resolve().parents[1] / "cosim" / "scenarios" / "paper.toml"
+
+
+def paper(fmu_dir: Path, stop_time: float, step: float):
+    from cosim.scenario import load_scenario, with_overrides
+
+    return with_overrides(load_scenario(PAPER, fmu_dir=fmu_dir), [], stop_time, step)
+
+
+@pytest.mark.parametrize("assignments, needle", [
+    (("plant.m13=1.0",), "m13"),  # a name the plant does not have
+    (("plant.m12=heavy",), "heavy"),  # a value that is not a number
+])
+def test_a_run_refused_at_set_up_is_a_failed_row(assignments, needle, fmu_dir) -> None:
+    """The child's answer for a run that `fivebar run` refuses before its first step."""
+    from cosim.sweep_worker import execute
+
+    answer = execute(paper(fmu_dir, 0.1, 1e-3), assignments, None)
+    assert answer["status"] == "failed" and needle in answer["message"]
+    assert answer["metrics"] == {}
+
+
+def test_a_rows_wall_time_is_the_runs_own_as_the_child_measured_it(fmu_dir, monkeypatch) -> None:
+    """run_task takes the time the child measured around the run, not its own around the task
+    (which also holds the pipe and a child's start), nor the simulated time."""
+    from cosim import sweep_worker
+    from cosim.sweep_worker import RunTask, run_task
+
+    class Child:
+        def request(self, payload):
+            return {"status": "ok", "message": "", "metrics": {"rms_error": 0.5},
+                    "wall_time": 0.25}
+
+    monkeypatch.setattr(sweep_worker, "_child", lambda key: Child())
+    monkeypatch.setattr(sweep_worker, "delivered_fmu", lambda sha: Path(f"/nowhere/{sha}.fmu"))
+    scenario = paper(fmu_dir, 2.0, 1e-3)
+    task = RunTask(3, "", "k" * 32, {"plant.m12": 1.1}, ("plant.m12=1.1",), scenario,
+                   {spec.name: spec.name * 8 for spec in scenario.instances})
+    row = run_task(task)
+    assert row["wall_time"] == 0.25 and row["status"] == "ok" and row["rms_error"] == 0.5
+
+
+def test_the_childs_wall_time_spans_the_runs_set_up_and_steps(fmu_dir, monkeypatch) -> None:
+    """At least the master's own timing of the steps (RunResult.wall_time) and of the whole
+    runner.run call, at most the child's execute() call: so never the simulated 20 s."""
+    import time
+
+    from cosim import runner
+    from cosim.sweep_worker import execute
+
+    seen = {}
+    real_run = runner.run
+
+    def timed_run(*args, **kwargs):
+        started = time.perf_counter()
+        outcome = real_run(*args, **kwargs)
+        seen["span"] = time.perf_counter() - started
+        seen["steps"] = outcome.result.wall_time
+        return outcome
+
+    monkeypatch.setattr(runner, "run", timed_run)
+    scenario = paper(fmu_dir, 20.0, 1e-2)
+    started = time.perf_counter()
+    answer = execute(scenario, ("plant.m12=1.1",), None)
+    whole = time.perf_counter() - started
+    assert answer["status"] == "ok", answer["message"]
+    assert 0 < seen["steps"] <= seen["span"] <= answer["wall_time"] <= whole
