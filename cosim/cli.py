@@ -375,6 +375,12 @@ def make_parser() -> argparse.ArgumentParser:
                             "built and designed into the per-user cache")
     sweep.add_argument("--figures", metavar="DIR",
                        help="directory for the figures (default: OUT-figures beside --out)")
+    sweep.add_argument("--oversubscribe", action="store_true",
+                       help="start all --workers even when they are more than the cores")
+    sweep.add_argument("--allow-large-run", action="store_true",
+                       help="start the study even when a run, or the study, is estimated too "
+                            "large (a run: as for `fivebar run`; the study: 2 GB of tasks in "
+                            "memory or a day of run time)")
     sweep.add_argument("--quiet", action="store_true", help="no progress bar")
     sweep.set_defaults(func=_cmd_sweep)
 

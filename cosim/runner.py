@@ -63,26 +63,37 @@ def estimate(scenario: Scenario, plan: SystemPlan, log: bool,
             scenario.steps * len(plan.instances) * SECONDS_PER_INSTANCE_STEP)
 
 
+def run_size_problem(scenario: Scenario, plan: SystemPlan, log: bool,
+                     encoding: str = "protobuf") -> tuple[str, bool] | None:
+    """The rule for a run too large to start unasked (`fivebar run`, and every run of a
+    `fivebar sweep` study): None, or (the figures, whether the log is over its limit)."""
+    size, seconds = estimate(scenario, plan, log, encoding)
+    if size <= MAX_LOG_BYTES and seconds <= MAX_RUN_SECONDS:
+        return None
+    log_text = f"write about {_size(size)} of log and " if log else ""
+    return (f"{scenario.steps:,} steps "
+            f"({scenario.stop_time - scenario.start_time:g} s at a step of {scenario.step:g} s) "
+            f"would {log_text}take about {_duration(seconds)} (estimated at "
+            f"{LOG_BYTES_PER_VALUE[encoding]:g} bytes per logged value and step ({encoding}) and "
+            f"{SECONDS_PER_INSTANCE_STEP * 1e6:g} us per instance and step, as measured for the "
+            f"paper's system); the limits are {_size(MAX_LOG_BYTES)} of log and "
+            f"{_duration(MAX_RUN_SECONDS)} of run time", size > MAX_LOG_BYTES)
+
+
 def check_run_size(scenario: Scenario, plan: SystemPlan, log: bool,
                    encoding: str = "protobuf") -> None:
     """Refuse, before anything is loaded, a run whose log or run time would be far beyond
     what anyone runs by accident (e.g. --stop-time 1e6: 670 GB of log)."""
-    size, seconds = estimate(scenario, plan, log, encoding)
-    if size <= MAX_LOG_BYTES and seconds <= MAX_RUN_SECONDS:
+    problem = run_size_problem(scenario, plan, log, encoding)
+    if problem is None:
         return
+    figures, log_too_large = problem
     fixes = ["Take a larger --step or a shorter --stop-time"]
-    if size > MAX_LOG_BYTES:
+    if log_too_large:
         fixes.append("run with --no-log (no log file)")
     fixes.append("or pass --allow-large-run to run it anyway")
-    log_text = f"write about {_size(size)} of log and " if log else ""
-    raise ScenarioError(
-        f"this run is too large to start unasked: {scenario.steps:,} steps "
-        f"({scenario.stop_time - scenario.start_time:g} s at a step of {scenario.step:g} s) "
-        f"would {log_text}take about {_duration(seconds)} (estimated at "
-        f"{LOG_BYTES_PER_VALUE[encoding]:g} bytes per logged value and step ({encoding}) and "
-        f"{SECONDS_PER_INSTANCE_STEP * 1e6:g} us per instance and step, as measured for the "
-        f"paper's system); the limits are {_size(MAX_LOG_BYTES)} of log and "
-        f"{_duration(MAX_RUN_SECONDS)} of run time. {'; '.join(fixes)}")
+    raise ScenarioError(f"this run is too large to start unasked: {figures}. "
+                        f"{'; '.join(fixes)}")
 
 
 def prepare(scenario: Scenario, log: bool = True) -> tuple[SystemPlan, SummarySpec]:

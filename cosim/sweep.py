@@ -43,6 +43,16 @@ SCHEDULER_ADDRESS = re.compile(r"^([a-z]+://)?(\[[0-9a-fA-F:]+\]|[^\s:/\[\]]+):\
 # itself, up to its `allowed-failures` (3 by default), then end as KilledWorker: a failed row.
 RETRIES = 2
 WRITE_EVERY = 1.0  # seconds between rewrites of the results file
+# A study's size, estimated before its samples are drawn or a task is built, and refused
+# beyond these limits unless --allow-large-run (as `fivebar run` refuses a huge horizon):
+# 16 kB of memory per task in the client and a local scheduler (measured on 20 000 tasks of the
+# paper scenario: 1.6 kB of plan, 13.9 kB more once submitted), and 0.1 s per run for its
+# set-up and scheduling on top of its steps (README "Speed": a 2 s pythonfmu run takes 246 ms,
+# its steps 160 ms by runner.estimate).
+BYTES_PER_TASK = 16e3
+SECONDS_PER_RUN = 0.1
+MAX_TASK_BYTES = 2e9
+MAX_STUDY_SECONDS = 24 * 3600.0
 
 
 @dataclass
@@ -81,8 +91,54 @@ def _labels(paths: list[Path]) -> list[str]:
     return [p.stem if stems.count(p.stem) == 1 else str(p) for p in paths]
 
 
+def count_runs(study: Study, compare: list[Path] | None = None) -> int:
+    """The study's runs, counted without drawing a sample: samples (or grid points) x gain
+    sets x controller FMUs."""
+    if study.samples is not None:
+        samples = study.samples
+    else:
+        samples = math.prod(len(v.values) if v.values is not None else v.num
+                            for v in study.vary)
+    return samples * len(gain_sets(study)) * max(1, len(compare or ()))
+
+
+def check_study_size(study: Study, runs: int, workers: int | None, log: bool,
+                     allow_large: bool) -> None:
+    """Refuse, before anything is built, a study whose every run is too large for `fivebar
+    run` (the same rule), or whose tasks would fill the memory or run for days."""
+    from .runner import _duration, _size, estimate, prepare, run_size_problem
+
+    where = f"{study.source}: " if study.source else ""
+    plan, _ = prepare(study.scenario, log=log)
+    problem = run_size_problem(study.scenario, plan, log)
+    if problem is not None and not allow_large:
+        figures, log_too_large = problem
+        fixes = [f"Set a larger `step` or a shorter `stop_time` in {study.source or 'the study'}"]
+        if log_too_large:
+            fixes.append("drop --log-runs")
+        raise ScenarioError(f"{where}every run of this study is too large to start unasked: "
+                            f"{figures}. {'; '.join(fixes)}; or pass --allow-large-run to run "
+                            "them anyway")
+    if allow_large:
+        return
+    per_run = estimate(study.scenario, plan, log)[1] + SECONDS_PER_RUN
+    memory = runs * BYTES_PER_TASK
+    seconds = runs * per_run / (workers or 1)
+    if memory <= MAX_TASK_BYTES and seconds <= MAX_STUDY_SECONDS:
+        return
+    on = f"on {workers} worker{'s' if workers > 1 else ''}" if workers else "on one worker"
+    raise ScenarioError(
+        f"{where}this study is too large to start unasked: {runs:,} runs of "
+        f"{study.scenario.stop_time - study.scenario.start_time:g} s would hold about "
+        f"{_size(memory)} of tasks in memory and take about {_duration(seconds)} {on} "
+        f"(estimated at {_size(BYTES_PER_TASK)} per task and {per_run:.2g} s per run); the "
+        f"limits are {_size(MAX_TASK_BYTES)} and {_duration(MAX_STUDY_SECONDS)}. Take fewer "
+        "`samples` (or fewer grid points: smaller `num`, shorter lists), fewer gain sets, "
+        "shorter runs, or pass --allow-large-run to start it anyway")
+
+
 def make_plan(study: Study, compare: list[Path] | None = None,
-              log_runs: Path | None = None) -> Plan:
+              log_runs: Path | None = None, allow_large: bool = False) -> Plan:
     """Every check that needs no run: the FMUs' model descriptions against the study."""
     from .system import open_archives
 
@@ -125,7 +181,7 @@ def make_plan(study: Study, compare: list[Path] | None = None,
                 name = f"run-{i:05d}{'-' + v.label.replace(':', '-') if v.label else ''}.mcap"
                 log = str(Path(log_runs).resolve() / name)
             tasks.append(RunTask(i, v.label, key, dict(sample), assignments, v.scenario,
-                                 v.fmus, log))
+                                 v.fmus, log, allow_large))
     return Plan(study, variants, samples, tasks, fmu_files)
 
 
@@ -330,6 +386,21 @@ def execute(plan: Plan, results: ResultsFile, scheduler: str | None = None,
 
 
 # ---------------------------------------------------------------------------- the command
+def local_workers(asked: int | None, oversubscribe: bool, say: Callable[[str], None]) -> int:
+    """The local cluster's size: --workers, at most one per core unless --oversubscribe."""
+    from .runner import cores_available
+
+    cores = cores_available()
+    if asked is None:
+        return cores
+    if asked > cores and not oversubscribe:
+        say(f"--workers {asked}: this machine has {cores} core{'s' if cores > 1 else ''}; "
+            f"starting {cores} worker{'s' if cores > 1 else ''} (pass --oversubscribe to start "
+            f"{asked})")
+        return cores
+    return asked
+
+
 def load(args: Any, say: Callable[[str], None]) -> Study:
     """The study, its shipped scenario's FMUs built into the cache when no --fmu-dir is given
     (as `fivebar run` does)."""
@@ -371,9 +442,13 @@ def sweep_main(args: Any, say: Callable[[str], None] = print) -> int:
     if args.workers is not None and args.scheduler:
         raise ScenarioError("--workers starts a local cluster of that size; with --scheduler "
                             "the cluster's own workers run the study: give one of the two")
+    workers = None if args.scheduler else local_workers(args.workers, args.oversubscribe, say)
     study = load(args, say)
     compare = [Path(p) for p in args.compare] if args.compare else None
-    plan = make_plan(study, compare, Path(args.log_runs) if args.log_runs else None)
+    check_study_size(study, count_runs(study, compare), workers, log=bool(args.log_runs),
+                     allow_large=args.allow_large_run)
+    plan = make_plan(study, compare, Path(args.log_runs) if args.log_runs else None,
+                     allow_large=args.allow_large_run)
     study = plan.study
     earlier = read_results(out, study.names) if args.resume and out.exists() else []
     results = ResultsFile(out, study.names, earlier)
@@ -385,7 +460,7 @@ def sweep_main(args: Any, say: Callable[[str], None] = print) -> int:
         + (f"; {kept} already in {out}, {todo} to run" if args.resume else ""))
     if args.log_runs:
         Path(args.log_runs).mkdir(parents=True, exist_ok=True)
-    done, failed = execute(plan, results, args.scheduler, args.workers,
+    done, failed = execute(plan, results, args.scheduler, workers,
                            progress=not args.quiet, say=say)
     say(f"wrote {out}: {len(results.rows)} rows ({done} run now, {failed} of them failed)")
     rows = [r for r in results.rows if r["run_key"] in keys]

@@ -50,6 +50,7 @@ class RunTask:
     scenario: Scenario
     fmus: dict[str, str]  # instance: sha256
     log: str | None = None  # an MCAP file to write, on the worker's file system
+    allow_large: bool = False  # --allow-large-run: no size limit for the run (runner.py)
 
 
 # ---------------------------------------------------------------------------- the FMU cache
@@ -108,7 +109,7 @@ def run_task(task: RunTask) -> dict[str, Any]:
         scenario = replace(task.scenario, instances=tuple(
             replace(spec, fmu=paths[spec.name]) for spec in task.scenario.instances))
         key = tuple(sorted(task.fmus.values()))
-        answer = _child(key).request((scenario, task.assignments, task.log))
+        answer = _child(key).request((scenario, task.assignments, task.log, task.allow_large))
     except Exception as exc:  # noqa: BLE001 - whatever it is, it is this run's failure
         answer = {"status": "failed", "message": f"{type(exc).__name__}: {exc}", "metrics": {}}
     row = {"sample": task.sample, "gains": task.gains, **task.values,
@@ -200,7 +201,8 @@ def read_message(stream: BinaryIO) -> Any:
     return pickle.loads(data)
 
 
-def execute(scenario: Scenario, assignments: tuple[str, ...], log: str | None) -> dict:
+def execute(scenario: Scenario, assignments: tuple[str, ...], log: str | None,
+            allow_large: bool = False) -> dict:
     """One run, as `fivebar run --set ... [--no-log]` does it: status, message, metrics."""
     from .errors import CosimError
     from .runner import run
@@ -209,7 +211,8 @@ def execute(scenario: Scenario, assignments: tuple[str, ...], log: str | None) -
     started = time.perf_counter()
     try:
         outcome = run(with_overrides(scenario, list(assignments)),
-                      Path(log) if log else None, background_log=False, progress=False)
+                      Path(log) if log else None, background_log=False, progress=False,
+                      allow_large=allow_large)
     except CosimError as exc:  # refused at set-up (a bad value for this sample)
         return {"status": "failed", "message": str(exc), "metrics": {},
                 "wall_time": time.perf_counter() - started}
@@ -229,11 +232,11 @@ def child_main() -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the client's to handle
     while True:
         try:
-            scenario, assignments, log = read_message(requests)
+            scenario, assignments, log, allow_large = read_message(requests)
         except EOFError:  # the worker closed the pipe, or died
             return
         try:
-            answer = execute(scenario, assignments, log)
+            answer = execute(scenario, assignments, log, allow_large)
         except Exception as exc:  # noqa: BLE001 - a bug: this run's row says what it was
             answer = {"status": "failed", "message": f"internal error: {type(exc).__name__}: "
                                                       f"{exc}", "metrics": {}}

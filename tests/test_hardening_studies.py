@@ -157,3 +157,95 @@ def test_the_childs_wall_time_spans_the_runs_set_up_and_steps(fmu_dir, monkeypat
     whole = time.perf_counter() - started
     assert answer["status"] == "ok", answer["message"]
     assert 0 < seen["steps"] <= seen["span"] <= answer["wall_time"] <= whole
+
+
+# ---------------------------------------------------------------------------- size guards
+@pytest.fixture
+def no_plan(monkeypatch, no_cluster):
+    """A study refused for its size draws no sample and builds no task."""
+    def refuse(*args, **kwargs):
+        raise AssertionError("the samples were drawn for a study too large to start")
+
+    monkeypatch.setattr(sweep, "make_plan", refuse)
+
+
+@pytest.mark.parametrize("text, runs", [
+    ('samples = 10000000\n[vary]\n"plant.m12" = "±20%"\n', "10,000,000 runs"),
+    ('[vary]\n' + "".join(f'"plant.{m}" = {{ min = 0.5, max = 1.5, num = 1000 }}\n'
+                          for m in ("m11", "m12", "m21", "m22")), "1,000,000,000,000 runs"),
+])
+def test_a_huge_study_is_refused_with_its_figures(text, runs, tmp_path, fmu_dir, capsys,
+                                                  no_plan) -> None:
+    err = refused(tmp_path, fmu_dir, capsys, "stop_time = 1.0\n" + text, "--workers", "1")
+    assert "this study is too large to start unasked" in err and runs in err
+    assert "of tasks in memory" in err and "on 1 worker" in err
+    assert "`samples`" in err and "--allow-large-run" in err
+
+
+def test_a_large_but_allowed_study_is_planned(tmp_path, fmu_dir, monkeypatch) -> None:
+    study = load_study(write(tmp_path, 'samples = 200000\n[vary]\n"plant.m12" = "±20%"\n'),
+                       fmu_dir=fmu_dir)
+    with pytest.raises(Exception, match="too large to start unasked"):
+        sweep.check_study_size(study, sweep.count_runs(study), 2, log=False, allow_large=False)
+    sweep.check_study_size(study, sweep.count_runs(study), 2, log=False, allow_large=True)
+
+
+def test_a_studys_horizon_is_checked_by_the_runs_rule(tmp_path, fmu_dir, capsys, no_plan,
+                                                      monkeypatch) -> None:
+    err = refused(tmp_path, fmu_dir, capsys,
+                  'stop_time = 1e6\nsamples = 2\n[vary]\n"plant.m12" = "±20%"\n')
+    assert "every run of this study is too large to start unasked" in err
+    assert "1,000,000,000 steps" in err and "`stop_time`" in err and "--allow-large-run" in err
+    # one rule with `fivebar run`: lowered there, it refuses a small study too
+    from cosim import runner
+
+    monkeypatch.setattr(runner, "MAX_RUN_SECONDS", 1e-3)
+    err = refused(tmp_path, fmu_dir, capsys,
+                  'stop_time = 1.0\nsamples = 2\n[vary]\n"plant.m12" = "±20%"\n')
+    assert "every run of this study is too large" in err
+
+
+def test_allow_large_run_reaches_every_run(tmp_path, fmu_dir, monkeypatch) -> None:
+    from cosim import runner
+    from cosim.sweep_worker import execute
+
+    study = load_study(write(tmp_path, 'stop_time = 0.1\nsamples = 2\n[vary]\n'
+                                       '"plant.m12" = "±20%"\n'), fmu_dir=fmu_dir)
+    plan = sweep.make_plan(study, allow_large=True)
+    assert all(t.allow_large for t in plan.tasks)
+    assert not any(t.allow_large for t in sweep.make_plan(study).tasks)
+    monkeypatch.setattr(runner, "MAX_RUN_SECONDS", 1e-3)
+    task = plan.tasks[0]
+    refused_run = execute(task.scenario, task.assignments, None)
+    assert refused_run["status"] == "failed" and "too large" in refused_run["message"]
+    assert execute(task.scenario, task.assignments, None, task.allow_large)["status"] == "ok"
+
+
+class Stop(Exception):
+    pass
+
+
+@pytest.mark.parametrize("options, started", [
+    (["--workers", "1000"], 2), (["--workers", "1000", "--oversubscribe"], 1000),
+    (["--workers", "2"], 2), ([], 2)])
+def test_workers_are_capped_at_the_cores_unless_asked(options, started, tmp_path, fmu_dir,
+                                                      monkeypatch, capsys) -> None:
+    from cosim import runner
+
+    monkeypatch.setattr(runner, "cores_available", lambda: 2)
+    asked = {}
+
+    def connect(scheduler, workers, say, **kwargs):
+        asked["workers"] = workers
+        raise Stop
+
+    monkeypatch.setattr(sweep, "connect", connect)
+    study = write(tmp_path, 'stop_time = 0.1\n[vary]\n"plant.m12" = [1.0]\n')
+    with pytest.raises(Stop):
+        main(["sweep", str(study), "--out", str(tmp_path / "r.parquet"), "--fmu-dir",
+              str(fmu_dir), *options])
+    assert asked["workers"] == started
+    err = capsys.readouterr().err
+    capped = "--workers 1000: this machine has 2 cores; starting 2 workers (pass " \
+             "--oversubscribe to start 1000)"
+    assert (capped in err) == (options == ["--workers", "1000"])
