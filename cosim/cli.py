@@ -365,6 +365,8 @@ def make_parser() -> argparse.ArgumentParser:
                        help="worker processes of the local cluster (default: one per core)")
     sweep.add_argument("--resume", action="store_true",
                        help="keep the runs already in --out and run only the others")
+    sweep.add_argument("--overwrite", action="store_true",
+                       help="discard the rows of an existing --out and run the whole study")
     sweep.add_argument("--log-runs", metavar="DIR",
                        help="write every run's MCAP log into DIR (on the worker's machine)")
     sweep.add_argument("--compare", nargs="+", metavar="CONTROLLER.fmu",

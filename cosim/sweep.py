@@ -197,13 +197,43 @@ def results_schema(names: tuple[str, ...]):
     return pa.schema(columns)
 
 
+STUDY_KEY = b"fivebar.study"  # the Parquet file's metadata: the study that wrote its rows
+
+
+def study_identity(study: Study) -> dict[str, str]:
+    """What a study file says about its runs, item by item (the FMUs are left out: their
+    SHA-256 is in each row's run_key, and a changed FMU's runs are meant to run again)."""
+    settle = (study.scenario.summary or {}).get("settle_time")
+    identity = {"scenario": str(study.scenario_path or study.scenario_argument),
+                "stop_time": repr(study.scenario.stop_time), "step": repr(study.scenario.step),
+                "settle_time": repr(settle), "samples": repr(study.samples),
+                "seed": repr(study.seed), "relative_to": study.relative_to}
+    for v in study.vary:
+        fields = ("values", "low", "high", "num", "mean", "std", "relative")
+        identity[f"[vary] {v.name}"] = ", ".join(
+            f"{f} = {getattr(v, f)!r}" for f in fields if getattr(v, f) is not None)
+    for label, assignments in study.gains.items():
+        identity[f"[gains] {label}"] = " ".join(assignments)
+    return identity
+
+
+def identity_changes(earlier: dict[str, str], now: dict[str, str]) -> list[str]:
+    keys = list(now) + [k for k in earlier if k not in now]
+    return [f"{key}: {earlier.get(key, '(none)')} in the file, {now.get(key, '(none)')} now"
+            for key in keys if earlier.get(key) != now.get(key)]
+
+
 class ResultsFile:
     """The rows so far, rewritten as a whole Parquet file (temp file, then rename): a reader,
-    or --resume after a kill, always finds a complete file."""
+    or --resume after a kill, always finds a complete file. Its metadata holds the study's
+    identity, so that --resume can refuse the file of another study."""
 
-    def __init__(self, path: Path, names: tuple[str, ...], rows: list[dict] | None = None):
+    def __init__(self, path: Path, names: tuple[str, ...], rows: list[dict] | None = None,
+                 identity: dict[str, str] | None = None):
         self.path = Path(path)
         self.schema = results_schema(names)
+        if identity is not None:
+            self.schema = self.schema.with_metadata({STUDY_KEY: json.dumps(identity)})
         self.rows = list(rows or [])
         self.written_at = 0.0
         self.dirty = False
@@ -231,8 +261,10 @@ class ResultsFile:
         self.dirty = False
 
 
-def read_results(path: Path, names: tuple[str, ...]) -> list[dict[str, Any]]:
-    """The rows of an earlier results file, refused when its columns are not this study's."""
+def read_results(path: Path, names: tuple[str, ...],
+                 identity: dict[str, str] | None = None) -> list[dict[str, Any]]:
+    """The rows of an earlier results file, refused when its columns are not this study's or
+    it records another study (`identity`: this one's)."""
     import pyarrow.parquet as pq
 
     try:
@@ -245,7 +277,73 @@ def read_results(path: Path, names: tuple[str, ...]) -> list[dict[str, Any]]:
         raise ScenarioError(f"--resume: {path} holds the results of another study (columns "
                             f"{', '.join(table.schema.names)}; this study writes "
                             f"{', '.join(want)}); give another --out")
+    recorded = (table.schema.metadata or {}).get(STUDY_KEY)
+    if identity is not None and recorded is not None:
+        changes = identity_changes(json.loads(recorded), identity)
+        if changes:
+            raise ScenarioError(f"--resume: {path} holds the rows of another study ("
+                                f"{'; '.join(changes)}), which the rows of this one would "
+                                "join under the same sample numbers; pass --overwrite to "
+                                "discard them and run this study from the start, or give "
+                                "another --out")
     return table.to_pylist()
+
+
+class OutputLock:
+    """One `fivebar sweep` at a time writes a results file: an exclusive lock (flock) on
+    `<temp dir>/fivebar-sweep-<hash of the file's absolute path>.lock`, held for the study,
+    refused at once to a second writer. Kept out of the results' folder, which may not exist
+    yet; removed on release (the inode is checked after locking, so that a writer who opened
+    the file just before it was removed tries again with the new one)."""
+
+    def __init__(self, out: Path) -> None:
+        import tempfile
+
+        digest = hashlib.sha256(str(Path(out).resolve()).encode()).hexdigest()[:24]
+        self.out = Path(out)
+        self.path = Path(tempfile.gettempdir()) / f"fivebar-sweep-{digest}.lock"
+        self.fd: int | None = None
+
+    def acquire(self) -> None:
+        import fcntl
+
+        for _ in range(10):
+            try:
+                fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o666)
+            except PermissionError:  # another user's lock file: theirs is running
+                raise ScenarioError(self._taken("")) from None
+            try:
+                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except BlockingIOError:
+                holder = os.pread(fd, 64, 0).decode(errors="replace").strip()
+                os.close(fd)
+                raise ScenarioError(self._taken(holder)) from None
+            try:
+                same = os.fstat(fd).st_ino == os.stat(self.path).st_ino
+            except FileNotFoundError:
+                same = False
+            if same:
+                os.ftruncate(fd, 0)
+                os.pwrite(fd, str(os.getpid()).encode(), 0)
+                self.fd = fd
+                return
+            os.close(fd)  # removed by the writer that just finished: lock the new file
+        raise ScenarioError(self._taken(""))
+
+    def _taken(self, holder: str) -> str:
+        who = f" (process {holder})" if holder.isdigit() else ""
+        return (f"--out {self.out} is being written by another fivebar sweep{who}; wait for "
+                "it to finish (then --resume adds to its rows), or give another --out")
+
+    def release(self) -> None:
+        if self.fd is None:
+            return
+        try:
+            self.path.unlink()
+        except FileNotFoundError:
+            pass
+        os.close(self.fd)  # unlocks
+        self.fd = None
 
 
 # ---------------------------------------------------------------------------- progress
@@ -424,15 +522,27 @@ def load(args: Any, say: Callable[[str], None]) -> Study:
 
 
 def sweep_main(args: Any, say: Callable[[str], None] = print) -> int:
-    from .sweep_report import figures, run_command, summary_table, worst_row
-
     out = Path(args.out)
     if out.is_dir():
         raise ScenarioError(f"--out {out} is a directory; give the results file's name, e.g. "
                             f"--out {out / 'results.parquet'}")
-    if out.exists() and not args.resume:
+    if args.resume and args.overwrite:
+        raise ScenarioError("--resume keeps the rows of --out, --overwrite discards them: give "
+                            "one of the two")
+    lock = OutputLock(out)
+    lock.acquire()  # before --out is looked at: a second writer is refused, not raced
+    try:
+        return _sweep(args, out, say)
+    finally:
+        lock.release()
+
+
+def _sweep(args: Any, out: Path, say: Callable[[str], None]) -> int:
+    from .sweep_report import figures, run_command, summary_table, worst_row
+
+    if out.exists() and not (args.resume or args.overwrite):
         raise ScenarioError(f"--out {out} exists: pass --resume to run only the runs it does "
-                            "not hold yet, or give another --out")
+                            "not hold yet, --overwrite to replace it, or give another --out")
     if args.workers is not None and args.workers < 1:
         raise ScenarioError(f"--workers {args.workers} must be at least 1")
     if args.scheduler and not SCHEDULER_ADDRESS.match(args.scheduler):
@@ -450,8 +560,9 @@ def sweep_main(args: Any, say: Callable[[str], None] = print) -> int:
     plan = make_plan(study, compare, Path(args.log_runs) if args.log_runs else None,
                      allow_large=args.allow_large_run)
     study = plan.study
-    earlier = read_results(out, study.names) if args.resume and out.exists() else []
-    results = ResultsFile(out, study.names, earlier)
+    identity = study_identity(study)
+    earlier = read_results(out, study.names, identity) if args.resume and out.exists() else []
+    results = ResultsFile(out, study.names, earlier, identity)
     keys = {t.key for t in plan.tasks}
     kept = sum(1 for r in earlier if r["run_key"] in keys)
     todo = len(plan.tasks) - kept

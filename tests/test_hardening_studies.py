@@ -249,3 +249,90 @@ def test_workers_are_capped_at_the_cores_unless_asked(options, started, tmp_path
     capped = "--workers 1000: this machine has 2 cores; starting 2 workers (pass " \
              "--oversubscribe to start 1000)"
     assert (capped in err) == (options == ["--workers", "1000"])
+
+
+# ---------------------------------------------------------------------------- one writer, one study
+def test_a_second_writer_of_the_same_results_file_is_refused(tmp_path, fmu_dir, capsys,
+                                                              no_cluster) -> None:
+    """`fivebar sweep s.toml --out same.parquet` twice at once: the second one is refused at
+    once, naming the first; once the first is done, the file is free again."""
+    import subprocess
+    import sys
+
+    out = tmp_path / "sub" / "same.parquet"
+    holder = subprocess.Popen(
+        [sys.executable, "-c", "import sys; from pathlib import Path; from cosim.sweep import "
+         "OutputLock; lock = OutputLock(Path(sys.argv[1])); lock.acquire(); print('locked', "
+         "flush=True); sys.stdin.read(); lock.release()", str(out)],
+        stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
+    try:
+        assert holder.stdout.readline().strip() == "locked"
+        study = write(tmp_path, 'stop_time = 0.1\n[vary]\n"plant.m12" = [1.0]\n')
+        for extra in ([], ["--resume"]):
+            code = main(["sweep", str(study), "--out", str(out), "--fmu-dir", str(fmu_dir),
+                         *extra])
+            err = capsys.readouterr().err
+            assert code == 2, err
+            assert (f"--out {out} is being written by another fivebar sweep (process "
+                    f"{holder.pid})") in err
+        assert not out.parent.exists()  # nothing made for the refused writer
+    finally:
+        holder.communicate("", timeout=30)
+    from cosim.sweep import OutputLock
+
+    lock = OutputLock(out)
+    assert not lock.path.exists()  # removed by the writer that held it
+    lock.acquire()
+    lock.release()
+
+
+def results_of(tmp_path: Path, fmu_dir: Path, text: str, name: str) -> tuple[Path, Path]:
+    """A study file and a results file that this study wrote (one row, as a sweep would)."""
+    from cosim.sweep import ResultsFile, make_plan, study_identity
+
+    study_path = write(tmp_path, text, name)
+    plan = make_plan(load_study(study_path, fmu_dir=fmu_dir))
+    out = tmp_path / "r.parquet"
+    task = plan.tasks[0]
+    ResultsFile(out, plan.study.names, [{"sample": 0, "gains": "", **task.values,
+                                         "status": "ok", "message": "", "run_key": task.key}],
+                study_identity(plan.study)).write()
+    return study_path, out
+
+
+STUDY_OF_SEED = 'stop_time = 0.1\nsamples = 3\nseed = {}\n[vary]\n"plant.m12" = "±20%"\n'
+
+
+def test_resume_refuses_the_results_of_another_study(tmp_path, fmu_dir, capsys,
+                                                     no_cluster) -> None:
+    _, out = results_of(tmp_path, fmu_dir, STUDY_OF_SEED.format(4), "seed4.toml")
+    before = out.read_bytes()
+    other = write(tmp_path, STUDY_OF_SEED.format(5) + '"plant.m22" = [1.0]\n', "seed5.toml")
+    # another column: refused as before; the same columns, another seed: refused now
+    same_columns = write(tmp_path, STUDY_OF_SEED.format(5), "seed5b.toml")
+    for study, needle in ((other, "holds the results of another study (columns"),
+                          (same_columns, "seed: 4 in the file, 5 now")):
+        code = main(["sweep", str(study), "--out", str(out), "--fmu-dir", str(fmu_dir),
+                     "--resume"])
+        err = capsys.readouterr().err
+        assert code == 2 and needle in err, err
+    assert "pass --overwrite to discard them" in err
+    assert out.read_bytes() == before
+
+
+@pytest.mark.parametrize("options", [["--resume"], ["--overwrite"]])
+def test_resume_of_the_same_study_and_overwrite_go_on(options, tmp_path, fmu_dir,
+                                                      monkeypatch, capsys) -> None:
+    study, out = results_of(tmp_path, fmu_dir, STUDY_OF_SEED.format(4), "seed4.toml")
+    if options == ["--overwrite"]:
+        study = write(tmp_path, STUDY_OF_SEED.format(5), "seed5.toml")
+
+    def connect(*args, **kwargs):
+        raise Stop
+
+    monkeypatch.setattr(sweep, "connect", connect)
+    with pytest.raises(Stop):
+        main(["sweep", str(study), "--out", str(out), "--fmu-dir", str(fmu_dir), *options])
+    err = capsys.readouterr().err
+    if options == ["--resume"]:
+        assert f"1 already in {out}, 2 to run" in err
