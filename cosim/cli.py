@@ -363,6 +363,10 @@ def make_parser() -> argparse.ArgumentParser:
                             "local cluster)")
     sweep.add_argument("--workers", type=int, metavar="N",
                        help="worker processes of the local cluster (default: one per core)")
+    sweep.add_argument("--worker-timeout", type=float, default=60.0, metavar="SECONDS",
+                       help="with --scheduler: end the study (rows kept) when the scheduler has "
+                            "had no worker this long (default 60; inf: wait as long as it "
+                            "takes)")
     sweep.add_argument("--resume", action="store_true",
                        help="keep the runs already in --out and run only the others")
     sweep.add_argument("--overwrite", action="store_true",

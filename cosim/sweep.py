@@ -43,6 +43,8 @@ SCHEDULER_ADDRESS = re.compile(r"^([a-z]+://)?(\[[0-9a-fA-F:]+\]|[^\s:/\[\]]+):\
 # itself, up to its `allowed-failures` (3 by default), then end as KilledWorker: a failed row.
 RETRIES = 2
 WRITE_EVERY = 1.0  # seconds between rewrites of the results file
+PROBE_SECONDS = 5.0  # a --scheduler's port must answer within this
+NO_WORKER_SECONDS = 60.0  # a scheduler without a worker for this long ends the study
 # A study's size, estimated before its samples are drawn or a task is built, and refused
 # beyond these limits unless --allow-large-run (as `fivebar run` refuses a huge horizon):
 # 16 kB of memory per task in the client and a local scheduler (measured on 20 000 tasks of the
@@ -400,12 +402,55 @@ def _quiet_distributed() -> None:
         logging.getLogger(name).setLevel(logging.ERROR)
 
 
-def connect(scheduler: str | None, workers: int | None, say: Callable[[str], None]):
+def _probe(scheduler: str) -> None:
+    """A TCP scheduler's port, tried at once: a closed port is said in a second, not after the
+    client's 20 s of retries (other protocols are left to the client)."""
+    import socket
+
+    match = SCHEDULER_ADDRESS.match(scheduler)
+    if match is None or (match.group(1) or "tcp://") not in ("tcp://", "tls://"):
+        return
+    host = match.group(2).strip("[]")
+    port = int(scheduler.rsplit(":", 1)[1])
+    try:
+        socket.create_connection((host, port), timeout=PROBE_SECONDS).close()
+    except OSError as exc:
+        if isinstance(exc, TimeoutError):
+            why = f"no answer in {PROBE_SECONDS:g} s"
+        else:
+            why = exc.strerror or type(exc).__name__
+        raise CosimError(f"--scheduler {scheduler}: cannot reach a Dask scheduler there "
+                         f"({host}:{port}: {why}); start one with `dask scheduler --port "
+                         f"{port}` and give its tcp://host:port") from None
+
+
+def ignore_interrupts(worker: Any = None) -> None:
+    """A local worker leaves Ctrl-C to the client, which stops the study and closes the
+    cluster: without this, each worker prints its own KeyboardInterrupt traceback. Run as
+    the workers' preload (`dask_setup`), so that a worker restarted by its nanny ignores it
+    too."""
+    import signal
+
+    try:
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
+    except ValueError:  # not the main thread
+        pass
+
+
+dask_setup = ignore_interrupts  # the preload hook: LocalCluster(preload=["cosim.sweep"])
+
+
+def connect(scheduler: str | None, workers: int | None, say: Callable[[str], None],
+            worker_timeout: float = NO_WORKER_SECONDS):
     """(client, cluster or None): the scheduler named, or a LocalCluster started here."""
+    import signal
+    import threading
+
     from distributed import Client, LocalCluster
 
     _quiet_distributed()
     if scheduler:
+        _probe(scheduler)
         try:
             client = Client(scheduler, timeout="20s")
         except (OSError, TimeoutError, ValueError) as exc:
@@ -413,20 +458,69 @@ def connect(scheduler: str | None, workers: int | None, say: Callable[[str], Non
                              f"({exc}); start one with `dask scheduler` and give its "
                              "tcp://host:port") from None
         try:
-            client.wait_for_workers(1, timeout=60)
+            client.wait_for_workers(1, timeout=None if math.isinf(worker_timeout) else
+                                    worker_timeout)
         except TimeoutError:
             client.close()
-            raise CosimError(f"--scheduler {scheduler}: no worker joined it within 60 s; start "
-                             f"one with `dask worker {scheduler} --nthreads 1`") from None
+            raise CosimError(f"--scheduler {scheduler}: no worker joined it within "
+                             f"{worker_timeout:g} s; start one with `dask worker {scheduler} "
+                             "--nthreads 1` (or pass --worker-timeout inf to wait for "
+                             "one)") from None
         return client, None
     from .runner import cores_available
 
     n = workers or cores_available()
     say(f"starting a local Dask cluster of {n} worker process{'es' if n > 1 else ''}, one "
         "thread each")
-    cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
-                           dashboard_address=":0", silence_logs=logging.ERROR)
+    # the worker processes inherit an ignored SIGINT (the preload keeps it so in a worker
+    # the nanny restarts); a Ctrl-C while they start is the one moment it is not heard
+    main = threading.current_thread() is threading.main_thread()
+    previous = signal.signal(signal.SIGINT, signal.SIG_IGN) if main else None
+    try:
+        cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
+                               dashboard_address=":0", silence_logs=logging.ERROR,
+                               preload=["cosim.sweep"])
+    finally:
+        if main:
+            signal.signal(signal.SIGINT, previous)
     return Client(cluster), cluster
+
+
+class Terminated(KeyboardInterrupt):
+    """SIGTERM, handled as Ctrl-C is (the rows so far written, exit 130, as `fivebar run`)."""
+
+
+def _on_sigterm(signum: int, frame: Any) -> None:
+    import signal
+
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)  # once: the clean-up is not interrupted
+    raise Terminated
+
+
+class NoWorker(CosimError):
+    pass
+
+
+class WorkerWatch:
+    """How long the scheduler has had no worker (asked once a second)."""
+
+    def __init__(self, client: Any, timeout: float) -> None:
+        self.client = client
+        self.timeout = timeout
+        self.asked = 0.0
+        self.since: float | None = None
+
+    def gone(self) -> bool:
+        now = time.monotonic()
+        if now - self.asked < 1.0:
+            return False
+        self.asked = now
+        try:
+            alive = bool(self.client.nthreads())
+        except Exception:  # noqa: BLE001 - a scheduler that does not answer has none for us
+            alive = False
+        self.since = None if alive else (self.since or now)
+        return self.since is not None and now - self.since >= self.timeout
 
 
 def _failed_row(task: RunTask, message: str) -> dict[str, Any]:
@@ -436,8 +530,11 @@ def _failed_row(task: RunTask, message: str) -> dict[str, Any]:
 
 def execute(plan: Plan, results: ResultsFile, scheduler: str | None = None,
             workers: int | None = None, progress: bool = True,
-            say: Callable[[str], None] = print) -> tuple[int, int]:
-    """Run the plan's tasks whose key is not in `results` yet; (runs done, runs failed)."""
+            say: Callable[[str], None] = print,
+            worker_timeout: float = NO_WORKER_SECONDS) -> tuple[int, int]:
+    """Run the plan's tasks whose key is not in `results` yet; (runs done, runs failed).
+    On a remote scheduler left without a worker for `worker_timeout` s, the study ends
+    (NoWorker, the rows so far written)."""
     from distributed import as_completed
 
     done_keys = {row["run_key"] for row in results.rows}
@@ -447,7 +544,7 @@ def execute(plan: Plan, results: ResultsFile, scheduler: str | None = None,
     blobs = {sha: path.read_bytes() for sha, path in plan.fmu_files.items()}
     plugin_name = "fivebar-fmus-" + hashlib.sha256("".join(sorted(blobs)).encode()).hexdigest()[
         :16]
-    client, cluster = connect(scheduler, workers, say)
+    client, cluster = connect(scheduler, workers, say, worker_timeout)
     bar = Progress(len(todo), enabled=progress)
     futures = {}
     try:
@@ -456,16 +553,30 @@ def execute(plan: Plan, results: ResultsFile, scheduler: str | None = None,
             future = client.submit(run_task, task, key=f"fivebar-run-{i}-{task.key}",
                                    retries=RETRIES, pure=False)
             futures[future] = task
-        for future in as_completed(futures):
-            task = futures[future]
-            try:
-                row = future.result()
-            except Exception as exc:  # noqa: BLE001 - e.g. KilledWorker after the retries
-                row = _failed_row(task, f"the task was lost: {type(exc).__name__}: {exc}")
-            results.add(row)
-            bar.update(row["status"] != "ok")
-    except KeyboardInterrupt:
-        raise Interrupted(f"interrupted after {bar.done} of {len(todo)} runs; the results so "
+        ready = as_completed(futures)
+        watch = WorkerWatch(client, worker_timeout) if scheduler else None
+        while not ready.is_empty():
+            batch = ready.next_batch(block=False)
+            if not batch:
+                time.sleep(0.05)
+                if watch is not None and watch.gone():
+                    raise NoWorker(
+                        f"--scheduler {scheduler}: no worker for {worker_timeout:g} s (the "
+                        f"last one left); {bar.done} of {len(todo)} runs done, their rows in "
+                        f"{results.path}: start a worker (`dask worker {scheduler} --nthreads "
+                        "1`) and run the study again with --resume, or pass --worker-timeout "
+                        "inf to wait for one")
+            for future in batch:
+                task = futures[future]
+                try:
+                    row = future.result()
+                except Exception as exc:  # noqa: BLE001 - e.g. KilledWorker after the retries
+                    row = _failed_row(task, f"the task was lost: {type(exc).__name__}: {exc}")
+                results.add(row)
+                bar.update(row["status"] != "ok")
+    except KeyboardInterrupt as exc:
+        how = "stopped by SIGTERM" if isinstance(exc, Terminated) else "interrupted"
+        raise Interrupted(f"{how} after {bar.done} of {len(todo)} runs; the results so "
                           f"far are in {results.path}, and `--resume` runs the rest") from None
     finally:
         bar.close()
@@ -529,11 +640,21 @@ def sweep_main(args: Any, say: Callable[[str], None] = print) -> int:
     if args.resume and args.overwrite:
         raise ScenarioError("--resume keeps the rows of --out, --overwrite discards them: give "
                             "one of the two")
+    if not args.worker_timeout > 0:
+        raise ScenarioError(f"--worker-timeout {args.worker_timeout:g} must be positive (inf: "
+                            "wait for a worker as long as it takes)")
+    import signal
+    import threading
+
     lock = OutputLock(out)
     lock.acquire()  # before --out is looked at: a second writer is refused, not raced
+    main = threading.current_thread() is threading.main_thread()
+    previous = signal.signal(signal.SIGTERM, _on_sigterm) if main else None
     try:
         return _sweep(args, out, say)
     finally:
+        if main:
+            signal.signal(signal.SIGTERM, previous)
         lock.release()
 
 
@@ -553,6 +674,8 @@ def _sweep(args: Any, out: Path, say: Callable[[str], None]) -> int:
         raise ScenarioError("--workers starts a local cluster of that size; with --scheduler "
                             "the cluster's own workers run the study: give one of the two")
     workers = None if args.scheduler else local_workers(args.workers, args.oversubscribe, say)
+    if args.scheduler:
+        _probe(args.scheduler)  # a closed port is said before the study is even loaded
     study = load(args, say)
     compare = [Path(p) for p in args.compare] if args.compare else None
     check_study_size(study, count_runs(study, compare), workers, log=bool(args.log_runs),
@@ -572,7 +695,7 @@ def _sweep(args: Any, out: Path, say: Callable[[str], None]) -> int:
     if args.log_runs:
         Path(args.log_runs).mkdir(parents=True, exist_ok=True)
     done, failed = execute(plan, results, args.scheduler, workers,
-                           progress=not args.quiet, say=say)
+                           progress=not args.quiet, say=say, worker_timeout=args.worker_timeout)
     say(f"wrote {out}: {len(results.rows)} rows ({done} run now, {failed} of them failed)")
     rows = [r for r in results.rows if r["run_key"] in keys]
     print(summary_table(rows, study))

@@ -6,6 +6,15 @@ from __future__ import annotations
 from pathlib import Path
 
 import pytest
+from sweep_helpers import (
+    PROJECT,
+    DaskCluster,
+    environment,
+    new_mark,
+    read_rows,
+    sweep_command,
+    wait_until_gone,
+)
 
 from cosim import sweep
 from cosim.cli import main
@@ -336,3 +345,119 @@ def test_resume_of_the_same_study_and_overwrite_go_on(options, tmp_path, fmu_dir
     err = capsys.readouterr().err
     if options == ["--resume"]:
         assert f"1 already in {out}, 2 to run" in err
+
+
+# ---------------------------------------------------------------------------- the cluster
+def test_a_closed_scheduler_port_is_said_before_any_client_retries(tmp_path, fmu_dir, capsys,
+                                                                   monkeypatch) -> None:
+    import socket
+
+    import distributed
+
+    def no_client(*args, **kwargs):
+        raise AssertionError("a Dask client was made (and retried for 20 s) for a closed port")
+
+    monkeypatch.setattr(distributed, "Client", no_client)
+    with socket.socket() as s:  # a port nobody listens on
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    study = write(tmp_path, 'stop_time = 0.1\n[vary]\n"plant.m12" = [1.0]\n')
+    code = main(["sweep", str(study), "--fmu-dir", str(fmu_dir), "--out",
+                 str(tmp_path / "r.parquet"), "--scheduler", f"tcp://127.0.0.1:{port}"])
+    err = capsys.readouterr().err
+    assert code == 1
+    assert (f"cannot reach a Dask scheduler there (127.0.0.1:{port}: Connection refused); "
+            f"start one with `dask scheduler --port {port}`") in err
+
+
+STUDY_OF_12 = 'stop_time = 1.5\nsamples = 12\nseed = 2\n[vary]\n"plant.m12" = "±20%"\n'
+
+
+def wait_for_rows(path: Path, n: int, proc, timeout: float = 300) -> None:
+    import time
+
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        assert proc.poll() is None, proc.communicate()
+        try:
+            if path.exists() and len(read_rows(path)) >= n:
+                return
+        except OSError:
+            pass
+        time.sleep(0.1)
+    raise TimeoutError(f"{path} did not reach {n} rows in {timeout} s")
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("how", ["SIGTERM", "Ctrl-C"])
+def test_a_stopped_sweep_keeps_its_rows_and_says_so_in_one_line(how, tmp_path,
+                                                                fmu_dir) -> None:
+    """SIGTERM as `fivebar run` handles it (exit 130, one line); Ctrl-C at a terminal reaches
+    the whole process group, and the workers print no traceback of their own."""
+    import os
+    import signal
+    import subprocess
+
+    study = write(tmp_path, STUDY_OF_12)
+    out = tmp_path / "r.parquet"
+    mark = new_mark()
+    proc = subprocess.Popen(sweep_command(study, "--out", out, "--fmu-dir", fmu_dir,
+                                          "--workers", "2", "--quiet"),
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            env=environment(mark), cwd=PROJECT, start_new_session=True)
+    try:
+        wait_for_rows(out, 2, proc)
+        if how == "SIGTERM":
+            proc.send_signal(signal.SIGTERM)
+        else:
+            os.killpg(proc.pid, signal.SIGINT)
+        _, stderr = proc.communicate(timeout=120)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.communicate()
+    assert proc.returncode == 130, stderr
+    assert "Traceback" not in stderr and "KeyboardInterrupt" not in stderr, stderr
+    last = stderr.strip().splitlines()[-1]
+    rows = len(read_rows(out))
+    word = "stopped by SIGTERM" if how == "SIGTERM" else "interrupted"
+    assert last.startswith(f"error: {word} after ") and "--resume" in last, stderr
+    assert 2 <= rows < 12 and f"after {rows} of 12 runs" in last
+    assert stderr.count("error:") == 1
+    assert wait_until_gone(mark) == []
+
+
+@pytest.mark.slow
+def test_a_scheduler_left_without_workers_ends_the_study_after_the_timeout(tmp_path,
+                                                                           fmu_dir) -> None:
+    import signal
+    import subprocess
+
+    mark = new_mark()
+    cluster = DaskCluster(tmp_path, workers=1, mark=mark)
+    try:
+        study = write(tmp_path, STUDY_OF_12)
+        out = tmp_path / "r.parquet"
+        proc = subprocess.Popen(sweep_command(study, "--out", out, "--fmu-dir", fmu_dir,
+                                              "--scheduler", cluster.address,
+                                              "--worker-timeout", "3", "--quiet"),
+                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                                env=environment(mark), cwd=PROJECT)
+        try:
+            wait_for_rows(out, 2, proc)
+            cluster.workers[0].send_signal(signal.SIGKILL)  # the only worker
+            cluster.workers[0].wait()
+            _, stderr = proc.communicate(timeout=120)
+        finally:
+            if proc.poll() is None:
+                proc.kill()
+                proc.communicate()
+        assert proc.returncode == 1, stderr
+        rows = len(read_rows(out))
+        assert (f"--scheduler {cluster.address}: no worker for 3 s (the last one left); "
+                f"{rows} of 12 runs done") in stderr
+        assert "--worker-timeout inf" in stderr and "--resume" in stderr
+        assert 2 <= rows < 12
+    finally:
+        cluster.close()
+    assert wait_until_gone(mark) == []
