@@ -659,7 +659,7 @@ def sweep_main(args: Any, say: Callable[[str], None] = print) -> int:
 
 
 def _sweep(args: Any, out: Path, say: Callable[[str], None]) -> int:
-    from .sweep_report import figures, run_command, summary_table, worst_row
+    from .sweep_report import figures, summary_table, worst_row
 
     if out.exists() and not (args.resume or args.overwrite):
         raise ScenarioError(f"--out {out} exists: pass --resume to run only the runs it does "
@@ -706,22 +706,46 @@ def _sweep(args: Any, out: Path, say: Callable[[str], None]) -> int:
                   study.metrics[0])  # max_error is NaN when the runs end before settle_time
     worst = worst_row(rows, metric)
     by_key = {t.key: t for t in plan.tasks}
-    controllers = {}
-    if compare:
-        controllers = {v.label: v.scenario.instance(study.relative_to).fmu
-                       for v in plan.variants}
+
+    def alone(row: dict[str, Any]) -> str:
+        task = by_key[row["run_key"]]
+        return "  " + reproduce(plan, task, out, args, say)
+
     if worst is not None:
-        task = by_key[worst["run_key"]]
         print(f"worst {metric} ({worst[metric]:.3g} {METRICS[metric][0]}): sample "
               f"{worst['sample']}{', gains ' + worst['gains'] if worst['gains'] else ''}; "
               "run it alone with")
-        print("  " + run_command(study, worst, task.assignments, controllers.get(task.gains)))
+        print(alone(worst))
     failed_rows = [r for r in rows if r["status"] != "ok"]
     if failed_rows:
         first = failed_rows[0]
         message = first["message"].splitlines()[0] if first["message"] else ""
-        print(f"{len(failed_rows)} run(s) failed; the first (sample {first['sample']}): "
-              f"{message}")
-        task = by_key[first["run_key"]]
-        print("  " + run_command(study, first, task.assignments, controllers.get(task.gains)))
+        print(f"{len(failed_rows)} run(s) failed; the first (sample {first['sample']}"
+              f"{', gains ' + first['gains'] if first['gains'] else ''}): {message}")
+        print(alone(first))
     return 0
+
+
+def reproduce(plan: Plan, task: RunTask, out: Path, args: Any,
+              say: Callable[[str], None]) -> str:
+    """The `fivebar run` line that gives this task's row again. When its options cannot say
+    the run (another controller FMU, the study's own settle_time), the variant's scenario is
+    written beside --out, as OUT-scenarios/LABEL.toml, and the line runs that file."""
+    from .sweep_report import needs_scenario_file, run_command, scenario_toml
+
+    study = plan.study
+    variant = next(v for v in plan.variants if v.label == task.gains)
+    if not needs_scenario_file(study, variant.scenario):
+        return run_command(study, task.assignments, native=getattr(args, "native", False),
+                           fmu_dir=Path(args.fmu_dir) if args.fmu_dir else None)
+    name = variant.label.replace(":", "-") or "runs"
+    path = out.with_name(f"{out.stem}-scenarios") / f"{name}.toml"
+    header = (f"The runs of {study.source or 'a study'}"
+              f"{' with ' + variant.label if variant.label else ''}, written by fivebar "
+              "sweep:\nrun one with `fivebar run THIS_FILE --set ...` (the row's values).")
+    text = scenario_toml(variant.scenario, header)
+    if not path.is_file() or path.read_text() != text:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(text)
+        say(f"wrote {path} (the scenario the line below runs)")
+    return run_command(study, task.assignments, scenario_file=path.resolve())

@@ -4,13 +4,16 @@ parameter; a heat map for two), and the worst run as a `fivebar run --set ...` l
 
 from __future__ import annotations
 
+import json
 import math
+import re
 import shlex
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from .scenario import Scenario
 from .study import METRICS, Study
 from .summary import format_summaries
 
@@ -53,20 +56,77 @@ def worst_row(rows: list[dict[str, Any]], metric: str) -> dict[str, Any] | None:
     return max(ok, key=lambda r: r[metric]) if ok else None
 
 
-def run_command(study: Study, row: dict[str, Any], assignments: tuple[str, ...],
-                controller_fmu: Path | None = None) -> str:
-    """The `fivebar run` command line that runs this row again, alone."""
+def run_command(study: Study, assignments: tuple[str, ...], *, native: bool = False,
+                fmu_dir: Path | None = None, scenario_file: Path | None = None) -> str:
+    """The `fivebar run` command line that runs a row again, alone: its scenario (a file
+    written by `scenario_toml` when the options cannot say it), FMUs, grid and --set values."""
     words = ["fivebar", "run"]
-    if study.scenario_argument not in (None, "paper"):
-        words.append(str(study.scenario_path))
-    words += ["--stop-time", repr(study.scenario.stop_time), "--step",
-              repr(study.scenario.step)]
+    if scenario_file is not None:  # its own FMUs, grid and settle time
+        words.append(str(scenario_file))
+    else:
+        if study.scenario_argument not in (None, "paper"):
+            words.append(str(Path(study.scenario_path).resolve()))
+        if fmu_dir is not None:
+            words += ["--fmu-dir", str(Path(fmu_dir).resolve())]
+        if native:
+            words.append("--native")
+        words += ["--stop-time", repr(study.scenario.stop_time), "--step",
+                  repr(study.scenario.step)]
     if assignments:
         words += ["--set", *assignments]
-    line = " ".join(shlex.quote(w) for w in words)
-    if controller_fmu is not None:
-        line += f"    # with {study.relative_to}'s FMU {controller_fmu}"
-    return line
+    return " ".join(shlex.quote(w) for w in words)
+
+
+def needs_scenario_file(study: Study, scenario: Scenario) -> bool:
+    """Whether `fivebar run`'s options cannot say how a run of the study is set up: another
+    controller FMU (--compare) or the study's own settle_time."""
+    from .scenario import load_scenario
+
+    base = load_scenario(study.scenario_path, fmu_dir=None)
+    settle = (study.scenario.summary or {}).get("settle_time")
+    changed_fmu = any(spec.fmu != study.scenario.instance(spec.name).fmu
+                      for spec in scenario.instances)
+    return changed_fmu or settle != (base.summary or {}).get("settle_time")
+
+
+def _toml(value: Any) -> str:
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, int):
+        return str(value)
+    if isinstance(value, float):
+        return repr(value) if math.isfinite(value) else (
+            "nan" if math.isnan(value) else "inf" if value > 0 else "-inf")
+    if isinstance(value, str):
+        return json.dumps(value, ensure_ascii=False)  # a valid TOML basic string
+    if isinstance(value, list | tuple):
+        return "[" + ", ".join(_toml(v) for v in value) + "]"
+    if isinstance(value, dict):
+        return "{ " + ", ".join(f"{_key(k)} = {_toml(v)}" for k, v in value.items()) + " }"
+    raise TypeError(f"no TOML for {value!r}")
+
+
+def _key(key: str) -> str:
+    return key if re.fullmatch(r"[A-Za-z0-9_-]+", key) else json.dumps(key)
+
+
+def scenario_toml(scenario: Scenario, header: str = "") -> str:
+    """The scenario as a scenario file (FMUs by absolute path), for `fivebar run`."""
+    lines = [f"# {line}" for line in header.splitlines()]
+    lines += ["connections = [", *(f"    {_toml(str(c))}," for c in scenario.connections), "]",
+              "", "[simulation]", f"name = {_toml(scenario.name)}",
+              f"start_time = {_toml(scenario.start_time)}",
+              f"stop_time = {_toml(scenario.stop_time)}", f"step = {_toml(scenario.step)}"]
+    for spec in scenario.instances:
+        lines += ["", f"[instances.{spec.name}]", f"fmu = {_toml(str(Path(spec.fmu).resolve()))}"]
+        if spec.parameters:
+            lines += ["", f"[instances.{spec.name}.parameters]"]
+            lines += [f"{_key(k)} = {_toml(v)}" for k, v in spec.parameters.items()]
+    for section in ("scene", "summary"):
+        table = getattr(scenario, section)
+        if table:
+            lines += ["", f"[{section}]", *(f"{_key(k)} = {_toml(v)}" for k, v in table.items())]
+    return "\n".join(lines) + "\n"
 
 
 def figures(rows: list[dict[str, Any]], study: Study, out: Path) -> list[Path]:

@@ -461,3 +461,129 @@ def test_a_scheduler_left_without_workers_ends_the_study_after_the_timeout(tmp_p
     finally:
         cluster.close()
     assert wait_until_gone(mark) == []
+
+
+# ---------------------------------------------------------------------------- "run it alone with"
+def test_a_written_scenario_reads_back_as_the_same_scenario(tmp_path, fmu_dir) -> None:
+    from dataclasses import replace
+
+    from cosim.scenario import load_scenario
+    from cosim.sweep_report import scenario_toml
+
+    study = load_study(write(tmp_path, 'stop_time = 0.5\nsettle_time = 0.25\nsamples = 2\n'
+                                       '[vary]\n"plant.m12" = "±20%"\n'), fmu_dir=fmu_dir)
+    scenario = replace(study.scenario, instances=tuple(
+        replace(s, parameters={**s.parameters, "Kp[1,1]": 2.5, "label": 'a "b"\\c'})
+        if s.name == "controller" else s for s in study.scenario.instances))
+    path = write(tmp_path, scenario_toml(scenario, "a header\nof two lines"), "s.toml")
+    again = load_scenario(path)
+    for field in ("name", "connections", "start_time", "stop_time", "step", "scene", "summary"):
+        assert getattr(again, field) == getattr(scenario, field), field
+    assert again.summary["settle_time"] == 0.25
+    for a, b in zip(again.instances, scenario.instances, strict=True):
+        assert (a.name, a.fmu, a.parameters) == (b.name, Path(b.fmu).resolve(), b.parameters)
+
+
+def test_the_printed_command_names_native_and_the_fmu_dir(tmp_path, fmu_dir) -> None:
+    from cosim.sweep_report import run_command
+
+    study = load_study(write(tmp_path, 'stop_time = 0.5\nsamples = 2\n[vary]\n'
+                                       '"plant.m12" = "±20%"\n'), fmu_dir=fmu_dir)
+    line = run_command(study, ("plant.m12=1.1",), native=True)
+    assert line == "fivebar run --native --stop-time 0.5 --step 0.001 --set plant.m12=1.1"
+    line = run_command(study, ("plant.m12=1.1",), fmu_dir=fmu_dir)
+    assert line.startswith(f"fivebar run --fmu-dir {fmu_dir.resolve()} --stop-time 0.5")
+
+
+def printed_runs(stdout: str) -> list[tuple[int, str, list[str]]]:
+    """(sample, gains, command words) of each "run it alone" line the sweep printed."""
+    import re
+    import shlex
+
+    lines = stdout.splitlines()
+    found = []
+    for i, line in enumerate(lines):
+        match = re.match(r"worst \w+ \(.*\): sample (\d+)(?:, gains (\S+))?; run it alone with",
+                         line) or re.match(r"\d+ run\(s\) failed; the first \(sample (\d+)"
+                                           r"(?:, gains (\S+))?\)", line)
+        if match:
+            found.append((int(match.group(1)), match.group(2) or "",
+                          shlex.split(lines[i + 1])))
+    return found
+
+
+def rerun(words: list[str], log: Path):
+    import subprocess
+    import sys
+
+    assert words[:2] == ["fivebar", "run"]
+    return subprocess.run([sys.executable, "-m", "cosim.cli", *words[1:], "--out", str(log),
+                           "--quiet"], capture_output=True, text=True, cwd=PROJECT, timeout=300)
+
+
+def rerun_metrics(words: list[str], log: Path) -> dict[str, float]:
+    """Run a printed `fivebar run ...` line and take the metrics its own log gives, with the
+    summary (settle time) that run recorded."""
+    import json
+
+    from cosim.runlog import read_run
+    from cosim.summary import SummarySpec, metric_values
+
+    done = rerun(words, log)
+    assert done.returncode == 0, done.stderr
+    run = read_run(log)
+    summary = json.loads(run.metadata["fivebar.run"]["scenario"])["summary"]
+    return metric_values(SummarySpec.from_dict(summary), run.column)
+
+
+@pytest.mark.slow
+def test_the_printed_command_reproduces_the_row(tmp_path, fmu_dir) -> None:
+    """With the study's own settle_time, --fmu-dir and --compare (a controller FMU that
+    `fivebar run` cannot take by option): the printed line gives the row's metrics again."""
+    from sweep_helpers import same
+    from test_sweep_compare import with_gains
+
+    from cosim.study import METRICS
+    from fmu_src.model.control import PAPER_KP, PAPER_KV
+
+    paper = with_gains(fmu_dir / "FiveBarController.fmu", tmp_path / "PaperGains.fmu",
+                       PAPER_KP, PAPER_KV)
+    cases = {
+        "compare": ('stop_time = 0.5\nsettle_time = 0.25\nsamples = 2\nseed = 3\n[vary]\n'
+                    '"plant.m12" = "±20%"\n"plant.theta21_start" = [1.1, 2.3]\n',
+                    ["--compare", str(fmu_dir / "FiveBarController.fmu"), str(paper)]),
+        "options": ('stop_time = 0.5\nsamples = 2\nseed = 3\n[vary]\n"plant.m12" = "±20%"\n',
+                    []),
+    }
+    for name, (text, extra) in cases.items():
+        study = write(tmp_path, text, f"{name}.toml")
+        out = tmp_path / f"{name}.parquet"
+        mark = new_mark()
+        proc = subprocess_sweep(study, out, fmu_dir, mark, *extra)
+        rows = {(r["sample"], r["gains"]): r for r in read_rows(out)}
+        printed = printed_runs(proc.stdout)
+        assert printed, proc.stdout
+        for sample, gains, words in printed:
+            row = rows[sample, gains]
+            assert ("-scenarios" in " ".join(words)) == (name == "compare"), words
+            log = tmp_path / f"{name}-{sample}-{gains.replace(':', '-')}.mcap"
+            if row["status"] != "ok":  # the failed run fails alike, with the same message
+                done = rerun(words, log)
+                assert done.returncode != 0
+                assert row["message"].splitlines()[0] in done.stderr, done.stderr
+                continue
+            alone = rerun_metrics(words, log)
+            for metric in METRICS:
+                assert same(row[metric], alone[metric]), (name, sample, gains, metric)
+        assert wait_until_gone(mark) == []
+
+
+def subprocess_sweep(study: Path, out: Path, fmu_dir: Path, mark: str, *extra: str):
+    import subprocess
+
+    proc = subprocess.run(sweep_command(study, "--out", out, "--fmu-dir", fmu_dir,
+                                        "--workers", "1", "--quiet", *extra),
+                          capture_output=True, text=True, env=environment(mark), cwd=PROJECT,
+                          timeout=600)
+    assert proc.returncode == 0, proc.stderr
+    return proc

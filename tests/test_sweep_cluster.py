@@ -110,7 +110,8 @@ def test_local_cluster_rows_equal_runs_one_by_one(small, fmu_dir) -> None:
         assert row["wall_time"] > 0
     # the summary names every gain set and the worst run comes as a fivebar run line
     assert "baseline" in proc.stdout and "paper" in proc.stdout
-    assert "fivebar run --stop-time 1.0 --step 0.001 --set" in proc.stdout
+    # (the study's own settle_time: the line runs a scenario file written beside the results)
+    assert f"fivebar run {root / 'local-scenarios'}/" in proc.stdout and "--set" in proc.stdout
 
 
 def _paper_summary():
