@@ -206,7 +206,8 @@ def study_identity(study: Study) -> dict[str, str]:
     """What a study file says about its runs, item by item (the FMUs are left out: their
     SHA-256 is in each row's run_key, and a changed FMU's runs are meant to run again)."""
     settle = (study.scenario.summary or {}).get("settle_time")
-    identity = {"scenario": str(study.scenario_path or study.scenario_argument),
+    scenario = Path(study.scenario_path).resolve() if study.scenario_path else None
+    identity = {"scenario": str(scenario or study.scenario_argument),
                 "stop_time": repr(study.scenario.stop_time), "step": repr(study.scenario.step),
                 "settle_time": repr(settle), "samples": repr(study.samples),
                 "seed": repr(study.seed), "relative_to": study.relative_to}
