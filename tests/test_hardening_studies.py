@@ -244,7 +244,7 @@ def test_workers_are_capped_at_the_cores_unless_asked(options, started, tmp_path
     monkeypatch.setattr(runner, "cores_available", lambda: 2)
     asked = {}
 
-    def connect(scheduler, workers, say, **kwargs):
+    def connect(scheduler, workers, say, *args, **kwargs):
         asked["workers"] = workers
         raise Stop
 
