@@ -5,7 +5,8 @@ made and checked completely before the cluster is even started: a bad study file
 task. Runs go to a `distributed.LocalCluster` (one process per worker, one thread each), or to
 the scheduler named by --scheduler; their rows come back as they finish and the results file
 is rewritten (atomically) at most once a second, so an interrupted study keeps what it did and
-`--resume` runs only the rest.
+`--resume` runs only the rest. One sweep at a time writes a results file (OutputLock), and a
+study too large to start unasked is refused before a sample is drawn (check_study_size).
 """
 
 from __future__ import annotations
