@@ -382,8 +382,14 @@ def make_parser() -> argparse.ArgumentParser:
                             "local cluster)")
     sweep.add_argument("--workers", type=int, metavar="N",
                        help="worker processes of the local cluster (default: one per core)")
+    sweep.add_argument("--worker-timeout", type=float, default=60.0, metavar="SECONDS",
+                       help="with --scheduler: end the study (rows kept) when the scheduler has "
+                            "had no worker this long (default 60; inf: wait as long as it "
+                            "takes)")
     sweep.add_argument("--resume", action="store_true",
                        help="keep the runs already in --out and run only the others")
+    sweep.add_argument("--overwrite", action="store_true",
+                       help="discard the rows of an existing --out and run the whole study")
     sweep.add_argument("--log-runs", metavar="DIR",
                        help="write every run's MCAP log into DIR (on the worker's machine)")
     sweep.add_argument("--compare", nargs="+", metavar="CONTROLLER.fmu",
@@ -394,6 +400,12 @@ def make_parser() -> argparse.ArgumentParser:
                             "built and designed into the per-user cache")
     sweep.add_argument("--figures", metavar="DIR",
                        help="directory for the figures (default: OUT-figures beside --out)")
+    sweep.add_argument("--oversubscribe", action="store_true",
+                       help="start all --workers even when they are more than the cores")
+    sweep.add_argument("--allow-large-run", action="store_true",
+                       help="start the study even when a run, or the study, is estimated too "
+                            "large (a run: as for `fivebar run`; the study: 2 GB of tasks in "
+                            "memory or a day of run time)")
     sweep.add_argument("--quiet", action="store_true", help="no progress bar")
     sweep.set_defaults(func=_cmd_sweep)
 
