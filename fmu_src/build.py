@@ -20,6 +20,7 @@ from pathlib import Path
 
 from fmu_src.exit_fix import patch_fmu
 from fmu_src.model.control import BASELINE_KP, BASELINE_KV
+from fmu_src.wrapper_guard import guard_fmu
 
 SOURCE_DIR = Path(__file__).resolve().parent
 
@@ -108,8 +109,11 @@ def build_fmu(kind: FmuKind, out_dir: Path, source_dir: Path = SOURCE_DIR) -> Pa
                     del sys.modules[name]
     try:
         patch_fmu(partial)  # pythonfmu 0.7.0's use-after-free at exit; see exit_fix.py
-        _rewrite_entry(partial, MODEL_DESCRIPTION,
-                       finish_model_description(_read_entry(partial, MODEL_DESCRIPTION)))
+        xml = finish_model_description(_read_entry(partial, MODEL_DESCRIPTION))
+        _rewrite_entry(partial, MODEL_DESCRIPTION, xml)
+        # pythonfmu's wrapper after fmi2Fatal, and the statuses it cannot return: see
+        # wrapper_guard.c
+        guard_fmu(partial, kind.model_identifier, ET.fromstring(xml).get("guid"))
     except BaseException:
         partial.unlink(missing_ok=True)
         raise

@@ -233,17 +233,16 @@ class FiveBarController(glue.ModelSlave):
         }
 
     # --------------------------------------------------------------- lifecycle
-    def setup_experiment(self, start_time: float, stop_time=None, tolerance=None) -> None:
+    def _setup_experiment(self, start_time: float) -> None:
         self.time = float(start_time)
         self.integral = [0.0, 0.0]
         self._outputs = None
 
-    def exit_initialization_mode(self) -> None:
+    def _exit_initialization(self) -> None:
         self._config = self._configure()  # a bad set-up is reported here, before any step
         self._outputs = None
-        self.initialised = True
 
-    def do_step(self, current_time: float, step_size: float) -> bool:
+    def _do_step(self, current_time: float, step_size: float) -> bool:
         if not (math.isfinite(current_time) and math.isfinite(step_size) and step_size > 0.0):
             return self.fail_step(
                 f"{self.instance_name}: doStep(t = {current_time!r} s, h = {step_size!r} s): the "

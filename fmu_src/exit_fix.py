@@ -131,8 +131,12 @@ def patch_fmu(fmu: Path) -> list[str]:
         entries = [(info, zf.read(info)) for info in zf.infolist()]
     changed = []
     rewritten = []
+    libraries = [i.filename for i, _ in entries
+                 if i.filename.startswith(LINUX_BINARY_DIR) and i.filename.endswith(".so")]
+    # behind the guard (wrapper_guard.py) pythonfmu's library is <model>.pythonfmu.so
+    inner = [n for n in libraries if n.endswith(".pythonfmu.so")]
     for info, data in entries:
-        if info.filename.startswith(LINUX_BINARY_DIR) and info.filename.endswith(".so"):
+        if info.filename in (inner or libraries):
             try:
                 data, did = patch_library(data)
             except ExitFixError as exc:

@@ -6,9 +6,16 @@ loop) and writes no InitialUnknowns. `ModelSlave.to_xml` fixes all three at buil
 what each slave declares: units on every Real, `OUTPUT_DEPENDENCIES` for the direct
 feedthrough, and every output as an initial unknown.
 
-Error policy (pythonfmu's C layer maps every Python exception to fmi2Fatal, so exceptions are
-kept for set-up errors): a failed `do_step` logs the cause at status Error, leaves the state at
-the start of the step and returns fmi2Discard; the master may retry or stop.
+Error policy. pythonfmu's C layer maps every Python exception to fmi2Fatal, after which FMI
+forbids every call (and pythonfmu 0.7.0 crashed the host on the next one), and can return
+nothing but fmi2OK otherwise. So no exception leaves the FMI entry points of `ModelSlave`: a
+call the slave refuses (out of order, an unknown or wrong-type value reference, an output
+set, a bad set-up, a failure of the model) logs its cause at status Error and returns a
+harmless value, and the build's guard in front of pythonfmu's wrapper (wrapper_guard.c)
+turns "returned, but logged an Error" into fmi2Error, as the native FMUs return. A failed
+`do_step` logs the cause at status Error, leaves the state at the start of the step and
+returns False (fmi2Discard); the master may retry or stop. The lifecycle is FMI 2.0's state
+machine, with the native FMUs' masks and messages (c/fmi2_glue.c, c/messages.h).
 """
 
 from __future__ import annotations
@@ -21,8 +28,25 @@ from types import ModuleType
 from typing import Any
 from xml.etree.ElementTree import Element, SubElement
 
-from pythonfmu import Fmi2Causality, Fmi2Slave, Fmi2Variability, Real, String
+from pythonfmu import Boolean, Fmi2Causality, Fmi2Slave, Fmi2Variability, Integer, Real, String
 from pythonfmu.enums import Fmi2Initial, Fmi2Status
+
+# FMI 2.0 co-simulation states, and the states each call is allowed in (c/fmi2_glue.c)
+INSTANTIATED = "instantiated"
+INITIALIZATION_MODE = "initialization mode"
+STEP_COMPLETE = "step complete"
+TERMINATED = "terminated"
+ALLOWED = {
+    "fmi2SetupExperiment": (INSTANTIATED,),
+    "fmi2EnterInitializationMode": (INSTANTIATED,),
+    "fmi2ExitInitializationMode": (INITIALIZATION_MODE,),
+    "fmi2DoStep": (STEP_COMPLETE,),
+    "fmi2Terminate": (INITIALIZATION_MODE, STEP_COMPLETE),
+    "set": (INSTANTIATED, INITIALIZATION_MODE, STEP_COMPLETE),
+    "get": (INSTANTIATED, INITIALIZATION_MODE, STEP_COMPLETE, TERMINATED),
+}
+# what a refused call hands back to pythonfmu's C layer (which needs one value per reference)
+REFUSED_VALUE = {"Real": float("nan"), "Integer": 0, "Boolean": False, "String": ""}
 
 
 def own_module(package: str, name: str, slave_file: str) -> ModuleType:
@@ -58,6 +82,12 @@ def own_module(package: str, name: str, slave_file: str) -> ModuleType:
     return module
 
 
+def _text(value: Any) -> str:
+    if not isinstance(value, str):
+        raise TypeError(f"a String value must be text, not {type(value).__name__}")
+    return value
+
+
 def _sha256(path: Path) -> str:
     return hashlib.sha256(path.read_bytes()).hexdigest()
 
@@ -73,6 +103,7 @@ class ModelSlave(Fmi2Slave):
         self.values: dict[str, Any] = {}  # inputs and parameters, by FMI name
         self._units: dict[str, str] = {}
         self.initialised = False  # set by exit_initialization_mode; reset re-creates us
+        self.state = INSTANTIATED
 
     # ------------------------------------------------------------------ variable access
     def value_getter(self, name: str) -> Callable[[], Any]:
@@ -172,18 +203,15 @@ class ModelSlave(Fmi2Slave):
         """Dictionaries holding the current value of every Real, by name (slaves override)."""
         raise NotImplementedError
 
-    def get_real(self, vrs: list[int]) -> list[float]:
+    def _read_reals(self, vrs: list[int]) -> list[float]:
         names = self._real_names()
+        picked = [names[vr] for vr in vrs]
         sources = self.real_values()
-        try:
-            picked = [names[vr] for vr in vrs]
-        except KeyError as exc:
-            raise TypeError(f"value reference {exc.args[0]} is not a Real variable") from None
         if len(sources) == 1:
             (first,) = sources
-            return [first[n] for n in picked]
+            return [float(first[n]) for n in picked]
         first, second = sources
-        return [first[n] if n in first else second[n] for n in picked]
+        return [float(first[n] if n in first else second[n]) for n in picked]
 
     def _real_names(self) -> dict[int, str]:
         names = getattr(self, "_names_by_vr", None)
@@ -191,6 +219,139 @@ class ModelSlave(Fmi2Slave):
             names = self._names_by_vr = {
                 vr: v.name for vr, v in self.vars.items() if isinstance(v, Real)}
         return names
+
+    # ------------------------------------------------------------------ FMI entry points
+    # What pythonfmu's C layer calls. None raises (see the module's error policy); the
+    # slaves implement the hooks _setup_experiment, _exit_initialization and _do_step.
+    def _refuse(self, message: str) -> None:
+        self.log_error(f"{self.instance_name}: {message}")
+
+    def _allowed(self, function: str, kind: str | None = None) -> bool:
+        if self.state in ALLOWED[kind or function]:
+            return True
+        self._refuse(f"{function} is not allowed in the current state of the instance "
+                     f"({self.state})")
+        return False
+
+    def _run(self, function: str, call: Callable[[], Any], refused: Any) -> Any:
+        """call(), or `refused` with the cause logged at status Error when it raises (a
+        model error the slave logged already is not logged twice)."""
+        before = len(self.log_queue)
+        try:
+            return call()
+        except Exception as exc:  # noqa: BLE001 - nothing may reach pythonfmu as Fatal
+            if not any(m.status == Fmi2Status.error for m in self.log_queue[before:]):
+                self._refuse(f"{function} failed: {exc}")
+            return refused
+
+    def _variables(self, function: str, vrs: list[int], kind: type) -> list | None:
+        """The variables of those value references, or None (refused) when one is unknown
+        or of another type."""
+        found = []
+        for vr in vrs:
+            var = self.vars.get(vr)
+            if not isinstance(var, kind):
+                self._refuse(f"value reference {vr} is not a {kind.__name__} variable of this "
+                             "FMU")
+                return None
+            found.append(var)
+        return found
+
+    def setup_experiment(self, start_time: float, stop_time: float | None = None,
+                         tolerance: float | None = None) -> None:
+        if self._allowed("fmi2SetupExperiment"):
+            self._run("fmi2SetupExperiment", lambda: self._setup_experiment(start_time), None)
+
+    def enter_initialization_mode(self) -> None:
+        if self._allowed("fmi2EnterInitializationMode"):
+            self.state = INITIALIZATION_MODE
+
+    def exit_initialization_mode(self) -> None:
+        """Leave initialisation mode; on failure the instance stays in it, to be fixed (set
+        a valid value) and retried."""
+        if not self._allowed("fmi2ExitInitializationMode"):
+            return
+        before = len(self.log_queue)
+        self._run("fmi2ExitInitializationMode", self._exit_initialization, None)
+        if not any(m.status == Fmi2Status.error for m in self.log_queue[before:]):
+            self.state = STEP_COMPLETE
+            self.initialised = True
+
+    def do_step(self, current_time: float, step_size: float) -> bool:
+        # a refused call returns True: the guard turns the logged Error into fmi2Error (False
+        # would be fmi2Discard, "this step cannot be taken", which is not what went wrong)
+        if not self._allowed("fmi2DoStep"):
+            return True
+        return bool(self._run("fmi2DoStep", lambda: self._do_step(current_time, step_size),
+                              True))
+
+    def terminate(self) -> None:
+        if self._allowed("fmi2Terminate"):
+            self.state = TERMINATED
+
+    def get_real(self, vrs: list[int]) -> list[float]:
+        refused = [REFUSED_VALUE["Real"]] * len(vrs)
+        if not self._allowed("fmi2GetReal", "get") or (
+                self._variables("fmi2GetReal", vrs, Real) is None):
+            return refused
+        return self._run("fmi2GetReal", lambda: self._read_reals(vrs), refused)
+
+    def get_string(self, vrs: list[int]) -> list[str]:
+        refused = [REFUSED_VALUE["String"]] * len(vrs)
+        variables = (self._variables("fmi2GetString", vrs, String)
+                     if self._allowed("fmi2GetString", "get") else None)
+        if variables is None:
+            return refused
+        return self._run("fmi2GetString", lambda: [str(v.getter()) for v in variables],
+                         refused)
+
+    def get_integer(self, vrs: list[int]) -> list[int]:
+        if self._allowed("fmi2GetInteger", "get"):
+            self._variables("fmi2GetInteger", vrs, Integer)  # there are none: refused
+        return [REFUSED_VALUE["Integer"]] * len(vrs)
+
+    def get_boolean(self, vrs: list[int]) -> list[bool]:
+        if self._allowed("fmi2GetBoolean", "get"):
+            self._variables("fmi2GetBoolean", vrs, Boolean)
+        return [REFUSED_VALUE["Boolean"]] * len(vrs)
+
+    def _set(self, function: str, vrs: list[int], values: list, kind: type,
+             convert: Callable[[Any], Any]) -> None:
+        if not self._allowed(function, "set"):
+            return
+        variables = self._variables(function, vrs, kind)
+        if variables is None:
+            return
+        for var in variables:
+            if var.setter is None or var.causality == Fmi2Causality.output:
+                self._refuse(f"variable {var.name} is an output and cannot be set")
+                return
+        for var, value in zip(variables, values, strict=True):
+            if self._run(function, lambda var=var, value=value: var.setter(convert(value)),
+                         False) is False:
+                return
+
+    def set_real(self, vrs: list[int], values: list[float]) -> None:
+        self._set("fmi2SetReal", vrs, values, Real, float)
+
+    def set_string(self, vrs: list[int], values: list[str]) -> None:
+        self._set("fmi2SetString", vrs, values, String, _text)
+
+    def set_integer(self, vrs: list[int], values: list[int]) -> None:
+        self._set("fmi2SetInteger", vrs, values, Integer, int)
+
+    def set_boolean(self, vrs: list[int], values: list[bool]) -> None:
+        self._set("fmi2SetBoolean", vrs, values, Boolean, bool)
+
+    # the hooks (slaves override)
+    def _setup_experiment(self, start_time: float) -> None:
+        """fmi2SetupExperiment: the start time."""
+
+    def _exit_initialization(self) -> None:
+        """Check the set-up and build the model from it; raise (after logging) to refuse."""
+
+    def _do_step(self, current_time: float, step_size: float) -> bool:
+        raise NotImplementedError
 
     # ------------------------------------------------------------------ errors
     def fail_step(self, message: str) -> bool:

@@ -112,16 +112,15 @@ class FiveBarPlant(glue.ModelSlave):
 
     _start_time = 0.0
 
-    def setup_experiment(self, start_time: float, stop_time=None, tolerance=None) -> None:
+    def _setup_experiment(self, start_time: float) -> None:
         self._start_time = float(start_time)
         self.dae = None
 
-    def exit_initialization_mode(self) -> None:
+    def _exit_initialization(self) -> None:
         self._initialise()
-        self.initialised = True
         self.log(f"{self.instance_name}: {self.report.message()}")
 
-    def do_step(self, current_time: float, step_size: float) -> bool:
+    def _do_step(self, current_time: float, step_size: float) -> bool:
         if self.dae is None:
             self._initialise()
         if abs(current_time - self.dae.time) > 1e-9 * max(1.0, abs(current_time)):

@@ -137,7 +137,7 @@ def invalid_accesses_in_fmu_binaries(valgrind_log: str) -> list[str]:
     records = re.split(r"\n==\d+== \n", valgrind_log)
     return [r for r in records
             if re.search(r"Invalid (read|write|free)", r)
-            and re.search(r"binaries/linux64/\w+\.so", r)]
+            and re.search(r"binaries/linux64/[\w.]+\.so", r)]
 
 
 SHIPPED_SCENARIO = Path(__file__).resolve().parents[1] / "cosim" / "scenarios" / "paper.toml"

@@ -286,7 +286,9 @@ def test_gains_are_tunable_during_the_run_but_fixed_parameters_are_not(controlle
     u1_new = ctrl.get("u1")[0]
     assert u1_new == pytest.approx(-(10.0 * e1 + 0.0 * e2) - (2.5 * ed1), rel=1e-12)
     assert u1_new != u1
-    ctrl.set(radius=0.02)  # refused at status Error, not fmi2Fatal: the instance goes on
+    with pytest.raises(FMICallException) as refused:  # fmi2Error, not Fatal: it goes on
+        ctrl.set(radius=0.02)
+    assert refused.value.status == 3
     assert (3, f"{ctrl.fmu.instanceName}: parameter radius is fixed and cannot be set "
             "after initialisation; set it before fmi2ExitInitializationMode (or reset "
             "the instance)") in ctrl.log

@@ -39,8 +39,10 @@ WHEEL_BINARY = (Path(pythonfmu.__file__).parent / "resources" / "binaries" / "li
 
 
 def linux_binary(fmu: Path) -> tuple[str, bytes]:
+    """pythonfmu's library in the FMU (behind the build's guard, fmu_src/wrapper_guard.py)."""
     with zipfile.ZipFile(fmu) as zf:
-        name = next(n for n in zf.namelist() if n.startswith("binaries/linux64/"))
+        (name,) = [n for n in zf.namelist()
+                   if n.startswith("binaries/linux64/") and n.endswith(".pythonfmu.so")]
         return name, zf.read(name)
 
 

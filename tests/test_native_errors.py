@@ -1,6 +1,8 @@
 """Same behaviour, same errors: every check of the pythonfmu FMUs gives the same message
-through the logger in the native FMUs, with fmi2Error for a bad set-up (pythonfmu can only
-say fmi2Fatal) and fmi2Discard for a step that cannot be taken (as pythonfmu does)."""
+through the logger and the same status as in the native FMUs: fmi2Error for a bad set-up or
+a refused call (the pythonfmu slaves log it and return; the build's guard in front of
+pythonfmu's wrapper returns fmi2Error, fmu_src/wrapper_guard.c) and fmi2Discard for a step
+that cannot be taken."""
 
 from __future__ import annotations
 
@@ -121,12 +123,11 @@ CONTROLLER_STEPS = {
 }
 
 
-def _compare(native: Path, python: Path, script, expected_native: int,
-             expected_python: tuple[int, ...]) -> str:
+def _compare(native: Path, python: Path, script, expected: int) -> str:
     n_status, n_lines = run_case(native, script)
     p_status, p_lines = run_case(python, script)
-    assert p_status in expected_python, p_lines
-    assert n_status == expected_native, n_lines
+    assert p_status == expected, p_lines
+    assert n_status == expected, n_lines
     assert n_lines == p_lines
     assert n_lines, "the refusal must say why"
     return n_lines[-1][1]
@@ -134,16 +135,14 @@ def _compare(native: Path, python: Path, script, expected_native: int,
 
 @pytest.mark.parametrize("case", PLANT_SETUP)
 def test_plant_set_up_errors(native_dir: Path, plant_fmu: Path, case: str) -> None:  # noqa: F811
-    _compare(native_dir / "FiveBarPlant.fmu", plant_fmu, set_up(**PLANT_SETUP[case]),
-             ERROR, (FATAL,))
+    _compare(native_dir / "FiveBarPlant.fmu", plant_fmu, set_up(**PLANT_SETUP[case]), ERROR)
 
 
 @pytest.mark.parametrize("case", PLANT_STEPS)
 def test_plant_steps_that_cannot_be_taken_are_discarded(native_dir: Path, plant_fmu: Path,  # noqa: F811
                                                          case: str) -> None:
     said = _compare(native_dir / "FiveBarPlant.fmu", plant_fmu,
-                    after_start(PLANT_STEPS[case], **PLANT_STEP_PARAMETERS.get(case, {})),
-                    DISCARD, (DISCARD,))
+                    after_start(PLANT_STEPS[case], **PLANT_STEP_PARAMETERS.get(case, {})), DISCARD)
     if case in PLANT_STEP_CAUSES:  # the cause, and not "singularity" far from one
         assert PLANT_STEP_CAUSES[case] in said and "singularity" not in said, said
 
@@ -151,37 +150,36 @@ def test_plant_steps_that_cannot_be_taken_are_discarded(native_dir: Path, plant_
 @pytest.mark.parametrize("case", CONTROLLER_SETUP)
 def test_controller_set_up_errors(native_dir: Path, controller_fmu: Path, case: str) -> None:  # noqa: F811
     _compare(native_dir / "FiveBarController.fmu", controller_fmu,
-             set_up(**CONTROLLER_SETUP[case]), ERROR, (FATAL,))
+             set_up(**CONTROLLER_SETUP[case]), ERROR)
 
 
 @pytest.mark.parametrize("case", CONTROLLER_USE)
 def test_controller_refuses_impossible_measurements(
         native_dir: Path, controller_fmu: Path, case: str) -> None:  # noqa: F811
     _compare(native_dir / "FiveBarController.fmu", controller_fmu,
-             after_start(CONTROLLER_USE[case]), ERROR, (FATAL,))
+             after_start(CONTROLLER_USE[case]), ERROR)
 
 
 @pytest.mark.parametrize("case", CONTROLLER_STEPS)
 def test_controller_steps_that_cannot_be_taken_are_discarded(
         native_dir: Path, controller_fmu: Path, case: str) -> None:  # noqa: F811
     _compare(native_dir / "FiveBarController.fmu", controller_fmu,
-             after_start(CONTROLLER_STEPS[case]), DISCARD, (DISCARD,))
+             after_start(CONTROLLER_STEPS[case]), DISCARD)
 
 
 @pytest.mark.parametrize("name", ["FiveBarPlant.fmu", "FiveBarController.fmu"])
 def test_fixed_parameters_are_refused_after_initialisation(
         native_dir: Path, fmu_dir: Path, name: str) -> None:  # noqa: F811
     script = after_start(lambda inst: inst.set(l11=0.2))
-    # pythonfmu can only raise (fmi2Fatal) or return fmi2OK: its setter logs the refusal at
-    # status Error and returns, so the instance stays usable, as the native one does
-    _compare(native_dir / name, fmu_dir / name, script, ERROR, (OK,))
-    # and the native instance goes on: the refusal changed nothing
-    inst = Instance(native_dir / name, "goes_on")
-    inst.initialise()
-    assert attempt(lambda: inst.set(l11=0.2)) == ERROR
-    assert inst.get("l11") == [0.102]
-    inst.step(1e-3)
-    inst.close()
+    _compare(native_dir / name, fmu_dir / name, script, ERROR)
+    # and the instance goes on: the refusal changed nothing
+    for fmu in (native_dir / name, fmu_dir / name):
+        inst = Instance(fmu, "goes_on")
+        inst.initialise()
+        assert attempt(lambda inst=inst: inst.set(l11=0.2)) == ERROR
+        assert inst.get("l11") == [0.102]
+        inst.step(1e-3)
+        inst.close()
 
 
 def test_fault_injection_warns_once_with_the_same_message(native_dir: Path,  # noqa: F811
@@ -192,13 +190,16 @@ def test_fault_injection_warns_once_with_the_same_message(native_dir: Path,  # n
             inst.get("tau1")
             inst.step(1e-3)
         return OK if all(math.isnan(x) for x in inst.get("tau1", "tau2")) else ERROR
-    _compare(native_dir / "FiveBarController.fmu", controller_fmu, script, OK, (OK,))
+    _compare(native_dir / "FiveBarController.fmu", controller_fmu, script, OK)
 
 
-def test_native_only_refusals_return_error_not_fatal(native_dir: Path) -> None:  # noqa: F811
-    """What pythonfmu answers with fmi2Fatal ('NoneType' object is not callable, a
-    TypeError): an output set, an unknown value reference, a call out of order."""
-    inst = Instance(native_dir / "FiveBarController.fmu", "native_only")
+@pytest.mark.parametrize("backend", ["python", "native"])
+def test_misuse_is_refused_with_error_not_fatal(native_dir: Path, controller_fmu: Path,  # noqa: F811
+                                                backend: str) -> None:
+    """What pythonfmu's own slave base answered with fmi2Fatal ('NoneType' object is not
+    callable, a TypeError): an output set, an unknown value reference, a call out of order."""
+    fmu = controller_fmu if backend == "python" else native_dir / "FiveBarController.fmu"
+    inst = Instance(fmu, "misuse")
     inst.initialise()
     assert attempt(lambda: inst.set(tau1=1.0)) == ERROR
     assert attempt(lambda: inst.fmu.getReal([999])) == ERROR

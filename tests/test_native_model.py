@@ -101,6 +101,14 @@ def outcome(function, *args):
         return type(exc), str(exc)
 
 
+def slave_outcome(slave, function, *args):
+    """(refused, result) of an FMI entry point of a pythonfmu slave, which never raises: it
+    refuses by logging at status Error (fmu_src/fmi_glue.py)."""
+    before = len(slave.log_queue)
+    result = function(*args)
+    return any(m.status == 3 for m in slave.log_queue[before:]), result
+
+
 def test_parameters_and_their_checks_agree(lib) -> None:
     rng = np.random.default_rng(1)
     why = ctypes.create_string_buffer(2048)
@@ -354,6 +362,7 @@ def test_the_controller_fmu_agrees_with_the_python_slave_at_random_states(
                    "working_mode1": str(rng.choice(["left", "right"])),
                    "working_mode2": str(rng.choice(["left", "right"]))}
         python = FiveBarController(instance_name="x", resources=None)
+        python.enter_initialization_mode()
         native.reset()
         native.setupExperiment(startTime=0.0)
         native.enterInitializationMode()
@@ -364,9 +373,9 @@ def test_the_controller_fmu_agrees_with_the_python_slave_at_random_states(
             python.set_string([vr[name]], [value])
         native.setString([vr[n] for n in strings], list(strings.values()))
         log.clear()
-        kind, message = outcome(python.exit_initialization_mode)
+        said_no, _ = slave_outcome(python, python.exit_initialization_mode)
         status = native.dll.fmi2ExitInitializationMode(ctypes.c_void_p(native.component))
-        if kind is not None:
+        if said_no:
             assert status == 3 and log == [m.msg for m in python.log_queue if m.status == 3]
             refused += 1
             continue
@@ -378,11 +387,12 @@ def test_the_controller_fmu_agrees_with_the_python_slave_at_random_states(
             python.set_real([vr[n] for n in measured], list(measured.values()))
             native.setReal([vr[n] for n in measured], list(measured.values()))
             log.clear()
-            kind, values = outcome(python.get_real, [vr[n] for n in outputs])
+            said_no, values = slave_outcome(python, python.get_real,
+                                            [vr[n] for n in outputs])
             out = (D * len(outputs))()
             status = native.dll.fmi2GetReal(ctypes.c_void_p(native.component), output_vrs,
                                             len(outputs), out)
-            if kind is not None:
+            if said_no:
                 assert status == 3 and log[-1] == python.log_queue[-1].msg
                 refused += 1
                 break

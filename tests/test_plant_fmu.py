@@ -226,7 +226,9 @@ def test_fixed_parameters_cannot_be_changed_after_initialisation(plant_fmu: Path
         plant.set(tau1=0.002)
         plant.step(1e-3)
     before = plant.get(*STATE)
-    plant.set(l11=0.11)  # refused at status Error, not fmi2Fatal: the instance goes on
+    with pytest.raises(FMICallException) as refused:  # fmi2Error, not Fatal: it goes on
+        plant.set(l11=0.11)
+    assert refused.value.status == 3
     assert (3, f"{plant.fmu.instanceName}: parameter l11 is fixed and cannot be set "
             "after initialisation; set it before fmi2ExitInitializationMode (or reset "
             "the instance)") in plant.log
