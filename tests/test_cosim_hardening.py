@@ -206,11 +206,11 @@ def test_a_setup_error_shows_its_cause_first_and_once(tmp_path, fmu_dir, control
     assert proc.returncode == 1
     lines = proc.stderr.splitlines()
     assert lines[0] == f"error: {cause}"
-    assert lines[1].startswith("  (controller: fmi2GetReal returned fmi2Fatal at t = 0 s during "
+    assert lines[1].startswith("  (controller: fmi2GetReal returned fmi2Error at t = 0 s during "
                                "set-up, in initialisation mode; the run stops here")
     assert len(lines) == 2 and proc.stderr.count("is not finite") == 1
     verbose = fivebar(*args, "--verbose", cwd=tmp_path)
-    assert "Fatal py exception encountered" in verbose.stderr  # the rest, when asked for
+    assert verbose.stderr.count(cause) == 2  # the FMU's own line, as it logged it, too
     assert verbose.stderr.splitlines()[-2] == f"error: {cause}"
 
 

@@ -122,7 +122,7 @@ def test_fmpy_as_it_is_hands_the_controller_zero_angles(system, tmp_path: Path) 
     _, ssp, _ = system
     report = fmpy_as_it_is(ssp, tmp_path)
     assert float(report["theta11_start"]) == 2.3
-    assert report["error"] == "fmi2GetReal failed with status 4 (fatal)."
+    assert report["error"] == "fmi2GetReal failed with status 3 (error)."
     name, time, inputs = report["last"]
     assert (name, time) == ("controller", 0.0)
     assert inputs == {"theta11": 0.0, "theta21": 0.0, "omega11": 0.0, "omega21": 0.0}
