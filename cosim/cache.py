@@ -59,7 +59,8 @@ def cache_key(native: bool = False) -> str:
     from fmu_src.build import source_digest
 
     build_steps = b"".join((PROJECT / "fmu_src" / name).read_bytes()
-                           for name in ("build.py", "exit_fix.py"))
+                           for name in ("build.py", "exit_fix.py", "wrapper_guard.py",
+                                        "wrapper_guard.c"))
     parts = [source_digest(), hashlib.sha256(build_steps).hexdigest(),
              design_sources_digest(), " ".join(DEMO_DESIGN), _tool_versions()]
     if native:

@@ -21,6 +21,7 @@ import ctypes
 import json
 import math
 import random
+import shutil
 import sys
 import tempfile
 from dataclasses import dataclass
@@ -291,6 +292,7 @@ def main() -> None:
         out.flush()
     out.write(json.dumps({"finished": count}) + "\n")
     out.flush()
+    shutil.rmtree(host.unzip, ignore_errors=True)  # the library stays mapped
 
 
 if __name__ == "__main__":
