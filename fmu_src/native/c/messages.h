@@ -13,7 +13,8 @@
 #define MSG_FIXED_PARAMETER \
     "{s}: parameter {s} is fixed and cannot be set after initialisation; set it before " \
     "fmi2ExitInitializationMode (or reset the instance)"
-/* native only: pythonfmu could only answer these with fmi2Fatal */
+/* fmu_src/fmi_glue.py, ModelSlave's FMI entry points (pythonfmu's own base class raised, and
+ * its wrapper answered with fmi2Fatal) */
 #define MSG_SET_OUTPUT "{s}: variable {s} is an output and cannot be set"
 #define MSG_UNKNOWN_VR "{s}: value reference {d} is not a {s} variable of this FMU"
 #define MSG_NOT_ALLOWED "{s}: {s} is not allowed in the current state of the instance ({s})"

@@ -326,9 +326,11 @@ static FbStatus dae_initialise(ModelInstance *m, PlantDae *d, char *why, char *r
     th22 = fb_wrap_near(th22, guess22);
     const double q[4] = {th11, th21, th12, th22};
     if ((status = check_singularity(d, q, m->data.model.start_time, why)) != FB_OK) return status;
-    double w12, w22;
-    if ((status = fb_passive_rates(p, q, start[2], start[3], &w12, &w22, why)) != FB_OK)
+    /* the passive rates of the report: the model's own (Phi_q q' = 0, as in every step) */
+    double terms[FB_N_TERMS];
+    if ((status = fb_reduced_terms(p, q, start[2], start[3], terms, why)) != FB_OK)
         return status;
+    double w12 = terms[11], w22 = terms[12];
     d->mode_up = sin(th22 - th12) > 0.0;
     d->y[0] = th11; d->y[1] = th21; d->y[2] = start[2]; d->y[3] = start[3];
     d->passive[0] = th12;
