@@ -15,8 +15,8 @@
  *   Python method returned) or fmi2Fatal (it raised). The slaves (fmu_src/fmi_glue.py) log
  *   a refusal at status fmi2Error and return; a call that returned fmi2OK after the slave
  *   logged at fmi2Error or worse returns fmi2Error. (A discarded step stays fmi2Discard.)
- * - Messages reach the host as text ("%s"), not as a printf format (pythonfmu passes the
- *   message as the format: a '%' in it made the host's formatter read missing arguments);
+ * - Messages reach the host with every '%' doubled (pythonfmu passes the message as the
+ *   printf format: a '%' in it made the host's formatter read arguments that are not there);
  *   errors and warnings are logged even with logging off (pythonfmu dropped every message).
  * - What a C wrapper can check before Python sees it: the instantiation token, NULL arrays,
  *   NULL or non-UTF-8 strings (Py_BuildValue("s") fails on them and pythonfmu goes on with
@@ -77,26 +77,41 @@ static struct {
 } api;
 static pthread_mutex_t api_lock = PTHREAD_MUTEX_INITIALIZER;
 
-static void say(Guard *g, fmi2Status status, const char *format, ...) {
+/* pass a text on to the host. The host reads the message as a printf format: each '%' is
+ * doubled (as the native FMUs do), so that a host that formats it prints the text, and one
+ * that prints it as it is still shows it (pythonfmu passed the text itself as the format) */
+static void forward(Guard *g, fmi2String instance, fmi2Status status, fmi2String category,
+                    const char *text) {
     if (g->host.logger == NULL || (status == fmi2OK && !g->logging_on)) return;
+    char *escaped = malloc(2 * strlen(text) + 1);
+    if (escaped == NULL) return;
+    char *out = escaped;
+    for (const char *c = text; *c; c++) {
+        if (*c == '%') *out++ = '%';
+        *out++ = *c;
+    }
+    *out = '\0';
+    g->host.logger(g->host.componentEnvironment, instance ? instance : g->name, status,
+                   category, escaped);
+    free(escaped);
+}
+
+static void say(Guard *g, fmi2Status status, const char *format, ...) {
     char text[1024];
     va_list args;
     va_start(args, format);
     vsnprintf(text, sizeof text, format, args);
     va_end(args);
-    g->host.logger(g->host.componentEnvironment, g->name, status,
-                   status == fmi2Error ? "logStatusError" : "logAll", "%s", text);
+    forward(g, g->name, status, status == fmi2Error ? "logStatusError" : "logAll", text);
 }
 
-/* pythonfmu's logger: remember the worst status, pass the text on as text */
+/* pythonfmu's logger: remember the worst status, pass the text on */
 static void guard_logger(fmi2ComponentEnvironment env, fmi2String instance, fmi2Status status,
                          fmi2String category, fmi2String message, ...) {
     Guard *g = env;
     if (g == NULL) return;
     if (status > g->logged && status <= fmi2Pending) g->logged = status;
-    if (g->host.logger == NULL || (status == fmi2OK && !g->logging_on)) return;
-    g->host.logger(g->host.componentEnvironment, instance ? instance : g->name, status,
-                   category, "%s", message ? message : "");
+    forward(g, instance, status, category, message ? message : "");
 }
 
 static void anchor(void) {} /* a hidden symbol: its address names this library's file */

@@ -165,6 +165,23 @@ def test_the_issues_sequence_is_refused_with_error_and_the_instance_goes_on(
     shutil.rmtree(inst.unzip, ignore_errors=True)
 
 
+@pytest.mark.parametrize("backend", ["python", "native"])
+def test_a_percent_sign_in_a_message_reaches_the_host_as_text(
+        controller_fmu: Path, native_dir: Path, backend: str) -> None:  # noqa: F811
+    """The logger's message is a printf format; pythonfmu passed the text itself as the
+    format, so "%s%n" in a logged value made the host's formatter read (and write through)
+    arguments that are not there."""
+    fmu = controller_fmu if backend == "python" else native_dir / "FiveBarController.fmu"
+    inst = Instance(fmu, "percent")
+    inst.enter()
+    inst.fmu.setString([inst.vr["assembly_mode"]], ["100%s%n%d"])
+    assert raw(inst, "fmi2ExitInitializationMode") == ERROR
+    assert "assembly_mode = '100%s%n%d' must be 'up' or 'down'" in inst.messages()
+    inst.fmu.freeInstance()
+    inst.closed = True
+    shutil.rmtree(inst.unzip, ignore_errors=True)
+
+
 def test_the_pythonfmu_fmus_refuse_the_fmu_state_functions(controller_fmu: Path) -> None:
     """They declare canGetAndSetFMUstate="false"; pythonfmu's wrapper would still hand out
     raw PyObject pointers and copy as many bytes as a host names."""
