@@ -5,8 +5,8 @@ the FMU's model identifier and GUID, takes its name; the guard loads pythonfmu's
 from its own directory. Why the guard exists, and what it checks: wrapper_guard.c.
 
 Only the Linux binary is guarded (the build can compile only for this machine); the
-Windows binary is pythonfmu's own. Without a C compiler the FMU is built unguarded, with a
-warning that says what that costs.
+Windows binary is pythonfmu's own. Without a C compiler (or with one that fails) the FMU is
+built unguarded, with a warning that says what that costs.
 """
 
 from __future__ import annotations
@@ -41,8 +41,16 @@ def compile_guard(output: Path, model_identifier: str, guid: str, compiler: str)
          "-o", str(output), str(GUARD_SOURCE), "-ldl", "-lpthread"],
         capture_output=True, text=True)
     if result.returncode != 0:
-        raise GuardBuildError(f"compiling the guard for {model_identifier} failed "
-                              f"({compiler}):\n{result.stderr or result.stdout}")
+        said = (result.stderr or result.stdout).strip() or "no output"
+        raise GuardBuildError(f"compiling the guard for {model_identifier} with {compiler} "
+                              f"failed (exit {result.returncode}: {said})")
+
+
+def _unguarded(model_identifier: str, why: str) -> None:
+    warnings.warn(
+        f"{model_identifier}.fmu: {why}; so pythonfmu's wrapper is not guarded: a call after fmi2Fatal "
+        "can crash the host, and refused calls return fmi2OK with their error logged",
+        stacklevel=3)
 
 
 def guard_fmu(fmu: Path, model_identifier: str, guid: str) -> bool:
@@ -61,14 +69,15 @@ def guard_fmu(fmu: Path, model_identifier: str, guid: str) -> bool:
             raise GuardBuildError(f"{fmu.name} has no {binary} to guard")
     compiler = find_compiler()
     if compiler is None:
-        warnings.warn(
-            f"{fmu.name}: no C compiler found (set CC or install gcc/clang), so pythonfmu's "
-            "wrapper is not guarded: a call after fmi2Fatal can crash the host, and refused "
-            "calls return fmi2OK with their error logged", stacklevel=2)
+        _unguarded(model_identifier, "no C compiler found (set CC or install gcc/clang)")
         return False
     with tempfile.TemporaryDirectory(prefix="fivebar_guard_") as tmp:
         guard = Path(tmp) / f"{model_identifier}.so"
-        compile_guard(guard, model_identifier, guid, compiler)
+        try:
+            compile_guard(guard, model_identifier, guid, compiler)
+        except GuardBuildError as exc:
+            _unguarded(model_identifier, str(exc))
+            return False
         tmp_fmu = fmu.with_name(fmu.name + ".guard")
         try:
             with zipfile.ZipFile(fmu) as zin, \
