@@ -48,8 +48,8 @@ def compile_guard(output: Path, model_identifier: str, guid: str, compiler: str)
 
 def _unguarded(model_identifier: str, why: str) -> None:
     warnings.warn(
-        f"{model_identifier}.fmu: {why}; so pythonfmu's wrapper is not guarded: a call after fmi2Fatal "
-        "can crash the host, and refused calls return fmi2OK with their error logged",
+        f"{model_identifier}.fmu: {why}; so pythonfmu's wrapper is not guarded: a call after "
+        "fmi2Fatal can crash the host, and refused calls return fmi2OK with their error logged",
         stacklevel=3)
 
 
