@@ -22,6 +22,7 @@ import shutil
 import subprocess
 import sys
 import textwrap
+import zipfile
 from pathlib import Path
 
 import pytest
@@ -276,3 +277,17 @@ def test_without_the_guard_the_same_sequences_crash_the_host(
     result = run_sequences(unguarded, 0, 10, tmp_path)
     assert result["crashes"], "pythonfmu 0.7.0's wrapper no longer crashes: revisit the guard"
     assert all(c["returncode"] != 0 for c in result["crashes"])
+
+
+def test_a_compiler_that_fails_builds_the_fmu_unguarded_with_a_warning(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    from fmu_src.build import PLANT, build_fmu
+
+    monkeypatch.setenv("CC", "false")
+    with pytest.warns(UserWarning, match=r"FiveBarPlant\.fmu: compiling the guard for "
+                      r"FiveBarPlant with \S*false failed \(exit 1: no output\); so "
+                      r"pythonfmu's wrapper is not guarded"):
+        fmu = build_fmu(PLANT, tmp_path)
+    with zipfile.ZipFile(fmu) as zf:
+        binaries = [n for n in zf.namelist() if n.startswith("binaries/linux64/")]
+    assert binaries == ["binaries/linux64/FiveBarPlant.so"]  # pythonfmu's own, exit-fixed
