@@ -203,15 +203,13 @@ class ModelSlave(Fmi2Slave):
         """Dictionaries holding the current value of every Real, by name (slaves override)."""
         raise NotImplementedError
 
-    def _read_reals(self, vrs: list[int]) -> list[float]:
-        names = self._real_names()
-        picked = [names[vr] for vr in vrs]
+    def _read_reals(self, picked: list[str]) -> list[float]:
         sources = self.real_values()
         if len(sources) == 1:
             (first,) = sources
-            return [float(first[n]) for n in picked]
+            return [first[n] for n in picked]
         first, second = sources
-        return [float(first[n] if n in first else second[n]) for n in picked]
+        return [first[n] if n in first else second[n] for n in picked]
 
     def _real_names(self) -> dict[int, str]:
         names = getattr(self, "_names_by_vr", None)
@@ -240,8 +238,7 @@ class ModelSlave(Fmi2Slave):
         try:
             return call()
         except Exception as exc:  # noqa: BLE001 - nothing may reach pythonfmu as Fatal
-            if not any(m.status == Fmi2Status.error for m in self.log_queue[before:]):
-                self._refuse(f"{function} failed: {exc}")
+            self._failed(function, exc, before)
             return refused
 
     def _variables(self, function: str, vrs: list[int], kind: type) -> list | None:
@@ -280,21 +277,66 @@ class ModelSlave(Fmi2Slave):
     def do_step(self, current_time: float, step_size: float) -> bool:
         # a refused call returns True: the guard turns the logged Error into fmi2Error (False
         # would be fmi2Discard, "this step cannot be taken", which is not what went wrong)
-        if not self._allowed("fmi2DoStep"):
+        if self.state != STEP_COMPLETE:
+            self._allowed("fmi2DoStep")
             return True
-        return bool(self._run("fmi2DoStep", lambda: self._do_step(current_time, step_size),
-                              True))
+        before = len(self.log_queue)
+        try:
+            return bool(self._do_step(current_time, step_size))
+        except Exception as exc:  # noqa: BLE001
+            self._failed("fmi2DoStep", exc, before)
+            return True
 
     def terminate(self) -> None:
         if self._allowed("fmi2Terminate"):
             self.state = TERMINATED
 
+    # get_real, set_real and do_step are the master's per-step calls: checked inline, with
+    # the names and setters resolved once per value reference (a get is allowed in every
+    # state)
     def get_real(self, vrs: list[int]) -> list[float]:
-        refused = [REFUSED_VALUE["Real"]] * len(vrs)
-        if not self._allowed("fmi2GetReal", "get") or (
-                self._variables("fmi2GetReal", vrs, Real) is None):
-            return refused
-        return self._run("fmi2GetReal", lambda: self._read_reals(vrs), refused)
+        names = self._real_names()
+        try:
+            picked = [names[vr] for vr in vrs]
+        except KeyError:
+            self._variables("fmi2GetReal", vrs, Real)  # says which one
+            return [REFUSED_VALUE["Real"]] * len(vrs)
+        before = len(self.log_queue)
+        try:
+            return self._read_reals(picked)
+        except Exception as exc:  # noqa: BLE001 - nothing may reach pythonfmu as Fatal
+            self._failed("fmi2GetReal", exc, before)
+            return [REFUSED_VALUE["Real"]] * len(vrs)
+
+    def set_real(self, vrs: list[int], values: list[float]) -> None:
+        if self.state not in ALLOWED["set"]:
+            self._allowed("fmi2SetReal", "set")
+            return
+        setters = self._real_setters()
+        try:
+            chosen = [setters[vr] for vr in vrs]
+        except KeyError:
+            self._set("fmi2SetReal", vrs, values, Real, float)  # says which one, and why
+            return
+        before = len(self.log_queue)
+        try:
+            for setter, value in zip(chosen, values, strict=True):
+                setter(float(value))
+        except Exception as exc:  # noqa: BLE001
+            self._failed("fmi2SetReal", exc, before)
+
+    def _real_setters(self) -> dict[int, Callable[[Any], None]]:
+        setters = getattr(self, "_setters_by_vr", None)
+        if setters is None:
+            setters = self._setters_by_vr = {
+                vr: v.setter for vr, v in self.vars.items()
+                if isinstance(v, Real) and v.setter is not None
+                and v.causality != Fmi2Causality.output}
+        return setters
+
+    def _failed(self, function: str, exc: Exception, before: int) -> None:
+        if not any(m.status == Fmi2Status.error for m in self.log_queue[before:]):
+            self._refuse(f"{function} failed: {exc}")
 
     def get_string(self, vrs: list[int]) -> list[str]:
         refused = [REFUSED_VALUE["String"]] * len(vrs)
@@ -330,9 +372,6 @@ class ModelSlave(Fmi2Slave):
             if self._run(function, lambda var=var, value=value: var.setter(convert(value)),
                          False) is False:
                 return
-
-    def set_real(self, vrs: list[int], values: list[float]) -> None:
-        self._set("fmi2SetReal", vrs, values, Real, float)
 
     def set_string(self, vrs: list[int], values: list[str]) -> None:
         self._set("fmi2SetString", vrs, values, String, _text)
