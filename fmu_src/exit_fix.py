@@ -19,6 +19,11 @@ and only after checking that it is a registered ELF destructor whose bytes are e
 expected `endbr64; jmp rel32`; any other binary is refused with a message, never patched
 blindly. The Windows binary needs no change: there
 `DllMain(DLL_PROCESS_DETACH)` runs before the DLL's static destructors.
+
+This is the normal path. After an fmi2Fatal pythonfmu's instance holds freed Python objects,
+and freeing it (or exiting) used them again; the build's guard in front of the library
+(wrapper_guard.c, which renames it <model>.pythonfmu.so) never lets a call through after a
+Fatal. patch_fmu patches the library behind the guard when there is one.
 """
 
 from __future__ import annotations
