@@ -15,7 +15,7 @@ from pathlib import Path
 
 from fmu_src.model.errors import ModelError
 
-from .config import METHODS, RESTRICTION_KINDS, Box, DesignConfig
+from .config import DEFAULT_MAX_TORQUE, METHODS, RESTRICTION_KINDS, Box, DesignConfig
 from .errors import DesignError, DesignRejected, SpecificationError
 
 EXIT_OK, EXIT_ERROR, EXIT_REJECTED = 0, 2, 3
@@ -54,7 +54,15 @@ def add_design_arguments(parser: argparse.ArgumentParser) -> None:
                             "independent verification")
     parser.add_argument("--max-input", type=float, metavar="U",
                         help="bound |u_k| <= U [rad/s^2] on an invariant ellipsoid containing "
-                             "the initial errors (Remark 2)")
+                             "the initial errors (Remark 2); robust: the explicit override of "
+                             "the input bound --max-torque would choose")
+    parser.add_argument("--max-torque", type=float, metavar="T",
+                        help="robust: the actuators' limit |tau_k| <= T [N.m]; the input bound "
+                             "is chosen (a search) to minimise the certified error bound while "
+                             "the torque on the certified set stays within T, and the vertex "
+                             "co-simulations clip at T (controller.tau_max) (default: the "
+                             "--controller FMU's tau_max if positive, else "
+                             f"{DEFAULT_MAX_TORQUE:g}; with --max-input given, only checked)")
     parser.add_argument("--initial-error", type=float, nargs=4, action="append",
                         metavar=("E1", "E2", "ED1", "ED2"),
                         help="a vertex of the initial-error set [rad, rad/s] (repeatable; "
@@ -69,9 +77,10 @@ def add_design_arguments(parser: argparse.ArgumentParser) -> None:
                              "computed range (to 1e-12, the rule the verification applies)")
     parser.add_argument("--check-gains", nargs="+", metavar="GAIN",
                         help="certify given gains instead of designing: 'paper', 'baseline', "
-                             "or KP11 KP12 KP21 KP22 KV11 KV12 KV21 KV22; reports the "
+                             "or KP11 KP12 KP21 KP22 KV11 KV12 KV21 KV22 [KI11 KI12 KI21 "
+                             "KI22] (Ki: integral action, robust only); reports the "
                              "largest decay rate whose certificate passes the independent "
-                             "verification")
+                             "verification (robust: the certified error bound)")
     parser.add_argument("--check-certificate", metavar="CERT",
                         help="evaluate a given Theorem 1 certificate instead of solving: "
                              "'paper' (the paper's published P1, P2, M1, M2, with N = 0) or a "
@@ -143,6 +152,11 @@ def _unused_flags(args: argparse.Namespace) -> list[str]:
             ("--no-finsler", args.no_finsler, "leaves no Finsler multiplier to set to 0"),
             ("--term-bounds", args.term_bounds is not None, "has no terms to bound"),
         ) if given]
+    if args.max_torque is not None and (args.check_certificate is not None
+                                        or args.check_gains is not None
+                                        or _method(args) != "robust"):
+        unused.append("--max-torque (it chooses the input bound of a robust design: "
+                      "--method robust, not --check-gains or --check-certificate)")
     if args.check_certificate is None and args.check_gains is not None and args.diagonal:
         unused.append("--diagonal (--check-gains certifies the given gains as they are; "
                       "nothing is made diagonal)")
@@ -189,8 +203,18 @@ def config_from_args(args: argparse.Namespace) -> DesignConfig:
         raise SpecificationError(
             "--check-gains finds the largest decay rate the given gains prove: drop "
             "--decay-rate / --max-decay (they ask for a design)")
+    max_torque, torque_source = args.max_torque, "--max-torque"
+    if (max_torque is None and args.controller is not None and _method(args) == "robust"
+            and args.check_gains is None and args.check_certificate is None):
+        from .fmu_writer import read_parameter_start
+
+        # the only torque limit the system has today: what the controller clips at
+        tau_max = read_parameter_start(args.controller, "tau_max")
+        if tau_max is not None and tau_max > 0.0:
+            max_torque, torque_source = tau_max, f"the controller FMU's tau_max ({args.controller})"
     return DesignConfig(
         method=_method(args), uncertainty=_uncertainty(args), integral=args.integral,
+        max_torque=max_torque, max_torque_source=torque_source,
         restrictions=args.restrictions or DesignConfig.restrictions,
         finsler=not args.no_finsler,
         diagonal=args.diagonal,
@@ -271,17 +295,49 @@ def _robust_summary(result, doing: str) -> str:
         lines.append(f"  Ki = {_matrix(result.values['Ki'])}")
     if result.input_bound is not None:
         lines.append(f"  certified |u_k| <= {result.input_bound:.6g} rad/s^2 on the invariant "
-                     f"ellipsoid holding the initial errors (asked {r['max_input_used']:g}"
-                     + (", the default" if r["max_input_default"] else "") + ")")
+                     f"ellipsoid holding the initial errors (input bound "
+                     f"{r['max_input_used']:.4g}, {r['max_input_source']})")
+    lines += _tradeoff_lines(r)
     m = r["measured"]
     if m is not None:
-        lines.append(f"  co-simulated at {len(m['vertices'])} plants (native FMUs): worst max "
-                     f"|e|_2 = {m['worst_max_error_rad']:.6g} rad on [{m['window_s'][0]:g}, "
-                     f"{m['window_s'][1]:g}] s, peak |tau| = {m['peak_torque_Nm']:.4g} N.m")
+        clip = m["controller_tau_max_Nm"]
+        lines.append(f"  co-simulated at {len(m['vertices'])} plants (native FMUs"
+                     + (f", the controller clipping at tau_max = {clip:g} N.m" if clip else "")
+                     + f"): worst max |e|_2 = {m['worst_max_error_rad']:.6g} rad on "
+                     f"[{m['window_s'][0]:g}, {m['window_s'][1]:g}] s, peak |tau| = "
+                     f"{m['peak_torque_Nm']:.4g} N.m ({m['settle_peak_torque_Nm']:.4g} on the "
+                     "window)")
     lines.append(f"  verification passed ({len(ver.checks)} checks)")
     lines.append(f"  time: build {t.build:.3f} s, compile {t.compile:.3f} s, solve "
                  f"{t.solve:.3f} s ({t.solver:.3f} s in the solver), verify {t.verify:.3f} s")
     return "\n".join(lines)
+
+
+def _tradeoff_lines(r: dict) -> list[str]:
+    """The input-bound search's table: bound against the torque on the certified set."""
+    search, limit = r["input_search"], r["torque_limit"]
+    if search is None:
+        return []
+    lines = []
+    if limit is not None:
+        lines.append(f"  torque limit |tau_k| <= {limit['max_torque_Nm']:g} N.m "
+                     f"({limit['source']}); input bounds tried (torque on the certified set "
+                     "{V <= c_box} along the reference; at t = 0 the controller clips):")
+    else:
+        lines.append("  no torque limit (--max-input alone); the torque it asks (on the "
+                     "certified set {V <= c_box} along the reference; at t = 0):")
+    lines.append("      U [rad/s^2]  bound [rad]  |tau| on set [N.m]  |tau(0)| [N.m]")
+    for c in search["candidates"]:
+        if c["certified_bound_rad"] is None:
+            lines.append(f"    {c['max_input']:11.4g}  infeasible ({c['solver_status']})")
+            continue
+        mark = "" if "within_limit" not in c else ("" if c["within_limit"] else "  > limit")
+        if c["max_input"] == r["max_input_used"]:
+            mark += "  <- chosen" if limit is not None and r["max_input_source"] != \
+                "--max-input" else "  <- used"
+        lines.append(f"    {c['max_input']:11.4g}  {c['certified_bound_rad']:11.4g}  "
+                     f"{c['peak_torque_Nm']:18.4g}  {c['initial_torque_Nm']:14.4g}{mark}")
+    return lines
 
 
 def run_design(args: argparse.Namespace) -> int:

@@ -17,6 +17,9 @@ RESTRICTION_KINDS = ("paper", "exact", "none")
 SOLVERS = ("CLARABEL", "SCS")
 
 Matrix = tuple[tuple[float, float], tuple[float, float]]
+# the torque limit the robust design keeps when the robot declares none (issue 12's
+# acceptance figure and benchmarks/robust_study.py: the demo's actuators saturate there)
+DEFAULT_MAX_TORQUE = 0.1  # N.m
 PAPER_INITIAL_ACTIVE = (2.3, 1.1)  # th11(0), th21(0) [rad], rates 0 (paper section IV)
 
 # q_bar = (th11, th21, th11_d, th21_d): actual and desired active angles (paper eq. 10)
@@ -77,7 +80,8 @@ class DesignConfig:
     initial_errors: tuple[tuple[float, float, float, float], ...] = ()  # () = paper scenario's
     box: Box = field(default_factory=Box)
     term_bounds: tuple[tuple[float, float], ...] | None = None  # None: computed over the box
-    check_gains: tuple[Matrix, Matrix] | None = None  # (Kp, Kv): certify these, do not design
+    # (Kp, Kv) or, robust only, (Kp, Kv, Ki): certify these, do not design
+    check_gains: tuple[Matrix, ...] | None = None
     check_certificate: str | None = None  # name of a given certificate being checked (record)
     solver: str = "CLARABEL"
     margin: float = 1e-6  # strict LMIs are posed as <= -margin I
@@ -89,6 +93,11 @@ class DesignConfig:
     uncertainty: tuple[tuple[str, float], ...] = ()
     cosimulate: bool = True
     integral: bool = False  # robust: u = -Kp e - Kv e' - Ki int(e), state [z; e; e']
+    # robust: the actuators' |tau_k| limit [N.m] that chooses the input bound (None: the
+    # default DEFAULT_MAX_TORQUE, unless max_input is given); where it came from, for the
+    # report: "--max-torque" or "the controller FMU's tau_max"
+    max_torque: float | None = None
+    max_torque_source: str = "--max-torque"
 
     def __post_init__(self) -> None:
         if self.method not in METHODS:
@@ -124,8 +133,17 @@ class DesignConfig:
         if self.integral and (self.method != "robust" or self.check_gains is not None
                               or self.diagonal):
             raise SpecificationError(
-                "--integral designs Ki with --method robust only (not with --check-gains, "
-                "which takes Kp and Kv, nor --diagonal)")
+                "--integral designs Ki with --method robust only (not with --diagonal; to "
+                "check given integral gains, give Ki to --check-gains without --integral)")
+        if self.max_torque is not None:
+            tau = _finite("max torque", self.max_torque, "N.m")
+            if tau <= 0.0:
+                raise SpecificationError(f"--max-torque {tau:g} N.m must be positive")
+            object.__setattr__(self, "max_torque", tau)
+            if self.method != "robust" or self.check_gains is not None:
+                raise SpecificationError(
+                    "--max-torque chooses the input bound of a robust design (--method "
+                    "robust, not --check-gains): drop it, or design with --method robust")
         if self.uncertainty and self.method != "robust":
             raise SpecificationError(
                 f"an uncertainty box is only used by --method robust, not {self.method} "
@@ -137,9 +155,17 @@ class DesignConfig:
                 "--check-gains certifies decay rates only; it does not check --max-input for "
                 "given gains: drop --max-input, or design gains with it")
         if self.check_gains is not None:
-            kp, kv = (np.asarray(m, dtype=float) for m in self.check_gains)
-            if kp.shape != (2, 2) or kv.shape != (2, 2) or not np.all(np.isfinite([kp, kv])):
-                raise SpecificationError("gains to check must be finite 2x2 matrices Kp, Kv")
+            gains = [np.asarray(m, dtype=float) for m in self.check_gains]
+            if len(gains) not in (2, 3) or any(g.shape != (2, 2) or not np.all(np.isfinite(g))
+                                                for g in gains):
+                raise SpecificationError(
+                    "gains to check must be finite 2x2 matrices Kp, Kv (and Ki)")
+            if len(gains) == 3 and self.method != "robust":
+                raise SpecificationError(
+                    f"--check-gains with Ki certifies integral action with --method robust "
+                    f"(the error system [int(e); e; e'], docs/robust.md section 5), not "
+                    f"{self.method}: add --uncertainty or --mass-uncertainty, or --method "
+                    "robust")
 
 
 def default_initial_errors(config: DesignConfig) -> np.ndarray:

@@ -104,6 +104,17 @@ def read_start_values(fmu: Path) -> dict[str, float]:
     return {n: float(found[n].find("Real").get("start", "nan")) for n in GAIN_VARIABLES}
 
 
+def read_parameter_start(fmu: Path, name: str) -> float | None:
+    """The start value of the Real variable `name` in the FMU's modelDescription.xml (None
+    when it declares no such variable or no start)."""
+    _, root = _read_model_description(fmu)
+    for v in root.iter("ScalarVariable"):
+        real = v.find("Real")
+        if v.get("name") == name and real is not None and real.get("start") is not None:
+            return float(real.get("start"))
+    return None
+
+
 def read_internal_gains(fmu: Path) -> dict:
     """resources/gains.json of the FMU."""
     with zipfile.ZipFile(fmu) as z:

@@ -72,7 +72,7 @@ class RobustProblem:
     parameters: dict[str, cp.Parameter]
     polytope: MismatchPolytope
     u_max: float
-    fixed_gains: tuple[np.ndarray, np.ndarray] | None = None
+    fixed_gains: tuple[np.ndarray, ...] | None = None  # (Kp, Kv[, Ki]) of a gain check
     timings: Timings = field(default_factory=Timings)
     solver: str = "CLARABEL"
     n_lmis: int = 0
@@ -97,11 +97,15 @@ class RobustProblem:
         self.trials.append((lam, c0, float(values["gamma"]) if values else math.inf))
         return attempt
 
-    def solve(self, alpha: float) -> Attempt:
-        """The best trial over the searched lam (and c0) at decay rate alpha."""
+    def solve(self, alpha: float, seeds: tuple[tuple[float, float], ...] = ()) -> Attempt:
+        """The best trial over the searched lam (and c0) at decay rate alpha; seeds: (lam,
+        c0) pairs tried as well (e.g. the best ones at a smaller input bound, still feasible
+        at this one: a larger bound only relaxes (R14), so the result is never worse)."""
         if "lam" not in self.parameters:  # zero uncertainty: the Lyapunov design, one solve
             return self._trial(alpha, 0.0, 1.0)
         best: dict[tuple[float, float], Attempt] = {}
+        for lam_s, c0_s in seeds:
+            best[(lam_s, c0_s)] = self._trial(alpha, lam_s, c0_s)
 
         def cost(lam: float, c0: float) -> float:
             key = (lam, c0)
@@ -125,7 +129,8 @@ class RobustProblem:
         v = {k: np.asarray(e.value, dtype=float) for k, e in self.expressions.items()}
         v["lam"], v["c0"] = np.array(lam), np.array(c0)
         if self.fixed_gains is not None:
-            v["Kp"], v["Kv"] = (np.array(g, dtype=float) for g in self.fixed_gains)
+            for name, g in zip(("Kp", "Kv", "Ki"), self.fixed_gains, strict=False):
+                v[name] = np.array(g, dtype=float)
             v["P"] = 0.5 * (v["P"] + v["P"].T)
             v["Q"] = np.linalg.inv(v["P"])
         else:
@@ -248,31 +253,35 @@ def build_robust(polytope: MismatchPolytope, options: RobustOptions,
 
 
 def build_robust_check(kp: np.ndarray, kv: np.ndarray, polytope: MismatchPolytope,
-                       options: RobustOptions) -> RobustProblem:
-    """Gain check: P with (R11), (R12) for the fixed K = -[Kp Kv] (Schur complements in P:
-    [[gamma I, [I 0]], [[I 0]', P]] >= 0 and [[rho^2, e_k'], [e_k, P]] >= 0)."""
+                       options: RobustOptions, ki: np.ndarray | None = None) -> RobustProblem:
+    """Gain check: P with (R10), (R11), (R12) for the fixed K = -[Kp Kv] (or -[Ki Kp Kv] on
+    [z; e; e'], ki given) (Schur complements in P: [[gamma I, C], [C', P]] >= 0 with C
+    selecting e, and [[rho^2, e_k'], [e_k, P]] >= 0)."""
     start = time.perf_counter()
     m = options.margin
-    p = cp.Variable((4, 4), symmetric=True, name="P")
+    a, b, i = error_system(ki is not None)
+    n = a.shape[0]
+    p = cp.Variable((n, n), symmetric=True, name="P")
     gamma = cp.Variable(nonneg=True, name="gamma")
     alpha = cp.Parameter(nonneg=True, name="alpha", value=0.0)
     lam = cp.Parameter(nonneg=True, name="lam", value=1.0)
-    k = np.hstack([np.asarray(kp, dtype=float), np.asarray(kv, dtype=float)])
-    constraints = [p >> m * np.eye(4)]
+    fixed = tuple(np.asarray(g, dtype=float) for g in (kp, kv) + (() if ki is None else (ki,)))
+    k = np.hstack(([fixed[2]] if ki is not None else []) + [fixed[0], fixed[1]])
+    constraints = [p >> m * np.eye(n)]
     for g in polytope.vertex_gains():
-        a_cl = A_OPEN - B_IN @ g @ k
-        constraints.append(he(p @ a_cl) + 2 * alpha * p << -m * np.eye(4))  # (R10)
-        constraints.append(_bound_lmi(he(p @ a_cl), lam * p, p @ (polytope.wbar * B_IN),
+        a_cl = a - b @ g @ k
+        constraints.append(he(p @ a_cl) + 2 * alpha * p << -m * np.eye(n))  # (R10)
+        constraints.append(_bound_lmi(he(p @ a_cl), lam * p, p @ (polytope.wbar * b),
                                       lam, m))
-    c = np.hstack([np.eye(2), np.zeros((2, 2))])
+    c = np.eye(n)[i:i + 2]
     constraints.append(cp.bmat([[gamma * np.eye(2), c], [c.T, p]]) >> 0)
     rho, rho_v = polytope.error_box
-    for kk, r in ((0, rho), (1, rho), (2, rho_v), (3, rho_v)):
-        unit = np.eye(4)[:, kk:kk + 1]
+    for kk, r in ((i, rho), (i + 1, rho), (i + 2, rho_v), (i + 3, rho_v)):
+        unit = np.eye(n)[:, kk:kk + 1]
         constraints.append(cp.bmat([[np.array([[r**2]]), unit.T], [unit, p]]) >> 0)
     problem = cp.Problem(cp.Minimize(gamma), constraints)
     result = RobustProblem(problem, {"P": p, "gamma": gamma}, {"alpha": alpha, "lam": lam},
-                           polytope, math.inf, fixed_gains=(np.asarray(kp), np.asarray(kv)),
+                           polytope, math.inf, fixed_gains=fixed,
                            n_lmis=1 + 2 * polytope.n_vertices + 5)
     result.timings.build += time.perf_counter() - start
     return result

@@ -6,8 +6,10 @@ observer: one observer recording the four variables measured), with the native F
 per-user cache. The plant gets the vertex's masses and inertias (`plant.NAME` overrides),
 the controller keeps the nominal model and runs the gains under test (`controller.Kp[i,j]`,
 `Kv[i,j]` overrides). Measured on the scenario's settle window [settle_time, stop_time]:
-max |e|_2, whether the error stays in the error box (the certificate's precondition); and
-the peak |tau_k| over the whole run.
+max |e|_2, whether the error stays in the error box (the certificate's precondition); the
+peak |tau_k| over the whole run and on the window; and the uncertain parameters as the plant
+and the controller instances report them (the plant must hold the vertex, the controller
+the nominal model: the check that the perturbation reached the plant).
 """
 
 from __future__ import annotations
@@ -43,6 +45,11 @@ class VertexRun:
     peak_torque: float  # max |tau_k| over the whole run [N.m]
     window: tuple[float, float]
     failure: str | None = None  # the run itself failed (the message)
+    settle_peak_torque: float = float("nan")  # max |tau_k| on the settle window [N.m]
+    # the uncertain parameters as both instances report them after initialisation
+    # (fmi2GetReal), "plant.NAME" and "controller.NAME": the plant must hold the vertex's
+    # values, the controller the nominal model
+    received: dict[str, float] | None = None
 
 
 def native_fmu_dir() -> Path:
@@ -66,10 +73,14 @@ class _FourValues(Observer):
     """What MemoryRecorder does for the four RECORDED variables, without its generator per
     step (a fifth of a run's time went to it)."""
 
-    def __init__(self) -> None:
+    def __init__(self, names: tuple[str, ...] = ()) -> None:
         self.rows: list[tuple[float, float, float, float, float]] = []
+        self.names = names
+        self.received: dict[str, float] = {}
 
     def simulation_initialized(self, execution) -> None:
+        self.received = {f"{inst}.{n}": float(execution.parameter_values[inst][n])
+                         for inst in ("plant", "controller") for n in self.names}
         alg = execution.algorithm
         (self._a, self._i), (self._b, self._j), (self._c, self._k), (self._d, self._m) = [
             (alg.values[n.split(".")[0]], alg.index[n.split(".")[0]][n.split(".")[1]])
@@ -103,7 +114,7 @@ def run_vertex(fmu_dir: Path, kp: np.ndarray, kv: np.ndarray, plant: dict[str, f
                               _assignments(kp, kv, plant, ki) + list(extra))
     settle = float(scenario.summary.get("settle_time", 0.5 * scenario.stop_time))
     window = (settle, scenario.stop_time)
-    recorder = _FourValues()
+    recorder = _FourValues(tuple(plant))
     try:
         observed = {tuple(n.split(".", 1)) for n in RECORDED}
         plan = build_system(scenario, open_archives(scenario), observe_all=False,
@@ -114,14 +125,17 @@ def run_vertex(fmu_dir: Path, kp: np.ndarray, kv: np.ndarray, plant: dict[str, f
         failure = str(exc)
     if failure is not None:
         nan = float("nan")
-        return VertexRun(d, plant, nan, nan, nan, nan, window, failure)
+        return VertexRun(d, plant, nan, nan, nan, nan, window, failure,
+                         received=recorder.received or None)
     rows = np.array(recorder.rows)
     t, e, tau = rows[:, 0], rows[:, 1:3], rows[:, 3:5]
     late = t >= settle - 1e-9
     ed = np.gradient(e, t, axis=0)
     return VertexRun(d, plant, float(np.max(np.linalg.norm(e[late], axis=1))),
                      float(np.max(np.abs(ed[late]))), float(np.max(np.abs(e[late]))),
-                     float(np.max(np.abs(tau))), window)
+                     float(np.max(np.abs(tau))), window,
+                     settle_peak_torque=float(np.max(np.abs(tau[late]))),
+                     received=recorder.received)
 
 
 def _run_packed(args) -> VertexRun:

@@ -14,6 +14,8 @@ gains, P = Q^-1, lam, c0, gamma and the polytope. Checks:
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from fmu_src.model.parameters import FiveBarParameters
@@ -129,15 +131,36 @@ def verify_robust(values: dict[str, np.ndarray], polytope: MismatchPolytope, alp
 
 
 def check_vertex_runs(v: Verification, runs: list[VertexRun], bound: float | None,
-                      polytope: MismatchPolytope) -> None:
-    """The nonlinear closed loop at every vertex: no failure, error in the box on the
-    window, max |e|_2 within the certified bound (None: nothing certified to compare)."""
+                      polytope: MismatchPolytope, tau_max: float | None = None) -> None:
+    """The nonlinear closed loop at every vertex: no failure, the plant instance holding the
+    vertex's parameters (the controller the nominal ones), error in the box on the window,
+    max |e|_2 within the certified bound (None: nothing certified to compare), and with a
+    torque limit tau_max no clipped torque on the window (the certificate assumes none)."""
     rho, rho_v = polytope.error_box
     for i, r in enumerate(runs):
         name = f"vertex {i} ({vertex_name(r)})"
         if r.failure is not None:
             v.add("co-simulation at every vertex", False, None,
                   f"{name}: the run failed: {r.failure}")
+            return
+        if r.received is not None:
+            wrong = [f"plant.{n} = {r.received[f'plant.{n}']:.9g} (vertex {x:.9g})"
+                     for n, x in r.plant.items() if r.received[f"plant.{n}"] != x]
+            wrong += [f"controller.{n} = {r.received[f'controller.{n}']:.9g} (nominal "
+                      f"{x / (1.0 + dk):.9g})"
+                      for (n, x), dk in zip(r.plant.items(), r.d, strict=True)
+                      if not math.isclose(r.received[f"controller.{n}"], x / (1.0 + dk),
+                                          rel_tol=1e-12)]
+            if wrong:
+                v.add("co-simulation at every vertex", False, None,
+                      f"{name}: the instances report {', '.join(wrong)}: the run did not "
+                      "co-simulate this vertex")
+                return
+        if tau_max is not None and r.settle_peak_torque >= tau_max:
+            v.add("co-simulation at every vertex", False, r.settle_peak_torque,
+                  f"{name}: on [{r.window[0]:g}, {r.window[1]:g}] s the torque reaches the "
+                  f"limit tau_max = {tau_max:g} N.m (clipped): the certificate assumes no "
+                  "saturation there")
             return
         if not polytope.box.is_zero and (r.max_error_component > rho
                                          or r.max_error_rate > rho_v):
@@ -156,4 +179,7 @@ def check_vertex_runs(v: Verification, runs: list[VertexRun], bound: float | Non
     v.add("co-simulation at every vertex", True, worst.max_error,
           f"{len(runs)} plants: worst max |e|_2 = {worst.max_error:.6g} rad on "
           f"[{worst.window[0]:g}, {worst.window[1]:g}] s at {vertex_name(worst)}"
-          + (f", certified {bound:.6g}" if bound is not None else ""))
+          + (f", certified {bound:.6g}" if bound is not None else "")
+          + (f"; the controller clipping at tau_max = {tau_max:g} N.m, peak |tau| on the "
+             f"window {max(r.settle_peak_torque for r in runs):.4g} N.m"
+             if tau_max is not None else ""))

@@ -200,6 +200,10 @@ class MismatchPolytope:
     error_box: tuple[float, float]
     singularity: float
     n_samples: int
+    # the grid's own extremes, before BOUND_INFLATION (what the inflation must cover is the
+    # gap between these and the functions' true extremes over the boxes)
+    grid_delta_bounds: np.ndarray | None = None
+    grid_wbar: float = 0.0
 
     @property
     def n_vertices(self) -> int:
@@ -235,6 +239,7 @@ class MismatchPolytope:
 
     def describe(self) -> dict:
         return {"delta_bounds": self.delta_bounds.tolist(), "wbar": self.wbar,
+                "grid_wbar": self.grid_wbar,
                 "error_box": {"rho_rad": self.error_box[0], "rho_v_rad_per_s": self.error_box[1]},
                 "min_singularity_measure": self.singularity, "n_samples": self.n_samples,
                 "n_vertices": self.n_vertices, "inflation": BOUND_INFLATION}
@@ -266,8 +271,10 @@ def mismatch_polytope(nominal: FiveBarParameters, reference: CircleReference,
     lo, hi = flat.min(axis=0), flat.max(axis=0)
     pad = BOUND_INFLATION * (hi - lo) + 1e-6
     bounds = np.stack([lo - pad, hi + pad], axis=1)
-    return MismatchPolytope(box, bounds, float(np.max(w)) * (1.0 + BOUND_INFLATION),
-                            error_box, samples.singularity, int(delta.shape[0] * delta.shape[1]))
+    grid_wbar = float(np.max(w))
+    return MismatchPolytope(box, bounds, grid_wbar * (1.0 + BOUND_INFLATION),
+                            error_box, samples.singularity, int(delta.shape[0] * delta.shape[1]),
+                            np.stack([lo, hi], axis=1), grid_wbar)
 
 
 def random_mismatch(nominal: FiveBarParameters, reference: CircleReference,
