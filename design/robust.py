@@ -273,13 +273,17 @@ def build_robust_check(kp: np.ndarray, kv: np.ndarray, polytope: MismatchPolytop
         constraints.append(he(p @ a_cl) + 2 * alpha * p << -m * np.eye(n))  # (R10)
         constraints.append(_bound_lmi(he(p @ a_cl), lam * p, p @ (polytope.wbar * b),
                                       lam, m))
-    c = np.eye(n)[i:i + 2]
-    constraints.append(cp.bmat([[gamma * np.eye(2), c], [c.T, p]]) >> 0)
+    # (R12) in the scaled variable P / s, s = 1 / rho^2: P itself is of order 1 / gamma
+    # (1e4 here) against box entries of order rho^2, and Clarabel, given that spread, stops
+    # at twice the optimal gamma; the LMIs above are homogeneous in P, so only these change
     rho, rho_v = polytope.error_box
+    s = 1.0 / rho**2
+    c = np.eye(n)[i:i + 2]
+    constraints.append(cp.bmat([[s * gamma * np.eye(2), c], [c.T, p / s]]) >> 0)
     for kk, r in ((i, rho), (i + 1, rho), (i + 2, rho_v), (i + 3, rho_v)):
         unit = np.eye(n)[:, kk:kk + 1]
-        constraints.append(cp.bmat([[np.array([[r**2]]), unit.T], [unit, p]]) >> 0)
-    problem = cp.Problem(cp.Minimize(gamma), constraints)
+        constraints.append(cp.bmat([[np.array([[s * r**2]]), unit.T], [unit, p / s]]) >> 0)
+    problem = cp.Problem(cp.Minimize(s * gamma), constraints)
     result = RobustProblem(problem, {"P": p, "gamma": gamma}, {"alpha": alpha, "lam": lam},
                            polytope, math.inf, fixed_gains=fixed,
                            n_lmis=1 + 2 * polytope.n_vertices + 5)

@@ -4,6 +4,7 @@ its polytope, the certified bound, and the co-simulation that checks it."""
 from __future__ import annotations
 
 import argparse
+import itertools
 import json
 import math
 import shutil
@@ -16,7 +17,7 @@ from test_design_cli import run
 from design.api import design
 from design.cli import add_design_arguments, config_from_args
 from design.config import DesignConfig
-from design.errors import SpecificationError
+from design.errors import NotCertified, SpecificationError
 from design.robust_cosim import VertexRun, run_vertices
 from design.robust_verify import check_vertex_runs, closed_loops
 from design.uncertainty import (
@@ -337,3 +338,125 @@ def test_without_native_fmus_the_robust_design_says_why_and_exits_2(capsys, monk
     code, _, err = run(capsys, "--method", "robust", "--uncertainty", "plant.m12=±10%")
     assert code == 2
     assert "co-simulates with the native FMUs" in err and "no C compiler" in err
+
+
+# ------------------------------------------------------------------ issue 20: torque limit
+def _candidates(r) -> list[dict]:
+    return [c for c in r.robust["input_search"]["candidates"]
+            if c["certified_bound_rad"] is not None]
+
+
+@pytest.mark.slow
+def test_the_default_design_keeps_the_torque_limit_and_its_bound_at_the_vertices():
+    """No --max-input, no --max-torque: the input bound is chosen for the default limit
+    0.1 N.m. At every vertex (the controller clipping at 0.1 N.m) the torque stays within
+    it, is never clipped on the settle window (where the certificate assumes no saturation)
+    and stays below the torque the search found on the certified set; the error stays
+    within the certified bound, which is well below the former default's (--max-input 10).
+    The clipping is not vacuous: the law asks more than the limit at t = 0."""
+    r = design(DesignConfig(method="robust", uncertainty=TWO.fractions))
+    rob = r.robust
+    assert rob["torque_limit"]["max_torque_Nm"] == 0.1
+    assert rob["torque_limit"]["source"] == "default"
+    assert rob["max_input_source"] == "chosen from the torque limit"
+    chosen = next(c for c in _candidates(r) if c["max_input"] == rob["max_input_used"])
+    assert chosen["within_limit"] and chosen["peak_torque_Nm"] <= 0.1
+    assert chosen["initial_torque_Nm"] > 0.1
+    bound = rob["certified_bound_rad"]
+    m = rob["measured"]
+    assert m["controller_tau_max_Nm"] == 0.1 and len(m["vertices"]) == 4
+    for v in m["vertices"]:
+        assert v["failure"] is None
+        assert {f"plant.{n}": x for n, x in v["plant"].items()} == {
+            k: x for k, x in v["plant_received"].items() if k.startswith("plant.")}
+        assert v["peak_torque_Nm"] <= 0.1
+        assert v["settle_peak_torque_Nm"] < 0.1
+        assert v["settle_peak_torque_Nm"] <= chosen["peak_torque_Nm"]
+        assert v["max_error_rad"] <= bound
+    former = design(DesignConfig(method="robust", uncertainty=TWO.fractions, max_input=10.0,
+                                 cosimulate=False))
+    assert bound < 0.5 * former.robust["certified_bound_rad"]
+    assert former.robust["torque_limit"] is None  # --max-input alone: no limit applied
+
+
+@pytest.mark.slow
+@pytest.mark.slow
+def test_the_tradeoff_is_monotone_and_the_choice_is_the_best_within_the_limit():
+    """The search's report (--max-torque 0.03): the certified bound never rises with the
+    input bound (a larger U only relaxes R14, and each candidate tries the best (lam, c0) of
+    the smaller ones); a candidate is within the limit exactly when its torque is; the
+    chosen one is within it and every candidate with a smaller bound is not (so a larger
+    limit can only choose a larger U and a smaller bound); the limit did bind."""
+    limit = 0.03
+    r = design(DesignConfig(method="robust", uncertainty=TWO.fractions, max_torque=limit,
+                            cosimulate=False))
+    cands = _candidates(r)
+    us = [c["max_input"] for c in cands]
+    assert us == sorted(us) and len(us) >= 4
+    for a, b in itertools.pairwise(cands):
+        assert b["certified_bound_rad"] <= a["certified_bound_rad"] * (1.0 + 1e-6)
+    for c in cands:
+        assert c["within_limit"] == (c["peak_torque_Nm"] <= limit)
+    chosen = next(c for c in cands if c["max_input"] == r.robust["max_input_used"])
+    assert chosen["within_limit"]
+    assert chosen["certified_bound_rad"] == pytest.approx(r.robust["certified_bound_rad"])
+    beyond = [c for c in cands if c["certified_bound_rad"] < chosen["certified_bound_rad"]]
+    assert beyond and not any(c["within_limit"] for c in beyond)
+    assert min(c["max_input"] for c in beyond) <= 2.0 ** (1 / 8) * chosen["max_input"] * 1.001
+    assert r.input_bound <= chosen["max_input"] * (1.0 + 1e-6)
+
+
+def test_max_input_overrides_the_search_and_an_inconsistent_max_torque_is_refused(capsys,
+                                                                                 tmp_path):
+    """--max-input U is used as given (one point of the trade-off, no search); with
+    --max-torque T as well, T is checked against it: inconsistent is one line, exit 2, no
+    record written."""
+    r = design(DesignConfig(method="robust", uncertainty=(("m12", 0.2),), max_input=10.0,
+                            max_torque=0.1, cosimulate=False))
+    rob = r.robust
+    assert rob["max_input_used"] == 10.0 and rob["max_input_source"] == "--max-input"
+    assert rob["torque_limit"]["max_torque_Nm"] == 0.1
+    (only,) = rob["input_search"]["candidates"]
+    assert only["max_input"] == 10.0 and only["within_limit"]
+    out = tmp_path / "d.json"
+    code, _, err = run(capsys, "--uncertainty", "plant.m12=±20%", "--max-input", "40",
+                       "--max-torque", "0.02", "--out", str(out))
+    assert code == 2 and not out.exists()
+    assert err.count("\n") == 1 and "Traceback" not in err
+    assert "--max-input 40 and --max-torque 0.02 are inconsistent" in err
+    for argv, message in ((["--max-torque", "0.1"], "--max-torque (it chooses"),
+                          (["--check-gains", "paper", "--uncertainty", "plant.m12=±20%",
+                            "--max-torque", "0.1"], "--max-torque (it chooses"),
+                          (["--method", "robust", "--max-torque", "0.1"],
+                           "no bound to minimise"),
+                          (["--uncertainty", "plant.m12=±20%", "--max-torque", "-1"],
+                           "must be positive")):
+        code, _, err = run(capsys, *argv)
+        assert code == 2 and message in err and err.count("\n") == 1, err
+
+
+def test_check_gains_takes_ki_verifies_an_integral_design_and_refuses_a_destabilising_ki():
+    """--check-gains with twelve numbers: an integral design's own Kp, Kv, Ki are certified
+    (a bound no larger than the design's, the design's P being feasible for the check),
+    and a Ki beyond the Routh limit (Ki > Kv Kp per decoupled joint) is refused with the
+    unstable eigenvalue."""
+    from design.check_gains import check_gains, parse_gains
+
+    d = design(DesignConfig(method="robust", uncertainty=TWO.fractions, integral=True,
+                            max_input=10.0, cosimulate=False))
+    kp, kv, ki = d.values["Kp"], d.values["Kv"], d.values["Ki"]
+    tokens = [repr(float(x)) for m in (kp, kv, ki) for x in m.ravel()]
+    parsed = parse_gains(tokens)
+    assert len(parsed) == 3 and np.array_equal(np.array(parsed[2]), ki)
+    config = DesignConfig(method="robust", uncertainty=TWO.fractions, cosimulate=False)
+    c = check_gains(kp, kv, config, ki=ki)
+    assert c.mode == "check" and c.verification.passed
+    assert np.array_equal(c.values["Ki"], ki) and c.robust["integral"]
+    assert c.robust["certified_bound_rad"] <= 1.05 * d.robust["certified_bound_rad"]
+    kp_d, kv_d = np.diag([10.0, 10.0]), np.diag([4.0, 4.0])
+    bad = np.diag([60.0, 60.0])  # s^3 + 4 s^2 + 10 s + 60: unstable (60 > 4 * 10)
+    poly = mismatch_polytope(NOMINAL, REF, TWO)
+    assert max(np.max(np.linalg.eigvals(a).real)
+               for a in closed_loops(kp_d, kv_d, poly.vertex_gains(), bad)) > 0.0
+    with pytest.raises(NotCertified, match="max Re eigenvalue"):
+        check_gains(kp_d, kv_d, config, ki=bad)
