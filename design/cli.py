@@ -337,6 +337,8 @@ def _tradeoff_lines(r: dict) -> list[str]:
                 "--max-input" else "  <- used"
         lines.append(f"    {c['max_input']:11.4g}  {c['certified_bound_rad']:11.4g}  "
                      f"{c['peak_torque_Nm']:18.4g}  {c['initial_torque_Nm']:14.4g}{mark}")
+    if search.get("limit_binds") is False:
+        lines.append("    (the largest input bound searched: the torque limit does not bind)")
     return lines
 
 

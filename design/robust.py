@@ -53,7 +53,7 @@ def full_gain(values: dict[str, np.ndarray]) -> np.ndarray:
     return -np.hstack(parts)
 
 
-DEFAULT_MAX_INPUT = 10.0  # rad/s^2: without --max-input the gains would grow without limit
+DEFAULT_MAX_INPUT = 10.0  # rad/s^2: where the input-bound search starts (robust_search.py)
 LAM_GRID = np.logspace(-2.0, 1.5, 8)  # dissipation rates tried first (1/s)
 C0_GRID = np.logspace(0.0, 10.0, 11)  # initial-error levels tried first
 GOLDEN_STEPS = 8

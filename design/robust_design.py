@@ -118,7 +118,10 @@ def robust_design(config: DesignConfig):
             "torque_measured_on": "the largest level set {V <= c_box} inside the error box, "
                                   "along one period of the reference (every plant of the box "
                                   "stays in it once there)",
-            "candidates": [c.describe(limit) for c in tried]},
+            "candidates": [c.describe(limit) for c in tried],
+            # False: every candidate up to the search's largest U kept the limit
+            **({"limit_binds": any(not c.within(limit) for c in tried)}
+               if searching else {})},
         "searched": [list(t) for t in problem.trials],
         "measured": None if worst is None else {
             "worst_max_error_rad": worst.max_error, "worst_vertex": worst.plant,
