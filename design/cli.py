@@ -294,9 +294,10 @@ def _robust_summary(result, doing: str) -> str:
     if "Ki" in result.values:
         lines.append(f"  Ki = {_matrix(result.values['Ki'])}")
     if result.input_bound is not None:
+        asked = ("no input bound asked: the smallest certifiable" if r["max_input_used"] is None
+                 else f"input bound {r['max_input_used']:.4g}, {r['max_input_source']}")
         lines.append(f"  certified |u_k| <= {result.input_bound:.6g} rad/s^2 on the invariant "
-                     f"ellipsoid holding the initial errors (input bound "
-                     f"{r['max_input_used']:.4g}, {r['max_input_source']})")
+                     f"ellipsoid holding the initial errors ({asked})")
     lines += _tradeoff_lines(r)
     m = r["measured"]
     if m is not None:

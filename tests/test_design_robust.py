@@ -460,3 +460,15 @@ def test_check_gains_takes_ki_verifies_an_integral_design_and_refuses_a_destabil
                for a in closed_loops(kp_d, kv_d, poly.vertex_gains(), bad)) > 0.0
     with pytest.raises(NotCertified, match="max Re eigenvalue"):
         check_gains(kp_d, kv_d, config, ki=bad)
+
+
+def test_a_robust_design_without_uncertainty_reports_its_input_bound(capsys):
+    """No uncertainty and no --max-input: the Lyapunov problem minimising the peak input;
+    the report says so (it raised a TypeError formatting the absent input bound)."""
+    from design.cli import summary
+
+    r = design(DesignConfig(method="robust", cosimulate=False))
+    text = summary(r)
+    assert "no input bound asked: the smallest certifiable" in text
+    assert f"certified |u_k| <= {r.input_bound:.6g} rad/s^2" in text
+    assert r.record["input_bound"]["u_max"] is None
