@@ -472,3 +472,24 @@ def test_a_robust_design_without_uncertainty_reports_its_input_bound(capsys):
     assert "no input bound asked: the smallest certifiable" in text
     assert f"certified |u_k| <= {r.input_bound:.6g} rad/s^2" in text
     assert r.record["input_bound"]["u_max"] is None
+
+
+def test_the_torque_limit_defaults_to_the_controller_fmus_tau_max(tmp_path, controller_fmu):
+    """Without --max-torque, a --controller FMU whose tau_max is positive gives the limit
+    (what that controller clips at); --max-torque overrides it; tau_max = 0 (no clipping,
+    the shipped default) leaves the default limit to the design."""
+    from design.fmu_writer import MODEL_DESCRIPTION, set_start_values
+
+    fmu = tmp_path / "FiveBarController.fmu"
+    with zipfile.ZipFile(controller_fmu) as src, zipfile.ZipFile(fmu, "w") as dst:
+        for item in src.infolist():
+            data = src.read(item)
+            if item.filename == MODEL_DESCRIPTION:
+                data = set_start_values(data.decode(), {"tau_max": 0.05}).encode()
+            dst.writestr(item, data)
+    base = ("--uncertainty", "plant.m12=±20%", "--controller")
+    config = config_from_args(parse(*base, str(fmu)))
+    assert config.max_torque == 0.05 and "tau_max" in config.max_torque_source
+    config = config_from_args(parse(*base, str(fmu), "--max-torque", "0.2"))
+    assert config.max_torque == 0.2 and config.max_torque_source == "--max-torque"
+    assert config_from_args(parse(*base, str(controller_fmu))).max_torque is None
