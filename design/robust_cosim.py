@@ -145,13 +145,14 @@ def _run_packed(args) -> VertexRun:
 def run_vertices(kp: np.ndarray, kv: np.ndarray, names: tuple[str, ...],
                  vertices: np.ndarray, nominal: FiveBarParameters,
                  workers: int | None = None, ki: np.ndarray | None = None,
-                 extra: tuple[str, ...] = ()) -> list[VertexRun]:
+                 extra: tuple[str, ...] = (), fmu_dir: Path | None = None) -> list[VertexRun]:
     """Every vertex (rows of relative errors d over `names`), on as many processes as there
     are cores (each run is independent: its own FMU instances); extra: more `--set`-style
-    assignments for every run (e.g. 'controller.tau_max=0.1')."""
+    assignments for every run (e.g. 'controller.tau_max=0.1'); fmu_dir: the native FMUs,
+    if already found."""
     from cosim.runner import cores_available
 
-    fmu_dir = native_fmu_dir()
+    fmu_dir = fmu_dir or native_fmu_dir()
     jobs = []
     for d in vertices:
         plant = {n: getattr(nominal, n) * (1.0 + float(dk))

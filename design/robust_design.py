@@ -18,7 +18,7 @@ from .robust import (
     build_robust_check,
     error_system,
 )
-from .robust_cosim import run_vertices
+from .robust_cosim import native_fmu_dir, run_vertices
 from .robust_search import U_MIN, Candidate, measure_torque, search_input_bound
 from .robust_verify import check_vertex_runs, closed_loops, verify_robust
 from .solving import Timings
@@ -30,6 +30,8 @@ def robust_design(config: DesignConfig):
 
     timings = Timings()
     initial_errors = default_initial_errors(config)
+    # the native FMUs first: without a compiler the run says so before minutes of solving
+    fmu_dir = native_fmu_dir() if config.cosimulate else None
     start = time.perf_counter()
     box = ParameterBox(config.uncertainty)
     polytope = mismatch_polytope(config.params, config.reference, box)
@@ -97,7 +99,8 @@ def robust_design(config: DesignConfig):
     if verification.passed and config.cosimulate:
         runs = run_vertices(values["Kp"], values["Kv"], box.names,
                             box.vertices() if not box.is_zero else np.zeros((1, 0)),
-                            config.params, ki=values.get("Ki"), extra=saturate)
+                            config.params, ki=values.get("Ki"), extra=saturate,
+                            fmu_dir=fmu_dir)
         check_vertex_runs(verification, runs, bound, polytope, limit)
     timings.verify += time.perf_counter() - start
     worst = max(runs, key=lambda r: r.max_error) if runs else None

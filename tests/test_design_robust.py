@@ -175,7 +175,7 @@ def test_the_certified_bound_holds_for_every_vertex_and_constant_disturbance():
     constant w of norm wbar (any direction) settles at e = (G_v Kp)^-1 w, which must lie
     within the certified bound; the vertices' closed loops decay at the certified rate."""
     r = design(DesignConfig(method="robust", uncertainty=TWO.fractions, decay_rate=0.5,
-                            cosimulate=False))
+                            max_input=10.0, cosimulate=False))
     bound = r.robust["certified_bound_rad"]
     poly = mismatch_polytope(NOMINAL, REF, TWO)
     assert r.robust["polytope"]["wbar"] == pytest.approx(poly.wbar)
@@ -209,7 +209,7 @@ def test_integral_action_removes_a_constant_disturbance_at_every_vertex():
     """--integral: on [z; e; e'] the vertices' closed loops decay at alpha and a constant w
     leaves no steady error (z absorbs it), while the PD design keeps (G Kp)^-1 w."""
     r = design(DesignConfig(method="robust", uncertainty=TWO.fractions, decay_rate=0.5,
-                            integral=True, cosimulate=False))
+                            integral=True, max_input=10.0, cosimulate=False))
     ki = r.values["Ki"]
     assert np.max(np.abs(ki)) > 0.1
     poly = mismatch_polytope(NOMINAL, REF, TWO)
@@ -280,7 +280,7 @@ def test_an_integral_design_writes_ki_that_both_controllers_run(capsys, tmp_path
     fmu = tmp_path / "FiveBarController.fmu"
     shutil.copy2(controller_fmu, fmu)
     code, text, err = run(capsys, "--method", "robust", "--uncertainty", "plant.m12=±20%",
-                          "--integral", "--controller", str(fmu))
+                          "--integral", "--max-input", "10", "--controller", str(fmu))
     assert code == 0, err
     ki = np.array(read_internal_gains(fmu)["Ki"])
     assert np.max(np.abs(ki)) > 0.1 and "Ki = [" in text
@@ -328,13 +328,19 @@ def test_monte_carlo_mass_mismatch_stays_inside_the_certified_bound():
 
 
 def test_without_native_fmus_the_robust_design_says_why_and_exits_2(capsys, monkeypatch):
+    """Said before any solving (the search takes minutes on a large box)."""
     import cosim.cache
     from cosim.errors import CosimError
+    from design import robust_design
 
     def no_compiler(*args, **kwargs):
         raise CosimError("no C compiler found: set $CC or install cc, gcc or clang")
 
+    def no_solving(*args, **kwargs):
+        raise AssertionError("the LMIs were built before the native FMUs were looked for")
+
     monkeypatch.setattr(cosim.cache, "ensure_fmus", no_compiler)
+    monkeypatch.setattr(robust_design, "build_robust", no_solving)
     code, _, err = run(capsys, "--method", "robust", "--uncertainty", "plant.m12=±10%")
     assert code == 2
     assert "co-simulates with the native FMUs" in err and "no C compiler" in err
