@@ -309,6 +309,11 @@ def _robust_summary(result, doing: str) -> str:
                      f"{m['peak_torque_Nm']:.4g} N.m ({m['settle_peak_torque_Nm']:.4g} on the "
                      "window)")
     lines.append(f"  verification passed ({len(ver.checks)} checks)")
+    limit = r["torque_limit"]
+    if limit is not None and "tau_max" not in limit["source"]:
+        # the FMU keeps its own tau_max (0: no clipping); the gains alone are written
+        lines.append(f"  the design assumes the controller clips at {limit['max_torque_Nm']:g} "
+                     f"N.m: run it with --set controller.tau_max={limit['max_torque_Nm']:g}")
     lines.append(f"  time: build {t.build:.3f} s, compile {t.compile:.3f} s, solve "
                  f"{t.solve:.3f} s ({t.solver:.3f} s in the solver), verify {t.verify:.3f} s")
     return "\n".join(lines)

@@ -424,11 +424,17 @@ def test_max_input_overrides_the_search_and_an_inconsistent_max_torque_is_refuse
     assert rob["torque_limit"]["max_torque_Nm"] == 0.1
     (only,) = rob["input_search"]["candidates"]
     assert only["max_input"] == 10.0 and only["within_limit"]
+    from design.cli import summary
+
+    text = summary(r)
+    assert "<- used" in text and "run it with --set controller.tau_max=0.1" in text
     out = tmp_path / "d.json"
     code, _, err = run(capsys, "--uncertainty", "plant.m12=±20%", "--max-input", "40",
                        "--max-torque", "0.02", "--out", str(out))
     assert code == 2 and not out.exists()
-    assert err.count("\n") == 1 and "Traceback" not in err
+    # one error line (a first run may also say that it builds the native FMUs)
+    assert err.count("error:") == 1 and "Traceback" not in err
+    assert len([x for x in err.splitlines() if "building the native FMUs" not in x]) == 1
     assert "--max-input 40 and --max-torque 0.02 are inconsistent" in err
     for argv, message in ((["--max-torque", "0.1"], "--max-torque (it chooses"),
                           (["--check-gains", "paper", "--uncertainty", "plant.m12=±20%",
@@ -438,7 +444,8 @@ def test_max_input_overrides_the_search_and_an_inconsistent_max_torque_is_refuse
                           (["--uncertainty", "plant.m12=±20%", "--max-torque", "-1"],
                            "must be positive")):
         code, _, err = run(capsys, *argv)
-        assert code == 2 and message in err and err.count("\n") == 1, err
+        assert code == 2 and message in err and err.count("error:") == 1, err
+        assert "Traceback" not in err
 
 
 def test_check_gains_takes_ki_verifies_an_integral_design_and_refuses_a_destabilising_ki():
