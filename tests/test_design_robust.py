@@ -432,10 +432,10 @@ def test_max_input_overrides_the_search_and_an_inconsistent_max_torque_is_refuse
     code, _, err = run(capsys, "--uncertainty", "plant.m12=±20%", "--max-input", "40",
                        "--max-torque", "0.02", "--out", str(out))
     assert code == 2 and not out.exists()
-    # one error line (a first run may also say that it builds the native FMUs)
+    # one error line, the last (a first run also reports building the native FMUs)
     assert err.count("error:") == 1 and "Traceback" not in err
-    assert len([x for x in err.splitlines() if "building the native FMUs" not in x]) == 1
-    assert "--max-input 40 and --max-torque 0.02 are inconsistent" in err
+    assert err.strip().splitlines()[-1].startswith(
+        "fivebar design: error: --max-input 40 and --max-torque 0.02 are inconsistent")
     for argv, message in ((["--max-torque", "0.1"], "--max-torque (it chooses"),
                           (["--check-gains", "paper", "--uncertainty", "plant.m12=±20%",
                             "--max-torque", "0.1"], "--max-torque (it chooses"),
