@@ -1,0 +1,247 @@
+"""Consistent start and the coordinate-partitioned integrator, generic over the robot.
+
+As fmu_src/model/simulation.py does for the five-bar (docs/method.md section 2): the actuated
+coordinates and rates (q_a, q_a') are the ODE state; at every evaluation the passive
+coordinates come from Phi(q) = 0 by Newton (from the passive solution at the start of the
+internal step, so that the assembly mode fixed at initialisation is followed by continuity),
+their rates from Phi_q q' = 0, and q_a'' from the reduced model (eq. 7). The closure holds to
+round-off at every point by construction. The assembly mode is labelled by the sign of
+det Phi_p, which can only change through a parallel singularity: a Newton solve that lands on
+another mode is caught. Kutta-Merson 4(3) with adaptive internal steps, the same scheme and
+step control as the five-bar's plant.
+
+The model is shared and immutable; a PlanarDAE is one instance's data (state, workspace).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from .dynamics import constrained_accelerations, kinetic_energy, potential_energy
+from .errors import AssemblyError, RobotError, SingularConfiguration
+from .kinematics import closure, closure_jacobian, end_effector_pose
+from .model import RobotModel
+from .reduction import (
+    equilibrated_smallest_singular_value,
+    newton_closure,
+    parallel_singularity_measure,
+    passive_rates,
+    reduce_from_frames,
+    serial_singularity_measure,
+    split,
+)
+
+MAX_INTERNAL_STEPS = 100_000
+TIME_RESOLUTION = 1e-12
+
+
+@dataclass(frozen=True)
+class Start:
+    """A consistent initial state and what the polish did to the guesses."""
+
+    q: tuple[float, ...]
+    qd: tuple[float, ...]
+    moved: tuple[float, ...]  # |q_p - guess| per passive coordinate
+    iterations: int
+    assembly_sign: float  # sign of det Phi_p: labels the assembly mode
+    singularity: float  # parallel measure at the start
+
+
+def consistent_start(model: RobotModel, qpos=None, qvel=None) -> Start:
+    """The keyframe (or the given qpos/qvel) made consistent: actuated coordinates and rates
+    kept, passive coordinates polished onto Phi = 0 by Newton from the given ones, passive
+    rates from Phi_q q' = 0. AssemblyError when it cannot be assembled."""
+    qpos = model.qpos0 if qpos is None else tuple(qpos)
+    qvel = model.qvel0 if qvel is None else tuple(qvel)
+    q_a, guess = split(model, qpos)
+    qd_a, _ = split(model, qvel)
+    try:
+        q, _, it = newton_closure(model, q_a, guess)
+    except AssemblyError as exc:
+        raise AssemblyError(f"{model.path}: the keyframe qpos cannot be assembled: {exc}; "
+                            "change the keyframe (<key qpos=..>)") from None
+    measure = parallel_singularity_measure(model, q)
+    if measure == 0.0:
+        raise SingularConfiguration(f"{model.path}: the keyframe is at a parallel singularity "
+                                    "(Phi_p singular); change the keyframe")
+    qd = list(q)
+    for k, v in zip(model.actuated, qd_a, strict=True):
+        qd[k] = v
+    for k, v in zip(model.passive, passive_rates(model, q, qd_a), strict=True):
+        qd[k] = float(v)
+    phi_p = np.array(closure_jacobian(model, q))[:, list(model.passive)]
+    return Start(
+        q=tuple(q), qd=tuple(qd),
+        moved=tuple(abs(q[k] - g) for k, g in zip(model.passive, guess, strict=True)),
+        iterations=it, assembly_sign=float(np.sign(np.linalg.det(phi_p))),
+        singularity=measure)
+
+
+class PlanarDAE:
+    """One simulated instance of a robot model: its state and its integrator."""
+
+    def __init__(self, model: RobotModel, tolerance: float = 1e-10,
+                 singularity_threshold: float = 1e-3) -> None:
+        if not (tolerance > 0.0 and math.isfinite(tolerance)):
+            raise RobotError(f"integrator tolerance = {tolerance} must be a positive number")
+        if not (0.0 < singularity_threshold < 1.0):
+            raise RobotError(f"singularity_threshold = {singularity_threshold} must lie in "
+                             "(0, 1)")
+        self.model = model
+        self.tolerance = tolerance
+        self.singularity_threshold = singularity_threshold
+        self.na = len(model.actuated)
+        self.time = 0.0
+        self._y = np.zeros(2 * self.na)
+        self._passive: list[float] = []
+        self._sign = 1.0
+        self._h = 1e-3
+        self._held = np.zeros(self.na)
+        self.internal_steps = 0
+        self.rejected_steps = 0
+
+    def initialise(self, qpos=None, qvel=None, start_time: float = 0.0) -> Start:
+        """Start from the keyframe (or the given full qpos/qvel), made consistent."""
+        start = consistent_start(self.model, qpos, qvel)
+        q_a, q_p = split(self.model, start.q)
+        qd_a, _ = split(self.model, start.qd)
+        self._y = np.array(q_a + qd_a, dtype=float)
+        self._passive = q_p
+        self._sign = start.assembly_sign
+        self.time = float(start_time)
+        self._check(self._evaluate(self._y, self._passive)[0], self.time)
+        return start
+
+    # ------------------------------------------------------------------ dynamics
+    def _evaluate(self, y: np.ndarray, guess):
+        """(reduced dynamics, passive solution) at the actuated state y."""
+        q, fr, _ = newton_closure(self.model, y[: self.na], guess)
+        red = reduce_from_frames(self.model, fr, np.array(q), y[self.na:])
+        if red.det_phi_p * self._sign <= 0.0:
+            raise AssemblyError(
+                f"robot {self.model.name}: the closure solve left the assembly mode fixed at "
+                "the start (det Phi_p changed sign): the motion crossed or jumped past a "
+                "parallel singularity")
+        return red, [q[k] for k in self.model.passive]
+
+    def _check(self, red, time: float) -> None:
+        measure = equilibrated_smallest_singular_value(red.phi_p)
+        if measure < self.singularity_threshold:
+            raise SingularConfiguration(
+                f"at t = {time:.6g} s robot {self.model.name} reached a parallel singularity "
+                f"(Phi_p singular): measure {measure:.3g} < singularity_threshold = "
+                f"{self.singularity_threshold:g}; the passive rates are not determined there. "
+                "Reduce the inputs or change the trajectory so that it stays clear of it")
+
+    def _rhs(self, y: np.ndarray, u: np.ndarray, guess, time: float) -> np.ndarray:
+        red, _ = self._evaluate(y, guess)
+        self._check(red, time)
+        return np.concatenate([y[self.na:], red.accelerations(u)])
+
+    def _merson_step(self, y, h, u, t, guess):
+        """One Kutta-Merson 4(3) step: (y_new, error estimate relative to 1 + |y|)."""
+        f = self._rhs
+        k1 = f(y, u, guess, t)
+        k2 = f(y + (h / 3.0) * k1, u, guess, t + h / 3.0)
+        k3 = f(y + (h / 6.0) * (k1 + k2), u, guess, t + h / 3.0)
+        k4 = f(y + (h / 8.0) * (k1 + 3.0 * k3), u, guess, t + 0.5 * h)
+        k5 = f(y + h * (0.5 * k1 - 1.5 * k3 + 2.0 * k4), u, guess, t + h)
+        y_new = y + (h / 6.0) * (k1 + 4.0 * k4 + k5)
+        err = float(np.max(np.abs((h / 30.0) * (2.0 * k1 - 9.0 * k3 + 8.0 * k4 - k5))
+                           / (1.0 + np.abs(y))))
+        return y_new, err
+
+    def step(self, u, step_size: float) -> None:
+        """Advance by step_size [s] with the actuator inputs u held (zero-order hold).
+
+        On failure the state is left at the start of the step and the error is raised."""
+        u = np.asarray(u, dtype=float)
+        if u.shape != (self.na,) or not np.all(np.isfinite(u)):
+            raise RobotError(f"inputs {list(u)} must be {self.na} finite numbers (one per "
+                             f"actuator: {', '.join(a.name for a in self.model.actuators)})")
+        if not (step_size > 0.0 and math.isfinite(step_size)):
+            raise RobotError(f"communication step {step_size} s must be positive and finite")
+        t, y, h, guess = self.time, self._y, self._h, self._passive
+        t_end = t + step_size
+        tol = self.tolerance
+        steps, stage_error = 0, None
+        while t < t_end:
+            remaining = t_end - t
+            last = h >= remaining * (1.0 - 1e-9)
+            h_try = remaining if last else h
+            steps += 1
+            if steps > MAX_INTERNAL_STEPS or h_try < TIME_RESOLUTION * max(1.0, abs(t)):
+                if stage_error is not None:
+                    raise stage_error
+                raise RobotError(
+                    f"at t = {t:.9g} s the integrator needed internal steps below "
+                    f"{h_try:.3g} s ({steps} in this communication step) to meet tolerance "
+                    f"{tol:g}; check the inputs or take a shorter communication step")
+            try:
+                y_new, err = self._merson_step(y, h_try, u, t, guess)
+            except RobotError as exc:  # a trial stage left the assembly: retry smaller
+                stage_error = exc
+                h = 0.25 * h_try
+                self.rejected_steps += 1
+                continue
+            if err <= tol:
+                t = t_end if last else t + h_try
+                y = y_new
+                q_new = newton_closure(self.model, y[: self.na], guess)[0]
+                guess = [q_new[k] for k in self.model.passive]
+                stage_error = None
+                self.internal_steps += 1
+                grow = 4.0 if err == 0.0 else min(4.0, 0.9 * (tol / err) ** 0.2)
+                proposal = h_try * grow
+                if last and h_try < h:
+                    proposal = min(h, proposal) if grow < 1.0 else h
+                h = proposal
+            else:
+                h = h_try * max(0.2, 0.9 * (tol / err) ** 0.2)
+                self.rejected_steps += 1
+        red, _ = self._evaluate(y, guess)
+        self._check(red, t_end)
+        self._y, self._h, self.time, self._passive = y, h, t_end, guess
+        self._held = u
+
+    # ------------------------------------------------------------------ state and outputs
+    @property
+    def q(self) -> np.ndarray:
+        """Full joint coordinates (file order)."""
+        q = np.zeros(self.model.nq)
+        q[list(self.model.actuated)] = self._y[: self.na]
+        q[list(self.model.passive)] = self._passive
+        return q
+
+    @property
+    def qd(self) -> np.ndarray:
+        red, _ = self._evaluate(self._y, self._passive)
+        return red.qd
+
+    def outputs(self) -> dict[str, float]:
+        """Every joint's coordinate and `<joint>_rate`, the end effector (x_E, y_E, phi_E),
+        closure and velocity residuals, constraint forces (with the input held over the last
+        step), kinetic and potential energy, and the two singularity measures."""
+        m = self.model
+        q, qd = self.q, self.qd
+        out: dict[str, float] = {}
+        for j, v, w in zip(m.joints, q, qd, strict=True):
+            out[j.name] = float(v)
+            out[f"{j.name}_rate"] = float(w)
+        out["x_E"], out["y_E"], out["phi_E"] = end_effector_pose(m, q)
+        phi = closure(m, q)
+        vphi = np.array(closure_jacobian(m, q)) @ qd
+        _, lam = constrained_accelerations(m, q, qd, self._held)
+        for i in range(m.nc):
+            axis = "xy"[i % 2]
+            out[f"closure_{i // 2}_{axis}"] = float(phi[i])
+            out[f"closure_{i // 2}_v{axis}"] = float(vphi[i])
+            out[f"lambda_{i // 2}_{axis}"] = float(lam[i])
+        out["kinetic_energy"] = kinetic_energy(m, q, qd)
+        out["potential_energy"] = potential_energy(m, q)
+        out["parallel_singularity"] = parallel_singularity_measure(m, q)
+        out["serial_singularity"] = serial_singularity_measure(m, q)
+        return out
