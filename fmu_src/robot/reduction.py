@@ -98,7 +98,7 @@ def newton_closure(model: RobotModel, q_a, guess_p, tol: float = NEWTON_TOLERANC
         except np.linalg.LinAlgError:
             break
         for k, d in zip(passive, step, strict=True):
-            q[k] -= d
+            q[k] -= float(d)
     guess = ", ".join(f"{model.joints[k].name} = {g:.6g}"
                       for k, g in zip(passive, guess_p, strict=True))
     given = ", ".join(f"{model.joints[k].name} = {v:.6g}"
