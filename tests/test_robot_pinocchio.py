@@ -13,9 +13,9 @@ pin = pytest.importorskip("pinocchio")
 
 from pinocchio_reference import PinocchioRobot  # noqa: E402
 
-from fmu_src.robot import load_model  # noqa: E402
 from fmu_src.robot import dynamics as dyn  # noqa: E402
 from fmu_src.robot import kinematics as kin  # noqa: E402
+from fmu_src.robot import load_model  # noqa: E402
 from fmu_src.robot.simulation import PlanarDAE  # noqa: E402
 
 ROBOTS = Path(__file__).resolve().parents[1] / "fmu_src" / "robots"
