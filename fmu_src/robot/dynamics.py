@@ -21,7 +21,6 @@ import math
 import numpy as np
 
 from .kinematics import (
-    angle_jacobian,
     closure_bias_from_frames,
     closure_jacobian_from_frames,
     frames,
@@ -47,15 +46,13 @@ def dynamics_terms(model: RobotModel, fr, mo) -> tuple[list[list], list, list]:
     for b, body in enumerate(model.bodies):
         cx, cy = _com(fr, b, body)
         jx, jy = point_jacobian(model, fr, b, cx, cy)
-        jw = angle_jacobian(model, b)
+        jw = model.hinge_signs  # d theta_b / d q_k for the joints k that move b
         cols = model.ancestors[b]
         m, izz = body.mass, body.izz
-        for i in cols:
-            for j in cols:
-                if j < i:
-                    continue
-                e = m * (jx[i] * jx[j] + jy[i] * jy[j]) + izz * (jw[i] * jw[j])
-                mass[i][j] = mass[i][j] + e
+        for ii, i in enumerate(cols):
+            row, xi, yi, wi = mass[i], m * jx[i], m * jy[i], izz * jw[i]
+            for j in cols[ii:]:
+                row[j] = row[j] + (xi * jx[j] + yi * jy[j] + wi * jw[j])
         if mo is not None:
             ax, ay = point_bias_acceleration(fr, mo, b, cx, cy)
             for i in cols:

@@ -74,6 +74,7 @@ class RobotModel:
     actuated: tuple[int, ...]  # joint indices in actuator order
     passive: tuple[int, ...]  # the other joints, in file order
     length_scale: float  # sum of all body, joint and site offsets [m]: "size of the robot"
+    hinge_signs: tuple[float, ...]  # per joint: +-1 for a hinge about +-z, 0 for a slide
 
     @property
     def nq(self) -> int:
@@ -198,7 +199,8 @@ def compile_model(spec: RobotSpec) -> RobotModel:
         gravity=spec.gravity, qpos0=tuple(qpos0), qvel0=tuple(qvel0),
         end_effector=site_of["end_effector"], ancestors=tuple(ancestors), actuated=act,
         passive=tuple(i for i in range(n) if i not in act),
-        length_scale=_length_scale(bodies, joints, sites))
+        length_scale=_length_scale(bodies, joints, sites),
+        hinge_signs=tuple(j.axis[0] if j.kind == "hinge" else 0.0 for j in joints))
 
 
 def _length_scale(bodies, joints, sites) -> float:
@@ -257,4 +259,5 @@ def with_parameters(model: RobotModel, changes: dict[str, float]) -> RobotModel:
     joints = tuple(replace(j, damping=values[f"{j.name}.damping"]) for j in model.joints)
     return replace(model, bodies=bodies, sites=sites, joints=joints,
                    gravity=(values["gravity_x"], values["gravity_y"]),
-                   length_scale=_length_scale(bodies, joints, sites))
+                   length_scale=_length_scale(bodies, joints, sites),
+        hinge_signs=tuple(j.axis[0] if j.kind == "hinge" else 0.0 for j in joints))

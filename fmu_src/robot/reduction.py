@@ -21,6 +21,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from . import smalllinalg
 from .dynamics import dynamics_terms
 from .errors import AssemblyError, SingularConfiguration
 from .kinematics import (
@@ -196,31 +197,85 @@ def reduced_dynamics(model: RobotModel, q, qd_a) -> ReducedDynamics:
     return reduce_from_frames(model, fr, np.asarray(q, dtype=float), np.asarray(qd_a, dtype=float))
 
 
-def reduce_from_frames(model: RobotModel, fr, q: np.ndarray, qd_a: np.ndarray) -> ReducedDynamics:
-    act, pas = list(model.actuated), list(model.passive)
-    phi_a, phi_p = _columns(model, closure_jacobian_from_frames(model, fr))
-    det = float(np.linalg.det(phi_p))
+def reduced_terms(model: RobotModel, fr, q, qd_a) -> tuple:
+    """Eq. 7 on plain lists, the integrator's hot path: (M~, V~, G~, F~ q_a', S, c, q', Phi_p,
+    det Phi_p) from a positions pass `fr` at a q that satisfies the closure.
+
+    S and c are n x n_a and n (rows in q's order); V~ = S^T (M c + V), G~ = S^T G and
+    F~ q_a' = S^T F q'. Raises SingularConfiguration where Phi_p is singular.
+    """
+    act, pas = model.actuated, model.passive
+    n, na, m = model.nq, len(act), len(pas)
+    jac = closure_jacobian_from_frames(model, fr)
+    phi_p = [[row[k] for k in pas] for row in jac]
+    # one elimination gives Phi_p^-1 [Phi_a | I] and det Phi_p
+    rhs = [[row[k] for k in act] + [1.0 if i == j else 0.0 for j in range(m)]
+           for i, row in enumerate(jac)]
+    x, det = smalllinalg.solve(phi_p, rhs)
     if det == 0.0 or not math.isfinite(det):
         raise SingularConfiguration(
-            f"robot {model.name}: Phi_p is singular at q = {list(q)} (a parallel singularity): "
-            "the passive rates are not determined there")
-    sp = -np.linalg.solve(phi_p, phi_a)
-    qd = np.zeros(model.nq)
-    qd[act] = qd_a
-    qd[pas] = sp @ qd_a
+            f"robot {model.name}: Phi_p is singular at q = {[float(v) for v in q]} (a parallel "
+            "singularity): the passive rates are not determined there")
+    sp = [[-v for v in x[r][:na]] for r in range(m)]  # passive rows of S
+    qd = [0.0] * n
+    for i, k in enumerate(act):
+        qd[k] = qd_a[i]
+    for r, k in enumerate(pas):
+        row, acc = sp[r], 0.0
+        for j in range(na):
+            acc += row[j] * qd_a[j]
+        qd[k] = acc
     mo = motion(model, fr, qd)
-    gamma = np.array(closure_bias_from_frames(model, fr, mo))
+    gamma = closure_bias_from_frames(model, fr, mo)
+    c = [0.0] * n
+    for r, k in enumerate(pas):
+        inv, acc = x[r], 0.0
+        for j in range(m):
+            acc -= inv[na + j] * gamma[j]
+        c[k] = acc
     mass, v, g = dynamics_terms(model, fr, mo)
-    mass = np.array(mass)
-    s = np.zeros((model.nq, len(act)))
-    s[act, :] = np.eye(len(act))
-    s[pas, :] = sp
-    c = np.zeros(model.nq)
-    c[pas] = -np.linalg.solve(phi_p, gamma)
+    # S's actuated rows are unit rows: S^T y = y_a + Sp^T y_p, and M S = M[:, a] + M[:, p] Sp
+    ms = []
+    for i in range(n):
+        mi = mass[i]
+        row = [mi[k] for k in act]
+        for r, k in enumerate(pas):
+            f = mi[k]
+            if f != 0.0:
+                spr = sp[r]
+                for j in range(na):
+                    row[j] += f * spr[j]
+        ms.append(row)
+
+    def project(y):  # S^T y
+        out = [y[k] for k in act]
+        for r, k in enumerate(pas):
+            f = y[k]
+            if f != 0.0:
+                spr = sp[r]
+                for j in range(na):
+                    out[j] += spr[j] * f
+        return out
+
+    mt = [project([ms[k][b] for k in range(n)]) for b in range(na)]  # symmetric: rows = cols
+    r_v = [v[i] + sum(mass[i][k] * c[k] for k in pas) for i in range(n)]
+    vt, gt = project(r_v), project(g)
+    ft = project([model.joints[i].damping * qd[i] for i in range(n)])
+    s = [None] * n
+    for i, k in enumerate(act):
+        s[k] = [1.0 if j == i else 0.0 for j in range(na)]
+    for r, k in enumerate(pas):
+        s[k] = sp[r]
+    return mt, vt, gt, ft, s, c, qd, phi_p, det
+
+
+def reduce_from_frames(model: RobotModel, fr, q, qd_a) -> ReducedDynamics:
+    """reduced_dynamics from a positions pass, as numpy arrays."""
+    mt, vt, gt, _, s, c, qd, phi_p, det = reduced_terms(model, fr, q, qd_a)
+    s = np.array(s)
     damping = np.array([j.damping for j in model.joints])
-    st = s.T
-    red = ReducedDynamics(
-        q=q, qd_a=qd_a, qd=qd, S=s, c=c, M=st @ mass @ s, V=st @ (mass @ c + np.array(v)),
-        G=st @ np.array(g), F=st @ (damping[:, None] * s),
-        gear=np.array([a.gear for a in model.actuators]), phi_p=phi_p, det_phi_p=det)
-    return red
+    return ReducedDynamics(
+        q=np.asarray(q, dtype=float), qd_a=np.asarray(qd_a, dtype=float), qd=np.array(qd),
+        S=s, c=np.array(c), M=np.array(mt), V=np.array(vt), G=np.array(gt),
+        F=s.T @ (damping[:, None] * s), gear=np.array([a.gear for a in model.actuators]),
+        phi_p=np.array(phi_p), det_phi_p=det)

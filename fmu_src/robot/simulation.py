@@ -20,6 +20,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from . import smalllinalg
 from .dynamics import constrained_accelerations, kinetic_energy, potential_energy
 from .errors import AssemblyError, RobotError, SingularConfiguration
 from .kinematics import closure, closure_jacobian, end_effector_pose
@@ -29,7 +30,7 @@ from .reduction import (
     newton_closure,
     parallel_singularity_measure,
     passive_rates,
-    reduce_from_frames,
+    reduced_terms,
     serial_singularity_measure,
     split,
 )
@@ -100,6 +101,7 @@ class PlanarDAE:
         self._sign = 1.0
         self._h = 1e-3
         self._held = np.zeros(self.na)
+        self._gear = [a.gear for a in model.actuators]
         self.internal_steps = 0
         self.rejected_steps = 0
 
@@ -116,19 +118,30 @@ class PlanarDAE:
         return start
 
     # ------------------------------------------------------------------ dynamics
-    def _evaluate(self, y: np.ndarray, guess):
-        """(reduced dynamics, passive solution) at the actuated state y."""
-        q, fr, _ = newton_closure(self.model, y[: self.na], guess)
-        red = reduce_from_frames(self.model, fr, np.array(q), y[self.na:])
-        if red.det_phi_p * self._sign <= 0.0:
+    def _evaluate(self, y, guess):
+        """(reduced terms, passive solution) at the actuated state y (reduced_terms' tuple)."""
+        na = self.na
+        q, fr, _ = newton_closure(self.model, y[:na], guess)
+        terms = reduced_terms(self.model, fr, q, [float(v) for v in y[na:]])
+        if terms[8] * self._sign <= 0.0:
             raise AssemblyError(
                 f"robot {self.model.name}: the closure solve left the assembly mode fixed at "
                 "the start (det Phi_p changed sign): the motion crossed or jumped past a "
                 "parallel singularity")
-        return red, [q[k] for k in self.model.passive]
+        return terms, [q[k] for k in self.model.passive]
 
-    def _check(self, red, time: float) -> None:
-        measure = equilibrated_smallest_singular_value(red.phi_p)
+    def _check(self, terms, time: float) -> None:
+        """Refuse a state whose parallel measure is below the threshold. |det| of the
+        column-equilibrated Phi_p bounds the measure from below (sigma_min >= |det| /
+        sqrt(m)^(m-1) for unit columns), so the SVD is only computed when that bound fails."""
+        phi_p, det = terms[7], terms[8]
+        m = len(phi_p)
+        norms = 1.0
+        for j in range(m):
+            norms *= math.sqrt(sum(row[j] * row[j] for row in phi_p))
+        if norms > 0.0 and abs(det) / norms >= self.singularity_threshold * m ** (0.5 * (m - 1)):
+            return
+        measure = equilibrated_smallest_singular_value(np.array(phi_p))
         if measure < self.singularity_threshold:
             raise SingularConfiguration(
                 f"at t = {time:.6g} s robot {self.model.name} reached a parallel singularity "
@@ -136,10 +149,20 @@ class PlanarDAE:
                 f"{self.singularity_threshold:g}; the passive rates are not determined there. "
                 "Reduce the inputs or change the trajectory so that it stays clear of it")
 
-    def _rhs(self, y: np.ndarray, u: np.ndarray, guess, time: float) -> np.ndarray:
-        red, _ = self._evaluate(y, guess)
-        self._check(red, time)
-        return np.concatenate([y[self.na:], red.accelerations(u)])
+    def _rhs(self, y: np.ndarray, u, guess, time: float) -> np.ndarray:
+        terms, _ = self._evaluate(y, guess)
+        self._check(terms, time)
+        mt, vt, gt, ft = terms[:4]
+        rhs = [[w * g - a - b - c] for w, g, a, b, c in zip(u, self._gear, vt, gt, ft,
+                                                             strict=True)]
+        acc, det = smalllinalg.solve(mt, rhs)
+        if det == 0.0:
+            raise SingularConfiguration(f"robot {self.model.name}: the reduced mass matrix is "
+                                        "singular (a body without inertia?)")
+        out = np.empty(2 * self.na)
+        out[: self.na] = y[self.na:]
+        out[self.na:] = [row[0] for row in acc]
+        return out
 
     def _merson_step(self, y, h, u, t, guess):
         """One Kutta-Merson 4(3) step: (y_new, error estimate relative to 1 + |y|)."""
@@ -164,6 +187,7 @@ class PlanarDAE:
                              f"actuator: {', '.join(a.name for a in self.model.actuators)})")
         if not (step_size > 0.0 and math.isfinite(step_size)):
             raise RobotError(f"communication step {step_size} s must be positive and finite")
+        u_list = [float(v) for v in u]
         t, y, h, guess = self.time, self._y, self._h, self._passive
         t_end = t + step_size
         tol = self.tolerance
@@ -181,7 +205,7 @@ class PlanarDAE:
                     f"{h_try:.3g} s ({steps} in this communication step) to meet tolerance "
                     f"{tol:g}; check the inputs or take a shorter communication step")
             try:
-                y_new, err = self._merson_step(y, h_try, u, t, guess)
+                y_new, err = self._merson_step(y, h_try, u_list, t, guess)
             except RobotError as exc:  # a trial stage left the assembly: retry smaller
                 stage_error = exc
                 h = 0.25 * h_try
@@ -218,8 +242,8 @@ class PlanarDAE:
 
     @property
     def qd(self) -> np.ndarray:
-        red, _ = self._evaluate(self._y, self._passive)
-        return red.qd
+        """Full joint rates (passive ones from Phi_q q' = 0)."""
+        return np.array(self._evaluate(self._y, self._passive)[0][6])
 
     def outputs(self) -> dict[str, float]:
         """Every joint's coordinate and `<joint>_rate`, the end effector (x_E, y_E, phi_E),
