@@ -36,6 +36,7 @@ def fivebar_mjcf(p: FiveBarParameters) -> str:
     """The five-bar with parameters p as MJCF (bases at (-d/2, 0) and (d/2, 0))."""
     def chain(i: int, x: float) -> str:
         l1, l2 = getattr(p, f"l{i}1"), getattr(p, f"l{i}2")
+        ee = f'<site name="end_effector" pos="{l2!r} 0 0"/>' if i == 1 else ""
         return f"""
     <body name="link{i}1" pos="{x!r} 0 0">
       <joint name="theta{i}1" damping="{getattr(p, f'friction{i}1')!r}"/>
@@ -46,7 +47,7 @@ def fivebar_mjcf(p: FiveBarParameters) -> str:
         <inertial mass="{getattr(p, f'm{i}2')!r}" pos="{getattr(p, f'r{i}2')!r} 0 0"
                   diaginertia="1e-6 {getattr(p, f'Iz{i}2')!r} {getattr(p, f'Iz{i}2')!r}"/>
         <site name="tip{i}" pos="{l2!r} 0 0"/>
-        {'<site name="end_effector" pos="%r 0 0"/>' % l2 if i == 1 else ''}
+        {ee}
       </body>
     </body>"""
     half = 0.5 * p.base_distance
