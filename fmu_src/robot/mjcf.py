@@ -193,7 +193,7 @@ class _Reader:
                 return 0.0
             if norm == 0.0 or abs(x) > _TOL * norm or abs(y) > _TOL * norm:
                 raise bad
-            return math.copysign(a * self.angle_scale, z)
+            return a * self.angle_scale * (1.0 if z > 0.0 else -1.0)
         if key == "xyaxes":
             x0, x1, x2, y0, y1, y2 = self.floats(el, attrs, key, 6)
             if abs(x2) > _TOL or abs(y2) > _TOL or (x0 * y1 - x1 * y0) <= 0.0:

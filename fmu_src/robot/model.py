@@ -75,6 +75,7 @@ class RobotModel:
     passive: tuple[int, ...]  # the other joints, in file order
     length_scale: float  # sum of all body, joint and site offsets [m]: "size of the robot"
     hinge_signs: tuple[float, ...]  # per joint: +-1 for a hinge about +-z, 0 for a slide
+    keyframe_line: int = 0  # where the start came from (0: no keyframe, the refs)
 
     @property
     def nq(self) -> int:
@@ -200,7 +201,8 @@ def compile_model(spec: RobotSpec) -> RobotModel:
         end_effector=site_of["end_effector"], ancestors=tuple(ancestors), actuated=act,
         passive=tuple(i for i in range(n) if i not in act),
         length_scale=_length_scale(bodies, joints, sites),
-        hinge_signs=tuple(j.axis[0] if j.kind == "hinge" else 0.0 for j in joints))
+        hinge_signs=tuple(j.axis[0] if j.kind == "hinge" else 0.0 for j in joints),
+        keyframe_line=spec.key_line)
 
 
 def _length_scale(bodies, joints, sites) -> float:
@@ -212,8 +214,21 @@ def _length_scale(bodies, joints, sites) -> float:
 
 
 def load_model(path) -> RobotModel:
-    """Read and compile a robot file (no assembly check: see simulation.consistent_start)."""
-    return compile_model(read_mjcf(path))
+    """Read and compile a robot file, and check that its start (the first keyframe, or the
+    joints' refs) can be assembled: every error is a one-line RobotFileError."""
+    from .errors import RobotError
+    from .simulation import consistent_start  # the start's solve sits above the model
+
+    model = compile_model(read_mjcf(path))
+    try:
+        consistent_start(model)
+    except RobotError as exc:
+        where = (f"{model.path}:{model.keyframe_line}: <key>" if model.keyframe_line
+                 else f"{model.path}: the joints' ref values (no <keyframe>)")
+        raise RobotFileError(f"{where} cannot be assembled: {exc}; give a keyframe qpos "
+                             "whose actuated coordinates the closure can reach, with "
+                             "passive entries near a solution") from None
+    return model
 
 
 # ---------------------------------------------------------------------- parameters
@@ -259,5 +274,4 @@ def with_parameters(model: RobotModel, changes: dict[str, float]) -> RobotModel:
     joints = tuple(replace(j, damping=values[f"{j.name}.damping"]) for j in model.joints)
     return replace(model, bodies=bodies, sites=sites, joints=joints,
                    gravity=(values["gravity_x"], values["gravity_y"]),
-                   length_scale=_length_scale(bodies, joints, sites),
-        hinge_signs=tuple(j.axis[0] if j.kind == "hinge" else 0.0 for j in joints))
+                   length_scale=_length_scale(bodies, joints, sites))

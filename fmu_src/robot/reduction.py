@@ -113,6 +113,8 @@ def newton_closure(model: RobotModel, q_a, guess_p, tol: float = NEWTON_TOLERANC
 
 def passive_rates(model: RobotModel, q, qd_a) -> list[float]:
     """q_p' from Phi_a q_a' + Phi_p q_p' = 0."""
+    if not model.passive:
+        return []
     phi_a, phi_p = _columns(model, closure_jacobian_from_frames(model, frames(model, q)))
     return list(np.linalg.solve(phi_p, -phi_a @ np.asarray(qd_a, dtype=float)))
 
@@ -127,7 +129,10 @@ def projection(model: RobotModel, q) -> np.ndarray:
 
 
 def equilibrated_smallest_singular_value(a: np.ndarray) -> float:
-    """sigma_min of A with every column scaled to unit length (0 for a zero column)."""
+    """sigma_min of A with every column scaled to unit length (0 for a zero column; 1 for an
+    empty A: a robot without closures has no parallel singularity)."""
+    if a.size == 0:
+        return 1.0
     norms = np.sqrt((a * a).sum(axis=0))
     if np.any(norms == 0.0):
         return 0.0

@@ -59,21 +59,18 @@ def consistent_start(model: RobotModel, qpos=None, qvel=None) -> Start:
     qvel = model.qvel0 if qvel is None else tuple(qvel)
     q_a, guess = split(model, qpos)
     qd_a, _ = split(model, qvel)
-    try:
-        q, _, it = newton_closure(model, q_a, guess)
-    except AssemblyError as exc:
-        raise AssemblyError(f"{model.path}: the keyframe qpos cannot be assembled: {exc}; "
-                            "change the keyframe (<key qpos=..>)") from None
+    q, _, it = newton_closure(model, q_a, guess)
     measure = parallel_singularity_measure(model, q)
     if measure == 0.0:
-        raise SingularConfiguration(f"{model.path}: the keyframe is at a parallel singularity "
-                                    "(Phi_p singular); change the keyframe")
+        raise SingularConfiguration(f"robot {model.name}: the start is at a parallel "
+                                    "singularity (Phi_p singular)")
     qd = list(q)
     for k, v in zip(model.actuated, qd_a, strict=True):
         qd[k] = v
     for k, v in zip(model.passive, passive_rates(model, q, qd_a), strict=True):
         qd[k] = float(v)
-    phi_p = np.array(closure_jacobian(model, q))[:, list(model.passive)]
+    phi_p = np.array(closure_jacobian(model, q), dtype=float).reshape(model.nc, model.nq)
+    phi_p = phi_p[:, list(model.passive)]
     return Start(
         q=tuple(q), qd=tuple(qd),
         moved=tuple(abs(q[k] - g) for k, g in zip(model.passive, guess, strict=True)),
