@@ -1,0 +1,133 @@
+"""Per-call cost of the generic robot layer (fmu_src/robot) for every shipped robot, next to
+the hand-written five-bar model (fmu_src/model) measured in the same run.
+
+Run: .venv/bin/python benchmarks/bench_robot_model.py [--casadi]
+Prints absolute times [us per call] and, for the five-bar, the ratio generic / hand-written.
+--casadi adds the CasADi-generated C of the five-bar's reduced terms (needs casadi and cc).
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import time
+from pathlib import Path
+
+import numpy as np
+
+from fmu_src.model.dynamics import reduced_terms as hand_reduced_terms
+from fmu_src.model.parameters import FiveBarParameters
+from fmu_src.model.simulation import FiveBarDAE
+from fmu_src.robot import load_model
+from fmu_src.robot.dynamics import mass_matrix
+from fmu_src.robot.kinematics import closure_from_frames, closure_jacobian_from_frames, frames
+from fmu_src.robot.reduction import newton_closure, reduced_terms, split
+from fmu_src.robot.simulation import PlanarDAE
+
+ROBOTS = Path(__file__).resolve().parents[1] / "fmu_src" / "robots"
+H = 1e-3
+
+
+def per_call(fn, budget: float = 0.4) -> float:
+    """Microseconds per call: the best of 5 rounds, each about budget/5 seconds."""
+    n, t = 1, 0.0
+    while t < budget / 25:
+        n *= 2
+        t0 = time.perf_counter()
+        for _ in range(n):
+            fn()
+        t = time.perf_counter() - t0
+    best = math.inf
+    for _ in range(5):
+        t0 = time.perf_counter()
+        for _ in range(n):
+            fn()
+        best = min(best, (time.perf_counter() - t0) / n)
+    return best * 1e6
+
+
+def generic(name: str) -> dict[str, float]:
+    model = load_model(ROBOTS / name)
+    dae = PlanarDAE(model)
+    dae.initialise()
+    q = list(dae.q)
+    q_a, q_p = split(model, q)
+    fr = frames(model, q)
+    qd_a = [0.1] * len(q_a)
+    near = [v + 1e-4 for v in q_p]
+    u = np.full(len(q_a), 1e-3)
+    y = dae._y.copy()
+
+    def step() -> None:
+        dae.step(u, H)
+        dae.outputs()
+
+    return {
+        "positions pass (frames)": per_call(lambda: frames(model, q)),
+        "closure Phi + Phi_q": per_call(lambda: (closure_from_frames(model, fr),
+                                                 closure_jacobian_from_frames(model, fr))),
+        "mass matrix M": per_call(lambda: mass_matrix(model, q)),
+        "reduced terms (eq. 7)": per_call(lambda: reduced_terms(model, fr, q, qd_a)),
+        "Newton, guess 1e-4 off": per_call(lambda: newton_closure(model, q_a, near)),
+        "ODE right-hand side": per_call(lambda: dae._rhs(y, list(u), q_p, 0.0)),
+        "plant step 1 ms + outputs": per_call(step, budget=1.0),
+    }
+
+
+def hand_written() -> dict[str, float]:
+    p = FiveBarParameters()
+    dae = FiveBarDAE(p)
+    dae.initialise(2.3, 1.1, 0.0, 0.0, 0.7, 1.9)
+    th = dae.outputs()
+    q = (th["theta11"], th["theta21"], th["theta12"], th["theta22"])
+
+    def step() -> None:
+        dae.step(1e-3, 1e-3, H)
+        dae.outputs()
+
+    return {
+        "reduced terms (eq. 7)": per_call(lambda: hand_reduced_terms(p, q, 0.1, 0.1)),
+        "ODE right-hand side": per_call(lambda: dae._rhs(q[0], q[1], 0.1, 0.1, 1e-3, 1e-3,
+                                                         0.0)),
+        "plant step 1 ms + outputs": per_call(step, budget=1.0),
+    }
+
+
+def casadi_fivebar() -> dict[str, float]:
+    """The five-bar's reduced terms traced with CasADi SX and compiled to C (see
+    fmu_src/robot/codegen.py); called through ctypes, so the figure includes that overhead."""
+    from fmu_src.robot.codegen import compile_reduced_terms
+
+    model = load_model(ROBOTS / "fivebar.xml")
+    dae = PlanarDAE(model)
+    dae.initialise()
+    fn, info = compile_reduced_terms(model)
+    q = list(dae.q)
+    args = q + [0.1, 0.1]
+    out = {"C reduced terms via ctypes": per_call(lambda: fn(args))}
+    out.update({f"C {k}": v for k, v in info.items()})
+    return out
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--casadi", action="store_true")
+    args = parser.parse_args()
+    hand = hand_written()
+    print("hand-written five-bar (fmu_src/model):")
+    for k, v in hand.items():
+        print(f"  {k:30s} {v:9.1f} us")
+    for name in ("fivebar.xml", "threerrr.xml", "fivebar_vertical.xml"):
+        print(f"generic {name}:")
+        for k, v in generic(name).items():
+            ratio = f"  ({v / hand[k]:.1f}x hand-written)" if name == "fivebar.xml" and k in hand \
+                else ""
+            print(f"  {k:30s} {v:9.1f} us{ratio}")
+    if args.casadi:
+        print("CasADi-generated C, five-bar:")
+        for k, v in casadi_fivebar().items():
+            print(f"  {k:30s} {v:9.1f}" + (" us" if "via" in k else ""))
+
+
+if __name__ == "__main__":
+    main()
