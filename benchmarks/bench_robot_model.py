@@ -3,7 +3,7 @@ the hand-written five-bar model (fmu_src/model) measured in the same run.
 
 Run: .venv/bin/python benchmarks/bench_robot_model.py [--casadi]
 Prints absolute times [us per call] and, for the five-bar, the ratio generic / hand-written.
---casadi adds the CasADi-generated C of the five-bar's reduced terms (needs casadi and cc).
+--casadi adds the CasADi-generated C of each robot's reduced terms (needs casadi and cc).
 """
 
 from __future__ import annotations
@@ -93,20 +93,20 @@ def hand_written() -> dict[str, float]:
     }
 
 
-def casadi_fivebar() -> dict[str, float]:
-    """The five-bar's reduced terms traced with CasADi SX and compiled to C (see
-    fmu_src/robot/codegen.py); called through ctypes, so the figure includes that overhead."""
+def casadi_robot(name: str) -> dict[str, float]:
+    """The robot's reduced terms traced with CasADi SX and compiled to C
+    (fmu_src/robot/codegen.py): the native per-call time from a C loop, and the call through
+    ctypes (list conversions included)."""
     from fmu_src.robot.codegen import compile_reduced_terms
 
-    model = load_model(ROBOTS / "fivebar.xml")
+    model = load_model(ROBOTS / name)
     dae = PlanarDAE(model)
     dae.initialise()
-    fn, info = compile_reduced_terms(model)
     q = list(dae.q)
-    args = q + [0.1, 0.1]
-    out = {"C reduced terms via ctypes": per_call(lambda: fn(args))}
-    out.update({f"C {k}": v for k, v in info.items()})
-    return out
+    qd_a = [0.1] * len(model.actuated)
+    fn, info = compile_reduced_terms(model, q, qd_a)
+    args = q + qd_a
+    return {**info, "via ctypes [us]": per_call(lambda: fn(args))}
 
 
 def main() -> None:
@@ -124,9 +124,10 @@ def main() -> None:
                 else ""
             print(f"  {k:30s} {v:9.1f} us{ratio}")
     if args.casadi:
-        print("CasADi-generated C, five-bar:")
-        for k, v in casadi_fivebar().items():
-            print(f"  {k:30s} {v:9.1f}" + (" us" if "via" in k else ""))
+        for name in ("fivebar.xml", "threerrr.xml", "fivebar_vertical.xml"):
+            print(f"CasADi-generated C of the reduced terms, {name}:")
+            for k, v in casadi_robot(name).items():
+                print(f"  {k:30s} {v:9.3f}")
 
 
 if __name__ == "__main__":

@@ -115,6 +115,10 @@ class PinocchioRobot:
                                for a, b in self.closures])
 
     def accelerations(self, q, v, u, baumgarte: float = 0.0) -> np.ndarray:
+        """q''; see accelerations_and_forces."""
+        return self.accelerations_and_forces(q, v, u, baumgarte)[0]
+
+    def accelerations_and_forces(self, q, v, u, baumgarte: float = 0.0):
         """q'' from [[M, -Phi_q^T], [Phi_q, 0]] [q''; lambda] = [B u - nle - D v; -gamma - ...]
         with Baumgarte terms 2 a Phi' + a^2 Phi on the constraint row."""
         n = self.model.nv
@@ -128,7 +132,8 @@ class PinocchioRobot:
             self.b @ np.asarray(u, dtype=float) - self.bias(q, v) - self.damping * v,
             -self.closure_bias(q, v) - 2.0 * baumgarte * jac @ v
             - baumgarte**2 * self.closure(q)])
-        return np.linalg.solve(kkt, rhs)[:n]
+        sol = np.linalg.solve(kkt, rhs)
+        return sol[:n], sol[n:]
 
     def integrate(self, q0, v0, u, times, baumgarte: float = 20.0) -> np.ndarray:
         """Joint positions at `times` (rows) of the DAE from a consistent (q0, v0), u held."""

@@ -77,6 +77,27 @@ def test_sites_and_their_jacobians_match_pinocchio(robot) -> None:
         assert np.max(np.abs(ours[2] - jac[5])) < 1e-13  # the body's angular rate about z
 
 
+def test_constrained_accelerations_and_forces_match_pinocchio(robot) -> None:
+    """The KKT solve (q'' and the closure forces lambda) at consistent states with inputs."""
+    _, model, ref = robot
+    rng = np.random.default_rng(8)
+    dae = PlanarDAE(model)
+    dae.initialise()
+    for _ in range(5):
+        u = rng.normal(scale=0.01, size=len(model.actuated))
+        dae.step(u, 0.02)
+        q, qd = dae.q, dae.qd
+        qdd, lam = dyn.constrained_accelerations(model, q, qd, u)
+        pqdd, plam = ref.accelerations_and_forces(q, qd, u)
+        assert np.allclose(qdd, pqdd, rtol=1e-10, atol=1e-10)
+        assert np.allclose(lam, plam, rtol=1e-10, atol=1e-12)
+        out = dae.outputs()
+        assert [out[f"lambda_{i // 2}_{'xy'[i % 2]}"] for i in range(model.nc)] == (
+            pytest.approx(list(plam), rel=1e-9, abs=1e-12))
+        assert out["kinetic_energy"] == pytest.approx(0.5 * qd @ ref.mass_matrix(q) @ qd,
+                                                      rel=1e-12)
+
+
 def _inputs(name: str, model):
     u, rates = RUNS[name]
     qvel = [0.0] * model.nq

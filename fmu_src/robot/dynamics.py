@@ -103,7 +103,11 @@ def kinetic_energy(model: RobotModel, q, qd) -> float:
 
 def potential_energy(model: RobotModel, q) -> float:
     """U = -sum_b m_b g . c_b [J] (zero at the world origin)."""
-    fr = frames(model, q)
+    return potential_energy_from_frames(model, frames(model, q))
+
+
+def potential_energy_from_frames(model: RobotModel, fr) -> float:
+    """potential_energy from a positions pass."""
     gx, gy = model.gravity
     total = 0.0
     for b, body in enumerate(model.bodies):
@@ -116,7 +120,11 @@ def constrained_accelerations(model: RobotModel, q, qd, u) -> tuple[np.ndarray, 
     """Index-1 solve of the DAE: (q'' (n,), lambda (m,)) from
     [[M, -Phi_q^T], [Phi_q, 0]] [q''; lambda] = [B u - V - G - F q'; -gamma]."""
     fr = frames(model, q)
-    mo = motion(model, fr, qd)
+    return kkt_from_frames(model, fr, motion(model, fr, qd), qd, u)[:2]
+
+
+def kkt_from_frames(model: RobotModel, fr, mo, qd, u):
+    """constrained_accelerations from the passes: (q'', lambda, M) (M as an array)."""
     mass, v, g = dynamics_terms(model, fr, mo)
     jac = np.array(closure_jacobian_from_frames(model, fr)).reshape(model.nc, model.nq)
     gamma = np.array(closure_bias_from_frames(model, fr, mo))
@@ -129,4 +137,4 @@ def constrained_accelerations(model: RobotModel, q, qd, u) -> tuple[np.ndarray, 
         input_matrix(model) @ np.asarray(u, dtype=float) - np.array(v) - np.array(g)
         - np.array(friction_terms(model, qd)), -gamma])
     sol = np.linalg.solve(kkt, rhs)
-    return sol[:n], sol[n:]
+    return sol[:n], sol[n:], kkt[:n, :n]

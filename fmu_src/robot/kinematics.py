@@ -243,7 +243,11 @@ def end_effector_pose(model: RobotModel, q, sin=math.sin, cos=math.cos) -> tuple
 
 def end_effector_jacobian(model: RobotModel, q, sin=math.sin, cos=math.cos) -> list[list]:
     """Rows d(x_E, y_E, phi_E)/dq (3 x n)."""
-    fr = frames(model, q, sin, cos)
+    return end_effector_jacobian_from_frames(model, frames(model, q, sin, cos))
+
+
+def end_effector_jacobian_from_frames(model: RobotModel, fr) -> list[list]:
+    """end_effector_jacobian from a positions pass."""
     site = model.sites[model.end_effector]
     p = point_position(fr, site.body, site.pos)
     jx, jy = point_jacobian(model, fr, site.body, *p)

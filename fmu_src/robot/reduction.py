@@ -28,7 +28,7 @@ from .kinematics import (
     closure_bias_from_frames,
     closure_from_frames,
     closure_jacobian_from_frames,
-    end_effector_jacobian,
+    end_effector_jacobian_from_frames,
     frames,
     motion,
 )
@@ -150,7 +150,7 @@ def parallel_singularity_measure(model: RobotModel, q) -> float:
     return equilibrated_smallest_singular_value(phi_p)
 
 
-def serial_singularity_measure(model: RobotModel, q) -> float:
+def serial_singularity_measure(model: RobotModel, q, fr=None) -> float:
     """sigma_min of [Phi_q; J_E] with unit columns, J_E the end effector's position rows (and
     its body's angle for three or more degrees of freedom).
 
@@ -159,9 +159,9 @@ def serial_singularity_measure(model: RobotModel, q) -> float:
     stretched or folded). Unlike J_E S it stays finite at parallel singularities, so the two
     measures tell the kinds apart.
     """
-    fr = frames(model, q)
+    fr = frames(model, q) if fr is None else fr
     jac = np.array(closure_jacobian_from_frames(model, fr)).reshape(model.nc, model.nq)
-    task = np.array(end_effector_jacobian(model, q))
+    task = np.array(end_effector_jacobian_from_frames(model, fr))
     rows = task if model.dof >= 3 else task[:2]
     # the angle row is in rad/rad: scale it by the robot's size to compare with m/rad rows
     if model.dof >= 3:

@@ -21,9 +21,15 @@ from dataclasses import dataclass
 import numpy as np
 
 from . import smalllinalg
-from .dynamics import constrained_accelerations, kinetic_energy, potential_energy
+from .dynamics import kkt_from_frames, potential_energy_from_frames
 from .errors import AssemblyError, RobotError, SingularConfiguration
-from .kinematics import closure, closure_jacobian, end_effector_pose
+from .kinematics import (
+    closure_from_frames,
+    closure_jacobian,
+    closure_jacobian_from_frames,
+    motion,
+    point_position,
+)
 from .model import RobotModel
 from .reduction import (
     equilibrated_smallest_singular_value,
@@ -247,22 +253,27 @@ class PlanarDAE:
         closure and velocity residuals, constraint forces (with the input held over the last
         step), kinetic and potential energy, and the two singularity measures."""
         m = self.model
-        q, qd = self.q, self.qd
+        q, fr, _ = newton_closure(m, self._y[: self.na], self._passive)
+        qd = reduced_terms(m, fr, q, [float(v) for v in self._y[self.na:]])[6]
         out: dict[str, float] = {}
         for j, v, w in zip(m.joints, q, qd, strict=True):
             out[j.name] = float(v)
             out[f"{j.name}_rate"] = float(w)
-        out["x_E"], out["y_E"], out["phi_E"] = end_effector_pose(m, q)
-        phi = closure(m, q)
-        vphi = np.array(closure_jacobian(m, q)) @ qd
-        _, lam = constrained_accelerations(m, q, qd, self._held)
+        site = m.sites[m.end_effector]
+        out["x_E"], out["y_E"] = point_position(fr, site.body, site.pos)
+        out["phi_E"] = float(fr[0][site.body][2]) if site.body >= 0 else 0.0
+        phi = closure_from_frames(m, fr)
+        jac = np.array(closure_jacobian_from_frames(m, fr)).reshape(m.nc, m.nq)
+        vphi = jac @ np.array(qd)
+        _, lam, mass = kkt_from_frames(m, fr, motion(m, fr, qd), qd, self._held)
         for i in range(m.nc):
             axis = "xy"[i % 2]
             out[f"closure_{i // 2}_{axis}"] = float(phi[i])
             out[f"closure_{i // 2}_v{axis}"] = float(vphi[i])
             out[f"lambda_{i // 2}_{axis}"] = float(lam[i])
-        out["kinetic_energy"] = kinetic_energy(m, q, qd)
-        out["potential_energy"] = potential_energy(m, q)
-        out["parallel_singularity"] = parallel_singularity_measure(m, q)
-        out["serial_singularity"] = serial_singularity_measure(m, q)
+        out["kinetic_energy"] = 0.5 * float(np.array(qd) @ mass @ np.array(qd))
+        out["potential_energy"] = potential_energy_from_frames(m, fr)
+        out["parallel_singularity"] = equilibrated_smallest_singular_value(
+            jac[:, list(m.passive)])
+        out["serial_singularity"] = serial_singularity_measure(m, q, fr)
         return out
