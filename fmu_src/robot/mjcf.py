@@ -211,9 +211,9 @@ class _Reader:
         if angle not in ("degree", "radian"):
             raise self.fail(el, f"angle=\"{angle}\" must be degree or radian")
         self.angle_scale = 1.0 if angle == "radian" else math.pi / 180.0
+        # MJCF allows repeated axes (e.g. zxz) and upper case (intrinsic vs extrinsic): with
+        # only the z entries non-zero every such sequence is one rotation about z
         self.eulerseq = attrs.get("eulerseq", "xyz")
-        if sorted(self.eulerseq.lower()) != ["x", "y", "z"] and len(self.eulerseq) == 3:
-            pass  # MJCF allows repeated axes (e.g. zxz); only the z entries may be non-zero
         if len(self.eulerseq) != 3 or any(c not in "xyzXYZ" for c in self.eulerseq):
             raise self.fail(el, f"eulerseq=\"{self.eulerseq}\" must be three of x, y, z")
         if attrs.get("inertiafromgeom", "auto") == "true":
