@@ -1,0 +1,286 @@
+"""Partition and reduction (paper eq. 7), the closure solve and the singularity measures.
+
+Partition: the actuated coordinates q_a are the motors' joints in actuator order, the passive
+q_p the others in file order; model compilation checked m = n - n_a. With Phi_q = [Phi_a Phi_p]
+(columns split that way), the velocity constraint Phi_q q' = 0 gives q_p' = -Phi_p^-1 Phi_a q_a',
+i.e. q' = S q_a' with S = [I; -Phi_p^-1 Phi_a] (rows reordered to q). Differentiating once
+more, q'' = S q_a'' + c with c = S' q_a' = [0; -Phi_p^-1 gamma]. Substituting into the DAE and
+premultiplying by S^T (which annihilates Phi_q^T lambda, since Phi_q S = 0):
+
+    M~ q_a'' + V~ + G~ + F~ q_a' = S^T B u,
+    M~ = S^T M S,  V~ = S^T (M c + V),  G~ = S^T G,  F~ = S^T F S,
+
+and S^T B = diag(gear) because S's actuated rows are the identity. Numeric linear algebra
+(numpy) only; the scalar terms come from kinematics.py and dynamics.py.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from . import smalllinalg
+from .dynamics import dynamics_terms
+from .errors import AssemblyError, SingularConfiguration
+from .kinematics import (
+    closure_bias_from_frames,
+    closure_from_frames,
+    closure_jacobian_from_frames,
+    end_effector_jacobian_from_frames,
+    frames,
+    motion,
+)
+from .model import RobotModel
+
+NEWTON_TOLERANCE = 1e-14  # closure residual, relative to the model's length scale
+NEWTON_MAX_ITERATIONS = 50
+
+
+def merge(model: RobotModel, q_a, q_p) -> list[float]:
+    """Full q (file order) from the actuated (actuator order) and passive (file order) parts."""
+    q = [0.0] * model.nq
+    for k, v in zip(model.actuated, q_a, strict=True):
+        q[k] = float(v)
+    for k, v in zip(model.passive, q_p, strict=True):
+        q[k] = float(v)
+    return q
+
+
+def split(model: RobotModel, q) -> tuple[list[float], list[float]]:
+    """(q_a, q_p) of a full q."""
+    return [q[k] for k in model.actuated], [q[k] for k in model.passive]
+
+
+def _columns(model: RobotModel, jac) -> tuple[np.ndarray, np.ndarray]:
+    jac = np.array(jac, dtype=float).reshape(model.nc, model.nq)
+    return jac[:, list(model.actuated)], jac[:, list(model.passive)]
+
+
+def solve_passive(model: RobotModel, q_a, guess_p, tol: float = NEWTON_TOLERANCE,
+                  max_iter: int = NEWTON_MAX_ITERATIONS) -> tuple[list[float], int]:
+    """Passive coordinates with Phi(q_a, q_p) = 0 by damped Newton from `guess_p`.
+
+    Step: q_p <- q_p - t Phi_p^-1 Phi, t = 1, halved while max|Phi| does not decrease (a full
+    Newton step far from the solution may jump to another assembly). Converged when
+    max|Phi| <= tol * length_scale. Returns (q_p, iterations); AssemblyError when it fails.
+    """
+    q, _, it = newton_closure(model, q_a, guess_p, tol, max_iter)
+    return [q[k] for k in model.passive], it
+
+
+def newton_closure(model: RobotModel, q_a, guess_p, tol: float = NEWTON_TOLERANCE,
+                   max_iter: int = NEWTON_MAX_ITERATIONS):
+    """solve_passive's work: (full q, its positions pass, iterations)."""
+    q = merge(model, q_a, guess_p)
+    passive = model.passive
+    limit = tol * model.length_scale
+    best = math.inf
+    step = None
+    t = 1.0
+    for it in range(max_iter + 1):
+        fr = frames(model, q)
+        phi = closure_from_frames(model, fr)
+        r = max(abs(v) for v in phi) if phi else 0.0
+        if r <= limit:
+            return q, fr, it
+        if not math.isfinite(r) or (step is not None and r >= best):
+            if step is None or t < 1e-6:
+                break
+            t *= 0.5  # back off along the last direction
+            for k, d in zip(passive, step, strict=True):
+                q[k] += float(t * d)
+            continue
+        best, t = r, 1.0
+        _, phi_p = _columns(model, closure_jacobian_from_frames(model, fr))
+        try:
+            step = np.linalg.solve(phi_p, np.array(phi))
+        except np.linalg.LinAlgError:
+            break
+        for k, d in zip(passive, step, strict=True):
+            q[k] -= float(d)
+    guess = ", ".join(f"{model.joints[k].name} = {g:.6g}"
+                      for k, g in zip(passive, guess_p, strict=True))
+    given = ", ".join(f"{model.joints[k].name} = {v:.6g}"
+                      for k, v in zip(model.actuated, q_a, strict=True))
+    raise AssemblyError(
+        f"robot {model.name}: no assembly found near the passive guess ({guess}) for the "
+        f"actuated coordinates ({given}): closure residual {best:.3g} m after Newton; the "
+        "actuated coordinates may be outside the workspace, or the guess too far from a "
+        "solution")
+
+
+def passive_rates(model: RobotModel, q, qd_a) -> list[float]:
+    """q_p' from Phi_a q_a' + Phi_p q_p' = 0."""
+    if not model.passive:
+        return []
+    phi_a, phi_p = _columns(model, closure_jacobian_from_frames(model, frames(model, q)))
+    return list(np.linalg.solve(phi_p, -phi_a @ np.asarray(qd_a, dtype=float)))
+
+
+def projection(model: RobotModel, q) -> np.ndarray:
+    """S(q) (n x n_a) = [I; -Phi_p^-1 Phi_a], rows in q's order."""
+    phi_a, phi_p = _columns(model, closure_jacobian_from_frames(model, frames(model, q)))
+    s = np.zeros((model.nq, len(model.actuated)))
+    s[list(model.actuated), :] = np.eye(len(model.actuated))
+    s[list(model.passive), :] = -np.linalg.solve(phi_p, phi_a)
+    return s
+
+
+def equilibrated_smallest_singular_value(a: np.ndarray) -> float:
+    """sigma_min of A with every column scaled to unit length (0 for a zero column; 1 for an
+    empty A: a robot without closures has no parallel singularity)."""
+    if a.size == 0:
+        return 1.0
+    norms = np.sqrt((a * a).sum(axis=0))
+    if np.any(norms == 0.0):
+        return 0.0
+    return float(np.linalg.svd(a / norms, compute_uv=False)[-1])
+
+
+def parallel_singularity_measure(model: RobotModel, q) -> float:
+    """sigma_min(Phi_p D), D scaling each column of Phi_p to unit length.
+
+    Dimensionless (hinge columns are in m/rad, slide columns in m/m: the scaling removes both
+    the units and the robot's size), in [0, 1], zero exactly where Phi_p is singular (the
+    passive joints can move with the actuated ones locked: a parallel singularity).
+    """
+    _, phi_p = _columns(model, closure_jacobian_from_frames(model, frames(model, q)))
+    return equilibrated_smallest_singular_value(phi_p)
+
+
+def serial_singularity_measure(model: RobotModel, q, fr=None) -> float:
+    """sigma_min of [Phi_q; J_E] with unit columns, J_E the end effector's position rows (and
+    its body's angle for three or more degrees of freedom).
+
+    Zero where some joint motion keeps the closure and leaves the end effector still, i.e. the
+    actuated Jacobian of the end effector (J_E S) loses rank: a serial singularity (a leg
+    stretched or folded). Unlike J_E S it stays finite at parallel singularities, so the two
+    measures tell the kinds apart.
+    """
+    fr = frames(model, q) if fr is None else fr
+    jac = np.array(closure_jacobian_from_frames(model, fr)).reshape(model.nc, model.nq)
+    task = np.array(end_effector_jacobian_from_frames(model, fr))
+    rows = task if model.dof >= 3 else task[:2]
+    # the angle row is in rad/rad: scale it by the robot's size to compare with m/rad rows
+    if model.dof >= 3:
+        rows = rows.copy()
+        rows[2] *= model.length_scale
+    return equilibrated_smallest_singular_value(np.vstack([jac, rows]))
+
+
+@dataclass(frozen=True)
+class ReducedDynamics:
+    """Everything eq. 7 gives at one state (q full, q_a' given)."""
+
+    q: np.ndarray  # (n,)
+    qd_a: np.ndarray  # (n_a,)
+    qd: np.ndarray  # (n,) with q_p' = S_p q_a'
+    S: np.ndarray  # (n, n_a)
+    c: np.ndarray  # (n,) = S' q_a'
+    M: np.ndarray  # M~ (n_a, n_a)
+    V: np.ndarray  # V~ (n_a,)
+    G: np.ndarray  # G~ (n_a,)
+    F: np.ndarray  # F~ (n_a, n_a)
+    gear: np.ndarray  # diag of S^T B
+    phi_p: np.ndarray  # (m, m)
+    det_phi_p: float  # its sign labels the assembly mode
+
+    def accelerations(self, u) -> np.ndarray:
+        """q_a'' = M~^-1 (gear u - V~ - G~ - F~ q_a')."""
+        return np.linalg.solve(self.M, self.gear * np.asarray(u, dtype=float) - self.V - self.G
+                               - self.F @ self.qd_a)
+
+
+def reduced_dynamics(model: RobotModel, q, qd_a) -> ReducedDynamics:
+    """M~, V~, G~, F~, S, S' q_a' at a configuration q that satisfies the closure (eq. 7).
+
+    Raises SingularConfiguration where Phi_p is singular.
+    """
+    fr = frames(model, q)
+    return reduce_from_frames(model, fr, np.asarray(q, dtype=float), np.asarray(qd_a, dtype=float))
+
+
+def reduced_terms(model: RobotModel, fr, q, qd_a) -> tuple:
+    """Eq. 7 on plain lists, the integrator's hot path: (M~, V~, G~, F~ q_a', S, c, q', Phi_p,
+    det Phi_p) from a positions pass `fr` at a q that satisfies the closure.
+
+    S and c are n x n_a and n (rows in q's order); V~ = S^T (M c + V), G~ = S^T G and
+    F~ q_a' = S^T F q'. Raises SingularConfiguration where Phi_p is singular.
+    """
+    act, pas = model.actuated, model.passive
+    n, na, m = model.nq, len(act), len(pas)
+    jac = closure_jacobian_from_frames(model, fr)
+    phi_p = [[row[k] for k in pas] for row in jac]
+    # one elimination gives Phi_p^-1 [Phi_a | I] and det Phi_p
+    rhs = [[row[k] for k in act] + [1.0 if i == j else 0.0 for j in range(m)]
+           for i, row in enumerate(jac)]
+    x, det = smalllinalg.solve(phi_p, rhs)
+    if det == 0.0 or not math.isfinite(det):
+        raise SingularConfiguration(
+            f"robot {model.name}: Phi_p is singular at q = {[float(v) for v in q]} (a parallel "
+            "singularity): the passive rates are not determined there")
+    sp = [[-v for v in x[r][:na]] for r in range(m)]  # passive rows of S
+    qd = [0.0] * n
+    for i, k in enumerate(act):
+        qd[k] = qd_a[i]
+    for r, k in enumerate(pas):
+        row, acc = sp[r], 0.0
+        for j in range(na):
+            acc += row[j] * qd_a[j]
+        qd[k] = acc
+    mo = motion(model, fr, qd)
+    gamma = closure_bias_from_frames(model, fr, mo)
+    c = [0.0] * n
+    for r, k in enumerate(pas):
+        inv, acc = x[r], 0.0
+        for j in range(m):
+            acc -= inv[na + j] * gamma[j]
+        c[k] = acc
+    mass, v, g = dynamics_terms(model, fr, mo)
+    # S's actuated rows are unit rows: S^T y = y_a + Sp^T y_p, and M S = M[:, a] + M[:, p] Sp
+    ms = []
+    for i in range(n):
+        mi = mass[i]
+        row = [mi[k] for k in act]
+        for r, k in enumerate(pas):
+            f = mi[k]
+            if f != 0.0:
+                spr = sp[r]
+                for j in range(na):
+                    row[j] += f * spr[j]
+        ms.append(row)
+
+    def project(y):  # S^T y
+        out = [y[k] for k in act]
+        for r, k in enumerate(pas):
+            f = y[k]
+            if f != 0.0:
+                spr = sp[r]
+                for j in range(na):
+                    out[j] += spr[j] * f
+        return out
+
+    mt = [project([ms[k][b] for k in range(n)]) for b in range(na)]  # symmetric: rows = cols
+    r_v = [v[i] + sum(mass[i][k] * c[k] for k in pas) for i in range(n)]
+    vt, gt = project(r_v), project(g)
+    ft = project([model.joints[i].damping * qd[i] for i in range(n)])
+    s = [None] * n
+    for i, k in enumerate(act):
+        s[k] = [1.0 if j == i else 0.0 for j in range(na)]
+    for r, k in enumerate(pas):
+        s[k] = sp[r]
+    return mt, vt, gt, ft, s, c, qd, phi_p, det
+
+
+def reduce_from_frames(model: RobotModel, fr, q, qd_a) -> ReducedDynamics:
+    """reduced_dynamics from a positions pass, as numpy arrays."""
+    mt, vt, gt, _, s, c, qd, phi_p, det = reduced_terms(model, fr, q, qd_a)
+    s = np.array(s)
+    damping = np.array([j.damping for j in model.joints])
+    return ReducedDynamics(
+        q=np.asarray(q, dtype=float), qd_a=np.asarray(qd_a, dtype=float), qd=np.array(qd),
+        S=s, c=np.array(c), M=np.array(mt), V=np.array(vt), G=np.array(gt),
+        F=s.T @ (damping[:, None] * s), gear=np.array([a.gear for a in model.actuators]),
+        phi_p=np.array(phi_p), det_phi_p=det)
