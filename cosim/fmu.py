@@ -21,8 +21,10 @@ import zipfile
 import zlib
 from collections import deque
 from dataclasses import dataclass, field
-from pathlib import Path, PurePosixPath
+from pathlib import Path
 from typing import Any
+
+from fmu_src import archive
 
 from .errors import FmuArchiveError, SimulationError
 
@@ -118,26 +120,12 @@ def status_name(status: int) -> str:
 
 
 def check_zip_entries(path: Path, zf: zipfile.ZipFile) -> None:
-    """Refuse entries that would land outside the extraction directory, or links."""
-    for info in zf.infolist():
-        name = info.filename
-        pure = PurePosixPath(name)
-        if (
-            "\\" in name
-            or name.startswith("/")
-            or (len(name) > 1 and name[1] == ":")
-            or any(part == ".." for part in pure.parts)
-        ):
-            raise FmuArchiveError(
-                f"{path}: refusing to extract the FMU: entry {name!r} is an absolute path or "
-                "climbs out of the archive with '..'; rebuild the FMU or obtain it from a "
-                "trusted source"
-            )
-        mode = info.external_attr >> 16
-        if stat.S_ISLNK(mode):
-            raise FmuArchiveError(
-                f"{path}: refusing to extract the FMU: entry {name!r} is a symbolic link"
-            )
+    """Refuse entries that would land outside the extraction directory, or links (the check
+    is fmu_src/archive.py's, which the design stage shares; here it is an FmuArchiveError)."""
+    try:
+        archive.check_zip_entries(path, zf)
+    except archive.UnsafeArchiveError as exc:
+        raise FmuArchiveError(str(exc)) from None
 
 
 def check_zip_data(path: Path, zf: zipfile.ZipFile, what: str = "the FMU",

@@ -21,6 +21,8 @@ from xml.sax.saxutils import unescape
 
 import numpy as np
 
+from fmu_src.archive import UnsafeArchiveError, check_zip_entries
+
 from .errors import FmuError, OutputError
 from .output import (
     check_writable,
@@ -49,14 +51,11 @@ def _format(x: float) -> str:
 
 
 def _check_entries(fmu: Path, z: zipfile.ZipFile) -> None:
-    """The master's archive check (cosim.fmu): an FMU it would refuse to extract (absolute
-    or '..' entries, links) is not rewritten either."""
-    from cosim.errors import FmuArchiveError
-    from cosim.fmu import check_zip_entries
-
+    """The master's archive check (fmu_src/archive.py, which cosim.fmu applies): an FMU it
+    would refuse to extract (absolute or '..' entries, links) is not rewritten either."""
     try:
         check_zip_entries(fmu, z)
-    except FmuArchiveError as exc:
+    except UnsafeArchiveError as exc:
         raise FmuError(f"not writing the gains into {fmu}, the master's archive check "
                        f"refuses it: {exc}") from None
 
