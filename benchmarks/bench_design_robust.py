@@ -39,7 +39,7 @@ def command(argv: list[str]) -> tuple[float, dict]:
 
 
 def main() -> None:
-    from design.robust_cosim import native_fmu_dir
+    from cosim.pipeline.robust_vertices import native_fmu_dir
 
     native_fmu_dir()  # build the native FMUs into the cache first: not part of the timing
     wall, record = command([])

@@ -40,9 +40,9 @@ from bench_cosim import WRITER_CPU, master_run
 from mcap.writer import CompressionType, Writer
 
 import cosim.observers.mcap_logger as mcap_logger
-from cosim.cache import ensure_fmus
 from cosim.observers.encodings import ProtoRows
 from cosim.observers.recorder import McapRecorder
+from cosim.pipeline.designed_fmus import ensure_fmus
 from cosim.runlog import read_run
 from cosim.runner import run, start_writer
 from cosim.scenario import load_scenario, with_overrides

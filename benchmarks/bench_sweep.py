@@ -33,7 +33,7 @@ from pathlib import Path
 PROJECT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(PROJECT))
 
-from cosim.cache import ensure_fmus  # noqa: E402
+from cosim.pipeline.designed_fmus import ensure_fmus  # noqa: E402
 from cosim.runner import run  # noqa: E402
 from cosim.scenario import with_overrides  # noqa: E402
 from cosim.study import load_study, parse_study  # noqa: E402

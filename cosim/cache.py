@@ -10,6 +10,10 @@ changed checkout never runs stale FMUs. A directory is only ever published compl
 in a temporary sibling, then renamed); an incomplete one (say, a file deleted by hand) is
 rebuilt. The native (C) FMUs (`fivebar run --native`) live beside them in
 `native-fmus-<key>`, whose key also hashes the C sources and the compiler used.
+
+Here: where the cache is, its keys and the sweep workers' FMU cache. Filling it (building
+the FMUs, then designing their gains: `ensure_fmus`, `design_gains`) is
+cosim/pipeline/designed_fmus.py, above the design stage (docs/layers.md).
 """
 
 from __future__ import annotations
@@ -17,13 +21,7 @@ from __future__ import annotations
 import contextlib
 import hashlib
 import os
-import shutil
-import sys
-import tempfile
-from collections.abc import Callable
 from pathlib import Path
-
-from .errors import CosimError, MissingToolError
 
 PROJECT = Path(__file__).resolve().parents[1]
 FMU_NAMES = ("FiveBarPlant.fmu", "FiveBarController.fmu")
@@ -80,78 +78,6 @@ def cache_key(native: bool = False) -> str:
 # gains could not beat the paper's baseline (decay rate 1), and on the paper's box its Finsler
 # relaxation is vacuous anyway (docs/method.md, "Soundness").
 DEMO_DESIGN = ("--method", "lyapunov", "--decay-rate", "1.5", "--max-input", "10")
-
-
-def design_gains(controller: Path, record: Path) -> None:
-    """Run the design stage on the controller FMU: writes the gains into it and the record."""
-    import argparse
-
-    from design.cli import add_design_arguments, run_design
-
-    parser = argparse.ArgumentParser(prog="fivebar design")
-    add_design_arguments(parser)
-    args = parser.parse_args([*DEMO_DESIGN, "--controller", str(controller),
-                              "--out", str(record)])
-    code = run_design(args)
-    if code != 0:
-        raise CosimError(f"designing the gains for {controller} failed (exit code {code}); "
-                         "see the message above")
-
-
-def _build(native: bool, out: Path) -> list[Path]:
-    if not native:
-        from fmu_src.build import build_fmus
-
-        return build_fmus(out)
-    from fmu_src.native.build import NoCompilerError, build_native_fmus
-
-    try:
-        return build_native_fmus(out)
-    except NoCompilerError as exc:
-        raise MissingToolError(str(exc)) from None
-
-
-def ensure_fmus(say: Callable[[str], None] = print, native: bool = False) -> Path:
-    """The cache directory holding both FMUs for this checkout, built on first use
-    (native: the C FMUs of `fivebar build --native`)."""
-    root = cache_root()
-    kind = "native " if native else ""
-    target = root / f"{'native-' if native else ''}fmus-{cache_key(native)}"
-    if all((target / n).is_file() for n in FMU_NAMES):
-        return target
-    if native:  # no compiler: say so in one line before anything is built
-        from fmu_src.native.build import NoCompilerError, compiler_command
-
-        try:
-            compiler_command()
-        except NoCompilerError as exc:
-            raise MissingToolError(str(exc)) from None
-    root.mkdir(parents=True, exist_ok=True)
-    say(f"building the {kind}FMUs for this checkout into the cache {target} (once per source "
-        "version)")
-    staging = Path(tempfile.mkdtemp(prefix=".building-", dir=root))
-    try:
-        built = _build(native, staging)
-        if {p.name for p in built} != set(FMU_NAMES):
-            raise CosimError("fmu_src/controller_slave.py is missing: the shipped scenario needs "
-                             "the controller FMU")
-        with contextlib.redirect_stdout(sys.stderr):  # the design report is progress here
-            design_gains(staging / "FiveBarController.fmu", staging / "design.json")
-        say(f"designed the gains ({' '.join(DEMO_DESIGN)}) into the cached "
-            "FiveBarController.fmu")
-        if target.exists() and not all((target / n).is_file() for n in FMU_NAMES):
-            say(f"replacing the incomplete cache entry {target}")
-            shutil.rmtree(target, ignore_errors=True)
-        try:
-            staging.rename(target)
-        except OSError:  # another run published it first
-            if not all((target / n).is_file() for n in FMU_NAMES):
-                raise CosimError(f"could not publish the FMU cache {target}; remove it and "
-                                 "run again") from None
-    finally:
-        if staging.exists():
-            shutil.rmtree(staging, ignore_errors=True)
-    return target
 
 
 # ---------------------------------------------------------------------------- sweep-fmus/

@@ -66,7 +66,7 @@ def _scenario_from_args(args: argparse.Namespace, stack: contextlib.ExitStack | 
     """The scenario with the command line's overrides, every check that needs no FMU done
     before the shipped scenario's FMUs are built into the cache. An .ssp file's FMUs are
     extracted into a directory that `stack` removes."""
-    from .cache import ensure_fmus
+    from .pipeline.designed_fmus import ensure_fmus
     from .scenario import load_scenario, with_overrides
     from .ssp_import import is_ssp, read_ssp
 
@@ -176,6 +176,7 @@ def _live_options(args: argparse.Namespace) -> dict | None:
 # ---------------------------------------------------------------------------- sweep
 def _cmd_sweep(args: argparse.Namespace) -> int:
     from .output_paths import check_output_dir, check_output_file
+    from .pipeline.designed_fmus import ensure_fmus
     from .sweep import sweep_main
 
     # every output, before the study runs (the figures' default folder is beside --out)
@@ -185,7 +186,7 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
                      out.with_name(out.stem + "-figures"), "--figures", study)
     if args.log_runs:
         check_output_dir(Path(args.log_runs), "--log-runs", study)
-    return sweep_main(args, say)
+    return sweep_main(args, say, ensure_fmus=ensure_fmus)
 
 
 # ---------------------------------------------------------------------------- export-ssp
@@ -233,8 +234,9 @@ def _cmd_demo(args: argparse.Namespace) -> int:
     and the designed run again with the native (C) FMUs, side by side."""
     from fmu_src.build import build_fmus
 
-    from .cache import DEMO_DESIGN, design_gains
+    from .cache import DEMO_DESIGN
     from .info import run_summary
+    from .pipeline.designed_fmus import design_gains
     from .plot import plot_comparison, plot_run
     from .runlog import read_run
     from .scenario import load_scenario, with_overrides

@@ -612,10 +612,11 @@ def local_workers(asked: int | None, oversubscribe: bool, say: Callable[[str], N
     return asked
 
 
-def load(args: Any, say: Callable[[str], None]) -> Study:
+def load(args: Any, say: Callable[[str], None], ensure_fmus: Callable[..., Path]) -> Study:
     """The study, its shipped scenario's FMUs built into the cache when no --fmu-dir is given
-    (as `fivebar run` does)."""
-    from .cache import ensure_fmus
+    (as `fivebar run` does); ensure_fmus: what builds them and designs their gains
+    (cosim/pipeline/designed_fmus.py, the layer above, docs/layers.md: the command line
+    passes it)."""
     from .study import load_study
 
     fmu_dir = Path(args.fmu_dir) if args.fmu_dir else None
@@ -634,7 +635,8 @@ def load(args: Any, say: Callable[[str], None]) -> Study:
     return study
 
 
-def sweep_main(args: Any, say: Callable[[str], None] = print) -> int:
+def sweep_main(args: Any, say: Callable[[str], None] = print, *,
+               ensure_fmus: Callable[..., Path]) -> int:
     out = Path(args.out)
     if out.is_dir():
         raise ScenarioError(f"--out {out} is a directory; give the results file's name, e.g. "
@@ -653,14 +655,15 @@ def sweep_main(args: Any, say: Callable[[str], None] = print) -> int:
     main = threading.current_thread() is threading.main_thread()
     previous = signal.signal(signal.SIGTERM, _on_sigterm) if main else None
     try:
-        return _sweep(args, out, say)
+        return _sweep(args, out, say, ensure_fmus)
     finally:
         if main:
             signal.signal(signal.SIGTERM, previous)
         lock.release()
 
 
-def _sweep(args: Any, out: Path, say: Callable[[str], None]) -> int:
+def _sweep(args: Any, out: Path, say: Callable[[str], None],
+           ensure_fmus: Callable[..., Path]) -> int:
     from .sweep_report import figures, summary_table, worst_row
 
     if out.exists() and not (args.resume or args.overwrite):
@@ -678,7 +681,7 @@ def _sweep(args: Any, out: Path, say: Callable[[str], None]) -> int:
     workers = None if args.scheduler else local_workers(args.workers, args.oversubscribe, say)
     if args.scheduler:
         _probe(args.scheduler)  # a closed port is said before the study is even loaded
-    study = load(args, say)
+    study = load(args, say, ensure_fmus)
     compare = [Path(p) for p in args.compare] if args.compare else None
     check_study_size(study, count_runs(study, compare), workers, log=bool(args.log_runs),
                      allow_large=args.allow_large_run)

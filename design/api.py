@@ -35,6 +35,7 @@ from .verify import (
     verify_lyapunov,
     verify_theorem1,
 )
+from .vertex_runs import VertexRunner
 
 DECAY_LIMIT = 1e3  # bisection stops here: "at least this" (only unsound certificates get there)
 U_SEARCH_LIMIT = 1e6  # largest input bound tried when diagnosing an infeasible u_max
@@ -227,16 +228,20 @@ def _infeasible(config: DesignConfig, problem, attempt: Attempt, restrictions,
 
 
 # ------------------------------------------------------------------------ the entry point
-def design(config: DesignConfig) -> DesignResult:
-    """Design (or check) gains as `config` asks; the result has passed verification."""
-    return _design(config, diagnose=True)
+def design(config: DesignConfig, vertex_runner: VertexRunner | None = None) -> DesignResult:
+    """Design (or check) gains as `config` asks; the result has passed verification.
+    vertex_runner: the co-simulation at the vertices that --method robust ends with
+    (cosim.pipeline.robust_vertices.vertex_runner; the command line passes it); needed only
+    when config.cosimulate asks for it."""
+    return _design(config, diagnose=True, vertex_runner=vertex_runner)
 
 
-def _design(config: DesignConfig, diagnose: bool) -> DesignResult:
+def _design(config: DesignConfig, diagnose: bool,
+            vertex_runner: VertexRunner | None = None) -> DesignResult:
     if config.method == "robust":
         from .robust_design import robust_design
 
-        return robust_design(config)
+        return robust_design(config, vertex_runner)
     timings = Timings()
     initial_errors = default_initial_errors(config)
     checking = config.check_gains is not None

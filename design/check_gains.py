@@ -14,6 +14,7 @@ from fmu_src.model.control import BASELINE_KP, BASELINE_KV, PAPER_KP, PAPER_KV
 
 from .config import DesignConfig, Matrix
 from .errors import SpecificationError
+from .vertex_runs import VertexRunner
 
 NAMED_GAINS: dict[str, tuple[Matrix, Matrix]] = {
     "paper": (PAPER_KP, PAPER_KV),  # the paper's LMI gains (section IV)
@@ -40,12 +41,14 @@ def parse_gains(tokens: Sequence[str]) -> tuple[Matrix, ...]:
 
 
 def check_gains(kp: Matrix | np.ndarray, kv: Matrix | np.ndarray,
-                config: DesignConfig | None = None, ki: Matrix | np.ndarray | None = None):
+                config: DesignConfig | None = None, ki: Matrix | np.ndarray | None = None,
+                vertex_runner: VertexRunner | None = None):
     """Certify the given gains with the method and options of `config`; returns a
     DesignResult whose decay_rate is the largest alpha the certificate proves (robust: the
-    certified error bound; ki: integral action, robust only)."""
+    certified error bound; ki: integral action, robust only; vertex_runner: as for
+    design.api.design)."""
     from .api import design
 
     gains = tuple(tuple(map(tuple, np.asarray(g, dtype=float)))
                   for g in (kp, kv) + (() if ki is None else (ki,)))
-    return design(replace(config or DesignConfig(), check_gains=gains))
+    return design(replace(config or DesignConfig(), check_gains=gains), vertex_runner)

@@ -18,20 +18,22 @@ from .robust import (
     build_robust_check,
     error_system,
 )
-from .robust_cosim import native_fmu_dir, run_vertices
 from .robust_search import U_MIN, Candidate, measure_torque, search_input_bound
 from .robust_verify import check_vertex_runs, closed_loops, verify_robust
 from .solving import Timings
 from .uncertainty import ParameterBox, mismatch_polytope
+from .vertex_runs import RunVertices, VertexRunner
 
 
-def robust_design(config: DesignConfig):
+def robust_design(config: DesignConfig, vertex_runner: VertexRunner | None = None):
+    """vertex_runner: the co-simulation at the vertices (design/vertex_runs.py), given by the
+    layer above (the design stage does not import the master); needed if config.cosimulate."""
     from .api import DesignResult
 
     timings = Timings()
     initial_errors = default_initial_errors(config)
     # the native FMUs first: without a compiler the run says so before minutes of solving
-    fmu_dir = native_fmu_dir() if config.cosimulate else None
+    run_vertices = _open_runner(vertex_runner) if config.cosimulate else None
     start = time.perf_counter()
     box = ParameterBox(config.uncertainty)
     polytope = mismatch_polytope(config.params, config.reference, box)
@@ -99,8 +101,7 @@ def robust_design(config: DesignConfig):
     if verification.passed and config.cosimulate:
         runs = run_vertices(values["Kp"], values["Kv"], box.names,
                             box.vertices() if not box.is_zero else np.zeros((1, 0)),
-                            config.params, ki=values.get("Ki"), extra=saturate,
-                            fmu_dir=fmu_dir)
+                            config.params, ki=values.get("Ki"), extra=saturate)
         check_vertex_runs(verification, runs, bound, polytope, limit)
     timings.verify += time.perf_counter() - start
     worst = max(runs, key=lambda r: r.max_error) if runs else None
@@ -151,6 +152,15 @@ def robust_design(config: DesignConfig):
             f"design rejected by the independent verification (robust, alpha = {alpha:.6g}): "
             f"{verification.explanation()}", result)
     return result
+
+
+def _open_runner(vertex_runner: VertexRunner | None) -> RunVertices:
+    if vertex_runner is None:
+        raise SpecificationError(
+            "the robust design ends with a co-simulation at every vertex of the box: pass "
+            "vertex_runner=cosim.pipeline.robust_vertices.vertex_runner to design(), or "
+            "DesignConfig(cosimulate=False) to skip it")
+    return vertex_runner()
 
 
 def _torque_limit(config: DesignConfig, box: ParameterBox) -> tuple[float | None, str]:

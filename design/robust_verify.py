@@ -9,7 +9,8 @@ gains, P = Q^-1, lam, c0, gamma and the polytope. Checks:
     true Delta inside its intervals, |w| <= wbar, and (R10), (R11) with the true G;
   - the nominal linear error system simulated from the initial errors (verify.py);
   - then (api) the nonlinear closed loop at every vertex of Theta: max |e|_2 on the settle
-    window within the certified bound and the error inside the box (robust_cosim.py).
+    window within the certified bound and the error inside the box (the runs:
+    cosim/pipeline/robust_vertices.py, given to the design as its vertex runner).
 """
 
 from __future__ import annotations
@@ -22,7 +23,6 @@ from fmu_src.model.parameters import FiveBarParameters
 from fmu_src.model.reference import CircleReference
 
 from .robust import error_system
-from .robust_cosim import VertexRun
 from .uncertainty import MismatchPolytope, random_mismatch
 from .verify import (
     EIG_TOL,
@@ -34,6 +34,7 @@ from .verify import (
     lam_max,
     lam_min,
 )
+from .vertex_runs import VertexRun
 
 N_FRESH = 400  # fresh random points of the boxes
 FRESH_SEED = 12345

@@ -14,11 +14,11 @@ import numpy as np
 import pytest
 from test_design_cli import run
 
+from cosim.pipeline.robust_vertices import run_vertices, vertex_runner
 from design.api import design
 from design.cli import add_design_arguments, config_from_args
 from design.config import DesignConfig
 from design.errors import NotCertified, SpecificationError
-from design.robust_cosim import VertexRun, run_vertices
 from design.robust_verify import check_vertex_runs, closed_loops
 from design.uncertainty import (
     ParameterBox,
@@ -29,6 +29,7 @@ from design.uncertainty import (
     sample_configurations,
 )
 from design.verify import Verification
+from design.vertex_runs import VertexRun
 from fmu_src.model.control import Gains, computed_torque
 from fmu_src.model.dynamics import reduced_model
 from fmu_src.model.kinematics import passive_angles
@@ -329,7 +330,7 @@ def test_monte_carlo_mass_mismatch_stays_inside_the_certified_bound():
 
 def test_without_native_fmus_the_robust_design_says_why_and_exits_2(capsys, monkeypatch):
     """Said before any solving (the search takes minutes on a large box)."""
-    import cosim.cache
+    import cosim.pipeline.designed_fmus
     from cosim.errors import CosimError
     from design import robust_design
 
@@ -339,7 +340,7 @@ def test_without_native_fmus_the_robust_design_says_why_and_exits_2(capsys, monk
     def no_solving(*args, **kwargs):
         raise AssertionError("the LMIs were built before the native FMUs were looked for")
 
-    monkeypatch.setattr(cosim.cache, "ensure_fmus", no_compiler)
+    monkeypatch.setattr(cosim.pipeline.designed_fmus, "ensure_fmus", no_compiler)
     monkeypatch.setattr(robust_design, "build_robust", no_solving)
     code, _, err = run(capsys, "--method", "robust", "--uncertainty", "plant.m12=±10%")
     assert code == 2
@@ -360,7 +361,7 @@ def test_the_default_design_keeps_the_torque_limit_and_its_bound_at_the_vertices
     and stays below the torque the search found on the certified set; the error stays
     within the certified bound, which is well below the former default's (--max-input 10).
     The clipping is not vacuous: the law asks more than the limit at t = 0."""
-    r = design(DesignConfig(method="robust", uncertainty=TWO.fractions))
+    r = design(DesignConfig(method="robust", uncertainty=TWO.fractions), vertex_runner)
     rob = r.robust
     assert rob["torque_limit"]["max_torque_Nm"] == 0.1
     assert rob["torque_limit"]["source"] == "default"

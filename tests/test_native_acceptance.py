@@ -286,7 +286,7 @@ def test_a_jacobi_host_lags_the_torque_one_step_as_the_readme_says(
         native_dir: Path, tmp_path: Path, capsys) -> None:  # noqa: F811
     """With the designed gains of `fivebar run` the error from 10 s on is ~1e-5 rad in the
     master's sequential order and ~1e-4 rad in a Jacobi host (docs/fmus.md, "Native FMUs")."""
-    from cosim.cache import design_gains
+    from cosim.pipeline.designed_fmus import design_gains
 
     shutil.copytree(native_dir, tmp_path / "fmus")
     design_gains(tmp_path / "fmus" / NAMES[1], tmp_path / "design.json")

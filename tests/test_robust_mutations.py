@@ -16,9 +16,9 @@ import numpy as np
 import pytest
 from scipy.optimize import minimize
 
+from cosim.pipeline.robust_vertices import run_vertices
 from design.api import design
 from design.config import DesignConfig
-from design.robust_cosim import VertexRun, run_vertices
 from design.robust_verify import bound_lmi, check_vertex_runs, verify_robust
 from design.uncertainty import (
     BOUND_INFLATION,
@@ -29,6 +29,7 @@ from design.uncertainty import (
     sample_configurations,
 )
 from design.verify import Verification, lam_max
+from design.vertex_runs import VertexRun
 from fmu_src.model.control import PAPER_KP, PAPER_KV
 from fmu_src.model.parameters import FiveBarParameters
 from fmu_src.model.reference import CircleReference

@@ -10,54 +10,40 @@ max |e|_2, whether the error stays in the error box (the certificate's precondit
 peak |tau_k| over the whole run and on the window; and the uncertain parameters as the plant
 and the controller instances report them (the plant must hold the vertex, the controller
 the nominal model: the check that the perturbation reached the plant).
+
+It sits above both the design stage and the master (docs/layers.md): the design stage asks
+for these runs through the runner it is given (`vertex_runner`, design/vertex_runs.py), so
+it never imports the master.
 """
 
 from __future__ import annotations
 
 import contextlib
+import functools
 import multiprocessing
 import sys
 from concurrent.futures import ProcessPoolExecutor
-from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
 from cosim.observers import Observer
+from design.vertex_runs import RunVertices, VertexRun
 from fmu_src.model.parameters import FiveBarParameters
 
-PROJECT = Path(__file__).resolve().parents[1]
+PROJECT = Path(__file__).resolve().parents[2]
 SCENARIO = PROJECT / "cosim" / "scenarios" / "paper.toml"
 # what the master observes without a log (the summary's variables); e' is the central
 # difference of e (O(h^2), ample for the error-box check)
 RECORDED = ("controller.error1", "controller.error2", "controller.tau1", "controller.tau2")
 
 
-@dataclass(frozen=True)
-class VertexRun:
-    """One co-simulated plant of the box: its relative errors and what was measured."""
-
-    d: tuple[float, ...]
-    plant: dict[str, float]
-    max_error: float  # max |e|_2 on the settle window [rad]
-    max_error_rate: float  # max |e'_k| on the window [rad/s]
-    max_error_component: float  # max |e_k| on the window [rad]
-    peak_torque: float  # max |tau_k| over the whole run [N.m]
-    window: tuple[float, float]
-    failure: str | None = None  # the run itself failed (the message)
-    settle_peak_torque: float = float("nan")  # max |tau_k| on the settle window [N.m]
-    # the uncertain parameters as both instances report them after initialisation
-    # (fmi2GetReal), "plant.NAME" and "controller.NAME": the plant must hold the vertex's
-    # values, the controller the nominal model
-    received: dict[str, float] | None = None
-
-
 def native_fmu_dir() -> Path:
     """The cached native FMUs (built on first use; progress goes to stderr)."""
-    from cosim.cache import ensure_fmus
     from cosim.errors import CosimError
+    from design.errors import SpecificationError
 
-    from .errors import SpecificationError
+    from .designed_fmus import ensure_fmus
 
     try:
         with contextlib.redirect_stdout(sys.stderr):
@@ -165,3 +151,10 @@ def run_vertices(kp: np.ndarray, kv: np.ndarray, names: tuple[str, ...],
     context = multiprocessing.get_context("fork")  # the workers inherit the loaded modules
     with ProcessPoolExecutor(workers, mp_context=context) as pool:
         return list(pool.map(_run_packed, jobs, chunksize=max(1, len(jobs) // (4 * workers))))
+
+
+def vertex_runner() -> RunVertices:
+    """The runner `design.api.design(config, vertex_runner=...)` is given: finds (or builds)
+    the native FMUs now, when the design stage asks before its solve (a missing compiler is
+    said before minutes of solving), and co-simulates the vertices with them later."""
+    return functools.partial(run_vertices, fmu_dir=native_fmu_dir())
