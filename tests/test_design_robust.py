@@ -347,6 +347,15 @@ def test_without_native_fmus_the_robust_design_says_why_and_exits_2(capsys, monk
     assert "co-simulates with the native FMUs" in err and "no C compiler" in err
 
 
+def test_a_robust_design_given_no_vertex_runner_says_what_to_pass() -> None:
+    """The design stage does not import the master (docs/layers.md): its co-simulation at
+    the vertices is given (the command line gives it); without it, it says so before any
+    solving, not with a traceback after."""
+    with pytest.raises(SpecificationError, match=r"vertex_runner=cosim\.pipeline\.robust_vertices"
+                       r"\.vertex_runner to design\(\), or DesignConfig\(cosimulate=False\)"):
+        design(DesignConfig(method="robust", uncertainty=TWO.fractions))
+
+
 # ------------------------------------------------------------------ issue 20: torque limit
 def _candidates(r) -> list[dict]:
     return [c for c in r.robust["input_search"]["candidates"]
