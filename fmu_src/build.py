@@ -76,8 +76,11 @@ def _stage(source_dir: Path, kind: FmuKind, stage: Path) -> tuple[Path, Path, st
     return slave, pkg_dir, digest
 
 
-def build_fmu(kind: FmuKind, out_dir: Path, source_dir: Path = SOURCE_DIR) -> Path:
-    """Build one FMU into out_dir and return its path; fmpy validation must pass."""
+def build_fmu(kind: FmuKind, out_dir: Path, source_dir: Path = SOURCE_DIR,
+              guard: bool = True) -> Path:
+    """Build one FMU into out_dir and return its path; fmpy validation must pass. `guard`
+    False leaves pythonfmu's binary unguarded: for a build whose binary is discarded (the
+    native build takes only the model description and resources)."""
     from pythonfmu.builder import FmuBuilder
 
     out_dir = Path(out_dir)
@@ -113,7 +116,8 @@ def build_fmu(kind: FmuKind, out_dir: Path, source_dir: Path = SOURCE_DIR) -> Pa
         _rewrite_entry(partial, MODEL_DESCRIPTION, xml)
         # pythonfmu's wrapper after fmi2Fatal, and the statuses it cannot return: see
         # wrapper_guard.c
-        guard_fmu(partial, kind.model_identifier, ET.fromstring(xml).get("guid"))
+        if guard:
+            guard_fmu(partial, kind.model_identifier, ET.fromstring(xml).get("guid"))
     except BaseException:
         partial.unlink(missing_ok=True)
         raise

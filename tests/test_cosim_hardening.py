@@ -187,8 +187,10 @@ def test_a_damaged_fmu_is_one_line_naming_the_entry(tmp_path, fmu_dir, controlle
     assert proc.returncode == 2
     lines = proc.stderr.splitlines()
     assert len(lines) == 1, proc.stderr
+    # the flipped byte fails zlib's inflate or the CRC, depending on the binary's bytes
     assert lines[0].startswith(f"error: {bad / 'FiveBarPlant.fmu'}: the FMU is damaged: entry "
-                               f"'{entry}' cannot be read (Bad CRC-32")
+                               f"'{entry}' cannot be read ("), proc.stderr
+    assert "Bad CRC-32" in lines[0] or "while decompressing data" in lines[0], lines[0]
 
 
 def test_an_fmu_path_naming_a_directory_is_called_one(tmp_path) -> None:

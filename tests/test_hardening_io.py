@@ -398,7 +398,8 @@ def s_is_instance(schema) -> bool:
 def test_export_ssp_has_the_verbose_its_failures_point_to(tmp_path, fmu_dir,
                                                          controller_fmu) -> None:
     """A set-up the FMUs refuse: the message says `--verbose shows every line the FMUs
-    logged`, and export-ssp --verbose does show them (pythonfmu's own Fatal line)."""
+    logged`, and export-ssp --verbose does show them: every line of the quiet output and the
+    FMU lines it held back (the FMUs log each refusal more than once)."""
     argv = ("export-ssp", str(SHIPPED), "--fmu-dir", str(fmu_dir), "--set", "plant.l11=-1",
             "--out", "s.ssp")
     quiet = fivebar(*argv, cwd=tmp_path)
@@ -406,7 +407,10 @@ def test_export_ssp_has_the_verbose_its_failures_point_to(tmp_path, fmu_dir,
     assert "Fatal py exception" not in quiet.stderr
     verbose = fivebar(*argv, "--verbose", cwd=tmp_path)
     assert verbose.returncode == 1 and "Traceback" not in verbose.stderr
-    assert "fatal: plant: Fatal py exception" in verbose.stderr
+    quiet_lines, verbose_lines = quiet.stderr.splitlines(), verbose.stderr.splitlines()
+    assert set(quiet_lines) <= set(verbose_lines)
+    held_back = [line for line in verbose_lines if line.startswith("error: plant: ")]
+    assert len(held_back) > sum(line.startswith("error: plant: ") for line in quiet_lines)
     assert listing(tmp_path) == []
 
 

@@ -147,7 +147,8 @@ def build_native_fmu(kind: python_build.FmuKind, out_dir: Path) -> Path:
     partial = out_dir / f".{kind.model_identifier}.native.partial.fmu"
     with tempfile.TemporaryDirectory(prefix="fivebar_native_") as tmp:
         stage = Path(tmp)
-        python_fmu = python_build.build_fmu(kind, stage / "python")
+        # only its model description and resources are kept: no guard to compile
+        python_fmu = python_build.build_fmu(kind, stage / "python", guard=False)
         with zipfile.ZipFile(python_fmu) as z:
             python_xml = z.read(python_build.MODEL_DESCRIPTION)
             resources = {f"resources/{name}": z.read(f"resources/{name}")
