@@ -28,8 +28,12 @@ parameters = glue.own_module(MODEL_PACKAGE, "model.parameters", __file__)
 reference = glue.own_module(MODEL_PACKAGE, "model.reference", __file__)
 control = glue.own_module(MODEL_PACKAGE, "model.control", __file__)
 errors = glue.own_module(MODEL_PACKAGE, "model.errors", __file__)
+trajectory = glue.own_module(MODEL_PACKAGE, "model.trajectory", __file__)
 
 GAINS_FILE = "gains.json"  # resources/gains.json: the internal default gains (design writes it)
+# resources/reference.csv: the waypoints `fivebar build --reference FILE` carried in (their
+# values are also the start values of the waypoint parameters in modelDescription.xml)
+REFERENCE_FILE = "reference.csv"
 
 INPUTS = {
     "theta11": (2.3, "rad", "Measured angle of actuated joint 11"),
@@ -54,6 +58,81 @@ OUTPUTS = {
     "x_ref": ("m", "Desired end-effector position, x", ()),
     "y_ref": ("m", "Desired end-effector position, y", ()),
 }
+# reference_kind = "external": the desired active angles and their derivatives are inputs
+# (declared after every existing variable, so no value reference moves)
+EXTERNAL_INPUTS = {
+    "theta11_d": (2.77, "rad", "External reference (reference_kind = 'external'): desired angle "
+                               "of joint 11"),
+    "theta21_d": (0.37, "rad", "External reference: desired angle of joint 21"),
+    "omega11_d": (0.0, "rad/s", "External reference: desired rate of joint 11"),
+    "omega21_d": (0.0, "rad/s", "External reference: desired rate of joint 21"),
+    "alpha11_d": (0.0, "rad/s2", "External reference: desired acceleration of joint 11"),
+    "alpha21_d": (0.0, "rad/s2", "External reference: desired acceleration of joint 21"),
+}
+# which outputs the external inputs reach (added to OUTPUTS' own dependencies)
+EXTERNAL_DEPENDENCIES = {
+    "tau1": tuple(EXTERNAL_INPUTS), "tau2": tuple(EXTERNAL_INPUTS),
+    "u1": tuple(EXTERNAL_INPUTS), "u2": tuple(EXTERNAL_INPUTS),
+    "theta11_ref": ("theta11_d",), "theta21_ref": ("theta21_d",),
+    "omega11_ref": ("omega11_d",), "omega21_ref": ("omega21_d",),
+    "error1": ("theta11_d",), "error2": ("theta21_d",),
+    "error_rate1": ("omega11_d",), "error_rate2": ("omega21_d",),
+    "x_ref": ("theta11_d", "theta21_d"), "y_ref": ("theta11_d", "theta21_d"),
+}
+WAYPOINT_COLUMNS = {"t": "s", "x": "m", "y": "m", "theta11": "rad", "theta21": "rad"}
+
+
+def waypoint_parameters() -> dict[str, tuple[float, str, str]]:
+    """waypoint_count and waypoint_<column>[k], k = 1..MAX_WAYPOINTS: name -> (start, unit,
+    description)."""
+    out = {"waypoint_count": (0.0, "1", "Number of waypoints used by reference_kind "
+                                        "'waypoints' or 'joint' (1 to "
+                                        f"{trajectory.MAX_WAYPOINTS})")}
+    text = {"t": "arrival time", "x": "end-effector x (kind 'waypoints')",
+            "y": "end-effector y (kind 'waypoints')",
+            "theta11": "angle of joint 11 (kind 'joint')",
+            "theta21": "angle of joint 21 (kind 'joint')"}
+    for k in range(1, trajectory.MAX_WAYPOINTS + 1):
+        for col, unit in WAYPOINT_COLUMNS.items():
+            out[f"waypoint_{col}[{k}]"] = (0.0, unit, f"Waypoint {k}: {text[col]}")
+    return out
+
+
+def waypoint_path(v: dict[str, Any], kind: str):
+    """The WaypointPath the waypoint parameters describe, for kind 'waypoints' or 'joint'."""
+    n = v["waypoint_count"]
+    if not (math.isfinite(n) and n == int(n) and 1 <= n <= trajectory.MAX_WAYPOINTS):
+        raise errors.InvalidParameter(
+            f"waypoint_count = {n!r} must be a whole number from 1 to "
+            f"{trajectory.MAX_WAYPOINTS} for reference_kind = {kind!r}; set the waypoint_* "
+            "parameters or build with --reference FILE")
+    space = "task" if kind == "waypoints" else "joint"
+    a, b = trajectory.COLUMNS[space]
+    ks = range(1, int(n) + 1)
+    return trajectory.WaypointPath(
+        tuple(float(v[f"waypoint_t[{k}]"]) for k in ks),
+        tuple((float(v[f"waypoint_{a}[{k}]"]), float(v[f"waypoint_{b}[{k}]"])) for k in ks),
+        space)
+
+
+def path_parameters(path) -> dict[str, Any]:
+    """The parameter values (reference_kind, waypoint_*) that carry a WaypointPath."""
+    a, b = trajectory.COLUMNS[path.space]
+    out: dict[str, Any] = {"reference_kind": "waypoints" if path.space == "task" else "joint",
+                           "waypoint_count": float(len(path.times))}
+    for k, (t, (pa, pb)) in enumerate(zip(path.times, path.points, strict=True), start=1):
+        out[f"waypoint_t[{k}]"] = t
+        out[f"waypoint_{a}[{k}]"] = pa
+        out[f"waypoint_{b}[{k}]"] = pb
+    return out
+
+
+def load_reference_resource(resources: str | None) -> dict[str, Any]:
+    """Parameter values from resources/reference.csv (empty when the FMU carries none)."""
+    path = Path(resources) / REFERENCE_FILE if resources else None
+    if path is None or not path.is_file():
+        return {}
+    return path_parameters(trajectory.load_waypoints(path))
 REFERENCE_PARAMETERS = {
     "center_x": (0.0, "m", "Centre of the reference circle, x"),
     "center_y": (0.19, "m", "Centre of the reference circle, y"),
@@ -74,6 +153,9 @@ STRING_PARAMETERS = {
     "working_mode2": ("right", "Working mode of chain 2 on the reference: elbow 'left' or "
                                "'right' of the vector base -> E"),
 }
+REFERENCE_KIND = ("circle", "Reference: 'circle' (center_x, ..., phase), 'waypoints' "
+                            "(end-effector waypoints, quintic rest to rest), 'joint' (waypoints "
+                            "of the active angles) or 'external' (the *_d inputs)")
 GAIN_NAMES = [(m, i, j) for m in ("Kp", "Kv") for i in (1, 2) for j in (1, 2)]
 INTEGRAL_NAMES = [("Ki", i, j) for i in (1, 2) for j in (1, 2)]  # default 0: no integral
 
@@ -97,10 +179,13 @@ class FiveBarController(glue.ModelSlave):
     author = "fivebar-cosim"
     description = (
         "Computed torque on the reduced Lagrange-Euler model of the five-bar with full 2x2 "
-        "outer-loop gains, tracking a circle of the end effector; measures the active joints"
+        "outer-loop gains, tracking a circle of the end effector, waypoints in task or joint "
+        "space, or an external reference; measures the active joints"
     )
     default_experiment = DefaultExperiment(start_time=0.0, stop_time=20.0, step_size=1e-3)
-    OUTPUT_DEPENDENCIES = {name: deps for name, (_, _, deps) in OUTPUTS.items() if deps}
+    OUTPUT_DEPENDENCIES = {name: deps + EXTERNAL_DEPENDENCIES.get(name, ())
+                           for name, (_, _, deps) in OUTPUTS.items()
+                           if deps + EXTERNAL_DEPENDENCIES.get(name, ())}
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__(**kwargs)
@@ -108,6 +193,10 @@ class FiveBarController(glue.ModelSlave):
         self.values.update(parameters.FiveBarParameters().as_dict())
         self.values.update({k: v[0] for k, v in REFERENCE_PARAMETERS.items()})
         self.values.update({k: v[0] for k, v in STRING_PARAMETERS.items()})
+        self.values["reference_kind"] = REFERENCE_KIND[0]
+        self.values.update({k: v[0] for k, v in EXTERNAL_INPUTS.items()})
+        self.values.update({k: v[0] for k, v in waypoint_parameters().items()})
+        self.values.update(load_reference_resource(self.resources))
         gains = load_default_gains(self.resources)
         for m, i, j in GAIN_NAMES:
             self.values[f"{m}[{i},{j}]"] = gains[m][i - 1][j - 1]
@@ -140,6 +229,12 @@ class FiveBarController(glue.ModelSlave):
             self.declare_parameter(name, unit, text)
         for name, (_, text) in STRING_PARAMETERS.items():
             self.declare_string_parameter(name, text)
+        # new variables after all of the above: the existing value references stay
+        self.declare_string_parameter("reference_kind", REFERENCE_KIND[1])
+        for name, (_, unit, text) in EXTERNAL_INPUTS.items():
+            self.declare_input(name, unit, text)
+        for name, (_, unit, text) in waypoint_parameters().items():
+            self.declare_parameter(name, unit, text)
 
     # --------------------------------------------------------------- variable access
     def _input_changed(self) -> None:
@@ -162,6 +257,14 @@ class FiveBarController(glue.ModelSlave):
             ref = reference.CircleReference(
                 **{n: float(v[n]) for n in ("center_x", "center_y", "radius", "angular_rate",
                                             "phase")})
+            kind = v["reference_kind"]
+            if kind not in reference.KINDS:
+                raise errors.InvalidParameter(
+                    f"reference_kind = {kind!r} must be one of {reference.KINDS}")
+            if kind in ("waypoints", "joint"):
+                ref = waypoint_path(v, kind)
+            elif kind == "external":
+                ref = None
             gains = control.Gains(
                 Kp=tuple(tuple(float(v[f"Kp[{i},{j}]"]) for j in (1, 2)) for i in (1, 2)),
                 Kv=tuple(tuple(float(v[f"Kv[{i},{j}]"]) for j in (1, 2)) for i in (1, 2)),
@@ -181,11 +284,16 @@ class FiveBarController(glue.ModelSlave):
             # the reachability check samples a whole revolution: only redo it when the
             # geometry or the reference changed (not when a tunable gain did)
             key = (params, ref, v["working_mode1"], v["working_mode2"],
-                   v["singularity_threshold"])
-            if key != self._checked_reference:
-                ref_mode = reference.check_reference_reachable(
-                    params, ref, v["working_mode1"], v["working_mode2"],
-                    singularity_threshold=v["singularity_threshold"])
+                   v["singularity_threshold"], v["assembly_mode"])
+            if key != self._checked_reference and ref is not None:
+                if kind == "circle":
+                    ref_mode = reference.check_reference_reachable(
+                        params, ref, v["working_mode1"], v["working_mode2"],
+                        singularity_threshold=v["singularity_threshold"])
+                else:
+                    ref_mode = reference.check_path_reachable(
+                        params, ref, v["working_mode1"], v["working_mode2"],
+                        v["assembly_mode"], v["singularity_threshold"])
                 if ref_mode != v["assembly_mode"]:
                     raise errors.InvalidParameter(
                         f"working modes ({v['working_mode1']}, {v['working_mode2']}) put the "
@@ -204,8 +312,11 @@ class FiveBarController(glue.ModelSlave):
         params, ref, gains = self._config
         v, t = self.values, self.time
         try:
-            qd, qd_dot, qd_ddot = reference.desired_active(
-                params, ref, t, v["working_mode1"], v["working_mode2"])
+            if ref is None:
+                qd, qd_dot, qd_ddot = self._external_reference()
+            else:
+                qd, qd_dot, qd_ddot = reference.desired_active(
+                    params, ref, t, v["working_mode1"], v["working_mode2"])
             out = control.computed_torque(
                 params, gains, (v["theta11"], v["theta21"]), (v["omega11"], v["omega21"]),
                 qd, qd_dot, qd_ddot, v["assembly_mode"], v["tau_max"],
@@ -222,7 +333,14 @@ class FiveBarController(glue.ModelSlave):
                          Fmi2Status.warning)
                 self._fault_logged = True
             tau = (math.nan, math.nan)
-        x, y = ref.point(t)[:2]
+        try:
+            if ref is None:
+                x, y = reference.point_of_active(params, qd, v["assembly_mode"])
+            else:
+                x, y = reference.desired_point(params, ref, t, v["assembly_mode"])
+        except errors.ModelError as exc:
+            self.log_error(f"{self.instance_name}: at t = {t:.6g} s: {exc}")
+            raise
         return {
             "tau1": tau[0], "tau2": tau[1],
             "theta11_ref": qd[0], "theta21_ref": qd[1],
@@ -231,6 +349,17 @@ class FiveBarController(glue.ModelSlave):
             "error_rate1": out.error_rate[0], "error_rate2": out.error_rate[1],
             "u1": out.u[0], "u2": out.u[1], "x_ref": x, "y_ref": y,
         }
+
+    def _external_reference(self):
+        """(q~d, q~d', q~d'') from the *_d inputs (reference_kind = 'external')."""
+        v = self.values
+        for name in EXTERNAL_INPUTS:
+            if not math.isfinite(v[name]):
+                raise errors.ModelError(
+                    f"external reference input {name} = {v[name]} is not finite; connect it "
+                    "to a trajectory (e.g. FiveBarTrajectory's outputs)")
+        return ((v["theta11_d"], v["theta21_d"]), (v["omega11_d"], v["omega21_d"]),
+                (v["alpha11_d"], v["alpha21_d"]))
 
     # --------------------------------------------------------------- lifecycle
     def setup_experiment(self, start_time: float, stop_time=None, tolerance=None) -> None:

@@ -1,8 +1,12 @@
-"""Desired trajectory: the end effector on a circle (paper section IV), in active angles.
+"""Desired trajectory of the five-bar in active angles, from a path (trajectory.py).
 
-The circle is mapped to desired active angles by each chain's inverse kinematics in a fixed
-working mode, with exact rates and accelerations from the differentiated chain kinematics
-(tip Jacobian J_i of chain i: J_i w = E', J_i a + J_i' w = E'').
+Reference kinds (the controller's `reference_kind`): "circle", the end effector on a circle
+(paper section IV, the default); "waypoints", a task-space WaypointPath of the end effector;
+"joint", a WaypointPath of the active angles; "external", q~d and its derivatives given as
+inputs. A task-space point is mapped to desired active angles by each chain's inverse
+kinematics in a fixed working mode, with exact rates and accelerations from the
+differentiated chain kinematics (tip Jacobian J_i of chain i: J_i w = E', J_i a + J_i' w = E'').
+This module is the five-bar's side of the path: its inverse kinematics.
 """
 
 from __future__ import annotations
@@ -11,8 +15,11 @@ import math
 from dataclasses import dataclass
 
 from .errors import InvalidParameter, SingularConfiguration, UnreachablePose
-from .kinematics import WORKING_MODES, chain_inverse_kinematics
+from .kinematics import WORKING_MODES, chain_inverse_kinematics, end_effector, passive_angles
 from .parameters import FiveBarParameters
+from .trajectory import WaypointPath
+
+KINDS = ("circle", "waypoints", "joint", "external")
 
 
 @dataclass(frozen=True)
@@ -24,6 +31,7 @@ class CircleReference:
     radius: float = 0.01
     angular_rate: float = 1.0
     phase: float = 0.0
+    space = "task"  # a task-space path (not a dataclass field)
 
     def __post_init__(self) -> None:
         for name in ("center_x", "center_y", "radius", "angular_rate", "phase"):
@@ -68,7 +76,13 @@ def desired_active(
     p: FiveBarParameters, ref: CircleReference, t: float,
     mode1: str = "left", mode2: str = "right",
 ) -> tuple[tuple[float, float], tuple[float, float], tuple[float, float]]:
-    """(q~d, q~d', q~d'') = ((th11, th21), rates, accelerations) of the reference at time t."""
+    """(q~d, q~d', q~d'') = ((th11, th21), rates, accelerations) of the reference at time t.
+
+    `ref` is a CircleReference or a WaypointPath, task-space (through the inverse kinematics)
+    or joint-space (taken as it is)."""
+    if ref.space == "joint":
+        (th11, th21), (w11, w21), (a11, a21) = ref.evaluate(t)
+        return (th11, th21), (w11, w21), (a11, a21)
     for name, mode in (("working_mode1", mode1), ("working_mode2", mode2)):
         if mode not in WORKING_MODES:
             raise InvalidParameter(f"{name} = {mode!r} must be one of {WORKING_MODES}")
@@ -120,3 +134,96 @@ def check_reference_reachable(
         if ref.angular_rate == 0.0:
             break
     return mode
+
+
+def desired_point(p: FiveBarParameters, ref, t: float, assembly: str = "up") -> tuple[float, float]:
+    """The desired end-effector position at time t: the path's own point in task space, the
+    forward kinematics of the desired active angles (in the given assembly mode) in joint
+    space."""
+    if ref.space == "joint":
+        return point_of_active(p, ref.evaluate(t)[0], assembly)
+    return ref.point(t)[:2]
+
+
+def point_of_active(p: FiveBarParameters, qd, assembly: str = "up") -> tuple[float, float]:
+    """E of the desired active angles qd = (th11, th21) in the given assembly mode."""
+    th12, th22 = passive_angles(p, qd[0], qd[1], assembly)
+    return end_effector(p, (qd[0], qd[1], th12, th22))
+
+
+def describe_place(path: WaypointPath, t: float, number: int | None) -> str:
+    """'waypoint 3 (t = 2.5 s, x = 0.31 m, y = 0.05 m)' or 'the path at t = 1.2 s (...)'."""
+    a, b = path.evaluate(t)[0]
+    names, unit = (("x", "y"), "m") if path.space == "task" else (("theta11", "theta21"), "rad")
+    coords = f"{names[0]} = {a:.4g} {unit}, {names[1]} = {b:.4g} {unit}"
+    head = f"waypoint {number}" if number is not None else "the path"
+    return f"{head} (t = {t:.4g} s, {coords})" if number is not None else \
+        f"{head} at t = {t:.4g} s ({coords})"
+
+
+def _chain_reach(
+    p: FiveBarParameters, chain: int, x: float, y: float
+) -> tuple[float, float, float]:
+    """(distance of (x, y) from the base of chain i, its shortest and longest reach)."""
+    half = 0.5 * p.base_distance
+    bx, l1, l2 = (-half, p.l11, p.l12) if chain == 1 else (half, p.l21, p.l22)
+    return math.hypot(x - bx, y), abs(l1 - l2), l1 + l2
+
+
+def check_path_reachable(
+    p: FiveBarParameters, path: WaypointPath, mode1: str = "left", mode2: str = "right",
+    assembly: str = "up", singularity_threshold: float = 1e-3, per_segment: int = 64,
+) -> str:
+    """Check a waypoint path at every waypoint and `per_segment` points per segment; return
+    the assembly mode of the desired posture ('up' or 'down').
+
+    Task space: every point reachable by each chain in its working mode (UnreachablePose
+    names the waypoint or the time and the chain), no serial singularity on the way. Joint
+    space: the closure has a solution in `assembly` mode at every point. Both: the parallel
+    singularity measure |sin(theta12 - theta22)| stays above the threshold and the assembly
+    mode does not change (SingularConfiguration names the place).
+    """
+    for name, mode in (("working_mode1", mode1), ("working_mode2", mode2)):
+        if mode not in WORKING_MODES:
+            raise InvalidParameter(f"{name} = {mode!r} must be one of {WORKING_MODES}")
+    found = None
+    for t, number in path.sample_times(per_segment):
+        where = describe_place(path, t, number)
+        if path.space == "task":
+            x, y = path.point(t)[:2]
+            passive = []
+            for chain, mode in ((1, mode1), (2, mode2)):
+                distance, near, far = _chain_reach(p, chain, x, y)
+                if not near <= distance <= far:
+                    raise UnreachablePose(
+                        f"{where} is outside the workspace of chain {chain}: it is "
+                        f"{distance:.4g} m from the chain's base, which reaches {near:.4g} to "
+                        f"{far:.4g} m; move the point or change the path")
+                try:
+                    passive.append(chain_inverse_kinematics(p, chain, x, y, mode)[1])
+                except (UnreachablePose, SingularConfiguration) as exc:
+                    raise type(exc)(f"{where}: {exc}") from None
+            try:
+                desired_active(p, path, t, mode1, mode2)
+            except SingularConfiguration as exc:
+                raise SingularConfiguration(f"{where}: {exc}") from None
+            th12, th22 = passive
+        else:
+            th11, th21 = path.evaluate(t)[0]
+            try:
+                th12, th22 = passive_angles(p, th11, th21, assembly)
+            except (UnreachablePose, SingularConfiguration) as exc:
+                raise type(exc)(f"{where} cannot be assembled: {exc}") from None
+        measure = math.sin(th22 - th12)
+        if abs(measure) < singularity_threshold:
+            raise SingularConfiguration(
+                f"{where} is at a parallel singularity (|sin(theta12 - theta22)| = "
+                f"{abs(measure):.3g}, below {singularity_threshold:.3g}); move the path away "
+                "from it")
+        here = "up" if measure > 0.0 else "down"
+        if found is not None and here != found:
+            raise SingularConfiguration(
+                f"{where}: the path changes assembly mode there (it crosses a parallel "
+                "singularity); move the path away from it")
+        found = here
+    return found

@@ -19,6 +19,18 @@ static const char *const GAIN_NAMES[8] = {"Kp[1,1]", "Kp[1,2]", "Kp[2,1]", "Kp[2
                                           "Kv[1,1]", "Kv[1,2]", "Kv[2,1]", "Kv[2,2]"};
 static const fmi2ValueReference KI_VRS[4] = {vr_Ki_1_1, vr_Ki_1_2, vr_Ki_2_1, vr_Ki_2_2};
 static const char *const KI_NAMES[4] = {"Ki[1,1]", "Ki[1,2]", "Ki[2,1]", "Ki[2,2]"};
+/* waypoint_<column>[k], k = 1..FB_MAX_WAYPOINTS (trajectory.MAX_WAYPOINTS = 8) */
+typedef char assert_eight_waypoints[FB_MAX_WAYPOINTS == 8 ? 1 : -1];
+static const fmi2ValueReference WP_T[FB_MAX_WAYPOINTS] = {vr_waypoint_t_1, vr_waypoint_t_2, vr_waypoint_t_3, vr_waypoint_t_4, vr_waypoint_t_5, vr_waypoint_t_6, vr_waypoint_t_7, vr_waypoint_t_8};
+static const fmi2ValueReference WP_X[FB_MAX_WAYPOINTS] = {vr_waypoint_x_1, vr_waypoint_x_2, vr_waypoint_x_3, vr_waypoint_x_4, vr_waypoint_x_5, vr_waypoint_x_6, vr_waypoint_x_7, vr_waypoint_x_8};
+static const fmi2ValueReference WP_Y[FB_MAX_WAYPOINTS] = {vr_waypoint_y_1, vr_waypoint_y_2, vr_waypoint_y_3, vr_waypoint_y_4, vr_waypoint_y_5, vr_waypoint_y_6, vr_waypoint_y_7, vr_waypoint_y_8};
+static const fmi2ValueReference WP_THETA11[FB_MAX_WAYPOINTS] = {vr_waypoint_theta11_1, vr_waypoint_theta11_2, vr_waypoint_theta11_3, vr_waypoint_theta11_4, vr_waypoint_theta11_5, vr_waypoint_theta11_6, vr_waypoint_theta11_7, vr_waypoint_theta11_8};
+static const fmi2ValueReference WP_THETA21[FB_MAX_WAYPOINTS] = {vr_waypoint_theta21_1, vr_waypoint_theta21_2, vr_waypoint_theta21_3, vr_waypoint_theta21_4, vr_waypoint_theta21_5, vr_waypoint_theta21_6, vr_waypoint_theta21_7, vr_waypoint_theta21_8};
+static const char *const KIND_NAMES[4] = {"circle", "waypoints", "joint", "external"};
+static const fmi2ValueReference EXTERNAL_VRS[6] = {vr_theta11_d, vr_theta21_d, vr_omega11_d,
+                                                   vr_omega21_d, vr_alpha11_d, vr_alpha21_d};
+static const char *const EXTERNAL_NAMES[6] = {"theta11_d", "theta21_d", "omega11_d",
+                                              "omega21_d", "alpha11_d", "alpha21_d"};
 
 /* ------------------------------------------------------------------ resources/gains.json */
 static const char *skip_space(const char *s) {
@@ -111,6 +123,31 @@ static FbStatus configure(ModelInstance *m, char *why) {
     const double ref[5] = {r[vr_center_x], r[vr_center_y], r[vr_radius], r[vr_angular_rate],
                            r[vr_phase]};
     if ((status = fb_make_reference(&c->reference, ref, why)) != FB_OK) return status;
+    const char *kind = m->data.string[vr_reference_kind - STRING_VR_OFFSET];
+    c->kind = -1;
+    for (int k = 0; k < 4; k++)
+        if (strcmp(kind, KIND_NAMES[k]) == 0) c->kind = k;
+    if (c->kind < 0) {
+        format_message(why, MESSAGE_CAPACITY, MSG_REFERENCE_KIND, kind);
+        return FB_MODEL_ERROR;
+    }
+    memset(&c->path, 0, sizeof c->path);
+    if (c->kind == KIND_WAYPOINTS || c->kind == KIND_JOINT) {
+        double n = r[vr_waypoint_count];
+        if (!(isfinite(n) && n == floor(n) && 1.0 <= n && n <= FB_MAX_WAYPOINTS)) {
+            format_message(why, MESSAGE_CAPACITY, MSG_WAYPOINT_COUNT, n, FB_MAX_WAYPOINTS, kind);
+            return FB_MODEL_ERROR;
+        }
+        int joint = c->kind == KIND_JOINT;
+        double t[FB_MAX_WAYPOINTS], a[FB_MAX_WAYPOINTS], b[FB_MAX_WAYPOINTS];
+        for (int k = 0; k < (int)n; k++) {
+            t[k] = r[WP_T[k]];
+            a[k] = r[joint ? WP_THETA11[k] : WP_X[k]];
+            b[k] = r[joint ? WP_THETA21[k] : WP_Y[k]];
+        }
+        if ((status = fb_make_waypoints(&c->path, (int)n, joint, t, a, b, why)) != FB_OK)
+            return status;
+    }
     for (int k = 0; k < 8; k++) {
         if (!isfinite(r[GAIN_VRS[k]])) {
             format_message(why, MESSAGE_CAPACITY, MSG_GAIN_NOT_FINITE, GAIN_NAMES[k],
@@ -159,13 +196,21 @@ static FbStatus configure(ModelInstance *m, char *why) {
     /* the reachability check samples a whole revolution: only redo it when the geometry,
      * the reference or the modes changed (not when a tunable gain did) */
     double key[N_CHECK_KEY];
+    memset(key, 0, sizeof key);
     memmove(key, values, sizeof values);
     memmove(key + FB_N_PARAMETERS, ref, sizeof ref);
-    key[N_CHECK_KEY - 1] = threshold;
+    double *tail = key + FB_N_PARAMETERS + 5;
+    tail[0] = threshold;
+    tail[1] = c->kind;
+    tail[2] = c->up;
+    tail[3] = c->path.n;
+    memmove(tail + 4, c->path.t, sizeof c->path.t);
+    memmove(tail + 4 + FB_MAX_WAYPOINTS, c->path.a, sizeof c->path.a);
+    memmove(tail + 4 + 2 * FB_MAX_WAYPOINTS, c->path.b, sizeof c->path.b);
     int same = c->checked_valid && strcmp(c->checked_modes[0], mode1) == 0
                && strcmp(c->checked_modes[1], mode2) == 0;
     for (int k = 0; same && k < N_CHECK_KEY; k++) same = key[k] == c->checked_key[k];
-    if (!same) {
+    if (!same && c->kind != KIND_EXTERNAL) {
         static const char *const mode_names[2] = {"working_mode1", "working_mode2"};
         const char *modes[2] = {mode1, mode2};
         for (int k = 0; k < 2; k++) {
@@ -175,10 +220,15 @@ static FbStatus configure(ModelInstance *m, char *why) {
             }
         }
         int ref_up;
-        status = fb_check_reference_reachable(&c->params, &c->reference,
-                                              parse_working_mode(mode1),
-                                              parse_working_mode(mode2), threshold, &ref_up,
-                                              why);
+        if (c->kind == KIND_CIRCLE)
+            status = fb_check_reference_reachable(&c->params, &c->reference,
+                                                  parse_working_mode(mode1),
+                                                  parse_working_mode(mode2), threshold, &ref_up,
+                                                  why);
+        else
+            status = fb_check_path_reachable(&c->params, &c->path, parse_working_mode(mode1),
+                                             parse_working_mode(mode2), c->up, threshold,
+                                             &ref_up, why);
         if (status != FB_OK) return status;
         if (ref_up != c->up) {
             format_message(why, MESSAGE_CAPACITY, MSG_MODES_DISAGREE, mode1, mode2,
@@ -218,7 +268,8 @@ void model_reset(ModelInstance *m) {
 
 void model_changed(ModelInstance *m, fmi2ValueReference vr) {
     /* direct feedthrough: the torque follows the inputs at once */
-    if (vr >= STRING_VR_OFFSET || REAL_VARIABLES[vr].causality == CAUSALITY_PARAMETER)
+    if ((vr >= STRING_VR_OFFSET && vr < STRING_VR_OFFSET + N_STRINGS)
+        || REAL_VARIABLES[vr].causality == CAUSALITY_PARAMETER)
         m->data.model.config_valid = 0;
     m->data.model.outputs_valid = 0;
 }
@@ -232,8 +283,25 @@ fmi2Status model_update_outputs(ModelInstance *m) {
     double qd[2], qd_dot[2], qd_ddot[2], out[FB_N_CONTROL], point[6];
     char why[MESSAGE_CAPACITY], text[MESSAGE_CAPACITY];
     const double q[2] = {r[vr_theta11], r[vr_theta21]}, w[2] = {r[vr_omega11], r[vr_omega21]};
-    FbStatus fb = fb_desired_active(&c->params, &c->reference, t, c->left1, c->left2, qd,
-                                    qd_dot, qd_ddot, why);
+    FbStatus fb = FB_OK;
+    if (c->kind == KIND_CIRCLE) {
+        fb = fb_desired_active(&c->params, &c->reference, t, c->left1, c->left2, qd, qd_dot,
+                               qd_ddot, why);
+    } else if (c->kind == KIND_EXTERNAL) {
+        for (int k = 0; k < 6 && fb == FB_OK; k++) {
+            if (!isfinite(r[EXTERNAL_VRS[k]])) {
+                format_message(why, MESSAGE_CAPACITY, MSG_EXTERNAL_NOT_FINITE, EXTERNAL_NAMES[k],
+                               r[EXTERNAL_VRS[k]]);
+                fb = FB_MODEL_ERROR;
+            }
+        }
+        qd[0] = r[vr_theta11_d]; qd[1] = r[vr_theta21_d];
+        qd_dot[0] = r[vr_omega11_d]; qd_dot[1] = r[vr_omega21_d];
+        qd_ddot[0] = r[vr_alpha11_d]; qd_ddot[1] = r[vr_alpha21_d];
+    } else {
+        fb = fb_desired_active_path(&c->params, &c->path, t, c->left1, c->left2, qd, qd_dot,
+                                    qd_ddot, why);
+    }
     /* -Ki z enters as q~d'' + Ki z - u_PD (control.py computes it in the same order) */
     const double *ki = c->ki, *z = c->integral;
     double kiz1 = ki[0] * z[0] + ki[1] * z[1], kiz2 = ki[2] * z[0] + ki[3] * z[1];
@@ -260,7 +328,15 @@ fmi2Status model_update_outputs(ModelInstance *m) {
         }
         tau1 = tau2 = NAN;
     }
-    fb_reference_point(&c->reference, t, point);
+    if (c->kind == KIND_CIRCLE) {
+        fb_reference_point(&c->reference, t, point);
+    } else if (c->kind == KIND_WAYPOINTS) {
+        fb_waypoints_evaluate(&c->path, t, point);
+    } else if (fb_point_of_active(&c->params, qd, c->up, point, why) != FB_OK) {
+        format_message(text, sizeof text, MSG_CONTROLLER_AT, m->name, t, why);
+        log_message(m, fmi2Error, text);
+        return fmi2Error;
+    }
     r[vr_tau1] = tau1;
     r[vr_tau2] = tau2;
     r[vr_theta11_ref] = qd[0];

@@ -4,13 +4,20 @@
 
 #include "five_bar.h"
 
-#define N_CHECK_KEY (FB_N_PARAMETERS + 6)
+/* the key of the reference check: the parameters, the circle (5), the threshold, the kind,
+ * the assembly mode, the waypoint count and the waypoints (t, a, b) */
+#define N_CHECK_KEY (FB_N_PARAMETERS + 9 + 3 * FB_MAX_WAYPOINTS)
+
+/* reference_kind: reference.KINDS in order */
+enum { KIND_CIRCLE, KIND_WAYPOINTS, KIND_JOINT, KIND_EXTERNAL };
 
 typedef struct {
     double time;
     int config_valid; /* (params, reference, gains) built from the parameters on need */
     FiveBarParams params;
     CircleReference reference;
+    int kind; /* KIND_* */
+    WaypointPath path; /* kinds waypoints and joint */
     double kp[4], kv[4], ki[4]; /* row-major */
     int integral_on; /* some Ki != 0: do_step advances the integral */
     double integral[2]; /* z = int(e) dt, part of the FMU state */

@@ -381,11 +381,11 @@ FbStatus fb_chain_inverse_kinematics(const FiveBarParams *p, int chain, double x
     return FB_OK;
 }
 
-FbStatus fb_desired_active(const FiveBarParams *p, const CircleReference *ref, double t,
-                           int left1, int left2, double qd[2], double qd_dot[2],
-                           double qd_ddot[2], char *why) {
-    double pt[6], th11 = NAN, th12 = NAN, th21 = NAN, th22 = NAN;
-    fb_reference_point(ref, t, pt);
+/* desired_active's task-space part: the chains' inverse kinematics of the point pt */
+static FbStatus desired_of_point(const FiveBarParams *p, const double pt[6], int left1,
+                                 int left2, double qd[2], double qd_dot[2], double qd_ddot[2],
+                                 char *why) {
+    double th11 = NAN, th12 = NAN, th21 = NAN, th22 = NAN;
     FbStatus status = fb_chain_inverse_kinematics(p, 1, pt[0], pt[1], left1, &th11, &th12, why);
     if (status == FB_OK)
         status = fb_chain_inverse_kinematics(p, 2, pt[0], pt[1], left2, &th21, &th22, why);
@@ -398,6 +398,168 @@ FbStatus fb_desired_active(const FiveBarParams *p, const CircleReference *ref, d
     qd[0] = th11;
     qd[1] = th21;
     return status;
+}
+
+FbStatus fb_desired_active(const FiveBarParams *p, const CircleReference *ref, double t,
+                           int left1, int left2, double qd[2], double qd_dot[2],
+                           double qd_ddot[2], char *why) {
+    double pt[6];
+    fb_reference_point(ref, t, pt);
+    return desired_of_point(p, pt, left1, left2, qd, qd_dot, qd_ddot, why);
+}
+
+/* ------------------------------------------------------------------ trajectory.py */
+FbStatus fb_make_waypoints(WaypointPath *w, int n, int joint, const double t[], const double a[],
+                           const double b[], char *why) {
+    for (int k = 0; k < n; k++) {
+        const double values[3] = {t[k], a[k], b[k]};
+        for (int i = 0; i < 3; i++) {
+            if (!isfinite(values[i])) {
+                format_message(why, MESSAGE_CAPACITY, MSG_WAYPOINT_NOT_FINITE, k + 1, values[i]);
+                return FB_MODEL_ERROR;
+            }
+        }
+        if (k > 0 && !(t[k] > t[k - 1])) {
+            format_message(why, MESSAGE_CAPACITY, MSG_WAYPOINT_ORDER, k + 1, t[k], k, t[k - 1]);
+            return FB_MODEL_ERROR;
+        }
+        w->t[k] = t[k];
+        w->a[k] = a[k];
+        w->b[k] = b[k];
+    }
+    w->n = n;
+    w->joint = joint;
+    return FB_OK;
+}
+
+void fb_waypoints_evaluate(const WaypointPath *w, double t, double out[6]) {
+    int k = -1;
+    for (int i = 0; i < w->n; i++)
+        if (w->t[i] <= t) k = i;
+    if (k < 0 || k == w->n - 1) { /* at rest on the first or the last point */
+        int i = k < 0 ? 0 : w->n - 1;
+        out[0] = w->a[i]; out[1] = w->b[i];
+        out[2] = out[3] = out[4] = out[5] = 0.0;
+        return;
+    }
+    double t0 = w->t[k], t1 = w->t[k + 1];
+    double span = t1 - t0;
+    double s = (t - t0) / span; /* quintic_blend(s) */
+    double s2 = s * s;
+    double h = s2 * s * (10.0 + s * (-15.0 + 6.0 * s));
+    double dh = s2 * (30.0 + s * (-60.0 + 30.0 * s));
+    double ddh = s * (60.0 + s * (-180.0 + 120.0 * s));
+    const double p0[2] = {w->a[k], w->b[k]}, p1[2] = {w->a[k + 1], w->b[k + 1]};
+    for (int i = 0; i < 2; i++) {
+        out[i] = p0[i] + (p1[i] - p0[i]) * h;
+        out[2 + i] = (p1[i] - p0[i]) * dh / span;
+        out[4 + i] = (p1[i] - p0[i]) * ddh / (span * span);
+    }
+}
+
+FbStatus fb_desired_active_path(const FiveBarParams *p, const WaypointPath *w, double t,
+                                int left1, int left2, double qd[2], double qd_dot[2],
+                                double qd_ddot[2], char *why) {
+    double pt[6];
+    fb_waypoints_evaluate(w, t, pt);
+    if (w->joint) {
+        qd[0] = pt[0]; qd[1] = pt[1];
+        qd_dot[0] = pt[2]; qd_dot[1] = pt[3];
+        qd_ddot[0] = pt[4]; qd_ddot[1] = pt[5];
+        return FB_OK;
+    }
+    return desired_of_point(p, pt, left1, left2, qd, qd_dot, qd_ddot, why);
+}
+
+FbStatus fb_point_of_active(const FiveBarParams *p, const double qd[2], int up, double e[2],
+                            char *why) {
+    double th12, th22, tips[4];
+    FbStatus status = fb_passive_angles(p, qd[0], qd[1], up, &th12, &th22, why);
+    if (status != FB_OK) return status;
+    const double q[4] = {qd[0], qd[1], th12, th22};
+    fb_chain_tips(p, q, tips);
+    e[0] = tips[0];
+    e[1] = tips[1];
+    return FB_OK;
+}
+
+/* reference.describe_place */
+static void describe_place(const WaypointPath *w, double t, int number, char *out) {
+    double pt[6];
+    fb_waypoints_evaluate(w, t, pt);
+    if (number > 0)
+        format_message(out, MESSAGE_CAPACITY, w->joint ? MSG_WAYPOINT_JOINT : MSG_WAYPOINT_TASK,
+                       number, t, pt[0], pt[1]);
+    else
+        format_message(out, MESSAGE_CAPACITY, w->joint ? MSG_PATH_AT_JOINT : MSG_PATH_AT_TASK, t,
+                       pt[0], pt[1]);
+}
+
+FbStatus fb_check_path_reachable(const FiveBarParams *p, const WaypointPath *w, int left1,
+                                 int left2, int up_assembly, double singularity_threshold,
+                                 int *up, char *why) {
+    const int per_segment = 64;
+    int found = -1; /* none yet */
+    for (int k = 0; k < w->n; k++) {
+        for (int j = 0; j < (k + 1 < w->n ? per_segment : 1); j++) {
+            /* path.sample_times: the waypoint, then per_segment - 1 interior points */
+            double t = j == 0 ? w->t[k] : w->t[k] + (w->t[k + 1] - w->t[k]) * j / per_segment;
+            char where[MESSAGE_CAPACITY], inner[MESSAGE_CAPACITY];
+            double pt[6], th12 = NAN, th22 = NAN;
+            describe_place(w, t, j == 0 ? k + 1 : 0, where);
+            fb_waypoints_evaluate(w, t, pt);
+            FbStatus status = FB_OK;
+            if (!w->joint) {
+                double half = 0.5 * p->base_distance;
+                for (int chain = 1; chain <= 2; chain++) {
+                    double bx = chain == 1 ? -half : half;
+                    double l1 = chain == 1 ? p->l11 : p->l21, l2 = chain == 1 ? p->l12 : p->l22;
+                    double distance = hypot(pt[0] - bx, pt[1]);
+                    double near = fabs(l1 - l2), far = l1 + l2;
+                    if (!(near <= distance && distance <= far)) {
+                        format_message(why, MESSAGE_CAPACITY, MSG_PATH_OUTSIDE, where, chain,
+                                       distance, near, far);
+                        return FB_UNREACHABLE;
+                    }
+                    double th1;
+                    status = fb_chain_inverse_kinematics(p, chain, pt[0], pt[1],
+                                                         chain == 1 ? left1 : left2, &th1,
+                                                         chain == 1 ? &th12 : &th22, inner);
+                    if (status != FB_OK) {
+                        format_message(why, MESSAGE_CAPACITY, "{s}: {s}", where, inner);
+                        return status;
+                    }
+                }
+                double qd[2], qd_dot[2], qd_ddot[2];
+                status = fb_desired_active_path(p, w, t, left1, left2, qd, qd_dot, qd_ddot,
+                                                inner);
+                if (status != FB_OK) {
+                    format_message(why, MESSAGE_CAPACITY, "{s}: {s}", where, inner);
+                    return status;
+                }
+            } else {
+                status = fb_passive_angles(p, pt[0], pt[1], up_assembly, &th12, &th22, inner);
+                if (status != FB_OK) {
+                    format_message(why, MESSAGE_CAPACITY, MSG_PATH_NOT_ASSEMBLED, where, inner);
+                    return status;
+                }
+            }
+            double measure = sin(th22 - th12);
+            if (fabs(measure) < singularity_threshold) {
+                format_message(why, MESSAGE_CAPACITY, MSG_PATH_SINGULAR, where, fabs(measure),
+                               singularity_threshold);
+                return FB_SINGULAR;
+            }
+            int here = measure > 0.0;
+            if (found >= 0 && here != found) {
+                format_message(why, MESSAGE_CAPACITY, MSG_PATH_MODE_CHANGE, where);
+                return FB_SINGULAR;
+            }
+            found = here;
+        }
+    }
+    *up = found;
+    return FB_OK;
 }
 
 FbStatus fb_check_reference_reachable(const FiveBarParams *p, const CircleReference *ref,

@@ -33,6 +33,14 @@ typedef struct {
     double center_x, center_y, radius, angular_rate, phase;
 } CircleReference;
 
+/* trajectory.py's WaypointPath: rest-to-rest quintic segments through n points (a_k, b_k)
+ * reached at times t_k; (a, b) = (x, y) in task space, (th11, th21) in joint space */
+#define FB_MAX_WAYPOINTS 8
+typedef struct {
+    int n, joint;
+    double t[FB_MAX_WAYPOINTS], a[FB_MAX_WAYPOINTS], b[FB_MAX_WAYPOINTS];
+} WaypointPath;
+
 #define TWO_PI 6.283185307179586
 
 /* Python's min(a, b) and max(a, b): the first argument unless the second is smaller
@@ -85,6 +93,20 @@ FbStatus fb_desired_active(const FiveBarParams *p, const CircleReference *ref, d
 FbStatus fb_check_reference_reachable(const FiveBarParams *p, const CircleReference *ref,
                                       int left1, int left2, double singularity_threshold,
                                       int *up, char *why);
+
+/* trajectory.py and reference.py's path functions */
+FbStatus fb_make_waypoints(WaypointPath *w, int n, int joint, const double t[], const double a[],
+                           const double b[], char *why);
+void fb_waypoints_evaluate(const WaypointPath *w, double t, double out[6]); /* (p, p', p'') */
+FbStatus fb_desired_active_path(const FiveBarParams *p, const WaypointPath *w, double t,
+                                int left1, int left2, double qd[2], double qd_dot[2],
+                                double qd_ddot[2], char *why);
+FbStatus fb_check_path_reachable(const FiveBarParams *p, const WaypointPath *w, int left1,
+                                 int left2, int up_assembly, double singularity_threshold,
+                                 int *up, char *why);
+/* E of the desired active angles in the given assembly mode (reference.point_of_active) */
+FbStatus fb_point_of_active(const FiveBarParams *p, const double qd[2], int up, double e[2],
+                            char *why);
 
 /* control.py: computed torque; out = (tau1, tau2, e1, e2, ed1, ed2, u1, u2, th12, th22) */
 #define FB_N_CONTROL 10

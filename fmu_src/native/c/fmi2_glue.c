@@ -204,10 +204,11 @@ fmi2Status fmi2Reset(fmi2Component c) {
 }
 
 /* ------------------------------------------------------------------ variables */
-static int is_real(fmi2ValueReference vr) { return vr < N_REALS; }
 static int is_string(fmi2ValueReference vr) {
     return vr >= STRING_VR_OFFSET && vr < STRING_VR_OFFSET + N_STRINGS;
 }
+/* Reals declared after the Strings sit after their block (see description.string_block) */
+static int is_real(fmi2ValueReference vr) { return vr < N_REALS && !is_string(vr); }
 
 static fmi2Status unknown_vr(ModelInstance *m, fmi2ValueReference vr, const char *type) {
     char text[MESSAGE_CAPACITY];

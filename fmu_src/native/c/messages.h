@@ -111,6 +111,27 @@
 #define MSG_REFERENCE_MODE_CHANGE \
     "the reference changes assembly mode at ({g4}, {g4}) m; move or shrink the circle"
 
+/* fmu_src/model/trajectory.py and reference.py's paths */
+#define MSG_WAYPOINT_NOT_FINITE \
+    "waypoint {d} has a non-finite value {r}; give finite times and coordinates"
+#define MSG_WAYPOINT_ORDER \
+    "waypoint {d} arrives at t = {r} s, not after waypoint {d} (t = {r} s); arrival times must " \
+    "increase"
+#define MSG_WAYPOINT_TASK "waypoint {d} (t = {g4} s, x = {g4} m, y = {g4} m)"
+#define MSG_WAYPOINT_JOINT "waypoint {d} (t = {g4} s, theta11 = {g4} rad, theta21 = {g4} rad)"
+#define MSG_PATH_AT_TASK "the path at t = {g4} s (x = {g4} m, y = {g4} m)"
+#define MSG_PATH_AT_JOINT "the path at t = {g4} s (theta11 = {g4} rad, theta21 = {g4} rad)"
+#define MSG_PATH_OUTSIDE \
+    "{s} is outside the workspace of chain {d}: it is {g4} m from the chain's base, which " \
+    "reaches {g4} to {g4} m; move the point or change the path"
+#define MSG_PATH_NOT_ASSEMBLED "{s} cannot be assembled: {s}"
+#define MSG_PATH_SINGULAR \
+    "{s} is at a parallel singularity (|sin(theta12 - theta22)| = {g3}, below {g3}); move the " \
+    "path away from it"
+#define MSG_PATH_MODE_CHANGE \
+    "{s}: the path changes assembly mode there (it crosses a parallel singularity); move the " \
+    "path away from it"
+
 /* fmu_src/model/control.py */
 #define MSG_GAIN_NOT_FINITE \
     "gain {s} = {r} is not finite; set a finite gain or run `fivebar design`"
@@ -128,6 +149,14 @@
 #define MSG_MODES_DISAGREE \
     "working modes ({s}, {s}) put the reference in assembly mode '{s}' but assembly_mode = " \
     "'{s}': the robot cannot track it without crossing a singularity; make them agree"
+#define MSG_REFERENCE_KIND \
+    "reference_kind = {q} must be one of ('circle', 'waypoints', 'joint', 'external')"
+#define MSG_WAYPOINT_COUNT \
+    "waypoint_count = {r} must be a whole number from 1 to {d} for reference_kind = {q}; set " \
+    "the waypoint_* parameters or build with --reference FILE"
+#define MSG_EXTERNAL_NOT_FINITE \
+    "external reference input {s} = {r} is not finite; connect it to a trajectory (e.g. " \
+    "FiveBarTrajectory's outputs)"
 #define MSG_CONTROLLER_SETUP "{s}: invalid controller set-up: {s}"
 #define MSG_CONTROLLER_AT "{s}: at t = {g6} s: {s}"
 #define MSG_FAULT \
