@@ -33,7 +33,9 @@ class FmuKind:
 
 PLANT = FmuKind("plant", "FiveBarPlant", "plant_slave.py")
 CONTROLLER = FmuKind("controller", "FiveBarController", "controller_slave.py")
-KINDS = (PLANT, CONTROLLER)
+TRAJECTORY = FmuKind("trajectory", "FiveBarTrajectory", "trajectory_slave.py")
+KINDS = (PLANT, CONTROLLER, TRAJECTORY)
+CARRY_REFERENCE = ("controller", "trajectory")  # the kinds that take --reference FILE
 
 
 def _bundled_sources(source_dir: Path) -> list[Path]:
@@ -75,8 +77,26 @@ def _stage(source_dir: Path, kind: FmuKind, stage: Path) -> tuple[Path, Path, st
     return slave, pkg_dir, digest
 
 
-def build_fmu(kind: FmuKind, out_dir: Path, source_dir: Path = SOURCE_DIR) -> Path:
-    """Build one FMU into out_dir and return its path; fmpy validation must pass."""
+def reference_csv(path: Path) -> str:
+    """The waypoint file (CSV or TOML, trajectory.load_waypoints) as the CSV the FMUs carry in
+    resources/reference.csv; InvalidParameter names what is wrong with it."""
+    from fmu_src.model.trajectory import COLUMNS, load_waypoints
+
+    waypoints = load_waypoints(Path(path))
+    rows = [",".join(("t", *COLUMNS[waypoints.space]))]
+    rows += [",".join(repr(v) for v in (t, *point))
+             for t, point in zip(waypoints.times, waypoints.points, strict=True)]
+    return "\n".join(rows) + "\n"
+
+
+def build_fmu(kind: FmuKind, out_dir: Path, source_dir: Path = SOURCE_DIR,
+              reference: Path | None = None) -> Path:
+    """Build one FMU into out_dir and return its path; fmpy validation must pass.
+
+    `reference` (a waypoint file) goes into the controller's and the trajectory's resources
+    as reference.csv: their default reference becomes that path (the slave reads it at
+    instantiation, so the start values in modelDescription.xml are the file's)."""
+    carried = reference_csv(reference) if reference and kind.kind in CARRY_REFERENCE else None
     from pythonfmu.builder import FmuBuilder
 
     out_dir = Path(out_dir)
@@ -96,6 +116,9 @@ def build_fmu(kind: FmuKind, out_dir: Path, source_dir: Path = SOURCE_DIR) -> Pa
             (stage / "gains.json").write_text(json.dumps(
                 {"Kp": [list(r) for r in BASELINE_KP], "Kv": [list(r) for r in BASELINE_KV]}))
             project_files.append(stage / "gains.json")
+        if carried is not None:
+            (stage / "reference.csv").write_text(carried)
+            project_files.append(stage / "reference.csv")
         partial = out_dir / f".{kind.model_identifier}.partial.fmu"
         try:
             FmuBuilder.build_FMU(slave, dest=partial, project_files=project_files)
@@ -143,6 +166,7 @@ BASE_UNITS: dict[str, dict[str, int]] = {
     "1/s3": {"s": -3},
     "m": {"m": 1},
     "m/s": {"m": 1, "s": -1},
+    "m/s2": {"m": 1, "s": -2},
     "kg": {"kg": 1},
     "kg.m2": {"kg": 1, "m": 2},
     "N": {"kg": 1, "m": 1, "s": -2},
@@ -207,10 +231,13 @@ def validate(fmu: Path) -> list[str]:
 
 
 def build_fmus(out_dir: Path, source_dir: Path = SOURCE_DIR,
-               kinds: tuple[FmuKind, ...] | None = None) -> list[Path]:
-    """Build the plant and (when its slave exists) the controller FMU."""
+               kinds: tuple[FmuKind, ...] | None = None,
+               reference: Path | None = None) -> list[Path]:
+    """Build the plant and (when their slaves exist) the controller and trajectory FMUs."""
     chosen = kinds or tuple(k for k in KINDS if (Path(source_dir) / k.slave_file).is_file())
-    return [build_fmu(k, out_dir, source_dir) for k in chosen]
+    if reference is not None:
+        reference_csv(reference)  # a bad file is refused before anything is built
+    return [build_fmu(k, out_dir, source_dir, reference) for k in chosen]
 
 
 def host_environment() -> dict[str, str]:

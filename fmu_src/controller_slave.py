@@ -28,12 +28,9 @@ parameters = glue.own_module(MODEL_PACKAGE, "model.parameters", __file__)
 reference = glue.own_module(MODEL_PACKAGE, "model.reference", __file__)
 control = glue.own_module(MODEL_PACKAGE, "model.control", __file__)
 errors = glue.own_module(MODEL_PACKAGE, "model.errors", __file__)
-trajectory = glue.own_module(MODEL_PACKAGE, "model.trajectory", __file__)
+paths = glue.own_module(MODEL_PACKAGE, "model.reference_parameters", __file__)
 
 GAINS_FILE = "gains.json"  # resources/gains.json: the internal default gains (design writes it)
-# resources/reference.csv: the waypoints `fivebar build --reference FILE` carried in (their
-# values are also the start values of the waypoint parameters in modelDescription.xml)
-REFERENCE_FILE = "reference.csv"
 
 INPUTS = {
     "theta11": (2.3, "rad", "Measured angle of actuated joint 11"),
@@ -79,60 +76,6 @@ EXTERNAL_DEPENDENCIES = {
     "error_rate1": ("omega11_d",), "error_rate2": ("omega21_d",),
     "x_ref": ("theta11_d", "theta21_d"), "y_ref": ("theta11_d", "theta21_d"),
 }
-WAYPOINT_COLUMNS = {"t": "s", "x": "m", "y": "m", "theta11": "rad", "theta21": "rad"}
-
-
-def waypoint_parameters() -> dict[str, tuple[float, str, str]]:
-    """waypoint_count and waypoint_<column>[k], k = 1..MAX_WAYPOINTS: name -> (start, unit,
-    description)."""
-    out = {"waypoint_count": (0.0, "1", "Number of waypoints used by reference_kind "
-                                        "'waypoints' or 'joint' (1 to "
-                                        f"{trajectory.MAX_WAYPOINTS})")}
-    text = {"t": "arrival time", "x": "end-effector x (kind 'waypoints')",
-            "y": "end-effector y (kind 'waypoints')",
-            "theta11": "angle of joint 11 (kind 'joint')",
-            "theta21": "angle of joint 21 (kind 'joint')"}
-    for k in range(1, trajectory.MAX_WAYPOINTS + 1):
-        for col, unit in WAYPOINT_COLUMNS.items():
-            out[f"waypoint_{col}[{k}]"] = (0.0, unit, f"Waypoint {k}: {text[col]}")
-    return out
-
-
-def waypoint_path(v: dict[str, Any], kind: str):
-    """The WaypointPath the waypoint parameters describe, for kind 'waypoints' or 'joint'."""
-    n = v["waypoint_count"]
-    if not (math.isfinite(n) and n == int(n) and 1 <= n <= trajectory.MAX_WAYPOINTS):
-        raise errors.InvalidParameter(
-            f"waypoint_count = {n!r} must be a whole number from 1 to "
-            f"{trajectory.MAX_WAYPOINTS} for reference_kind = {kind!r}; set the waypoint_* "
-            "parameters or build with --reference FILE")
-    space = "task" if kind == "waypoints" else "joint"
-    a, b = trajectory.COLUMNS[space]
-    ks = range(1, int(n) + 1)
-    return trajectory.WaypointPath(
-        tuple(float(v[f"waypoint_t[{k}]"]) for k in ks),
-        tuple((float(v[f"waypoint_{a}[{k}]"]), float(v[f"waypoint_{b}[{k}]"])) for k in ks),
-        space)
-
-
-def path_parameters(path) -> dict[str, Any]:
-    """The parameter values (reference_kind, waypoint_*) that carry a WaypointPath."""
-    a, b = trajectory.COLUMNS[path.space]
-    out: dict[str, Any] = {"reference_kind": "waypoints" if path.space == "task" else "joint",
-                           "waypoint_count": float(len(path.times))}
-    for k, (t, (pa, pb)) in enumerate(zip(path.times, path.points, strict=True), start=1):
-        out[f"waypoint_t[{k}]"] = t
-        out[f"waypoint_{a}[{k}]"] = pa
-        out[f"waypoint_{b}[{k}]"] = pb
-    return out
-
-
-def load_reference_resource(resources: str | None) -> dict[str, Any]:
-    """Parameter values from resources/reference.csv (empty when the FMU carries none)."""
-    path = Path(resources) / REFERENCE_FILE if resources else None
-    if path is None or not path.is_file():
-        return {}
-    return path_parameters(trajectory.load_waypoints(path))
 REFERENCE_PARAMETERS = {
     "center_x": (0.0, "m", "Centre of the reference circle, x"),
     "center_y": (0.19, "m", "Centre of the reference circle, y"),
@@ -153,9 +96,7 @@ STRING_PARAMETERS = {
     "working_mode2": ("right", "Working mode of chain 2 on the reference: elbow 'left' or "
                                "'right' of the vector base -> E"),
 }
-REFERENCE_KIND = ("circle", "Reference: 'circle' (center_x, ..., phase), 'waypoints' "
-                            "(end-effector waypoints, quintic rest to rest), 'joint' (waypoints "
-                            "of the active angles) or 'external' (the *_d inputs)")
+
 GAIN_NAMES = [(m, i, j) for m in ("Kp", "Kv") for i in (1, 2) for j in (1, 2)]
 INTEGRAL_NAMES = [("Ki", i, j) for i in (1, 2) for j in (1, 2)]  # default 0: no integral
 
@@ -193,10 +134,10 @@ class FiveBarController(glue.ModelSlave):
         self.values.update(parameters.FiveBarParameters().as_dict())
         self.values.update({k: v[0] for k, v in REFERENCE_PARAMETERS.items()})
         self.values.update({k: v[0] for k, v in STRING_PARAMETERS.items()})
-        self.values["reference_kind"] = REFERENCE_KIND[0]
+        self.values["reference_kind"] = paths.REFERENCE_KIND[0]
         self.values.update({k: v[0] for k, v in EXTERNAL_INPUTS.items()})
-        self.values.update({k: v[0] for k, v in waypoint_parameters().items()})
-        self.values.update(load_reference_resource(self.resources))
+        self.values.update({k: v[0] for k, v in paths.waypoint_parameters().items()})
+        self.values.update(paths.load_reference_resource(self.resources))
         gains = load_default_gains(self.resources)
         for m, i, j in GAIN_NAMES:
             self.values[f"{m}[{i},{j}]"] = gains[m][i - 1][j - 1]
@@ -230,10 +171,10 @@ class FiveBarController(glue.ModelSlave):
         for name, (_, text) in STRING_PARAMETERS.items():
             self.declare_string_parameter(name, text)
         # new variables after all of the above: the existing value references stay
-        self.declare_string_parameter("reference_kind", REFERENCE_KIND[1])
+        self.declare_string_parameter("reference_kind", paths.REFERENCE_KIND[1])
         for name, (_, unit, text) in EXTERNAL_INPUTS.items():
             self.declare_input(name, unit, text)
-        for name, (_, unit, text) in waypoint_parameters().items():
+        for name, (_, unit, text) in paths.waypoint_parameters().items():
             self.declare_parameter(name, unit, text)
 
     # --------------------------------------------------------------- variable access
@@ -257,14 +198,7 @@ class FiveBarController(glue.ModelSlave):
             ref = reference.CircleReference(
                 **{n: float(v[n]) for n in ("center_x", "center_y", "radius", "angular_rate",
                                             "phase")})
-            kind = v["reference_kind"]
-            if kind not in reference.KINDS:
-                raise errors.InvalidParameter(
-                    f"reference_kind = {kind!r} must be one of {reference.KINDS}")
-            if kind in ("waypoints", "joint"):
-                ref = waypoint_path(v, kind)
-            elif kind == "external":
-                ref = None
+            kind, ref = paths.reference_from_values(v, ref)
             gains = control.Gains(
                 Kp=tuple(tuple(float(v[f"Kp[{i},{j}]"]) for j in (1, 2)) for i in (1, 2)),
                 Kv=tuple(tuple(float(v[f"Kv[{i},{j}]"]) for j in (1, 2)) for i in (1, 2)),
@@ -286,14 +220,7 @@ class FiveBarController(glue.ModelSlave):
             key = (params, ref, v["working_mode1"], v["working_mode2"],
                    v["singularity_threshold"], v["assembly_mode"])
             if key != self._checked_reference and ref is not None:
-                if kind == "circle":
-                    ref_mode = reference.check_reference_reachable(
-                        params, ref, v["working_mode1"], v["working_mode2"],
-                        singularity_threshold=v["singularity_threshold"])
-                else:
-                    ref_mode = reference.check_path_reachable(
-                        params, ref, v["working_mode1"], v["working_mode2"],
-                        v["assembly_mode"], v["singularity_threshold"])
+                ref_mode = paths.check_reference(params, kind, ref, v)
                 if ref_mode != v["assembly_mode"]:
                     raise errors.InvalidParameter(
                         f"working modes ({v['working_mode1']}, {v['working_mode2']}) put the "

@@ -98,10 +98,14 @@ def test_fmpy_validation_and_declared_feedthrough(controller_fmu: Path) -> None:
     assert validate_fmu(str(controller_fmu)) == []
     md = read_model_description(str(controller_fmu))
     deps = {u.variable.name: sorted(d.name for d in u.dependencies) for u in md.outputs}
-    assert deps["tau1"] == deps["tau2"] == deps["u1"] == sorted(ACTIVE)
-    assert deps["error1"] == ["theta11"] and deps["error_rate2"] == ["omega21"]
-    for name in ("theta11_ref", "omega21_ref", "x_ref", "y_ref"):
-        assert deps[name] == []
+    # the external reference's inputs (reference_kind = 'external') reach the torque and the
+    # reference outputs; the measurements reach the torque and the errors
+    external = ["theta11_d", "theta21_d", "omega11_d", "omega21_d", "alpha11_d", "alpha21_d"]
+    assert deps["tau1"] == deps["tau2"] == deps["u1"] == sorted(ACTIVE + tuple(external))
+    assert deps["error1"] == ["theta11", "theta11_d"]
+    assert deps["error_rate2"] == ["omega21", "omega21_d"]
+    assert deps["theta11_ref"] == ["theta11_d"] and deps["omega21_ref"] == ["omega21_d"]
+    assert deps["x_ref"] == deps["y_ref"] == ["theta11_d", "theta21_d"]
     names = {v.name: v for v in md.modelVariables}
     for name in GAIN_NAMES:
         assert names[name].variability == "tunable" and names[name].causality == "parameter"

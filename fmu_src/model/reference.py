@@ -15,7 +15,13 @@ import math
 from dataclasses import dataclass
 
 from .errors import InvalidParameter, SingularConfiguration, UnreachablePose
-from .kinematics import WORKING_MODES, chain_inverse_kinematics, end_effector, passive_angles
+from .kinematics import (
+    WORKING_MODES,
+    chain_inverse_kinematics,
+    end_effector,
+    passive_angles,
+    passive_rates,
+)
 from .parameters import FiveBarParameters
 from .trajectory import WaypointPath
 
@@ -227,3 +233,42 @@ def check_path_reachable(
                 "singularity); move the path away from it")
         found = here
     return found
+
+
+def task_of_active(
+    p: FiveBarParameters, qd, qd_dot, qd_ddot, assembly: str = "up",
+) -> tuple[float, float, float, float, float, float]:
+    """(x, y, x', y', x'', y'') of the end effector moving with the active angles, rates and
+    accelerations (qd, qd_dot, qd_ddot), assembled in the given mode: forward kinematics of
+    chain 1, with the passive rates from Phi_q q' = 0 and the passive accelerations from the
+    second derivative of the closure."""
+    th11, th21 = qd
+    w11, w21 = qd_dot
+    th12, th22 = passive_angles(p, th11, th21, assembly)
+    q = (th11, th21, th12, th22)
+    w12, w22 = passive_rates(p, q, w11, w21)
+    s11, c11, s21, c21 = math.sin(th11), math.cos(th11), math.sin(th21), math.cos(th21)
+    s12, c12, s22, c22 = math.sin(th12), math.cos(th12), math.sin(th22), math.cos(th22)
+    # E_i'' = (known part k_i) + l_i2 a_i2 (-s_i2, c_i2); E_1'' = E_2'' gives a12, a22
+    k1x = -p.l11 * s11 * qd_ddot[0] - p.l11 * c11 * w11 * w11 - p.l12 * c12 * w12 * w12
+    k1y = p.l11 * c11 * qd_ddot[0] - p.l11 * s11 * w11 * w11 - p.l12 * s12 * w12 * w12
+    k2x = -p.l21 * s21 * qd_ddot[1] - p.l21 * c21 * w21 * w21 - p.l22 * c22 * w22 * w22
+    k2y = p.l21 * c21 * qd_ddot[1] - p.l21 * s21 * w21 * w21 - p.l22 * s22 * w22 * w22
+    rx, ry = k2x - k1x, k2y - k1y
+    det = p.l12 * p.l22 * math.sin(th12 - th22)
+    a12 = (-rx * p.l22 * c22 - ry * p.l22 * s22) / det
+    x, y = end_effector(p, q)
+    return (x, y, -p.l11 * s11 * w11 - p.l12 * s12 * w12, p.l11 * c11 * w11 + p.l12 * c12 * w12,
+            k1x - p.l12 * s12 * a12, k1y + p.l12 * c12 * a12)
+
+
+def task_and_joint(
+    p: FiveBarParameters, ref, t: float, mode1: str = "left", mode2: str = "right",
+    assembly: str = "up",
+) -> tuple[tuple[float, ...], tuple[float, ...]]:
+    """The reference at time t in both spaces: ((x, y, x', y', x'', y''), (th11, th21, w11,
+    w21, a11, a21)), whichever space the path is given in."""
+    qd, qd_dot, qd_ddot = desired_active(p, ref, t, mode1, mode2)
+    task = task_of_active(p, qd, qd_dot, qd_ddot, assembly) if ref.space == "joint" else \
+        ref.point(t)
+    return tuple(task), (qd[0], qd[1], qd_dot[0], qd_dot[1], qd_ddot[0], qd_ddot[1])

@@ -24,7 +24,11 @@ C_DIR = Path(__file__).resolve().parent / "c"
 COMMON_SOURCES = ("text_format.c", "five_bar.c", "fmi2_glue.c")
 COMMON_HEADERS = ("portable.h", "text_format.h", "five_bar.h", "fmi2_glue.h", "messages.h")
 MODEL_FILES = {"plant": ("plant_model.c", "plant_model.h"),
-               "controller": ("controller_model.c", "controller_model.h")}
+               "controller": ("controller_model.c", "controller_model.h"),
+               "trajectory": ("trajectory_model.c", "trajectory_model.h")}
+# the reference parameters' reading, shared by the controller and the trajectory FMU
+EXTRA_SOURCES = {"controller": ("reference_config.c",), "trajectory": ("reference_config.c",)}
+EXTRA_HEADERS = {"controller": ("reference_config.h",), "trajectory": ("reference_config.h",)}
 FMI_HEADERS = ("fmi2Functions.h", "fmi2FunctionTypes.h", "fmi2TypesPlatform.h")
 GENERATED = ("five_bar_parameters.h", "model_config.h", "model_variables.c")
 # ISO C99 and no contraction into fused multiply-adds: the same rounding as the Python model,
@@ -33,7 +37,8 @@ ROUNDING_FLAGS = ("-std=c99", "-O2", "-ffp-contract=off", "-fno-fast-math")
 # FIVEBAR_OLDEST_GLIBC: bind the oldest glibc symbol versions (c/portable.h)
 CFLAGS = (*ROUNDING_FLAGS, "-fPIC", "-shared", "-fvisibility=hidden", "-Wall", "-Wextra",
           "-DFIVEBAR_OLDEST_GLIBC")
-RESOURCE_FILES = {"controller": ("gains.json",)}  # copied from the pythonfmu FMU's resources
+# copied from the pythonfmu FMU's resources when there (reference.csv: built with --reference)
+RESOURCE_FILES = {"controller": ("gains.json", "reference.csv"), "trajectory": ("reference.csv",)}
 
 
 class NoCompilerError(RuntimeError):
@@ -58,7 +63,8 @@ def fmi_headers_dir() -> Path:
 
 def source_files(kind: str) -> list[str]:
     """The C files of one FMU, as listed in its <SourceFiles> (compile these, nothing else)."""
-    return [*COMMON_SOURCES, MODEL_FILES[kind][0], "model_variables.c"]
+    return [*COMMON_SOURCES, *EXTRA_SOURCES.get(kind, ()), MODEL_FILES[kind][0],
+            "model_variables.c"]
 
 
 def sources_digest() -> str:
@@ -90,7 +96,8 @@ def _stage_sources(kind: python_build.FmuKind, python_xml: bytes, sources: Path)
     """Copy and generate the C sources into `sources`; return the native description."""
     sources.mkdir(parents=True)
     model_c, model_h = MODEL_FILES[kind.kind]
-    for name in (*COMMON_SOURCES, *COMMON_HEADERS, model_c, model_h):
+    for name in (*COMMON_SOURCES, *COMMON_HEADERS, *EXTRA_SOURCES.get(kind.kind, ()),
+                 *EXTRA_HEADERS.get(kind.kind, ()), model_c, model_h):
         shutil.copy2(C_DIR / name, sources / name)
     for name in FMI_HEADERS:
         shutil.copy2(fmi_headers_dir() / name, sources / name)
@@ -102,7 +109,8 @@ def _stage_sources(kind: python_build.FmuKind, python_xml: bytes, sources: Path)
     return xml
 
 
-def build_native_fmu(kind: python_build.FmuKind, out_dir: Path) -> Path:
+def build_native_fmu(kind: python_build.FmuKind, out_dir: Path,
+                     reference: Path | None = None) -> Path:
     """Build one native FMU into out_dir and return its path; fmpy validation must pass."""
     from fmpy import platform, sharedLibraryExtension
 
@@ -115,11 +123,13 @@ def build_native_fmu(kind: python_build.FmuKind, out_dir: Path) -> Path:
     partial = out_dir / f".{kind.model_identifier}.native.partial.fmu"
     with tempfile.TemporaryDirectory(prefix="fivebar_native_") as tmp:
         stage = Path(tmp)
-        python_fmu = python_build.build_fmu(kind, stage / "python")
+        python_fmu = python_build.build_fmu(kind, stage / "python", reference=reference)
         with zipfile.ZipFile(python_fmu) as z:
             python_xml = z.read(python_build.MODEL_DESCRIPTION)
+            present = set(z.namelist())
             resources = {f"resources/{name}": z.read(f"resources/{name}")
-                         for name in RESOURCE_FILES.get(kind.kind, ())}
+                         for name in RESOURCE_FILES.get(kind.kind, ())
+                         if f"resources/{name}" in present}
         xml = _stage_sources(kind, python_xml, stage / "sources")
         binary = f"binaries/{platform}/{kind.model_identifier}{sharedLibraryExtension}"
         compile_binary(stage / "sources", stage / binary, source_files(kind.kind))
@@ -137,6 +147,8 @@ def build_native_fmu(kind: python_build.FmuKind, out_dir: Path) -> Path:
     return python_build.publish_validated(partial, target, f"{kind.model_identifier} (native)")
 
 
-def build_native_fmus(out_dir: Path) -> list[Path]:
-    """Build the native plant and controller FMUs into out_dir."""
-    return [build_native_fmu(k, out_dir) for k in python_build.KINDS]
+def build_native_fmus(out_dir: Path, reference: Path | None = None) -> list[Path]:
+    """Build the native plant, controller and trajectory FMUs into out_dir."""
+    if reference is not None:
+        python_build.reference_csv(reference)  # a bad file is refused before anything is built
+    return [build_native_fmu(k, out_dir, reference) for k in python_build.KINDS]

@@ -130,7 +130,6 @@ def config_header(native_xml: bytes, model_header: str) -> str:
     """model_config.h: identity, vr_ enumerators and the variable table's declaration."""
     root = ET.fromstring(native_xml)
     found = variables(native_xml)
-    reals = [v for v in found if v.type == "Real"]
     strings = [v for v in found if v.type == "String"]
     offset, n_slots = string_block(found)
     by_name = {v.name: v for v in found}

@@ -12,6 +12,7 @@
 
 #include "fmi2_glue.h"
 #include "messages.h"
+#include "reference_config.h"
 
 static const fmi2ValueReference GAIN_VRS[8] = {vr_Kp_1_1, vr_Kp_1_2, vr_Kp_2_1, vr_Kp_2_2,
                                                vr_Kv_1_1, vr_Kv_1_2, vr_Kv_2_1, vr_Kv_2_2};
@@ -19,14 +20,6 @@ static const char *const GAIN_NAMES[8] = {"Kp[1,1]", "Kp[1,2]", "Kp[2,1]", "Kp[2
                                           "Kv[1,1]", "Kv[1,2]", "Kv[2,1]", "Kv[2,2]"};
 static const fmi2ValueReference KI_VRS[4] = {vr_Ki_1_1, vr_Ki_1_2, vr_Ki_2_1, vr_Ki_2_2};
 static const char *const KI_NAMES[4] = {"Ki[1,1]", "Ki[1,2]", "Ki[2,1]", "Ki[2,2]"};
-/* waypoint_<column>[k], k = 1..FB_MAX_WAYPOINTS (trajectory.MAX_WAYPOINTS = 8) */
-typedef char assert_eight_waypoints[FB_MAX_WAYPOINTS == 8 ? 1 : -1];
-static const fmi2ValueReference WP_T[FB_MAX_WAYPOINTS] = {vr_waypoint_t_1, vr_waypoint_t_2, vr_waypoint_t_3, vr_waypoint_t_4, vr_waypoint_t_5, vr_waypoint_t_6, vr_waypoint_t_7, vr_waypoint_t_8};
-static const fmi2ValueReference WP_X[FB_MAX_WAYPOINTS] = {vr_waypoint_x_1, vr_waypoint_x_2, vr_waypoint_x_3, vr_waypoint_x_4, vr_waypoint_x_5, vr_waypoint_x_6, vr_waypoint_x_7, vr_waypoint_x_8};
-static const fmi2ValueReference WP_Y[FB_MAX_WAYPOINTS] = {vr_waypoint_y_1, vr_waypoint_y_2, vr_waypoint_y_3, vr_waypoint_y_4, vr_waypoint_y_5, vr_waypoint_y_6, vr_waypoint_y_7, vr_waypoint_y_8};
-static const fmi2ValueReference WP_THETA11[FB_MAX_WAYPOINTS] = {vr_waypoint_theta11_1, vr_waypoint_theta11_2, vr_waypoint_theta11_3, vr_waypoint_theta11_4, vr_waypoint_theta11_5, vr_waypoint_theta11_6, vr_waypoint_theta11_7, vr_waypoint_theta11_8};
-static const fmi2ValueReference WP_THETA21[FB_MAX_WAYPOINTS] = {vr_waypoint_theta21_1, vr_waypoint_theta21_2, vr_waypoint_theta21_3, vr_waypoint_theta21_4, vr_waypoint_theta21_5, vr_waypoint_theta21_6, vr_waypoint_theta21_7, vr_waypoint_theta21_8};
-static const char *const KIND_NAMES[4] = {"circle", "waypoints", "joint", "external"};
 static const fmi2ValueReference EXTERNAL_VRS[6] = {vr_theta11_d, vr_theta21_d, vr_omega11_d,
                                                    vr_omega21_d, vr_alpha11_d, vr_alpha21_d};
 static const char *const EXTERNAL_NAMES[6] = {"theta11_d", "theta21_d", "omega11_d",
@@ -123,31 +116,7 @@ static FbStatus configure(ModelInstance *m, char *why) {
     const double ref[5] = {r[vr_center_x], r[vr_center_y], r[vr_radius], r[vr_angular_rate],
                            r[vr_phase]};
     if ((status = fb_make_reference(&c->reference, ref, why)) != FB_OK) return status;
-    const char *kind = m->data.string[vr_reference_kind - STRING_VR_OFFSET];
-    c->kind = -1;
-    for (int k = 0; k < 4; k++)
-        if (strcmp(kind, KIND_NAMES[k]) == 0) c->kind = k;
-    if (c->kind < 0) {
-        format_message(why, MESSAGE_CAPACITY, MSG_REFERENCE_KIND, kind);
-        return FB_MODEL_ERROR;
-    }
-    memset(&c->path, 0, sizeof c->path);
-    if (c->kind == KIND_WAYPOINTS || c->kind == KIND_JOINT) {
-        double n = r[vr_waypoint_count];
-        if (!(isfinite(n) && n == floor(n) && 1.0 <= n && n <= FB_MAX_WAYPOINTS)) {
-            format_message(why, MESSAGE_CAPACITY, MSG_WAYPOINT_COUNT, n, FB_MAX_WAYPOINTS, kind);
-            return FB_MODEL_ERROR;
-        }
-        int joint = c->kind == KIND_JOINT;
-        double t[FB_MAX_WAYPOINTS], a[FB_MAX_WAYPOINTS], b[FB_MAX_WAYPOINTS];
-        for (int k = 0; k < (int)n; k++) {
-            t[k] = r[WP_T[k]];
-            a[k] = r[joint ? WP_THETA11[k] : WP_X[k]];
-            b[k] = r[joint ? WP_THETA21[k] : WP_Y[k]];
-        }
-        if ((status = fb_make_waypoints(&c->path, (int)n, joint, t, a, b, why)) != FB_OK)
-            return status;
-    }
+    if ((status = read_path(m, &c->kind, &c->path, why)) != FB_OK) return status;
     for (int k = 0; k < 8; k++) {
         if (!isfinite(r[GAIN_VRS[k]])) {
             format_message(why, MESSAGE_CAPACITY, MSG_GAIN_NOT_FINITE, GAIN_NAMES[k],

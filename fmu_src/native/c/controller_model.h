@@ -8,8 +8,6 @@
  * the assembly mode, the waypoint count and the waypoints (t, a, b) */
 #define N_CHECK_KEY (FB_N_PARAMETERS + 9 + 3 * FB_MAX_WAYPOINTS)
 
-/* reference_kind: reference.KINDS in order */
-enum { KIND_CIRCLE, KIND_WAYPOINTS, KIND_JOINT, KIND_EXTERNAL };
 
 typedef struct {
     double time;

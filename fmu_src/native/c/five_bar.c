@@ -483,6 +483,35 @@ FbStatus fb_point_of_active(const FiveBarParams *p, const double qd[2], int up, 
     return FB_OK;
 }
 
+FbStatus fb_task_of_active(const FiveBarParams *p, const double qd[2], const double qd_dot[2],
+                           const double qd_ddot[2], int up, double out[6], char *why) {
+    double th11 = qd[0], th21 = qd[1], w11 = qd_dot[0], w21 = qd_dot[1], th12, th22, w12, w22;
+    FbStatus status = fb_passive_angles(p, th11, th21, up, &th12, &th22, why);
+    if (status != FB_OK) return status;
+    const double q[4] = {th11, th21, th12, th22};
+    status = fb_passive_rates(p, q, w11, w21, &w12, &w22, why);
+    if (status != FB_OK) return status;
+    double s11 = sin(th11), c11 = cos(th11), s21 = sin(th21), c21 = cos(th21);
+    double s12 = sin(th12), c12 = cos(th12), s22 = sin(th22), c22 = cos(th22);
+    /* E_i'' = (known part k_i) + l_i2 a_i2 (-s_i2, c_i2); E_1'' = E_2'' gives a12, a22 */
+    double k1x = -p->l11 * s11 * qd_ddot[0] - p->l11 * c11 * w11 * w11 - p->l12 * c12 * w12 * w12;
+    double k1y = p->l11 * c11 * qd_ddot[0] - p->l11 * s11 * w11 * w11 - p->l12 * s12 * w12 * w12;
+    double k2x = -p->l21 * s21 * qd_ddot[1] - p->l21 * c21 * w21 * w21 - p->l22 * c22 * w22 * w22;
+    double k2y = p->l21 * c21 * qd_ddot[1] - p->l21 * s21 * w21 * w21 - p->l22 * s22 * w22 * w22;
+    double rx = k2x - k1x, ry = k2y - k1y;
+    double det = p->l12 * p->l22 * sin(th12 - th22);
+    double a12 = (-rx * p->l22 * c22 - ry * p->l22 * s22) / det;
+    double tips[4];
+    fb_chain_tips(p, q, tips);
+    out[0] = tips[0];
+    out[1] = tips[1];
+    out[2] = -p->l11 * s11 * w11 - p->l12 * s12 * w12;
+    out[3] = p->l11 * c11 * w11 + p->l12 * c12 * w12;
+    out[4] = k1x - p->l12 * s12 * a12;
+    out[5] = k1y + p->l12 * c12 * a12;
+    return FB_OK;
+}
+
 /* reference.describe_place */
 static void describe_place(const WaypointPath *w, double t, int number, char *out) {
     double pt[6];

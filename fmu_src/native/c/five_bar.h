@@ -108,6 +108,11 @@ FbStatus fb_check_path_reachable(const FiveBarParams *p, const WaypointPath *w, 
 FbStatus fb_point_of_active(const FiveBarParams *p, const double qd[2], int up, double e[2],
                             char *why);
 
+/* reference.task_of_active: (x, y, x', y', x'', y'') of the end effector moving with the
+ * active angles, rates and accelerations, assembled in the given mode */
+FbStatus fb_task_of_active(const FiveBarParams *p, const double qd[2], const double qd_dot[2],
+                           const double qd_ddot[2], int up, double out[6], char *why);
+
 /* control.py: computed torque; out = (tau1, tau2, e1, e2, ed1, ed2, u1, u2, th12, th22) */
 #define FB_N_CONTROL 10
 FbStatus fb_computed_torque(const FiveBarParams *p, const double kp[4], const double kv[4],

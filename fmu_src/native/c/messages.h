@@ -166,6 +166,14 @@
 #define MSG_CONTROLLER_NOT_FOLLOWING \
     "{s}: doStep at t = {r} s but the controller is at t = {r} s; communication points must " \
     "follow each other"
+/* fmu_src/trajectory_slave.py */
+#define MSG_TRAJECTORY_EXTERNAL \
+    "reference_kind = 'external' is the controller's: this FMU generates the reference; " \
+    "choose 'circle', 'waypoints' or 'joint'"
+#define MSG_TRAJECTORY_SETUP "{s}: invalid trajectory set-up: {s}"
+#define MSG_TRAJECTORY_NOT_FOLLOWING \
+    "{s}: doStep at t = {r} s but the trajectory is at t = {r} s; communication points must " \
+    "follow each other"
 /* native only: resources/gains.json is read by C here (the Python slave reads it with json) */
 #define MSG_GAINS_FILE "{s}: cannot read the default gains from {s}: {s}"
 
