@@ -24,20 +24,30 @@ def say(message: str) -> None:
 
 # ---------------------------------------------------------------------------- build / design
 def _cmd_build(args: argparse.Namespace) -> int:
+    from fmu_src.build import reference_csv
+    from fmu_src.model.errors import InvalidParameter
+
+    reference = Path(args.reference) if args.reference else None
+    if reference is not None:
+        try:
+            reference_csv(reference)  # refused before anything is built
+        except InvalidParameter as exc:
+            print(f"error: --reference: {exc}", file=sys.stderr)
+            return 2
     if args.native:
-        return _build_native(Path(args.out))
+        return _build_native(Path(args.out), reference)
     from fmu_src.build import build_fmus
 
-    for path in build_fmus(Path(args.out)):
+    for path in build_fmus(Path(args.out), reference=reference):
         print(f"wrote {path}")
     return 0
 
 
-def _build_native(out: Path) -> int:
+def _build_native(out: Path, reference: Path | None = None) -> int:
     from fmu_src.native.build import NoCompilerError, build_native_fmus
 
     try:
-        paths = build_native_fmus(out)
+        paths = build_native_fmus(out, reference)
     except NoCompilerError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
@@ -300,11 +310,15 @@ def make_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="fivebar", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
 
-    build = sub.add_parser("build", help="build FiveBarPlant.fmu and FiveBarController.fmu")
+    build = sub.add_parser("build", help="build FiveBarPlant.fmu, FiveBarController.fmu and "
+                                          "FiveBarTrajectory.fmu")
     build.add_argument("--out", default=".", help="output directory (default: current)")
     build.add_argument("--native", action="store_true",
                        help="build the native (C) FMUs instead: same variables, no Python at "
                             "run time (needs a C compiler)")
+    build.add_argument("--reference", metavar="FILE",
+                       help="waypoints (CSV t,x,y or t,theta11,theta21, or TOML) carried in the "
+                            "controller and trajectory FMUs as their default reference")
     build.set_defaults(func=_cmd_build)
 
     design = sub.add_parser("design", add_help=False,

@@ -111,10 +111,13 @@ class Execution:
     def warn_free_inputs(self) -> None:
         """Warn once, at the start, for every input that nothing drives: it keeps its start
         value for the whole run, which is rarely what a scenario means."""
+        from .reference_check import unused_inputs
+
         for name, inst in self.plan.instances.items():
+            unused = unused_inputs(inst)  # e.g. the external reference's, kind != 'external'
             for var in inst.archive.model_description.modelVariables:
                 if var.causality != "input" or var.name in inst.connected_inputs or (
-                        var.name in inst.parameters):
+                        var.name in inst.parameters) or var.name in unused:
                     continue
                 unit = var.unit or (var.declaredType.unit if var.declaredType else None)
                 start = " ".join(str(x) for x in (var.start, unit) if x is not None)

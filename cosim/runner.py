@@ -14,6 +14,7 @@ from .observers.mcap_logger import McapLogger, ProcessSink, check_scene
 from .observers.progress import ProgressBar
 from .observers.recorder import partial_path
 from .observers.summary import SummaryObserver, summary_variables
+from .reference_check import check_references
 from .scenario import Scenario
 from .summary import SummarySpec
 from .system import SystemPlan, build_system, open_archives
@@ -95,6 +96,7 @@ def prepare(scenario: Scenario, log: bool = True) -> tuple[SystemPlan, SummarySp
         plan = build_system(scenario, archives, observe_all=log, observed=wanted)
     if log:
         check_scene(scenario.scene, plan)
+    check_references(plan)  # the whole path of every reference, before anything runs
     return plan, spec
 
 

@@ -13,6 +13,11 @@ The TOML format (see cosim/scenarios/paper.toml)::
     fmu = "FiveBarPlant.fmu"          # relative to the scenario file (or to --fmu-dir)
     parameters = { theta11_start = 2.3 }
 
+    [reference]  # optional: the reference of the controller (or trajectory) instances
+    kind = "waypoints"                 # circle | waypoints | joint | external
+    file = "pick_and_place.csv"        # or waypoints = [[t, x, y], ...]
+    instances = ["controller"]         # default
+
     [scene]      # optional: draw a five-bar in Foxglove's 3D panel
     [summary]    # optional: which variables the end-of-run summary reports
 
@@ -128,7 +133,7 @@ def parse_scenario(data: dict[str, Any], path: Path | None = None, text: str = "
                    fmu_dir: Path | None = None) -> Scenario:
     """Build a Scenario from parsed TOML; FMU paths are resolved against fmu_dir (default:
     the scenario file's directory, else the working directory)."""
-    known = {"simulation", "instances", "connections", "scene", "summary"}
+    known = {"simulation", "instances", "connections", "scene", "summary", "reference"}
     unknown = sorted(set(data) - known)
     if unknown:
         raise ScenarioError(
@@ -168,6 +173,8 @@ def parse_scenario(data: dict[str, Any], path: Path | None = None, text: str = "
         fmu = Path(spec["fmu"]).expanduser()
         instances.append(InstanceSpec(name, fmu if fmu.is_absolute() else base / fmu,
                                       dict(params)))
+    if "reference" in data:
+        instances = apply_reference(data["reference"], instances, path)
     raw = data.get("connections", [])
     if not isinstance(raw, list):
         raise ScenarioError(f"{_where(path)}connections must be a list of "
@@ -187,6 +194,85 @@ def parse_scenario(data: dict[str, Any], path: Path | None = None, text: str = "
     )
     check_time_grid(scenario, where=_where(path))
     return scenario
+
+
+REFERENCE_KEYS = {"kind", "instances", "file", "waypoints", "center_x", "center_y", "radius",
+                  "angular_rate", "phase"}
+CIRCLE_KEYS = ("center_x", "center_y", "radius", "angular_rate", "phase")
+
+
+def reference_values(table: Any, path: Path | None = None) -> dict[str, Value]:
+    """The controller parameters (reference_kind, the circle's or the waypoints') that a
+    [reference] table stands for; a waypoint file is read relative to the scenario file."""
+    from fmu_src.model.errors import InvalidParameter
+    from fmu_src.model.reference import KINDS
+    from fmu_src.model.reference_parameters import path_parameters
+    from fmu_src.model.trajectory import load_waypoints, waypoints_from_table
+
+    where = f"{_where(path)}[reference]"
+    if not isinstance(table, dict):
+        raise ScenarioError(f"{where} must be a table")
+    unknown = sorted(set(table) - REFERENCE_KEYS)
+    if unknown:
+        raise ScenarioError(f"{where}: unknown key(s) {', '.join(unknown)}; expected "
+                            f"{', '.join(sorted(REFERENCE_KEYS))}")
+    kind = table.get("kind")
+    if kind not in KINDS:
+        raise ScenarioError(f"{where}: kind = {kind!r} must be one of {', '.join(KINDS)}")
+    given = {k for k in ("file", "waypoints", *CIRCLE_KEYS) if k in table}
+    allowed = {"circle": set(CIRCLE_KEYS), "waypoints": {"file", "waypoints"},
+               "joint": {"file", "waypoints"}, "external": set()}[kind]
+    if given - allowed:
+        raise ScenarioError(f"{where}: {', '.join(sorted(given - allowed))} do(es) not apply to "
+                            f"kind = {kind!r}")
+    values: dict[str, Value] = {"reference_kind": kind}
+    if kind == "circle":
+        for key in CIRCLE_KEYS:
+            if key in table:
+                values[key] = _number(table[key], f"[reference] {key}", path)
+        return values
+    if kind == "external":
+        return values
+    if ("file" in table) == ("waypoints" in table):
+        raise ScenarioError(f"{where}: kind = {kind!r} needs either file = \"PATH\" or "
+                            "waypoints = [[t, a, b], ...], not both")
+    space = "task" if kind == "waypoints" else "joint"
+    try:
+        if "file" in table:
+            file = Path(str(table["file"])).expanduser()
+            if not file.is_absolute():
+                file = (path.parent if path else Path.cwd()) / file
+            waypoints = load_waypoints(file)
+            if waypoints.space != space:
+                raise InvalidParameter(f"{file} holds {waypoints.space}-space waypoints but "
+                                       f"kind = {kind!r} needs {space}-space ones")
+        else:
+            waypoints = waypoints_from_table({"space": space, "waypoints": table["waypoints"]},
+                                             where)
+    except InvalidParameter as exc:
+        raise ScenarioError(f"{where}: {exc}") from None
+    return path_parameters(waypoints)
+
+
+def apply_reference(table: Any, instances: list[InstanceSpec],
+                    path: Path | None = None) -> list[InstanceSpec]:
+    """The instances with the [reference] table's parameters added to those it names."""
+    values = reference_values(table, path)
+    names = table.get("instances", ["controller"])
+    if not isinstance(names, list) or not all(isinstance(n, str) for n in names):
+        raise ScenarioError(f"{_where(path)}[reference] instances must be a list of instance "
+                            "names")
+    by_name = {spec.name: spec for spec in instances}
+    for name in names:
+        if name not in by_name:
+            raise ScenarioError(f"{_where(path)}[reference] instances: no instance named "
+                                f"{name!r}; the scenario has {', '.join(by_name)}")
+        both = sorted(set(values) & set(by_name[name].parameters))
+        if both:
+            raise ScenarioError(f"{_where(path)}{name}.{both[0]} is given both by [reference] "
+                                f"and in [instances.{name}.parameters]; give it once")
+    return [replace(spec, parameters={**spec.parameters, **values})
+            if spec.name in names else spec for spec in instances]
 
 
 def check_time_grid(s: Scenario, given: dict[str, str] | None = None, where: str = "") -> None:
