@@ -114,14 +114,13 @@ class WaypointPath:
         return x, y, xd, yd, xdd, ydd
 
     def sample_times(self, per_segment: int = 64) -> list[tuple[float, int | None]]:
-        """Times to check the path at: every waypoint (with its 1-based number) and
-        `per_segment` - 1 interior points of every segment (number None)."""
-        out: list[tuple[float, int | None]] = []
-        for k, t0 in enumerate(self.times):
-            out.append((t0, k + 1))
-            if k + 1 < len(self.times):
-                span = self.times[k + 1] - t0
-                out.extend((t0 + span * j / per_segment, None) for j in range(1, per_segment))
+        """Times to check the path at: every waypoint (with its 1-based number) first, so that
+        a bad waypoint is named as such, then `per_segment` - 1 interior points of every
+        segment in time order (number None)."""
+        out: list[tuple[float, int | None]] = [(t, k + 1) for k, t in enumerate(self.times)]
+        for k, t0 in enumerate(self.times[:-1]):
+            span = self.times[k + 1] - t0
+            out.extend((t0 + span * j / per_segment, None) for j in range(1, per_segment))
         return out
 
 

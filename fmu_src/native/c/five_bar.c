@@ -524,69 +524,85 @@ static void describe_place(const WaypointPath *w, double t, int number, char *ou
                        pt[0], pt[1]);
 }
 
+/* one point of check_path_reachable: `number` > 0 names a waypoint; *found is the assembly
+ * mode met so far (-1: none) */
+static FbStatus check_path_point(const FiveBarParams *p, const WaypointPath *w, double t,
+                                 int number, int left1, int left2, int up_assembly,
+                                 double singularity_threshold, int *found, char *why) {
+    char where[MESSAGE_CAPACITY], inner[MESSAGE_CAPACITY];
+    double pt[6], th12 = NAN, th22 = NAN;
+    describe_place(w, t, number, where);
+    fb_waypoints_evaluate(w, t, pt);
+    FbStatus status = FB_OK;
+    if (!w->joint) {
+        double half = 0.5 * p->base_distance;
+        for (int chain = 1; chain <= 2; chain++) {
+            double bx = chain == 1 ? -half : half;
+            double l1 = chain == 1 ? p->l11 : p->l21, l2 = chain == 1 ? p->l12 : p->l22;
+            double distance = hypot(pt[0] - bx, pt[1]);
+            double near = fabs(l1 - l2), far = l1 + l2;
+            if (!(near <= distance && distance <= far)) {
+                format_message(why, MESSAGE_CAPACITY, MSG_PATH_OUTSIDE, where, chain,
+                               distance, near, far);
+                return FB_UNREACHABLE;
+            }
+            double th1;
+            status = fb_chain_inverse_kinematics(p, chain, pt[0], pt[1],
+                                                 chain == 1 ? left1 : left2, &th1,
+                                                 chain == 1 ? &th12 : &th22, inner);
+            if (status != FB_OK) {
+                format_message(why, MESSAGE_CAPACITY, "{s}: {s}", where, inner);
+                return status;
+            }
+        }
+        double qd[2], qd_dot[2], qd_ddot[2];
+        status = fb_desired_active_path(p, w, t, left1, left2, qd, qd_dot, qd_ddot,
+                                        inner);
+        if (status != FB_OK) {
+            format_message(why, MESSAGE_CAPACITY, "{s}: {s}", where, inner);
+            return status;
+        }
+    } else {
+        status = fb_passive_angles(p, pt[0], pt[1], up_assembly, &th12, &th22, inner);
+        if (status != FB_OK) {
+            format_message(why, MESSAGE_CAPACITY, MSG_PATH_NOT_ASSEMBLED, where, inner);
+            return status;
+        }
+    }
+    double measure = sin(th22 - th12);
+    if (fabs(measure) < singularity_threshold) {
+        format_message(why, MESSAGE_CAPACITY, MSG_PATH_SINGULAR, where, fabs(measure),
+                       singularity_threshold);
+        return FB_SINGULAR;
+    }
+    int here = measure > 0.0;
+    if (*found >= 0 && here != *found) {
+        format_message(why, MESSAGE_CAPACITY, MSG_PATH_MODE_CHANGE, where);
+        return FB_SINGULAR;
+    }
+    *found = here;
+    return FB_OK;
+}
+
 FbStatus fb_check_path_reachable(const FiveBarParams *p, const WaypointPath *w, int left1,
                                  int left2, int up_assembly, double singularity_threshold,
                                  int *up, char *why) {
     const int per_segment = 64;
     int found = -1; /* none yet */
-    for (int k = 0; k < w->n; k++) {
-        for (int j = 0; j < (k + 1 < w->n ? per_segment : 1); j++) {
-            /* path.sample_times: the waypoint, then per_segment - 1 interior points */
-            double t = j == 0 ? w->t[k] : w->t[k] + (w->t[k + 1] - w->t[k]) * j / per_segment;
-            char where[MESSAGE_CAPACITY], inner[MESSAGE_CAPACITY];
-            double pt[6], th12 = NAN, th22 = NAN;
-            describe_place(w, t, j == 0 ? k + 1 : 0, where);
-            fb_waypoints_evaluate(w, t, pt);
-            FbStatus status = FB_OK;
-            if (!w->joint) {
-                double half = 0.5 * p->base_distance;
-                for (int chain = 1; chain <= 2; chain++) {
-                    double bx = chain == 1 ? -half : half;
-                    double l1 = chain == 1 ? p->l11 : p->l21, l2 = chain == 1 ? p->l12 : p->l22;
-                    double distance = hypot(pt[0] - bx, pt[1]);
-                    double near = fabs(l1 - l2), far = l1 + l2;
-                    if (!(near <= distance && distance <= far)) {
-                        format_message(why, MESSAGE_CAPACITY, MSG_PATH_OUTSIDE, where, chain,
-                                       distance, near, far);
-                        return FB_UNREACHABLE;
-                    }
-                    double th1;
-                    status = fb_chain_inverse_kinematics(p, chain, pt[0], pt[1],
-                                                         chain == 1 ? left1 : left2, &th1,
-                                                         chain == 1 ? &th12 : &th22, inner);
-                    if (status != FB_OK) {
-                        format_message(why, MESSAGE_CAPACITY, "{s}: {s}", where, inner);
-                        return status;
-                    }
-                }
-                double qd[2], qd_dot[2], qd_ddot[2];
-                status = fb_desired_active_path(p, w, t, left1, left2, qd, qd_dot, qd_ddot,
-                                                inner);
-                if (status != FB_OK) {
-                    format_message(why, MESSAGE_CAPACITY, "{s}: {s}", where, inner);
-                    return status;
-                }
-            } else {
-                status = fb_passive_angles(p, pt[0], pt[1], up_assembly, &th12, &th22, inner);
-                if (status != FB_OK) {
-                    format_message(why, MESSAGE_CAPACITY, MSG_PATH_NOT_ASSEMBLED, where, inner);
-                    return status;
-                }
-            }
-            double measure = sin(th22 - th12);
-            if (fabs(measure) < singularity_threshold) {
-                format_message(why, MESSAGE_CAPACITY, MSG_PATH_SINGULAR, where, fabs(measure),
-                               singularity_threshold);
-                return FB_SINGULAR;
-            }
-            int here = measure > 0.0;
-            if (found >= 0 && here != found) {
-                format_message(why, MESSAGE_CAPACITY, MSG_PATH_MODE_CHANGE, where);
-                return FB_SINGULAR;
-            }
-            found = here;
+    FbStatus status = FB_OK;
+    /* path.sample_times: every waypoint first, then per_segment - 1 interior points of each
+     * segment in time order */
+    for (int k = 0; k < w->n && status == FB_OK; k++)
+        status = check_path_point(p, w, w->t[k], k + 1, left1, left2, up_assembly,
+                                  singularity_threshold, &found, why);
+    for (int k = 0; k + 1 < w->n && status == FB_OK; k++) {
+        for (int j = 1; j < per_segment && status == FB_OK; j++) {
+            double t = w->t[k] + (w->t[k + 1] - w->t[k]) * j / per_segment;
+            status = check_path_point(p, w, t, 0, left1, left2, up_assembly,
+                                      singularity_threshold, &found, why);
         }
     }
+    if (status != FB_OK) return status;
     *up = found;
     return FB_OK;
 }

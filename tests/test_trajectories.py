@@ -1,0 +1,330 @@
+"""Reference kinds (circle, waypoints, joint, external), the trajectory FMU and the feasibility
+check before a run: derivatives against finite differences, the closure of the desired
+posture, the two back-ends to the bit, the pick-and-place path tracked and run through the
+trajectory FMU, infeasible paths refused with the place named."""
+
+from __future__ import annotations
+
+import math
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from fmu_helpers import Instance
+from independent_model import P_ASYM, REF_ASYM, REFERENCE_PARAMETERS_ASYM, tips
+from native_helpers import native_dir  # noqa: F401  (fixture)
+
+from cosim.execution import Execution
+from cosim.observers.memory import MemoryRecorder
+from cosim.scenario import load_scenario, with_overrides
+from cosim.system import build_system, open_archives
+from fmu_src.model import kinematics as k
+from fmu_src.model import reference
+from fmu_src.model.control import PAPER_KP, PAPER_KV
+from fmu_src.model.errors import SingularConfiguration, UnreachablePose
+from fmu_src.model.parameters import FiveBarParameters
+from fmu_src.model.reference_parameters import path_parameters
+from fmu_src.model.trajectory import WaypointPath, load_waypoints, quintic_blend
+
+ROOT = Path(__file__).resolve().parents[1]
+SCENARIOS = ROOT / "cosim" / "scenarios"
+PICK = SCENARIOS / "pick_and_place.toml"
+PICK_EXTERNAL = SCENARIOS / "pick_and_place_external.toml"
+# P_ASYM's workspace around REF_ASYM's centre: task-space waypoints, and the same points'
+# inverse kinematics as joint-space ones (chain 1 elbow-left, chain 2 elbow-right)
+TASK_ASYM = WaypointPath((0.3, 1.1, 2.0, 3.2), ((0.005, 0.2), (0.03, 0.185), (0.02, 0.225),
+                                               (-0.02, 0.205)))
+JOINT_ASYM = WaypointPath(
+    TASK_ASYM.times,
+    tuple((k.chain_inverse_kinematics(P_ASYM, 1, x, y, "left")[0],
+           k.chain_inverse_kinematics(P_ASYM, 2, x, y, "right")[0]) for x, y in TASK_ASYM.points),
+    "joint")
+PATHS = {"circle": REF_ASYM, "waypoints": TASK_ASYM, "joint": JOINT_ASYM}
+TASK = ("x_d", "y_d", "vx_d", "vy_d", "ax_d", "ay_d")
+JOINT = ("theta11_d", "theta21_d", "omega11_d", "omega21_d", "alpha11_d", "alpha21_d")
+
+
+def derivative(f, t: float, h: float = 1e-4) -> np.ndarray:
+    """Fourth-order central difference of the vector function f at t."""
+    return (-np.asarray(f(t + 2 * h)) + 8 * np.asarray(f(t + h)) - 8 * np.asarray(f(t - h))
+            + np.asarray(f(t - 2 * h))) / (12 * h)
+
+
+def interior_times(path, n: int = 23) -> np.ndarray:
+    """Times away from the waypoints (where the third derivative jumps) and inside the path."""
+    if isinstance(path, WaypointPath):
+        out = []
+        for t0, t1 in zip(path.times, path.times[1:], strict=False):
+            out += list(np.linspace(t0, t1, n + 2)[1:-1])
+        return np.array(out)
+    return np.linspace(0.0, 2 * math.pi / path.angular_rate, n)
+
+
+# ------------------------------------------------------------------ the paths themselves
+def test_the_quintic_rests_at_every_waypoint_and_reaches_it_exactly() -> None:
+    assert quintic_blend(0.0) == (0.0, 0.0, 0.0) and quintic_blend(1.0) == (1.0, 0.0, 0.0)
+    for t, point in zip(TASK_ASYM.times, TASK_ASYM.points, strict=True):
+        pos, vel, acc = TASK_ASYM.evaluate(t)
+        assert pos == point and vel == (0.0, 0.0) and acc == (0.0, 0.0)
+        for eps in (-1e-9, 1e-9):  # continuous through it, to first order in eps
+            near = TASK_ASYM.evaluate(t + eps)
+            assert max(abs(a - b) for a, b in zip(near[0], point, strict=True)) < 1e-12
+            assert max(map(abs, near[1] + near[2])) < 1e-6
+    # at rest before the first and after the last arrival
+    assert TASK_ASYM.evaluate(0.0) == (TASK_ASYM.points[0], (0.0, 0.0), (0.0, 0.0))
+    assert TASK_ASYM.evaluate(9.0) == (TASK_ASYM.points[-1], (0.0, 0.0), (0.0, 0.0))
+
+
+@pytest.mark.parametrize("kind", sorted(PATHS))
+def test_each_kind_rates_and_accelerations_match_finite_differences(kind: str) -> None:
+    """Joint and task space, both derivatives, on the asymmetric robot (REF_ASYM has rate 1.7
+    rad/s and phase 0.4 rad): the analytic values against fourth-order differences of the
+    positions (then of the rates), to 1e-7 of each quantity's size along the path."""
+    ref = PATHS[kind]
+
+    def both(t: float) -> np.ndarray:
+        task, joint = reference.task_and_joint(P_ASYM, ref, t)
+        return np.array(task + joint)
+
+    times = interior_times(ref)
+    values = np.array([both(t) for t in times])
+    fd = np.array([derivative(both, t) for t in times])
+    scale = np.abs(values).max(axis=0)
+    for pos, rate in ((0, 2), (1, 3), (6, 8), (7, 9)):  # x, y, th11, th21 -> their rates
+        assert np.abs(fd[:, pos] - values[:, rate]).max() <= 1e-7 * scale[rate], (kind, pos)
+    for rate, acc in ((2, 4), (3, 5), (8, 10), (9, 11)):
+        assert np.abs(fd[:, rate] - values[:, acc]).max() <= 1e-7 * scale[acc], (kind, rate)
+    assert scale[[2, 3, 8, 9, 4, 5, 10, 11]].min() > 1e-3  # the path does move
+    # the desired posture closes at round-off, and its end effector is the task-space point
+    for t, row in zip(times, values, strict=True):
+        th12, th22 = k.passive_angles(P_ASYM, row[6], row[7], "up")
+        e = tips(P_ASYM, (row[6], row[7], th12, th22))
+        assert np.abs(e[:2] - e[2:]).max() < 2e-16 * 4, (kind, t)
+        assert np.abs(e[:2] - row[:2]).max() < 1e-15, (kind, t)
+
+
+def test_waypoint_files_csv_and_toml_give_the_same_path(tmp_path: Path) -> None:
+    (tmp_path / "a.csv").write_text("t,x,y\n0.3,0.005,0.2\n1.1,0.03,0.185\n")
+    (tmp_path / "a.toml").write_text('space = "task"\nwaypoints = [[0.3, 0.005, 0.2], '
+                                     "[1.1, 0.03, 0.185]]\n")
+    assert load_waypoints(tmp_path / "a.csv") == load_waypoints(tmp_path / "a.toml")
+    (tmp_path / "b.csv").write_text("t,x,y\n1.0,0.0,0.2\n0.5,0.0,0.19\n")
+    with pytest.raises(Exception, match="waypoint 2 arrives at t = 0.5 s, not after waypoint 1"):
+        load_waypoints(tmp_path / "b.csv")
+
+
+# ------------------------------------------------------------------ the FMUs
+def _controller(fmu: Path, kind: str, values: dict) -> Instance:
+    inst = Instance(fmu)
+    inst.fmu.setString([inst.vr["reference_kind"]], [kind])
+    inst.initialise(**values)
+    return inst
+
+
+def _kind_values(kind: str) -> dict:
+    if kind == "circle":
+        return dict(REFERENCE_PARAMETERS_ASYM)
+    return {k: v for k, v in path_parameters(PATHS[kind]).items() if k != "reference_kind"}
+
+
+@pytest.mark.parametrize("kind", sorted(PATHS))
+def test_trajectory_fmus_output_the_model_reference_in_both_back_ends(
+        kind: str, fmu_dir: Path, native_dir: Path) -> None:  # noqa: F811
+    values = {**P_ASYM.as_dict(), **_kind_values(kind)}
+    for directory in (fmu_dir, native_dir):
+        inst = _controller(directory / "FiveBarTrajectory.fmu", kind, values)
+        t = 0.0
+        for h in (0.25, 0.5, 0.35, 0.9, 1.3):
+            task, joint = reference.task_and_joint(P_ASYM, PATHS[kind], t)
+            assert inst.get(*TASK, *JOINT) == [*task, *joint], (directory, kind, t)
+            inst.step(h)
+            t += h
+        inst.close()
+
+
+@pytest.mark.parametrize("kind", ["waypoints", "joint", "external"])
+def test_controller_kinds_equal_in_both_back_ends_and_external_equals_internal(
+        kind: str, fmu_dir: Path, native_dir: Path) -> None:  # noqa: F811
+    """The same measured states and times give the same torques, pythonfmu and native; the
+    external kind fed with the trajectory's joint outputs gives the internal kind's torque."""
+    path = JOINT_ASYM if kind == "joint" else TASK_ASYM
+    internal = "joint" if kind == "joint" else "waypoints"
+    names = ("tau1", "tau2", "theta11_ref", "omega21_ref", "error1", "u2", "x_ref", "y_ref")
+    runs = {}
+    for directory in (fmu_dir, native_dir):
+        rng = np.random.default_rng(5)  # the same measurements for both back-ends
+        values = {**P_ASYM.as_dict(), **_kind_values(internal)} if kind != "external" else \
+            dict(P_ASYM.as_dict())
+        inst = _controller(directory / "FiveBarController.fmu", kind, values)
+        rows, t = [], 0.0
+        for h in (0.3, 0.45, 0.6, 0.8, 1.1):
+            qd, qd_dot, qd_ddot = reference.desired_active(P_ASYM, path, t)
+            measured = {"theta11": qd[0] + rng.normal(scale=0.02),
+                        "theta21": qd[1] + rng.normal(scale=0.02),
+                        "omega11": rng.normal(scale=0.1), "omega21": rng.normal(scale=0.1)}
+            if kind == "external":
+                measured.update(dict(zip(JOINT, (*qd, *qd_dot, *qd_ddot), strict=True)))
+            inst.set(**measured)
+            rows.append(inst.get(*names))
+            inst.step(h)
+            t += h
+        inst.close()
+        runs[directory] = np.array(rows)
+    assert np.array_equal(runs[fmu_dir], runs[native_dir])
+    if kind == "external":  # against the internal kind on the same inputs (torques bitwise)
+        rng = np.random.default_rng(5)
+        inst = _controller(fmu_dir / "FiveBarController.fmu", "waypoints",
+                           {**P_ASYM.as_dict(), **_kind_values("waypoints")})
+        t = 0.0
+        for row, h in zip(runs[fmu_dir], (0.3, 0.45, 0.6, 0.8, 1.1), strict=True):
+            qd = reference.desired_active(P_ASYM, path, t)[0]
+            inst.set(theta11=qd[0] + rng.normal(scale=0.02), theta21=qd[1] + rng.normal(
+                scale=0.02), omega11=rng.normal(scale=0.1), omega21=rng.normal(scale=0.1))
+            got = np.array(inst.get(*names))
+            assert np.array_equal(got[:6], row[:6])
+            assert np.abs(got[6:] - row[6:]).max() < 1e-15  # E: path point vs FK of q~d
+            inst.step(h)
+            t += h
+        inst.close()
+
+
+def test_external_inputs_that_are_not_finite_are_refused_by_name(
+        fmu_dir: Path, native_dir: Path) -> None:  # noqa: F811
+    for directory in (fmu_dir, native_dir):
+        inst = _controller(directory / "FiveBarController.fmu", "external", {})
+        inst.set(omega21_d=math.nan)
+        with pytest.raises(Exception):  # noqa: B017 - fmpy's error type differs per back-end
+            inst.get("tau1")
+        assert "external reference input omega21_d = nan is not finite" in inst.messages()
+        # not closed: freeing a pythonfmu instance whose slave raised can crash a later
+        # garbage collection (pythonfmu 0.7.0; see fmu_helpers.Instance.discard)
+
+
+# ------------------------------------------------------------------ runs
+def record(scenario_file: Path, fmu_dir: Path, overrides: list[str], names: list[str]):
+    scenario = with_overrides(load_scenario(scenario_file, fmu_dir=fmu_dir), overrides)
+    plan = build_system(scenario, open_archives(scenario), observe_all=True)
+    recorder = MemoryRecorder(names)
+    result = Execution(scenario, plan, [recorder], log_printer=None).run()
+    assert result.error is None, result.error
+    return recorder
+
+
+GAINS = [f"controller.{m}[{i},{j}]={K[i - 1][j - 1]}" for m, K in (("Kp", PAPER_KP),
+                                                                    ("Kv", PAPER_KV))
+         for i in (1, 2) for j in (1, 2)]
+RUN_NAMES = ["plant.x_E", "plant.y_E", "plant.theta11", "plant.theta21", "controller.x_ref",
+             "controller.y_ref", "controller.tau1", "controller.tau2", "controller.error1"]
+
+
+@pytest.mark.parametrize("back_end", ["pythonfmu", "native"])
+def test_pick_and_place_is_tracked_and_the_trajectory_fmu_run_equals_the_internal_one(
+        back_end: str, fmu_dir: Path, native_dir: Path) -> None:  # noqa: F811
+    """Four waypoints, rest at each, LMI-designed gains (the paper's): after the first second
+    the end effector stays within 1e-4 m of the path; the same path from FiveBarTrajectory
+    through the controller's external inputs gives the same run to 1e-12."""
+    directory = fmu_dir if back_end == "pythonfmu" else native_dir
+    internal = record(PICK, directory, GAINS, RUN_NAMES)
+    path = load_waypoints(SCENARIOS / "pick_and_place.csv")
+    assert len(path.times) == 4
+    t = internal.t
+    ex = np.array([reference.desired_point(FiveBarParameters(), path, s) for s in t])
+    assert np.abs(ex[:, 0] - internal["controller.x_ref"]).max() < 1e-12  # the path itself
+    err = np.hypot(internal["plant.x_E"] - ex[:, 0], internal["plant.y_E"] - ex[:, 1])
+    assert err[t >= 1.0].max() < 1e-4
+    assert np.ptp(internal["plant.x_E"]) > 0.05  # it did move from point to point
+    external = record(PICK_EXTERNAL, directory, GAINS, RUN_NAMES)
+    for name in RUN_NAMES:
+        assert np.abs(internal[name] - external[name]).max() <= 1e-12, name
+
+
+# ------------------------------------------------------------------ infeasible paths
+def fivebar(*args: str, cwd: Path) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "cosim.cli", *args], cwd=cwd,
+                          capture_output=True, text=True)
+
+
+INFEASIBLE = {
+    "unreachable waypoint": (
+        PICK, "t,x,y\n0.0,-0.03,0.17\n1.5,0.03,0.17\n2.5,0.31,0.05\n4.5,-0.03,0.22\n", [],
+        "waypoint 3 (t = 2.5 s, x = 0.31 m, y = 0.05 m) is outside the workspace of chain 1"),
+    "waypoint at a singularity": (
+        PICK, "t,x,y\n0.0,-0.03,0.17\n1.5,0.12,0.255\n3.0,-0.03,0.22\n", [
+            "controller.singularity_threshold=0.01"],
+        "waypoint 2 (t = 1.5 s, x = 0.12 m, y = 0.255 m) is at a parallel singularity "
+        "(|sin(theta12 - theta22)| = 0.0531, below 0.06)"),
+    "waypoints above the torque limit": (
+        PICK, None, ["controller.tau_max=0.01"],
+        "the torque on tau1 would be 0.0245 N.m, above its limit 0.01 N.m"),
+    "joint path through a singularity": (
+        PICK, "t,theta11,theta21\n0.0,3.092805076372156,0.39813197523411653\n"
+              "2.0,1.3,1.9\n", [],  # th11 = th21 on the way: the elbows meet
+        "the path at t = 1.344 s (theta11 = 1.663 rad, theta21 = 1.596 rad) is at a parallel "
+        "singularity"),
+    "circle out of the workspace": (
+        PICK, None, ["controller.reference_kind=circle", "controller.radius=0.2"],
+        "the reference circle (centre (0.0, 0.19) m, radius 0.2 m) leaves the workspace"),
+    "circle above the torque limit": (
+        PICK, None, ["controller.reference_kind=circle", "controller.angular_rate=30",
+                     "controller.tau_max=0.2"],
+        "the torque on tau1 would be"),
+    "trajectory instance unreachable": (
+        PICK_EXTERNAL, "t,x,y\n0.0,0.0,0.3\n1.0,-0.03,0.17\n", [],
+        "trajectory: the reference is not feasible, nothing was run: waypoint 1 (t = 0 s, "
+        "x = 0 m, y = 0.3 m) is outside the workspace of chain 1"),
+}
+
+
+@pytest.mark.parametrize("case", sorted(INFEASIBLE))
+def test_infeasible_paths_are_refused_before_the_run_with_the_place_named(
+        case: str, tmp_path: Path, fmu_dir: Path) -> None:
+    scenario, csv, overrides, expected = INFEASIBLE[case]
+    shutil.copy2(scenario, tmp_path / scenario.name)
+    (tmp_path / "pick_and_place.csv").write_text(
+        csv if csv else (SCENARIOS / "pick_and_place.csv").read_text())
+    if csv and csv.startswith("t,theta11"):
+        text = (tmp_path / scenario.name).read_text().replace('kind = "waypoints"',
+                                                              'kind = "joint"')
+        (tmp_path / scenario.name).write_text(text)
+    sets = [a for o in overrides for a in ("--set", o)]
+    out = tmp_path / "run.mcap"
+    result = fivebar("run", str(tmp_path / scenario.name), "--fmu-dir", str(fmu_dir), "--out",
+                     str(out), *sets, cwd=ROOT)
+    assert result.returncode == 2, result.stderr
+    assert expected in result.stderr, result.stderr
+    assert "Traceback" not in result.stderr and not out.exists()
+    assert len(result.stderr.strip().splitlines()) == 1
+
+
+def test_the_controller_itself_refuses_a_path_it_cannot_follow_in_both_back_ends(
+        fmu_dir: Path, native_dir: Path) -> None:  # noqa: F811
+    """Without the master's check (another host): exitInitializationMode fails, naming the
+    place, with the same message from both back-ends."""
+    bad = WaypointPath((0.0, 1.0, 2.0), ((0.005, 0.2), (0.03, 0.185), (0.3, 0.2)))
+    messages = []
+    for directory in (fmu_dir, native_dir):
+        inst = Instance(directory / "FiveBarController.fmu")
+        inst.fmu.setString([inst.vr["reference_kind"]], ["waypoints"])
+        inst.enter()
+        inst.set(**{**P_ASYM.as_dict(), **{k: v for k, v in path_parameters(bad).items()
+                                           if k != "reference_kind"}})
+        with pytest.raises(Exception):  # noqa: B017
+            inst.exit()
+        messages.append(inst.messages())  # not closed, as above
+    assert "waypoint 3 (t = 2 s, x = 0.3 m, y = 0.2 m) is outside the workspace of chain" \
+        in messages[0]
+    line = [m for m in messages[0].splitlines() if "outside the workspace" in m][0]
+    assert line.split(": ", 1)[1] in messages[1]
+
+
+def test_model_checks_name_the_place() -> None:
+    with pytest.raises(UnreachablePose, match=r"waypoint 2 \(t = 1.1 s, x = 0.4 m"):
+        reference.check_path_reachable(P_ASYM, WaypointPath((0.3, 1.1), ((0.005, 0.2),
+                                                                         (0.4, 0.2))))
+    through = WaypointPath((0.0, 2.0), ((2.2, 0.9), (1.5, 1.5)), "joint")
+    with pytest.raises(SingularConfiguration, match=r"waypoint 2 \(t = 2 s, theta11 = 1.5 rad, "
+                       r"theta21 = 1.5 rad\) cannot be assembled: .* coincide"):
+        reference.check_path_reachable(FiveBarParameters(), through)
