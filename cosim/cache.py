@@ -26,7 +26,7 @@ from pathlib import Path
 from .errors import CosimError
 
 PROJECT = Path(__file__).resolve().parents[1]
-FMU_NAMES = ("FiveBarPlant.fmu", "FiveBarController.fmu")
+FMU_NAMES = ("FiveBarPlant.fmu", "FiveBarController.fmu", "FiveBarTrajectory.fmu")
 
 
 def cache_root() -> Path:
@@ -107,7 +107,7 @@ def _build(native: bool, out: Path) -> list[Path]:
 
 
 def ensure_fmus(say: Callable[[str], None] = print, native: bool = False) -> Path:
-    """The cache directory holding both FMUs for this checkout, built on first use
+    """The cache directory holding the FMUs for this checkout, built on first use
     (native: the C FMUs of `fivebar build --native`)."""
     root = cache_root()
     kind = "native " if native else ""
@@ -121,8 +121,9 @@ def ensure_fmus(say: Callable[[str], None] = print, native: bool = False) -> Pat
     try:
         built = _build(native, staging)
         if {p.name for p in built} != set(FMU_NAMES):
-            raise CosimError("fmu_src/controller_slave.py is missing: the shipped scenario needs "
-                             "the controller FMU")
+            missing = sorted(set(FMU_NAMES) - {p.name for p in built})
+            raise CosimError(f"the build made no {', '.join(missing)} (is its slave in fmu_src/ "
+                             "missing?): the shipped scenarios need it")
         with contextlib.redirect_stdout(sys.stderr):  # the design report is progress here
             design_gains(staging / "FiveBarController.fmu", staging / "design.json")
         say(f"designed the gains ({' '.join(DEMO_DESIGN)}) into the cached "

@@ -111,7 +111,7 @@ class Execution:
     def warn_free_inputs(self) -> None:
         """Warn once, at the start, for every input that nothing drives: it keeps its start
         value for the whole run, which is rarely what a scenario means."""
-        from .reference_check import unused_inputs
+        from .system import unused_inputs
 
         for name, inst in self.plan.instances.items():
             unused = unused_inputs(inst)  # e.g. the external reference's, kind != 'external'

@@ -45,16 +45,3 @@ def check_references(plan: SystemPlan) -> None:
             raise ScenarioError(f"{name}: the reference is not feasible, nothing was run: "
                                 f"{exc}") from None
 
-
-# the controller's inputs for reference_kind = "external" (controller_slave.EXTERNAL_INPUTS)
-EXTERNAL_INPUTS = ("theta11_d", "theta21_d", "omega11_d", "omega21_d", "alpha11_d", "alpha21_d")
-
-
-def unused_inputs(inst: Any) -> set[str]:
-    """Inputs the instance ignores with its parameters: the external reference's unless
-    reference_kind = 'external' (the master does not warn that nothing drives them)."""
-    var = inst.archive.variables.get("reference_kind")
-    if var is None:
-        return set()
-    kind = inst.parameters.get("reference_kind", var.start)
-    return set() if kind == "external" else set(EXTERNAL_INPUTS) & set(inst.archive.variables)

@@ -68,6 +68,20 @@ class SystemPlan:
         return "; ".join(parts) or "(no transfers)"
 
 
+# the controller's inputs for reference_kind = "external" (controller_slave.EXTERNAL_INPUTS)
+EXTERNAL_INPUTS = ("theta11_d", "theta21_d", "omega11_d", "omega21_d", "alpha11_d", "alpha21_d")
+
+
+def unused_inputs(inst: Any) -> set[str]:
+    """Inputs the instance ignores with its parameters: the external reference's unless
+    reference_kind = 'external' (the master does not warn that nothing drives them)."""
+    var = inst.archive.variables.get("reference_kind")
+    if var is None:
+        return set()
+    kind = inst.parameters.get("reference_kind", var.start)
+    return set() if kind == "external" else set(EXTERNAL_INPUTS) & set(inst.archive.variables)
+
+
 # ---------------------------------------------------------------------------- typing of values
 def coerce(instance: str, variable: Any, value: Value) -> Value:
     """Type a scenario or --set value against the variable's declared type."""
@@ -203,7 +217,8 @@ def build_system(scenario: Scenario, archives: dict[str, FmuArchive],
         plan.outputs = read + [n for n in plan.outputs if n not in read]
         written = [n for op in operations if isinstance(op, Set) and op.instance == plan.name
                    for n in op.names]
-        plan.inputs = written + [n for n in plan.inputs if n not in written]
+        unused = unused_inputs(plan)  # neither driven nor used: not in the values array
+        plan.inputs = written + [n for n in plan.inputs if n not in written and n not in unused]
     return SystemPlan(plans, operations, wanted)
 
 

@@ -21,7 +21,7 @@ from cosim.fmu import FmuArchive
 from cosim.plot import ends_early
 from cosim.runlog import read_run
 from cosim.scenario import load_scenario, parse_scenario, with_overrides
-from cosim.system import build_system, open_archives
+from cosim.system import build_system, open_archives, unused_inputs
 from fmu_src.model.errors import ModelError
 from fmu_src.model.parameters import FiveBarParameters
 from fmu_src.model.simulation import FiveBarDAE
@@ -274,8 +274,9 @@ def test_the_documented_scenario_snippet_drives_every_input(fmu_dir, controller_
     scenario = parse_scenario(data, fmu_dir=fmu_dir)
     plan = build_system(scenario, open_archives(scenario))
     for name, inst in plan.instances.items():
+        # (the external reference's inputs are unused unless reference_kind = 'external')
         inputs = [v.name for v in inst.archive.model_description.modelVariables
-                  if v.causality == "input"]
+                  if v.causality == "input" and v.name not in unused_inputs(inst)]
         assert inputs and set(inputs) <= set(inst.connected_inputs) | set(inst.parameters), name
 
 
