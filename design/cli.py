@@ -62,7 +62,8 @@ def add_design_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--box", type=float, nargs=4,
                         metavar=("TH11_LO", "TH11_HI", "TH21_LO", "TH21_HI"),
                         help="intervals [rad] of the actual and desired active angles "
-                             "(default: the paper's 0 pi 0 pi)")
+                             "(default: the paper's 0 pi 0 pi; for a waypoint reference its "
+                             "own range and the initial state, 0.1 rad wider)")
     parser.add_argument("--term-bounds", type=float, nargs="+", metavar="Z",
                         help="bounds of the restriction terms, LO HI per term (z1 .. z4), "
                              "instead of computing them over the box; they must contain the "
@@ -89,7 +90,13 @@ def add_design_arguments(parser: argparse.ArgumentParser) -> None:
                         help="strict LMIs are posed as <= -margin I "
                              f"(default {DesignConfig.margin:g})")
     parser.add_argument("--controller", type=Path, metavar="FMU",
-                        help="write the gains into this FiveBarController.fmu")
+                        help="write the gains into this FiveBarController.fmu (the design "
+                             "follows its reference)")
+    parser.add_argument("--reference", type=Path, metavar="FILE",
+                        help="design for these waypoints (CSV t,x,y or t,theta11,theta21, or "
+                             "TOML; default: the controller FMU's reference, else the paper's "
+                             "circle); the initial errors stay the paper scenario's, q(0) = "
+                             "(2.3, 1.1) rad, unless --initial-error is given")
     parser.add_argument("--out", type=Path, metavar="design.json",
                         help="write the JSON design record here")
 
@@ -189,7 +196,11 @@ def config_from_args(args: argparse.Namespace) -> DesignConfig:
         raise SpecificationError(
             "--check-gains finds the largest decay rate the given gains prove: drop "
             "--decay-rate / --max-decay (they ask for a design)")
-    return DesignConfig(
+    from dataclasses import replace
+
+    from .reference import design_reference, reference_box
+
+    config = DesignConfig(
         method=_method(args), uncertainty=_uncertainty(args), integral=args.integral,
         restrictions=args.restrictions or DesignConfig.restrictions,
         finsler=not args.no_finsler,
@@ -200,6 +211,12 @@ def config_from_args(args: argparse.Namespace) -> DesignConfig:
         box=box, term_bounds=bounds,
         check_gains=None if args.check_gains is None else parse_gains(args.check_gains),
         solver=(args.solver or DesignConfig.solver).upper(), margin=args.margin)
+    # the reference the boxes are computed over, checked feasible; without --box a waypoint
+    # reference gets the box of its own range (reference.reference_box)
+    reference = design_reference(args.controller, args.reference)
+    box = reference_box(reference, config.params, config.initial_active) if args.box is None \
+        else config.box
+    return replace(config, reference=reference, box=box)
 
 
 def _matrix(m) -> str:

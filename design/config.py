@@ -9,6 +9,7 @@ import numpy as np
 
 from fmu_src.model.parameters import FiveBarParameters
 from fmu_src.model.reference import CircleReference
+from fmu_src.model.trajectory import WaypointPath
 
 from .errors import SpecificationError
 
@@ -82,7 +83,7 @@ class DesignConfig:
     solver: str = "CLARABEL"
     margin: float = 1e-6  # strict LMIs are posed as <= -margin I
     params: FiveBarParameters = field(default_factory=FiveBarParameters)
-    reference: CircleReference = field(default_factory=CircleReference)
+    reference: CircleReference | WaypointPath = field(default_factory=CircleReference)
     initial_active: tuple[float, float] = PAPER_INITIAL_ACTIVE
     # robust (docs/robust.md): ((NAME, F), ...) relative errors of the plant's masses and
     # inertias; cosimulate=False skips the co-simulation at the vertices (tests of the LMIs)

@@ -27,7 +27,8 @@ from scipy.optimize import minimize
 
 from fmu_src.model.errors import ModelError
 from fmu_src.model.parameters import FiveBarParameters
-from fmu_src.model.reference import CircleReference, desired_active
+from fmu_src.model.reference import CircleReference, desired_active, path_times
+from fmu_src.model.trajectory import WaypointPath
 
 from .config import QBAR_NAMES, Box
 from .errors import SpecificationError
@@ -281,14 +282,18 @@ def five_bar_restrictions(kind: str, p: FiveBarParameters, box: Box,
 
 
 # ------------------------------------------------------------------ the box and the task
-def check_box_covers(box: Box, p: FiveBarParameters, reference: CircleReference,
+def check_box_covers(box: Box, p: FiveBarParameters, reference: CircleReference | WaypointPath,
                      initial_active: tuple[float, float], samples: int = 720) -> None:
     """The certificate only speaks about q_bar in the box: it must contain the desired
-    trajectory (one revolution of the reference) and the initial state."""
+    trajectory (one revolution of a circle, the whole of a waypoint path) and the initial
+    state."""
+    if isinstance(reference, WaypointPath):  # the whole path, not a circle's revolution
+        times = path_times(reference, samples + 1)
+    else:
+        times = np.linspace(0.0, 2.0 * math.pi / max(abs(reference.angular_rate), 1e-12),
+                            samples + 1)
     try:
-        traj = np.array([desired_active(p, reference, t)[0] for t in
-                         np.linspace(0.0, 2.0 * math.pi / max(abs(reference.angular_rate),
-                                                             1e-12), samples + 1)])
+        traj = np.array([desired_active(p, reference, t)[0] for t in times])
     except ModelError as exc:
         raise SpecificationError(f"the desired trajectory cannot be computed: {exc}") from None
     for k, name in enumerate(QBAR_NAMES[:2]):

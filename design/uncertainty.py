@@ -21,7 +21,8 @@ from fmu_src.model.dynamics import reduced_terms
 from fmu_src.model.errors import ModelError
 from fmu_src.model.kinematics import passive_angles
 from fmu_src.model.parameters import INERTIAS, MASSES, FiveBarParameters
-from fmu_src.model.reference import CircleReference, desired_active
+from fmu_src.model.reference import CircleReference, desired_active, path_times
+from fmu_src.model.trajectory import WaypointPath
 
 from .errors import SpecificationError
 
@@ -240,7 +241,10 @@ class MismatchPolytope:
                 "n_vertices": self.n_vertices, "inflation": BOUND_INFLATION}
 
 
-def reference_times(reference: CircleReference, n: int) -> np.ndarray:
+def reference_times(reference: CircleReference | WaypointPath, n: int) -> np.ndarray:
+    """n times over the reference: one period of a circle, a waypoint path's whole span."""
+    if isinstance(reference, WaypointPath):  # the polytope follows the actual reference
+        return np.array(path_times(reference, n))
     period = 2.0 * math.pi / abs(reference.angular_rate) if reference.angular_rate else 1.0
     return np.linspace(0.0, period, n, endpoint=False)
 

@@ -23,7 +23,6 @@ from cosim.scenario import load_scenario, with_overrides
 from cosim.system import build_system, open_archives
 from fmu_src.model import kinematics as k
 from fmu_src.model import reference
-from fmu_src.model.control import PAPER_KP, PAPER_KV
 from fmu_src.model.errors import SingularConfiguration, UnreachablePose
 from fmu_src.model.parameters import FiveBarParameters
 from fmu_src.model.reference_parameters import path_parameters
@@ -213,20 +212,35 @@ def record(scenario_file: Path, fmu_dir: Path, overrides: list[str], names: list
     return recorder
 
 
-GAINS = [f"controller.{m}[{i},{j}]={K[i - 1][j - 1]}" for m, K in (("Kp", PAPER_KP),
-                                                                    ("Kv", PAPER_KV))
-         for i in (1, 2) for j in (1, 2)]
+def gain_overrides(kp, kv) -> list[str]:
+    return [f"controller.{m}[{i},{j}]={K[i - 1][j - 1]!r}" for m, K in (("Kp", kp), ("Kv", kv))
+            for i in (1, 2) for j in (1, 2)]
+
+
+@pytest.fixture(scope="module")
+def designed_gains(tmp_path_factory: pytest.TempPathFactory) -> list[str]:
+    """`fivebar design` for the pick-and-place path (its box, its feasibility check)."""
+    import json
+
+    out = tmp_path_factory.mktemp("design") / "design.json"
+    result = fivebar("design", "--reference", str(SCENARIOS / "pick_and_place.csv"),
+                     "--restrictions", "exact", "--out", str(out), cwd=ROOT)
+    assert result.returncode == 0, result.stderr
+    record = json.loads(out.read_text())
+    return gain_overrides(record["gains"]["Kp"], record["gains"]["Kv"])
 RUN_NAMES = ["plant.x_E", "plant.y_E", "plant.theta11", "plant.theta21", "controller.x_ref",
              "controller.y_ref", "controller.tau1", "controller.tau2", "controller.error1"]
 
 
 @pytest.mark.parametrize("back_end", ["pythonfmu", "native"])
 def test_pick_and_place_is_tracked_and_the_trajectory_fmu_run_equals_the_internal_one(
-        back_end: str, fmu_dir: Path, native_dir: Path) -> None:  # noqa: F811
-    """Four waypoints, rest at each, LMI-designed gains (the paper's): after the first second
-    the end effector stays within 1e-4 m of the path; the same path from FiveBarTrajectory
-    through the controller's external inputs gives the same run to 1e-12."""
+        back_end: str, fmu_dir: Path, native_dir: Path,  # noqa: F811
+        designed_gains: list[str]) -> None:
+    """Four waypoints, rest at each, gains designed by `fivebar design` for this path: after
+    the first second the end effector stays within 1e-4 m of the path; the same path from
+    FiveBarTrajectory through the controller's external inputs gives the same run to 1e-12."""
     directory = fmu_dir if back_end == "pythonfmu" else native_dir
+    GAINS = designed_gains  # noqa: N806
     internal = record(PICK, directory, GAINS, RUN_NAMES)
     path = load_waypoints(SCENARIOS / "pick_and_place.csv")
     assert len(path.times) == 4
@@ -328,3 +342,40 @@ def test_model_checks_name_the_place() -> None:
     with pytest.raises(SingularConfiguration, match=r"waypoint 2 \(t = 2 s, theta11 = 1.5 rad, "
                        r"theta21 = 1.5 rad\) cannot be assembled: .* coincide"):
         reference.check_path_reachable(FiveBarParameters(), through)
+
+
+# ------------------------------------------------------------------ the design follows it
+def test_design_boxes_follow_the_reference() -> None:
+    """A waypoint reference gets the box of its own range (and the initial state), and the
+    robust polytope samples its whole span; the circle keeps the paper's box and period."""
+    from design.config import PAPER_INITIAL_ACTIVE, Box
+    from design.reference import BOX_PAD, reference_box
+    from design.uncertainty import reference_times
+
+    path = load_waypoints(SCENARIOS / "pick_and_place.csv")
+    p = FiveBarParameters()
+    box = reference_box(path, p, PAPER_INITIAL_ACTIVE)
+    qd = np.array([reference.desired_active(p, path, t)[0]
+                   for t in np.linspace(path.start_time, path.end_time, 2001)])
+    for j, name in enumerate(("th11", "th21")):
+        lo, hi = getattr(box, name)
+        want_lo = min(qd[:, j].min(), PAPER_INITIAL_ACTIVE[j]) - BOX_PAD
+        want_hi = max(qd[:, j].max(), PAPER_INITIAL_ACTIVE[j]) + BOX_PAD
+        assert abs(lo - want_lo) < 1e-6 and abs(hi - want_hi) < 1e-6, name
+    assert box != Box() and reference_box(reference.CircleReference(), p,
+                                          PAPER_INITIAL_ACTIVE) == Box()
+    times = reference_times(path, 50)
+    assert times[0] == path.start_time and times[-1] == path.end_time
+    assert reference_times(reference.CircleReference(angular_rate=2.0), 4)[-1] == \
+        pytest.approx(0.75 * math.pi)
+
+
+def test_design_refuses_an_infeasible_reference_naming_the_place(tmp_path: Path) -> None:
+    bad = tmp_path / "bad.csv"
+    bad.write_text("t,x,y\n0,0,0.19\n1,0.4,0.1\n")
+    result = fivebar("design", "--reference", str(bad), "--out", str(tmp_path / "d.json"),
+                     cwd=ROOT)
+    assert result.returncode == 2
+    assert "waypoint 2 (t = 1 s, x = 0.4 m, y = 0.1 m) is outside the workspace of chain 1" \
+        in result.stderr
+    assert not (tmp_path / "d.json").exists() and "Traceback" not in result.stderr

@@ -272,3 +272,16 @@ def task_and_joint(
     task = task_of_active(p, qd, qd_dot, qd_ddot, assembly) if ref.space == "joint" else \
         ref.point(t)
     return tuple(task), (qd[0], qd[1], qd_dot[0], qd_dot[1], qd_ddot[0], qd_ddot[1])
+
+
+def path_times(ref, n: int, endpoint: bool = True) -> list[float]:
+    """n times spanning the reference: one revolution of a circle from t = 0 (the whole
+    reference, it repeats), the waypoints' span [t_1, t_n] of a waypoint path (outside it the
+    path rests on its end points)."""
+    if isinstance(ref, WaypointPath):
+        t0, span = ref.start_time, ref.end_time - ref.start_time
+    else:
+        rate = abs(ref.angular_rate)
+        t0, span = 0.0, 2.0 * math.pi / rate if rate else 1.0
+    m = n - 1 if endpoint else n
+    return [t0 + span * k / m for k in range(n)] if m > 0 else [t0]
