@@ -3,7 +3,9 @@
 - fig2_tracking.png: both active angles against their references (the paper's Fig. 2);
 - fig3_torques_closure.png: the torques and the closure residual (the paper's Fig. 3);
 - tracking_error.png: |e| on a log scale;
-- end_effector.png: the end-effector path against the reference circle.
+- end_effector.png: the end-effector path against the reference path (circle, waypoints,
+  joint path or external: whatever the controller's x_ref, y_ref say);
+- task_and_joint_errors.png: the task-space error |E - E_ref| and the joint errors e1, e2.
 Variables are found by their FMI names (the FMUs' interface is a contract), in whichever
 instance's topic carries them; units come from the topics' schemas (JSON) or channel
 metadata (protobuf), see cosim/runlog.py.
@@ -145,7 +147,7 @@ def plot_run(log: RunLog, out_dir: Path) -> tuple[list[Path], list[str]]:
         fig, ax = plt.subplots(figsize=(6.5, 6))
         ax.plot(s[0][1], s[1][1], lw=1.2, label="end effector E")
         if r:
-            ax.plot(r[0][1], r[1][1], "k--", lw=1.4, zorder=3, label="reference circle")
+            ax.plot(r[0][1], r[1][1], "k--", lw=1.4, zorder=3, label="reference path")
         ax.plot(s[0][1][:1], s[1][1][:1], "o", label="start")
         ax.set_aspect("equal", adjustable="datalim")
         ax.set_xlabel(_label("x", s[0][2]))
@@ -155,7 +157,44 @@ def plot_run(log: RunLog, out_dir: Path) -> tuple[list[Path], list[str]]:
         save(fig, "end_effector.png")
     else:
         skipped.append("end_effector.png: needs x_E, y_E")
+
+    task = task_space_error(log)
+    e = _need(log, "error1", "error2")
+    if task is not None and e:
+        fig, axes = plt.subplots(2, 1, figsize=(8, 6), sharex=True)
+        axes[0].semilogy(task[0], _positive(task[1]), lw=1.0, label="|E - E_ref|")
+        axes[0].set_ylabel(_label("task-space error", task[2]))
+        axes[0].set_title(f"{_title(log, 'Task-space and joint errors')}\nlargest after "
+                          f"t = {task[0][0] + 1.0:g} s: {_after(task, 1.0):.3g} {task[2]}",
+                          fontsize=9)
+        for (t, v, _), name in zip(e, ("e1", "e2"), strict=True):
+            axes[1].plot(t, v, lw=1.0, label=name)
+        axes[1].set_ylabel(_label("joint error e", e[0][2]))
+        axes[1].set_xlabel("time t [s]")
+        for ax in axes:
+            ax.legend(loc="best")
+        save(fig, "task_and_joint_errors.png")
+    else:
+        skipped.append("task_and_joint_errors.png: needs x_E, y_E, x_ref, y_ref, error1, "
+                       "error2")
     return written, skipped
+
+
+def task_space_error(log: RunLog) -> tuple[np.ndarray, np.ndarray, str] | None:
+    """(t, |E - E_ref|, unit) at the communication points both topics hold: the plant's end
+    effector against the controller's reference point."""
+    s = _need(log, "x_E", "y_E", "x_ref", "y_ref")
+    if s is None:
+        return None
+    (t, x, unit), (_, y, _), (tr, xr, _), (_, yr, _) = s
+    common, i, j = np.intersect1d(t, tr, return_indices=True)
+    return common, np.hypot(x[i] - xr[j], y[i] - yr[j]), unit
+
+
+def _after(series: tuple[np.ndarray, np.ndarray, str], seconds: float) -> float:
+    t, v, _ = series
+    later = v[t >= t[0] + seconds] if len(t) else v
+    return float(np.nanmax(later)) if len(later) else float("nan")
 
 
 def plot_file(path: Path, out_dir: Path) -> tuple[list[Path], list[str], list[str]]:

@@ -379,3 +379,24 @@ def test_design_refuses_an_infeasible_reference_naming_the_place(tmp_path: Path)
     assert "waypoint 2 (t = 1 s, x = 0.4 m, y = 0.1 m) is outside the workspace of chain 1" \
         in result.stderr
     assert not (tmp_path / "d.json").exists() and "Traceback" not in result.stderr
+
+
+# ------------------------------------------------------------------ plot
+def test_plot_draws_the_reference_path_and_the_task_and_joint_errors(
+        tmp_path: Path, fmu_dir: Path) -> None:
+    from cosim import runner
+    from cosim.plot import plot_file, task_space_error
+    from cosim.runlog import read_run
+
+    scenario = with_overrides(load_scenario(PICK, fmu_dir=fmu_dir), stop_time=2.0)
+    assert runner.run(scenario, tmp_path / "pick.mcap", progress=False).result.ok
+    written, skipped, _ = plot_file(tmp_path / "pick.mcap", tmp_path / "figures")
+    assert {p.name for p in written} >= {"end_effector.png", "task_and_joint_errors.png"}
+    assert not skipped
+    t, err, unit = task_space_error(read_run(tmp_path / "pick.mcap"))
+    rec = record(PICK, fmu_dir, ["controller.tau_max=0.5"], RUN_NAMES)  # the same run
+    n = len(t)
+    want = np.hypot(rec["plant.x_E"] - rec["controller.x_ref"],
+                    rec["plant.y_E"] - rec["controller.y_ref"])[:n]
+    assert unit == "m" and n == 2001 and np.abs(err - want).max() < 1e-15
+    assert 1e-7 < err.max() < 1e-4  # what the figure shows: the path is tracked, not exactly
