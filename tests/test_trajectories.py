@@ -218,7 +218,7 @@ def gain_overrides(kp, kv) -> list[str]:
 
 
 @pytest.fixture(scope="module")
-def designed_gains(tmp_path_factory: pytest.TempPathFactory) -> list[str]:
+def design_record(tmp_path_factory: pytest.TempPathFactory) -> dict:
     """`fivebar design` for the pick-and-place path (its box, its feasibility check)."""
     import json
 
@@ -226,8 +226,12 @@ def designed_gains(tmp_path_factory: pytest.TempPathFactory) -> list[str]:
     result = fivebar("design", "--reference", str(SCENARIOS / "pick_and_place.csv"),
                      "--restrictions", "exact", "--out", str(out), cwd=ROOT)
     assert result.returncode == 0, result.stderr
-    record = json.loads(out.read_text())
-    return gain_overrides(record["gains"]["Kp"], record["gains"]["Kv"])
+    return json.loads(out.read_text())
+
+
+@pytest.fixture(scope="module")
+def designed_gains(design_record: dict) -> list[str]:
+    return gain_overrides(design_record["gains"]["Kp"], design_record["gains"]["Kv"])
 RUN_NAMES = ["plant.x_E", "plant.y_E", "plant.theta11", "plant.theta21", "controller.x_ref",
              "controller.y_ref", "controller.tau1", "controller.tau2", "controller.error1"]
 
@@ -345,7 +349,7 @@ def test_model_checks_name_the_place() -> None:
 
 
 # ------------------------------------------------------------------ the design follows it
-def test_design_boxes_follow_the_reference() -> None:
+def test_design_boxes_follow_the_reference(design_record: dict) -> None:
     """A waypoint reference gets the box of its own range (and the initial state), and the
     robust polytope samples its whole span; the circle keeps the paper's box and period."""
     from design.config import PAPER_INITIAL_ACTIVE, Box
@@ -364,6 +368,9 @@ def test_design_boxes_follow_the_reference() -> None:
         assert abs(lo - want_lo) < 1e-6 and abs(hi - want_hi) < 1e-6, name
     assert box != Box() and reference_box(reference.CircleReference(), p,
                                           PAPER_INITIAL_ACTIVE) == Box()
+    # and `fivebar design --reference` designed on that box
+    assert design_record["restrictions"]["box"]["th11"] == list(box.th11)
+    assert design_record["restrictions"]["box"]["th21"] == list(box.th21)
     times = reference_times(path, 50)
     assert times[0] == path.start_time and times[-1] == path.end_time
     assert reference_times(reference.CircleReference(angular_rate=2.0), 4)[-1] == \
@@ -400,3 +407,84 @@ def test_plot_draws_the_reference_path_and_the_task_and_joint_errors(
                     rec["plant.y_E"] - rec["controller.y_ref"])[:n]
     assert unit == "m" and n == 2001 and np.abs(err - want).max() < 1e-15
     assert 1e-7 < err.max() < 1e-4  # what the figure shows: the path is tracked, not exactly
+
+
+# ------------------------------------------------------------------ carrying the reference
+@pytest.mark.parametrize("native", [False, True])
+def test_build_reference_carries_the_waypoints_as_the_default_reference(
+        tmp_path: Path, native: bool) -> None:
+    import zipfile
+
+    from fmpy import read_model_description
+
+    csv = SCENARIOS / "pick_and_place.csv"
+    result = fivebar("build", "--out", str(tmp_path), "--reference", str(csv),
+                     *(["--native"] if native else []), cwd=ROOT)
+    assert result.returncode == 0, result.stderr
+    path = load_waypoints(csv)
+    for name in ("FiveBarController.fmu", "FiveBarTrajectory.fmu"):
+        fmu = tmp_path / name
+        with zipfile.ZipFile(fmu) as z:
+            assert load_waypoints_text(z.read("resources/reference.csv").decode()) == path
+        starts = {v.name: v.start for v in read_model_description(str(fmu)).modelVariables}
+        assert starts["reference_kind"] == "waypoints" and starts["waypoint_count"] == "4"
+        assert float(starts["waypoint_x[3]"]) == path.points[2][0]
+        inst = Instance(fmu)  # nothing set: the carried path is the reference
+        inst.initialise()
+        inst.step(2.25)
+        out = "x_ref" if name == "FiveBarController.fmu" else "x_d"
+        assert inst.get(out)[0] == path.point(2.25)[0]
+        inst.close()
+    bad = tmp_path / "bad.csv"
+    bad.write_text("t,x\n0,1\n")
+    refused = fivebar("build", "--out", str(tmp_path / "none"), "--reference", str(bad),
+                      cwd=ROOT)
+    assert refused.returncode == 2 and "header t,x must be t,x,y" in refused.stderr
+    assert not (tmp_path / "none").exists()
+
+
+def load_waypoints_text(text: str) -> WaypointPath:
+    import tempfile
+
+    with tempfile.TemporaryDirectory() as tmp:
+        (Path(tmp) / "r.csv").write_text(text)
+        return load_waypoints(Path(tmp) / "r.csv")
+
+
+def test_the_reference_table_of_a_scenario_is_checked(tmp_path: Path) -> None:
+    from cosim.errors import ScenarioError
+    from cosim.scenario import parse_scenario
+
+    base = {"instances": {"controller": {"fmu": "C.fmu"}, "other": {"fmu": "O.fmu"}}}
+
+    def parse(table: dict, params: dict | None = None):
+        data = {**base, "reference": table}
+        if params:
+            data["instances"] = {**base["instances"], "controller": {"fmu": "C.fmu",
+                                                                     "parameters": params}}
+        return parse_scenario(data, path=tmp_path / "s.toml")
+
+    spec = parse({"kind": "waypoints", "waypoints": [[0.0, 0.0, 0.19], [1.0, 0.01, 0.2]]})
+    assert spec.instance("controller").parameters["waypoint_y[2]"] == 0.2
+    assert spec.instance("controller").parameters["reference_kind"] == "waypoints"
+    assert "reference_kind" not in spec.instance("other").parameters
+    circle = parse({"kind": "circle", "radius": 0.02, "instances": ["controller", "other"]})
+    assert circle.instance("other").parameters == {"reference_kind": "circle", "radius": 0.02}
+    for table, params, message in (
+            ({"kind": "spiral"}, None, "kind = 'spiral' must be one of circle, waypoints"),
+            ({"kind": "waypoints"}, None, "needs either file"),
+            ({"kind": "joint", "radius": 0.1}, None, "radius do(es) not apply to kind"),
+            ({"kind": "external", "instances": ["nobody"]}, None, "no instance named 'nobody'"),
+            ({"kind": "waypoints", "file": "missing.csv"}, None, "missing.csv does not exist"),
+            ({"kind": "waypoints", "waypoints": [[1.0, 0.0, 0.19], [0.5, 0.0, 0.2]]}, None,
+             "waypoint 2 arrives at t = 0.5 s, not after waypoint 1"),
+            ({"kind": "circle"}, {"reference_kind": "joint"},
+             "controller.reference_kind is given both by [reference] and in")):
+        with pytest.raises(ScenarioError, match=re_escape(message)):
+            parse(table, params)
+
+
+def re_escape(text: str) -> str:
+    import re
+
+    return re.escape(text)
