@@ -358,7 +358,9 @@ class McapLogger(Observer):
         ref = None
         if ref_inst:
             rp = execution.parameter_values.get(ref_inst, {})
-            if all(n in rp for n in ("center_x", "center_y", "radius")):
+            # the circle is drawn only when it is the reference (not for waypoints etc.)
+            if rp.get("reference_kind", "circle") == "circle" and all(
+                    n in rp for n in ("center_x", "center_y", "radius")):
                 geometry.update({n: float(rp[n]) for n in ("center_x", "center_y", "radius")})
             if (ref_inst, "x_ref") in index and (ref_inst, "y_ref") in index:
                 ref = [index[(ref_inst, "x_ref")], index[(ref_inst, "y_ref")]]
