@@ -269,7 +269,7 @@ def test_the_documented_scenario_snippet_drives_every_input(fmu_dir, controller_
     section = text[text.index("## Scenario files"):text.index("## How the master steps")]
     snippet = re.search(r"```toml\n(.*?)```", section, re.S).group(1)
     data = tomllib.loads(snippet)
-    for table in ("scene", "summary"):  # shown empty in the snippet, with their keys named
+    for table in ("reference", "scene", "summary"):  # shown empty, with their keys named
         assert data.pop(table) == {}
     scenario = parse_scenario(data, fmu_dir=fmu_dir)
     plan = build_system(scenario, open_archives(scenario))
