@@ -280,7 +280,7 @@ def test_info_and_plot_read_the_protobuf_log(runs) -> None:
                line.strip() and ("error" in line or "tau" in line or "closure" in line)]
     assert figures and all(f in js_info for f in figures)  # the same summary figures
     fivebar("plot", "pb.mcap", "--out", "figures", cwd=work)
-    assert len(list((work / "figures").glob("*.png"))) == 4
+    assert len(list((work / "figures").glob("*.png"))) == 5  # task_and_joint_errors too
 
 
 # ----------------------------------------------------------------------------- live view
