@@ -225,7 +225,7 @@ def test_demo_runs_the_whole_chain(tmp_path, controller_fmu) -> None:
         with open(log_path, "rb") as f:
             summary = make_reader(f).get_summary()
         assert summary.statistics.message_count > 2000
-        assert len(list((out / "figures" / name).glob("*.png"))) == 4
+        assert len(list((out / "figures" / name).glob("*.png"))) == 5
     assert (out / "figures" / "tracking_error_comparison.png").stat().st_size > 10_000
     assert (out / "summary.txt").read_text() == proc.stdout  # the side-by-side summary, kept
     # the baseline run really ran the baseline gains
