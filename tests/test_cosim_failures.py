@@ -163,14 +163,18 @@ def test_killed_inline_writer_leaves_complete_chunks(tmp_path, fmu_dir, controll
 
 @pytest.mark.parametrize("setting, cause", [
     ("plant.l11=-1", "parameter l11 = -1.0 m must be positive"),
+    # a reference out of the workspace is refused before the run (the feasibility check,
+    # tests/test_trajectories.py); the controller FMU's own refusal is tested there too
     ("controller.radius=0.5", "leaves the workspace"),
 ])
 def test_bad_parameter_value_fails_at_initialisation(tmp_path, fmu_dir, controller_fmu,
                                                      setting, cause) -> None:
     proc = run("run", str(SHIPPED), "--fmu-dir", str(fmu_dir), "--stop-time", "1",
                "--set", setting, "--out", "bad.mcap", "--quiet", cwd=tmp_path)
-    assert proc.returncode == 1
+    before_the_run = setting.startswith("controller.")
+    assert proc.returncode == (2 if before_the_run else 1)
     assert "Traceback" not in proc.stderr
     instance = setting.split(".")[0]
-    assert f"error: {instance}: " in proc.stderr and "at t = 0 s" in proc.stderr
+    where = "the reference is not feasible, nothing was run" if before_the_run else "at t = 0 s"
+    assert f"error: {instance}: " in proc.stderr and where in proc.stderr
     assert cause in proc.stderr  # the FMU's own explanation
