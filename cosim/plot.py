@@ -147,7 +147,7 @@ def plot_run(log: RunLog, out_dir: Path) -> tuple[list[Path], list[str]]:
         fig, ax = plt.subplots(figsize=(6.5, 6))
         ax.plot(s[0][1], s[1][1], lw=1.2, label="end effector E")
         if r:
-            ax.plot(r[0][1], r[1][1], "k--", lw=1.4, zorder=3, label="reference path")
+            ax.plot(r[0][1], r[1][1], "k--", lw=1.4, zorder=3, label=_reference_label(log))
         ax.plot(s[0][1][:1], s[1][1][:1], "o", label="start")
         ax.set_aspect("equal", adjustable="datalim")
         ax.set_xlabel(_label("x", s[0][2]))
@@ -178,6 +178,19 @@ def plot_run(log: RunLog, out_dir: Path) -> tuple[list[Path], list[str]]:
         skipped.append("task_and_joint_errors.png: needs x_E, y_E, x_ref, y_ref, error1, "
                        "error2")
     return written, skipped
+
+
+def _reference_label(log: RunLog) -> str:
+    """'reference circle' unless the run's scenario chose another reference_kind."""
+    import json
+
+    try:
+        scenario = json.loads(log.metadata.get("fivebar.run", {}).get("scenario", "{}"))
+        kinds = {str(spec.get("parameters", {}).get("reference_kind", "circle"))
+                 for spec in scenario.get("instances", {}).values()}
+    except (ValueError, AttributeError):
+        kinds = set()
+    return "reference circle" if kinds <= {"circle"} else "reference path"
 
 
 def task_space_error(log: RunLog) -> tuple[np.ndarray, np.ndarray, str] | None:

@@ -37,7 +37,7 @@ from .errors import ScenarioError
 from .execution import Execution
 from .scenario import Scenario, Value
 from .ssp import ANNOTATION_TYPE, FIVEBAR_NS, FMU_TYPE, NS, SSD_NAME, SSP_TYPES, SSV_TYPE
-from .system import SystemPlan, build_system, open_archives
+from .system import SystemPlan, build_system, open_archives, unused_inputs
 
 SSD, SSC, SSV = (f"{{{NS[prefix]}}}" for prefix in ("ssd", "ssc", "ssv"))  # lxml's {ns}tag
 FB = f"{{{FIVEBAR_NS}}}"
@@ -132,8 +132,9 @@ def system_description(scenario: Scenario, plan: SystemPlan,
         component = etree.SubElement(elements, SSD + "Component", name=name, type=FMU_TYPE,
                                      source=resources[name], implementation="CoSimulation")
         connectors = etree.SubElement(component, SSD + "Connectors")
+        unused = unused_inputs(inst)  # e.g. the external reference's, kind != 'external'
         for var in inst.archive.model_description.modelVariables:
-            if var.causality in ("input", "output"):
+            if var.causality in ("input", "output") and var.name not in unused:
                 c = etree.SubElement(connectors, SSD + "Connector", name=var.name,
                                      kind=var.causality)
                 etree.SubElement(c, SSC + _ssp_kind(name, var))

@@ -167,9 +167,11 @@ def same(plotted: tuple[np.ndarray, np.ndarray], expected: tuple[np.ndarray, np.
     np.testing.assert_array_equal(plotted[1], expected[1])
 
 
-def test_the_four_figures_are_drawn(figures) -> None:
+def test_the_paper_figures_are_drawn(figures) -> None:
+    # the paper's four, and the task-space and joint errors (docs/trajectories.md)
     assert set(figures) == {"fig2_tracking.png", "fig3_torques_closure.png",
-                            "tracking_error.png", "end_effector.png"}
+                            "tracking_error.png", "end_effector.png",
+                            "task_and_joint_errors.png"}
 
 
 def test_fig2_plots_each_joint_against_its_own_reference(figures, log) -> None:

@@ -42,14 +42,15 @@ def test_build_native_without_a_compiler_says_so_in_one_line(tmp_path: Path) -> 
                           cwd=tmp_path, capture_output=True, text=True, env=env, timeout=120)
     assert proc.returncode == 0, proc.stderr
     assert sorted(p.name for p in (tmp_path / "out").glob("*.fmu")) == [
-        "FiveBarController.fmu", "FiveBarPlant.fmu"]
+        "FiveBarController.fmu", "FiveBarPlant.fmu", "FiveBarTrajectory.fmu"]
 
 
 def test_build_native_writes_both_fmus(tmp_path: Path) -> None:
     proc = fivebar("build", "--native", "--out", "native", cwd=tmp_path)
     assert proc.returncode == 0, proc.stderr
     written = re.findall(r"wrote (\S+)", proc.stdout)
-    assert [Path(p).name for p in written] == ["FiveBarPlant.fmu", "FiveBarController.fmu"]
+    assert [Path(p).name for p in written] == ["FiveBarPlant.fmu", "FiveBarController.fmu",
+                                               "FiveBarTrajectory.fmu"]
     for path in written:
         assert generation_tool(tmp_path / path) == GENERATION_TOOL
 

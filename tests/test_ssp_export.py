@@ -279,7 +279,8 @@ def test_string_parameters_reach_the_fmu(exported, tmp_path: Path,
                                          capsys: pytest.CaptureFixture) -> None:
     """An ssv:String is applied, not dropped: assembly_mode = 'down' edited into the
     controller's set (the working modes put the reference in 'up') makes the controller
-    refuse its set-up, with its own explanation."""
+    refuse its set-up: the master's check of the reference before the run reads the value
+    from the parameter set and refuses it (exit 2) with the same explanation."""
     _, path = exported
 
     def down(root):
@@ -290,7 +291,7 @@ def test_string_parameters_reach_the_fmu(exported, tmp_path: Path,
     ssp = _rewrite(path, tmp_path / "down.ssp", down, member="resources/controller.ssv")
     assert read_ssp(ssp, tmp_path / "x").instance("controller").parameters[
         "assembly_mode"] == "down"
-    assert main(["run", str(ssp), "--no-log", "--quiet", "--stop-time", "0.1"]) == 1
+    assert main(["run", str(ssp), "--no-log", "--quiet", "--stop-time", "0.1"]) == 2
     err = capsys.readouterr().err
     assert "assembly_mode = 'down'" in err and "make them agree" in err
 
