@@ -15,6 +15,7 @@ from .observers.progress import ProgressBar
 from .observers.recorder import partial_path
 from .observers.summary import SummaryObserver, summary_variables
 from .output_paths import check_output_file
+from .reference_check import check_references
 from .scenario import Scenario
 from .summary import SummarySpec
 from .system import SystemPlan, build_system, open_archives
@@ -110,6 +111,7 @@ def prepare(scenario: Scenario, log: bool = True) -> tuple[SystemPlan, SummarySp
         plan = build_system(scenario, archives, observe_all=log, observed=wanted)
     if log:
         check_scene(scenario.scene, plan)
+    check_references(plan)  # the whole path of every reference, before anything runs
     return plan, spec
 
 
