@@ -192,6 +192,24 @@ FbStatus fb_solve_passive_newton(const FiveBarParams *p, double th11, double th2
     return FB_UNREACHABLE;
 }
 
+/* Passive rates from Phi_q q' = 0 (docs/method.md section 2); used by the joint-space
+ * reference's task-space outputs (fb_task_of_active), held to the Python model by
+ * tests/test_trajectories.py. */
+FbStatus fb_passive_rates(const FiveBarParams *p, const double q[4], double w11, double w21,
+                          double *w12, double *w22, char *why) {
+    double det = p->l12 * p->l22 * sin(q[2] - q[3]);
+    if (det == 0.0) {
+        format_message(why, MESSAGE_CAPACITY, "passive rates undetermined: distal links are "
+                                              "aligned");
+        return FB_SINGULAR;
+    }
+    double vx = -p->l11 * sin(q[0]) * w11 + p->l21 * sin(q[1]) * w21;
+    double vy = p->l11 * cos(q[0]) * w11 - p->l21 * cos(q[1]) * w21;
+    *w12 = (p->l22 * cos(q[3]) * vx + p->l22 * sin(q[3]) * vy) / det;
+    *w22 = (p->l12 * cos(q[2]) * vx + p->l12 * sin(q[2]) * vy) / det;
+    return FB_OK;
+}
+
 void fb_velocity_residual(const FiveBarParams *p, const double q[4], const double w[4],
                           double v[2]) {
     v[0] = (-p->l11 * sin(q[0]) * w[0] + p->l21 * sin(q[1]) * w[1]

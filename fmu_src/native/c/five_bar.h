@@ -59,6 +59,8 @@ FbStatus fb_passive_angles(const FiveBarParams *p, double th11, double th21, int
 FbStatus fb_solve_passive_newton(const FiveBarParams *p, double th11, double th21,
                                  double guess12, double guess22, double *th12, double *th22,
                                  int *iterations, char *why);
+FbStatus fb_passive_rates(const FiveBarParams *p, const double q[4], double w11, double w21,
+                          double *w12, double *w22, char *why);
 void fb_elbows(const FiveBarParams *p, double th11, double th21, double a[4]);
 void fb_chain_tips(const FiveBarParams *p, const double q[4], double e[4]);
 void fb_velocity_residual(const FiveBarParams *p, const double q[4], const double w[4],
