@@ -5,6 +5,10 @@ they are read, then its inputs), per planned call a value-reference array and a 
 buffer. The hot loop calls the raw fmi2GetReal/fmi2SetReal/fmi2DoStep and checks the status
 itself. Time is start + k h, never summed.
 
+The same plan, handed to the compiled core (cosim/core/stepper.c, `CompiledSteps`), runs
+many steps per call with the same calls in the same order; `report` turns a status the core
+stopped at into exactly the error (or the warning) the Python loop gives.
+
 The raw functions are called through prototypes without `argtypes`, with every argument
 already a ctypes object: ctypes then converts nothing (measured: 1.5 instead of 2.0 us per
 call through fmpy's bound functions, which check and convert each argument).
@@ -13,10 +17,13 @@ call through fmpy's bound functions, which check and convert each argument).
 from __future__ import annotations
 
 import ctypes
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from .fmu import Slave
 from .system import Get, SystemPlan
+
+if TYPE_CHECKING:
+    from .core import FbPlan
 
 Double = ctypes.c_double
 UInt = ctypes.c_uint
@@ -113,3 +120,58 @@ class FixedStepAlgorithm:
         t_next = self.start_time + (k + 1) * self.step_size
         self.transfer(t_next)
         return t_next
+
+    def report(self, k: int, op: int, status: int) -> None:
+        """What the Python loop does for status `status` of operation `op` of step k (the
+        core's numbering: the slaves' doSteps, then the planned calls): a warning is logged,
+        anything worse raises the same SimulationError."""
+        if op < len(self._steppers):
+            t = self.start_time + k * self.step_size
+            slave = self._steppers[op][3]
+            slave.check(status, f"fmi2DoStep(t = {t:.9g} s, h = {self._h.value:g} s)", t)
+        else:
+            call = self._calls[op - len(self._steppers)]
+            call[7].check(status, call[8], self.start_time + (k + 1) * self.step_size)
+
+    def compiled(self, lib: Any) -> CompiledSteps:
+        return CompiledSteps(self, lib)
+
+
+def _address(pointer: Any) -> int:
+    return ctypes.cast(pointer, ctypes.c_void_p).value
+
+
+class CompiledSteps:
+    """The algorithm's plan as the compiled core's structures (pointers into the algorithm's
+    buffer and value-reference arrays, which this object keeps alive with the algorithm)."""
+
+    def __init__(self, alg: FixedStepAlgorithm, lib: Any) -> None:
+        from .core import FbCall, FbPlan, FbStepper
+
+        self.algorithm = alg
+        steppers = [FbStepper(_address(fn), ctypes.c_void_p(s.component).value)
+                    for fn, _, _, s in alg._steppers]
+        calls, self._keep = [], []
+        for is_get, fn, component, vrs, n, view, copies, _, _ in alg._calls:
+            base = ctypes.addressof(alg.buffer)
+            pairs = [v for (dst, j, src, i) in copies
+                     for v in ((ctypes.addressof(dst) - base) // 8 + j,
+                               (ctypes.addressof(src) - base) // 8 + i)]
+            flat = (ctypes.c_long * max(1, len(pairs)))(*pairs)
+            self._keep.append(flat)
+            calls.append(FbCall(_address(fn), component.value, ctypes.addressof(vrs), n.value,
+                                (ctypes.addressof(view) - base) // 8, 1 if is_get else 0,
+                                len(copies), ctypes.addressof(flat)))
+        self._steppers = (FbStepper * max(1, len(steppers)))(*steppers)
+        self._calls = (FbCall * max(1, len(calls)))(*calls)
+        self.plan: FbPlan = FbPlan(alg.start_time, alg.step_size, len(steppers), len(calls),
+                                   len(alg.buffer), self._steppers, self._calls,
+                                   ctypes.addressof(alg.buffer), 0, 0, 0)
+        self._run = lib.fb_run
+        self._plan_ref = ctypes.byref(self.plan)
+
+    def run(self, k_end: int, rows_address: int, row0: int) -> bool:
+        """Steps from plan.k up to k_end, point k + 1 into row k + 1 - row0 of the block at
+        rows_address; False when a status that is not fmi2OK stopped it (plan.k, plan.op,
+        plan.status)."""
+        return self._run(self._plan_ref, k_end, rows_address, row0) == 0

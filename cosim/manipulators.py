@@ -18,3 +18,9 @@ class Manipulator:
 
     def step_starting(self, k: int, t: float) -> None:
         """Called before the step from t_k = t; may set inputs or tunable parameters."""
+
+    def next_step(self, k: int) -> int | None:
+        """The first step k' >= k before which step_starting must be called (None: never
+        again). The default, k, calls it before every step; a manipulator that acts at given
+        times says which steps, and the compiled core runs the steps in between in one call."""
+        return k

@@ -28,8 +28,10 @@ class LivePacer(Observer):
     def simulation_initialized(self, execution: Execution) -> None:
         self.t0 = execution.scenario.start_time
         self.wall0 = time.perf_counter()
+        # blocks of at most AHEAD_SECONDS of paced time: the sleeps stay as fine as before
+        self.max_block_steps = max(1, int(AHEAD_SECONDS * self.rate / execution.scenario.step))
 
-    def step_complete(self, k: int, t: float) -> None:
-        ahead = (t - self.t0) / self.rate - (time.perf_counter() - self.wall0)
+    def steps_complete(self, k0: int, t, rows) -> None:
+        ahead = (float(t[-1]) - self.t0) / self.rate - (time.perf_counter() - self.wall0)
         if ahead > AHEAD_SECONDS:
             time.sleep(ahead)

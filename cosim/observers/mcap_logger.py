@@ -28,6 +28,8 @@ import time
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+import numpy as np
+
 from ..errors import CosimError, Interrupted, ScenarioError
 from . import Observer
 from .recorder import McapRecorder, partial_path
@@ -298,7 +300,7 @@ class McapLogger(Observer):
             self.sink = None  # nothing to finish: the log was never set up
             raise
         self.started = True
-        self.step_complete, self._flush_rows, self._last_k = self._hot_path()
+        self.steps_complete, self._flush_rows, self._last_k = self._hot_path()
         for line in self._early_log:
             self.sink.log(scenario.start_time, *line)
         self._early_log = []
@@ -369,7 +371,7 @@ class McapLogger(Observer):
                 "trace_points": max(2, round(trace_seconds * rate))}
 
     # ------------------------------------------------------------------ hot path
-    def step_complete(self, k: int, t: float) -> None:
+    def steps_complete(self, k0: int, t: Any, rows: Any) -> None:
         """Before set-up nothing is logged; `simulation_initialized` replaces this method by
         the closure of `_hot_path`."""
 
@@ -377,42 +379,43 @@ class McapLogger(Observer):
         pass
 
     def _hot_path(self):
-        """(step_complete, flush, last k): the per-step copy as a closure over local
-        variables, one copy of the algorithm's value buffer into the batch per communication
-        point and, every `batch_steps` points, the batch to the sink. Rows are consecutive k
-        (the execution calls step_complete for k = 0, 1, 2, ...), so the row of k is k - k0.
+        """(steps_complete, flush, last k): the blocks of rows copied into the batch, as a
+        closure over local variables, and every `batch_steps` points the batch to the sink
+        (the same batches whatever the blocks). Rows are consecutive k (the execution hands
+        over k = 0, 1, 2, ... in order), so the row of k in the batch is k - k0.
 
-        The copy is a memoryview slice assignment into a view of the row made in advance:
-        0.09 us, against 0.49 us for ctypes.memmove (which converts its three arguments on
-        every call); on the paper's native run (6 us a step) this copy is the logger's
-        whole cost in the master."""
-        row_bytes = self.row_bytes
-        source = memoryview(self.algorithm_buffer).cast("B")
+        A block is copied with one numpy slice assignment per batch it spans; on the
+        paper's native run that copy is the logger's whole cost in the master."""
+        width, batch_steps = self.width, self.batch_steps
         batch = memoryview(self.batch).cast("B")
-        rows = [batch[r * row_bytes:(r + 1) * row_bytes] for r in range(self.batch_steps)]
-        last_row = self.batch_steps - 1
+        values = np.frombuffer(self.batch, dtype=np.float64)[:width * batch_steps].reshape(
+            batch_steps, width)
         sink = self.sink
         k0, next_k = 0, 0
 
-        def step_complete(k: int, t: float) -> None:
+        def steps_complete(first: int, t: Any, rows: Any) -> None:
             nonlocal k0, next_k
-            row = k - k0
-            rows[row][:] = source
-            next_k = k + 1
-            if row == last_row:
-                sink.rows(k0, row + 1, batch[:(row + 1) * row_bytes].cast("d"))
-                k0 = next_k
+            n, i = len(rows), 0
+            while i < n:
+                row = next_k - k0
+                take = min(n - i, batch_steps - row)
+                values[row:row + take] = rows[i:i + take, :width]
+                i += take
+                next_k += take
+                if row + take == batch_steps:
+                    sink.rows(k0, batch_steps, batch[:batch_steps * width * 8].cast("d"))
+                    k0 = next_k
 
         def flush() -> None:
             nonlocal k0
             if next_k > k0:
-                sink.rows(k0, next_k - k0, batch[:(next_k - k0) * row_bytes].cast("d"))
+                sink.rows(k0, next_k - k0, batch[:(next_k - k0) * width * 8].cast("d"))
                 k0 = next_k
 
         def last_k() -> int:
             return next_k - 1
 
-        return step_complete, flush, last_k
+        return steps_complete, flush, last_k
 
     def fmu_log(self, instance: str, status: int, message: str) -> None:
         if self.sink is None or not self.started:

@@ -11,7 +11,6 @@ from . import Observer
 if TYPE_CHECKING:
     from ..execution import Execution
 
-CHECK_EVERY = 64  # steps between looks at the clock
 REDRAW_SECONDS = 0.1
 SHOW_AFTER_SECONDS = 1.0
 WIDTH = 30
@@ -29,14 +28,14 @@ class ProgressBar(Observer):
         self.started = time.perf_counter()
         self.next_draw = self.started + SHOW_AFTER_SECONDS
 
-    def step_complete(self, k: int, t: float) -> None:
-        if not self.enabled or k % CHECK_EVERY:
+    def steps_complete(self, k0: int, t, rows) -> None:
+        if not self.enabled:
             return
         now = time.perf_counter()
         if now < self.next_draw:
             return
         self.next_draw = now + REDRAW_SECONDS
-        self.draw(t, now)
+        self.draw(float(t[-1]), now)
 
     def draw(self, t: float, now: float) -> None:
         fraction = (t - self.t0) / (self.t1 - self.t0)

@@ -31,7 +31,7 @@ def summary_variables(spec: SummarySpec, plan: SystemPlan) -> set[tuple[str, str
 class SummaryObserver(Observer):
     def __init__(self, spec: SummarySpec) -> None:
         self.spec = spec
-        self.rows: list[tuple[float, ...]] = []
+        self.blocks: list[np.ndarray] = []  # per block: t, then the variables, one row a point
         self.wall_start: float | None = None
         self.wall_time = 0.0
         self.t_start = self.t_end = 0.0
@@ -41,28 +41,31 @@ class SummaryObserver(Observer):
     def simulation_initialized(self, execution: Execution) -> None:
         alg = execution.algorithm
         self.units = {}
-        self.sources = []
+        self.columns = []
         for name in self.spec.variables:
             inst, _, var = name.partition(".")
-            self.sources.append((alg.values[inst], alg.index[inst][var]))
+            self.columns.append(alg.offsets[inst] + alg.index[inst][var])
             self.units[name] = execution.plan.instances[inst].variable(var).unit or ""
         self.t_start = self.t_end = execution.t
 
-    def step_complete(self, k: int, t: float) -> None:
-        if k == 0:
+    def steps_complete(self, k0: int, t: np.ndarray, rows: np.ndarray) -> None:
+        if k0 == 0:
             self.wall_start = time.perf_counter()
-        self.rows.append((t,) + tuple(values[i] for values, i in self.sources))
-        self.t_end = t
+        block = np.empty((len(t), 1 + len(self.columns)))
+        block[:, 0] = t
+        block[:, 1:] = rows[:, self.columns]
+        self.blocks.append(block)
+        self.t_end = float(t[-1])
 
     def simulation_finished(self, execution: Execution, error: BaseException | None) -> None:
         if self.wall_start is not None:
             self.wall_time = time.perf_counter() - self.wall_start
         self.result = self.compute()
-        if self.rows:
+        if self.blocks:
             self.metrics = metric_values(self.spec, self._columns())
 
     def _columns(self):
-        data = np.array(self.rows, dtype=float)
+        data = np.concatenate(self.blocks)
         index = {name: i + 1 for i, name in enumerate(self.spec.variables)}
 
         def column(name: str):
@@ -71,7 +74,7 @@ class SummaryObserver(Observer):
         return column
 
     def compute(self) -> dict[str, str]:
-        if not self.rows:  # failed before the first communication point
+        if not self.blocks:  # failed before the first communication point
             return {}
         out = summarize(self.spec, self._columns())
         simulated = self.t_end - self.t_start
