@@ -43,16 +43,39 @@ def design_sources_digest() -> str:
     return h.hexdigest()
 
 
-def _tool_versions() -> str:
-    from importlib.metadata import PackageNotFoundError, version
-
-    found = []
-    for name in ("pythonfmu", "cvxpy", "clarabel", "numpy"):
+def installed_versions(names: tuple[str, ...]) -> dict[str, str | None]:
+    """Each distribution's version, from the `<name>-<version>.dist-info` directories on
+    sys.path (one listing per path entry: 1 ms, where importlib.metadata takes 10-40 ms of
+    a run's start-up, its import included); importlib.metadata for any not found so."""
+    wanted = {n.lower().replace("-", "_"): n for n in names}
+    found: dict[str, str | None] = {}
+    for entry in sys.path:
         try:
-            found.append(f"{name}={version(name)}")
-        except PackageNotFoundError:
-            found.append(f"{name}=?")
-    return ",".join(found)
+            listing = os.listdir(entry or ".")
+        except OSError:
+            continue
+        for item in listing:
+            if not item.endswith(".dist-info"):
+                continue
+            name, _, version = item[:-len(".dist-info")].partition("-")
+            key = name.lower().replace("-", "_").replace(".", "_")
+            if key in wanted and wanted[key] not in found:
+                found[wanted[key]] = version
+    missing = [n for n in names if n not in found]
+    if missing:
+        from importlib.metadata import PackageNotFoundError, version
+
+        for name in missing:
+            try:
+                found[name] = version(name)
+            except PackageNotFoundError:
+                found[name] = None
+    return {name: found[name] for name in names}
+
+
+def _tool_versions() -> str:
+    versions = installed_versions(("pythonfmu", "cvxpy", "clarabel", "numpy"))
+    return ",".join(f"{name}={v or '?'}" for name, v in versions.items())
 
 
 def cache_key(native: bool = False) -> str:

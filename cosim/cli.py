@@ -65,15 +65,15 @@ def _scenario_from_args(args: argparse.Namespace, stack: contextlib.ExitStack | 
     extracted into a directory that `stack` removes."""
     from .cache import ensure_fmus
     from .scenario import load_scenario, with_overrides
-    from .ssp_import import is_ssp, read_ssp
-
     fmu_dir = Path(args.fmu_dir) if args.fmu_dir else None
     native = getattr(args, "native", False)
     if native and (args.scenario or fmu_dir):
         raise ScenarioError("--native runs the shipped paper scenario with native FMUs from the "
                             "cache; give no scenario file and no --fmu-dir with it")
     path = Path(args.scenario) if args.scenario else SHIPPED_SCENARIO
-    if stack is not None and is_ssp(path):
+    if stack is not None and path.suffix.lower() == ".ssp":  # ssp_import.is_ssp
+        from .ssp_import import read_ssp  # here: it imports lxml, which a run never needs
+
         if fmu_dir is not None:
             raise ScenarioError(f"--fmu-dir does not apply to {path}: an SSP file carries "
                                 "its FMUs")

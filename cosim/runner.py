@@ -5,18 +5,19 @@ from __future__ import annotations
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from .errors import ScenarioError
 from .execution import Execution, RunResult, print_fmu_log
 from .observers import Observer
-from .observers.live import LivePacer
-from .observers.mcap_logger import McapLogger, ProcessSink, check_scene
 from .observers.progress import ProgressBar
-from .observers.recorder import partial_path
 from .observers.summary import SummaryObserver, summary_variables
 from .scenario import Scenario
 from .summary import SummarySpec
 from .system import SystemPlan, build_system, open_archives
+
+if TYPE_CHECKING:  # the log's modules are imported only by runs that log (lean start)
+    from .observers.mcap_logger import ProcessSink
 
 # Run-size estimates, measured on the paper's system (2 instances, 38 logged values per
 # communication point; README, "Benchmarks"): 13.4 MB of JSON MCAP for 20 001 points, /scene
@@ -94,6 +95,8 @@ def prepare(scenario: Scenario, log: bool = True) -> tuple[SystemPlan, SummarySp
     if not wanted <= plan.observed:
         plan = build_system(scenario, archives, observe_all=log, observed=wanted)
     if log:
+        from .observers.mcap_logger import check_scene
+
         check_scene(scenario.scene, plan)
     return plan, spec
 
@@ -153,6 +156,9 @@ def run(scenario: Scenario, out: Path | None, background_log: bool | None = None
     logger = None
     existed = False
     if out is not None:
+        from .observers.live import LivePacer
+        from .observers.mcap_logger import McapLogger
+
         Path(out).parent.mkdir(parents=True, exist_ok=True)
         existed = Path(out).exists()
         logger = McapLogger(Path(out), background=background_log,
@@ -178,11 +184,15 @@ def start_writer(out: Path | None, inline: bool = False) -> ProcessSink | None:
     that it boots while the scenario and the FMUs load (None: no log, or no second core)."""
     if out is None or inline or cores_available() < 2:
         return None
+    from .observers.mcap_logger import ProcessSink
+
     return ProcessSink()
 
 
 def describe_log(out: Path, outcome: RunOutcome, start_time: float) -> str:
     """One line on what this run did to the file named by --out (and to an earlier one)."""
+    from .observers.recorder import partial_path
+
     result = outcome.result
     if outcome.log is not None:
         text = f"wrote {out}"

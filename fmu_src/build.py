@@ -19,7 +19,6 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from fmu_src.exit_fix import patch_fmu
-from fmu_src.model.control import BASELINE_KP, BASELINE_KV
 
 SOURCE_DIR = Path(__file__).resolve().parent
 
@@ -91,6 +90,9 @@ def build_fmu(kind: FmuKind, out_dir: Path, source_dir: Path = SOURCE_DIR) -> Pa
              "source_sha256": source_digest(Path(source_dir), (kind,))}, indent=2))
         project_files = [pkg_dir, stage / "bundle.json"]
         if kind is CONTROLLER:
+            # imported here: `fivebar run` imports this module for source_digest only
+            from fmu_src.model.control import BASELINE_KP, BASELINE_KV
+
             # the controller's internal default gains; `fivebar design` rewrites this file
             # together with the start values in modelDescription.xml
             (stage / "gains.json").write_text(json.dumps(

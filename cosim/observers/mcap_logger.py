@@ -17,7 +17,6 @@ SIGKILL), the writer reads the end of the pipe and still finishes the file.
 from __future__ import annotations
 
 import ctypes
-import importlib.metadata
 import json
 import os
 import pickle
@@ -52,12 +51,11 @@ DISTRIBUTIONS = ("fivebar-cosim", "fmpy", "pythonfmu", "mcap", "foxglove-sdk", "
 
 
 def tool_versions() -> dict[str, str]:
+    from ..cache import installed_versions
+
     versions = {"python": platform.python_version(), "platform": platform.platform()}
-    for dist in DISTRIBUTIONS:
-        try:
-            versions[dist] = importlib.metadata.version(dist)
-        except importlib.metadata.PackageNotFoundError:
-            versions[dist] = "not installed"
+    for dist, version in installed_versions(DISTRIBUTIONS).items():
+        versions[dist] = version or "not installed"
     return versions
 
 

@@ -18,7 +18,6 @@ import zipfile
 from pathlib import Path
 
 from fmu_src import build as python_build
-from fmu_src.native import description
 
 C_DIR = Path(__file__).resolve().parent / "c"
 COMMON_SOURCES = ("text_format.c", "five_bar.c", "fmi2_glue.c")
@@ -88,6 +87,10 @@ def compile_binary(sources: Path, output: Path, files: list[str]) -> str:
 
 def _stage_sources(kind: python_build.FmuKind, python_xml: bytes, sources: Path) -> bytes:
     """Copy and generate the C sources into `sources`; return the native description."""
+    # imported here (it imports the model): `fivebar run --native` imports this module for
+    # find_compiler and sources_digest only
+    from fmu_src.native import description
+
     sources.mkdir(parents=True)
     model_c, model_h = MODEL_FILES[kind.kind]
     for name in (*COMMON_SOURCES, *COMMON_HEADERS, model_c, model_h):
