@@ -152,3 +152,34 @@ def test_a_core_that_cannot_be_built_leaves_the_run_to_the_python_loop(
         assert not run["compiled"] and run["error"] is None
         assert run["values"].tobytes() == reference["values"].tobytes()
         assert run["messages"] == reference["messages"]
+
+
+def test_the_block_writer_writes_the_messages_the_sdk_writer_writes(native_dir, tmp_path,  # noqa: F811
+                                                                     monkeypatch) -> None:
+    """The protobuf log written a block of messages at a time (mcap_chunks.ChunkWriter) and
+    one SDK call per message: the same messages in the same order (topics, times,
+    sequences, bytes), the same chunks, the same statistics; and the seeking reader finds
+    its summary."""
+    from mcap.reader import make_reader
+
+    from cosim.observers import recorder
+
+    files = {}
+    for chunked in (True, False):
+        monkeypatch.setattr(recorder, "CHUNKED", chunked)
+        files[chunked] = one_run(native_dir, tmp_path / f"{chunked}.mcap", "auto", 1.3,
+                                 ["controller.fault_time=1.2"])
+        assert files[chunked]["steps"] == 1200  # a failed run: its log lines, its end
+    assert files[True]["messages"] == files[False]["messages"]
+    summaries = {}
+    for chunked in (True, False):
+        with open(tmp_path / f"{chunked}.mcap", "rb") as f:
+            summaries[chunked] = make_reader(f).get_summary()
+    a, b = summaries[True], summaries[False]
+    assert a.statistics.channel_message_counts == b.statistics.channel_message_counts
+    assert a.statistics.message_count == b.statistics.message_count
+    assert a.statistics.message_start_time == b.statistics.message_start_time
+    assert a.statistics.message_end_time == b.statistics.message_end_time
+    assert [(c.message_start_time, c.message_end_time) for c in a.chunk_indexes] == [
+        (c.message_start_time, c.message_end_time) for c in b.chunk_indexes]
+    assert {c.topic for c in a.channels.values()} == {c.topic for c in b.channels.values()}

@@ -38,11 +38,13 @@ import numpy as np
 
 from ..scene import LOG_SCHEMA, SCENE_UPDATE_SCHEMA, FiveBarScene, Geometry, schema_bytes
 from .encodings import ProtoRows, fields_metadata, file_descriptor_set, schema_name
+from .mcap_chunks import ChunkWriter, RowLayout
 from .outputs import FoxgloveOut, McapOut
 
 LOG_LEVELS = {0: 2, 1: 3, 2: 3, 3: 4, 4: 5, 5: 3}  # FMI status -> foxglove.LogLevel
 WALL_CHUNK_SECONDS = 1.0
 ENCODINGS = ("protobuf", "json")
+CHUNKED = True  # protobuf without a live view: mcap_chunks.ChunkWriter (False: the SDK's)
 
 
 def instance_schema(title: str, fields: list[dict[str, str]]) -> dict[str, Any]:
@@ -106,8 +108,11 @@ class McapRecorder:
         compression = setup.get("compression", "lz4")
         chunk_bytes = setup.get("chunk_bytes", 64 * 2**20)
         live = setup.get("live")
-        if binary:  # one SDK context: the file and the live view from the same log call
-            self.outs: list[Any] = [FoxgloveOut(self.path, compression, chunk_bytes, live)]
+        self.chunked = binary and live is None and CHUNKED
+        if self.chunked:  # blocks of messages in one call each (mcap_chunks.py)
+            self.outs: list[Any] = [ChunkWriter(self.path, compression, chunk_bytes)]
+        elif binary:  # one SDK context: the file and the live view from the same log call
+            self.outs = [FoxgloveOut(self.path, compression, chunk_bytes, live)]
         else:  # the live view's server first: a port in use leaves no file behind
             server = [FoxgloveOut(None, compression, chunk_bytes, live)] if live else []
             self.outs = [McapOut(self.path, compression, chunk_bytes), *server]
@@ -163,6 +168,9 @@ class McapRecorder:
         for name, media_type, data in setup.get("attachments", []):
             self.file_out.attach(name, media_type, data)
         self.file_out.flush()
+        if self.chunked:
+            self.layout = RowLayout([channels[0] for channels, *_ in self.topics],
+                                    [coder.size for _, _, _, coder, _ in self.topics])
         self._chunk_t0 = self.start_time
         self._chunk_wall = time.monotonic()
         self.rows_written = 0
@@ -173,6 +181,8 @@ class McapRecorder:
         """`count` rows of values for k = k0 .. k0 + count - 1 (data: flat float64 buffer)."""
         if self.encoding == "json":
             self._rows_json(k0, count, data)
+        elif self.chunked:
+            self._rows_chunked(k0, count, data)
         else:
             self._rows_protobuf(k0, count, data)
         self.rows_written += count
@@ -227,6 +237,38 @@ class McapRecorder:
             if (every and (k % every == 0 or k == last)) or k == 0 or (
                     t - self._chunk_t0 >= threshold):
                 self._after_row(k, t, t_ns, values[r])
+
+    def _rows_chunked(self, k0: int, count: int, data: Any) -> None:
+        """The protobuf rows as blocks of Message records (ChunkWriter.records), cut where
+        _after_row has work (a scene, a chunk to close): the same messages in the same
+        order as one SDK call each."""
+        if not count:
+            return
+        values = np.asarray(data, dtype="<f8") if isinstance(data, list) else np.frombuffer(
+            data, dtype="<f8")
+        values = values.reshape(count, -1)
+        k = np.arange(k0, k0 + count)
+        t = self.start_time + k * self.step  # element by element as start + k * h
+        t_ns = np.rint(t * 1e9).astype(np.uint64)  # = round(t * 1e9), ties to even
+        out = self.file_out
+        records = out.records(self.layout, t_ns, [
+            np.frombuffer(coder.encode(values[:, lo:hi]), np.uint8).reshape(count, coder.size)
+            for _, lo, hi, coder, _ in self.topics])
+        special = k == 0
+        if self.scene is not None:
+            special |= (k % self.scene_every == 0) | (k == self.last_step)
+        threshold = self.chunk_seconds - 0.5 * self.step
+        r = 0
+        while r < count:
+            # the next row after which _after_row has work, from the chunk's start as it is
+            # now (a closed chunk moves it)
+            due = special[r:] | (t[r:] - self._chunk_t0 >= threshold)
+            hits = np.flatnonzero(due)
+            end = r + int(hits[0]) if hits.size else count - 1
+            out.add_records(self.layout, records[r:end + 1], t_ns[r:end + 1])
+            if hits.size:
+                self._after_row(int(k[end]), float(t[end]), int(t_ns[end]), values[end])
+            r = end + 1
 
     def _after_row(self, k: int, t: float, t_ns: int, row: Any) -> None:
         if self.scene is not None and (k % self.scene_every == 0 or k == self.last_step):
