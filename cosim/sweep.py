@@ -26,7 +26,7 @@ from typing import Any, TextIO
 from .errors import CosimError, Interrupted, ScenarioError
 from .scenario import Scenario, with_overrides
 from .study import METRICS, Study, check_study, draw, gain_sets, resolve, sample_assignments
-from .sweep_worker import FmuDelivery, RunTask, run_task
+from .sweep_worker import FmuDelivery, RunTask, run_batch
 
 SCHEDULER_ADDRESS = re.compile(r"^([a-z]+://)?(\[[0-9a-fA-F:]+\]|[^\s:/\[\]]+):\d{1,5}$")
 # A task that raises (outside its run: a run's own failure is a row) is tried again this many
@@ -265,6 +265,23 @@ def connect(scheduler: str | None, workers: int | None, say: Callable[[str], Non
     return Client(cluster), cluster
 
 
+MAX_BATCH = 8  # runs per Dask task, at most
+TASKS_PER_WORKER = 8  # at least this many tasks per worker (balance, progress)
+
+
+def batch_size(plan: Plan, runs: int, workers: int) -> int:
+    """Runs per Dask task: one for pythonfmu FMUs (1-2 s a run: the task's 4 ms do not
+    matter, and the progress bar moves run by run); for native ones up to MAX_BATCH, keeping
+    TASKS_PER_WORKER tasks per worker so that the workers stay evenly busy to the end."""
+    from .fmu import FmuArchive
+
+    tools = {(FmuArchive.open(path).model_description.generationTool or "")
+             for path in plan.fmu_files.values()}
+    if any(tool.lower().startswith("pythonfmu") for tool in tools):
+        return 1
+    return max(1, min(MAX_BATCH, runs // (max(1, workers) * TASKS_PER_WORKER)))
+
+
 def _failed_row(task: RunTask, message: str) -> dict[str, Any]:
     return {"sample": task.sample, "gains": task.gains, **task.values, "status": "failed",
             "message": message, "wall_time": math.nan, "run_key": task.key}
@@ -288,18 +305,22 @@ def execute(plan: Plan, results: ResultsFile, scheduler: str | None = None,
     futures = {}
     try:
         client.register_plugin(FmuDelivery(blobs), name=plugin_name)
-        for i, task in enumerate(todo):
-            future = client.submit(run_task, task, key=f"fivebar-run-{i}-{task.key}",
+        size = batch_size(plan, len(todo), len(client.scheduler_info().get("workers", {})))
+        for i in range(0, len(todo), size):
+            batch = todo[i:i + size]
+            future = client.submit(run_batch, batch, key=f"fivebar-runs-{i}-{batch[0].key}",
                                    retries=RETRIES, pure=False)
-            futures[future] = task
+            futures[future] = batch
         for future in as_completed(futures):
-            task = futures[future]
+            batch = futures[future]
             try:
-                row = future.result()
+                rows = future.result()
             except Exception as exc:  # noqa: BLE001 - e.g. KilledWorker after the retries
-                row = _failed_row(task, f"the task was lost: {type(exc).__name__}: {exc}")
-            results.add(row)
-            bar.update(row["status"] != "ok")
+                rows = [_failed_row(task, f"the task was lost: {type(exc).__name__}: {exc}")
+                        for task in batch]
+            for row in rows:
+                results.add(row)
+                bar.update(row["status"] != "ok")
     except KeyboardInterrupt:
         raise Interrupted(f"interrupted after {bar.done} of {len(todo)} runs; the results so "
                           f"far are in {results.path}, and `--resume` runs the rest") from None

@@ -1,4 +1,5 @@
-"""What runs on a Dask worker for `fivebar sweep`: one task = one co-simulation run.
+"""What runs on a Dask worker for `fivebar sweep`: one task = one co-simulation run, or a
+batch of several short ones (`run_batch`).
 
 The FMUs travel as bytes inside a Dask worker plugin (`FmuDelivery`), which the scheduler keeps
 and hands to every worker that joins, also to one that replaces a lost worker; each worker
@@ -117,6 +118,13 @@ def run_task(task: RunTask) -> dict[str, Any]:
     row["wall_time"] = answer.get("wall_time", time.perf_counter() - started)
     row["run_key"] = task.key
     return row
+
+
+def run_batch(tasks: list[RunTask]) -> list[dict[str, Any]]:
+    """A Dask task of several runs (short native runs: a Dask task costs about 4 ms, a 20 s
+    native run 33 ms): each run as run_task does it, so each one's failure, even a crash of
+    its process, is its own row."""
+    return [run_task(task) for task in tasks]
 
 
 class ChildDied(Exception):

@@ -39,6 +39,10 @@ def warm_imports() -> None:
 
     from . import recorder  # noqa: F401  (mcap, the scene)
     try:
+        import lz4.frame  # noqa: F401  (the block writer's chunks)
+    except ImportError:
+        pass
+    try:
         import foxglove  # noqa: F401
         import foxglove.mcap  # noqa: F401
         import foxglove.messages  # noqa: F401
