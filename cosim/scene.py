@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import json
 import math
+import struct
 from collections import deque
 from dataclasses import dataclass
 
@@ -72,14 +73,108 @@ def _entity(entity_id: str, t_ns: int, lines=(), spheres=()) -> dict:
             "lines": list(lines), "triangles": [], "texts": [], "models": []}
 
 
+# ----------------------------------------------------------------------------- protobuf by hand
+# foxglove.SceneUpdate written field by field as the SDK's encoder (prost) writes it: fields
+# in number order, zero scalars and empty strings and lists left out, a present message
+# always written (even empty). The SDK's typed messages cost a Python object per point and
+# per primitive, 100 us a scene, which made /scene the writer's largest cost (a test compares
+# the bytes with the SDK's, scene for scene).
+_DOUBLE = struct.Struct("<d")
+
+
+def _varint(value: int) -> bytes:
+    if value < len(_VARINTS):
+        return _VARINTS[value]
+    out = bytearray()
+    while value >= 0x80:
+        out.append(value & 0x7F | 0x80)
+        value >>= 7
+    out.append(value)
+    return bytes(out)
+
+
+def _varint_slow(value: int) -> bytes:
+    out = bytearray()
+    while value >= 0x80:
+        out.append(value & 0x7F | 0x80)
+        value >>= 7
+    out.append(value)
+    return bytes(out)
+
+
+_VARINTS = [_varint_slow(n) for n in range(1 << 14)]  # every length of a scene's fields
+_XY = struct.Struct("<BdBd")  # x (field 1) and y (field 2) of a Vector3 / Point3, z = 0
+
+
+def _sub(number: int, body: bytes) -> bytes:
+    """A length-delimited field (a message or a string), field number < 16."""
+    return _TAGS[number] + _varint(len(body)) + body
+
+
+_TAGS = [bytes((n << 3 | 2,)) for n in range(16)]
+
+
+def _dbl(number: int, value: float) -> bytes:
+    return b"" if value == 0.0 else bytes((number << 3 | 1,)) + _DOUBLE.pack(value)
+
+
+def _xyz(x: float, y: float, z: float = 0.0) -> bytes:  # Vector3, Point3
+    if z == 0.0 and x != 0.0 and y != 0.0:  # the usual point: one pack
+        return _XY.pack(0x09, x, 0x11, y)
+    return _dbl(1, x) + _dbl(2, y) + _dbl(3, z)
+
+
+def _time_body(t_ns: int) -> bytes:  # Timestamp / Duration: seconds 1, nanos 2
+    sec, nsec = divmod(t_ns, 1_000_000_000)
+    return (b"\x08" + _varint(sec) if sec else b"") + (b"\x10" + _varint(nsec) if nsec else b"")
+
+
+def _color(c: dict) -> bytes:
+    return _dbl(1, c["r"]) + _dbl(2, c["g"]) + _dbl(3, c["b"]) + _dbl(4, c["a"])
+
+
+_UPRIGHT = _sub(2, _dbl(4, 1.0))  # Pose.orientation = (0, 0, 0, 1)
+_IDENTITY = _sub(1, b"") + _UPRIGHT  # Pose body: position (0, 0, 0), upright
+_FOREVER = _sub(4, b"")  # SceneEntity.lifetime = Duration(0, 0)
+_FRAME = _sub(2, FRAME.encode())
+
+
+def _pb_sphere(x: float, y: float, size_color: bytes) -> bytes:
+    """SceneEntity.spheres (9): a SpherePrimitive; size_color: its size and colour fields
+    (`_size_color`)."""
+    if x != 0.0 and y != 0.0:  # the usual sphere: the pose's lengths are fixed
+        body = b"\x0a\x1f\x0a\x12" + _XY.pack(0x09, x, 0x11, y) + _UPRIGHT + size_color
+        return b"\x4a" + _varint(len(body)) + body
+    return _sub(9, _sub(1, _sub(1, _xyz(x, y)) + _UPRIGHT) + size_color)
+
+
+def _size_color(d: float, color: bytes) -> bytes:
+    return _sub(2, _xyz(d, d, d)) + _sub(3, color)
+
+
+def _pb_line(kind: int, points: bytes, color: bytes, thickness: float) -> bytes:
+    """SceneEntity.lines (11): a LinePrimitive; points: its encoded points (field 5)."""
+    return _sub(11, (b"\x08" + _varint(kind) if kind else b"") + _sub(2, _IDENTITY)
+                + _dbl(3, thickness) + points + _sub(6, color))
+
+
+def _pb_point(x: float, y: float) -> bytes:
+    if x != 0.0 and y != 0.0:
+        return b"\x2a\x12" + _XY.pack(0x09, x, 0x11, y)
+    return _sub(5, _xyz(x, y))
+
+
 class FiveBarScene:
     """Builds one SceneUpdate per call from the joint angles (absolute, from the x axis);
     `encoding` is "json" or "protobuf"."""
+
+    sdk = False  # protobuf through the SDK's typed messages (the reference for the test)
 
     def __init__(self, geometry: Geometry, trace_points: int = 200,
                  encoding: str = "json") -> None:
         self.g = geometry
         self.protobuf = encoding == "protobuf"
+        self.sdk = self.sdk  # fixed for this scene's life
         self.trace: deque = deque(maxlen=trace_points)
         size = geometry.l11 + geometry.l12
         self.link_width = 0.02 * size
@@ -89,8 +184,21 @@ class FiveBarScene:
             n, cx, cy, r = 96, geometry.center_x, geometry.center_y, geometry.radius
             circle = [(cx + r * math.cos(2 * math.pi * i / n),
                        cy + r * math.sin(2 * math.pi * i / n)) for i in range(n)]
-            self._circle = (_pb_points(circle) if self.protobuf else
-                            "[" + ",".join(_drawn(x, y) for x, y in circle) + "]")
+            if not self.protobuf:
+                self._circle = "[" + ",".join(_drawn(x, y) for x, y in circle) + "]"
+            elif self.sdk:
+                self._circle = _pb_points(circle)
+            else:
+                self._circle = b"".join(_pb_point(x, y) for x, y in circle)
+        if self.protobuf and not self.sdk:
+            w, j = self.link_width, self.joint_size
+            self._colors = [_color(c) for c in CHAIN_COLORS]
+            self._joint, self._tip = _color(JOINT_COLOR), _color(TRACE_COLOR)
+            self._ref_color = _color(REFERENCE_COLOR)
+            self._circle_line = None if self._circle is None else _pb_line(
+                LINE_LOOP, self._circle, self._ref_color, 0.3 * w)
+            self._spheres = (_size_color(j, self._joint), _size_color(0.8 * j, self._tip),
+                             _size_color(0.5 * j, self._ref_color))
 
     def update(self, t_ns: int, th11: float, th21: float, th12: float, th22: float,
                ref: tuple[float, float] | None = None) -> bytes:
@@ -104,6 +212,9 @@ class FiveBarScene:
             return b""
         chains = ([(b1x, 0.0), (a1x, a1y), (ex, ey)], [(b2x, 0.0), (a2x, a2y), (e2x, e2y)])
         joints = [(b1x, 0.0), (b2x, 0.0), (a1x, a1y), (a2x, a2y)]
+        if self.protobuf and not self.sdk:
+            self.trace.append(_pb_point(ex, ey))
+            return self._protobuf_bytes(t_ns, chains, joints, (ex, ey), ref)
         if self.protobuf:
             self.trace.append(_pb.Point3(x=ex, y=ey, z=0.0))
             return self._protobuf(t_ns, chains, joints, (ex, ey), ref)
@@ -129,6 +240,28 @@ class FiveBarScene:
         if self._circle is not None:
             text = text.replace(f'"{_CIRCLE}"', self._circle, 1)
         return text.encode()
+
+    def _protobuf_bytes(self, t_ns, chains, joints, tip, ref) -> bytes:
+        """The entities of `_protobuf`, encoded by hand (the same bytes)."""
+        w = self.link_width
+        joint, tip_sphere, ref_sphere = self._spheres
+        head = _sub(1, _time_body(t_ns)) + _FRAME
+
+        def entity(entity_id: bytes, body: bytes) -> bytes:
+            return _sub(2, head + entity_id + _FOREVER + body)  # SceneUpdate.entities
+
+        mechanism = (b"".join(_pb_sphere(x, y, joint) for x, y in joints)
+                     + _pb_sphere(tip[0], tip[1], tip_sphere)
+                     + b"".join(_pb_line(LINE_STRIP, b"".join(_pb_point(x, y) for x, y in c),
+                                         color, w)
+                                for c, color in zip(chains, self._colors, strict=True)))
+        out = (entity(b"\x1a\x09mechanism", mechanism)
+               + entity(b"\x1a\x05trace", _pb_line(LINE_STRIP, b"".join(self.trace),
+                                                      self._tip, 0.3 * w)))
+        if self._circle_line is not None:
+            spheres = b"" if ref is None else _pb_sphere(ref[0], ref[1], ref_sphere)
+            out += entity(b"\x1a\x09reference", spheres + self._circle_line)
+        return out
 
     def _protobuf(self, t_ns, chains, joints, tip, ref) -> bytes:
         """The same entities as `_json`, as the SDK's typed messages (the constant parts,

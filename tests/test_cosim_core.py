@@ -156,21 +156,25 @@ def test_a_core_that_cannot_be_built_leaves_the_run_to_the_python_loop(
 
 def test_the_block_writer_writes_the_messages_the_sdk_writer_writes(native_dir, tmp_path,  # noqa: F811
                                                                      monkeypatch) -> None:
-    """The protobuf log written a block of messages at a time (mcap_chunks.ChunkWriter) and
-    one SDK call per message: the same messages in the same order (topics, times,
+    """The protobuf log written a block of messages at a time (mcap_chunks.ChunkWriter), its
+    scenes encoded by hand, and as before, one SDK call per message and the scenes built
+    from the SDK's typed messages: the same messages in the same order (topics, times,
     sequences, bytes), the same chunks, the same statistics; and the seeking reader finds
     its summary."""
     from mcap.reader import make_reader
 
     from cosim.observers import recorder
+    from cosim.scene import FiveBarScene
 
     files = {}
     for chunked in (True, False):
         monkeypatch.setattr(recorder, "CHUNKED", chunked)
+        monkeypatch.setattr(FiveBarScene, "sdk", not chunked)
         files[chunked] = one_run(native_dir, tmp_path / f"{chunked}.mcap", "auto", 1.3,
                                  ["controller.fault_time=1.2"])
         assert files[chunked]["steps"] == 1200  # a failed run: its log lines, its end
     assert files[True]["messages"] == files[False]["messages"]
+    assert sum(m[0] == "/scene" for m in files[True]["messages"]) == 1 + 1200 // 40
     summaries = {}
     for chunked in (True, False):
         with open(tmp_path / f"{chunked}.mcap", "rb") as f:
