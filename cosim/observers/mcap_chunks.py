@@ -66,7 +66,6 @@ class ChunkWriter:
         self.chunk_bytes = chunk_bytes
         self._file = open(path, "wb")  # noqa: SIM115 - closed in finish()
         self._pos = 0
-        self._crc = 0  # of the data section, as it is written
         self._write(MAGIC + _record(OP_HEADER, _str("") + _str("fivebar-cosim")))
         self._schemas: dict[tuple[str, str], tuple[int, bytes]] = {}
         self._pending: list[tuple[str, tuple[str, str, bytes], str, dict[str, str]]] = []
@@ -195,7 +194,10 @@ class ChunkWriter:
 
     def finish(self) -> None:
         self._close_chunk()
-        self._write(_record(OP_DATA_END, struct.pack("<I", self._crc)))
+        # data_section_crc 0, "not available" (as the mcap package's writer leaves it): the
+        # chunks carry their own CRCs, and a CRC over the whole file would cost the writer
+        # a pass over every byte it writes
+        self._write(_record(OP_DATA_END, struct.pack("<I", 0)))
         summary_start = self._pos
         groups: list[tuple[int, int, int]] = []
 
@@ -226,7 +228,6 @@ class ChunkWriter:
     def _write(self, data: bytes) -> None:
         self._file.write(data)
         self._pos += len(data)
-        self._crc = zlib.crc32(data, self._crc)
 
     def _times(self, first: int, last: int) -> None:
         self._chunk_start = first if self._chunk_start is None else min(self._chunk_start,
