@@ -114,6 +114,9 @@ def main() -> None:
     parser.add_argument("--stop-time", type=float, default=2.0)
     parser.add_argument("--repeats", type=int, default=2)
     parser.add_argument("--loop-only", choices=KINDS, help=argparse.SUPPRESS)
+    parser.add_argument("--kinds", nargs="+", choices=KINDS, default=list(KINDS),
+                        help="the FMUs to measure (e.g. --kinds native --samples 200 "
+                             "--stop-time 20: the native study of issue 19)")
     args = parser.parse_args()
     if args.loop_only:
         plan = shortened(args.samples, args.stop_time, fmu_dir_of(args.loop_only))
@@ -123,13 +126,14 @@ def main() -> None:
     from distributed import Client, LocalCluster
 
     logging.getLogger("distributed").setLevel(logging.ERROR)
-    plans = {kind: shortened(args.samples, args.stop_time, fmu_dir_of(kind)) for kind in KINDS}
-    n = len(plans["pythonfmu"].tasks)
+    kinds = tuple(args.kinds)
+    plans = {kind: shortened(args.samples, args.stop_time, fmu_dir_of(kind)) for kind in kinds}
+    n = len(plans[kinds[0]].tasks)
     print(f"study: {STUDY.name}, {n} runs of {args.stop_time:g} s (designed gains); load "
           f"average before: {os.getloadavg()[0]:.2f} on {os.cpu_count()} cores (other "
           "processes' load takes cores from the workers)")
     configurations = ("loop", "1 worker", "2 workers")
-    times = {(k, c): [] for k in KINDS for c in configurations}
+    times = {(k, c): [] for k in kinds for c in configurations}
     start_up = {}
     overhead_noop = 0.0
     with tempfile.TemporaryDirectory() as tmp:
@@ -166,7 +170,7 @@ def main() -> None:
     for (kind, name), t in best.items():
         print(f"{kind:<11}{name:<14}{t:>9.2f}{n / t:>9.2f}{t / n:>8.3f}   "
               f"({statistics.median(times[kind, name]):.2f})")
-    for kind in KINDS:
+    for kind in kinds:
         speedup = best[kind, "1 worker"] / best[kind, "2 workers"]
         run_time = best[kind, "loop"] / n
         outside = min(OUTSIDE_RUNS[kind])
@@ -175,9 +179,10 @@ def main() -> None:
               f"on 1 worker (study's wall time - its runs' wall times) {outside * 1e3:.1f} ms "
               f"= {100 * outside / run_time:.1f} % of a {args.stop_time:g} s run "
               f"({run_time * 1e3:.0f} ms in the loop; target < 5 %)")
-    py_run = best["pythonfmu", "loop"] / n
+    kind = kinds[0]
     print(f"overhead per task, Dask alone (a task doing nothing, 1 worker): "
-          f"{overhead_noop * 1e3:.2f} ms = {100 * overhead_noop / py_run:.2f} % of a pythonfmu "
+          f"{overhead_noop * 1e3:.2f} ms = "
+          f"{100 * overhead_noop / (best[kind, 'loop'] / n):.2f} % of a {kind} "
           f"{args.stop_time:g} s run")
 
 

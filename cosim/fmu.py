@@ -106,6 +106,14 @@ class FmuArchive:
                 "scenario file's folder), or fix the path in the scenario"
             )
         try:
+            st = path.stat()
+            key = (str(path), st.st_dev, st.st_ino, st.st_size, st.st_mtime_ns,
+                   wanted_resources)
+        except OSError:
+            key = None
+        if key in _OPENED:  # a study's runs open the same files again and again
+            return _OPENED[key]
+        try:
             data = path.read_bytes()
         except OSError as exc:
             raise FmuArchiveError(f"{path}: cannot read the FMU: {exc.strerror}") from None
@@ -133,8 +141,21 @@ class FmuArchive:
                 f"{path}: the master runs FMI 2.0 co-simulation FMUs; this one is FMI "
                 f"{md.fmiVersion}{'' if md.coSimulation else ' without co-simulation'}"
             )
-        return cls(path=path, sha256=hashlib.sha256(data).hexdigest(), model_description=md,
-                   variables={v.name: v for v in md.modelVariables}, resources=resources)
+        archive = cls(path=path, sha256=hashlib.sha256(data).hexdigest(), model_description=md,
+                      variables={v.name: v for v in md.modelVariables}, resources=resources)
+        if key is not None:
+            while len(_OPENED) >= OPENED_KEPT:
+                _OPENED.pop(next(iter(_OPENED)))
+            _OPENED[key] = archive
+        return archive
+
+
+# archives checked and described in this process, by file identity (path, device, inode,
+# size, modification time): the same unchanged file is read, CRC-checked and validated once
+# (8-40 ms), which a study's child process would otherwise pay on every run. Extraction
+# checks the entries again (Slave.load), so a file changed in between is still caught.
+OPENED_KEPT = 32
+_OPENED: dict[tuple, FmuArchive] = {}
 
 
 class Slave:

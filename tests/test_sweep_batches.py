@@ -48,3 +48,23 @@ def test_native_runs_are_batched_and_pythonfmu_runs_are_not(native_dir, fmu_dir)
     assert sweep.batch_size(native, 32, 2) == 2  # still 8 tasks per worker
     assert sweep.batch_size(native, 6, 2) == 1
     assert sweep.batch_size(python, 200, 2) == 1
+
+
+def test_an_unchanged_fmu_is_read_once_and_a_changed_one_again(fmu_dir, tmp_path) -> None:
+    """A study opens the same FMU files for every run: read, checked and validated once per
+    process while the file is unchanged; a file written anew under the same name is read
+    again (its hash is the new file's)."""
+    import hashlib
+    import shutil
+
+    from cosim.fmu import FmuArchive
+
+    path = tmp_path / "FiveBarPlant.fmu"
+    shutil.copy2(fmu_dir / "FiveBarPlant.fmu", path)
+    first = FmuArchive.open(path)
+    assert FmuArchive.open(path) is first
+    data = path.read_bytes() + b"\0"  # a zip with one byte of trailing garbage
+    path.unlink()
+    path.write_bytes(data)
+    again = FmuArchive.open(path)
+    assert again is not first and again.sha256 == hashlib.sha256(data).hexdigest()
