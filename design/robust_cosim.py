@@ -63,21 +63,26 @@ def native_fmu_dir() -> Path:
 
 
 class _FourValues(Observer):
-    """What MemoryRecorder does for the four RECORDED variables, without its generator per
-    step (a fifth of a run's time went to it)."""
+    """What MemoryRecorder does for the four RECORDED variables: t and their columns of each
+    block of points (the master's compiled core hands them over many steps at a time)."""
 
     def __init__(self) -> None:
-        self.rows: list[tuple[float, float, float, float, float]] = []
+        self.blocks: list[np.ndarray] = []
 
     def simulation_initialized(self, execution) -> None:
         alg = execution.algorithm
-        (self._a, self._i), (self._b, self._j), (self._c, self._k), (self._d, self._m) = [
-            (alg.values[n.split(".")[0]], alg.index[n.split(".")[0]][n.split(".")[1]])
-            for n in RECORDED]
+        self._columns = [alg.offsets[n.split(".")[0]] + alg.index[n.split(".")[0]][n.split(".")[1]]
+                         for n in RECORDED]
 
-    def step_complete(self, k: int, t: float) -> None:
-        self.rows.append((t, self._a[self._i], self._b[self._j], self._c[self._k],
-                          self._d[self._m]))
+    def steps_complete(self, k0: int, t: np.ndarray, rows: np.ndarray) -> None:
+        block = np.empty((len(t), 1 + len(self._columns)))
+        block[:, 0] = t
+        block[:, 1:] = rows[:, self._columns]
+        self.blocks.append(block)
+
+    @property
+    def rows(self) -> np.ndarray:
+        return np.concatenate(self.blocks) if self.blocks else np.empty((0, 5))
 
 
 def _assignments(kp: np.ndarray, kv: np.ndarray, plant: dict[str, float],
