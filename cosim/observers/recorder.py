@@ -257,18 +257,29 @@ class McapRecorder:
         special = k == 0
         if self.scene is not None:
             special |= (k % self.scene_every == 0) | (k == self.last_step)
+        marks = np.flatnonzero(special).tolist()  # rows with a scene (or t_0)
         threshold = self.chunk_seconds - 0.5 * self.step
-        r = 0
+
+        def next_close(r: int) -> int:
+            """The first row from r at which a chunk closes, from the chunk's start as it is
+            now (count: none in this batch)."""
+            late = np.flatnonzero(t[r:] - self._chunk_t0 >= threshold)
+            return r + int(late[0]) if late.size else count
+
+        close, m, r = next_close(0), 0, 0
         while r < count:
-            # the next row after which _after_row has work, from the chunk's start as it is
-            # now (a closed chunk moves it)
-            due = special[r:] | (t[r:] - self._chunk_t0 >= threshold)
-            hits = np.flatnonzero(due)
-            end = r + int(hits[0]) if hits.size else count - 1
+            while m < len(marks) and marks[m] < r:
+                m += 1
+            end = min(close, marks[m] if m < len(marks) else count)
+            if end >= count:
+                out.add_records(self.layout, records[r:], t_ns[r:])
+                break
             out.add_records(self.layout, records[r:end + 1], t_ns[r:end + 1])
-            if hits.size:
-                self._after_row(int(k[end]), float(t[end]), int(t_ns[end]), values[end])
+            chunk_t0 = self._chunk_t0
+            self._after_row(int(k[end]), float(t[end]), int(t_ns[end]), values[end])
             r = end + 1
+            if end == close or self._chunk_t0 != chunk_t0:  # a chunk closed: from its end
+                close = next_close(r)
 
     def _after_row(self, k: int, t: float, t_ns: int, row: Any) -> None:
         if self.scene is not None and (k % self.scene_every == 0 or k == self.last_step):
