@@ -23,7 +23,7 @@ import tempfile
 from collections.abc import Callable
 from pathlib import Path
 
-from .errors import CosimError
+from .errors import CosimError, MissingToolError
 
 PROJECT = Path(__file__).resolve().parents[1]
 FMU_NAMES = ("FiveBarPlant.fmu", "FiveBarController.fmu")
@@ -82,17 +82,22 @@ def cache_key(native: bool = False) -> str:
     from fmu_src.build import source_digest
 
     build_steps = b"".join((PROJECT / "fmu_src" / name).read_bytes()
-                           for name in ("build.py", "exit_fix.py"))
+                           for name in ("build.py", "exit_fix.py", "wrapper_guard.py",
+                                        "wrapper_guard.c"))
     parts = [source_digest(), hashlib.sha256(build_steps).hexdigest(),
              design_sources_digest(), " ".join(DEMO_DESIGN), _tool_versions()]
     if native:
-        from fmu_src.native.build import find_compiler, sources_digest
+        from fmu_src.native.build import NoCompilerError, compiler_command, sources_digest
 
-        parts += [sources_digest(), str(find_compiler())]
+        try:
+            compiler = " ".join(compiler_command())
+        except NoCompilerError:  # said when the build is tried
+            compiler = "none"
+        parts += [sources_digest(), compiler]
     return hashlib.sha256("\n".join(parts).encode()).hexdigest()[:16]
 
 
-# The design the demo and the cache write into the controller (README, "Design"): the sound
+# The design the demo and the cache write into the controller (docs/design.md): the sound
 # Lyapunov synthesis with decay rate 1.5 1/s and |u_k| <= 10 rad/s^2 for the paper's initial
 # error. Theorem 1's structured Lyapunov matrix caps any certified decay rate below 1, so its
 # gains could not beat the paper's baseline (decay rate 1), and on the paper's box its Finsler
@@ -126,7 +131,7 @@ def _build(native: bool, out: Path) -> list[Path]:
     try:
         return build_native_fmus(out)
     except NoCompilerError as exc:
-        raise CosimError(str(exc)) from None
+        raise MissingToolError(str(exc)) from None
 
 
 def ensure_fmus(say: Callable[[str], None] = print, native: bool = False) -> Path:
@@ -137,6 +142,13 @@ def ensure_fmus(say: Callable[[str], None] = print, native: bool = False) -> Pat
     target = root / f"{'native-' if native else ''}fmus-{cache_key(native)}"
     if all((target / n).is_file() for n in FMU_NAMES):
         return target
+    if native:  # no compiler: say so in one line before anything is built
+        from fmu_src.native.build import NoCompilerError, compiler_command
+
+        try:
+            compiler_command()
+        except NoCompilerError as exc:
+            raise MissingToolError(str(exc)) from None
     root.mkdir(parents=True, exist_ok=True)
     say(f"building the {kind}FMUs for this checkout into the cache {target} (once per source "
         "version)")
@@ -163,3 +175,43 @@ def ensure_fmus(say: Callable[[str], None] = print, native: bool = False) -> Pat
         if staging.exists():
             shutil.rmtree(staging, ignore_errors=True)
     return target
+
+
+# ---------------------------------------------------------------------------- sweep-fmus/
+# A sweep worker keeps the FMUs a study sends it in <cache root>/sweep-fmus/<sha256>.fmu
+# (cosim/sweep_worker.py), one file per FMU version: every changed design or build adds one
+# (1-2 MB each). Trimmed whenever a new one is written: an FMU is kept while any of the
+# SWEEP_FMUS_KEPT most recently delivered ones, or while delivered in the last
+# SWEEP_FMUS_IN_USE_DAYS (a study that is running now has its FMUs delivered at its start,
+# which refreshes their time); the others, and any unused for SWEEP_FMUS_MAX_AGE_DAYS, go.
+SWEEP_FMUS_KEPT = 32
+SWEEP_FMUS_IN_USE_DAYS = 1.0
+SWEEP_FMUS_MAX_AGE_DAYS = 30.0
+DAY = 86400.0
+
+
+def trim_sweep_fmus(directory: Path, now: float | None = None) -> list[Path]:
+    """Apply the rule above to `directory` (a sweep worker's FMU cache); also removes the
+    temporary files of writes that were killed (`.fmu-*`, over an hour old). Returns what
+    was removed."""
+    import time
+
+    now = time.time() if now is None else now
+    removed: list[Path] = []
+    try:
+        entries = [(p, p.stat().st_mtime) for p in directory.iterdir() if p.is_file()]
+    except OSError:
+        return removed
+    fmus = sorted(((p, t) for p, t in entries if p.suffix == ".fmu"
+                   and not p.name.startswith(".")), key=lambda e: -e[1])
+    for rank, (path, used) in enumerate(fmus):
+        age = (now - used) / DAY
+        if age > SWEEP_FMUS_MAX_AGE_DAYS or (rank >= SWEEP_FMUS_KEPT
+                                             and age > SWEEP_FMUS_IN_USE_DAYS):
+            removed.append(path)
+    removed += [p for p, t in entries if p.name.startswith(".fmu-") and now - t > 3600]
+    for path in removed:
+        with contextlib.suppress(OSError):
+            path.unlink()
+    return removed
+

@@ -24,6 +24,9 @@ def say(message: str) -> None:
 
 # ---------------------------------------------------------------------------- build / design
 def _cmd_build(args: argparse.Namespace) -> int:
+    from .output_paths import check_output_dir
+
+    check_output_dir(Path(args.out), "--out")
     if args.native:
         return _build_native(Path(args.out))
     from fmu_src.build import build_fmus
@@ -77,7 +80,10 @@ def _scenario_from_args(args: argparse.Namespace, stack: contextlib.ExitStack | 
         if fmu_dir is not None:
             raise ScenarioError(f"--fmu-dir does not apply to {path}: an SSP file carries "
                                 "its FMUs")
-        into = Path(stack.enter_context(tempfile.TemporaryDirectory(prefix="fivebar-ssp-")))
+        from .fmu import run_dir  # removed by the next run if this one is killed
+
+        into = Path(stack.enter_context(tempfile.TemporaryDirectory(prefix="fivebar-ssp-",
+                                                                    dir=run_dir())))
         return with_overrides(read_ssp(path, into, args.stop_time, args.step), args.set,
                               args.stop_time, args.step)
 
@@ -106,7 +112,7 @@ def _run(args: argparse.Namespace, stack: contextlib.ExitStack) -> int:
     out = None if args.no_log else Path(args.out)
     live = _live_options(args)
     if out is not None:
-        check_out_path(out)
+        check_out_path(out, inputs=(Path(args.scenario),) if args.scenario else ())
     # the writer process boots while the scenario loads (and, for the shipped scenario, its
     # FMUs are checked in the cache): its start-up then costs the run nothing
     writer = start_writer(out, inline=args.inline_log)
@@ -137,10 +143,12 @@ def _run(args: argparse.Namespace, stack: contextlib.ExitStack) -> int:
 
 
 def _live_options(args: argparse.Namespace) -> dict | None:
-    """--live [--port P] [--live-rate R], checked before anything runs."""
+    """--live [--host H] [--port P] [--live-rate R], checked before anything runs."""
+    from .observers.live import DEFAULT_HOST, DEFAULT_PORT, check_address, is_loopback
+
     if not args.live:
-        given = [flag for flag, value in (("--port", args.port), ("--live-rate", args.live_rate))
-                 if value is not None]
+        given = [flag for flag, value in (("--host", args.host), ("--port", args.port),
+                                          ("--live-rate", args.live_rate)) if value is not None]
         if given:
             raise ScenarioError(f"{' and '.join(given)} {'is' if len(given) == 1 else 'are'} "
                                 "for the live view only: add --live")
@@ -154,46 +162,54 @@ def _live_options(args: argparse.Namespace) -> dict | None:
     if not (args.live_rate >= 0 and args.live_rate < float("inf")):
         raise ScenarioError(f"--live-rate {args.live_rate:g}: give a multiple of real time "
                             ">= 0 (1: real time, 0: as fast as the run goes)")
-    port = 8765 if args.port is None else args.port
+    port = DEFAULT_PORT if args.port is None else args.port
     if not 0 <= port <= 65535:
         raise ScenarioError(f"--port {port}: give a TCP port 0..65535 (0: any free port)")
-    if port:
-        import socket
-
-        with socket.socket() as probe:  # taken now: say so before anything runs
-            try:
-                probe.bind(("127.0.0.1", port))
-            except OSError as exc:
-                raise ScenarioError(f"--port {port}: 127.0.0.1:{port} is not free "
-                                    f"({exc.strerror}); pass another --port, or --port 0 for "
-                                    "any free one") from None
-    return {"host": "127.0.0.1", "port": port}
+    host = check_address(DEFAULT_HOST if args.host is None else args.host, port)
+    if not is_loopback(host):
+        say(f"warning: --host {args.host}: the live view has no authentication and no "
+            "encryption: anyone who can reach this machine on its port can watch the run; "
+            "use it on a network you trust only")
+    return {"host": host, "port": port}
 
 
 # ---------------------------------------------------------------------------- sweep
 def _cmd_sweep(args: argparse.Namespace) -> int:
+    from .output_paths import check_output_dir, check_output_file
     from .sweep import sweep_main
 
+    # every output, before the study runs (the figures' default folder is beside --out)
+    study, out = (Path(args.study),), Path(args.out)
+    check_output_file(out, "--out", "the results file's name", "results.parquet", study)
+    check_output_dir(Path(args.figures) if args.figures else
+                     out.with_name(out.stem + "-figures"), "--figures", study)
+    if args.log_runs:
+        check_output_dir(Path(args.log_runs), "--log-runs", study)
     return sweep_main(args, say)
 
 
 # ---------------------------------------------------------------------------- export-ssp
 def _cmd_export_ssp(args: argparse.Namespace) -> int:
+    from .output_paths import check_output_file
     from .ssp_export import export_ssp
 
     if Path(args.scenario or "").suffix.lower() == ".ssp":
         raise ScenarioError(f"{args.scenario} is an SSP file already; export-ssp takes a "
                             "scenario TOML file")
+    check_output_file(Path(args.out), "--out", "the archive's file name", "system.ssp",
+                      (Path(args.scenario),) if args.scenario else ())
     # --native: the shipped scenario with the cached, designed native FMUs (as `run --native`)
     scenario = _scenario_from_args(args, verb="exporting")
-    print(f"wrote {export_ssp(scenario, Path(args.out))}")
+    print(f"wrote {export_ssp(scenario, Path(args.out), verbose=args.verbose)}")
     return 0
 
 
 # ---------------------------------------------------------------------------- plot / info
 def _cmd_plot(args: argparse.Namespace) -> int:
+    from .output_paths import check_output_dir
     from .plot import plot_file
 
+    check_output_dir(Path(args.out), "--out", (Path(args.run),))
     written, skipped, notes = plot_file(Path(args.run), Path(args.out))
     for path in written:
         print(f"wrote {path}")
@@ -340,9 +356,12 @@ def make_parser() -> argparse.ArgumentParser:
     run.add_argument("--live", action="store_true",
                      help="also serve the run to the Foxglove app over its WebSocket protocol "
                           "while it runs (the file is still written); prints the URL to open")
+    run.add_argument("--host", metavar="H",
+                     help="address the live view listens on (default 127.0.0.1: this machine "
+                          "only; 0.0.0.0: all its addresses, for a viewer on another machine; "
+                          "the stream is not authenticated)")
     run.add_argument("--port", type=int, metavar="P",
-                     help="TCP port of the live view on 127.0.0.1 (default 8765; 0: any free "
-                          "port)")
+                     help="TCP port of the live view (default 8765; 0: any free port)")
     run.add_argument("--live-rate", type=float, metavar="R",
                      help="pace the live run to R x real time (default 1; 0: not paced)")
     run.add_argument("--allow-large-run", action="store_true",
@@ -363,8 +382,14 @@ def make_parser() -> argparse.ArgumentParser:
                             "local cluster)")
     sweep.add_argument("--workers", type=int, metavar="N",
                        help="worker processes of the local cluster (default: one per core)")
+    sweep.add_argument("--worker-timeout", type=float, default=60.0, metavar="SECONDS",
+                       help="with --scheduler: end the study (rows kept) when the scheduler has "
+                            "had no worker this long (default 60; inf: wait as long as it "
+                            "takes)")
     sweep.add_argument("--resume", action="store_true",
                        help="keep the runs already in --out and run only the others")
+    sweep.add_argument("--overwrite", action="store_true",
+                       help="discard the rows of an existing --out and run the whole study")
     sweep.add_argument("--log-runs", metavar="DIR",
                        help="write every run's MCAP log into DIR (on the worker's machine)")
     sweep.add_argument("--compare", nargs="+", metavar="CONTROLLER.fmu",
@@ -375,6 +400,12 @@ def make_parser() -> argparse.ArgumentParser:
                             "built and designed into the per-user cache")
     sweep.add_argument("--figures", metavar="DIR",
                        help="directory for the figures (default: OUT-figures beside --out)")
+    sweep.add_argument("--oversubscribe", action="store_true",
+                       help="start all --workers even when they are more than the cores")
+    sweep.add_argument("--allow-large-run", action="store_true",
+                       help="start the study even when a run, or the study, is estimated too "
+                            "large (a run: as for `fivebar run`; the study: 2 GB of tasks in "
+                            "memory or a day of run time)")
     sweep.add_argument("--quiet", action="store_true", help="no progress bar")
     sweep.set_defaults(func=_cmd_sweep)
 
@@ -395,6 +426,9 @@ def make_parser() -> argparse.ArgumentParser:
     export.add_argument("--set", action="extend", nargs="+", default=[],
                         metavar="INSTANCE.NAME=VALUE", help="set a parameter, as for run")
     export.add_argument("--fmu-dir", help="directory for the scenario's relative FMU paths")
+    export.add_argument("--verbose", action="store_true",
+                        help="print every line the FMUs log while the system is initialised "
+                             "for its start values")
     export.set_defaults(func=_cmd_export_ssp)
 
     plot = sub.add_parser("plot", help="draw the paper's figures from a run's MCAP file")
@@ -415,12 +449,35 @@ def make_parser() -> argparse.ArgumentParser:
     return parser
 
 
+# options whose value may be a negative number: argparse takes `--step -1e-3` for two options
+# (its test for a negative number misses exponents), so such a value is joined to its option
+NUMBER_OPTIONS = ("--step", "--stop-time", "--live-rate", "--port", "--workers")
+
+
+def _join_negative_numbers(argv: list[str]) -> list[str]:
+    out: list[str] = []
+    for arg in argv:
+        if out and out[-1] in NUMBER_OPTIONS and arg.startswith("-") and _is_number(arg):
+            out[-1] = f"{out[-1]}={arg}"
+        else:
+            out.append(arg)
+    return out
+
+
+def _is_number(text: str) -> bool:
+    try:
+        float(text)
+    except ValueError:
+        return False
+    return True
+
+
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
     try:
         if argv[:1] == ["design"]:  # its options belong to design.cli's own parser
             return _design(argv[1:])
-        args = make_parser().parse_args(argv)
+        args = make_parser().parse_args(_join_negative_numbers(argv))
         return args.func(args)
     except CosimError as exc:
         print(f"error: {exc}", file=sys.stderr)

@@ -12,6 +12,7 @@ from .execution import Execution, RunResult, print_fmu_log
 from .observers import Observer
 from .observers.progress import ProgressBar
 from .observers.summary import SummaryObserver, summary_variables
+from .output_paths import check_output_file
 from .scenario import Scenario
 from .summary import SummarySpec
 from .system import SystemPlan, build_system, open_archives
@@ -20,7 +21,7 @@ if TYPE_CHECKING:  # the log's modules are imported only by runs that log (lean 
     from .observers.mcap_logger import ProcessSink
 
 # Run-size estimates, measured on the paper's system (2 instances, 38 logged values per
-# communication point; README, "Benchmarks"): 13.4 MB of JSON MCAP for 20 001 points, /scene
+# communication point; docs/benchmarks.md): 13.4 MB of JSON MCAP for 20 001 points, /scene
 # included, i.e. 17.6 bytes per logged value and point (protobuf: 7.9 MB, 10.4 bytes);
 # 75 us per step with logging, 70 without, i.e. about 40 us per instance and step.
 LOG_BYTES_PER_VALUE = {"protobuf": 10.4, "json": 17.6}
@@ -36,8 +37,11 @@ class RunOutcome:
     plan: SystemPlan | None = None
     execution: Execution | None = None
     log: Path | None = None  # the log file this run wrote (None: none was written)
-    replaced: bool = False  # it replaced an earlier file of that name
+    replaced: bool = False  # its rename replaced a file of that name (an earlier log, or
+    # another run's written meanwhile)
     log_started: bool = False  # the log file was opened (the run got past set-up)
+    before: tuple[int, ...] | None = None  # identity of the file at --out before the run
+    ours: tuple[int, int] | None = None  # (device, inode) of the file this run wrote
     metrics: dict[str, float] = field(default_factory=dict)  # summary.metric_values
 
 
@@ -64,26 +68,37 @@ def estimate(scenario: Scenario, plan: SystemPlan, log: bool,
             scenario.steps * len(plan.instances) * SECONDS_PER_INSTANCE_STEP)
 
 
+def run_size_problem(scenario: Scenario, plan: SystemPlan, log: bool,
+                     encoding: str = "protobuf") -> tuple[str, bool] | None:
+    """The rule for a run too large to start unasked (`fivebar run`, and every run of a
+    `fivebar sweep` study): None, or (the figures, whether the log is over its limit)."""
+    size, seconds = estimate(scenario, plan, log, encoding)
+    if size <= MAX_LOG_BYTES and seconds <= MAX_RUN_SECONDS:
+        return None
+    log_text = f"write about {_size(size)} of log and " if log else ""
+    return (f"{scenario.steps:,} steps "
+            f"({scenario.stop_time - scenario.start_time:g} s at a step of {scenario.step:g} s) "
+            f"would {log_text}take about {_duration(seconds)} (estimated at "
+            f"{LOG_BYTES_PER_VALUE[encoding]:g} bytes per logged value and step ({encoding}) and "
+            f"{SECONDS_PER_INSTANCE_STEP * 1e6:g} us per instance and step, as measured for the "
+            f"paper's system); the limits are {_size(MAX_LOG_BYTES)} of log and "
+            f"{_duration(MAX_RUN_SECONDS)} of run time", size > MAX_LOG_BYTES)
+
+
 def check_run_size(scenario: Scenario, plan: SystemPlan, log: bool,
                    encoding: str = "protobuf") -> None:
     """Refuse, before anything is loaded, a run whose log or run time would be far beyond
     what anyone runs by accident (e.g. --stop-time 1e6: 670 GB of log)."""
-    size, seconds = estimate(scenario, plan, log, encoding)
-    if size <= MAX_LOG_BYTES and seconds <= MAX_RUN_SECONDS:
+    problem = run_size_problem(scenario, plan, log, encoding)
+    if problem is None:
         return
+    figures, log_too_large = problem
     fixes = ["Take a larger --step or a shorter --stop-time"]
-    if size > MAX_LOG_BYTES:
+    if log_too_large:
         fixes.append("run with --no-log (no log file)")
     fixes.append("or pass --allow-large-run to run it anyway")
-    log_text = f"write about {_size(size)} of log and " if log else ""
-    raise ScenarioError(
-        f"this run is too large to start unasked: {scenario.steps:,} steps "
-        f"({scenario.stop_time - scenario.start_time:g} s at a step of {scenario.step:g} s) "
-        f"would {log_text}take about {_duration(seconds)} (estimated at "
-        f"{LOG_BYTES_PER_VALUE[encoding]:g} bytes per logged value and step ({encoding}) and "
-        f"{SECONDS_PER_INSTANCE_STEP * 1e6:g} us per instance and step, as measured for the "
-        f"paper's system); the limits are {_size(MAX_LOG_BYTES)} of log and "
-        f"{_duration(MAX_RUN_SECONDS)} of run time. {'; '.join(fixes)}")
+    raise ScenarioError(f"this run is too large to start unasked: {figures}. "
+                        f"{'; '.join(fixes)}")
 
 
 def prepare(scenario: Scenario, log: bool = True) -> tuple[SystemPlan, SummarySpec]:
@@ -108,17 +123,9 @@ def cores_available() -> int:
         return os.cpu_count() or 1
 
 
-def check_out_path(out: Path) -> None:
+def check_out_path(out: Path, inputs: tuple[Path, ...] = ()) -> None:
     """The log's file name, checked before anything runs."""
-    out = Path(out)
-    if out.is_dir():
-        raise ScenarioError(f"--out {out} is a directory; give the log's file name, e.g. "
-                            f"--out {out / 'run.mcap'}")
-    for parent in out.parents:
-        if parent.exists():
-            if not parent.is_dir():
-                raise ScenarioError(f"--out {out}: {parent} is a file, not a directory")
-            break
+    check_output_file(Path(out), "--out", "the log's file name", "run.mcap", inputs)
 
 
 def run(scenario: Scenario, out: Path | None, background_log: bool | None = None,
@@ -154,13 +161,13 @@ def run(scenario: Scenario, out: Path | None, background_log: bool | None = None
     summary = SummaryObserver(spec)
     observers: list[Observer] = [summary, *extra_observers]
     logger = None
-    existed = False
+    before = None
     if out is not None:
         from .observers.live import LivePacer
         from .observers.mcap_logger import McapLogger
 
         Path(out).parent.mkdir(parents=True, exist_ok=True)
-        existed = Path(out).exists()
+        before = file_identity(Path(out))
         logger = McapLogger(Path(out), background=background_log,
                             summary_source=lambda: summary.result, encoding=log_encoding,
                             live=live, sink=writer)
@@ -174,9 +181,21 @@ def run(scenario: Scenario, out: Path | None, background_log: bool | None = None
     result = execution.run()
     written = logger.written if logger is not None else None
     return RunOutcome(result, summary.result, plan, execution, log=written,
-                      replaced=existed and written is not None,
+                      replaced=written is not None and logger.replaced,
                       log_started=logger is not None and logger.started,
-                      metrics=summary.metrics)
+                      metrics=summary.metrics, before=before,
+                      ours=logger.file_id if logger is not None else None)
+
+
+def file_identity(path: Path) -> tuple[int, ...] | None:
+    """(device, inode, size, mtime in ns) of the file at `path`, None if there is none: what
+    tells whether another process replaced or changed it while this run ran (another run
+    with the same --out renames its own file over it)."""
+    try:
+        st = os.stat(path)
+    except OSError:
+        return None
+    return st.st_dev, st.st_ino, st.st_size, st.st_mtime_ns
 
 
 def start_writer(out: Path | None, inline: bool = False) -> ProcessSink | None:
@@ -194,6 +213,7 @@ def describe_log(out: Path, outcome: RunOutcome, start_time: float) -> str:
     from .observers.recorder import partial_path
 
     result = outcome.result
+    now = file_identity(Path(out))
     if outcome.log is not None:
         text = f"wrote {out}"
         if result.error is not None:
@@ -202,9 +222,22 @@ def describe_log(out: Path, outcome: RunOutcome, start_time: float) -> str:
             text += (f": the log of this {status} run, communication points t = "
                      f"{start_time:g} .. {result.t_end:.9g} s")
         if outcome.replaced:
-            text += f" (it replaced the earlier {Path(out).name})"
+            text += (f" (it replaced the earlier {Path(out).name})" if outcome.before else
+                     f" (it replaced a {Path(out).name} another process wrote meanwhile)")
+        if outcome.ours is not None and (now is None or now[:2] != outcome.ours):
+            text += ("; but another process has since replaced or removed it: the file "
+                     f"now at {out} is not this run's log")
         return text
-    kept = f"the earlier {out} is unchanged" if Path(out).exists() else "no file was created"
+    # what is at --out now, said only as far as it is known (another run may have written it)
+    if now is not None and now == outcome.before:
+        kept = f"the earlier {out} is unchanged"
+    elif now is not None:
+        kept = (f"{out} was {'replaced' if outcome.before else 'created'} meanwhile by "
+                "another process, not by this run")
+    elif outcome.before is not None:
+        kept = f"the earlier {out} was removed meanwhile by another process"
+    else:
+        kept = "no file was created"
     partial = partial_path(out)
     if outcome.log_started:  # set up, but the writer failed
         where = f"; what was written is in {partial}" if partial.exists() else ""

@@ -9,7 +9,7 @@ with the client, only this package installed.
 
 The run itself happens in a child process of the worker (`python -m cosim.sweep_worker`), one
 per set of FMUs, kept for the worker's life: pythonfmu FMUs of different sources must not
-share a process (their binaries have the same name and STB_GNU_UNIQUE symbols, README "How
+share a process (their binaries have the same name and STB_GNU_UNIQUE symbols, docs/running.md "How
 the master steps"), and an FMU that crashes its process then costs one failed row, not the
 worker. The child reads requests on stdin and answers on a private copy of its stdout (the
 FMUs' own prints go to stderr); it exits when the worker closes the pipe, even when the
@@ -19,6 +19,7 @@ worker is killed.
 from __future__ import annotations
 
 import hashlib
+import math
 import os
 import pickle
 import struct
@@ -50,6 +51,7 @@ class RunTask:
     scenario: Scenario
     fmus: dict[str, str]  # instance: sha256
     log: str | None = None  # an MCAP file to write, on the worker's file system
+    allow_large: bool = False  # --allow-large-run: no size limit for the run (runner.py)
 
 
 # ---------------------------------------------------------------------------- the FMU cache
@@ -65,12 +67,16 @@ def cached_fmu(sha256: str, data: bytes) -> Path:
     if hashlib.sha256(data).hexdigest() != sha256:
         raise RuntimeError(f"the FMU received for {sha256[:16]}... does not have that SHA-256")
     if path.is_file() and hashlib.sha256(path.read_bytes()).hexdigest() == sha256:
+        os.utime(path)  # delivered again: in use (cache.trim_sweep_fmus keeps it)
         return path
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=".fmu-")
     with os.fdopen(fd, "wb") as f:
         f.write(data)
     os.replace(tmp, path)
+    from .cache import trim_sweep_fmus
+
+    trim_sweep_fmus(path.parent)
     return path
 
 
@@ -103,19 +109,20 @@ class FmuDelivery(WorkerPlugin):
 def run_task(task: RunTask) -> dict[str, Any]:
     """The Dask task: the run's row (status "failed" with the message for any failure of the
     run itself; only a lost worker escapes, and is retried by Dask)."""
-    started = time.perf_counter()
     try:
         paths = {inst: delivered_fmu(sha) for inst, sha in task.fmus.items()}
         scenario = replace(task.scenario, instances=tuple(
             replace(spec, fmu=paths[spec.name]) for spec in task.scenario.instances))
         key = tuple(sorted(task.fmus.values()))
-        answer = _child(key).request((scenario, task.assignments, task.log))
+        answer = _child(key).request((scenario, task.assignments, task.log, task.allow_large))
     except Exception as exc:  # noqa: BLE001 - whatever it is, it is this run's failure
         answer = {"status": "failed", "message": f"{type(exc).__name__}: {exc}", "metrics": {}}
     row = {"sample": task.sample, "gains": task.gains, **task.values,
            "status": answer["status"], "message": answer["message"]}
     row.update(answer["metrics"])
-    row["wall_time"] = answer.get("wall_time", time.perf_counter() - started)
+    # the run's own time, measured around it in the child (README "Results"); not this task's,
+    # which also holds the pipe, a child's start and the FMUs' check: NaN when not known
+    row["wall_time"] = answer.get("wall_time", math.nan)
     row["run_key"] = task.key
     return row
 
@@ -206,7 +213,8 @@ def read_message(stream: BinaryIO) -> Any:
     return pickle.loads(data)
 
 
-def execute(scenario: Scenario, assignments: tuple[str, ...], log: str | None) -> dict:
+def execute(scenario: Scenario, assignments: tuple[str, ...], log: str | None,
+            allow_large: bool = False) -> dict:
     """One run, as `fivebar run --set ... [--no-log]` does it: status, message, metrics."""
     from .errors import CosimError
     from .runner import run
@@ -215,7 +223,8 @@ def execute(scenario: Scenario, assignments: tuple[str, ...], log: str | None) -
     started = time.perf_counter()
     try:
         outcome = run(with_overrides(scenario, list(assignments)),
-                      Path(log) if log else None, background_log=False, progress=False)
+                      Path(log) if log else None, background_log=False, progress=False,
+                      allow_large=allow_large)
     except CosimError as exc:  # refused at set-up (a bad value for this sample)
         return {"status": "failed", "message": str(exc), "metrics": {},
                 "wall_time": time.perf_counter() - started}
@@ -235,11 +244,11 @@ def child_main() -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the client's to handle
     while True:
         try:
-            scenario, assignments, log = read_message(requests)
+            scenario, assignments, log, allow_large = read_message(requests)
         except EOFError:  # the worker closed the pipe, or died
             return
         try:
-            answer = execute(scenario, assignments, log)
+            answer = execute(scenario, assignments, log, allow_large)
         except Exception as exc:  # noqa: BLE001 - a bug: this run's row says what it was
             answer = {"status": "failed", "message": f"internal error: {type(exc).__name__}: "
                                                       f"{exc}", "metrics": {}}

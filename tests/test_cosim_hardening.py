@@ -140,7 +140,7 @@ def test_a_run_far_too_large_is_refused_with_the_figures(tmp_path, fmu_dir,
     err = proc.stderr
     assert "1,000,000,000 steps" in err and "395 GB of log" in err and "22.2 h" in err
     assert "--no-log" in err and "--allow-large-run" in err and "larger --step" in err
-    assert not (tmp_path / "big.mcap").exists() and not (tmp_path / "big.partial.mcap").exists()
+    assert sorted(p.name for p in tmp_path.iterdir()) == []  # no log, no partial file
     # the JSON log is estimated at its own size per value
     js = fivebar(*paper(fmu_dir, "--stop-time", "1e6", "--out", "big.mcap", "--log-encoding",
                         "json"), cwd=tmp_path)
@@ -206,11 +206,11 @@ def test_a_setup_error_shows_its_cause_first_and_once(tmp_path, fmu_dir, control
     assert proc.returncode == 1
     lines = proc.stderr.splitlines()
     assert lines[0] == f"error: {cause}"
-    assert lines[1].startswith("  (controller: fmi2GetReal returned fmi2Fatal at t = 0 s during "
+    assert lines[1].startswith("  (controller: fmi2GetReal returned fmi2Error at t = 0 s during "
                                "set-up, in initialisation mode; the run stops here")
     assert len(lines) == 2 and proc.stderr.count("is not finite") == 1
     verbose = fivebar(*args, "--verbose", cwd=tmp_path)
-    assert "Fatal py exception encountered" in verbose.stderr  # the rest, when asked for
+    assert verbose.stderr.count(cause) == 2  # the FMU's own line, as it logged it, too
     assert verbose.stderr.splitlines()[-2] == f"error: {cause}"
 
 
@@ -264,9 +264,9 @@ def test_every_undriven_input_is_warned_once(fmu_dir, controller_fmu) -> None:
         m for i, m in lines if i == "plant" and "tau2" in m)
 
 
-def test_the_readme_scenario_snippet_drives_every_input(fmu_dir, controller_fmu) -> None:
-    text = (ROOT / "README.md").read_text()
-    section = text[text.index("### Scenario files"):text.index("### How the master steps")]
+def test_the_documented_scenario_snippet_drives_every_input(fmu_dir, controller_fmu) -> None:
+    text = (ROOT / "docs" / "running.md").read_text()
+    section = text[text.index("## Scenario files"):text.index("## How the master steps")]
     snippet = re.search(r"```toml\n(.*?)```", section, re.S).group(1)
     data = tomllib.loads(snippet)
     for table in ("scene", "summary"):  # shown empty in the snippet, with their keys named
