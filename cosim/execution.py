@@ -35,9 +35,18 @@ BLOCK_STEPS = 250  # communication points per block of rows handed to the observ
 
 
 def _takes_blocks(observer: Observer) -> bool:
-    """Observers that override steps_complete take blocks of rows; the others are called
-    at every step, with the algorithm's buffer holding that point."""
-    return type(observer).steps_complete is not Observer.steps_complete
+    """An observer whose nearest class (in its MRO) that defines steps_complete or
+    step_complete defines steps_complete takes blocks of rows; one whose nearest defines only
+    step_complete is called at every step, with the algorithm's buffer holding that point
+    (e.g. a subclass of a block observer that acts per step)."""
+    for cls in type(observer).__mro__:
+        if cls is Observer:
+            return True
+        if "steps_complete" in cls.__dict__:  # a class with both takes blocks
+            return True
+        if "step_complete" in cls.__dict__:
+            return False
+    return True
 
 
 @dataclass

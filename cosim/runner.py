@@ -10,6 +10,7 @@ from typing import TYPE_CHECKING
 from .errors import ScenarioError
 from .execution import Execution, RunResult, print_fmu_log
 from .observers import Observer
+from .observers.live import LivePacer  # stdlib only (the log's own modules load when logging)
 from .observers.progress import ProgressBar
 from .observers.summary import SummaryObserver, summary_variables
 from .output_paths import check_output_file
@@ -163,7 +164,6 @@ def run(scenario: Scenario, out: Path | None, background_log: bool | None = None
     logger = None
     before = None
     if out is not None:
-        from .observers.live import LivePacer
         from .observers.mcap_logger import McapLogger
 
         Path(out).parent.mkdir(parents=True, exist_ok=True)

@@ -108,6 +108,15 @@ class LivePacer(Observer):
         self.max_block_steps = max(1, int(AHEAD_SECONDS * self.rate / execution.scenario.step))
 
     def steps_complete(self, k0: int, t, rows) -> None:
-        ahead = (float(t[-1]) - self.t0) / self.rate - (time.perf_counter() - self.wall0)
+        self.pace(float(t[-1]))
+
+    def pace(self, t: float) -> None:
+        """Sleep while the simulated time t is ahead of `rate` x the wall time since t_0."""
+        ahead = (t - self.t0) / self.rate - (time.perf_counter() - self.wall0)
         if ahead > AHEAD_SECONDS:
             time.sleep(ahead)
+
+    def step_complete(self, k: int, t: float) -> None:
+        """Per step, for a subclass that acts at every step (it overrides this and calls
+        it; the core then returns after every step)."""
+        self.pace(t)
