@@ -27,20 +27,30 @@ def _cmd_build(args: argparse.Namespace) -> int:
     from .output_paths import check_output_dir
 
     check_output_dir(Path(args.out), "--out")
+    from fmu_src.build import reference_csv
+    from fmu_src.model.errors import InvalidParameter
+
+    reference = Path(args.reference) if args.reference else None
+    if reference is not None:
+        try:
+            reference_csv(reference)  # refused before anything is built
+        except InvalidParameter as exc:
+            print(f"error: --reference: {exc}", file=sys.stderr)
+            return 2
     if args.native:
-        return _build_native(Path(args.out))
+        return _build_native(Path(args.out), reference)
     from fmu_src.build import build_fmus
 
-    for path in build_fmus(Path(args.out)):
+    for path in build_fmus(Path(args.out), reference=reference):
         print(f"wrote {path}")
     return 0
 
 
-def _build_native(out: Path) -> int:
+def _build_native(out: Path, reference: Path | None = None) -> int:
     from fmu_src.native.build import NoCompilerError, build_native_fmus
 
     try:
-        paths = build_native_fmus(out)
+        paths = build_native_fmus(out, reference)
     except NoCompilerError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
@@ -68,15 +78,15 @@ def _scenario_from_args(args: argparse.Namespace, stack: contextlib.ExitStack | 
     extracted into a directory that `stack` removes."""
     from .pipeline.designed_fmus import ensure_fmus
     from .scenario import load_scenario, with_overrides
-    from .ssp_import import is_ssp, read_ssp
-
     fmu_dir = Path(args.fmu_dir) if args.fmu_dir else None
     native = getattr(args, "native", False)
     if native and (args.scenario or fmu_dir):
         raise ScenarioError("--native runs the shipped paper scenario with native FMUs from the "
                             "cache; give no scenario file and no --fmu-dir with it")
     path = Path(args.scenario) if args.scenario else SHIPPED_SCENARIO
-    if stack is not None and is_ssp(path):
+    if stack is not None and path.suffix.lower() == ".ssp":  # ssp_import.is_ssp
+        from .ssp_import import read_ssp  # here: it imports lxml, which a run never needs
+
         if fmu_dir is not None:
             raise ScenarioError(f"--fmu-dir does not apply to {path}: an SSP file carries "
                                 "its FMUs")
@@ -318,11 +328,15 @@ def make_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="fivebar", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
 
-    build = sub.add_parser("build", help="build FiveBarPlant.fmu and FiveBarController.fmu")
+    build = sub.add_parser("build", help="build FiveBarPlant.fmu, FiveBarController.fmu and "
+                                          "FiveBarTrajectory.fmu")
     build.add_argument("--out", default=".", help="output directory (default: current)")
     build.add_argument("--native", action="store_true",
                        help="build the native (C) FMUs instead: same variables, no Python at "
                             "run time (needs a C compiler)")
+    build.add_argument("--reference", metavar="FILE",
+                       help="waypoints (CSV t,x,y or t,theta11,theta21, or TOML) carried in the "
+                            "controller and trajectory FMUs as their default reference")
     build.set_defaults(func=_cmd_build)
 
     design = sub.add_parser("design", add_help=False,

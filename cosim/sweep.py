@@ -36,7 +36,7 @@ from .study import (
     resolve,
     sample_assignments,
 )
-from .sweep_worker import FmuDelivery, RunTask, run_task
+from .sweep_worker import FmuDelivery, RunTask, run_batch
 
 SCHEDULER_ADDRESS = re.compile(r"^([a-z]+://)?(\[[0-9a-fA-F:]+\]|[^\s:/\[\]]+):\d{1,5}$")
 # A task that raises (outside its run: a run's own failure is a row) is tried again this many
@@ -488,6 +488,23 @@ def connect(scheduler: str | None, workers: int | None, say: Callable[[str], Non
     return Client(cluster), cluster
 
 
+MAX_BATCH = 8  # runs per Dask task, at most
+TASKS_PER_WORKER = 8  # at least this many tasks per worker (balance, progress)
+
+
+def batch_size(plan: Plan, runs: int, workers: int) -> int:
+    """Runs per Dask task: one for pythonfmu FMUs (1-2 s a run: the task's 4 ms do not
+    matter, and the progress bar moves run by run); for native ones up to MAX_BATCH, keeping
+    TASKS_PER_WORKER tasks per worker so that the workers stay evenly busy to the end."""
+    from .fmu import FmuArchive
+
+    tools = {(FmuArchive.open(path).model_description.generationTool or "")
+             for path in plan.fmu_files.values()}
+    if any(tool.lower().startswith("pythonfmu") for tool in tools):
+        return 1
+    return max(1, min(MAX_BATCH, runs // (max(1, workers) * TASKS_PER_WORKER)))
+
+
 class Terminated(KeyboardInterrupt):
     """SIGTERM, handled as Ctrl-C is (the rows so far written, exit 130, as `fivebar run`)."""
 
@@ -551,15 +568,17 @@ def execute(plan: Plan, results: ResultsFile, scheduler: str | None = None,
     futures = {}
     try:
         client.register_plugin(FmuDelivery(blobs), name=plugin_name)
-        for i, task in enumerate(todo):
-            future = client.submit(run_task, task, key=f"fivebar-run-{i}-{task.key}",
+        size = batch_size(plan, len(todo), len(client.scheduler_info().get("workers", {})))
+        for i in range(0, len(todo), size):
+            batch = todo[i:i + size]
+            future = client.submit(run_batch, batch, key=f"fivebar-runs-{i}-{batch[0].key}",
                                    retries=RETRIES, pure=False)
-            futures[future] = task
+            futures[future] = batch
         ready = as_completed(futures)
         watch = WorkerWatch(client, worker_timeout) if scheduler else None
         while not ready.is_empty():
-            batch = ready.next_batch(block=False)
-            if not batch:
+            done = ready.next_batch(block=False)
+            if not done:
                 time.sleep(0.05)
                 if watch is not None and watch.gone():
                     raise NoWorker(
@@ -568,14 +587,16 @@ def execute(plan: Plan, results: ResultsFile, scheduler: str | None = None,
                         f"{results.path}: start a worker (`dask worker {scheduler} --nthreads "
                         "1`) and run the study again with --resume, or pass --worker-timeout "
                         "inf to wait for one")
-            for future in batch:
-                task = futures[future]
+            for future in done:
+                batch = futures[future]
                 try:
-                    row = future.result()
+                    rows = future.result()
                 except Exception as exc:  # noqa: BLE001 - e.g. KilledWorker after the retries
-                    row = _failed_row(task, f"the task was lost: {type(exc).__name__}: {exc}")
-                results.add(row)
-                bar.update(row["status"] != "ok")
+                    rows = [_failed_row(task, f"the task was lost: {type(exc).__name__}: "
+                                              f"{exc}") for task in batch]
+                for row in rows:
+                    results.add(row)
+                    bar.update(row["status"] != "ok")
     except KeyboardInterrupt as exc:
         how = "stopped by SIGTERM" if isinstance(exc, Terminated) else "interrupted"
         raise Interrupted(f"{how} after {bar.done} of {len(todo)} runs; the results so "

@@ -28,6 +28,7 @@ parameters = glue.own_module(MODEL_PACKAGE, "model.parameters", __file__)
 reference = glue.own_module(MODEL_PACKAGE, "model.reference", __file__)
 control = glue.own_module(MODEL_PACKAGE, "model.control", __file__)
 errors = glue.own_module(MODEL_PACKAGE, "model.errors", __file__)
+paths = glue.own_module(MODEL_PACKAGE, "model.reference_parameters", __file__)
 
 GAINS_FILE = "gains.json"  # resources/gains.json: the internal default gains (design writes it)
 
@@ -54,6 +55,27 @@ OUTPUTS = {
     "x_ref": ("m", "Desired end-effector position, x", ()),
     "y_ref": ("m", "Desired end-effector position, y", ()),
 }
+# reference_kind = "external": the desired active angles and their derivatives are inputs
+# (declared after every existing variable, so no value reference moves)
+EXTERNAL_INPUTS = {
+    "theta11_d": (2.77, "rad", "External reference (reference_kind = 'external'): desired angle "
+                               "of joint 11"),
+    "theta21_d": (0.37, "rad", "External reference: desired angle of joint 21"),
+    "omega11_d": (0.0, "rad/s", "External reference: desired rate of joint 11"),
+    "omega21_d": (0.0, "rad/s", "External reference: desired rate of joint 21"),
+    "alpha11_d": (0.0, "rad/s2", "External reference: desired acceleration of joint 11"),
+    "alpha21_d": (0.0, "rad/s2", "External reference: desired acceleration of joint 21"),
+}
+# which outputs the external inputs reach (added to OUTPUTS' own dependencies)
+EXTERNAL_DEPENDENCIES = {
+    "tau1": tuple(EXTERNAL_INPUTS), "tau2": tuple(EXTERNAL_INPUTS),
+    "u1": tuple(EXTERNAL_INPUTS), "u2": tuple(EXTERNAL_INPUTS),
+    "theta11_ref": ("theta11_d",), "theta21_ref": ("theta21_d",),
+    "omega11_ref": ("omega11_d",), "omega21_ref": ("omega21_d",),
+    "error1": ("theta11_d",), "error2": ("theta21_d",),
+    "error_rate1": ("omega11_d",), "error_rate2": ("omega21_d",),
+    "x_ref": ("theta11_d", "theta21_d"), "y_ref": ("theta11_d", "theta21_d"),
+}
 REFERENCE_PARAMETERS = {
     "center_x": (0.0, "m", "Centre of the reference circle, x"),
     "center_y": (0.19, "m", "Centre of the reference circle, y"),
@@ -74,6 +96,7 @@ STRING_PARAMETERS = {
     "working_mode2": ("right", "Working mode of chain 2 on the reference: elbow 'left' or "
                                "'right' of the vector base -> E"),
 }
+
 GAIN_NAMES = [(m, i, j) for m in ("Kp", "Kv") for i in (1, 2) for j in (1, 2)]
 INTEGRAL_NAMES = [("Ki", i, j) for i in (1, 2) for j in (1, 2)]  # default 0: no integral
 
@@ -97,10 +120,13 @@ class FiveBarController(glue.ModelSlave):
     author = "fivebar-cosim"
     description = (
         "Computed torque on the reduced Lagrange-Euler model of the five-bar with full 2x2 "
-        "outer-loop gains, tracking a circle of the end effector; measures the active joints"
+        "outer-loop gains, tracking a circle of the end effector, waypoints in task or joint "
+        "space, or an external reference; measures the active joints"
     )
     default_experiment = DefaultExperiment(start_time=0.0, stop_time=20.0, step_size=1e-3)
-    OUTPUT_DEPENDENCIES = {name: deps for name, (_, _, deps) in OUTPUTS.items() if deps}
+    OUTPUT_DEPENDENCIES = {name: deps + EXTERNAL_DEPENDENCIES.get(name, ())
+                           for name, (_, _, deps) in OUTPUTS.items()
+                           if deps + EXTERNAL_DEPENDENCIES.get(name, ())}
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__(**kwargs)
@@ -108,6 +134,10 @@ class FiveBarController(glue.ModelSlave):
         self.values.update(parameters.FiveBarParameters().as_dict())
         self.values.update({k: v[0] for k, v in REFERENCE_PARAMETERS.items()})
         self.values.update({k: v[0] for k, v in STRING_PARAMETERS.items()})
+        self.values["reference_kind"] = paths.REFERENCE_KIND[0]
+        self.values.update({k: v[0] for k, v in EXTERNAL_INPUTS.items()})
+        self.values.update({k: v[0] for k, v in paths.waypoint_parameters().items()})
+        self.values.update(paths.load_reference_resource(self.resources))
         gains = load_default_gains(self.resources)
         for m, i, j in GAIN_NAMES:
             self.values[f"{m}[{i},{j}]"] = gains[m][i - 1][j - 1]
@@ -140,6 +170,12 @@ class FiveBarController(glue.ModelSlave):
             self.declare_parameter(name, unit, text)
         for name, (_, text) in STRING_PARAMETERS.items():
             self.declare_string_parameter(name, text)
+        # new variables after all of the above: the existing value references stay
+        self.declare_string_parameter("reference_kind", paths.REFERENCE_KIND[1])
+        for name, (_, unit, text) in EXTERNAL_INPUTS.items():
+            self.declare_input(name, unit, text)
+        for name, (_, unit, text) in paths.waypoint_parameters().items():
+            self.declare_parameter(name, unit, text)
 
     # --------------------------------------------------------------- variable access
     def _input_changed(self) -> None:
@@ -162,6 +198,7 @@ class FiveBarController(glue.ModelSlave):
             ref = reference.CircleReference(
                 **{n: float(v[n]) for n in ("center_x", "center_y", "radius", "angular_rate",
                                             "phase")})
+            kind, ref = paths.reference_from_values(v, ref)
             gains = control.Gains(
                 Kp=tuple(tuple(float(v[f"Kp[{i},{j}]"]) for j in (1, 2)) for i in (1, 2)),
                 Kv=tuple(tuple(float(v[f"Kv[{i},{j}]"]) for j in (1, 2)) for i in (1, 2)),
@@ -181,11 +218,9 @@ class FiveBarController(glue.ModelSlave):
             # the reachability check samples a whole revolution: only redo it when the
             # geometry or the reference changed (not when a tunable gain did)
             key = (params, ref, v["working_mode1"], v["working_mode2"],
-                   v["singularity_threshold"])
-            if key != self._checked_reference:
-                ref_mode = reference.check_reference_reachable(
-                    params, ref, v["working_mode1"], v["working_mode2"],
-                    singularity_threshold=v["singularity_threshold"])
+                   v["singularity_threshold"], v["assembly_mode"])
+            if key != self._checked_reference and ref is not None:
+                ref_mode = paths.check_reference(params, kind, ref, v)
                 if ref_mode != v["assembly_mode"]:
                     raise errors.InvalidParameter(
                         f"working modes ({v['working_mode1']}, {v['working_mode2']}) put the "
@@ -204,8 +239,11 @@ class FiveBarController(glue.ModelSlave):
         params, ref, gains = self._config
         v, t = self.values, self.time
         try:
-            qd, qd_dot, qd_ddot = reference.desired_active(
-                params, ref, t, v["working_mode1"], v["working_mode2"])
+            if ref is None:
+                qd, qd_dot, qd_ddot = self._external_reference()
+            else:
+                qd, qd_dot, qd_ddot = reference.desired_active(
+                    params, ref, t, v["working_mode1"], v["working_mode2"])
             out = control.computed_torque(
                 params, gains, (v["theta11"], v["theta21"]), (v["omega11"], v["omega21"]),
                 qd, qd_dot, qd_ddot, v["assembly_mode"], v["tau_max"],
@@ -222,7 +260,14 @@ class FiveBarController(glue.ModelSlave):
                          Fmi2Status.warning)
                 self._fault_logged = True
             tau = (math.nan, math.nan)
-        x, y = ref.point(t)[:2]
+        try:
+            if ref is None:
+                x, y = reference.point_of_active(params, qd, v["assembly_mode"])
+            else:
+                x, y = reference.desired_point(params, ref, t, v["assembly_mode"])
+        except errors.ModelError as exc:
+            self.log_error(f"{self.instance_name}: at t = {t:.6g} s: {exc}")
+            raise
         return {
             "tau1": tau[0], "tau2": tau[1],
             "theta11_ref": qd[0], "theta21_ref": qd[1],
@@ -231,6 +276,17 @@ class FiveBarController(glue.ModelSlave):
             "error_rate1": out.error_rate[0], "error_rate2": out.error_rate[1],
             "u1": out.u[0], "u2": out.u[1], "x_ref": x, "y_ref": y,
         }
+
+    def _external_reference(self):
+        """(q~d, q~d', q~d'') from the *_d inputs (reference_kind = 'external')."""
+        v = self.values
+        for name in EXTERNAL_INPUTS:
+            if not math.isfinite(v[name]):
+                raise errors.ModelError(
+                    f"external reference input {name} = {v[name]} is not finite; connect it "
+                    "to a trajectory (e.g. FiveBarTrajectory's outputs)")
+        return ((v["theta11_d"], v["theta21_d"]), (v["omega11_d"], v["omega21_d"]),
+                (v["alpha11_d"], v["alpha21_d"]))
 
     # --------------------------------------------------------------- lifecycle
     def _setup_experiment(self, start_time: float) -> None:

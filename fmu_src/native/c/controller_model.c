@@ -12,6 +12,7 @@
 
 #include "fmi2_glue.h"
 #include "messages.h"
+#include "reference_config.h"
 
 static const fmi2ValueReference GAIN_VRS[8] = {vr_Kp_1_1, vr_Kp_1_2, vr_Kp_2_1, vr_Kp_2_2,
                                                vr_Kv_1_1, vr_Kv_1_2, vr_Kv_2_1, vr_Kv_2_2};
@@ -19,6 +20,10 @@ static const char *const GAIN_NAMES[8] = {"Kp[1,1]", "Kp[1,2]", "Kp[2,1]", "Kp[2
                                           "Kv[1,1]", "Kv[1,2]", "Kv[2,1]", "Kv[2,2]"};
 static const fmi2ValueReference KI_VRS[4] = {vr_Ki_1_1, vr_Ki_1_2, vr_Ki_2_1, vr_Ki_2_2};
 static const char *const KI_NAMES[4] = {"Ki[1,1]", "Ki[1,2]", "Ki[2,1]", "Ki[2,2]"};
+static const fmi2ValueReference EXTERNAL_VRS[6] = {vr_theta11_d, vr_theta21_d, vr_omega11_d,
+                                                   vr_omega21_d, vr_alpha11_d, vr_alpha21_d};
+static const char *const EXTERNAL_NAMES[6] = {"theta11_d", "theta21_d", "omega11_d",
+                                              "omega21_d", "alpha11_d", "alpha21_d"};
 
 /* ------------------------------------------------------------------ resources/gains.json */
 static const char *skip_space(const char *s) {
@@ -111,6 +116,7 @@ static FbStatus configure(ModelInstance *m, char *why) {
     const double ref[5] = {r[vr_center_x], r[vr_center_y], r[vr_radius], r[vr_angular_rate],
                            r[vr_phase]};
     if ((status = fb_make_reference(&c->reference, ref, why)) != FB_OK) return status;
+    if ((status = read_path(m, &c->kind, &c->path, why)) != FB_OK) return status;
     for (int k = 0; k < 8; k++) {
         if (!isfinite(r[GAIN_VRS[k]])) {
             format_message(why, MESSAGE_CAPACITY, MSG_GAIN_NOT_FINITE, GAIN_NAMES[k],
@@ -159,13 +165,21 @@ static FbStatus configure(ModelInstance *m, char *why) {
     /* the reachability check samples a whole revolution: only redo it when the geometry,
      * the reference or the modes changed (not when a tunable gain did) */
     double key[N_CHECK_KEY];
+    memset(key, 0, sizeof key);
     memmove(key, values, sizeof values);
     memmove(key + FB_N_PARAMETERS, ref, sizeof ref);
-    key[N_CHECK_KEY - 1] = threshold;
+    double *tail = key + FB_N_PARAMETERS + 5;
+    tail[0] = threshold;
+    tail[1] = c->kind;
+    tail[2] = c->up;
+    tail[3] = c->path.n;
+    memmove(tail + 4, c->path.t, sizeof c->path.t);
+    memmove(tail + 4 + FB_MAX_WAYPOINTS, c->path.a, sizeof c->path.a);
+    memmove(tail + 4 + 2 * FB_MAX_WAYPOINTS, c->path.b, sizeof c->path.b);
     int same = c->checked_valid && strcmp(c->checked_modes[0], mode1) == 0
                && strcmp(c->checked_modes[1], mode2) == 0;
     for (int k = 0; same && k < N_CHECK_KEY; k++) same = key[k] == c->checked_key[k];
-    if (!same) {
+    if (!same && c->kind != KIND_EXTERNAL) {
         static const char *const mode_names[2] = {"working_mode1", "working_mode2"};
         const char *modes[2] = {mode1, mode2};
         for (int k = 0; k < 2; k++) {
@@ -175,10 +189,15 @@ static FbStatus configure(ModelInstance *m, char *why) {
             }
         }
         int ref_up;
-        status = fb_check_reference_reachable(&c->params, &c->reference,
-                                              parse_working_mode(mode1),
-                                              parse_working_mode(mode2), threshold, &ref_up,
-                                              why);
+        if (c->kind == KIND_CIRCLE)
+            status = fb_check_reference_reachable(&c->params, &c->reference,
+                                                  parse_working_mode(mode1),
+                                                  parse_working_mode(mode2), threshold, &ref_up,
+                                                  why);
+        else
+            status = fb_check_path_reachable(&c->params, &c->path, parse_working_mode(mode1),
+                                             parse_working_mode(mode2), c->up, threshold,
+                                             &ref_up, why);
         if (status != FB_OK) return status;
         if (ref_up != c->up) {
             format_message(why, MESSAGE_CAPACITY, MSG_MODES_DISAGREE, mode1, mode2,
@@ -218,7 +237,8 @@ void model_reset(ModelInstance *m) {
 
 void model_changed(ModelInstance *m, fmi2ValueReference vr) {
     /* direct feedthrough: the torque follows the inputs at once */
-    if (vr >= STRING_VR_OFFSET || REAL_VARIABLES[vr].causality == CAUSALITY_PARAMETER)
+    if ((vr >= STRING_VR_OFFSET && vr < STRING_VR_OFFSET + N_STRINGS)
+        || REAL_VARIABLES[vr].causality == CAUSALITY_PARAMETER)
         m->data.model.config_valid = 0;
     m->data.model.outputs_valid = 0;
 }
@@ -232,8 +252,25 @@ fmi2Status model_update_outputs(ModelInstance *m) {
     double qd[2], qd_dot[2], qd_ddot[2], out[FB_N_CONTROL], point[6];
     char why[MESSAGE_CAPACITY], text[MESSAGE_CAPACITY];
     const double q[2] = {r[vr_theta11], r[vr_theta21]}, w[2] = {r[vr_omega11], r[vr_omega21]};
-    FbStatus fb = fb_desired_active(&c->params, &c->reference, t, c->left1, c->left2, qd,
-                                    qd_dot, qd_ddot, why);
+    FbStatus fb = FB_OK;
+    if (c->kind == KIND_CIRCLE) {
+        fb = fb_desired_active(&c->params, &c->reference, t, c->left1, c->left2, qd, qd_dot,
+                               qd_ddot, why);
+    } else if (c->kind == KIND_EXTERNAL) {
+        for (int k = 0; k < 6 && fb == FB_OK; k++) {
+            if (!isfinite(r[EXTERNAL_VRS[k]])) {
+                format_message(why, MESSAGE_CAPACITY, MSG_EXTERNAL_NOT_FINITE, EXTERNAL_NAMES[k],
+                               r[EXTERNAL_VRS[k]]);
+                fb = FB_MODEL_ERROR;
+            }
+        }
+        qd[0] = r[vr_theta11_d]; qd[1] = r[vr_theta21_d];
+        qd_dot[0] = r[vr_omega11_d]; qd_dot[1] = r[vr_omega21_d];
+        qd_ddot[0] = r[vr_alpha11_d]; qd_ddot[1] = r[vr_alpha21_d];
+    } else {
+        fb = fb_desired_active_path(&c->params, &c->path, t, c->left1, c->left2, qd, qd_dot,
+                                    qd_ddot, why);
+    }
     /* -Ki z enters as q~d'' + Ki z - u_PD (control.py computes it in the same order) */
     const double *ki = c->ki, *z = c->integral;
     double kiz1 = ki[0] * z[0] + ki[1] * z[1], kiz2 = ki[2] * z[0] + ki[3] * z[1];
@@ -260,7 +297,15 @@ fmi2Status model_update_outputs(ModelInstance *m) {
         }
         tau1 = tau2 = NAN;
     }
-    fb_reference_point(&c->reference, t, point);
+    if (c->kind == KIND_CIRCLE) {
+        fb_reference_point(&c->reference, t, point);
+    } else if (c->kind == KIND_WAYPOINTS) {
+        fb_waypoints_evaluate(&c->path, t, point);
+    } else if (fb_point_of_active(&c->params, qd, c->up, point, why) != FB_OK) {
+        format_message(text, sizeof text, MSG_CONTROLLER_AT, m->name, t, why);
+        log_message(m, fmi2Error, text);
+        return fmi2Error;
+    }
     r[vr_tau1] = tau1;
     r[vr_tau2] = tau2;
     r[vr_theta11_ref] = qd[0];
