@@ -21,8 +21,9 @@ from pathlib import Path
 from fmu_src import build as python_build
 
 C_DIR = Path(__file__).resolve().parent / "c"
-COMMON_SOURCES = ("text_format.c", "five_bar.c", "fmi2_glue.c")
-COMMON_HEADERS = ("portable.h", "text_format.h", "five_bar.h", "fmi2_glue.h", "messages.h")
+COMMON_SOURCES = ("text_format.c", "five_bar.c", "fmi2_glue.c", "step_check.c")
+COMMON_HEADERS = ("portable.h", "text_format.h", "five_bar.h", "fmi2_glue.h", "messages.h",
+                  "step_check.h")
 MODEL_FILES = {"plant": ("plant_model.c", "plant_model.h"),
                "controller": ("controller_model.c", "controller_model.h"),
                "trajectory": ("trajectory_model.c", "trajectory_model.h")}

@@ -13,6 +13,7 @@
 #include "fmi2_glue.h"
 #include "messages.h"
 #include "reference_config.h"
+#include "step_check.h"
 
 static const fmi2ValueReference GAIN_VRS[8] = {vr_Kp_1_1, vr_Kp_1_2, vr_Kp_2_1, vr_Kp_2_2,
                                                vr_Kv_1_1, vr_Kv_1_2, vr_Kv_2_1, vr_Kv_2_2};
@@ -340,19 +341,10 @@ fmi2Status model_exit_initialization(ModelInstance *m) {
 
 fmi2Status model_do_step(ModelInstance *m, double current_time, double step_size) {
     ModelData *c = &m->data.model;
-    char text[MESSAGE_CAPACITY];
-    if (!(isfinite(current_time) && isfinite(step_size) && step_size > 0.0)) {
-        format_message(text, sizeof text, MSG_CONTROLLER_BAD_STEP, m->name, current_time,
-                       step_size);
-        log_message(m, fmi2Error, text);
-        return fmi2Discard;
-    }
-    if (fabs(current_time - c->time) > 1e-9 * py_max(1.0, fabs(current_time))) {
-        format_message(text, sizeof text, MSG_CONTROLLER_NOT_FOLLOWING, m->name, current_time,
-                       c->time);
-        log_message(m, fmi2Error, text);
-        return fmi2Discard;
-    }
+    fmi2Status status = check_communication_point(m, current_time, step_size, c->time,
+                                                  MSG_CONTROLLER_BAD_STEP,
+                                                  MSG_CONTROLLER_NOT_FOLLOWING);
+    if (status != fmi2OK) return status;
     if (ensure_configured(m) != fmi2OK) return fmi2Error;
     if (c->integral_on) {
         /* z += h e(t_k), held while a torque is clipped (conditional-integration

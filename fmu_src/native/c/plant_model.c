@@ -8,6 +8,7 @@
 
 #include "fmi2_glue.h"
 #include "messages.h"
+#include "step_check.h"
 
 #define MAX_INTERNAL_STEPS 100000 /* per communication step: beyond this the step is refused */
 /* the constants of fmu_src/model/simulation.py (their values are also in messages.h) */
@@ -413,12 +414,9 @@ fmi2Status model_do_step(ModelInstance *m, double current_time, double step_size
         fmi2Status status = initialise(m, 0);
         if (status != fmi2OK) return status;
     }
-    if (fabs(current_time - md->dae.time) > 1e-9 * py_max(1.0, fabs(current_time))) {
-        format_message(text, sizeof text, MSG_PLANT_NOT_FOLLOWING, m->name, current_time,
-                       md->dae.time);
-        log_message(m, fmi2Error, text);
-        return fmi2Discard;
-    }
+    fmi2Status status = check_communication_point(m, current_time, step_size, md->dae.time,
+                                                  NULL, MSG_PLANT_NOT_FOLLOWING);
+    if (status != fmi2OK) return status;
     if (dae_step(&md->dae, m->data.real[vr_tau1], m->data.real[vr_tau2], step_size, why)
         != FB_OK) {
         format_message(text, sizeof text, MSG_PLANT_STEP_FAILED, m->name, current_time, why);

@@ -10,6 +10,7 @@
 #include "fmi2_glue.h"
 #include "messages.h"
 #include "reference_config.h"
+#include "step_check.h"
 
 static int parse_working_mode(const char *text) {
     return strcmp(text, "left") == 0 ? 1 : strcmp(text, "right") == 0 ? 0 : -1;
@@ -151,19 +152,10 @@ fmi2Status model_exit_initialization(ModelInstance *m) {
 
 fmi2Status model_do_step(ModelInstance *m, double current_time, double step_size) {
     ModelData *c = &m->data.model;
-    char text[MESSAGE_CAPACITY];
-    if (!(isfinite(current_time) && isfinite(step_size) && step_size > 0.0)) {
-        format_message(text, sizeof text, MSG_CONTROLLER_BAD_STEP, m->name, current_time,
-                       step_size);
-        log_message(m, fmi2Error, text);
-        return fmi2Discard;
-    }
-    if (fabs(current_time - c->time) > 1e-9 * py_max(1.0, fabs(current_time))) {
-        format_message(text, sizeof text, MSG_TRAJECTORY_NOT_FOLLOWING, m->name, current_time,
-                       c->time);
-        log_message(m, fmi2Error, text);
-        return fmi2Discard;
-    }
+    fmi2Status status = check_communication_point(m, current_time, step_size, c->time,
+                                                  MSG_CONTROLLER_BAD_STEP,
+                                                  MSG_TRAJECTORY_NOT_FOLLOWING);
+    if (status != fmi2OK) return status;
     if (ensure_configured(m) != fmi2OK) return fmi2Error;
     c->time = current_time + step_size;
     c->outputs_valid = 0;
