@@ -76,12 +76,8 @@ EXTERNAL_DEPENDENCIES = {
     "error_rate1": ("omega11_d",), "error_rate2": ("omega21_d",),
     "x_ref": ("theta11_d", "theta21_d"), "y_ref": ("theta11_d", "theta21_d"),
 }
-REFERENCE_PARAMETERS = {
-    "center_x": (0.0, "m", "Centre of the reference circle, x"),
-    "center_y": (0.19, "m", "Centre of the reference circle, y"),
-    "radius": (0.01, "m", "Radius of the reference circle"),
-    "angular_rate": (1.0, "rad/s", "Angular rate along the reference circle"),
-    "phase": (0.0, "rad", "Phase of the reference at t = 0"),
+REFERENCE_PARAMETERS = {  # the circle first: the value references follow this order
+    **paths.CIRCLE_PARAMETERS,
     "tau_max": (0.0, "N.m", "Torque saturation |tau_k| <= tau_max; 0 means no saturation"),
     "singularity_threshold": (1e-3, "1", "Refuse to reconstruct the passive angles when "
                                          "|sin(theta12 - theta22)| is below this"),
@@ -114,7 +110,7 @@ def load_default_gains(resources: str | None) -> dict[str, list[list[float]]]:
             "Ki": [list(r) for r in control.ZERO_KI]}
 
 
-class FiveBarController(glue.ModelSlave):
+class FiveBarController(glue.ConfiguredSlave):
     """Computed-torque tracking controller for the five-bar (paper eqs. 2-3, 7-8)."""
 
     author = "fivebar-cosim"
@@ -143,12 +139,9 @@ class FiveBarController(glue.ModelSlave):
             self.values[f"{m}[{i},{j}]"] = gains[m][i - 1][j - 1]
         for m, i, j in INTEGRAL_NAMES:
             self.values[f"{m}[{i},{j}]"] = gains[m][i - 1][j - 1]
-        self.time = 0.0
         self.integral = [0.0, 0.0]  # z = int(e) dt, advanced by do_step while Ki != 0
         self._saturated = False
-        self._config = None  # (params, reference, gains) built from the parameters on need
         self._checked_reference = None  # what check_reference_reachable last accepted
-        self._outputs: dict[str, float] | None = None
         self._fault_logged = False
         for name, (_, unit, text) in INPUTS.items():
             self.declare_input(name, unit, text)
@@ -177,28 +170,13 @@ class FiveBarController(glue.ModelSlave):
         for name, (_, unit, text) in paths.waypoint_parameters().items():
             self.declare_parameter(name, unit, text)
 
-    # --------------------------------------------------------------- variable access
-    def _input_changed(self) -> None:
-        self._outputs = None  # direct feedthrough: the torque follows the inputs at once
-
-    def _parameter_changed(self) -> None:
-        self._config = None
-        self._outputs = None
-
-    def real_values(self) -> tuple[dict[str, float], ...]:
-        if self._outputs is None:
-            self._outputs = self._compute()
-        return self._outputs, self.values
-
     # --------------------------------------------------------------- the control law
     def _configure(self):
+        """(params, reference, gains) from the parameters."""
         v = self.values
         try:
             params = parameters.FiveBarParameters(**{n: v[n] for n in parameters.PARAMETER_NAMES})
-            ref = reference.CircleReference(
-                **{n: float(v[n]) for n in ("center_x", "center_y", "radius", "angular_rate",
-                                            "phase")})
-            kind, ref = paths.reference_from_values(v, ref)
+            kind, ref = paths.reference_from_values(v, paths.circle_from_values(v))
             gains = control.Gains(
                 Kp=tuple(tuple(float(v[f"Kp[{i},{j}]"]) for j in (1, 2)) for i in (1, 2)),
                 Kv=tuple(tuple(float(v[f"Kv[{i},{j}]"]) for j in (1, 2)) for i in (1, 2)),
@@ -234,9 +212,7 @@ class FiveBarController(glue.ModelSlave):
         return params, ref, gains
 
     def _compute(self) -> dict[str, float]:
-        if self._config is None:
-            self._config = self._configure()
-        params, ref, gains = self._config
+        params, ref, gains = self.configuration()
         v, t = self.values, self.time
         try:
             if ref is None:
@@ -290,26 +266,13 @@ class FiveBarController(glue.ModelSlave):
 
     # --------------------------------------------------------------- lifecycle
     def _setup_experiment(self, start_time: float) -> None:
-        self.time = float(start_time)
+        super()._setup_experiment(start_time)
         self.integral = [0.0, 0.0]
-        self._outputs = None
-
-    def _exit_initialization(self) -> None:
-        self._config = self._configure()  # a bad set-up is reported here, before any step
-        self._outputs = None
 
     def _do_step(self, current_time: float, step_size: float) -> bool:
-        if not (math.isfinite(current_time) and math.isfinite(step_size) and step_size > 0.0):
-            return self.fail_step(
-                f"{self.instance_name}: doStep(t = {current_time!r} s, h = {step_size!r} s): the "
-                "time must be finite and the step positive")
-        if abs(current_time - self.time) > 1e-9 * max(1.0, abs(current_time)):
-            return self.fail_step(
-                f"{self.instance_name}: doStep at t = {current_time!r} s but the controller is "
-                f"at t = {self.time!r} s; communication points must follow each other")
-        if self._config is None:
-            self._config = self._configure()
-        if self._config[2].integral:
+        if not self.check_communication_point(current_time, step_size, self.time, "controller"):
+            return False
+        if self.configuration()[2].integral:
             # z += h e(t_k) (the error at the step's start, from the inputs the torque used),
             # held while a torque is clipped at tau_max (conditional-integration anti-windup)
             try:

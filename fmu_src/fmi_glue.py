@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import hashlib
 import importlib
+import math
 from collections.abc import Callable
 from pathlib import Path
 from types import ModuleType
@@ -403,6 +404,25 @@ class ModelSlave(Fmi2Slave):
     def log_error(self, message: str) -> None:
         self.log(message, Fmi2Status.error)
 
+    def check_communication_point(self, current_time: float, step_size: float,
+                                  model_time: float, model: str, *,
+                                  check_step: bool = True) -> bool:
+        """True when a step from `current_time` may be taken; else its cause is logged
+        (fail_step) and False is returned. `check_step`: the time must be finite and the
+        step positive (the plant's DAE step reports a bad step itself); always: current_time
+        must be the slave's own `model_time` (to 1e-9 relative), `model` naming the slave in
+        the message. The native models share the same checks (native/c/step_check.c)."""
+        if check_step and not (math.isfinite(current_time) and math.isfinite(step_size)
+                               and step_size > 0.0):
+            return self.fail_step(
+                f"{self.instance_name}: doStep(t = {current_time!r} s, h = {step_size!r} s): the "
+                "time must be finite and the step positive")
+        if abs(current_time - model_time) > 1e-9 * max(1.0, abs(current_time)):
+            return self.fail_step(
+                f"{self.instance_name}: doStep at t = {current_time!r} s but the {model} is at "
+                f"t = {model_time!r} s; communication points must follow each other")
+        return True
+
     # ------------------------------------------------------------------ model description
     def to_xml(self, model_options: dict[str, str] | None = None) -> Element:
         root = super().to_xml(model_options or {})
@@ -433,3 +453,48 @@ class ModelSlave(Fmi2Slave):
                            dependencies=deps, dependenciesKind=kinds)
                 SubElement(init_node, "Unknown", index=str(index_of[v.name]))
         return root
+
+
+class ConfiguredSlave(ModelSlave):
+    """A slave whose outputs are computed on need from the current time, its inputs and a
+    configuration built from its parameters (the controller and the trajectory FMU; the
+    native models keep the same two flags, config_valid and outputs_valid). A slave defines
+    `_configure` (check the parameters, log and raise if they are bad; return the
+    configuration) and `_compute` (the outputs by name), and steps `self.time`."""
+
+    def __init__(self, **kwargs: Any) -> None:
+        super().__init__(**kwargs)
+        self.time = 0.0
+        self._config: Any = None  # built from the parameters on need
+        self._outputs: dict[str, float] | None = None
+
+    def _configure(self) -> Any:
+        raise NotImplementedError
+
+    def _compute(self) -> dict[str, float]:
+        raise NotImplementedError
+
+    def configuration(self) -> Any:
+        if self._config is None:
+            self._config = self._configure()
+        return self._config
+
+    def _input_changed(self) -> None:
+        self._outputs = None  # direct feedthrough: the outputs follow the inputs at once
+
+    def _parameter_changed(self) -> None:
+        self._config = None
+        self._outputs = None
+
+    def real_values(self) -> tuple[dict[str, float], ...]:
+        if self._outputs is None:
+            self._outputs = self._compute()
+        return self._outputs, self.values
+
+    def _setup_experiment(self, start_time: float) -> None:
+        self.time = float(start_time)
+        self._outputs = None
+
+    def _exit_initialization(self) -> None:
+        self._config = self._configure()  # a bad set-up is reported here, before any step
+        self._outputs = None

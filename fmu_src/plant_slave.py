@@ -123,10 +123,9 @@ class FiveBarPlant(glue.ModelSlave):
     def _do_step(self, current_time: float, step_size: float) -> bool:
         if self.dae is None:
             self._initialise()
-        if abs(current_time - self.dae.time) > 1e-9 * max(1.0, abs(current_time)):
-            return self.fail_step(
-                f"{self.instance_name}: doStep at t = {current_time!r} s but the plant is at "
-                f"t = {self.dae.time!r} s; communication points must follow each other")
+        if not self.check_communication_point(current_time, step_size, self.dae.time, "plant",
+                                              check_step=False):
+            return False
         try:
             self.dae.step(self.values["tau1"], self.values["tau2"], step_size)
         except errors.ModelError as exc:

@@ -41,12 +41,8 @@ JOINT_OUTPUTS = {
     "alpha11_d": ("rad/s2", "Desired acceleration of joint 11"),
     "alpha21_d": ("rad/s2", "Desired acceleration of joint 21"),
 }
-REFERENCE_PARAMETERS = {
-    "center_x": (0.0, "m", "Centre of the reference circle, x"),
-    "center_y": (0.19, "m", "Centre of the reference circle, y"),
-    "radius": (0.01, "m", "Radius of the reference circle"),
-    "angular_rate": (1.0, "rad/s", "Angular rate along the reference circle"),
-    "phase": (0.0, "rad", "Phase of the reference at t = 0"),
+REFERENCE_PARAMETERS = {  # the circle first: the value references follow this order
+    **paths.CIRCLE_PARAMETERS,
     "singularity_threshold": (1e-3, "1", "Refuse a path on which |sin(theta12 - theta22)| "
                                          "falls below this"),
 }
@@ -63,7 +59,7 @@ STRING_PARAMETERS = {
 }
 
 
-class FiveBarTrajectory(glue.ModelSlave):
+class FiveBarTrajectory(glue.ConfiguredSlave):
     """The five-bar's reference and its derivatives, task and joint space."""
 
     author = "fivebar-cosim"
@@ -81,9 +77,6 @@ class FiveBarTrajectory(glue.ModelSlave):
         self.values.update({k: v[0] for k, v in paths.waypoint_parameters().items()})
         self.values.update({k: v[0] for k, v in STRING_PARAMETERS.items()})
         self.values.update(paths.load_reference_resource(self.resources))
-        self.time = 0.0
-        self._config = None
-        self._outputs: dict[str, float] | None = None
         for name, (unit, text) in {**TASK_OUTPUTS, **JOINT_OUTPUTS}.items():
             self.declare_output(name, unit, text)
         for name in parameters.PARAMETER_NAMES:
@@ -97,25 +90,11 @@ class FiveBarTrajectory(glue.ModelSlave):
         for name, (_, text) in STRING_PARAMETERS.items():
             self.declare_string_parameter(name, text)
 
-    def _input_changed(self) -> None:  # no inputs
-        self._outputs = None
-
-    def _parameter_changed(self) -> None:
-        self._config = None
-        self._outputs = None
-
-    def real_values(self) -> tuple[dict[str, float], ...]:
-        if self._outputs is None:
-            self._outputs = self._compute()
-        return self._outputs, self.values
-
     def _configure(self):
         v = self.values
         try:
             params = parameters.FiveBarParameters(**{n: v[n] for n in parameters.PARAMETER_NAMES})
-            circle = reference.CircleReference(
-                **{n: float(v[n]) for n in ("center_x", "center_y", "radius", "angular_rate",
-                                            "phase")})
+            circle = paths.circle_from_values(v)
             if v["reference_kind"] == "external":
                 raise errors.InvalidParameter(
                     "reference_kind = 'external' is the controller's: this FMU generates the "
@@ -141,9 +120,7 @@ class FiveBarTrajectory(glue.ModelSlave):
         return params, ref
 
     def _compute(self) -> dict[str, float]:
-        if self._config is None:
-            self._config = self._configure()
-        params, ref = self._config
+        params, ref = self.configuration()
         v, t = self.values, self.time
         try:
             task, joint = reference.task_and_joint(params, ref, t, v["working_mode1"],
@@ -153,24 +130,10 @@ class FiveBarTrajectory(glue.ModelSlave):
             raise
         return dict(zip((*TASK_OUTPUTS, *JOINT_OUTPUTS), (*task, *joint), strict=True))
 
-    def setup_experiment(self, start_time: float, stop_time=None, tolerance=None) -> None:
-        self.time = float(start_time)
-        self._outputs = None
-
-    def exit_initialization_mode(self) -> None:
-        self._config = self._configure()  # a bad set-up is reported here, before any step
-        self._outputs = None
-        self.initialised = True
-
-    def do_step(self, current_time: float, step_size: float) -> bool:
-        if not (math.isfinite(current_time) and math.isfinite(step_size) and step_size > 0.0):
-            return self.fail_step(
-                f"{self.instance_name}: doStep(t = {current_time!r} s, h = {step_size!r} s): the "
-                "time must be finite and the step positive")
-        if abs(current_time - self.time) > 1e-9 * max(1.0, abs(current_time)):
-            return self.fail_step(
-                f"{self.instance_name}: doStep at t = {current_time!r} s but the trajectory is "
-                f"at t = {self.time!r} s; communication points must follow each other")
+    # set-up and initialisation: ConfiguredSlave's
+    def _do_step(self, current_time: float, step_size: float) -> bool:
+        if not self.check_communication_point(current_time, step_size, self.time, "trajectory"):
+            return False
         self.time = current_time + step_size
         self._outputs = None
         return True

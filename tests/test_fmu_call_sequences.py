@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import ctypes
 import json
+import math
 import os
 import shutil
 import subprocess
@@ -26,7 +27,7 @@ import zipfile
 from pathlib import Path
 
 import pytest
-from fmu_call_sequences import ERROR, FATAL, OK, calls, read_model
+from fmu_call_sequences import DISCARD, ERROR, FATAL, OK, calls, read_model
 from fmu_helpers import Instance
 from native_helpers import native_dir  # noqa: F401  (fixture)
 
@@ -164,6 +165,47 @@ def test_the_issues_sequence_is_refused_with_error_and_the_instance_goes_on(
     inst.fmu.freeInstance()
     inst.closed = True
     shutil.rmtree(inst.unzip, ignore_errors=True)
+
+
+# the name each FMU's "not following" message gives itself; whether doStep checks the step
+# (the plant's DAE step reports a bad one itself)
+STEP_CHECKS = {"FiveBarPlant.fmu": ("plant", False),
+               "FiveBarController.fmu": ("controller", True),
+               "FiveBarTrajectory.fmu": ("trajectory", True)}
+
+
+@pytest.mark.parametrize("backend", ["python", "native"])
+@pytest.mark.parametrize("name", sorted(STEP_CHECKS))
+def test_a_step_out_of_turn_is_refused_in_the_same_words_by_every_fmu_and_back_end(
+        fmu_dir: Path, native_dir: Path, backend: str, name: str) -> None:  # noqa: F811
+    """doStep before initialisation is an fmi2Error (the lifecycle); after it, a step that is
+    not finite and positive or that does not start at the FMU's own time is discarded with
+    one message that names the FMU, word for word the same in both back-ends, and the
+    instance goes on from where it was."""
+    fmu = (fmu_dir if backend == "python" else native_dir) / name
+    model, checks_step = STEP_CHECKS[name]
+    inst = Instance(fmu, "turns")
+    n = inst.fmu.instanceName
+    assert raw(inst, "fmi2DoStep", ctypes.c_double(0.0), ctypes.c_double(1e-3), 1) == ERROR
+    assert inst.messages() == (f"{n}: fmi2DoStep is not allowed in the current state of the "
+                               "instance (instantiated)")
+    inst.initialise()
+    cases = [(0.5, 1e-3, f"{n}: doStep at t = 0.5 s but the {model} is at t = 0.0 s; "
+                         "communication points must follow each other")]
+    if checks_step:
+        bad = "the time must be finite and the step positive"
+        cases += [(0.0, -5.0, f"{n}: doStep(t = 0.0 s, h = -5.0 s): {bad}"),
+                  (math.nan, 1e-3, f"{n}: doStep(t = nan s, h = 0.001 s): {bad}"),
+                  (0.0, math.inf, f"{n}: doStep(t = 0.0 s, h = inf s): {bad}")]
+    for t, h, message in cases:
+        before = len(inst.log)
+        assert raw(inst, "fmi2DoStep", ctypes.c_double(t), ctypes.c_double(h), 1) == DISCARD
+        assert [m for _, m in inst.log[before:]] == [message], (t, h)
+    inst.step(1e-3)  # the right time still works
+    before = len(inst.log)
+    assert raw(inst, "fmi2DoStep", ctypes.c_double(1e-3), ctypes.c_double(1e-3), 1) == OK
+    assert inst.log[before:] == []
+    inst.close()
 
 
 @pytest.mark.parametrize("backend", ["python", "native"])

@@ -2,7 +2,7 @@
 trajectory FMU declare them; names and units are a contract), and their reading.
 
 reference_kind chooses the path (reference.KINDS); the circle has its own parameters
-(center_x, ..., phase, declared by each slave); waypoints are carried as waypoint_count and
+(center_x, ..., phase: CIRCLE_PARAMETERS); waypoints are carried as waypoint_count and
 waypoint_<column>[k], k = 1..MAX_WAYPOINTS, filled from resources/reference.csv when the FMU
 was built with `fivebar build --reference FILE`.
 """
@@ -77,6 +77,22 @@ def load_reference_resource(resources: str | None) -> dict[str, Any]:
     if path is None or not path.is_file():
         return {}
     return path_parameters(trajectory.load_waypoints(path))
+
+
+# the circle (reference_kind = "circle"): name -> (start, unit, description)
+CIRCLE_PARAMETERS = {
+    "center_x": (0.0, "m", "Centre of the reference circle, x"),
+    "center_y": (0.19, "m", "Centre of the reference circle, y"),
+    "radius": (0.01, "m", "Radius of the reference circle"),
+    "angular_rate": (1.0, "rad/s", "Angular rate along the reference circle"),
+    "phase": (0.0, "rad", "Phase of the reference at t = 0"),
+}
+
+
+def circle_from_values(v: dict[str, Any]) -> reference.CircleReference:
+    """The circle of the parameters center_x, ..., phase (read whatever the kind, as the
+    native models read it)."""
+    return reference.CircleReference(**{n: float(v[n]) for n in CIRCLE_PARAMETERS})
 
 
 def reference_from_values(v: dict[str, Any], circle: reference.CircleReference):
