@@ -677,6 +677,13 @@ def sweep_main(args: Any, say: Callable[[str], None] = print, *,
     previous = signal.signal(signal.SIGTERM, _on_sigterm) if main else None
     try:
         return _sweep(args, out, say, ensure_fmus)
+    except KeyboardInterrupt as exc:
+        # outside the loop over the runs (which says how many were done): loading the study,
+        # starting the cluster, or the report and figures after the last run
+        how = "stopped by SIGTERM" if isinstance(exc, Terminated) else "interrupted"
+        raise Interrupted(f"{how} outside the runs (loading the study, starting the cluster, or "
+                          f"writing the report and figures); any rows done are in {out}, and "
+                          "`--resume` runs the rest") from None
     finally:
         if main:
             signal.signal(signal.SIGTERM, previous)

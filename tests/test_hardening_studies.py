@@ -370,7 +370,9 @@ def test_a_closed_scheduler_port_is_said_before_any_client_retries(tmp_path, fmu
             f"start one with `dask scheduler --port {port}`") in err
 
 
-STUDY_OF_12 = 'stop_time = 1.5\nsamples = 12\nseed = 2\n[vary]\n"plant.m12" = "±20%"\n'
+# long enough that the signal, sent once 2 rows are in the file, always lands among the runs
+# (rows reach the file at most once a second: a short study could be over by then)
+STUDY_OF_200 = 'stop_time = 1.5\nsamples = 200\nseed = 2\n[vary]\n"plant.m12" = "±20%"\n'
 
 
 def wait_for_rows(path: Path, n: int, proc, timeout: float = 300) -> None:
@@ -398,7 +400,7 @@ def test_a_stopped_sweep_keeps_its_rows_and_says_so_in_one_line(how, tmp_path,
     import signal
     import subprocess
 
-    study = write(tmp_path, STUDY_OF_12)
+    study = write(tmp_path, STUDY_OF_200)
     out = tmp_path / "r.parquet"
     mark = new_mark()
     proc = subprocess.Popen(sweep_command(study, "--out", out, "--fmu-dir", fmu_dir,
@@ -422,7 +424,7 @@ def test_a_stopped_sweep_keeps_its_rows_and_says_so_in_one_line(how, tmp_path,
     rows = len(read_rows(out))
     word = "stopped by SIGTERM" if how == "SIGTERM" else "interrupted"
     assert last.startswith(f"error: {word} after ") and "--resume" in last, stderr
-    assert 2 <= rows < 12 and f"after {rows} of 12 runs" in last
+    assert 2 <= rows < 200 and f"after {rows} of 200 runs" in last
     assert stderr.count("error:") == 1
     assert wait_until_gone(mark) == []
 
@@ -436,7 +438,7 @@ def test_a_scheduler_left_without_workers_ends_the_study_after_the_timeout(tmp_p
     mark = new_mark()
     cluster = DaskCluster(tmp_path, workers=1, mark=mark)
     try:
-        study = write(tmp_path, STUDY_OF_12)
+        study = write(tmp_path, STUDY_OF_200)
         out = tmp_path / "r.parquet"
         proc = subprocess.Popen(sweep_command(study, "--out", out, "--fmu-dir", fmu_dir,
                                               "--scheduler", cluster.address,
@@ -455,9 +457,9 @@ def test_a_scheduler_left_without_workers_ends_the_study_after_the_timeout(tmp_p
         assert proc.returncode == 1, stderr
         rows = len(read_rows(out))
         assert (f"--scheduler {cluster.address}: no worker for 3 s (the last one left); "
-                f"{rows} of 12 runs done") in stderr
+                f"{rows} of 200 runs done") in stderr
         assert "--worker-timeout inf" in stderr and "--resume" in stderr
-        assert 2 <= rows < 12
+        assert 2 <= rows < 200
     finally:
         cluster.close()
     assert wait_until_gone(mark) == []
@@ -587,3 +589,26 @@ def subprocess_sweep(study: Path, out: Path, fmu_dir: Path, mark: str, *extra: s
                           timeout=600)
     assert proc.returncode == 0, proc.stderr
     return proc
+
+
+@pytest.mark.parametrize("signal_kind", ["SIGTERM", "Ctrl-C"])
+def test_a_signal_outside_the_runs_is_said_in_one_line(tmp_path, monkeypatch,
+                                                       signal_kind) -> None:
+    """A signal while the study loads, the cluster starts or the report is written (outside
+    the loop that counts the runs) is the same one-line refusal, exit 130, not a bare
+    'interrupted' from the top level."""
+    from cosim import cli, sweep
+    from cosim.errors import Interrupted
+
+    def stopped(*args, **kwargs):
+        raise sweep.Terminated() if signal_kind == "SIGTERM" else KeyboardInterrupt()
+
+    monkeypatch.setattr(sweep, "_sweep", stopped)
+    study = write(tmp_path, STUDY_OF_200)
+    args = cli.make_parser().parse_args(["sweep", str(study), "--out", str(tmp_path / "r.pq")])
+    with pytest.raises(Interrupted) as caught:
+        sweep.sweep_main(args, say=lambda line: None, ensure_fmus=lambda *a, **k: tmp_path)
+    word = "stopped by SIGTERM" if signal_kind == "SIGTERM" else "interrupted"
+    assert str(caught.value).startswith(f"{word} outside the runs") and "--resume" in str(
+        caught.value)
+    assert caught.value.exit_code == 130
