@@ -17,6 +17,8 @@ from dataclasses import dataclass
 
 import foxglove.messages as _pb
 
+from .observers.encodings import varint
+
 LINE_STRIP, LINE_LOOP = 0, 1
 FRAME = "world"
 
@@ -83,26 +85,11 @@ _DOUBLE = struct.Struct("<d")
 
 
 def _varint(value: int) -> bytes:
-    if value < len(_VARINTS):
-        return _VARINTS[value]
-    out = bytearray()
-    while value >= 0x80:
-        out.append(value & 0x7F | 0x80)
-        value >>= 7
-    out.append(value)
-    return bytes(out)
+    """varint, from a table for the lengths a scene's fields have."""
+    return _VARINTS[value] if value < len(_VARINTS) else varint(value)
 
 
-def _varint_slow(value: int) -> bytes:
-    out = bytearray()
-    while value >= 0x80:
-        out.append(value & 0x7F | 0x80)
-        value >>= 7
-    out.append(value)
-    return bytes(out)
-
-
-_VARINTS = [_varint_slow(n) for n in range(1 << 14)]  # every length of a scene's fields
+_VARINTS = [varint(n) for n in range(1 << 14)]  # every length of a scene's fields
 _XY = struct.Struct("<BdBd")  # x (field 1) and y (field 2) of a Vector3 / Point3, z = 0
 
 

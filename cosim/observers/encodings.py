@@ -79,15 +79,16 @@ def file_descriptor_set(model_identifier: str, fields: list[dict[str, str]]) -> 
             zip(fields, field_names([s["name"] for s in fields]), strict=True), start=1):
         # FieldDescriptorProto: name 1, number 3, label 4 (LABEL_OPTIONAL = 1),
         # type 5 (TYPE_DOUBLE = 1), json_name 10
-        field = (_string(1, name) + _key(3, 0) + _varint(number) + _key(4, 0) + _varint(1)
-                 + _key(5, 0) + _varint(1) + _string(10, spec["name"]))
+        field = (_string(1, name) + _key(3, 0) + varint(number) + _key(4, 0) + varint(1)
+                 + _key(5, 0) + varint(1) + _string(10, spec["name"]))
         message += _bytes(2, field)  # DescriptorProto.field
     file = (_string(1, f"{PACKAGE}/{model_identifier}.proto") + _string(2, PACKAGE)
             + _bytes(4, message) + _string(12, "proto3"))  # FileDescriptorProto
     return _bytes(1, file)  # FileDescriptorSet.file
 
 
-def _varint(value: int) -> bytes:
+def varint(value: int) -> bytes:
+    """Protobuf's base-128 varint of a non-negative int (also the scene's encoder's)."""
     out = bytearray()
     while value >= 0x80:
         out.append(value & 0x7F | 0x80)
@@ -97,11 +98,11 @@ def _varint(value: int) -> bytes:
 
 
 def _key(number: int, wire_type: int) -> bytes:
-    return _varint(number << 3 | wire_type)
+    return varint(number << 3 | wire_type)
 
 
 def _bytes(number: int, payload: bytes) -> bytes:
-    return _key(number, 2) + _varint(len(payload)) + payload
+    return _key(number, 2) + varint(len(payload)) + payload
 
 
 def _string(number: int, text: str) -> bytes:
