@@ -137,3 +137,20 @@ def same(a: float, b: float, tol: float = 1e-12) -> bool:
     if isinstance(a, float) and isinstance(b, float) and math.isnan(a) and math.isnan(b):
         return True
     return abs(a - b) <= tol * max(1.0, abs(a), abs(b))
+
+
+def wait_for_rows(path: Path, n: int, proc: subprocess.Popen, timeout: float = 300) -> int:
+    """Wait until the results file at `path` holds `n` rows (the sweep still running);
+    returns the count seen."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        assert proc.poll() is None, proc.communicate()
+        if path.exists():
+            try:
+                rows = len(read_rows(path))
+            except OSError:
+                rows = 0
+            if rows >= n:
+                return rows
+        time.sleep(0.1)
+    raise TimeoutError(f"{path} did not reach {n} rows in {timeout} s")

@@ -13,6 +13,7 @@ from sweep_helpers import (
     new_mark,
     read_rows,
     sweep_command,
+    wait_for_rows,
     wait_until_gone,
 )
 
@@ -373,21 +374,6 @@ def test_a_closed_scheduler_port_is_said_before_any_client_retries(tmp_path, fmu
 # long enough that the signal, sent once 2 rows are in the file, always lands among the runs
 # (rows reach the file at most once a second: a short study could be over by then)
 STUDY_OF_200 = 'stop_time = 1.5\nsamples = 200\nseed = 2\n[vary]\n"plant.m12" = "±20%"\n'
-
-
-def wait_for_rows(path: Path, n: int, proc, timeout: float = 300) -> None:
-    import time
-
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        assert proc.poll() is None, proc.communicate()
-        try:
-            if path.exists() and len(read_rows(path)) >= n:
-                return
-        except OSError:
-            pass
-        time.sleep(0.1)
-    raise TimeoutError(f"{path} did not reach {n} rows in {timeout} s")
 
 
 @pytest.mark.slow

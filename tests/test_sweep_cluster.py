@@ -9,8 +9,6 @@ import json
 import signal
 import subprocess
 import sys
-import time
-from pathlib import Path
 
 import pytest
 from sweep_helpers import (
@@ -23,6 +21,7 @@ from sweep_helpers import (
     run_sweep,
     same,
     sweep_command,
+    wait_for_rows,
     wait_until_gone,
 )
 
@@ -164,21 +163,6 @@ def test_failing_samples_become_rows_with_their_message(tmp_path, fmu_dir) -> No
     assert wait_until_gone(mark) == []
 
 
-def _wait_for_rows(path: Path, n: int, proc: subprocess.Popen, timeout: float = 300) -> int:
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        assert proc.poll() is None, proc.communicate()
-        if path.exists():
-            try:
-                rows = len(read_rows(path))
-            except OSError:
-                rows = 0
-            if rows >= n:
-                return rows
-        time.sleep(0.1)
-    raise TimeoutError(f"{path} did not reach {n} rows in {timeout} s")
-
-
 LONGER = """stop_time = 1.5
 samples = 10
 seed = 2
@@ -196,7 +180,7 @@ def test_a_killed_worker_does_not_end_the_study(cluster, fmu_dir, tmp_path) -> N
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                             env=environment(cluster.mark), cwd=PROJECT)
     try:
-        _wait_for_rows(out, 2, proc)
+        wait_for_rows(out, 2, proc)
         victim = cluster.workers[1]
         victim.send_signal(signal.SIGKILL)  # mid-study: it holds a run (one thread, busy)
         victim.wait()
@@ -221,7 +205,7 @@ def test_resume_runs_only_what_an_interrupted_study_left(fmu_dir, tmp_path) -> N
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                             env=environment(mark), cwd=PROJECT)
     try:
-        _wait_for_rows(out, 3, proc)
+        wait_for_rows(out, 3, proc)
         proc.send_signal(signal.SIGINT)  # Ctrl-C
         _, stderr = proc.communicate(timeout=120)
     finally:
