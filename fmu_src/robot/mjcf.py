@@ -92,10 +92,14 @@ class RobotSpec:
     key_qpos: tuple[float, ...] | None
     key_qvel: tuple[float, ...] | None
     key_line: int
+    # <custom><numeric name="reference_circle" data="cx cy r rate phase"/>: the controller's
+    # default task-space circle (fmu_src/robot/interface.py); None when the file has none
+    reference_circle: tuple[float, ...] | None = None
 
 
 # Elements that neither move nor load the mechanism: drawn, measured or metadata only.
-_IGNORED_TOP = {"asset", "visual", "statistic", "sensor", "custom", "size", "extension"}
+_IGNORED_TOP = {"asset", "visual", "statistic", "sensor", "size", "extension"}
+REFERENCE_CIRCLE = "reference_circle"  # the one <custom><numeric> entry read (5 numbers)
 _IGNORED_IN_BODY = {"geom", "light", "camera"}
 # Attributes read elsewhere or without effect on the planar rigid-body model
 _COSMETIC = {"name", "class", "group", "rgba", "user", "material", "size", "type"}
@@ -440,9 +444,8 @@ class _Reader:
                                        "gear=.. ctrlrange=../> (a torque or force on a joint)")
             attrs = self.attrs(child, "main")
             name = attrs.get("name")
-            if not name:
-                raise self.fail(child, "needs a name (the plant's inputs are named after "
-                                       "actuators)")
+            if not name:  # the FMUs name each actuator's input: <joint>_motor then
+                name = f"{attrs.get('joint', '')}_motor"
             if "joint" not in attrs:
                 raise self.fail(child, "needs joint=\"..\" (motors on tendons or sites are not "
                                        "supported)")
@@ -467,6 +470,19 @@ class _Reader:
             out.append(MotorSpec(name, attrs["joint"], gear[0], rng, child.sourceline))
         return out
 
+    def reference_circle(self, el) -> tuple[float, ...] | None:
+        """<numeric name="reference_circle" data="cx cy r rate phase"/> of a <custom> section
+        (metres, rad/s, rad); every other custom entry is metadata and ignored."""
+        for child in el:
+            if (isinstance(child.tag, str) and child.tag == "numeric"
+                    and child.get("name") == REFERENCE_CIRCLE):
+                data = self.floats(child, dict(child.attrib), "data", 5)
+                if not data[2] > 0.0:
+                    raise self.fail(child, f"data=\"{child.get('data')}\": the radius (third "
+                                           "number) must be positive")
+                return data
+        return None
+
 
 def read_mjcf(path: str | Path) -> RobotSpec:
     """Parse the file into a RobotSpec; RobotFileError (one line) outside the subset."""
@@ -488,7 +504,7 @@ def read_mjcf(path: str | Path) -> RobotSpec:
             continue
         sections.setdefault(child.tag, []).append(child)
     known = {"compiler", "option", "default", "worldbody", "equality", "actuator", "keyframe",
-             "contact"} | _IGNORED_TOP
+             "contact", "custom"} | _IGNORED_TOP
     for tag, els in sections.items():
         if tag not in known:
             raise r.fail(els[0], "is outside the supported MJCF subset (docs/robots.md); "
@@ -543,5 +559,8 @@ def read_mjcf(path: str | Path) -> RobotSpec:
                 qpos = r.floats(key, attrs, "qpos", None)
             if "qvel" in attrs:
                 qvel = r.floats(key, attrs, "qvel", None)
+    circle = None
+    for el in sections.get("custom", []):
+        circle = circle or r.reference_circle(el)
     return RobotSpec(str(path), model, tuple(bodies), tuple(world_sites), tuple(connects),
-                     tuple(motors), gravity, qpos, qvel, key_line)
+                     tuple(motors), gravity, qpos, qvel, key_line, circle)

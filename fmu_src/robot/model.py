@@ -76,6 +76,8 @@ class RobotModel:
     length_scale: float  # sum of all body, joint and site offsets [m]: "size of the robot"
     hinge_signs: tuple[float, ...]  # per joint: +-1 for a hinge about +-z, 0 for a slide
     keyframe_line: int = 0  # where the start came from (0: no keyframe, the refs)
+    # (cx, cy, r, rate, phase) from <custom><numeric name="reference_circle">, or None
+    reference_circle: tuple[float, ...] | None = None
 
     @property
     def nq(self) -> int:
@@ -202,7 +204,7 @@ def compile_model(spec: RobotSpec) -> RobotModel:
         passive=tuple(i for i in range(n) if i not in act),
         length_scale=_length_scale(bodies, joints, sites),
         hinge_signs=tuple(j.axis[0] if j.kind == "hinge" else 0.0 for j in joints),
-        keyframe_line=spec.key_line)
+        keyframe_line=spec.key_line, reference_circle=spec.reference_circle)
 
 
 def _length_scale(bodies, joints, sites) -> float:
