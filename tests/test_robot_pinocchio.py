@@ -92,7 +92,7 @@ def test_constrained_accelerations_and_forces_match_pinocchio(robot) -> None:
         assert np.allclose(qdd, pqdd, rtol=1e-10, atol=1e-10)
         assert np.allclose(lam, plam, rtol=1e-10, atol=1e-12)
         out = dae.outputs()
-        assert [out[f"lambda_{i // 2}_{'xy'[i % 2]}"] for i in range(model.nc)] == (
+        assert [out[f"constraint_force[{i + 1}]"] for i in range(model.nc)] == (
             pytest.approx(list(plam), rel=1e-9, abs=1e-12))
         assert out["kinetic_energy"] == pytest.approx(0.5 * qd @ ref.mass_matrix(q) @ qd,
                                                       rel=1e-12)

@@ -214,6 +214,11 @@ def plant_variables(model: RobotModel) -> list[Variable]:
     return _checked(model, out, "plant")
 
 
+def plant_output_names(model: RobotModel) -> list[str]:
+    """The plant's outputs, in value-reference order."""
+    return [v.name for v in plant_variables(model) if v.causality == OUTPUT]
+
+
 def closure_rows(model: RobotModel) -> list[str]:
     """What each scalar restriction k = 1..m is: `site1 - site2, x` (two rows per connect)."""
     rows = []

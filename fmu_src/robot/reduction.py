@@ -128,15 +128,22 @@ def projection(model: RobotModel, q) -> np.ndarray:
     return s
 
 
-def equilibrated_smallest_singular_value(a: np.ndarray) -> float:
-    """sigma_min of A with every column scaled to unit length (0 for a zero column; 1 for an
-    empty A: a robot without closures has no parallel singularity)."""
-    if a.size == 0:
+def equilibrated_smallest_singular_value(a) -> float:
+    """sigma_min of A (an array or a list of rows) with every column scaled to unit length
+    (0 for a zero column; 1 for an empty A: a robot without closures has no parallel
+    singularity). The scaling is done on lists and numpy called once: on these few-by-few
+    matrices numpy's per-call overhead is most of the cost (the plant's outputs need two)."""
+    rows = a.tolist() if isinstance(a, np.ndarray) else a
+    if not rows or not rows[0]:
         return 1.0
-    norms = np.sqrt((a * a).sum(axis=0))
-    if np.any(norms == 0.0):
-        return 0.0
-    return float(np.linalg.svd(a / norms, compute_uv=False)[-1])
+    inv = []
+    for j in range(len(rows[0])):
+        norm = math.sqrt(sum(row[j] * row[j] for row in rows))
+        if norm == 0.0:
+            return 0.0
+        inv.append(1.0 / norm)
+    scaled = [[v * f for v, f in zip(row, inv, strict=True)] for row in rows]
+    return float(np.linalg.svd(scaled, compute_uv=False)[-1])
 
 
 def parallel_singularity_measure(model: RobotModel, q) -> float:
@@ -150,24 +157,23 @@ def parallel_singularity_measure(model: RobotModel, q) -> float:
     return equilibrated_smallest_singular_value(phi_p)
 
 
-def serial_singularity_measure(model: RobotModel, q, fr=None) -> float:
+def serial_singularity_measure(model: RobotModel, q, fr=None, jac=None) -> float:
     """sigma_min of [Phi_q; J_E] with unit columns, J_E the end effector's position rows (and
     its body's angle for three or more degrees of freedom).
 
     Zero where some joint motion keeps the closure and leaves the end effector still, i.e. the
     actuated Jacobian of the end effector (J_E S) loses rank: a serial singularity (a leg
     stretched or folded). Unlike J_E S it stays finite at parallel singularities, so the two
-    measures tell the kinds apart.
+    measures tell the kinds apart. `fr` and `jac` (Phi_q) are reused when given.
     """
     fr = frames(model, q) if fr is None else fr
-    jac = np.array(closure_jacobian_from_frames(model, fr)).reshape(model.nc, model.nq)
-    task = np.array(end_effector_jacobian_from_frames(model, fr))
-    rows = task if model.dof >= 3 else task[:2]
+    jac = closure_jacobian_from_frames(model, fr) if jac is None else jac
+    task = end_effector_jacobian_from_frames(model, fr)
+    rows = [list(map(float, row)) for row in jac] + [list(task[0]), list(task[1])]
     # the angle row is in rad/rad: scale it by the robot's size to compare with m/rad rows
     if model.dof >= 3:
-        rows = rows.copy()
-        rows[2] *= model.length_scale
-    return equilibrated_smallest_singular_value(np.vstack([jac, rows]))
+        rows.append([v * model.length_scale for v in task[2]])
+    return equilibrated_smallest_singular_value(rows)
 
 
 @dataclass(frozen=True)
@@ -209,6 +215,33 @@ def reduced_terms(model: RobotModel, fr, q, qd_a) -> tuple:
     S and c are n x n_a and n (rows in q's order); V~ = S^T (M c + V), G~ = S^T G and
     F~ q_a' = S^T F q'. Raises SingularConfiguration where Phi_p is singular.
     """
+    r = reduce_state(model, fr, q, qd_a)
+    return r.mt, r.vt, r.gt, r.ft, r.s, r.c, r.qd, r.phi_p, r.det
+
+
+@dataclass(frozen=True)
+class ReducedState:
+    """reduced_terms' results and the intermediate terms they came from (plain lists), so
+    that the outputs at a communication point need no second dynamics pass."""
+
+    mt: list  # M~ (n_a x n_a)
+    vt: list  # V~
+    gt: list  # G~
+    ft: list  # F~ q_a'
+    s: list  # S (n x n_a, rows in q's order)
+    c: list  # S' q_a' (n)
+    qd: list  # q' (n)
+    phi_p: list  # Phi_p (m x m)
+    det: float  # det Phi_p: its sign labels the assembly mode
+    q: list  # the configuration (n)
+    jac: list  # Phi_q (m x n)
+    phi_p_inv: list  # Phi_p^-1 (m x m)
+    mass: list  # M (n x n)
+    bias: list  # V + G (n)
+
+
+def reduce_state(model: RobotModel, fr, q, qd_a) -> ReducedState:
+    """reduced_terms with its intermediate terms kept (ReducedState)."""
     act, pas = model.actuated, model.passive
     n, na, m = model.nq, len(act), len(pas)
     jac = closure_jacobian_from_frames(model, fr)
@@ -271,7 +304,8 @@ def reduced_terms(model: RobotModel, fr, q, qd_a) -> tuple:
         s[k] = [1.0 if j == i else 0.0 for j in range(na)]
     for r, k in enumerate(pas):
         s[k] = sp[r]
-    return mt, vt, gt, ft, s, c, qd, phi_p, det
+    return ReducedState(mt, vt, gt, ft, s, c, qd, phi_p, det, list(q), jac,
+                        [row[na:] for row in x], mass, [a + b for a, b in zip(v, g, strict=True)])
 
 
 def reduce_from_frames(model: RobotModel, fr, q, qd_a) -> ReducedDynamics:

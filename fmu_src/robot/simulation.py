@@ -21,22 +21,18 @@ from dataclasses import dataclass
 import numpy as np
 
 from . import smalllinalg
-from .dynamics import kkt_from_frames, potential_energy_from_frames
+from .dynamics import potential_energy_from_frames
 from .errors import AssemblyError, RobotError, SingularConfiguration
-from .kinematics import (
-    closure_from_frames,
-    closure_jacobian,
-    closure_jacobian_from_frames,
-    motion,
-    point_position,
-)
+from .interface import plant_output_names
+from .kinematics import closure_from_frames, closure_jacobian, point_position
 from .model import RobotModel
 from .reduction import (
+    ReducedState,
     equilibrated_smallest_singular_value,
     newton_closure,
     parallel_singularity_measure,
     passive_rates,
-    reduced_terms,
+    reduce_state,
     serial_singularity_measure,
     split,
 )
@@ -88,7 +84,11 @@ class PlanarDAE:
     """One simulated instance of a robot model: its state and its integrator."""
 
     def __init__(self, model: RobotModel, tolerance: float = 1e-10,
-                 singularity_threshold: float = 1e-3) -> None:
+                 singularity_threshold: float = 1e-3, refuse_serial: bool = False) -> None:
+        """`refuse_serial`: also refuse a communication point whose serial measure is below
+        the threshold (the plant FMU's contract). The dynamics stay well defined there (only
+        the end effector's map from the actuated joints loses rank), so a plain simulation
+        may pass through one: a hanging robot swinging freely stretches its legs."""
         if not (tolerance > 0.0 and math.isfinite(tolerance)):
             raise RobotError(f"integrator tolerance = {tolerance} must be a positive number")
         if not (0.0 < singularity_threshold < 1.0):
@@ -97,6 +97,7 @@ class PlanarDAE:
         self.model = model
         self.tolerance = tolerance
         self.singularity_threshold = singularity_threshold
+        self.refuse_serial = refuse_serial
         self.na = len(model.actuated)
         self.time = 0.0
         self._y = np.zeros(2 * self.na)
@@ -104,47 +105,50 @@ class PlanarDAE:
         self._sign = 1.0
         self._h = 1e-3
         self._held = np.zeros(self.na)
+        self._output_names = plant_output_names(model)
+        self._at: dict[str, float] = {}  # the outputs at the current communication point
         self._gear = [a.gear for a in model.actuators]
         self.internal_steps = 0
         self.rejected_steps = 0
 
     def initialise(self, qpos=None, qvel=None, start_time: float = 0.0) -> Start:
-        """Start from the keyframe (or the given full qpos/qvel), made consistent."""
+        """Start from the keyframe (or the given full qpos/qvel), made consistent; refused
+        (SingularConfiguration) below the singularity threshold, as a step would be."""
         start = consistent_start(self.model, qpos, qvel)
         q_a, q_p = split(self.model, start.q)
         qd_a, _ = split(self.model, start.qd)
-        self._y = np.array(q_a + qd_a, dtype=float)
-        self._passive = q_p
+        y = np.array(q_a + qd_a, dtype=float)
         self._sign = start.assembly_sign
-        self.time = float(start_time)
-        self._check(self._evaluate(self._y, self._passive)[0], self.time)
+        self._held = np.zeros(self.na)
+        at = self._communication_point(y, q_p, float(start_time))
+        self._y, self._passive, self.time, self._at = y, q_p, float(start_time), at
         return start
 
     # ------------------------------------------------------------------ dynamics
-    def _evaluate(self, y, guess):
-        """(reduced terms, passive solution) at the actuated state y (reduced_terms' tuple)."""
+    def _evaluate(self, y, guess) -> tuple[ReducedState, list[float], list]:
+        """(reduced state, passive solution, positions pass) at the actuated state y."""
         na = self.na
         q, fr, _ = newton_closure(self.model, y[:na], guess)
-        terms = reduced_terms(self.model, fr, q, [float(v) for v in y[na:]])
-        if terms[8] * self._sign <= 0.0:
+        red = reduce_state(self.model, fr, q, [float(v) for v in y[na:]])
+        if red.det * self._sign <= 0.0:
             raise AssemblyError(
                 f"robot {self.model.name}: the closure solve left the assembly mode fixed at "
                 "the start (det Phi_p changed sign): the motion crossed or jumped past a "
                 "parallel singularity")
-        return terms, [q[k] for k in self.model.passive]
+        return red, [q[k] for k in self.model.passive], fr
 
-    def _check(self, terms, time: float) -> None:
+    def _check(self, red: ReducedState, time: float) -> None:
         """Refuse a state whose parallel measure is below the threshold. |det| of the
         column-equilibrated Phi_p bounds the measure from below (sigma_min >= |det| /
         sqrt(m)^(m-1) for unit columns), so the SVD is only computed when that bound fails."""
-        phi_p, det = terms[7], terms[8]
+        phi_p, det = red.phi_p, red.det
         m = len(phi_p)
         norms = 1.0
         for j in range(m):
             norms *= math.sqrt(sum(row[j] * row[j] for row in phi_p))
         if norms > 0.0 and abs(det) / norms >= self.singularity_threshold * m ** (0.5 * (m - 1)):
             return
-        measure = equilibrated_smallest_singular_value(np.array(phi_p))
+        measure = equilibrated_smallest_singular_value(phi_p)
         if measure < self.singularity_threshold:
             raise SingularConfiguration(
                 f"at t = {time:.6g} s robot {self.model.name} reached a parallel singularity "
@@ -152,13 +156,30 @@ class PlanarDAE:
                 f"{self.singularity_threshold:g}; the passive rates are not determined there. "
                 "Reduce the inputs or change the trajectory so that it stays clear of it")
 
+    def _communication_point(self, y, guess, time: float) -> dict[str, float]:
+        """The outputs at a communication point (computed once, from the evaluation that
+        checks it), after refusing a parallel singularity there, and a serial one when asked
+        (refuse_serial: it leaves the dynamics well defined, so it is checked at the
+        communication points only, not at every stage)."""
+        red, _, fr = self._evaluate(y, guess)
+        self._check(red, time)
+        out = plant_outputs(self.model, fr, red, self._held, self._output_names)
+        serial = out["singularity_serial"]
+        if self.refuse_serial and serial < self.singularity_threshold:
+            raise SingularConfiguration(
+                f"at t = {time:.6g} s robot {self.model.name} reached a serial singularity "
+                f"(a leg stretched or folded: the actuated Jacobian of the end effector loses "
+                f"rank): measure {serial:.3g} < singularity_threshold = "
+                f"{self.singularity_threshold:g}. Reduce the inputs or change the trajectory "
+                "so that it stays clear of it")
+        return out
+
     def _rhs(self, y: np.ndarray, u, guess, time: float) -> np.ndarray:
-        terms, _ = self._evaluate(y, guess)
-        self._check(terms, time)
-        mt, vt, gt, ft = terms[:4]
-        rhs = [[w * g - a - b - c] for w, g, a, b, c in zip(u, self._gear, vt, gt, ft,
-                                                             strict=True)]
-        acc, det = smalllinalg.solve(mt, rhs)
+        red, _, _ = self._evaluate(y, guess)
+        self._check(red, time)
+        rhs = [[w * g - a - b - c] for w, g, a, b, c in zip(u, self._gear, red.vt, red.gt,
+                                                             red.ft, strict=True)]
+        acc, det = smalllinalg.solve(red.mt, rhs)
         if det == 0.0:
             raise SingularConfiguration(f"robot {self.model.name}: the reduced mass matrix is "
                                         "singular (a body without inertia?)")
@@ -229,10 +250,13 @@ class PlanarDAE:
             else:
                 h = h_try * max(0.2, 0.9 * (tol / err) ** 0.2)
                 self.rejected_steps += 1
-        red, _ = self._evaluate(y, guess)
-        self._check(red, t_end)
-        self._y, self._h, self.time, self._passive = y, h, t_end, guess
-        self._held = u
+        held, self._held = self._held, u
+        try:
+            at = self._communication_point(y, guess, t_end)
+        except RobotError:
+            self._held = held
+            raise
+        self._y, self._h, self.time, self._passive, self._at = y, h, t_end, guess, at
 
     # ------------------------------------------------------------------ state and outputs
     @property
@@ -246,34 +270,52 @@ class PlanarDAE:
     @property
     def qd(self) -> np.ndarray:
         """Full joint rates (passive ones from Phi_q q' = 0)."""
-        return np.array(self._evaluate(self._y, self._passive)[0][6])
+        names = self.model.joint_names
+        return np.array([self._at[f"{n}_rate"] for n in names])
 
     def outputs(self) -> dict[str, float]:
-        """Every joint's coordinate and `<joint>_rate`, the end effector (x_E, y_E, phi_E),
-        closure and velocity residuals, constraint forces (with the input held over the last
-        step), kinetic and potential energy, and the two singularity measures."""
-        m = self.model
-        q, fr, _ = newton_closure(m, self._y[: self.na], self._passive)
-        qd = reduced_terms(m, fr, q, [float(v) for v in self._y[self.na:]])[6]
-        out: dict[str, float] = {}
-        for j, v, w in zip(m.joints, q, qd, strict=True):
-            out[j.name] = float(v)
-            out[f"{j.name}_rate"] = float(w)
-        site = m.sites[m.end_effector]
-        out["x_E"], out["y_E"] = point_position(fr, site.body, site.pos)
-        out["phi_E"] = float(fr[0][site.body][2]) if site.body >= 0 else 0.0
-        phi = closure_from_frames(m, fr)
-        jac = np.array(closure_jacobian_from_frames(m, fr)).reshape(m.nc, m.nq)
-        vphi = jac @ np.array(qd)
-        _, lam, mass = kkt_from_frames(m, fr, motion(m, fr, qd), qd, self._held)
-        for i in range(m.nc):
-            axis = "xy"[i % 2]
-            out[f"closure_{i // 2}_{axis}"] = float(phi[i])
-            out[f"closure_{i // 2}_v{axis}"] = float(vphi[i])
-            out[f"lambda_{i // 2}_{axis}"] = float(lam[i])
-        out["kinetic_energy"] = 0.5 * float(np.array(qd) @ mass @ np.array(qd))
-        out["potential_energy"] = potential_energy_from_frames(m, fr)
-        out["parallel_singularity"] = equilibrated_smallest_singular_value(
-            jac[:, list(m.passive)])
-        out["serial_singularity"] = serial_singularity_measure(m, q, fr)
-        return out
+        """The plant FMU's outputs at the current communication point, by name in value
+        reference order (fmu_src/robot/interface.py): every joint's coordinate and
+        `<joint>_rate`, the end effector (x_E, y_E, phi_E for >= 3 DOF), the closure and
+        velocity residuals, the constraint forces (with the input held over the last step),
+        kinetic and potential energy, the two singularity measures. Computed once per
+        communication point (by initialise and step); this returns that dictionary."""
+        return self._at
+
+
+def plant_outputs(model: RobotModel, fr, red: ReducedState, u, names) -> dict[str, float]:
+    """The outputs (names: interface order) from one reduced state: no second dynamics pass.
+
+    The constraint forces come from the reduced solution instead of a KKT solve: with
+    q_a'' = M~^-1 (gear u - V~ - G~ - F~ q_a') and q'' = S q_a'' + c, the passive rows of
+    M q'' + V + G + F q' - B u = Phi_q^T lambda (B has no passive rows) give
+    lambda = Phi_p^-T (M q'' + V + G + F q')_p."""
+    pas = model.passive
+    q, qd = red.q, red.qd
+    values = list(map(float, q)) + list(map(float, qd))
+    site = model.sites[model.end_effector]
+    values += list(point_position(fr, site.body, site.pos))
+    if model.dof >= 3:
+        values.append(float(fr[0][site.body][2]) if site.body >= 0 else 0.0)
+    values += closure_from_frames(model, fr)
+    values += [sum(a * b for a, b in zip(row, qd, strict=True)) for row in red.jac]
+    gear = [a.gear for a in model.actuators]
+    rhs = [[float(w) * g - a - b - c] for w, g, a, b, c in zip(u, gear, red.vt, red.gt,
+                                                                red.ft, strict=True)]
+    sol, det = smalllinalg.solve(red.mt, rhs)
+    if det == 0.0:
+        raise SingularConfiguration(f"robot {model.name}: the reduced mass matrix is singular")
+    acc = [row[0] for row in sol]
+    qdd = [ci + sum(a * b for a, b in zip(si, acc, strict=True))
+           for ci, si in zip(red.c, red.s, strict=True)]
+    mass = red.mass
+    r_p = [sum(a * b for a, b in zip(mass[k], qdd, strict=True)) + red.bias[k]
+           + model.joints[k].damping * qd[k] for k in pas]
+    inv = red.phi_p_inv
+    values += [sum(inv[r][i] * r_p[r] for r in range(len(pas))) for i in range(len(pas))]
+    values.append(0.5 * sum(w * sum(a * b for a, b in zip(row, qd, strict=True))
+                            for w, row in zip(qd, mass, strict=True)))
+    values.append(potential_energy_from_frames(model, fr))
+    values.append(equilibrated_smallest_singular_value(red.phi_p))
+    values.append(serial_singularity_measure(model, q, fr, red.jac))
+    return dict(zip(names, values, strict=True))
