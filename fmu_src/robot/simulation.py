@@ -279,7 +279,8 @@ class PlanarDAE:
         `<joint>_rate`, the end effector (x_E, y_E, phi_E for >= 3 DOF), the closure and
         velocity residuals, the constraint forces (with the input held over the last step),
         kinetic and potential energy, the two singularity measures. Computed once per
-        communication point (by initialise and step); this returns that dictionary."""
+        communication point (by initialise and step); this returns that dictionary, the same
+        object until the next step (read it, do not change it)."""
         return self._at
 
 
