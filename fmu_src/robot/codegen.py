@@ -1,12 +1,24 @@
-"""C code of a robot's reduced terms, traced from the same scalar core with CasADi SX.
+"""C code of a robot's model, traced from the same scalar core with CasADi SX.
 
-A first step towards the native back-end of issue 17 (measured in
-benchmarks/bench_robot_model.py --casadi): `frames`, `motion`, the closure Jacobian and
-`dynamics_terms` are run on SX symbols instead of floats (the core only uses + - * /, sin, cos
-and lists, and branches on the model only), the eq. 7 algebra is written with SX matrices
-(Phi_p^-1 by CasADi's symbolic solve), and CasADi generates self-contained C (math.h only,
-`with_mem` off). Newton and the integrator stay numeric. casadi is imported lazily: nothing
-else in the package needs it.
+`frames`, `motion`, the closure and `dynamics_terms` are run on SX symbols instead of floats
+(the core only uses + - * /, sin, cos and lists, and branches on the model's structure only),
+the eq. 7 algebra is written with SX matrices (Phi_p^-1 by CasADi's symbolic solve), and
+CasADi generates self-contained C (math.h only, `with_mem` off, nothing exported). Newton, the
+integrator, the KKT solve and the SVDs stay numeric (fmu_src/native/c/robot_plant.c).
+
+Every model parameter (`fmu_src.robot.model.parameters`, in its order) is an input `p` of the
+generated functions, not a constant folded into them, so that a native FMU's parameters stay
+tunable before initialisation: the core is run on a symbolic copy of the model whose masses,
+inertias, offsets, dampings and gravity are SX entries of `p`. The core's one branch on a
+parameter (`dynamics_terms` skips G when the gravity is zero) is avoided by superposition: G is
+linear in g, so G(g) = g_x G(e_x) + g_y G(e_y). casadi is imported lazily: nothing else in
+the package needs it.
+
+The generated functions (all take p [n_p] last; matrices column-major):
+    <prefix>closure(q, p) -> (Phi [m], Phi_p [m x m])                     Newton's residual
+    <prefix>reduced(q, qd_a, p) -> (M~, V~, G~, F~ q_a', q', Phi_p)        eq. 7
+    <prefix>outputs(q, qd, p) -> (M [n x n], V + G + F q' [n], Phi_q [m x n], gamma [m],
+                                  Phi [m], (x_E, y_E, phi_E), J_E [3 x n], U)
 """
 
 from __future__ import annotations
@@ -15,11 +27,26 @@ import ctypes
 import subprocess
 import tempfile
 import time
+from dataclasses import replace
 from pathlib import Path
 
-from .dynamics import dynamics_terms
-from .kinematics import closure_bias_from_frames, closure_jacobian_from_frames, frames, motion
-from .model import RobotModel
+from .dynamics import dynamics_terms, potential_energy_from_frames
+from .kinematics import (
+    closure_bias_from_frames,
+    closure_from_frames,
+    closure_jacobian_from_frames,
+    end_effector_jacobian_from_frames,
+    frames,
+    motion,
+    point_position,
+)
+from .model import RobotModel, parameters
+
+# casadi Function options: merge the common subexpressions of the traced core (the
+# superposed gravity pass and the repeated point Jacobians trace the same terms again)
+_FUNCTION_OPTIONS = {"cse": True}
+_GENERATOR_OPTIONS = {"with_header": False, "with_mem": False, "with_export": False,
+                      "casadi_real": "double", "casadi_int": "long long int"}
 
 
 def _matrix(ca, rows):
@@ -27,16 +54,68 @@ def _matrix(ca, rows):
     return ca.vertcat(*[ca.horzcat(*row) for row in rows])
 
 
+def symbolic_model(model: RobotModel, p) -> RobotModel:
+    """A copy of the model whose parameters are the entries of `p` (an SX vector in
+    `parameters(model)` order); the structure (tree, joints' kinds, anchors, axes) is kept."""
+    index = {name: i for i, name in enumerate(parameters(model))}
+
+    def v(name):
+        return p[index[name]]
+
+    bodies = tuple(replace(
+        b, mass=v(f"{b.name}.mass"), izz=v(f"{b.name}.Izz"),
+        com=(v(f"{b.name}.com_x"), v(f"{b.name}.com_y")),
+        pos=(v(f"{b.name}.pos_x"), v(f"{b.name}.pos_y"))) for b in model.bodies)
+    sites = tuple(replace(s, pos=(v(f"{s.name}.pos_x"), v(f"{s.name}.pos_y")))
+                  for s in model.sites)
+    joints = tuple(replace(j, damping=v(f"{j.name}.damping")) for j in model.joints)
+    return replace(model, bodies=bodies, sites=sites, joints=joints,
+                   gravity=(v("gravity_x"), v("gravity_y")))
+
+
+def _gravity_terms(ca, sym: RobotModel, fr):
+    """G = g_x G(e_x) + g_y G(e_y) (the core skips G for a zero gravity: a branch on a value
+    that is a symbol here)."""
+    gx, gy = sym.gravity
+    g1 = ca.vertcat(*dynamics_terms(replace(sym, gravity=(1.0, 0.0)), fr, None)[2])
+    g2 = ca.vertcat(*dynamics_terms(replace(sym, gravity=(0.0, 1.0)), fr, None)[2])
+    return gx * g1 + gy * g2
+
+
+def _symbols(ca, model: RobotModel):
+    n, np_ = model.nq, len(parameters(model))
+    qs, ps = ca.SX.sym("q", n), ca.SX.sym("p", np_)
+    return qs, ps, symbolic_model(model, ps), [qs[i] for i in range(n)]
+
+
+def _jacobian(ca, model: RobotModel, fr):
+    return _matrix(ca, closure_jacobian_from_frames(model, fr)) if model.nc \
+        else ca.SX(0, model.nq)
+
+
+def closure_function(model: RobotModel, name: str = "closure"):
+    """casadi.Function (q [n], p) -> (Phi [m], Phi_p [m x m]): one Newton iteration's data."""
+    import casadi as ca
+
+    qs, ps, sym, q = _symbols(ca, model)
+    fr = frames(sym, q, ca.sin, ca.cos)
+    phi = ca.vertcat(*closure_from_frames(sym, fr)) if model.nc else ca.SX(0, 1)
+    phi_p = _jacobian(ca, sym, fr)[:, list(model.passive)]
+    return ca.Function(name, [qs, ps], [phi, phi_p], ["q", "p"], ["Phi", "Phi_p"],
+                       _FUNCTION_OPTIONS)
+
+
 def reduced_terms_function(model: RobotModel, name: str = "reduced_terms"):
-    """casadi.Function (q [n], qd_a [n_a]) -> (M~ [n_a x n_a], V~, G~, F~ q_a' [n_a], q' [n])."""
+    """casadi.Function (q [n], qd_a [n_a], p) -> (M~ [n_a x n_a], V~, G~, F~ q_a' [n_a],
+    q' [n], Phi_p [m x m])."""
     import casadi as ca
 
     n, na = model.nq, len(model.actuated)
     act, pas = list(model.actuated), list(model.passive)
-    qs, qda = ca.SX.sym("q", n), ca.SX.sym("qd_a", na)
-    q = [qs[i] for i in range(n)]
-    fr = frames(model, q, ca.sin, ca.cos)
-    jac = _matrix(ca, closure_jacobian_from_frames(model, fr)) if model.nc else ca.SX(0, n)
+    qs, ps, sym, q = _symbols(ca, model)
+    qda = ca.SX.sym("qd_a", na)
+    fr = frames(sym, q, ca.sin, ca.cos)
+    jac = _jacobian(ca, sym, fr)
     s = ca.SX.zeros(n, na)
     for i, k in enumerate(act):
         s[k, i] = 1
@@ -45,32 +124,86 @@ def reduced_terms_function(model: RobotModel, name: str = "reduced_terms"):
         s[pas, :] = -ca.solve(phi_p, jac[:, act])
     qd_sx = s @ qda
     qd = [qd_sx[i] for i in range(n)]
-    mo = motion(model, fr, qd)
+    mo = motion(sym, fr, qd)
     c = ca.SX.zeros(n, 1)
     if model.nc:
-        gamma = ca.vertcat(*closure_bias_from_frames(model, fr, mo))
+        gamma = ca.vertcat(*closure_bias_from_frames(sym, fr, mo))
         c[pas] = -ca.solve(phi_p, gamma)
-    mass, v, g = dynamics_terms(model, fr, mo)
-    mass = _matrix(ca, mass)
-    v, g = ca.vertcat(*v), ca.vertcat(*g)
-    damping = ca.DM([j.damping for j in model.joints])
+    mass, v, _ = dynamics_terms(replace(sym, gravity=(0.0, 0.0)), fr, mo)  # G: below
+    mass, v, g = _matrix(ca, mass), ca.vertcat(*v), _gravity_terms(ca, sym, fr)
+    damping = ca.vertcat(*[j.damping for j in sym.joints])
     mt = s.T @ mass @ s
     vt = s.T @ (mass @ c + v)
     gt = s.T @ g
     ft = s.T @ (damping * qd_sx)
-    return ca.Function(name, [qs, qda], [mt, vt, gt, ft, qd_sx],
-                       ["q", "qd_a"], ["M", "V", "G", "Fqd", "qd"])
+    return ca.Function(name, [qs, qda, ps], [mt, vt, gt, ft, qd_sx, phi_p],
+                       ["q", "qd_a", "p"], ["M", "V", "G", "Fqd", "qd", "Phi_p"],
+                       _FUNCTION_OPTIONS)
+
+
+def outputs_function(model: RobotModel, name: str = "outputs"):
+    """casadi.Function (q [n], qd [n], p) -> (M [n x n], V + G + F q' [n], Phi_q [m x n],
+    gamma [m], Phi [m], (x_E, y_E, phi_E), J_E [3 x n], U): the KKT solve's pieces (the
+    constraint forces), the residuals, the end effector and what the measures need."""
+    import casadi as ca
+
+    n = model.nq
+    qs, ps, sym, q = _symbols(ca, model)
+    qds = ca.SX.sym("qd", n)
+    qd = [qds[i] for i in range(n)]
+    fr = frames(sym, q, ca.sin, ca.cos)
+    mo = motion(sym, fr, qd)
+    mass, v, _ = dynamics_terms(replace(sym, gravity=(0.0, 0.0)), fr, mo)  # G: below
+    damping = ca.vertcat(*[j.damping for j in sym.joints])
+    h = ca.vertcat(*v) + _gravity_terms(ca, sym, fr) + damping * qds
+    jac = _jacobian(ca, sym, fr)
+    if model.nc:
+        gamma = ca.vertcat(*closure_bias_from_frames(sym, fr, mo))
+        phi = ca.vertcat(*closure_from_frames(sym, fr))
+    else:
+        gamma = phi = ca.SX(0, 1)
+    site = sym.sites[sym.end_effector]
+    x, y = point_position(fr, site.body, site.pos)
+    pose = ca.vertcat(x, y, fr[0][site.body][2] if site.body >= 0 else 0.0)
+    task = _matrix(ca, end_effector_jacobian_from_frames(sym, fr))
+    energy = potential_energy_from_frames(sym, fr)
+    return ca.Function(name, [qs, qds, ps],
+                       [_matrix(ca, mass), h, jac, gamma, phi, pose, task, energy],
+                       ["q", "qd", "p"],
+                       ["M", "h", "Phi_q", "gamma", "Phi", "pose", "J_E", "U"],
+                       _FUNCTION_OPTIONS)
+
+
+# the plant's functions: (suffix, builder); the native build's per-kind table names these
+PLANT_FUNCTIONS = (("closure", closure_function), ("reduced", reduced_terms_function),
+                   ("outputs", outputs_function))
+
+
+def generate_functions(functions, directory: Path, name: str) -> Path:
+    """Write <name>.c holding the given casadi Functions (self-contained: math.h only, no
+    memory objects, no exported symbols) into directory."""
+    import casadi as ca
+
+    gen = ca.CodeGenerator(f"{name}.c", _GENERATOR_OPTIONS)
+    for fn in functions:
+        gen.add(fn)
+    gen.generate(f"{directory}/")  # the prefix: written into directory, not the cwd
+    return Path(directory) / f"{name}.c"
+
+
+def plant_functions(model: RobotModel, prefix: str = "rb_") -> list:
+    """The plant's casadi Functions, named <prefix>closure, <prefix>reduced, <prefix>outputs."""
+    return [build(model, f"{prefix}{suffix}") for suffix, build in PLANT_FUNCTIONS]
+
+
+def work_sizes(functions) -> dict[str, tuple[int, int, int, int]]:
+    """name -> (sz_arg, sz_res, sz_iw, sz_w) of each Function (the C caller's buffers)."""
+    return {fn.name(): (fn.sz_arg(), fn.sz_res(), fn.sz_iw(), fn.sz_w()) for fn in functions}
 
 
 def generate_c(model: RobotModel, directory: Path, name: str = "reduced_terms") -> Path:
-    """Write <name>.c (self-contained: math.h only, no memory objects) into directory."""
-    import casadi as ca
-
-    gen = ca.CodeGenerator(f"{name}.c", {"with_header": False, "with_mem": False,
-                                         "casadi_real": "double"})
-    gen.add(reduced_terms_function(model, name))
-    gen.generate(f"{directory}/")  # the prefix: written into directory, not the cwd
-    return directory / f"{name}.c"
+    """Write <name>.c with the reduced terms alone (named <name>) into directory."""
+    return generate_functions([reduced_terms_function(model, name)], directory, name)
 
 
 _HARNESS = r"""
@@ -78,11 +211,11 @@ _HARNESS = r"""
 #include <time.h>
 int %(name)s(const double** arg, double** res, long long int* iw, double* w, int mem);
 int main(void) {
-  double q[%(n)d] = {%(q)s}, qd[%(na)d] = {%(qd)s};
-  double m[%(nm)d], v[%(na)d], g[%(na)d], f[%(na)d], r[%(n)d], w[%(nw)d];
+  double q[%(n)d] = {%(q)s}, qd[%(na)d] = {%(qd)s}, p[%(np)d] = {%(p)s};
+  double m[%(nm)d], v[%(na)d], g[%(na)d], f[%(na)d], r[%(n)d], pp[%(npp)d], w[%(nw)d];
   long long int iw[%(niw)d];
-  const double* arg[2] = {q, qd};
-  double* res[5] = {m, v, g, f, r};
+  const double* arg[%(narg)d] = {q, qd, p};
+  double* res[%(nres)d] = {m, v, g, f, r, pp};
   struct timespec a, b;
   long k, reps = 200000;
   double sink = 0.0;
@@ -96,14 +229,16 @@ int main(void) {
 
 
 def compile_reduced_terms(model: RobotModel, q=None, qd_a=None):
-    """(call, info): `call(list q + qd_a) -> (M~ flat, V~, G~, F~ q_a', q')` through ctypes on
-    the generated, compiled C; info holds generation and build times [s], the C size [kB] and
+    """(call, info): `call(q, qd_a, p=None) -> (M~ flat, V~, G~, F~ q_a', q')` through ctypes
+    on the generated, compiled C (p: the parameter values in `parameters(model)` order, the
+    model's own when None); info holds generation and build times [s], the C size [kB] and
     the native per-call time [us] measured by a C loop (no Python in it)."""
     n, na = model.nq, len(model.actuated)
+    p0 = list(parameters(model).values())
     work = Path(tempfile.mkdtemp(prefix="robot_codegen_"))
     t0 = time.perf_counter()
     fn = reduced_terms_function(model)
-    src = generate_c(model, work)
+    src = generate_functions([fn], work, "reduced_terms")
     t1 = time.perf_counter()
     lib = work / "libreduced.so"
     subprocess.run(["cc", "-O2", "-shared", "-fPIC", str(src), "-o", str(lib), "-lm"],
@@ -114,8 +249,10 @@ def compile_reduced_terms(model: RobotModel, q=None, qd_a=None):
     qd_a = [0.1] * na if qd_a is None else list(qd_a)
     harness = work / "harness.c"
     harness.write_text(_HARNESS % dict(
-        name="reduced_terms", n=n, na=na, nm=na * na, nw=max(sz_w, 1), niw=max(sz_iw, 1),
-        q=", ".join(repr(float(v)) for v in q), qd=", ".join(repr(float(v)) for v in qd_a)))
+        name="reduced_terms", n=n, na=na, np=len(p0), nm=na * na, npp=max(model.nc ** 2, 1),
+        nw=max(sz_w, 1), niw=max(sz_iw, 1), narg=max(sz_arg, 3), nres=max(sz_res, 6),
+        q=", ".join(repr(float(v)) for v in q), qd=", ".join(repr(float(v)) for v in qd_a),
+        p=", ".join(repr(float(v)) for v in p0)))
     exe = work / "harness"
     subprocess.run(["cc", "-O2", str(harness), str(src), "-o", str(exe), "-lm"], check=True)
     native = float(subprocess.run([str(exe)], check=True, capture_output=True,
@@ -126,17 +263,19 @@ def compile_reduced_terms(model: RobotModel, q=None, qd_a=None):
     cfun.argtypes = [ctypes.POINTER(dbl_p), ctypes.POINTER(dbl_p),
                      ctypes.POINTER(ctypes.c_longlong), dbl_p, ctypes.c_int]
     q_buf, qd_buf = (ctypes.c_double * n)(), (ctypes.c_double * na)()
-    outs = [(ctypes.c_double * k)() for k in (na * na, na, na, na, n)]
-    args = (dbl_p * max(sz_arg, 2))(ctypes.cast(q_buf, dbl_p), ctypes.cast(qd_buf, dbl_p))
-    res = (dbl_p * max(sz_res, 5))(*[ctypes.cast(o, dbl_p) for o in outs])
+    p_buf = (ctypes.c_double * len(p0))(*p0)
+    outs = [(ctypes.c_double * k)() for k in (na * na, na, na, na, n, max(model.nc ** 2, 1))]
+    args = (dbl_p * max(sz_arg, 3))(*[ctypes.cast(b, dbl_p) for b in (q_buf, qd_buf, p_buf)])
+    res = (dbl_p * max(sz_res, 6))(*[ctypes.cast(o, dbl_p) for o in outs])
     iw = (ctypes.c_longlong * max(sz_iw, 1))()
     w = (ctypes.c_double * max(sz_w, 1))()
 
-    def call(values):
-        q_buf[:] = values[:n]
-        qd_buf[:] = values[n:]
+    def call(q_values, qd_values, p=None):
+        q_buf[:] = list(q_values)
+        qd_buf[:] = list(qd_values)
+        p_buf[:] = p0 if p is None else [float(v) for v in p]
         cfun(args, res, iw, w, 0)
-        return tuple(list(o) for o in outs)
+        return tuple(list(o) for o in outs[:5])
 
     info = {"generate [s]": t1 - t0, "compile [s]": t2 - t1,
             "C source [kB]": src.stat().st_size / 1e3, "native per call [us]": native}
