@@ -82,6 +82,13 @@ def _gravity_terms(ca, sym: RobotModel, fr):
     return gx * g1 + gy * g2
 
 
+def _function(ca, name: str, inputs, outputs, in_names, out_names):
+    """casadi.Function with dense outputs: the C caller reads every entry, column-major
+    (structural zeros of Phi_p or J_E would otherwise be left out of the buffers)."""
+    return ca.Function(name, inputs, [ca.densify(o) for o in outputs], in_names, out_names,
+                       _FUNCTION_OPTIONS)
+
+
 def _symbols(ca, model: RobotModel):
     n, np_ = model.nq, len(parameters(model))
     qs, ps = ca.SX.sym("q", n), ca.SX.sym("p", np_)
@@ -101,8 +108,7 @@ def closure_function(model: RobotModel, name: str = "closure"):
     fr = frames(sym, q, ca.sin, ca.cos)
     phi = ca.vertcat(*closure_from_frames(sym, fr)) if model.nc else ca.SX(0, 1)
     phi_p = _jacobian(ca, sym, fr)[:, list(model.passive)]
-    return ca.Function(name, [qs, ps], [phi, phi_p], ["q", "p"], ["Phi", "Phi_p"],
-                       _FUNCTION_OPTIONS)
+    return _function(ca, name, [qs, ps], [phi, phi_p], ["q", "p"], ["Phi", "Phi_p"])
 
 
 def reduced_terms_function(model: RobotModel, name: str = "reduced_terms"):
@@ -136,9 +142,8 @@ def reduced_terms_function(model: RobotModel, name: str = "reduced_terms"):
     vt = s.T @ (mass @ c + v)
     gt = s.T @ g
     ft = s.T @ (damping * qd_sx)
-    return ca.Function(name, [qs, qda, ps], [mt, vt, gt, ft, qd_sx, phi_p],
-                       ["q", "qd_a", "p"], ["M", "V", "G", "Fqd", "qd", "Phi_p"],
-                       _FUNCTION_OPTIONS)
+    return _function(ca, name, [qs, qda, ps], [mt, vt, gt, ft, qd_sx, phi_p],
+                     ["q", "qd_a", "p"], ["M", "V", "G", "Fqd", "qd", "Phi_p"])
 
 
 def outputs_function(model: RobotModel, name: str = "outputs"):
@@ -167,16 +172,14 @@ def outputs_function(model: RobotModel, name: str = "outputs"):
     pose = ca.vertcat(x, y, fr[0][site.body][2] if site.body >= 0 else 0.0)
     task = _matrix(ca, end_effector_jacobian_from_frames(sym, fr))
     energy = potential_energy_from_frames(sym, fr)
-    return ca.Function(name, [qs, qds, ps],
-                       [_matrix(ca, mass), h, jac, gamma, phi, pose, task, energy],
-                       ["q", "qd", "p"],
-                       ["M", "h", "Phi_q", "gamma", "Phi", "pose", "J_E", "U"],
-                       _FUNCTION_OPTIONS)
+    return _function(ca, name, [qs, qds, ps],
+                     [_matrix(ca, mass), h, jac, gamma, phi, pose, task, energy],
+                     ["q", "qd", "p"], ["M", "h", "Phi_q", "gamma", "Phi", "pose", "J_E", "U"])
 
 
 # the plant's functions: (suffix, builder); the native build's per-kind table names these
 PLANT_FUNCTIONS = (("closure", closure_function), ("reduced", reduced_terms_function),
-                   ("outputs", outputs_function))
+                   ("outputs_terms", outputs_function))
 
 
 def generate_functions(functions, directory: Path, name: str) -> Path:

@@ -1,0 +1,582 @@
+/* <Model>Plant: any planar parallel robot's DAE, coordinate-partitioned and integrated by
+ * Kutta-Merson 4(3) (see robot_plant.h).
+ *
+ * A mirror of fmu_src/robot/simulation.py (PlanarDAE) and reduction.py (newton_closure, the
+ * measures), step for step: the same damped Newton from the previous passive solution with
+ * the same convergence rule, the same internal steps and step control, the same assembly
+ * check (sign of det Phi_p), the same singularity checks and messages. The model's terms are
+ * the CasADi-generated functions of fmu_src/robot/codegen.py (robot_model.c), which take the
+ * parameters at run time; the linear algebra here is smalllinalg.solve's elimination and a
+ * one-sided Jacobi SVD for the few-by-few matrices of the measures.
+ *
+ * Compiled with -DROBOT_PLANT_DAE_ONLY it is the DAE alone (no FMI callbacks), for a C host.
+ */
+#include <math.h>
+#include <stdio.h>
+#include <string.h>
+
+#define ROBOT_CONFIG_TABLES
+#ifdef ROBOT_PLANT_DAE_ONLY
+#include "robot_plant.h"
+#else
+#include "fmi2_glue.h"
+#include "messages.h"
+#include "step_check.h"
+#endif
+
+/* the constants of fmu_src/robot/simulation.py and reduction.py */
+#define MAX_INTERNAL_STEPS 100000
+#define TIME_RESOLUTION 1e-12
+#define NEWTON_TOLERANCE 1e-14 /* closure residual, relative to the model's length scale */
+#define NEWTON_MAX_ITERATIONS 50
+#define RB_NK (RB_NQ + RB_NC) /* the KKT system's size */
+
+/* the generated model (robot_model.c; column-major dense outputs) */
+typedef long long int casadi_int_t;
+int rb_closure(const double **arg, double **res, casadi_int_t *iw, double *w, int mem);
+int rb_reduced(const double **arg, double **res, casadi_int_t *iw, double *w, int mem);
+int rb_outputs_terms(const double **arg, double **res, casadi_int_t *iw, double *w, int mem);
+
+static inline double py_min_(double a, double b) { return b < a ? b : a; }
+static inline double py_max_(double a, double b) { return b > a ? b : a; }
+
+/* ------------------------------------------------------------------ linear algebra */
+/* smalllinalg.solve: A X = B (A n x n, B n x k, both row-major) by Gaussian elimination with
+ * partial pivoting, operation for operation; returns det A (0.0: singular, X untouched) */
+static double solve(int n, const double *a, const double *b, int k, double *x) {
+    double m[RB_NK * (RB_NK + RB_NK)];
+    int width = n + k;
+    for (int r = 0; r < n; r++) {
+        for (int j = 0; j < n; j++) m[r * width + j] = a[r * n + j];
+        for (int j = 0; j < k; j++) m[r * width + n + j] = b[r * k + j];
+    }
+    double det = 1.0;
+    for (int c = 0; c < n; c++) {
+        int p = c;
+        double best = fabs(m[c * width + c]);
+        for (int r = c + 1; r < n; r++) {
+            double v = fabs(m[r * width + c]);
+            if (v > best) { p = r; best = v; }
+        }
+        double pivot = m[p * width + c];
+        if (pivot == 0.0) return 0.0;
+        if (p != c) {
+            for (int j = 0; j < width; j++) {
+                double t = m[c * width + j];
+                m[c * width + j] = m[p * width + j];
+                m[p * width + j] = t;
+            }
+            det = -det;
+        }
+        det *= pivot;
+        double inv = 1.0 / pivot;
+        for (int r = c + 1; r < n; r++) {
+            double f = m[r * width + c] * inv;
+            if (f != 0.0)
+                for (int j = c; j < width; j++) m[r * width + j] -= f * m[c * width + j];
+        }
+    }
+    for (int r = n - 1; r >= 0; r--) {
+        for (int j = 0; j < k; j++) {
+            double s = m[r * width + n + j];
+            for (int i = r + 1; i < n; i++) s -= m[r * width + i] * x[i * k + j];
+            x[r * k + j] = s / m[r * width + r];
+        }
+    }
+    return det;
+}
+
+/* sigma_min of a (rows x cols, row-major) with unit columns: one-sided Jacobi on the taller
+ * orientation (columns rotated until orthogonal; the singular values are their norms) */
+double rb_equilibrated_sigma_min(const double *a, int rows, int cols) {
+    if (rows == 0 || cols == 0) return 1.0;
+    enum { CAP = RB_NK + 3 };
+    double b[CAP * CAP], norm[CAP];
+    for (int j = 0; j < cols; j++) {
+        double s = 0.0;
+        for (int i = 0; i < rows; i++) s += a[i * cols + j] * a[i * cols + j];
+        norm[j] = sqrt(s);
+        if (norm[j] == 0.0) return 0.0;
+    }
+    int tall = rows >= cols, p = tall ? rows : cols, k = tall ? cols : rows;
+    for (int i = 0; i < rows; i++) /* b: p x k, column c at b[c * p ...] */
+        for (int j = 0; j < cols; j++) {
+            double v = a[i * cols + j] / norm[j];
+            if (tall) b[j * p + i] = v; else b[i * p + j] = v;
+        }
+    for (int sweep = 0; sweep < 60; sweep++) {
+        int rotated = 0;
+        for (int i = 0; i < k - 1; i++) {
+            for (int j = i + 1; j < k; j++) {
+                double *u = b + i * p, *v = b + j * p, alpha = 0.0, beta = 0.0, gamma = 0.0;
+                for (int r = 0; r < p; r++) {
+                    alpha += u[r] * u[r];
+                    beta += v[r] * v[r];
+                    gamma += u[r] * v[r];
+                }
+                if (gamma == 0.0 || fabs(gamma) <= 1e-17 * sqrt(alpha * beta)) continue;
+                rotated = 1;
+                double zeta = (beta - alpha) / (2.0 * gamma);
+                double t = (zeta >= 0.0 ? 1.0 : -1.0) / (fabs(zeta) + sqrt(1.0 + zeta * zeta));
+                double c = 1.0 / sqrt(1.0 + t * t), s = c * t;
+                for (int r = 0; r < p; r++) {
+                    double x = u[r], y = v[r];
+                    u[r] = c * x - s * y;
+                    v[r] = s * x + c * y;
+                }
+            }
+        }
+        if (!rotated) break;
+    }
+    double smallest = INFINITY;
+    for (int j = 0; j < k; j++) {
+        double s = 0.0;
+        for (int r = 0; r < p; r++) s += b[j * p + r] * b[j * p + r];
+        smallest = py_min_(smallest, sqrt(s));
+    }
+    return smallest;
+}
+
+/* ------------------------------------------------------------------ the model's terms */
+static void closure(const RobotDae *d, const double q[RB_NQ], double phi[RB_NC_ALLOC],
+                    double phi_p[RB_NC_ALLOC * RB_NC_ALLOC]) {
+    const double *arg[2] = {q, d->param};
+    double *res[2] = {phi, phi_p}, w[RB_SZ_W];
+    casadi_int_t iw[RB_SZ_IW];
+    rb_closure(arg, res, iw, w, 0);
+}
+
+typedef struct { /* reduced_terms' tuple; phi_p row-major, det from the elimination */
+    double mt[RB_NA * RB_NA], vt[RB_NA], gt[RB_NA], ft[RB_NA], qd[RB_NQ];
+    double phi_p[RB_NC_ALLOC * RB_NC_ALLOC], det;
+} Terms;
+
+static void append_list(char *text, size_t size, const double *v, int n) {
+    size_t used = strlen(text);
+    for (int i = 0; i < n && used + 1 < size; i++) {
+        char r[40];
+        format_repr(r, sizeof r, v[i]);
+        used += (size_t)snprintf(text + used, size - used, "%s%s", i ? ", " : "", r);
+        if (used >= size) used = size - 1;
+    }
+}
+
+/* reduced_terms at a q on the closure; SingularConfiguration where Phi_p is singular */
+static RbStatus reduced(const RobotDae *d, const double q[RB_NQ], const double *qd_a,
+                        Terms *t, char *why) {
+    double cm[RB_NC_ALLOC * RB_NC_ALLOC], w[RB_SZ_W];
+    const double *arg[3] = {q, qd_a, d->param};
+    double *res[6] = {t->mt, t->vt, t->gt, t->ft, t->qd, cm};
+    casadi_int_t iw[RB_SZ_IW];
+    rb_reduced(arg, res, iw, w, 0);
+    for (int i = 0; i < RB_NC; i++)
+        for (int j = 0; j < RB_NC; j++) t->phi_p[i * RB_NC + j] = cm[j * RB_NC + i];
+    t->det = RB_NC ? solve(RB_NC, t->phi_p, NULL, 0, NULL) : 1.0;
+    if (t->det == 0.0 || !isfinite(t->det)) {
+        char list[MESSAGE_CAPACITY] = "";
+        append_list(list, sizeof list, q, RB_NQ);
+        format_message(why, MESSAGE_CAPACITY, "robot {s}: Phi_p is singular at q = [{s}] (a "
+                       "parallel singularity): the passive rates are not determined there",
+                       RB_MODEL_NAME, list);
+        return RB_SINGULAR;
+    }
+    return RB_OK;
+}
+
+/* newton_closure: full q with Phi(q_a, q_p) = 0 by damped Newton from the guess */
+static RbStatus newton(const RobotDae *d, const double *q_a, const double *guess,
+                       double q[RB_NQ], int *iterations, char *why) {
+    double phi[RB_NC_ALLOC], phi_p[RB_NC_ALLOC * RB_NC_ALLOC], step[RB_NC_ALLOC];
+    for (int i = 0; i < RB_NA; i++) q[RB_ACTUATED[i]] = q_a[i];
+    for (int i = 0; i < RB_NC; i++) q[RB_PASSIVE[i]] = guess[i];
+    double limit = NEWTON_TOLERANCE * d->length_scale, best = INFINITY, t = 1.0;
+    int have_step = 0;
+    for (int it = 0; it <= NEWTON_MAX_ITERATIONS; it++) {
+        closure(d, q, phi, phi_p);
+        double r = 0.0;
+        for (int i = 0; i < RB_NC; i++)
+            r = isfinite(phi[i]) ? py_max_(r, fabs(phi[i])) : NAN;
+        if (r <= limit) {
+            if (iterations) *iterations = it;
+            return RB_OK;
+        }
+        if (!isfinite(r) || (have_step && r >= best)) {
+            if (!have_step || t < 1e-6) break;
+            t *= 0.5; /* back off along the last direction */
+            for (int i = 0; i < RB_NC; i++) q[RB_PASSIVE[i]] += t * step[i];
+            continue;
+        }
+        best = r;
+        t = 1.0;
+        double a[RB_NC_ALLOC * RB_NC_ALLOC];
+        for (int i = 0; i < RB_NC; i++)
+            for (int j = 0; j < RB_NC; j++) a[i * RB_NC + j] = phi_p[j * RB_NC + i];
+        if (solve(RB_NC, a, phi, 1, step) == 0.0) break;
+        have_step = 1;
+        for (int i = 0; i < RB_NC; i++) q[RB_PASSIVE[i]] -= step[i];
+    }
+    char guesses[MESSAGE_CAPACITY] = "", given[MESSAGE_CAPACITY] = "";
+    for (int i = 0; i < RB_NC; i++) {
+        size_t used = strlen(guesses);
+        snprintf(guesses + used, sizeof guesses - used, "%s%s = %.6g", i ? ", " : "",
+                 RB_JOINT_NAMES[RB_PASSIVE[i]], guess[i]);
+    }
+    for (int i = 0; i < RB_NA; i++) {
+        size_t used = strlen(given);
+        snprintf(given + used, sizeof given - used, "%s%s = %.6g", i ? ", " : "",
+                 RB_JOINT_NAMES[RB_ACTUATED[i]], q_a[i]);
+    }
+    format_message(why, MESSAGE_CAPACITY, "robot {s}: no assembly found near the passive guess "
+                   "({s}) for the actuated coordinates ({s}): closure residual {g3} m after "
+                   "Newton; the actuated coordinates may be outside the workspace, or the guess "
+                   "too far from a solution", RB_MODEL_NAME, guesses, given, best);
+    return RB_ASSEMBLY;
+}
+
+/* _evaluate: the reduced terms at the actuated state y through the closure, in the mode */
+static RbStatus evaluate(const RobotDae *d, const double *y, const double *guess, Terms *t,
+                         double q[RB_NQ], char *why) {
+    RbStatus s = newton(d, y, guess, q, NULL, why);
+    if (s == RB_OK) s = reduced(d, q, y + RB_NA, t, why);
+    if (s != RB_OK) return s;
+    if (t->det * d->sign <= 0.0) {
+        format_message(why, MESSAGE_CAPACITY, "robot {s}: the closure solve left the assembly "
+                       "mode fixed at the start (det Phi_p changed sign): the motion crossed or "
+                       "jumped past a parallel singularity", RB_MODEL_NAME);
+        return RB_ASSEMBLY;
+    }
+    return RB_OK;
+}
+
+/* _check: refuse a state whose parallel measure is below the threshold; |det| of the
+ * column-equilibrated Phi_p bounds the measure from below, so the SVD runs only when that
+ * bound fails */
+static RbStatus check(const RobotDae *d, const Terms *t, double time, char *why) {
+    const int m = RB_NC;
+    if (m == 0) return RB_OK;
+    double norms = 1.0;
+    for (int j = 0; j < m; j++) {
+        double s = 0.0;
+        for (int i = 0; i < m; i++) s += t->phi_p[i * m + j] * t->phi_p[i * m + j];
+        norms *= sqrt(s);
+    }
+    if (norms > 0.0 && fabs(t->det) / norms >= d->singularity_threshold
+                                                   * pow((double)m, 0.5 * (m - 1)))
+        return RB_OK;
+    double measure = rb_equilibrated_sigma_min(t->phi_p, m, m);
+    if (measure < d->singularity_threshold) {
+        format_message(why, MESSAGE_CAPACITY, "at t = {g6} s robot {s} reached a parallel "
+                       "singularity (Phi_p singular): measure {g3} < singularity_threshold = "
+                       "{g6}; the passive rates are not determined there. Reduce the inputs or "
+                       "change the trajectory so that it stays clear of it", time, RB_MODEL_NAME,
+                       measure, d->singularity_threshold);
+        return RB_SINGULAR;
+    }
+    return RB_OK;
+}
+
+RbStatus rb_check_serial(const RobotDae *d, double measure, double time, char *why) {
+    if (measure < d->singularity_threshold) {
+        format_message(why, MESSAGE_CAPACITY, "at t = {g6} s robot {s} reached a serial "
+                       "singularity (the end effector's actuated Jacobian J_E S loses rank): "
+                       "measure {g3} < singularity_threshold = {g6}; the end effector cannot "
+                       "move in some direction there. Change the trajectory so that it stays "
+                       "clear of it", time, RB_MODEL_NAME, measure, d->singularity_threshold);
+        return RB_SINGULAR;
+    }
+    return RB_OK;
+}
+
+/* _rhs: (q_a', q_a'') of the coordinate-partitioned ODE */
+static RbStatus rhs(const RobotDae *d, const double *y, const double *u, const double *guess,
+                    double time, double *out, char *why) {
+    Terms t;
+    double q[RB_NQ], mt[RB_NA * RB_NA], b[RB_NA], acc[RB_NA];
+    RbStatus s = evaluate(d, y, guess, &t, q, why);
+    if (s == RB_OK) s = check(d, &t, time, why);
+    if (s != RB_OK) return s;
+    for (int i = 0; i < RB_NA; i++) {
+        b[i] = u[i] * RB_GEAR[i] - t.vt[i] - t.gt[i] - t.ft[i];
+        for (int j = 0; j < RB_NA; j++) mt[i * RB_NA + j] = t.mt[j * RB_NA + i];
+    }
+    if (solve(RB_NA, mt, b, 1, acc) == 0.0) {
+        format_message(why, MESSAGE_CAPACITY, "robot {s}: the reduced mass matrix is singular "
+                       "(a body without inertia?)", RB_MODEL_NAME);
+        return RB_SINGULAR;
+    }
+    for (int i = 0; i < RB_NA; i++) {
+        out[i] = y[RB_NA + i];
+        out[RB_NA + i] = acc[i];
+    }
+    return RB_OK;
+}
+
+#define NY (2 * RB_NA)
+
+/* _merson_step: one Kutta-Merson 4(3) step, y_new and the error relative to 1 + |y| */
+static RbStatus merson_step(const RobotDae *d, const double *y, double h, const double *u,
+                            double t, const double *guess, double *y_new, double *err,
+                            char *why) {
+    double k1[NY], k2[NY], k3[NY], k4[NY], k5[NY], z[NY];
+    RbStatus s;
+    if ((s = rhs(d, y, u, guess, t, k1, why)) != RB_OK) return s;
+    for (int i = 0; i < NY; i++) z[i] = y[i] + (h / 3.0) * k1[i];
+    if ((s = rhs(d, z, u, guess, t + h / 3.0, k2, why)) != RB_OK) return s;
+    for (int i = 0; i < NY; i++) z[i] = y[i] + (h / 6.0) * (k1[i] + k2[i]);
+    if ((s = rhs(d, z, u, guess, t + h / 3.0, k3, why)) != RB_OK) return s;
+    for (int i = 0; i < NY; i++) z[i] = y[i] + (h / 8.0) * (k1[i] + 3.0 * k3[i]);
+    if ((s = rhs(d, z, u, guess, t + 0.5 * h, k4, why)) != RB_OK) return s;
+    for (int i = 0; i < NY; i++)
+        z[i] = y[i] + h * (0.5 * k1[i] - 1.5 * k3[i] + 2.0 * k4[i]);
+    if ((s = rhs(d, z, u, guess, t + h, k5, why)) != RB_OK) return s;
+    double e = -INFINITY;
+    for (int i = 0; i < NY; i++) {
+        y_new[i] = y[i] + (h / 6.0) * (k1[i] + 4.0 * k4[i] + k5[i]);
+        double v = fabs((h / 30.0) * (2.0 * k1[i] - 9.0 * k3[i] + 8.0 * k4[i] - k5[i]))
+                   / (1.0 + fabs(y[i]));
+        e = (isnan(v) || isnan(e)) ? NAN : py_max_(e, v); /* np.max propagates NaN */
+    }
+    *err = e;
+    return RB_OK;
+}
+
+RbStatus rb_step(RobotDae *d, const double u[RB_NA], double step_size, char *why) {
+    for (int i = 0; i < RB_NA; i++) {
+        if (!isfinite(u[i])) {
+            char list[MESSAGE_CAPACITY] = "", names[MESSAGE_CAPACITY] = "";
+            append_list(list, sizeof list, u, RB_NA);
+            for (int j = 0; j < RB_NA; j++) {
+                size_t used = strlen(names);
+                snprintf(names + used, sizeof names - used, "%s%s", j ? ", " : "",
+                         RB_ACTUATOR_NAMES[j]);
+            }
+            format_message(why, MESSAGE_CAPACITY, "inputs [{s}] must be {d} finite numbers "
+                           "(one per actuator: {s})", list, RB_NA, names);
+            return RB_ERROR;
+        }
+    }
+    if (!(step_size > 0.0 && isfinite(step_size))) {
+        format_message(why, MESSAGE_CAPACITY, "communication step {r} s must be positive and "
+                       "finite", step_size);
+        return RB_ERROR;
+    }
+    double t = d->time, h = d->h, tol = d->tolerance, t_end = t + step_size, err;
+    double y[NY], y_new[NY], guess[RB_NC_ALLOC], q[RB_NQ];
+    memcpy(y, d->y, sizeof y);
+    memcpy(guess, d->passive, sizeof guess);
+    int steps = 0;
+    long accepted = 0, rejected = 0;
+    RbStatus stage_status = RB_OK; /* a trial stage failed: retried smaller first */
+    char stage_error[MESSAGE_CAPACITY];
+    while (t < t_end) {
+        double remaining = t_end - t;
+        int last = h >= remaining * (1.0 - 1e-9);
+        double h_try = last ? remaining : h;
+        steps += 1;
+        if (steps > MAX_INTERNAL_STEPS || h_try < TIME_RESOLUTION * py_max_(1.0, fabs(t))) {
+            if (stage_status != RB_OK) {
+                memcpy(why, stage_error, MESSAGE_CAPACITY);
+                return stage_status;
+            }
+            format_message(why, MESSAGE_CAPACITY, "at t = {g9} s the integrator needed "
+                           "internal steps below {g3} s ({d} in this communication step) to "
+                           "meet tolerance {g6}; check the inputs or take a shorter "
+                           "communication step", t, h_try, steps, tol);
+            return RB_ERROR;
+        }
+        RbStatus s = merson_step(d, y, h_try, u, t, guess, y_new, &err, stage_error);
+        if (s != RB_OK) {
+            stage_status = s;
+            h = 0.25 * h_try;
+            rejected += 1;
+            continue;
+        }
+        if (err <= tol) {
+            t = last ? t_end : t + h_try;
+            memcpy(y, y_new, sizeof y);
+            if ((s = newton(d, y, guess, q, NULL, why)) != RB_OK) return s;
+            for (int i = 0; i < RB_NC; i++) guess[i] = q[RB_PASSIVE[i]];
+            stage_status = RB_OK;
+            accepted += 1;
+            double grow = err == 0.0 ? 4.0 : py_min_(4.0, 0.9 * pow(tol / err, 0.2));
+            double proposal = h_try * grow;
+            if (last && h_try < h) proposal = grow < 1.0 ? py_min_(h, proposal) : h;
+            h = proposal;
+        } else {
+            h = h_try * py_max_(0.2, 0.9 * pow(tol / err, 0.2));
+            rejected += 1;
+        }
+    }
+    Terms red;
+    RbStatus s = evaluate(d, y, guess, &red, q, why);
+    if (s == RB_OK) s = check(d, &red, t_end, why);
+    if (s != RB_OK) return s;
+    memcpy(d->y, y, sizeof y);
+    memcpy(d->passive, guess, sizeof guess);
+    memcpy(d->held, u, sizeof d->held);
+    d->h = h;
+    d->time = t_end;
+    d->internal_steps += accepted;
+    d->rejected_steps += rejected;
+    return RB_OK;
+}
+
+/* serial_singularity_measure: [Phi_q; J_E] with the angle row scaled by the robot's size */
+static double serial_measure(const RobotDae *d, const double *phi_q_cm, const double *task_cm) {
+    enum { R = RB_NC + RB_TASK_ROWS };
+    double a[R * RB_NQ];
+    for (int i = 0; i < RB_NC; i++)
+        for (int j = 0; j < RB_NQ; j++) a[i * RB_NQ + j] = phi_q_cm[j * RB_NC + i];
+    for (int i = 0; i < RB_TASK_ROWS; i++)
+        for (int j = 0; j < RB_NQ; j++) {
+            double v = task_cm[j * 3 + i];
+            a[(RB_NC + i) * RB_NQ + j] = i == 2 ? v * d->length_scale : v;
+        }
+    return rb_equilibrated_sigma_min(a, R, RB_NQ);
+}
+
+RbStatus rb_outputs(const RobotDae *d, double out[RB_N_OUTPUTS], char *why) {
+    double q[RB_NQ], mass[RB_NQ * RB_NQ], h[RB_NQ], phi_q[RB_NC_ALLOC * RB_NQ];
+    double gamma[RB_NC_ALLOC], phi[RB_NC_ALLOC], pose[3], task[3 * RB_NQ], u_pot, w[RB_SZ_W];
+    casadi_int_t iw[RB_SZ_IW];
+    Terms t;
+    RbStatus s = newton(d, d->y, d->passive, q, NULL, why);
+    if (s == RB_OK) s = reduced(d, q, d->y + RB_NA, &t, why);
+    if (s != RB_OK) return s;
+    const double *arg[3] = {q, t.qd, d->param};
+    double *res[8] = {mass, h, phi_q, gamma, phi, pose, task, &u_pot};
+    rb_outputs_terms(arg, res, iw, w, 0);
+    /* [[M, -Phi_q^T], [Phi_q, 0]] [q''; lambda] = [B u - V - G - F q'; -gamma] */
+    double kkt[RB_NK * RB_NK], rhs_[RB_NK], sol[RB_NK];
+    memset(kkt, 0, sizeof kkt);
+    for (int i = 0; i < RB_NQ; i++) {
+        for (int j = 0; j < RB_NQ; j++) kkt[i * RB_NK + j] = mass[j * RB_NQ + i];
+        rhs_[i] = -h[i];
+    }
+    for (int i = 0; i < RB_NA; i++) rhs_[RB_ACTUATED[i]] += RB_GEAR[i] * d->held[i];
+    for (int i = 0; i < RB_NC; i++) {
+        for (int j = 0; j < RB_NQ; j++) {
+            kkt[j * RB_NK + RB_NQ + i] = -phi_q[j * RB_NC + i];
+            kkt[(RB_NQ + i) * RB_NK + j] = phi_q[j * RB_NC + i];
+        }
+        rhs_[RB_NQ + i] = -gamma[i];
+    }
+    if (solve(RB_NK, kkt, rhs_, 1, sol) == 0.0) {
+        format_message(why, MESSAGE_CAPACITY, "robot {s}: the constrained system [[M, -Phi_q^T], "
+                       "[Phi_q, 0]] is singular: the constraint forces are not determined",
+                       RB_MODEL_NAME);
+        return RB_SINGULAR;
+    }
+    int k = 0;
+    for (int i = 0; i < RB_NQ; i++) out[k++] = q[i];
+    for (int i = 0; i < RB_NQ; i++) out[k++] = t.qd[i];
+    out[k++] = pose[0];
+    out[k++] = pose[1];
+    if (RB_TASK_ROWS == 3) out[k++] = pose[2];
+    for (int i = 0; i < RB_NC; i++) out[k++] = phi[i];
+    for (int i = 0; i < RB_NC; i++) {
+        double v = 0.0;
+        for (int j = 0; j < RB_NQ; j++) v += phi_q[j * RB_NC + i] * t.qd[j];
+        out[k++] = v;
+    }
+    for (int i = 0; i < RB_NC; i++) out[k++] = sol[RB_NQ + i];
+    double kinetic = 0.0;
+    for (int j = 0; j < RB_NQ; j++) {
+        double mq = 0.0;
+        for (int i = 0; i < RB_NQ; i++) mq += t.qd[i] * mass[j * RB_NQ + i];
+        kinetic += mq * t.qd[j];
+    }
+    out[k++] = 0.5 * kinetic;
+    out[k++] = u_pot;
+    double pp[RB_NC_ALLOC * RB_NC_ALLOC];
+    for (int i = 0; i < RB_NC; i++)
+        for (int j = 0; j < RB_NC; j++) pp[i * RB_NC + j] = phi_q[RB_PASSIVE[j] * RB_NC + i];
+    out[k++] = rb_equilibrated_sigma_min(pp, RB_NC, RB_NC);
+    out[k++] = serial_measure(d, phi_q, task);
+    return RB_OK;
+}
+
+/* ------------------------------------------------------------------ the start */
+/* with_parameters' checks and _length_scale, on the run-time values */
+static RbStatus take_parameters(RobotDae *d, const double param[RB_NP], char *why) {
+    for (int i = 0; i < RB_NP; i++) {
+        double v = param[i];
+        const char *name = RB_PARAMETER_NAMES[i];
+        if (!isfinite(v)) {
+            format_message(why, MESSAGE_CAPACITY, "parameter {s} = {r} is not finite", name, v);
+            return RB_ERROR;
+        }
+        if (RB_PARAMETER_CHECK[i] == 1 && !(v > 0.0)) {
+            format_message(why, MESSAGE_CAPACITY, "parameter {s} = {r} kg must be positive",
+                           name, v);
+            return RB_ERROR;
+        }
+        if (RB_PARAMETER_CHECK[i] == 2 && v < 0.0) {
+            format_message(why, MESSAGE_CAPACITY, "parameter {s} = {r} must not be negative",
+                           name, v);
+            return RB_ERROR;
+        }
+        d->param[i] = v;
+    }
+    double bodies = 0.0, sites = 0.0;
+    for (int i = 0; i < RB_N_BODY_OFFSETS; i++)
+        bodies += hypot(param[RB_BODY_OFFSETS[i][0]], param[RB_BODY_OFFSETS[i][1]]);
+    double scale = bodies + RB_JOINT_OFFSETS;
+    for (int i = 0; i < RB_N_SITE_OFFSETS; i++)
+        sites += hypot(param[RB_SITE_OFFSETS[i][0]], param[RB_SITE_OFFSETS[i][1]]);
+    scale += sites;
+    d->length_scale = scale > 0.0 ? scale : 1.0;
+    return RB_OK;
+}
+
+RbStatus rb_initialise(RobotDae *d, const double param[RB_NP], const double qpos[RB_NQ],
+                       const double qvel[RB_NQ], double tolerance, double threshold,
+                       double start_time, int *iterations, double *moved, char *why) {
+    memset(d, 0, sizeof *d);
+    if (!(tolerance > 0.0 && isfinite(tolerance))) {
+        format_message(why, MESSAGE_CAPACITY, "integrator tolerance = {r} must be a positive "
+                       "number", tolerance);
+        return RB_ERROR;
+    }
+    if (!(0.0 < threshold && threshold < 1.0)) {
+        format_message(why, MESSAGE_CAPACITY, "singularity_threshold = {r} must lie in (0, 1)",
+                       threshold);
+        return RB_ERROR;
+    }
+    RbStatus s = take_parameters(d, param, why);
+    if (s != RB_OK) return s;
+    d->tolerance = tolerance;
+    d->singularity_threshold = threshold;
+    d->h = 1e-3;
+    double q_a[RB_NA], qd_a[RB_NA], guess[RB_NC_ALLOC], q[RB_NQ];
+    for (int i = 0; i < RB_NA; i++) {
+        q_a[i] = qpos[RB_ACTUATED[i]];
+        qd_a[i] = qvel[RB_ACTUATED[i]];
+    }
+    for (int i = 0; i < RB_NC; i++) guess[i] = qpos[RB_PASSIVE[i]];
+    /* consistent_start */
+    if ((s = newton(d, q_a, guess, q, iterations, why)) != RB_OK) return s;
+    Terms t;
+    double phi[RB_NC_ALLOC], phi_p[RB_NC_ALLOC * RB_NC_ALLOC], pp[RB_NC_ALLOC * RB_NC_ALLOC];
+    closure(d, q, phi, phi_p);
+    for (int i = 0; i < RB_NC; i++)
+        for (int j = 0; j < RB_NC; j++) pp[i * RB_NC + j] = phi_p[j * RB_NC + i];
+    if (rb_equilibrated_sigma_min(pp, RB_NC, RB_NC) == 0.0) {
+        format_message(why, MESSAGE_CAPACITY, "robot {s}: the start is at a parallel "
+                       "singularity (Phi_p singular)", RB_MODEL_NAME);
+        return RB_SINGULAR;
+    }
+    double det = RB_NC ? solve(RB_NC, pp, NULL, 0, NULL) : 1.0;
+    d->sign = det > 0.0 ? 1.0 : det < 0.0 ? -1.0 : 0.0;
+    for (int i = 0; i < RB_NA; i++) {
+        d->y[i] = q_a[i];
+        d->y[RB_NA + i] = qd_a[i];
+    }
+    for (int i = 0; i < RB_NC; i++) {
+        d->passive[i] = q[RB_PASSIVE[i]];
+        if (moved) moved[i] = fabs(q[RB_PASSIVE[i]] - guess[i]);
+    }
+    d->time = start_time;
+    if ((s = evaluate(d, d->y, d->passive, &t, q, why)) != RB_OK) return s;
+    return check(d, &t, d->time, why);
+}

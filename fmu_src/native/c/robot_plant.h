@@ -1,0 +1,56 @@
+/* <Model>Plant for any planar parallel robot: its own state (part of the FMU state, see
+ * fmi2_glue.h) and the DAE's entry points, a mirror of fmu_src/robot/simulation.py's
+ * PlanarDAE. The robot's sizes and tables come from robot_config.h and its model functions
+ * from the CasADi-generated robot_model.c (both written by fmu_src/native/robot_build.py). */
+#ifndef FIVEBAR_ROBOT_PLANT_H
+#define FIVEBAR_ROBOT_PLANT_H
+
+#include "robot_config.h"
+#include "text_format.h"
+
+typedef enum { /* fmu_src/robot/errors.py's classes */
+    RB_OK = 0,
+    RB_ERROR,    /* RobotError: bad input, integrator gave up */
+    RB_ASSEMBLY, /* AssemblyError: no closure solution, or the assembly mode left */
+    RB_SINGULAR  /* SingularConfiguration */
+} RbStatus;
+
+/* PlanarDAE's data: plain values, no pointers (the FMU state is a memcpy) */
+typedef struct {
+    double param[RB_NP]; /* fmu_src.robot.model.parameters(model) order */
+    double length_scale, tolerance, singularity_threshold;
+    double time, h, sign; /* sign of det Phi_p: the assembly mode fixed at the start */
+    double y[2 * RB_NA];  /* (q_a, q_a') */
+    double passive[RB_NC_ALLOC];
+    double held[RB_NA];   /* the inputs held over the last step (constraint forces) */
+    long internal_steps, rejected_steps;
+} RobotDae;
+
+/* PlanarDAE(model, tolerance, singularity_threshold).initialise(qpos, qvel, start_time)
+ * with the given parameter values (checked as with_parameters checks them). qpos: every
+ * joint (passive entries: the guess polished onto the closure); qvel: the actuated entries
+ * are used. iterations and moved (|q_p - guess| per passive joint) may be NULL. */
+RbStatus rb_initialise(RobotDae *d, const double param[RB_NP], const double qpos[RB_NQ],
+                       const double qvel[RB_NQ], double tolerance, double threshold,
+                       double start_time, int *iterations, double *moved, char *why);
+/* PlanarDAE.step: advance by step_size with the inputs u held; on failure d is unchanged */
+RbStatus rb_step(RobotDae *d, const double u[RB_NA], double step_size, char *why);
+/* PlanarDAE.outputs in RB_OUTPUT_NAMES order (robot_config.h): q, q', x_E, y_E (phi_E for
+ * three or more DOF), Phi, Phi_q q', lambda, kinetic and potential energy, parallel and
+ * serial measures */
+RbStatus rb_outputs(const RobotDae *d, double out[RB_N_OUTPUTS], char *why);
+/* the serial check: below the threshold a message naming "serial singularity" */
+RbStatus rb_check_serial(const RobotDae *d, double measure, double time, char *why);
+/* equilibrated_smallest_singular_value of the rows x cols matrix a (row-major) */
+double rb_equilibrated_sigma_min(const double *a, int rows, int cols);
+
+#ifndef ROBOT_PLANT_DAE_ONLY
+typedef struct {
+    int have_dae; /* built from the parameters on first need (init mode or later) */
+    int outputs_valid;
+    double start_time;
+    RobotDae dae;
+} ModelData;
+#endif
+
+#endif
