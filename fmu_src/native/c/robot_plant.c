@@ -275,13 +275,13 @@ static RbStatus check(const RobotDae *d, const Terms *t, double time, char *why)
     return RB_OK;
 }
 
-RbStatus rb_check_serial(const RobotDae *d, double measure, double time, char *why) {
+static RbStatus check_serial(const RobotDae *d, double measure, double time, char *why) {
     if (measure < d->singularity_threshold) {
         format_message(why, MESSAGE_CAPACITY, "at t = {g6} s robot {s} reached a serial "
-                       "singularity (the end effector's actuated Jacobian J_E S loses rank): "
-                       "measure {g3} < singularity_threshold = {g6}; the end effector cannot "
-                       "move in some direction there. Change the trajectory so that it stays "
-                       "clear of it", time, RB_MODEL_NAME, measure, d->singularity_threshold);
+                       "singularity (a leg stretched or folded: the actuated Jacobian of the end "
+                       "effector loses rank): measure {g3} < singularity_threshold = {g6}. Reduce "
+                       "the inputs or change the trajectory so that it stays clear of it", time,
+                       RB_MODEL_NAME, measure, d->singularity_threshold);
         return RB_SINGULAR;
     }
     return RB_OK;
@@ -339,6 +339,10 @@ static RbStatus merson_step(const RobotDae *d, const double *y, double h, const 
     *err = e;
     return RB_OK;
 }
+
+static RbStatus communication_point(const RobotDae *d, const double *y, const double *guess,
+                                    const double *held, double time,
+                                    double out[RB_N_OUTPUTS], char *why);
 
 RbStatus rb_step(RobotDae *d, const double u[RB_NA], double step_size, char *why) {
     for (int i = 0; i < RB_NA; i++) {
@@ -407,10 +411,10 @@ RbStatus rb_step(RobotDae *d, const double u[RB_NA], double step_size, char *why
             rejected += 1;
         }
     }
-    Terms red;
-    RbStatus s = evaluate(d, y, guess, &red, q, why);
-    if (s == RB_OK) s = check(d, &red, t_end, why);
+    double at[RB_N_OUTPUTS];
+    RbStatus s = communication_point(d, y, guess, u, t_end, at, why);
     if (s != RB_OK) return s;
+    memcpy(d->at, at, sizeof at);
     memcpy(d->y, y, sizeof y);
     memcpy(d->passive, guess, sizeof guess);
     memcpy(d->held, u, sizeof d->held);
@@ -435,15 +439,13 @@ static double serial_measure(const RobotDae *d, const double *phi_q_cm, const do
     return rb_equilibrated_sigma_min(a, R, RB_NQ);
 }
 
-RbStatus rb_outputs(const RobotDae *d, double out[RB_N_OUTPUTS], char *why) {
-    double q[RB_NQ], mass[RB_NQ * RB_NQ], h[RB_NQ], phi_q[RB_NC_ALLOC * RB_NQ];
+/* plant_outputs at a state on the closure (q, its reduced terms t), with the inputs held */
+static RbStatus outputs_at(const RobotDae *d, const double q[RB_NQ], const Terms *t,
+                           const double *held, double out[RB_N_OUTPUTS], char *why) {
+    double mass[RB_NQ * RB_NQ], h[RB_NQ], phi_q[RB_NC_ALLOC * RB_NQ];
     double gamma[RB_NC_ALLOC], phi[RB_NC_ALLOC], pose[3], task[3 * RB_NQ], u_pot, w[RB_SZ_W];
     casadi_int_t iw[RB_SZ_IW];
-    Terms t;
-    RbStatus s = newton(d, d->y, d->passive, q, NULL, why);
-    if (s == RB_OK) s = reduced(d, q, d->y + RB_NA, &t, why);
-    if (s != RB_OK) return s;
-    const double *arg[3] = {q, t.qd, d->param};
+    const double *arg[3] = {q, t->qd, d->param};
     double *res[8] = {mass, h, phi_q, gamma, phi, pose, task, &u_pot};
     rb_outputs_terms(arg, res, iw, w, 0);
     /* [[M, -Phi_q^T], [Phi_q, 0]] [q''; lambda] = [B u - V - G - F q'; -gamma] */
@@ -453,7 +455,7 @@ RbStatus rb_outputs(const RobotDae *d, double out[RB_N_OUTPUTS], char *why) {
         for (int j = 0; j < RB_NQ; j++) kkt[i * RB_NK + j] = mass[j * RB_NQ + i];
         rhs_[i] = -h[i];
     }
-    for (int i = 0; i < RB_NA; i++) rhs_[RB_ACTUATED[i]] += RB_GEAR[i] * d->held[i];
+    for (int i = 0; i < RB_NA; i++) rhs_[RB_ACTUATED[i]] += RB_GEAR[i] * held[i];
     for (int i = 0; i < RB_NC; i++) {
         for (int j = 0; j < RB_NQ; j++) {
             kkt[j * RB_NK + RB_NQ + i] = -phi_q[j * RB_NC + i];
@@ -469,22 +471,22 @@ RbStatus rb_outputs(const RobotDae *d, double out[RB_N_OUTPUTS], char *why) {
     }
     int k = 0;
     for (int i = 0; i < RB_NQ; i++) out[k++] = q[i];
-    for (int i = 0; i < RB_NQ; i++) out[k++] = t.qd[i];
+    for (int i = 0; i < RB_NQ; i++) out[k++] = t->qd[i];
     out[k++] = pose[0];
     out[k++] = pose[1];
     if (RB_TASK_ROWS == 3) out[k++] = pose[2];
     for (int i = 0; i < RB_NC; i++) out[k++] = phi[i];
     for (int i = 0; i < RB_NC; i++) {
         double v = 0.0;
-        for (int j = 0; j < RB_NQ; j++) v += phi_q[j * RB_NC + i] * t.qd[j];
+        for (int j = 0; j < RB_NQ; j++) v += phi_q[j * RB_NC + i] * t->qd[j];
         out[k++] = v;
     }
     for (int i = 0; i < RB_NC; i++) out[k++] = sol[RB_NQ + i];
     double kinetic = 0.0;
     for (int j = 0; j < RB_NQ; j++) {
         double mq = 0.0;
-        for (int i = 0; i < RB_NQ; i++) mq += t.qd[i] * mass[j * RB_NQ + i];
-        kinetic += mq * t.qd[j];
+        for (int i = 0; i < RB_NQ; i++) mq += t->qd[i] * mass[j * RB_NQ + i];
+        kinetic += mq * t->qd[j];
     }
     out[k++] = 0.5 * kinetic;
     out[k++] = u_pot;
@@ -495,6 +497,23 @@ RbStatus rb_outputs(const RobotDae *d, double out[RB_N_OUTPUTS], char *why) {
     out[k++] = serial_measure(d, phi_q, task);
     return RB_OK;
 }
+
+/* _communication_point: the outputs at (y, guess, time), refusing a parallel singularity and
+ * then a serial one (the dynamics stay defined there, so it is not checked at every stage) */
+static RbStatus communication_point(const RobotDae *d, const double *y, const double *guess,
+                                    const double *held, double time,
+                                    double out[RB_N_OUTPUTS], char *why) {
+    Terms t;
+    double q[RB_NQ];
+    RbStatus s = evaluate(d, y, guess, &t, q, why);
+    if (s == RB_OK) s = check(d, &t, time, why);
+    if (s == RB_OK) s = outputs_at(d, q, &t, held, out, why);
+    if (s == RB_OK) s = check_serial(d, out[RB_N_OUTPUTS - 1], time, why);
+    return s;
+}
+
+const double *rb_outputs(const RobotDae *d) { return d->at; }
+
 
 /* ------------------------------------------------------------------ the start */
 /* with_parameters' checks and _length_scale, on the run-time values */
@@ -556,7 +575,6 @@ RbStatus rb_initialise(RobotDae *d, const double param[RB_NP], const double qpos
     for (int i = 0; i < RB_NC; i++) guess[i] = qpos[RB_PASSIVE[i]];
     /* consistent_start */
     if ((s = newton(d, q_a, guess, q, iterations, why)) != RB_OK) return s;
-    Terms t;
     double phi[RB_NC_ALLOC], phi_p[RB_NC_ALLOC * RB_NC_ALLOC], pp[RB_NC_ALLOC * RB_NC_ALLOC];
     closure(d, q, phi, phi_p);
     for (int i = 0; i < RB_NC; i++)
@@ -577,6 +595,10 @@ RbStatus rb_initialise(RobotDae *d, const double param[RB_NP], const double qpos
         if (moved) moved[i] = fabs(q[RB_PASSIVE[i]] - guess[i]);
     }
     d->time = start_time;
-    if ((s = evaluate(d, d->y, d->passive, &t, q, why)) != RB_OK) return s;
-    return check(d, &t, d->time, why);
+    return communication_point(d, d->y, d->passive, d->held, d->time, d->at, why);
 }
+
+#ifdef ROBOT_PLANT_DAE_ONLY
+/* for a C host that allocates the state itself (ctypes) */
+size_t rb_dae_size(void) { return sizeof(RobotDae); }
+#endif

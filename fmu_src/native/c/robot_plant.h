@@ -24,6 +24,7 @@ typedef struct {
     double passive[RB_NC_ALLOC];
     double held[RB_NA];   /* the inputs held over the last step (constraint forces) */
     long internal_steps, rejected_steps;
+    double at[RB_N_OUTPUTS]; /* the outputs at the current communication point */
 } RobotDae;
 
 /* PlanarDAE(model, tolerance, singularity_threshold).initialise(qpos, qvel, start_time)
@@ -35,12 +36,11 @@ RbStatus rb_initialise(RobotDae *d, const double param[RB_NP], const double qpos
                        double start_time, int *iterations, double *moved, char *why);
 /* PlanarDAE.step: advance by step_size with the inputs u held; on failure d is unchanged */
 RbStatus rb_step(RobotDae *d, const double u[RB_NA], double step_size, char *why);
-/* PlanarDAE.outputs in RB_OUTPUT_NAMES order (robot_config.h): q, q', x_E, y_E (phi_E for
- * three or more DOF), Phi, Phi_q q', lambda, kinetic and potential energy, parallel and
- * serial measures */
-RbStatus rb_outputs(const RobotDae *d, double out[RB_N_OUTPUTS], char *why);
-/* the serial check: below the threshold a message naming "serial singularity" */
-RbStatus rb_check_serial(const RobotDae *d, double measure, double time, char *why);
+/* PlanarDAE.outputs, computed at each communication point (by rb_initialise and rb_step,
+ * which refuse a parallel or a serial singularity there), in the interface's order: q, q',
+ * x_E, y_E (phi_E for three or more DOF), Phi, Phi_q q', lambda, kinetic and potential
+ * energy, parallel and serial measures */
+const double *rb_outputs(const RobotDae *d);
 /* equilibrated_smallest_singular_value of the rows x cols matrix a (row-major) */
 double rb_equilibrated_sigma_min(const double *a, int rows, int cols);
 
