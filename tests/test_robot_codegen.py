@@ -14,9 +14,9 @@ import pytest
 pytest.importorskip("casadi")
 
 from fmu_src.robot import load_model  # noqa: E402
-from fmu_src.robot.model import parameters, with_parameters  # noqa: E402
 from fmu_src.robot.codegen import compile_reduced_terms, generate_c  # noqa: E402
 from fmu_src.robot.kinematics import frames  # noqa: E402
+from fmu_src.robot.model import parameters, with_parameters  # noqa: E402
 from fmu_src.robot.reduction import merge, reduced_terms, solve_passive, split  # noqa: E402
 from fmu_src.robot.simulation import consistent_start  # noqa: E402
 

@@ -20,6 +20,7 @@ alone (no FMI) for C hosts: the tests' and benchmarks' direct calls.
 from __future__ import annotations
 
 import hashlib
+import math
 import shutil
 import subprocess
 import tempfile
@@ -76,7 +77,6 @@ def plant_config(model: RobotModel, variables: list[interface.Variable], sizes) 
              for n in names]
     bodies = [(index[f"{b.name}.pos_x"], index[f"{b.name}.pos_y"]) for b in model.bodies]
     sites = [(index[f"{s.name}.pos_x"], index[f"{s.name}.pos_y"]) for s in model.sites]
-    import math
     joint_offsets = sum(math.hypot(*j.pos) for j in joints)  # _length_scale's constant part
     sz_w = max(max(s[3] for s in sizes.values()), 1)
     sz_iw = max(max(s[2] for s in sizes.values()), 1)

@@ -602,3 +602,87 @@ RbStatus rb_initialise(RobotDae *d, const double param[RB_NP], const double qpos
 /* for a C host that allocates the state itself (ctypes) */
 size_t rb_dae_size(void) { return sizeof(RobotDae); }
 #endif
+
+#ifndef ROBOT_PLANT_DAE_ONLY
+/* ------------------------------------------------------------------ model callbacks */
+static fmi2Status initialise(ModelInstance *m) {
+    char why[MESSAGE_CAPACITY], text[MESSAGE_CAPACITY];
+    const double *r = m->data.real;
+    double param[RB_NP], qpos[RB_NQ], qvel[RB_NQ];
+    for (int i = 0; i < RB_NP; i++) param[i] = r[RB_VR_PARAMETERS[i]];
+    for (int i = 0; i < RB_NQ; i++) {
+        qpos[i] = r[RB_VR_QPOS_START[i]];
+        qvel[i] = 0.0;
+    }
+    for (int i = 0; i < RB_NA; i++) qvel[RB_ACTUATED[i]] = r[RB_VR_QVEL_START[i]];
+    RobotDae *d = &m->data.model.dae;
+    if (rb_initialise(d, param, qpos, qvel, r[RB_VR_TOLERANCE], r[RB_VR_THRESHOLD],
+                      m->data.model.start_time, NULL, NULL, why) != RB_OK) {
+        m->data.model.have_dae = 0;
+        format_message(text, sizeof text, MSG_PLANT_INIT, m->name, why);
+        log_message(m, fmi2Error, text);
+        return fmi2Error;
+    }
+    m->data.model.have_dae = 1;
+    m->data.model.outputs_valid = 0;
+    return fmi2OK;
+}
+
+fmi2Status model_instantiate(ModelInstance *m) {
+    (void)m;
+    return fmi2OK;
+}
+
+void model_reset(ModelInstance *m) { memset(&m->data.model, 0, sizeof m->data.model); }
+
+void model_changed(ModelInstance *m, fmi2ValueReference vr) {
+    if (REAL_VARIABLES[vr].causality == CAUSALITY_PARAMETER) {
+        m->data.model.have_dae = 0; /* the consistent start depends on every parameter */
+        m->data.model.outputs_valid = 0;
+    }
+}
+
+fmi2Status model_update_outputs(ModelInstance *m) {
+    ModelData *md = &m->data.model;
+    if (md->outputs_valid) return fmi2OK;
+    if (!md->have_dae) {
+        fmi2Status status = initialise(m);
+        if (status != fmi2OK) return status;
+    }
+    const double *out = rb_outputs(&md->dae);
+    for (int i = 0; i < RB_N_OUTPUTS; i++) m->data.real[RB_VR_OUTPUTS[i]] = out[i];
+    md->outputs_valid = 1;
+    return fmi2OK;
+}
+
+fmi2Status model_setup_experiment(ModelInstance *m, double start_time) {
+    m->data.model.start_time = start_time;
+    m->data.model.have_dae = 0;
+    m->data.model.outputs_valid = 0;
+    return fmi2OK;
+}
+
+fmi2Status model_exit_initialization(ModelInstance *m) { return initialise(m); }
+
+fmi2Status model_do_step(ModelInstance *m, double current_time, double step_size) {
+    ModelData *md = &m->data.model;
+    char why[MESSAGE_CAPACITY], text[MESSAGE_CAPACITY];
+    if (!md->have_dae) {
+        fmi2Status status = initialise(m);
+        if (status != fmi2OK) return status;
+    }
+    fmi2Status status = check_communication_point(m, current_time, step_size, md->dae.time,
+                                                  NULL, MSG_PLANT_NOT_FOLLOWING);
+    if (status != fmi2OK) return status;
+    double u[RB_NA];
+    for (int i = 0; i < RB_NA; i++) u[i] = m->data.real[RB_VR_INPUTS[i]];
+    if (rb_step(&md->dae, u, step_size, why) != RB_OK) {
+        format_message(text, sizeof text, MSG_PLANT_STEP_FAILED, m->name, current_time, why);
+        log_message(m, fmi2Error, text);
+        return fmi2Discard;
+    }
+    md->dae.time = current_time + step_size; /* the master's grid, not a running sum */
+    md->outputs_valid = 0;
+    return fmi2OK;
+}
+#endif

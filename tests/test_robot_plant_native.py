@@ -1,0 +1,141 @@
+"""The native `<Model>Plant` of every shipped robot (issue 17): fmpy-valid, the interface's
+variables, PlanarDAE's trajectory, the closure held, energy conserved, parameters tunable at
+run time, singular starts refused by kind."""
+
+from __future__ import annotations
+
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+pytest.importorskip("casadi")
+pytestmark = pytest.mark.skipif(shutil.which("cc") is None, reason="needs a C compiler")
+
+from fmpy.validation import validate_fmu  # noqa: E402
+
+from fmu_src.native.robot_build import build_robot_native  # noqa: E402
+from fmu_src.robot import interface, load_model  # noqa: E402
+from fmu_src.robot.model import parameters, with_parameters  # noqa: E402
+from fmu_src.robot.simulation import PlanarDAE  # noqa: E402
+from tests.fmu_helpers import Instance  # noqa: E402
+
+ROBOTS = Path(__file__).resolve().parents[1] / "fmu_src" / "robots"
+NAMES = ("fivebar.xml", "threerrr.xml", "fivebar_vertical.xml")
+# held inputs that keep each robot clear of its singularities for 2 s
+HELD = {"fivebar.xml": (0.01, -0.02), "threerrr.xml": (0.002, -0.004, 0.006),
+        "fivebar_vertical.xml": (-0.98, 0.80)}  # about its weight (G~ = -0.957, 0.816)
+
+
+@pytest.fixture(scope="module")
+def fmus(tmp_path_factory) -> dict[str, Path]:
+    out = tmp_path_factory.mktemp("robot_native")
+    return {name: build_robot_native(ROBOTS / name, "plant", out) for name in NAMES}
+
+
+def _run(fmu: Path, model, u, seconds: float = 2.0, h: float = 1e-3, **params):
+    """(q per communication point, max |closure residual| over them, the instance)."""
+    inst = Instance(fmu, "robot")
+    inst.initialise(**params)
+    joints = [j.name for j in model.joints]
+    inputs = interface.actuator_names(model)
+    residuals = [f"closure_residual[{k}]" for k in range(1, model.nc + 1)]
+    inst.set(**dict(zip(inputs, u, strict=True)))
+    qs, worst = [np.array(inst.get(*joints))], max(abs(v) for v in inst.get(*residuals))
+    for _ in range(round(seconds / h)):
+        inst.step(h)
+        qs.append(np.array(inst.get(*joints)))
+        worst = max(worst, max(abs(v) for v in inst.get(*residuals)))
+    return np.array(qs), worst, inst
+
+
+def _reference(model, u, seconds: float = 2.0, h: float = 1e-3, qvel=None) -> np.ndarray:
+    dae = PlanarDAE(model)
+    dae.initialise(qvel=qvel)
+    qs = [dae.q.copy()]
+    for _ in range(round(seconds / h)):
+        dae.step(list(u), h)
+        qs.append(dae.q.copy())
+    return np.array(qs)
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_the_native_plant_is_fmpy_valid_with_the_interface_variables(fmus, name) -> None:
+    from fmpy import read_model_description
+
+    assert validate_fmu(str(fmus[name])) == []
+    model = load_model(ROBOTS / name)
+    md = read_model_description(str(fmus[name]))
+    declared = [(v.name, v.valueReference, v.causality, v.variability, v.unit,
+                 None if v.start is None else float(v.start)) for v in md.modelVariables]
+    expected = [(v.name, i, v.causality, v.variability, v.unit, v.start)
+                for i, v in enumerate(interface.plant_variables(model))]
+    assert declared == expected
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_the_native_plant_follows_planar_dae_and_holds_the_closure(fmus, name) -> None:
+    """2 s of held inputs at 1 ms: every joint to 1e-10 rad of PlanarDAE, and the closure
+    residual <= 1e-12 m at every communication point."""
+    model = load_model(ROBOTS / name)
+    qs, worst, inst = _run(fmus[name], model, HELD[name])
+    inst.close()
+    assert np.max(np.abs(qs - _reference(model, HELD[name]))) <= 1e-10
+    assert worst <= 1e-12
+    assert np.max(np.abs(qs[-1] - qs[0])) > 1e-3  # it moved
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_energy_is_conserved_without_inputs_and_damping(fmus, name) -> None:
+    model = load_model(ROBOTS / name)
+    undamped = {f"{j.name}.damping": 0.0 for j in model.joints}
+    rates = {f"{model.joints[k].name}_rate_start": 0.1 * (-1) ** i
+             for i, k in enumerate(model.actuated)}
+    _, _, inst = _run(fmus[name], model, [0.0] * len(model.actuators), seconds=0.0,
+                      **undamped, **rates)
+    energies = []
+    # the hanging five-bar falls without torque: 0.2 s before a leg stretches out
+    for _ in range(100 if name == "fivebar_vertical.xml" else 500):
+        inst.step(2e-3)
+        energies.append(sum(inst.get("kinetic_energy", "potential_energy")))
+    kinetic = inst.get("kinetic_energy")[0]
+    inst.close()
+    assert kinetic > 1e-4  # it moves
+    assert np.ptp(energies) <= 1e-8 * max(1.0, kinetic)
+
+
+@pytest.mark.parametrize("name", ["threerrr.xml", "fivebar_vertical.xml"])
+def test_a_tunable_parameter_gives_the_change_of_with_parameters(fmus, name) -> None:
+    """Mass, damping and gravity set on the FMU before initialisation give PlanarDAE's
+    trajectory of with_parameters' model (not the file's)."""
+    model = load_model(ROBOTS / name)
+    body, joint = model.bodies[-1].name, model.joints[model.actuated[0]].name
+    changes = {f"{body}.mass": 1.5 * parameters(model)[f"{body}.mass"],
+               f"{joint}.damping": 0.05, "gravity_x": model.gravity[0] + 0.2,
+               "gravity_y": 0.95 * model.gravity[1] - 0.3}
+    qs, _, inst = _run(fmus[name], model, HELD[name], seconds=0.5, **changes)
+    inst.close()
+    changed = _reference(with_parameters(model, changes), HELD[name], seconds=0.5)
+    assert np.max(np.abs(qs - changed)) <= 1e-10
+    assert np.max(np.abs(qs - _reference(model, HELD[name], seconds=0.5))) > 1e-6
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_a_singular_start_is_refused_naming_the_kind(fmus, name) -> None:
+    """A threshold between the start's two measures refuses the start by the lower one."""
+    inst = Instance(fmus[name], "robot")
+    inst.initialise()
+    parallel, serial = inst.get("singularity_parallel", "singularity_serial")
+    inst.close()
+    for kind, low, high in (("parallel", parallel, serial), ("serial", serial, parallel)):
+        if low >= high:
+            continue
+        inst = Instance(fmus[name], "robot")
+        inst.enter()
+        inst.set(singularity_threshold=0.5 * (low + high))
+        with pytest.raises(Exception):  # noqa: B017 - fmpy raises on fmi2Error
+            inst.exit()
+        assert f"reached a {kind} singularity" in inst.messages()
+        assert "cannot initialise the plant" in inst.messages()
+        inst.close()
