@@ -123,19 +123,22 @@ def test_a_tunable_parameter_gives_the_change_of_with_parameters(fmus, name) -> 
 
 @pytest.mark.parametrize("name", NAMES)
 def test_a_singular_start_is_refused_naming_the_kind(fmus, name) -> None:
-    """A threshold between the start's two measures refuses the start by the lower one."""
+    """A start whose measure falls below the threshold is refused, by kind: a threshold
+    between the start's two measures refuses it by the lower one; above both, by the
+    parallel one (checked first: the dynamics are not defined there)."""
     inst = Instance(fmus[name], "robot")
     inst.initialise()
     parallel, serial = inst.get("singularity_parallel", "singularity_serial")
     inst.close()
-    for kind, low, high in (("parallel", parallel, serial), ("serial", serial, parallel)):
-        if low >= high:
-            continue
+    cases = [(0.5 * (parallel + serial), "parallel" if parallel < serial else "serial"),
+             (0.5 * (max(parallel, serial) + 1.0), "parallel")]
+    for threshold, kind in cases:
         inst = Instance(fmus[name], "robot")
         inst.enter()
-        inst.set(singularity_threshold=0.5 * (low + high))
+        inst.set(singularity_threshold=threshold)
         with pytest.raises(Exception):  # noqa: B017 - fmpy raises on fmi2Error
             inst.exit()
-        assert f"reached a {kind} singularity" in inst.messages()
         assert "cannot initialise the plant" in inst.messages()
+        assert f"reached a {kind} singularity" in inst.messages()
+        assert f"< singularity_threshold = {threshold:g}" in inst.messages()
         inst.close()
