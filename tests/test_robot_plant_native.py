@@ -50,13 +50,16 @@ def _run(fmu: Path, model, u, seconds: float = 2.0, h: float = 1e-3, **params):
     return np.array(qs), worst, inst
 
 
-def _reference(model, u, seconds: float = 2.0, h: float = 1e-3, qvel=None) -> np.ndarray:
-    dae = PlanarDAE(model)
-    dae.initialise(qvel=qvel)
+def _reference(model, u, seconds: float = 2.0, h: float = 1e-3, outputs=None) -> np.ndarray:
+    """PlanarDAE's q per communication point (its last outputs into `outputs` if given)."""
+    dae = PlanarDAE(model, refuse_serial=True)
+    dae.initialise()
     qs = [dae.q.copy()]
     for _ in range(round(seconds / h)):
         dae.step(list(u), h)
         qs.append(dae.q.copy())
+    if outputs is not None:
+        outputs.update(dae.outputs())
     return np.array(qs)
 
 
@@ -77,11 +80,17 @@ def test_the_native_plant_is_fmpy_valid_with_the_interface_variables(fmus, name)
 @pytest.mark.parametrize("name", NAMES)
 def test_the_native_plant_follows_planar_dae_and_holds_the_closure(fmus, name) -> None:
     """2 s of held inputs at 1 ms: every joint to 1e-10 rad of PlanarDAE, and the closure
-    residual <= 1e-12 m at every communication point."""
+    residual <= 1e-12 m at every communication point; at the end every output agrees
+    (the constraint forces: the C's KKT solve against the Python's reduced solution)."""
     model = load_model(ROBOTS / name)
     qs, worst, inst = _run(fmus[name], model, HELD[name])
+    theirs: dict[str, float] = {}
+    reference = _reference(model, HELD[name], outputs=theirs)
+    ours = dict(zip(theirs, inst.get(*theirs), strict=True))
     inst.close()
-    assert np.max(np.abs(qs - _reference(model, HELD[name]))) <= 1e-10
+    assert np.max(np.abs(qs - reference)) <= 1e-10
+    for key, value in theirs.items():
+        assert ours[key] == pytest.approx(value, rel=1e-9, abs=1e-10), key
     assert worst <= 1e-12
     assert np.max(np.abs(qs[-1] - qs[0])) > 1e-3  # it moved
 
