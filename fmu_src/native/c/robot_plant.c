@@ -104,17 +104,21 @@ double rb_equilibrated_sigma_min(const double *a, int rows, int cols) {
             double v = a[i * cols + j] / norm[j];
             if (tall) b[j * p + i] = v; else b[i * p + j] = v;
         }
+    /* the columns' squared norms are carried through the rotations (a rotation that zeroes
+     * gamma moves t gamma from one to the other), so each pair costs one dot product */
+    double sq[CAP];
+    for (int j = 0; j < k; j++) {
+        double s = 0.0;
+        for (int r = 0; r < p; r++) s += b[j * p + r] * b[j * p + r];
+        sq[j] = s;
+    }
     for (int sweep = 0; sweep < 60; sweep++) {
         int rotated = 0;
         for (int i = 0; i < k - 1; i++) {
             for (int j = i + 1; j < k; j++) {
-                double *u = b + i * p, *v = b + j * p, alpha = 0.0, beta = 0.0, gamma = 0.0;
-                for (int r = 0; r < p; r++) {
-                    alpha += u[r] * u[r];
-                    beta += v[r] * v[r];
-                    gamma += u[r] * v[r];
-                }
-                if (gamma == 0.0 || fabs(gamma) <= 1e-17 * sqrt(alpha * beta)) continue;
+                double *u = b + i * p, *v = b + j * p, alpha = sq[i], beta = sq[j], gamma = 0.0;
+                for (int r = 0; r < p; r++) gamma += u[r] * v[r];
+                if (gamma * gamma <= 1e-30 * (alpha * beta)) continue; /* orthogonal */
                 rotated = 1;
                 double zeta = (beta - alpha) / (2.0 * gamma);
                 double t = (zeta >= 0.0 ? 1.0 : -1.0) / (fabs(zeta) + sqrt(1.0 + zeta * zeta));
@@ -124,6 +128,8 @@ double rb_equilibrated_sigma_min(const double *a, int rows, int cols) {
                     u[r] = c * x - s * y;
                     v[r] = s * x + c * y;
                 }
+                sq[i] = alpha - t * gamma;
+                sq[j] = beta + t * gamma;
             }
         }
         if (!rotated) break;
