@@ -149,12 +149,12 @@ def per_step_fmpy(fmu: Path, u, steps: int) -> float:
 
 
 def python_robot_build():
-    """robot-plant-py's pythonfmu build of a robot's plant, when present on this branch."""
+    """The pythonfmu build of a robot FMU (fmu_src/robot_build.py), when present."""
     try:
-        from fmu_src import robot_build  # type: ignore[attr-defined]
+        from fmu_src.robot_build import build_python_robot_fmu
     except ImportError:
         return None
-    return getattr(robot_build, "build_robot_fmu", None)
+    return build_python_robot_fmu
 
 
 def main() -> int:

@@ -151,3 +151,27 @@ def test_a_singular_start_is_refused_naming_the_kind(fmus, name) -> None:
         assert f"reached a {kind} singularity" in inst.messages()
         assert f"< singularity_threshold = {threshold:g}" in inst.messages()
         inst.close()
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_the_pythonfmu_and_native_plants_agree(fmus, name, tmp_path) -> None:
+    """Both back-ends of the same robot file, 2 s of the same held inputs at 1 ms through
+    fmpy: every output at every communication point equal to 1e-10."""
+    build = pytest.importorskip("fmu_src.robot_build")
+    model = load_model(ROBOTS / name)
+    python_fmu = build.build_python_robot_fmu(ROBOTS / name, "plant", tmp_path)
+    outputs = [v.name for v in interface.plant_variables(model) if v.causality == "output"]
+    instances = [Instance(fmu, "robot") for fmu in (python_fmu, fmus[name])]
+    worst = 0.0
+    for inst in instances:
+        inst.initialise()
+        inst.set(**dict(zip(interface.actuator_names(model), HELD[name], strict=True)))
+    for k in range(2001):
+        if k:
+            for inst in instances:
+                inst.step(1e-3)
+        ours, theirs = (np.array(inst.get(*outputs)) for inst in instances)
+        worst = max(worst, float(np.max(np.abs(ours - theirs) / np.maximum(1.0, np.abs(ours)))))
+    for inst in instances:
+        inst.close()
+    assert worst <= 1e-10
