@@ -112,7 +112,8 @@ def per_step_c(exe: Path, fmu: Path, u, steps: int) -> float:
     md, inputs, outputs = _io(fmu)
     unzip = Path(tempfile.mkdtemp(prefix="bench_robot_"))
     extract(str(fmu), str(unzip))
-    lib = unzip / "binaries" / platform / f"{md.coSimulation.modelIdentifier}{sharedLibraryExtension}"
+    binary = f"{md.coSimulation.modelIdentifier}{sharedLibraryExtension}"
+    lib = unzip / "binaries" / platform / binary
     result = subprocess.run(
         [str(exe), str(lib), md.guid, (unzip / "resources").as_uri(), str(steps), str(H),
          str(len(inputs)), *map(str, inputs), *map(repr, map(float, u)), *map(str, outputs)],
