@@ -7,7 +7,7 @@ fmi2DoStep of 1 ms, fmi2GetReal of every output), timed in a C loop over the FMU
 FiveBarPlant (`fivebar build --native`) under the same harness; and the build time of each
 back-end's robot FMU. Targets: the five-bar robot plant <= 1.3x today's native plant; the
 3-RRR plant step <= 5 us native; building the 3-RRR FMUs < 30 s (both back-ends).
-Prints absolute times and ratios.
+Prints absolute times [us of CPU time per step] and ratios; build times are wall time.
 """
 
 from __future__ import annotations
@@ -35,7 +35,8 @@ HELD = {"fivebar.xml": (0.01, -0.02), "threerrr.xml": (0.002, -0.004, 0.006),
         "fivebar_vertical.xml": (-0.98, 0.80)}
 
 # fmi2SetReal (held inputs), fmi2DoStep, fmi2GetReal (all outputs) in a loop; the best mean of
-# 5 repetitions, each from a fresh initialisation. usage: BINARY GUID URI STEPS H N_IN
+# 5 repetitions, each from a fresh initialisation. CPU time of the process, not wall time: on a
+# shared machine the wall clock also counts the time the loop waits for a core. usage: BINARY GUID URI STEPS H N_IN
 # VR_IN... U... VR_OUT...
 _HARNESS = r"""
 #define _POSIX_C_SOURCE 199309L
@@ -74,14 +75,14 @@ int main(int argc, char **argv) {
         EnterInitializationMode(c);
         ExitInitializationMode(c);
         struct timespec a, b;
-        clock_gettime(CLOCK_MONOTONIC, &a);
+        clock_gettime(CLOCK_PROCESS_CPUTIME_ID, &a);
         for (int k = 0; k < steps; k++) {
             if (SetReal(c, vr_in, n_in, u) > fmi2Warning) return 4;
             if (DoStep(c, k * h, h, fmi2True) > fmi2Warning) return 4;
             if (GetReal(c, vr_out, n_out, out) > fmi2Warning) return 4;
             checksum += out[0];
         }
-        clock_gettime(CLOCK_MONOTONIC, &b);
+        clock_gettime(CLOCK_PROCESS_CPUTIME_ID, &b);
         double us = ((b.tv_sec - a.tv_sec) * 1e9 + (b.tv_nsec - a.tv_nsec)) / 1e3 / steps;
         if (us < best) best = us;
     }
@@ -138,12 +139,12 @@ def per_step_fmpy(fmu: Path, u, steps: int) -> float:
         slave.enterInitializationMode()
         slave.exitInitializationMode()
         u_list = [float(v) for v in u]
-        t0 = time.perf_counter()
+        t0 = time.process_time()
         for k in range(steps):
             slave.setReal(inputs, u_list)
             slave.doStep(currentCommunicationPoint=k * H, communicationStepSize=H)
             slave.getReal(outputs)
-        best = min(best, (time.perf_counter() - t0) / steps * 1e6)
+        best = min(best, (time.process_time() - t0) / steps * 1e6)
     slave.terminate()
     slave.freeInstance()
     return best
