@@ -36,8 +36,8 @@ HELD = {"fivebar.xml": (0.01, -0.02), "threerrr.xml": (0.002, -0.004, 0.006),
 
 # fmi2SetReal (held inputs), fmi2DoStep, fmi2GetReal (all outputs) in a loop; the best mean of
 # 5 repetitions, each from a fresh initialisation. CPU time of the process, not wall time: on a
-# shared machine the wall clock also counts the time the loop waits for a core. usage: BINARY GUID URI STEPS H N_IN
-# VR_IN... U... VR_OUT...
+# shared machine the wall clock also counts the time the loop waits for a core.
+# usage: BINARY GUID URI STEPS H N_IN VR_IN... U... VR_OUT...
 _HARNESS = r"""
 #define _POSIX_C_SOURCE 199309L
 #include <dlfcn.h>
