@@ -175,3 +175,53 @@ def test_the_pythonfmu_and_native_plants_agree(fmus, name, tmp_path) -> None:
     for inst in instances:
         inst.close()
     assert worst <= 1e-10
+
+
+def test_a_refused_step_leaves_the_state_at_its_start(tmp_path) -> None:
+    """Driven into a parallel singularity, the C DAE refuses the step where PlanarDAE does
+    (the same communication step, or the next one: the integrator probes the crossing down to
+    its time resolution, where round-off decides), in PlanarDAE's words, and keeps the state
+    of the step's start: the same outputs, and the same step refused again alike."""
+    from fmu_src.native.robot_build import DaeLibrary
+    from fmu_src.robot.errors import SingularConfiguration
+
+    model = load_model(ROBOTS / "fivebar.xml")
+    hard = (0.05, -0.1)
+    refused = {}
+    for label in ("c", "python"):
+        dae = DaeLibrary(model, tmp_path) if label == "c" else PlanarDAE(model,
+                                                                          refuse_serial=True)
+        dae.initialise()
+        for k in range(3000):
+            before = dae.outputs()
+            try:
+                dae.step(hard, 1e-3)
+            except SingularConfiguration as exc:
+                refused[label] = (k, str(exc))
+                break
+        else:
+            pytest.fail("the hard input never reached the singularity")
+        assert dae.outputs() == before
+        with pytest.raises(SingularConfiguration) as again:
+            dae.step(hard, 1e-3)
+        assert str(again.value) == refused[label][1]
+        if label == "c":
+            dae_c = dae
+    (k_c, text_c), (k_py, text_py) = refused["c"], refused["python"]
+    # the refused instance goes on as one replayed to the step's start (nothing of the
+    # refused step kept): a short step without input, from both
+    replay = DaeLibrary(model, tmp_path / "replay")
+    replay.initialise()
+    for _ in range(k_c):
+        replay.step(hard, 1e-3)
+    results = []
+    for dae in (dae_c, replay):
+        try:
+            dae.step((0.0, 0.0), 1e-6)
+            results.append(dae.outputs())
+        except SingularConfiguration as exc:
+            results.append(str(exc))
+    assert results[0] == results[1]
+    assert k_c > 100 and abs(k_c - k_py) <= 1
+    for text in (text_c, text_py):
+        assert "reached a parallel singularity (Phi_p singular)" in text
