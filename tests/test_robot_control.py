@@ -32,8 +32,8 @@ PAPER_CIRCLE = C.Circle(0.0, 0.19, 0.01, 1.0, 0.0)  # paper section IV (referenc
 def robot(name: str):
     model = load_model(ROBOTS / name)
     q_start = C.start_posture(model)
-    centre = C.default_circle(model, q_start)
-    circle = C.Circle(centre.center_x, centre.center_y, CIRCLES[name], 1.0, 0.3)
+    x, y, _ = end_effector_pose(model, q_start)
+    circle = C.Circle(x, y, CIRCLES[name], 1.0, 0.3)
     return model, q_start, circle
 
 

@@ -80,7 +80,7 @@ from .kinematics import (
     point_position,
 )
 from .model import RobotModel
-from .reduction import merge, newton_closure, reduced_terms
+from .reduction import newton_closure, reduced_terms
 
 TASK_TOLERANCE = 1e-14  # max |residual| relative to the length scale L
 TASK_MAX_ITERATIONS = 50
@@ -113,18 +113,6 @@ class Circle:
         r, w = self.radius, self.rate
         return (self.center_x + r * c, self.center_y + r * s, -r * w * s, r * w * c,
                 -r * w * w * c, -r * w * w * s)
-
-
-def default_circle(model: RobotModel, q_start=None) -> Circle:
-    """The contract's default: centred on the end effector at the start posture, radius 0.1 L,
-    rate 1 rad/s, phase 0 (a file's `reference_circle` numeric, when read, overrides it)."""
-    from .simulation import consistent_start
-
-    q = consistent_start(model).q if q_start is None else q_start
-    fr = frames(model, q)
-    site = model.sites[model.end_effector]
-    x, y = point_position(fr, site.body, site.pos)
-    return Circle(float(x), float(y), 0.1 * model.length_scale, 1.0, 0.0)
 
 
 # ---------------------------------------------------------------------- the task equations
@@ -423,6 +411,6 @@ def start_posture(model: RobotModel, passive_guess=None) -> list[float]:
 
 
 __all__ = ["Circle", "LawOutput", "Reference", "ReferenceState", "assembly_label",
-           "check_gains", "control_law", "ctrl_limits", "default_circle", "merge",
+           "check_gains", "control_law", "ctrl_limits",
            "mode_labels", "reconstruct", "reference_at", "reference_start", "solve_task",
            "start_posture", "task_rows"]

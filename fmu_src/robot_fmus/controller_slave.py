@@ -1,0 +1,198 @@
+"""<Model>Controller: computed torque for any robot file as an FMI 2.0 co-simulation slave.
+
+Only FMI glue lives here: the variables are fmu_src/robot/interface.py's (the contract shared
+with the native back-end), the numerics fmu_src/robot/control.py's. The robot file travels
+in the FMU's resources as ROBOT_FILE; its model (with the controller's own copy of the
+parameters) is rebuilt whenever a parameter changes.
+
+As today's five-bar controller (fmu_src/controller_slave.py): the controls are direct-
+feedthrough outputs computed by the getters from the current inputs at the controller's
+current time (sample and hold with no added delay); `do_step` advances the time and the
+integral z (z += h e from the error at the step's start, held while a control saturates at
+its ctrlrange). Between calls the slave keeps the last reference posture and the last
+passive solution, from which the next Newton solves start, and the mode labels fixed at the
+start: the working mode of the reference and the assembly mode of the reconstruction are the
+keyframe's (its actuated coordinates with the `<joint>_start` passive guesses polished onto
+the closure).
+"""
+
+from __future__ import annotations
+
+import importlib
+import math
+from pathlib import Path
+from typing import Any
+
+from pythonfmu import DefaultExperiment
+
+# The build replaces "fmu_src" by this FMU's own bundled package (see fmi_glue.own_module).
+MODEL_PACKAGE = "fmu_src"
+
+glue = importlib.import_module(f"{MODEL_PACKAGE}.fmi_glue")
+robot_model = glue.own_module(MODEL_PACKAGE, "robot.model", __file__)
+interface = glue.own_module(MODEL_PACKAGE, "robot.interface", __file__)
+control = glue.own_module(MODEL_PACKAGE, "robot.control", __file__)
+errors = glue.own_module(MODEL_PACKAGE, "robot.errors", __file__)
+
+ROBOT_FILE = "robot.xml"  # resources/robot.xml: the MJCF file the FMU was built from
+CIRCLE = ("center_x", "center_y", "radius", "rate", "phase")
+
+
+def load_robot(resources: str | None):
+    """The robot model of resources/robot.xml (a one-line RobotFileError when it is bad)."""
+    path = Path(resources) / ROBOT_FILE if resources else None
+    if path is None or not path.is_file():
+        raise errors.RobotFileError(
+            f"the controller FMU carries no {ROBOT_FILE} in its resources ({resources}); "
+            "build it with `fivebar build --robot R.xml`")
+    return robot_model.load_model(path)
+
+
+class RobotController(glue.ConfiguredSlave):
+    """Computed torque on the reduced model of any planar parallel robot (paper eq. 8)."""
+
+    author = "fivebar-cosim"
+    description = (
+        "Computed torque on the reduced Lagrange-Euler model of a planar parallel robot read "
+        "from MJCF, with full n x n outer-loop gains, tracking a circle of the end effector; "
+        "measures the actuated joints and reconstructs the passive ones"
+    )
+    default_experiment = DefaultExperiment(start_time=0.0, stop_time=20.0, step_size=1e-3)
+
+    def __init__(self, **kwargs: Any) -> None:
+        super().__init__(**kwargs)
+        self.model = load_robot(self.resources)
+        self.modelName = interface.model_identifier(self.model, "controller")
+        self.variables = interface.controller_variables(self.model)
+        m, joints = self.model, self.model.joints
+        na = len(m.actuated)
+        self.q_names = [joints[k].name for k in m.actuated]
+        self.rate_names = [f"{n}_rate" for n in self.q_names]
+        self.ctrl_names = interface.actuator_names(m)
+        self.param_names = list(robot_model.parameters(m))
+        self.passive_start_names = [f"{joints[k].name}_start" for k in m.passive]
+        self.gain_names = {g: [[f"{g}[{i},{j}]" for j in range(1, na + 1)]
+                               for i in range(1, na + 1)] for g in ("Kp", "Kv", "Ki")}
+        # direct feedthrough: a control needs every measurement (the reconstruction), an
+        # error only its own joint's
+        deps = {n: tuple(self.q_names + self.rate_names) for n in self.ctrl_names}
+        for q, r in zip(self.q_names, self.rate_names, strict=True):
+            deps[f"error_{q}"] = (q,)
+            deps[f"error_rate_{q}"] = (r,)
+        self.OUTPUT_DEPENDENCIES = deps
+        for v in self.variables:
+            if v.causality == interface.INPUT:
+                self.values[v.name] = v.start
+                self.declare_input(v.name, v.unit, v.description)
+            elif v.causality == interface.OUTPUT:
+                self.declare_output(v.name, v.unit, v.description)
+            else:
+                self.values[v.name] = v.start
+                self.declare_parameter(v.name, v.unit, v.description,
+                                       tunable=v.variability == interface.TUNABLE)
+        self.integral = [0.0] * na  # z = int(e) dt, advanced by do_step while Ki != 0
+        self._saturated = False
+        self._reset_state()
+
+    def _reset_state(self) -> None:
+        """Forget the last solutions: the next evaluation starts from the keyframe."""
+        self._ref_state = None  # control.ReferenceState of the last reference solve
+        self._passive = None  # last reconstructed passive coordinates
+
+    # --------------------------------------------------------------- configuration
+    def _configure(self):
+        """The controller's model, circle, gains, limits and start labels, from the
+        parameters."""
+        v = self.values
+        try:
+            for name in (self.param_names + list(CIRCLE) + self.passive_start_names):
+                if not math.isfinite(v[name]):
+                    raise errors.RobotError(f"parameter {name} = {v[name]} is not finite")
+            try:
+                model = robot_model.with_parameters(
+                    self.model, {n: v[n] for n in self.param_names})
+            except ValueError as exc:
+                raise errors.RobotError(str(exc)) from None
+            circle = control.Circle(*(float(v[n]) for n in CIRCLE))
+            gains = {g: [[float(v[n]) for n in row] for row in names]
+                     for g, names in self.gain_names.items()}
+            for g, k in gains.items():
+                control.check_gains(g, k, len(model.actuated))
+            lo = [float(v[f"{n}_ctrl_min"]) for n in self.ctrl_names]
+            hi = [float(v[f"{n}_ctrl_max"]) for n in self.ctrl_names]
+            for n, a, b in zip(self.ctrl_names, lo, hi, strict=True):
+                if not (a < b):  # also refuses NaN
+                    raise errors.RobotError(
+                        f"{n}_ctrl_min = {a} must be below {n}_ctrl_max = {b}")
+            q_start = control.start_posture(model, [v[n] for n in self.passive_start_names])
+            ref_start = control.reference_start(model, q_start)
+            passive_start = [q_start[k] for k in model.passive]
+            assembly = ref_start.labels[1]
+        except errors.RobotError as exc:
+            self.log_error(f"{self.instance_name}: invalid controller set-up: {exc}")
+            raise
+        return {"model": model, "circle": circle, "gains": gains, "lo": lo, "hi": hi,
+                "ref_start": ref_start, "passive_start": passive_start,
+                "assembly": assembly,
+                "integral": any(x != 0.0 for row in gains["Ki"] for x in row)}
+
+    def _parameter_changed(self) -> None:
+        super()._parameter_changed()
+        if not self.initialised:  # fixed parameters move the start; tunable gains do not
+            self._reset_state()
+
+    # --------------------------------------------------------------- the control law
+    def _compute(self) -> dict[str, float]:
+        c = self.configuration()
+        model, v, t = c["model"], self.values, self.time
+        try:
+            state = self._ref_state or c["ref_start"]
+            ref = control.reference_at(model, c["circle"], t, state)
+            q_ref, rate_ref, accel_ref = ref.actuated(model)
+            guess = self._passive if self._passive is not None else c["passive_start"]
+            g = c["gains"]
+            out = control.control_law(
+                model, g["Kp"], g["Kv"], g["Ki"], [v[n] for n in self.q_names],
+                [v[n] for n in self.rate_names], guess, c["assembly"], q_ref, rate_ref,
+                accel_ref, self.integral, c["lo"], c["hi"])
+        except errors.RobotError as exc:
+            self.log_error(f"{self.instance_name}: at t = {t:.6g} s: {exc}")
+            raise
+        self._ref_state = ref.state
+        self._passive = [out.q[k] for k in model.passive]
+        self._saturated = out.saturated
+        values = dict(zip(self.ctrl_names, out.ctrl, strict=True))
+        for i, name in enumerate(self.q_names):
+            values[f"error_{name}"] = out.error[i]
+            values[f"error_rate_{name}"] = out.error_rate[i]
+            values[f"{name}_ref"] = q_ref[i]
+            values[f"{name}_rate_ref"] = rate_ref[i]
+            values[f"{name}_accel_ref"] = accel_ref[i]
+        values["x_ref"], values["y_ref"] = ref.x, ref.y
+        if interface.has_orientation(model):
+            values["phi_ref"] = ref.phi
+        return values
+
+    # --------------------------------------------------------------- lifecycle
+    def _setup_experiment(self, start_time: float) -> None:
+        super()._setup_experiment(start_time)
+        self.integral = [0.0] * len(self.q_names)
+        self._reset_state()
+
+    def _do_step(self, current_time: float, step_size: float) -> bool:
+        if not self.check_communication_point(current_time, step_size, self.time, "controller"):
+            return False
+        if self.configuration()["integral"]:
+            # z += h e(t_k) (the error at the step's start, from the inputs the control
+            # used), held while a control is clipped (conditional-integration anti-windup)
+            try:
+                out = self.real_values()[0]
+            except errors.RobotError as exc:
+                return self.fail_step(f"{self.instance_name}: doStep at t = {self.time:.6g} "
+                                      f"s: the integral needs the error: {exc}")
+            if not self._saturated:
+                self.integral = [z + step_size * out[f"error_{n}"]
+                                 for z, n in zip(self.integral, self.q_names, strict=True)]
+        self.time = current_time + step_size
+        self._outputs = None
+        return True
