@@ -192,3 +192,30 @@ def test_reconstruction_keeps_the_assembly_mode_and_fails_clearly():
         C.control_law(model, ((1, 0), (0, 1)), ((1, 0), (0, 1)), ((0, 0), (0, 0)),
                       [2.3, 1.1], [0.0, math.nan], guess, label, [2.3, 1.1], [0, 0], [0, 0],
                       [0, 0], *C.ctrl_limits(model))
+
+
+def test_the_control_is_the_joint_force_over_the_gear(tmp_path):
+    """A motor with gear 2.5 puts out tau / 2.5 for the same joint force (the shipped robots
+    all have gear 1), and its limits apply to the control, not to the force."""
+    text = (ROBOTS / "fivebar.xml").read_text()
+    geared = tmp_path / "geared.xml"
+    geared.write_text(text.replace('joint="theta11" gear="1"',
+                                   'joint="theta11" gear="2.5" ctrlrange="-0.0005 0.0005"'))
+    args = dict(q_a=[2.3, 1.1], qd_a=[0.3, -0.2], ref_a=[2.4, 1.0], ref_rate_a=[0.1, 0.0],
+                ref_acc_a=[0.5, -0.5], z=[0.0, 0.0])
+    eye = ((3.0, 0.0), (0.0, 3.0))
+    out = {}
+    for name, path in (("plain", ROBOTS / "fivebar.xml"), ("geared", geared)):
+        model = load_model(path)
+        guess, label = C.assembly_label(model, [2.3, 1.1], [-0.93, 0.93])
+        out[name] = C.control_law(model, eye, eye, eye, guess_p=guess, label=label,
+                                  ctrl_min=C.ctrl_limits(model)[0],
+                                  ctrl_max=C.ctrl_limits(model)[1], **args)
+    plain, geared_out = out["plain"], out["geared"]
+    assert geared_out.tau == plain.tau
+    assert abs(plain.tau[0] / 2.5) > 0.0005 and geared_out.ctrl[0] == math.copysign(
+        0.0005, plain.tau[0]) and geared_out.saturated
+    assert geared_out.ctrl[1] == plain.ctrl[1]
+    unclipped = C.control_law(load_model(geared), eye, eye, eye, guess_p=guess, label=label,
+                              ctrl_min=[-1.0, -1.0], ctrl_max=[1.0, 1.0], **args)
+    assert abs(unclipped.ctrl[0] - plain.tau[0] / 2.5) <= 1e-15

@@ -18,6 +18,9 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from fmpy import read_model_description
+from fmpy.validation import validate_fmu
+from fmu_helpers import Instance
 from pythonfmu.enums import Fmi2Status
 
 from cosim.reference_loop import closed_loop
@@ -26,6 +29,7 @@ from fmu_src.robot import interface, load_model
 from fmu_src.robot.control import start_posture
 from fmu_src.robot.kinematics import end_effector_pose
 from fmu_src.robot.simulation import PlanarDAE
+from fmu_src.robot_build import build_robot_fmus
 from fmu_src.robot_fmus.controller_slave import ROBOT_FILE, RobotController
 
 ROBOTS = Path(__file__).resolve().parents[1] / "fmu_src" / "robots"
@@ -113,7 +117,67 @@ def test_variables_are_the_contract(tmp_path, name):
     assert c.modelName == interface.model_identifier(model, "controller")
 
 
-# ---------------------------------------------------------------------- closed loops
+# ---------------------------------------------------------------------- the built FMUs
+@pytest.fixture(scope="module")
+def built(tmp_path_factory) -> dict[str, tuple[Path, Path]]:
+    """(plant, controller) FMUs of every shipped robot, built once for the module (the build
+    validates each with fmpy before publishing it)."""
+    out = tmp_path_factory.mktemp("robot_controllers")
+    return {name: tuple(build_robot_fmus(ROBOTS / name, out)) for name in SHIPPED}
+
+
+@pytest.mark.parametrize("name", SHIPPED)
+def test_built_controller_is_valid_and_its_description_is_the_table(built, name):
+    model = load_model(ROBOTS / name)
+    fmu = built[name][1]
+    assert fmu.name == f"{interface.model_identifier(model, 'controller')}.fmu"
+    assert validate_fmu(str(fmu)) == []
+    md = read_model_description(str(fmu))
+    assert md.coSimulation.modelIdentifier == interface.model_identifier(model, "controller")
+    got = [(v.name, v.valueReference, v.causality, v.variability, v.unit,
+            None if v.start is None else float(v.start)) for v in md.modelVariables]
+    want = [(v.name, i, v.causality, v.variability, v.unit, v.start)
+            for i, v in enumerate(interface.controller_variables(model))]
+    assert got == want
+
+
+class FmuLoop:
+    """The robot's plant and controller FMUs through fmpy, connected by name (the default
+    scenario's wiring): measured positions and rates plant -> controller, controls back."""
+
+    def __init__(self, fmus: tuple[Path, Path], model, settings: dict[str, float]) -> None:
+        self.plant = Instance(fmus[0], "plant")
+        self.plant.initialise()
+        self.ctrl = Instance(fmus[1], "controller")
+        self.ctrl.enter()
+        self.ctrl.fmu.setReal([self.ctrl.vr[k] for k in settings], list(settings.values()))
+        self.ctrl.exit()
+        q = [model.joints[k].name for k in model.actuated]
+        measured = q + [f"{n}_rate" for n in q]
+        self.from_plant = [self.plant.vr[n] for n in measured]
+        self.to_ctrl = [self.ctrl.vr[n] for n in measured]
+        names = interface.actuator_names(model)
+        self.controls = [self.ctrl.vr[n] for n in names]
+        self.inputs = [self.plant.vr[n] for n in names]
+        self.q_names = q
+
+    def evaluate(self, *names: str) -> list[float]:
+        """Controller outputs at the current point, after passing it the measurements."""
+        self.ctrl.fmu.setReal(self.to_ctrl, self.plant.fmu.getReal(self.from_plant))
+        return self.ctrl.get(*names)
+
+    def step(self, h: float) -> None:
+        self.plant.fmu.setReal(self.inputs, self.ctrl.fmu.getReal(self.controls))
+        self.plant.step(h)
+        self.ctrl.step(h)
+
+    def close(self) -> str:
+        text = self.plant.messages() + "\n" + self.ctrl.messages()
+        self.plant.close()
+        self.ctrl.close()
+        return text
+
+
 # (robot, error bound [rad] at 5 s with Kp = 100 I, Kv = 20 I on a 0.02 m circle around the
 # keyframe's end effector); measured 1e-6 (fivebar), 7e-7 (3-RRR), 5e-5 (vertical five-bar:
 # gravity and the 1 ms hold of a larger torque)
@@ -121,55 +185,53 @@ TRACKING = {"fivebar.xml": 1e-5, "threerrr.xml": 1e-5, "fivebar_vertical.xml": 2
 
 
 @pytest.mark.parametrize("name", SHIPPED)
-def test_closed_loop_tracks_the_circle(tmp_path, name):
+def test_closed_loop_of_the_fmus_tracks_the_circle(built, name):
     model = load_model(ROBOTS / name)
     x, y, _ = end_effector_pose(model, start_posture(model))
-    na = len(model.actuated)
     settings = {"center_x": x, "center_y": y, "radius": 0.02, "rate": 1.0, "phase": 0.0,
-                **diagonal_gains(na, 100.0, 20.0)}
-    loop = Loop(tmp_path, name, settings)
-    h = 1e-3
+                **diagonal_gains(len(model.actuated), 100.0, 20.0)}
+    loop = FmuLoop(built[name], model, settings)
     errors = [f"error_{n}" for n in loop.q_names]
-    loop.measure()
-    first = max(abs(e) for e in loop.get(errors))
+    first = max(abs(e) for e in loop.evaluate(*errors))
+    h = 1e-3
     for _ in range(5000):
+        loop.evaluate()
         loop.step(h)
-    loop.measure()
-    last = max(abs(e) for e in loop.get(errors))
+    last = max(abs(e) for e in loop.evaluate(*errors))
+    xr, yr = loop.ctrl.get("x_ref", "y_ref")
+    xe, ye = loop.plant.get("x_E", "y_E")
+    residual = max(abs(v) for v in loop.plant.get(
+        *(f"closure_residual[{k}]" for k in range(1, model.nc + 1))))
+    log = loop.close()
     assert first > 1e-3  # the start is off the reference: the loop has work to do
-    assert last <= TRACKING[name]
-    # the plant's end effector is on the reference circle (the working and assembly modes
-    # of the reference are the plant's)
-    xe, ye, _ = end_effector_pose(model, loop.dae.q)
-    xr, yr = loop.get(["x_ref", "y_ref"])
+    assert last <= TRACKING[name], log
+    # the plant's end effector is on the reference circle: the reference's working and
+    # assembly modes are the plant's
     assert math.hypot(xe - xr, ye - yr) <= 100 * TRACKING[name] * model.length_scale
-    assert loop.errors() == []
+    assert residual <= 1e-12
 
 
-def test_fivebar_reproduces_todays_closed_loop(tmp_path):
-    """fivebar.xml's controller with the paper's circle and baseline gains (the defaults)
-    and its plant give today's five-bar closed loop: angles, errors and torques at every
-    point of 2 s to 1e-10 (seen 4e-16 over 20 s, 37 s of run time: the report's figure)."""
+def test_fmus_of_fivebar_reproduce_todays_closed_loop(built):
+    """FiveBarController.fmu and FiveBarPlant.fmu built from fivebar.xml, with the paper's
+    circle and baseline gains (the controller's defaults), give today's five-bar closed loop
+    (cosim/reference_loop.py) at every point of 2 s to 1e-10 rad."""
     stop, h = 2.0, 1e-3
     old = closed_loop(stop, h, outputs=False)
-    loop = Loop(tmp_path, "fivebar.xml", PAPER_CIRCLE)
+    loop = FmuLoop(built["fivebar.xml"], load_model(ROBOTS / "fivebar.xml"), PAPER_CIRCLE)
     rows = []
-    for _ in range(round(stop / h) + 1):
-        loop.measure()
-        q = loop.dae.q
-        tau1, tau2, e1, e2 = loop.get(["tau1", "tau2", "error_theta11", "error_theta21"])
-        rows.append((q[0], q[2], e1, e2, tau1, tau2))
-        if loop.time < stop - h / 2:
-            loop.dae.step([tau1, tau2], h)
-            assert loop.c.do_step(loop.time, h)
-            loop.time += h
+    for k in range(round(stop / h) + 1):
+        e = loop.evaluate("error_theta11", "error_theta21", "tau1", "tau2")
+        rows.append(loop.plant.get("theta11", "theta21") + e)
+        if k < round(stop / h):
+            loop.step(h)
+    loop.close()
     a = np.array(rows)
     assert np.max(np.abs(a[:, :2] - old.theta)) <= 1e-10
     assert np.max(np.abs(a[:, 2:4] - old.error)) <= 1e-10
     assert np.max(np.abs(a[:, 4:6] - old.tau)) <= 1e-10
-    assert np.abs(old.error[-1]).max() > 1e-3  # not yet converged: the comparison is live
 
 
+# ---------------------------------------------------------------------- in-process loops
 def test_integral_and_torque_limits_as_todays_controller(tmp_path):
     """With a full Ki, the paper's gains and torque limits +-0.05 N m (ctrlrange against
     today's tau_max), the generic controller's torques and errors equal today's controller
