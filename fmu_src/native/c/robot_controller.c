@@ -1,0 +1,506 @@
+/* <Model>Controller for any robot file: computed torque on the reduced model (paper eq. 8).
+ *
+ * A mirror of fmu_src/robot/control.py, step by step, on the functions that
+ * fmu_src/robot/codegen_control.py generates with CasADi (robot_controller_terms.c):
+ *   1. the reference: the circle's point (and the held platform angle), its inverse
+ *      kinematics by Newton on [Phi(q); E(q) - E_ref] = 0 from the previous solution, the
+ *      working mode (sign of det [Phi_q; J_E]) fixed at the first evaluation; rates from
+ *      A q' = [0; E_ref'], accelerations from A q'' = [0; E_ref''] - [gamma; a_E];
+ *   2. the measured configuration: the passive coordinates from the measured actuated ones by
+ *      Newton on Phi = 0 from the previous solution (the first: the <joint>_start guesses),
+ *      the assembly mode (sign of det Phi_p) fixed at the first evaluation;
+ *   3. the law: e = q_a,ref - q_a, u = -(Kp e + Kv e' + Ki z),
+ *      tau = M~ (q_a,ref'' - u) + V~ + G~ + F~ q_a', output tau / gear clipped to ctrlrange.
+ * The torque is a direct-feedthrough output of the current inputs at the controller's time;
+ * fmi2DoStep advances the time and the integral z (held while a control is clipped).
+ */
+#include <math.h>
+#include <stdio.h>
+#include <string.h>
+
+#include "fmi2_glue.h"
+#include "step_check.h"
+
+#define RC_NEWTON_TOLERANCE 1e-14 /* residual / length scale (reduction.NEWTON_TOLERANCE) */
+#define RC_NEWTON_MAX_ITERATIONS 50
+
+/* the messages (fmu_src/robot/control.py's wording) */
+#define RC_MSG_AT "{s}: at t = {g6} s {s}"
+#define RC_MSG_SETUP "{s}: cannot set up the controller: {s}"
+#define RC_MSG_NOT_FINITE "parameter {s} = {r} is not finite; give a finite value"
+#define RC_MSG_MASS "parameter {s} = {r} kg must be positive"
+#define RC_MSG_CTRL_RANGE \
+    "{s}_ctrl_min = {r} exceeds {s}_ctrl_max = {r}; give ctrl_min <= ctrl_max"
+#define RC_MSG_RECONSTRUCTION \
+    "the passive coordinates could not be reconstructed from the measured actuated ones: " \
+    "closure residual {g3} m after Newton from the previous solution; the measured positions " \
+    "may be outside the workspace, or have moved too far since the previous evaluation"
+#define RC_MSG_ASSEMBLY \
+    "the reconstructed configuration left the assembly mode fixed at the start (the sign of " \
+    "det Phi_p changed): the measured robot went through a parallel singularity"
+#define RC_MSG_IK \
+    "the reference point ({g6}, {g6}) m has no inverse kinematics near the previous " \
+    "solution (residual {g3} after Newton); keep the circle (center_x, center_y, radius) " \
+    "inside the workspace"
+#define RC_MSG_WORKING \
+    "the reference left the working mode fixed at t = 0 (the sign of det [Phi_q; J_E] " \
+    "changed): the circle crosses a serial singularity; move or shrink it"
+#define RC_MSG_SINGULAR "{s} is singular at the {s} configuration: {s}"
+
+static const int ACTUATED[RC_NA] = RC_ACTUATED;
+#if RC_NP > 0
+static const int PASSIVE[RC_NP] = RC_PASSIVE;
+#endif
+static const double GEAR[RC_NA] = RC_GEAR;
+
+static const fmi2ValueReference VR_Q[RC_NA] = RC_VR_Q, VR_QD[RC_NA] = RC_VR_QD;
+static const fmi2ValueReference VR_CONTROL[RC_NA] = RC_VR_CONTROL;
+static const fmi2ValueReference VR_ERROR[RC_NA] = RC_VR_ERROR;
+static const fmi2ValueReference VR_ERROR_RATE[RC_NA] = RC_VR_ERROR_RATE;
+static const fmi2ValueReference VR_Q_REF[RC_NA] = RC_VR_Q_REF;
+static const fmi2ValueReference VR_QD_REF[RC_NA] = RC_VR_QD_REF;
+static const fmi2ValueReference VR_QDD_REF[RC_NA] = RC_VR_QDD_REF;
+static const fmi2ValueReference VR_TASK_REF[RC_NT] = RC_VR_TASK_REF;
+static const fmi2ValueReference VR_KP[RC_NA * RC_NA] = RC_VR_KP;
+static const fmi2ValueReference VR_KV[RC_NA * RC_NA] = RC_VR_KV;
+static const fmi2ValueReference VR_KI[RC_NA * RC_NA] = RC_VR_KI;
+static const fmi2ValueReference VR_CIRCLE[5] = RC_VR_CIRCLE;
+static const fmi2ValueReference VR_PARAMETERS[RC_NPAR] = RC_VR_PARAMETERS;
+static const fmi2ValueReference VR_CTRL_MIN[RC_NA] = RC_VR_CTRL_MIN;
+static const fmi2ValueReference VR_CTRL_MAX[RC_NA] = RC_VR_CTRL_MAX;
+#if RC_NP > 0
+static const fmi2ValueReference VR_PASSIVE_START[RC_NP] = RC_VR_PASSIVE_START;
+#endif
+
+/* ------------------------------------------------------------------ generated functions */
+typedef int (*Generated)(const double **arg, double **res, long long int *iw, double *w,
+                         int mem);
+
+static void call(Generated f, const double *a0, const double *a1, const double *a2,
+                 double *r0, double *r1, double *r2, double *r3) {
+    const double *arg[RC_SZ_ARG];
+    double *res[RC_SZ_RES];
+    long long int iw[RC_SZ_IW];
+    double w[RC_SZ_W];
+    memset(arg, 0, sizeof arg);
+    memset(res, 0, sizeof res);
+    arg[0] = a0;
+    if (RC_SZ_ARG > 1) arg[1] = a1;
+    if (RC_SZ_ARG > 2) arg[2] = a2;
+    res[0] = r0;
+    if (RC_SZ_RES > 1) res[1] = r1;
+    if (RC_SZ_RES > 2) res[2] = r2;
+    if (RC_SZ_RES > 3) res[3] = r3;
+    f(arg, res, iw, w, 0);
+}
+
+/* rc_kin: Phi [m], E [n_t], A = [Phi_q; J_E] (n x n, column-major) */
+static void kin(const ModelData *c, const double q[RC_NQ], double phi[RC_NC + 1],
+                double e[RC_NT], double a[RC_NQ * RC_NQ]) {
+    call(rc_kin, q, c->p, NULL, phi, e, a, NULL);
+}
+
+/* ------------------------------------------------------------------ small dense solves */
+/* x = A^-1 b by Gaussian elimination with partial pivoting (A row-major n x n, destroyed);
+ * returns det A (0: singular, x unset) */
+static double solve(int n, double *a, double *b) {
+    double det = 1.0;
+    for (int k = 0; k < n; k++) {
+        int p = k;
+        for (int i = k + 1; i < n; i++)
+            if (fabs(a[i * n + k]) > fabs(a[p * n + k])) p = i;
+        if (a[p * n + k] == 0.0) return 0.0;
+        if (p != k) {
+            for (int j = 0; j < n; j++) {
+                double t = a[k * n + j];
+                a[k * n + j] = a[p * n + j];
+                a[p * n + j] = t;
+            }
+            double t = b[k];
+            b[k] = b[p];
+            b[p] = t;
+            det = -det;
+        }
+        det *= a[k * n + k];
+        for (int i = k + 1; i < n; i++) {
+            double f = a[i * n + k] / a[k * n + k];
+            for (int j = k; j < n; j++) a[i * n + j] -= f * a[k * n + j];
+            b[i] -= f * b[k];
+        }
+    }
+    for (int i = n - 1; i >= 0; i--) {
+        double s = b[i];
+        for (int j = i + 1; j < n; j++) s -= a[i * n + j] * b[j];
+        b[i] = s / a[i * n + i];
+    }
+    return isfinite(det) ? det : 0.0;
+}
+
+static double sign_of(double x) { return x > 0.0 ? 1.0 : x < 0.0 ? -1.0 : 0.0; }
+
+/* The Newton system at q: the residual f (size k) and its row-major k x k matrix, for the
+ * inverse kinematics (all n coordinates, rows [Phi; E - target]) or the reconstruction
+ * (the passive columns of Phi_q, rows Phi). */
+typedef struct {
+    int ik; /* 1: inverse kinematics; 0: reconstruction */
+    const double *target; /* E_ref (ik only) */
+} NewtonKind;
+
+static int unknowns(const NewtonKind *kind) { return kind->ik ? RC_NQ : RC_NP; }
+
+static int column(const NewtonKind *kind, int j) {
+#if RC_NP > 0
+    return kind->ik ? j : PASSIVE[j];
+#else
+    (void)kind;
+    return j;
+#endif
+}
+
+static double system_at(const ModelData *c, const NewtonKind *kind, const double q[RC_NQ],
+                        double *f, double *jac) {
+    double phi[RC_NC + 1], e[RC_NT], a[RC_NQ * RC_NQ];
+    kin(c, q, phi, e, a);
+    int k = unknowns(kind);
+    double r = 0.0;
+    for (int i = 0; i < k; i++) {
+        f[i] = i < RC_NC ? phi[i] : e[i - RC_NC] - kind->target[i - RC_NC];
+        if (!(fabs(f[i]) <= r)) r = isnan(f[i]) ? NAN : fabs(f[i]);
+        if (jac != NULL)
+            for (int j = 0; j < k; j++) jac[i * k + j] = a[i + column(kind, j) * RC_NQ];
+    }
+    return r;
+}
+
+/* Damped Newton from q (updated in place), reduction.newton_closure's steps: a full step
+ * while the residual max|f| decreases, else halve back along the last direction. Returns 1
+ * when max|f| <= tol, with det of the Newton matrix at the solution in *det; 0 otherwise,
+ * the best residual in *best. */
+static int newton(const ModelData *c, const NewtonKind *kind, double q[RC_NQ], double *det,
+                  double *best_out) {
+    int k = unknowns(kind);
+    double f[RC_NQ], jac[RC_NQ * RC_NQ], step[RC_NQ];
+    double limit = RC_NEWTON_TOLERANCE * c->scale, best = INFINITY, t = 1.0;
+    int have_step = 0;
+    for (int it = 0; it <= RC_NEWTON_MAX_ITERATIONS; it++) {
+        double r = system_at(c, kind, q, f, jac);
+        if (r <= limit) {
+            *det = solve(k, jac, f);
+            *best_out = r;
+            return 1;
+        }
+        if (!isfinite(r) || (have_step && r >= best)) {
+            if (!have_step || t < 1e-6) break;
+            t *= 0.5;
+            for (int j = 0; j < k; j++) q[column(kind, j)] += t * step[j];
+            continue;
+        }
+        best = r;
+        t = 1.0;
+        if (solve(k, jac, f) == 0.0) break;
+        for (int j = 0; j < k; j++) {
+            step[j] = f[j];
+            q[column(kind, j)] -= f[j];
+        }
+        have_step = 1;
+    }
+    *best_out = best;
+    return 0;
+}
+
+/* ------------------------------------------------------------------ set-up */
+static int configure(ModelInstance *m, char *why) {
+    ModelData *c = &m->data.model;
+    const double *r = m->data.real;
+    for (int i = 0; i < RC_NPAR; i++) {
+        double v = r[VR_PARAMETERS[i]];
+        const char *name = REAL_VARIABLES[VR_PARAMETERS[i]].name;
+        if (!isfinite(v)) {
+            format_message(why, MESSAGE_CAPACITY, RC_MSG_NOT_FINITE, name, v);
+            return 0;
+        }
+        size_t len = strlen(name);
+        if (len > 5 && strcmp(name + len - 5, ".mass") == 0 && !(v > 0.0)) {
+            format_message(why, MESSAGE_CAPACITY, RC_MSG_MASS, name, v);
+            return 0;
+        }
+        c->p[i] = v;
+    }
+    for (int i = 0; i < RC_NA * RC_NA; i++) {
+        const fmi2ValueReference vrs[3] = {VR_KP[i], VR_KV[i], VR_KI[i]};
+        for (int g = 0; g < 3; g++) {
+            if (!isfinite(r[vrs[g]])) {
+                format_message(why, MESSAGE_CAPACITY, RC_MSG_NOT_FINITE,
+                               REAL_VARIABLES[vrs[g]].name, r[vrs[g]]);
+                return 0;
+            }
+        }
+        c->kp[i] = r[VR_KP[i]];
+        c->kv[i] = r[VR_KV[i]];
+        c->ki[i] = r[VR_KI[i]];
+    }
+    c->integral_on = 0;
+    for (int i = 0; i < RC_NA * RC_NA; i++) c->integral_on |= c->ki[i] != 0.0;
+    for (int i = 0; i < 5; i++) {
+        c->circle[i] = r[VR_CIRCLE[i]];
+        if (!isfinite(c->circle[i])) {
+            format_message(why, MESSAGE_CAPACITY, RC_MSG_NOT_FINITE,
+                           REAL_VARIABLES[VR_CIRCLE[i]].name, c->circle[i]);
+            return 0;
+        }
+    }
+    for (int i = 0; i < RC_NA; i++) {
+        c->ctrl_min[i] = r[VR_CTRL_MIN[i]];
+        c->ctrl_max[i] = r[VR_CTRL_MAX[i]];
+        if (isnan(c->ctrl_min[i]) || isnan(c->ctrl_max[i]) || c->ctrl_min[i] > c->ctrl_max[i]) {
+            const char *name = REAL_VARIABLES[VR_CONTROL[i]].name;
+            format_message(why, MESSAGE_CAPACITY, RC_MSG_CTRL_RANGE, name, c->ctrl_min[i], name,
+                           c->ctrl_max[i]);
+            return 0;
+        }
+    }
+#if RC_NP > 0
+    for (int i = 0; i < RC_NP; i++) {
+        double v = r[VR_PASSIVE_START[i]];
+        if (!isfinite(v)) {
+            format_message(why, MESSAGE_CAPACITY, RC_MSG_NOT_FINITE,
+                           REAL_VARIABLES[VR_PASSIVE_START[i]].name, v);
+            return 0;
+        }
+    }
+#endif
+    call(rc_scale, c->p, NULL, NULL, &c->scale, NULL, NULL, NULL);
+    return 1;
+}
+
+static fmi2Status ensure_configured(ModelInstance *m) {
+    char why[MESSAGE_CAPACITY], text[MESSAGE_CAPACITY];
+    if (m->data.model.config_valid) return fmi2OK;
+    if (!configure(m, why)) {
+        format_message(text, sizeof text, RC_MSG_SETUP, m->name, why);
+        log_message(m, fmi2Error, text);
+        return fmi2Error;
+    }
+    m->data.model.config_valid = 1;
+    return fmi2OK;
+}
+
+/* ------------------------------------------------------------------ one evaluation */
+/* the circle's point, velocity and acceleration, then the held platform angle (rate 0) */
+static void task_reference(const ModelData *c, double t, double e[RC_NT], double ed[RC_NT],
+                           double edd[RC_NT]) {
+    const double cx = c->circle[0], cy = c->circle[1], rad = c->circle[2], w = c->circle[3];
+    double a = w * t + c->circle[4], co = cos(a), si = sin(a);
+    e[0] = cx + rad * co;
+    e[1] = cy + rad * si;
+    ed[0] = -rad * w * si;
+    ed[1] = rad * w * co;
+    edd[0] = -rad * w * w * co;
+    edd[1] = -rad * w * w * si;
+    for (int i = 2; i < RC_NT; i++) {
+        e[i] = RC_PHI_HOLD;
+        ed[i] = edd[i] = 0.0;
+    }
+}
+
+/* the reference's joint coordinates, rates and accelerations (full q) */
+static int reference(ModelData *c, double t, double e[RC_NT], double q[RC_NQ],
+                     double qd[RC_NQ], double qdd[RC_NQ], char *why) {
+    double ed[RC_NT], edd[RC_NT], det, best;
+    task_reference(c, t, e, ed, edd);
+    NewtonKind kind = {1, e};
+    memmove(q, c->q_ref, sizeof c->q_ref);
+    if (!newton(c, &kind, q, &det, &best)) {
+        format_message(why, MESSAGE_CAPACITY, RC_MSG_IK, e[0], e[1], best);
+        return 0;
+    }
+    if (det == 0.0) {
+        format_message(why, MESSAGE_CAPACITY, RC_MSG_SINGULAR, "[Phi_q; J_E]", "reference",
+                       "a serial singularity; move or shrink the circle");
+        return 0;
+    }
+    if (c->started && sign_of(det) != c->working_sign) {
+        format_message(why, MESSAGE_CAPACITY, RC_MSG_WORKING);
+        return 0;
+    }
+    double phi[RC_NC + 1], ek[RC_NT], a[RC_NQ * RC_NQ], lu[RC_NQ * RC_NQ];
+    kin(c, q, phi, ek, a);
+    /* A q' = [0; E'] and A q'' = [0; E''] - b(q, q') */
+    for (int i = 0; i < RC_NQ; i++) {
+        qd[i] = i < RC_NC ? 0.0 : ed[i - RC_NC];
+        for (int j = 0; j < RC_NQ; j++) lu[i * RC_NQ + j] = a[i + j * RC_NQ];
+    }
+    solve(RC_NQ, lu, qd);
+    double b[RC_NQ];
+    call(rc_bias, q, qd, c->p, b, NULL, NULL, NULL);
+    for (int i = 0; i < RC_NQ; i++) {
+        qdd[i] = (i < RC_NC ? 0.0 : edd[i - RC_NC]) - b[i];
+        for (int j = 0; j < RC_NQ; j++) lu[i * RC_NQ + j] = a[i + j * RC_NQ];
+    }
+    solve(RC_NQ, lu, qdd);
+    if (!c->started) c->working_sign = sign_of(det);
+    memmove(c->q_ref, q, sizeof c->q_ref);
+    return 1;
+}
+
+/* the measured actuated coordinates with the passive ones reconstructed (full q) */
+static int measured(ModelData *c, const double *r, double q[RC_NQ], char *why) {
+    memmove(q, c->q_meas, sizeof c->q_meas);
+    for (int i = 0; i < RC_NA; i++) q[ACTUATED[i]] = r[VR_Q[i]];
+#if RC_NP > 0
+    double det, best;
+    NewtonKind kind = {0, NULL};
+    if (!newton(c, &kind, q, &det, &best)) {
+        format_message(why, MESSAGE_CAPACITY, RC_MSG_RECONSTRUCTION, best);
+        return 0;
+    }
+    if (det == 0.0) {
+        format_message(why, MESSAGE_CAPACITY, RC_MSG_SINGULAR, "Phi_p", "measured",
+                       "a parallel singularity");
+        return 0;
+    }
+    if (c->started && sign_of(det) != c->assembly_sign) {
+        format_message(why, MESSAGE_CAPACITY, RC_MSG_ASSEMBLY);
+        return 0;
+    }
+    if (!c->started) c->assembly_sign = sign_of(det);
+#else
+    (void)why;
+#endif
+    memmove(c->q_meas, q, sizeof c->q_meas);
+    return 1;
+}
+
+/* the first Newton starts: the passive <joint>_start guesses with the measured actuated
+ * coordinates, for both the reconstruction and the inverse kinematics */
+static void first_guesses(ModelInstance *m) {
+    ModelData *c = &m->data.model;
+    const double *r = m->data.real;
+    for (int i = 0; i < RC_NA; i++) c->q_meas[ACTUATED[i]] = r[VR_Q[i]];
+#if RC_NP > 0
+    for (int i = 0; i < RC_NP; i++) c->q_meas[PASSIVE[i]] = r[VR_PASSIVE_START[i]];
+#endif
+}
+
+fmi2Status model_update_outputs(ModelInstance *m) {
+    ModelData *c = &m->data.model;
+    if (c->outputs_valid) return fmi2OK;
+    fmi2Status status = ensure_configured(m);
+    if (status != fmi2OK) return status;
+    double *r = m->data.real, t = c->time;
+    char why[MESSAGE_CAPACITY], text[MESSAGE_CAPACITY];
+    for (int i = 0; i < RC_NA; i++) {
+        if (!isfinite(r[VR_Q[i]]) || !isfinite(r[VR_QD[i]])) {
+            fmi2ValueReference vr = isfinite(r[VR_Q[i]]) ? VR_QD[i] : VR_Q[i];
+            format_message(why, MESSAGE_CAPACITY, "input {s} = {r} is not finite",
+                           REAL_VARIABLES[vr].name, r[vr]);
+            format_message(text, sizeof text, RC_MSG_AT, m->name, t, why);
+            log_message(m, fmi2Error, text);
+            return fmi2Error;
+        }
+    }
+    ModelData saved = *c; /* a failed evaluation leaves the previous solutions as they were */
+    if (!c->started) first_guesses(m);
+    double q[RC_NQ], qref[RC_NQ], qdref[RC_NQ], qddref[RC_NQ], e[RC_NT];
+    int ok = measured(c, r, q, why);
+    if (ok) {
+        if (!c->started) memmove(c->q_ref, q, sizeof q); /* the IK starts at the robot */
+        ok = reference(c, t, e, qref, qdref, qddref, why);
+    }
+    if (!ok) {
+        *c = saved;
+        format_message(text, sizeof text, RC_MSG_AT, m->name, t, why);
+        log_message(m, fmi2Error, text);
+        return fmi2Error;
+    }
+    c->started = 1;
+    double qd_a[RC_NA], err[RC_NA], err_rate[RC_NA], v[RC_NA];
+    for (int i = 0; i < RC_NA; i++) {
+        qd_a[i] = r[VR_QD[i]];
+        err[i] = qref[ACTUATED[i]] - q[ACTUATED[i]];
+        err_rate[i] = qdref[ACTUATED[i]] - qd_a[i];
+    }
+    /* q_a,ref'' - u = q_a,ref'' + Kp e + Kv e' + Ki z */
+    for (int i = 0; i < RC_NA; i++) {
+        double s = 0.0;
+        for (int j = 0; j < RC_NA; j++)
+            s += c->kp[i * RC_NA + j] * err[j] + c->kv[i * RC_NA + j] * err_rate[j]
+                 + c->ki[i * RC_NA + j] * c->integral[j];
+        v[i] = qddref[ACTUATED[i]] + s;
+    }
+    double mt[RC_NA * RC_NA], vt[RC_NA], gt[RC_NA], ft[RC_NA];
+    call(rc_reduced, q, qd_a, c->p, mt, vt, gt, ft);
+    c->saturated = 0;
+    for (int i = 0; i < RC_NA; i++) {
+        double tau = vt[i] + gt[i] + ft[i];
+        for (int j = 0; j < RC_NA; j++) tau += mt[i + j * RC_NA] * v[j];
+        double u = tau / GEAR[i];
+        if (u >= c->ctrl_max[i]) {
+            c->saturated |= u > c->ctrl_max[i] || c->ctrl_max[i] < 1e300;
+            u = c->ctrl_max[i];
+        } else if (u <= c->ctrl_min[i]) {
+            c->saturated |= u < c->ctrl_min[i] || c->ctrl_min[i] > -1e300;
+            u = c->ctrl_min[i];
+        }
+        r[VR_CONTROL[i]] = u;
+        r[VR_ERROR[i]] = err[i];
+        r[VR_ERROR_RATE[i]] = err_rate[i];
+        r[VR_Q_REF[i]] = qref[ACTUATED[i]];
+        r[VR_QD_REF[i]] = qdref[ACTUATED[i]];
+        r[VR_QDD_REF[i]] = qddref[ACTUATED[i]];
+    }
+    for (int i = 0; i < RC_NT; i++) r[VR_TASK_REF[i]] = e[i];
+    c->outputs_valid = 1;
+    return fmi2OK;
+}
+
+/* ------------------------------------------------------------------ model callbacks */
+fmi2Status model_instantiate(ModelInstance *m) {
+    (void)m;
+    return fmi2OK;
+}
+
+void model_reset(ModelInstance *m) {
+    memset(&m->data.model, 0, sizeof m->data.model);
+}
+
+void model_changed(ModelInstance *m, fmi2ValueReference vr) {
+    /* direct feedthrough: the control follows the inputs at once */
+    if (REAL_VARIABLES[vr].causality == CAUSALITY_PARAMETER) m->data.model.config_valid = 0;
+    m->data.model.outputs_valid = 0;
+}
+
+fmi2Status model_setup_experiment(ModelInstance *m, double start_time) {
+    ModelData *c = &m->data.model;
+    c->time = start_time;
+    memset(c->integral, 0, sizeof c->integral);
+    c->started = 0;
+    c->outputs_valid = 0;
+    return fmi2OK;
+}
+
+fmi2Status model_exit_initialization(ModelInstance *m) {
+    m->data.model.config_valid = 0; /* a bad set-up is reported here, before any step */
+    fmi2Status status = ensure_configured(m);
+    m->data.model.outputs_valid = 0;
+    return status;
+}
+
+fmi2Status model_do_step(ModelInstance *m, double current_time, double step_size) {
+    ModelData *c = &m->data.model;
+    fmi2Status status = check_communication_point(m, current_time, step_size, c->time,
+                                                  RC_MSG_BAD_STEP, RC_MSG_NOT_FOLLOWING);
+    if (status != fmi2OK) return status;
+    if (ensure_configured(m) != fmi2OK) return fmi2Error;
+    if (c->integral_on) {
+        /* z += h e(t_k), held while a control is clipped (conditional-integration
+         * anti-windup); the outputs at t_k are the ones the control used */
+        if (model_update_outputs(m) != fmi2OK) return fmi2Discard;
+        if (!c->saturated)
+            for (int i = 0; i < RC_NA; i++)
+                c->integral[i] = c->integral[i] + step_size * m->data.real[VR_ERROR[i]];
+    }
+    c->time = current_time + step_size;
+    c->outputs_valid = 0;
+    return fmi2OK;
+}

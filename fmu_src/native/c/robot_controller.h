@@ -1,0 +1,36 @@
+/* <Model>Controller (generic robot): computed torque on the reduced model, its own state.
+ *
+ * The sizes and the generated model functions come from robot_controller_dims.h
+ * (fmu_src/robot/codegen_control.py), the value references of every variable group from
+ * robot_controller_vrs.h (fmu_src/native/robot_build.py, from fmu_src/robot/interface.py).
+ */
+#ifndef ROBOT_CONTROLLER_H
+#define ROBOT_CONTROLLER_H
+
+#include "robot_controller_dims.h"
+#include "robot_controller_vrs.h"
+
+#define RC_NP (RC_NQ - RC_NA) /* passive coordinates (= RC_NC) */
+#define RC_NP1 (RC_NP > 0 ? RC_NP : 1) /* array sizes: no zero-length arrays in C99 */
+
+typedef struct {
+    double time;
+    int config_valid; /* the parameters below read from the variables on need */
+    double p[RC_NPAR]; /* the controller's own copy of the model parameters */
+    double scale; /* length scale of that model [m]: the unit of the Newton tolerances */
+    double circle[5]; /* center_x, center_y, radius, rate, phase */
+    double kp[RC_NA * RC_NA], kv[RC_NA * RC_NA], ki[RC_NA * RC_NA]; /* row-major */
+    double ctrl_min[RC_NA], ctrl_max[RC_NA];
+    int integral_on; /* some Ki != 0: do_step advances the integral */
+    double integral[RC_NA]; /* z = int(e) dt, part of the FMU state */
+    int saturated; /* the last outputs clipped a control at its ctrlrange: z is held */
+    /* the previous solutions (the Newton starts) and the modes fixed at the first evaluation */
+    int started;
+    double q_ref[RC_NQ]; /* inverse kinematics of the reference */
+    double q_meas[RC_NQ]; /* measured actuated + reconstructed passive coordinates */
+    double working_sign; /* sign of det [Phi_q; J_E] at the reference */
+    double assembly_sign; /* sign of det Phi_p at the reconstruction */
+    int outputs_valid;
+} ModelData;
+
+#endif
