@@ -19,6 +19,7 @@
 #include <string.h>
 
 #include "fmi2_glue.h"
+#include "messages.h"
 #include "step_check.h"
 
 #define RC_NEWTON_TOLERANCE 1e-14 /* residual / length scale (reduction.NEWTON_TOLERANCE) */
@@ -435,11 +436,12 @@ fmi2Status model_update_outputs(ModelInstance *m) {
         double tau = vt[i] + gt[i] + ft[i];
         for (int j = 0; j < RC_NA; j++) tau += mt[i + j * RC_NA] * v[j];
         double u = tau / GEAR[i];
+        /* clipped exactly when the unclipped control reached a limit */
         if (u >= c->ctrl_max[i]) {
-            c->saturated |= u > c->ctrl_max[i] || c->ctrl_max[i] < 1e300;
+            c->saturated = 1;
             u = c->ctrl_max[i];
         } else if (u <= c->ctrl_min[i]) {
-            c->saturated |= u < c->ctrl_min[i] || c->ctrl_min[i] > -1e300;
+            c->saturated = 1;
             u = c->ctrl_min[i];
         }
         r[VR_CONTROL[i]] = u;
@@ -489,7 +491,8 @@ fmi2Status model_exit_initialization(ModelInstance *m) {
 fmi2Status model_do_step(ModelInstance *m, double current_time, double step_size) {
     ModelData *c = &m->data.model;
     fmi2Status status = check_communication_point(m, current_time, step_size, c->time,
-                                                  RC_MSG_BAD_STEP, RC_MSG_NOT_FOLLOWING);
+                                                  MSG_CONTROLLER_BAD_STEP,
+                                                  MSG_CONTROLLER_NOT_FOLLOWING);
     if (status != fmi2OK) return status;
     if (ensure_configured(m) != fmi2OK) return fmi2Error;
     if (c->integral_on) {
