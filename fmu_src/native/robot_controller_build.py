@@ -80,8 +80,7 @@ def stage_controller_sources(model: RobotModel, variables: list[interface.Variab
     files to compile (the glue's model_config.h and model_variables.c are the caller's)."""
     for name in (*C_SOURCES, *C_HEADERS):
         shutil.copy2(native_build.C_DIR / name, sources / name)
-    codegen_control.generate_sources(model, sources, interface.keyframe_orientation(model)
-                                     if interface.has_orientation(model) else 0.0)
+    codegen_control.generate_sources(model, sources)
     (sources / "robot_controller_vrs.h").write_text(vrs_header(model, variables))
     (sources / "five_bar_parameters.h").write_text(description.parameters_header())
     return [*C_SOURCES, "robot_controller_terms.c"]

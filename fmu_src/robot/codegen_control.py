@@ -27,6 +27,7 @@ import math
 from pathlib import Path
 
 from . import codegen
+from .control import task_rows
 from .kinematics import (
     closure_bias_from_frames,
     closure_from_frames,
@@ -43,8 +44,9 @@ FUNCTIONS = ("rc_kin", "rc_bias", "rc_reduced", "rc_scale")
 
 
 def task_count(model: RobotModel) -> int:
-    """n_t: the end effector's x, y, plus its body's angle for three or more DOF."""
-    return 3 if model.dof >= 3 else 2
+    """n_t: the end effector's x, y, plus its body's angle for 3 DOF (control.task_rows:
+    other DOF are refused)."""
+    return task_rows(model)
 
 
 def _dense_function(ca, name, inputs, outputs, in_names, out_names):
@@ -107,11 +109,13 @@ def _c_list(values) -> str:
                            for v in values) + "}"
 
 
-def dimensions_header(model: RobotModel, functions, phi_hold: float) -> str:
-    """robot_controller_dims.h: sizes, partition, gears and the functions' prototypes.
+def _c_string(text: str) -> str:
+    return '"' + text.replace("\\", "\\\\").replace('"', '\\"') + '"'
 
-    `phi_hold`: the platform angle the reference holds (its keyframe value), used for
-    >= 3 DOF only."""
+
+def dimensions_header(model: RobotModel, functions) -> str:
+    """robot_controller_dims.h: sizes, partition, joint kinds, gears, the functions'
+    prototypes and work sizes."""
     n, na = model.nq, len(model.actuated)
     arg, res, iw, w = work_sizes(functions)
     protos = "\n".join(
@@ -128,17 +132,19 @@ def dimensions_header(model: RobotModel, functions, phi_hold: float) -> str:
         f"#define RC_ACTUATED {_c_list(model.actuated)} /* joint index per actuator */",
         f"#define RC_PASSIVE {_c_list(model.passive) if model.passive else '{0}'}",
         f"#define RC_GEAR {_c_list([float(a.gear) for a in model.actuators])}",
-        f"#define RC_PHI_HOLD {phi_hold!r}",
+        f"#define RC_ROBOT_NAME {_c_string(model.name)}",
+        f"#define RC_JOINT_NAMES {{{', '.join(_c_string(j.name) for j in model.joints)}}}",
+        f"#define RC_HINGE {_c_list([int(j.kind == 'hinge') for j in model.joints])}",
         f"#define RC_SZ_ARG {max(arg, 1)}", f"#define RC_SZ_RES {max(res, 1)}",
         f"#define RC_SZ_IW {max(iw, 1)}", f"#define RC_SZ_W {max(w, 1)}", "",
         protos, "", "#endif", ""])
 
 
-def generate_sources(model: RobotModel, directory: Path, phi_hold: float) -> list[str]:
+def generate_sources(model: RobotModel, directory: Path) -> list[str]:
     """Write robot_controller_terms.c (CasADi, math.h only, no memory objects) and
     robot_controller_dims.h into directory; returns the file names written."""
     functions = control_functions(model)
     codegen.generate_functions(functions, Path(directory), "robot_controller_terms")
     (Path(directory) / "robot_controller_dims.h").write_text(
-        dimensions_header(model, functions, phi_hold))
+        dimensions_header(model, functions))
     return ["robot_controller_terms.c", "robot_controller_dims.h"]

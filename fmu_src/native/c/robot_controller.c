@@ -25,28 +25,42 @@
 #define RC_NEWTON_TOLERANCE 1e-14 /* residual / length scale (reduction.NEWTON_TOLERANCE) */
 #define RC_NEWTON_MAX_ITERATIONS 50
 
-/* the messages (fmu_src/robot/control.py's wording) */
-#define RC_MSG_AT "{s}: at t = {g6} s {s}"
+#define RC_START_CONTINUATION_STEPS 10 /* control.START_CONTINUATION_STEPS */
+#define RC_TWO_PI 6.283185307179586
+
+/* the messages: fmu_src/robot/control.py's wording, behind "<instance>: at t = ... s: " */
+#define RC_MSG_AT "{s}: at t = {g6} s: {s}"
 #define RC_MSG_SETUP "{s}: cannot set up the controller: {s}"
 #define RC_MSG_NOT_FINITE "parameter {s} = {r} is not finite; give a finite value"
 #define RC_MSG_MASS "parameter {s} = {r} kg must be positive"
 #define RC_MSG_CTRL_RANGE \
     "{s}_ctrl_min = {r} exceeds {s}_ctrl_max = {r}; give ctrl_min <= ctrl_max"
+#define RC_MSG_MEASUREMENT "measurement {s} = {r} is not finite; check the plant"
+#define RC_MSG_START_PASSIVE \
+    "robot {s}: the controller's start posture cannot be assembled from the passive starts: " \
+    "closure residual {g3} m after Newton; give <joint>_start values near a solution"
+#define RC_MSG_START_SINGULAR \
+    "robot {s}: the start posture is at a {s} singularity ({s} singular)"
+/* control.reconstruct (its AssemblyError from reduction.newton_closure) */
 #define RC_MSG_RECONSTRUCTION \
-    "the passive coordinates could not be reconstructed from the measured actuated ones: " \
-    "closure residual {g3} m after Newton from the previous solution; the measured positions " \
-    "may be outside the workspace, or have moved too far since the previous evaluation"
+    "the passive coordinates cannot be reconstructed from the measured ones: robot {s}: no " \
+    "assembly found near the passive guess ({s}) for the actuated coordinates ({s}): closure " \
+    "residual {g3} m after Newton; the actuated coordinates may be outside the workspace, or " \
+    "the guess too far from a solution"
 #define RC_MSG_ASSEMBLY \
-    "the reconstructed configuration left the assembly mode fixed at the start (the sign of " \
-    "det Phi_p changed): the measured robot went through a parallel singularity"
+    "robot {s}: the passive reconstruction at the measured ({s}) left the assembly mode " \
+    "fixed at initialisation (det Phi_p changed sign): the robot crossed or jumped past a " \
+    "parallel singularity"
+/* control.solve_task, _solve_in_mode, reference_at */
 #define RC_MSG_IK \
-    "the reference point ({g6}, {g6}) m has no inverse kinematics near the previous " \
-    "solution (residual {g3} after Newton); keep the circle (center_x, center_y, radius) " \
-    "inside the workspace"
-#define RC_MSG_WORKING \
-    "the reference left the working mode fixed at t = 0 (the sign of det [Phi_q; J_E] " \
-    "changed): the circle crosses a serial singularity; move or shrink it"
-#define RC_MSG_SINGULAR "{s} is singular at the {s} configuration: {s}"
+    "robot {s}: the inverse kinematics found no posture for the reference ({s}) near the " \
+    "previous one: residual {g3} m after Newton; the circle may leave the workspace (shrink " \
+    "or move it)"
+#define RC_MSG_MODE \
+    "at t = {g6} s the reference of robot {s} changes {s} mode (sign of det {s} flipped): " \
+    "the circle crosses or comes too near a singularity; shrink or move it"
+#define RC_MSG_REF_SINGULAR \
+    "at t = {g6} s the reference of robot {s} is at a singularity ([Phi_q; J_E] singular)"
 
 static const int ACTUATED[RC_NA] = RC_ACTUATED;
 #if RC_NP > 0
@@ -165,10 +179,12 @@ static double system_at(const ModelData *c, const NewtonKind *kind, const double
     int k = unknowns(kind);
     double r = 0.0;
     for (int i = 0; i < k; i++) {
-        f[i] = i < RC_NC ? phi[i] : e[i - RC_NC] - kind->target[i - RC_NC];
+        /* the angle row in m: scaled by the length scale, as the other rows' units */
+        double w = i >= RC_NC + 2 ? c->scale : 1.0;
+        f[i] = i < RC_NC ? phi[i] : w * (e[i - RC_NC] - kind->target[i - RC_NC]);
         if (!(fabs(f[i]) <= r)) r = isnan(f[i]) ? NAN : fabs(f[i]);
         if (jac != NULL)
-            for (int j = 0; j < k; j++) jac[i * k + j] = a[i + column(kind, j) * RC_NQ];
+            for (int j = 0; j < k; j++) jac[i * k + j] = w * a[i + column(kind, j) * RC_NQ];
     }
     return r;
 }
@@ -210,6 +226,38 @@ static int newton(const ModelData *c, const NewtonKind *kind, double q[RC_NQ], d
 }
 
 /* ------------------------------------------------------------------ set-up */
+static void mode_labels(const ModelData *c, const double q[RC_NQ], double labels[2]);
+
+/* control.start_posture, reference_start and assembly_label: the keyframe's actuated
+ * coordinates (the inputs' start values) with the passive starts polished onto the closure,
+ * its mode labels and its platform angle */
+static int start_posture(ModelInstance *m, char *why) {
+    ModelData *c = &m->data.model;
+    double *q = c->q_start, det = 1.0, best = 0.0, labels[2], phi[RC_NC + 1], e[RC_NT];
+    double a[RC_NQ * RC_NQ];
+    for (int i = 0; i < RC_NA; i++) q[ACTUATED[i]] = REAL_VARIABLES[VR_Q[i]].start;
+#if RC_NP > 0
+    for (int i = 0; i < RC_NP; i++) q[PASSIVE[i]] = m->data.real[VR_PASSIVE_START[i]];
+    NewtonKind closure = {0, NULL};
+    if (!newton(c, &closure, q, &det, &best)) {
+        format_message(why, MESSAGE_CAPACITY, RC_MSG_START_PASSIVE, RC_ROBOT_NAME, best);
+        return 0;
+    }
+#endif
+    mode_labels(c, q, labels);
+    if (labels[1] == 0.0 || labels[0] == 0.0) {
+        int parallel = labels[1] == 0.0;
+        format_message(why, MESSAGE_CAPACITY, RC_MSG_START_SINGULAR, RC_ROBOT_NAME,
+                       parallel ? "parallel" : "serial", parallel ? "Phi_p" : "[Phi_q; J_E]");
+        return 0;
+    }
+    c->label_a = labels[0];
+    c->label_p = labels[1];
+    kin(c, q, phi, e, a);
+    c->phi_hold = RC_NT == 3 ? e[RC_NT - 1] : 0.0;
+    return 1;
+}
+
 static int configure(ModelInstance *m, char *why) {
     ModelData *c = &m->data.model;
     const double *r = m->data.real;
@@ -271,7 +319,7 @@ static int configure(ModelInstance *m, char *why) {
     }
 #endif
     call(rc_scale, c->p, NULL, NULL, &c->scale, NULL, NULL, NULL);
-    return 1;
+    return start_posture(m, why);
 }
 
 static fmi2Status ensure_configured(ModelInstance *m) {
@@ -299,88 +347,127 @@ static void task_reference(const ModelData *c, double t, double e[RC_NT], double
     edd[0] = -rad * w * w * co;
     edd[1] = -rad * w * w * si;
     for (int i = 2; i < RC_NT; i++) {
-        e[i] = RC_PHI_HOLD;
+        e[i] = c->phi_hold;
         ed[i] = edd[i] = 0.0;
     }
 }
 
-/* the reference's joint coordinates, rates and accelerations (full q) */
+/* "name = value, ..." of the coordinates `which` (indices into q, or NULL: the actuated) */
+static void joint_list(char *out, size_t size, const int *which, int count, const double *q) {
+    static const char *const names[RC_NQ] = RC_JOINT_NAMES;
+    size_t used = 0;
+    out[0] = '\0';
+    for (int i = 0; i < count && used + 1 < size; i++) {
+        int k = which == NULL ? ACTUATED[i] : which[i];
+        format_message(out + used, size - used, i ? ", {s} = {g6}" : "{s} = {g6}", names[k],
+                       q[k]);
+        used += strlen(out + used);
+    }
+}
+
+/* (label_a, label_p) at q: the signs of det A (the angle row scaled) and det Phi_p */
+static void mode_labels(const ModelData *c, const double q[RC_NQ], double labels[2]) {
+    static const double none[RC_NT] = {0.0};
+    double f[RC_NQ], jac[RC_NQ * RC_NQ];
+    NewtonKind ik = {1, none};
+    system_at(c, &ik, q, f, jac);
+    labels[0] = sign_of(solve(RC_NQ, jac, f));
+    labels[1] = 1.0;
+#if RC_NP > 0
+    NewtonKind closure = {0, NULL};
+    system_at(c, &closure, q, f, jac);
+    labels[1] = sign_of(solve(RC_NP, jac, f));
+#endif
+}
+
+/* control.solve_task from q (in place) for target, then the labels must be the start's */
+static int solve_in_mode(const ModelData *c, double q[RC_NQ], const double target[RC_NT],
+                         double t, char *why) {
+    double det, best, labels[2];
+    NewtonKind kind = {1, target};
+    if (!newton(c, &kind, q, &det, &best)) {
+        char where[256];
+        format_message(where, sizeof where, RC_NT == 3 ? "{g6}, {g6}, {g6}" : "{g6}, {g6}",
+                       target[0], target[1], RC_NT == 3 ? target[RC_NT - 1] : 0.0);
+        format_message(why, MESSAGE_CAPACITY, RC_MSG_IK, RC_ROBOT_NAME, where, best);
+        return 0;
+    }
+    mode_labels(c, q, labels);
+    if (labels[0] != c->label_a || labels[1] != c->label_p) {
+        int assembly = labels[1] != c->label_p;
+        format_message(why, MESSAGE_CAPACITY, RC_MSG_MODE, t, RC_ROBOT_NAME,
+                       assembly ? "assembly" : "working", assembly ? "Phi_p" : "[Phi_q; J_E]");
+        return 0;
+    }
+    return 1;
+}
+
+/* control.reference_at: the reference's joint coordinates, rates and accelerations (full q);
+ * the first call continues from the start posture's task point in 10 steps */
 static int reference(ModelData *c, double t, double e[RC_NT], double q[RC_NQ],
                      double qd[RC_NQ], double qdd[RC_NQ], char *why) {
-    double ed[RC_NT], edd[RC_NT], det, best;
+    double ed[RC_NT], edd[RC_NT];
     task_reference(c, t, e, ed, edd);
-    NewtonKind kind = {1, e};
-    memmove(q, c->q_ref, sizeof c->q_ref);
-    if (!newton(c, &kind, q, &det, &best)) {
-        format_message(why, MESSAGE_CAPACITY, RC_MSG_IK, e[0], e[1], best);
+    if (c->started) {
+        memmove(q, c->q_ref, sizeof c->q_ref);
+        if (!solve_in_mode(c, q, e, t, why)) return 0;
+    } else {
+        double phi[RC_NC + 1], first[RC_NT], a[RC_NQ * RC_NQ], target[RC_NT];
+        memmove(q, c->q_start, sizeof c->q_start);
+        kin(c, q, phi, first, a);
+        for (int s = 1; s <= RC_START_CONTINUATION_STEPS; s++) {
+            double f = (double)s / RC_START_CONTINUATION_STEPS;
+            for (int i = 0; i < RC_NT; i++) target[i] = first[i] + f * (e[i] - first[i]);
+            if (!solve_in_mode(c, q, target, t, why)) return 0;
+        }
+    }
+    /* A q' = [0; x_d'] and A q'' = [-gamma; x_d'' - b_E] (the angle row: 0) */
+    static const double none[RC_NT] = {0.0};
+    double f[RC_NQ], jac[RC_NQ * RC_NQ], lu[RC_NQ * RC_NQ];
+    NewtonKind ik = {1, none};
+    system_at(c, &ik, q, f, jac);
+    for (int i = 0; i < RC_NQ; i++) qd[i] = i < RC_NC ? 0.0 : ed[i - RC_NC];
+    memmove(lu, jac, sizeof jac);
+    if (solve(RC_NQ, lu, qd) == 0.0) {
+        format_message(why, MESSAGE_CAPACITY, RC_MSG_REF_SINGULAR, t, RC_ROBOT_NAME);
         return 0;
     }
-    if (det == 0.0) {
-        format_message(why, MESSAGE_CAPACITY, RC_MSG_SINGULAR, "[Phi_q; J_E]", "reference",
-                       "a serial singularity; move or shrink the circle");
-        return 0;
-    }
-    if (c->started && sign_of(det) != c->working_sign) {
-        format_message(why, MESSAGE_CAPACITY, RC_MSG_WORKING);
-        return 0;
-    }
-    double phi[RC_NC + 1], ek[RC_NT], a[RC_NQ * RC_NQ], lu[RC_NQ * RC_NQ];
-    kin(c, q, phi, ek, a);
-    /* A q' = [0; E'] and A q'' = [0; E''] - b(q, q') */
-    for (int i = 0; i < RC_NQ; i++) {
-        qd[i] = i < RC_NC ? 0.0 : ed[i - RC_NC];
-        for (int j = 0; j < RC_NQ; j++) lu[i * RC_NQ + j] = a[i + j * RC_NQ];
-    }
-    solve(RC_NQ, lu, qd);
     double b[RC_NQ];
     call(rc_bias, q, qd, c->p, b, NULL, NULL, NULL);
-    for (int i = 0; i < RC_NQ; i++) {
-        qdd[i] = (i < RC_NC ? 0.0 : edd[i - RC_NC]) - b[i];
-        for (int j = 0; j < RC_NQ; j++) lu[i * RC_NQ + j] = a[i + j * RC_NQ];
-    }
-    solve(RC_NQ, lu, qdd);
-    if (!c->started) c->working_sign = sign_of(det);
+    for (int i = 0; i < RC_NQ; i++) qdd[i] = (i < RC_NC ? 0.0 : edd[i - RC_NC]) - b[i];
+    solve(RC_NQ, jac, qdd);
     memmove(c->q_ref, q, sizeof c->q_ref);
     return 1;
 }
 
-/* the measured actuated coordinates with the passive ones reconstructed (full q) */
+/* control.reconstruct: the measured actuated coordinates with the passive ones from Newton
+ * on the closure from the previous solution (the first: the start posture's) */
 static int measured(ModelData *c, const double *r, double q[RC_NQ], char *why) {
-    memmove(q, c->q_meas, sizeof c->q_meas);
+    memmove(q, c->started ? c->q_meas : c->q_start, sizeof c->q_meas);
     for (int i = 0; i < RC_NA; i++) q[ACTUATED[i]] = r[VR_Q[i]];
 #if RC_NP > 0
-    double det, best;
+    double guess[RC_NQ], det, best;
+    memmove(guess, q, sizeof guess);
     NewtonKind kind = {0, NULL};
+    char given[512];
     if (!newton(c, &kind, q, &det, &best)) {
-        format_message(why, MESSAGE_CAPACITY, RC_MSG_RECONSTRUCTION, best);
+        char guesses[512];
+        joint_list(guesses, sizeof guesses, PASSIVE, RC_NP, guess);
+        joint_list(given, sizeof given, NULL, RC_NA, guess);
+        format_message(why, MESSAGE_CAPACITY, RC_MSG_RECONSTRUCTION, RC_ROBOT_NAME, guesses,
+                       given, best);
         return 0;
     }
-    if (det == 0.0) {
-        format_message(why, MESSAGE_CAPACITY, RC_MSG_SINGULAR, "Phi_p", "measured",
-                       "a parallel singularity");
+    if (sign_of(det) != c->label_p) {
+        joint_list(given, sizeof given, NULL, RC_NA, q);
+        format_message(why, MESSAGE_CAPACITY, RC_MSG_ASSEMBLY, RC_ROBOT_NAME, given);
         return 0;
     }
-    if (c->started && sign_of(det) != c->assembly_sign) {
-        format_message(why, MESSAGE_CAPACITY, RC_MSG_ASSEMBLY);
-        return 0;
-    }
-    if (!c->started) c->assembly_sign = sign_of(det);
 #else
     (void)why;
 #endif
     memmove(c->q_meas, q, sizeof c->q_meas);
     return 1;
-}
-
-/* the first Newton starts: the passive <joint>_start guesses with the measured actuated
- * coordinates, for both the reconstruction and the inverse kinematics */
-static void first_guesses(ModelInstance *m) {
-    ModelData *c = &m->data.model;
-    const double *r = m->data.real;
-    for (int i = 0; i < RC_NA; i++) c->q_meas[ACTUATED[i]] = r[VR_Q[i]];
-#if RC_NP > 0
-    for (int i = 0; i < RC_NP; i++) c->q_meas[PASSIVE[i]] = r[VR_PASSIVE_START[i]];
-#endif
 }
 
 fmi2Status model_update_outputs(ModelInstance *m) {
@@ -393,21 +480,16 @@ fmi2Status model_update_outputs(ModelInstance *m) {
     for (int i = 0; i < RC_NA; i++) {
         if (!isfinite(r[VR_Q[i]]) || !isfinite(r[VR_QD[i]])) {
             fmi2ValueReference vr = isfinite(r[VR_Q[i]]) ? VR_QD[i] : VR_Q[i];
-            format_message(why, MESSAGE_CAPACITY, "input {s} = {r} is not finite",
-                           REAL_VARIABLES[vr].name, r[vr]);
+            format_message(why, MESSAGE_CAPACITY, RC_MSG_MEASUREMENT, REAL_VARIABLES[vr].name,
+                           r[vr]);
             format_message(text, sizeof text, RC_MSG_AT, m->name, t, why);
             log_message(m, fmi2Error, text);
             return fmi2Error;
         }
     }
     ModelData saved = *c; /* a failed evaluation leaves the previous solutions as they were */
-    if (!c->started) first_guesses(m);
     double q[RC_NQ], qref[RC_NQ], qdref[RC_NQ], qddref[RC_NQ], e[RC_NT];
-    int ok = measured(c, r, q, why);
-    if (ok) {
-        if (!c->started) memmove(c->q_ref, q, sizeof q); /* the IK starts at the robot */
-        ok = reference(c, t, e, qref, qdref, qddref, why);
-    }
+    int ok = reference(c, t, e, qref, qdref, qddref, why) && measured(c, r, q, why);
     if (!ok) {
         *c = saved;
         format_message(text, sizeof text, RC_MSG_AT, m->name, t, why);
@@ -415,26 +497,32 @@ fmi2Status model_update_outputs(ModelInstance *m) {
         return fmi2Error;
     }
     c->started = 1;
-    double qd_a[RC_NA], err[RC_NA], err_rate[RC_NA], v[RC_NA];
+    static const int HINGE[RC_NQ] = RC_HINGE;
+    double qd_a[RC_NA], err[RC_NA], err_rate[RC_NA], acc[RC_NA];
     for (int i = 0; i < RC_NA; i++) {
+        int k = ACTUATED[i];
+        double d = qref[k] - r[VR_Q[i]];
         qd_a[i] = r[VR_QD[i]];
-        err[i] = qref[ACTUATED[i]] - q[ACTUATED[i]];
-        err_rate[i] = qdref[ACTUATED[i]] - qd_a[i];
+        err[i] = HINGE[k] ? remainder(d, RC_TWO_PI) : d; /* hinges: the shortest angle */
+        err_rate[i] = qdref[k] - qd_a[i];
     }
-    /* q_a,ref'' - u = q_a,ref'' + Kp e + Kv e' + Ki z */
+    /* control.control_law: u_PD = -(Kp e) - (Kv e'), acc = (q_a,ref'' + Ki z) - u_PD */
     for (int i = 0; i < RC_NA; i++) {
-        double s = 0.0;
-        for (int j = 0; j < RC_NA; j++)
-            s += c->kp[i * RC_NA + j] * err[j] + c->kv[i * RC_NA + j] * err_rate[j]
-                 + c->ki[i * RC_NA + j] * c->integral[j];
-        v[i] = qddref[ACTUATED[i]] + s;
+        double sp = 0.0, sv = 0.0, si = 0.0;
+        for (int j = 0; j < RC_NA; j++) {
+            sp += c->kp[i * RC_NA + j] * err[j];
+            sv += c->kv[i * RC_NA + j] * err_rate[j];
+            si += c->ki[i * RC_NA + j] * c->integral[j];
+        }
+        acc[i] = (qddref[ACTUATED[i]] + si) - (-sp - sv);
     }
     double mt[RC_NA * RC_NA], vt[RC_NA], gt[RC_NA], ft[RC_NA];
     call(rc_reduced, q, qd_a, c->p, mt, vt, gt, ft);
     c->saturated = 0;
     for (int i = 0; i < RC_NA; i++) {
-        double tau = vt[i] + gt[i] + ft[i];
-        for (int j = 0; j < RC_NA; j++) tau += mt[i + j * RC_NA] * v[j];
+        double tau = 0.0;
+        for (int j = 0; j < RC_NA; j++) tau += mt[i + j * RC_NA] * acc[j];
+        tau = tau + vt[i] + gt[i] + ft[i];
         double u = tau / GEAR[i];
         /* clipped exactly when the unclipped control reached a limit */
         if (u >= c->ctrl_max[i]) {

@@ -24,12 +24,15 @@ typedef struct {
     int integral_on; /* some Ki != 0: do_step advances the integral */
     double integral[RC_NA]; /* z = int(e) dt, part of the FMU state */
     int saturated; /* the last outputs clipped a control at its ctrlrange: z is held */
-    /* the previous solutions (the Newton starts) and the modes fixed at the first evaluation */
-    int started;
+    /* the start posture (keyframe actuated, passive starts polished) and its mode labels */
+    double q_start[RC_NQ];
+    double label_a; /* sign det [Phi_q; J_T]: the working mode (with label_p) */
+    double label_p; /* sign det Phi_p: the assembly mode */
+    double phi_hold; /* the platform angle the reference holds (3 DOF) */
+    /* the previous solutions, the Newton starts of the next evaluation */
+    int started; /* a first evaluation succeeded (before it: the start posture) */
     double q_ref[RC_NQ]; /* inverse kinematics of the reference */
     double q_meas[RC_NQ]; /* measured actuated + reconstructed passive coordinates */
-    double working_sign; /* sign of det [Phi_q; J_E] at the reference */
-    double assembly_sign; /* sign of det Phi_p at the reconstruction */
     int outputs_valid;
 } ModelData;
 
