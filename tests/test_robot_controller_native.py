@@ -1,0 +1,265 @@
+"""The native <Model>Controller of any robot file (issue 17): fmu_src/native/c/robot_controller.c
+on the CasADi functions of fmu_src/robot/codegen_control.py, held to fmu_src/robot/control.py.
+
+For each shipped robot: the FMU is fmpy-valid and declares interface.controller_variables; along
+a 2 s closed loop (the robot's Python plant driven by control.py's law) the native outputs equal
+control.py's to 1e-10; the native controller alone tracks the circle; the controller's model
+parameters are runtime inputs of the generated code; a failed reconstruction or inverse
+kinematics is one clear message.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import pytest
+from fmu_helpers import Instance
+
+from fmu_src.build import validate
+from fmu_src.native.build import find_compiler
+from fmu_src.native.robot_controller_build import build_native_robot_controller
+from fmu_src.robot import RobotError, interface
+from fmu_src.robot import control as C
+from fmu_src.robot.model import load_model, with_parameters
+from fmu_src.robot.reduction import split
+from fmu_src.robot.simulation import PlanarDAE
+
+ROBOTS_DIR = Path(__file__).resolve().parent.parent / "fmu_src" / "robots"
+ROBOTS = ("fivebar", "threerrr", "fivebar_vertical")
+# a circle inside every shipped robot's workspace: the default radius, 0.1 x the length
+# scale, leaves it (0.074 m for the five-bar, whose keyframe's leg 1 stretches at 0.03 m;
+# 0.21 m for the 3-RRR)
+RADIUS = 0.02
+H = 1e-3
+
+
+@pytest.fixture(scope="module")
+def controllers(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
+    if find_compiler() is None:
+        pytest.fail("a C compiler is required to build the native FMUs (apt-get install gcc)")
+    out = tmp_path_factory.mktemp("robot_controllers")
+    return {r: build_native_robot_controller(load_model(ROBOTS_DIR / f"{r}.xml"), out)
+            for r in ROBOTS}
+
+
+def gains(na: int, kp: float, kv: float, ki: float, coupling: float = 0.0) -> dict:
+    """Kp, Kv, Ki as n_a x n_a lists: the diagonal given, `coupling` off the diagonal of Kp
+    and Kv (so that the full matrices are exercised)."""
+    def mat(d, off):
+        return [[d if i == j else off for j in range(na)] for i in range(na)]
+    return {"Kp": mat(kp, coupling), "Kv": mat(kv, coupling / 5.0), "Ki": mat(ki, 0.0)}
+
+
+class PythonController:
+    """control.py composed as the controller FMU uses it: the start posture and its labels,
+    the reference state, the previous passive solution and the integral."""
+
+    def __init__(self, model, g: dict, radius: float, built_from=None) -> None:
+        """`built_from`: the model whose FMU's start values (circle, passive starts) apply,
+        when `model` is the controller's changed copy of it."""
+        self.model, self.g = model, g
+        start = {v.name: v.start for v in interface.controller_variables(built_from or model)}
+        self.circle = C.Circle(start["center_x"], start["center_y"], radius, start["rate"],
+                               start["phase"])
+        guess = [start[f"{model.joints[k].name}_start"] for k in model.passive]
+        q_start = C.start_posture(model, guess)
+        self.state = C.reference_start(model, q_start)
+        _, self.label = C.assembly_label(model, [model.qpos0[k] for k in model.actuated],
+                                         guess)
+        self.guess_p = [q_start[k] for k in model.passive]
+        self.z = [0.0] * len(model.actuated)
+        self.lo, self.hi = C.ctrl_limits(model)
+        self.saturated = False
+
+    def outputs(self, t: float, q_a, qd_a) -> dict[str, float]:
+        m = self.model
+        ref = C.reference_at(m, self.circle, t, self.state)
+        self.state = ref.state
+        ra, rr, racc = ref.actuated(m)
+        law = C.control_law(m, self.g["Kp"], self.g["Kv"], self.g["Ki"], q_a, qd_a,
+                            self.guess_p, self.label, ra, rr, racc, self.z, self.lo, self.hi)
+        self.guess_p = [law.q[k] for k in m.passive]
+        self.error, self.saturated = law.error, law.saturated
+        act = [m.joints[k].name for k in m.actuated]
+        out = dict(zip(interface.actuator_names(m), law.ctrl, strict=True))
+        for j, e, ed, a, b, c in zip(act, law.error, law.error_rate, ra, rr, racc, strict=True):
+            out |= {f"error_{j}": e, f"error_rate_{j}": ed, f"{j}_ref": a,
+                    f"{j}_rate_ref": b, f"{j}_accel_ref": c}
+        out |= {"x_ref": ref.x, "y_ref": ref.y}
+        if interface.has_orientation(m):
+            out["phi_ref"] = ref.phi
+        return out
+
+    def step(self, h: float) -> None:
+        if not self.saturated:
+            self.z = [z + h * e for z, e in zip(self.z, self.error, strict=True)]
+
+
+def native_controller(fmu: Path, g: dict, radius: float, **parameters: float) -> Instance:
+    inst = Instance(fmu, name="controller")
+    inst.enter()
+    values = {"radius": radius, **parameters}
+    for name, mat in g.items():
+        for i, row in enumerate(mat, start=1):
+            for j, v in enumerate(row, start=1):
+                values[f"{name}[{i},{j}]"] = v
+    inst.fmu.setReal([inst.vr[n] for n in values], list(values.values()))
+    inst.exit()
+    return inst
+
+
+def measured(model, plant: PlanarDAE) -> tuple[list[float], list[float]]:
+    return split(model, list(plant.q))[0], split(model, list(plant.qd))[0]
+
+
+def set_measurements(inst: Instance, model, q_a, qd_a) -> None:
+    act = [model.joints[k].name for k in model.actuated]
+    inst.fmu.setReal([inst.vr[j] for j in act] + [inst.vr[f"{j}_rate"] for j in act],
+                     list(q_a) + list(qd_a))
+
+
+@pytest.mark.parametrize("robot", ROBOTS)
+def test_native_controller_is_valid_and_declares_the_interface(robot, controllers):
+    fmu = controllers[robot]
+    model = load_model(ROBOTS_DIR / f"{robot}.xml")
+    assert fmu.name == interface.model_identifier(model, "controller") + ".fmu"
+    assert validate(fmu) == []
+    md = Instance(fmu).md
+    declared = [(v.name, v.valueReference, v.causality, v.variability, v.unit,
+                 None if v.start is None else float(v.start)) for v in md.modelVariables]
+    expected = [(v.name, i, v.causality, v.variability, v.unit, v.start)
+                for i, v in enumerate(interface.controller_variables(model))]
+    assert declared == expected
+
+
+@pytest.mark.parametrize("robot", ROBOTS)
+def test_native_controller_equals_control_py_along_a_closed_loop(robot, controllers):
+    """2 s at 1 ms: the Python plant driven by control.py's law with full gains and an
+    integral; the native controller, given the same measurements, gives every output to
+    1e-10 (seen: a few 1e-15)."""
+    model = load_model(ROBOTS_DIR / f"{robot}.xml")
+    g = gains(len(model.actuated), 100.0, 20.0, 10.0, coupling=5.0)
+    python = PythonController(model, g, RADIUS)
+    native = native_controller(controllers[robot], g, RADIUS)
+    plant = PlanarDAE(model)
+    plant.initialise()
+    names = list(python.outputs(0.0, *measured(model, plant)))
+    python = PythonController(model, g, RADIUS)  # afresh: the first call fixes its state
+    worst, t = 0.0, 0.0
+    for _ in range(round(2.0 / H)):
+        q_a, qd_a = measured(model, plant)
+        expected = python.outputs(t, q_a, qd_a)
+        set_measurements(native, model, q_a, qd_a)
+        got = dict(zip(names, native.get(*names), strict=True))
+        worst = max(worst, *(abs(got[n] - expected[n]) for n in names))
+        plant.step([expected[a] for a in interface.actuator_names(model)], H)
+        python.step(H)
+        native.step(H)
+        t += H
+    assert worst <= 1e-10, worst
+    native.close()
+
+
+# max |error| over the last second of a 3 s closed loop with Kp = 100 I, Kv = 20 I, from a
+# start error of about 0.1 rad (seen: fivebar 2.0e-6, threerrr 7.0e-7, fivebar_vertical
+# 7.0e-5 rad). The law cancels the model exactly; what is left is the torque held over each
+# 1 ms step while gravity and the reference move on (largest for the hanging five-bar)
+TRACKING_BOUND = 2e-4
+
+
+@pytest.mark.parametrize("robot", ROBOTS)
+def test_native_controller_tracks_the_circle(robot, controllers):
+    model = load_model(ROBOTS_DIR / f"{robot}.xml")
+    native = native_controller(controllers[robot], gains(len(model.actuated), 100.0, 20.0, 0.0),
+                               RADIUS)
+    plant = PlanarDAE(model)
+    plant.initialise()
+    errors = [f"error_{model.joints[k].name}" for k in model.actuated]
+    controls = interface.actuator_names(model)
+    worst, first = 0.0, None
+    for k in range(round(3.0 / H)):
+        set_measurements(native, model, *measured(model, plant))
+        values = native.get(*controls, *errors)
+        if first is None:
+            first = max(abs(v) for v in values[len(controls):])
+        if k * H >= 2.0:
+            worst = max(worst, *(abs(v) for v in values[len(controls):]))
+        plant.step(values[:len(controls)], H)
+        native.step(H)
+    assert first > 1e-3  # the reference starts away from the robot: a real transient
+    assert worst <= TRACKING_BOUND, worst
+    native.close()
+
+
+def test_controllers_model_parameters_are_runtime_inputs(controllers):
+    """The controller's own copy of the model: a changed mass, link and gravity give
+    control.py's law for the changed model (the generated code takes them as inputs)."""
+    model = load_model(ROBOTS_DIR / "fivebar_vertical.xml")
+    changes = {"link11.mass": 1.7, "gravity_y": -5.0, "link12.pos_x": 0.125}
+    assert set(changes) <= {p.name for p in interface.model_parameter_variables(model)}
+    g = gains(2, 100.0, 20.0, 0.0)
+    native = native_controller(controllers["fivebar_vertical"], g, RADIUS, **changes)
+    python = PythonController(with_parameters(model, changes), g, RADIUS, built_from=model)
+    plant = PlanarDAE(model)
+    plant.initialise()
+    q_a, qd_a = measured(model, plant)
+    expected = python.outputs(0.0, q_a, qd_a)
+    unchanged = PythonController(model, g, RADIUS).outputs(0.0, q_a, qd_a)
+    set_measurements(native, model, q_a, qd_a)
+    got = native.get(*expected)
+    assert max(abs(a - b) for a, b in zip(got, expected.values(), strict=True)) <= 1e-10
+    assert abs(got[0] - unchanged["tau1"]) > 1e-3  # the change mattered
+    native.close()
+
+
+@pytest.mark.parametrize(("robot", "jump", "says"), [
+    # leg 1 turned half a revolution: it cannot reach the platform
+    ("threerrr", (math.pi, 0.0, 0.0), "the passive coordinates cannot be reconstructed from "
+                                      "the measured ones: robot ThreeRRR: no assembly found "
+                                      "near the passive guess (e1 = "),
+    # far in one step: Newton lands in the other assembly mode
+    ("fivebar", (2.5, -2.5), "robot FiveBar: the passive reconstruction at the measured "
+                             "(theta11 = 4.8, theta21 = -1.4) left the assembly mode fixed "
+                             "at initialisation"),
+])
+def test_failing_reconstruction_is_control_pys_message(controllers, robot, jump, says):
+    """After a good first evaluation, measurements the closure cannot take from the previous
+    solution: the evaluation fails with control.reconstruct's words (exactly), in one line
+    behind the instance and the time, and leaves the previous solution as it was."""
+    model = load_model(ROBOTS_DIR / f"{robot}.xml")
+    g = gains(len(model.actuated), 1.5, 2.5, 0.0)
+    native = native_controller(controllers[robot], g, RADIUS)
+    python = PythonController(model, g, RADIUS)
+    q_a = [model.qpos0[k] for k in model.actuated]
+    zero = [0.0] * len(q_a)
+    set_measurements(native, model, q_a, zero)
+    first = native.get(*interface.actuator_names(model))
+    python.outputs(0.0, q_a, zero)
+    moved = [a + d for a, d in zip(q_a, jump, strict=True)]
+    with pytest.raises(RobotError) as raised:
+        C.reconstruct(model, moved, zero, python.guess_p, python.label)
+    assert says in str(raised.value)
+    set_measurements(native, model, moved, zero)
+    with pytest.raises(Exception, match="fmi2GetReal failed"):
+        native.get("tau1")
+    text = native.messages()
+    assert text.endswith(": at t = 0 s: " + str(raised.value)), text
+    assert text.count("\n") == 0
+    set_measurements(native, model, q_a, zero)
+    assert native.get(*interface.actuator_names(model)) == first
+    native.close()
+
+
+def test_reference_outside_the_workspace_is_control_pys_message(controllers):
+    model = load_model(ROBOTS_DIR / "threerrr.xml")
+    g = gains(3, 1.5, 2.5, 0.0)
+    q_a, zero = [model.qpos0[k] for k in model.actuated], [0.0, 0.0, 0.0]
+    with pytest.raises(RobotError) as raised:
+        PythonController(model, g, 0.5).outputs(0.0, q_a, zero)
+    assert "robot ThreeRRR: the inverse kinematics found no posture" in str(raised.value)
+    native = native_controller(controllers["threerrr"], g, 0.5)
+    with pytest.raises(Exception, match="fmi2GetReal failed"):
+        native.get("tau1")
+    assert native.messages().endswith(": at t = 0 s: " + str(raised.value)), native.messages()
+    native.close()
