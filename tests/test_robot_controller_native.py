@@ -18,7 +18,7 @@ from fmu_helpers import Instance
 
 from fmu_src.build import validate
 from fmu_src.native.build import find_compiler
-from fmu_src.native.robot_controller_build import build_native_robot_controller
+from fmu_src.native.robot_build import build_robot_native
 from fmu_src.robot import RobotError, interface
 from fmu_src.robot import control as C
 from fmu_src.robot.model import load_model, with_parameters
@@ -39,8 +39,7 @@ def controllers(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
     if find_compiler() is None:
         pytest.fail("a C compiler is required to build the native FMUs (apt-get install gcc)")
     out = tmp_path_factory.mktemp("robot_controllers")
-    return {r: build_native_robot_controller(load_model(ROBOTS_DIR / f"{r}.xml"), out)
-            for r in ROBOTS}
+    return {r: build_robot_native(ROBOTS_DIR / f"{r}.xml", "controller", out) for r in ROBOTS}
 
 
 def gains(na: int, kp: float, kv: float, ki: float, coupling: float = 0.0) -> dict:

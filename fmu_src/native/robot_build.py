@@ -1,9 +1,10 @@
 """The native FMUs of a robot file: generated model, generated tables, C plant, packed FMU.
 
 `build_robot_native(model_path, kind, out_dir)` writes `<Model>Plant.fmu` (kind "plant")
-into out_dir, fmpy-validated and self-contained (its C sources inside, built with the same
-compiler flags as today's native FMUs). The variables are fmu_src/robot/interface.py's (the
-single source of truth for both back-ends); per robot the build generates
+into out_dir (`<Model>Controller.fmu`: kind "controller"), fmpy-validated and self-contained
+(its C sources inside, built with the same compiler flags as today's native FMUs). The
+variables are fmu_src/robot/interface.py's (the single source of truth for both back-ends);
+per robot the build generates
 
 - robot_model.c: the CasADi functions of fmu_src/robot/codegen.py (math.h only), which take
   the model parameters at run time, so every FMU parameter stays tunable;
@@ -32,11 +33,12 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from fmu_src import build as python_build
-from fmu_src.robot import codegen, interface
+from fmu_src.robot import codegen, codegen_control, interface
 from fmu_src.robot.model import RobotModel, load_model, parameters
 
 from . import build as native_build
 from . import description
+from .robot_controller_config import controller_config
 
 # the glue and its helpers; five_bar.h (with the generated five_bar_parameters.h) only for
 # step_check.c's py_max
@@ -147,6 +149,12 @@ KINDS: dict[str, RobotKind] = {
                        interface.plant_variables, codegen.plant_functions, plant_config,
                        "Plant (coordinate-partitioned DAE, Kutta-Merson 4(3)) of robot",
                        feedthrough=False),
+    # computed torque on the reduced model (fmu_src/robot/control.py, mirrored in C)
+    "controller": RobotKind("controller", ("robot_controller.c",), ("robot_controller.h",),
+                            "robot_controller.h", interface.controller_variables,
+                            codegen_control.control_functions, controller_config,
+                            "Computed-torque controller (paper eq. 8, reduced model) of robot",
+                            feedthrough=True),
 }
 
 

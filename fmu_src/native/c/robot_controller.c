@@ -1,7 +1,7 @@
 /* <Model>Controller for any robot file: computed torque on the reduced model (paper eq. 8).
  *
  * A mirror of fmu_src/robot/control.py, step by step, on the functions that
- * fmu_src/robot/codegen_control.py generates with CasADi (robot_controller_terms.c):
+ * fmu_src/robot/codegen_control.py generates with CasADi (robot_model.c):
  *   1. the reference: the circle's point (and the held platform angle), its inverse
  *      kinematics by Newton on [Phi(q); E(q) - E_ref] = 0 from the previous solution, the
  *      working mode (sign of det [Phi_q; J_E]) fixed at the first evaluation; rates from
@@ -88,8 +88,13 @@ static const fmi2ValueReference VR_PASSIVE_START[RC_NP] = RC_VR_PASSIVE_START;
 #endif
 
 /* ------------------------------------------------------------------ generated functions */
+/* robot_model.c (codegen_control.control_functions; dense column-major outputs) */
 typedef int (*Generated)(const double **arg, double **res, long long int *iw, double *w,
                          int mem);
+int rc_kin(const double **arg, double **res, long long int *iw, double *w, int mem);
+int rc_bias(const double **arg, double **res, long long int *iw, double *w, int mem);
+int rc_reduced(const double **arg, double **res, long long int *iw, double *w, int mem);
+int rc_scale(const double **arg, double **res, long long int *iw, double *w, int mem);
 
 static void call(Generated f, const double *a0, const double *a1, const double *a2,
                  double *r0, double *r1, double *r2, double *r3) {

@@ -1,14 +1,13 @@
 /* <Model>Controller (generic robot): computed torque on the reduced model, its own state.
  *
- * The sizes and the generated model functions come from robot_controller_dims.h
- * (fmu_src/robot/codegen_control.py), the value references of every variable group from
- * robot_controller_vrs.h (fmu_src/native/robot_build.py, from fmu_src/robot/interface.py).
+ * The robot's sizes, partition and names and the value references of every variable group
+ * come from the generated robot_config.h (fmu_src/native/robot_controller_config.py), the
+ * model functions from the generated robot_model.c (fmu_src/robot/codegen_control.py).
  */
 #ifndef ROBOT_CONTROLLER_H
 #define ROBOT_CONTROLLER_H
 
-#include "robot_controller_dims.h"
-#include "robot_controller_vrs.h"
+#include "robot_config.h"
 
 #define RC_NP (RC_NQ - RC_NA) /* passive coordinates (= RC_NC) */
 #define RC_NP1 (RC_NP > 0 ? RC_NP : 1) /* array sizes: no zero-length arrays in C99 */
