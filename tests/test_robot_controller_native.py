@@ -262,3 +262,50 @@ def test_reference_outside_the_workspace_is_control_pys_message(controllers):
         native.get("tau1")
     assert native.messages().endswith(": at t = 0 s: " + str(raised.value)), native.messages()
     native.close()
+
+
+def _python_setup_error(model, name: str, value: float) -> str:
+    """What the Python side says of one bad parameter (the pythonfmu slave's checks)."""
+    if name.startswith(("Kp", "Kv", "Ki")):
+        g = gains(len(model.actuated), 1.5, 2.5, 0.0)
+        i, j = (int(x) for x in name[3:-1].split(","))
+        g[name[:2]][i - 1][j - 1] = value
+        with pytest.raises(RobotError) as raised:
+            C.check_gains(name[:2], g[name[:2]], len(model.actuated))
+        return str(raised.value)
+    if name == "radius":
+        with pytest.raises(RobotError) as raised:
+            C.Circle(0.0, 0.0, value, 1.0, 0.0)
+        return str(raised.value)
+    with pytest.raises(ValueError) as raised:
+        with_parameters(model, {name: value})
+    return str(raised.value)
+
+
+@pytest.mark.parametrize(("name", "value"), [
+    ("link11.mass", -1.0), ("link12.Izz", -0.001), ("theta11.damping", -0.5),
+    ("Kv[2,1]", math.inf), ("radius", -0.1),
+])
+def test_bad_setup_is_the_python_sides_message(controllers, name, value):
+    """fmi2ExitInitializationMode refuses the set-up in one line, in the words of the
+    Python checks (with_parameters, check_gains, Circle) behind the slave's prefix."""
+    model = load_model(ROBOTS_DIR / "fivebar_vertical.xml")
+    native = Instance(controllers["fivebar_vertical"], name="controller")
+    native.enter()
+    native.fmu.setReal([native.vr[name]], [value])
+    with pytest.raises(Exception, match="fmi2ExitInitializationMode failed"):
+        native.exit()
+    expected = _python_setup_error(model, name, value)
+    assert native.messages().endswith(": invalid controller set-up: " + expected), \
+        native.messages()
+    assert native.messages().count("\n") == 0
+
+
+def test_ctrl_limits_must_be_ordered(controllers):
+    native = Instance(controllers["fivebar_vertical"], name="controller")
+    native.enter()
+    native.set(tau2_ctrl_min=3.0)
+    with pytest.raises(Exception, match="fmi2ExitInitializationMode failed"):
+        native.exit()
+    assert native.messages().endswith(": invalid controller set-up: tau2_ctrl_min = 3.0 must "
+                                      "be below tau2_ctrl_max = 3.0"), native.messages()

@@ -30,23 +30,24 @@
 
 /* the messages: fmu_src/robot/control.py's wording, behind "<instance>: at t = ... s: " */
 #define RC_MSG_AT "{s}: at t = {g6} s: {s}"
-#define RC_MSG_SETUP "{s}: cannot set up the controller: {s}"
-#define RC_MSG_NOT_FINITE "parameter {s} = {r} is not finite; give a finite value"
+/* the slave's _configure, model.with_parameters, control.Circle and control.check_gains */
+#define RC_MSG_SETUP "{s}: invalid controller set-up: {s}"
+#define RC_MSG_NOT_FINITE "parameter {s} = {r} is not finite"
 #define RC_MSG_MASS "parameter {s} = {r} kg must be positive"
-#define RC_MSG_CTRL_RANGE \
-    "{s}_ctrl_min = {r} exceeds {s}_ctrl_max = {r}; give ctrl_min <= ctrl_max"
+#define RC_MSG_NEGATIVE "parameter {s} = {r} must not be negative"
+#define RC_MSG_RADIUS "reference radius = {r} m must not be negative"
+#define RC_MSG_GAIN "gain {s} = {r} is not finite; set a finite gain or run `fivebar design`"
+#define RC_MSG_CTRL_RANGE "{s}_ctrl_min = {r} must be below {s}_ctrl_max = {r}"
 #define RC_MSG_MEASUREMENT "measurement {s} = {r} is not finite; check the plant"
-#define RC_MSG_START_PASSIVE \
-    "robot {s}: the controller's start posture cannot be assembled from the passive starts: " \
-    "closure residual {g3} m after Newton; give <joint>_start values near a solution"
 #define RC_MSG_START_SINGULAR \
     "robot {s}: the start posture is at a {s} singularity ({s} singular)"
-/* control.reconstruct (its AssemblyError from reduction.newton_closure) */
+/* reduction.newton_closure (the start posture's), and control.reconstruct's wrapping of it */
+#define RC_MSG_NO_ASSEMBLY \
+    "robot {s}: no assembly found near the passive guess ({s}) for the actuated coordinates " \
+    "({s}): closure residual {g3} m after Newton; the actuated coordinates may be outside the " \
+    "workspace, or the guess too far from a solution"
 #define RC_MSG_RECONSTRUCTION \
-    "the passive coordinates cannot be reconstructed from the measured ones: robot {s}: no " \
-    "assembly found near the passive guess ({s}) for the actuated coordinates ({s}): closure " \
-    "residual {g3} m after Newton; the actuated coordinates may be outside the workspace, or " \
-    "the guess too far from a solution"
+    "the passive coordinates cannot be reconstructed from the measured ones: {s}"
 #define RC_MSG_ASSEMBLY \
     "robot {s}: the passive reconstruction at the measured ({s}) left the assembly mode " \
     "fixed at initialisation (det Phi_p changed sign): the robot crossed or jumped past a " \
@@ -63,9 +64,7 @@
     "at t = {g6} s the reference of robot {s} is at a singularity ([Phi_q; J_E] singular)"
 
 static const int ACTUATED[RC_NA] = RC_ACTUATED;
-#if RC_NP > 0
-static const int PASSIVE[RC_NP] = RC_PASSIVE;
-#endif
+static const int PASSIVE[RC_NP1] = RC_PASSIVE;
 static const double GEAR[RC_NA] = RC_GEAR;
 
 static const fmi2ValueReference VR_Q[RC_NA] = RC_VR_Q, VR_QD[RC_NA] = RC_VR_QD;
@@ -169,12 +168,7 @@ typedef struct {
 static int unknowns(const NewtonKind *kind) { return kind->ik ? RC_NQ : RC_NP; }
 
 static int column(const NewtonKind *kind, int j) {
-#if RC_NP > 0
     return kind->ik ? j : PASSIVE[j];
-#else
-    (void)kind;
-    return j;
-#endif
 }
 
 static double system_at(const ModelData *c, const NewtonKind *kind, const double q[RC_NQ],
@@ -230,6 +224,28 @@ static int newton(const ModelData *c, const NewtonKind *kind, double q[RC_NQ], d
     return 0;
 }
 
+/* "name = value, ..." of the coordinates `which` (indices into q, or NULL: the actuated) */
+static void joint_list(char *out, size_t size, const int *which, int count, const double *q) {
+    static const char *const names[RC_NQ] = RC_JOINT_NAMES;
+    size_t used = 0;
+    out[0] = '\0';
+    for (int i = 0; i < count && used + 1 < size; i++) {
+        int k = which == NULL ? ACTUATED[i] : which[i];
+        format_message(out + used, size - used, i ? ", {s} = {g6}" : "{s} = {g6}", names[k],
+                       q[k]);
+        used += strlen(out + used);
+    }
+}
+
+/* reduction.newton_closure's failure: the guesses and the actuated coordinates of `guess` */
+static void no_assembly(char *why, const double guess[RC_NQ], double best) {
+    char guesses[512], given[512];
+    joint_list(guesses, sizeof guesses, PASSIVE, RC_NP, guess);
+    joint_list(given, sizeof given, NULL, RC_NA, guess);
+    format_message(why, MESSAGE_CAPACITY, RC_MSG_NO_ASSEMBLY, RC_ROBOT_NAME, guesses, given,
+                   best);
+}
+
 /* ------------------------------------------------------------------ set-up */
 static void mode_labels(const ModelData *c, const double q[RC_NQ], double labels[2]);
 
@@ -244,8 +260,10 @@ static int start_posture(ModelInstance *m, char *why) {
 #if RC_NP > 0
     for (int i = 0; i < RC_NP; i++) q[PASSIVE[i]] = m->data.real[VR_PASSIVE_START[i]];
     NewtonKind closure = {0, NULL};
+    double guess[RC_NQ];
+    memmove(guess, q, sizeof guess);
     if (!newton(c, &closure, q, &det, &best)) {
-        format_message(why, MESSAGE_CAPACITY, RC_MSG_START_PASSIVE, RC_ROBOT_NAME, best);
+        no_assembly(why, guess, best);
         return 0;
     }
 #endif
@@ -263,66 +281,74 @@ static int start_posture(ModelInstance *m, char *why) {
     return 1;
 }
 
+static int ends_with(const char *name, const char *tail) {
+    size_t n = strlen(name), k = strlen(tail);
+    return n >= k && strcmp(name + n - k, tail) == 0;
+}
+
+/* the pythonfmu slave's _configure, check for check in its order: every model parameter, the
+ * circle and the passive starts finite; with_parameters' signs; the radius; the gains; the
+ * ctrl limits; then the start posture and its labels */
 static int configure(ModelInstance *m, char *why) {
     ModelData *c = &m->data.model;
     const double *r = m->data.real;
+    fmi2ValueReference finite[RC_NPAR + 5 + RC_NP1];
+    int n_finite = 0;
+    for (int i = 0; i < RC_NPAR; i++) finite[n_finite++] = VR_PARAMETERS[i];
+    for (int i = 0; i < 5; i++) finite[n_finite++] = VR_CIRCLE[i];
+#if RC_NP > 0
+    for (int i = 0; i < RC_NP; i++) finite[n_finite++] = VR_PASSIVE_START[i];
+#endif
+    for (int i = 0; i < n_finite; i++) {
+        if (!isfinite(r[finite[i]])) {
+            format_message(why, MESSAGE_CAPACITY, RC_MSG_NOT_FINITE,
+                           REAL_VARIABLES[finite[i]].name, r[finite[i]]);
+            return 0;
+        }
+    }
     for (int i = 0; i < RC_NPAR; i++) {
         double v = r[VR_PARAMETERS[i]];
         const char *name = REAL_VARIABLES[VR_PARAMETERS[i]].name;
-        if (!isfinite(v)) {
-            format_message(why, MESSAGE_CAPACITY, RC_MSG_NOT_FINITE, name, v);
+        if (ends_with(name, ".mass") && !(v > 0.0)) {
+            format_message(why, MESSAGE_CAPACITY, RC_MSG_MASS, name, v);
             return 0;
         }
-        size_t len = strlen(name);
-        if (len > 5 && strcmp(name + len - 5, ".mass") == 0 && !(v > 0.0)) {
-            format_message(why, MESSAGE_CAPACITY, RC_MSG_MASS, name, v);
+        if ((ends_with(name, ".Izz") || ends_with(name, ".damping")) && v < 0.0) {
+            format_message(why, MESSAGE_CAPACITY, RC_MSG_NEGATIVE, name, v);
             return 0;
         }
         c->p[i] = v;
     }
-    for (int i = 0; i < RC_NA * RC_NA; i++) {
-        const fmi2ValueReference vrs[3] = {VR_KP[i], VR_KV[i], VR_KI[i]};
-        for (int g = 0; g < 3; g++) {
-            if (!isfinite(r[vrs[g]])) {
-                format_message(why, MESSAGE_CAPACITY, RC_MSG_NOT_FINITE,
-                               REAL_VARIABLES[vrs[g]].name, r[vrs[g]]);
+    for (int i = 0; i < 5; i++) c->circle[i] = r[VR_CIRCLE[i]];
+    if (c->circle[2] < 0.0) {
+        format_message(why, MESSAGE_CAPACITY, RC_MSG_RADIUS, c->circle[2]);
+        return 0;
+    }
+    const fmi2ValueReference *gains[3] = {VR_KP, VR_KV, VR_KI};
+    double *into[3] = {c->kp, c->kv, c->ki};
+    for (int g = 0; g < 3; g++) {
+        for (int i = 0; i < RC_NA * RC_NA; i++) {
+            double v = r[gains[g][i]];
+            if (!isfinite(v)) {
+                format_message(why, MESSAGE_CAPACITY, RC_MSG_GAIN, REAL_VARIABLES[gains[g][i]].name,
+                               v);
                 return 0;
             }
+            into[g][i] = v;
         }
-        c->kp[i] = r[VR_KP[i]];
-        c->kv[i] = r[VR_KV[i]];
-        c->ki[i] = r[VR_KI[i]];
     }
     c->integral_on = 0;
     for (int i = 0; i < RC_NA * RC_NA; i++) c->integral_on |= c->ki[i] != 0.0;
-    for (int i = 0; i < 5; i++) {
-        c->circle[i] = r[VR_CIRCLE[i]];
-        if (!isfinite(c->circle[i])) {
-            format_message(why, MESSAGE_CAPACITY, RC_MSG_NOT_FINITE,
-                           REAL_VARIABLES[VR_CIRCLE[i]].name, c->circle[i]);
-            return 0;
-        }
-    }
     for (int i = 0; i < RC_NA; i++) {
         c->ctrl_min[i] = r[VR_CTRL_MIN[i]];
         c->ctrl_max[i] = r[VR_CTRL_MAX[i]];
-        if (isnan(c->ctrl_min[i]) || isnan(c->ctrl_max[i]) || c->ctrl_min[i] > c->ctrl_max[i]) {
+        if (!(c->ctrl_min[i] < c->ctrl_max[i])) { /* also refuses NaN */
             const char *name = REAL_VARIABLES[VR_CONTROL[i]].name;
             format_message(why, MESSAGE_CAPACITY, RC_MSG_CTRL_RANGE, name, c->ctrl_min[i], name,
                            c->ctrl_max[i]);
             return 0;
         }
     }
-#if RC_NP > 0
-    for (int i = 0; i < RC_NP; i++) {
-        double v = r[VR_PASSIVE_START[i]];
-        if (!isfinite(v)) {
-            format_message(why, MESSAGE_CAPACITY, RC_MSG_NOT_FINITE,
-                           REAL_VARIABLES[VR_PASSIVE_START[i]].name, v);
-            return 0;
-        }
-    }
-#endif
     call(rc_scale, c->p, NULL, NULL, &c->scale, NULL, NULL, NULL);
     return start_posture(m, why);
 }
@@ -354,19 +380,6 @@ static void task_reference(const ModelData *c, double t, double e[RC_NT], double
     for (int i = 2; i < RC_NT; i++) {
         e[i] = c->phi_hold;
         ed[i] = edd[i] = 0.0;
-    }
-}
-
-/* "name = value, ..." of the coordinates `which` (indices into q, or NULL: the actuated) */
-static void joint_list(char *out, size_t size, const int *which, int count, const double *q) {
-    static const char *const names[RC_NQ] = RC_JOINT_NAMES;
-    size_t used = 0;
-    out[0] = '\0';
-    for (int i = 0; i < count && used + 1 < size; i++) {
-        int k = which == NULL ? ACTUATED[i] : which[i];
-        format_message(out + used, size - used, i ? ", {s} = {g6}" : "{s} = {g6}", names[k],
-                       q[k]);
-        used += strlen(out + used);
     }
 }
 
@@ -456,11 +469,9 @@ static int measured(ModelData *c, const double *r, double q[RC_NQ], char *why) {
     NewtonKind kind = {0, NULL};
     char given[512];
     if (!newton(c, &kind, q, &det, &best)) {
-        char guesses[512];
-        joint_list(guesses, sizeof guesses, PASSIVE, RC_NP, guess);
-        joint_list(given, sizeof given, NULL, RC_NA, guess);
-        format_message(why, MESSAGE_CAPACITY, RC_MSG_RECONSTRUCTION, RC_ROBOT_NAME, guesses,
-                       given, best);
+        char inner[MESSAGE_CAPACITY];
+        no_assembly(inner, guess, best);
+        format_message(why, MESSAGE_CAPACITY, RC_MSG_RECONSTRUCTION, inner);
         return 0;
     }
     if (sign_of(det) != c->label_p) {
@@ -475,6 +486,21 @@ static int measured(ModelData *c, const double *r, double q[RC_NQ], char *why) {
     return 1;
 }
 
+/* control.control_law's first check */
+static int finite_measurements(const double *r, char *why) {
+    for (int i = 0; i < RC_NA; i++) {
+        const fmi2ValueReference vrs[2] = {VR_Q[i], VR_QD[i]};
+        for (int k = 0; k < 2; k++) {
+            if (!isfinite(r[vrs[k]])) {
+                format_message(why, MESSAGE_CAPACITY, RC_MSG_MEASUREMENT,
+                               REAL_VARIABLES[vrs[k]].name, r[vrs[k]]);
+                return 0;
+            }
+        }
+    }
+    return 1;
+}
+
 fmi2Status model_update_outputs(ModelInstance *m) {
     ModelData *c = &m->data.model;
     if (c->outputs_valid) return fmi2OK;
@@ -482,19 +508,10 @@ fmi2Status model_update_outputs(ModelInstance *m) {
     if (status != fmi2OK) return status;
     double *r = m->data.real, t = c->time;
     char why[MESSAGE_CAPACITY], text[MESSAGE_CAPACITY];
-    for (int i = 0; i < RC_NA; i++) {
-        if (!isfinite(r[VR_Q[i]]) || !isfinite(r[VR_QD[i]])) {
-            fmi2ValueReference vr = isfinite(r[VR_Q[i]]) ? VR_QD[i] : VR_Q[i];
-            format_message(why, MESSAGE_CAPACITY, RC_MSG_MEASUREMENT, REAL_VARIABLES[vr].name,
-                           r[vr]);
-            format_message(text, sizeof text, RC_MSG_AT, m->name, t, why);
-            log_message(m, fmi2Error, text);
-            return fmi2Error;
-        }
-    }
     ModelData saved = *c; /* a failed evaluation leaves the previous solutions as they were */
     double q[RC_NQ], qref[RC_NQ], qdref[RC_NQ], qddref[RC_NQ], e[RC_NT];
-    int ok = reference(c, t, e, qref, qdref, qddref, why) && measured(c, r, q, why);
+    int ok = reference(c, t, e, qref, qdref, qddref, why) && finite_measurements(r, why)
+             && measured(c, r, q, why);
     if (!ok) {
         *c = saved;
         format_message(text, sizeof text, RC_MSG_AT, m->name, t, why);
@@ -561,7 +578,11 @@ void model_reset(ModelInstance *m) {
 
 void model_changed(ModelInstance *m, fmi2ValueReference vr) {
     /* direct feedthrough: the control follows the inputs at once */
-    if (REAL_VARIABLES[vr].causality == CAUSALITY_PARAMETER) m->data.model.config_valid = 0;
+    if (REAL_VARIABLES[vr].causality == CAUSALITY_PARAMETER) {
+        m->data.model.config_valid = 0;
+        /* before initialisation a fixed parameter moves the start: forget the solutions */
+        if (!m->data.initialised) m->data.model.started = 0;
+    }
     m->data.model.outputs_valid = 0;
 }
 
