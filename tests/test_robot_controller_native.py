@@ -34,12 +34,21 @@ RADIUS = 0.02
 H = 1e-3
 
 
-@pytest.fixture(scope="module")
-def controllers(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
+def _build(tmp_path_factory: pytest.TempPathFactory, kind: str) -> dict[str, Path]:
     if find_compiler() is None:
         pytest.fail("a C compiler is required to build the native FMUs (apt-get install gcc)")
-    out = tmp_path_factory.mktemp("robot_controllers")
-    return {r: build_robot_native(ROBOTS_DIR / f"{r}.xml", "controller", out) for r in ROBOTS}
+    out = tmp_path_factory.mktemp(f"robot_{kind}s")
+    return {r: build_robot_native(ROBOTS_DIR / f"{r}.xml", kind, out) for r in ROBOTS}
+
+
+@pytest.fixture(scope="module")
+def controllers(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
+    return _build(tmp_path_factory, "controller")
+
+
+@pytest.fixture(scope="module")
+def plants(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
+    return _build(tmp_path_factory, "plant")
 
 
 def gains(na: int, kp: float, kv: float, ki: float, coupling: float = 0.0) -> dict:
@@ -168,27 +177,37 @@ TRACKING_BOUND = 2e-4
 
 
 @pytest.mark.parametrize("robot", ROBOTS)
-def test_native_controller_tracks_the_circle(robot, controllers):
+def test_native_controller_and_native_plant_track_the_circle(robot, controllers, plants):
+    """Both native FMUs connected by name (actuated positions and rates plant -> controller,
+    actuator inputs controller -> plant), 3 s at 1 ms."""
     model = load_model(ROBOTS_DIR / f"{robot}.xml")
     native = native_controller(controllers[robot], gains(len(model.actuated), 100.0, 20.0, 0.0),
                                RADIUS)
-    plant = PlanarDAE(model)
+    plant = Instance(plants[robot], name="plant")
     plant.initialise()
-    errors = [f"error_{model.joints[k].name}" for k in model.actuated]
+    act = [model.joints[k].name for k in model.actuated]
+    measured_names = act + [f"{j}_rate" for j in act]
+    errors = [f"error_{j}" for j in act]
     controls = interface.actuator_names(model)
-    worst, first = 0.0, None
+    worst, first, closure = 0.0, None, 0.0
+    residuals = [f"closure_residual[{k}]" for k in range(1, model.nc + 1)]
     for k in range(round(3.0 / H)):
-        set_measurements(native, model, *measured(model, plant))
+        native.fmu.setReal([native.vr[n] for n in measured_names],
+                           plant.get(*measured_names))
         values = native.get(*controls, *errors)
         if first is None:
             first = max(abs(v) for v in values[len(controls):])
         if k * H >= 2.0:
             worst = max(worst, *(abs(v) for v in values[len(controls):]))
-        plant.step(values[:len(controls)], H)
+        plant.fmu.setReal([plant.vr[n] for n in controls], values[:len(controls)])
+        plant.step(H)
         native.step(H)
+        closure = max(closure, *(abs(v) for v in plant.get(*residuals)))
     assert first > 1e-3  # the reference starts away from the robot: a real transient
     assert worst <= TRACKING_BOUND, worst
+    assert closure <= 1e-12
     native.close()
+    plant.close()
 
 
 def test_controllers_model_parameters_are_runtime_inputs(controllers):
