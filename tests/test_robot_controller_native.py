@@ -63,9 +63,10 @@ class PythonController:
     """control.py composed as the controller FMU uses it: the start posture and its labels,
     the reference state, the previous passive solution and the integral."""
 
-    def __init__(self, model, g: dict, radius: float, built_from=None) -> None:
+    def __init__(self, model, g: dict, radius: float, built_from=None, limits=None) -> None:
         """`built_from`: the model whose FMU's start values (circle, passive starts) apply,
-        when `model` is the controller's changed copy of it."""
+        when `model` is the controller's changed copy of it; `limits`: (ctrl_min, ctrl_max)
+        other than the file's."""
         self.model, self.g = model, g
         start = {v.name: v.start for v in interface.controller_variables(built_from or model)}
         self.circle = C.Circle(start["center_x"], start["center_y"], radius, start["rate"],
@@ -77,7 +78,7 @@ class PythonController:
                                          guess)
         self.guess_p = [q_start[k] for k in model.passive]
         self.z = [0.0] * len(model.actuated)
-        self.lo, self.hi = C.ctrl_limits(model)
+        self.lo, self.hi = C.ctrl_limits(model) if limits is None else limits
         self.saturated = False
 
     def outputs(self, t: float, q_a, qd_a) -> dict[str, float]:
@@ -141,23 +142,21 @@ def test_native_controller_is_valid_and_declares_the_interface(robot, controller
     assert declared == expected
 
 
-@pytest.mark.parametrize("robot", ROBOTS)
-def test_native_controller_equals_control_py_along_a_closed_loop(robot, controllers):
-    """2 s at 1 ms: the Python plant driven by control.py's law with full gains and an
-    integral; the native controller, given the same measurements, gives every output to
-    1e-10 (seen: a few 1e-15)."""
-    model = load_model(ROBOTS_DIR / f"{robot}.xml")
-    g = gains(len(model.actuated), 100.0, 20.0, 10.0, coupling=5.0)
-    python = PythonController(model, g, RADIUS)
-    native = native_controller(controllers[robot], g, RADIUS)
+def closed_loop_difference(fmu: Path, model, g: dict, seconds: float, limits=None,
+                           **parameters: float) -> tuple[float, int]:
+    """(largest |native - control.py| over every output, evaluations that saturated) along
+    a closed loop of the Python plant driven by control.py's law, the native controller
+    given the same measurements."""
+    python = PythonController(model, g, RADIUS, limits=limits)
+    native = native_controller(fmu, g, RADIUS, **parameters)
     plant = PlanarDAE(model)
     plant.initialise()
-    names = list(python.outputs(0.0, *measured(model, plant)))
-    python = PythonController(model, g, RADIUS)  # afresh: the first call fixes its state
-    worst, t = 0.0, 0.0
-    for _ in range(round(2.0 / H)):
+    names = list(PythonController(model, g, RADIUS).outputs(0.0, *measured(model, plant)))
+    worst, t, saturated = 0.0, 0.0, 0
+    for _ in range(round(seconds / H)):
         q_a, qd_a = measured(model, plant)
         expected = python.outputs(t, q_a, qd_a)
+        saturated += python.saturated
         set_measurements(native, model, q_a, qd_a)
         got = dict(zip(names, native.get(*names), strict=True))
         worst = max(worst, *(abs(got[n] - expected[n]) for n in names))
@@ -165,7 +164,47 @@ def test_native_controller_equals_control_py_along_a_closed_loop(robot, controll
         python.step(H)
         native.step(H)
         t += H
+    native.close()
+    return worst, saturated
+
+
+@pytest.mark.parametrize("robot", ROBOTS)
+def test_native_controller_equals_control_py_along_a_closed_loop(robot, controllers):
+    """2 s at 1 ms: the Python plant driven by control.py's law with full gains and an
+    integral; the native controller, given the same measurements, gives every output to
+    1e-10 (seen: a few 1e-15)."""
+    model = load_model(ROBOTS_DIR / f"{robot}.xml")
+    g = gains(len(model.actuated), 100.0, 20.0, 10.0, coupling=5.0)
+    worst, _ = closed_loop_difference(controllers[robot], model, g, 2.0)
     assert worst <= 1e-10, worst
+
+
+def test_integral_held_under_saturation_equals_control_py(controllers):
+    """The hanging five-bar with its controls limited to +-1.1 (below what the transient
+    asks): the clipped controls and the integral held while clipped, as control.py's."""
+    model = load_model(ROBOTS_DIR / "fivebar_vertical.xml")
+    g = gains(2, 100.0, 20.0, 30.0)
+    limits = ([-0.95, -0.95], [0.95, 0.95])
+    worst, saturated = closed_loop_difference(
+        controllers["fivebar_vertical"], model, g, 1.0, limits=limits,
+        tau1_ctrl_min=-0.95, tau2_ctrl_min=-0.95, tau1_ctrl_max=0.95, tau2_ctrl_max=0.95)
+    assert 10 <= saturated <= 990, saturated  # clipped for a while (seen 482), not throughout
+    assert worst <= 1e-10, worst
+
+
+def test_error_is_the_shortest_angle(controllers):
+    """A hinge measured a turn further is the same posture: the same error and controls."""
+    model = load_model(ROBOTS_DIR / "threerrr.xml")
+    native = native_controller(controllers["threerrr"], gains(3, 100.0, 20.0, 0.0), RADIUS)
+    q_a = [model.qpos0[k] for k in model.actuated]
+    zero = [0.0, 0.0, 0.0]
+    names = ["tau1", "tau2", "tau3", "error_a1", "error_a2", "error_a3"]
+    set_measurements(native, model, q_a, zero)
+    at_start = native.get(*names)
+    set_measurements(native, model, [q_a[0] + 2.0 * math.pi, q_a[1], q_a[2]], zero)
+    turned = native.get(*names)
+    assert max(abs(a - b) for a, b in zip(turned, at_start, strict=True)) <= 1e-9
+    assert abs(at_start[3]) < 1.0
     native.close()
 
 
