@@ -171,9 +171,10 @@ static int column(const NewtonKind *kind, int j) {
     return kind->ik ? j : PASSIVE[j];
 }
 
+/* also hands back rc_kin's A at q (column-major, unscaled) in a_out unless NULL */
 static double system_at(const ModelData *c, const NewtonKind *kind, const double q[RC_NQ],
-                        double *f, double *jac) {
-    double phi[RC_NC + 1], e[RC_NT], a[RC_NQ * RC_NQ];
+                        double *f, double *jac, double *a_out) {
+    double phi[RC_NC + 1], e[RC_NT], own[RC_NQ * RC_NQ], *a = a_out ? a_out : own;
     kin(c, q, phi, e, a);
     int k = unknowns(kind);
     double r = 0.0;
@@ -190,16 +191,16 @@ static double system_at(const ModelData *c, const NewtonKind *kind, const double
 
 /* Damped Newton from q (updated in place), reduction.newton_closure's steps: a full step
  * while the residual max|f| decreases, else halve back along the last direction. Returns 1
- * when max|f| <= tol, with det of the Newton matrix at the solution in *det; 0 otherwise,
- * the best residual in *best. */
+ * when max|f| <= tol, with det of the Newton matrix at the solution in *det (and rc_kin's A
+ * there in a_out unless NULL); 0 otherwise, the best residual in *best. */
 static int newton(const ModelData *c, const NewtonKind *kind, double q[RC_NQ], double *det,
-                  double *best_out) {
+                  double *best_out, double *a_out) {
     int k = unknowns(kind);
     double f[RC_NQ], jac[RC_NQ * RC_NQ], step[RC_NQ];
     double limit = RC_NEWTON_TOLERANCE * c->scale, best = INFINITY, t = 1.0;
     int have_step = 0;
     for (int it = 0; it <= RC_NEWTON_MAX_ITERATIONS; it++) {
-        double r = system_at(c, kind, q, f, jac);
+        double r = system_at(c, kind, q, f, jac, a_out);
         if (r <= limit) {
             *det = solve(k, jac, f);
             *best_out = r;
@@ -262,7 +263,7 @@ static int start_posture(ModelInstance *m, char *why) {
     NewtonKind closure = {0, NULL};
     double guess[RC_NQ];
     memmove(guess, q, sizeof guess);
-    if (!newton(c, &closure, q, &det, &best)) {
+    if (!newton(c, &closure, q, &det, &best, NULL)) {
         no_assembly(why, guess, best);
         return 0;
     }
@@ -384,33 +385,47 @@ static void task_reference(const ModelData *c, double t, double e[RC_NT], double
 }
 
 /* (label_a, label_p) at q: the signs of det A (the angle row scaled) and det Phi_p */
-static void mode_labels(const ModelData *c, const double q[RC_NQ], double labels[2]) {
-    static const double none[RC_NT] = {0.0};
-    double f[RC_NQ], jac[RC_NQ * RC_NQ];
-    NewtonKind ik = {1, none};
-    system_at(c, &ik, q, f, jac);
-    labels[0] = sign_of(solve(RC_NQ, jac, f));
+/* A = [Phi_q; J_T] row-major with the angle row scaled by L, from rc_kin's column-major A */
+static void task_matrix(const ModelData *c, const double a[RC_NQ * RC_NQ],
+                        double out[RC_NQ * RC_NQ]) {
+    for (int i = 0; i < RC_NQ; i++) {
+        double w = i >= RC_NC + 2 ? c->scale : 1.0;
+        for (int j = 0; j < RC_NQ; j++) out[i * RC_NQ + j] = w * a[i + j * RC_NQ];
+    }
+}
+
+/* control.mode_labels from rc_kin's A at q: (sign det A, sign det Phi_p) */
+static void labels_of(const ModelData *c, const double a[RC_NQ * RC_NQ], double labels[2]) {
+    double m[RC_NQ * RC_NQ], rhs[RC_NQ] = {0.0};
+    task_matrix(c, a, m);
+    labels[0] = sign_of(solve(RC_NQ, m, rhs));
     labels[1] = 1.0;
 #if RC_NP > 0
-    NewtonKind closure = {0, NULL};
-    system_at(c, &closure, q, f, jac);
-    labels[1] = sign_of(solve(RC_NP, jac, f));
+    for (int i = 0; i < RC_NP; i++)
+        for (int j = 0; j < RC_NP; j++) m[i * RC_NP + j] = a[i + PASSIVE[j] * RC_NQ];
+    labels[1] = sign_of(solve(RC_NP, m, rhs));
 #endif
+}
+
+static void mode_labels(const ModelData *c, const double q[RC_NQ], double labels[2]) {
+    double phi[RC_NC + 1], e[RC_NT], a[RC_NQ * RC_NQ];
+    kin(c, q, phi, e, a);
+    labels_of(c, a, labels);
 }
 
 /* control.solve_task from q (in place) for target, then the labels must be the start's */
 static int solve_in_mode(const ModelData *c, double q[RC_NQ], const double target[RC_NT],
-                         double t, char *why) {
+                         double t, double a[RC_NQ * RC_NQ], char *why) {
     double det, best, labels[2];
     NewtonKind kind = {1, target};
-    if (!newton(c, &kind, q, &det, &best)) {
+    if (!newton(c, &kind, q, &det, &best, a)) {
         char where[256];
         format_message(where, sizeof where, RC_NT == 3 ? "{g6}, {g6}, {g6}" : "{g6}, {g6}",
                        target[0], target[1], RC_NT == 3 ? target[RC_NT - 1] : 0.0);
         format_message(why, MESSAGE_CAPACITY, RC_MSG_IK, RC_ROBOT_NAME, where, best);
         return 0;
     }
-    mode_labels(c, q, labels);
+    labels_of(c, a, labels);
     if (labels[0] != c->label_a || labels[1] != c->label_p) {
         int assembly = labels[1] != c->label_p;
         format_message(why, MESSAGE_CAPACITY, RC_MSG_MODE, t, RC_ROBOT_NAME,
@@ -424,26 +439,24 @@ static int solve_in_mode(const ModelData *c, double q[RC_NQ], const double targe
  * the first call continues from the start posture's task point in 10 steps */
 static int reference(ModelData *c, double t, double e[RC_NT], double q[RC_NQ],
                      double qd[RC_NQ], double qdd[RC_NQ], char *why) {
-    double ed[RC_NT], edd[RC_NT];
+    double ed[RC_NT], edd[RC_NT], a[RC_NQ * RC_NQ]; /* rc_kin's A at the solution */
     task_reference(c, t, e, ed, edd);
     if (c->started) {
         memmove(q, c->q_ref, sizeof c->q_ref);
-        if (!solve_in_mode(c, q, e, t, why)) return 0;
+        if (!solve_in_mode(c, q, e, t, a, why)) return 0;
     } else {
-        double phi[RC_NC + 1], first[RC_NT], a[RC_NQ * RC_NQ], target[RC_NT];
+        double phi[RC_NC + 1], first[RC_NT], target[RC_NT];
         memmove(q, c->q_start, sizeof c->q_start);
         kin(c, q, phi, first, a);
         for (int s = 1; s <= RC_START_CONTINUATION_STEPS; s++) {
             double f = (double)s / RC_START_CONTINUATION_STEPS;
             for (int i = 0; i < RC_NT; i++) target[i] = first[i] + f * (e[i] - first[i]);
-            if (!solve_in_mode(c, q, target, t, why)) return 0;
+            if (!solve_in_mode(c, q, target, t, a, why)) return 0;
         }
     }
     /* A q' = [0; x_d'] and A q'' = [-gamma; x_d'' - b_E] (the angle row: 0) */
-    static const double none[RC_NT] = {0.0};
-    double f[RC_NQ], jac[RC_NQ * RC_NQ], lu[RC_NQ * RC_NQ];
-    NewtonKind ik = {1, none};
-    system_at(c, &ik, q, f, jac);
+    double jac[RC_NQ * RC_NQ], lu[RC_NQ * RC_NQ];
+    task_matrix(c, a, jac);
     for (int i = 0; i < RC_NQ; i++) qd[i] = i < RC_NC ? 0.0 : ed[i - RC_NC];
     memmove(lu, jac, sizeof jac);
     if (solve(RC_NQ, lu, qd) == 0.0) {
@@ -468,7 +481,7 @@ static int measured(ModelData *c, const double *r, double q[RC_NQ], char *why) {
     memmove(guess, q, sizeof guess);
     NewtonKind kind = {0, NULL};
     char given[512];
-    if (!newton(c, &kind, q, &det, &best)) {
+    if (!newton(c, &kind, q, &det, &best, NULL)) {
         char inner[MESSAGE_CAPACITY];
         no_assembly(inner, guess, best);
         format_message(why, MESSAGE_CAPACITY, RC_MSG_RECONSTRUCTION, inner);
