@@ -212,40 +212,17 @@ def model_description(model: RobotModel, kind: RobotKind, variables: list, ident
         ET.tostring(root, encoding="UTF-8", xml_declaration=True))
 
 
-# kinds whose native build lives in its own module: kind -> (module, its builder
-# `(model, out_dir) -> Path`, who writes it)
-DELEGATED = {"controller": ("fmu_src.native.robot_controller_build",
-                            "build_native_robot_controller", "helper robot-ctrl-native")}
-
-
-class MissingNativePart(RuntimeError):
-    """A native robot FMU kind whose builder is not present (one line naming it)."""
-
-
 def build_robot_native(model_path, kind: str, out_dir) -> Path:
     """Build the native `<Model>Plant.fmu` or `<Model>Controller.fmu` (kind "plant" or
     "controller") of the robot file into out_dir and return its path; fmpy validation must
     pass. Bad robot files raise RobotFileError."""
-    import importlib
-
     from fmpy import platform, sharedLibraryExtension
 
-    if kind not in KINDS and kind not in DELEGATED:
+    if kind not in KINDS:
         raise ValueError(f"robot FMU kind {kind!r}: the native back-end builds "
-                         f"{', '.join([*KINDS, *DELEGATED])}")
+                         f"{', '.join(KINDS)}")
     native_build.compiler_command()  # NoCompilerError before anything is built
     model = load_model(model_path)
-    if kind in DELEGATED:
-        module_name, function, who = DELEGATED[kind]
-        try:
-            module = importlib.import_module(module_name)
-        except ModuleNotFoundError as exc:
-            if exc.name != module_name:
-                raise
-            raise MissingNativePart(
-                f"the native robot {kind} ({module_name.replace('.', '/')}.py, {function}, "
-                f"from {who}) is not present yet; build it without --native") from None
-        return getattr(module, function)(model, Path(out_dir))
     row = KINDS[kind]
     variables = row.variables(model)
     identifier = interface.model_identifier(model, kind)
