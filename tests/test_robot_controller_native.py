@@ -367,3 +367,33 @@ def test_ctrl_limits_must_be_ordered(controllers):
         native.exit()
     assert native.messages().endswith(": invalid controller set-up: tau2_ctrl_min = 3.0 must "
                                       "be below tau2_ctrl_max = 3.0"), native.messages()
+
+
+@pytest.mark.parametrize("robot", ["threerrr", "fivebar_vertical"])
+def test_native_and_pythonfmu_controllers_agree(robot, controllers, tmp_path):
+    """The two back-ends' <Model>Controller FMUs through fmpy, given the same measurements
+    along a 1 s closed loop (the Python plant driven by the pythonfmu controller) with full
+    gains and an integral: every output equal to 1e-10 at every communication point."""
+    from fmu_src.robot_build import build_python_robot_fmu
+
+    model = load_model(ROBOTS_DIR / f"{robot}.xml")
+    python_fmu = build_python_robot_fmu(ROBOTS_DIR / f"{robot}.xml", "controller", tmp_path)
+    g = gains(len(model.actuated), 100.0, 20.0, 10.0, coupling=5.0)
+    pair = [native_controller(fmu, g, RADIUS) for fmu in (python_fmu, controllers[robot])]
+    names = [v.name for v in interface.controller_variables(model) if v.causality == "output"]
+    controls = interface.actuator_names(model)
+    plant = PlanarDAE(model)
+    plant.initialise()
+    worst = 0.0
+    for _ in range(round(1.0 / H)):
+        q_a, qd_a = measured(model, plant)
+        for inst in pair:
+            set_measurements(inst, model, q_a, qd_a)
+        theirs, ours = (inst.get(*names) for inst in pair)
+        worst = max(worst, *(abs(a - b) for a, b in zip(theirs, ours, strict=True)))
+        plant.step(theirs[:len(controls)], H)
+        for inst in pair:
+            inst.step(H)
+    assert worst <= 1e-10, worst
+    for inst in pair:
+        inst.close()
