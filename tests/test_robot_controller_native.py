@@ -397,3 +397,23 @@ def test_native_and_pythonfmu_controllers_agree(robot, controllers, tmp_path):
     assert worst <= 1e-10, worst
     for inst in pair:
         inst.close()
+
+
+def test_a_step_whose_integral_needs_a_failing_error_is_discarded(controllers):
+    """With Ki != 0 doStep needs the error at the step's start: when that evaluation fails
+    the step is discarded (the master may retry) with the pythonfmu slave's two lines."""
+    model = load_model(ROBOTS_DIR / "threerrr.xml")
+    native = native_controller(controllers["threerrr"], gains(3, 1.5, 2.5, 1.0), RADIUS)
+    q_a, zero = [model.qpos0[k] for k in model.actuated], [0.0, 0.0, 0.0]
+    set_measurements(native, model, q_a, zero)
+    native.step(H)
+    set_measurements(native, model, [q_a[0] + math.pi, q_a[1], q_a[2]], zero)
+    with pytest.raises(Exception, match=r"fmi2DoStep failed with status 2 \(discard\)"):
+        native.fmu.doStep(currentCommunicationPoint=H, communicationStepSize=H)
+    first, second = native.messages().split("\n")
+    cause = first.split(": at t = 0.001 s: ", 1)[1]
+    assert cause.startswith("the passive coordinates cannot be reconstructed")
+    assert second.endswith(": doStep at t = 0.001 s: the integral needs the error: " + cause)
+    set_measurements(native, model, q_a, zero)  # the state stayed at the step's start
+    native.step(H)
+    native.close()

@@ -30,6 +30,7 @@
 
 /* the messages: fmu_src/robot/control.py's wording, behind "<instance>: at t = ... s: " */
 #define RC_MSG_AT "{s}: at t = {g6} s: {s}"
+#define RC_MSG_INTEGRAL "{s}: doStep at t = {g6} s: the integral needs the error: {s}"
 /* the slave's _configure, model.with_parameters, control.Circle and control.check_gains */
 #define RC_MSG_SETUP "{s}: invalid controller set-up: {s}"
 #define RC_MSG_NOT_FINITE "parameter {s} = {r} is not finite"
@@ -354,8 +355,9 @@ static int configure(ModelInstance *m, char *why) {
     return start_posture(m, why);
 }
 
-static fmi2Status ensure_configured(ModelInstance *m) {
-    char why[MESSAGE_CAPACITY], text[MESSAGE_CAPACITY];
+/* the set-up from the parameters when they changed; its failure logged, its cause in why */
+static fmi2Status configured(ModelInstance *m, char *why) {
+    char text[MESSAGE_CAPACITY];
     if (m->data.model.config_valid) return fmi2OK;
     if (!configure(m, why)) {
         format_message(text, sizeof text, RC_MSG_SETUP, m->name, why);
@@ -364,6 +366,11 @@ static fmi2Status ensure_configured(ModelInstance *m) {
     }
     m->data.model.config_valid = 1;
     return fmi2OK;
+}
+
+static fmi2Status ensure_configured(ModelInstance *m) {
+    char why[MESSAGE_CAPACITY];
+    return configured(m, why);
 }
 
 /* ------------------------------------------------------------------ one evaluation */
@@ -514,13 +521,16 @@ static int finite_measurements(const double *r, char *why) {
     return 1;
 }
 
-fmi2Status model_update_outputs(ModelInstance *m) {
+/* the outputs at the controller's time; on failure the cause (logged with the instance and
+ * the time) is also left in why */
+static fmi2Status evaluate(ModelInstance *m, char *why) {
     ModelData *c = &m->data.model;
     if (c->outputs_valid) return fmi2OK;
-    fmi2Status status = ensure_configured(m);
+    why[0] = '\0';
+    fmi2Status status = configured(m, why);
     if (status != fmi2OK) return status;
     double *r = m->data.real, t = c->time;
-    char why[MESSAGE_CAPACITY], text[MESSAGE_CAPACITY];
+    char text[MESSAGE_CAPACITY];
     ModelData saved = *c; /* a failed evaluation leaves the previous solutions as they were */
     double q[RC_NQ], qref[RC_NQ], qdref[RC_NQ], qddref[RC_NQ], e[RC_NT];
     int ok = reference(c, t, e, qref, qdref, qddref, why) && finite_measurements(r, why)
@@ -579,6 +589,11 @@ fmi2Status model_update_outputs(ModelInstance *m) {
     return fmi2OK;
 }
 
+fmi2Status model_update_outputs(ModelInstance *m) {
+    char why[MESSAGE_CAPACITY];
+    return evaluate(m, why);
+}
+
 /* ------------------------------------------------------------------ model callbacks */
 fmi2Status model_instantiate(ModelInstance *m) {
     (void)m;
@@ -625,7 +640,12 @@ fmi2Status model_do_step(ModelInstance *m, double current_time, double step_size
     if (c->integral_on) {
         /* z += h e(t_k), held while a control is clipped (conditional-integration
          * anti-windup); the outputs at t_k are the ones the control used */
-        if (model_update_outputs(m) != fmi2OK) return fmi2Discard;
+        char why[MESSAGE_CAPACITY], text[MESSAGE_CAPACITY];
+        if (evaluate(m, why) != fmi2OK) { /* the slave's fail_step, after _compute's log */
+            format_message(text, sizeof text, RC_MSG_INTEGRAL, m->name, c->time, why);
+            log_message(m, fmi2Error, text);
+            return fmi2Discard;
+        }
         if (!c->saturated)
             for (int i = 0; i < RC_NA; i++)
                 c->integral[i] = c->integral[i] + step_size * m->data.real[VR_ERROR[i]];
