@@ -417,3 +417,35 @@ def test_a_step_whose_integral_needs_a_failing_error_is_discarded(controllers):
     set_measurements(native, model, q_a, zero)  # the state stayed at the step's start
     native.step(H)
     native.close()
+
+
+def test_fmu_state_holds_the_solutions_and_the_integral(controllers):
+    """fmi2GetFMUstate/SetFMUstate (and their serialisation) carry the previous Newton
+    solutions, the fixed modes and the integral: a replay from a saved state gives the same
+    outputs bit for bit."""
+    model = load_model(ROBOTS_DIR / "threerrr.xml")
+    native = native_controller(controllers["threerrr"], gains(3, 100.0, 20.0, 10.0), RADIUS)
+    plant = PlanarDAE(model)
+    plant.initialise()
+    names = [v.name for v in interface.controller_variables(model) if v.causality == "output"]
+    inputs = []
+    for _ in range(20):  # a closed loop to record the measurements
+        inputs.append(measured(model, plant))
+        set_measurements(native, model, *inputs[-1])
+        plant.step(native.get(*names)[:3], H)
+        native.step(H)
+    saved = native.fmu.getFMUstate()
+    blob = native.fmu.serializeFMUstate(saved)
+    t_saved, later = native.time, []
+    for q_a, qd_a in inputs[:10]:  # measurements the saved solutions have not seen
+        set_measurements(native, model, q_a, qd_a)
+        later.append(native.get(*names))
+        native.step(H)
+    for state in (saved, native.fmu.deSerializeFMUstate(blob)):
+        native.fmu.setFMUstate(state)
+        native.time = t_saved
+        for (q_a, qd_a), expected in zip(inputs[:10], later, strict=True):
+            set_measurements(native, model, q_a, qd_a)
+            assert native.get(*names) == expected
+            native.step(H)
+    native.close()
