@@ -1,9 +1,10 @@
 """The native FMUs of a robot file: generated model, generated tables, C plant, packed FMU.
 
 `build_robot_native(model_path, kind, out_dir)` writes `<Model>Plant.fmu` (kind "plant")
-into out_dir, fmpy-validated and self-contained (its C sources inside, built with the same
-compiler flags as today's native FMUs). The variables are fmu_src/robot/interface.py's (the
-single source of truth for both back-ends); per robot the build generates
+into out_dir (`<Model>Controller.fmu`: kind "controller"), fmpy-validated and self-contained
+(its C sources inside, built with the same compiler flags as today's native FMUs). The
+variables are fmu_src/robot/interface.py's (the single source of truth for both back-ends);
+per robot the build generates
 
 - robot_model.c: the CasADi functions of fmu_src/robot/codegen.py (math.h only), which take
   the model parameters at run time, so every FMU parameter stays tunable;
@@ -32,11 +33,12 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from fmu_src import build as python_build
-from fmu_src.robot import codegen, interface
+from fmu_src.robot import codegen, codegen_control, interface
 from fmu_src.robot.model import RobotModel, load_model, parameters
 
 from . import build as native_build
 from . import description
+from .robot_controller_config import controller_config
 
 # the glue and its helpers; five_bar.h (with the generated five_bar_parameters.h) only for
 # step_check.c's py_max
@@ -147,6 +149,12 @@ KINDS: dict[str, RobotKind] = {
                        interface.plant_variables, codegen.plant_functions, plant_config,
                        "Plant (coordinate-partitioned DAE, Kutta-Merson 4(3)) of robot",
                        feedthrough=False),
+    # computed torque on the reduced model (fmu_src/robot/control.py, mirrored in C)
+    "controller": RobotKind("controller", ("robot_controller.c",), ("robot_controller.h",),
+                            "robot_controller.h", interface.controller_variables,
+                            codegen_control.control_functions, controller_config,
+                            "Computed-torque controller (paper eq. 8, reduced model) of robot",
+                            feedthrough=True),
 }
 
 
@@ -204,40 +212,17 @@ def model_description(model: RobotModel, kind: RobotKind, variables: list, ident
         ET.tostring(root, encoding="UTF-8", xml_declaration=True))
 
 
-# kinds whose native build lives in its own module: kind -> (module, its builder
-# `(model, out_dir) -> Path`, who writes it)
-DELEGATED = {"controller": ("fmu_src.native.robot_controller_build",
-                            "build_native_robot_controller", "helper robot-ctrl-native")}
-
-
-class MissingNativePart(RuntimeError):
-    """A native robot FMU kind whose builder is not present (one line naming it)."""
-
-
 def build_robot_native(model_path, kind: str, out_dir) -> Path:
     """Build the native `<Model>Plant.fmu` or `<Model>Controller.fmu` (kind "plant" or
     "controller") of the robot file into out_dir and return its path; fmpy validation must
     pass. Bad robot files raise RobotFileError."""
-    import importlib
-
     from fmpy import platform, sharedLibraryExtension
 
-    if kind not in KINDS and kind not in DELEGATED:
+    if kind not in KINDS:
         raise ValueError(f"robot FMU kind {kind!r}: the native back-end builds "
-                         f"{', '.join([*KINDS, *DELEGATED])}")
+                         f"{', '.join(KINDS)}")
     native_build.compiler_command()  # NoCompilerError before anything is built
     model = load_model(model_path)
-    if kind in DELEGATED:
-        module_name, function, who = DELEGATED[kind]
-        try:
-            module = importlib.import_module(module_name)
-        except ModuleNotFoundError as exc:
-            if exc.name != module_name:
-                raise
-            raise MissingNativePart(
-                f"the native robot {kind} ({module_name.replace('.', '/')}.py, {function}, "
-                f"from {who}) is not present yet; build it without --native") from None
-        return getattr(module, function)(model, Path(out_dir))
     row = KINDS[kind]
     variables = row.variables(model)
     identifier = interface.model_identifier(model, kind)
