@@ -19,11 +19,25 @@ import cvxpy as cp
 import numpy as np
 
 from .solving import Attempt, Timings, compile_problem, solve_at
-from .verify import A_OPEN, B_IN, closed_loop
+from .verify import A_OPEN, B_IN, closed_loop, error_system_matrices
 
-I4 = np.eye(4)
-# entries of Q coupling joint 1 (e1, e1') with joint 2 (e2, e2'): zero for diagonal gains
-CROSS_JOINT = [(0, 1), (0, 3), (1, 2), (2, 3)]
+
+def cross_joint(n: int) -> list[tuple[int, int]]:
+    """Entries (upper triangle) of Q coupling joint i (e_i, e_i') with joint j (e_j, e_j'),
+    i < j: zero for diagonal gains."""
+    out = []
+    for i in range(n):
+        for j in range(i + 1, n):
+            out += [(i, j), (i, n + j), (j, n + i), (n + i, n + j)]
+    return out
+
+
+def cross_joint_gain(n: int) -> list[tuple[int, int]]:
+    """Entries of Y = K Q (n x 2n) coupling actuator r with joint c != r."""
+    return [(r, k) for r in range(n) for c in range(n) if c != r for k in (c, n + c)]
+
+
+CROSS_JOINT = cross_joint(2)  # the five-bar's: [(0, 1), (0, 3), (1, 2), (2, 3)]
 
 
 @dataclass(frozen=True)
@@ -58,7 +72,7 @@ def input_lmis(q: cp.Expression, y: cp.Expression, gamma: cp.Expression,
     g = cp.reshape(gamma, (1, 1), order="C")
     n = q.shape[0] + 1
     return [cp.bmat([[g, y[k:k + 1, :]], [y[k:k + 1, :].T, q]]) >> margin * np.eye(n)
-            for k in range(2)]
+            for k in range(y.shape[0])]
 
 
 @dataclass
@@ -87,7 +101,8 @@ class LyapunovProblem:
             return v
         v["Q"] = 0.5 * (v["Q"] + v["Q"].T)
         k = np.linalg.solve(v["Q"], v["Y"].T).T  # K = Y Q^-1 (Q symmetric)
-        v["Kp"], v["Kv"] = -k[:, :2], -k[:, 2:]
+        n = k.shape[0]
+        v["Kp"], v["Kv"] = -k[:, :n], -k[:, n:]
         if self.diagonal:  # zero up to round-off by the structure of Q and Y: make it exact
             v["Kp"], v["Kv"] = np.diag(np.diag(v["Kp"])), np.diag(np.diag(v["Kv"]))
         v["input_bound"] = np.sqrt(max(float(v["gamma"]), 0.0))
@@ -96,24 +111,33 @@ class LyapunovProblem:
 
 def build_lyapunov(options: LyapunovOptions, initial_errors: np.ndarray,
                    u_max: float | None = None) -> LyapunovProblem:
-    """Synthesis: minimise the certified peak input for decay rate alpha (a Parameter)."""
+    """Synthesis: minimise the certified peak input for decay rate alpha (a Parameter).
+
+    The number of actuated joints n is that of the initial errors' rows [e; e'] (2n
+    entries each): 2 for the five-bar, len(model.actuated) for a robot file."""
     start = time.perf_counter()
-    q = cp.Variable((4, 4), symmetric=True, name="Q")
-    y = cp.Variable((2, 4), name="Y")
+    initial_errors = np.atleast_2d(np.asarray(initial_errors, dtype=float))
+    if initial_errors.shape[1] % 2:
+        raise ValueError(f"initial errors have {initial_errors.shape[1]} entries per row; "
+                         "give [e; e'] with 2 n entries (n actuated joints)")
+    n = initial_errors.shape[1] // 2
+    a_open, b_in = (A_OPEN, B_IN) if n == 2 else error_system_matrices(n)
+    q = cp.Variable((2 * n, 2 * n), symmetric=True, name="Q")
+    y = cp.Variable((n, 2 * n), name="Y")
     gamma = cp.Variable(nonneg=True, name="gamma")
     alpha = cp.Parameter(nonneg=True, name="alpha", value=0.0)
-    constraints = [q >> options.margin * I4]
-    constraints += decay_lmi(q, y, alpha, options.margin)
-    constraints += ellipsoid_lmis(q, np.asarray(initial_errors, dtype=float), options.margin)
+    constraints = [q >> options.margin * np.eye(2 * n)]
+    constraints += decay_lmi(q, y, alpha, options.margin, a_open, b_in)
+    constraints += ellipsoid_lmis(q, initial_errors, options.margin)
     constraints += input_lmis(q, y, gamma, options.margin)
     if u_max is not None:
         constraints.append(gamma <= u_max**2)
-    if options.diagonal:  # joint 1 and joint 2 decoupled in Q and in Y = K Q
-        constraints += [q[i, j] == 0 for i, j in CROSS_JOINT]
-        constraints += [y[0, 1] == 0, y[0, 3] == 0, y[1, 0] == 0, y[1, 2] == 0]
+    if options.diagonal:  # the joints decoupled in Q and in Y = K Q
+        constraints += [q[i, j] == 0 for i, j in cross_joint(n)]
+        constraints += [y[r, k] == 0 for r, k in cross_joint_gain(n)]
     problem = cp.Problem(cp.Minimize(gamma), constraints)
     result = LyapunovProblem(problem, {"Q": q, "Y": y, "gamma": gamma}, alpha,
-                             n_lmis=2 + len(initial_errors) + 2, diagonal=options.diagonal)
+                             n_lmis=2 + len(initial_errors) + n, diagonal=options.diagonal)
     result.timings.build += time.perf_counter() - start
     return result
 
@@ -122,10 +146,11 @@ def build_lyapunov_check(kp: np.ndarray, kv: np.ndarray,
                          options: LyapunovOptions) -> LyapunovProblem:
     """Gain check: is there P >= I with He(P A_cl) + 2 alpha P < 0 for these gains?"""
     start = time.perf_counter()
-    p = cp.Variable((4, 4), symmetric=True, name="P")
-    alpha = cp.Parameter(nonneg=True, name="alpha", value=0.0)
     a_cl = closed_loop(np.asarray(kp, dtype=float), np.asarray(kv, dtype=float))
-    constraints = [p >> I4, he(p @ a_cl) + 2 * alpha * p << -options.margin * I4]
+    eye = np.eye(a_cl.shape[0])  # 2 n
+    p = cp.Variable(a_cl.shape, symmetric=True, name="P")
+    alpha = cp.Parameter(nonneg=True, name="alpha", value=0.0)
+    constraints = [p >> eye, he(p @ a_cl) + 2 * alpha * p << -options.margin * eye]
     problem = cp.Problem(cp.Minimize(0), constraints)
     result = LyapunovProblem(problem, {"P": p}, alpha, fixed_gains=(kp, kv), n_lmis=2)
     result.timings.build += time.perf_counter() - start

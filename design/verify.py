@@ -24,8 +24,15 @@ from scipy.linalg import eigh, expm
 
 from .restrictions import N_ERROR, Restrictions, outside_bounds
 
-A_OPEN = np.block([[np.zeros((2, 2)), np.eye(2)], [np.zeros((2, 2)), np.zeros((2, 2))]])
-B_IN = np.vstack([np.zeros((2, 2)), np.eye(2)])
+
+
+def error_system_matrices(n: int) -> tuple[np.ndarray, np.ndarray]:
+    """(A, B) of x' = A x + B u for x = [e; e'], e'' = u with n actuated joints."""
+    a = np.block([[np.zeros((n, n)), np.eye(n)], [np.zeros((n, n)), np.zeros((n, n))]])
+    return a, np.vstack([np.zeros((n, n)), np.eye(n)])
+
+
+A_OPEN, B_IN = error_system_matrices(2)  # the five-bar's (two active joints)
 EIG_TOL = 1e-8  # eigenvalue round-off allowance, times (1 + alpha)
 N_INTERIOR = 400  # random interior points of the box (plus its corners)
 
@@ -79,8 +86,9 @@ class Verification:
 
 # ------------------------------------------------------------------------ building blocks
 def closed_loop(kp: np.ndarray, kv: np.ndarray) -> np.ndarray:
-    """A_cl = [[0, I], [-Kp, -Kv]] of e'' = u, u = -Kp e - Kv e' (eq. 16)."""
-    return np.block([[np.zeros((2, 2)), np.eye(2)], [-kp, -kv]])
+    """A_cl = [[0, I], [-Kp, -Kv]] of e'' = u, u = -Kp e - Kv e' (eq. 16); n x n gains."""
+    n = kp.shape[0]
+    return np.block([[np.zeros((n, n)), np.eye(n)], [-kp, -kv]])
 
 
 def he(x: np.ndarray) -> np.ndarray:
@@ -147,8 +155,9 @@ def check_simulation(v: Verification, kp: np.ndarray, kv: np.ndarray, p: np.ndar
     step = expm(a_cl * (times[1] - times[0]))
     kappa = np.sqrt(np.linalg.cond(p))
     worst_ratio, u_peak = 0.0, 0.0
+    n = kp.shape[0]
     for x0 in np.vstack([initial_errors, -initial_errors]):
-        x = np.empty((len(times), 4))
+        x = np.empty((len(times), 2 * n))
         x[0] = x0
         for k in range(1, len(times)):
             x[k] = step @ x[k - 1]
@@ -157,7 +166,7 @@ def check_simulation(v: Verification, kp: np.ndarray, kv: np.ndarray, p: np.ndar
             log_ratio = (np.log(np.linalg.norm(x, axis=1)) + alpha * times
                          - np.log(kappa * np.linalg.norm(x0)))
         worst_ratio = max(worst_ratio, float(np.exp(min(np.max(log_ratio), 700.0))))
-        u = -x[:, :2] @ kp.T - x[:, 2:] @ kv.T
+        u = -x[:, :n] @ kp.T - x[:, n:] @ kv.T
         u_peak = max(u_peak, float(np.max(np.abs(u))))
     v.add("simulated decay", worst_ratio <= 1.0 + 1e-9, worst_ratio,
           f"simulated |x(t)| reaches {worst_ratio:.4g} times the certified envelope "
@@ -309,6 +318,8 @@ def verify_lyapunov(values: dict[str, np.ndarray], alpha: float, status: str, ma
     """values: Kp, Kv and either Q, Y (synthesis, x' Q^-1 x) or P (gain check, x' P x)."""
     v = Verification(finsler=False)
     kp, kv = values["Kp"], values["Kv"]
+    n = kp.shape[0]  # actuated joints (2 for the five-bar; any n for a robot file)
+    a_open, b_in = error_system_matrices(n)
     a_cl = closed_loop(kp, kv)
     check_status(v, status)
     check_eigenvalues(v, kp, kv, alpha)
@@ -316,7 +327,7 @@ def verify_lyapunov(values: dict[str, np.ndarray], alpha: float, status: str, ma
         q, y = values["Q"], values["Y"]
         check_margin(v, "positivity Q > 0", lam_min(q), 0.5 * margin, "Q = P^-1 > 0")
         check_margin(v, "decay LMI He(A Q + B Y) + 2 alpha Q < 0",
-                     -lam_max(he(A_OPEN @ q + B_IN @ y) + 2.0 * alpha * q), 0.5 * margin,
+                     -lam_max(he(a_open @ q + b_in @ y) + 2.0 * alpha * q), 0.5 * margin,
                      "at the returned Q, Y")
         p = np.linalg.inv(q)
         ell = min(lam_min(np.block([[np.ones((1, 1)), x0[None, :]], [x0[:, None], q]]))
@@ -324,7 +335,7 @@ def verify_lyapunov(values: dict[str, np.ndarray], alpha: float, status: str, ma
         check_margin(v, "ellipsoid LMIs", ell, 0.5 * margin, "[[1, x0'], [x0, Q]] > 0")
         gamma = float(values["gamma"])
         inp = min(lam_min(np.block([[np.array([[gamma]]), y[k:k + 1]], [y[k:k + 1].T, q]]))
-                  for k in range(N_ERROR))
+                  for k in range(n))
         check_margin(v, "input LMIs", inp, 0.5 * margin, "[[gamma, e_k' Y], [Y' e_k, Q]] > 0")
         if u_max is not None:
             v.add("gamma <= u_max^2", gamma <= u_max**2, gamma,
