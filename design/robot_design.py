@@ -1,0 +1,298 @@
+"""Design the outer-loop gains of any robot file (issue 17): `design_robot(path, method)`.
+
+The controller of every robot is computed torque on the reduced model (paper eq. 8), so with
+the controller's model equal to the plant the actuated error obeys e'' = u, u = -Kp e - Kv e'
+(eq. 9), with n = len(model.actuated) joints: the five-bar's error system with n x n gains.
+The Lyapunov method (design/lyapunov.py) then certifies, for x = [e; e']:
+  - the decay rate alpha: V = x' Q^-1 x, V' <= -2 alpha V;
+  - that the start error x0 (the reference at t = 0 against the keyframe,
+    design/robot_reference.py) lies in the invariant ellipsoid {x' Q^-1 x <= 1};
+  - |u_k| <= sqrt(gamma) on that ellipsoid for every actuator k (minimised), and
+    sqrt(gamma) <= U when an input bound is asked or the motors have a ctrlrange.
+Torque limits: tau = M~ (q_a,ref'' - u) + V~ + G~ + F~ q_a', so |tau_k| <= T_k holds along
+the reference when |u_j| <= U_k = (T_k - max |tau_ref,k|) / max sum_j |M~_kj| (the maxima over
+one period of the reference, at zero error; T_k = gear_k min |ctrlrange_k|). That is a
+design rule, not a certificate: M~ is taken on the reference, not on the whole ellipsoid; the
+closed-loop simulation measures the torques (tests/test_robot_design.py).
+Every design is verified independently in numpy (design/verify.py's verify_lyapunov:
+eigenvalues, every LMI re-evaluated, the linear error system simulated from x0).
+
+Robust for robots (the uncertainty names being the robot's parameters): not here yet; what is
+left is listed in docs/design.md, "Design for any robot".
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from fmu_src.robot.errors import RobotError
+from fmu_src.robot.interface import model_identifier
+from fmu_src.robot.model import RobotModel, load_model
+from fmu_src.robot.reduction import reduced_dynamics
+
+from .errors import DesignRejected, FmuError, InfeasibleSpecification, SpecificationError
+from .lyapunov import LyapunovOptions, build_lyapunov
+from .robot_fmu_writer import check_robot_controller, write_robot_gains
+from .robot_reference import Circle, JointReference, start_error
+from .solving import Attempt
+from .verify import Verification, ellipsoid_peak_input, verify_lyapunov
+
+ROBOT_METHODS = ("lyapunov",)  # robust and theorem1 for robot files: docs/design.md
+N_REFERENCE_SAMPLES = 256  # points of one reference period for the torque rule (also
+# close enough in time for the inverse kinematics to follow by Newton)
+BISECTION_STEPS = 12  # for the best decay rate an infeasible request is told
+
+
+@dataclass(frozen=True)
+class RobotDesignOptions:
+    decay_rate: float = 1.5  # alpha [1/s]: V' <= -2 alpha V
+    max_input: float | None = None  # U [rad/s^2] per actuator; None: from the ctrlranges
+    torque_limits: bool = True  # derive U from the motors' ctrlrange (when they have one)
+    diagonal: bool = False  # decoupled Kp, Kv
+    margin: float = 1e-6  # strict LMIs as <= -margin I
+    solver: str = "CLARABEL"
+    circle: Circle | None = None  # None: the file's reference_circle or the contract default
+
+
+@dataclass
+class TorqueRule:
+    """U from the ctrlranges (module docstring), per actuator."""
+
+    limits: np.ndarray  # T_k [N m or N]
+    reference_peak: np.ndarray  # max over the period of |tau_ref,k|
+    mass_row_sum: np.ndarray  # max over the period of sum_j |M~_kj|
+    u_max: float
+
+    def record(self) -> dict:
+        return {"torque_limits": self.limits.tolist(),
+                "reference_peak_torque": self.reference_peak.tolist(),
+                "max_mass_row_sum": self.mass_row_sum.tolist(), "max_input": self.u_max}
+
+
+@dataclass
+class RobotDesignResult:
+    robot: str  # model name
+    path: str
+    actuators: tuple[str, ...]
+    joints: tuple[str, ...]  # the actuated joints, actuator order
+    Kp: np.ndarray  # noqa: N815 (the paper's names)
+    Kv: np.ndarray  # noqa: N815
+    Ki: np.ndarray  # noqa: N815 (zero: the Lyapunov method designs no integral action)
+    decay_rate: float
+    input_bound: float  # sqrt(gamma): certified max |u_k| on the invariant ellipsoid
+    max_input: float | None  # the bound asked (or derived from the torque limits)
+    start_error: np.ndarray  # x0 = [e(0); e'(0)]
+    circle: Circle
+    verification: Verification
+    values: dict[str, np.ndarray] = field(default_factory=dict)
+    torque_rule: TorqueRule | None = None
+
+    @property
+    def n(self) -> int:
+        return len(self.actuators)
+
+    def record(self) -> dict:
+        """The design record (resources/design.json of the controller FMU)."""
+        c = self.circle
+        return {
+            "robot": self.robot, "file": self.path, "method": "lyapunov",
+            "actuators": list(self.actuators), "joints": list(self.joints),
+            "Kp": self.Kp.tolist(), "Kv": self.Kv.tolist(), "Ki": self.Ki.tolist(),
+            "decay_rate": self.decay_rate, "input_bound": self.input_bound,
+            "max_input": self.max_input, "start_error": self.start_error.tolist(),
+            "reference_circle": [c.center_x, c.center_y, c.radius, c.rate, c.phase],
+            "torque_rule": None if self.torque_rule is None else self.torque_rule.record(),
+            "verification": {"passed": self.verification.passed,
+                             "min_margin": self.verification.min_margin,
+                             "checks": [{"name": k.name, "passed": k.passed, "value": k.value}
+                                        for k in self.verification.checks]},
+        }
+
+    def report(self) -> str:
+        """A short human-readable summary."""
+        lines = [f"robot {self.robot} ({self.path}): Lyapunov design for {self.n} actuated "
+                 f"joints ({', '.join(self.joints)})",
+                 f"  start error e(0) = {np.round(self.start_error[:self.n], 6).tolist()} rad, "
+                 f"e'(0) = {np.round(self.start_error[self.n:], 6).tolist()} rad/s",
+                 f"  certified decay rate {self.decay_rate:.6g} 1/s, max |u_k| on the "
+                 f"invariant ellipsoid {self.input_bound:.6g} rad/s^2"
+                 + ("" if self.max_input is None else f" (bound {self.max_input:.6g})")]
+        if self.torque_rule is not None:
+            t = self.torque_rule
+            lines.append(f"  torque limits {t.limits.tolist()}: reference needs "
+                         f"{np.round(t.reference_peak, 6).tolist()}, so U = {t.u_max:.6g}")
+        for name, g in (("Kp", self.Kp), ("Kv", self.Kv)):
+            lines.append(f"  {name} = {np.array2string(g, precision=6)}".replace("\n", " "))
+        verdict = "passed" if self.verification.passed else "FAILED"
+        lines.append(f"  independent verification: {verdict} "
+                     f"(min margin {self.verification.min_margin:.3g})")
+        return "\n".join(lines)
+
+
+# ---------------------------------------------------------------------- inputs
+def _load(robot_xml) -> RobotModel:
+    path = Path(robot_xml)
+    if not path.is_file():
+        raise SpecificationError(f"robot file {path} does not exist or is not a file; give an "
+                                 "MJCF file (e.g. fmu_src/robots/fivebar.xml)")
+    try:
+        return load_model(path)
+    except RobotError as exc:  # one line naming file, element and line
+        raise SpecificationError(f"robot file: {exc}") from None
+
+
+def _check_options(model: RobotModel, options: RobotDesignOptions) -> None:
+    if not (math.isfinite(options.decay_rate) and options.decay_rate >= 0.0):
+        raise SpecificationError(f"decay rate = {options.decay_rate} must be a finite number "
+                                 ">= 0 [1/s]")
+    if options.max_input is not None and not (math.isfinite(options.max_input)
+                                              and options.max_input > 0.0):
+        raise SpecificationError(f"max input = {options.max_input} must be a positive finite "
+                                 "number [rad/s^2]")
+    if not (math.isfinite(options.margin) and options.margin > 0.0):
+        raise SpecificationError(f"margin = {options.margin} must be positive")
+    if len(model.actuated) < 1:
+        raise SpecificationError(f"robot {model.name} has no actuators to design gains for")
+
+
+def torque_rule(model: RobotModel, reference: JointReference) -> TorqueRule | None:
+    """U from the motors' ctrlranges over one period of the reference (module docstring);
+    None when no motor has a ctrlrange. SpecificationError when the reference alone needs
+    more torque than a limit."""
+    limited = [a.ctrlrange is not None for a in model.actuators]
+    if not any(limited):
+        return None
+    inf = math.inf
+    limits = np.array([abs(a.gear) * min(abs(a.ctrlrange[0]), abs(a.ctrlrange[1]))
+                       if a.ctrlrange is not None else inf for a in model.actuators])
+    rate = abs(reference.circle.rate)
+    period = 2.0 * math.pi / rate if rate > 0.0 else 1.0
+    act = list(model.actuated)
+    peak = np.zeros(len(act))
+    rows = np.zeros(len(act))
+    for t in np.linspace(0.0, period, N_REFERENCE_SAMPLES + 1):
+        q, qd, qdd = reference(float(t))
+        red = reduced_dynamics(model, q, qd[act])
+        tau = red.M @ qdd[act] + red.V + red.G + red.F @ qd[act]
+        peak = np.maximum(peak, np.abs(tau))
+        rows = np.maximum(rows, np.abs(red.M).sum(axis=1))
+    spare = limits - peak
+    short = [k for k in range(len(act)) if spare[k] <= 0.0]
+    if short:
+        k = short[0]
+        raise SpecificationError(
+            f"robot {model.name}: the reference alone needs |{model.actuators[k].name}| up to "
+            f"{peak[k]:.4g}, above its limit {limits[k]:.4g} (gear x ctrlrange); give a "
+            "slower or smaller reference circle or a wider ctrlrange")
+    return TorqueRule(limits, peak, rows, float(np.min(spare / rows)))
+
+
+# ---------------------------------------------------------------------- solving
+def _solve_verified(model: RobotModel, options: RobotDesignOptions, x0: np.ndarray,
+                    u_max: float | None, alpha: float) -> tuple[Attempt, Verification | None]:
+    problem = build_lyapunov(LyapunovOptions(options.diagonal, options.margin), x0[None, :],
+                             u_max)
+    problem.compile(options.solver)
+    attempt = problem.solve(alpha)
+    if not attempt.feasible:
+        return attempt, None
+    return attempt, verify_lyapunov(attempt.values, alpha, attempt.status, options.margin,
+                                    x0[None, :], u_max)
+
+
+def _best_decay_rate(model, options, x0, u_max, hi: float) -> float | None:
+    """Largest verified decay rate below hi (bisection), for the infeasible message."""
+    problem = build_lyapunov(LyapunovOptions(options.diagonal, options.margin), x0[None, :],
+                             u_max)
+    problem.compile(options.solver)
+    lo, best = 0.0, None
+    for _ in range(BISECTION_STEPS):
+        mid = 0.5 * (lo + hi)
+        a = problem.solve(mid)
+        ok = a.feasible and verify_lyapunov(a.values, mid, a.status, options.margin,
+                                            x0[None, :], u_max).passed
+        if ok:
+            lo, best = mid, mid
+        else:
+            hi = mid
+    return best
+
+
+def design_robot(robot_xml, method: str = "lyapunov",
+                 options: RobotDesignOptions | None = None,
+                 controller=None) -> RobotDesignResult:
+    """Gains Kp, Kv (n x n, actuator order; Ki = 0) for the robot in `robot_xml`, verified;
+    with `controller` (the robot's `<Model>Controller.fmu`) checked before solving and the
+    gains and the record written into it after the verification (design/robot_fmu_writer.py).
+
+    Raises SpecificationError (bad file, a method not available for robots, bad options, an
+    unreachable reference, a torque limit the reference already exceeds),
+    InfeasibleSpecification (no certificate at the asked decay rate; names the best one found)
+    or DesignRejected (the independent verification failed): all DesignErrors, the CLI's
+    exit 2 (3 for DesignRejected)."""
+    options = options or RobotDesignOptions()
+    if method not in ROBOT_METHODS:
+        raise SpecificationError(
+            f"--method {method} is not available for a robot file (--robot); use "
+            f"{' or '.join(ROBOT_METHODS)} (docs/design.md, 'Design for any robot')")
+    model = _load(robot_xml)
+    _check_options(model, options)
+    if controller is not None:
+        _check_controller(model, Path(controller))
+    try:
+        reference = JointReference(model, options.circle)
+        x0 = start_error(model, reference.circle)
+        rule = torque_rule(model, reference) if (options.torque_limits
+                                                  and options.max_input is None) else None
+    except RobotError as exc:
+        raise SpecificationError(f"robot {model.name}: the reference cannot be followed: "
+                                 f"{exc}") from None
+    u_max = options.max_input if rule is None else rule.u_max
+    alpha = float(options.decay_rate)
+    attempt, verification = _solve_verified(model, options, x0, u_max, alpha)
+    if verification is None:
+        detail = (f"start error {np.round(x0, 4).tolist()}" + (
+            "" if u_max is None else f", max input {u_max:.4g} rad/s^2"))
+        raise InfeasibleSpecification("decay rate", alpha,
+                                      _best_decay_rate(model, options, x0, u_max, alpha),
+                                      detail)
+    if not verification.passed:
+        raise DesignRejected(f"robot {model.name}: the design at decay rate {alpha:g} failed "
+                             f"the independent verification: {verification.explanation()}")
+    v = attempt.values
+    kp, kv = v["Kp"], v["Kv"]
+    n = len(model.actuated)
+    result = RobotDesignResult(
+        robot=model.name, path=str(model.path),
+        actuators=tuple(a.name for a in model.actuators),
+        joints=tuple(model.joints[k].name for k in model.actuated),
+        Kp=kp, Kv=kv, Ki=np.zeros((n, n)), decay_rate=alpha,
+        input_bound=float(v["input_bound"]), max_input=u_max, start_error=x0,
+        circle=reference.circle, verification=verification, values=v, torque_rule=rule)
+    if controller is not None:
+        write_robot_gains(controller, result.Kp, result.Kv, result.Ki, result.record())
+    return result
+
+
+def _check_controller(model: RobotModel, fmu: Path) -> None:
+    """The controller FMU must be this robot's (model name and gain size) and writable."""
+    from .fmu_writer import _read_model_description
+
+    _, root = _read_model_description(fmu)
+    expected = model_identifier(model, "controller")
+    name = root.get("modelName")
+    if name is not None and name != expected:
+        raise FmuError(f"{fmu} is the controller of model {name}, not of robot {model.name} "
+                       f"({expected}); pass the controller built from {model.path} "
+                       f"(`fivebar build --robot {model.path}`)")
+    check_robot_controller(fmu, len(model.actuated))
+
+
+def peak_input_on_ellipsoid(result: RobotDesignResult) -> float:
+    """max |u_k| on the smallest level set of x' Q^-1 x holding x0 (<= input_bound)."""
+    return ellipsoid_peak_input(result.Kp, result.Kv, np.linalg.inv(result.values["Q"]),
+                                result.start_error[None, :])
