@@ -34,15 +34,20 @@ class LoopResult:
 
 def simulate(model: RobotModel, kp: np.ndarray, kv: np.ndarray, t_end: float,
              step: float = 1e-3, circle: Circle | None = None,
-             tolerance: float = 1e-10) -> LoopResult:
-    """Run the closed loop from the keyframe for t_end seconds."""
+             tolerance: float = 1e-10, on_reference: bool = False) -> LoopResult:
+    """Run the closed loop from the keyframe (on_reference: from the reference's state at
+    t = 0, so that the error is what the hold alone leaves) for t_end seconds."""
     kp = np.asarray(kp, dtype=float).tolist()
     kv = np.asarray(kv, dtype=float).tolist()
     na = len(model.actuated)
     ki, z = [[0.0] * na for _ in range(na)], [0.0] * na
     reference = JointReference(model, circle)
     plant = PlanarDAE(model, tolerance=tolerance)
-    start = plant.initialise()
+    if on_reference:
+        q0, qd0, _ = JointReference(model, reference.circle)(0.0)
+        start = plant.initialise(q0, qd0)
+    else:
+        start = plant.initialise()
     act = list(model.actuated)
     lo, hi = ctrl_limits(model)
     q_start = start.q

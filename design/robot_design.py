@@ -45,6 +45,9 @@ ROBOT_METHODS = ("lyapunov",)  # robust and theorem1 for robot files: docs/desig
 N_REFERENCE_SAMPLES = 256  # points of one reference period for the torque rule (also
 # close enough in time for the inverse kinematics to follow by Newton)
 BISECTION_STEPS = 12  # for the best decay rate an infeasible request is told
+DECAY_LADDER = 1.25  # the decay rate's factor while the hold floor is above max_error
+MAX_DECAY_RATE = 30.0  # 1/s; above ~40 the solver's certificates start failing the check
+DEFAULT_MAX_ERROR = 5e-5  # rad: half the acceptance's 1e-4 (max |e| from 10 s, 1 ms steps)
 
 
 @dataclass(frozen=True)
@@ -56,6 +59,8 @@ class RobotDesignOptions:
     margin: float = 1e-6  # strict LMIs as <= -margin I
     solver: str = "CLARABEL"
     circle: Circle | None = None  # None: the file's reference_circle or the contract default
+    step: float = 1e-3  # the run's communication step [s]: the controller's hold
+    max_error: float | None = DEFAULT_MAX_ERROR  # bound on the predicted hold floor [rad]
 
 
 @dataclass
@@ -90,6 +95,10 @@ class RobotDesignResult:
     verification: Verification
     values: dict[str, np.ndarray] = field(default_factory=dict)
     torque_rule: TorqueRule | None = None
+    requested_decay_rate: float = math.nan
+    step: float = 1e-3
+    predicted_floor: float = math.nan  # hold_floor of the gains at `step`
+    max_error: float | None = None
 
     @property
     def n(self) -> int:
@@ -102,7 +111,9 @@ class RobotDesignResult:
             "robot": self.robot, "file": self.path, "method": "lyapunov",
             "actuators": list(self.actuators), "joints": list(self.joints),
             "Kp": self.Kp.tolist(), "Kv": self.Kv.tolist(), "Ki": self.Ki.tolist(),
-            "decay_rate": self.decay_rate, "input_bound": self.input_bound,
+            "decay_rate": self.decay_rate, "requested_decay_rate": self.requested_decay_rate,
+            "communication_step": self.step, "predicted_hold_floor": self.predicted_floor,
+            "max_error": self.max_error, "input_bound": self.input_bound,
             "max_input": self.max_input, "start_error": self.start_error.tolist(),
             "reference_circle": [c.center_x, c.center_y, c.radius, c.rate, c.phase],
             "torque_rule": None if self.torque_rule is None else self.torque_rule.record(),
@@ -121,6 +132,13 @@ class RobotDesignResult:
                  f"  certified decay rate {self.decay_rate:.6g} 1/s, max |u_k| on the "
                  f"invariant ellipsoid {self.input_bound:.6g} rad/s^2"
                  + ("" if self.max_input is None else f" (bound {self.max_input:.6g})")]
+        if self.decay_rate != self.requested_decay_rate:
+            lines.append(f"  decay rate raised from {self.requested_decay_rate:.6g} so that the "
+                         f"predicted hold floor ({self.step:g} s steps) "
+                         f"{self.predicted_floor:.3g} rad <= {self.max_error:.3g}")
+        else:
+            lines.append(f"  predicted hold floor ({self.step:g} s steps) "
+                         f"{self.predicted_floor:.3g} rad")
         if self.torque_rule is not None:
             t = self.torque_rule
             lines.append(f"  torque limits {t.limits.tolist()}: reference needs "
@@ -153,35 +171,55 @@ def _check_options(model: RobotModel, options: RobotDesignOptions) -> None:
                                               and options.max_input > 0.0):
         raise SpecificationError(f"max input = {options.max_input} must be a positive finite "
                                  "number [rad/s^2]")
+    if not (math.isfinite(options.step) and options.step > 0.0):
+        raise SpecificationError(f"communication step = {options.step} must be positive [s]")
+    if options.max_error is not None and not (math.isfinite(options.max_error)
+                                              and options.max_error > 0.0):
+        raise SpecificationError(f"max error = {options.max_error} must be a positive finite "
+                                 "number [rad], or None")
     if not (math.isfinite(options.margin) and options.margin > 0.0):
         raise SpecificationError(f"margin = {options.margin} must be positive")
     if len(model.actuated) < 1:
         raise SpecificationError(f"robot {model.name} has no actuators to design gains for")
 
 
-def torque_rule(model: RobotModel, reference: JointReference) -> TorqueRule | None:
-    """U from the motors' ctrlranges over one period of the reference (module docstring);
-    None when no motor has a ctrlrange. SpecificationError when the reference alone needs
-    more torque than a limit."""
-    limited = [a.ctrlrange is not None for a in model.actuators]
-    if not any(limited):
-        return None
-    inf = math.inf
-    limits = np.array([abs(a.gear) * min(abs(a.ctrlrange[0]), abs(a.ctrlrange[1]))
-                       if a.ctrlrange is not None else inf for a in model.actuators])
+@dataclass
+class ReferenceProfile:
+    """The reference's joint forces and reduced mass matrix over one period (at zero
+    error): tau_ref = M~ q_a,ref'' + V~ + G~ + F~ q_a,ref'."""
+
+    times: np.ndarray  # (N,) [s], N samples of one period (the last one excluded)
+    period: float
+    tau: np.ndarray  # (N, n)
+    mass: np.ndarray  # (N, n, n)
+
+
+def reference_profile(model: RobotModel, reference: JointReference) -> ReferenceProfile:
     rate = abs(reference.circle.rate)
     period = 2.0 * math.pi / rate if rate > 0.0 else 1.0
     act = list(model.actuated)
-    peak = np.zeros(len(act))
-    rows = np.zeros(len(act))
-    for t in np.linspace(0.0, period, N_REFERENCE_SAMPLES + 1):
+    times = np.linspace(0.0, period, N_REFERENCE_SAMPLES + 1)[:-1]
+    tau, mass = [], []
+    for t in times:
         q, qd, qdd = reference(float(t))
         red = reduced_dynamics(model, q, qd[act])
-        tau = red.M @ qdd[act] + red.V + red.G + red.F @ qd[act]
-        peak = np.maximum(peak, np.abs(tau))
-        rows = np.maximum(rows, np.abs(red.M).sum(axis=1))
+        tau.append(red.M @ qdd[act] + red.V + red.G + red.F @ qd[act])
+        mass.append(red.M)
+    return ReferenceProfile(times, period, np.array(tau), np.array(mass))
+
+
+def torque_rule(model: RobotModel, profile: ReferenceProfile) -> TorqueRule | None:
+    """U from the motors' ctrlranges over one period of the reference (module docstring);
+    None when no motor has a ctrlrange. SpecificationError when the reference alone needs
+    more torque than a limit."""
+    if not any(a.ctrlrange is not None for a in model.actuators):
+        return None
+    limits = np.array([abs(a.gear) * min(abs(a.ctrlrange[0]), abs(a.ctrlrange[1]))
+                       if a.ctrlrange is not None else math.inf for a in model.actuators])
+    peak = np.max(np.abs(profile.tau), axis=0)
+    rows = np.max(np.abs(profile.mass).sum(axis=2), axis=0)
     spare = limits - peak
-    short = [k for k in range(len(act)) if spare[k] <= 0.0]
+    short = [k for k in range(len(limits)) if spare[k] <= 0.0]
     if short:
         k = short[0]
         raise SpecificationError(
@@ -189,6 +227,22 @@ def torque_rule(model: RobotModel, reference: JointReference) -> TorqueRule | No
             f"{peak[k]:.4g}, above its limit {limits[k]:.4g} (gear x ctrlrange); give a "
             "slower or smaller reference circle or a wider ctrlrange")
     return TorqueRule(limits, peak, rows, float(np.min(spare / rows)))
+
+
+def hold_disturbance(profile: ReferenceProfile, step: float) -> np.ndarray:
+    """w(t) = (h/2) M~^-1 tau_ref'(t) (N, n): the mean acceleration error that holding the
+    computed torque over a communication step h puts on e'' = u (the torque is right at the
+    step's start and lags the reference's by tau_ref' (t - t_k) over it); tau_ref' by
+    periodic central differences over the samples."""
+    dt = profile.times[1] - profile.times[0]
+    dtau = (np.roll(profile.tau, -1, axis=0) - np.roll(profile.tau, 1, axis=0)) / (2 * dt)
+    return 0.5 * step * np.linalg.solve(profile.mass, dtau[:, :, None])[:, :, 0]
+
+
+def hold_floor(kp: np.ndarray, w: np.ndarray) -> float:
+    """max_t |Kp^-1 w(t)|_inf: the quasi-static error e'' + Kv e' + Kp e = -w settles to, w
+    varying slowly against the closed loop (the circle's rate against the decay rate)."""
+    return float(np.max(np.abs(np.linalg.solve(kp, w.T))))
 
 
 # ---------------------------------------------------------------------- solving
@@ -229,11 +283,14 @@ def design_robot(robot_xml, method: str = "lyapunov",
     with `controller` (the robot's `<Model>Controller.fmu`) checked before solving and the
     gains and the record written into it after the verification (design/robot_fmu_writer.py).
 
+    The decay rate is options.decay_rate, raised by factors of 1.25 (up to MAX_DECAY_RATE)
+    until the predicted hold floor (hold_floor) is <= options.max_error, when given.
+
     Raises SpecificationError (bad file, a method not available for robots, bad options, an
     unreachable reference, a torque limit the reference already exceeds),
-    InfeasibleSpecification (no certificate at the asked decay rate; names the best one found)
-    or DesignRejected (the independent verification failed): all DesignErrors, the CLI's
-    exit 2 (3 for DesignRejected)."""
+    InfeasibleSpecification (no certificate at the asked decay rate, or no decay rate meets
+    max_error; names the best value found) or DesignRejected (the independent verification
+    failed): all DesignErrors, the CLI's exit 2 (3 for DesignRejected)."""
     options = options or RobotDesignOptions()
     if method not in ROBOT_METHODS:
         raise SpecificationError(
@@ -246,33 +303,56 @@ def design_robot(robot_xml, method: str = "lyapunov",
     try:
         reference = JointReference(model, options.circle)
         x0 = start_error(model, reference.circle)
-        rule = torque_rule(model, reference) if (options.torque_limits
-                                                  and options.max_input is None) else None
+        profile = reference_profile(model, reference)
     except RobotError as exc:
         raise SpecificationError(f"robot {model.name}: the reference cannot be followed: "
                                  f"{exc}") from None
+    rule = torque_rule(model, profile) if (options.torque_limits
+                                           and options.max_input is None) else None
     u_max = options.max_input if rule is None else rule.u_max
+    w = hold_disturbance(profile, options.step)
     alpha = float(options.decay_rate)
-    attempt, verification = _solve_verified(model, options, x0, u_max, alpha)
-    if verification is None:
-        detail = (f"start error {np.round(x0, 4).tolist()}" + (
-            "" if u_max is None else f", max input {u_max:.4g} rad/s^2"))
-        raise InfeasibleSpecification("decay rate", alpha,
-                                      _best_decay_rate(model, options, x0, u_max, alpha),
-                                      detail)
-    if not verification.passed:
-        raise DesignRejected(f"robot {model.name}: the design at decay rate {alpha:g} failed "
-                             f"the independent verification: {verification.explanation()}")
+    best_floor = math.inf
+    while True:
+        attempt, verification = _solve_verified(model, options, x0, u_max, alpha)
+        if verification is None:
+            detail = (f"start error {np.round(x0, 4).tolist()}" + (
+                "" if u_max is None else f", max input {u_max:.4g} rad/s^2"))
+            if alpha == options.decay_rate:
+                raise InfeasibleSpecification(
+                    "decay rate", alpha, _best_decay_rate(model, options, x0, u_max, alpha),
+                    detail)
+            raise InfeasibleSpecification(
+                "max error", options.max_error, best_floor,
+                f"the predicted hold floor at {options.step:g} s steps; decay rate {alpha:g} "
+                f"is infeasible with {detail}: allow a larger error, a larger input or a "
+                "shorter communication step", best_is="smallest")
+        if not verification.passed:
+            raise DesignRejected(f"robot {model.name}: the design at decay rate {alpha:g} "
+                                 "failed the independent verification: "
+                                 f"{verification.explanation()}")
+        floor = hold_floor(attempt.values["Kp"], w)
+        best_floor = min(best_floor, floor)
+        if options.max_error is None or floor <= options.max_error:
+            break
+        if alpha * DECAY_LADDER > MAX_DECAY_RATE:
+            raise InfeasibleSpecification(
+                "max error", options.max_error, best_floor,
+                f"the predicted hold floor at {options.step:g} s steps, up to decay rate "
+                f"{alpha:g}; allow a larger error or take a shorter communication step",
+                best_is="smallest")
+        alpha = max(alpha, 0.1) * DECAY_LADDER
     v = attempt.values
-    kp, kv = v["Kp"], v["Kv"]
     n = len(model.actuated)
     result = RobotDesignResult(
         robot=model.name, path=str(model.path),
         actuators=tuple(a.name for a in model.actuators),
         joints=tuple(model.joints[k].name for k in model.actuated),
-        Kp=kp, Kv=kv, Ki=np.zeros((n, n)), decay_rate=alpha,
+        Kp=v["Kp"], Kv=v["Kv"], Ki=np.zeros((n, n)), decay_rate=alpha,
         input_bound=float(v["input_bound"]), max_input=u_max, start_error=x0,
-        circle=reference.circle, verification=verification, values=v, torque_rule=rule)
+        circle=reference.circle, verification=verification, values=v, torque_rule=rule,
+        requested_decay_rate=float(options.decay_rate), step=options.step,
+        predicted_floor=floor, max_error=options.max_error)
     if controller is not None:
         write_robot_gains(controller, result.Kp, result.Kv, result.Ki, result.record())
     return result

@@ -25,7 +25,6 @@ from scipy.linalg import eigh, expm
 from .restrictions import N_ERROR, Restrictions, outside_bounds
 
 
-
 def error_system_matrices(n: int) -> tuple[np.ndarray, np.ndarray]:
     """(A, B) of x' = A x + B u for x = [e; e'], e'' = u with n actuated joints."""
     a = np.block([[np.zeros((n, n)), np.eye(n)], [np.zeros((n, n)), np.zeros((n, n))]])

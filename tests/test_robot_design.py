@@ -5,7 +5,7 @@ rebuilt from the returned Q, Y; the ellipsoid and the input bound by sampling it
 and the designed gains close the loop on the generic model (fmu_src/robot PlanarDAE under the
 controller's law, fmu_src/robot/control.py, in-process). The 20 s figure of the acceptance
 (max |e| from 10 s <= 1e-4 rad) is `benchmarks/robot_design_loop.py`'s (docs/design.md);
-here a 6 s run is held to the certificate's envelope.
+here a 3 s run is held to the certificate's envelope and the hold floor to its prediction.
 """
 
 from __future__ import annotations
@@ -137,17 +137,17 @@ def test_torque_limits_come_from_ctrlrange(designs):
 
 @pytest.mark.parametrize("name", NAMES)
 def test_closed_loop_with_designed_gains_stays_in_the_certificate(designs, name):
-    """6 s of the nonlinear closed loop (1 ms steps) on the generic model: |x(t)| within the
-    certificate's envelope sqrt(cond P) e^(-alpha t) |x0| (plus the zero-order hold's 2e-5),
-    max |e| on [5, 6] s <= 1e-3 rad, inputs within ctrlrange, the closure at round-off."""
+    """3 s of the nonlinear closed loop (1 ms steps) on the generic model from the keyframe:
+    |x(t)| within the certificate's envelope sqrt(cond P) e^(-alpha t) |x0| plus twice the
+    predicted hold floor, inputs within ctrlrange, the closure at round-off."""
     r = designs[name]
     model = load_model(ROBOTS / f"{name}.xml")
-    run = simulate(model, r.Kp, r.Kv, 6.0, circle=r.circle)
+    run = simulate(model, r.Kp, r.Kv, 3.0, circle=r.circle)
     p = np.linalg.inv(r.values["Q"])
     envelope = np.sqrt(np.linalg.cond(p)) * np.exp(-r.decay_rate * run.times) \
         * np.linalg.norm(r.start_error)
-    assert np.all(np.linalg.norm(run.errors, axis=1) <= envelope + 2e-5)
-    assert run.max_error_after(5.0) <= 1e-3
+    slack = 2.0 * np.sqrt(r.n) * r.predicted_floor
+    assert np.all(np.linalg.norm(run.errors, axis=1) <= envelope + slack)
     np.testing.assert_allclose(run.errors[0], r.start_error[:r.n], atol=1e-12)
     assert run.max_closure <= 1e-12
     for k, a in enumerate(model.actuators):
@@ -155,6 +155,20 @@ def test_closed_loop_with_designed_gains_stays_in_the_certificate(designs, name)
             assert np.all(run.inputs[:, k] >= a.ctrlrange[0])
             assert np.all(run.inputs[:, k] <= a.ctrlrange[1])
     assert run.saturated_steps == 0
+
+
+def test_the_hold_floor_is_predicted_and_kept_below_max_error(designs):
+    """The vertical five-bar (gravity, a payload: its torque varies most) needs a higher decay
+    rate than 1.5 for the 1 ms hold's floor to stay below 5e-5 rad; started on the reference
+    (no transient), the measured error over [1, 2.5] s is the predicted floor to +-40 %."""
+    r = designs["fivebar_vertical"]
+    assert r.requested_decay_rate == 1.5 < r.decay_rate
+    assert r.predicted_floor <= 5e-5
+    assert designs["fivebar"].decay_rate == 1.5  # its floor (1.6e-5) is already below
+    model = load_model(ROBOTS / "fivebar_vertical.xml")
+    run = simulate(model, r.Kp, r.Kv, 2.5, circle=r.circle, on_reference=True)
+    measured = run.max_error_after(1.0)
+    assert 0.6 * r.predicted_floor <= measured <= 1.4 * r.predicted_floor
 
 
 # ---------------------------------------------------------------------- the controller FMU
@@ -257,7 +271,8 @@ def test_a_torque_limit_below_the_reference_is_refused(tmp_path):
 
 
 def test_an_infeasible_decay_rate_names_the_best_verified_one():
-    options = RobotDesignOptions(decay_rate=20.0, max_input=2.0, circle=PAPER_CIRCLE)
+    options = RobotDesignOptions(decay_rate=20.0, max_input=2.0, circle=PAPER_CIRCLE,
+                                 max_error=None)
     with pytest.raises(InfeasibleSpecification) as info:
         design_robot(ROBOTS / "fivebar.xml", "lyapunov", options)
     best = info.value.best
