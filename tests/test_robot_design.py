@@ -27,6 +27,7 @@ from design.errors import (
 from design.robot_closed_loop import simulate
 from design.robot_design import RobotDesignOptions, design_robot
 from design.robot_fmu_writer import read_robot_gains, write_robot_gains
+from design.robot_mismatch import RobotParameterBox, mismatch_at, mismatch_bounds
 from design.robot_reference import Circle, default_circle
 from fmu_src.robot import interface
 from fmu_src.robot.model import load_model
@@ -280,3 +281,52 @@ def test_an_infeasible_decay_rate_names_the_best_verified_one():
     ok = design_robot(ROBOTS / "fivebar.xml", "lyapunov", replace(options, decay_rate=best))
     assert ok.verification.passed and ok.input_bound <= 2.0 * (1 + 1e-9)
     assert isinstance(info.value, DesignError)
+
+
+# ---------------------------------------------------------------------- robust: the mismatch
+def test_fivebar_file_mismatch_is_the_hand_written_five_bars():
+    """The robot path's bounds of Delta = I - M^-1 M^ and |w| for link12.mass, link22.mass
+    ±20 % are the hand-written five-bar's (design/uncertainty.py, m12, m22 ±20 %): both grids
+    reach the same extremes."""
+    from design.config import DesignConfig
+    from design.uncertainty import ParameterBox, mismatch_polytope
+
+    model = load_model(ROBOTS / "fivebar.xml")
+    mine = mismatch_bounds(model, RobotParameterBox((("link12.mass", 0.2),
+                                                     ("link22.mass", 0.2))), PAPER_CIRCLE)
+    config = DesignConfig()
+    theirs = mismatch_polytope(config.params, config.reference,
+                               ParameterBox((("m12", 0.2), ("m22", 0.2))))
+    np.testing.assert_allclose(mine.grid_delta_bounds, theirs.grid_delta_bounds, rtol=1e-6,
+                               atol=1e-12)
+    assert mine.grid_wbar == pytest.approx(theirs.grid_wbar, rel=1e-6)
+    assert mine.n_vertices == 16
+
+
+def test_gravity_uncertainty_is_a_pure_disturbance():
+    """gravity_y 10 % off leaves M~ alone (Delta = 0) and puts w = M~^-1 (G~ - G~^) =
+    0.1 M~^-1 G~^ on e'' (the hanging payload's weight)."""
+    from fmu_src.robot.reduction import reduced_dynamics
+
+    model = load_model(ROBOTS / "fivebar_vertical.xml")
+    plant = RobotParameterBox((("gravity_y", 0.1),)).plant(model, np.array([0.1]))
+    assert plant.gravity[1] == pytest.approx(1.1 * model.gravity[1])
+    q = np.array(model.qpos0)
+    act, pas = list(model.actuated), list(model.passive)
+    qd_a, qdd = np.array([0.3, -0.2]), np.array([1.0, 2.0])
+    delta, w = mismatch_at(model, plant, q[act], qd_a, qdd, q[pas])
+    from fmu_src.robot.reduction import newton_closure
+
+    red = reduced_dynamics(model, newton_closure(model, q[act], q[pas])[0], qd_a)
+    np.testing.assert_allclose(delta, 0.0, atol=1e-14)
+    np.testing.assert_allclose(w, 0.1 * np.linalg.solve(red.M, red.G), rtol=1e-10)
+
+
+def test_uncertainty_names_are_the_robots_parameters():
+    model = load_model(ROBOTS / "fivebar_vertical.xml")
+    for box, text in (((("m12", 0.2),), "has no such parameter"),
+                      ((("payload.mass", 1.5),), "fraction in"),
+                      ((("link11.com_y", 0.2),), "is 0 in the nominal model"),
+                      ((("payload.mass", 0.1), ("payload.mass", 0.2)), "given twice")):
+        with pytest.raises(SpecificationError, match=text):
+            RobotParameterBox(box).check(model)

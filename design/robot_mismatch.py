@@ -1,0 +1,194 @@
+"""The model mismatch of a robot file over a parameter box and the workspace around the
+reference: the robot-file half of the robust design (docs/robust.md for the five-bar).
+
+With the controller's nominal model (hats) and the plant's perturbed one (`with_parameters`),
+computed torque tau = M^ (q_a,ref'' - u) + h^, h = V~ + G~ + F~ q_a', on M q_a'' + h = tau gives
+    e'' = G u + w,   G = M^-1 M^ = I - Delta,   w = Delta q_a,ref'' + M^-1 (h - h^)
+(docs/robust.md's R4 with gravity and friction: V~, G~, F~ all enter w). Each named
+parameter varies relatively, theta_k = theta^_k (1 + d_k), |d_k| <= F_k; the names are the
+robot's own (`fmu_src.robot.model.parameters`: `payload.mass`, `a1.damping`, `link12.Izz`,
+...). Unlike the five-bar path the mismatch is not assumed linear in the parameters: every
+sampled plant is a model of its own (its passive coordinates solved on its own closure), so
+lengths, centres of mass, damping and gravity can be uncertain too.
+
+Sampled (numerical, not interval arithmetic, as the five-bar's polytope): N_TIMES times of
+one reference period x the angle-error grid (3 points per actuated joint on [-rho, rho]) x the
+rate errors (the corners of [-rho_v, rho_v]^n and 0) x the parameter box's 2^p vertices and
+N_INTERIOR random interior points; the entry intervals of Delta and max |w|_2 widened by
+BOUND_INFLATION as design/uncertainty.py does.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from fmu_src.robot.errors import RobotError
+from fmu_src.robot.model import RobotModel, parameters, with_parameters
+from fmu_src.robot.reduction import newton_closure, reduced_dynamics
+
+from .errors import SpecificationError
+from .robot_reference import Circle, JointReference
+from .uncertainty import BOUND_INFLATION, ERROR_BOX
+
+N_TIMES = 24  # reference times over one period
+N_INTERIOR = 8  # random interior points of the parameter box
+MAX_PARAMETERS = 8  # 2^8 vertices of the parameter box: more is refused with the reason
+
+
+@dataclass(frozen=True)
+class RobotParameterBox:
+    """theta_k = theta^_k (1 + d_k), |d_k| <= F_k for the named parameters of a robot."""
+
+    fractions: tuple[tuple[str, float], ...]
+
+    def check(self, model: RobotModel) -> None:
+        known = parameters(model)
+        seen = set()
+        for name, f in self.fractions:
+            if name not in known:
+                close = [k for k in known if k.split(".")[0] == name.split(".")[0]] or \
+                    list(known)[:8]
+                raise SpecificationError(
+                    f"uncertain parameter {name}: robot {model.name} has no such parameter; "
+                    f"its names are <body>.mass, <body>.Izz, <joint>.damping, ... (e.g. "
+                    f"{', '.join(close[:8])})")
+            if name in seen:
+                raise SpecificationError(f"uncertain parameter {name} is given twice")
+            seen.add(name)
+            if not (math.isfinite(f) and 0.0 <= f < 1.0):
+                raise SpecificationError(f"uncertainty of {name} = {f!r} must be a fraction in "
+                                         "[0, 1) (e.g. 0.2 for ±20 %)")
+            if f > 0.0 and known[name] == 0.0:
+                raise SpecificationError(f"uncertain parameter {name} is 0 in the nominal "
+                                         "model: a relative uncertainty leaves it 0; choose a "
+                                         "non-zero parameter")
+        if len(self.names) > MAX_PARAMETERS:
+            raise SpecificationError(
+                f"{len(self.names)} uncertain parameters give 2^{len(self.names)} vertices of "
+                f"the parameter box; at most {MAX_PARAMETERS}: group them or fix some")
+
+    @property
+    def names(self) -> tuple[str, ...]:
+        return tuple(n for n, f in self.fractions if f > 0.0)
+
+    @property
+    def bounds(self) -> np.ndarray:
+        return np.array([f for _, f in self.fractions if f > 0.0])
+
+    def vertices(self) -> np.ndarray:
+        f = self.bounds
+        return np.array([[(1 if b else -1) * fk for b, fk in zip(bits, f, strict=True)]
+                         for bits in itertools.product((0, 1), repeat=len(f))]
+                        ).reshape(-1, len(f))
+
+    def plant(self, model: RobotModel, d: np.ndarray) -> RobotModel:
+        """The plant model at relative errors d."""
+        known = parameters(model)
+        return with_parameters(model, {n: known[n] * (1.0 + dk)
+                                       for n, dk in zip(self.names, d, strict=True)})
+
+
+@dataclass(frozen=True)
+class RobotMismatch:
+    """Entry intervals of Delta (row-major, (n*n, 2)) and the disturbance bound wbar."""
+
+    box: RobotParameterBox
+    delta_bounds: np.ndarray
+    wbar: float
+    error_box: tuple[float, float]
+    n_samples: int
+    grid_delta_bounds: np.ndarray
+    grid_wbar: float
+
+    @property
+    def n(self) -> int:
+        return math.isqrt(self.delta_bounds.shape[0])
+
+    @property
+    def n_vertices(self) -> int:
+        """Vertices of the Delta polytope (eq. 13's rewriting of each entry): 2^(n^2)."""
+        return 2 ** self.delta_bounds.shape[0]
+
+    def describe(self) -> dict:
+        return {"parameters": dict(self.box.fractions), "delta_bounds":
+                self.delta_bounds.tolist(), "wbar": self.wbar, "grid_wbar": self.grid_wbar,
+                "error_box": list(self.error_box), "n_samples": self.n_samples,
+                "n_vertices": self.n_vertices, "inflation": BOUND_INFLATION}
+
+
+def _terms(model: RobotModel, q, qd_a) -> tuple[np.ndarray, np.ndarray]:
+    red = reduced_dynamics(model, q, qd_a)
+    return red.M, red.V + red.G + red.F @ np.asarray(qd_a, dtype=float)
+
+
+def _mismatch(hat: tuple, true: tuple, qdd_ref_a) -> tuple[np.ndarray, np.ndarray]:
+    (m_hat, h_hat), (m_true, h_true) = hat, true
+    delta = np.eye(len(h_hat)) - np.linalg.solve(m_true, m_hat)
+    w = delta @ np.asarray(qdd_ref_a, dtype=float) + np.linalg.solve(m_true, h_true - h_hat)
+    return delta, w
+
+
+def mismatch_at(nominal: RobotModel, plant: RobotModel, q_a, qd_a, qdd_ref_a, guess_p
+                ) -> tuple[np.ndarray, np.ndarray]:
+    """(Delta, w) at the actuated state (q_a, q_a') with the reference acceleration
+    q_a,ref''; the passive coordinates of each model on its own closure from guess_p."""
+    q_hat = newton_closure(nominal, q_a, guess_p)[0]
+    q_true = newton_closure(plant, q_a, guess_p)[0]
+    return _mismatch(_terms(nominal, q_hat, qd_a), _terms(plant, q_true, qd_a), qdd_ref_a)
+
+
+def mismatch_bounds(model: RobotModel, box: RobotParameterBox, circle: Circle | None = None,
+                    error_box: tuple[float, float] = ERROR_BOX, seed: int = 0
+                    ) -> RobotMismatch:
+    """Bound Delta's entries and |w| over the parameter box x the error box x one period of
+    the reference (module docstring)."""
+    box.check(model)
+    n = len(model.actuated)
+    if not box.names:
+        zero = np.zeros((n * n, 2))
+        return RobotMismatch(box, zero, 0.0, error_box, 0, zero, 0.0)
+    rho, rho_v = error_box
+    reference = JointReference(model, circle)
+    rate = abs(reference.circle.rate)
+    period = 2.0 * math.pi / rate if rate > 0.0 else 1.0
+    angles = np.array(list(itertools.product(np.linspace(-rho, rho, 3), repeat=n)))
+    rates = np.vstack([np.zeros(n), np.array(list(itertools.product((-rho_v, rho_v),
+                                                                    repeat=n)))])
+    rng = np.random.default_rng(seed)
+    f = box.bounds
+    ds = np.vstack([box.vertices(), (2.0 * rng.random((N_INTERIOR, len(f))) - 1.0) * f])
+    plants = [box.plant(model, d) for d in ds]
+    act, pas = list(model.actuated), list(model.passive)
+    deltas, ws = [], []
+    try:
+        for k in range(4 * N_TIMES):  # steps small enough for the reference's Newton
+            q, qd, qdd = reference(k * period / (4 * N_TIMES))
+            if k % 4:  # every 4th time is sampled
+                continue
+            for e in angles:  # each model's passive coordinates once per configuration
+                q_a = q[act] - e
+                q_hat = newton_closure(model, q_a, q[pas])[0]
+                q_true = [newton_closure(p, q_a, q[pas])[0] for p in plants]
+                for er in rates:
+                    qd_a = qd[act] - er
+                    hat = _terms(model, q_hat, qd_a)
+                    for plant, qt in zip(plants, q_true, strict=True):
+                        d, w = _mismatch(hat, _terms(plant, qt, qd_a), qdd[act])
+                        deltas.append(d.ravel())
+                        ws.append(float(np.linalg.norm(w)))
+    except RobotError as exc:
+        raise SpecificationError(
+            f"robot {model.name}: the error box |e_k| <= {rho} around the reference or the "
+            f"parameter box reaches a configuration that cannot be assembled or is singular: "
+            f"{exc}; give a smaller error box or uncertainty") from None
+    flat = np.array(deltas)
+    lo, hi = flat.min(axis=0), flat.max(axis=0)
+    pad = BOUND_INFLATION * (hi - lo) + 1e-6
+    grid_wbar = float(max(ws))
+    return RobotMismatch(box, np.stack([lo - pad, hi + pad], axis=1),
+                         grid_wbar * (1.0 + BOUND_INFLATION), error_box, len(ws),
+                         np.stack([lo, hi], axis=1), grid_wbar)
