@@ -330,3 +330,15 @@ def test_uncertainty_names_are_the_robots_parameters():
                       ((("payload.mass", 0.1), ("payload.mass", 0.2)), "given twice")):
         with pytest.raises(SpecificationError, match=text):
             RobotParameterBox(box).check(model)
+
+
+def test_diagonal_design_for_three_joints_decouples_the_gains():
+    """--diagonal for n = 3: Q and Y = K Q zero between joints, so Kp, Kv are diagonal and
+    still K Q = Y (the structure, not a rounding of a coupled K)."""
+    r = design_robot(ROBOTS / "threerrr.xml", "lyapunov",
+                     RobotDesignOptions(diagonal=True, circle=robot_circle("threerrr")))
+    assert r.verification.passed
+    for g in (r.Kp, r.Kv):
+        np.testing.assert_array_equal(g, np.diag(np.diag(g)))
+    q, y = r.values["Q"], r.values["Y"]
+    np.testing.assert_allclose(np.hstack([-r.Kp, -r.Kv]) @ q, y, atol=1e-7 * np.abs(y).max())
