@@ -34,15 +34,17 @@ class LoopResult:
 
 def simulate(model: RobotModel, kp: np.ndarray, kv: np.ndarray, t_end: float,
              step: float = 1e-3, circle: Circle | None = None,
-             tolerance: float = 1e-10, on_reference: bool = False) -> LoopResult:
+             tolerance: float = 1e-10, on_reference: bool = False,
+             plant_model: RobotModel | None = None) -> LoopResult:
     """Run the closed loop from the keyframe (on_reference: from the reference's state at
-    t = 0, so that the error is what the hold alone leaves) for t_end seconds."""
+    t = 0, so that the error is what the hold alone leaves) for t_end seconds; plant_model:
+    a plant other than the controller's model (a mismatch, e.g. `with_parameters`)."""
     kp = np.asarray(kp, dtype=float).tolist()
     kv = np.asarray(kv, dtype=float).tolist()
     na = len(model.actuated)
     ki, z = [[0.0] * na for _ in range(na)], [0.0] * na
     reference = JointReference(model, circle)
-    plant = PlanarDAE(model, tolerance=tolerance)
+    plant = PlanarDAE(model if plant_model is None else plant_model, tolerance=tolerance)
     if on_reference:
         q0, qd0, _ = JointReference(model, reference.circle)(0.0)
         start = plant.initialise(q0, qd0)

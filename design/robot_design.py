@@ -17,8 +17,9 @@ closed-loop simulation measures the torques (tests/test_robot_design.py).
 Every design is verified independently in numpy (design/verify.py's verify_lyapunov:
 eigenvalues, every LMI re-evaluated, the linear error system simulated from x0).
 
-Robust for robots (the uncertainty names being the robot's parameters): not here yet; what is
-left is listed in docs/design.md, "Design for any robot".
+Robust (method "robust"): design/robust.py's LMIs on the robot's mismatch polytope
+(design/robot_mismatch.py; the uncertainty named by the robot's own parameters), verified in
+numpy (design/robot_robust.py); two actuated joints (the 2^(n^2)-vertex polytope).
 """
 
 from __future__ import annotations
@@ -37,11 +38,14 @@ from fmu_src.robot.reduction import reduced_dynamics
 from .errors import DesignRejected, FmuError, InfeasibleSpecification, SpecificationError
 from .lyapunov import LyapunovOptions, build_lyapunov
 from .robot_fmu_writer import check_robot_controller, write_robot_gains
+from .robot_mismatch import RobotParameterBox, mismatch_bounds
 from .robot_reference import Circle, JointReference, start_error
+from .robot_robust import MAX_VERTICES, verify_robot_robust
+from .robust import RobustOptions, build_robust
 from .solving import Attempt
 from .verify import Verification, ellipsoid_peak_input, verify_lyapunov
 
-ROBOT_METHODS = ("lyapunov",)  # robust and theorem1 for robot files: docs/design.md
+ROBOT_METHODS = ("lyapunov", "robust")  # theorem1 for robot files: not here
 N_REFERENCE_SAMPLES = 256  # points of one reference period for the torque rule (also
 # close enough in time for the inverse kinematics to follow by Newton)
 BISECTION_STEPS = 12  # for the best decay rate an infeasible request is told
@@ -61,6 +65,8 @@ class RobotDesignOptions:
     circle: Circle | None = None  # None: the file's reference_circle or the contract default
     step: float = 1e-3  # the run's communication step [s]: the controller's hold
     max_error: float | None = DEFAULT_MAX_ERROR  # bound on the predicted hold floor [rad]
+    # robust: relative uncertainties of the robot's parameters, ((name, fraction), ...)
+    uncertainty: tuple[tuple[str, float], ...] = ()
 
 
 @dataclass
@@ -99,6 +105,9 @@ class RobotDesignResult:
     step: float = 1e-3
     predicted_floor: float = math.nan  # hold_floor of the gains at `step`
     max_error: float | None = None
+    method: str = "lyapunov"
+    bound: float | None = None  # robust: certified ultimate max |e|_2 [rad]
+    mismatch: dict | None = None  # robust: the polytope's description
 
     @property
     def n(self) -> int:
@@ -108,7 +117,8 @@ class RobotDesignResult:
         """The design record (resources/design.json of the controller FMU)."""
         c = self.circle
         return {
-            "robot": self.robot, "file": self.path, "method": "lyapunov",
+            "robot": self.robot, "file": self.path, "method": self.method,
+            "certified_bound": self.bound, "mismatch": self.mismatch,
             "actuators": list(self.actuators), "joints": list(self.joints),
             "Kp": self.Kp.tolist(), "Kv": self.Kv.tolist(), "Ki": self.Ki.tolist(),
             "decay_rate": self.decay_rate, "requested_decay_rate": self.requested_decay_rate,
@@ -125,13 +135,16 @@ class RobotDesignResult:
 
     def report(self) -> str:
         """A short human-readable summary."""
-        lines = [f"robot {self.robot} ({self.path}): Lyapunov design for {self.n} actuated "
-                 f"joints ({', '.join(self.joints)})",
+        lines = [f"robot {self.robot} ({self.path}): {self.method} design for {self.n} "
+                 f"actuated joints ({', '.join(self.joints)})",
                  f"  start error e(0) = {np.round(self.start_error[:self.n], 6).tolist()} rad, "
                  f"e'(0) = {np.round(self.start_error[self.n:], 6).tolist()} rad/s",
                  f"  certified decay rate {self.decay_rate:.6g} 1/s, max |u_k| on the "
                  f"invariant ellipsoid {self.input_bound:.6g} rad/s^2"
                  + ("" if self.max_input is None else f" (bound {self.max_input:.6g})")]
+        if self.bound is not None:
+            lines.append(f"  certified ultimate bound max |e|_2 <= {self.bound:.4g} rad for "
+                         f"every plant of {dict(self.mismatch['parameters'])}")
         if self.decay_rate != self.requested_decay_rate:
             lines.append(f"  decay rate raised from {self.requested_decay_rate:.6g} so that the "
                          f"predicted hold floor ({self.step:g} s steps) "
@@ -311,6 +324,14 @@ def design_robot(robot_xml, method: str = "lyapunov",
                                            and options.max_input is None) else None
     u_max = options.max_input if rule is None else rule.u_max
     w = hold_disturbance(profile, options.step)
+    if method == "robust":
+        result = _design_robust(model, options, reference.circle, x0, u_max, w, rule)
+        if controller is not None:
+            write_robot_gains(controller, result.Kp, result.Kv, result.Ki, result.record())
+        return result
+    if options.uncertainty:
+        raise SpecificationError("an uncertainty needs method robust (the Lyapunov method "
+                                 "assumes the controller's model is the plant)")
     alpha = float(options.decay_rate)
     best_floor = math.inf
     while True:
@@ -356,6 +377,49 @@ def design_robot(robot_xml, method: str = "lyapunov",
     if controller is not None:
         write_robot_gains(controller, result.Kp, result.Kv, result.Ki, result.record())
     return result
+
+
+def _design_robust(model: RobotModel, options: RobotDesignOptions, circle: Circle,
+                   x0: np.ndarray, u_max: float | None, w: np.ndarray,
+                   rule: TorqueRule | None) -> RobotDesignResult:
+    """design/robust.py's synthesis on the robot's mismatch polytope, verified in numpy."""
+    box = RobotParameterBox(tuple((str(n), float(f)) for n, f in options.uncertainty))
+    box.check(model)
+    n = len(model.actuated)
+    entries = n * n
+    if not box.is_zero and 2 ** entries > MAX_VERTICES:
+        raise SpecificationError(
+            f"robust design for robot {model.name}: the {n} x {n} Delta has {entries} entries, "
+            f"a polytope of 2^{entries} = {2 ** entries} vertices ({2 ** (entries + 1)} LMIs), "
+            f"above the limit {MAX_VERTICES}; use the Lyapunov method (a norm-bounded Delta "
+            "for three or more joints is not implemented)")
+    mismatch = mismatch_bounds(model, box, circle)
+    alpha = float(options.decay_rate)
+    problem = build_robust(mismatch, RobustOptions(options.diagonal, options.margin),
+                           x0[None, :], u_max)
+    problem.compile(options.solver)
+    attempt = problem.solve(alpha)
+    if not attempt.feasible:
+        raise InfeasibleSpecification(
+            "decay rate", alpha, None,
+            f"robust, wbar = {mismatch.wbar:.4g}, start error {np.round(x0, 4).tolist()}; "
+            "lower the decay rate or the uncertainty")
+    v = attempt.values
+    verification = verify_robot_robust(v, mismatch, alpha, attempt.status, options.margin,
+                                       x0[None, :], u_max, model, circle)
+    if not verification.passed:
+        raise DesignRejected(f"robot {model.name}: the robust design failed the independent "
+                             f"verification: {verification.explanation()}")
+    return RobotDesignResult(
+        robot=model.name, path=str(model.path),
+        actuators=tuple(a.name for a in model.actuators),
+        joints=tuple(model.joints[k].name for k in model.actuated),
+        Kp=v["Kp"], Kv=v["Kv"], Ki=np.zeros((n, n)), decay_rate=alpha,
+        input_bound=float(v["certified_input"]), max_input=u_max, start_error=x0,
+        circle=circle, verification=verification, values=v, torque_rule=rule,
+        requested_decay_rate=alpha, step=options.step,
+        predicted_floor=hold_floor(v["Kp"], w), max_error=None, method="robust",
+        bound=None if box.is_zero else float(v["bound"]), mismatch=mismatch.describe())
 
 
 def _check_controller(model: RobotModel, fmu: Path) -> None:

@@ -76,6 +76,10 @@ class RobotParameterBox:
         return tuple(n for n, f in self.fractions if f > 0.0)
 
     @property
+    def is_zero(self) -> bool:
+        return not self.names
+
+    @property
     def bounds(self) -> np.ndarray:
         return np.array([f for _, f in self.fractions if f > 0.0])
 
@@ -111,7 +115,33 @@ class RobotMismatch:
     @property
     def n_vertices(self) -> int:
         """Vertices of the Delta polytope (eq. 13's rewriting of each entry): 2^(n^2)."""
-        return 2 ** self.delta_bounds.shape[0]
+        return 1 if self.box.is_zero else 2 ** self.delta_bounds.shape[0]
+
+    def vertex_deltas(self) -> list[np.ndarray]:
+        """Vertex v's binary digits (entry 11 first, row-major) pick each entry's lower (0)
+        or upper (1) bound, as design/uncertainty.py's MismatchPolytope does."""
+        n, e = self.n, self.delta_bounds.shape[0]
+        if self.box.is_zero:
+            return [np.zeros((n, n))]
+        return [np.array([self.delta_bounds[k, (v >> (e - 1 - k)) & 1] for k in range(e)]
+                         ).reshape(n, n) for v in range(2 ** e)]
+
+    def vertex_gains(self) -> list[np.ndarray]:
+        """G_v = I - Delta_v: the input matrices of the robust LMIs (design/robust.py)."""
+        return [np.eye(self.n) - d for d in self.vertex_deltas()]
+
+    def contains(self, delta: np.ndarray, w: np.ndarray) -> tuple[bool, str]:
+        """Whether sampled Delta (k, n, n) and |w| (k,) lie in the polytope."""
+        flat = delta.reshape(len(delta), -1)
+        lo, hi = self.delta_bounds[:, 0], self.delta_bounds[:, 1]
+        out = (flat < lo - 1e-12) | (flat > hi + 1e-12)
+        if np.any(out):
+            i, k = np.argwhere(out)[0]
+            return False, (f"Delta_{k // self.n + 1}{k % self.n + 1} = {flat[i, k]:.6g} "
+                           f"leaves [{lo[k]:.6g}, {hi[k]:.6g}]")
+        if len(w) and np.max(w) > self.wbar * (1.0 + 1e-12):
+            return False, f"|w| = {np.max(w):.6g} exceeds wbar = {self.wbar:.6g}"
+        return True, "inside"
 
     def describe(self) -> dict:
         return {"parameters": dict(self.box.fractions), "delta_bounds":
@@ -192,3 +222,33 @@ def mismatch_bounds(model: RobotModel, box: RobotParameterBox, circle: Circle | 
     return RobotMismatch(box, np.stack([lo - pad, hi + pad], axis=1),
                          grid_wbar * (1.0 + BOUND_INFLATION), error_box, len(ws),
                          np.stack([lo, hi], axis=1), grid_wbar)
+
+
+def random_mismatch(model: RobotModel, box: RobotParameterBox, circle: Circle | None,
+                    error_box: tuple[float, float], count: int, seed: int
+                    ) -> tuple[np.ndarray, np.ndarray]:
+    """Delta (count, n, n) and |w| (count,) at random points of the parameter box x the error
+    box x one period (the verification's fresh samples: another seed, off the grid)."""
+    rng = np.random.default_rng(seed)
+    n = len(model.actuated)
+    reference = JointReference(model, circle)
+    rate = abs(reference.circle.rate)
+    period = 2.0 * math.pi / rate if rate > 0.0 else 1.0
+    times = np.sort(rng.random(count)) * period
+    act, pas = list(model.actuated), list(model.passive)
+    deltas, ws = [], []
+    t_now, fine = 0.0, period / (4 * N_TIMES)
+    for t in times:
+        while t - t_now > fine:  # the reference's Newton follows in small steps
+            t_now += fine
+            reference(t_now)
+        q, qd, qdd = reference(float(t))
+        t_now = float(t)
+        e = (2.0 * rng.random(n) - 1.0) * error_box[0]
+        er = (2.0 * rng.random(n) - 1.0) * error_box[1]
+        d = (2.0 * rng.random(len(box.names)) - 1.0) * box.bounds
+        delta, w = mismatch_at(model, box.plant(model, d), q[act] - e, qd[act] - er, qdd[act],
+                               q[pas])
+        deltas.append(delta)
+        ws.append(float(np.linalg.norm(w)))
+    return np.array(deltas), np.array(ws)

@@ -23,10 +23,10 @@ from dataclasses import dataclass, field
 import cvxpy as cp
 import numpy as np
 
-from .lyapunov import CROSS_JOINT, decay_lmi, ellipsoid_lmis, he, input_lmis
+from .lyapunov import cross_joint, cross_joint_gain, decay_lmi, ellipsoid_lmis, he, input_lmis
 from .solving import Attempt, Timings, compile_problem, solve_problem
 from .uncertainty import MismatchPolytope
-from .verify import A_OPEN, B_IN
+from .verify import A_OPEN, B_IN, error_system_matrices
 
 # --integral: the state [z; e; e'] with z = int(e) dt, z' = e, u = -Ki z - Kp e - Kv e'
 A_INTEGRAL = np.block([[np.zeros((2, 2)), np.eye(2), np.zeros((2, 2))],
@@ -34,16 +34,25 @@ A_INTEGRAL = np.block([[np.zeros((2, 2)), np.eye(2), np.zeros((2, 2))],
 B_INTEGRAL = np.vstack([np.zeros((4, 2)), np.eye(2)])
 
 
-def error_system(integral: bool) -> tuple[np.ndarray, np.ndarray, int]:
-    """(A, B, index of e in the state): [e; e'] or, with integral action, [z; e; e']."""
-    return (A_INTEGRAL, B_INTEGRAL, 2) if integral else (A_OPEN, B_IN, 0)
+def error_system(integral: bool, n: int = 2) -> tuple[np.ndarray, np.ndarray, int]:
+    """(A, B, index of e in the state): [e; e'] or, with integral action, [z; e; e'], for n
+    actuated joints (2: the five-bar's matrices)."""
+    if n == 2:
+        return (A_INTEGRAL, B_INTEGRAL, 2) if integral else (A_OPEN, B_IN, 0)
+    a, b = error_system_matrices(n)
+    if not integral:
+        return a, b, 0
+    z = np.zeros((n, n))
+    a_int = np.block([[z, np.eye(n), z], [np.zeros((2 * n, n)), a]])
+    return a_int, np.vstack([z, b]), n
 
 
 def split_gains(k: np.ndarray) -> dict[str, np.ndarray]:
-    """u = K x = -[Ki] Kp Kv] x: the gain matrices of a 2 x 4 or 2 x 6 K."""
-    out = {"Kp": -k[:, -4:-2], "Kv": -k[:, -2:]}
-    if k.shape[1] == 6:
-        out["Ki"] = -k[:, :2]
+    """u = K x = -[Ki] Kp Kv] x: the gain matrices of an n x 2n or n x 3n K."""
+    n = k.shape[0]
+    out = {"Kp": -k[:, -2 * n:-n], "Kv": -k[:, -n:]}
+    if k.shape[1] == 3 * n:
+        out["Ki"] = -k[:, :n]
     return out
 
 
@@ -144,8 +153,9 @@ class RobustProblem:
             v["input_bound"] = np.sqrt(max(float(v["gamma_u"]), 0.0))
         # the bound stated is the one the returned numbers prove (the solver's gamma can be
         # below it by its tolerance): max |e|_2 on {x' Q^-1 x <= 1} with Q = P^-1
-        i = 2 if "Ki" in v else 0  # e's place in the state
-        reach = float(np.linalg.eigvalsh(np.linalg.inv(v["P"])[i:i + 2, i:i + 2])[-1])
+        n = v["Kp"].shape[0]
+        i = n if "Ki" in v else 0  # e's place in the state
+        reach = float(np.linalg.eigvalsh(np.linalg.inv(v["P"])[i:i + n, i:i + n])[-1])
         v["bound"] = np.sqrt(max(float(v["gamma"]), reach, 0.0))
         return v
 
@@ -180,19 +190,20 @@ def _line_search(cost, grid: np.ndarray, around: float | None = None) -> float:
 def _bound_lmi(derivative: cp.Expression, lam_x: cp.Expression, coupling: np.ndarray,
                lam: cp.Parameter, margin: float) -> cp.Constraint:
     """(R11): [[derivative + lam X, coupling], [coupling', -lam I]] <= -margin I."""
-    n = coupling.shape[0] + 2
-    return cp.bmat([[derivative + lam_x, coupling], [coupling.T, -lam * np.eye(2)]]) \
+    na = coupling.shape[1]
+    n = coupling.shape[0] + na
+    return cp.bmat([[derivative + lam_x, coupling], [coupling.T, -lam * np.eye(na)]]) \
         << -margin * np.eye(n)
 
 
 def _box_lmis(q: cp.Expression, polytope: MismatchPolytope, gamma: cp.Expression,
-              margin: float, i: int) -> list[cp.Constraint]:
+              margin: float, i: int, na: int = 2) -> list[cp.Constraint]:
     """(R12): |e|_2^2 <= gamma on {x' Q^-1 x <= 1}, and that set inside the error box
-    (e at state indices i, i + 1; e' after it)."""
+    (e at state indices i .. i + na - 1; e' after it)."""
     rho, rho_v = polytope.error_box
-    return [q[i:i + 2, i:i + 2] << gamma * np.eye(2)] \
-        + [q[k, k] <= rho**2 - margin for k in (i, i + 1)] \
-        + [q[k, k] <= rho_v**2 - margin for k in (i + 2, i + 3)]
+    return [q[i:i + na, i:i + na] << gamma * np.eye(na)] \
+        + [q[k, k] <= rho**2 - margin for k in range(i, i + na)] \
+        + [q[k, k] <= rho_v**2 - margin for k in range(i + na, i + 2 * na)]
 
 
 def build_robust(polytope: MismatchPolytope, options: RobustOptions,
@@ -201,20 +212,21 @@ def build_robust(polytope: MismatchPolytope, options: RobustOptions,
     """Synthesis (module docstring); integral: on the state [z; e; e'] (z(0) = 0)."""
     start = time.perf_counter()
     m = options.margin
-    a, b, i = error_system(integral)
+    gains = polytope.vertex_gains()
+    na = gains[0].shape[0]  # actuated joints (2: the five-bar)
+    a, b, i = error_system(integral, na)
     n = a.shape[0]
     q = cp.Variable((n, n), symmetric=True, name="Q")
-    y = cp.Variable((2, n), name="Y")
+    y = cp.Variable((na, n), name="Y")
     alpha = cp.Parameter(nonneg=True, name="alpha", value=0.0)
     parameters = {"alpha": alpha}
     expressions = {"Q": q, "Y": y}
-    gains = polytope.vertex_gains()
     constraints = [q >> m * np.eye(n)]
     for g in gains:  # (R10): B G_v Y = B (G_v Y)
         constraints += decay_lmi(q, g @ y, alpha, m, a, b)
     x0 = np.asarray(initial_errors, dtype=float)
     if integral:  # the integral starts at 0
-        x0 = np.hstack([np.zeros((len(x0), 2)), x0])
+        x0 = np.hstack([np.zeros((len(x0), na)), x0])
     if polytope.box.is_zero:  # the Lyapunov design exactly (docs/robust.md, zero uncertainty)
         gamma_u = cp.Variable(nonneg=True, name="gamma_u")
         constraints += ellipsoid_lmis(q, x0, m) + input_lmis(q, y, gamma_u, m)
@@ -223,7 +235,7 @@ def build_robust(polytope: MismatchPolytope, options: RobustOptions,
         expressions["gamma_u"] = gamma_u
         expressions["gamma"] = gamma_u * 0.0  # no ultimate bound: the error converges
         objective = gamma_u
-        n_lmis = 2 + len(x0) + 2
+        n_lmis = 2 + len(x0) + na
     else:
         lam = cp.Parameter(nonneg=True, name="lam", value=1.0)
         c0 = cp.Parameter(nonneg=True, name="c0", value=1.0)
@@ -233,17 +245,17 @@ def build_robust(polytope: MismatchPolytope, options: RobustOptions,
         coupling = polytope.wbar * b
         for g in gains:
             constraints.append(_bound_lmi(he(a @ q + b @ g @ y), lam * q, coupling, lam, m))
-        constraints += _box_lmis(q, polytope, gamma, m, i)
+        constraints += _box_lmis(q, polytope, gamma, m, i, na)
         c0m = cp.reshape(c0, (1, 1), order="C")
         constraints += [cp.bmat([[c0m, x[None, :]], [x[:, None], q]]) >> m * np.eye(n + 1)
                         for x in x0]  # (R14)
         constraints += input_lmis(q, y, u2c, m)
         expressions["gamma"] = gamma
         objective = gamma
-        n_lmis = 1 + 2 * len(gains) + 1 + len(x0) + 2
+        n_lmis = 1 + 2 * len(gains) + 1 + len(x0) + na
     if options.diagonal and not integral:  # joints decoupled in Q and in Y = K Q
-        constraints += [q[i, j] == 0 for i, j in CROSS_JOINT]
-        constraints += [y[0, 1] == 0, y[0, 3] == 0, y[1, 0] == 0, y[1, 2] == 0]
+        constraints += [q[i, j] == 0 for i, j in cross_joint(na)]
+        constraints += [y[r, k] == 0 for r, k in cross_joint_gain(na)]
     problem = cp.Problem(cp.Minimize(objective), constraints)
     result = RobustProblem(problem, expressions, parameters, polytope,
                            DEFAULT_MAX_INPUT if u_max is None else u_max, n_lmis=n_lmis,
@@ -259,7 +271,8 @@ def build_robust_check(kp: np.ndarray, kv: np.ndarray, polytope: MismatchPolytop
     selecting e, and [[rho^2, e_k'], [e_k, P]] >= 0)."""
     start = time.perf_counter()
     m = options.margin
-    a, b, i = error_system(ki is not None)
+    na = np.asarray(kp).shape[0]
+    a, b, i = error_system(ki is not None, na)
     n = a.shape[0]
     p = cp.Variable((n, n), symmetric=True, name="P")
     gamma = cp.Variable(nonneg=True, name="gamma")
@@ -278,9 +291,10 @@ def build_robust_check(kp: np.ndarray, kv: np.ndarray, polytope: MismatchPolytop
     # at twice the optimal gamma; the LMIs above are homogeneous in P, so only these change
     rho, rho_v = polytope.error_box
     s = 1.0 / rho**2
-    c = np.eye(n)[i:i + 2]
-    constraints.append(cp.bmat([[s * gamma * np.eye(2), c], [c.T, p / s]]) >> 0)
-    for kk, r in ((i, rho), (i + 1, rho), (i + 2, rho_v), (i + 3, rho_v)):
+    c = np.eye(n)[i:i + na]
+    constraints.append(cp.bmat([[s * gamma * np.eye(na), c], [c.T, p / s]]) >> 0)
+    for kk, r in ([(k, rho) for k in range(i, i + na)]
+                  + [(k, rho_v) for k in range(i + na, i + 2 * na)]):
         unit = np.eye(n)[:, kk:kk + 1]
         constraints.append(cp.bmat([[np.array([[s * r**2]]), unit.T], [unit, p / s]]) >> 0)
     problem = cp.Problem(cp.Minimize(s * gamma), constraints)

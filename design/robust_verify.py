@@ -43,17 +43,20 @@ REL_TOL = 1e-9  # round-off allowance on the recomputed bounds
 
 def closed_loops(kp: np.ndarray, kv: np.ndarray, gains: list[np.ndarray],
                  ki: np.ndarray | None = None) -> list[np.ndarray]:
-    """A - B G K, K = [Kp Kv] (u = -K x), or on [z; e; e'] with K = [Ki Kp Kv], for each G."""
-    a, b, _ = error_system(ki is not None)
+    """A - B G K, K = [Kp Kv] (u = -K x), or on [z; e; e'] with K = [Ki Kp Kv], for each G
+    (n x n gains: n actuated joints)."""
+    a, b, _ = error_system(ki is not None, np.asarray(kp).shape[0])
     k = np.hstack(([ki] if ki is not None else []) + [kp, kv])
     return [a - b @ g @ k for g in gains]
 
 
-def bound_lmi(p: np.ndarray, a_cl: np.ndarray, lam: float, wbar: float) -> np.ndarray:
-    """(R11) in the P form: [[He(P A_cl) + lam P, wbar P B], [wbar B' P, -lam I]]."""
-    b = error_system(a_cl.shape[0] == 6)[1]
+def bound_lmi(p: np.ndarray, a_cl: np.ndarray, lam: float, wbar: float,
+              b: np.ndarray | None = None) -> np.ndarray:
+    """(R11) in the P form: [[He(P A_cl) + lam P, wbar P B], [wbar B' P, -lam I]] (b: the
+    error system's input matrix; default the five-bar's, [e; e'] or [z; e; e'])."""
+    b = error_system(a_cl.shape[0] == 6)[1] if b is None else b
     c = wbar * p @ b
-    return np.block([[he(p @ a_cl) + lam * p, c], [c.T, -lam * np.eye(2)]])
+    return np.block([[he(p @ a_cl) + lam * p, c], [c.T, -lam * np.eye(b.shape[1])]])
 
 
 def vertex_name(run: VertexRun) -> str:

@@ -251,7 +251,7 @@ def test_bad_requests_are_one_clear_error(tmp_path):
                    "</body></worldbody></mujoco>")
     with pytest.raises(SpecificationError, match=r"robot file: .*bad.xml:\d+"):
         design_robot(bad)
-    for method in ("robust", "theorem1", "nonsense"):
+    for method in ("theorem1", "nonsense"):
         with pytest.raises(SpecificationError, match=f"--method {method} is not available"):
             design_robot(ROBOTS / "fivebar.xml", method)
     with pytest.raises(SpecificationError, match="not reachable|reference cannot be followed"):
@@ -342,3 +342,61 @@ def test_diagonal_design_for_three_joints_decouples_the_gains():
         np.testing.assert_array_equal(g, np.diag(np.diag(g)))
     q, y = r.values["Q"], r.values["Y"]
     np.testing.assert_allclose(np.hstack([-r.Kp, -r.Kv]) @ q, y, atol=1e-7 * np.abs(y).max())
+
+
+# ---------------------------------------------------------------------- robust: the design
+def test_robust_without_uncertainty_is_the_lyapunov_design():
+    lyap = design_robot(ROBOTS / "fivebar.xml", "lyapunov", RobotDesignOptions(
+        max_input=10.0, circle=PAPER_CIRCLE, max_error=None))
+    rob = design_robot(ROBOTS / "fivebar.xml", "robust", RobotDesignOptions(
+        max_input=10.0, circle=PAPER_CIRCLE))
+    np.testing.assert_allclose(rob.Kp, lyap.Kp, rtol=1e-6, atol=1e-9)
+    np.testing.assert_allclose(rob.Kv, lyap.Kv, rtol=1e-6, atol=1e-9)
+    assert rob.bound is None and rob.method == "robust"
+
+
+def test_robust_five_bar_file_is_the_hand_written_robust_design():
+    """link12.mass, link22.mass ±20 % on the file = m12, m22 ±20 % on the hand-written model:
+    the same polytope, hence the same certified bound (decay 0.5, U = 10)."""
+    from design.config import DesignConfig, default_initial_errors
+    from design.robust import RobustOptions, build_robust
+    from design.uncertainty import ParameterBox, mismatch_polytope
+
+    mine = design_robot(ROBOTS / "fivebar.xml", "robust", RobotDesignOptions(
+        decay_rate=0.5, max_input=10.0, circle=PAPER_CIRCLE,
+        uncertainty=(("link12.mass", 0.2), ("link22.mass", 0.2))))
+    config = DesignConfig()
+    poly = mismatch_polytope(config.params, config.reference,
+                             ParameterBox((("m12", 0.2), ("m22", 0.2))))
+    problem = build_robust(poly, RobustOptions(), default_initial_errors(config), 10.0)
+    problem.compile("CLARABEL")
+    theirs = problem.solve(0.5)
+    assert mine.verification.passed
+    assert mine.bound == pytest.approx(float(theirs.values["bound"]), rel=1e-3)
+
+
+def test_robust_vertical_five_bar_holds_its_bound_on_a_perturbed_plant():
+    """Damping of theta11 +50 % and link12's inertia +20 % (a vertex of the box) in the
+    plant, the controller nominal: after the transient the error stays within the certified
+    ultimate bound (2.5e-3 rad; measured ~1e-4), the inputs within ctrlrange."""
+    from fmu_src.robot.model import with_parameters
+
+    box = (("theta11.damping", 0.5), ("link12.Izz", 0.2))
+    r = design_robot(ROBOTS / "fivebar_vertical.xml", "robust", RobotDesignOptions(
+        decay_rate=0.5, circle=robot_circle("fivebar_vertical"), uncertainty=box))
+    assert r.verification.passed and r.bound is not None
+    model = load_model(ROBOTS / "fivebar_vertical.xml")
+    plant = with_parameters(model, {"theta11.damping": 0.02 * 1.5, "link12.Izz": 0.0017 * 1.2})
+    run = simulate(model, r.Kp, r.Kv, 2.0, circle=r.circle, plant_model=plant)
+    late = run.times >= 1.0
+    assert np.max(np.linalg.norm(run.errors[late], axis=1)) <= r.bound
+    assert np.all(np.abs(run.inputs) <= 3.0)
+
+
+def test_robust_for_three_joints_is_refused_with_the_vertex_count():
+    with pytest.raises(SpecificationError, match=r"2\^9 = 512 vertices"):
+        design_robot(ROBOTS / "threerrr.xml", "robust", RobotDesignOptions(
+            circle=robot_circle("threerrr"), uncertainty=(("platform.mass", 0.2),)))
+    with pytest.raises(SpecificationError, match="needs method robust"):
+        design_robot(ROBOTS / "fivebar.xml", "lyapunov", RobotDesignOptions(
+            circle=PAPER_CIRCLE, uncertainty=(("link12.mass", 0.2),)))
