@@ -378,7 +378,8 @@ def test_robust_five_bar_file_is_the_hand_written_robust_design():
 def test_robust_vertical_five_bar_holds_its_bound_on_a_perturbed_plant():
     """Damping of theta11 +50 % and link12's inertia +20 % (a vertex of the box) in the
     plant, the controller nominal: after the transient the error stays within the certified
-    ultimate bound (2.5e-3 rad; measured ~1e-4), the inputs within ctrlrange."""
+    ultimate bound (2.5e-3 rad; measured 3.7e-4 on [1, 2] s, 1.8e-5 with the nominal
+    plant), the inputs within ctrlrange."""
     from fmu_src.robot.model import with_parameters
 
     box = (("theta11.damping", 0.5), ("link12.Izz", 0.2))
