@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import itertools
 import math
+import re
 from dataclasses import dataclass
 
 import numpy as np
@@ -34,9 +35,28 @@ from .errors import SpecificationError
 from .robot_reference import Circle, JointReference
 from .uncertainty import BOUND_INFLATION, ERROR_BOX
 
+_SPEC = re.compile(r"^(?:plant\.)?([\w.]+)=(?:±|\+-|\+/-)?\s*([0-9.eE+-]+)\s*%$")
 N_TIMES = 24  # reference times over one period
 N_INTERIOR = 8  # random interior points of the parameter box
 MAX_PARAMETERS = 8  # 2^8 vertices of the parameter box: more is refused with the reason
+
+
+def parse_robot_uncertainty(tokens: list[str]) -> tuple[tuple[str, float], ...]:
+    """'NAME=±P%' (also 'plant.NAME=...', '+-P%'), NAME a robot parameter such as
+    payload.mass -> ((NAME, P / 100), ...) (the names are checked against the model later)."""
+    out = []
+    for text in tokens:
+        match = _SPEC.match(text.strip())
+        try:
+            value = float(match.group(2)) / 100.0 if match else math.nan
+        except ValueError:
+            value = math.nan
+        if match is None or not math.isfinite(value):
+            raise SpecificationError(
+                f"--uncertainty {text!r} is not of the form NAME=±P% with NAME a parameter of "
+                "the robot (e.g. --uncertainty payload.mass=±20%)")
+        out.append((match.group(1), value))
+    return tuple(out)
 
 
 @dataclass(frozen=True)

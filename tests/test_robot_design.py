@@ -401,3 +401,12 @@ def test_robust_for_three_joints_is_refused_with_the_vertex_count():
     with pytest.raises(SpecificationError, match="needs method robust"):
         design_robot(ROBOTS / "fivebar.xml", "lyapunov", RobotDesignOptions(
             circle=PAPER_CIRCLE, uncertainty=(("link12.mass", 0.2),)))
+
+
+def test_robot_uncertainty_text_names_robot_parameters():
+    from design.robot_mismatch import parse_robot_uncertainty
+
+    assert parse_robot_uncertainty(["payload.mass=±20%", "plant.theta11.damping=+-50%"]) == (
+        ("payload.mass", 0.2), ("theta11.damping", 0.5))
+    with pytest.raises(SpecificationError, match="NAME=±P%"):
+        parse_robot_uncertainty(["payload.mass=20"])
