@@ -1,6 +1,8 @@
 """Theorem 1 of the paper as cvxpy LMIs (eqs. 14-15), with Remark 2's specifications.
 
-Variables: P1 = P1^T, P2 = P2^T, M1, M2 and one Finsler multiplier N_j (2n x m) per vertex j;
+Variables: P1 = P1^T, P2 = P2^T, M1, M2 (n x n) and one Finsler multiplier N_j (2n x m) per
+vertex j, n the size of e (restrictions.constant is m x 2n: two for the five-bar, any n for a
+robot file, design/robot_restrictions.py);
 gains Kp = -P2^{-1} M1, Kv = -P2^{-1} M2. With x = [e; e'] and A_cl = [[0, I], [-Kp, -Kv]]
 (eq. 16), P = [[P1, P2], [P2, P2]] (eq. 14) gives P A_cl = [[M1, P1 + M2], [M1, P2 + M2]],
 and eq. (15) asks, for every group of vertex pairs (i, j) with the same product w_i w_j,
@@ -24,8 +26,10 @@ import numpy as np
 from .restrictions import N_ERROR, Restrictions
 from .solving import Attempt, Timings, compile_problem, solve_at
 
-I2 = np.eye(N_ERROR)
-I4 = np.eye(2 * N_ERROR)
+
+def error_size(restrictions: Restrictions) -> int:
+    """n, the size of e: R is m x 2n (also for m = 0)."""
+    return restrictions.constant.shape[1] // 2
 
 
 @dataclass(frozen=True)
@@ -65,8 +69,8 @@ def stacked_restriction(pairs: list[tuple[int, int]], vertex_r: list[np.ndarray]
     In a group every j occurs once (its partner i is fixed by the key), so block j of R_g is
     R_i for the pair (i, j), and zero when j is not in the group.
     """
-    m = vertex_r[0].shape[0]
-    rg = np.zeros((m * len(vertex_r), 2 * N_ERROR))
+    m, width = vertex_r[0].shape
+    rg = np.zeros((m * len(vertex_r), width))
     for i, j in pairs:
         rg[j * m:(j + 1) * m, :] = vertex_r[i]
     return rg
@@ -90,7 +94,7 @@ def lyapunov_times_closed_loop(p1, p2, m1, m2) -> cp.Expression:
 
 def positivity_lmi(p: cp.Expression, margin: float) -> list[cp.Constraint]:
     """(14): P > 0."""
-    return [p >> margin * I4]
+    return [p >> margin * np.eye(p.shape[0])]
 
 
 def grouped_decay_lmis(derivative: cp.Expression, n_all: cp.Expression | None,
@@ -103,12 +107,13 @@ def grouped_decay_lmis(derivative: cp.Expression, n_all: cp.Expression | None,
     sum_g |g| w_k w_l = 1: then the unreduced condition (18) holds with margin `margin`.
     """
     lmis = []
+    eye = np.eye(derivative.shape[0])
     for _, pairs in groups:
         size = len(pairs)
         lhs = size * derivative
         if n_all is not None:
             lhs = lhs + he(n_all @ stacked_restriction(pairs, vertex_r))
-        lmis.append(lhs << -margin * size * I4)
+        lmis.append(lhs << -margin * size * eye)
     return lmis
 
 
@@ -127,19 +132,21 @@ def input_bound_lmis(p: cp.Expression, p2: cp.Expression, m: cp.Expression,
     it follows from the two LMIs  M P^-1 M' <= rho P2  and  e_k' P2^-1 e_k <= sigma  for
     fixed rho sigma = u_max^2 (a line search over sigma picks them).
     """
-    lmis = [cp.bmat([[rho * p2, m], [m.T, p]]) >> margin * np.eye(3 * N_ERROR)]
-    for k in range(N_ERROR):
-        ek = I2[:, k:k + 1]
+    n = p2.shape[0]
+    lmis = [cp.bmat([[rho * p2, m], [m.T, p]]) >> margin * np.eye(3 * n)]
+    for k in range(n):
+        ek = np.eye(n)[:, k:k + 1]
         lmis.append(cp.bmat([[cp.reshape(sigma, (1, 1), order="C"), ek.T], [ek, p2]])
-                    >> margin * np.eye(N_ERROR + 1))
+                    >> margin * np.eye(n + 1))
     return lmis
 
 
 # ------------------------------------------------------------------ the problem
-def _matrix_variable(name: str, diagonal: bool, symmetric: bool = False) -> cp.Expression:
+def _matrix_variable(name: str, diagonal: bool, symmetric: bool = False,
+                     n: int = N_ERROR) -> cp.Expression:
     if diagonal:
-        return cp.diag(cp.Variable(N_ERROR, name=name))
-    return cp.Variable((N_ERROR, N_ERROR), symmetric=symmetric, name=name)
+        return cp.diag(cp.Variable(n, name=name))
+    return cp.Variable((n, n), symmetric=symmetric, name=name)
 
 
 @dataclass
@@ -203,7 +210,8 @@ class Theorem1Problem:
             v["N"] = np.stack([n_all[:, j * m:(j + 1) * m]
                                for j in range(self.restrictions.n_vertices)])
         else:
-            v["N"] = np.zeros((self.restrictions.n_vertices, 2 * N_ERROR, self.restrictions.m))
+            v["N"] = np.zeros((self.restrictions.n_vertices, 2 * error_size(self.restrictions),
+                               self.restrictions.m))
         return v
 
 
@@ -218,22 +226,23 @@ def build_theorem1(restrictions: Restrictions, options: Theorem1Options, *,
     the initial errors; otherwise the (homogeneous) LMIs are normalised by P >= I.
     """
     start = time.perf_counter()
-    p1 = cp.Variable((N_ERROR, N_ERROR), symmetric=True, name="P1")
-    p2 = _matrix_variable("P2", options.diagonal, symmetric=True)
+    n = error_size(restrictions)
+    p1 = cp.Variable((n, n), symmetric=True, name="P1")
+    p2 = _matrix_variable("P2", options.diagonal, symmetric=True, n=n)
     if fixed_gains is None:
-        m1 = _matrix_variable("M1", options.diagonal)
-        m2 = _matrix_variable("M2", options.diagonal)
+        m1 = _matrix_variable("M1", options.diagonal, n=n)
+        m2 = _matrix_variable("M2", options.diagonal, n=n)
     else:
         kp, kv = (np.asarray(g, dtype=float) for g in fixed_gains)
         m1, m2 = -p2 @ kp, -p2 @ kv
     alpha = cp.Parameter(nonneg=True, name="alpha", value=0.0)
     p = lyapunov_matrix(p1, p2)
     use_n = options.finsler and restrictions.m > 0
-    n_all = (cp.Variable((2 * N_ERROR, restrictions.m * restrictions.n_vertices), name="N")
+    n_all = (cp.Variable((2 * n, restrictions.m * restrictions.n_vertices), name="N")
              if use_n else None)
     # He(P A_cl) + 2 alpha P as one symmetric variable: cvxpy canonicalises it once instead
     # of once in each of the 3^p grouped LMIs (compile time / 3).
-    derivative = cp.Variable((2 * N_ERROR, 2 * N_ERROR), symmetric=True, name="L")
+    derivative = cp.Variable((2 * n, 2 * n), symmetric=True, name="L")
     groups = weight_product_groups(restrictions.p)
     if n_all is None:
         # N = 0 (Remark 1): the 3^p grouped LMIs are one LMI scaled by |g|; pose it once, since
@@ -254,7 +263,7 @@ def build_theorem1(restrictions: Restrictions, options: Theorem1Options, *,
         constraints += input_bound_lmis(p, p2, cp.hstack([m1, m2]), rho, sigma, options.margin)
         scale = float(np.max(np.sum(np.asarray(initial_errors) ** 2, axis=1)))
     else:
-        constraints.append(p >> I4)  # normalisation: the LMIs are homogeneous
+        constraints.append(p >> np.eye(2 * n))  # normalisation: the LMIs are homogeneous
     objective = 0
     if fixed_gains is None:
         objective = cp.sigma_max(cp.hstack([m1, m2]))  # smallest gains for the specification
