@@ -19,6 +19,7 @@ from design.robot_restrictions import (
     absolute_angle_map,
     angle_groups,
     closure_from_groups,
+    guard_count,
     load_robot,
     robot_restrictions,
 )
@@ -150,6 +151,9 @@ def test_the_count_guard_says_the_count_and_refuses_above_the_limit(capsys):
     assert "14 bounded terms, 16384 vertices, 4782969 grouped LMIs of size 14" in said
     with pytest.raises(TooManyLmis, match="3\\^4 = 81 grouped LMIs, above the limit 80"):
         theorem1_robot(ROBOTS / "fivebar.xml", choice="reduced", limit=80, say=None)
+    five = robot_restrictions(load_robot(ROBOTS / "fivebar.xml"), "reduced")
+    assert guard_count(five, limit=81) == 81  # at the limit: allowed
+    assert guard_count(five, limit=80, finsler=False) == 1  # N = 0: one LMI
     # a box that fixes joints (lo = hi) turns their terms into constants: fewer terms
     q0 = consistent_start(load_robot(ROBOTS / "fivebar.xml")).q
     fixed = robot_restrictions(load_robot(ROBOTS / "fivebar.xml"), "all",
