@@ -52,9 +52,10 @@ from .errors import SpecificationError
 from .restrictions import BoundedTerm, Restrictions, restriction_matrix
 
 CHOICES = ("all", "reduced")
-# The grouped LMIs of eq. (15) number 3^p. Above this many the cvxpy compilation and the
-# solver's memory grow past minutes on a laptop (the five-bar's 81 compile in 0.2 s, the
-# 3-RRR's reduced 729 in seconds): refuse rather than hang.
+# The grouped LMIs of eq. (15) number 3^p. Measured on the shared 2-core machine: the
+# five-bar's 81 compile in 0.3 s, the 3-RRR's reduced 729 (size 6) in 2.4 s (4.4 s per
+# solve); the five-bar's choice-all 6561 (size 8) had not finished compiling after 25 min
+# (1.1 GB): refuse rather than hang.
 LMI_LIMIT = 2000
 UNRANGED_HINGE = (-math.pi, math.pi)  # a hinge without `range`: one whole turn
 
@@ -395,7 +396,8 @@ def guard_count(rr: RobotRestrictions, limit: int = LMI_LIMIT, finsler: bool = T
                  f"{lmi_count(alternative.p)} LMIs), ")
     raise TooManyLmis(
         f"Theorem 1 for {rr.model.name} ({rr.choice}): {rr.p} bounded terms give 3^{rr.p} = "
-        f"{count} grouped LMIs, above the limit {limit} (eq. 15's groups grow as 3^p: the "
-        "compilation and the solver's memory would run for hours); use fewer terms: "
+        f"{count} grouped LMIs, above the limit {limit} (eq. 15 poses one LMI of size "
+        f"{2 * rr.n} per group and the groups grow as 3^p: the five-bar's 6561 did not "
+        "finish compiling in 25 min); use fewer terms: "
         f"{other}a box that fixes joints (lo = hi, their terms become constants), no "
         "Finsler multipliers (N = 0: one LMI), or raise limit= if you can afford it")
