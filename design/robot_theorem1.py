@@ -233,6 +233,24 @@ class RobotTheorem1Result:
     attempt: Attempt
     timings: Timings = field(default_factory=Timings)
 
+    def as_record(self) -> dict:
+        """JSON-ready: what was certified, on which box, with which terms, and the checks."""
+        r = self.restrictions.restrictions
+        return {
+            "method": "theorem1", "robot": self.robot, "choice": self.choice,
+            "coordinates": list(self.coordinates), "Kp": self.Kp.tolist(),
+            "Kv": self.Kv.tolist(), "decay_rate": self.decay_rate,
+            "n_terms": self.n_terms, "n_vertices": self.n_vertices, "n_lmis": self.n_lmis,
+            "box": {n: [a, b] for n, a, b in zip(self.restrictions.box.names,
+                                                 self.restrictions.box.lo,
+                                                 self.restrictions.box.hi, strict=True)},
+            "terms": [{"name": t.name, "expression": t.expression, "bounds": list(map(float, b))}
+                      for t, b in zip(r.terms, r.bounds, strict=True)],
+            "verification": [{"check": c.name, "passed": c.passed, "value": c.value,
+                              "detail": c.detail} for c in self.verification.checks],
+            "timings": self.timings.as_dict(),
+        }
+
     def report(self) -> str:
         lines = [self.count_line,
                  f"box: {self.restrictions.box.describe()}",

@@ -4,6 +4,7 @@ with its reason, and the 3-RRR outcome of docs/design.md ("Theorem 1 for the 3-R
 
 from __future__ import annotations
 
+import json
 import math
 from pathlib import Path
 
@@ -138,6 +139,12 @@ def test_the_generic_design_on_the_fivebar_gives_todays_gains():
     assert np.allclose(mine.Kp, today.Kp, atol=1e-5)
     assert np.allclose(mine.Kv, today.Kv, atol=1e-5)
     assert mine.verification.passed
+    record = json.loads(json.dumps(mine.as_record()))
+    assert record["Kp"] == mine.Kp.tolist() and record["n_lmis"] == 81
+    assert [t["name"] for t in record["terms"]] == [
+        "sigma[theta(link11)]", "kappa[theta(link11)]", "sigma[theta(link21)]",
+        "kappa[theta(link21)]"]
+    assert all(c["passed"] for c in record["verification"])
 
 
 def test_the_count_guard_says_the_count_and_refuses_above_the_limit(capsys):
@@ -210,3 +217,13 @@ def test_the_induced_loop_check_sees_what_the_motors_apply():
     bad = Verification()
     check_induced_loop(bad, rr, -np.eye(4), 2.5 * np.eye(4))
     assert not bad.passed and "unstable on the robot" in bad.checks[0].detail
+
+
+def test_the_module_command_exits_2_with_one_line(capsys):
+    from design.robot_theorem1 import main
+
+    assert main([str(ROBOTS / "threerrr.xml"), "--choice", "all"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "3^14 = 4782969 grouped LMIs" in err
+    assert main([str(ROBOTS / "fivebar.xml"), "--box", "theta11=0,1"]) == 2
+    assert "give JOINT:LO:HI" in capsys.readouterr().err
