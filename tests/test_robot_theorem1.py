@@ -227,3 +227,16 @@ def test_the_module_command_exits_2_with_one_line(capsys):
     assert err.count("\n") == 1 and "3^14 = 4782969 grouped LMIs" in err
     assert main([str(ROBOTS / "fivebar.xml"), "--box", "theta11=0,1"]) == 2
     assert "give JOINT:LO:HI" in capsys.readouterr().err
+
+
+def test_choice_all_runs_end_to_end_when_the_box_fixes_joints():
+    """Fixing theta11, theta12 (lo = hi at the start) folds link11's and link12's terms into
+    constants: 4 terms, 81 LMIs of size 8; the design passes the verification, including the
+    loop the motors induce on the actuated joints."""
+    q0 = consistent_start(load_robot(ROBOTS / "fivebar.xml")).q
+    box = {"theta11": (q0[0], q0[0]), "theta12": (q0[1], q0[1]), "theta21": (0.8, 1.4)}
+    result = theorem1_robot(ROBOTS / "fivebar.xml", box, "all", decay_rate=0.3, say=None)
+    assert result.n_terms == 4 and result.n_lmis == 81 and result.Kp.shape == (4, 4)
+    assert result.restrictions.folded and result.verification.passed
+    names = [c.name for c in result.verification.checks]
+    assert "induced reduced closed loop (motors on the actuated joints)" in names
