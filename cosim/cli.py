@@ -23,9 +23,22 @@ def say(message: str) -> None:
 
 
 # ---------------------------------------------------------------------------- build / design
+def load_robot(path: str | Path):
+    """The robot file's model; a file outside the MJCF subset is refused in one line naming
+    file:line and the fix (exit 2), before any output is made."""
+    from fmu_src.robot import RobotError, load_model
+
+    try:
+        return load_model(Path(path))
+    except RobotError as exc:
+        raise ScenarioError(str(exc)) from None
+
+
 def _cmd_build(args: argparse.Namespace) -> int:
     from .output_paths import check_output_dir
 
+    if args.robot:
+        return _build_robot(args)
     check_output_dir(Path(args.out), "--out")
     from fmu_src.build import reference_csv
     from fmu_src.model.errors import InvalidParameter
@@ -42,6 +55,33 @@ def _cmd_build(args: argparse.Namespace) -> int:
     from fmu_src.build import build_fmus
 
     for path in build_fmus(Path(args.out), reference=reference):
+        print(f"wrote {path}")
+    return 0
+
+
+def _build_robot(args: argparse.Namespace) -> int:
+    """`fivebar build --robot R.xml`: <Model>Plant.fmu and <Model>Controller.fmu, pythonfmu
+    or native (docs/robots.md); the file is checked whole before anything is written."""
+    from .output_paths import check_output_dir
+    from .pipeline.designed_fmus import robot_builder
+
+    if args.reference:
+        raise ScenarioError("--reference is the five-bar's waypoint file; a robot's controller "
+                            "takes its circle from the robot file (drop --reference)")
+    robot = Path(args.robot)
+    load_robot(robot)
+    out = Path(args.out)
+    check_output_dir(out, "--out", (robot,))
+    build = robot_builder()
+    if args.native:
+        from fmu_src.native.build import NoCompilerError, compiler_command
+
+        try:
+            compiler_command()
+        except NoCompilerError as exc:
+            print(f"error: {exc}", file=sys.stderr)
+            return 2
+    for path in build(robot, out, native=args.native):
         print(f"wrote {path}")
     return 0
 
@@ -80,6 +120,8 @@ def _scenario_from_args(args: argparse.Namespace, stack: contextlib.ExitStack | 
     from .scenario import load_scenario, with_overrides
     fmu_dir = Path(args.fmu_dir) if args.fmu_dir else None
     native = getattr(args, "native", False)
+    if getattr(args, "robot", None):
+        return _robot_scenario(args, native, verb)
     if native and (args.scenario or fmu_dir):
         raise ScenarioError("--native runs the shipped paper scenario with native FMUs from the "
                             "cache; give no scenario file and no --fmu-dir with it")
@@ -110,6 +152,25 @@ def _scenario_from_args(args: argparse.Namespace, stack: contextlib.ExitStack | 
     return scenario
 
 
+def _robot_scenario(args: argparse.Namespace, native: bool, verb: str):
+    """The default scenario of the --robot file (contract of issue 17): its generic FMUs and
+    scenario.toml built into the per-user cache on first use."""
+    from .pipeline.designed_fmus import ROBOT_SCENARIO, ensure_robot_fmus
+    from .scenario import load_scenario, with_overrides
+
+    if args.scenario or args.fmu_dir:
+        raise ScenarioError(f"--robot runs the default scenario of {args.robot}; give no "
+                            "scenario file and no --fmu-dir with it (or run a scenario file "
+                            "without --robot)")
+    load_robot(args.robot)  # a bad file: one line, before anything is built
+    fmu_dir = ensure_robot_fmus(Path(args.robot), say, native=native)
+    scenario = with_overrides(load_scenario(fmu_dir / ROBOT_SCENARIO), args.set,
+                              args.stop_time, args.step)
+    say(f"{verb} the default scenario of {args.robot} with the {'native ' if native else ''}"
+        f"FMUs in {fmu_dir}")
+    return scenario
+
+
 def _cmd_run(args: argparse.Namespace) -> int:
     with contextlib.ExitStack() as stack:  # removes an .ssp file's extracted FMUs
         return _run(args, stack)
@@ -122,7 +183,7 @@ def _run(args: argparse.Namespace, stack: contextlib.ExitStack) -> int:
     out = None if args.no_log else Path(args.out)
     live = _live_options(args)
     if out is not None:
-        check_out_path(out, inputs=(Path(args.scenario),) if args.scenario else ())
+        check_out_path(out, inputs=tuple(Path(p) for p in (args.scenario, args.robot) if p))
     # the writer process boots while the scenario loads (and, for the shipped scenario, its
     # FMUs are checked in the cache): its start-up then costs the run nothing
     writer = start_writer(out, inline=args.inline_log)
@@ -208,7 +269,7 @@ def _cmd_export_ssp(args: argparse.Namespace) -> int:
         raise ScenarioError(f"{args.scenario} is an SSP file already; export-ssp takes a "
                             "scenario TOML file")
     check_output_file(Path(args.out), "--out", "the archive's file name", "system.ssp",
-                      (Path(args.scenario),) if args.scenario else ())
+                      tuple(Path(p) for p in (args.scenario, args.robot) if p))
     # --native: the shipped scenario with the cached, designed native FMUs (as `run --native`)
     scenario = _scenario_from_args(args, verb="exporting")
     print(f"wrote {export_ssp(scenario, Path(args.out), verbose=args.verbose)}")
@@ -220,8 +281,9 @@ def _cmd_plot(args: argparse.Namespace) -> int:
     from .output_paths import check_output_dir
     from .plot import plot_file
 
+    robot = load_robot(args.robot) if args.robot else None
     check_output_dir(Path(args.out), "--out", (Path(args.run),))
-    written, skipped, notes = plot_file(Path(args.run), Path(args.out))
+    written, skipped, notes = plot_file(Path(args.run), Path(args.out), robot=robot)
     for path in written:
         print(f"wrote {path}")
     for note in skipped:
@@ -232,8 +294,14 @@ def _cmd_plot(args: argparse.Namespace) -> int:
 
 
 def _cmd_info(args: argparse.Namespace) -> int:
-    from .info import info
+    from .info import info, robot_info
 
+    if (args.run is None) == (args.robot is None):
+        raise ScenarioError("fivebar info takes a run's MCAP file or --robot R.xml (the "
+                            "robot's joints, restrictions and FMU variables), one of the two")
+    if args.robot:
+        print(robot_info(load_robot(args.robot)))
+        return 0
     print(info(Path(args.run)))
     return 0
 
@@ -337,6 +405,10 @@ def make_parser() -> argparse.ArgumentParser:
     build.add_argument("--reference", metavar="FILE",
                        help="waypoints (CSV t,x,y or t,theta11,theta21, or TOML) carried in the "
                             "controller and trajectory FMUs as their default reference")
+    build.add_argument("--robot", metavar="R.xml",
+                       help="build <Model>Plant.fmu and <Model>Controller.fmu of any planar "
+                            "robot given as an MJCF file (docs/robots.md) instead of the "
+                            "five-bar's FMUs")
     build.set_defaults(func=_cmd_build)
 
     design = sub.add_parser("design", add_help=False,
@@ -361,6 +433,10 @@ def make_parser() -> argparse.ArgumentParser:
     run.add_argument("--native", action="store_true",
                      help="run the shipped paper scenario with the native (C) FMUs, built and "
                           "designed into the per-user cache on first use")
+    run.add_argument("--robot", metavar="R.xml",
+                     help="run the default scenario of any planar robot given as an MJCF file "
+                          "(its FMUs built into the per-user cache on first use; "
+                          "docs/robots.md)")
     run.add_argument("--no-log", action="store_true", help="run without writing an MCAP file")
     run.add_argument("--inline-log", action="store_true",
                      help="encode and write the log in this process (default: in a writer "
@@ -436,6 +512,8 @@ def make_parser() -> argparse.ArgumentParser:
                         help="SSP file to write (default: system.ssp)")
     export.add_argument("--native", action="store_true",
                         help="export native FMUs (no Python inside) instead of pythonfmu ones")
+    export.add_argument("--robot", metavar="R.xml",
+                        help="export the default scenario of this robot file (as run --robot)")
     export.add_argument("--stop-time", metavar="SECONDS",
                         help="override the scenario's stop time [s]")
     export.add_argument("--step", metavar="SECONDS", help="override the communication step [s]")
@@ -450,10 +528,16 @@ def make_parser() -> argparse.ArgumentParser:
     plot = sub.add_parser("plot", help="draw the paper's figures from a run's MCAP file")
     plot.add_argument("run", metavar="RUN.mcap")
     plot.add_argument("--out", default="figures", help="output directory (default: figures)")
+    plot.add_argument("--robot", metavar="R.xml",
+                      help="the robot file of the run: draw its joint errors and torques per "
+                           "actuator and its closure residuals")
     plot.set_defaults(func=_cmd_plot)
 
     info = sub.add_parser("info", help="topics, counts and summary of a run's MCAP file")
-    info.add_argument("run", metavar="RUN.mcap")
+    info.add_argument("run", metavar="RUN.mcap", nargs="?")
+    info.add_argument("--robot", metavar="R.xml",
+                      help="describe a robot file instead: joints (actuated, passive), "
+                           "restrictions, degrees of freedom, parameters, the FMUs' variables")
     info.set_defaults(func=_cmd_info)
 
     demo = sub.add_parser("demo", help="the whole chain: build, design, run designed and "

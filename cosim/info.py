@@ -70,3 +70,53 @@ def run_summary(log: RunLog) -> dict[str, str]:
 
 def info(path: Path) -> str:
     return describe(read_run(path))
+
+
+def robot_info(model) -> str:
+    """`fivebar info --robot R.xml`: the robot as the model reads it (fmu_src/robot) and the
+    variables of its generic FMUs (fmu_src/robot/interface.py, the one table of names)."""
+    from fmu_src.robot import parameters
+
+    n, m = model.nq, model.nc
+    lines = [f"robot: {model.name} ({model.path})",
+             f"joints: {n} coordinates, {m} restrictions, {model.dof} degrees of freedom, "
+             f"{len(model.actuators)} actuated"]
+    actuated = {j: a for a in model.actuators for j in (a.joint,)}
+    width = max(len(j.name) for j in model.joints)
+    for k, joint in enumerate(model.joints):
+        unit = "rad" if joint.kind == "hinge" else "m"
+        role = (f"actuated by {actuated[k].name} (gear {actuated[k].gear:g}"
+                + (f", ctrlrange {actuated[k].ctrlrange[0]:g} .. {actuated[k].ctrlrange[1]:g}"
+                   if actuated[k].ctrlrange else "") + ")") if k in actuated else "passive"
+        body = model.bodies[joint.body].name
+        span = (f", range {joint.range[0]:.6g} .. {joint.range[1]:.6g} {unit}"
+                if joint.range else "")
+        lines.append(f"  {joint.name.ljust(width)}  {joint.kind:6s} on {body}, {role}, "
+                     f"start {model.qpos0[k]:.6g} {unit}{span}")
+    lines.append(f"restrictions (m = {m}): " + (", ".join(
+        f"{model.sites[a].name} = {model.sites[b].name} (x, y)" for a, b in model.closures)
+        or "none"))
+    lines.append(f"end effector: site {model.sites[model.end_effector].name}"
+                 + (" and its body's angle" if model.dof >= 3 else ""))
+    lines.append(f"gravity: ({model.gravity[0]:g}, {model.gravity[1]:g}) m/s^2")
+    values = parameters(model)
+    lines.append(f"parameters ({len(values)}):")
+    groups: dict[str, list[str]] = {}  # one line per body, site, joint: name.key=value
+    for name, value in values.items():
+        head, dot, key = name.rpartition(".")
+        groups.setdefault(head if dot else "", []).append(f"{key}={value:.6g}")
+    lines += [f"  {head + ': ' if head else ''}{' '.join(items)}" for head, items in groups.items()]
+    try:
+        from fmu_src.robot.interface import controller_variables, model_identifier, plant_variables
+    except ImportError as exc:
+        lines.append(f"the FMUs' variables: not available in this checkout ({exc}; "
+                     "fmu_src/robot/interface.py is the table of their names)")
+        return "\n".join(lines)
+    for kind, table in (("plant", plant_variables), ("controller", controller_variables)):
+        variables = table(model)
+        lines.append(f"{model_identifier(model, kind)}.fmu ({len(variables)} variables, "
+                     "value references 0.. in this order):")
+        lines += [f"  {v.name}  {v.causality} {v.variability}"
+                  + (f" [{v.unit}]" if v.unit else "") + f"  start {v.start!r}"
+                  + (f"  {v.description}" if v.description else "") for v in variables]
+    return "\n".join(lines)

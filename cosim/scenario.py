@@ -26,6 +26,7 @@ Loading checks only the file itself; `system.build_system` checks it against the
 
 from __future__ import annotations
 
+import json
 import math
 import re
 import tomllib
@@ -186,11 +187,20 @@ def parse_scenario(data: dict[str, Any], path: Path | None = None, text: str = "
     for section in ("scene", "summary"):
         if section in data and not isinstance(data[section], dict):
             raise ScenarioError(f"{_where(path)}[{section}] must be a table")
+    scene = data.get("scene")
+    if scene is not None and "robot" in scene:  # the robot file drawn: relative to this file
+        robot = scene["robot"]
+        if not isinstance(robot, str) or not robot:
+            raise ScenarioError(f"{_where(path)}[scene] robot = {robot!r} must be the robot "
+                                "file's path (MJCF)")
+        file = Path(robot).expanduser()
+        scene = {**scene, "robot": str(file if file.is_absolute() else
+                                       (path.parent if path else Path.cwd()) / file)}
     scenario = Scenario(
         name=str(sim.get("name", path.stem if path else "scenario")),
         instances=tuple(instances), connections=connections,
         start_time=start, stop_time=stop, step=step,
-        scene=data.get("scene"), summary=data.get("summary"), source=path, text=text,
+        scene=scene, summary=data.get("summary"), source=path, text=text,
     )
     check_time_grid(scenario, where=_where(path))
     return scenario
@@ -388,3 +398,59 @@ def with_overrides(s: Scenario, assignments: list[str] | None = None,
 
 class RawValue(str):
     """A value given on the command line: typed later, from the FMU's declared type."""
+
+
+# ------------------------------------------------------------------ any robot's default scenario
+ROBOT_CIRCLE = ("center_x", "center_y", "radius", "rate", "phase")
+
+
+def robot_scenario_text(model_name: str, plant: Path, controller: Path, robot_file: str,
+                        source: Path | None = None, stop_time: float = 20.0,
+                        step: float = 1e-3, settle_time: float = 10.0) -> str:
+    """The default scenario of a robot's generic FMUs (issue 17) as scenario TOML: plant and
+    controller connected by name, read from the two model descriptions (every controller
+    input that the plant outputs under the same name, every plant input that the controller
+    outputs), the controller's circle written out, 20 s at 1 ms, the summary of every
+    `error_<joint>` (max from 10 s), every actuator and every closure residual, and the
+    scene drawn from `robot_file` (relative to the scenario file)."""
+    from fmpy import read_model_description
+
+    def variables(path: Path) -> dict[str, Any]:
+        return {v.name: v for v in read_model_description(str(path)).modelVariables}
+
+    pv, cv = variables(plant), variables(controller)
+    outputs = {name for name, v in pv.items() if v.causality == "output"}
+    c_outputs = [name for name, v in cv.items() if v.causality == "output"]
+    measured = [n for n, v in cv.items() if v.causality == "input" and n in outputs]
+    driven = [n for n, v in pv.items() if v.causality == "input" and n in c_outputs]
+    connections = ([f"plant.{n} -> controller.{n}" for n in measured]
+                   + [f"controller.{n} -> plant.{n}" for n in driven])
+    errors = [n for n in c_outputs if n.startswith("error_") and not n.startswith("error_rate_")]
+    residuals = [n for n in pv if n.startswith("closure_residual[") and n in outputs]
+    circle = {n: float(cv[n].start) for n in ROBOT_CIRCLE if n in cv and cv[n].start is not None}
+
+    def q(text: str) -> str:  # a TOML basic string (JSON's escapes are TOML's)
+        return json.dumps(text)
+
+    def names(instance: str, items: list[str]) -> str:
+        return "[" + ", ".join(q(f"{instance}.{n}") for n in items) + "]"
+
+    lines = [f"# The default scenario of robot {model_name}"
+             + (f" ({source})" if source else "") + ", written by `fivebar run --robot`:",
+             "# its generic plant and controller FMUs connected by name (issue 17).", "",
+             "connections = ["] + [f"    {q(c)}," for c in connections] + [
+        "]", "", "[simulation]", f"name = {q(model_name)}", "start_time = 0.0",
+        f"stop_time = {stop_time!r}", f"step = {step!r}", "",
+        "[instances.plant]", f"fmu = {q(plant.name)}", "",
+        "[instances.controller]", f"fmu = {q(controller.name)}", "",
+        "[instances.controller.parameters]",
+        "# the reference circle of the end effector (the FMU's defaults, written out)"]
+    lines += [f"{n} = {v!r}" for n, v in circle.items()]
+    lines += ["", "[scene]", 'plant = "plant"', 'reference = "controller"',
+              f"robot = {q(robot_file)}   # drawn from this file, relative to this one",
+              "rate = 25.0", "trace_seconds = 6.5", "",
+              "[summary]", f"tracking_error = {names('controller', errors)}",
+              f"torque = {names('controller', driven)}",
+              f"residuals = {names('plant', residuals)}",
+              f"settle_time = {settle_time!r}", ""]
+    return "\n".join(lines)

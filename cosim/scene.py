@@ -300,6 +300,177 @@ def _pb_points(points) -> list:
     return [_pb.Point3(x=x, y=y, z=0.0) for x, y in points]
 
 
+# ----------------------------------------------------------------------------- any robot
+BODY_COLORS = (CHAIN_COLORS[0], CHAIN_COLORS[1], {"r": 0.58, "g": 0.40, "b": 0.74, "a": 1.0},
+               {"r": 0.55, "g": 0.34, "b": 0.29, "a": 1.0},
+               {"r": 0.09, "g": 0.75, "b": 0.81, "a": 1.0})
+SITE_COLOR = {"r": 0.5, "g": 0.5, "b": 0.5, "a": 1.0}
+
+
+def _hull(points: list[tuple[float, float]]) -> list[tuple[float, float]]:
+    """The convex hull, counter-clockwise (Andrew's monotone chain); collinear points give
+    the segment between the two extremes, one point itself."""
+    pts = sorted(set(points))
+    if len(pts) <= 2:
+        return pts
+
+    def cross(o, a, b):
+        return (a[0] - o[0]) * (b[1] - o[1]) - (a[1] - o[1]) * (b[0] - o[0])
+
+    lower: list = []
+    upper: list = []
+    for p in pts:
+        while len(lower) >= 2 and cross(lower[-2], lower[-1], p) <= 1e-15:
+            lower.pop()
+        lower.append(p)
+    for p in reversed(pts):
+        while len(upper) >= 2 and cross(upper[-2], upper[-1], p) <= 1e-15:
+            upper.pop()
+        upper.append(p)
+    return lower[:-1] + upper[:-1]
+
+
+def body_shapes(model) -> tuple[list[list[tuple[float, float]]], list[tuple[float, float]]]:
+    """(outlines, anchors): per body, the outline drawn for it in its own frame, the convex
+    hull of its joint
+    anchor, its child bodies' anchors and its sites (a link: the segment joint to joint; a
+    platform: a polygon). The points are rigid in the body's frame, so they are found once,
+    at the model's start, and moved with the body's pose at every message; and its own
+    joint anchor (where its sphere is drawn) in the same frame."""
+    from fmu_src.robot.kinematics import frames, point_position
+
+    fr = frames(model, list(model.qpos0))
+    poses, offsets, jd = fr
+    world: list[list[tuple[float, float]]] = [[] for _ in model.bodies]
+
+    def anchor(b: int) -> tuple[float, float]:
+        """Where body b hangs from its parent: its first hinge's anchor (fixed in the parent
+        and in b), else its frame's origin before its joints."""
+        body = model.bodies[b]
+        for k in body.joints:
+            if model.joints[k].kind == "hinge":
+                return (jd[k][0], jd[k][1])
+            break
+        if body.parent < 0:
+            return (offsets[b][0], offsets[b][1])
+        px, py = poses[body.parent][:2]
+        return (px + offsets[b][0], py + offsets[b][1])
+
+    for b, body in enumerate(model.bodies):
+        hinges = [k for k in body.joints if model.joints[k].kind == "hinge"]
+        world[b].append((jd[hinges[-1]][0], jd[hinges[-1]][1]) if hinges else poses[b][:2])
+        if body.parent >= 0:
+            world[body.parent].append(anchor(b))
+    for site in model.sites:
+        if site.body >= 0:
+            world[site.body].append(tuple(point_position(fr, site.body, site.pos)))
+    shapes, anchors = [], []
+    for b, points in enumerate(world):
+        x, y, _, c, s = poses[b]
+        local = [((px - x) * c + (py - y) * s, -(px - x) * s + (py - y) * c) for px, py in points]
+        anchors.append(local[0])
+        shapes.append(_hull([(round(u, 12), round(v, 12)) for u, v in local]))
+    return shapes, anchors
+
+
+class RobotScene:
+    """The scene of any planar robot (fmu_src/robot's model; docs/log.md's /scene topic):
+    one entity per body (its outline as a line, or a polygon for three or more points, and
+    a sphere at its joint anchor), the sites, the end effector's trace and the reference
+    circle, from the joint coordinates q (the plant's outputs, MJCF order)."""
+
+    def __init__(self, model, trace_points: int = 200, encoding: str = "json",
+                 circle: tuple[float, float, float] | None = None) -> None:
+        self.model = model
+        self.protobuf = encoding == "protobuf"
+        self.shapes, self.anchors = body_shapes(model)
+        self.trace: deque = deque(maxlen=trace_points)
+        size = model.length_scale / max(1, len(model.bodies))
+        self.link_width = 0.04 * size
+        self.joint_size = 0.1 * size
+        self.circle = None
+        if circle is not None:
+            n, (cx, cy, r) = 96, circle
+            self.circle = [(cx + r * math.cos(2 * math.pi * i / n),
+                            cy + r * math.sin(2 * math.pi * i / n)) for i in range(n)]
+
+    def update(self, t_ns: int, q, ref: tuple[float, float] | None = None) -> bytes:
+        from fmu_src.robot.kinematics import frames, point_position
+
+        fr = frames(self.model, list(q))
+        outlines, anchors = [], []
+        for (x, y, _, c, s), shape, (u, v) in zip(fr[0], self.shapes, self.anchors,
+                                                 strict=True):
+            outlines.append([(x + c * a - s * b, y + s * a + c * b) for a, b in shape])
+            anchors.append((x + c * u - s * v, y + s * u + c * v))
+        sites = [point_position(fr, site.body, site.pos) for site in self.model.sites]
+        if not all(math.isfinite(v) for points in outlines for p in points for v in p):
+            return b""
+        tip = sites[self.model.end_effector]
+        self.trace.append((tip[0], tip[1]))
+        if self.protobuf:
+            return self._protobuf(t_ns, outlines, anchors, sites, tip, ref)
+        return self._json(t_ns, outlines, anchors, sites, tip, ref)
+
+    def _primitives(self, outlines, anchors, sites, tip, ref):
+        """(entity id, lines [(kind, points, colour, thickness)], spheres [(x, y, d, colour)])
+        in the order drawn."""
+        w, j = self.link_width, self.joint_size
+        out = []
+        for b, (body, points, anchor) in enumerate(zip(self.model.bodies, outlines, anchors,
+                                                        strict=True)):
+            color = BODY_COLORS[b % len(BODY_COLORS)]
+            kind = LINE_LOOP if len(points) >= 3 else LINE_STRIP
+            # a welded body (a payload) is a point: drawn as a sphere in its colour
+            spheres = [(anchor[0], anchor[1], j if body.joints else 0.8 * j,
+                        JOINT_COLOR if body.joints else color)]
+            out.append((f"body/{body.name}", [(kind, points, color, w)], spheres))
+        out.append(("sites", [], [(x, y, 0.5 * j, SITE_COLOR) for x, y in sites]
+                    + [(tip[0], tip[1], 0.8 * j, TRACE_COLOR)]))
+        out.append(("trace", [(LINE_STRIP, list(self.trace), TRACE_COLOR, 0.3 * w)], []))
+        if self.circle is not None:
+            out.append(("reference", [(LINE_LOOP, self.circle, REFERENCE_COLOR, 0.3 * w)],
+                        [] if ref is None else [(ref[0], ref[1], 0.5 * j, REFERENCE_COLOR)]))
+        return out
+
+    def _json(self, t_ns, outlines, anchors, sites, tip, ref) -> bytes:
+        entities = [
+            _entity(name, t_ns,
+                    lines=[_line(kind, [_point(x, y) for x, y in points], color, width)
+                           for kind, points, color, width in lines],
+                    spheres=[_sphere(x, y, d, color) for x, y, d, color in spheres])
+            for name, lines, spheres in self._primitives(outlines, anchors, sites, tip, ref)]
+        return json.dumps({"deletions": [], "entities": entities},
+                          separators=(",", ":")).encode()
+
+    def _protobuf(self, t_ns, outlines, anchors, sites, tip, ref) -> bytes:
+        """The same entities through the SDK's typed messages (a robot's scene is drawn 25
+        times per simulated second: their cost is not the writer's bottleneck)."""
+        m = _pb
+        sec, nsec = divmod(t_ns, 1_000_000_000)
+        stamp = m.Timestamp(sec=sec, nsec=nsec)
+        upright = m.Quaternion(x=0.0, y=0.0, z=0.0, w=1.0)
+        identity = m.Pose(position=m.Vector3(x=0.0, y=0.0, z=0.0), orientation=upright)
+        types = {LINE_STRIP: m.LinePrimitiveLineType.LineStrip,
+                 LINE_LOOP: m.LinePrimitiveLineType.LineLoop}
+
+        def color(c):
+            return m.Color(r=c["r"], g=c["g"], b=c["b"], a=c["a"])
+
+        entities = []
+        for name, lines, spheres in self._primitives(outlines, anchors, sites, tip, ref):
+            entities.append(m.SceneEntity(
+                timestamp=stamp, frame_id=FRAME, id=name, lifetime=m.Duration(sec=0, nsec=0),
+                lines=[m.LinePrimitive(type=types[kind], pose=identity, thickness=width,
+                                       points=_pb_points(points), color=color(c))
+                       for kind, points, c, width in lines],
+                spheres=[m.SpherePrimitive(pose=m.Pose(position=m.Vector3(x=x, y=y, z=0.0),
+                                                       orientation=upright),
+                                           size=m.Vector3(x=d, y=d, z=d), color=color(c))
+                         for x, y, d, c in spheres]))
+        return m.SceneUpdate(entities=entities).encode()
+
+
 # ----------------------------------------------------------------------------- the JSON schema
 def _obj(title: str, props: dict, description: str = "") -> dict:
     return {"title": title, "description": description, "type": "object", "properties": props,

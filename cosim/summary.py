@@ -22,20 +22,21 @@ Column = Callable[[str], tuple[np.ndarray, np.ndarray, str]]  # name -> (t, valu
 class SummarySpec:
     tracking_error: tuple[str, ...] = ()
     torque: tuple[str, ...] = ()
-    closure: tuple[str, ...] = ()
+    closure: tuple[str, ...] = ()  # the components of one residual vector: its norm
+    residuals: tuple[str, ...] = ()  # scalar residuals (a robot's closure_residual[k]): max |.|
     settle_time: float | None = None
 
     @classmethod
     def from_dict(cls, data: dict | None) -> SummarySpec:
         if not data:
             return cls()
-        known = {"tracking_error", "torque", "closure", "settle_time"}
+        known = {"tracking_error", "torque", "closure", "residuals", "settle_time"}
         unknown = sorted(set(data) - known)
         if unknown:
             raise ScenarioError(f"unknown key(s) in [summary]: {', '.join(unknown)}; expected "
                                 f"{', '.join(sorted(known))}")
         lists = {}
-        for key in ("tracking_error", "torque", "closure"):
+        for key in ("tracking_error", "torque", "closure", "residuals"):
             names = data.get(key, [])
             if not isinstance(names, list) or not all(
                     isinstance(n, str) and "." in n for n in names):
@@ -49,7 +50,7 @@ class SummarySpec:
 
     @property
     def variables(self) -> tuple[str, ...]:
-        return self.tracking_error + self.torque + self.closure
+        return self.tracking_error + self.torque + self.closure + self.residuals
 
 
 def _g(x: float, unit: str) -> str:
@@ -83,6 +84,9 @@ def metric_values(spec: SummarySpec, column: Column) -> dict[str, float]:
     }
     if closure and all(len(c) for c in closure):
         out["max_closure"] = float(np.nanmax(np.sqrt(sum(c ** 2 for c in closure))))
+    residuals = [column(n)[1] for n in spec.residuals]
+    if residuals and all(len(r) for r in residuals):
+        out["max_closure"] = _largest([float(np.nanmax(np.abs(r))) for r in residuals])
     return out
 
 
@@ -110,6 +114,12 @@ def summarize(spec: SummarySpec, column: Column) -> dict[str, str]:
         if all(len(p[1]) for p in parts):
             norm = np.sqrt(sum(p[1] ** 2 for p in parts))
             out["largest closure residual"] = _g(float(np.nanmax(norm)), parts[0][2])
+    if spec.residuals:
+        parts = [column(n) for n in spec.residuals]
+        if all(len(p[1]) for p in parts):
+            # each restriction on its own (the contract's summary line, issue 17)
+            largest = _largest([float(np.nanmax(np.abs(p[1]))) for p in parts])
+            out["largest |closure_residual[k]|"] = _g(largest, parts[0][2])
     return out
 
 

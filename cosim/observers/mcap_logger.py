@@ -72,20 +72,26 @@ def check_scene(spec: dict | None, plan: SystemPlan) -> None:
     """[scene] names a five-bar plant (and optionally the instance with the reference)."""
     if not spec:
         return
-    unknown = sorted(set(spec) - {"plant", "reference", "rate", "trace_seconds"})
+    unknown = sorted(set(spec) - {"plant", "reference", "rate", "trace_seconds", "robot"})
     if unknown:
         raise ScenarioError(f"unknown key(s) in [scene]: {', '.join(unknown)}; expected plant, "
-                            "reference, rate, trace_seconds")
+                            "reference, rate, trace_seconds, robot")
     plant = spec.get("plant")
     if plant not in plan.instances:
         raise ScenarioError(f"[scene] plant = {plant!r} is not an instance of the scenario "
                             f"({', '.join(plan.instances)})")
     inst = plan.instances[plant]
-    missing = [n for n in SCENE_ANGLES if n not in inst.outputs] + [
-        n for n in SCENE_LENGTHS if n not in inst.archive.variables]
+    if "robot" in spec:  # any robot: the plant outputs every joint coordinate by its name
+        model = scene_robot(spec)
+        missing = [n for n in model.joint_names if n not in inst.outputs]
+        what = f"the joints of {spec['robot']}"
+    else:
+        missing = [n for n in SCENE_ANGLES if n not in inst.outputs] + [
+            n for n in SCENE_LENGTHS if n not in inst.archive.variables]
+        what = "a five-bar"
     if missing:
         raise ScenarioError(f"[scene] plant = {plant!r}: {inst.archive.path.name} lacks "
-                            f"{', '.join(missing)}; the scene draws a five-bar")
+                            f"{', '.join(missing)}; the scene draws {what}")
     ref = spec.get("reference")
     if ref is not None and ref not in plan.instances:
         raise ScenarioError(f"[scene] reference = {ref!r} is not an instance of the scenario")
@@ -93,6 +99,23 @@ def check_scene(spec: dict | None, plan: SystemPlan) -> None:
         value = spec.get(key, 1.0)
         if isinstance(value, bool) or not isinstance(value, int | float) or value <= 0:
             raise ScenarioError(f"[scene] {key} = {value!r} must be a positive number")
+
+
+def scene_robot(spec: dict, parameters: dict | None = None):
+    """The [scene] robot's model (its file read again: a bad or missing file is a scenario
+    error), with the plant's values of the model's parameters (a study's link lengths)."""
+    from fmu_src.robot import RobotError, load_model, with_parameters
+    from fmu_src.robot import parameters as model_parameters
+
+    try:
+        model = load_model(Path(spec["robot"]))
+        if parameters:
+            known = model_parameters(model)
+            model = with_parameters(model, {k: float(v) for k, v in parameters.items()
+                                            if k in known and isinstance(v, int | float)})
+    except (RobotError, ValueError) as exc:
+        raise ScenarioError(f"[scene] robot: {exc}") from None
+    return model
 
 
 class InlineSink:
@@ -359,6 +382,8 @@ class McapLogger(Observer):
             for i, f in enumerate(topic["fields"]):
                 index[(topic["instance"], f["name"])] = topic["offset"] + i
         params = execution.parameter_values.get(plant, {})
+        if "robot" in spec:
+            return self.robot_scene_setup(execution, spec, index, params)
         try:
             angles = [index[(plant, n)] for n in ("theta11", "theta21", "theta12", "theta22")]
             geometry = {n: float(params[n]) for n in ("l11", "l12", "l21", "l22")}
@@ -381,6 +406,26 @@ class McapLogger(Observer):
         trace_seconds = float(spec.get("trace_seconds", 6.5))
         return {"geometry": geometry, "angles": angles, "ref": ref, "every": every,
                 "trace_points": max(2, round(trace_seconds * rate))}
+
+    def robot_scene_setup(self, execution: Execution, spec: dict, index: dict,
+                          params: dict) -> dict:
+        """The scene of any robot (cosim/scene.py RobotScene): the model, where each joint
+        coordinate is in a row, the reference circle and point when the reference instance
+        has them."""
+        plant, ref_inst = spec.get("plant"), spec.get("reference")
+        model = scene_robot(spec, params)
+        joints = [index[(plant, n)] for n in model.joint_names]
+        circle = ref = None
+        if ref_inst:
+            rp = execution.parameter_values.get(ref_inst, {})
+            if all(n in rp for n in ("center_x", "center_y", "radius")):
+                circle = tuple(float(rp[n]) for n in ("center_x", "center_y", "radius"))
+            if (ref_inst, "x_ref") in index and (ref_inst, "y_ref") in index:
+                ref = [index[(ref_inst, "x_ref")], index[(ref_inst, "y_ref")]]
+        rate = float(spec.get("rate", 25.0))
+        return {"robot": model, "joints": joints, "circle": circle, "ref": ref,
+                "every": max(1, round(1.0 / (rate * execution.scenario.step))),
+                "trace_points": max(2, round(float(spec.get("trace_seconds", 6.5)) * rate))}
 
     # ------------------------------------------------------------------ hot path
     def steps_complete(self, k0: int, t: Any, rows: Any) -> None:

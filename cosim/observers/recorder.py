@@ -36,7 +36,14 @@ from typing import Any
 
 import numpy as np
 
-from ..scene import LOG_SCHEMA, SCENE_UPDATE_SCHEMA, FiveBarScene, Geometry, schema_bytes
+from ..scene import (
+    LOG_SCHEMA,
+    SCENE_UPDATE_SCHEMA,
+    FiveBarScene,
+    Geometry,
+    RobotScene,
+    schema_bytes,
+)
 from .encodings import ProtoRows, described, fields_metadata, file_descriptor_set, schema_name
 from .mcap_chunks import ChunkWriter, RowLayout
 from .outputs import FoxgloveOut, McapOut
@@ -155,11 +162,17 @@ class McapRecorder:
         if scene:
             self.scene_channels = [out.channel("/scene", scene_schema, self.encoding)
                                    for out in self.outs]
-            self.scene = FiveBarScene(Geometry(**scene["geometry"]),
-                                      trace_points=int(scene.get("trace_points", 200)),
-                                      encoding=self.encoding)
+            if "robot" in scene:  # any robot: every joint coordinate, in the model's order
+                self.scene = RobotScene(scene["robot"], int(scene.get("trace_points", 200)),
+                                        self.encoding, scene.get("circle"))
+                self.scene_angles = None
+                self.scene_joints = scene["joints"]
+            else:
+                self.scene = FiveBarScene(Geometry(**scene["geometry"]),
+                                          trace_points=int(scene.get("trace_points", 200)),
+                                          encoding=self.encoding)
+                self.scene_angles = scene["angles"]
             self.scene_every = max(1, int(scene["every"]))
-            self.scene_angles = scene["angles"]
             self.scene_ref = scene.get("ref")
             self.scene_sequence = 0
             self.last_step = int(setup.get("steps", -1))
@@ -293,8 +306,11 @@ class McapRecorder:
         a = self.scene_angles
         ref = ((float(row[self.scene_ref[0]]), float(row[self.scene_ref[1]]))
                if self.scene_ref else None)
-        payload = self.scene.update(t_ns, float(row[a[0]]), float(row[a[1]]), float(row[a[2]]),
-                                    float(row[a[3]]), ref)
+        if a is None:
+            payload = self.scene.update(t_ns, [float(row[i]) for i in self.scene_joints], ref)
+        else:
+            payload = self.scene.update(t_ns, float(row[a[0]]), float(row[a[1]]),
+                                        float(row[a[2]]), float(row[a[3]]), ref)
         if payload:
             for out, channel in zip(self.outs, self.scene_channels, strict=True):
                 out.add(channel, t_ns, payload, t_ns, self.scene_sequence)
