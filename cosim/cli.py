@@ -182,6 +182,8 @@ def _run(args: argparse.Namespace, stack: contextlib.ExitStack) -> int:
 
     out = None if args.no_log else Path(args.out)
     live = _live_options(args)
+    if args.robot:  # a bad robot file: one line, before the writer or anything else starts
+        load_robot(args.robot)
     if out is not None:
         check_out_path(out, inputs=tuple(Path(p) for p in (args.scenario, args.robot) if p))
     # the writer process boots while the scenario loads (and, for the shipped scenario, its
@@ -257,6 +259,14 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
                      out.with_name(out.stem + "-figures"), "--figures", study)
     if args.log_runs:
         check_output_dir(Path(args.log_runs), "--log-runs", study)
+    if args.robot:  # its FMUs and default scenario in place of the paper's
+        from .pipeline.designed_fmus import ensure_robot_fmus
+
+        load_robot(args.robot)
+        robot = Path(args.robot)
+
+        def ensure_fmus(say, native=False):  # noqa: F811 (the robot's, for sweep.load)
+            return ensure_robot_fmus(robot, say, native=native)
     return sweep_main(args, say, ensure_fmus=ensure_fmus)
 
 
@@ -490,6 +500,9 @@ def make_parser() -> argparse.ArgumentParser:
     sweep.add_argument("--native", action="store_true",
                        help="run the study's shipped paper scenario on the native (C) FMUs, "
                             "built and designed into the per-user cache")
+    sweep.add_argument("--robot", metavar="R.xml",
+                       help="run the study (scenario = \"paper\") on the default scenario of "
+                            "this robot file instead, its FMUs built into the per-user cache")
     sweep.add_argument("--figures", metavar="DIR",
                        help="directory for the figures (default: OUT-figures beside --out)")
     sweep.add_argument("--oversubscribe", action="store_true",

@@ -117,6 +117,7 @@ def robot_info(model) -> str:
         lines.append(f"{model_identifier(model, kind)}.fmu ({len(variables)} variables, "
                      "value references 0.. in this order):")
         lines += [f"  {v.name}  {v.causality} {v.variability}"
-                  + (f" [{v.unit}]" if v.unit else "") + f"  start {v.start!r}"
+                  + (f" [{v.unit}]" if v.unit else "")
+                  + (f"  start {v.start!r}" if v.start is not None else "")
                   + (f"  {v.description}" if v.description else "") for v in variables]
     return "\n".join(lines)

@@ -210,13 +210,97 @@ def _after(series: tuple[np.ndarray, np.ndarray, str], seconds: float) -> float:
     return float(np.nanmax(later)) if len(later) else float("nan")
 
 
-def plot_file(path: Path, out_dir: Path) -> tuple[list[Path], list[str], list[str]]:
-    """(figures written, figures skipped, notes on where the data stops early)."""
+def plot_file(path: Path, out_dir: Path, robot=None) -> tuple[list[Path], list[str], list[str]]:
+    """(figures written, figures skipped, notes on where the data stops early); robot: the
+    run's robot model (fmu_src/robot), whose joints and actuators name the figures' data."""
     log = read_run(path)
     if not any(t.count for t in log.topics.values()):
         raise CosimError(f"{path} holds no messages to plot")
-    written, skipped = plot_run(log, out_dir)
+    if robot is not None:
+        written, skipped = plot_robot_run(log, robot, out_dir)
+    else:
+        written, skipped = plot_run(log, out_dir)
     return written, skipped, ends_early(log)
+
+
+def plot_robot_run(log: RunLog, model, out_dir: Path) -> tuple[list[Path], list[str]]:
+    """Any robot's run (issue 17): the error of every actuated joint, the input of every
+    actuator, the closure residuals, the end-effector path; named from the robot file as its
+    generic FMUs name their variables (fmu_src/robot/interface.py)."""
+    plt = _pyplot()
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    written: list[Path] = []
+    skipped: list[str] = []
+
+    def save(fig, name: str) -> None:
+        path = out_dir / name
+        fig.savefig(path, dpi=DPI)
+        plt.close(fig)
+        written.append(path)
+
+    joints = [model.joints[k].name for k in model.actuated]
+    errors = [f"error_{j}" for j in joints]
+    s = _need(log, *errors)
+    if s:
+        fig, ax = plt.subplots(figsize=(8, 4))
+        for (t, v, _), name in zip(s, errors, strict=True):
+            ax.semilogy(t, _positive(v), lw=1.0, label=f"|{name}|")
+        ax.set_ylabel(_label("tracking error |e|", s[0][2]))
+        ax.set_xlabel("time t [s]")
+        ax.legend(loc="best")
+        ax.set_title(_title(log, f"Joint errors of {model.name}"))
+        save(fig, "joint_errors.png")
+    else:
+        skipped.append(f"joint_errors.png: needs {', '.join(errors)}")
+
+    actuators = [a.name for a in model.actuators]
+    s = _need(log, *actuators)
+    if s:
+        fig, axes = plt.subplots(len(s), 1, figsize=(8, 1.2 + 1.8 * len(s)), sharex=True,
+                                 squeeze=False)
+        for ax, (t, v, unit), name in zip(axes[:, 0], s, actuators, strict=True):
+            ax.plot(t, v, lw=1.0)
+            ax.set_ylabel(_label(name, unit))
+        axes[-1, 0].set_xlabel("time t [s]")
+        axes[0, 0].set_title(_title(log, f"Actuator inputs of {model.name}"))
+        save(fig, "torques.png")
+    else:
+        skipped.append(f"torques.png: needs {', '.join(actuators)}")
+
+    residuals = [f"closure_residual[{k}]" for k in range(1, model.nc + 1)]
+    c = _need(log, *residuals) if residuals else None
+    if c:
+        fig, ax = plt.subplots(figsize=(8, 4))
+        t, largest = c[0][0], np.max(np.abs(np.vstack([v for _, v, _ in c])), axis=0)
+        tw, peak = _window_max(t, largest, 0.1)
+        ax.semilogy(tw, _positive(peak), lw=1.2, label="max_k |closure_residual[k]| per 0.1 s")
+        ax.set_ylabel(_label("closure residual", c[0][2]))
+        ax.set_xlabel("time t [s]")
+        ax.legend(loc="best")
+        ax.set_title(f"largest |closure_residual[k]| over the run: {np.nanmax(largest):.3g} "
+                     f"{c[0][2]}", fontsize=9)
+        save(fig, "closure_residual.png")
+    elif residuals:
+        skipped.append(f"closure_residual.png: needs {', '.join(residuals)}")
+
+    s = _need(log, "x_E", "y_E")
+    r = _need(log, "x_ref", "y_ref")
+    if s:
+        fig, ax = plt.subplots(figsize=(6.5, 6))
+        ax.plot(s[0][1], s[1][1], lw=1.2, label="end effector E")
+        if r:
+            ax.plot(r[0][1], r[1][1], "k--", lw=1.4, zorder=3, label="reference")
+        ax.plot(s[0][1][:1], s[1][1][:1], "o", label="start")
+        ax.set_aspect("equal", adjustable="datalim")
+        ax.set_xlabel(_label("x", s[0][2]))
+        ax.set_ylabel(_label("y", s[1][2]))
+        ax.legend(loc="best")
+        ax.set_title(_title(log, "End-effector path"))
+        save(fig, "end_effector.png")
+    else:
+        skipped.append("end_effector.png: needs x_E, y_E")
+    return written, skipped
 
 
 def ends_early(log: RunLog) -> list[str]:

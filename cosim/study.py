@@ -203,7 +203,9 @@ def _parse_gains(data: Any, where: str, relative_to: str) -> dict[str, tuple[str
 
 
 def parse_study(data: dict[str, Any], path: Path | None = None,
-                fmu_dir: Path | None = None) -> Study:
+                fmu_dir: Path | None = None, robot_scenario: Path | None = None) -> Study:
+    """robot_scenario: a robot's default scenario (`fivebar sweep --robot`) in place of the
+    shipped paper scenario."""
     where = f"{path}: " if path else ""
     unknown = sorted(set(data) - KNOWN_KEYS)
     if unknown:
@@ -213,7 +215,10 @@ def parse_study(data: dict[str, Any], path: Path | None = None,
     if not isinstance(name, str) or not name:
         raise ScenarioError(f"{where}scenario = {name!r}: give \"paper\" or a scenario file's "
                             "path")
-    if name in SHIPPED_SCENARIOS:
+    if robot_scenario is not None and name in SHIPPED_SCENARIOS:
+        scenario_path = robot_scenario
+        data = {**data, "scenario": str(robot_scenario)}  # the file reproductions run
+    elif name in SHIPPED_SCENARIOS:
         scenario_path = SHIPPED_SCENARIOS[name]
     else:
         scenario_path = Path(name).expanduser()
@@ -274,7 +279,8 @@ def parse_study(data: dict[str, Any], path: Path | None = None,
                  scenario_path=scenario_path)
 
 
-def load_study(path: Path, fmu_dir: Path | None = None) -> Study:
+def load_study(path: Path, fmu_dir: Path | None = None,
+               robot_scenario: Path | None = None) -> Study:
     path = Path(path)
     if path.is_dir():
         raise ScenarioError(f"study file {path} is a directory; give a study's TOML file, e.g. "
@@ -285,7 +291,7 @@ def load_study(path: Path, fmu_dir: Path | None = None) -> Study:
         raise ScenarioError(f"study file {path} does not exist{hint}")
     _, data = read_toml(path, "study file", "give a study TOML file (e.g. "
                         "cosim/studies/mass_mismatch.toml)")
-    return parse_study(data, path=path, fmu_dir=fmu_dir)
+    return parse_study(data, path=path, fmu_dir=fmu_dir, robot_scenario=robot_scenario)
 
 
 # ---------------------------------------------------------------------------- against the FMUs

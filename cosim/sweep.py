@@ -648,8 +648,19 @@ def load(args: Any, say: Callable[[str], None], ensure_fmus: Callable[..., Path]
         raise ScenarioError("--native runs the study on the shipped paper scenario with the "
                             "cached native FMUs; give a study with scenario = \"paper\" and "
                             "no --fmu-dir (or give native FMUs with --fmu-dir, without --native)")
+    robot = getattr(args, "robot", None)
+    if robot and (fmu_dir is not None or not shipped):
+        raise ScenarioError(f"--robot runs the study on the default scenario of {robot}; give "
+                            "a study with scenario = \"paper\" (the shipped one, replaced by "
+                            "the robot's) and no --fmu-dir")
     if shipped and fmu_dir is None:
         fmu_dir = ensure_fmus(say, native=native)
+        if robot:  # the robot's FMUs and default scenario, cached together
+            study = load_study(Path(args.study), fmu_dir=fmu_dir,
+                               robot_scenario=fmu_dir / "scenario.toml")
+            say(f"the study runs the default scenario of {robot} with the "
+                f"{'native ' if native else ''}FMUs in {fmu_dir}")
+            return study
         study = load_study(Path(args.study), fmu_dir=fmu_dir)
         say(f"the study runs the shipped paper scenario with the {'native ' if native else ''}"
             f"FMUs in {fmu_dir}")

@@ -114,6 +114,10 @@ def add_design_arguments(parser: argparse.ArgumentParser) -> None:
                              "(2.3, 1.1) rad, unless --initial-error is given")
     parser.add_argument("--out", type=Path, metavar="design.json",
                         help="write the JSON design record here")
+    parser.add_argument("--robot", type=Path, metavar="R.xml",
+                        help="design for any planar robot given as an MJCF file (issue 17; "
+                             "--controller: its <Model>Controller.fmu from `fivebar build "
+                             "--robot`); default method: lyapunov")
 
 
 def _unused_flags(args: argparse.Namespace) -> list[str]:
@@ -389,6 +393,8 @@ def run_design(args: argparse.Namespace, vertex_runner: VertexRunner | None = No
     from .output import check_writable
     from .record import write_record
 
+    if getattr(args, "robot", None) is not None:
+        return run_robot_design(args, vertex_runner)
     try:
         config = config_from_args(args)
         # every output is checked before the work, not after it
@@ -423,3 +429,47 @@ def run_design(args: argparse.Namespace, vertex_runner: VertexRunner | None = No
         print(f"fivebar design: error: {exc}", file=sys.stderr)
         return EXIT_ERROR
     return EXIT_OK
+
+
+# ---------------------------------------------------------------------- any robot (issue 17)
+# where each method's design for n actuated joints lives (its module, its function); until a
+# part is in the checkout, `--robot` says which one is missing and designs nothing
+ROBOT_METHODS = {"lyapunov": ("design.robot_design", "design_robot"),
+                 "robust": ("design.robot_design", "design_robot"),
+                 "theorem1": ("design.robot_restrictions", "theorem1_robot")}
+
+
+def robot_design_function(method: str):
+    """The design function of `method` for any robot, or a DesignError naming the part of
+    issue 17 that is not in this checkout."""
+    import importlib
+
+    module_name, function = ROBOT_METHODS[method]
+    try:
+        module = importlib.import_module(module_name)
+    except ImportError as exc:
+        if exc.name != module_name:
+            raise
+        raise DesignError(f"--robot --method {method} needs {module_name.replace('.', '/')}.py "
+                          f"({function}, the design for n actuated joints, issue 17), which "
+                          "is not in this checkout yet; nothing was designed") from None
+    found = getattr(module, function, None)
+    if found is None:
+        raise DesignError(f"--robot --method {method}: {module_name} has no {function} yet; "
+                          "nothing was designed")
+    return found
+
+
+def run_robot_design(args: argparse.Namespace, vertex_runner: VertexRunner | None = None) -> int:
+    """`fivebar design --robot R.xml`: the robot file is checked (one line naming file:line,
+    exit 2), then the method's design for n actuated joints runs."""
+    from fmu_src.robot import RobotError, load_model
+
+    method = args.method or "lyapunov"
+    try:
+        model = load_model(args.robot)
+        design_robot = robot_design_function(method)
+    except (RobotError, DesignError) as exc:
+        print(f"fivebar design: error: {exc}", file=sys.stderr)
+        return EXIT_ERROR
+    return design_robot(model, args, vertex_runner)

@@ -1,0 +1,235 @@
+"""`fivebar ... --robot R.xml` (issue 17): a bad robot file is one line naming file:line,
+exit 2, nothing written, from every subcommand; `info --robot`; the robot's Foxglove scene;
+the summary of its residuals; and, where the generic FMUs can be built, `build --robot` and
+the default scenario's summary against a direct fmpy run of the same FMUs."""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from cosim.cli import main
+from cosim.scene import RobotScene, body_shapes
+from cosim.summary import SummarySpec, metric_values, summarize
+from fmu_src.robot import kinematics as kin
+from fmu_src.robot import load_model
+
+ROOT = Path(__file__).resolve().parents[1]
+ROBOTS = ROOT / "fmu_src" / "robots"
+THREERRR = ROBOTS / "threerrr.xml"
+FIVEBAR = (ROBOTS / "fivebar.xml").read_text()
+STUDY = ROOT / "cosim" / "studies" / "mass_mismatch.toml"
+
+
+def edited(old: str, new: str) -> str:
+    assert old in FIVEBAR, old
+    return FIVEBAR.replace(old, new, 1)
+
+
+# (kind, file text, text on the offending line, a word of the fix)
+BAD = [
+    ("non-planar axis",
+     edited('<joint name="theta12" type="hinge" axis="0 0 1"/>',
+            '<joint name="theta12" type="hinge" axis="1 0 0"/>'), 'name="theta12"', "axis"),
+    ("connect to a missing site",
+     edited('<connect site1="tip1" site2="tip2"/>', '<connect site1="tip1" site2="tip9"/>'),
+     "<connect", "tip9"),
+    ("keyframe that cannot be assembled",
+     edited('<body name="link21">', '<body name="link21" pos="1.0 0 0">'), "<key ",
+     "cannot be assembled"),
+    ("more actuators than DOF",
+     edited('<motor name="tau2" joint="theta21" gear="1"/>',
+            '<motor name="tau2" joint="theta21" gear="1"/>\n    '
+            '<motor name="tau3" joint="theta12" gear="1"/>'), 'name="tau3"', "degrees of freedom"),
+    ("body without mass",
+     edited('<inertial mass="0.8" pos="0.05 0 0"', '<inertial mass="0" pos="0.05 0 0"'),
+     '<inertial mass="0"', "positive"),
+]
+IDS = [b[0] for b in BAD]
+
+
+def bad_file(tmp_path: Path, text: str, marker: str) -> tuple[Path, int]:
+    path = tmp_path / "robot.xml"
+    path.write_text(text)
+    line = next(i for i, s in enumerate(text.splitlines(), start=1) if marker in s)
+    return path, line
+
+
+def fivebar(*args: str, cwd: Path, env: dict | None = None) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "cosim.cli", *args], cwd=cwd,
+                          capture_output=True, text=True, timeout=900,
+                          env={**os.environ, **(env or {})})
+
+
+# ---------------------------------------------------------------------------- bad files
+@pytest.mark.parametrize("kind, text, marker, fix", BAD, ids=IDS)
+def test_a_bad_robot_file_is_one_line_exit_2_and_nothing_built(tmp_path, kind, text, marker,
+                                                               fix) -> None:
+    """Through the installed command line, in a subprocess: no traceback, no --out folder."""
+    path, line = bad_file(tmp_path, text, marker)
+    proc = fivebar("build", "--robot", str(path), "--out", "out", cwd=tmp_path)
+    assert proc.returncode == 2, proc.stderr
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1, proc.stderr
+    assert lines[0].startswith(f"error: {path}:{line}:"), lines[0]
+    assert fix in lines[0] and "Traceback" not in proc.stderr
+    assert proc.stdout == "" and not (tmp_path / "out").exists()
+
+
+def _commands(path: Path, tmp: Path) -> dict[str, list[str]]:
+    return {
+        "build --native": ["build", "--robot", str(path), "--native", "--out", str(tmp / "o")],
+        "info": ["info", "--robot", str(path)],
+        "run": ["run", "--robot", str(path), "--out", str(tmp / "run.mcap")],
+        "run --native": ["run", "--robot", str(path), "--native", "--no-log"],
+        "export-ssp": ["export-ssp", "--robot", str(path), "--out", str(tmp / "s.ssp")],
+        "plot": ["plot", str(tmp / "run.mcap"), "--robot", str(path), "--out",
+                 str(tmp / "figures")],
+        "sweep": ["sweep", str(STUDY), "--robot", str(path), "--out", str(tmp / "r.parquet")],
+        "design": ["design", "--robot", str(path), "--method", "lyapunov", "--out",
+                   str(tmp / "design.json")],
+    }
+
+
+@pytest.mark.parametrize("kind, text, marker, fix", BAD, ids=IDS)
+def test_every_subcommand_reports_a_bad_robot_file_the_same_way(tmp_path, capsys, kind, text,
+                                                                marker, fix) -> None:
+    path, line = bad_file(tmp_path, text, marker)
+    cache = tmp_path / "cache"
+    os.environ["FIVEBAR_CACHE_DIR"] = str(cache)
+    try:
+        for name, argv in _commands(path, tmp_path).items():
+            capsys.readouterr()
+            assert main(argv) == 2, name
+            captured = capsys.readouterr()
+            lines = captured.err.strip().splitlines()
+            assert len(lines) == 1, (name, captured.err)
+            assert re.match(rf"^(fivebar design: )?error: {re.escape(str(path))}:{line}:",
+                            lines[0]), (name, lines[0])
+            assert captured.out == "", name
+            assert sorted(p.name for p in tmp_path.iterdir()) == ["cache", "robot.xml"] \
+                or sorted(p.name for p in tmp_path.iterdir()) == ["robot.xml"], name
+    finally:
+        del os.environ["FIVEBAR_CACHE_DIR"]
+    assert not cache.exists()  # nothing built into the cache either
+
+
+# ---------------------------------------------------------------------------- info
+def test_info_describes_the_robot_and_its_fmus_variables(capsys) -> None:
+    from fmu_src.robot.interface import controller_variables, plant_variables
+
+    assert main(["info", "--robot", str(THREERRR)]) == 0
+    out = capsys.readouterr().out
+    assert "7 coordinates, 4 restrictions, 3 degrees of freedom, 3 actuated" in out
+    for joint, role in (("a1", "actuated by tau1"), ("e1", "passive"), ("p1", "passive"),
+                        ("a3", "actuated by tau3")):
+        assert re.search(rf"^  {joint}\s+hinge .*{role}", out, re.M), joint
+    assert "tip2 = platform2 (x, y), tip3 = platform3 (x, y)" in out
+    assert "platform: mass=0.8 Izz=0.00144" in out
+    model = load_model(THREERRR)
+    for table, name in ((plant_variables, "ThreeRRRPlant"),
+                        (controller_variables, "ThreeRRRController")):
+        variables = table(model)
+        assert f"{name}.fmu ({len(variables)} variables" in out
+        listed = re.findall(rf"^  (\S+)  ({'|'.join(('input', 'output', 'parameter'))}) ",
+                            out.split(f"{name}.fmu")[1], re.M)
+        assert [n for n, _ in listed[:len(variables)]] == [v.name for v in variables]
+
+
+def test_info_takes_a_run_or_a_robot(capsys) -> None:
+    assert main(["info"]) == 2
+    assert "one of the two" in capsys.readouterr().err
+
+
+# ---------------------------------------------------------------------------- scene
+def test_the_3rrr_scene_has_one_entity_per_body_that_moves_rigidly_with_q() -> None:
+    model = load_model(THREERRR)
+    scene = RobotScene(model, encoding="json", circle=(0.01, 0.005, 0.02))
+    rng = np.random.default_rng(1)
+    q = np.array(model.qpos0) + 0.3 * rng.standard_normal(model.nq)  # any q: rigid bodies
+    message = json.loads(scene.update(2_500_000_000, q, (0.02, 0.01)))
+    entities = {e["id"]: e for e in message["entities"]}
+    bodies = [e for e in entities if e.startswith("body/")]
+    assert bodies == [f"body/{b.name}" for b in model.bodies]
+    assert set(entities) - set(bodies) == {"sites", "trace", "reference"}
+    poses = kin.body_poses(model, q)
+    sites = kin.site_positions(model, q)
+    platform = entities["body/platform"]["lines"][0]
+    assert platform["type"] == 1 and len(platform["points"]) == 3  # a polygon (line loop)
+    # its corners: the leg 1 platform joint's anchor and the two connect sites, where the
+    # kinematics puts them
+    corners = {(round(p["x"], 12), round(p["y"], 12)) for p in platform["points"]}
+    for name in ("platform2", "platform3"):
+        x, y = sites[model.site_index(name)]
+        assert (round(x, 12), round(y, 12)) in corners
+    for b, body in enumerate(model.bodies):
+        line = entities[f"body/{body.name}"]["lines"][0]
+        if body.name.endswith(("proximal", "distal")):  # a link: its anchor to the next
+            assert line["type"] == 0 and len(line["points"]) == 2
+            (p0, p1) = ((p["x"], p["y"]) for p in line["points"])
+            assert math.dist(p0, p1) == pytest.approx(0.15, abs=1e-12)
+            sphere = entities[f"body/{body.name}"]["spheres"][0]["pose"]["position"]
+            # the proximal link's joint sphere sits on its base; the origin of every link is
+            # its joint (the files put the hinges at the body origins)
+            assert (sphere["x"], sphere["y"]) == pytest.approx(poses[b][:2], abs=1e-12)
+    assert len(entities["sites"]["spheres"]) == len(model.sites) + 1  # + the end effector
+    tip = entities["sites"]["spheres"][-1]["pose"]["position"]
+    assert (tip["x"], tip["y"]) == pytest.approx(sites[model.end_effector], abs=1e-15)
+    assert len(entities["reference"]["lines"][0]["points"]) == 96
+
+
+def test_the_protobuf_scene_carries_the_same_entities() -> None:
+    model = load_model(THREERRR)
+    payload = RobotScene(model, encoding="protobuf").update(0, model.qpos0)
+    for body in model.bodies:  # entity ids are length-prefixed strings in the bytes
+        name = f"body/{body.name}".encode()
+        assert bytes([0x1a, len(name)]) + name in payload
+
+
+def test_body_shapes_of_a_welded_payload_is_its_point() -> None:
+    model = load_model(ROBOTS / "fivebar_vertical.xml")
+    shapes, anchors = body_shapes(model)
+    payload = [b.name for b in model.bodies].index("payload")
+    assert shapes[payload] == [(0.0, 0.0)] and anchors[payload] == (0.0, 0.0)
+
+
+# ---------------------------------------------------------------------------- summary
+def test_the_residuals_summary_is_the_largest_component() -> None:
+    t = np.linspace(0.0, 1.0, 11)
+    data = {"plant.closure_residual[1]": 1e-13 * np.sin(7 * t),
+            "plant.closure_residual[2]": -3e-13 * t}
+
+    def column(name: str):
+        return t, data[name], "m"
+
+    spec = SummarySpec.from_dict({"residuals": list(data)})
+    figures = summarize(spec, column)
+    assert figures == {"largest |closure_residual[k]|": "3e-13 m"}
+    assert metric_values(spec, column)["max_closure"] == pytest.approx(3e-13, rel=1e-15)
+
+
+# ---------------------------------------------------------------------------- design
+def test_design_robot_refuses_to_claim_a_design_it_cannot_do(tmp_path, capsys) -> None:
+    """Until a method's design for n joints is in the checkout, --robot says which part is
+    missing (exit 2) and writes nothing."""
+    from design.command import ROBOT_METHODS
+
+    for method, (module, _) in ROBOT_METHODS.items():
+        try:
+            __import__(module)
+            continue  # that part is here: its own tests hold it
+        except ImportError:
+            pass
+        code = main(["design", "--robot", str(THREERRR), "--method", method,
+                     "--out", str(tmp_path / "design.json")])
+        err = capsys.readouterr().err
+        assert code == 2 and module.replace(".", "/") in err and "nothing was designed" in err
+        assert not (tmp_path / "design.json").exists()
