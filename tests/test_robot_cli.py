@@ -233,3 +233,148 @@ def test_design_robot_refuses_to_claim_a_design_it_cannot_do(tmp_path, capsys) -
         err = capsys.readouterr().err
         assert code == 2 and module.replace(".", "/") in err and "nothing was designed" in err
         assert not (tmp_path / "design.json").exists()
+
+
+# ---------------------------------------------------------------------------- with the FMUs
+def _builder():
+    return pytest.importorskip("fmu_src.robot_build", reason="the generic robot FMUs' builder "
+                               "(fmu_src/robot_build.py) is not in this checkout yet")
+
+
+@pytest.fixture(scope="module")
+def cache(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    return tmp_path_factory.mktemp("robot-cache")
+
+
+def test_build_robot_writes_the_contract_fmus(tmp_path) -> None:
+    from fmpy import read_model_description
+
+    from fmu_src.robot.interface import controller_variables, plant_variables
+
+    _builder()
+    proc = fivebar("build", "--robot", str(THREERRR), "--out", "out", cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    model = load_model(THREERRR)
+    for name, table in (("ThreeRRRPlant", plant_variables),
+                        ("ThreeRRRController", controller_variables)):
+        path = tmp_path / "out" / f"{name}.fmu"
+        assert f"wrote {path.relative_to(tmp_path)}" in proc.stdout or f"wrote {path}" in \
+            proc.stdout, proc.stdout
+        md = read_model_description(str(path))
+        assert md.coSimulation.modelIdentifier == name
+        assert [(v.name, v.valueReference, v.causality) for v in md.modelVariables] == [
+            (v.name, vr, v.causality) for vr, v in enumerate(table(model))]
+
+
+def _summary_value(stdout: str, label: str) -> str:
+    match = re.search(rf"^{re.escape(label)}\s+(\S+ \S+)\s*$", stdout, re.M)
+    assert match, f"{label!r} not in the summary:\n{stdout}"
+    return match.group(1)
+
+
+def direct_run(fmu_dir: Path, stop: float, step: float) -> dict[str, np.ndarray]:
+    """The default scenario stepped by hand with fmpy (no master): the connections by name
+    from the two model descriptions, the master's order (plant outputs, controller inputs,
+    controller outputs, plant inputs) and its set-up; every output at every point."""
+    import tempfile
+    import tomllib
+
+    from fmpy import extract, read_model_description
+    from fmpy.fmi2 import FMU2Slave
+
+    scenario = tomllib.loads((fmu_dir / "scenario.toml").read_text())
+    slaves, names = {}, {}
+    with tempfile.TemporaryDirectory() as tmp:
+        for instance in ("plant", "controller"):
+            path = fmu_dir / scenario["instances"][instance]["fmu"]
+            md = read_model_description(str(path))
+            slave = FMU2Slave(guid=md.guid, unzipDirectory=extract(str(path), f"{tmp}/{instance}"),
+                              modelIdentifier=md.coSimulation.modelIdentifier,
+                              instanceName=instance)
+            slave.instantiate()
+            names[instance] = {v.name: (v.valueReference, v.causality) for v in md.modelVariables}
+            slaves[instance] = slave
+        plant, ctrl = slaves["plant"], slaves["controller"]
+        for key, value in scenario["instances"]["controller"].get("parameters", {}).items():
+            ctrl.setReal([names["controller"][key][0]], [value])
+        pn, cn = names["plant"], names["controller"]
+        measured = [n for n, (_, c) in cn.items() if c == "input" and pn.get(n, (0, ""))[1]
+                    == "output"]
+        driven = [n for n, (_, c) in pn.items() if c == "input" and cn.get(n, (0, ""))[1]
+                  == "output"]
+        p_out = [n for n, (_, c) in pn.items() if c == "output"]
+        c_out = [n for n, (_, c) in cn.items() if c == "output"]
+
+        def transfer() -> None:
+            ctrl.setReal([cn[n][0] for n in measured], plant.getReal([pn[n][0] for n in measured]))
+            plant.setReal([pn[n][0] for n in driven], ctrl.getReal([cn[n][0] for n in driven]))
+
+        rows: dict[str, list[float]] = {n: [] for n in p_out + c_out}
+
+        def record() -> None:
+            for slave, vn, outs in ((plant, pn, p_out), (ctrl, cn, c_out)):
+                for n, v in zip(outs, slave.getReal([vn[n][0] for n in outs]), strict=True):
+                    rows[n].append(v)
+
+        for slave in (plant, ctrl):
+            slave.setupExperiment(startTime=0.0, stopTime=stop)
+            slave.enterInitializationMode()
+        transfer()
+        for slave in (plant, ctrl):
+            slave.exitInitializationMode()
+        transfer()
+        record()
+        for k in range(round(stop / step)):
+            for slave in (plant, ctrl):
+                slave.doStep(currentCommunicationPoint=k * step, communicationStepSize=step)
+            transfer()
+            record()
+        for slave in (plant, ctrl):
+            slave.terminate()
+            slave.freeInstance()
+    return {n: np.array(v) for n, v in rows.items()}
+
+
+def test_run_robot_prints_the_contract_summary_of_a_direct_fmpy_run(tmp_path, cache) -> None:
+    """`fivebar run --robot threerrr.xml --native`, 20 s at 1 ms: per actuated joint `max
+    |error_<joint>| from 10 s` and the largest closure residual, equal (as printed) to the
+    same FMUs stepped by hand; the log's scene has one entity per body."""
+    from mcap.reader import make_reader
+
+    _builder()
+    env = {"FIVEBAR_CACHE_DIR": str(cache)}
+    proc = fivebar("run", "--robot", str(THREERRR), "--native", "--out", "run.mcap",
+                   "--log-encoding", "json", cwd=tmp_path, env=env)
+    assert proc.returncode == 0, proc.stderr
+    model = load_model(THREERRR)
+    fmu_dir = next(cache.glob("native-robot-ThreeRRR-*"))
+    values = direct_run(fmu_dir, 20.0, 1e-3)
+    t = np.arange(20001) * 1e-3
+    for k in model.actuated:
+        joint = model.joints[k].name
+        late = np.abs(values[f"error_{joint}"][t >= 10.0 - 1e-9])
+        assert _summary_value(proc.stdout, f"max |error_{joint}| from 10 s") == \
+            f"{late.max():.3g} rad"
+    residual = max(np.abs(values[f"closure_residual[{i}]"]).max() for i in range(1, 5))
+    assert _summary_value(proc.stdout, "largest |closure_residual[k]|") == f"{residual:.3g} m"
+    with open(tmp_path / "run.mcap", "rb") as f:
+        scenes = [json.loads(m.data) for _, channel, m in make_reader(f).iter_messages()
+                  if channel.topic == "/scene"]
+    assert len(scenes) == 501  # 25 per simulated second, t = 0 .. 20 s
+    ids = [e["id"] for e in scenes[-1]["entities"]]
+    assert [i for i in ids if i.startswith("body/")] == [f"body/{b.name}" for b in model.bodies]
+    sites = {e["id"]: e for e in scenes[-1]["entities"]}["sites"]["spheres"]
+    tip = sites[-1]["pose"]["position"]  # the end effector, where the plant put it at 20 s
+    assert (tip["x"], tip["y"]) == pytest.approx((values["x_E"][-1], values["y_E"][-1]),
+                                                 abs=1e-12)
+
+
+def test_run_robot_with_pythonfmu_fmus_a_short_horizon(tmp_path, cache) -> None:
+    _builder()
+    proc = fivebar("run", "--robot", str(THREERRR), "--stop-time", "0.02", "--no-log",
+                   cwd=tmp_path, env={"FIVEBAR_CACHE_DIR": str(cache)})
+    assert proc.returncode == 0, proc.stderr
+    assert "the default scenario of" in proc.stderr
+    for joint in ("a1", "a2", "a3"):
+        assert f"max |error_{joint}| from 10 s" in proc.stdout  # the run ends before 10 s
+    assert re.search(r"^largest \|closure_residual\[k\]\|\s+\S+ m", proc.stdout, re.M)
