@@ -436,7 +436,11 @@ def run_design(args: argparse.Namespace, vertex_runner: VertexRunner | None = No
 # part is in the checkout, `--robot` says which one is missing and designs nothing
 ROBOT_METHODS = {"lyapunov": ("design.robot_design", "design_robot"),
                  "robust": ("design.robot_design", "design_robot"),
-                 "theorem1": ("design.robot_restrictions", "theorem1_robot")}
+                 "theorem1": ("design.robot_theorem1", "theorem1_robot")}
+# the five-bar's options that have no meaning for a robot file (its joints, its reference)
+FIVEBAR_ONLY = ("mass_uncertainty", "uncertainty", "integral", "restrictions", "initial_error",
+                "box", "term_bounds", "check_gains", "check_certificate", "reference",
+                "max_torque")
 
 
 def robot_design_function(method: str):
@@ -462,14 +466,97 @@ def robot_design_function(method: str):
 
 def run_robot_design(args: argparse.Namespace, vertex_runner: VertexRunner | None = None) -> int:
     """`fivebar design --robot R.xml`: the robot file is checked (one line naming file:line,
-    exit 2), then the method's design for n actuated joints runs."""
+    exit 2), every output before the work, then the method's design for n actuated joints
+    (design/robot_design.py, design/robot_theorem1.py); the gains go into --controller (the
+    robot's <Model>Controller.fmu) and the record into --out."""
+    import json
+
     from fmu_src.robot import RobotError, load_model
+
+    from .output import check_writable
 
     method = args.method or "lyapunov"
     try:
+        given = [f"--{name.replace('_', '-')}" for name in FIVEBAR_ONLY
+                 if getattr(args, name, None) not in (None, False, [])]
+        if given:
+            raise SpecificationError(f"{', '.join(given)}: the five-bar's option(s), not for "
+                                     "--robot (the robot's reference and joints come from its "
+                                     "file)")
         model = load_model(args.robot)
-        design_robot = robot_design_function(method)
-    except (RobotError, DesignError) as exc:
+        design_function = robot_design_function(method)
+        if args.out is not None:
+            check_writable(args.out, "the design record")
+        if method == "theorem1":
+            result, record = _robot_theorem1(design_function, model, args)
+        else:
+            result, record = _robot_lyapunov(design_function, args, method)
+    except RobotError as exc:
         print(f"fivebar design: error: {exc}", file=sys.stderr)
         return EXIT_ERROR
-    return design_robot(model, args, vertex_runner)
+    except DesignRejected as exc:
+        print(f"fivebar design: {exc}", file=sys.stderr)
+        if args.controller is not None:
+            print(f"fivebar design: {args.controller} was not changed", file=sys.stderr)
+        return EXIT_REJECTED
+    except (DesignError, ModelError) as exc:
+        print(f"fivebar design: error: {exc}", file=sys.stderr)
+        return EXIT_ERROR
+    print(result.report())
+    if args.controller is not None:
+        print(f"wrote the gains into {args.controller}")
+    if args.out is not None:
+        try:
+            tmp = args.out.with_name(f".{args.out.name}.{__import__('os').getpid()}.partial")
+            tmp.write_text(json.dumps(record, indent=2) + "\n")
+            tmp.replace(args.out)
+        except OSError as exc:
+            print(f"fivebar design: error: {args.out}: {exc.strerror}", file=sys.stderr)
+            return EXIT_ERROR
+        print(f"wrote {args.out}")
+    return EXIT_OK
+
+
+def _robot_lyapunov(design_robot, args: argparse.Namespace, method: str):
+    """design.robot_design.design_robot with this command line's options (it checks the
+    controller FMU before solving and writes the gains after the verification)."""
+    from design.robot_design import RobotDesignOptions
+
+    options = {"diagonal": args.diagonal, "margin": args.margin}
+    if args.decay_rate is not None:
+        options["decay_rate"] = args.decay_rate
+    if args.max_input is not None:
+        options["max_input"] = args.max_input
+    if args.solver is not None:
+        options["solver"] = args.solver.upper()
+    if args.max_decay:
+        raise SpecificationError("--max-decay is not available with --robot yet; give "
+                                 "--decay-rate (an infeasible one is told the best rate found)")
+    result = design_robot(args.robot, method, RobotDesignOptions(**options),
+                          controller=args.controller)
+    return result, result.record()
+
+
+def _robot_theorem1(theorem1_robot, model, args: argparse.Namespace):
+    """design.robot_theorem1.theorem1_robot on the reduced error system (the actuated
+    joints: the gains the controller takes); the count of LMIs is said before solving."""
+    if args.controller is not None:
+        from design.robot_fmu_writer import check_robot_controller
+
+        check_robot_controller(args.controller, len(model.actuated))
+    result = theorem1_robot(args.robot, None, "reduced", finsler=not args.no_finsler,
+                            diagonal=args.diagonal,
+                            decay_rate=None if args.max_decay else args.decay_rate,
+                            margin=args.margin,
+                            solver=(args.solver or "clarabel").upper(),
+                            say=lambda line: print(line, flush=True))
+    record = {"robot": result.robot, "file": str(model.path), "method": "theorem1",
+              "choice": result.choice, "coordinates": list(result.coordinates),
+              "Kp": result.Kp.tolist(), "Kv": result.Kv.tolist(),
+              "decay_rate": result.decay_rate, "lmis": result.n_lmis,
+              "verification": {"passed": result.verification.passed}}
+    if args.controller is not None:
+        from design.robot_fmu_writer import write_robot_gains
+
+        write_robot_gains(args.controller, result.Kp, result.Kv, None, record)
+    return result, record
