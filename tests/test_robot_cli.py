@@ -378,3 +378,28 @@ def test_run_robot_with_pythonfmu_fmus_a_short_horizon(tmp_path, cache) -> None:
     for joint in ("a1", "a2", "a3"):
         assert f"max |error_{joint}| from 10 s" in proc.stdout  # the run ends before 10 s
     assert re.search(r"^largest \|closure_residual\[k\]\|\s+\S+ m", proc.stdout, re.M)
+
+
+def test_design_robot_writes_the_design_functions_record(tmp_path, capsys) -> None:
+    """--robot --method lyapunov is design.robot_design.design_robot with the command line's
+    options: the same gains, written atomically as the record."""
+    module = pytest.importorskip("design.robot_design", reason="design/robot_design.py is "
+                                 "not in this checkout yet")
+    fivebar_xml = ROBOTS / "fivebar.xml"
+    out = tmp_path / "design.json"
+    assert main(["design", "--robot", str(fivebar_xml), "--method", "lyapunov",
+                 "--decay-rate", "1.2", "--out", str(out)]) == 0
+    record = json.loads(out.read_text())
+    direct = module.design_robot(fivebar_xml, "lyapunov",
+                                 module.RobotDesignOptions(decay_rate=1.2))
+    assert record["method"] == "lyapunov" and record["decay_rate"] == 1.2
+    assert np.array(record["Kp"]) == pytest.approx(direct.Kp, rel=1e-9, abs=1e-12)
+    assert np.array(record["Kv"]) == pytest.approx(direct.Kv, rel=1e-9, abs=1e-12)
+    assert "independent verification: passed" in capsys.readouterr().out
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["design.json"]  # no partial file
+
+
+def test_design_robot_refuses_the_five_bars_options(capsys) -> None:
+    assert main(["design", "--robot", str(THREERRR), "--box", "0", "1", "0", "1"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "--box" in err[0] and "not for --robot" in err[0]
