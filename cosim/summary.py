@@ -23,8 +23,8 @@ class SummarySpec:
     tracking_error: tuple[str, ...] = ()
     torque: tuple[str, ...] = ()
     closure: tuple[str, ...] = ()  # the components of one residual vector: its norm
-    residuals: tuple[str, ...] = ()  # scalar residuals (a robot's closure_residual[k]): max |.|
     settle_time: float | None = None
+    residuals: tuple[str, ...] = ()  # scalar residuals (a robot's closure_residual[k]): max |.|
 
     @classmethod
     def from_dict(cls, data: dict | None) -> SummarySpec:
