@@ -5,7 +5,7 @@ rebuilt from the returned Q, Y; the ellipsoid and the input bound by sampling it
 and the designed gains close the loop on the generic model (fmu_src/robot PlanarDAE under the
 controller's law, fmu_src/robot/control.py, in-process). The 20 s figure of the acceptance
 (max |e| from 10 s <= 1e-4 rad) is `benchmarks/robot_design_loop.py`'s (docs/design.md);
-here a 6 s run is held to the certificate's envelope.
+here a 3 s run is held to the certificate's envelope and the hold floor to its prediction.
 """
 
 from __future__ import annotations
@@ -27,6 +27,7 @@ from design.errors import (
 from design.robot_closed_loop import simulate
 from design.robot_design import RobotDesignOptions, design_robot
 from design.robot_fmu_writer import read_robot_gains, write_robot_gains
+from design.robot_mismatch import RobotParameterBox, mismatch_at, mismatch_bounds
 from design.robot_reference import Circle, default_circle
 from fmu_src.robot import interface
 from fmu_src.robot.model import load_model
@@ -137,17 +138,17 @@ def test_torque_limits_come_from_ctrlrange(designs):
 
 @pytest.mark.parametrize("name", NAMES)
 def test_closed_loop_with_designed_gains_stays_in_the_certificate(designs, name):
-    """6 s of the nonlinear closed loop (1 ms steps) on the generic model: |x(t)| within the
-    certificate's envelope sqrt(cond P) e^(-alpha t) |x0| (plus the zero-order hold's 2e-5),
-    max |e| on [5, 6] s <= 1e-3 rad, inputs within ctrlrange, the closure at round-off."""
+    """3 s of the nonlinear closed loop (1 ms steps) on the generic model from the keyframe:
+    |x(t)| within the certificate's envelope sqrt(cond P) e^(-alpha t) |x0| plus twice the
+    predicted hold floor, inputs within ctrlrange, the closure at round-off."""
     r = designs[name]
     model = load_model(ROBOTS / f"{name}.xml")
-    run = simulate(model, r.Kp, r.Kv, 6.0, circle=r.circle)
+    run = simulate(model, r.Kp, r.Kv, 3.0, circle=r.circle)
     p = np.linalg.inv(r.values["Q"])
     envelope = np.sqrt(np.linalg.cond(p)) * np.exp(-r.decay_rate * run.times) \
         * np.linalg.norm(r.start_error)
-    assert np.all(np.linalg.norm(run.errors, axis=1) <= envelope + 2e-5)
-    assert run.max_error_after(5.0) <= 1e-3
+    slack = 2.0 * np.sqrt(r.n) * r.predicted_floor
+    assert np.all(np.linalg.norm(run.errors, axis=1) <= envelope + slack)
     np.testing.assert_allclose(run.errors[0], r.start_error[:r.n], atol=1e-12)
     assert run.max_closure <= 1e-12
     for k, a in enumerate(model.actuators):
@@ -155,6 +156,20 @@ def test_closed_loop_with_designed_gains_stays_in_the_certificate(designs, name)
             assert np.all(run.inputs[:, k] >= a.ctrlrange[0])
             assert np.all(run.inputs[:, k] <= a.ctrlrange[1])
     assert run.saturated_steps == 0
+
+
+def test_the_hold_floor_is_predicted_and_kept_below_max_error(designs):
+    """The vertical five-bar (gravity, a payload: its torque varies most) needs a higher decay
+    rate than 1.5 for the 1 ms hold's floor to stay below 5e-5 rad; started on the reference
+    (no transient), the measured error over [1, 2.5] s is the predicted floor to +-40 %."""
+    r = designs["fivebar_vertical"]
+    assert r.requested_decay_rate == 1.5 < r.decay_rate
+    assert r.predicted_floor <= 5e-5
+    assert designs["fivebar"].decay_rate == 1.5  # its floor (1.6e-5) is already below
+    model = load_model(ROBOTS / "fivebar_vertical.xml")
+    run = simulate(model, r.Kp, r.Kv, 2.5, circle=r.circle, on_reference=True)
+    measured = run.max_error_after(1.0)
+    assert 0.6 * r.predicted_floor <= measured <= 1.4 * r.predicted_floor
 
 
 # ---------------------------------------------------------------------- the controller FMU
@@ -257,7 +272,8 @@ def test_a_torque_limit_below_the_reference_is_refused(tmp_path):
 
 
 def test_an_infeasible_decay_rate_names_the_best_verified_one():
-    options = RobotDesignOptions(decay_rate=20.0, max_input=2.0, circle=PAPER_CIRCLE)
+    options = RobotDesignOptions(decay_rate=20.0, max_input=2.0, circle=PAPER_CIRCLE,
+                                 max_error=None)
     with pytest.raises(InfeasibleSpecification) as info:
         design_robot(ROBOTS / "fivebar.xml", "lyapunov", options)
     best = info.value.best
@@ -265,3 +281,52 @@ def test_an_infeasible_decay_rate_names_the_best_verified_one():
     ok = design_robot(ROBOTS / "fivebar.xml", "lyapunov", replace(options, decay_rate=best))
     assert ok.verification.passed and ok.input_bound <= 2.0 * (1 + 1e-9)
     assert isinstance(info.value, DesignError)
+
+
+# ---------------------------------------------------------------------- robust: the mismatch
+def test_fivebar_file_mismatch_is_the_hand_written_five_bars():
+    """The robot path's bounds of Delta = I - M^-1 M^ and |w| for link12.mass, link22.mass
+    ±20 % are the hand-written five-bar's (design/uncertainty.py, m12, m22 ±20 %): both grids
+    reach the same extremes."""
+    from design.config import DesignConfig
+    from design.uncertainty import ParameterBox, mismatch_polytope
+
+    model = load_model(ROBOTS / "fivebar.xml")
+    mine = mismatch_bounds(model, RobotParameterBox((("link12.mass", 0.2),
+                                                     ("link22.mass", 0.2))), PAPER_CIRCLE)
+    config = DesignConfig()
+    theirs = mismatch_polytope(config.params, config.reference,
+                               ParameterBox((("m12", 0.2), ("m22", 0.2))))
+    np.testing.assert_allclose(mine.grid_delta_bounds, theirs.grid_delta_bounds, rtol=1e-6,
+                               atol=1e-12)
+    assert mine.grid_wbar == pytest.approx(theirs.grid_wbar, rel=1e-6)
+    assert mine.n_vertices == 16
+
+
+def test_gravity_uncertainty_is_a_pure_disturbance():
+    """gravity_y 10 % off leaves M~ alone (Delta = 0) and puts w = M~^-1 (G~ - G~^) =
+    0.1 M~^-1 G~^ on e'' (the hanging payload's weight)."""
+    from fmu_src.robot.reduction import reduced_dynamics
+
+    model = load_model(ROBOTS / "fivebar_vertical.xml")
+    plant = RobotParameterBox((("gravity_y", 0.1),)).plant(model, np.array([0.1]))
+    assert plant.gravity[1] == pytest.approx(1.1 * model.gravity[1])
+    q = np.array(model.qpos0)
+    act, pas = list(model.actuated), list(model.passive)
+    qd_a, qdd = np.array([0.3, -0.2]), np.array([1.0, 2.0])
+    delta, w = mismatch_at(model, plant, q[act], qd_a, qdd, q[pas])
+    from fmu_src.robot.reduction import newton_closure
+
+    red = reduced_dynamics(model, newton_closure(model, q[act], q[pas])[0], qd_a)
+    np.testing.assert_allclose(delta, 0.0, atol=1e-14)
+    np.testing.assert_allclose(w, 0.1 * np.linalg.solve(red.M, red.G), rtol=1e-10)
+
+
+def test_uncertainty_names_are_the_robots_parameters():
+    model = load_model(ROBOTS / "fivebar_vertical.xml")
+    for box, text in (((("m12", 0.2),), "has no such parameter"),
+                      ((("payload.mass", 1.5),), "fraction in"),
+                      ((("link11.com_y", 0.2),), "is 0 in the nominal model"),
+                      ((("payload.mass", 0.1), ("payload.mass", 0.2)), "given twice")):
+        with pytest.raises(SpecificationError, match=text):
+            RobotParameterBox(box).check(model)
