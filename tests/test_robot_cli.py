@@ -272,7 +272,8 @@ def _summary_value(stdout: str, label: str) -> str:
     return match.group(1)
 
 
-def direct_run(fmu_dir: Path, stop: float, step: float) -> dict[str, np.ndarray]:
+def direct_run(fmu_dir: Path, stop: float, step: float,
+               controller: dict[str, float] | None = None) -> dict[str, np.ndarray]:
     """The default scenario stepped by hand with fmpy (no master): the connections by name
     from the two model descriptions, the master's order (plant outputs, controller inputs,
     controller outputs, plant inputs) and its set-up; every output at every point."""
@@ -295,7 +296,9 @@ def direct_run(fmu_dir: Path, stop: float, step: float) -> dict[str, np.ndarray]
             names[instance] = {v.name: (v.valueReference, v.causality) for v in md.modelVariables}
             slaves[instance] = slave
         plant, ctrl = slaves["plant"], slaves["controller"]
-        for key, value in scenario["instances"]["controller"].get("parameters", {}).items():
+        given = {**scenario["instances"]["controller"].get("parameters", {}),
+                 **(controller or {})}
+        for key, value in given.items():
             ctrl.setReal([names["controller"][key][0]], [value])
         pn, cn = names["plant"], names["controller"]
         measured = [n for n, (_, c) in cn.items() if c == "input" and pn.get(n, (0, ""))[1]
@@ -343,12 +346,15 @@ def test_run_robot_prints_the_contract_summary_of_a_direct_fmpy_run(tmp_path, ca
 
     _builder()
     env = {"FIVEBAR_CACHE_DIR": str(cache)}
+    # a 1 cm circle: the interface's default radius (0.1 x the sum of every offset, 0.21 m
+    # for this file) leaves the 3-RRR's workspace at t = 0
     proc = fivebar("run", "--robot", str(THREERRR), "--native", "--out", "run.mcap",
-                   "--log-encoding", "json", cwd=tmp_path, env=env)
+                   "--log-encoding", "json", "--set", "controller.radius=0.01", cwd=tmp_path,
+                   env=env)
     assert proc.returncode == 0, proc.stderr
     model = load_model(THREERRR)
     fmu_dir = next(cache.glob("native-robot-ThreeRRR-*"))
-    values = direct_run(fmu_dir, 20.0, 1e-3)
+    values = direct_run(fmu_dir, 20.0, 1e-3, {"radius": 0.01})
     t = np.arange(20001) * 1e-3
     for k in model.actuated:
         joint = model.joints[k].name
@@ -372,7 +378,8 @@ def test_run_robot_prints_the_contract_summary_of_a_direct_fmpy_run(tmp_path, ca
 def test_run_robot_with_pythonfmu_fmus_a_short_horizon(tmp_path, cache) -> None:
     _builder()
     proc = fivebar("run", "--robot", str(THREERRR), "--stop-time", "0.02", "--no-log",
-                   cwd=tmp_path, env={"FIVEBAR_CACHE_DIR": str(cache)})
+                   "--set", "controller.radius=0.01", cwd=tmp_path,
+                   env={"FIVEBAR_CACHE_DIR": str(cache)})
     assert proc.returncode == 0, proc.stderr
     assert "the default scenario of" in proc.stderr
     for joint in ("a1", "a2", "a3"):
@@ -382,20 +389,33 @@ def test_run_robot_with_pythonfmu_fmus_a_short_horizon(tmp_path, cache) -> None:
 
 def test_design_robot_writes_the_design_functions_record(tmp_path, capsys) -> None:
     """--robot --method lyapunov is design.robot_design.design_robot with the command line's
-    options: the same gains, written atomically as the record."""
+    options: the same gains, written atomically as the record; or, where the function
+    refuses, the same refusal in one line, exit 2, nothing written."""
     module = pytest.importorskip("design.robot_design", reason="design/robot_design.py is "
                                  "not in this checkout yet")
+    from design.errors import DesignError
+
     fivebar_xml = ROBOTS / "fivebar.xml"
     out = tmp_path / "design.json"
-    assert main(["design", "--robot", str(fivebar_xml), "--method", "lyapunov",
-                 "--decay-rate", "1.2", "--out", str(out)]) == 0
+    try:
+        direct = module.design_robot(fivebar_xml, "lyapunov",
+                                     module.RobotDesignOptions(decay_rate=1.2))
+        refusal = None
+    except DesignError as exc:
+        direct, refusal = None, str(exc)
+    code = main(["design", "--robot", str(fivebar_xml), "--method", "lyapunov",
+                 "--decay-rate", "1.2", "--out", str(out)])
+    captured = capsys.readouterr()
+    if refusal is not None:
+        assert code == 2 and captured.err == f"fivebar design: error: {refusal}\n"
+        assert not out.exists()
+        return
+    assert code == 0, captured.err
     record = json.loads(out.read_text())
-    direct = module.design_robot(fivebar_xml, "lyapunov",
-                                 module.RobotDesignOptions(decay_rate=1.2))
     assert record["method"] == "lyapunov" and record["decay_rate"] == 1.2
     assert np.array(record["Kp"]) == pytest.approx(direct.Kp, rel=1e-9, abs=1e-12)
     assert np.array(record["Kv"]) == pytest.approx(direct.Kv, rel=1e-9, abs=1e-12)
-    assert "independent verification: passed" in capsys.readouterr().out
+    assert "independent verification: passed" in captured.out
     assert sorted(p.name for p in tmp_path.iterdir()) == ["design.json"]  # no partial file
 
 
