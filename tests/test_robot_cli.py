@@ -373,6 +373,50 @@ def test_run_robot_prints_the_contract_summary_of_a_direct_fmpy_run(tmp_path, ca
     tip = sites[-1]["pose"]["position"]  # the end effector, where the plant put it at 20 s
     assert (tip["x"], tip["y"]) == pytest.approx((values["x_E"][-1], values["y_E"][-1]),
                                                  abs=1e-12)
+    # the figures of this robot, from the log alone
+    proc = fivebar("plot", "run.mcap", "--robot", str(THREERRR), "--out", "figures",
+                   cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    assert sorted(p.name for p in (tmp_path / "figures").iterdir()) == [
+        "closure_residual.png", "end_effector.png", "joint_errors.png", "torques.png"]
+    assert proc.stderr == ""  # nothing skipped: every variable named from the file is there
+
+
+def test_export_ssp_robot_runs_again_as_the_same_system(tmp_path, cache) -> None:
+    _builder()
+    env = {"FIVEBAR_CACHE_DIR": str(cache)}
+    proc = fivebar("export-ssp", "--robot", str(THREERRR), "--native", "--out", "s.ssp",
+                   "--set", "controller.radius=0.01", "--stop-time", "0.5", cwd=tmp_path,
+                   env=env)
+    assert proc.returncode == 0, proc.stderr
+    from_ssp = fivebar("run", "s.ssp", "--no-log", cwd=tmp_path, env=env)
+    direct = fivebar("run", "--robot", str(THREERRR), "--native", "--no-log", "--stop-time",
+                     "0.5", "--set", "controller.radius=0.01", cwd=tmp_path, env=env)
+    assert from_ssp.returncode == 0 and direct.returncode == 0, from_ssp.stderr + direct.stderr
+    for joint in ("a1", "a2", "a3"):
+        label = f"RMS error_{joint}"
+        assert _summary_value(from_ssp.stdout, label) == _summary_value(direct.stdout, label)
+
+
+def test_sweep_robot_runs_the_study_on_the_robots_scenario(tmp_path, cache) -> None:
+    _builder()
+    (tmp_path / "study.toml").write_text(
+        'scenario = "paper"\nstop_time = 0.05\nsettle_time = 0.02\nsamples = 2\nseed = 1\n'
+        'relative_to = "controller"\n[vary]\n"plant.platform.mass" = "±10%"\n'
+        '"controller.radius" = [0.01]\n')
+    proc = fivebar("sweep", "study.toml", "--robot", str(THREERRR), "--native", "--workers",
+                   "1", "--out", "r.parquet", "--quiet", cwd=tmp_path,
+                   env={"FIVEBAR_CACHE_DIR": str(cache)})
+    assert proc.returncode == 0, proc.stderr
+    assert "the study runs the default scenario of" in proc.stderr
+    import pyarrow.parquet as pq
+
+    rows = pq.read_table(tmp_path / "r.parquet").to_pylist()
+    assert len(rows) == 2
+    masses = sorted(r["plant.platform.mass"] for r in rows)
+    assert masses[0] != masses[1] and all(0.72 <= m <= 0.88 for m in masses)
+    # the robot's closure residuals are the study's max_closure (the summary's residuals)
+    assert all(0 < r["max_closure"] < 1e-12 for r in rows)
 
 
 def test_run_robot_with_pythonfmu_fmus_a_short_horizon(tmp_path, cache) -> None:
