@@ -34,12 +34,21 @@ RADIUS = 0.02
 H = 1e-3
 
 
-@pytest.fixture(scope="module")
-def controllers(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
+def _build(tmp_path_factory: pytest.TempPathFactory, kind: str) -> dict[str, Path]:
     if find_compiler() is None:
         pytest.fail("a C compiler is required to build the native FMUs (apt-get install gcc)")
-    out = tmp_path_factory.mktemp("robot_controllers")
-    return {r: build_robot_native(ROBOTS_DIR / f"{r}.xml", "controller", out) for r in ROBOTS}
+    out = tmp_path_factory.mktemp(f"robot_{kind}s")
+    return {r: build_robot_native(ROBOTS_DIR / f"{r}.xml", kind, out) for r in ROBOTS}
+
+
+@pytest.fixture(scope="module")
+def controllers(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
+    return _build(tmp_path_factory, "controller")
+
+
+@pytest.fixture(scope="module")
+def plants(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
+    return _build(tmp_path_factory, "plant")
 
 
 def gains(na: int, kp: float, kv: float, ki: float, coupling: float = 0.0) -> dict:
@@ -54,9 +63,10 @@ class PythonController:
     """control.py composed as the controller FMU uses it: the start posture and its labels,
     the reference state, the previous passive solution and the integral."""
 
-    def __init__(self, model, g: dict, radius: float, built_from=None) -> None:
+    def __init__(self, model, g: dict, radius: float, built_from=None, limits=None) -> None:
         """`built_from`: the model whose FMU's start values (circle, passive starts) apply,
-        when `model` is the controller's changed copy of it."""
+        when `model` is the controller's changed copy of it; `limits`: (ctrl_min, ctrl_max)
+        other than the file's."""
         self.model, self.g = model, g
         start = {v.name: v.start for v in interface.controller_variables(built_from or model)}
         self.circle = C.Circle(start["center_x"], start["center_y"], radius, start["rate"],
@@ -68,7 +78,7 @@ class PythonController:
                                          guess)
         self.guess_p = [q_start[k] for k in model.passive]
         self.z = [0.0] * len(model.actuated)
-        self.lo, self.hi = C.ctrl_limits(model)
+        self.lo, self.hi = C.ctrl_limits(model) if limits is None else limits
         self.saturated = False
 
     def outputs(self, t: float, q_a, qd_a) -> dict[str, float]:
@@ -132,23 +142,21 @@ def test_native_controller_is_valid_and_declares_the_interface(robot, controller
     assert declared == expected
 
 
-@pytest.mark.parametrize("robot", ROBOTS)
-def test_native_controller_equals_control_py_along_a_closed_loop(robot, controllers):
-    """2 s at 1 ms: the Python plant driven by control.py's law with full gains and an
-    integral; the native controller, given the same measurements, gives every output to
-    1e-10 (seen: a few 1e-15)."""
-    model = load_model(ROBOTS_DIR / f"{robot}.xml")
-    g = gains(len(model.actuated), 100.0, 20.0, 10.0, coupling=5.0)
-    python = PythonController(model, g, RADIUS)
-    native = native_controller(controllers[robot], g, RADIUS)
+def closed_loop_difference(fmu: Path, model, g: dict, seconds: float, limits=None,
+                           **parameters: float) -> tuple[float, int]:
+    """(largest |native - control.py| over every output, evaluations that saturated) along
+    a closed loop of the Python plant driven by control.py's law, the native controller
+    given the same measurements."""
+    python = PythonController(model, g, RADIUS, limits=limits)
+    native = native_controller(fmu, g, RADIUS, **parameters)
     plant = PlanarDAE(model)
     plant.initialise()
-    names = list(python.outputs(0.0, *measured(model, plant)))
-    python = PythonController(model, g, RADIUS)  # afresh: the first call fixes its state
-    worst, t = 0.0, 0.0
-    for _ in range(round(2.0 / H)):
+    names = list(PythonController(model, g, RADIUS).outputs(0.0, *measured(model, plant)))
+    worst, t, saturated = 0.0, 0.0, 0
+    for _ in range(round(seconds / H)):
         q_a, qd_a = measured(model, plant)
         expected = python.outputs(t, q_a, qd_a)
+        saturated += python.saturated
         set_measurements(native, model, q_a, qd_a)
         got = dict(zip(names, native.get(*names), strict=True))
         worst = max(worst, *(abs(got[n] - expected[n]) for n in names))
@@ -156,7 +164,47 @@ def test_native_controller_equals_control_py_along_a_closed_loop(robot, controll
         python.step(H)
         native.step(H)
         t += H
+    native.close()
+    return worst, saturated
+
+
+@pytest.mark.parametrize("robot", ROBOTS)
+def test_native_controller_equals_control_py_along_a_closed_loop(robot, controllers):
+    """2 s at 1 ms: the Python plant driven by control.py's law with full gains and an
+    integral; the native controller, given the same measurements, gives every output to
+    1e-10 (seen: a few 1e-15)."""
+    model = load_model(ROBOTS_DIR / f"{robot}.xml")
+    g = gains(len(model.actuated), 100.0, 20.0, 10.0, coupling=5.0)
+    worst, _ = closed_loop_difference(controllers[robot], model, g, 2.0)
     assert worst <= 1e-10, worst
+
+
+def test_integral_held_under_saturation_equals_control_py(controllers):
+    """The hanging five-bar with its controls limited to +-1.1 (below what the transient
+    asks): the clipped controls and the integral held while clipped, as control.py's."""
+    model = load_model(ROBOTS_DIR / "fivebar_vertical.xml")
+    g = gains(2, 100.0, 20.0, 30.0)
+    limits = ([-0.95, -0.95], [0.95, 0.95])
+    worst, saturated = closed_loop_difference(
+        controllers["fivebar_vertical"], model, g, 1.0, limits=limits,
+        tau1_ctrl_min=-0.95, tau2_ctrl_min=-0.95, tau1_ctrl_max=0.95, tau2_ctrl_max=0.95)
+    assert 10 <= saturated <= 990, saturated  # clipped for a while (seen 482), not throughout
+    assert worst <= 1e-10, worst
+
+
+def test_error_is_the_shortest_angle(controllers):
+    """A hinge measured a turn further is the same posture: the same error and controls."""
+    model = load_model(ROBOTS_DIR / "threerrr.xml")
+    native = native_controller(controllers["threerrr"], gains(3, 100.0, 20.0, 0.0), RADIUS)
+    q_a = [model.qpos0[k] for k in model.actuated]
+    zero = [0.0, 0.0, 0.0]
+    names = ["tau1", "tau2", "tau3", "error_a1", "error_a2", "error_a3"]
+    set_measurements(native, model, q_a, zero)
+    at_start = native.get(*names)
+    set_measurements(native, model, [q_a[0] + 2.0 * math.pi, q_a[1], q_a[2]], zero)
+    turned = native.get(*names)
+    assert max(abs(a - b) for a, b in zip(turned, at_start, strict=True)) <= 1e-9
+    assert abs(at_start[3]) < 1.0
     native.close()
 
 
@@ -168,27 +216,37 @@ TRACKING_BOUND = 2e-4
 
 
 @pytest.mark.parametrize("robot", ROBOTS)
-def test_native_controller_tracks_the_circle(robot, controllers):
+def test_native_controller_and_native_plant_track_the_circle(robot, controllers, plants):
+    """Both native FMUs connected by name (actuated positions and rates plant -> controller,
+    actuator inputs controller -> plant), 3 s at 1 ms."""
     model = load_model(ROBOTS_DIR / f"{robot}.xml")
     native = native_controller(controllers[robot], gains(len(model.actuated), 100.0, 20.0, 0.0),
                                RADIUS)
-    plant = PlanarDAE(model)
+    plant = Instance(plants[robot], name="plant")
     plant.initialise()
-    errors = [f"error_{model.joints[k].name}" for k in model.actuated]
+    act = [model.joints[k].name for k in model.actuated]
+    measured_names = act + [f"{j}_rate" for j in act]
+    errors = [f"error_{j}" for j in act]
     controls = interface.actuator_names(model)
-    worst, first = 0.0, None
+    worst, first, closure = 0.0, None, 0.0
+    residuals = [f"closure_residual[{k}]" for k in range(1, model.nc + 1)]
     for k in range(round(3.0 / H)):
-        set_measurements(native, model, *measured(model, plant))
+        native.fmu.setReal([native.vr[n] for n in measured_names],
+                           plant.get(*measured_names))
         values = native.get(*controls, *errors)
         if first is None:
             first = max(abs(v) for v in values[len(controls):])
         if k * H >= 2.0:
             worst = max(worst, *(abs(v) for v in values[len(controls):]))
-        plant.step(values[:len(controls)], H)
+        plant.fmu.setReal([plant.vr[n] for n in controls], values[:len(controls)])
+        plant.step(H)
         native.step(H)
+        closure = max(closure, *(abs(v) for v in plant.get(*residuals)))
     assert first > 1e-3  # the reference starts away from the robot: a real transient
     assert worst <= TRACKING_BOUND, worst
+    assert closure <= 1e-12
     native.close()
+    plant.close()
 
 
 def test_controllers_model_parameters_are_runtime_inputs(controllers):
@@ -262,3 +320,50 @@ def test_reference_outside_the_workspace_is_control_pys_message(controllers):
         native.get("tau1")
     assert native.messages().endswith(": at t = 0 s: " + str(raised.value)), native.messages()
     native.close()
+
+
+def _python_setup_error(model, name: str, value: float) -> str:
+    """What the Python side says of one bad parameter (the pythonfmu slave's checks)."""
+    if name.startswith(("Kp", "Kv", "Ki")):
+        g = gains(len(model.actuated), 1.5, 2.5, 0.0)
+        i, j = (int(x) for x in name[3:-1].split(","))
+        g[name[:2]][i - 1][j - 1] = value
+        with pytest.raises(RobotError) as raised:
+            C.check_gains(name[:2], g[name[:2]], len(model.actuated))
+        return str(raised.value)
+    if name == "radius":
+        with pytest.raises(RobotError) as raised:
+            C.Circle(0.0, 0.0, value, 1.0, 0.0)
+        return str(raised.value)
+    with pytest.raises(ValueError) as raised:
+        with_parameters(model, {name: value})
+    return str(raised.value)
+
+
+@pytest.mark.parametrize(("name", "value"), [
+    ("link11.mass", -1.0), ("link12.Izz", -0.001), ("theta11.damping", -0.5),
+    ("Kv[2,1]", math.inf), ("radius", -0.1),
+])
+def test_bad_setup_is_the_python_sides_message(controllers, name, value):
+    """fmi2ExitInitializationMode refuses the set-up in one line, in the words of the
+    Python checks (with_parameters, check_gains, Circle) behind the slave's prefix."""
+    model = load_model(ROBOTS_DIR / "fivebar_vertical.xml")
+    native = Instance(controllers["fivebar_vertical"], name="controller")
+    native.enter()
+    native.fmu.setReal([native.vr[name]], [value])
+    with pytest.raises(Exception, match="fmi2ExitInitializationMode failed"):
+        native.exit()
+    expected = _python_setup_error(model, name, value)
+    assert native.messages().endswith(": invalid controller set-up: " + expected), \
+        native.messages()
+    assert native.messages().count("\n") == 0
+
+
+def test_ctrl_limits_must_be_ordered(controllers):
+    native = Instance(controllers["fivebar_vertical"], name="controller")
+    native.enter()
+    native.set(tau2_ctrl_min=3.0)
+    with pytest.raises(Exception, match="fmi2ExitInitializationMode failed"):
+        native.exit()
+    assert native.messages().endswith(": invalid controller set-up: tau2_ctrl_min = 3.0 must "
+                                      "be below tau2_ctrl_max = 3.0"), native.messages()
