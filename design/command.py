@@ -488,9 +488,9 @@ def run_robot_design(args: argparse.Namespace, vertex_runner: VertexRunner | Non
         if args.out is not None:
             check_writable(args.out, "the design record")
         if method == "theorem1":
-            result, record = _robot_theorem1(design_function, model, args)
+            report, record = _robot_theorem1(design_function, model, args)
         else:
-            result, record = _robot_lyapunov(design_function, args, method)
+            report, record = _robot_lyapunov(design_function, args, method)
     except RobotError as exc:
         print(f"fivebar design: error: {exc}", file=sys.stderr)
         return EXIT_ERROR
@@ -502,7 +502,7 @@ def run_robot_design(args: argparse.Namespace, vertex_runner: VertexRunner | Non
     except (DesignError, ModelError) as exc:
         print(f"fivebar design: error: {exc}", file=sys.stderr)
         return EXIT_ERROR
-    print(result.report())
+    print(report)
     if args.controller is not None:
         print(f"wrote the gains into {args.controller}")
     if args.out is not None:
@@ -534,7 +534,7 @@ def _robot_lyapunov(design_robot, args: argparse.Namespace, method: str):
                                  "--decay-rate (an infeasible one is told the best rate found)")
     result = design_robot(args.robot, method, RobotDesignOptions(**options),
                           controller=args.controller)
-    return result, result.record()
+    return result.report(), result.record()
 
 
 def _robot_theorem1(theorem1_robot, model, args: argparse.Namespace):
@@ -559,4 +559,4 @@ def _robot_theorem1(theorem1_robot, model, args: argparse.Namespace):
         from design.robot_fmu_writer import write_robot_gains
 
         write_robot_gains(args.controller, result.Kp, result.Kv, None, record)
-    return result, record
+    return result.report().split("\n", 1)[1], record  # its first line, the count, was said
