@@ -232,6 +232,202 @@ def test_design_robot_refuses_to_claim_a_design_it_cannot_do(tmp_path, capsys,
     assert len(err.strip().splitlines()) == 1 and not (tmp_path / "design.json").exists()
 
 
+# ---------------------------------------------------------------------------- with the FMUs
+def _builder():
+    return pytest.importorskip("fmu_src.robot_build", reason="the generic robot FMUs' builder "
+                               "(fmu_src/robot_build.py) is not in this checkout yet")
+
+
+@pytest.fixture(scope="module")
+def cache(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    return tmp_path_factory.mktemp("robot-cache")
+
+
+def test_build_robot_writes_the_contract_fmus(tmp_path) -> None:
+    from fmpy import read_model_description
+
+    from fmu_src.robot.interface import controller_variables, plant_variables
+
+    _builder()
+    proc = fivebar("build", "--robot", str(THREERRR), "--out", "out", cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    model = load_model(THREERRR)
+    for name, table in (("ThreeRRRPlant", plant_variables),
+                        ("ThreeRRRController", controller_variables)):
+        path = tmp_path / "out" / f"{name}.fmu"
+        assert f"wrote {path.relative_to(tmp_path)}" in proc.stdout or f"wrote {path}" in \
+            proc.stdout, proc.stdout
+        md = read_model_description(str(path))
+        assert md.coSimulation.modelIdentifier == name
+        assert [(v.name, v.valueReference, v.causality) for v in md.modelVariables] == [
+            (v.name, vr, v.causality) for vr, v in enumerate(table(model))]
+
+
+def _summary_value(stdout: str, label: str) -> str:
+    match = re.search(rf"^{re.escape(label)}\s+(\S+ \S+)\s*$", stdout, re.M)
+    assert match, f"{label!r} not in the summary:\n{stdout}"
+    return match.group(1)
+
+
+def direct_run(fmu_dir: Path, stop: float, step: float,
+               controller: dict[str, float] | None = None) -> dict[str, np.ndarray]:
+    """The default scenario stepped by hand with fmpy (no master): the connections by name
+    from the two model descriptions, the master's order (plant outputs, controller inputs,
+    controller outputs, plant inputs) and its set-up; every output at every point."""
+    import tempfile
+    import tomllib
+
+    from fmpy import extract, read_model_description
+    from fmpy.fmi2 import FMU2Slave
+
+    scenario = tomllib.loads((fmu_dir / "scenario.toml").read_text())
+    slaves, names = {}, {}
+    with tempfile.TemporaryDirectory() as tmp:
+        for instance in ("plant", "controller"):
+            path = fmu_dir / scenario["instances"][instance]["fmu"]
+            md = read_model_description(str(path))
+            slave = FMU2Slave(guid=md.guid, unzipDirectory=extract(str(path), f"{tmp}/{instance}"),
+                              modelIdentifier=md.coSimulation.modelIdentifier,
+                              instanceName=instance)
+            slave.instantiate()
+            names[instance] = {v.name: (v.valueReference, v.causality) for v in md.modelVariables}
+            slaves[instance] = slave
+        plant, ctrl = slaves["plant"], slaves["controller"]
+        given = {**scenario["instances"]["controller"].get("parameters", {}),
+                 **(controller or {})}
+        for key, value in given.items():
+            ctrl.setReal([names["controller"][key][0]], [value])
+        pn, cn = names["plant"], names["controller"]
+        measured = [n for n, (_, c) in cn.items() if c == "input" and pn.get(n, (0, ""))[1]
+                    == "output"]
+        driven = [n for n, (_, c) in pn.items() if c == "input" and cn.get(n, (0, ""))[1]
+                  == "output"]
+        p_out = [n for n, (_, c) in pn.items() if c == "output"]
+        c_out = [n for n, (_, c) in cn.items() if c == "output"]
+
+        def transfer() -> None:
+            ctrl.setReal([cn[n][0] for n in measured], plant.getReal([pn[n][0] for n in measured]))
+            plant.setReal([pn[n][0] for n in driven], ctrl.getReal([cn[n][0] for n in driven]))
+
+        rows: dict[str, list[float]] = {n: [] for n in p_out + c_out}
+
+        def record() -> None:
+            for slave, vn, outs in ((plant, pn, p_out), (ctrl, cn, c_out)):
+                for n, v in zip(outs, slave.getReal([vn[n][0] for n in outs]), strict=True):
+                    rows[n].append(v)
+
+        for slave in (plant, ctrl):
+            slave.setupExperiment(startTime=0.0, stopTime=stop)
+            slave.enterInitializationMode()
+        transfer()
+        for slave in (plant, ctrl):
+            slave.exitInitializationMode()
+        transfer()
+        record()
+        for k in range(round(stop / step)):
+            for slave in (plant, ctrl):
+                slave.doStep(currentCommunicationPoint=k * step, communicationStepSize=step)
+            transfer()
+            record()
+        for slave in (plant, ctrl):
+            slave.terminate()
+            slave.freeInstance()
+    return {n: np.array(v) for n, v in rows.items()}
+
+
+def test_run_robot_prints_the_contract_summary_of_a_direct_fmpy_run(tmp_path, cache) -> None:
+    """`fivebar run --robot threerrr.xml --native`, 20 s at 1 ms: per actuated joint `max
+    |error_<joint>| from 10 s` and the largest closure residual, equal (as printed) to the
+    same FMUs stepped by hand; the log's scene has one entity per body."""
+    from mcap.reader import make_reader
+
+    _builder()
+    env = {"FIVEBAR_CACHE_DIR": str(cache)}
+    # a 1 cm circle: the interface's default radius (0.1 x the sum of every offset, 0.21 m
+    # for this file) leaves the 3-RRR's workspace at t = 0
+    proc = fivebar("run", "--robot", str(THREERRR), "--native", "--out", "run.mcap",
+                   "--log-encoding", "json", "--set", "controller.radius=0.01", cwd=tmp_path,
+                   env=env)
+    assert proc.returncode == 0, proc.stderr
+    model = load_model(THREERRR)
+    fmu_dir = next(cache.glob("native-robot-ThreeRRR-*"))
+    values = direct_run(fmu_dir, 20.0, 1e-3, {"radius": 0.01})
+    t = np.arange(20001) * 1e-3
+    for k in model.actuated:
+        joint = model.joints[k].name
+        late = np.abs(values[f"error_{joint}"][t >= 10.0 - 1e-9])
+        assert _summary_value(proc.stdout, f"max |error_{joint}| from 10 s") == \
+            f"{late.max():.3g} rad"
+    residual = max(np.abs(values[f"closure_residual[{i}]"]).max() for i in range(1, 5))
+    assert _summary_value(proc.stdout, "largest |closure_residual[k]|") == f"{residual:.3g} m"
+    with open(tmp_path / "run.mcap", "rb") as f:
+        scenes = [json.loads(m.data) for _, channel, m in make_reader(f).iter_messages()
+                  if channel.topic == "/scene"]
+    assert len(scenes) == 501  # 25 per simulated second, t = 0 .. 20 s
+    ids = [e["id"] for e in scenes[-1]["entities"]]
+    assert [i for i in ids if i.startswith("body/")] == [f"body/{b.name}" for b in model.bodies]
+    sites = {e["id"]: e for e in scenes[-1]["entities"]}["sites"]["spheres"]
+    tip = sites[-1]["pose"]["position"]  # the end effector, where the plant put it at 20 s
+    assert (tip["x"], tip["y"]) == pytest.approx((values["x_E"][-1], values["y_E"][-1]),
+                                                 abs=1e-12)
+    # the figures of this robot, from the log alone
+    proc = fivebar("plot", "run.mcap", "--robot", str(THREERRR), "--out", "figures",
+                   cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    assert sorted(p.name for p in (tmp_path / "figures").iterdir()) == [
+        "closure_residual.png", "end_effector.png", "joint_errors.png", "torques.png"]
+    assert proc.stderr == ""  # nothing skipped: every variable named from the file is there
+
+
+def test_export_ssp_robot_runs_again_as_the_same_system(tmp_path, cache) -> None:
+    _builder()
+    env = {"FIVEBAR_CACHE_DIR": str(cache)}
+    proc = fivebar("export-ssp", "--robot", str(THREERRR), "--native", "--out", "s.ssp",
+                   "--set", "controller.radius=0.01", "--stop-time", "0.5", cwd=tmp_path,
+                   env=env)
+    assert proc.returncode == 0, proc.stderr
+    from_ssp = fivebar("run", "s.ssp", "--no-log", cwd=tmp_path, env=env)
+    direct = fivebar("run", "--robot", str(THREERRR), "--native", "--no-log", "--stop-time",
+                     "0.5", "--set", "controller.radius=0.01", cwd=tmp_path, env=env)
+    assert from_ssp.returncode == 0 and direct.returncode == 0, from_ssp.stderr + direct.stderr
+    for joint in ("a1", "a2", "a3"):
+        label = f"RMS error_{joint}"
+        assert _summary_value(from_ssp.stdout, label) == _summary_value(direct.stdout, label)
+
+
+def test_sweep_robot_runs_the_study_on_the_robots_scenario(tmp_path, cache) -> None:
+    _builder()
+    (tmp_path / "study.toml").write_text(
+        'scenario = "paper"\nstop_time = 0.05\nsettle_time = 0.02\nsamples = 2\nseed = 1\n'
+        'relative_to = "controller"\n[vary]\n"plant.platform.mass" = "±10%"\n'
+        '"controller.radius" = [0.01]\n')
+    proc = fivebar("sweep", "study.toml", "--robot", str(THREERRR), "--native", "--workers",
+                   "1", "--out", "r.parquet", "--quiet", cwd=tmp_path,
+                   env={"FIVEBAR_CACHE_DIR": str(cache)})
+    assert proc.returncode == 0, proc.stderr
+    assert "the study runs the default scenario of" in proc.stderr
+    import pyarrow.parquet as pq
+
+    rows = pq.read_table(tmp_path / "r.parquet").to_pylist()
+    assert len(rows) == 2
+    masses = sorted(r["plant.platform.mass"] for r in rows)
+    assert masses[0] != masses[1] and all(0.72 <= m <= 0.88 for m in masses)
+    # the robot's closure residuals are the study's max_closure (the summary's residuals)
+    assert all(0 < r["max_closure"] < 1e-12 for r in rows)
+
+
+def test_run_robot_with_pythonfmu_fmus_a_short_horizon(tmp_path, cache) -> None:
+    _builder()
+    proc = fivebar("run", "--robot", str(THREERRR), "--stop-time", "0.02", "--no-log",
+                   "--set", "controller.radius=0.01", cwd=tmp_path,
+                   env={"FIVEBAR_CACHE_DIR": str(cache)})
+    assert proc.returncode == 0, proc.stderr
+    assert "the default scenario of" in proc.stderr
+    for joint in ("a1", "a2", "a3"):
+        assert f"max |error_{joint}| from 10 s" in proc.stdout  # the run ends before 10 s
+    assert re.search(r"^largest \|closure_residual\[k\]\|\s+\S+ m", proc.stdout, re.M)
+
+
 def test_design_robot_writes_the_design_functions_record(tmp_path, capsys) -> None:
     """--robot --method lyapunov is design.robot_design.design_robot with the command line's
     options: the same gains, written atomically as the record; or, where the function
