@@ -186,12 +186,34 @@ def test_the_3rrr_scene_has_one_entity_per_body_that_moves_rigidly_with_q() -> N
     assert len(entities["reference"]["lines"][0]["points"]) == 96
 
 
-def test_the_protobuf_scene_carries_the_same_entities() -> None:
+def test_the_protobuf_scene_draws_what_the_json_scene_draws() -> None:
+    """Decoded from the SDK's schema (as Foxglove decodes it): the same entities, primitives
+    and points as the JSON encoding, scene for scene."""
+    from foxglove.messages import SceneUpdate
+    from google.protobuf.json_format import MessageToDict
+    from mcap.records import Schema
+    from mcap_protobuf.decoder import DecoderFactory
+
     model = load_model(THREERRR)
-    payload = RobotScene(model, encoding="protobuf").update(0, model.qpos0)
-    for body in model.bodies:  # entity ids are length-prefixed strings in the bytes
-        name = f"body/{body.name}".encode()
-        assert bytes([0x1a, len(name)]) + name in payload
+    sdk = SceneUpdate.get_schema()
+    decode = DecoderFactory().decoder_for("protobuf", Schema(
+        id=1, name=sdk.name, encoding=sdk.encoding, data=bytes(sdk.data)))
+    scenes = [RobotScene(model, encoding=e, circle=(0.01, 0.0, 0.01)) for e in ("json",
+                                                                               "protobuf")]
+    q = list(model.qpos0)
+    for k in range(3):
+        q[0] += 0.01  # the trace grows
+        as_json = json.loads(scenes[0].update(k * 40_000_000, q, (0.02, 0.0)))
+        as_pb = MessageToDict(decode(scenes[1].update(k * 40_000_000, q, (0.02, 0.0))),
+                              preserving_proto_field_name=True)
+
+        def drawn(message):
+            return [(e["id"], [[(p.get("x", 0.0), p.get("y", 0.0)) for p in line["points"]]
+                               for line in e.get("lines", [])],
+                     [(s["pose"]["position"].get("x", 0.0), s["pose"]["position"].get("y", 0.0))
+                      for s in e.get("spheres", [])]) for e in message["entities"]]
+
+        assert drawn(as_pb) == drawn(as_json)
 
 
 def test_body_shapes_of_a_welded_payload_is_its_point() -> None:
