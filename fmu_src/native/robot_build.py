@@ -213,8 +213,9 @@ def model_description(model: RobotModel, kind: RobotKind, variables: list, ident
 
 
 def build_robot_native(model_path, kind: str, out_dir) -> Path:
-    """Build the native `<Model>Plant.fmu` (kind "plant") of the robot file into out_dir and
-    return its path; fmpy validation must pass. Bad robot files raise RobotFileError."""
+    """Build the native `<Model>Plant.fmu` or `<Model>Controller.fmu` (kind "plant" or
+    "controller") of the robot file into out_dir and return its path; fmpy validation must
+    pass. Bad robot files raise RobotFileError."""
     from fmpy import platform, sharedLibraryExtension
 
     if kind not in KINDS:
