@@ -514,3 +514,21 @@ def test_design_robot_theorem1_writes_its_gains_into_the_robots_controller(tmp_p
         for i in range(2):
             for j in range(2):
                 assert starts[f"{gain}[{i + 1},{j + 1}]"] == record[gain][i][j]
+
+
+def test_a_missing_part_of_the_build_is_one_line_exit_2(tmp_path, capsys, monkeypatch) -> None:
+    """build_robot_fmus refuses a back-end that is not in the checkout before writing
+    anything (RobotBuildError): the command line says it in one line, exit 2."""
+    build = _builder()
+
+    def missing():
+        raise build.RobotBuildError("the native robot FMUs are not present yet; build without "
+                                    "--native")
+
+    monkeypatch.setitem(build.BACKENDS, ("plant", True), missing)
+    out = tmp_path / "out"
+    assert main(["build", "--robot", str(THREERRR), "--native", "--out", str(out)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == ["error: the native robot FMUs are not present yet; build without --native; "
+                   "nothing was built"]
+    assert not out.exists() or not any(out.iterdir())

@@ -100,14 +100,22 @@ ROBOT_FILE, ROBOT_SCENARIO = "robot.xml", "scenario.toml"
 
 def robot_builder() -> Callable[..., list[Path]]:
     """fmu_src/robot_build.py's build_robot_fmus, or a one-line error naming what is missing
-    (the generic FMUs are built by another part of issue 17)."""
+    (the generic FMUs are built by another part of issue 17); a part of the build that is
+    missing (RobotBuildError, said before anything is written) is the same one line."""
     try:
-        from fmu_src.robot_build import build_robot_fmus
+        from fmu_src.robot_build import RobotBuildError, build_robot_fmus
     except ImportError as exc:
         raise CosimError(f"the robot FMUs cannot be built from this checkout: {exc} "
                          "(fmu_src/robot_build.py, build_robot_fmus, is not here yet); "
                          "nothing was built") from None
-    return build_robot_fmus
+
+    def build(robot: Path, out: Path, native: bool = False) -> list[Path]:
+        try:
+            return build_robot_fmus(robot, out, native=native)
+        except RobotBuildError as exc:
+            raise MissingToolError(f"{exc}; nothing was built") from None
+
+    return build
 
 
 def _robot_key(robot: Path, native: bool) -> str:
