@@ -114,6 +114,10 @@ def add_design_arguments(parser: argparse.ArgumentParser) -> None:
                              "(2.3, 1.1) rad, unless --initial-error is given")
     parser.add_argument("--out", type=Path, metavar="design.json",
                         help="write the JSON design record here")
+    parser.add_argument("--robot", type=Path, metavar="R.xml",
+                        help="design for any planar robot given as an MJCF file (issue 17; "
+                             "--controller: its <Model>Controller.fmu from `fivebar build "
+                             "--robot`); default method: lyapunov")
 
 
 def _unused_flags(args: argparse.Namespace) -> list[str]:
@@ -389,6 +393,8 @@ def run_design(args: argparse.Namespace, vertex_runner: VertexRunner | None = No
     from .output import check_writable
     from .record import write_record
 
+    if getattr(args, "robot", None) is not None:
+        return run_robot_design(args, vertex_runner)
     try:
         config = config_from_args(args)
         # every output is checked before the work, not after it
@@ -423,3 +429,134 @@ def run_design(args: argparse.Namespace, vertex_runner: VertexRunner | None = No
         print(f"fivebar design: error: {exc}", file=sys.stderr)
         return EXIT_ERROR
     return EXIT_OK
+
+
+# ---------------------------------------------------------------------- any robot (issue 17)
+# where each method's design for n actuated joints lives (its module, its function); until a
+# part is in the checkout, `--robot` says which one is missing and designs nothing
+ROBOT_METHODS = {"lyapunov": ("design.robot_design", "design_robot"),
+                 "robust": ("design.robot_design", "design_robot"),
+                 "theorem1": ("design.robot_theorem1", "theorem1_robot")}
+# the five-bar's options that have no meaning for a robot file (its joints, its reference)
+FIVEBAR_ONLY = ("mass_uncertainty", "uncertainty", "integral", "restrictions", "initial_error",
+                "box", "term_bounds", "check_gains", "check_certificate", "reference",
+                "max_torque")
+
+
+def robot_design_function(method: str):
+    """The design function of `method` for any robot, or a DesignError naming the part of
+    issue 17 that is not in this checkout."""
+    import importlib
+
+    module_name, function = ROBOT_METHODS[method]
+    try:
+        module = importlib.import_module(module_name)
+    except ImportError as exc:
+        if exc.name != module_name:
+            raise
+        raise DesignError(f"--robot --method {method} needs {module_name.replace('.', '/')}.py "
+                          f"({function}, the design for n actuated joints, issue 17), which "
+                          "is not in this checkout yet; nothing was designed") from None
+    found = getattr(module, function, None)
+    if found is None:
+        raise DesignError(f"--robot --method {method}: {module_name} has no {function} yet; "
+                          "nothing was designed")
+    return found
+
+
+def run_robot_design(args: argparse.Namespace, vertex_runner: VertexRunner | None = None) -> int:
+    """`fivebar design --robot R.xml`: the robot file is checked (one line naming file:line,
+    exit 2), every output before the work, then the method's design for n actuated joints
+    (design/robot_design.py, design/robot_theorem1.py); the gains go into --controller (the
+    robot's <Model>Controller.fmu) and the record into --out."""
+    import json
+
+    from fmu_src.robot import RobotError, load_model
+
+    from .output import check_writable
+
+    method = args.method or "lyapunov"
+    try:
+        given = [f"--{name.replace('_', '-')}" for name in FIVEBAR_ONLY
+                 if getattr(args, name, None) not in (None, False, [])]
+        if given:
+            raise SpecificationError(f"{', '.join(given)}: the five-bar's option(s), not for "
+                                     "--robot (the robot's reference and joints come from its "
+                                     "file)")
+        model = load_model(args.robot)
+        design_function = robot_design_function(method)
+        if args.out is not None:
+            check_writable(args.out, "the design record")
+        if method == "theorem1":
+            report, record = _robot_theorem1(design_function, model, args)
+        else:
+            report, record = _robot_lyapunov(design_function, args, method)
+    except RobotError as exc:
+        print(f"fivebar design: error: {exc}", file=sys.stderr)
+        return EXIT_ERROR
+    except DesignRejected as exc:
+        print(f"fivebar design: {exc}", file=sys.stderr)
+        if args.controller is not None:
+            print(f"fivebar design: {args.controller} was not changed", file=sys.stderr)
+        return EXIT_REJECTED
+    except (DesignError, ModelError) as exc:
+        print(f"fivebar design: error: {exc}", file=sys.stderr)
+        return EXIT_ERROR
+    print(report)
+    if args.controller is not None:
+        print(f"wrote the gains into {args.controller}")
+    if args.out is not None:
+        try:
+            tmp = args.out.with_name(f".{args.out.name}.{__import__('os').getpid()}.partial")
+            tmp.write_text(json.dumps(record, indent=2) + "\n")
+            tmp.replace(args.out)
+        except OSError as exc:
+            print(f"fivebar design: error: {args.out}: {exc.strerror}", file=sys.stderr)
+            return EXIT_ERROR
+        print(f"wrote {args.out}")
+    return EXIT_OK
+
+
+def _robot_lyapunov(design_robot, args: argparse.Namespace, method: str):
+    """design.robot_design.design_robot with this command line's options (it checks the
+    controller FMU before solving and writes the gains after the verification)."""
+    from design.robot_design import RobotDesignOptions
+
+    options = {"diagonal": args.diagonal, "margin": args.margin}
+    if args.decay_rate is not None:
+        options["decay_rate"] = args.decay_rate
+    if args.max_input is not None:
+        options["max_input"] = args.max_input
+    if args.solver is not None:
+        options["solver"] = args.solver.upper()
+    if args.max_decay:
+        raise SpecificationError("--max-decay is not available with --robot yet; give "
+                                 "--decay-rate (an infeasible one is told the best rate found)")
+    result = design_robot(args.robot, method, RobotDesignOptions(**options),
+                          controller=args.controller)
+    return result.report(), result.record()
+
+
+def _robot_theorem1(theorem1_robot, model, args: argparse.Namespace):
+    """design.robot_theorem1.theorem1_robot on the reduced error system (the actuated
+    joints: the gains the controller takes); the count of LMIs is said before solving."""
+    if args.controller is not None:
+        from design.robot_fmu_writer import check_robot_controller
+
+        check_robot_controller(args.controller, len(model.actuated))
+    result = theorem1_robot(args.robot, None, "reduced", finsler=not args.no_finsler,
+                            diagonal=args.diagonal,
+                            decay_rate=None if args.max_decay else args.decay_rate,
+                            margin=args.margin,
+                            solver=(args.solver or "clarabel").upper(),
+                            say=lambda line: print(line, flush=True))
+    record = {"robot": result.robot, "file": str(model.path), "method": "theorem1",
+              "choice": result.choice, "coordinates": list(result.coordinates),
+              "Kp": result.Kp.tolist(), "Kv": result.Kv.tolist(),
+              "decay_rate": result.decay_rate, "lmis": result.n_lmis,
+              "verification": {"passed": result.verification.passed}}
+    if args.controller is not None:
+        from design.robot_fmu_writer import write_robot_gains
+
+        write_robot_gains(args.controller, result.Kp, result.Kv, None, record)
+    return result.report().split("\n", 1)[1], record  # its first line, the count, was said
