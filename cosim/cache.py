@@ -22,6 +22,7 @@ import contextlib
 import hashlib
 import os
 import sys
+from collections.abc import Callable
 from pathlib import Path
 
 PROJECT = Path(__file__).resolve().parents[1]
@@ -78,13 +79,25 @@ def _tool_versions() -> str:
 
 
 def cache_key(native: bool = False) -> str:
+    kind = "native-fmus" if native else "fmus"
+    context = f"CC={os.environ.get('CC', '')}" if native else ""
+    stamped = stamped_digests(kind, key_inputs(native), lambda: _stamped_parts(native),
+                              context)
+    parts = stamped[:3] + [" ".join(DEMO_DESIGN), _tool_versions()] + stamped[3:]
+    return hashlib.sha256("\n".join(parts).encode()).hexdigest()[:16]
+
+
+def _stamped_parts(native: bool) -> list[str]:
+    """The parts of the key that only change with files: the content hashes of everything
+    the cached FMUs are made from (the FMU sources, the build steps, the design stage;
+    native: the C sources and their generators) and, native, the compiler found on PATH."""
     from fmu_src.build import source_digest
 
     build_steps = b"".join((PROJECT / "fmu_src" / name).read_bytes()
                            for name in ("build.py", "exit_fix.py", "wrapper_guard.py",
                                         "wrapper_guard.c"))
     parts = [source_digest(), hashlib.sha256(build_steps).hexdigest(),
-             design_sources_digest(), " ".join(DEMO_DESIGN), _tool_versions()]
+             design_sources_digest()]
     if native:
         from fmu_src.native.build import NoCompilerError, compiler_command, sources_digest
 
@@ -93,7 +106,79 @@ def cache_key(native: bool = False) -> str:
         except NoCompilerError:  # said when the build is tried
             compiler = "none"
         parts += [sources_digest(), compiler]
-    return hashlib.sha256("\n".join(parts).encode()).hexdigest()[:16]
+    return parts
+
+
+# ---------------------------------------------------------------------------- key stamps
+# Hashing every source (and importing the FMU build to list them) costs 10-20 ms of each
+# run's start, for a key that changes only when a source does. So the hashes are kept in a
+# stamp in the cache with the identity of every file they could depend on (path, size,
+# modification and change times in ns, inode: a superset, every file under fmu_src/ and
+# design/): while no file's identity differs, the stamp's hashes are the key's; any
+# difference (a file edited, added, removed, touched) computes the hashes from the contents
+# again. A stamp is only written when every file is older than STAMP_RACY_SECONDS (a file
+# written again within the file system's timestamp resolution could keep its identity
+# while its content changes: git's "racy" case). One stamp per checkout and kind.
+STAMP_RACY_SECONDS = 2.0
+KEY_INPUT_DIRS = ("fmu_src", "design")
+
+
+def key_inputs(native: bool = False) -> list[Path]:
+    """Every file the FMU cache's key could depend on (compiled bytecode aside); native, the
+    PATH's directories too (the compiler is the first cc, gcc or clang found there: a
+    directory's times change when an entry is added, removed or replaced)."""
+    files: list[Path] = []
+    for top in KEY_INPUT_DIRS:
+        for folder, dirs, names in os.walk(PROJECT / top):
+            dirs[:] = sorted(d for d in dirs if d != "__pycache__")
+            files += (Path(folder) / n for n in sorted(names))
+    if native:
+        files += (Path(d) for d in os.environ.get("PATH", os.defpath).split(os.pathsep) if d)
+    return files
+
+
+def _identities(paths: list[Path]) -> tuple[list[list], int]:
+    """Each file's identity and the newest of their times (ns); a missing file is None."""
+    out: list[list] = []
+    newest = 0
+    for path in paths:
+        try:
+            st = path.stat()
+        except OSError:
+            out.append([str(path), None])
+            continue
+        out.append([str(path), st.st_size, st.st_mtime_ns, st.st_ctime_ns, st.st_ino])
+        newest = max(newest, st.st_mtime_ns, st.st_ctime_ns)
+    return out, newest
+
+
+def stamped_digests(name: str, inputs: list[Path], compute: Callable[[], list[str]],
+                    context: str = "") -> list[str]:
+    """compute() (what `inputs` and `context` determine), taken from the stamp `name` of this
+    checkout while no file of `inputs` differs from when it was written, nor `context`."""
+    import json
+    import time
+
+    identities, newest = _identities(inputs)
+    identities.append([context])
+    where = hashlib.sha256(str(PROJECT).encode()).hexdigest()[:16]
+    stamp = cache_root() / "key-stamps" / f"{where}-{name}.json"
+    try:
+        saved = json.loads(stamp.read_text())
+        if saved["files"] == identities:
+            return list(saved["digests"])
+    except (OSError, ValueError, KeyError, TypeError):
+        pass
+    digests = compute()
+    if newest < (time.time() - STAMP_RACY_SECONDS) * 1e9:
+        try:
+            stamp.parent.mkdir(parents=True, exist_ok=True)
+            staging = stamp.with_name(f".{stamp.name}.{os.getpid()}")
+            staging.write_text(json.dumps({"files": identities, "digests": digests}))
+            os.replace(staging, stamp)
+        except OSError:  # a read-only cache: the hashes are computed on every run
+            pass
+    return digests
 
 
 # The design the demo and the cache write into the controller (docs/design.md): the sound

@@ -10,6 +10,7 @@ every call and raise on the status; the master checks the status itself).
 from __future__ import annotations
 
 import atexit
+import contextlib
 import ctypes
 import hashlib
 import io
@@ -188,13 +189,17 @@ class FmuArchive:
             data = path.read_bytes()
         except OSError as exc:
             raise FmuArchiveError(f"{path}: cannot read the FMU: {exc.strerror}") from None
+        sha256 = hashlib.sha256(data).hexdigest()
+        marker = _validated_marker(sha256)
+        known_good = marker is not None and marker.is_file()
         try:
             with zipfile.ZipFile(io.BytesIO(data)) as zf:
                 check_zip_entries(path, zf)
                 names = set(zf.namelist())
                 if "modelDescription.xml" not in names:
                     raise FmuArchiveError(f"{path} is not an FMU: it has no modelDescription.xml")
-                check_zip_data(path, zf)
+                if not known_good:  # the same bytes passed already
+                    check_zip_data(path, zf)
                 resources = {
                     r: zf.read(f"resources/{r}") for r in wanted_resources
                     if f"resources/{r}" in names
@@ -204,7 +209,7 @@ class FmuArchive:
                                   f"({exc}); rebuild it (`fivebar build`) or copy it again"
                                   ) from None
         try:
-            md = read_model_description(str(path), validate=True)
+            md = read_model_description(io.BytesIO(data), validate=not known_good)
         except Exception as exc:  # noqa: BLE001 - fmpy raises plain Exception on bad XML
             raise FmuArchiveError(f"{path}: invalid modelDescription.xml: {exc}") from None
         if md.fmiVersion != "2.0" or md.coSimulation is None:
@@ -212,13 +217,50 @@ class FmuArchive:
                 f"{path}: the master runs FMI 2.0 co-simulation FMUs; this one is FMI "
                 f"{md.fmiVersion}{'' if md.coSimulation else ' without co-simulation'}"
             )
-        archive = cls(path=path, sha256=hashlib.sha256(data).hexdigest(), model_description=md,
+        if not known_good and marker is not None:
+            _mark_validated(marker)
+        archive = cls(path=path, sha256=sha256, model_description=md,
                       variables={v.name: v for v in md.modelVariables}, resources=resources)
         if key is not None:
             while len(_OPENED) >= OPENED_KEPT:
                 _OPENED.pop(next(iter(_OPENED)))
             _OPENED[key] = archive
         return archive
+
+
+# FMU contents that passed the checks above (every entry's CRC, fmpy's XSD and model
+# validation), one empty file per content hash and fmpy version in the per-user cache: fmpy
+# loads and compiles the XSD schema in every process (10-40 ms of a run's start), so the same
+# bytes are validated once per user, not once per run. The key is the content's SHA-256
+# (computed anyway for the archive), so a changed file is validated again; a cache that
+# cannot be written only costs the validation.
+VALIDATED_DIR = "validated-fmus"
+VALIDATED_KEPT = 256
+
+
+def _validated_marker(sha256: str) -> Path | None:
+    from fmpy import __version__ as fmpy_version
+
+    from .cache import cache_root
+
+    try:
+        return cache_root() / VALIDATED_DIR / f"{sha256}-fmpy{fmpy_version}"
+    except (OSError, RuntimeError):  # no home directory to put a cache in
+        return None
+
+
+def _mark_validated(marker: Path) -> None:
+    try:
+        marker.parent.mkdir(parents=True, exist_ok=True)
+        marker.touch()
+        entries = list(marker.parent.iterdir())
+        if len(entries) > VALIDATED_KEPT:  # drop the oldest: each only costs a validation
+            entries.sort(key=lambda p: p.stat().st_mtime)
+            for old in entries[:len(entries) - VALIDATED_KEPT]:
+                with contextlib.suppress(OSError):
+                    old.unlink()
+    except OSError:
+        pass
 
 
 # archives checked and described in this process, by file identity (path, device, inode,

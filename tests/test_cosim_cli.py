@@ -205,6 +205,9 @@ def test_cache_key_follows_everything_the_cached_fmus_are_made_from(monkeypatch)
     assert cache.cache_key() != key
     monkeypatch.undo()
     monkeypatch.setattr(fmu_src.build, "source_digest", lambda *a, **k: "changed sources")
+    # a changed source changes a file's identity, which the key's stamp sees (a patched
+    # digest does not; tests/test_start_caches.py tests the stamp): hash the contents here
+    monkeypatch.setattr(cache, "stamped_digests", lambda _n, _i, compute, _c="": compute())
     assert cache.cache_key() != key
     monkeypatch.undo()
     monkeypatch.setattr(cache, "_tool_versions", lambda: "pythonfmu=9.9")
