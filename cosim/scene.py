@@ -151,6 +151,55 @@ def _pb_point(x: float, y: float) -> bytes:
     return _sub(5, _xyz(x, y))
 
 
+# The usual scene (every moving point with x, y != 0) as one struct: the same bytes as the
+# functions above, laid out once as constant bytes with the points' doubles between them, so
+# that a scene costs one pack instead of some 60 small calls (44 us a scene, a third of the
+# writer process's work on the native run). _HOLE stands for a moving point's x and y as
+# _XY packs them (x's tag, x, y's tag, y).
+_HOLE = None
+
+
+def _parts_sphere(size_color: bytes) -> list:
+    """_pb_sphere(x, y, size_color) for x, y != 0."""
+    body_length = 4 + _XY.size + len(_UPRIGHT) + len(size_color)
+    return [b"\x4a" + _varint(body_length) + b"\x0a\x1f\x0a\x12", _HOLE,
+            _UPRIGHT + size_color]
+
+
+def _parts_line(kind: int, points: list, color: bytes, thickness: float) -> list:
+    """_pb_line(kind, points, ...); points: encoded (constant) points or _HOLE, one
+    _pb_point(x, y) for x, y != 0."""
+    size = sum(2 + _XY.size if p is _HOLE else len(p) for p in points)
+    head = (b"\x08" + _varint(kind) if kind else b"") + _sub(2, _IDENTITY) + _dbl(3, thickness)
+    tail = _sub(6, color)
+    parts = [_TAGS[11] + _varint(len(head) + size + len(tail)) + head]
+    for point in points:
+        parts += [b"\x2a\x12", _HOLE] if point is _HOLE else [point]
+    return [*parts, tail]
+
+
+class _Template:
+    """Constant bytes with holes: pack(x0, y0, x1, y1, ...) gives the bytes."""
+
+    def __init__(self, parts: list) -> None:
+        consts = [b""]  # alternating with the doubles: c0 x0 c1 y0 c2 x1 c3 y1 ... c_last
+        for part in parts:
+            if part is _HOLE:
+                consts[-1] += b"\x09"
+                consts += [b"\x11", b""]
+            else:
+                consts[-1] += part
+        self.struct = struct.Struct("<" + "".join(f"{len(c)}sd" for c in consts[:-1])
+                                    + f"{len(consts[-1])}s")
+        self._args: list = [None] * (2 * len(consts) - 1)
+        self._args[0::2] = consts
+
+    def pack(self, *xy: float) -> bytes:
+        args = self._args
+        args[1::2] = xy
+        return self.struct.pack(*args)
+
+
 class FiveBarScene:
     """Builds one SceneUpdate per call from the joint angles (absolute, from the x axis);
     `encoding` is "json" or "protobuf"."""
@@ -186,6 +235,18 @@ class FiveBarScene:
                 LINE_LOOP, self._circle, self._ref_color, 0.3 * w)
             self._spheres = (_size_color(j, self._joint), _size_color(0.8 * j, self._tip),
                              _size_color(0.5 * j, self._ref_color))
+            joint, tip, ref = self._spheres
+            b1x, b2x = -0.5 * geometry.base_distance, 0.5 * geometry.base_distance
+            # the mechanism's body for moving points a1, a2, e (the tip), e2 with x, y != 0:
+            # the fixed bases as constants; holes a1, a2, e, then the chains' a1, e, a2, e2
+            self._mechanism = _Template([
+                _pb_sphere(b1x, 0.0, joint), _pb_sphere(b2x, 0.0, joint),
+                *_parts_sphere(joint), *_parts_sphere(joint), *_parts_sphere(tip),
+                *_parts_line(LINE_STRIP, [_pb_point(b1x, 0.0), _HOLE, _HOLE],
+                             self._colors[0], w),
+                *_parts_line(LINE_STRIP, [_pb_point(b2x, 0.0), _HOLE, _HOLE],
+                             self._colors[1], w)])
+            self._ref_sphere = _Template(_parts_sphere(ref))
 
     def update(self, t_ns: int, th11: float, th21: float, th12: float, th22: float,
                ref: tuple[float, float] | None = None) -> bytes:
@@ -237,16 +298,26 @@ class FiveBarScene:
         def entity(entity_id: bytes, body: bytes) -> bytes:
             return _sub(2, head + entity_id + _FOREVER + body)  # SceneUpdate.entities
 
-        mechanism = (b"".join(_pb_sphere(x, y, joint) for x, y in joints)
-                     + _pb_sphere(tip[0], tip[1], tip_sphere)
-                     + b"".join(_pb_line(LINE_STRIP, b"".join(_pb_point(x, y) for x, y in c),
-                                         color, w)
-                                for c, color in zip(chains, self._colors, strict=True)))
+        (a1x, a1y), (a2x, a2y) = joints[2], joints[3]
+        (ex, ey), (e2x, e2y) = tip, chains[1][2]
+        usual = (a1x != 0.0 and a1y != 0.0 and a2x != 0.0 and a2y != 0.0 and ex != 0.0
+                 and ey != 0.0 and e2x != 0.0 and e2y != 0.0)
+        if usual:
+            mechanism = self._mechanism.pack(a1x, a1y, a2x, a2y, ex, ey, a1x, a1y, ex, ey,
+                                             a2x, a2y, e2x, e2y)
+        else:
+            mechanism = (b"".join(_pb_sphere(x, y, joint) for x, y in joints)
+                         + _pb_sphere(tip[0], tip[1], tip_sphere)
+                         + b"".join(_pb_line(LINE_STRIP,
+                                             b"".join(_pb_point(x, y) for x, y in c), color, w)
+                                    for c, color in zip(chains, self._colors, strict=True)))
         out = (entity(b"\x1a\x09mechanism", mechanism)
                + entity(b"\x1a\x05trace", _pb_line(LINE_STRIP, b"".join(self.trace),
                                                       self._tip, 0.3 * w)))
         if self._circle_line is not None:
-            spheres = b"" if ref is None else _pb_sphere(ref[0], ref[1], ref_sphere)
+            spheres = (b"" if ref is None else self._ref_sphere.pack(*ref)
+                       if ref[0] != 0.0 and ref[1] != 0.0 else
+                       _pb_sphere(ref[0], ref[1], ref_sphere))
             out += entity(b"\x1a\x09reference", spheres + self._circle_line)
         return out
 

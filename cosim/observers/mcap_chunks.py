@@ -31,6 +31,7 @@ OP_HEADER, OP_FOOTER, OP_SCHEMA, OP_CHANNEL, OP_MESSAGE, OP_CHUNK = 1, 2, 3, 4, 
 OP_MESSAGE_INDEX, OP_CHUNK_INDEX, OP_ATTACHMENT, OP_ATTACHMENT_INDEX = 7, 8, 9, 10
 OP_STATISTICS, OP_METADATA, OP_METADATA_INDEX, OP_SUMMARY_OFFSET, OP_DATA_END = 11, 12, 13, 14, 15
 MESSAGE_HEAD = struct.Struct("<BQHIQQ")  # opcode, length, channel, sequence, log, publish time
+LZ4_LEVEL = -1
 
 
 def _str(text: str) -> bytes:
@@ -58,7 +59,12 @@ class ChunkWriter:
         if compression == "lz4":
             import lz4.frame
 
-            self._compress = lz4.frame.compress
+            # acceleration 1 (level -1): 20 % less of the writer's time in LZ4 than level
+            # 0 for a chunk 1 % larger (the paper's native log); a standard LZ4 frame
+            def compress(data: bytes) -> bytes:
+                return lz4.frame.compress(data, compression_level=LZ4_LEVEL)
+
+            self._compress = compress
         elif compression == "zstd":
             import zstandard
 
@@ -122,8 +128,7 @@ class ChunkWriter:
         self._counts[channel] += 1
         head = MESSAGE_HEAD.pack(OP_MESSAGE, 22 + len(data), channel, self._sequence[channel],
                                  log_time, log_time)
-        self._index.setdefault(channel, []).append(
-            np.array([[log_time, self._chunk_size]], np.uint64))
+        self._single.append((channel, log_time, self._chunk_size))
         self._chunk.append(head)
         self._chunk.append(data)
         self._chunk_size += len(head) + len(data)
@@ -243,6 +248,7 @@ class ChunkWriter:
         self._chunk_end = 0
         self._index: dict[int, list[np.ndarray]] = {}
         self._blocks: list[tuple[RowLayout, np.ndarray, int]] = []  # (layout, t_ns, at)
+        self._single: list[tuple[int, int, int]] = []  # (channel, log time, at) of `add`
 
     def _close_chunk(self) -> None:
         if not self._chunk_size:
@@ -263,6 +269,11 @@ class ChunkWriter:
                 index[:, 0] = t_ns
                 index[:, 1] = steps + (at + offset)
                 self._index.setdefault(cid, []).append(index)
+        single: dict[int, list[tuple[int, int]]] = {}  # the messages added one at a time
+        for cid, log_time, at in self._single:
+            single.setdefault(cid, []).append((log_time, at))
+        for cid, entries in single.items():
+            self._index.setdefault(cid, []).append(np.array(entries, np.uint64))
         index_offsets = {}
         index_start = self._pos
         for cid in self._channels:
