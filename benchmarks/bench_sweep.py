@@ -37,7 +37,7 @@ from cosim.pipeline.designed_fmus import ensure_fmus  # noqa: E402
 from cosim.runner import run  # noqa: E402
 from cosim.scenario import with_overrides  # noqa: E402
 from cosim.study import load_study, parse_study  # noqa: E402
-from cosim.sweep import ResultsFile, execute, make_plan  # noqa: E402
+from cosim.sweep import ResultsFile, execute, local_cluster, make_plan  # noqa: E402
 
 STUDY = PROJECT / "cosim" / "studies" / "mass_mismatch.toml"
 KINDS = ("pythonfmu", "native")
@@ -123,7 +123,7 @@ def main() -> None:
         loop(replace(plan, tasks=plan.tasks[:2]))  # warm: imports, first FMU load
         print(loop(plan))
         return
-    from distributed import Client, LocalCluster
+    from distributed import Client
 
     logging.getLogger("distributed").setLevel(logging.ERROR)
     kinds = tuple(args.kinds)
@@ -142,9 +142,7 @@ def main() -> None:
         try:
             for workers in (1, 2):
                 started = time.perf_counter()
-                clusters[workers] = LocalCluster(
-                    n_workers=workers, threads_per_worker=1, processes=True,
-                    dashboard_address=":0", silence_logs=logging.ERROR)
+                clusters[workers] = local_cluster(workers)  # as `fivebar sweep` starts it
                 start_up[workers] = time.perf_counter() - started
                 for plan in plans.values():  # warm-up: children started, FMUs loaded
                     sweep(plan, clusters[workers].scheduler_address, out)

@@ -442,13 +442,42 @@ def ignore_interrupts(worker: Any = None) -> None:
 dask_setup = ignore_interrupts  # the preload hook: LocalCluster(preload=["cosim.sweep"])
 
 
+# Dask's own periodic work in a study's private local cluster, made rarer: the workers'
+# statistical profiler (a stack sample every 10 ms, for a dashboard nobody here opens), the
+# system monitor (every 0.5 s), the event loop's watchdog tick (20 ms) and the nannies'
+# memory check (0.1 s) take 14 % of a core while two workers run (measured on the 2-core
+# machine with tasks that wait), 6 % after this; on two cores every per cent is taken from
+# the runs. A cluster of the user's own (--scheduler) is left as it is configured.
+LOCAL_CLUSTER_CONFIG = {
+    "distributed.worker.profile.enabled": False,
+    "distributed.admin.system-monitor.interval": "2s",
+    "distributed.admin.tick.interval": "200ms",
+    "distributed.worker.memory.monitor-interval": "1s",
+}
+
+
+def local_cluster(workers: int, **kwargs: Any):
+    """A LocalCluster of `workers` processes of one thread each, quiet (see above)."""
+    import copy
+
+    import dask
+    from distributed import LocalCluster
+
+    with dask.config.set(LOCAL_CLUSTER_CONFIG):  # the scheduler and nannies, in this process
+        # and, given as the nannies' `config` (the whole of it: a worker process starts
+        # with exactly that), their worker processes, also one a nanny restarts
+        return LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
+                            dashboard_address=":0", silence_logs=logging.ERROR,
+                            config=copy.deepcopy(dask.config.config), **kwargs)
+
+
 def connect(scheduler: str | None, workers: int | None, say: Callable[[str], None],
             worker_timeout: float = NO_WORKER_SECONDS):
     """(client, cluster or None): the scheduler named, or a LocalCluster started here."""
     import signal
     import threading
 
-    from distributed import Client, LocalCluster
+    from distributed import Client
 
     _quiet_distributed()
     if scheduler:
@@ -479,9 +508,7 @@ def connect(scheduler: str | None, workers: int | None, say: Callable[[str], Non
     main = threading.current_thread() is threading.main_thread()
     previous = signal.signal(signal.SIGINT, signal.SIG_IGN) if main else None
     try:
-        cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
-                               dashboard_address=":0", silence_logs=logging.ERROR,
-                               preload=["cosim.sweep"])
+        cluster = local_cluster(n, preload=["cosim.sweep"])
     finally:
         if main:
             signal.signal(signal.SIGINT, previous)
