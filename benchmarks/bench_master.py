@@ -12,7 +12,8 @@ shared, so read the ratios, which are taken within one run:
    FMUs exported as SSP; needs libtbb.so.12);
 2. whole processes: `fivebar run --native --no-log`, a Python process that imports ecospy and
    runs the same system, `fivebar --help`;
-3. the log: the native run fully logged (protobuf, writer process) against unlogged, and the
+3. the log: the native run fully logged (protobuf, writer process; until the file is
+   finished: the loop and the logger's end) against unlogged, and the
    pythonfmu pair fully logged against the in-process Python loop
    (`cosim.reference_loop.closed_loop(20, 1e-3, outputs=True)`).
 Targets: loop <= 1.5x the C loop and faster than ecos; the whole run no slower than the
@@ -103,12 +104,26 @@ def c_loop(exe: Path, plan_file: Path) -> tuple[float, list[float]]:
 
 
 # ------------------------------------------------------------------------------ the master
+class FinishTimed(McapLogger):
+    """The logger, timing its end (the last rows sent, the writer's flush, close and
+    rename): a logged run is done when its file is, so that time counts as the run's."""
+
+    finish_seconds = 0.0
+
+    def simulation_finished(self, execution, error) -> None:
+        started = time.perf_counter()
+        super().simulation_finished(execution, error)
+        self.finish_seconds = time.perf_counter() - started
+
+
 def master(fmu_dir: Path, stepping: str, log: Path | None = None, keep: bool = False):
+    """(seconds of the loop, with a log until its file is finished; the final buffer)."""
     scenario = load_scenario(SCENARIO, fmu_dir=fmu_dir)
     plan, spec = prepare(scenario, log=log is not None)
     summary = SummaryObserver(spec)
-    observers = [summary] + ([McapLogger(log, summary_source=lambda: summary.result)]
-                             if log is not None else [])
+    logger = (FinishTimed(log, summary_source=lambda: summary.result) if log is not None
+              else None)
+    observers = [summary] + ([logger] if logger is not None else [])
     execution = Execution(scenario, plan, observers, log_printer=None, stepping=stepping)
     if keep:  # for the plan file: the extracted FMUs, loaded and initialised
         execution.initialize()
@@ -117,7 +132,8 @@ def master(fmu_dir: Path, stepping: str, log: Path | None = None, keep: bool = F
     if result.error is not None:
         raise SystemExit(f"benchmark run failed: {result.error}")
     assert execution.compiled == (stepping == "auto"), "the compiled core did not load"
-    return result.wall_time, list(execution.algorithm.buffer)
+    finish = logger.finish_seconds if logger is not None else 0.0
+    return result.wall_time + finish, list(execution.algorithm.buffer)
 
 
 # ------------------------------------------------------------------------------ ecos
@@ -145,14 +161,61 @@ def ecos_process(ssp: Path) -> tuple[float, float]:
     """(seconds in its 20 000 steps, whole process seconds)."""
     started = time.perf_counter()
     out = subprocess.run([sys.executable, "-c", ECOS_RUN, str(ssp)], capture_output=True,
-                         text=True, check=True)
+                         text=True, check=True, env=PROCESS_ENV)
     return float(out.stdout.split()[-1]), time.perf_counter() - started
+
+
+# The processes run as a user's do: with the bytecode cache. PYTHONDONTWRITEBYTECODE (set
+# in some sandboxes) makes every process compile this package's modules from source, 35-40
+# ms of `fivebar run` that ecospy, compiled when pip installed it, never pays.
+PROCESS_ENV = {k: v for k, v in os.environ.items() if k != "PYTHONDONTWRITEBYTECODE"}
 
 
 def process(*args: str, cwd: Path) -> float:
     started = time.perf_counter()
-    subprocess.run([FIVEBAR, *args], cwd=cwd, capture_output=True, check=True)
+    subprocess.run([FIVEBAR, *args], cwd=cwd, capture_output=True, check=True,
+                   env=PROCESS_ENV)
     return time.perf_counter() - started
+
+
+# ------------------------------------------------------------------------------ start pieces
+# Each in a fresh process (what `fivebar run` pays once), min of the repeats: the FMUs'
+# check and description with the validation already recorded for their content, against a
+# fresh cache (fmpy's XSD and model validation); the FMU cache's key from its stamp, against
+# hashing every source (and importing the FMU build to list them).
+START_PIECES = {
+    "open, validated before": """
+import sys, time
+from pathlib import Path
+import fmpy.model_description, lxml.etree, fmpy.validation
+from cosim.fmu import FmuArchive
+t = time.perf_counter()
+for name in ("FiveBarPlant.fmu", "FiveBarController.fmu"):
+    FmuArchive.open(Path(sys.argv[1]) / name)
+print(time.perf_counter() - t)
+""",
+    "key from the stamp": """
+import time
+t = time.perf_counter()
+from cosim.cache import cache_key
+cache_key(native=True)
+print(time.perf_counter() - t)
+""",
+    "key, every source hashed": """
+import time
+t = time.perf_counter()
+from cosim import cache
+cache.stamped_digests = lambda name, inputs, compute, context="": compute()
+cache.cache_key(native=True)
+print(time.perf_counter() - t)
+""",
+}
+
+
+def start_piece(code: str, *args: str, env: dict[str, str] | None = None) -> float:
+    out = subprocess.run([sys.executable, "-c", code, *args], capture_output=True, text=True,
+                         check=True, env=env or PROCESS_ENV)
+    return float(out.stdout.split()[-1])
 
 
 def main() -> None:
@@ -186,6 +249,7 @@ def main() -> None:
         t: dict[str, list[float]] = {k: [] for k in (
             "c", "core", "python", "ecos", "run", "ecos process", "help", "logged",
             "logged run", "pyfmu logged", "pyfmu loop")}
+        process("run", "--native", "--no-log", "--quiet", cwd=tmp)  # the bytecode cache
         for _ in range(args.repeats):
             t["c"].append(c_loop(exe, tmp / "plan.txt")[0])
             t["core"].append(master(native, "auto")[0])
@@ -199,6 +263,14 @@ def main() -> None:
             t["logged run"].append(process("run", "--native", "--quiet", "--out", "r.mcap",
                                            cwd=tmp))
             t["help"].append(process("--help", cwd=tmp))
+        pieces: dict[str, list[float]] = {k: [] for k in (*START_PIECES, "open, fresh cache")}
+        code = START_PIECES["open, validated before"]
+        for i in range(args.repeats):
+            start_piece(code, str(native))  # the validation recorded (if it was not)
+            for name, piece in START_PIECES.items():
+                pieces[name].append(start_piece(piece, str(native)))
+            fresh = {**PROCESS_ENV, "FIVEBAR_CACHE_DIR": str(tmp / f"fresh-cache-{i}")}
+            pieces["open, fresh cache"].append(start_piece(code, str(native), env=fresh))
         for _ in range(max(1, args.repeats // 2)):
             t["pyfmu logged"].append(master(python_fmus, "auto", log=tmp / "py.mcap")[0])
             started = time.perf_counter()
@@ -225,12 +297,17 @@ def main() -> None:
     print(f"   fivebar --help                   {fmt(t['help'])}")
     print("\n3. the log")
     logged = min(t["logged"])
-    print(f"   native, logged loop (protobuf, writer process) {fmt(t['logged'])}: "
-          f"speed {core / logged:.2f} of the unlogged (target >= 0.5)")
+    print(f"   native, logged (protobuf, writer process; the loop and the file's end) "
+          f"{fmt(t['logged'])}: speed {core / logged:.2f} of the unlogged (target >= 0.5)")
     print(f"   fivebar run --native (logged), whole process   {fmt(t['logged run'])}")
     ratio = min(t["pyfmu logged"]) / min(t["pyfmu loop"])
     print(f"   pythonfmu, logged loop {fmt(t['pyfmu logged'])}; in-process Python loop "
           f"{fmt(t['pyfmu loop'])}: ratio {ratio:.2f} (target <= 1.5)")
+    print("\n4. pieces of the start, each in a fresh process")
+    print(f"   both FMUs checked and described: {fmt(pieces['open, validated before'])} with "
+          f"their validation recorded, {fmt(pieces['open, fresh cache'])} validating")
+    print(f"   the FMU cache's key: {fmt(pieces['key from the stamp'])} from its stamp, "
+          f"{fmt(pieces['key, every source hashed'])} hashing every source")
     print(f"\nload average at end: {os.getloadavg()[0]:.2f}")
 
 

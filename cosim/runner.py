@@ -8,19 +8,20 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from .errors import ScenarioError
-from .execution import Execution, RunResult, print_fmu_log
-from .observers import Observer
 from .observers.live import LivePacer  # stdlib only (the log's own modules load when logging)
-from .observers.progress import ProgressBar
-from .observers.summary import SummaryObserver, summary_variables
 from .output_paths import check_output_file
-from .reference_check import check_references
-from .scenario import Scenario
-from .summary import SummarySpec
-from .system import SystemPlan, build_system, open_archives
 
-if TYPE_CHECKING:  # the log's modules are imported only by runs that log (lean start)
+# The master (numpy, fmpy, the FMUs' checks) is imported where a run is prepared, not here:
+# `fivebar run` imports this module to start the log's writer process first, which then
+# boots on the other core while the master imports and loads (0.1 s earlier than after
+# these imports); the log's modules are imported only by runs that log (lean start).
+if TYPE_CHECKING:
+    from .execution import Execution, RunResult
+    from .observers import Observer
     from .observers.mcap_logger import ProcessSink
+    from .scenario import Scenario
+    from .summary import SummarySpec
+    from .system import SystemPlan
 
 # Run-size estimates, measured on the paper's system (2 instances, 38 logged values per
 # communication point; docs/benchmarks.md): 13.4 MB of JSON MCAP for 20 001 points, /scene
@@ -105,6 +106,11 @@ def check_run_size(scenario: Scenario, plan: SystemPlan, log: bool,
 
 def prepare(scenario: Scenario, log: bool = True) -> tuple[SystemPlan, SummarySpec]:
     """All checks that need no FMU loaded: files, archives, names, types, causality, loops."""
+    from .observers.summary import summary_variables
+    from .reference_check import check_references
+    from .summary import SummarySpec
+    from .system import build_system, open_archives
+
     archives = open_archives(scenario)
     spec = SummarySpec.from_dict(scenario.summary)
     plan = build_system(scenario, archives, observe_all=log)
@@ -149,6 +155,10 @@ def run(scenario: Scenario, out: Path | None, background_log: bool | None = None
     if writer is not None and (out is None or background_log is False):
         writer.close()
         raise ValueError("a writer process was given to a run without a background log")
+    from .execution import Execution, print_fmu_log
+    from .observers.progress import ProgressBar
+    from .observers.summary import SummaryObserver
+
     try:
         if background_log is None:
             background_log = writer is not None or cores_available() >= 2

@@ -155,3 +155,18 @@ def test_the_key_from_its_stamp_is_the_key_from_the_contents(stamp_env) -> None:
     assert cache.cache_key(native=True) == fresh  # from the stamp
     stamp.unlink()
     assert cache.cache_key(native=True) == fresh and cache.cache_key() != fresh
+
+
+def test_the_log_writer_starts_before_the_master_is_imported() -> None:
+    """`fivebar run` imports cosim.runner to start the log's writer process, which then boots
+    on the other core while the master imports numpy and fmpy and loads the FMUs: so
+    importing cosim.runner imports none of them."""
+    import subprocess
+    import sys
+
+    code = ("import sys, cosim.runner\n"
+            "heavy = ('numpy', 'fmpy', 'cosim.execution', 'cosim.system', 'cosim.fmu')\n"
+            "print(' '.join(m for m in heavy if m in sys.modules))\n")
+    loaded = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                            check=True).stdout.split()
+    assert loaded == []
