@@ -3,6 +3,7 @@ back-ends declare, so a scenario connects plant and controller by name."""
 
 from __future__ import annotations
 
+import re
 from pathlib import Path
 
 import pytest
@@ -159,13 +160,20 @@ def test_model_identifier() -> None:
 
 
 def test_default_reference_circle_without_and_with_custom(tmp_path) -> None:
-    model = load_model(ROBOTS / "fivebar.xml")
+    # the shipped file carries the paper's circle; without <custom> the fallback applies
+    shipped = (ROBOTS / "fivebar.xml").read_text()
+    paper = default_reference_circle(load_model(ROBOTS / "fivebar.xml"))
+    assert (paper.center_x, paper.center_y, paper.radius, paper.rate, paper.phase) == (
+        0.0, 0.19, 0.01, 1.0, 0.0)
+    bare = tmp_path / "bare.xml"
+    bare.write_text(re.sub(r"<custom>.*?</custom>", "", shipped, flags=re.S))
+    model = load_model(bare)
     circle = default_reference_circle(model)
     x, y, _ = end_effector_pose(model, consistent_start(model).q)
     assert (circle.center_x, circle.center_y) == (x, y)
     assert circle.radius == pytest.approx(0.1 * model.length_scale)
     assert (circle.rate, circle.phase) == (1.0, 0.0)
-    src = (ROBOTS / "fivebar.xml").read_text().replace(
+    src = bare.read_text().replace(
         "<keyframe>", '<custom><numeric name="other" data="1 2"/><text name="t" data="x"/>'
         '<numeric name="reference_circle" data="0.01 0.3 0.05 2 0.5"/></custom>\n  <keyframe>')
     path = tmp_path / "circle.xml"

@@ -45,6 +45,10 @@
     <motor name="tau1" joint="theta11" gear="1"/>
     <motor name="tau2" joint="theta21" gear="1"/>
   </actuator>
+  <custom>
+    <!-- the paper's reference circle (centre (0, 0.19) m, radius 0.01 m, 1 rad/s, phase 0): the controller's default reference (cx cy r rate phase) -->
+    <numeric name="reference_circle" data="0 0.19 0.01 1 0"/>
+  </custom>
   <keyframe>
     <key qpos="2.3 -0.93 1.1 0.93"/>
   </keyframe>

@@ -47,6 +47,10 @@
     <motor name="tau1" joint="theta11" gear="1" ctrlrange="-3 3"/>
     <motor name="tau2" joint="theta21" gear="1" ctrlrange="-3 3"/>
   </actuator>
+  <custom>
+    <!-- a 2 cm circle about the end effector's start position, 1 rad/s: the controller's default reference (cx cy r rate phase) -->
+    <numeric name="reference_circle" data="-0.0085 -0.2554 0.02 1 0"/>
+  </custom>
   <keyframe>
     <key qpos="-2.2 1.29 -0.9 -1.31"/>
   </keyframe>

@@ -76,6 +76,10 @@
     <motor name="tau2" joint="a2" gear="1" ctrlrange="-5 5"/>
     <motor name="tau3" joint="a3" gear="1" ctrlrange="-5 5"/>
   </actuator>
+  <custom>
+    <!-- a 2 cm circle about the platform's start position, 1 rad/s: the controller's default reference (cx cy r rate phase) -->
+    <numeric name="reference_circle" data="0.01 0.005 0.02 1 0"/>
+  </custom>
   <keyframe>
     <key qpos="0.78175 -1.71921 0.54608 0.90547 -1.86186 0.87779 -1.71383"/>
   </keyframe>
