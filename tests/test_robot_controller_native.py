@@ -367,3 +367,85 @@ def test_ctrl_limits_must_be_ordered(controllers):
         native.exit()
     assert native.messages().endswith(": invalid controller set-up: tau2_ctrl_min = 3.0 must "
                                       "be below tau2_ctrl_max = 3.0"), native.messages()
+
+
+@pytest.mark.parametrize("robot", ["threerrr", "fivebar_vertical"])
+def test_native_and_pythonfmu_controllers_agree(robot, controllers, tmp_path):
+    """The two back-ends' <Model>Controller FMUs through fmpy, given the same measurements
+    along a 1 s closed loop (the Python plant driven by the pythonfmu controller) with full
+    gains and an integral: every output equal to 1e-10 at every communication point."""
+    from fmu_src.robot_build import build_python_robot_fmu
+
+    model = load_model(ROBOTS_DIR / f"{robot}.xml")
+    python_fmu = build_python_robot_fmu(ROBOTS_DIR / f"{robot}.xml", "controller", tmp_path)
+    g = gains(len(model.actuated), 100.0, 20.0, 10.0, coupling=5.0)
+    pair = [native_controller(fmu, g, RADIUS) for fmu in (python_fmu, controllers[robot])]
+    names = [v.name for v in interface.controller_variables(model) if v.causality == "output"]
+    controls = interface.actuator_names(model)
+    plant = PlanarDAE(model)
+    plant.initialise()
+    worst = 0.0
+    for _ in range(round(1.0 / H)):
+        q_a, qd_a = measured(model, plant)
+        for inst in pair:
+            set_measurements(inst, model, q_a, qd_a)
+        theirs, ours = (inst.get(*names) for inst in pair)
+        worst = max(worst, *(abs(a - b) for a, b in zip(theirs, ours, strict=True)))
+        plant.step(theirs[:len(controls)], H)
+        for inst in pair:
+            inst.step(H)
+    assert worst <= 1e-10, worst
+    for inst in pair:
+        inst.close()
+
+
+def test_a_step_whose_integral_needs_a_failing_error_is_discarded(controllers):
+    """With Ki != 0 doStep needs the error at the step's start: when that evaluation fails
+    the step is discarded (the master may retry) with the pythonfmu slave's two lines."""
+    model = load_model(ROBOTS_DIR / "threerrr.xml")
+    native = native_controller(controllers["threerrr"], gains(3, 1.5, 2.5, 1.0), RADIUS)
+    q_a, zero = [model.qpos0[k] for k in model.actuated], [0.0, 0.0, 0.0]
+    set_measurements(native, model, q_a, zero)
+    native.step(H)
+    set_measurements(native, model, [q_a[0] + math.pi, q_a[1], q_a[2]], zero)
+    with pytest.raises(Exception, match=r"fmi2DoStep failed with status 2 \(discard\)"):
+        native.fmu.doStep(currentCommunicationPoint=H, communicationStepSize=H)
+    first, second = native.messages().split("\n")
+    cause = first.split(": at t = 0.001 s: ", 1)[1]
+    assert cause.startswith("the passive coordinates cannot be reconstructed")
+    assert second.endswith(": doStep at t = 0.001 s: the integral needs the error: " + cause)
+    set_measurements(native, model, q_a, zero)  # the state stayed at the step's start
+    native.step(H)
+    native.close()
+
+
+def test_fmu_state_holds_the_solutions_and_the_integral(controllers):
+    """fmi2GetFMUstate/SetFMUstate (and their serialisation) carry the previous Newton
+    solutions, the fixed modes and the integral: a replay from a saved state gives the same
+    outputs bit for bit."""
+    model = load_model(ROBOTS_DIR / "threerrr.xml")
+    native = native_controller(controllers["threerrr"], gains(3, 100.0, 20.0, 10.0), RADIUS)
+    plant = PlanarDAE(model)
+    plant.initialise()
+    names = [v.name for v in interface.controller_variables(model) if v.causality == "output"]
+    inputs = []
+    for _ in range(20):  # a closed loop to record the measurements
+        inputs.append(measured(model, plant))
+        set_measurements(native, model, *inputs[-1])
+        plant.step(native.get(*names)[:3], H)
+        native.step(H)
+    saved = native.fmu.getFMUstate()
+    blob = native.fmu.serializeFMUstate(saved)
+    t_saved, later = native.time, []
+    for q_a, qd_a in inputs[:10]:  # measurements the saved solutions have not seen
+        set_measurements(native, model, q_a, qd_a)
+        later.append(native.get(*names))
+        native.step(H)
+    for state in (saved, native.fmu.deSerializeFMUstate(blob)):
+        native.fmu.setFMUstate(state)
+        native.time = t_saved
+        for (q_a, qd_a), expected in zip(inputs[:10], later, strict=True):
+            set_measurements(native, model, q_a, qd_a)
+            assert native.get(*names) == expected
+            native.step(H)
+    native.close()
