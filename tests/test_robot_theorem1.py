@@ -4,6 +4,7 @@ with its reason, and the 3-RRR outcome of docs/design.md ("Theorem 1 for the 3-R
 
 from __future__ import annotations
 
+import json
 import math
 from pathlib import Path
 
@@ -138,6 +139,12 @@ def test_the_generic_design_on_the_fivebar_gives_todays_gains():
     assert np.allclose(mine.Kp, today.Kp, atol=1e-5)
     assert np.allclose(mine.Kv, today.Kv, atol=1e-5)
     assert mine.verification.passed
+    record = json.loads(json.dumps(mine.as_record()))
+    assert record["Kp"] == mine.Kp.tolist() and record["n_lmis"] == 81
+    assert [t["name"] for t in record["terms"]] == [
+        "sigma[theta(link11)]", "kappa[theta(link11)]", "sigma[theta(link21)]",
+        "kappa[theta(link21)]"]
+    assert all(c["passed"] for c in record["verification"])
 
 
 def test_the_count_guard_says_the_count_and_refuses_above_the_limit(capsys):
@@ -210,3 +217,26 @@ def test_the_induced_loop_check_sees_what_the_motors_apply():
     bad = Verification()
     check_induced_loop(bad, rr, -np.eye(4), 2.5 * np.eye(4))
     assert not bad.passed and "unstable on the robot" in bad.checks[0].detail
+
+
+def test_the_module_command_exits_2_with_one_line(capsys):
+    from design.robot_theorem1 import main
+
+    assert main([str(ROBOTS / "threerrr.xml"), "--choice", "all"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "3^14 = 4782969 grouped LMIs" in err
+    assert main([str(ROBOTS / "fivebar.xml"), "--box", "theta11=0,1"]) == 2
+    assert "give JOINT:LO:HI" in capsys.readouterr().err
+
+
+def test_choice_all_runs_end_to_end_when_the_box_fixes_joints():
+    """Fixing theta11, theta12 (lo = hi at the start) folds link11's and link12's terms into
+    constants: 4 terms, 81 LMIs of size 8; the design passes the verification, including the
+    loop the motors induce on the actuated joints."""
+    q0 = consistent_start(load_robot(ROBOTS / "fivebar.xml")).q
+    box = {"theta11": (q0[0], q0[0]), "theta12": (q0[1], q0[1]), "theta21": (0.8, 1.4)}
+    result = theorem1_robot(ROBOTS / "fivebar.xml", box, "all", decay_rate=0.3, say=None)
+    assert result.n_terms == 4 and result.n_lmis == 81 and result.Kp.shape == (4, 4)
+    assert result.restrictions.folded and result.verification.passed
+    names = [c.name for c in result.verification.checks]
+    assert "induced reduced closed loop (motors on the actuated joints)" in names
