@@ -438,9 +438,8 @@ ROBOT_METHODS = {"lyapunov": ("design.robot_design", "design_robot"),
                  "robust": ("design.robot_design", "design_robot"),
                  "theorem1": ("design.robot_theorem1", "theorem1_robot")}
 # the five-bar's options that have no meaning for a robot file (its joints, its reference)
-FIVEBAR_ONLY = ("mass_uncertainty", "uncertainty", "integral", "restrictions", "initial_error",
-                "box", "term_bounds", "check_gains", "check_certificate", "reference",
-                "max_torque")
+FIVEBAR_ONLY = ("mass_uncertainty", "integral", "restrictions", "initial_error", "box",
+                "term_bounds", "check_gains", "check_certificate", "reference", "max_torque")
 
 
 def robot_design_function(method: str):
@@ -475,7 +474,7 @@ def run_robot_design(args: argparse.Namespace, vertex_runner: VertexRunner | Non
 
     from .output import check_writable
 
-    method = args.method or "lyapunov"
+    method = args.method or ("robust" if args.uncertainty else "lyapunov")
     try:
         given = [f"--{name.replace('_', '-')}" for name in FIVEBAR_ONLY
                  if getattr(args, name, None) not in (None, False, [])]
@@ -483,6 +482,8 @@ def run_robot_design(args: argparse.Namespace, vertex_runner: VertexRunner | Non
             raise SpecificationError(f"{', '.join(given)}: the five-bar's option(s), not for "
                                      "--robot (the robot's reference and joints come from its "
                                      "file)")
+        if args.uncertainty and method != "robust":
+            raise SpecificationError("--uncertainty is for --method robust")
         model = load_model(args.robot)
         design_function = robot_design_function(method)
         if args.out is not None:
@@ -532,6 +533,10 @@ def _robot_lyapunov(design_robot, args: argparse.Namespace, method: str):
     if args.max_decay:
         raise SpecificationError("--max-decay is not available with --robot yet; give "
                                  "--decay-rate (an infeasible one is told the best rate found)")
+    if args.uncertainty:  # the robot's own parameter names: payload.mass=±20%
+        from design.robot_mismatch import parse_robot_uncertainty
+
+        options["uncertainty"] = parse_robot_uncertainty(args.uncertainty)
     result = design_robot(args.robot, method, RobotDesignOptions(**options),
                           controller=args.controller)
     return result.report(), result.record()

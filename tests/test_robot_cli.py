@@ -450,9 +450,14 @@ def test_run_robot_with_pythonfmu_fmus_a_short_horizon(tmp_path, cache) -> None:
     assert re.search(r"^largest \|closure_residual\[k\]\|\s+\S+ m", proc.stdout, re.M)
 
 
-def test_design_robot_writes_the_design_functions_record(tmp_path, capsys) -> None:
-    """--robot --method lyapunov is design.robot_design.design_robot with the command line's
-    options: the same gains, written atomically as the record; or, where the function
+@pytest.mark.parametrize("method, extra, options", [
+    ("lyapunov", [], {}),
+    ("robust", ["--uncertainty", "link12.mass=±20%"], {"uncertainty": (("link12.mass", 0.2),)}),
+])
+def test_design_robot_writes_the_design_functions_record(tmp_path, capsys, method, extra,
+                                                         options) -> None:
+    """--robot --method lyapunov|robust is design.robot_design.design_robot with the command
+    line's options: the same gains, written atomically as the record; or, where the function
     refuses, the same refusal in one line, exit 2, nothing written."""
     module = pytest.importorskip("design.robot_design", reason="design/robot_design.py is "
                                  "not in this checkout yet")
@@ -461,13 +466,13 @@ def test_design_robot_writes_the_design_functions_record(tmp_path, capsys) -> No
     fivebar_xml = ROBOTS / "fivebar.xml"
     out = tmp_path / "design.json"
     try:
-        direct = module.design_robot(fivebar_xml, "lyapunov",
-                                     module.RobotDesignOptions(decay_rate=1.2))
+        direct = module.design_robot(fivebar_xml, method,
+                                     module.RobotDesignOptions(decay_rate=1.2, **options))
         refusal = None
     except DesignError as exc:
         direct, refusal = None, str(exc)
-    code = main(["design", "--robot", str(fivebar_xml), "--method", "lyapunov",
-                 "--decay-rate", "1.2", "--out", str(out)])
+    code = main(["design", "--robot", str(fivebar_xml), "--method", method,
+                 "--decay-rate", "1.2", *extra, "--out", str(out)])
     captured = capsys.readouterr()
     if refusal is not None:
         assert code == 2 and captured.err == f"fivebar design: error: {refusal}\n"
@@ -475,7 +480,7 @@ def test_design_robot_writes_the_design_functions_record(tmp_path, capsys) -> No
         return
     assert code == 0, captured.err
     record = json.loads(out.read_text())
-    assert record["method"] == "lyapunov" and record["decay_rate"] == 1.2
+    assert record["method"] == method and record["decay_rate"] == 1.2
     assert np.array(record["Kp"]) == pytest.approx(direct.Kp, rel=1e-9, abs=1e-12)
     assert np.array(record["Kv"]) == pytest.approx(direct.Kv, rel=1e-9, abs=1e-12)
     assert "independent verification: passed" in captured.out
