@@ -162,7 +162,10 @@ def stamped_digests(name: str, inputs: list[Path], compute: Callable[[], list[st
     identities, newest = _identities(inputs)
     identities.append([context])
     where = hashlib.sha256(str(PROJECT).encode()).hexdigest()[:16]
-    stamp = cache_root() / "key-stamps" / f"{where}-{name}.json"
+    try:
+        stamp = cache_root() / "key-stamps" / f"{where}-{name}.json"
+    except RuntimeError:  # no home directory: no cache, the hashes every time
+        return compute()
     try:
         saved = json.loads(stamp.read_text())
         if saved["files"] == identities:
