@@ -13,7 +13,9 @@ written. A pythonfmu FMU is built as today's five-bar FMUs (fmu_src/build.py): t
 (fmu_src/robot, fmu_src/robot_fmus, fmi_glue.py) bundled as the package
 `fivebar_bundle_<hash>` and the slave as `fivebar_robot_<kind>_<hash>`, the hash taken over
 those sources, the slave and the robot file (FMUs of different robots or sources never share
-a module inside one process); the robot file goes into resources/robot.xml. Then pythonfmu's
+a module inside one process); the robot file goes into resources/robot.xml, and a controller's
+default gains (the interface's baseline starts) into resources/gains.json, as the five-bar's
+(fmu_src/build.py; `fivebar design --robot ... --controller` rewrites both). Then pythonfmu's
 exit fix, the finished model description, the wrapper guard and fmpy's validation before the
 FMU is published (publish_validated: never a half-written or invalid file at the target).
 """
@@ -49,6 +51,7 @@ PYTHON_SLAVES = {
 }
 NATIVE_MODULE = "fmu_src.native.robot_build"  # build_robot_native(model_path, kind, out_dir)
 ROBOT_RESOURCE = "robot.xml"
+GAINS_RESOURCE = "gains.json"  # the controller's default gains (both back-ends read it)
 MARKER = 'MODEL_PACKAGE = "fmu_src"'
 
 
@@ -57,6 +60,15 @@ class RobotBuildError(RuntimeError):
 
 
 Builder = Callable[[Path, str, Path], Path]
+
+
+def default_gains_json(model: RobotModel) -> str:
+    """resources/gains.json of a freshly built controller: {"Kp", "Kv", "Ki"} as n x n lists
+    of the interface's start values (the baseline), design/robot_fmu_writer.py's format."""
+    start = {v.name: v.start for v in variables(model, "controller")}
+    n = len(model.actuated)
+    return json.dumps({g: [[start[f"{g}[{i},{j}]"] for j in range(1, n + 1)]
+                           for i in range(1, n + 1)] for g in ("Kp", "Kv", "Ki")})
 
 
 # ---------------------------------------------------------------------- pythonfmu back-end
@@ -126,9 +138,12 @@ def build_python_robot_fmu(model_path: Path, kind: str, out_dir: Path,
         (stage / "bundle.json").write_text(json.dumps(
             {"kind": kind, "robot": model.name, "package": package,
              "slave_module": slave.stem, "source_sha256": digest}, indent=2))
+        project_files = [pkg_dir, stage / ROBOT_RESOURCE, stage / "bundle.json"]
+        if kind == "controller":
+            (stage / GAINS_RESOURCE).write_text(default_gains_json(model))
+            project_files.append(stage / GAINS_RESOURCE)
         try:
-            FmuBuilder.build_FMU(slave, dest=partial, project_files=[
-                pkg_dir, stage / ROBOT_RESOURCE, stage / "bundle.json"])
+            FmuBuilder.build_FMU(slave, dest=partial, project_files=project_files)
         except BaseException:
             partial.unlink(missing_ok=True)
             raise

@@ -35,6 +35,7 @@ from pathlib import Path
 from fmu_src import build as python_build
 from fmu_src.robot import codegen, codegen_control, interface
 from fmu_src.robot.model import RobotModel, load_model, parameters
+from fmu_src.robot_build import GAINS_RESOURCE, default_gains_json
 
 from . import build as native_build
 from . import description
@@ -251,6 +252,8 @@ def build_robot_native(model_path, kind: str, out_dir) -> Path:
                 z.write(Path(tmp) / binary, binary)
                 for path in sorted(sources.iterdir()):
                     z.write(path, f"sources/{path.name}")
+                if kind == "controller":  # the default gains c/robot_controller.c reads
+                    z.writestr(f"resources/{GAINS_RESOURCE}", default_gains_json(model))
         except BaseException:
             partial.unlink(missing_ok=True)
             raise

@@ -19,6 +19,7 @@ the closure).
 from __future__ import annotations
 
 import importlib
+import json
 import math
 from pathlib import Path
 from typing import Any
@@ -35,7 +36,9 @@ control = glue.own_module(MODEL_PACKAGE, "robot.control", __file__)
 errors = glue.own_module(MODEL_PACKAGE, "robot.errors", __file__)
 
 ROBOT_FILE = "robot.xml"  # resources/robot.xml: the MJCF file the FMU was built from
+GAINS_FILE = "gains.json"  # resources/gains.json: the internal default gains (design writes it)
 CIRCLE = ("center_x", "center_y", "radius", "rate", "phase")
+GAIN_MATRICES = ("Kp", "Kv", "Ki")  # Ki may be absent from gains.json: 0 (no integral)
 
 
 def load_robot(resources: str | None):
@@ -46,6 +49,45 @@ def load_robot(resources: str | None):
             f"the controller FMU carries no {ROBOT_FILE} in its resources ({resources}); "
             "build it with `fivebar build --robot R.xml`")
     return robot_model.load_model(path)
+
+
+def _gain_matrix(data: dict, name: str, n: int) -> list[list[float]]:
+    """gains.json's `name` as n x n finite floats; ValueError with the reason otherwise (the
+    same wording as the native controller's, c/robot_controller.c read_gain_matrix)."""
+    rows = data[name]
+    if not (isinstance(rows, list) and len(rows) == n and all(
+            isinstance(r, list) and len(r) == n
+            and all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in r)
+            for r in rows)):
+        raise ValueError(f'"{name}" must be a {n} x {n} list of numbers (actuator order)')
+    for i, r in enumerate(rows, start=1):
+        for j, x in enumerate(r, start=1):
+            if not math.isfinite(x):
+                raise ValueError(f"{name}[{i},{j}] = {float(x)!r} is not finite")
+    return [[float(x) for x in r] for r in rows]
+
+
+def load_default_gains(resources: str | None, n: int) -> dict[str, list[list[float]]] | None:
+    """resources/gains.json's {"Kp", "Kv"[, "Ki"]} as n x n lists, or None without the file
+    (then the interface's start values stand). ValueError with the reason if it is bad."""
+    path = Path(resources) / GAINS_FILE if resources else None
+    if path is None or not path.is_file():
+        return None
+    try:
+        data = json.loads(path.read_text())
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ValueError(f"cannot read it ({exc})") from None
+    except json.JSONDecodeError as exc:
+        raise ValueError(f"not JSON ({exc.msg} at line {exc.lineno})") from None
+    if not isinstance(data, dict):
+        raise ValueError('expected {"Kp": [[...]], "Kv": [[...]], "Ki": [[...]]}')
+    for name in ("Kp", "Kv"):
+        if name not in data:
+            raise ValueError(f'no "{name}" (expected {n} x {n} lists "Kp", "Kv" and '
+                             'optionally "Ki")')
+    gains = {name: _gain_matrix(data, name, n) for name in GAIN_MATRICES if name in data}
+    gains.setdefault("Ki", [[0.0] * n for _ in range(n)])
+    return gains
 
 
 class RobotController(glue.ConfiguredSlave):
@@ -90,6 +132,17 @@ class RobotController(glue.ConfiguredSlave):
                 self.values[v.name] = v.start
                 self.declare_parameter(v.name, v.unit, v.description,
                                        tunable=v.variability == interface.TUNABLE)
+        try:
+            designed = load_default_gains(self.resources, na)
+        except ValueError as exc:
+            message = (f"{self.instance_name}: cannot read the default gains from "
+                       f"{Path(self.resources) / GAINS_FILE}: {exc}")
+            self.log_error(message)
+            raise errors.RobotError(message) from None
+        if designed is not None:
+            for g, names in self.gain_names.items():
+                for row, values in zip(names, designed[g], strict=True):
+                    self.values.update(zip(row, values, strict=True))
         self.integral = [0.0] * na  # z = int(e) dt, advanced by do_step while Ki != 0
         self._saturated = False
         self._reset_state()

@@ -13,9 +13,13 @@
  *      tau = M~ (q_a,ref'' - u) + V~ + G~ + F~ q_a', output tau / gear clipped to ctrlrange.
  * The torque is a direct-feedthrough output of the current inputs at the controller's time;
  * fmi2DoStep advances the time and the integral z (held while a control is clipped).
+ * The default gains are resources/gains.json's when the FMU carries one, read at
+ * instantiation into the start values (so fmi2Reset restores them), as the five-bar's
+ * controller_model.c and the pythonfmu slave's load_default_gains do.
  */
 #include <math.h>
 #include <stdio.h>
+#include <stdlib.h>
 #include <string.h>
 
 #include "fmi2_glue.h"
@@ -30,6 +34,11 @@
 
 /* the messages: fmu_src/robot/control.py's wording, behind "<instance>: at t = ... s: " */
 #define RC_MSG_AT "{s}: at t = {g6} s: {s}"
+/* controller_slave.py load_default_gains and _gain_matrix (MSG_GAINS_FILE in front) */
+#define RC_MSG_GAINS_SHAPE "\"{s}\" must be a {d} x {d} list of numbers (actuator order)"
+#define RC_MSG_GAINS_FINITE "{s}[{d},{d}] = {r} is not finite"
+#define RC_MSG_GAINS_MISSING \
+    "no \"{s}\" (expected {d} x {d} lists \"Kp\", \"Kv\" and optionally \"Ki\")"
 #define RC_MSG_INTEGRAL "{s}: doStep at t = {g6} s: the integral needs the error: {s}"
 /* the slave's _configure, model.with_parameters, control.Circle and control.check_gains */
 #define RC_MSG_SETUP "{s}: invalid controller set-up: {s}"
@@ -594,10 +603,116 @@ fmi2Status model_update_outputs(ModelInstance *m) {
     return evaluate(m, why);
 }
 
+/* ------------------------------------------------------------------ resources/gains.json */
+static const char *skip_space(const char *s) {
+    while (*s == ' ' || *s == '\t' || *s == '\n' || *s == '\r') s++;
+    return s;
+}
+
+static const char *expect(const char *s, char c) {
+    s = skip_space(s);
+    return *s == c ? s + 1 : NULL;
+}
+
+/* {"Kp": [[.., ..], ...], ...}: the matrix named key, RC_NA x RC_NA numbers row-major into
+ * out. 1: read; 0: no such key; -1: not RC_NA x RC_NA numbers (reason in why); -2: a
+ * number is not finite (why). */
+static int read_gain_matrix(const char *text, const char *key, double out[RC_NA * RC_NA],
+                            char *why) {
+    char quoted[8];
+    snprintf(quoted, sizeof quoted, "\"%s\"", key);
+    const char *s = strstr(text, quoted);
+    if (s == NULL) return 0;
+    s = expect(s + strlen(quoted), ':');
+    if (s) s = expect(s, '[');
+    for (int i = 0; s && i < RC_NA; i++) {
+        if (i > 0) s = expect(s, ',');
+        if (s) s = expect(s, '[');
+        for (int j = 0; s && j < RC_NA; j++) {
+            if (j > 0) s = expect(s, ',');
+            if (s == NULL) break;
+            const char *start = skip_space(s);
+            char *end;
+            out[i * RC_NA + j] = strtod(start, &end);
+            s = end == start ? NULL : end;
+        }
+        if (s) s = expect(s, ']');
+    }
+    if (s) s = expect(s, ']');
+    if (s == NULL) {
+        format_message(why, MESSAGE_CAPACITY, RC_MSG_GAINS_SHAPE, key, RC_NA, RC_NA);
+        return -1;
+    }
+    for (int k = 0; k < RC_NA * RC_NA; k++) {
+        if (!isfinite(out[k])) {
+            format_message(why, MESSAGE_CAPACITY, RC_MSG_GAINS_FINITE, key, k / RC_NA + 1,
+                           k % RC_NA + 1, out[k]);
+            return -2;
+        }
+    }
+    return 1;
+}
+
+/* the whole file (NUL-terminated, malloc'ed) or NULL */
+static char *read_text(FILE *f) {
+    if (fseek(f, 0, SEEK_END) != 0) return NULL;
+    long size = ftell(f);
+    if (size < 0 || fseek(f, 0, SEEK_SET) != 0) return NULL;
+    char *text = malloc((size_t)size + 1);
+    if (text == NULL) return NULL;
+    size_t n = fread(text, 1, (size_t)size, f);
+    text[n] = '\0';
+    return text;
+}
+
+/* resources/gains.json's Kp, Kv (and Ki, else 0) into the start values: the defaults the
+ * instance starts from and fmi2Reset restores; no file: the interface's starts stand */
+static fmi2Status read_default_gains(ModelInstance *m) {
+    if (m->resources == NULL) return fmi2OK;
+    size_t size = strlen(m->resources) + sizeof "/gains.json";
+    char *path = malloc(size);
+    if (path == NULL) return fmi2Error;
+    snprintf(path, size, "%s/gains.json", m->resources);
+    FILE *f = fopen(path, "rb");
+    if (f == NULL) {
+        free(path);
+        return fmi2OK;
+    }
+    char *text = read_text(f);
+    fclose(f);
+    static const char *const keys[3] = {"Kp", "Kv", "Ki"};
+    static const fmi2ValueReference *const vrs[3] = {VR_KP, VR_KV, VR_KI};
+    double gains[3][RC_NA * RC_NA];
+    char why[MESSAGE_CAPACITY], message[MESSAGE_CAPACITY];
+    int ok = text != NULL;
+    if (!ok) snprintf(why, sizeof why, "cannot read it");
+    for (int g = 0; ok && g < 3; g++) {
+        int found = read_gain_matrix(text, keys[g], gains[g], why);
+        if (found == 0 && g < 2) {
+            format_message(why, sizeof why, RC_MSG_GAINS_MISSING, keys[g], RC_NA, RC_NA);
+            ok = 0;
+        } else if (found == 0) {
+            for (int k = 0; k < RC_NA * RC_NA; k++) gains[g][k] = 0.0; /* no Ki: no integral */
+        } else {
+            ok = found > 0;
+        }
+    }
+    free(text);
+    if (!ok) {
+        format_message(message, sizeof message, MSG_GAINS_FILE, m->name, path, why);
+        log_message(m, fmi2Error, message);
+        free(path);
+        return fmi2Error;
+    }
+    free(path);
+    for (int g = 0; g < 3; g++)
+        for (int k = 0; k < RC_NA * RC_NA; k++) m->start_real[vrs[g][k]] = gains[g][k];
+    return fmi2OK;
+}
+
 /* ------------------------------------------------------------------ model callbacks */
 fmi2Status model_instantiate(ModelInstance *m) {
-    (void)m;
-    return fmi2OK;
+    return read_default_gains(m);
 }
 
 void model_reset(ModelInstance *m) {
