@@ -12,7 +12,10 @@ against fmu_src/robot/control.py's law with the designed gains.
 from __future__ import annotations
 
 import json
+import os
 import shutil
+import subprocess
+import sys
 import zipfile
 from pathlib import Path
 
@@ -172,3 +175,42 @@ def test_a_malformed_gains_file_fails_the_instantiation(designed, backend, text,
     log = "\n".join(m for _, m in fmu_helpers._LOGS[name])
     assert "cannot read the default gains from" in log and "gains.json" in log, log
     assert reason in log, log
+
+
+# ---------------------------------------------------------------------- through the CLI
+def _fivebar(*args: str, cwd: Path, cache: Path) -> str:
+    proc = subprocess.run([sys.executable, "-m", "cosim.cli", *args], cwd=cwd,
+                          capture_output=True, text=True, timeout=900,
+                          env={**os.environ, "FIVEBAR_CACHE_DIR": str(cache)})
+    assert proc.returncode == 0, proc.stderr
+    return proc.stdout
+
+
+def test_run_robot_runs_the_gains_design_wrote_into_its_controller(tmp_path):
+    """`fivebar design --robot R.xml --controller <the run's cached controller>`, then `fivebar
+    run --robot R.xml`: the master sets no gain, so the run is the designed gains' run, the
+    same summary as freshly built FMUs given those gains by --set (and not the baseline's).
+    The robot file carries a 2 cm circle: the default radius leaves the workspace."""
+    model = load_model(ROBOT)
+    c = _circle(model)
+    robot = tmp_path / "hanging.xml"
+    robot.write_text(ROBOT.read_text().replace(
+        "</mujoco>", f'  <custom><numeric name="reference_circle" data="{c.center_x!r} '
+                     f'{c.center_y!r} {RADIUS!r} {c.rate!r} {c.phase!r}"/></custom>\n</mujoco>'))
+    run = ("run", "--robot", str(robot), "--native", "--no-log", "--stop-time", "0.3")
+    baseline = _fivebar(*run, cwd=tmp_path, cache=tmp_path / "a")
+    [controller] = (tmp_path / "a").glob("native-robot-*/*Controller.fmu")
+    _fivebar("design", "--robot", str(robot), "--method", "lyapunov", "--controller",
+             str(controller), "--out", "design.json", cwd=tmp_path, cache=tmp_path / "a")
+    designed = _fivebar(*run, cwd=tmp_path, cache=tmp_path / "a")
+    gains = dict(zip(_names(2), _flat(json.loads(
+        zipfile.ZipFile(controller).read("resources/gains.json"))), strict=True))
+    assert gains["Kp[1,1]"] != 1.5
+    settings = [x for n, v in gains.items() for x in ("--set", f"controller.{n}={v!r}")]
+    explicit = _fivebar(*run, *settings, cwd=tmp_path, cache=tmp_path / "b")
+
+    def summary(text: str) -> list[str]:
+        return [line for line in text.splitlines() if "error_" in line]
+
+    assert summary(designed) and summary(designed) == summary(explicit)
+    assert summary(designed) != summary(baseline)
