@@ -585,8 +585,18 @@ def _is_number(text: str) -> bool:
     return True
 
 
+# Subcommands whose numpy work is many tiny vectors (a run's observers, a study's workers):
+# OpenBLAS's thread pool only costs them its threads' start and spinning (about 0.1 s of CPU
+# of a native run's 0.45 s on two cores; the wall time is the same within noise) and, in a
+# study, one pool per worker competing with the other workers for the cores. Set before
+# numpy is first imported; a value the user set is kept.
+SINGLE_THREADED_BLAS = ("run", "sweep", "demo")
+
+
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
+    if argv[:1] and argv[0] in SINGLE_THREADED_BLAS:
+        os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
     try:
         if argv[:1] == ["design"]:  # its options belong to design.cli's own parser
             return _design(argv[1:])

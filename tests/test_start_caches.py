@@ -170,3 +170,26 @@ def test_the_log_writer_starts_before_the_master_is_imported() -> None:
     loaded = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                             check=True).stdout.split()
     assert loaded == []
+
+
+def test_run_starts_numpy_with_one_blas_thread_unless_the_user_chose(monkeypatch) -> None:
+    """`fivebar run` (and sweep, demo) pin OpenBLAS to one thread before numpy loads: its
+    pool costs CPU that a study's other workers need. A value the user set is kept;
+    other subcommands (design's solvers) keep the library's default."""
+    from cosim import cli
+
+    seen = {}
+
+    def fake_parse(self, argv):  # stop main() after its set-up, before any work
+        seen["env"] = os.environ.get("OPENBLAS_NUM_THREADS")
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(cli.argparse.ArgumentParser, "parse_args", fake_parse)
+    for argv, preset, expected in ((["run", "x.toml"], None, "1"), (["sweep", "s.toml"], None, "1"),
+                                   (["run", "x.toml"], "4", "4"), (["info", "x"], None, None)):
+        if preset is None:
+            monkeypatch.delenv("OPENBLAS_NUM_THREADS", raising=False)
+        else:
+            monkeypatch.setenv("OPENBLAS_NUM_THREADS", preset)
+        assert cli.main(argv) == 130
+        assert seen["env"] == expected, argv
