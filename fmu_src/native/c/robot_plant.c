@@ -29,7 +29,7 @@
 #define TIME_RESOLUTION 1e-12
 #define NEWTON_TOLERANCE 1e-14 /* closure residual, relative to the model's length scale */
 #define NEWTON_MAX_ITERATIONS 50
-#define RB_NK (RB_NQ + RB_NC) /* the KKT system's size */
+#define RB_NK (RB_NQ + RB_NC) /* the largest matrix side (the serial measure's rows) */
 
 /* the generated model (robot_model.c; column-major dense outputs) */
 typedef long long int casadi_int_t;
@@ -86,38 +86,51 @@ static double solve(int n, const double *a, const double *b, int k, double *x) {
     return det;
 }
 
+/* sum of x[r] y[r], r < n, with two partial sums: a dot product's additions are a chain of
+ * dependent latencies, two chains halve it (the order differs from a plain loop only in
+ * round-off, which the one-sided Jacobi's accuracy does not depend on) */
+static inline double dot_(const double *x, const double *y, int n) {
+    double s0 = 0.0, s1 = 0.0;
+    int r = 0;
+    for (; r + 1 < n; r += 2) {
+        s0 += x[r] * y[r];
+        s1 += x[r + 1] * y[r + 1];
+    }
+    if (r < n) s0 += x[r] * y[r];
+    return s0 + s1;
+}
+
 /* sigma_min of a (rows x cols, row-major) with unit columns: one-sided Jacobi on the taller
- * orientation (columns rotated until orthogonal; the singular values are their norms) */
-double rb_equilibrated_sigma_min(const double *a, int rows, int cols) {
+ * orientation (columns rotated until orthogonal; the singular values are their norms).
+ * Always inlined: its callers pass the robot's sizes as constants, so that the compiler can
+ * unroll the short loops over a column. */
+static inline __attribute__((always_inline)) double sigma_min_(const double *a, int rows,
+                                                                int cols) {
     if (rows == 0 || cols == 0) return 1.0;
     enum { CAP = RB_NK + 3 };
-    double b[CAP * CAP], norm[CAP];
+    double b[CAP * CAP], inv[CAP];
     for (int j = 0; j < cols; j++) {
         double s = 0.0;
         for (int i = 0; i < rows; i++) s += a[i * cols + j] * a[i * cols + j];
-        norm[j] = sqrt(s);
-        if (norm[j] == 0.0) return 0.0;
+        if (s == 0.0) return 0.0;
+        inv[j] = 1.0 / sqrt(s);
     }
     int tall = rows >= cols, p = tall ? rows : cols, k = tall ? cols : rows;
     for (int i = 0; i < rows; i++) /* b: p x k, column c at b[c * p ...] */
         for (int j = 0; j < cols; j++) {
-            double v = a[i * cols + j] / norm[j];
+            double v = a[i * cols + j] * inv[j];
             if (tall) b[j * p + i] = v; else b[i * p + j] = v;
         }
     /* the columns' squared norms are carried through the rotations (a rotation that zeroes
      * gamma moves t gamma from one to the other), so each pair costs one dot product */
     double sq[CAP];
-    for (int j = 0; j < k; j++) {
-        double s = 0.0;
-        for (int r = 0; r < p; r++) s += b[j * p + r] * b[j * p + r];
-        sq[j] = s;
-    }
+    for (int j = 0; j < k; j++) sq[j] = dot_(b + j * p, b + j * p, p);
     for (int sweep = 0; sweep < 60; sweep++) {
         int rotated = 0;
         for (int i = 0; i < k - 1; i++) {
             for (int j = i + 1; j < k; j++) {
-                double *u = b + i * p, *v = b + j * p, alpha = sq[i], beta = sq[j], gamma = 0.0;
-                for (int r = 0; r < p; r++) gamma += u[r] * v[r];
+                double *u = b + i * p, *v = b + j * p, alpha = sq[i], beta = sq[j];
+                double gamma = dot_(u, v, p);
                 if (gamma * gamma <= 1e-30 * (alpha * beta)) continue; /* orthogonal */
                 rotated = 1;
                 double zeta = (beta - alpha) / (2.0 * gamma);
@@ -135,12 +148,12 @@ double rb_equilibrated_sigma_min(const double *a, int rows, int cols) {
         if (!rotated) break;
     }
     double smallest = INFINITY;
-    for (int j = 0; j < k; j++) {
-        double s = 0.0;
-        for (int r = 0; r < p; r++) s += b[j * p + r] * b[j * p + r];
-        smallest = py_min_(smallest, sqrt(s));
-    }
-    return smallest;
+    for (int j = 0; j < k; j++) smallest = py_min_(smallest, dot_(b + j * p, b + j * p, p));
+    return sqrt(smallest);
+}
+
+double rb_equilibrated_sigma_min(const double *a, int rows, int cols) {
+    return sigma_min_(a, rows, cols);
 }
 
 /* ------------------------------------------------------------------ the model's terms */
@@ -269,7 +282,7 @@ static RbStatus check(const RobotDae *d, const Terms *t, double time, char *why)
     if (norms > 0.0 && fabs(t->det) / norms >= d->singularity_threshold
                                                    * pow((double)m, 0.5 * (m - 1)))
         return RB_OK;
-    double measure = rb_equilibrated_sigma_min(t->phi_p, m, m);
+    double measure = sigma_min_(t->phi_p, RB_NC, RB_NC);
     if (measure < d->singularity_threshold) {
         format_message(why, MESSAGE_CAPACITY, "at t = {g6} s robot {s} reached a parallel "
                        "singularity (Phi_p singular): measure {g3} < singularity_threshold = "
@@ -442,7 +455,7 @@ static double serial_measure(const RobotDae *d, const double *phi_q_cm, const do
             double v = task_cm[j * 3 + i];
             a[(RB_NC + i) * RB_NQ + j] = i == 2 ? v * d->length_scale : v;
         }
-    return rb_equilibrated_sigma_min(a, R, RB_NQ);
+    return sigma_min_(a, R, RB_NQ);
 }
 
 /* plant_outputs at a state on the closure (q, its reduced terms t), with the inputs held */
@@ -454,27 +467,42 @@ static RbStatus outputs_at(const RobotDae *d, const double q[RB_NQ], const Terms
     const double *arg[3] = {q, t->qd, d->param};
     double *res[8] = {mass, h, phi_q, gamma, phi, pose, task, &u_pot};
     rb_outputs_terms(arg, res, iw, w, 0);
-    /* [[M, -Phi_q^T], [Phi_q, 0]] [q''; lambda] = [B u - V - G - F q'; -gamma] */
-    double kkt[RB_NK * RB_NK], rhs_[RB_NK], sol[RB_NK];
-    memset(kkt, 0, sizeof kkt);
-    for (int i = 0; i < RB_NQ; i++) {
-        for (int j = 0; j < RB_NQ; j++) kkt[i * RB_NK + j] = mass[j * RB_NQ + i];
-        rhs_[i] = -h[i];
+    /* the constraint forces from the reduced solution, as plant_outputs does (not a KKT
+     * solve of size n + m): q_a'' from eq. 7, q'' = S q_a'' + c with S_p = -Phi_p^-1 Phi_a and
+     * c_p = -Phi_p^-1 gamma, then Phi_p^T lambda = (M q'' + V + G + F q')_p */
+    enum { W = RB_NA + 1 };
+    double mt[RB_NA * RB_NA], b[RB_NA], acc[RB_NA], qdd[RB_NQ];
+    for (int i = 0; i < RB_NA; i++) {
+        b[i] = held[i] * RB_GEAR[i] - t->vt[i] - t->gt[i] - t->ft[i];
+        for (int j = 0; j < RB_NA; j++) mt[i * RB_NA + j] = t->mt[j * RB_NA + i];
     }
-    for (int i = 0; i < RB_NA; i++) rhs_[RB_ACTUATED[i]] += RB_GEAR[i] * held[i];
-    for (int i = 0; i < RB_NC; i++) {
-        for (int j = 0; j < RB_NQ; j++) {
-            kkt[j * RB_NK + RB_NQ + i] = -phi_q[j * RB_NC + i];
-            kkt[(RB_NQ + i) * RB_NK + j] = phi_q[j * RB_NC + i];
-        }
-        rhs_[RB_NQ + i] = -gamma[i];
-    }
-    if (solve(RB_NK, kkt, rhs_, 1, sol) == 0.0) {
-        format_message(why, MESSAGE_CAPACITY, "robot {s}: the constrained system [[M, -Phi_q^T], "
-                       "[Phi_q, 0]] is singular: the constraint forces are not determined",
+    if (solve(RB_NA, mt, b, 1, acc) == 0.0) {
+        format_message(why, MESSAGE_CAPACITY, "robot {s}: the reduced mass matrix is singular",
                        RB_MODEL_NAME);
         return RB_SINGULAR;
     }
+    double ag[RB_NC_ALLOC * W], x[RB_NC_ALLOC * W], r_p[RB_NC_ALLOC], pt[RB_NC_ALLOC * RB_NC_ALLOC];
+    double sol[RB_NC_ALLOC];
+    for (int i = 0; i < RB_NC; i++) {
+        for (int j = 0; j < RB_NA; j++) ag[i * W + j] = phi_q[RB_ACTUATED[j] * RB_NC + i];
+        ag[i * W + RB_NA] = gamma[i];
+        for (int j = 0; j < RB_NC; j++) pt[i * RB_NC + j] = t->phi_p[j * RB_NC + i];
+    }
+    /* Phi_p is regular here (reduced() refused a zero det), so neither solve fails */
+    if (RB_NC) solve(RB_NC, t->phi_p, ag, W, x);
+    for (int i = 0; i < RB_NA; i++) qdd[RB_ACTUATED[i]] = acc[i];
+    for (int r = 0; r < RB_NC; r++) {
+        double v = -x[r * W + RB_NA];
+        for (int j = 0; j < RB_NA; j++) v -= x[r * W + j] * acc[j];
+        qdd[RB_PASSIVE[r]] = v;
+    }
+    for (int r = 0; r < RB_NC; r++) {
+        int k = RB_PASSIVE[r];
+        double v = 0.0;
+        for (int j = 0; j < RB_NQ; j++) v += mass[j * RB_NQ + k] * qdd[j];
+        r_p[r] = v + h[k];
+    }
+    if (RB_NC) solve(RB_NC, pt, r_p, 1, sol);
     int k = 0;
     for (int i = 0; i < RB_NQ; i++) out[k++] = q[i];
     for (int i = 0; i < RB_NQ; i++) out[k++] = t->qd[i];
@@ -487,7 +515,7 @@ static RbStatus outputs_at(const RobotDae *d, const double q[RB_NQ], const Terms
         for (int j = 0; j < RB_NQ; j++) v += phi_q[j * RB_NC + i] * t->qd[j];
         out[k++] = v;
     }
-    for (int i = 0; i < RB_NC; i++) out[k++] = sol[RB_NQ + i];
+    for (int i = 0; i < RB_NC; i++) out[k++] = sol[i];
     double kinetic = 0.0;
     for (int j = 0; j < RB_NQ; j++) {
         double mq = 0.0;
@@ -499,7 +527,7 @@ static RbStatus outputs_at(const RobotDae *d, const double q[RB_NQ], const Terms
     double pp[RB_NC_ALLOC * RB_NC_ALLOC];
     for (int i = 0; i < RB_NC; i++)
         for (int j = 0; j < RB_NC; j++) pp[i * RB_NC + j] = phi_q[RB_PASSIVE[j] * RB_NC + i];
-    out[k++] = rb_equilibrated_sigma_min(pp, RB_NC, RB_NC);
+    out[k++] = sigma_min_(pp, RB_NC, RB_NC);
     out[k++] = serial_measure(d, phi_q, task);
     return RB_OK;
 }
