@@ -225,3 +225,53 @@ def test_a_refused_step_leaves_the_state_at_its_start(tmp_path) -> None:
     assert k_c > 100 and abs(k_c - k_py) <= 1
     for text in (text_c, text_py):
         assert "reached a parallel singularity (Phi_p singular)" in text
+
+
+def _native_measure(tmp_path):
+    """The C measures (rb_equilibrated_sigma_min, rb_jacobi_sigma_min) through ctypes."""
+    import ctypes
+
+    from fmu_src.native.robot_build import build_dae_library
+
+    lib = ctypes.CDLL(str(build_dae_library(load_model(ROBOTS / "threerrr.xml"), tmp_path)))
+    dbl = ctypes.POINTER(ctypes.c_double)
+    fns = []
+    for f in (lib.rb_equilibrated_sigma_min, lib.rb_jacobi_sigma_min):
+        f.argtypes, f.restype = [dbl, ctypes.c_int, ctypes.c_int], ctypes.c_double
+        fns.append(f)
+
+    def call(f, a):
+        a = np.ascontiguousarray(a, dtype=float)
+        return f(a.ctypes.data_as(dbl), a.shape[0], a.shape[1])
+
+    return [lambda a, f=f: call(f, a) for f in fns]
+
+
+def test_the_native_measure_matches_numpys_svd_to_round_off(tmp_path) -> None:
+    """The plant's square measures come from the Gram matrix's eigenvalues and det (not an
+    SVD): equal to numpy's SVD of the column-equilibrated matrix (the Python reference) to an
+    absolute 1e-14 on random, near-singular (sigma_min down to 1e-12), exactly singular and
+    doubly near-singular matrices of every size the robots use, and on tall ones (the
+    one-sided Jacobi) -- i.e. a relative 1e-11 at the threshold 1e-3."""
+    from fmu_src.robot.reduction import equilibrated_smallest_singular_value as reference
+
+    gram, jacobi = _native_measure(tmp_path)
+    rng = np.random.default_rng(17)
+    for n in range(1, 10):
+        for trial in range(120):
+            a = rng.standard_normal((n, n)) * rng.uniform(0.01, 100.0, n)  # unequal columns
+            u, s, vt = np.linalg.svd(a)
+            if trial % 4 == 1:
+                s[-1] = 10.0 ** rng.uniform(-12, -1)
+                a = (u * s) @ vt
+            elif trial % 4 == 2 and n > 1:
+                a[:, -1] = 2.0 * a[:, 0]  # exactly singular
+            elif trial % 4 == 3 and n > 2:
+                s[-2:] = (1e-3, 1e-7)  # two small: the Jacobi fallback
+                a = (u * s) @ vt
+            expected = reference(a)
+            for f in (gram, jacobi):
+                assert abs(f(a) - expected) <= 1e-14, (n, trial, f(a), expected)
+            tall = np.vstack([a, rng.standard_normal((2, n))])
+            assert abs(gram(tall) - reference(tall)) <= 1e-14
+    assert gram(np.zeros((3, 3))) == 0.0 and gram(np.eye(3)) == 1.0

@@ -152,7 +152,152 @@ static inline __attribute__((always_inline)) double sigma_min_(const double *a, 
     return sqrt(smallest);
 }
 
+/* The eigenvalues of the symmetric n x n matrix g (row-major, overwritten) into lam:
+ * Householder reduction to tridiagonal form, then the implicit QL iteration (eigenvalues
+ * only; EISPACK's tred1/tql1). Each eigenvalue has an absolute error of a few n eps ||g||.
+ * Returns 0 if the QL iteration did not converge (not seen; the caller falls back). */
+static int symmetric_eigenvalues_(int n, double *g, double *lam) {
+    double e[RB_NK + 3];
+    for (int i = n - 1; i > 0; i--) {
+        int l = i - 1;
+        double h = 0.0;
+        if (l > 0) {
+            double scale = 0.0;
+            for (int k = 0; k <= l; k++) scale += fabs(g[i * n + k]);
+            if (scale == 0.0) {
+                e[i] = g[i * n + l];
+            } else {
+                for (int k = 0; k <= l; k++) {
+                    g[i * n + k] /= scale;
+                    h += g[i * n + k] * g[i * n + k];
+                }
+                double f = g[i * n + l], gg = f >= 0.0 ? -sqrt(h) : sqrt(h);
+                e[i] = scale * gg;
+                h -= f * gg;
+                g[i * n + l] = f - gg;
+                f = 0.0;
+                for (int j = 0; j <= l; j++) {
+                    double acc = 0.0;
+                    for (int k = 0; k <= j; k++) acc += g[j * n + k] * g[i * n + k];
+                    for (int k = j + 1; k <= l; k++) acc += g[k * n + j] * g[i * n + k];
+                    e[j] = acc / h;
+                    f += e[j] * g[i * n + j];
+                }
+                double hh = f / (h + h);
+                for (int j = 0; j <= l; j++) {
+                    double fj = g[i * n + j], gj = e[j] - hh * fj;
+                    e[j] = gj;
+                    for (int k = 0; k <= j; k++) g[j * n + k] -= fj * e[k] + gj * g[i * n + k];
+                }
+            }
+        } else {
+            e[i] = g[i * n + l];
+        }
+        (void)h;
+    }
+    for (int i = 0; i < n; i++) lam[i] = g[i * n + i];
+    for (int i = 1; i < n; i++) e[i - 1] = e[i];
+    e[n - 1] = 0.0;
+    for (int l = 0; l < n; l++) {
+        int iterations = 0, m;
+        do {
+            for (m = l; m < n - 1; m++) {
+                double dd = fabs(lam[m]) + fabs(lam[m + 1]);
+                if (fabs(e[m]) <= 1e-17 * dd) break; /* below round-off of the diagonal */
+            }
+            if (m != l) {
+                if (iterations++ == 60) return 0;
+                double gg = (lam[l + 1] - lam[l]) / (2.0 * e[l]);
+                double r = sqrt(gg * gg + 1.0);
+                gg = lam[m] - lam[l] + e[l] / (gg + (gg >= 0.0 ? r : -r));
+                double s = 1.0, c = 1.0, p = 0.0;
+                int i;
+                for (i = m - 1; i >= l; i--) {
+                    double f = s * e[i], b = c * e[i];
+                    r = sqrt(f * f + gg * gg);
+                    e[i + 1] = r;
+                    if (r == 0.0) {
+                        lam[i + 1] -= p;
+                        e[m] = 0.0;
+                        break;
+                    }
+                    s = f / r;
+                    c = gg / r;
+                    gg = lam[i + 1] - p;
+                    r = (lam[i] - gg) * s + 2.0 * c * b;
+                    p = s * r;
+                    lam[i + 1] = gg + p;
+                    gg = c * r - b;
+                }
+                if (r == 0.0 && i >= l) continue;
+                lam[l] -= p;
+                e[l] = gg;
+                e[m] = 0.0;
+            }
+        } while (m != l);
+    }
+    return 1;
+}
+
+/* sigma_min of a square n x n a (row-major) with unit columns, from the Gram matrix
+ * G = (A D)^T (A D) (unit diagonal): its eigenvalues lam_1 <= ... <= lam_n are the squared
+ * singular values, each to an absolute error of a few n eps. sqrt(lam_1) alone would lose
+ * half the digits near zero, so sigma_min comes from |det(A D)| = prod sigma_i instead:
+ * sigma_min = |det(A D)| / sqrt(lam_2 ... lam_n), with det(A D) from the elimination
+ * (backward stable: an absolute error of a few n eps, as an SVD's). The quotient's relative
+ * error is then below n eps / lam_2 besides, so it is used only where the second smallest
+ * singular value is clear of zero (lam_2 >= 1e-4, i.e. a relative error below ~1e-10);
+ * otherwise (two singular values near zero, or no convergence) it returns -1 and the
+ * caller runs the one-sided Jacobi. Costs about a third of the one-sided Jacobi on 9 x 9. */
+static double gram_sigma_min_(const double *a, int n, const double *inv) {
+    double ad[RB_NK * RB_NK], g[RB_NK * RB_NK], lam[RB_NK];
+    for (int i = 0; i < n; i++)
+        for (int j = 0; j < n; j++) ad[i * n + j] = a[i * n + j] * inv[j];
+    for (int i = 0; i < n; i++) {
+        g[i * n + i] = 1.0;
+        for (int j = 0; j < i; j++) {
+            double s = 0.0;
+            for (int r = 0; r < n; r++) s += ad[r * n + i] * ad[r * n + j];
+            g[i * n + j] = g[j * n + i] = s;
+        }
+    }
+    if (!symmetric_eigenvalues_(n, g, lam)) return -1.0;
+    int low = 0;
+    for (int i = 1; i < n; i++)
+        if (lam[i] < lam[low]) low = i;
+    double rest = 1.0, second = INFINITY;
+    for (int i = 0; i < n; i++)
+        if (i != low) {
+            rest *= lam[i];
+            second = py_min_(second, lam[i]);
+        }
+    if (!(second >= 1e-4)) return -1.0;
+    double det = solve(n, ad, NULL, 0, NULL);
+    return fabs(det) / sqrt(rest);
+}
+
+/* the measure: sigma_min of a (rows x cols) with unit columns (equilibrated_smallest_
+ * singular_value): the Gram route for a square a, the one-sided Jacobi otherwise */
+static inline double measure_(const double *a, int rows, int cols) {
+    if (rows == 0 || cols == 0) return 1.0;
+    if (rows != cols) return sigma_min_(a, rows, cols);
+    double inv[RB_NK];
+    for (int j = 0; j < cols; j++) {
+        double s = 0.0;
+        for (int i = 0; i < rows; i++) s += a[i * cols + j] * a[i * cols + j];
+        if (s == 0.0) return 0.0;
+        inv[j] = 1.0 / sqrt(s);
+    }
+    if (cols == 1) return 1.0;
+    double sigma = gram_sigma_min_(a, cols, inv);
+    return sigma >= 0.0 ? sigma : sigma_min_(a, rows, cols);
+}
+
 double rb_equilibrated_sigma_min(const double *a, int rows, int cols) {
+    return measure_(a, rows, cols);
+}
+
+double rb_jacobi_sigma_min(const double *a, int rows, int cols) {
     return sigma_min_(a, rows, cols);
 }
 
@@ -282,7 +427,7 @@ static RbStatus check(const RobotDae *d, const Terms *t, double time, char *why)
     if (norms > 0.0 && fabs(t->det) / norms >= d->singularity_threshold
                                                    * pow((double)m, 0.5 * (m - 1)))
         return RB_OK;
-    double measure = sigma_min_(t->phi_p, RB_NC, RB_NC);
+    double measure = measure_(t->phi_p, RB_NC, RB_NC);
     if (measure < d->singularity_threshold) {
         format_message(why, MESSAGE_CAPACITY, "at t = {g6} s robot {s} reached a parallel "
                        "singularity (Phi_p singular): measure {g3} < singularity_threshold = "
@@ -455,7 +600,7 @@ static double serial_measure(const RobotDae *d, const double *phi_q_cm, const do
             double v = task_cm[j * 3 + i];
             a[(RB_NC + i) * RB_NQ + j] = i == 2 ? v * d->length_scale : v;
         }
-    return sigma_min_(a, R, RB_NQ);
+    return measure_(a, R, RB_NQ);
 }
 
 /* plant_outputs at a state on the closure (q, its reduced terms t), with the inputs held */
@@ -527,7 +672,7 @@ static RbStatus outputs_at(const RobotDae *d, const double q[RB_NQ], const Terms
     double pp[RB_NC_ALLOC * RB_NC_ALLOC];
     for (int i = 0; i < RB_NC; i++)
         for (int j = 0; j < RB_NC; j++) pp[i * RB_NC + j] = phi_q[RB_PASSIVE[j] * RB_NC + i];
-    out[k++] = sigma_min_(pp, RB_NC, RB_NC);
+    out[k++] = measure_(pp, RB_NC, RB_NC);
     out[k++] = serial_measure(d, phi_q, task);
     return RB_OK;
 }
@@ -613,7 +758,7 @@ RbStatus rb_initialise(RobotDae *d, const double param[RB_NP], const double qpos
     closure(d, q, phi, phi_p);
     for (int i = 0; i < RB_NC; i++)
         for (int j = 0; j < RB_NC; j++) pp[i * RB_NC + j] = phi_p[j * RB_NC + i];
-    if (rb_equilibrated_sigma_min(pp, RB_NC, RB_NC) == 0.0) {
+    if (rb_jacobi_sigma_min(pp, RB_NC, RB_NC) == 0.0) { /* as numpy's SVD: 0 for a zero column */
         format_message(why, MESSAGE_CAPACITY, "robot {s}: the start is at a parallel "
                        "singularity (Phi_p singular)", RB_MODEL_NAME);
         return RB_SINGULAR;

@@ -41,8 +41,12 @@ RbStatus rb_step(RobotDae *d, const double u[RB_NA], double step_size, char *why
  * x_E, y_E (phi_E for three or more DOF), Phi, Phi_q q', lambda, kinetic and potential
  * energy, parallel and serial measures */
 const double *rb_outputs(const RobotDae *d);
-/* equilibrated_smallest_singular_value of the rows x cols matrix a (row-major) */
+/* equilibrated_smallest_singular_value of the rows x cols matrix a (row-major): for a square
+ * a from the Gram matrix's eigenvalues and det a (absolute error a few n eps, as an SVD's),
+ * by the one-sided Jacobi otherwise or where two singular values are near zero */
 double rb_equilibrated_sigma_min(const double *a, int rows, int cols);
+/* the same by the one-sided Jacobi alone (absolute error a few n eps) */
+double rb_jacobi_sigma_min(const double *a, int rows, int cols);
 
 #ifndef ROBOT_PLANT_DAE_ONLY
 typedef struct {
