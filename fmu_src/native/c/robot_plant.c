@@ -43,7 +43,8 @@ static inline double py_max_(double a, double b) { return b > a ? b : a; }
 /* ------------------------------------------------------------------ linear algebra */
 /* smalllinalg.solve: A X = B (A n x n, B n x k, both row-major) by Gaussian elimination with
  * partial pivoting, operation for operation; returns det A (0.0: singular, X untouched) */
-static double solve(int n, const double *a, const double *b, int k, double *x) {
+static inline __attribute__((always_inline)) double solve(int n, const double *a,
+                                                           const double *b, int k, double *x) {
     double m[RB_NK * (RB_NK + RB_NK)];
     int width = n + k;
     for (int r = 0; r < n; r++) {
@@ -310,10 +311,7 @@ static void closure(const RobotDae *d, const double q[RB_NQ], double phi[RB_NC_A
     rb_closure(arg, res, iw, w, 0);
 }
 
-typedef struct { /* reduced_terms' tuple; phi_p row-major, det from the elimination */
-    double mt[RB_NA * RB_NA], vt[RB_NA], gt[RB_NA], ft[RB_NA], qd[RB_NQ];
-    double phi_p[RB_NC_ALLOC * RB_NC_ALLOC], det;
-} Terms;
+typedef RbTerms Terms; /* reduced_terms' tuple (robot_plant.h) */
 
 static void append_list(char *text, size_t size, const double *v, int n) {
     size_t used = strlen(text);
@@ -453,15 +451,19 @@ static RbStatus check_serial(const RobotDae *d, double measure, double time, cha
 
 /* _rhs: (q_a', q_a'') of the coordinate-partitioned ODE */
 static RbStatus rhs(const RobotDae *d, const double *y, const double *u, const double *guess,
-                    double time, double *out, char *why) {
-    Terms t;
+                    double time, const Terms *known, double *out, char *why) {
+    Terms fresh;
+    const Terms *t = known; /* the terms at (y, guess) when already evaluated and checked */
     double q[RB_NQ], mt[RB_NA * RB_NA], b[RB_NA], acc[RB_NA];
-    RbStatus s = evaluate(d, y, guess, &t, q, why);
-    if (s == RB_OK) s = check(d, &t, time, why);
-    if (s != RB_OK) return s;
+    if (!t) {
+        RbStatus s = evaluate(d, y, guess, &fresh, q, why);
+        if (s == RB_OK) s = check(d, &fresh, time, why);
+        if (s != RB_OK) return s;
+        t = &fresh;
+    }
     for (int i = 0; i < RB_NA; i++) {
-        b[i] = u[i] * RB_GEAR[i] - t.vt[i] - t.gt[i] - t.ft[i];
-        for (int j = 0; j < RB_NA; j++) mt[i * RB_NA + j] = t.mt[j * RB_NA + i];
+        b[i] = u[i] * RB_GEAR[i] - t->vt[i] - t->gt[i] - t->ft[i];
+        for (int j = 0; j < RB_NA; j++) mt[i * RB_NA + j] = t->mt[j * RB_NA + i];
     }
     if (solve(RB_NA, mt, b, 1, acc) == 0.0) {
         format_message(why, MESSAGE_CAPACITY, "robot {s}: the reduced mass matrix is singular "
@@ -479,20 +481,20 @@ static RbStatus rhs(const RobotDae *d, const double *y, const double *u, const d
 
 /* _merson_step: one Kutta-Merson 4(3) step, y_new and the error relative to 1 + |y| */
 static RbStatus merson_step(const RobotDae *d, const double *y, double h, const double *u,
-                            double t, const double *guess, double *y_new, double *err,
-                            char *why) {
+                            double t, const double *guess, const Terms *first,
+                            double *y_new, double *err, char *why) {
     double k1[NY], k2[NY], k3[NY], k4[NY], k5[NY], z[NY];
     RbStatus s;
-    if ((s = rhs(d, y, u, guess, t, k1, why)) != RB_OK) return s;
+    if ((s = rhs(d, y, u, guess, t, first, k1, why)) != RB_OK) return s;
     for (int i = 0; i < NY; i++) z[i] = y[i] + (h / 3.0) * k1[i];
-    if ((s = rhs(d, z, u, guess, t + h / 3.0, k2, why)) != RB_OK) return s;
+    if ((s = rhs(d, z, u, guess, t + h / 3.0, NULL, k2, why)) != RB_OK) return s;
     for (int i = 0; i < NY; i++) z[i] = y[i] + (h / 6.0) * (k1[i] + k2[i]);
-    if ((s = rhs(d, z, u, guess, t + h / 3.0, k3, why)) != RB_OK) return s;
+    if ((s = rhs(d, z, u, guess, t + h / 3.0, NULL, k3, why)) != RB_OK) return s;
     for (int i = 0; i < NY; i++) z[i] = y[i] + (h / 8.0) * (k1[i] + 3.0 * k3[i]);
-    if ((s = rhs(d, z, u, guess, t + 0.5 * h, k4, why)) != RB_OK) return s;
+    if ((s = rhs(d, z, u, guess, t + 0.5 * h, NULL, k4, why)) != RB_OK) return s;
     for (int i = 0; i < NY; i++)
         z[i] = y[i] + h * (0.5 * k1[i] - 1.5 * k3[i] + 2.0 * k4[i]);
-    if ((s = rhs(d, z, u, guess, t + h, k5, why)) != RB_OK) return s;
+    if ((s = rhs(d, z, u, guess, t + h, NULL, k5, why)) != RB_OK) return s;
     double e = -INFINITY;
     for (int i = 0; i < NY; i++) {
         y_new[i] = y[i] + (h / 6.0) * (k1[i] + 4.0 * k4[i] + k5[i]);
@@ -506,7 +508,7 @@ static RbStatus merson_step(const RobotDae *d, const double *y, double h, const 
 
 static RbStatus communication_point(const RobotDae *d, const double *y, const double *guess,
                                     const double *held, double time,
-                                    double out[RB_N_OUTPUTS], char *why);
+                                    double out[RB_N_OUTPUTS], Terms *terms, char *why);
 
 RbStatus rb_step(RobotDae *d, const double u[RB_NA], double step_size, char *why) {
     for (int i = 0; i < RB_NA; i++) {
@@ -535,6 +537,9 @@ RbStatus rb_step(RobotDae *d, const double u[RB_NA], double step_size, char *why
     int steps = 0;
     long accepted = 0, rejected = 0;
     RbStatus stage_status = RB_OK; /* a trial stage failed: retried smaller first */
+    /* the first stage is at the communication point's (y, passive), whose terms its
+     * evaluation kept (evaluated and checked there: the same numbers again) */
+    const Terms *first = &d->first;
     char stage_error[MESSAGE_CAPACITY];
     while (t < t_end) {
         double remaining = t_end - t;
@@ -552,7 +557,7 @@ RbStatus rb_step(RobotDae *d, const double u[RB_NA], double step_size, char *why
                            "communication step", t, h_try, steps, tol);
             return RB_ERROR;
         }
-        RbStatus s = merson_step(d, y, h_try, u, t, guess, y_new, &err, stage_error);
+        RbStatus s = merson_step(d, y, h_try, u, t, guess, first, y_new, &err, stage_error);
         if (s != RB_OK) {
             stage_status = s;
             h = 0.25 * h_try;
@@ -562,6 +567,7 @@ RbStatus rb_step(RobotDae *d, const double u[RB_NA], double step_size, char *why
         if (err <= tol) {
             t = last ? t_end : t + h_try;
             memcpy(y, y_new, sizeof y);
+            first = NULL; /* the next stage 1 is at a new state */
             if ((s = newton(d, y, guess, q, NULL, why)) != RB_OK) return s;
             for (int i = 0; i < RB_NC; i++) guess[i] = q[RB_PASSIVE[i]];
             stage_status = RB_OK;
@@ -576,9 +582,11 @@ RbStatus rb_step(RobotDae *d, const double u[RB_NA], double step_size, char *why
         }
     }
     double at[RB_N_OUTPUTS];
-    RbStatus s = communication_point(d, y, guess, u, t_end, at, why);
+    Terms terms;
+    RbStatus s = communication_point(d, y, guess, u, t_end, at, &terms, why);
     if (s != RB_OK) return s;
     memcpy(d->at, at, sizeof at);
+    d->first = terms;
     memcpy(d->y, y, sizeof y);
     memcpy(d->passive, guess, sizeof guess);
     memcpy(d->held, u, sizeof d->held);
@@ -681,12 +689,13 @@ static RbStatus outputs_at(const RobotDae *d, const double q[RB_NQ], const Terms
  * then a serial one (the dynamics stay defined there, so it is not checked at every stage) */
 static RbStatus communication_point(const RobotDae *d, const double *y, const double *guess,
                                     const double *held, double time,
-                                    double out[RB_N_OUTPUTS], char *why) {
+                                    double out[RB_N_OUTPUTS], Terms *terms, char *why) {
     Terms t;
     double q[RB_NQ];
     RbStatus s = evaluate(d, y, guess, &t, q, why);
     if (s == RB_OK) s = check(d, &t, time, why);
     if (s == RB_OK) s = outputs_at(d, q, &t, held, out, why);
+    if (s == RB_OK) *terms = t;
     if (s == RB_OK) s = check_serial(d, out[RB_N_OUTPUTS - 1], time, why);
     return s;
 }
@@ -774,7 +783,7 @@ RbStatus rb_initialise(RobotDae *d, const double param[RB_NP], const double qpos
         if (moved) moved[i] = fabs(q[RB_PASSIVE[i]] - guess[i]);
     }
     d->time = start_time;
-    return communication_point(d, d->y, d->passive, d->held, d->time, d->at, why);
+    return communication_point(d, d->y, d->passive, d->held, d->time, d->at, &d->first, why);
 }
 
 #ifdef ROBOT_PLANT_DAE_ONLY

@@ -15,6 +15,11 @@ typedef enum { /* fmu_src/robot/errors.py's classes */
     RB_SINGULAR  /* SingularConfiguration */
 } RbStatus;
 
+typedef struct { /* reduced_terms' tuple; phi_p row-major, det from the elimination */
+    double mt[RB_NA * RB_NA], vt[RB_NA], gt[RB_NA], ft[RB_NA], qd[RB_NQ];
+    double phi_p[RB_NC_ALLOC * RB_NC_ALLOC], det;
+} RbTerms;
+
 /* PlanarDAE's data: plain values, no pointers (the FMU state is a memcpy) */
 typedef struct {
     double param[RB_NP]; /* fmu_src.robot.model.parameters(model) order */
@@ -25,6 +30,7 @@ typedef struct {
     double held[RB_NA];   /* the inputs held over the last step (constraint forces) */
     long internal_steps, rejected_steps;
     double at[RB_N_OUTPUTS]; /* the outputs at the current communication point */
+    RbTerms first; /* the reduced terms there: the next step's first stage (a cache) */
 } RobotDae;
 
 /* PlanarDAE(model, tolerance, singularity_threshold).initialise(qpos, qvel, start_time)
