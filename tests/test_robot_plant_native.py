@@ -275,3 +275,25 @@ def test_the_native_measure_matches_numpys_svd_to_round_off(tmp_path) -> None:
             tall = np.vstack([a, rng.standard_normal((2, n))])
             assert abs(gram(tall) - reference(tall)) <= 1e-14
     assert gram(np.zeros((3, 3))) == 0.0 and gram(np.eye(3)) == 1.0
+
+
+@pytest.mark.parametrize("name", ("fivebar.xml", "threerrr.xml"))
+def test_the_stages_newton_guess_is_second_order_in_the_step(name) -> None:
+    """Each Kutta-Merson stage's Newton starts from guess + c h q_p' (PlanarDAE, mirrored by
+    robot_plant.c): the guess at t + h misses the solution there by O(h^2), so halving h
+    quarters the miss (from the plain guess it would only halve)."""
+    from fmu_src.robot.reduction import newton_closure
+
+    model = load_model(ROBOTS / name)
+    dae = PlanarDAE(model)
+    dae.initialise()
+    for _ in range(50):  # get moving: the passive rates are not zero
+        dae.step(list(HELD[name]), 1e-3)
+    y, guess, na = dae._y, dae._passive, len(model.actuated)
+    misses = []
+    for h in (4e-3, 2e-3, 1e-3):
+        y_new, _, predicted = dae._merson_step(y, h, list(HELD[name]), dae.time, guess)
+        q = newton_closure(model, y_new[:na], predicted)[0]
+        misses.append(max(abs(q[k] - p) for k, p in zip(model.passive, predicted, strict=True)))
+    ratios = [misses[i] / misses[i + 1] for i in range(len(misses) - 1)]
+    assert all(3.0 < r < 5.0 for r in ratios), (misses, ratios)

@@ -174,7 +174,8 @@ class PlanarDAE:
                 "so that it stays clear of it")
         return out
 
-    def _rhs(self, y: np.ndarray, u, guess, time: float) -> np.ndarray:
+    def _rhs(self, y: np.ndarray, u, guess, time: float) -> tuple[np.ndarray, ReducedState]:
+        """(q_a', q_a'') at y and the reduced state they came from."""
         red, _, _ = self._evaluate(y, guess)
         self._check(red, time)
         rhs = [[w * g - a - b - c] for w, g, a, b, c in zip(u, self._gear, red.vt, red.gt,
@@ -186,20 +187,31 @@ class PlanarDAE:
         out = np.empty(2 * self.na)
         out[: self.na] = y[self.na:]
         out[self.na:] = [row[0] for row in acc]
-        return out
+        return out, red
 
     def _merson_step(self, y, h, u, t, guess):
-        """One Kutta-Merson 4(3) step: (y_new, error estimate relative to 1 + |y|)."""
+        """One Kutta-Merson 4(3) step: (y_new, error estimate relative to 1 + |y|, the
+        passive coordinates predicted at t + h).
+
+        Each later stage's Newton starts from the passive coordinates predicted along their
+        rates at the step's start, guess + c h q_p' (c the stage's time fraction): a guess
+        off by O(h^2) instead of O(h), so fewer iterations to the same solution."""
         f = self._rhs
-        k1 = f(y, u, guess, t)
-        k2 = f(y + (h / 3.0) * k1, u, guess, t + h / 3.0)
-        k3 = f(y + (h / 6.0) * (k1 + k2), u, guess, t + h / 3.0)
-        k4 = f(y + (h / 8.0) * (k1 + 3.0 * k3), u, guess, t + 0.5 * h)
-        k5 = f(y + h * (0.5 * k1 - 1.5 * k3 + 2.0 * k4), u, guess, t + h)
+        k1, red = f(y, u, guess, t)
+        rates = [red.qd[k] for k in self.model.passive]
+
+        def ahead(c):
+            return [g + (c * h) * r for g, r in zip(guess, rates, strict=True)]
+
+        third, half, whole = ahead(1.0 / 3.0), ahead(0.5), ahead(1.0)
+        k2 = f(y + (h / 3.0) * k1, u, third, t + h / 3.0)[0]
+        k3 = f(y + (h / 6.0) * (k1 + k2), u, third, t + h / 3.0)[0]
+        k4 = f(y + (h / 8.0) * (k1 + 3.0 * k3), u, half, t + 0.5 * h)[0]
+        k5 = f(y + h * (0.5 * k1 - 1.5 * k3 + 2.0 * k4), u, whole, t + h)[0]
         y_new = y + (h / 6.0) * (k1 + 4.0 * k4 + k5)
         err = float(np.max(np.abs((h / 30.0) * (2.0 * k1 - 9.0 * k3 + 8.0 * k4 - k5))
                            / (1.0 + np.abs(y))))
-        return y_new, err
+        return y_new, err, whole
 
     def step(self, u, step_size: float) -> None:
         """Advance by step_size [s] with the actuator inputs u held (zero-order hold).
@@ -229,7 +241,7 @@ class PlanarDAE:
                     f"{h_try:.3g} s ({steps} in this communication step) to meet tolerance "
                     f"{tol:g}; check the inputs or take a shorter communication step")
             try:
-                y_new, err = self._merson_step(y, h_try, u_list, t, guess)
+                y_new, err, predicted = self._merson_step(y, h_try, u_list, t, guess)
             except RobotError as exc:  # a trial stage left the assembly: retry smaller
                 stage_error = exc
                 h = 0.25 * h_try
@@ -238,7 +250,7 @@ class PlanarDAE:
             if err <= tol:
                 t = t_end if last else t + h_try
                 y = y_new
-                q_new = newton_closure(self.model, y[: self.na], guess)[0]
+                q_new = newton_closure(self.model, y[: self.na], predicted)[0]
                 guess = [q_new[k] for k in self.model.passive]
                 stage_error = None
                 self.internal_steps += 1

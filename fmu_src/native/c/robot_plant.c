@@ -451,7 +451,7 @@ static RbStatus check_serial(const RobotDae *d, double measure, double time, cha
 
 /* _rhs: (q_a', q_a'') of the coordinate-partitioned ODE */
 static RbStatus rhs(const RobotDae *d, const double *y, const double *u, const double *guess,
-                    double time, const Terms *known, double *out, char *why) {
+                    double time, const Terms *known, Terms *keep, double *out, char *why) {
     Terms fresh;
     const Terms *t = known; /* the terms at (y, guess) when already evaluated and checked */
     double q[RB_NQ], mt[RB_NA * RB_NA], b[RB_NA], acc[RB_NA];
@@ -460,6 +460,7 @@ static RbStatus rhs(const RobotDae *d, const double *y, const double *u, const d
         if (s == RB_OK) s = check(d, &fresh, time, why);
         if (s != RB_OK) return s;
         t = &fresh;
+        if (keep) *keep = fresh;
     }
     for (int i = 0; i < RB_NA; i++) {
         b[i] = u[i] * RB_GEAR[i] - t->vt[i] - t->gt[i] - t->ft[i];
@@ -482,19 +483,29 @@ static RbStatus rhs(const RobotDae *d, const double *y, const double *u, const d
 /* _merson_step: one Kutta-Merson 4(3) step, y_new and the error relative to 1 + |y| */
 static RbStatus merson_step(const RobotDae *d, const double *y, double h, const double *u,
                             double t, const double *guess, const Terms *first,
-                            double *y_new, double *err, char *why) {
-    double k1[NY], k2[NY], k3[NY], k4[NY], k5[NY], z[NY];
+                            double *y_new, double *err, double *predicted, char *why) {
+    double k1[NY], k2[NY], k3[NY], k4[NY], k5[NY], z[NY], g[RB_NC_ALLOC];
+    Terms start;
     RbStatus s;
-    if ((s = rhs(d, y, u, guess, t, first, k1, why)) != RB_OK) return s;
+    if ((s = rhs(d, y, u, guess, t, first, &start, k1, why)) != RB_OK) return s;
+    const double *qd = first ? first->qd : start.qd;
+    /* each stage's Newton starts from the passive coordinates predicted along their rates at
+     * the step's start, guess + c h q_p' (as PlanarDAE._merson_step) */
+#define PREDICT(c) for (int i = 0; i < RB_NC; i++) g[i] = guess[i] + ((c) * h) * qd[RB_PASSIVE[i]]
     for (int i = 0; i < NY; i++) z[i] = y[i] + (h / 3.0) * k1[i];
-    if ((s = rhs(d, z, u, guess, t + h / 3.0, NULL, k2, why)) != RB_OK) return s;
+    PREDICT(1.0 / 3.0);
+    if ((s = rhs(d, z, u, g, t + h / 3.0, NULL, NULL, k2, why)) != RB_OK) return s;
     for (int i = 0; i < NY; i++) z[i] = y[i] + (h / 6.0) * (k1[i] + k2[i]);
-    if ((s = rhs(d, z, u, guess, t + h / 3.0, NULL, k3, why)) != RB_OK) return s;
+    if ((s = rhs(d, z, u, g, t + h / 3.0, NULL, NULL, k3, why)) != RB_OK) return s;
     for (int i = 0; i < NY; i++) z[i] = y[i] + (h / 8.0) * (k1[i] + 3.0 * k3[i]);
-    if ((s = rhs(d, z, u, guess, t + 0.5 * h, NULL, k4, why)) != RB_OK) return s;
+    PREDICT(0.5);
+    if ((s = rhs(d, z, u, g, t + 0.5 * h, NULL, NULL, k4, why)) != RB_OK) return s;
     for (int i = 0; i < NY; i++)
         z[i] = y[i] + h * (0.5 * k1[i] - 1.5 * k3[i] + 2.0 * k4[i]);
-    if ((s = rhs(d, z, u, guess, t + h, NULL, k5, why)) != RB_OK) return s;
+    PREDICT(1.0);
+    if ((s = rhs(d, z, u, g, t + h, NULL, NULL, k5, why)) != RB_OK) return s;
+#undef PREDICT
+    memcpy(predicted, g, sizeof g); /* at t + h: the accepted step's Newton starts there */
     double e = -INFINITY;
     for (int i = 0; i < NY; i++) {
         y_new[i] = y[i] + (h / 6.0) * (k1[i] + 4.0 * k4[i] + k5[i]);
@@ -531,7 +542,7 @@ RbStatus rb_step(RobotDae *d, const double u[RB_NA], double step_size, char *why
         return RB_ERROR;
     }
     double t = d->time, h = d->h, tol = d->tolerance, t_end = t + step_size, err;
-    double y[NY], y_new[NY], guess[RB_NC_ALLOC], q[RB_NQ];
+    double y[NY], y_new[NY], guess[RB_NC_ALLOC], predicted[RB_NC_ALLOC], q[RB_NQ];
     memcpy(y, d->y, sizeof y);
     memcpy(guess, d->passive, sizeof guess);
     int steps = 0;
@@ -557,7 +568,8 @@ RbStatus rb_step(RobotDae *d, const double u[RB_NA], double step_size, char *why
                            "communication step", t, h_try, steps, tol);
             return RB_ERROR;
         }
-        RbStatus s = merson_step(d, y, h_try, u, t, guess, first, y_new, &err, stage_error);
+        RbStatus s = merson_step(d, y, h_try, u, t, guess, first, y_new, &err, predicted,
+                                 stage_error);
         if (s != RB_OK) {
             stage_status = s;
             h = 0.25 * h_try;
@@ -568,7 +580,7 @@ RbStatus rb_step(RobotDae *d, const double u[RB_NA], double step_size, char *why
             t = last ? t_end : t + h_try;
             memcpy(y, y_new, sizeof y);
             first = NULL; /* the next stage 1 is at a new state */
-            if ((s = newton(d, y, guess, q, NULL, why)) != RB_OK) return s;
+            if ((s = newton(d, y, predicted, q, NULL, why)) != RB_OK) return s;
             for (int i = 0; i < RB_NC; i++) guess[i] = q[RB_PASSIVE[i]];
             stage_status = RB_OK;
             accepted += 1;
