@@ -168,8 +168,9 @@ static int symmetric_eigenvalues_(int n, double *g, double *lam) {
             if (scale == 0.0) {
                 e[i] = g[i * n + l];
             } else {
+                double to_unit = 1.0 / scale;
                 for (int k = 0; k <= l; k++) {
-                    g[i * n + k] /= scale;
+                    g[i * n + k] *= to_unit;
                     h += g[i * n + k] * g[i * n + k];
                 }
                 double f = g[i * n + l], gg = f >= 0.0 ? -sqrt(h) : sqrt(h);
@@ -177,11 +178,12 @@ static int symmetric_eigenvalues_(int n, double *g, double *lam) {
                 h -= f * gg;
                 g[i * n + l] = f - gg;
                 f = 0.0;
+                double inv_h = 1.0 / h;
                 for (int j = 0; j <= l; j++) {
                     double acc = 0.0;
                     for (int k = 0; k <= j; k++) acc += g[j * n + k] * g[i * n + k];
                     for (int k = j + 1; k <= l; k++) acc += g[k * n + j] * g[i * n + k];
-                    e[j] = acc / h;
+                    e[j] = acc * inv_h;
                     f += e[j] * g[i * n + j];
                 }
                 double hh = f / (h + h);
@@ -204,7 +206,7 @@ static int symmetric_eigenvalues_(int n, double *g, double *lam) {
         do {
             for (m = l; m < n - 1; m++) {
                 double dd = fabs(lam[m]) + fabs(lam[m + 1]);
-                if (fabs(e[m]) <= 1e-17 * dd) break; /* below round-off of the diagonal */
+                if (fabs(e[m]) <= 0x1p-52 * dd) break; /* below round-off of the diagonal */
             }
             if (m != l) {
                 if (iterations++ == 60) return 0;
@@ -222,8 +224,9 @@ static int symmetric_eigenvalues_(int n, double *g, double *lam) {
                         e[m] = 0.0;
                         break;
                     }
-                    s = f / r;
-                    c = gg / r;
+                    double inv = 1.0 / r;
+                    s = f * inv;
+                    c = gg * inv;
                     gg = lam[i + 1] - p;
                     r = (lam[i] - gg) * s + 2.0 * c * b;
                     p = s * r;
