@@ -293,6 +293,10 @@ static inline double measure_(const double *a, int rows, int cols) {
         inv[j] = 1.0 / sqrt(s);
     }
     if (cols == 1) return 1.0;
+    if (cols == 2) { /* G = [[1, c], [c, 1]]: sigma_max = sqrt(1 + |c|), sigma_min = |det| / it */
+        double u0 = a[0] * inv[0], u1 = a[2] * inv[0], v0 = a[1] * inv[1], v1 = a[3] * inv[1];
+        return fabs(u0 * v1 - v0 * u1) / sqrt(1.0 + fabs(u0 * v0 + u1 * v1));
+    }
     double sigma = gram_sigma_min_(a, cols, inv);
     return sigma >= 0.0 ? sigma : sigma_min_(a, rows, cols);
 }
