@@ -297,3 +297,17 @@ def test_the_stages_newton_guess_is_second_order_in_the_step(name) -> None:
         misses.append(max(abs(q[k] - p) for k, p in zip(model.passive, predicted, strict=True)))
     ratios = [misses[i] / misses[i + 1] for i in range(len(misses) - 1)]
     assert all(3.0 < r < 5.0 for r in ratios), (misses, ratios)
+
+
+def test_the_plants_generated_model_reads_its_inputs_without_null_tests(tmp_path) -> None:
+    """robot_plant.c passes every input, so the plant's robot_model.c reads them directly
+    (CasADi's `arg[i]? arg[i][k] : 0` would keep sin and cos of an angle in two calls); the
+    controller's, whose caller leaves unused inputs null, keeps CasADi's reads."""
+    from fmu_src.native.robot_build import KINDS, stage_sources
+
+    model = load_model(ROBOTS / "threerrr.xml")
+    stage_sources(model, KINDS["plant"], tmp_path / "plant")
+    stage_sources(model, KINDS["controller"], tmp_path / "controller")
+    plant = (tmp_path / "plant" / "robot_model.c").read_text()
+    assert "? arg[" not in plant and "arg[0][0]" in plant
+    assert "? arg[" in (tmp_path / "controller" / "robot_model.c").read_text()

@@ -168,7 +168,9 @@ def stage_sources(model: RobotModel, kind: RobotKind, sources: Path,
         shutil.copy2(native_build.C_DIR / name, sources / name)
     (sources / "five_bar_parameters.h").write_text(description.parameters_header())
     functions = kind.functions(model)
-    codegen.generate_functions(functions, sources, "robot_model")
+    # robot_plant.c passes every input of its functions (the controller leaves some null)
+    codegen.generate_functions(functions, sources, "robot_model",
+                               inputs_given=kind.kind == "plant")
     (sources / "robot_config.h").write_text(
         kind.config(model, variables, codegen.work_sizes(functions)))
     return [*GLUE_SOURCES, *kind.c_sources, "robot_model.c"]
