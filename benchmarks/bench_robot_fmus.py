@@ -1,6 +1,6 @@
 """Native robot plant FMUs (issue 17) next to today's native FiveBarPlant, in one run.
 
-Run: .venv/bin/python benchmarks/bench_robot_fmus.py [--steps N]
+Run: .venv/bin/python benchmarks/bench_robot_fmus.py [--steps N] [--rounds R]
 Per robot: the native `<Model>Plant` step with all outputs (fmi2SetReal of the held inputs,
 fmi2DoStep of 1 ms, fmi2GetReal of every output), timed in a C loop over the FMU's binary
 (no Python in it) and per call through fmpy/ctypes, side by side with today's native
@@ -35,8 +35,9 @@ HELD = {"fivebar.xml": (0.01, -0.02), "threerrr.xml": (0.002, -0.004, 0.006),
         "fivebar_vertical.xml": (-0.98, 0.80)}
 
 # fmi2SetReal (held inputs), fmi2DoStep, fmi2GetReal (all outputs) in a loop; the best mean of
-# 5 repetitions, each from a fresh initialisation. CPU time of the process, not wall time: on a
-# shared machine the wall clock also counts the time the loop waits for a core.
+# 15 repetitions, each from a fresh initialisation (the best: other processes' load only adds,
+# and on the shared machine 5 left the figures spread by 1.5x). CPU time of the process, not
+# wall time: on a shared machine the wall clock also counts the time the loop waits for a core.
 # usage: BINARY GUID URI STEPS H N_IN VR_IN... U... VR_OUT...
 _HARNESS = r"""
 #define _POSIX_C_SOURCE 199309L
@@ -69,7 +70,7 @@ int main(int argc, char **argv) {
     fmi2Component c = Instantiate("timer", fmi2CoSimulation, argv[2], argv[3], &cb, fmi2False,
                                   fmi2False);
     if (!c) return 5;
-    for (int repeat = 0; repeat < 5; repeat++) {
+    for (int repeat = 0; repeat < 15; repeat++) {
         Reset(c);
         SetupExperiment(c, fmi2False, 0.0, 0.0, fmi2False, 0.0);
         EnterInitializationMode(c);
@@ -162,19 +163,16 @@ def python_robot_build():
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--steps", type=int, default=2000, help="steps per timed run (1 ms each)")
+    ap.add_argument("--rounds", type=int, default=5,
+                    help="rounds of the C loops, each plant once per round, interleaved")
     args = ap.parse_args()
     work = Path(tempfile.mkdtemp(prefix="bench_robot_fmus_"))
     exe = harness(work)
     t0 = time.perf_counter()
     today = native_build.build_native_fmu(python_build.PLANT, work / "today")
     today_build = time.perf_counter() - t0
-    today_c = per_step_c(exe, today, HELD["fivebar.xml"], args.steps)
-    today_py = per_step_fmpy(today, HELD["fivebar.xml"], args.steps)
-    print(f"today's native FiveBarPlant: {today_c:.2f} us/step from C, {today_py:.2f} us/step "
-          f"through fmpy (built in {today_build:.1f} s)")
     py_build = python_robot_build()
-    print(f"{'robot':<22} {'C loop [us]':>11} {'fmpy [us]':>10} {'vs today (C)':>13} "
-          f"{'vs today (fmpy)':>16} {'native build [s]':>17} {'pythonfmu build [s]':>20}")
+    plants = {"today": (today, HELD["fivebar.xml"], today_build, math.nan, "")}
     for name, u in HELD.items():
         model = load_model(ROBOTS / name)
         t0 = time.perf_counter()
@@ -185,11 +183,24 @@ def main() -> int:
             t0 = time.perf_counter()
             py_build(ROBOTS / name, "plant", work / "python")
             py_time = time.perf_counter() - t0
-        c_us = per_step_c(exe, fmu, u, args.steps)
-        py_us = per_step_fmpy(fmu, u, args.steps)
-        label = f"{name} ({interface.model_identifier(model, 'plant')})"
-        print(f"{label:<22} {c_us:>11.2f} {py_us:>10.2f} {c_us / today_c:>12.2f}x "
-              f"{py_us / today_py:>15.2f}x {native_time:>17.1f} {py_time:>20.1f}")
+        plants[name] = (fmu, u, native_time, py_time, interface.model_identifier(model, "plant"))
+    # the C loops interleaved, the best per plant: a load that comes and goes on the shared
+    # machine then falls on every plant alike instead of on whichever ran at the time
+    c_us = dict.fromkeys(plants, math.inf)
+    for _ in range(args.rounds):
+        for key, (fmu, u, *_rest) in plants.items():
+            c_us[key] = min(c_us[key], per_step_c(exe, fmu, u, args.steps))
+    py_us = {key: per_step_fmpy(fmu, u, args.steps) for key, (fmu, u, *_rest) in plants.items()}
+    print(f"today's native FiveBarPlant: {c_us['today']:.2f} us/step from C, "
+          f"{py_us['today']:.2f} us/step through fmpy (built in {today_build:.1f} s)")
+    print(f"{'robot':<22} {'C loop [us]':>11} {'fmpy [us]':>10} {'vs today (C)':>13} "
+          f"{'vs today (fmpy)':>16} {'native build [s]':>17} {'pythonfmu build [s]':>20}")
+    for name in HELD:
+        _, _, native_time, py_time, identifier = plants[name]
+        label = f"{name} ({identifier})"
+        print(f"{label:<22} {c_us[name]:>11.2f} {py_us[name]:>10.2f} "
+              f"{c_us[name] / c_us['today']:>12.2f}x {py_us[name] / py_us['today']:>15.2f}x "
+              f"{native_time:>17.1f} {py_time:>20.1f}")
     return 0
 
 

@@ -81,7 +81,7 @@ def test_the_native_plant_is_fmpy_valid_with_the_interface_variables(fmus, name)
 def test_the_native_plant_follows_planar_dae_and_holds_the_closure(fmus, name) -> None:
     """2 s of held inputs at 1 ms: every joint to 1e-10 rad of PlanarDAE, and the closure
     residual <= 1e-12 m at every communication point; at the end every output agrees
-    (the constraint forces: the C's KKT solve against the Python's reduced solution)."""
+    (the constraint forces: both from the reduced solution)."""
     model = load_model(ROBOTS / name)
     qs, worst, inst = _run(fmus[name], model, HELD[name])
     theirs: dict[str, float] = {}
