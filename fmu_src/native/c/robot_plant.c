@@ -402,10 +402,18 @@ static RbStatus newton(const RobotDae *d, const double *q_a, const double *guess
     return RB_ASSEMBLY;
 }
 
-/* _evaluate: the reduced terms at the actuated state y through the closure, in the mode */
-static RbStatus evaluate(const RobotDae *d, const double *y, const double *guess, Terms *t,
-                         double q[RB_NQ], char *why) {
-    RbStatus s = newton(d, y, guess, q, NULL, why);
+/* _evaluate: the reduced terms at the actuated state y through the closure, in the mode.
+ * on_closure: guess is Newton's converged solution at y already, where Newton would stop at
+ * once with q = (y, guess) after one closure evaluation: that evaluation is skipped */
+static RbStatus evaluate(const RobotDae *d, const double *y, const double *guess, int on_closure,
+                         Terms *t, double q[RB_NQ], char *why) {
+    RbStatus s = RB_OK;
+    if (on_closure) {
+        for (int i = 0; i < RB_NA; i++) q[RB_ACTUATED[i]] = y[i];
+        for (int i = 0; i < RB_NC; i++) q[RB_PASSIVE[i]] = guess[i];
+    } else {
+        s = newton(d, y, guess, q, NULL, why);
+    }
     if (s == RB_OK) s = reduced(d, q, y + RB_NA, t, why);
     if (s != RB_OK) return s;
     if (t->det * d->sign <= 0.0) {
@@ -463,7 +471,7 @@ static RbStatus rhs(const RobotDae *d, const double *y, const double *u, const d
     const Terms *t = known; /* the terms at (y, guess) when already evaluated and checked */
     double q[RB_NQ], mt[RB_NA * RB_NA], b[RB_NA], acc[RB_NA];
     if (!t) {
-        RbStatus s = evaluate(d, y, guess, &fresh, q, why);
+        RbStatus s = evaluate(d, y, guess, 0, &fresh, q, why);
         if (s == RB_OK) s = check(d, &fresh, time, why);
         if (s != RB_OK) return s;
         t = &fresh;
@@ -711,7 +719,8 @@ static RbStatus communication_point(const RobotDae *d, const double *y, const do
                                     double out[RB_N_OUTPUTS], Terms *terms, char *why) {
     Terms t;
     double q[RB_NQ];
-    RbStatus s = evaluate(d, y, guess, &t, q, why);
+    /* both callers pass Newton's solution at y (the accepted step's, the start's) */
+    RbStatus s = evaluate(d, y, guess, 1, &t, q, why);
     if (s == RB_OK) s = check(d, &t, time, why);
     if (s == RB_OK) s = outputs_at(d, q, &t, held, out, why);
     if (s == RB_OK) *terms = t;
