@@ -2,12 +2,13 @@
  * Kutta-Merson 4(3) (see robot_plant.h).
  *
  * A mirror of fmu_src/robot/simulation.py (PlanarDAE) and reduction.py (newton_closure, the
- * measures), step for step: the same damped Newton from the previous passive solution with
- * the same convergence rule, the same internal steps and step control, the same assembly
+ * measures), step for step: the same damped Newton from the same guesses (the previous
+ * passive solution moved along its rates to each stage) with the same convergence rule, the same internal steps and step control, the same assembly
  * check (sign of det Phi_p), the same singularity checks and messages. The model's terms are
  * the CasADi-generated functions of fmu_src/robot/codegen.py (robot_model.c), which take the
- * parameters at run time; the linear algebra here is smalllinalg.solve's elimination and a
- * one-sided Jacobi SVD for the few-by-few matrices of the measures.
+ * parameters at run time; the linear algebra here is smalllinalg.solve's elimination and,
+ * for the measures, the Gram matrix's eigenvalues with det (a one-sided Jacobi SVD where that
+ * is not accurate): not numpy's SVD, equal to it to round-off.
  *
  * Compiled with -DROBOT_PLANT_DAE_ONLY it is the DAE alone (no FMI callbacks), for a C host.
  */
@@ -252,7 +253,8 @@ static int symmetric_eigenvalues_(int n, double *g, double *lam) {
  * error is then below n eps / lam_2 besides, so it is used only where the second smallest
  * singular value is clear of zero (lam_2 >= 1e-4, i.e. a relative error below ~1e-10);
  * otherwise (two singular values near zero, or no convergence) it returns -1 and the
- * caller runs the one-sided Jacobi. Costs about a third of the one-sided Jacobi on 9 x 9. */
+ * caller runs the one-sided Jacobi (which needed about 5.5 sweeps on the 3-RRR's 9 x 9; this
+ * took its step from 9.3 to 8.0 us). */
 static double gram_sigma_min_(const double *a, int n, const double *inv) {
     double ad[RB_NK * RB_NK], g[RB_NK * RB_NK], lam[RB_NK];
     for (int i = 0; i < n; i++)
