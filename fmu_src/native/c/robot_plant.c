@@ -3,10 +3,11 @@
  *
  * A mirror of fmu_src/robot/simulation.py (PlanarDAE) and reduction.py (newton_closure, the
  * measures), step for step: the same damped Newton from the same guesses (the previous
- * passive solution moved along its rates to each stage) with the same convergence rule, the same internal steps and step control, the same assembly
- * check (sign of det Phi_p), the same singularity checks and messages. The model's terms are
- * the CasADi-generated functions of fmu_src/robot/codegen.py (robot_model.c), which take the
- * parameters at run time; the linear algebra here is smalllinalg.solve's elimination and,
+ * passive solution moved along its rates to each stage) with the same convergence rule, the
+ * same internal steps and step control, the same assembly check (sign of det Phi_p), the
+ * same singularity checks and messages. The model's terms are the CasADi-generated
+ * functions of fmu_src/robot/codegen.py (robot_model.c), which take the parameters at run
+ * time; the linear algebra here is smalllinalg.solve's elimination and,
  * for the measures, the Gram matrix's eigenvalues with det (a one-sided Jacobi SVD where that
  * is not accurate): not numpy's SVD, equal to it to round-off.
  *
