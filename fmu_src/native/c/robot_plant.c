@@ -429,7 +429,7 @@ static RbStatus evaluate(const RobotDae *d, const double *y, const double *guess
 }
 
 /* _check: refuse a state whose parallel measure is below the threshold; |det| of the
- * column-equilibrated Phi_p bounds the measure from below, so the SVD runs only when that
+ * column-equilibrated Phi_p bounds the measure from below, so the measure runs only when that
  * bound fails */
 static RbStatus check(const RobotDae *d, const Terms *t, double time, char *why) {
     const int m = RB_NC;
