@@ -81,7 +81,7 @@ def test_the_native_plant_is_fmpy_valid_with_the_interface_variables(fmus, name)
 def test_the_native_plant_follows_planar_dae_and_holds_the_closure(fmus, name) -> None:
     """2 s of held inputs at 1 ms: every joint to 1e-10 rad of PlanarDAE, and the closure
     residual <= 1e-12 m at every communication point; at the end every output agrees
-    (the constraint forces: the C's KKT solve against the Python's reduced solution)."""
+    (the constraint forces: both from the reduced solution)."""
     model = load_model(ROBOTS / name)
     qs, worst, inst = _run(fmus[name], model, HELD[name])
     theirs: dict[str, float] = {}
@@ -225,3 +225,89 @@ def test_a_refused_step_leaves_the_state_at_its_start(tmp_path) -> None:
     assert k_c > 100 and abs(k_c - k_py) <= 1
     for text in (text_c, text_py):
         assert "reached a parallel singularity (Phi_p singular)" in text
+
+
+def _native_measure(tmp_path):
+    """The C measures (rb_equilibrated_sigma_min, rb_jacobi_sigma_min) through ctypes."""
+    import ctypes
+
+    from fmu_src.native.robot_build import build_dae_library
+
+    lib = ctypes.CDLL(str(build_dae_library(load_model(ROBOTS / "threerrr.xml"), tmp_path)))
+    dbl = ctypes.POINTER(ctypes.c_double)
+    fns = []
+    for f in (lib.rb_equilibrated_sigma_min, lib.rb_jacobi_sigma_min):
+        f.argtypes, f.restype = [dbl, ctypes.c_int, ctypes.c_int], ctypes.c_double
+        fns.append(f)
+
+    def call(f, a):
+        a = np.ascontiguousarray(a, dtype=float)
+        return f(a.ctypes.data_as(dbl), a.shape[0], a.shape[1])
+
+    return [lambda a, f=f: call(f, a) for f in fns]
+
+
+def test_the_native_measure_matches_numpys_svd_to_round_off(tmp_path) -> None:
+    """The plant's square measures come from the Gram matrix's eigenvalues and det (not an
+    SVD): equal to numpy's SVD of the column-equilibrated matrix (the Python reference) to an
+    absolute 1e-14 on random, near-singular (sigma_min down to 1e-12), exactly singular and
+    doubly near-singular matrices of every size the robots use, and on tall ones (the
+    one-sided Jacobi) -- i.e. a relative 1e-11 at the threshold 1e-3."""
+    from fmu_src.robot.reduction import equilibrated_smallest_singular_value as reference
+
+    gram, jacobi = _native_measure(tmp_path)
+    rng = np.random.default_rng(17)
+    for n in range(1, 10):
+        for trial in range(120):
+            a = rng.standard_normal((n, n)) * rng.uniform(0.01, 100.0, n)  # unequal columns
+            u, s, vt = np.linalg.svd(a)
+            if trial % 4 == 1:
+                s[-1] = 10.0 ** rng.uniform(-12, -1)
+                a = (u * s) @ vt
+            elif trial % 4 == 2 and n > 1:
+                a[:, -1] = 2.0 * a[:, 0]  # exactly singular
+            elif trial % 4 == 3 and n > 2:
+                s[-2:] = (1e-3, 1e-7)  # two small: the Jacobi fallback
+                a = (u * s) @ vt
+            expected = reference(a)
+            for f in (gram, jacobi):
+                assert abs(f(a) - expected) <= 1e-14, (n, trial, f(a), expected)
+            tall = np.vstack([a, rng.standard_normal((2, n))])
+            assert abs(gram(tall) - reference(tall)) <= 1e-14
+    assert gram(np.zeros((3, 3))) == 0.0 and gram(np.eye(3)) == 1.0
+
+
+@pytest.mark.parametrize("name", ("fivebar.xml", "threerrr.xml"))
+def test_the_stages_newton_guess_is_second_order_in_the_step(name) -> None:
+    """Each Kutta-Merson stage's Newton starts from guess + c h q_p' (PlanarDAE, mirrored by
+    robot_plant.c): the guess at t + h misses the solution there by O(h^2), so halving h
+    quarters the miss (from the plain guess it would only halve)."""
+    from fmu_src.robot.reduction import newton_closure
+
+    model = load_model(ROBOTS / name)
+    dae = PlanarDAE(model)
+    dae.initialise()
+    for _ in range(50):  # get moving: the passive rates are not zero
+        dae.step(list(HELD[name]), 1e-3)
+    y, guess, na = dae._y, dae._passive, len(model.actuated)
+    misses = []
+    for h in (4e-3, 2e-3, 1e-3):
+        y_new, _, predicted = dae._merson_step(y, h, list(HELD[name]), dae.time, guess)
+        q = newton_closure(model, y_new[:na], predicted)[0]
+        misses.append(max(abs(q[k] - p) for k, p in zip(model.passive, predicted, strict=True)))
+    ratios = [misses[i] / misses[i + 1] for i in range(len(misses) - 1)]
+    assert all(3.0 < r < 5.0 for r in ratios), (misses, ratios)
+
+
+def test_the_plants_generated_model_reads_its_inputs_without_null_tests(tmp_path) -> None:
+    """robot_plant.c passes every input, so the plant's robot_model.c reads them directly
+    (CasADi's `arg[i]? arg[i][k] : 0` would keep sin and cos of an angle in two calls); the
+    controller's, whose caller leaves unused inputs null, keeps CasADi's reads."""
+    from fmu_src.native.robot_build import KINDS, stage_sources
+
+    model = load_model(ROBOTS / "threerrr.xml")
+    stage_sources(model, KINDS["plant"], tmp_path / "plant")
+    stage_sources(model, KINDS["controller"], tmp_path / "controller")
+    plant = (tmp_path / "plant" / "robot_model.c").read_text()
+    assert "? arg[" not in plant and "arg[0][0]" in plant
+    assert "? arg[" in (tmp_path / "controller" / "robot_model.c").read_text()

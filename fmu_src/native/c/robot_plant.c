@@ -2,12 +2,14 @@
  * Kutta-Merson 4(3) (see robot_plant.h).
  *
  * A mirror of fmu_src/robot/simulation.py (PlanarDAE) and reduction.py (newton_closure, the
- * measures), step for step: the same damped Newton from the previous passive solution with
- * the same convergence rule, the same internal steps and step control, the same assembly
- * check (sign of det Phi_p), the same singularity checks and messages. The model's terms are
- * the CasADi-generated functions of fmu_src/robot/codegen.py (robot_model.c), which take the
- * parameters at run time; the linear algebra here is smalllinalg.solve's elimination and a
- * one-sided Jacobi SVD for the few-by-few matrices of the measures.
+ * measures), step for step: the same damped Newton from the same guesses (the previous
+ * passive solution moved along its rates to each stage) with the same convergence rule, the
+ * same internal steps and step control, the same assembly check (sign of det Phi_p), the
+ * same singularity checks and messages. The model's terms are the CasADi-generated
+ * functions of fmu_src/robot/codegen.py (robot_model.c), which take the parameters at run
+ * time; the linear algebra here is smalllinalg.solve's elimination and,
+ * for the measures, the Gram matrix's eigenvalues with det (a one-sided Jacobi SVD where that
+ * is not accurate): not numpy's SVD, equal to it to round-off.
  *
  * Compiled with -DROBOT_PLANT_DAE_ONLY it is the DAE alone (no FMI callbacks), for a C host.
  */
@@ -29,7 +31,7 @@
 #define TIME_RESOLUTION 1e-12
 #define NEWTON_TOLERANCE 1e-14 /* closure residual, relative to the model's length scale */
 #define NEWTON_MAX_ITERATIONS 50
-#define RB_NK (RB_NQ + RB_NC) /* the KKT system's size */
+#define RB_NK (RB_NQ + RB_NC) /* the largest matrix side (the serial measure's rows) */
 
 /* the generated model (robot_model.c; column-major dense outputs) */
 typedef long long int casadi_int_t;
@@ -43,7 +45,8 @@ static inline double py_max_(double a, double b) { return b > a ? b : a; }
 /* ------------------------------------------------------------------ linear algebra */
 /* smalllinalg.solve: A X = B (A n x n, B n x k, both row-major) by Gaussian elimination with
  * partial pivoting, operation for operation; returns det A (0.0: singular, X untouched) */
-static double solve(int n, const double *a, const double *b, int k, double *x) {
+static inline __attribute__((always_inline)) double solve(int n, const double *a,
+                                                           const double *b, int k, double *x) {
     double m[RB_NK * (RB_NK + RB_NK)];
     int width = n + k;
     for (int r = 0; r < n; r++) {
@@ -86,38 +89,51 @@ static double solve(int n, const double *a, const double *b, int k, double *x) {
     return det;
 }
 
+/* sum of x[r] y[r], r < n, with two partial sums: a dot product's additions are a chain of
+ * dependent latencies, two chains halve it (the order differs from a plain loop only in
+ * round-off, which the one-sided Jacobi's accuracy does not depend on) */
+static inline double dot_(const double *x, const double *y, int n) {
+    double s0 = 0.0, s1 = 0.0;
+    int r = 0;
+    for (; r + 1 < n; r += 2) {
+        s0 += x[r] * y[r];
+        s1 += x[r + 1] * y[r + 1];
+    }
+    if (r < n) s0 += x[r] * y[r];
+    return s0 + s1;
+}
+
 /* sigma_min of a (rows x cols, row-major) with unit columns: one-sided Jacobi on the taller
- * orientation (columns rotated until orthogonal; the singular values are their norms) */
-double rb_equilibrated_sigma_min(const double *a, int rows, int cols) {
+ * orientation (columns rotated until orthogonal; the singular values are their norms).
+ * Always inlined: its callers pass the robot's sizes as constants, so that the compiler can
+ * unroll the short loops over a column. */
+static inline __attribute__((always_inline)) double sigma_min_(const double *a, int rows,
+                                                                int cols) {
     if (rows == 0 || cols == 0) return 1.0;
     enum { CAP = RB_NK + 3 };
-    double b[CAP * CAP], norm[CAP];
+    double b[CAP * CAP], inv[CAP];
     for (int j = 0; j < cols; j++) {
         double s = 0.0;
         for (int i = 0; i < rows; i++) s += a[i * cols + j] * a[i * cols + j];
-        norm[j] = sqrt(s);
-        if (norm[j] == 0.0) return 0.0;
+        if (s == 0.0) return 0.0;
+        inv[j] = 1.0 / sqrt(s);
     }
     int tall = rows >= cols, p = tall ? rows : cols, k = tall ? cols : rows;
     for (int i = 0; i < rows; i++) /* b: p x k, column c at b[c * p ...] */
         for (int j = 0; j < cols; j++) {
-            double v = a[i * cols + j] / norm[j];
+            double v = a[i * cols + j] * inv[j];
             if (tall) b[j * p + i] = v; else b[i * p + j] = v;
         }
     /* the columns' squared norms are carried through the rotations (a rotation that zeroes
      * gamma moves t gamma from one to the other), so each pair costs one dot product */
     double sq[CAP];
-    for (int j = 0; j < k; j++) {
-        double s = 0.0;
-        for (int r = 0; r < p; r++) s += b[j * p + r] * b[j * p + r];
-        sq[j] = s;
-    }
+    for (int j = 0; j < k; j++) sq[j] = dot_(b + j * p, b + j * p, p);
     for (int sweep = 0; sweep < 60; sweep++) {
         int rotated = 0;
         for (int i = 0; i < k - 1; i++) {
             for (int j = i + 1; j < k; j++) {
-                double *u = b + i * p, *v = b + j * p, alpha = sq[i], beta = sq[j], gamma = 0.0;
-                for (int r = 0; r < p; r++) gamma += u[r] * v[r];
+                double *u = b + i * p, *v = b + j * p, alpha = sq[i], beta = sq[j];
+                double gamma = dot_(u, v, p);
                 if (gamma * gamma <= 1e-30 * (alpha * beta)) continue; /* orthogonal */
                 rotated = 1;
                 double zeta = (beta - alpha) / (2.0 * gamma);
@@ -135,12 +151,165 @@ double rb_equilibrated_sigma_min(const double *a, int rows, int cols) {
         if (!rotated) break;
     }
     double smallest = INFINITY;
-    for (int j = 0; j < k; j++) {
-        double s = 0.0;
-        for (int r = 0; r < p; r++) s += b[j * p + r] * b[j * p + r];
-        smallest = py_min_(smallest, sqrt(s));
+    for (int j = 0; j < k; j++) smallest = py_min_(smallest, dot_(b + j * p, b + j * p, p));
+    return sqrt(smallest);
+}
+
+/* The eigenvalues of the symmetric n x n matrix g (row-major, overwritten) into lam:
+ * Householder reduction to tridiagonal form, then the implicit QL iteration (eigenvalues
+ * only; EISPACK's tred1/tql1). Each eigenvalue has an absolute error of a few n eps ||g||.
+ * Returns 0 if the QL iteration did not converge (not seen; the caller falls back). */
+static int symmetric_eigenvalues_(int n, double *g, double *lam) {
+    double e[RB_NK + 3];
+    for (int i = n - 1; i > 0; i--) {
+        int l = i - 1;
+        double h = 0.0;
+        if (l > 0) {
+            double scale = 0.0;
+            for (int k = 0; k <= l; k++) scale += fabs(g[i * n + k]);
+            if (scale == 0.0) {
+                e[i] = g[i * n + l];
+            } else {
+                double to_unit = 1.0 / scale;
+                for (int k = 0; k <= l; k++) {
+                    g[i * n + k] *= to_unit;
+                    h += g[i * n + k] * g[i * n + k];
+                }
+                double f = g[i * n + l], gg = f >= 0.0 ? -sqrt(h) : sqrt(h);
+                e[i] = scale * gg;
+                h -= f * gg;
+                g[i * n + l] = f - gg;
+                f = 0.0;
+                double inv_h = 1.0 / h;
+                for (int j = 0; j <= l; j++) {
+                    double acc = 0.0;
+                    for (int k = 0; k <= j; k++) acc += g[j * n + k] * g[i * n + k];
+                    for (int k = j + 1; k <= l; k++) acc += g[k * n + j] * g[i * n + k];
+                    e[j] = acc * inv_h;
+                    f += e[j] * g[i * n + j];
+                }
+                double hh = f / (h + h);
+                for (int j = 0; j <= l; j++) {
+                    double fj = g[i * n + j], gj = e[j] - hh * fj;
+                    e[j] = gj;
+                    for (int k = 0; k <= j; k++) g[j * n + k] -= fj * e[k] + gj * g[i * n + k];
+                }
+            }
+        } else {
+            e[i] = g[i * n + l];
+        }
+        (void)h;
     }
-    return smallest;
+    for (int i = 0; i < n; i++) lam[i] = g[i * n + i];
+    for (int i = 1; i < n; i++) e[i - 1] = e[i];
+    e[n - 1] = 0.0;
+    for (int l = 0; l < n; l++) {
+        int iterations = 0, m;
+        do {
+            for (m = l; m < n - 1; m++) {
+                double dd = fabs(lam[m]) + fabs(lam[m + 1]);
+                if (fabs(e[m]) <= 0x1p-52 * dd) break; /* below round-off of the diagonal */
+            }
+            if (m != l) {
+                if (iterations++ == 60) return 0;
+                double gg = (lam[l + 1] - lam[l]) / (2.0 * e[l]);
+                double r = sqrt(gg * gg + 1.0);
+                gg = lam[m] - lam[l] + e[l] / (gg + (gg >= 0.0 ? r : -r));
+                double s = 1.0, c = 1.0, p = 0.0;
+                int i;
+                for (i = m - 1; i >= l; i--) {
+                    double f = s * e[i], b = c * e[i];
+                    r = sqrt(f * f + gg * gg);
+                    e[i + 1] = r;
+                    if (r == 0.0) {
+                        lam[i + 1] -= p;
+                        e[m] = 0.0;
+                        break;
+                    }
+                    double inv = 1.0 / r;
+                    s = f * inv;
+                    c = gg * inv;
+                    gg = lam[i + 1] - p;
+                    r = (lam[i] - gg) * s + 2.0 * c * b;
+                    p = s * r;
+                    lam[i + 1] = gg + p;
+                    gg = c * r - b;
+                }
+                if (r == 0.0 && i >= l) continue;
+                lam[l] -= p;
+                e[l] = gg;
+                e[m] = 0.0;
+            }
+        } while (m != l);
+    }
+    return 1;
+}
+
+/* sigma_min of a square n x n a (row-major) with unit columns, from the Gram matrix
+ * G = (A D)^T (A D) (unit diagonal): its eigenvalues lam_1 <= ... <= lam_n are the squared
+ * singular values, each to an absolute error of a few n eps. sqrt(lam_1) alone would lose
+ * half the digits near zero, so sigma_min comes from |det(A D)| = prod sigma_i instead:
+ * sigma_min = |det(A D)| / sqrt(lam_2 ... lam_n), with det(A D) from the elimination
+ * (backward stable: an absolute error of a few n eps, as an SVD's). The quotient's relative
+ * error is then below n eps / lam_2 besides, so it is used only where the second smallest
+ * singular value is clear of zero (lam_2 >= 1e-4, i.e. a relative error below ~1e-10);
+ * otherwise (two singular values near zero, or no convergence) it returns -1 and the
+ * caller runs the one-sided Jacobi (which needed about 5.5 sweeps on the 3-RRR's 9 x 9; this
+ * took its step from 9.3 to 8.0 us). */
+static double gram_sigma_min_(const double *a, int n, const double *inv) {
+    double ad[RB_NK * RB_NK], g[RB_NK * RB_NK], lam[RB_NK];
+    for (int i = 0; i < n; i++)
+        for (int j = 0; j < n; j++) ad[i * n + j] = a[i * n + j] * inv[j];
+    for (int i = 0; i < n; i++) {
+        g[i * n + i] = 1.0;
+        for (int j = 0; j < i; j++) {
+            double s = 0.0;
+            for (int r = 0; r < n; r++) s += ad[r * n + i] * ad[r * n + j];
+            g[i * n + j] = g[j * n + i] = s;
+        }
+    }
+    if (!symmetric_eigenvalues_(n, g, lam)) return -1.0;
+    int low = 0;
+    for (int i = 1; i < n; i++)
+        if (lam[i] < lam[low]) low = i;
+    double rest = 1.0, second = INFINITY;
+    for (int i = 0; i < n; i++)
+        if (i != low) {
+            rest *= lam[i];
+            second = py_min_(second, lam[i]);
+        }
+    if (!(second >= 1e-4)) return -1.0;
+    double det = solve(n, ad, NULL, 0, NULL);
+    return fabs(det) / sqrt(rest);
+}
+
+/* the measure: sigma_min of a (rows x cols) with unit columns (equilibrated_smallest_
+ * singular_value): the Gram route for a square a, the one-sided Jacobi otherwise */
+static inline double measure_(const double *a, int rows, int cols) {
+    if (rows == 0 || cols == 0) return 1.0;
+    if (rows != cols) return sigma_min_(a, rows, cols);
+    double inv[RB_NK];
+    for (int j = 0; j < cols; j++) {
+        double s = 0.0;
+        for (int i = 0; i < rows; i++) s += a[i * cols + j] * a[i * cols + j];
+        if (s == 0.0) return 0.0;
+        inv[j] = 1.0 / sqrt(s);
+    }
+    if (cols == 1) return 1.0;
+    if (cols == 2) { /* G = [[1, c], [c, 1]]: sigma_max = sqrt(1 + |c|), sigma_min = |det| / it */
+        double u0 = a[0] * inv[0], u1 = a[2] * inv[0], v0 = a[1] * inv[1], v1 = a[3] * inv[1];
+        return fabs(u0 * v1 - v0 * u1) / sqrt(1.0 + fabs(u0 * v0 + u1 * v1));
+    }
+    double sigma = gram_sigma_min_(a, cols, inv);
+    return sigma >= 0.0 ? sigma : sigma_min_(a, rows, cols);
+}
+
+double rb_equilibrated_sigma_min(const double *a, int rows, int cols) {
+    return measure_(a, rows, cols);
+}
+
+double rb_jacobi_sigma_min(const double *a, int rows, int cols) {
+    return sigma_min_(a, rows, cols);
 }
 
 /* ------------------------------------------------------------------ the model's terms */
@@ -152,10 +321,7 @@ static void closure(const RobotDae *d, const double q[RB_NQ], double phi[RB_NC_A
     rb_closure(arg, res, iw, w, 0);
 }
 
-typedef struct { /* reduced_terms' tuple; phi_p row-major, det from the elimination */
-    double mt[RB_NA * RB_NA], vt[RB_NA], gt[RB_NA], ft[RB_NA], qd[RB_NQ];
-    double phi_p[RB_NC_ALLOC * RB_NC_ALLOC], det;
-} Terms;
+typedef RbTerms Terms; /* reduced_terms' tuple (robot_plant.h) */
 
 static void append_list(char *text, size_t size, const double *v, int n) {
     size_t used = strlen(text);
@@ -239,10 +405,18 @@ static RbStatus newton(const RobotDae *d, const double *q_a, const double *guess
     return RB_ASSEMBLY;
 }
 
-/* _evaluate: the reduced terms at the actuated state y through the closure, in the mode */
-static RbStatus evaluate(const RobotDae *d, const double *y, const double *guess, Terms *t,
-                         double q[RB_NQ], char *why) {
-    RbStatus s = newton(d, y, guess, q, NULL, why);
+/* _evaluate: the reduced terms at the actuated state y through the closure, in the mode.
+ * on_closure: guess is Newton's converged solution at y already, where Newton would stop at
+ * once with q = (y, guess) after one closure evaluation: that evaluation is skipped */
+static RbStatus evaluate(const RobotDae *d, const double *y, const double *guess, int on_closure,
+                         Terms *t, double q[RB_NQ], char *why) {
+    RbStatus s = RB_OK;
+    if (on_closure) {
+        for (int i = 0; i < RB_NA; i++) q[RB_ACTUATED[i]] = y[i];
+        for (int i = 0; i < RB_NC; i++) q[RB_PASSIVE[i]] = guess[i];
+    } else {
+        s = newton(d, y, guess, q, NULL, why);
+    }
     if (s == RB_OK) s = reduced(d, q, y + RB_NA, t, why);
     if (s != RB_OK) return s;
     if (t->det * d->sign <= 0.0) {
@@ -255,7 +429,7 @@ static RbStatus evaluate(const RobotDae *d, const double *y, const double *guess
 }
 
 /* _check: refuse a state whose parallel measure is below the threshold; |det| of the
- * column-equilibrated Phi_p bounds the measure from below, so the SVD runs only when that
+ * column-equilibrated Phi_p bounds the measure from below, so the measure runs only when that
  * bound fails */
 static RbStatus check(const RobotDae *d, const Terms *t, double time, char *why) {
     const int m = RB_NC;
@@ -269,7 +443,7 @@ static RbStatus check(const RobotDae *d, const Terms *t, double time, char *why)
     if (norms > 0.0 && fabs(t->det) / norms >= d->singularity_threshold
                                                    * pow((double)m, 0.5 * (m - 1)))
         return RB_OK;
-    double measure = rb_equilibrated_sigma_min(t->phi_p, m, m);
+    double measure = measure_(t->phi_p, RB_NC, RB_NC);
     if (measure < d->singularity_threshold) {
         format_message(why, MESSAGE_CAPACITY, "at t = {g6} s robot {s} reached a parallel "
                        "singularity (Phi_p singular): measure {g3} < singularity_threshold = "
@@ -295,15 +469,20 @@ static RbStatus check_serial(const RobotDae *d, double measure, double time, cha
 
 /* _rhs: (q_a', q_a'') of the coordinate-partitioned ODE */
 static RbStatus rhs(const RobotDae *d, const double *y, const double *u, const double *guess,
-                    double time, double *out, char *why) {
-    Terms t;
+                    double time, const Terms *known, Terms *keep, double *out, char *why) {
+    Terms fresh;
+    const Terms *t = known; /* the terms at (y, guess) when already evaluated and checked */
     double q[RB_NQ], mt[RB_NA * RB_NA], b[RB_NA], acc[RB_NA];
-    RbStatus s = evaluate(d, y, guess, &t, q, why);
-    if (s == RB_OK) s = check(d, &t, time, why);
-    if (s != RB_OK) return s;
+    if (!t) {
+        RbStatus s = evaluate(d, y, guess, 0, &fresh, q, why);
+        if (s == RB_OK) s = check(d, &fresh, time, why);
+        if (s != RB_OK) return s;
+        t = &fresh;
+        if (keep) *keep = fresh;
+    }
     for (int i = 0; i < RB_NA; i++) {
-        b[i] = u[i] * RB_GEAR[i] - t.vt[i] - t.gt[i] - t.ft[i];
-        for (int j = 0; j < RB_NA; j++) mt[i * RB_NA + j] = t.mt[j * RB_NA + i];
+        b[i] = u[i] * RB_GEAR[i] - t->vt[i] - t->gt[i] - t->ft[i];
+        for (int j = 0; j < RB_NA; j++) mt[i * RB_NA + j] = t->mt[j * RB_NA + i];
     }
     if (solve(RB_NA, mt, b, 1, acc) == 0.0) {
         format_message(why, MESSAGE_CAPACITY, "robot {s}: the reduced mass matrix is singular "
@@ -321,20 +500,30 @@ static RbStatus rhs(const RobotDae *d, const double *y, const double *u, const d
 
 /* _merson_step: one Kutta-Merson 4(3) step, y_new and the error relative to 1 + |y| */
 static RbStatus merson_step(const RobotDae *d, const double *y, double h, const double *u,
-                            double t, const double *guess, double *y_new, double *err,
-                            char *why) {
-    double k1[NY], k2[NY], k3[NY], k4[NY], k5[NY], z[NY];
+                            double t, const double *guess, const Terms *first,
+                            double *y_new, double *err, double *predicted, char *why) {
+    double k1[NY], k2[NY], k3[NY], k4[NY], k5[NY], z[NY], g[RB_NC_ALLOC];
+    Terms start;
     RbStatus s;
-    if ((s = rhs(d, y, u, guess, t, k1, why)) != RB_OK) return s;
+    if ((s = rhs(d, y, u, guess, t, first, &start, k1, why)) != RB_OK) return s;
+    const double *qd = first ? first->qd : start.qd;
+    /* each stage's Newton starts from the passive coordinates predicted along their rates at
+     * the step's start, guess + c h q_p' (as PlanarDAE._merson_step) */
+#define PREDICT(c) for (int i = 0; i < RB_NC; i++) g[i] = guess[i] + ((c) * h) * qd[RB_PASSIVE[i]]
     for (int i = 0; i < NY; i++) z[i] = y[i] + (h / 3.0) * k1[i];
-    if ((s = rhs(d, z, u, guess, t + h / 3.0, k2, why)) != RB_OK) return s;
+    PREDICT(1.0 / 3.0);
+    if ((s = rhs(d, z, u, g, t + h / 3.0, NULL, NULL, k2, why)) != RB_OK) return s;
     for (int i = 0; i < NY; i++) z[i] = y[i] + (h / 6.0) * (k1[i] + k2[i]);
-    if ((s = rhs(d, z, u, guess, t + h / 3.0, k3, why)) != RB_OK) return s;
+    if ((s = rhs(d, z, u, g, t + h / 3.0, NULL, NULL, k3, why)) != RB_OK) return s;
     for (int i = 0; i < NY; i++) z[i] = y[i] + (h / 8.0) * (k1[i] + 3.0 * k3[i]);
-    if ((s = rhs(d, z, u, guess, t + 0.5 * h, k4, why)) != RB_OK) return s;
+    PREDICT(0.5);
+    if ((s = rhs(d, z, u, g, t + 0.5 * h, NULL, NULL, k4, why)) != RB_OK) return s;
     for (int i = 0; i < NY; i++)
         z[i] = y[i] + h * (0.5 * k1[i] - 1.5 * k3[i] + 2.0 * k4[i]);
-    if ((s = rhs(d, z, u, guess, t + h, k5, why)) != RB_OK) return s;
+    PREDICT(1.0);
+    if ((s = rhs(d, z, u, g, t + h, NULL, NULL, k5, why)) != RB_OK) return s;
+#undef PREDICT
+    memcpy(predicted, g, sizeof g); /* at t + h: the accepted step's Newton starts there */
     double e = -INFINITY;
     for (int i = 0; i < NY; i++) {
         y_new[i] = y[i] + (h / 6.0) * (k1[i] + 4.0 * k4[i] + k5[i]);
@@ -348,7 +537,7 @@ static RbStatus merson_step(const RobotDae *d, const double *y, double h, const 
 
 static RbStatus communication_point(const RobotDae *d, const double *y, const double *guess,
                                     const double *held, double time,
-                                    double out[RB_N_OUTPUTS], char *why);
+                                    double out[RB_N_OUTPUTS], Terms *terms, char *why);
 
 RbStatus rb_step(RobotDae *d, const double u[RB_NA], double step_size, char *why) {
     for (int i = 0; i < RB_NA; i++) {
@@ -371,12 +560,15 @@ RbStatus rb_step(RobotDae *d, const double u[RB_NA], double step_size, char *why
         return RB_ERROR;
     }
     double t = d->time, h = d->h, tol = d->tolerance, t_end = t + step_size, err;
-    double y[NY], y_new[NY], guess[RB_NC_ALLOC], q[RB_NQ];
+    double y[NY], y_new[NY], guess[RB_NC_ALLOC], predicted[RB_NC_ALLOC], q[RB_NQ];
     memcpy(y, d->y, sizeof y);
     memcpy(guess, d->passive, sizeof guess);
     int steps = 0;
     long accepted = 0, rejected = 0;
     RbStatus stage_status = RB_OK; /* a trial stage failed: retried smaller first */
+    /* the first stage is at the communication point's (y, passive), whose terms its
+     * evaluation kept (evaluated and checked there: the same numbers again) */
+    const Terms *first = &d->first;
     char stage_error[MESSAGE_CAPACITY];
     while (t < t_end) {
         double remaining = t_end - t;
@@ -394,7 +586,8 @@ RbStatus rb_step(RobotDae *d, const double u[RB_NA], double step_size, char *why
                            "communication step", t, h_try, steps, tol);
             return RB_ERROR;
         }
-        RbStatus s = merson_step(d, y, h_try, u, t, guess, y_new, &err, stage_error);
+        RbStatus s = merson_step(d, y, h_try, u, t, guess, first, y_new, &err, predicted,
+                                 stage_error);
         if (s != RB_OK) {
             stage_status = s;
             h = 0.25 * h_try;
@@ -404,7 +597,8 @@ RbStatus rb_step(RobotDae *d, const double u[RB_NA], double step_size, char *why
         if (err <= tol) {
             t = last ? t_end : t + h_try;
             memcpy(y, y_new, sizeof y);
-            if ((s = newton(d, y, guess, q, NULL, why)) != RB_OK) return s;
+            first = NULL; /* the next stage 1 is at a new state */
+            if ((s = newton(d, y, predicted, q, NULL, why)) != RB_OK) return s;
             for (int i = 0; i < RB_NC; i++) guess[i] = q[RB_PASSIVE[i]];
             stage_status = RB_OK;
             accepted += 1;
@@ -418,9 +612,11 @@ RbStatus rb_step(RobotDae *d, const double u[RB_NA], double step_size, char *why
         }
     }
     double at[RB_N_OUTPUTS];
-    RbStatus s = communication_point(d, y, guess, u, t_end, at, why);
+    Terms terms;
+    RbStatus s = communication_point(d, y, guess, u, t_end, at, &terms, why);
     if (s != RB_OK) return s;
     memcpy(d->at, at, sizeof at);
+    d->first = terms;
     memcpy(d->y, y, sizeof y);
     memcpy(d->passive, guess, sizeof guess);
     memcpy(d->held, u, sizeof d->held);
@@ -442,7 +638,7 @@ static double serial_measure(const RobotDae *d, const double *phi_q_cm, const do
             double v = task_cm[j * 3 + i];
             a[(RB_NC + i) * RB_NQ + j] = i == 2 ? v * d->length_scale : v;
         }
-    return rb_equilibrated_sigma_min(a, R, RB_NQ);
+    return measure_(a, R, RB_NQ);
 }
 
 /* plant_outputs at a state on the closure (q, its reduced terms t), with the inputs held */
@@ -454,27 +650,42 @@ static RbStatus outputs_at(const RobotDae *d, const double q[RB_NQ], const Terms
     const double *arg[3] = {q, t->qd, d->param};
     double *res[8] = {mass, h, phi_q, gamma, phi, pose, task, &u_pot};
     rb_outputs_terms(arg, res, iw, w, 0);
-    /* [[M, -Phi_q^T], [Phi_q, 0]] [q''; lambda] = [B u - V - G - F q'; -gamma] */
-    double kkt[RB_NK * RB_NK], rhs_[RB_NK], sol[RB_NK];
-    memset(kkt, 0, sizeof kkt);
-    for (int i = 0; i < RB_NQ; i++) {
-        for (int j = 0; j < RB_NQ; j++) kkt[i * RB_NK + j] = mass[j * RB_NQ + i];
-        rhs_[i] = -h[i];
+    /* the constraint forces from the reduced solution, as plant_outputs does (not a KKT
+     * solve of size n + m): q_a'' from eq. 7, q'' = S q_a'' + c with S_p = -Phi_p^-1 Phi_a and
+     * c_p = -Phi_p^-1 gamma, then Phi_p^T lambda = (M q'' + V + G + F q')_p */
+    enum { W = RB_NA + 1 };
+    double mt[RB_NA * RB_NA], b[RB_NA], acc[RB_NA], qdd[RB_NQ];
+    for (int i = 0; i < RB_NA; i++) {
+        b[i] = held[i] * RB_GEAR[i] - t->vt[i] - t->gt[i] - t->ft[i];
+        for (int j = 0; j < RB_NA; j++) mt[i * RB_NA + j] = t->mt[j * RB_NA + i];
     }
-    for (int i = 0; i < RB_NA; i++) rhs_[RB_ACTUATED[i]] += RB_GEAR[i] * held[i];
-    for (int i = 0; i < RB_NC; i++) {
-        for (int j = 0; j < RB_NQ; j++) {
-            kkt[j * RB_NK + RB_NQ + i] = -phi_q[j * RB_NC + i];
-            kkt[(RB_NQ + i) * RB_NK + j] = phi_q[j * RB_NC + i];
-        }
-        rhs_[RB_NQ + i] = -gamma[i];
-    }
-    if (solve(RB_NK, kkt, rhs_, 1, sol) == 0.0) {
-        format_message(why, MESSAGE_CAPACITY, "robot {s}: the constrained system [[M, -Phi_q^T], "
-                       "[Phi_q, 0]] is singular: the constraint forces are not determined",
+    if (solve(RB_NA, mt, b, 1, acc) == 0.0) {
+        format_message(why, MESSAGE_CAPACITY, "robot {s}: the reduced mass matrix is singular",
                        RB_MODEL_NAME);
         return RB_SINGULAR;
     }
+    double ag[RB_NC_ALLOC * W], x[RB_NC_ALLOC * W], r_p[RB_NC_ALLOC], pt[RB_NC_ALLOC * RB_NC_ALLOC];
+    double sol[RB_NC_ALLOC];
+    for (int i = 0; i < RB_NC; i++) {
+        for (int j = 0; j < RB_NA; j++) ag[i * W + j] = phi_q[RB_ACTUATED[j] * RB_NC + i];
+        ag[i * W + RB_NA] = gamma[i];
+        for (int j = 0; j < RB_NC; j++) pt[i * RB_NC + j] = t->phi_p[j * RB_NC + i];
+    }
+    /* Phi_p is regular here (reduced() refused a zero det), so neither solve fails */
+    if (RB_NC) solve(RB_NC, t->phi_p, ag, W, x);
+    for (int i = 0; i < RB_NA; i++) qdd[RB_ACTUATED[i]] = acc[i];
+    for (int r = 0; r < RB_NC; r++) {
+        double v = -x[r * W + RB_NA];
+        for (int j = 0; j < RB_NA; j++) v -= x[r * W + j] * acc[j];
+        qdd[RB_PASSIVE[r]] = v;
+    }
+    for (int r = 0; r < RB_NC; r++) {
+        int k = RB_PASSIVE[r];
+        double v = 0.0;
+        for (int j = 0; j < RB_NQ; j++) v += mass[j * RB_NQ + k] * qdd[j];
+        r_p[r] = v + h[k];
+    }
+    if (RB_NC) solve(RB_NC, pt, r_p, 1, sol);
     int k = 0;
     for (int i = 0; i < RB_NQ; i++) out[k++] = q[i];
     for (int i = 0; i < RB_NQ; i++) out[k++] = t->qd[i];
@@ -487,7 +698,7 @@ static RbStatus outputs_at(const RobotDae *d, const double q[RB_NQ], const Terms
         for (int j = 0; j < RB_NQ; j++) v += phi_q[j * RB_NC + i] * t->qd[j];
         out[k++] = v;
     }
-    for (int i = 0; i < RB_NC; i++) out[k++] = sol[RB_NQ + i];
+    for (int i = 0; i < RB_NC; i++) out[k++] = sol[i];
     double kinetic = 0.0;
     for (int j = 0; j < RB_NQ; j++) {
         double mq = 0.0;
@@ -499,7 +710,7 @@ static RbStatus outputs_at(const RobotDae *d, const double q[RB_NQ], const Terms
     double pp[RB_NC_ALLOC * RB_NC_ALLOC];
     for (int i = 0; i < RB_NC; i++)
         for (int j = 0; j < RB_NC; j++) pp[i * RB_NC + j] = phi_q[RB_PASSIVE[j] * RB_NC + i];
-    out[k++] = rb_equilibrated_sigma_min(pp, RB_NC, RB_NC);
+    out[k++] = measure_(pp, RB_NC, RB_NC);
     out[k++] = serial_measure(d, phi_q, task);
     return RB_OK;
 }
@@ -508,12 +719,14 @@ static RbStatus outputs_at(const RobotDae *d, const double q[RB_NQ], const Terms
  * then a serial one (the dynamics stay defined there, so it is not checked at every stage) */
 static RbStatus communication_point(const RobotDae *d, const double *y, const double *guess,
                                     const double *held, double time,
-                                    double out[RB_N_OUTPUTS], char *why) {
+                                    double out[RB_N_OUTPUTS], Terms *terms, char *why) {
     Terms t;
     double q[RB_NQ];
-    RbStatus s = evaluate(d, y, guess, &t, q, why);
+    /* both callers pass Newton's solution at y (the accepted step's, the start's) */
+    RbStatus s = evaluate(d, y, guess, 1, &t, q, why);
     if (s == RB_OK) s = check(d, &t, time, why);
     if (s == RB_OK) s = outputs_at(d, q, &t, held, out, why);
+    if (s == RB_OK) *terms = t;
     if (s == RB_OK) s = check_serial(d, out[RB_N_OUTPUTS - 1], time, why);
     return s;
 }
@@ -585,7 +798,7 @@ RbStatus rb_initialise(RobotDae *d, const double param[RB_NP], const double qpos
     closure(d, q, phi, phi_p);
     for (int i = 0; i < RB_NC; i++)
         for (int j = 0; j < RB_NC; j++) pp[i * RB_NC + j] = phi_p[j * RB_NC + i];
-    if (rb_equilibrated_sigma_min(pp, RB_NC, RB_NC) == 0.0) {
+    if (rb_jacobi_sigma_min(pp, RB_NC, RB_NC) == 0.0) { /* as numpy's SVD: 0 for a zero column */
         format_message(why, MESSAGE_CAPACITY, "robot {s}: the start is at a parallel "
                        "singularity (Phi_p singular)", RB_MODEL_NAME);
         return RB_SINGULAR;
@@ -601,7 +814,7 @@ RbStatus rb_initialise(RobotDae *d, const double param[RB_NP], const double qpos
         if (moved) moved[i] = fabs(q[RB_PASSIVE[i]] - guess[i]);
     }
     d->time = start_time;
-    return communication_point(d, d->y, d->passive, d->held, d->time, d->at, why);
+    return communication_point(d, d->y, d->passive, d->held, d->time, d->at, &d->first, why);
 }
 
 #ifdef ROBOT_PLANT_DAE_ONLY

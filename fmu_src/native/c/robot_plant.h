@@ -15,6 +15,11 @@ typedef enum { /* fmu_src/robot/errors.py's classes */
     RB_SINGULAR  /* SingularConfiguration */
 } RbStatus;
 
+typedef struct { /* reduced_terms' tuple; phi_p row-major, det from the elimination */
+    double mt[RB_NA * RB_NA], vt[RB_NA], gt[RB_NA], ft[RB_NA], qd[RB_NQ];
+    double phi_p[RB_NC_ALLOC * RB_NC_ALLOC], det;
+} RbTerms;
+
 /* PlanarDAE's data: plain values, no pointers (the FMU state is a memcpy) */
 typedef struct {
     double param[RB_NP]; /* fmu_src.robot.model.parameters(model) order */
@@ -25,6 +30,7 @@ typedef struct {
     double held[RB_NA];   /* the inputs held over the last step (constraint forces) */
     long internal_steps, rejected_steps;
     double at[RB_N_OUTPUTS]; /* the outputs at the current communication point */
+    RbTerms first; /* the reduced terms there: the next step's first stage (a cache) */
 } RobotDae;
 
 /* PlanarDAE(model, tolerance, singularity_threshold).initialise(qpos, qvel, start_time)
@@ -41,8 +47,12 @@ RbStatus rb_step(RobotDae *d, const double u[RB_NA], double step_size, char *why
  * x_E, y_E (phi_E for three or more DOF), Phi, Phi_q q', lambda, kinetic and potential
  * energy, parallel and serial measures */
 const double *rb_outputs(const RobotDae *d);
-/* equilibrated_smallest_singular_value of the rows x cols matrix a (row-major) */
+/* equilibrated_smallest_singular_value of the rows x cols matrix a (row-major): for a square
+ * a from the Gram matrix's eigenvalues and det a (absolute error a few n eps, as an SVD's),
+ * by the one-sided Jacobi otherwise or where two singular values are near zero */
 double rb_equilibrated_sigma_min(const double *a, int rows, int cols);
+/* the same by the one-sided Jacobi alone (absolute error a few n eps) */
+double rb_jacobi_sigma_min(const double *a, int rows, int cols);
 
 #ifndef ROBOT_PLANT_DAE_ONLY
 typedef struct {
