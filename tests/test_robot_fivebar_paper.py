@@ -15,8 +15,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from fmpy import extract, read_model_description
-from fmpy.fmi2 import FMU2Slave
+from robot_loop import run_loop
 
 from cosim.reference_loop import closed_loop
 from fmu_src.model.control import PAPER_KP, PAPER_KV, Gains
@@ -26,49 +25,14 @@ FIVEBAR = Path(__file__).resolve().parents[1] / "fmu_src" / "robots" / "fivebar.
 STEP = 1e-3
 
 
-def _open(fmu: Path, workdir: Path) -> tuple[FMU2Slave, dict[str, int]]:
-    md = read_model_description(str(fmu))
-    unzipped = extract(str(fmu), unzipdir=str(workdir / fmu.stem))
-    slave = FMU2Slave(guid=md.guid, unzipDirectory=unzipped,
-                      modelIdentifier=md.coSimulation.modelIdentifier, instanceName=fmu.stem)
-    return slave, {v.name: v.valueReference for v in md.modelVariables}
-
-
 def _run(fmu_dir: Path, workdir: Path, stop_time: float, gains: Gains) -> dict[str, np.ndarray]:
-    plant, pv = _open(fmu_dir / "FiveBarPlant.fmu", workdir)
-    ctrl, cv = _open(fmu_dir / "FiveBarController.fmu", workdir)
-    for s in (plant, ctrl):
-        s.instantiate()
-        s.setupExperiment(startTime=0.0)
     names = [f"{g}[{i},{j}]" for g in ("Kp", "Kv") for i in (1, 2) for j in (1, 2)]
     values = [gains.Kp[i][j] for i in range(2) for j in range(2)] + [
         gains.Kv[i][j] for i in range(2) for j in range(2)]
-    ctrl.setReal([cv[n] for n in names], [float(v) for v in values])
-    for s in (plant, ctrl):
-        s.enterInitializationMode()
-        s.exitInitializationMode()
-    measured = ["theta11", "theta21", "theta11_rate", "theta21_rate"]
-    p_out = [pv[n] for n in measured]
-    c_in = [cv[n] for n in measured]
-    c_out = [cv[n] for n in ("tau1", "tau2", "error_theta11", "error_theta21")]
-    p_in = [pv["tau1"], pv["tau2"]]
-    n = round(stop_time / STEP)
-    theta, error = np.empty((n + 1, 2)), np.empty((n + 1, 2))
-    for k in range(n + 1):
-        y = plant.getReal(p_out)
-        ctrl.setReal(c_in, y)
-        u = ctrl.getReal(c_out)
-        theta[k], error[k] = y[:2], u[2:]
-        if k == n:
-            break
-        plant.setReal(p_in, u[:2])
-        t = k * STEP
-        for s in (plant, ctrl):
-            s.doStep(currentCommunicationPoint=t, communicationStepSize=STEP)  # raises on error
-    for s in (plant, ctrl):
-        s.terminate()
-        s.freeInstance()
-    return {"theta": theta, "error": error}
+    got = run_loop(fmu_dir / "FiveBarPlant.fmu", fmu_dir / "FiveBarController.fmu", workdir,
+                   stop_time, STEP, dict(zip(names, values, strict=True)))
+    return {"theta": np.column_stack([got["theta11"], got["theta21"]]),
+            "error": np.column_stack([got["error_theta11"], got["error_theta21"]])}
 
 
 @pytest.fixture(scope="module")
