@@ -4,7 +4,7 @@ Each shipped robot's design is checked here independently of design/verify.py (t
 rebuilt from the returned Q, Y; the ellipsoid and the input bound by sampling its boundary),
 and the designed gains close the loop on the generic model (fmu_src/robot PlanarDAE under the
 controller's law, fmu_src/robot/control.py, in-process). The 20 s figure of the acceptance
-(max |e| from 10 s <= 1e-4 rad) is `benchmarks/robot_design_loop.py`'s (docs/design.md);
+(max |e| from 10 s <= 1e-4 rad) is held on the FMUs by tests/test_robot_acceptance.py;
 here a 3 s run is held to the certificate's envelope and the hold floor to its prediction.
 """
 
