@@ -74,19 +74,27 @@ def _title(log: RunLog, what: str) -> str:
     return f"{what} — {log.path.name}"
 
 
-def plot_run(log: RunLog, out_dir: Path) -> tuple[list[Path], list[str]]:
-    """Draw every figure whose variables the log holds; returns (written, skipped notes)."""
+def _figure_writer(out_dir: Path):
+    """(pyplot, save, written): save(fig, name) writes out_dir/name at DPI, closes the figure
+    and appends the path to written (out_dir created first)."""
     plt = _pyplot()
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     written: list[Path] = []
-    skipped: list[str] = []
 
     def save(fig, name: str) -> None:
         path = out_dir / name
         fig.savefig(path, dpi=DPI)
         plt.close(fig)
         written.append(path)
+
+    return plt, save, written
+
+
+def plot_run(log: RunLog, out_dir: Path) -> tuple[list[Path], list[str]]:
+    """Draw every figure whose variables the log holds; returns (written, skipped notes)."""
+    plt, save, written = _figure_writer(out_dir)
+    skipped: list[str] = []
 
     s = _need(log, "theta11", "theta11_ref", "theta21", "theta21_ref")
     if s:
@@ -227,17 +235,8 @@ def plot_robot_run(log: RunLog, model, out_dir: Path) -> tuple[list[Path], list[
     """Any robot's run (issue 17): the error of every actuated joint, the input of every
     actuator, the closure residuals, the end-effector path; named from the robot file as its
     generic FMUs name their variables (fmu_src/robot/interface.py)."""
-    plt = _pyplot()
-    out_dir = Path(out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
-    written: list[Path] = []
+    plt, save, written = _figure_writer(out_dir)
     skipped: list[str] = []
-
-    def save(fig, name: str) -> None:
-        path = out_dir / name
-        fig.savefig(path, dpi=DPI)
-        plt.close(fig)
-        written.append(path)
 
     joints = [model.joints[k].name for k in model.actuated]
     errors = [f"error_{j}" for j in joints]
