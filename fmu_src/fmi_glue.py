@@ -455,6 +455,52 @@ class ModelSlave(Fmi2Slave):
         return root
 
 
+class DaeSlave(ModelSlave):
+    """A plant: a DAE built from the parameters on first need (initialisation mode or later)
+    and integrated over each communication step with its inputs held (the five-bar's and any
+    robot's plant). Subclasses build it in `_initialise` (setting `self.dae`, whose `time`,
+    `outputs()` and step the loop uses) and advance it in `_advance`; a step that raises one
+    of `STEP_ERRORS` is discarded with the state left at its start."""
+
+    STEP_ERRORS: tuple[type[Exception], ...] = (ValueError,)
+    dae = None
+    _start_time = 0.0
+
+    def _initialise(self) -> None:
+        raise NotImplementedError
+
+    def _advance(self, step_size: float) -> None:
+        """One communication step of the DAE with the current inputs held."""
+        raise NotImplementedError
+
+    def _parameter_changed(self) -> None:
+        self.dae = None  # the consistent start depends on every parameter
+
+    def real_values(self) -> tuple[dict[str, float], ...]:
+        if self.dae is None:
+            self._initialise()
+        return self.dae.outputs(), self.values
+
+    def _setup_experiment(self, start_time: float) -> None:
+        self._start_time = float(start_time)
+        self.dae = None
+
+    def _do_step(self, current_time: float, step_size: float) -> bool:
+        if self.dae is None:
+            self._initialise()
+        if not self.check_communication_point(current_time, step_size, self.dae.time, "plant",
+                                              check_step=False):
+            return False
+        try:
+            self._advance(step_size)
+        except self.STEP_ERRORS as exc:
+            return self.fail_step(f"{self.instance_name}: step from t = {current_time:.6g} s "
+                                  f"failed: {exc}")
+        # keep the grid exact: time is the master's, not a running sum
+        self.dae.time = current_time + step_size
+        return True
+
+
 class ConfiguredSlave(ModelSlave):
     """A slave whose outputs are computed on need from the current time, its inputs and a
     configuration built from its parameters (the controller and the trajectory FMU; the

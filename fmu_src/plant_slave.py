@@ -57,7 +57,7 @@ START_PARAMETERS = {
 }
 
 
-class FiveBarPlant(glue.ModelSlave):
+class FiveBarPlant(glue.DaeSlave):
     """Planar five-bar parallel manipulator (paper eqs. 19-20), closure held to round-off."""
 
     author = "fivebar-cosim"
@@ -66,6 +66,7 @@ class FiveBarPlant(glue.ModelSlave):
         "end effector); torques on joints 11 and 21 held over each communication step"
     )
     default_experiment = DefaultExperiment(start_time=0.0, stop_time=20.0, step_size=1e-3)
+    STEP_ERRORS = (errors.ModelError,)  # a refused step: the model's own errors only
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__(**kwargs)
@@ -84,15 +85,6 @@ class FiveBarPlant(glue.ModelSlave):
         for name, (_, unit, text) in START_PARAMETERS.items():
             self.declare_parameter(name, unit, text)
 
-    # --------------------------------------------------------------- variable access
-    def _parameter_changed(self) -> None:
-        self.dae = None  # the consistent start depends on every parameter
-
-    def real_values(self) -> tuple[dict[str, float], ...]:
-        if self.dae is None:
-            self._initialise()
-        return self.dae.outputs(), self.values
-
     # --------------------------------------------------------------- lifecycle
     def _initialise(self) -> None:
         v = self.values
@@ -110,28 +102,10 @@ class FiveBarPlant(glue.ModelSlave):
             raise
         self.dae = dae
 
-    _start_time = 0.0
-
-    def _setup_experiment(self, start_time: float) -> None:
-        self._start_time = float(start_time)
-        self.dae = None
-
     def _exit_initialization(self) -> None:
         self._initialise()
         self.log(f"{self.instance_name}: {self.report.message()}")
 
-    def _do_step(self, current_time: float, step_size: float) -> bool:
-        if self.dae is None:
-            self._initialise()
-        if not self.check_communication_point(current_time, step_size, self.dae.time, "plant",
-                                              check_step=False):
-            return False
-        try:
-            self.dae.step(self.values["tau1"], self.values["tau2"], step_size)
-        except errors.ModelError as exc:
-            return self.fail_step(f"{self.instance_name}: step from t = {current_time:.6g} s "
-                                  f"failed: {exc}")
-        # keep the grid exact: time is the master's, not a running sum
-        self.dae.time = current_time + step_size
-        return True
+    def _advance(self, step_size: float) -> None:
+        self.dae.step(self.values["tau1"], self.values["tau2"], step_size)
 

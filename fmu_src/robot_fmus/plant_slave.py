@@ -35,11 +35,12 @@ def robot_file(resources: str | None) -> Path:
     return Path(resources) / ROBOT_FILE
 
 
-class RobotPlant(glue.ModelSlave):
+class RobotPlant(glue.DaeSlave):
     """A planar parallel robot read from MJCF; closure held to round-off."""
 
     author = "fivebar-cosim"
     default_experiment = DefaultExperiment(start_time=0.0, stop_time=20.0, step_size=1e-3)
+    STEP_ERRORS = (ValueError,)  # RobotError: the state stays at the start of the step
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__(**kwargs)
@@ -73,15 +74,6 @@ class RobotPlant(glue.ModelSlave):
                 self.vars) != list(range(len(table))):
             raise RuntimeError("the plant's registration order is not the interface table's")
 
-    # --------------------------------------------------------------- variable access
-    def _parameter_changed(self) -> None:
-        self.dae = None  # the consistent start depends on every parameter
-
-    def real_values(self) -> tuple[dict[str, float], ...]:
-        if self.dae is None:
-            self._initialise()
-        return self.dae.outputs(), self.values
-
     # --------------------------------------------------------------- lifecycle
     def _initialise(self) -> None:
         v = self.values
@@ -101,12 +93,6 @@ class RobotPlant(glue.ModelSlave):
             raise
         self.dae = dae
 
-    _start_time = 0.0
-
-    def _setup_experiment(self, start_time: float) -> None:
-        self._start_time = float(start_time)
-        self.dae = None
-
     def _exit_initialization(self) -> None:
         self._initialise()
         moved = max(self.report.moved, default=0.0)
@@ -114,17 +100,5 @@ class RobotPlant(glue.ModelSlave):
                  f"most {moved:.3g} onto the closure in {self.report.iterations} Newton "
                  f"iterations; parallel singularity measure {self.report.singularity:.3g}")
 
-    def _do_step(self, current_time: float, step_size: float) -> bool:
-        if self.dae is None:
-            self._initialise()
-        if not self.check_communication_point(current_time, step_size, self.dae.time, "plant",
-                                              check_step=False):
-            return False
-        try:
-            self.dae.step([self.values[n] for n in self.input_names], step_size)
-        except ValueError as exc:  # RobotError: the state stays at the start of the step
-            return self.fail_step(f"{self.instance_name}: step from t = {current_time:.6g} s "
-                                  f"failed: {exc}")
-        # keep the grid exact: time is the master's, not a running sum
-        self.dae.time = current_time + step_size
-        return True
+    def _advance(self, step_size: float) -> None:
+        self.dae.step([self.values[n] for n in self.input_names], step_size)
