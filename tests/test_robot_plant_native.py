@@ -311,3 +311,19 @@ def test_the_plants_generated_model_reads_its_inputs_without_null_tests(tmp_path
     plant = (tmp_path / "plant" / "robot_model.c").read_text()
     assert "? arg[" not in plant and "arg[0][0]" in plant
     assert "? arg[" in (tmp_path / "controller" / "robot_model.c").read_text()
+
+
+def test_the_robot_fmus_carry_nothing_of_the_five_bars_model(tmp_path) -> None:
+    """The generic native FMUs are the glue, the generic C and the generated code: no file of
+    the hand-written five-bar model (five_bar.h, five_bar_parameters.h, five_bar.c) among
+    their sources, for the plant and the controller."""
+    import zipfile
+
+    from fmu_src.native.robot_build import build_robot_native
+
+    for kind in ("plant", "controller"):
+        fmu = build_robot_native(ROBOTS / "threerrr.xml", kind, tmp_path / kind)
+        with zipfile.ZipFile(fmu) as z:
+            sources = [n for n in z.namelist() if n.startswith("sources/")]
+        assert sources, kind
+        assert not [n for n in sources if "five_bar" in n], (kind, sources)

@@ -41,11 +41,9 @@ from . import build as native_build
 from . import description
 from .robot_controller_config import controller_config
 
-# the glue and its helpers; five_bar.h (with the generated five_bar_parameters.h) only for
-# step_check.c's py_max
+# the glue and its helpers (nothing of the five-bar's model)
 GLUE_SOURCES = ("text_format.c", "fmi2_glue.c", "step_check.c")
-GLUE_HEADERS = ("portable.h", "text_format.h", "fmi2_glue.h", "messages.h", "step_check.h",
-                "five_bar.h")
+GLUE_HEADERS = ("portable.h", "text_format.h", "fmi2_glue.h", "messages.h", "step_check.h")
 
 
 def _c_string(text: str) -> str:
@@ -167,7 +165,6 @@ def stage_sources(model: RobotModel, kind: RobotKind, sources: Path,
     sources.mkdir(parents=True, exist_ok=True)
     for name in (*GLUE_SOURCES, *GLUE_HEADERS, *kind.c_sources, *kind.c_headers):
         shutil.copy2(native_build.C_DIR / name, sources / name)
-    (sources / "five_bar_parameters.h").write_text(description.parameters_header())
     functions = kind.functions(model)
     # robot_plant.c passes every input of its functions (the controller leaves some null)
     codegen.generate_functions(functions, sources, "robot_model",

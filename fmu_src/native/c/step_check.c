@@ -3,8 +3,6 @@
 
 #include "step_check.h"
 
-#include "five_bar.h" /* py_max */
-
 fmi2Status check_communication_point(ModelInstance *m, double current_time, double step_size,
                                      double model_time, const char *bad_step,
                                      const char *not_following) {
@@ -15,7 +13,8 @@ fmi2Status check_communication_point(ModelInstance *m, double current_time, doub
         log_message(m, fmi2Error, text);
         return fmi2Discard;
     }
-    if (fabs(current_time - model_time) > 1e-9 * py_max(1.0, fabs(current_time))) {
+    /* fmax: 1.0 when current_time is NaN, as the Python side's max(1.0, nan) */
+    if (fabs(current_time - model_time) > 1e-9 * fmax(1.0, fabs(current_time))) {
         format_message(text, sizeof text, not_following, m->name, current_time, model_time);
         log_message(m, fmi2Error, text);
         return fmi2Discard;
