@@ -19,7 +19,9 @@ eigenvalues, every LMI re-evaluated, the linear error system simulated from x0).
 
 Robust (method "robust"): design/robust.py's LMIs on the robot's mismatch polytope
 (design/robot_mismatch.py; the uncertainty named by the robot's own parameters), verified in
-numpy (design/robot_robust.py); two actuated joints (the 2^(n^2)-vertex polytope).
+numpy (design/robust_verify.py with design/robot_robust.py's samples): the entry-wise
+polytope of Delta for two actuated joints, the norm ball ||Delta||_2 <= delta for more (the
+polytope's 2^(n^2) vertices: 512 for three joints).
 """
 
 from __future__ import annotations
@@ -40,8 +42,9 @@ from .lyapunov import LyapunovOptions, build_lyapunov
 from .robot_fmu_writer import check_robot_controller, write_robot_gains
 from .robot_mismatch import RobotParameterBox, mismatch_bounds
 from .robot_reference import Circle, JointReference, start_error
-from .robot_robust import MAX_VERTICES, verify_robot_robust
+from .robot_robust import choose_form, robot_sampler
 from .robust import RobustOptions, build_robust
+from .robust_verify import verify_robust
 from .solving import Attempt
 from .verify import Verification, ellipsoid_peak_input, verify_lyapunov
 
@@ -67,6 +70,9 @@ class RobotDesignOptions:
     max_error: float | None = DEFAULT_MAX_ERROR  # bound on the predicted hold floor [rad]
     # robust: relative uncertainties of the robot's parameters, ((name, fraction), ...)
     uncertainty: tuple[tuple[str, float], ...] = ()
+    # robust: Delta as the entry-wise polytope or the norm ball ||Delta||_2 <= delta; "auto":
+    # the polytope up to design/robot_robust.py's MAX_VERTICES (two joints), else the ball
+    robust_form: str = "auto"
 
 
 @dataclass
@@ -386,14 +392,13 @@ def _design_robust(model: RobotModel, options: RobotDesignOptions, circle: Circl
     box = RobotParameterBox(tuple((str(n), float(f)) for n, f in options.uncertainty))
     box.check(model)
     n = len(model.actuated)
-    entries = n * n
-    if not box.is_zero and 2 ** entries > MAX_VERTICES:
-        raise SpecificationError(
-            f"robust design for robot {model.name}: the {n} x {n} Delta has {entries} entries, "
-            f"a polytope of 2^{entries} = {2 ** entries} vertices ({2 ** (entries + 1)} LMIs), "
-            f"above the limit {MAX_VERTICES}; use the Lyapunov method (a norm-bounded Delta "
-            "for three or more joints is not implemented)")
-    mismatch = mismatch_bounds(model, box, circle)
+    if options.robust_form not in ("auto", "polytope", "norm"):
+        raise SpecificationError(f"robust form {options.robust_form!r}: use auto, polytope or "
+                                 "norm")
+    try:
+        mismatch = choose_form(mismatch_bounds(model, box, circle), options.robust_form)
+    except SpecificationError as exc:
+        raise SpecificationError(f"robot {model.name}: {exc}") from None
     alpha = float(options.decay_rate)
     problem = build_robust(mismatch, RobustOptions(options.diagonal, options.margin),
                            x0[None, :], u_max)
@@ -405,8 +410,9 @@ def _design_robust(model: RobotModel, options: RobotDesignOptions, circle: Circl
             f"robust, wbar = {mismatch.wbar:.4g}, start error {np.round(x0, 4).tolist()}; "
             "lower the decay rate or the uncertainty")
     v = attempt.values
-    verification = verify_robot_robust(v, mismatch, alpha, attempt.status, options.margin,
-                                       x0[None, :], u_max, model, circle)
+    verification = verify_robust(v, mismatch, alpha, attempt.status, options.margin,
+                                 x0[None, :], u_max, robot_sampler(model, mismatch, circle),
+                                 report_input=True)
     if not verification.passed:
         raise DesignRejected(f"robot {model.name}: the robust design failed the independent "
                              f"verification: {verification.explanation()}")

@@ -16,6 +16,13 @@ one reference period x the angle-error grid (3 points per actuated joint on [-rh
 rate errors (the corners of [-rho_v, rho_v]^n and 0) x the parameter box's 2^p vertices and
 N_INTERIOR random interior points; the entry intervals of Delta and max |w|_2 widened by
 BOUND_INFLATION as design/uncertainty.py does.
+
+Norm-bounded form (`norm_bounded()`, design/robust.py's (R10n), (R11n)): ||Delta||_2 <= delta
+with delta = max((1 + NORM_INFLATION) x the sampled max ||Delta||_2, || |Delta|_max ||_2),
+|Delta|_max the entry-wise largest |bound| of the inflated intervals. The second term is at
+least ||Delta||_2 for every Delta of the entry box (the spectral norm is monotone in the
+entries' absolute values, Perron-Frobenius), so the ball holds the polytope: the norm-bounded
+certificate is never less conservative than the polytope's, and needs 2 LMIs, not 2^(n^2 + 1).
 """
 
 from __future__ import annotations
@@ -23,7 +30,7 @@ from __future__ import annotations
 import itertools
 import math
 import re
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -36,6 +43,7 @@ from .robot_reference import Circle, JointReference
 from .uncertainty import BOUND_INFLATION, ERROR_BOX
 
 _SPEC = re.compile(r"^(?:plant\.)?([\w.]+)=(?:±|\+-|\+/-)?\s*([0-9.eE+-]+)\s*%$")
+NORM_INFLATION = BOUND_INFLATION  # the sampled max ||Delta||_2 widened as the entries are
 N_TIMES = 24  # reference times over one period
 N_INTERIOR = 8  # random interior points of the parameter box
 MAX_PARAMETERS = 8  # 2^8 vertices of the parameter box: more is refused with the reason
@@ -127,6 +135,8 @@ class RobotMismatch:
     n_samples: int
     grid_delta_bounds: np.ndarray
     grid_wbar: float
+    grid_norm: float = 0.0  # the samples' max ||Delta||_2
+    norm_bound: float | None = None  # delta of the norm-bounded form; None: the polytope
 
     @property
     def n(self) -> int:
@@ -134,8 +144,29 @@ class RobotMismatch:
 
     @property
     def n_vertices(self) -> int:
-        """Vertices of the Delta polytope (eq. 13's rewriting of each entry): 2^(n^2)."""
+        """Vertices of the Delta polytope (eq. 13's rewriting of each entry): 2^(n^2); the
+        norm-bounded form has one LMI pair."""
+        if self.box.is_zero or self.norm_bound is not None:
+            return 1
+        return 2 ** self.delta_bounds.shape[0]
+
+    @property
+    def polytope_vertices(self) -> int:
+        """2^(n^2), whichever form is used (what the polytope would need)."""
         return 1 if self.box.is_zero else 2 ** self.delta_bounds.shape[0]
+
+    def entry_box_norm(self) -> float:
+        """|| |Delta|_max ||_2 >= ||Delta||_2 over the whole entry box (module docstring)."""
+        n = self.n
+        peak = np.max(np.abs(self.delta_bounds), axis=1).reshape(n, n)
+        return float(np.linalg.norm(peak, 2))
+
+    def norm_bounded(self) -> RobotMismatch:
+        """The same mismatch in the norm-bounded form ||Delta||_2 <= delta (module docstring)."""
+        if self.box.is_zero:
+            return self
+        delta = max((1.0 + NORM_INFLATION) * self.grid_norm, self.entry_box_norm())
+        return replace(self, norm_bound=delta)
 
     def vertex_deltas(self) -> list[np.ndarray]:
         """Vertex v's binary digits (entry 11 first, row-major) pick each entry's lower (0)
@@ -151,11 +182,17 @@ class RobotMismatch:
         return [np.eye(self.n) - d for d in self.vertex_deltas()]
 
     def contains(self, delta: np.ndarray, w: np.ndarray) -> tuple[bool, str]:
-        """Whether sampled Delta (k, n, n) and |w| (k,) lie in the polytope."""
+        """Whether sampled Delta (k, n, n) and |w| (k,) lie in the polytope (in the ball
+        ||Delta||_2 <= delta in the norm-bounded form)."""
+        if self.norm_bound is not None and len(delta):
+            norms = np.linalg.norm(delta, 2, axis=(1, 2))
+            if np.max(norms) > self.norm_bound * (1.0 + 1e-12):
+                return False, (f"||Delta||_2 = {np.max(norms):.6g} exceeds delta = "
+                               f"{self.norm_bound:.6g}")
         flat = delta.reshape(len(delta), -1)
         lo, hi = self.delta_bounds[:, 0], self.delta_bounds[:, 1]
         out = (flat < lo - 1e-12) | (flat > hi + 1e-12)
-        if np.any(out):
+        if self.norm_bound is None and np.any(out):
             i, k = np.argwhere(out)[0]
             return False, (f"Delta_{k // self.n + 1}{k % self.n + 1} = {flat[i, k]:.6g} "
                            f"leaves [{lo[k]:.6g}, {hi[k]:.6g}]")
@@ -167,7 +204,10 @@ class RobotMismatch:
         return {"parameters": dict(self.box.fractions), "delta_bounds":
                 self.delta_bounds.tolist(), "wbar": self.wbar, "grid_wbar": self.grid_wbar,
                 "error_box": list(self.error_box), "n_samples": self.n_samples,
-                "n_vertices": self.n_vertices, "inflation": BOUND_INFLATION}
+                "n_vertices": self.n_vertices, "inflation": BOUND_INFLATION,
+                "form": "polytope" if self.norm_bound is None else "norm-bounded",
+                "norm_bound": self.norm_bound, "grid_norm": self.grid_norm,
+                "polytope_vertices": self.polytope_vertices}
 
 
 def _terms(model: RobotModel, q, qd_a) -> tuple[np.ndarray, np.ndarray]:
@@ -239,9 +279,10 @@ def mismatch_bounds(model: RobotModel, box: RobotParameterBox, circle: Circle | 
     lo, hi = flat.min(axis=0), flat.max(axis=0)
     pad = BOUND_INFLATION * (hi - lo) + 1e-6
     grid_wbar = float(max(ws))
+    grid_norm = float(np.max(np.linalg.norm(flat.reshape(-1, n, n), 2, axis=(1, 2))))
     return RobotMismatch(box, np.stack([lo - pad, hi + pad], axis=1),
                          grid_wbar * (1.0 + BOUND_INFLATION), error_box, len(ws),
-                         np.stack([lo, hi], axis=1), grid_wbar)
+                         np.stack([lo, hi], axis=1), grid_wbar, grid_norm)
 
 
 def random_mismatch(model: RobotModel, box: RobotParameterBox, circle: Circle | None,

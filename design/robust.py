@@ -12,6 +12,21 @@ minimising gamma (|e|_2 <= sqrt(gamma) on {V <= 1}); lam and c0 enter bilinearly
 searched, each trial a solve of the compiled problem with new parameter values. With no
 uncertainty the problem is the Lyapunov design's (R9, R10 at G = I, its ellipsoid and input
 LMIs), minimising the certified peak input. A gain check fixes K and solves for P = Q^-1.
+
+Norm-bounded Delta (a mismatch with `norm_bound` delta, design/robot_mismatch.py: three or more
+actuated joints, whose entry-wise polytope has 2^(n^2) vertices): G = I - Delta with
+||Delta||_2 <= delta, so B G u = B u + B p with p = -Delta u, |p| <= |q|, q = delta u: a
+norm-bound linear differential inclusion (NLDI). (R10) and (R11) become one LMI each, the
+S-procedure on |p|^2 <= delta^2 |u|^2 with multiplier 1/eps and the Schur complement of the
+delta^2 Y' Y / eps term (Boyd, El Ghaoui, Feron, Balakrishnan, "Linear Matrix Inequalities in
+System and Control Theory", SIAM 1994, section 5.1, quadratic stabilisability of an NLDI by
+state feedback, Y = K Q; Khargonekar, Petersen, Zhou, IEEE TAC 35(3), 1990):
+  (R10n) [[He(A Q + B Y) + 2 alpha Q + eps_d B B', delta Y'], [delta Y, -eps_d I]] < 0
+  (R11n) [[He(A Q + B Y) + lam Q + eps_b B B', wbar B, delta Y'],
+          [wbar B', -lam I, 0], [delta Y, 0, -eps_b I]] <= 0
+eps_d, eps_b > 0 decision variables; (R9), (R12), (R14) unchanged. Every G of the ball
+satisfies the vertex LMIs (R10), (R11) then, so a ball holding the polytope is at least as
+conservative as the polytope (tests/test_robot_design_norm.py).
 """
 
 from __future__ import annotations
@@ -206,13 +221,38 @@ def _box_lmis(q: cp.Expression, polytope: MismatchPolytope, gamma: cp.Expression
         + [q[k, k] <= rho_v**2 - margin for k in range(i + na, i + 2 * na)]
 
 
+def _norm_decay_lmi(q: cp.Expression, y: cp.Expression, eps: cp.Variable, alpha: cp.Parameter,
+                    delta: float, a: np.ndarray, b: np.ndarray, margin: float
+                    ) -> cp.Constraint:
+    """(R10n): [[He(A Q + B Y) + 2 alpha Q + eps B B', delta Y'], [delta Y, -eps I]] < 0."""
+    n, na = a.shape[0], b.shape[1]
+    top = he(a @ q + b @ y) + 2 * alpha * q + eps * (b @ b.T)
+    return cp.bmat([[top, delta * y.T], [delta * y, -eps * np.eye(na)]]) \
+        << -margin * np.eye(n + na)
+
+
+def _norm_bound_lmi(q: cp.Expression, y: cp.Expression, eps: cp.Variable, lam: cp.Parameter,
+                    delta: float, wbar: float, a: np.ndarray, b: np.ndarray, margin: float
+                    ) -> cp.Constraint:
+    """(R11n): the S-procedure on |w| <= wbar and |Delta u| <= delta |u| (module docstring)."""
+    n, na = a.shape[0], b.shape[1]
+    z = np.zeros((na, na))
+    top = he(a @ q + b @ y) + lam * q + eps * (b @ b.T)
+    return cp.bmat([[top, wbar * b, delta * y.T],
+                    [wbar * b.T, -lam * np.eye(na), z],
+                    [delta * y, z, -eps * np.eye(na)]]) << -margin * np.eye(n + 2 * na)
+
+
 def build_robust(polytope: MismatchPolytope, options: RobustOptions,
                  initial_errors: np.ndarray, u_max: float | None,
                  integral: bool = False) -> RobustProblem:
-    """Synthesis (module docstring); integral: on the state [z; e; e'] (z(0) = 0)."""
+    """Synthesis (module docstring); integral: on the state [z; e; e'] (z(0) = 0). A
+    polytope with a `norm_bound` delta (not None) is posed as the norm-bounded (R10n),
+    (R11n) instead of one LMI pair per vertex."""
     start = time.perf_counter()
     m = options.margin
-    gains = polytope.vertex_gains()
+    delta = getattr(polytope, "norm_bound", None)
+    gains = [np.eye(polytope.n)] if delta is not None else polytope.vertex_gains()
     na = gains[0].shape[0]  # actuated joints (2: the five-bar)
     a, b, i = error_system(integral, na)
     n = a.shape[0]
@@ -222,8 +262,13 @@ def build_robust(polytope: MismatchPolytope, options: RobustOptions,
     parameters = {"alpha": alpha}
     expressions = {"Q": q, "Y": y}
     constraints = [q >> m * np.eye(n)]
-    for g in gains:  # (R10): B G_v Y = B (G_v Y)
-        constraints += decay_lmi(q, g @ y, alpha, m, a, b)
+    if delta is not None:  # (R10n)
+        eps_d = cp.Variable(nonneg=True, name="eps_decay")
+        expressions["eps_decay"] = eps_d
+        constraints.append(_norm_decay_lmi(q, y, eps_d, alpha, delta, a, b, m))
+    else:
+        for g in gains:  # (R10): B G_v Y = B (G_v Y)
+            constraints += decay_lmi(q, g @ y, alpha, m, a, b)
     x0 = np.asarray(initial_errors, dtype=float)
     if integral:  # the integral starts at 0
         x0 = np.hstack([np.zeros((len(x0), na)), x0])
@@ -243,8 +288,14 @@ def build_robust(polytope: MismatchPolytope, options: RobustOptions,
         parameters.update(lam=lam, c0=c0, u2_over_c0=u2c)
         gamma = cp.Variable(nonneg=True, name="gamma")
         coupling = polytope.wbar * b
-        for g in gains:
-            constraints.append(_bound_lmi(he(a @ q + b @ g @ y), lam * q, coupling, lam, m))
+        if delta is not None:  # (R11n)
+            eps_b = cp.Variable(nonneg=True, name="eps_bound")
+            expressions["eps_bound"] = eps_b
+            constraints.append(_norm_bound_lmi(q, y, eps_b, lam, delta, polytope.wbar, a, b, m))
+        else:
+            for g in gains:
+                constraints.append(_bound_lmi(he(a @ q + b @ g @ y), lam * q, coupling, lam,
+                                              m))
         constraints += _box_lmis(q, polytope, gamma, m, i, na)
         c0m = cp.reshape(c0, (1, 1), order="C")
         constraints += [cp.bmat([[c0m, x[None, :]], [x[:, None], q]]) >> m * np.eye(n + 1)

@@ -19,7 +19,7 @@ from .robust import (
     error_system,
 )
 from .robust_search import U_MIN, Candidate, measure_torque, search_input_bound
-from .robust_verify import check_vertex_runs, closed_loops, verify_robust
+from .robust_verify import check_vertex_runs, closed_loops, fivebar_sampler, verify_robust
 from .solving import Timings
 from .uncertainty import ParameterBox, mismatch_polytope
 from .vertex_runs import RunVertices, VertexRunner
@@ -94,7 +94,8 @@ def robust_design(config: DesignConfig, vertex_runner: VertexRunner | None = Non
                 "input bound for the limit")
     start = time.perf_counter()
     verification = verify_robust(values, polytope, alpha, attempt.status, config.margin,
-                                 initial_errors, u_max, config.params, config.reference)
+                                 initial_errors, u_max,
+                                 fivebar_sampler(config.params, config.reference, polytope))
     bound = None if box.is_zero else float(values["bound"])
     saturate = () if limit is None else (f"controller.tau_max={limit!r}",)
     runs = []

@@ -7,6 +7,9 @@ gains, P = Q^-1, lam, c0, gamma and the polytope. Checks:
   - (R9)-(R12), (R14) re-evaluated at every vertex, in the P form (the solver's were in Q);
   - fresh random points of Theta x Omega x reference (another seed than the bounds'): the
     true Delta inside its intervals, |w| <= wbar, and (R10), (R11) with the true G;
+  - norm-bounded form (design/robust.py's (R10n), (R11n)): those two LMIs recomputed in the P
+    form with the returned multipliers, the eigenvalues and (R10), (R11) at N_BALL matrices
+    of the sphere ||Delta||_2 = delta, and the fresh samples' true ||Delta||_2 <= delta;
   - the nominal linear error system simulated from the initial errors (verify.py);
   - then (api) the nonlinear closed loop at every vertex of Theta: max |e|_2 on the settle
     window within the certified bound and the error inside the box (the runs:
@@ -16,13 +19,14 @@ gains, P = Q^-1, lam, c0, gamma and the polytope. Checks:
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 
 import numpy as np
 
 from fmu_src.model.parameters import FiveBarParameters
 from fmu_src.model.reference import CircleReference
 
-from .robust import error_system
+from .robust import error_system, full_gain
 from .uncertainty import MismatchPolytope, random_mismatch
 from .verify import (
     EIG_TOL,
@@ -39,6 +43,10 @@ from .vertex_runs import VertexRun
 N_FRESH = 400  # fresh random points of the boxes
 FRESH_SEED = 12345
 REL_TOL = 1e-9  # round-off allowance on the recomputed bounds
+N_BALL = 200  # samples of the sphere ||Delta||_2 = delta (the norm-bounded form)
+BALL_SEED = 2468
+# fresh samples: (Delta (k, n, n), |w| (k,)) at random points of the boxes and the reference
+Sampler = Callable[[], tuple[np.ndarray, np.ndarray]]
 
 
 def closed_loops(kp: np.ndarray, kv: np.ndarray, gains: list[np.ndarray],
@@ -63,64 +71,136 @@ def vertex_name(run: VertexRun) -> str:
     return ", ".join(f"{n}={v:.6g}" for n, v in run.plant.items()) or "the nominal plant"
 
 
-def verify_robust(values: dict[str, np.ndarray], polytope: MismatchPolytope, alpha: float,
-                  status: str, margin: float, initial_errors: np.ndarray,
-                  u_max: float | None, nominal: FiveBarParameters,
-                  reference: CircleReference) -> Verification:
+def fivebar_sampler(nominal: FiveBarParameters, reference: CircleReference,
+                    polytope: MismatchPolytope, count: int = N_FRESH,
+                    seed: int = FRESH_SEED) -> Sampler:
+    """The five-bar's fresh samples: `count` random points of Theta x Omega x reference."""
+    return lambda: random_mismatch(nominal, reference, polytope.box, polytope.error_box,
+                                   count, seed)
+
+
+def ball_deltas(n: int, delta: float, count: int = N_BALL, seed: int = BALL_SEED
+                ) -> list[np.ndarray]:
+    """`count` n x n matrices on the sphere ||Delta||_2 = delta (the norm-bounded form's
+    worst case is on it): U diag(s) V' with U, V random orthogonal, s_1 = 1 and the other
+    singular values uniform in [-1, 1]; +-delta I first."""
+    rng = np.random.default_rng(seed)
+    out = [delta * np.eye(n), -delta * np.eye(n)]
+    while len(out) < count:
+        u = np.linalg.qr(rng.standard_normal((n, n)))[0]
+        w = np.linalg.qr(rng.standard_normal((n, n)))[0]
+        s = np.concatenate([[1.0], 2.0 * rng.random(n - 1) - 1.0])
+        out.append(delta * u @ np.diag(s) @ w.T)
+    return out
+
+
+def norm_decay_lmi(p: np.ndarray, a_nom: np.ndarray, b: np.ndarray, k: np.ndarray,
+                   alpha: float, delta: float, eps: float) -> np.ndarray:
+    """(R10n) in the P form (the Q form under the congruence diag(P, I)):
+    [[He(P A_nom) + 2 alpha P + eps P B B' P, delta K'], [delta K, -eps I]]."""
+    pb = p @ b
+    return np.block([[he(p @ a_nom) + 2.0 * alpha * p + eps * pb @ pb.T, delta * k.T],
+                     [delta * k, -eps * np.eye(b.shape[1])]])
+
+
+def norm_bound_lmi(p: np.ndarray, a_nom: np.ndarray, b: np.ndarray, k: np.ndarray,
+                   lam: float, wbar: float, delta: float, eps: float) -> np.ndarray:
+    """(R11n) in the P form (the Q form under the congruence diag(P, I, I))."""
+    pb, na = p @ b, b.shape[1]
+    z = np.zeros((na, na))
+    return np.block([[he(p @ a_nom) + lam * p + eps * pb @ pb.T, wbar * pb, delta * k.T],
+                     [wbar * pb.T, -lam * np.eye(na), z],
+                     [delta * k, z, -eps * np.eye(na)]])
+
+
+def verify_robust(values: dict[str, np.ndarray], polytope, alpha: float, status: str,
+                  margin: float, initial_errors: np.ndarray, u_max: float | None,
+                  sampler: Sampler, report_input: bool = False) -> Verification:
+    """The robust design's independent verification (module docstring) for n actuated
+    joints: `polytope` a MismatchPolytope (the five-bar) or a robot's RobotMismatch, in the
+    polytope form or, with a `norm_bound`, the norm-bounded one; `sampler()` the fresh
+    samples (Delta (k, n, n), |w| (k,)). values["certified_input"] is set when an input bound
+    is asked, the box is zero or report_input."""
     v = Verification(finsler=False)
     kp, kv, p, ki = values["Kp"], values["Kv"], values["P"], values.get("Ki")
+    n = kp.shape[0]
     lam, c0, bound = float(values["lam"]), float(values["c0"]), float(values["bound"])
-    i = error_system(ki is not None)[2]  # e's place in the state
+    a_open, b, i = error_system(ki is not None, n)  # i: e's place in the state
     if ki is not None:  # the integral starts at 0
-        initial_errors = np.hstack([np.zeros((len(initial_errors), 2)), initial_errors])
-    gains = polytope.vertex_gains()
+        initial_errors = np.hstack([np.zeros((len(initial_errors), n)), initial_errors])
+    delta = getattr(polytope, "norm_bound", None)
+    if delta is None:
+        gains, where = polytope.vertex_gains(), "every vertex"
+        sets = f"the {len(polytope.vertex_gains())} vertices"
+    else:  # the ball ||Delta||_2 <= delta: the LMIs at its sphere's samples
+        gains, where = [np.eye(n) - d for d in ball_deltas(n, delta)], "the Delta ball"
+        sets = f"{len(gains)} Delta with ||Delta||_2 = delta = {delta:.6g}"
     check_status(v, status)
     loops = closed_loops(kp, kv, gains, ki)
     eig = [np.linalg.eigvals(a) for a in loops]
     worst = max(float(np.max(e.real)) for e in eig)
-    nominal_eig = np.linalg.eigvals(closed_loops(kp, kv, [np.eye(2)], ki)[0])
+    nominal_eig = np.linalg.eigvals(closed_loops(kp, kv, [np.eye(n)], ki)[0])
     v.eigenvalues = nominal_eig[np.argsort(-nominal_eig.real)]
     which = int(np.argmax([np.max(e.real) for e in eig]))
     tol = EIG_TOL * (1.0 + alpha)
-    v.add("closed-loop eigenvalues at every vertex", worst <= -alpha + tol and worst < 0.0,
-          worst, f"max Re of the eigenvalues of A - B G_v K over the {len(gains)} vertices is "
-                 f"{worst:.6g} (vertex {which}), required <= -alpha = {-alpha:.6g}")
+    if delta is None:
+        v.add("closed-loop eigenvalues at every vertex", worst <= -alpha + tol and worst < 0.0,
+              worst, f"max Re of the eigenvalues of A - B G_v K over the {len(gains)} "
+                     f"vertices is {worst:.6g} (vertex {which}), required <= -alpha = "
+                     f"{-alpha:.6g}")
+    else:
+        v.add("closed-loop eigenvalues on the Delta ball", worst <= -alpha + tol
+              and worst < 0.0, worst, f"max Re of the eigenvalues of A - B (I - Delta) K over "
+              f"{sets} is {worst:.6g} (sample {which}), required <= -alpha = {-alpha:.6g}")
     check_margin(v, "positivity (R9)", lam_min(p), 0.0, "P = Q^-1 > 0")
-    check_margin(v, "decay (R10) at every vertex",
+    check_margin(v, f"decay (R10) at {where}",
                  min(-lam_max(he(p @ a) + 2.0 * alpha * p) for a in loops), 0.0,
-                 f"He(P A_cl,v) + 2 alpha P < 0 at the {len(gains)} vertices")
+                 f"He(P A_cl,v) + 2 alpha P < 0 at {sets}")
     q = np.linalg.inv(p)
+    kx = -full_gain({g: values[g] for g in ("Kp", "Kv", "Ki") if g in values})  # u = -kx x
+    a_nom = a_open - b @ kx  # the nominal closed loop A + B K, K = -kx
+    if delta is not None:
+        scale = REL_TOL * max(lam_max(p), 1.0)
+        check_margin(v, "norm-bounded decay (R10n)",
+                     -lam_max(norm_decay_lmi(p, a_nom, b, -kx, alpha, delta,
+                                             float(values["eps_decay"]))), -scale,
+                     f"delta = {delta:.6g}, eps_d = {float(values['eps_decay']):.6g}")
     if not polytope.box.is_zero:
-        check_margin(v, "ultimate bound (R11) at every vertex",
-                     min(-lam_max(bound_lmi(p, a, lam, polytope.wbar)) for a in loops),
+        if delta is not None:
+            check_margin(v, "norm-bounded ultimate bound (R11n)",
+                         -lam_max(norm_bound_lmi(p, a_nom, b, -kx, lam, polytope.wbar, delta,
+                                                 float(values["eps_bound"]))),
+                         -REL_TOL * max(lam_max(p), 1.0),
+                         f"lam = {lam:.6g}, wbar = {polytope.wbar:.6g}, delta = {delta:.6g}, "
+                         f"eps_b = {float(values['eps_bound']):.6g}")
+        check_margin(v, f"ultimate bound (R11) at {where}",
+                     min(-lam_max(bound_lmi(p, a, lam, polytope.wbar, b)) for a in loops),
                      -REL_TOL * lam_max(p), f"lam = {lam:.6g}, wbar = {polytope.wbar:.6g}")
-        reach = lam_max(q[i:i + 2, i:i + 2])
+        reach = lam_max(q[i:i + n, i:i + n])
         v.add("error bound (R12)", np.sqrt(reach) <= bound, np.sqrt(reach),
               f"max |e|_2 on {{x' P x <= 1}} = {np.sqrt(reach):.6g} rad, certified "
               f"{bound:.6g}")
         rho, rho_v = polytope.error_box
-        box_ratio = max(max(np.sqrt(q[k, k]) / rho for k in (i, i + 1)),
-                        max(np.sqrt(q[k, k]) / rho_v for k in (i + 2, i + 3)))
+        box_ratio = max(max(np.sqrt(q[k, k]) / rho for k in range(i, i + n)),
+                        max(np.sqrt(q[k, k]) / rho_v for k in range(i + n, i + 2 * n)))
         v.add("ultimate set inside the error box (R12)", box_ratio <= 1.0, box_ratio,
               f"largest |x_k| on {{x' P x <= 1}} is {box_ratio:.4g} of the box's half-width")
-        deltas, ws = random_mismatch(nominal, reference, polytope.box, polytope.error_box,
-                                     N_FRESH, FRESH_SEED)
+        deltas, ws = sampler()
         inside, what = polytope.contains(deltas, ws)
         v.add("polytope covers fresh samples (R7, R8)", inside, float(np.max(ws)),
-              f"{N_FRESH} random points of the parameter box, the error box and the "
+              f"{len(ws)} random points of the parameter box, the error box and the "
               f"reference: {what}")
-        fresh = closed_loops(kp, kv, [np.eye(2) - d for d in deltas], ki)
+        fresh = closed_loops(kp, kv, [np.eye(n) - d for d in deltas], ki)
         check_margin(v, "(R10), (R11) at the fresh samples' true G",
                      min(min(-lam_max(he(p @ a) + 2.0 * alpha * p) for a in fresh),
-                         min(-lam_max(bound_lmi(p, a, lam, polytope.wbar)) for a in fresh)),
-                     -REL_TOL * lam_max(p), f"{N_FRESH} points")
-    if u_max is not None or polytope.box.is_zero:
+                         min(-lam_max(bound_lmi(p, a, lam, polytope.wbar, b)) for a in fresh)),
+                     -REL_TOL * lam_max(p), f"{len(ws)} points")
+    if u_max is not None or polytope.box.is_zero or report_input:
         level = max(float(x @ p @ x) for x in initial_errors)
-        k = np.hstack(([ki] if ki is not None else []) + [kp, kv])
         # the smallest invariant level set holding x0: {V <= level} without a disturbance,
         # {V <= max(level, 1)} with one (R13: only levels >= 1 are invariant)
         c = level if polytope.box.is_zero else max(level, 1.0)
-        peak = float(np.sqrt(c * np.max(np.diag(k @ q @ k.T))))
+        peak = float(np.sqrt(c * np.max(np.diag(kx @ q @ kx.T))))
         values["certified_input"] = np.array(peak)
         if not polytope.box.is_zero:
             v.add("initial errors in {V <= c0} (R14)", level <= c0 * (1.0 + REL_TOL), level,

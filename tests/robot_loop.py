@@ -30,19 +30,20 @@ class _Slave:
 
 
 def run_loop(plant_fmu: Path, controller_fmu: Path, workdir: Path, stop_time: float,
-             step: float = 1e-3, controller_start: dict[str, float] | None = None
-             ) -> dict[str, np.ndarray]:
+             step: float = 1e-3, controller_start: dict[str, float] | None = None,
+             plant_start: dict[str, float] | None = None) -> dict[str, np.ndarray]:
     """Every output of both FMUs (by its name; the two FMUs share no output name) at t = 0,
     step, ..., stop_time, and "time". `controller_start` sets controller parameters (e.g.
-    "Kp[1,1]") before initialisation; without it the FMUs run their own start values, as an
-    importer that sets nothing does. An FMU error raises (fmpy checks every status)."""
+    "Kp[1,1]") before initialisation, `plant_start` the plant's (e.g. a perturbed
+    "platform.mass"); without them the FMUs run their own start values, as an importer that
+    sets nothing does. An FMU error raises (fmpy checks every status)."""
     plant, ctrl = _Slave(Path(plant_fmu), workdir), _Slave(Path(controller_fmu), workdir)
     for s in (plant, ctrl):
         s.slave.instantiate()
         s.slave.setupExperiment(startTime=0.0)
-    if controller_start:
-        ctrl.slave.setReal([ctrl.vr[n] for n in controller_start],
-                           [float(v) for v in controller_start.values()])
+    for s, start in ((ctrl, controller_start), (plant, plant_start)):
+        if start:
+            s.slave.setReal([s.vr[n] for n in start], [float(v) for v in start.values()])
     for s in (plant, ctrl):
         s.slave.enterInitializationMode()
         s.slave.exitInitializationMode()

@@ -19,7 +19,7 @@ from scipy.optimize import minimize
 from cosim.pipeline.robust_vertices import run_vertices
 from design.api import design
 from design.config import DesignConfig
-from design.robust_verify import bound_lmi, check_vertex_runs, verify_robust
+from design.robust_verify import bound_lmi, check_vertex_runs, fivebar_sampler, verify_robust
 from design.uncertainty import (
     BOUND_INFLATION,
     ERROR_BOX,
@@ -66,7 +66,7 @@ def test_the_recheck_rejects_a_certificate_for_a_larger_disturbance():
 
     def check(polytope):
         v = verify_robust(dict(r.values), polytope, 0.5, "optimal", 1e-6, r.initial_errors,
-                          10.0, NOMINAL, REF)
+                          10.0, fivebar_sampler(NOMINAL, REF, polytope))
         return next(c for c in v.checks if c.name == "ultimate bound (R11) at every vertex")
 
     assert check(poly).passed
