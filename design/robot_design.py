@@ -40,9 +40,9 @@ from fmu_src.robot.reduction import reduced_dynamics
 from .errors import DesignRejected, FmuError, InfeasibleSpecification, SpecificationError
 from .lyapunov import LyapunovOptions, build_lyapunov
 from .robot_fmu_writer import check_robot_controller, write_robot_gains
-from .robot_mismatch import RobotParameterBox, mismatch_bounds
+from .robot_mismatch import RobotMismatch, RobotParameterBox, mismatch_bounds
 from .robot_reference import Circle, JointReference, start_error
-from .robot_robust import choose_form, robot_sampler
+from .robot_robust import check_form, choose_form, robot_sampler
 from .robust import RobustOptions, build_robust
 from .robust_verify import verify_robust
 from .solving import Attempt
@@ -114,6 +114,7 @@ class RobotDesignResult:
     method: str = "lyapunov"
     bound: float | None = None  # robust: certified ultimate max |e|_2 [rad]
     mismatch: dict | None = None  # robust: the polytope's description
+    robust_mismatch: RobotMismatch | None = None  # robust: the bounds the LMIs were posed on
 
     @property
     def n(self) -> int:
@@ -151,6 +152,13 @@ class RobotDesignResult:
         if self.bound is not None:
             lines.append(f"  certified ultimate bound max |e|_2 <= {self.bound:.4g} rad for "
                          f"every plant of {dict(self.mismatch['parameters'])}")
+            mm = self.mismatch
+            lines.append(
+                f"  Delta as the polytope of {mm['polytope_vertices']} vertices" if
+                mm["norm_bound"] is None else
+                f"  Delta norm-bounded, ||Delta||_2 <= {mm['norm_bound']:.4g} (sampled max "
+                f"{mm['grid_norm']:.4g}; the polytope would have {mm['polytope_vertices']} "
+                f"vertices), |w| <= {mm['wbar']:.4g} rad/s^2")
         if self.decay_rate != self.requested_decay_rate:
             lines.append(f"  decay rate raised from {self.requested_decay_rate:.6g} so that the "
                          f"predicted hold floor ({self.step:g} s steps) "
@@ -392,13 +400,11 @@ def _design_robust(model: RobotModel, options: RobotDesignOptions, circle: Circl
     box = RobotParameterBox(tuple((str(n), float(f)) for n, f in options.uncertainty))
     box.check(model)
     n = len(model.actuated)
-    if options.robust_form not in ("auto", "polytope", "norm"):
-        raise SpecificationError(f"robust form {options.robust_form!r}: use auto, polytope or "
-                                 "norm")
     try:
-        mismatch = choose_form(mismatch_bounds(model, box, circle), options.robust_form)
+        check_form(n, options.robust_form)
     except SpecificationError as exc:
         raise SpecificationError(f"robot {model.name}: {exc}") from None
+    mismatch = choose_form(mismatch_bounds(model, box, circle), options.robust_form)
     alpha = float(options.decay_rate)
     problem = build_robust(mismatch, RobustOptions(options.diagonal, options.margin),
                            x0[None, :], u_max)
@@ -407,7 +413,9 @@ def _design_robust(model: RobotModel, options: RobotDesignOptions, circle: Circl
     if not attempt.feasible:
         raise InfeasibleSpecification(
             "decay rate", alpha, None,
-            f"robust, wbar = {mismatch.wbar:.4g}, start error {np.round(x0, 4).tolist()}; "
+            f"robust ({mismatch.describe()['form']}), wbar = {mismatch.wbar:.4g}"
+            + ("" if mismatch.norm_bound is None else f", delta = {mismatch.norm_bound:.4g}")
+            + f", start error {np.round(x0, 4).tolist()}; "
             "lower the decay rate or the uncertainty")
     v = attempt.values
     verification = verify_robust(v, mismatch, alpha, attempt.status, options.margin,
@@ -425,7 +433,8 @@ def _design_robust(model: RobotModel, options: RobotDesignOptions, circle: Circl
         circle=circle, verification=verification, values=v, torque_rule=rule,
         requested_decay_rate=alpha, step=options.step,
         predicted_floor=hold_floor(v["Kp"], w), max_error=None, method="robust",
-        bound=None if box.is_zero else float(v["bound"]), mismatch=mismatch.describe())
+        bound=None if box.is_zero else float(v["bound"]), mismatch=mismatch.describe(),
+        robust_mismatch=mismatch)
 
 
 def _check_controller(model: RobotModel, fmu: Path) -> None:

@@ -34,20 +34,25 @@ def robot_sampler(model, mismatch: RobotMismatch, circle: Circle, count: int = N
                                    seed)
 
 
-def choose_form(mismatch: RobotMismatch, form: str = "auto") -> RobotMismatch:
-    """The polytope when it has at most MAX_VERTICES vertices (auto) or when asked, else the
-    norm-bounded form; "polytope" above the limit is refused with the count."""
+def check_form(n: int, form: str) -> None:
+    """SpecificationError for an unknown form, or the polytope asked for n joints whose
+    2^(n^2) vertices are above MAX_VERTICES (before any sampling)."""
     if form not in FORMS:
         raise SpecificationError(f"robust form {form!r}: use one of {', '.join(FORMS)}")
-    if mismatch.box.is_zero:
-        return mismatch
-    vertices = mismatch.polytope_vertices
-    if form == "norm" or (form == "auto" and vertices > MAX_VERTICES):
-        return mismatch.norm_bounded()
-    if vertices > MAX_VERTICES:
-        n, e = mismatch.n, mismatch.n ** 2
+    e = n * n
+    if form == "polytope" and 2 ** e > MAX_VERTICES:
         raise SpecificationError(
             f"robust design: the {n} x {n} Delta has {e} entries, a polytope of 2^{e} = "
-            f"{vertices} vertices ({2 * vertices} LMIs), above the limit {MAX_VERTICES}; use "
+            f"{2 ** e} vertices ({2 ** (e + 1)} LMIs), above the limit {MAX_VERTICES}; use "
             "the norm-bounded form (form \"norm\" or \"auto\")")
+
+
+def choose_form(mismatch: RobotMismatch, form: str = "auto") -> RobotMismatch:
+    """The polytope when it has at most MAX_VERTICES vertices (auto) or when asked, else the
+    norm-bounded form (check_form refuses the polytope above the limit)."""
+    check_form(mismatch.n, form)
+    if mismatch.box.is_zero:
+        return mismatch
+    if form == "norm" or (form == "auto" and mismatch.polytope_vertices > MAX_VERTICES):
+        return mismatch.norm_bounded()
     return mismatch

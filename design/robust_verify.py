@@ -96,21 +96,21 @@ def ball_deltas(n: int, delta: float, count: int = N_BALL, seed: int = BALL_SEED
 
 def norm_decay_lmi(p: np.ndarray, a_nom: np.ndarray, b: np.ndarray, k: np.ndarray,
                    alpha: float, delta: float, eps: float) -> np.ndarray:
-    """(R10n) in the P form (the Q form under the congruence diag(P, I)):
-    [[He(P A_nom) + 2 alpha P + eps P B B' P, delta K'], [delta K, -eps I]]."""
+    """(R10n) in the P form, its -eps I block eliminated (Schur complement, equivalent as
+    eps > 0): He(P A_nom) + 2 alpha P + eps P B B' P + (delta^2 / eps) K' K <= 0. This form
+    is at the scale of P, where the block form's eigenvalues near -eps (1e-4) would hide a
+    violation below the round-off allowance."""
     pb = p @ b
-    return np.block([[he(p @ a_nom) + 2.0 * alpha * p + eps * pb @ pb.T, delta * k.T],
-                     [delta * k, -eps * np.eye(b.shape[1])]])
+    return he(p @ a_nom) + 2.0 * alpha * p + eps * pb @ pb.T + delta**2 / eps * k.T @ k
 
 
 def norm_bound_lmi(p: np.ndarray, a_nom: np.ndarray, b: np.ndarray, k: np.ndarray,
                    lam: float, wbar: float, delta: float, eps: float) -> np.ndarray:
-    """(R11n) in the P form (the Q form under the congruence diag(P, I, I))."""
-    pb, na = p @ b, b.shape[1]
-    z = np.zeros((na, na))
-    return np.block([[he(p @ a_nom) + lam * p + eps * pb @ pb.T, wbar * pb, delta * k.T],
-                     [wbar * pb.T, -lam * np.eye(na), z],
-                     [delta * k, z, -eps * np.eye(na)]])
+    """(R11n) in the P form, its -lam I and -eps I blocks eliminated (Schur complement):
+    He(P A_nom) + lam P + (eps + wbar^2 / lam) P B B' P + (delta^2 / eps) K' K <= 0."""
+    pb = p @ b
+    return (he(p @ a_nom) + lam * p + (eps + wbar**2 / lam) * pb @ pb.T
+            + delta**2 / eps * k.T @ k)
 
 
 def verify_robust(values: dict[str, np.ndarray], polytope, alpha: float, status: str,
@@ -160,7 +160,7 @@ def verify_robust(values: dict[str, np.ndarray], polytope, alpha: float, status:
     kx = -full_gain({g: values[g] for g in ("Kp", "Kv", "Ki") if g in values})  # u = -kx x
     a_nom = a_open - b @ kx  # the nominal closed loop A + B K, K = -kx
     if delta is not None:
-        scale = REL_TOL * max(lam_max(p), 1.0)
+        scale = REL_TOL * lam_max(p)
         check_margin(v, "norm-bounded decay (R10n)",
                      -lam_max(norm_decay_lmi(p, a_nom, b, -kx, alpha, delta,
                                              float(values["eps_decay"]))), -scale,
@@ -170,7 +170,7 @@ def verify_robust(values: dict[str, np.ndarray], polytope, alpha: float, status:
             check_margin(v, "norm-bounded ultimate bound (R11n)",
                          -lam_max(norm_bound_lmi(p, a_nom, b, -kx, lam, polytope.wbar, delta,
                                                  float(values["eps_bound"]))),
-                         -REL_TOL * max(lam_max(p), 1.0),
+                         -REL_TOL * lam_max(p),
                          f"lam = {lam:.6g}, wbar = {polytope.wbar:.6g}, delta = {delta:.6g}, "
                          f"eps_b = {float(values['eps_bound']):.6g}")
         check_margin(v, f"ultimate bound (R11) at {where}",

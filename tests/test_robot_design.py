@@ -394,10 +394,14 @@ def test_robust_vertical_five_bar_holds_its_bound_on_a_perturbed_plant():
     assert np.all(np.abs(run.inputs) <= 3.0)
 
 
-def test_robust_for_three_joints_is_refused_with_the_vertex_count():
-    with pytest.raises(SpecificationError, match=r"2\^9 = 512 vertices"):
+def test_the_polytope_for_three_joints_is_refused_with_the_vertex_count():
+    """Asked for explicitly, the 3-RRR's entry-wise polytope (512 vertices) is refused with the
+    count and the way out (the norm-bounded form, which "auto" takes:
+    tests/test_robot_design_norm.py)."""
+    with pytest.raises(SpecificationError, match=r"2\^9 = 512 vertices.*norm-bounded"):
         design_robot(ROBOTS / "threerrr.xml", "robust", RobotDesignOptions(
-            circle=robot_circle("threerrr"), uncertainty=(("platform.mass", 0.2),)))
+            circle=robot_circle("threerrr"), uncertainty=(("platform.mass", 0.2),),
+            robust_form="polytope"))
     with pytest.raises(SpecificationError, match="needs method robust"):
         design_robot(ROBOTS / "fivebar.xml", "lyapunov", RobotDesignOptions(
             circle=PAPER_CIRCLE, uncertainty=(("link12.mass", 0.2),)))
