@@ -308,7 +308,8 @@ def design_robot(robot_xml, method: str = "lyapunov",
                  controller=None) -> RobotDesignResult:
     """Gains Kp, Kv (n x n, actuator order; Ki = 0) for the robot in `robot_xml`, verified;
     with `controller` (the robot's `<Model>Controller.fmu`) checked before solving and the
-    gains and the record written into it after the verification (design/robot_fmu_writer.py).
+    gains, the reference circle and the record written into it after the verification
+    (design/robot_fmu_writer.py).
 
     The decay rate is options.decay_rate, raised by factors of 1.25 (up to MAX_DECAY_RATE)
     until the predicted hold floor (hold_floor) is <= options.max_error, when given.
@@ -341,7 +342,7 @@ def design_robot(robot_xml, method: str = "lyapunov",
     if method == "robust":
         result = _design_robust(model, options, reference.circle, x0, u_max, w, rule)
         if controller is not None:
-            write_robot_gains(controller, result.Kp, result.Kv, result.Ki, result.record())
+            _write(controller, result)
         return result
     if options.uncertainty:
         raise SpecificationError("an uncertainty needs method robust (the Lyapunov method "
@@ -389,7 +390,7 @@ def design_robot(robot_xml, method: str = "lyapunov",
         requested_decay_rate=float(options.decay_rate), step=options.step,
         predicted_floor=floor, max_error=options.max_error)
     if controller is not None:
-        write_robot_gains(controller, result.Kp, result.Kv, result.Ki, result.record())
+        _write(controller, result)
     return result
 
 
@@ -435,6 +436,13 @@ def _design_robust(model: RobotModel, options: RobotDesignOptions, circle: Circl
         predicted_floor=hold_floor(v["Kp"], w), max_error=None, method="robust",
         bound=None if box.is_zero else float(v["bound"]), mismatch=mismatch.describe(),
         robust_mismatch=mismatch)
+
+
+def _write(controller, result: RobotDesignResult) -> None:
+    """The gains, the circle they were designed on and the record into the controller FMU."""
+    c = result.circle
+    write_robot_gains(controller, result.Kp, result.Kv, result.Ki, result.record(),
+                      circle=(c.center_x, c.center_y, c.radius, c.rate, c.phase))
 
 
 def _check_controller(model: RobotModel, fmu: Path) -> None:

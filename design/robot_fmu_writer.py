@@ -2,10 +2,15 @@
 atomically, as design/fmu_writer.py does for the five-bar's FiveBarController.fmu.
 
 What changes together: the `start` of every tunable `Kp[i,j]`, `Kv[i,j]`, `Ki[i,j]`
-(i, j = 1..n, actuator order; fmu_src/robot/interface.py) in modelDescription.xml (every other
-byte kept), the internal defaults resources/gains.json ({"Kp", "Kv", "Ki"} as n x n lists, the
-five-bar controller's convention, for a slave that reads its defaults at instantiation) and
-the design record resources/design.json. A new archive next to the old one, checked (the
+(i, j = 1..n, actuator order; fmu_src/robot/interface.py) and, given the design's reference
+circle, of `center_x`, `center_y`, `radius`, `rate`, `phase` in modelDescription.xml (every
+other byte kept: the gains hold only for the circle they were designed on, whose start error
+and torque rule they took; the default scenario of `fivebar run --robot` sets the circle from
+these starts, cosim/scenario.py), the internal defaults resources/gains.json ({"Kp", "Kv",
+"Ki"} as n x n lists, the five-bar controller's convention, for a slave that reads its
+defaults at instantiation) and the design record resources/design.json. The slaves' own
+circle (an importer that applies no start value) is still the one they were built with: both
+back-ends read only the gains from gains.json. A new archive next to the old one, checked (the
 start values read back, fmpy's validation), then renamed over it: a failure leaves the old
 FMU untouched. The FMU's gain size must be the design's: a 3-RRR design is not written into a
 five-bar controller.
@@ -32,6 +37,7 @@ from .fmu_writer import (
 from .output import check_writable, partial_path, remove_stale_partials, replace_atomically
 
 _GAIN = re.compile(r"^(Kp|Kv|Ki)\[(\d+),(\d+)\]$")
+CIRCLE_NAMES = ("center_x", "center_y", "radius", "rate", "phase")  # the interface's order
 
 
 def gain_names(n: int) -> list[str]:
@@ -72,6 +78,17 @@ def check_robot_controller(fmu, n: int) -> None:
     check_writable(fmu, "the controller FMU")
 
 
+def read_robot_circle(fmu) -> tuple[float, ...]:
+    """The start values of center_x, center_y, radius, rate, phase in the FMU."""
+    _, root = _read_model_description(Path(fmu))
+    starts = {v.get("name"): float(v.find("Real").get("start", "nan"))
+              for v in root.iter("ScalarVariable") if v.get("name") in CIRCLE_NAMES}
+    missing = [n for n in CIRCLE_NAMES if n not in starts]
+    if missing:
+        raise FmuError(f"{fmu} declares no reference circle parameter {', '.join(missing)}")
+    return tuple(starts[n] for n in CIRCLE_NAMES)
+
+
 def read_robot_gains(fmu) -> dict[str, np.ndarray]:
     """The start values of Kp, Kv, Ki in the FMU's modelDescription.xml, as n x n arrays."""
     fmu = Path(fmu)
@@ -83,8 +100,10 @@ def read_robot_gains(fmu) -> dict[str, np.ndarray]:
                          for i in range(1, n + 1)]) for g in ("Kp", "Kv", "Ki")}
 
 
-def write_robot_gains(fmu, kp, kv, ki=None, record: dict | None = None) -> None:
-    """Write Kp, Kv, Ki (n x n; Ki = 0 when None) and the design record into the robot
+def write_robot_gains(fmu, kp, kv, ki=None, record: dict | None = None,
+                      circle: tuple[float, ...] | None = None) -> None:
+    """Write Kp, Kv, Ki (n x n; Ki = 0 when None), the reference circle (center_x, center_y,
+    radius, rate, phase; None: the FMU's kept) and the design record into the robot
     controller FMU, atomically."""
     fmu = Path(fmu)
     kp, kv = np.asarray(kp, dtype=float), np.asarray(kv, dtype=float)
@@ -97,6 +116,12 @@ def write_robot_gains(fmu, kp, kv, ki=None, record: dict | None = None) -> None:
     check_robot_controller(fmu, n)
     xml_bytes, _ = _read_model_description(fmu)
     values = dict(zip(gain_names(n), [*kp.ravel(), *kv.ravel(), *ki.ravel()], strict=True))
+    if circle is not None:
+        circle = tuple(float(x) for x in circle)
+        if len(circle) != len(CIRCLE_NAMES) or not all(np.isfinite(circle)):
+            raise FmuError(f"the reference circle must be {len(CIRCLE_NAMES)} finite numbers "
+                           f"({', '.join(CIRCLE_NAMES)}), got {circle}")
+        values.update(zip(CIRCLE_NAMES, circle, strict=True))
     new_xml = set_start_values(xml_bytes.decode("utf-8"), values).encode("utf-8")
     replacements = {
         MODEL_DESCRIPTION: new_xml,
@@ -116,6 +141,9 @@ def write_robot_gains(fmu, kp, kv, ki=None, record: dict | None = None) -> None:
         if not all(np.array_equal(written[g], m) for g, m in
                    (("Kp", kp), ("Kv", kv), ("Ki", ki))):
             raise FmuError(f"{fmu}: the start values did not round-trip: {written}")
+        if circle is not None and read_robot_circle(tmp) != circle:
+            raise FmuError(f"{fmu}: the circle's start values did not round-trip: "
+                           f"{read_robot_circle(tmp)} (written {circle})")
         problems = _validate(tmp)
         if problems:
             raise FmuError(f"{fmu}: fmpy validation of the new FMU failed: {problems}")

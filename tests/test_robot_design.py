@@ -26,7 +26,12 @@ from design.errors import (
 )
 from design.robot_closed_loop import simulate
 from design.robot_design import RobotDesignOptions, design_robot
-from design.robot_fmu_writer import read_robot_gains, write_robot_gains
+from design.robot_fmu_writer import (
+    CIRCLE_NAMES,
+    read_robot_circle,
+    read_robot_gains,
+    write_robot_gains,
+)
 from design.robot_mismatch import RobotParameterBox, mismatch_at, mismatch_bounds
 from design.robot_reference import Circle, default_circle
 from fmu_src.robot import interface
@@ -222,11 +227,15 @@ def test_design_writes_n_by_n_gains_into_the_robot_controller(tmp_path):
         record = json.loads(z.read("resources/design.json"))
         assert z.read("resources/keep.txt") == b"other entries are kept"
     assert record["robot"] == "ThreeRRR" and record["actuators"] == ["tau1", "tau2", "tau3"]
-    # only the gains' start attributes changed
-    strip = [line for line in before.splitlines() if "Kp[" not in line and "Kv[" not in line
-             and "Ki[" not in line]
-    assert strip == [line for line in after.splitlines() if "Kp[" not in line
-                     and "Kv[" not in line and "Ki[" not in line]
+    c = r.circle  # the circle the gains were designed on (tests/test_robot_design_circle.py)
+    assert read_robot_circle(fmu) == (c.center_x, c.center_y, c.radius, c.rate, c.phase)
+    # only the gains' and the circle's start attributes changed
+    names = ("Kp[", "Kv[", "Ki[") + tuple(f'name="{n}"' for n in CIRCLE_NAMES)
+
+    def strip(text: str) -> list[str]:
+        return [line for line in text.splitlines() if not any(n in line for n in names)]
+
+    assert strip(before) == strip(after)
 
 
 def test_a_design_is_not_written_into_another_robots_controller(tmp_path):
