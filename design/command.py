@@ -45,6 +45,10 @@ def add_design_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--integral", action="store_true",
                         help="robust: integral action u = -Kp e - Kv e' - Ki int(e), the "
                              "error state augmented with int(e); Ki is written with the gains")
+    parser.add_argument("--robust-form", choices=("auto", "polytope", "norm"),
+                        help="robust with --robot: Delta as the entry-wise polytope (2^(n^2) "
+                             "vertices) or the norm ball ||Delta||_2 <= delta; auto (default): "
+                             "the polytope for two actuated joints, the ball for more")
     parser.add_argument("--restrictions", choices=RESTRICTION_KINDS,
                         help="theorem1's restriction: the paper's Taylor R1, its exact "
                              "sum-to-product factorisation, or none (default: paper)")
@@ -395,6 +399,10 @@ def run_design(args: argparse.Namespace, vertex_runner: VertexRunner | None = No
 
     if getattr(args, "robot", None) is not None:
         return run_robot_design(args, vertex_runner)
+    if getattr(args, "robust_form", None) is not None:  # the five-bar's is the polytope
+        print("fivebar design: error: --robust-form is for --robot (the five-bar's robust "
+              "design uses the polytope of its 2 x 2 Delta)", file=sys.stderr)
+        return EXIT_ERROR
     try:
         config = config_from_args(args)
         # every output is checked before the work, not after it
@@ -438,7 +446,7 @@ ROBOT_METHODS = {"lyapunov": ("design.robot_design", "design_robot"),
                  "robust": ("design.robot_design", "design_robot"),
                  "theorem1": ("design.robot_theorem1", "theorem1_robot")}
 # the five-bar's options that have no meaning for a robot file (its joints, its reference)
-FIVEBAR_ONLY = ("mass_uncertainty", "integral", "restrictions", "initial_error", "box",
+FIVEBAR_ONLY = ("mass_uncertainty", "restrictions", "initial_error", "box",
                 "term_bounds", "check_gains", "check_certificate", "reference", "max_torque")
 
 
@@ -482,8 +490,10 @@ def run_robot_design(args: argparse.Namespace, vertex_runner: VertexRunner | Non
             raise SpecificationError(f"{', '.join(given)}: the five-bar's option(s), not for "
                                      "--robot (the robot's reference and joints come from its "
                                      "file)")
-        if args.uncertainty and method != "robust":
-            raise SpecificationError("--uncertainty is for --method robust")
+        for flag, given in (("--uncertainty", args.uncertainty), ("--integral", args.integral),
+                            ("--robust-form", args.robust_form is not None)):
+            if given and method != "robust":
+                raise SpecificationError(f"{flag} is for --method robust")
         model = load_model(args.robot)
         design_function = robot_design_function(method)
         if args.out is not None:
@@ -537,6 +547,9 @@ def _robot_lyapunov(design_robot, args: argparse.Namespace, method: str):
         from design.robot_mismatch import parse_robot_uncertainty
 
         options["uncertainty"] = parse_robot_uncertainty(args.uncertainty)
+    if args.robust_form is not None:
+        options["robust_form"] = args.robust_form
+    options["integral"] = bool(args.integral)
     result = design_robot(args.robot, method, RobotDesignOptions(**options),
                           controller=args.controller)
     return result.report(), result.record()

@@ -73,6 +73,8 @@ class RobotDesignOptions:
     # robust: Delta as the entry-wise polytope or the norm ball ||Delta||_2 <= delta; "auto":
     # the polytope up to design/robot_robust.py's MAX_VERTICES (two joints), else the ball
     robust_form: str = "auto"
+    # robust: integral action u = -Kp e - Kv e' - Ki z, z = int(e) (design/robust.py R15)
+    integral: bool = False
 
 
 @dataclass
@@ -170,7 +172,9 @@ class RobotDesignResult:
             t = self.torque_rule
             lines.append(f"  torque limits {t.limits.tolist()}: reference needs "
                          f"{np.round(t.reference_peak, 6).tolist()}, so U = {t.u_max:.6g}")
-        for name, g in (("Kp", self.Kp), ("Kv", self.Kv)):
+        gains = (("Kp", self.Kp), ("Kv", self.Kv)) + ((("Ki", self.Ki),) if np.any(self.Ki)
+                                                        else ())
+        for name, g in gains:
             lines.append(f"  {name} = {np.array2string(g, precision=6)}".replace("\n", " "))
         verdict = "passed" if self.verification.passed else "FAILED"
         lines.append(f"  independent verification: {verdict} "
@@ -347,6 +351,9 @@ def design_robot(robot_xml, method: str = "lyapunov",
     if options.uncertainty:
         raise SpecificationError("an uncertainty needs method robust (the Lyapunov method "
                                  "assumes the controller's model is the plant)")
+    if options.integral:
+        raise SpecificationError("integral action needs method robust (the Lyapunov method "
+                                 "designs Kp, Kv)")
     alpha = float(options.decay_rate)
     best_floor = math.inf
     while True:
@@ -408,7 +415,7 @@ def _design_robust(model: RobotModel, options: RobotDesignOptions, circle: Circl
     mismatch = choose_form(mismatch_bounds(model, box, circle), options.robust_form)
     alpha = float(options.decay_rate)
     problem = build_robust(mismatch, RobustOptions(options.diagonal, options.margin),
-                           x0[None, :], u_max)
+                           x0[None, :], u_max, integral=options.integral)
     problem.compile(options.solver)
     attempt = problem.solve(alpha)
     if not attempt.feasible:
@@ -429,7 +436,7 @@ def _design_robust(model: RobotModel, options: RobotDesignOptions, circle: Circl
         robot=model.name, path=str(model.path),
         actuators=tuple(a.name for a in model.actuators),
         joints=tuple(model.joints[k].name for k in model.actuated),
-        Kp=v["Kp"], Kv=v["Kv"], Ki=np.zeros((n, n)), decay_rate=alpha,
+        Kp=v["Kp"], Kv=v["Kv"], Ki=v.get("Ki", np.zeros((n, n))), decay_rate=alpha,
         input_bound=float(v["certified_input"]), max_input=u_max, start_error=x0,
         circle=circle, verification=verification, values=v, torque_rule=rule,
         requested_decay_rate=alpha, step=options.step,
