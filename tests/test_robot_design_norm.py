@@ -133,3 +133,19 @@ def test_perturbed_three_rrr_cosimulation_stays_inside_the_certified_bound(rrr):
         measured[f] = float(np.max(np.linalg.norm(e[late], axis=1)))
     assert max(measured.values()) <= r.bound, (measured, r.bound)
     assert measured[0.0] < min(measured[-0.1], measured[0.1])  # the mismatch is what moves it
+
+
+def test_robust_form_on_the_command_line_is_one_clear_line(capsys):
+    from cosim.cli import main
+
+    assert main(["design", "--robust-form", "norm"]) == 2  # the five-bar: its polytope
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "--robust-form is for --robot" in err[0]
+    assert main(["design", "--robot", str(ROBOTS / "threerrr.xml"), "--method", "robust",
+                 "--uncertainty", "platform.mass=±10%", "--robust-form", "polytope"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "2^9 = 512 vertices" in err[0] and "norm-bounded" in err[0]
+    assert main(["design", "--robot", str(ROBOTS / "threerrr.xml"), "--method", "lyapunov",
+                 "--robust-form", "norm"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "--robust-form is for --method robust" in err[0]
