@@ -131,7 +131,7 @@ def verify_robust(values: dict[str, np.ndarray], polytope, alpha: float, status:
     delta = getattr(polytope, "norm_bound", None)
     if delta is None:
         gains, where = polytope.vertex_gains(), "every vertex"
-        sets = f"the {len(polytope.vertex_gains())} vertices"
+        sets = f"the {len(gains)} vertices"
     else:  # the ball ||Delta||_2 <= delta: the LMIs at its sphere's samples
         gains, where = [np.eye(n) - d for d in ball_deltas(n, delta)], "the Delta ball"
         sets = f"{len(gains)} Delta with ||Delta||_2 = delta = {delta:.6g}"
