@@ -166,9 +166,10 @@ class ChunkWriter:
         self._blocks.append((layout, t_ns, self._chunk_size))
         for handle in layout.channels:
             self._counts[self._cid[handle]] += n
-        data = records.tobytes()
-        self._chunk.append(data)
-        self._chunk_size += len(data)
+        # the rows themselves (a block of its own, never written to again): the chunk's
+        # join copies them once
+        self._chunk.append(records)
+        self._chunk_size += records.nbytes
         self._times(int(t_ns[0]), int(t_ns[-1]))
 
     def metadata(self, name: str, data: dict[str, str]) -> None:
@@ -255,20 +256,29 @@ class ChunkWriter:
             return
         records = b"".join(self._chunk)
         compressed = self._compress(records) if self.compression else records
-        body = (struct.pack("<QQQI", self._chunk_start, self._chunk_end, len(records),
+        head = (struct.pack("<QQQI", self._chunk_start, self._chunk_end, len(records),
                             zlib.crc32(records)) + _str(self.compression)
                 + struct.pack("<Q", len(compressed)))
         chunk_start = self._pos
-        self._write(_record(OP_CHUNK, body + compressed))
+        # the record's head and the compressed records written one after the other: no
+        # copy of the chunk to put them together
+        self._write(struct.pack("<BQ", OP_CHUNK, len(head) + len(compressed)) + head)
+        self._write(compressed)
         chunk_length = self._pos - chunk_start
-        for layout, t_ns, at in self._blocks:  # (log_time, offset) of every message
-            steps = layout.dtype.itemsize * np.arange(len(t_ns), dtype=np.uint64)
+        if self._blocks:  # (log_time, offset) of every message, all blocks at once
+            layout = self._blocks[0][0]
+            lengths = np.array([len(t_ns) for _, t_ns, _ in self._blocks])
+            t_all = np.concatenate([t_ns for _, t_ns, _ in self._blocks])
+            # a row's offset: its block's offset plus whole rows from the block's start
+            firsts = np.repeat(np.cumsum(lengths) - lengths, lengths)
+            ats = np.repeat(np.array([at for _, _, at in self._blocks], np.uint64), lengths)
+            rows_at = ats + (np.arange(len(t_all)) - firsts).astype(np.uint64) * np.uint64(
+                layout.dtype.itemsize)
             for handle, offset in zip(layout.channels, layout.offsets, strict=True):
-                cid = self._cid[handle]
-                index = np.empty((len(t_ns), 2), np.uint64)
-                index[:, 0] = t_ns
-                index[:, 1] = steps + (at + offset)
-                self._index.setdefault(cid, []).append(index)
+                index = np.empty((len(t_all), 2), np.uint64)
+                index[:, 0] = t_all
+                index[:, 1] = rows_at + np.uint64(offset)
+                self._index.setdefault(self._cid[handle], []).append(index)
         single: dict[int, list[tuple[int, int]]] = {}  # the messages added one at a time
         for cid, log_time, at in self._single:
             single.setdefault(cid, []).append((log_time, at))
