@@ -200,6 +200,31 @@ class _Template:
         return self.struct.pack(*args)
 
 
+class _EncodedTrace:
+    """The last `maxlen` encoded points, back to back in one bytearray: the trace of a scene
+    is one slice (one copy), not a join of 162 small byte strings; the points dropped at
+    the front are cut off the array now and then, not at every scene."""
+
+    def __init__(self, maxlen: int) -> None:
+        self.maxlen = maxlen
+        self.data = bytearray()
+        self.ends: deque = deque()  # where each point kept ends in `data`
+        self.start = 0  # where the first point kept starts
+
+    def append(self, point: bytes) -> None:
+        self.data += point
+        self.ends.append(len(self.data))
+        if len(self.ends) > self.maxlen:
+            self.start = self.ends.popleft()
+            if self.start > 1 << 16:  # the dropped points: cut off, once in a while
+                del self.data[:self.start]
+                self.ends = deque(end - self.start for end in self.ends)
+                self.start = 0
+
+    def points(self) -> bytes:
+        return bytes(self.data[self.start:])
+
+
 class FiveBarScene:
     """Builds one SceneUpdate per call from the joint angles (absolute, from the x axis);
     `encoding` is "json" or "protobuf"."""
@@ -247,6 +272,12 @@ class FiveBarScene:
                 *_parts_line(LINE_STRIP, [_pb_point(b2x, 0.0), _HOLE, _HOLE],
                              self._colors[1], w)])
             self._ref_sphere = _Template(_parts_sphere(ref))
+            self._points = _EncodedTrace(trace_points)
+            # the constant pieces of the usual scene around its variable parts (the time,
+            # the mechanism's doubles, the trace, the reference point): see `_usual`
+            self._trace_head = _sub(2, _IDENTITY) + _dbl(3, 0.3 * w)
+            self._trace_tail = _sub(6, self._tip)
+            self._mechanism_size = self._mechanism.struct.size
 
     def update(self, t_ns: int, th11: float, th21: float, th12: float, th22: float,
                ref: tuple[float, float] | None = None) -> bytes:
@@ -256,12 +287,20 @@ class FiveBarScene:
         a2x, a2y = b2x + g.l21 * math.cos(th21), g.l21 * math.sin(th21)
         ex, ey = a1x + g.l12 * math.cos(th12), a1y + g.l12 * math.sin(th12)
         e2x, e2y = a2x + g.l22 * math.cos(th22), a2y + g.l22 * math.sin(th22)
-        if not all(math.isfinite(v) for v in (ex, ey, e2x, e2y)):
+        if not (math.isfinite(ex) and math.isfinite(ey) and math.isfinite(e2x)
+                and math.isfinite(e2y)):
             return b""
+        if self.protobuf and not self.sdk:
+            point = (b"\x2a\x12" + _XY.pack(0x09, ex, 0x11, ey) if ex != 0.0 and ey != 0.0
+                     else _pb_point(ex, ey))
+            self._points.append(point)
+            if (a1x != 0.0 and a1y != 0.0 and a2x != 0.0 and a2y != 0.0 and ex != 0.0
+                    and ey != 0.0 and e2x != 0.0 and e2y != 0.0 and (
+                        ref is None or ref[0] != 0.0 and ref[1] != 0.0)):
+                return self._usual(t_ns, a1x, a1y, a2x, a2y, ex, ey, e2x, e2y, ref)
         chains = ([(b1x, 0.0), (a1x, a1y), (ex, ey)], [(b2x, 0.0), (a2x, a2y), (e2x, e2y)])
         joints = [(b1x, 0.0), (b2x, 0.0), (a1x, a1y), (a2x, a2y)]
-        if self.protobuf and not self.sdk:
-            self.trace.append(_pb_point(ex, ey))
+        if self.protobuf and not self.sdk:  # a moving point on an axis: the generic path
             return self._protobuf_bytes(t_ns, chains, joints, (ex, ey), ref)
         if self.protobuf:
             self.trace.append(_pb.Point3(x=ex, y=ey, z=0.0))
@@ -312,7 +351,7 @@ class FiveBarScene:
                                              b"".join(_pb_point(x, y) for x, y in c), color, w)
                                     for c, color in zip(chains, self._colors, strict=True)))
         out = (entity(b"\x1a\x09mechanism", mechanism)
-               + entity(b"\x1a\x05trace", _pb_line(LINE_STRIP, b"".join(self.trace),
+               + entity(b"\x1a\x05trace", _pb_line(LINE_STRIP, self._points.points(),
                                                       self._tip, 0.3 * w)))
         if self._circle_line is not None:
             spheres = (b"" if ref is None else self._ref_sphere.pack(*ref)
@@ -320,6 +359,29 @@ class FiveBarScene:
                        _pb_sphere(ref[0], ref[1], ref_sphere))
             out += entity(b"\x1a\x09reference", spheres + self._circle_line)
         return out
+
+    def _usual(self, t_ns: int, a1x: float, a1y: float, a2x: float, a2y: float, ex: float,
+               ey: float, e2x: float, e2y: float, ref: tuple[float, float] | None) -> bytes:
+        """`_protobuf_bytes` for the usual pose (every moving point and the reference off
+        the axes), the same bytes as one join of its pieces: the entities' lengths are sums
+        of known lengths, the mechanism one pack, the trace one slice."""
+        head = _sub(1, _time_body(t_ns)) + _FRAME
+        mechanism = self._mechanism.pack(a1x, a1y, a2x, a2y, ex, ey, a1x, a1y, ex, ey,
+                                         a2x, a2y, e2x, e2y)
+        points = self._points.points()
+        line = len(self._trace_head) + len(points) + len(self._trace_tail)
+        line_head = _varint(line)
+        n = len(head) + len(_FOREVER)
+        parts = [b"\x12", _varint(n + 11 + self._mechanism_size), head,
+                 b"\x1a\x09mechanism" + _FOREVER, mechanism,
+                 b"\x12", _varint(n + 7 + 1 + len(line_head) + line), head,
+                 b"\x1a\x05trace" + _FOREVER + b"\x5a", line_head, self._trace_head, points,
+                 self._trace_tail]
+        if self._circle_line is not None:
+            sphere = b"" if ref is None else self._ref_sphere.pack(*ref)
+            parts += [b"\x12", _varint(n + 11 + len(sphere) + len(self._circle_line)), head,
+                      b"\x1a\x09reference" + _FOREVER, sphere, self._circle_line]
+        return b"".join(parts)
 
     def _protobuf(self, t_ns, chains, joints, tip, ref) -> bytes:
         """The same entities as `_json`, as the SDK's typed messages (the constant parts,
