@@ -11,6 +11,7 @@ with its CRCs checked, seeking through its summary and streaming record by recor
 from __future__ import annotations
 
 import random
+import struct
 from pathlib import Path
 
 import pytest
@@ -77,6 +78,29 @@ def test_a_whole_logged_run_is_the_reference_encoders_messages(native_dir, tmp_p
                                                          emit_chunks=False).records]
     assert kinds[0] == "Header" and kinds[-1] == "Footer"
     assert kinds.count("Chunk") == 0 and kinds.count("Message") == len(ours)
+    assert_message_indexes(tmp_path / "blocks.mcap", len(ours))
+
+
+def assert_message_indexes(path: Path, count: int) -> None:
+    """Every message index entry (which the seeking reader above does not use, and
+    Foxglove does) points at a Message record of its channel and log time in its chunk;
+    every message has one."""
+    import lz4.frame
+
+    with open(path, "rb") as f:
+        records = list(StreamReader(f, emit_chunks=True).records)
+    entries, records_of_chunk = 0, b""
+    for record in records:
+        if type(record).__name__ == "Chunk":
+            assert record.compression == "lz4"
+            records_of_chunk = lz4.frame.decompress(record.data)
+        elif type(record).__name__ == "MessageIndex":
+            for log_time, offset in record.records:
+                opcode, _, channel, _, stamp = struct.unpack_from("<BQHIQ", records_of_chunk,
+                                                                  offset)
+                assert (opcode, channel, stamp) == (5, record.channel_id, log_time)
+                entries += 1
+    assert entries == count
 
 
 @pytest.mark.parametrize("trace_points", [5, 162])
