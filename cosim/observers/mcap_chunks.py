@@ -134,28 +134,32 @@ class ChunkWriter:
         self._chunk_size += len(head) + len(data)
         self._times(log_time, log_time)
 
-    def records(self, layout: RowLayout, t_ns: np.ndarray,
-                payloads: list[np.ndarray]) -> np.ndarray:
-        """The Message records of a block of points, one row per point (write them with
-        `add_records`, in order, whole or in consecutive slices): payloads[i] (n, size_i)
-        uint8 the encoded messages of layout channel i, t_ns (n,) their log time."""
+    def records(self, layout: RowLayout, t_ns: np.ndarray, values: np.ndarray) -> np.ndarray:
+        """The Message records of a block of points, one row of bytes per point (write them
+        with `add_records`, in order, whole or in consecutive slices): values (n, width)
+        float64 the points' rows, t_ns (n,) their log time. The block starts as copies of
+        the layout's constant bytes (opcodes, lengths, channels, protobuf tags); then one
+        strided copy per field kind: sequences, times, each run of values."""
         n = len(t_ns)
-        records = np.empty(n, layout.dtype)
-        for handle in layout.channels:
-            if handle not in self._cid:
-                self._announce(handle)
-        cids = [self._cid[h] for h in layout.channels]
-        for i, (cid, payload) in enumerate(zip(cids, payloads, strict=True)):
-            records[f"op{i}"] = OP_MESSAGE
-            records[f"len{i}"] = layout.lengths[i]
-            records[f"ch{i}"] = cid
+        if layout.cids is None:
+            for handle in layout.channels:
+                if handle not in self._cid:
+                    self._announce(handle)
+            layout.set_channels([self._cid[h] for h in layout.channels])
+        size = layout.itemsize
+        block = np.empty((n, size), np.uint8)
+        block[:] = layout.template
+        times = t_ns[:, None]
+        for cid, base, groups in zip(layout.cids, layout.offsets, layout.groups, strict=True):
             first = self._sequence[cid] + 1
-            records[f"seq{i}"] = np.arange(first, first + n, dtype=np.uint32)
-            records[f"lt{i}"] = t_ns
-            records[f"pt{i}"] = t_ns
-            records[f"data{i}"] = payload
+            np.ndarray((n,), "<u4", block, base + 11, (size,))[:] = np.arange(
+                first, first + n, dtype=np.uint32)
+            np.ndarray((n, 2), "<u8", block, base + 15, (size, 8))[:] = times  # log, publish
+            for lo, hi, at, stride in groups:
+                np.ndarray((n, hi - lo), "<f8", block, base + 31 + at, (size, stride))[:] = (
+                    values[:, lo:hi])
             self._sequence[cid] += n
-        return records
+        return block
 
     def add_records(self, layout: RowLayout, records: np.ndarray, t_ns: np.ndarray) -> None:
         """Rows of `records` (their log times t_ns) into the chunk: one copy; the message
@@ -273,7 +277,7 @@ class ChunkWriter:
             firsts = np.repeat(np.cumsum(lengths) - lengths, lengths)
             ats = np.repeat(np.array([at for _, _, at in self._blocks], np.uint64), lengths)
             rows_at = ats + (np.arange(len(t_all)) - firsts).astype(np.uint64) * np.uint64(
-                layout.dtype.itemsize)
+                layout.itemsize)
             for handle, offset in zip(layout.channels, layout.offsets, strict=True):
                 index = np.empty((len(t_all), 2), np.uint64)
                 index[:, 0] = t_all
@@ -307,21 +311,33 @@ class ChunkWriter:
 
 
 class RowLayout:
-    """The Message records of one communication point, every channel side by side: a numpy
-    structured dtype, packed, with each channel's record offset and length field."""
+    """The Message records of one communication point, every channel side by side: the
+    constant bytes of a row (opcodes, record lengths, channel ids, the protobuf tags) and
+    where its variable fields are (a record: opcode u8, length u64, channel u16, sequence
+    u32, log time u64, publish time u64, then the message)."""
 
-    def __init__(self, channels: list[int], sizes: list[int]) -> None:
-        """channels: the writer's channel handles, in the order of their records."""
-        fields, self.offsets, self.lengths = [], [], []
-        offset = 0
-        for i, size in enumerate(sizes):
-            fields += [(f"op{i}", "u1"), (f"len{i}", "<u8"), (f"ch{i}", "<u2"),
-                       (f"seq{i}", "<u4"), (f"lt{i}", "<u8"), (f"pt{i}", "<u8"),
-                       (f"data{i}", "u1", (size,))]
-            self.offsets.append(offset)
-            self.lengths.append(22 + size)  # channel, sequence, two times, data
-            offset += 9 + 22 + size
+    def __init__(self, channels: list[int], coders: list, columns: list[tuple[int, int]]
+                 ) -> None:
+        """channels: the writer's channel handles, in the order of their records; coders:
+        each channel's encodings.ProtoRows (its message's tags and where its values go);
+        columns: each channel's (first, last + 1) column of the rows."""
         self.channels = list(channels)
-        self.dtype = np.dtype(fields)  # packed: no padding between fields
-        assert self.dtype.itemsize == offset
+        self.cids: list[int] | None = None  # the channel ids, once announced
+        self.offsets, self.lengths, self.groups = [], [], []
+        parts = []
+        for coder, (lo, _) in zip(coders, columns, strict=True):
+            self.offsets.append(sum(len(p) for p in parts))
+            self.lengths.append(22 + coder.size)  # channel, sequence, two times, data
+            # (first column of the rows, last + 1, offset in the message, bytes per field)
+            self.groups.append([(lo + a, lo + b, at, stride)
+                                for a, b, at, stride in coder.groups])
+            parts.append(bytes([OP_MESSAGE]) + struct.pack("<Q", 22 + coder.size)
+                         + bytes(22) + coder.buffer[0].tobytes())
+        self.template = np.frombuffer(b"".join(parts), np.uint8).copy()
+        self.itemsize = len(self.template)
 
+    def set_channels(self, cids: list[int]) -> None:
+        """The channel ids, written once into the constant bytes."""
+        self.cids = list(cids)
+        for cid, base in zip(self.cids, self.offsets, strict=True):
+            self.template[base + 9:base + 11] = np.frombuffer(struct.pack("<H", cid), np.uint8)

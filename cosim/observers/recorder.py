@@ -183,7 +183,8 @@ class McapRecorder:
         self.file_out.flush()
         if self.chunked:
             self.layout = RowLayout([channels[0] for channels, *_ in self.topics],
-                                    [coder.size for _, _, _, coder, _ in self.topics])
+                                    [coder for *_, coder, _ in self.topics],
+                                    [(lo, hi) for _, lo, hi, _, _ in self.topics])
         self._chunk_t0 = self.start_time
         self._chunk_wall = time.monotonic()
         self.rows_written = 0
@@ -264,9 +265,7 @@ class McapRecorder:
         t = self.start_time + k * self.step  # element by element as start + k * h
         t_ns = np.rint(t * 1e9).astype(np.uint64)  # = round(t * 1e9), ties to even
         out = self.file_out
-        records = out.records(self.layout, t_ns, [
-            np.frombuffer(coder.encode(values[:, lo:hi]), np.uint8).reshape(count, coder.size)
-            for _, lo, hi, coder, _ in self.topics])
+        records = out.records(self.layout, t_ns, values)
         special = k == 0
         if self.scene is not None:
             special |= (k % self.scene_every == 0) | (k == self.last_step)
