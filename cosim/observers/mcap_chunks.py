@@ -31,7 +31,7 @@ OP_HEADER, OP_FOOTER, OP_SCHEMA, OP_CHANNEL, OP_MESSAGE, OP_CHUNK = 1, 2, 3, 4, 
 OP_MESSAGE_INDEX, OP_CHUNK_INDEX, OP_ATTACHMENT, OP_ATTACHMENT_INDEX = 7, 8, 9, 10
 OP_STATISTICS, OP_METADATA, OP_METADATA_INDEX, OP_SUMMARY_OFFSET, OP_DATA_END = 11, 12, 13, 14, 15
 MESSAGE_HEAD = struct.Struct("<BQHIQQ")  # opcode, length, channel, sequence, log, publish time
-LZ4_LEVEL = -1
+LZ4_LEVEL = -3
 
 
 def _str(text: str) -> bytes:
@@ -59,8 +59,11 @@ class ChunkWriter:
         if compression == "lz4":
             import lz4.frame
 
-            # acceleration 1 (level -1): 20 % less of the writer's time in LZ4 than level
-            # 0 for a chunk 1 % larger (the paper's native log); a standard LZ4 frame
+            # level -3 (LZ4's acceleration 4), a standard LZ4 frame: on the paper's native
+            # log 8.2 ms for the run's chunks against 10.1 at level -1 and 25 at level 0,
+            # for a file 3 % larger than at -1 (7.35 against 7.14 MB; level -4 is 10 %
+            # larger for 0.5 ms less). The instance rows (doubles) are most of the cost:
+            # they compress to 0.8 whatever the level, the scenes to 0.1
             def compress(data: bytes) -> bytes:
                 return lz4.frame.compress(data, compression_level=LZ4_LEVEL)
 
