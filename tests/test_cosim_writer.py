@@ -64,7 +64,7 @@ def test_every_value_at_every_point_whatever_the_batches(tmp_path, fmu_dir, cont
     plan = build_system(sc, open_archives(sc), observe_all=True)
     memory = MemoryRecorder([f"plant.{n}" for n in PLANT] + ["controller.tau1"])
     out = tmp_path / "run.mcap"
-    logger = McapLogger(out, background=background)
+    logger = McapLogger(out, background=background, batch_seconds=0.1)  # batches of 100
     result = Execution(sc, plan, [memory, logger], [LogLines()], log_printer=None).run()
     assert result.error is None, result.error
     log = read_run(out)
