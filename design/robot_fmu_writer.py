@@ -7,13 +7,13 @@ circle, of `center_x`, `center_y`, `radius`, `rate`, `phase` in modelDescription
 other byte kept: the gains hold only for the circle they were designed on, whose start error
 and torque rule they took; the default scenario of `fivebar run --robot` sets the circle from
 these starts, cosim/scenario.py), the internal defaults resources/gains.json ({"Kp", "Kv",
-"Ki"} as n x n lists, the five-bar controller's convention, for a slave that reads its
-defaults at instantiation) and the design record resources/design.json. The slaves' own
-circle (an importer that applies no start value) is still the one they were built with: both
-back-ends read only the gains from gains.json. A new archive next to the old one, checked (the
-start values read back, fmpy's validation), then renamed over it: a failure leaves the old
-FMU untouched. The FMU's gain size must be the design's: a 3-RRR design is not written into a
-five-bar controller.
+"Ki"} as n x n lists, the five-bar controller's convention, with "circle": [center_x,
+center_y, radius, rate, phase] when a circle is given: both back-ends read them at
+instantiation into their start values, so an importer that applies no start value runs the
+designed gains on the designed circle) and the design record resources/design.json. A new
+archive next to the old one, checked (the start values read back, fmpy's validation), then
+renamed over it: a failure leaves the old FMU untouched. The FMU's gain size must be the
+design's: a 3-RRR design is not written into a five-bar controller.
 """
 
 from __future__ import annotations
@@ -23,6 +23,8 @@ import re
 from pathlib import Path
 
 import numpy as np
+
+from fmu_src.robot.interface import CIRCLE_NAMES
 
 from .errors import FmuError, OutputError
 from .fmu_writer import (
@@ -37,7 +39,6 @@ from .fmu_writer import (
 from .output import check_writable, partial_path, remove_stale_partials, replace_atomically
 
 _GAIN = re.compile(r"^(Kp|Kv|Ki)\[(\d+),(\d+)\]$")
-CIRCLE_NAMES = ("center_x", "center_y", "radius", "rate", "phase")  # the interface's order
 
 
 def gain_names(n: int) -> list[str]:
@@ -125,8 +126,9 @@ def write_robot_gains(fmu, kp, kv, ki=None, record: dict | None = None,
     new_xml = set_start_values(xml_bytes.decode("utf-8"), values).encode("utf-8")
     replacements = {
         MODEL_DESCRIPTION: new_xml,
-        GAINS_ENTRY: json.dumps({"Kp": kp.tolist(), "Kv": kv.tolist(),
-                                 "Ki": ki.tolist()}).encode(),
+        GAINS_ENTRY: json.dumps({"Kp": kp.tolist(), "Kv": kv.tolist(), "Ki": ki.tolist(),
+                                 **({"circle": list(circle)} if circle is not None else {})
+                                 }).encode(),
         DESIGN_ENTRY: (json.dumps(record or {}, indent=2) + "\n").encode(),
     }
     remove_stale_partials(fmu)

@@ -155,6 +155,10 @@ BAD_FILES = [
     ('{"Kp": [[1, 0], [0, 1]], "Kv": [[1, 0], [0, 1]], "Ki": [[0, 0]]}',
      '"Ki" must be a 2 x 2 list of numbers'),
     ('{"Kp": [[1, 0], [0, 1]]}', 'no "Kv" (expected 2 x 2 lists'),
+    ('{"Kp": [[1, 0], [0, 1]], "Kv": [[1, 0], [0, 1]], "circle": [0, 0.1, 0.01, 1]}',
+     '"circle" must be a list of 5 numbers (center_x, center_y, radius, rate, phase)'),
+    ('{"Kp": [[1, 0], [0, 1]], "Kv": [[1, 0], [0, 1]], "circle": [0, 0.1, NaN, 1, 0]}',
+     "circle[3] = nan is not finite"),
 ]
 
 
@@ -175,6 +179,29 @@ def test_a_malformed_gains_file_fails_the_instantiation(designed, backend, text,
     log = "\n".join(m for _, m in fmu_helpers._LOGS[name])
     assert "cannot read the default gains from" in log and "gains.json" in log, log
     assert reason in log, log
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_the_written_circle_is_the_instance_start_without_any_start_value_set(
+        designed, backend, tmp_path):
+    """write_robot_gains(circle=) changes the circle's start values in modelDescription.xml;
+    an importer that sets none must still run that circle (FMI: the FMU starts from its
+    declared starts), so the slaves read it from gains.json as they read the gains."""
+    model = designed["model"]
+    fmu = tmp_path / designed["built"][backend].name
+    shutil.copy2(designed["built"][backend], fmu)
+    declared = {v.name: v.start for v in interface.controller_variables(model)}
+    circle = (declared["center_x"] + 0.003, declared["center_y"] - 0.002, 0.011, 1.7, 0.6)
+    gains = designed["gains"]
+    write_robot_gains(fmu, gains["Kp"], gains["Kv"], gains["Ki"], circle=circle)
+    inst = Instance(fmu, "circle")
+    inst.initialise()
+    assert tuple(inst.get(*interface.CIRCLE_NAMES)) == circle
+    x_ref, y_ref = inst.get("x_ref", "y_ref")
+    assert x_ref == pytest.approx(circle[0] + circle[2] * np.cos(circle[4]), abs=1e-12)
+    assert y_ref == pytest.approx(circle[1] + circle[2] * np.sin(circle[4]), abs=1e-12)
+    assert inst.get(*_names(2)) == _flat(gains)
+    inst.close()
 
 
 # ---------------------------------------------------------------------- through the CLI

@@ -54,6 +54,10 @@ class Variable:
     description: str
 
 
+# the controller's circle parameters, in ReferenceCircle's order (also gains.json's "circle")
+CIRCLE_NAMES = ("center_x", "center_y", "radius", "rate", "phase")
+
+
 @dataclass(frozen=True)
 class ReferenceCircle:
     """The controller's task-space circle: x = cx + r cos(rate t + phase), y likewise."""

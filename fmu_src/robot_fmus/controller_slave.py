@@ -90,6 +90,32 @@ def load_default_gains(resources: str | None, n: int) -> dict[str, list[list[flo
     return gains
 
 
+CIRCLE_KEY = "circle"  # gains.json's [center_x, center_y, radius, rate, phase] (optional)
+
+
+def load_default_circle(resources: str | None) -> tuple[float, ...] | None:
+    """resources/gains.json's "circle", the reference circle the gains were designed on, or
+    None when the file or the key is absent (then the interface's start values stand: the
+    robot file's circle). The design writes it beside the gains so that the instance starts on
+    the modelDescription's start values even when the importer sets none. ValueError with the
+    reason if it is bad (the native controller's read_circle says the same)."""
+    path = Path(resources) / GAINS_FILE if resources else None
+    if path is None or not path.is_file():
+        return None
+    data = json.loads(path.read_text())  # load_default_gains has read it first
+    if not isinstance(data, dict) or CIRCLE_KEY not in data:
+        return None
+    c = data[CIRCLE_KEY]
+    if not (isinstance(c, list) and len(c) == len(CIRCLE)
+            and all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in c)):
+        raise ValueError('"circle" must be a list of 5 numbers (center_x, center_y, radius, '
+                         'rate, phase)')
+    for i, x in enumerate(c, start=1):
+        if not math.isfinite(x):
+            raise ValueError(f"circle[{i}] = {float(x)!r} is not finite")
+    return tuple(float(x) for x in c)
+
+
 class RobotController(glue.ConfiguredSlave):
     """Computed torque on the reduced model of any planar parallel robot (paper eq. 8)."""
 
@@ -134,6 +160,7 @@ class RobotController(glue.ConfiguredSlave):
                                        tunable=v.variability == interface.TUNABLE)
         try:
             designed = load_default_gains(self.resources, na)
+            circle = load_default_circle(self.resources)
         except ValueError as exc:
             message = (f"{self.instance_name}: cannot read the default gains from "
                        f"{Path(self.resources) / GAINS_FILE}: {exc}")
@@ -143,6 +170,8 @@ class RobotController(glue.ConfiguredSlave):
             for g, names in self.gain_names.items():
                 for row, values in zip(names, designed[g], strict=True):
                     self.values.update(zip(row, values, strict=True))
+        if circle is not None:
+            self.values.update(zip(CIRCLE, circle, strict=True))
         self.integral = [0.0] * na  # z = int(e) dt, advanced by do_step while Ki != 0
         self._saturated = False
         self._reset_state()

@@ -37,6 +37,9 @@
 /* controller_slave.py load_default_gains and _gain_matrix (MSG_GAINS_FILE in front) */
 #define RC_MSG_GAINS_SHAPE "\"{s}\" must be a {d} x {d} list of numbers (actuator order)"
 #define RC_MSG_GAINS_FINITE "{s}[{d},{d}] = {r} is not finite"
+#define RC_MSG_CIRCLE_SHAPE \
+    "\"circle\" must be a list of 5 numbers (center_x, center_y, radius, rate, phase)"
+#define RC_MSG_CIRCLE_FINITE "circle[{d}] = {r} is not finite"
 #define RC_MSG_GAINS_MISSING \
     "no \"{s}\" (expected {d} x {d} lists \"Kp\", \"Kv\" and optionally \"Ki\")"
 #define RC_MSG_INTEGRAL "{s}: doStep at t = {g6} s: the integral needs the error: {s}"
@@ -653,6 +656,37 @@ static int read_gain_matrix(const char *text, const char *key, double out[RC_NA 
     return 1;
 }
 
+/* {"circle": [cx, cy, r, rate, phase], ...}: the reference circle the gains were designed on
+ * (design/robot_fmu_writer.py writes it beside the gains, so that the instance starts on the
+ * modelDescription's start values even when the importer sets none). 1: read; 0: no such key;
+ * -1 / -2: not 5 numbers / not finite (why). */
+static int read_circle(const char *text, double out[5], char *why) {
+    const char *s = strstr(text, "\"circle\"");
+    if (s == NULL) return 0;
+    s = expect(s + strlen("\"circle\""), ':');
+    if (s) s = expect(s, '[');
+    for (int i = 0; s && i < 5; i++) {
+        if (i > 0) s = expect(s, ',');
+        if (s == NULL) break;
+        const char *start = skip_space(s);
+        char *end;
+        out[i] = strtod(start, &end);
+        s = end == start ? NULL : end;
+    }
+    if (s) s = expect(s, ']');
+    if (s == NULL) {
+        format_message(why, MESSAGE_CAPACITY, RC_MSG_CIRCLE_SHAPE);
+        return -1;
+    }
+    for (int i = 0; i < 5; i++) {
+        if (!isfinite(out[i])) {
+            format_message(why, MESSAGE_CAPACITY, RC_MSG_CIRCLE_FINITE, i + 1, out[i]);
+            return -2;
+        }
+    }
+    return 1;
+}
+
 /* the whole file (NUL-terminated, malloc'ed) or NULL */
 static char *read_text(FILE *f) {
     if (fseek(f, 0, SEEK_END) != 0) return NULL;
@@ -665,7 +699,7 @@ static char *read_text(FILE *f) {
     return text;
 }
 
-/* resources/gains.json's Kp, Kv (and Ki, else 0) into the start values: the defaults the
+/* resources/gains.json's Kp, Kv (and Ki, else 0) and its circle (if any) into the start values: the defaults the
  * instance starts from and fmi2Reset restores; no file: the interface's starts stand */
 static fmi2Status read_default_gains(ModelInstance *m) {
     if (m->resources == NULL) return fmi2OK;
@@ -697,6 +731,12 @@ static fmi2Status read_default_gains(ModelInstance *m) {
             ok = found > 0;
         }
     }
+    double circle[5];
+    int has_circle = 0;
+    if (ok) {
+        has_circle = read_circle(text, circle, why);
+        ok = has_circle >= 0;
+    }
     free(text);
     if (!ok) {
         format_message(message, sizeof message, MSG_GAINS_FILE, m->name, path, why);
@@ -707,6 +747,8 @@ static fmi2Status read_default_gains(ModelInstance *m) {
     free(path);
     for (int g = 0; g < 3; g++)
         for (int k = 0; k < RC_NA * RC_NA; k++) m->start_real[vrs[g][k]] = gains[g][k];
+    if (has_circle > 0)
+        for (int i = 0; i < 5; i++) m->start_real[VR_CIRCLE[i]] = circle[i];
     return fmi2OK;
 }
 
