@@ -195,10 +195,17 @@ def _run(args: argparse.Namespace, stack: contextlib.ExitStack) -> int:
         if writer is not None:
             writer.close()
         raise
-    outcome = run(scenario, out, background_log=False if args.inline_log else None,
-                  progress=not args.quiet, verbose=args.verbose,
-                  allow_large=args.allow_large_run, log_encoding=args.log_encoding, live=live,
-                  live_rate=args.live_rate, writer=writer)
+    outcome = None
+    if out is None and args.native and not args.robot:  # no fmpy, no numpy, same results
+        from .lean_run import run_lean
+
+        outcome = run_lean(scenario, progress=not args.quiet, verbose=args.verbose,
+                           allow_large=args.allow_large_run)
+    if outcome is None:
+        outcome = run(scenario, out, background_log=False if args.inline_log else None,
+                      progress=not args.quiet, verbose=args.verbose,
+                      allow_large=args.allow_large_run, log_encoding=args.log_encoding,
+                      live=live, live_rate=args.live_rate, writer=writer)
     result = outcome.result
     if outcome.summary and not args.quiet:
         print(format_summaries([scenario.name], [outcome.summary]))

@@ -10,12 +10,14 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
-
-import numpy as np
+from typing import TYPE_CHECKING, Any
 
 from .errors import ScenarioError
 
-Column = Callable[[str], tuple[np.ndarray, np.ndarray, str]]  # name -> (t, values, unit)
+if TYPE_CHECKING:  # numpy is imported where figures are computed: the lean start
+    import numpy as np  # (cosim/lean_run.py) reads SummarySpec and the table without it
+
+Column = Callable[[str], tuple[Any, Any, str]]  # name -> (t, values, unit), numpy arrays
 
 
 @dataclass(frozen=True)
@@ -70,6 +72,8 @@ def _largest(values: list[float]) -> float:
 def metric_values(spec: SummarySpec, column: Column) -> dict[str, float]:
     """The summary's figures as numbers, one per quantity (the worse joint of the two): what
     `fivebar sweep` records per run. NaN where a variable has no data."""
+    import numpy as np
+
     errors = [column(n)[:2] for n in spec.tracking_error]
     errors = [(t, e) for t, e in errors if len(e)]
     torques = [column(n)[1] for n in spec.torque]
@@ -92,6 +96,8 @@ def metric_values(spec: SummarySpec, column: Column) -> dict[str, float]:
 
 def summarize(spec: SummarySpec, column: Column) -> dict[str, str]:
     """Labelled figures; a variable that is missing (or a run with no data) is skipped."""
+    import numpy as np
+
     out: dict[str, str] = {}
     for name in spec.tracking_error:
         t, e, unit = column(name)

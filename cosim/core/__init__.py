@@ -81,8 +81,10 @@ def build(target: Path, compiler: str) -> None:
             os.unlink(tmp)
 
 
-def library() -> ctypes.CDLL | None:
-    """The loaded core, built first if needed; None (said once) where it cannot be."""
+def library(quiet: bool = False) -> ctypes.CDLL | None:
+    """The loaded core, built first if needed; None (said once) where it cannot be.
+    quiet: say nothing and leave the failure to be found (and said) by the next call (the
+    lean start asks first, then leaves a run it cannot take to today's path)."""
     global _loaded
     if _loaded is not None or _failed:
         return _loaded
@@ -92,7 +94,8 @@ def library() -> ctypes.CDLL | None:
 
     compiler = find_compiler()
     if compiler is None:
-        _fail("no C compiler found (set CC or install gcc/clang) for the stepping core")
+        if not quiet:
+            _fail("no C compiler found (set CC or install gcc/clang) for the stepping core")
         return None
     source = SOURCE.read_bytes()
     key = hashlib.sha256(source + " ".join((*CFLAGS, compiler)).encode()).hexdigest()[:16]
@@ -102,10 +105,18 @@ def library() -> ctypes.CDLL | None:
             build(target, compiler)
         lib = ctypes.CDLL(str(target))
     except OSError as exc:
-        _fail(f"the stepping core could not be built ({exc})")
+        if not quiet:
+            _fail(f"the stepping core could not be built ({exc})")
         return None
     lib.fb_run.restype = ctypes.c_int
     lib.fb_run.argtypes = [ctypes.POINTER(FbPlan), ctypes.c_long, ctypes.c_void_p,
                            ctypes.c_long]
+    p, n, d = ctypes.c_void_p, ctypes.c_long, ctypes.c_double
+    for name, restype, argtypes in (  # the lean start's (stepper.c, its last part)
+            ("fb_gather", None, [p, n, n, p, n, p, n, n]), ("fb_sum", d, [p, n]),
+            ("fb_sum_squares", d, [p, n]), ("fb_count_nan", n, [p, n]),
+            ("fb_max_abs", d, [p, n]), ("fb_max_norm", d, [p, n, n, n])):
+        function = getattr(lib, name)
+        function.restype, function.argtypes = restype, argtypes
     _loaded = lib
     return lib

@@ -15,7 +15,11 @@
  * taken while an FMU's logger callback runs: the caller hands the rows of the points up to
  * p->k to its observers before the log line.
  */
+#include <math.h>
+#include <stdarg.h>
 #include <stddef.h>
+#include <stdio.h>
+#include <stdlib.h>
 #include <string.h>
 
 typedef int (*fb_get)(void *, const unsigned int *, size_t, double *);
@@ -80,4 +84,113 @@ int fb_run(fb_plan *p, long k_end, double *rows, long row0) {
         memcpy(rows + (size_t)(p->k + 1 - row0) * (size_t)p->width, buffer, row_bytes);
     }
     return 0;
+}
+
+/* ------------------------------------------------------------------ the lean start
+ * What `fivebar run --native --no-log` needs besides the loop, so that it imports neither
+ * fmpy nor numpy (cosim/lean_run.py, cosim/fmi2_ctypes.py).
+ *
+ * fb_logger is the FMUs' fmi2CallbackLogger: it formats the variadic arguments exactly as
+ * fmpy's logger proxy does (vsnprintf into 2048 bytes) and hands the line to the one sink
+ * the master installed (ctypes cannot take variadic callbacks).
+ */
+#define FB_MAX_MESSAGE_LENGTH 2048
+
+typedef void (*fb_sink)(void *, const char *, int, const char *, const char *);
+static fb_sink fb_log_sink = NULL;
+
+void fb_set_log_sink(fb_sink sink) { fb_log_sink = sink; }
+
+void fb_logger(void *env, const char *instance, int status, const char *category,
+               const char *message, ...) {
+    char buffer[FB_MAX_MESSAGE_LENGTH];
+    va_list args;
+    if (!fb_log_sink) return;
+    va_start(args, message);
+    vsnprintf(buffer, FB_MAX_MESSAGE_LENGTH, message, args);
+    va_end(args);
+    fb_log_sink(env, instance, status, category, buffer);
+}
+
+/* Columns `cols` of `n` rows of `width` values into dst, column j at dst + j * stride + at:
+ * the summary's variables, one contiguous array each. */
+void fb_gather(const double *rows, long n, long width, const long *cols, long n_cols,
+               double *dst, long stride, long at) {
+    for (long j = 0; j < n_cols; j++) {
+        double *out = dst + j * stride + at;
+        const double *in = rows + cols[j];
+        for (long i = 0; i < n; i++)
+            out[i] = in[i * width];
+    }
+}
+
+/* numpy's pairwise summation of float64 (numpy/_core/src/umath/loops_utils.h.src,
+ * PW_BLOCKSIZE 128, eight accumulators), the order np.sum adds a contiguous array in: the
+ * summary's RMS then has numpy's rounding, bit for bit (tests/test_lean_run.py). */
+static double fb_pairwise(const double *a, long n) {
+    if (n < 8) {
+        double res = 0.;
+        for (long i = 0; i < n; i++)
+            res += a[i];
+        return res;
+    } else if (n <= 128) {
+        double r[8], res;
+        long i;
+        for (int j = 0; j < 8; j++)
+            r[j] = a[j];
+        for (i = 8; i < n - (n % 8); i += 8)
+            for (int j = 0; j < 8; j++)
+                r[j] += a[i + j];
+        res = ((r[0] + r[1]) + (r[2] + r[3])) + ((r[4] + r[5]) + (r[6] + r[7]));
+        for (; i < n; i++)
+            res += a[i];
+        return res;
+    } else {
+        long n2 = n / 2;
+        n2 -= n2 % 8;
+        return fb_pairwise(a, n2) + fb_pairwise(a + n2, n - n2);
+    }
+}
+
+double fb_sum(const double *a, long n) { return fb_pairwise(a, n); }
+
+/* np.sum(x * x) of a column without NaN (the caller checks: fb_count_nan); -1 when no
+ * memory for the squares. */
+double fb_sum_squares(const double *x, long n) {
+    double *sq = malloc((size_t)(n > 0 ? n : 1) * sizeof(double)), res;
+    if (!sq) return -1.0;
+    for (long i = 0; i < n; i++)
+        sq[i] = x[i] * x[i];
+    res = fb_pairwise(sq, n);
+    free(sq);
+    return res;
+}
+
+long fb_count_nan(const double *x, long n) {
+    long count = 0;
+    for (long i = 0; i < n; i++)
+        count += isnan(x[i]) ? 1 : 0;
+    return count;
+}
+
+/* max |x| of a column without NaN (n >= 1); the largest value is the same in any order */
+double fb_max_abs(const double *x, long n) {
+    double m = fabs(x[0]);
+    for (long i = 1; i < n; i++)
+        if (fabs(x[i]) > m) m = fabs(x[i]);
+    return m;
+}
+
+/* max over the rows of sqrt(x_0^2 + x_1^2 + ...), the columns `stride` apart, summed in
+ * the order of the summary's Python sum (left to right) */
+double fb_max_norm(const double *x, long n, long n_cols, long stride) {
+    double m = 0.;
+    for (long i = 0; i < n; i++) {
+        double s = x[i] * x[i];
+        for (long j = 1; j < n_cols; j++)
+            s = s + x[j * stride + i] * x[j * stride + i];
+        s = sqrt(s);
+        if (i == 0 || s > m) m = s;
+    }
+    return m;
 }
