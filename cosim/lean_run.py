@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import ctypes
 import math
+import os
 import signal
 import sys
 import time
@@ -52,6 +53,7 @@ class LeanOutcome:
 
     result: LeanResult
     summary: dict[str, str]
+    execution: LeanExecution | None = None
     log: None = None
 
 
@@ -84,6 +86,8 @@ def run_lean(scenario: Scenario, progress: bool = True, verbose: bool = False,
     from . import core
     from .fmi2_ctypes import LeanSlave, open_validated
 
+    if os.environ.get("FIVEBAR_LEAN") == "off":  # today's path (tests, benchmarks)
+        return None
     lib = core.library(quiet=True)
     if lib is None:  # today's path says why, once, and takes the Python loop
         return None
@@ -108,7 +112,7 @@ def run_lean(scenario: Scenario, progress: bool = True, verbose: bool = False,
     LeanSlave.core = lib
     execution = LeanExecution(scenario, plan, summary_spec, lib, progress, verbose)
     result = execution.run()
-    return LeanOutcome(result, execution.summary)
+    return LeanOutcome(result, execution.summary, execution)
 
 
 class LeanExecution:
@@ -299,36 +303,39 @@ class LeanExecution:
         return out
 
     def _figures(self) -> dict[str, str]:
-        """cosim.summary.summarize for columns without NaN: np.nanmean(e * e) is numpy's
+        return {label: "n/a (run ended before)" if value is None else _g(value, unit)
+                for label, (value, unit) in self.figures().items()}
+
+    def figures(self) -> dict[str, tuple[float | None, str]]:
+        """cosim.summary.summarize's figures unrounded (label: value, unit; None: no point
+        from the settle time on), for columns without NaN: np.nanmean(e * e) is numpy's
         pairwise sum over the count; the maxima are exact in any order."""
         spec, m, lib = self.spec, self.points, self.lib
         j = 0
-        out: dict[str, str] = {}
+        out: dict[str, tuple[float | None, str]] = {}
         for name in spec.tracking_error:
             e, unit = self._column(j), self.units[name]
             short = name.split(".", 1)[1]
-            last = self.data[j * self.stride + m - 1]
-            out[f"final |{short}|"] = _g(abs(last), unit)
-            out[f"RMS {short}"] = _g(math.sqrt(lib.fb_sum_squares(e, m) / m), unit)
+            out[f"final |{short}|"] = abs(self.data[j * self.stride + m - 1]), unit
+            out[f"RMS {short}"] = math.sqrt(lib.fb_sum_squares(e, m) / m), unit
             if spec.settle_time is not None:
                 first = self._first_at(spec.settle_time - 1e-9, m)
                 out[f"max |{short}| from {spec.settle_time:g} s"] = (
-                    _g(lib.fb_max_abs(e + first * 8, m - first), unit) if first < m
-                    else "n/a (run ended before)")
+                    lib.fb_max_abs(e + first * 8, m - first) if first < m else None, unit)
             j += 1
         for name in spec.torque:
             short = name.split(".", 1)[1]
-            out[f"peak |{short}|"] = _g(lib.fb_max_abs(self._column(j), m), self.units[name])
+            out[f"peak |{short}|"] = lib.fb_max_abs(self._column(j), m), self.units[name]
             j += 1
         if spec.closure:
-            out["largest closure residual"] = _g(
+            out["largest closure residual"] = (
                 lib.fb_max_norm(self._column(j), m, len(spec.closure), self.stride),
                 self.units[spec.closure[0]])
             j += len(spec.closure)
         if spec.residuals:
             largest = max(lib.fb_max_abs(self._column(j + i), m)
                           for i in range(len(spec.residuals)))
-            out["largest |closure_residual[k]|"] = _g(largest, self.units[spec.residuals[0]])
+            out["largest |closure_residual[k]|"] = largest, self.units[spec.residuals[0]]
         return out
 
     def _first_at(self, threshold: float, m: int) -> int:
