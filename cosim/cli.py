@@ -5,7 +5,6 @@ from __future__ import annotations
 import argparse
 import contextlib
 import os
-import subprocess
 import sys
 import tempfile
 from pathlib import Path
@@ -224,8 +223,6 @@ def _run(args: argparse.Namespace, stack: contextlib.ExitStack) -> int:
 
 def _live_options(args: argparse.Namespace) -> dict | None:
     """--live [--host H] [--port P] [--live-rate R], checked before anything runs."""
-    from .observers.live import DEFAULT_HOST, DEFAULT_PORT, check_address, is_loopback
-
     if not args.live:
         given = [flag for flag, value in (("--host", args.host), ("--port", args.port),
                                           ("--live-rate", args.live_rate)) if value is not None]
@@ -237,6 +234,8 @@ def _live_options(args: argparse.Namespace) -> dict | None:
     if args.no_log:
         raise ScenarioError("--live serves the run as it is logged (the file is written too): "
                             "drop --no-log")
+    from .observers.live import DEFAULT_HOST, DEFAULT_PORT, check_address, is_loopback
+
     if args.live_rate is None:
         args.live_rate = 1.0
     if not (args.live_rate >= 0 and args.live_rate < float("inf")):
@@ -365,6 +364,8 @@ def _cmd_demo(args: argparse.Namespace) -> int:
             command += ["--set", *overrides]
         say(f"    {label}: fivebar run ... --fmu-dir {fmu_dir} --out {out / name}"
             + (" --set Kp = diag(1.5, 1.5), Kv = diag(2.5, 2.5)" if overrides else ""))
+        import subprocess  # here: the run path never starts a process (lean start)
+
         code = subprocess.run(command, stdout=sys.stderr).returncode
         if code != 0:
             raise CosimError(f"the {label} run failed (exit code {code}); see above")

@@ -32,7 +32,6 @@ from .fmu import (
     OPENED_KEPT,
     FmuArchive,
     Slave,
-    check_zip_data,
     check_zip_entries,
     run_dir,
 )
@@ -187,10 +186,18 @@ def open_validated(path: Path, wanted_resources: tuple[str, ...] = ("design.json
         return None
     archive = FmuArchive(path=path, sha256=sha256, model_description=md,
                          variables={v.name: v for v in md.modelVariables}, resources=resources)
+    while len(_CONTENTS) >= OPENED_KEPT:
+        _CONTENTS.pop(next(iter(_CONTENTS)))
+    _CONTENTS[sha256] = data
     while len(_OPENED) >= OPENED_KEPT:
         _OPENED.pop(next(iter(_OPENED)))
     _OPENED[key] = archive
     return archive
+
+
+# the bytes each validated archive was read, hashed and checked from (by SHA-256): the slave
+# extracts these very bytes, so no later change of the file can slip in between
+_CONTENTS: dict[str, bytes] = {}
 
 
 # ---------------------------------------------------------------------------- loading
@@ -241,12 +248,15 @@ class LeanSlave(Slave):
     def load(self) -> None:
         _LIVE[self.name] = self
         self._dir = Path(tempfile.mkdtemp(prefix=f"fivebar_{self.name}_", dir=run_dir()))
+        # What a native FMU runs from: its binary and its resources (the sources and the
+        # model description, 80 % of the entries, are not read by it), extracted from the
+        # bytes that were validated; reading each entry to its end checks its CRC.
+        wanted = (f"binaries/{binary_platform()}/", "resources/")
         try:
-            with zipfile.ZipFile(self.archive.path) as zf:
-                check_zip_entries(self.archive.path, zf)  # the file may have changed since
-                check_zip_data(self.archive.path, zf)
-                zf.extractall(self._dir)
-        except (OSError, zipfile.BadZipFile) as exc:
+            with zipfile.ZipFile(io.BytesIO(_CONTENTS[self.archive.sha256])) as zf:
+                check_zip_entries(self.archive.path, zf)
+                zf.extractall(self._dir, [n for n in zf.namelist() if n.startswith(wanted)])
+        except (OSError, KeyError, zipfile.BadZipFile) as exc:
             raise FmuArchiveError(f"{self.archive.path}: cannot extract the FMU: {exc}; it "
                                   "changed after it was checked") from None
         md = self.archive.model_description

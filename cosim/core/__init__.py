@@ -13,7 +13,6 @@ import ctypes
 import hashlib
 import os
 import shutil
-import subprocess
 import sys
 import tempfile
 from pathlib import Path
@@ -66,6 +65,8 @@ def _fail(reason: str) -> None:
 
 def build(target: Path, compiler: str) -> None:
     """Compile stepper.c into `target`, published whole (a temporary name, then a rename)."""
+    import subprocess  # here: a run with the core built starts no process (lean start)
+
     target.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=".stepper-", suffix=".so", dir=target.parent)
     os.close(fd)
