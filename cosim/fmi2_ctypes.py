@@ -16,7 +16,6 @@ from __future__ import annotations
 import ctypes
 import io
 import os
-import platform
 import re
 import sys
 import tempfile
@@ -144,7 +143,7 @@ def fmpy_version() -> str | None:
 
 def binary_platform() -> str | None:
     """fmpy's platform folder for this machine, where this module knows it."""
-    if sys.platform.startswith("linux") and platform.machine() in ("x86_64", "AMD64"):
+    if sys.platform.startswith("linux") and os.uname().machine == "x86_64":
         return "linux64"
     return None
 

@@ -30,7 +30,7 @@ SCENARIOS = {
     "rate, phase, stop time": ["--set", "controller.angular_rate=2.5", "controller.phase=0.7",
                                "--stop-time", "7.3"],
     "another step": ["--step", "2e-3", "--stop-time", "13"],
-    "a refused step": ["--stop-time", "1", "--set", "controller.fault_time=0.3"],
+    "a refused step": ["--verbose", "--stop-time", "1", "--set", "controller.fault_time=0.3"],
     "refused in set-up": ["--stop-time", "1", "--set", "controller.singularity_threshold=0.8"],
 }
 
