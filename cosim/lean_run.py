@@ -25,7 +25,6 @@ import os
 import signal
 import sys
 import time
-from dataclasses import dataclass
 from typing import Any
 
 from .errors import CosimError, Interrupted, ScenarioError
@@ -37,24 +36,27 @@ from .system import SystemPlan, build_system, unused_inputs
 BLOCK_STEPS = 250  # steps per call of the core, as the master's blocks (signals between)
 
 
-@dataclass
 class LeanResult:
-    """cosim.execution.RunResult's fields (that module imports numpy)."""
+    """cosim.execution.RunResult's fields (that module imports numpy; a plain class: a
+    dataclass costs 0.5 ms to create)."""
 
-    steps: int
-    t_end: float
-    wall_time: float
-    error: BaseException | None
+    def __init__(self, steps: int, t_end: float, wall_time: float,
+                 error: BaseException | None) -> None:
+        self.steps, self.t_end, self.wall_time, self.error = steps, t_end, wall_time, error
+
+    @property
+    def ok(self) -> bool:
+        return self.error is None
 
 
-@dataclass
 class LeanOutcome:
     """cosim.runner.RunOutcome's fields that `fivebar run --no-log` reads."""
 
-    result: LeanResult
-    summary: dict[str, str]
-    execution: LeanExecution | None = None
-    log: None = None
+    log = None  # no log is written
+
+    def __init__(self, result: LeanResult, summary: dict[str, str],
+                 execution: LeanExecution) -> None:
+        self.result, self.summary, self.execution = result, summary, execution
 
 
 def print_fmu_log(instance: str, status: int, message: str, verbose: bool = False) -> None:

@@ -191,3 +191,33 @@ def test_without_the_core_the_run_takes_todays_path_and_says_so_once(
     assert err.count("the master uses its Python loop") == 1, err
     for out in outs:
         assert without_wall(out.out) == without_wall(reference.out)
+
+
+ATTRIBUTES = ("name", "valueReference", "type", "causality", "variability", "initial",
+              "start", "unit", "description")
+
+
+def test_the_model_description_is_read_as_fmpy_reads_it(fmu_dir) -> None:
+    """Every attribute the master reads, of every variable and output, of the cached native
+    FMUs (the trajectory's too)."""
+    import zipfile
+
+    from fmpy import read_model_description as fmpy_read
+
+    from cosim.fmi2_ctypes import read_model_description
+
+    for fmu in sorted(fmu_dir.glob("*.fmu")):
+        theirs = fmpy_read(str(fmu))
+        with zipfile.ZipFile(fmu) as zf:
+            ours = read_model_description(zf.read("modelDescription.xml"))
+        assert ours is not None, fmu
+        assert (ours.fmiVersion, ours.guid, ours.coSimulation.modelIdentifier) == (
+            theirs.fmiVersion, theirs.guid, theirs.coSimulation.modelIdentifier)
+        assert [[getattr(v, a) for a in ATTRIBUTES] for v in ours.modelVariables] == [
+            [getattr(v, a) for a in ATTRIBUTES] for v in theirs.modelVariables]
+        assert [(v.declaredType and v.declaredType.unit) for v in ours.modelVariables] == [
+            (v.declaredType and v.declaredType.unit) for v in theirs.modelVariables]
+        assert [(u.variable.name, None if u.dependencies is None else
+                 [d.name for d in u.dependencies]) for u in ours.outputs] == [
+            (u.variable.name, None if u.dependencies is None else
+             [d.name for d in u.dependencies]) for u in theirs.outputs]
