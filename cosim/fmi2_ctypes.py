@@ -27,7 +27,6 @@ from typing import Any
 from .errors import FmuArchiveError, SimulationError
 from .fmu import (
     _LIVE,
-    _OPENED,
     OPENED_KEPT,
     FmuArchive,
     Slave,
@@ -152,7 +151,8 @@ def open_validated(path: Path, wanted_resources: tuple[str, ...] = ("design.json
                    ) -> FmuArchive | None:
     """FmuArchive.open for an FMU whose bytes fmpy validated already (the same checks
     passed, so the same archive), without fmpy; None otherwise (today's path: FmuArchive.open
-    validates it and says what is wrong)."""
+    validates it and says what is wrong). Not kept in cosim.fmu's table of opened archives:
+    its model description is this module's, which only this path reads."""
     import hashlib
 
     from .cache import cache_root
@@ -162,11 +162,9 @@ def open_validated(path: Path, wanted_resources: tuple[str, ...] = ("design.json
     if version is None or folder is None:
         return None
     try:
-        st = path.stat()
         data = path.read_bytes()
     except OSError:
         return None
-    key = (str(path), st.st_dev, st.st_ino, st.st_size, st.st_mtime_ns, wanted_resources)
     sha256 = hashlib.sha256(data).hexdigest()
     try:
         if not (cache_root() / "validated-fmus" / f"{sha256}-fmpy{version}").is_file():
@@ -180,17 +178,13 @@ def open_validated(path: Path, wanted_resources: tuple[str, ...] = ("design.json
                 return None
             resources = {r: zf.read(f"resources/{r}") for r in wanted_resources
                          if f"resources/{r}" in names}
-    except (OSError, RuntimeError, KeyError, ValueError, zipfile.BadZipFile, FmuArchiveError,
-            SyntaxError):  # ElementTree.ParseError is a SyntaxError
+    except (OSError, RuntimeError, KeyError, ValueError, zipfile.BadZipFile, FmuArchiveError):
         return None
     archive = FmuArchive(path=path, sha256=sha256, model_description=md,
                          variables={v.name: v for v in md.modelVariables}, resources=resources)
     while len(_CONTENTS) >= OPENED_KEPT:
         _CONTENTS.pop(next(iter(_CONTENTS)))
     _CONTENTS[sha256] = data
-    while len(_OPENED) >= OPENED_KEPT:
-        _OPENED.pop(next(iter(_OPENED)))
-    _OPENED[key] = archive
     return archive
 
 
