@@ -5,7 +5,6 @@ from __future__ import annotations
 import argparse
 import contextlib
 import os
-import subprocess
 import sys
 import tempfile
 from pathlib import Path
@@ -195,10 +194,17 @@ def _run(args: argparse.Namespace, stack: contextlib.ExitStack) -> int:
         if writer is not None:
             writer.close()
         raise
-    outcome = run(scenario, out, background_log=False if args.inline_log else None,
-                  progress=not args.quiet, verbose=args.verbose,
-                  allow_large=args.allow_large_run, log_encoding=args.log_encoding, live=live,
-                  live_rate=args.live_rate, writer=writer)
+    outcome = None
+    if out is None and args.native and not args.robot:  # no fmpy, no numpy, same results
+        from .lean_run import run_lean
+
+        outcome = run_lean(scenario, progress=not args.quiet, verbose=args.verbose,
+                           allow_large=args.allow_large_run)
+    if outcome is None:
+        outcome = run(scenario, out, background_log=False if args.inline_log else None,
+                      progress=not args.quiet, verbose=args.verbose,
+                      allow_large=args.allow_large_run, log_encoding=args.log_encoding,
+                      live=live, live_rate=args.live_rate, writer=writer)
     result = outcome.result
     if outcome.summary and not args.quiet:
         print(format_summaries([scenario.name], [outcome.summary]))
@@ -217,8 +223,6 @@ def _run(args: argparse.Namespace, stack: contextlib.ExitStack) -> int:
 
 def _live_options(args: argparse.Namespace) -> dict | None:
     """--live [--host H] [--port P] [--live-rate R], checked before anything runs."""
-    from .observers.live import DEFAULT_HOST, DEFAULT_PORT, check_address, is_loopback
-
     if not args.live:
         given = [flag for flag, value in (("--host", args.host), ("--port", args.port),
                                           ("--live-rate", args.live_rate)) if value is not None]
@@ -230,6 +234,8 @@ def _live_options(args: argparse.Namespace) -> dict | None:
     if args.no_log:
         raise ScenarioError("--live serves the run as it is logged (the file is written too): "
                             "drop --no-log")
+    from .observers.live import DEFAULT_HOST, DEFAULT_PORT, check_address, is_loopback
+
     if args.live_rate is None:
         args.live_rate = 1.0
     if not (args.live_rate >= 0 and args.live_rate < float("inf")):
@@ -358,6 +364,8 @@ def _cmd_demo(args: argparse.Namespace) -> int:
             command += ["--set", *overrides]
         say(f"    {label}: fivebar run ... --fmu-dir {fmu_dir} --out {out / name}"
             + (" --set Kp = diag(1.5, 1.5), Kv = diag(2.5, 2.5)" if overrides else ""))
+        import subprocess  # here: the run path never starts a process (lean start)
+
         code = subprocess.run(command, stdout=sys.stderr).returncode
         if code != 0:
             raise CosimError(f"the {label} run failed (exit code {code}); see above")
