@@ -14,6 +14,11 @@ file, the element, its line and the fix; elements that only draw or measure (geo
 camera, sensor, asset, visual, ...) are ignored. Angles follow MJCF's compiler: degrees unless
 <compiler angle="radian">, Euler sequence from <compiler eulerseq>; keyframe qpos is always in
 radians (MuJoCo's own rule).
+
+The file is parsed with the standard library's expat, not lxml: the pythonfmu robot FMUs read
+their bundled robot file at instantiation inside the importer's Python (fmpy, OMSimulator),
+which need not have lxml; expat also gives each element's line for the messages (the line
+where its start tag opens).
 """
 
 from __future__ import annotations
@@ -21,8 +26,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 from pathlib import Path
-
-from lxml import etree
+from xml.parsers import expat
 
 from .errors import RobotFileError
 
@@ -115,9 +119,8 @@ class _Reader:
 
     # ------------------------------------------------------------------ errors
     def fail(self, el, message: str) -> RobotFileError:
-        tag = el.tag if isinstance(el.tag, str) else "element"
         name = el.get("name")
-        what = f"<{tag} name=\"{name}\">" if name else f"<{tag}>"
+        what = f"<{el.tag} name=\"{name}\">" if name else f"<{el.tag}>"
         return RobotFileError(f"{self.path}:{el.sourceline}: {what} {message}")
 
     # ------------------------------------------------------------------ attributes
@@ -248,8 +251,6 @@ class _Reader:
                               "collision", "o_friction"},
                   zero=("wind", "density", "viscosity"))
         for child in el:
-            if not isinstance(child.tag, str):
-                continue
             if child.tag != "flag":
                 raise self.fail(child, "is outside the supported MJCF subset; remove it")
             for key in ("gravity", "equality", "constraint", "damper", "actuation",
@@ -265,14 +266,12 @@ class _Reader:
         inherited = self.defaults.get(parent, {}) if parent else {}
         mine = {tag: dict(a) for tag, a in inherited.items()}
         for child in el:
-            if not isinstance(child.tag, str):
-                continue
             if child.tag == "default":
                 continue
             mine.setdefault(child.tag, {}).update(child.attrib)
         self.defaults[name] = mine
         for child in el:
-            if isinstance(child.tag, str) and child.tag == "default":
+            if child.tag == "default":
                 self.default(child, name)
 
     def site(self, el, cls: str) -> SiteSpec:
@@ -387,8 +386,6 @@ class _Reader:
                                 "dynamics; remove it")
         joints, sites, inertial, children = [], [], None, []
         for child in el:
-            if not isinstance(child.tag, str):
-                continue
             tag = child.tag
             if tag in ("joint", "freejoint"):
                 joints.append(self.joint(child, cls))
@@ -416,8 +413,6 @@ class _Reader:
     def equality(self, el) -> list[ConnectSpec]:
         out = []
         for child in el:
-            if not isinstance(child.tag, str):
-                continue
             if child.tag != "connect":
                 raise self.fail(child, "is not supported; closures are <connect site1=.. "
                                        "site2=../> (two coinciding sites)")
@@ -437,8 +432,6 @@ class _Reader:
     def actuators(self, el) -> list[MotorSpec]:
         out = []
         for child in el:
-            if not isinstance(child.tag, str):
-                continue
             if child.tag != "motor":
                 raise self.fail(child, "is not supported; actuators are <motor joint=.. "
                                        "gear=.. ctrlrange=../> (a torque or force on a joint)")
@@ -474,8 +467,7 @@ class _Reader:
         """<numeric name="reference_circle" data="cx cy r rate phase"/> of a <custom> section
         (metres, rad/s, rad); every other custom entry is metadata and ignored."""
         for child in el:
-            if (isinstance(child.tag, str) and child.tag == "numeric"
-                    and child.get("name") == REFERENCE_CIRCLE):
+            if child.tag == "numeric" and child.get("name") == REFERENCE_CIRCLE:
                 data = self.floats(child, dict(child.attrib), "data", 5)
                 if not data[2] > 0.0:
                     raise self.fail(child, f"data=\"{child.get('data')}\": the radius (third "
@@ -484,24 +476,71 @@ class _Reader:
         return None
 
 
+class _Element:
+    """The part of an XML element the reader uses (lxml's names: tag, attrib, get,
+    sourceline, iteration over the child elements); comments and text are dropped."""
+
+    __slots__ = ("tag", "attrib", "sourceline", "children")
+
+    def __init__(self, tag: str, attrib: dict[str, str], sourceline: int) -> None:
+        self.tag, self.attrib, self.sourceline = tag, attrib, sourceline
+        self.children: list[_Element] = []
+
+    def get(self, key: str, default: str | None = None) -> str | None:
+        return self.attrib.get(key, default)
+
+    def __iter__(self):
+        return iter(self.children)
+
+
+class _EntityDeclared(Exception):
+    def __init__(self, line: int) -> None:
+        self.line = line
+
+
+def _parse_xml(path: Path) -> _Element:
+    """The file's element tree (expat); OSError, expat.ExpatError or _EntityDeclared."""
+    data = path.read_bytes()
+    parser = expat.ParserCreate()
+    stack: list[_Element] = []
+    roots: list[_Element] = []
+
+    def start(tag: str, attrib: dict[str, str]) -> None:
+        el = _Element(tag, attrib, parser.CurrentLineNumber)
+        (stack[-1].children if stack else roots).append(el)
+        stack.append(el)
+
+    def entity(*_args) -> None:  # MJCF has no DTD: refuse entities (no expansion bombs)
+        raise _EntityDeclared(parser.CurrentLineNumber)
+
+    parser.StartElementHandler = start
+    parser.EndElementHandler = lambda tag: stack.pop()
+    parser.EntityDeclHandler = entity
+    parser.Parse(data, True)
+    return roots[0]
+
+
 def read_mjcf(path: str | Path) -> RobotSpec:
     """Parse the file into a RobotSpec; RobotFileError (one line) outside the subset."""
     path = Path(path)
     try:
-        parser = etree.XMLParser(remove_comments=True, resolve_entities=False)
-        root = etree.parse(str(path), parser).getroot()
+        root = _parse_xml(path)
     except OSError as exc:
-        raise RobotFileError(f"{path}: cannot read the robot file ({exc})") from None
-    except etree.XMLSyntaxError as exc:
-        raise RobotFileError(f"{path}:{exc.lineno}: not well-formed XML ({exc.msg})") from None
+        raise RobotFileError(f"{path}: cannot read the robot file ({exc}); give the path of "
+                             "an MJCF file") from None
+    except expat.ExpatError as exc:
+        raise RobotFileError(f"{path}:{exc.lineno}: not well-formed XML "
+                             f"({expat.ErrorString(exc.code)}); the robot file must be MJCF "
+                             "(<mujoco>...</mujoco>)") from None
+    except _EntityDeclared as exc:
+        raise RobotFileError(f"{path}:{exc.line}: declares an XML entity, which MJCF does not "
+                             "use; remove the <!DOCTYPE> and write the values out") from None
     r = _Reader(path)
     if root.tag != "mujoco":
         raise r.fail(root, "is not an MJCF file (the root element must be <mujoco>)")
     model = root.get("model", path.stem)
     sections: dict[str, list] = {}
     for child in root:
-        if not isinstance(child.tag, str):
-            continue
         sections.setdefault(child.tag, []).append(child)
     known = {"compiler", "option", "default", "worldbody", "equality", "actuator", "keyframe",
              "contact", "custom"} | _IGNORED_TOP
@@ -518,7 +557,7 @@ def read_mjcf(path: str | Path) -> RobotSpec:
         gravity = r.option(el)
     for el in sections.get("contact", []):
         for child in el:
-            if isinstance(child.tag, str) and child.tag != "exclude":
+            if child.tag != "exclude":
                 raise r.fail(child, "adds a contact, which the model does not have; remove it")
     worlds = sections.get("worldbody", [])
     if len(worlds) != 1:
@@ -526,8 +565,6 @@ def read_mjcf(path: str | Path) -> RobotSpec:
     bodies: list[BodySpec] = []
     world_sites: list[SiteSpec] = []
     for child in worlds[0]:
-        if not isinstance(child.tag, str):
-            continue
         if child.tag == "body":
             r.body(child, None, "main", bodies)
         elif child.tag == "site":
@@ -546,7 +583,7 @@ def read_mjcf(path: str | Path) -> RobotSpec:
     qpos = qvel = None
     key_line = 0
     for el in sections.get("keyframe", [])[:1]:
-        keys = [k for k in el if isinstance(k.tag, str)]
+        keys = list(el)
         for k in keys:
             if k.tag != "key":
                 raise r.fail(k, "must be <key>")

@@ -1,0 +1,108 @@
+"""The generic robot FMUs outside this project's environment (issue 17): the pythonfmu plant
+and controller run in an importer's Python that has pythonfmu but not lxml; and an SSP of a
+robot's default scenario carries its robot file, so that a copy runs on another machine."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
+import pytest
+
+from fmu_src.robot_build import build_robot_fmus
+
+ROOT = Path(__file__).resolve().parents[1]
+ROBOT = ROOT / "fmu_src" / "robots" / "fivebar.xml"
+
+# The closed loop of the two FMUs through fmpy, in a fresh interpreter. fmpy itself reads the
+# model descriptions with lxml, so they are read first; then lxml is taken out of the
+# interpreter and its import refused, as in a host without it, before the FMUs' own Python
+# (pythonfmu runs the slaves in the importer's interpreter) parses the bundled robot file.
+HOST = textwrap.dedent("""
+    import json, sys
+    from fmpy import extract, read_model_description
+    from fmpy.fmi2 import FMU2Slave
+
+    plant_fmu, controller_fmu, block = sys.argv[1], sys.argv[2], sys.argv[3] == "block"
+    fmus = {"plant": plant_fmu, "controller": controller_fmu}
+    mds = {k: read_model_description(p) for k, p in fmus.items()}
+    if block:
+        class NoLxml:
+            def find_spec(self, name, path=None, target=None):
+                if name == "lxml" or name.startswith("lxml."):
+                    raise ImportError(f"No module named {name!r} (blocked: a host without lxml)")
+                return None
+        for name in [m for m in sys.modules if m == "lxml" or m.startswith("lxml.")]:
+            del sys.modules[name]
+        sys.meta_path.insert(0, NoLxml())
+        try:
+            import lxml  # noqa: F401
+            raise SystemExit("lxml is still importable")
+        except ImportError:
+            pass
+    vr = {k: {v.name: v.valueReference for v in md.modelVariables} for k, md in mds.items()}
+    causal = {k: {v.name: v.causality for v in md.modelVariables} for k, md in mds.items()}
+    slaves = {}
+    for k, md in mds.items():
+        s = FMU2Slave(guid=md.guid, unzipDirectory=extract(fmus[k]),
+                      modelIdentifier=md.coSimulation.modelIdentifier, instanceName=k)
+        s.instantiate()
+        s.setupExperiment(startTime=0.0)
+        s.enterInitializationMode()
+        s.exitInitializationMode()
+        slaves[k] = s
+    p, c = slaves["plant"], slaves["controller"]
+    measured = [n for n, cz in causal["controller"].items()
+                if cz == "input" and causal["plant"].get(n) == "output"]
+    driven = [n for n, cz in causal["plant"].items()
+              if cz == "input" and causal["controller"].get(n) == "output"]
+    residuals = [n for n in vr["plant"] if n.startswith("closure_residual[")]
+    h, trace = 1e-3, []
+    for k in range(50):
+        y = p.getReal([vr["plant"][n] for n in measured])
+        c.setReal([vr["controller"][n] for n in measured], y)
+        u = c.getReal([vr["controller"][n] for n in driven])
+        p.setReal([vr["plant"][n] for n in driven], u)
+        res = p.getReal([vr["plant"][n] for n in residuals])
+        trace.append({"y": y, "u": u, "residual": max(abs(r) for r in res)})
+        p.doStep(k * h, h)
+        c.doStep(k * h, h)
+    for s in slaves.values():
+        s.terminate()
+        s.freeInstance()
+    print(json.dumps({"lxml_loaded": "lxml" in sys.modules, "measured": measured,
+                      "driven": driven, "trace": trace}))
+""")
+
+
+@pytest.fixture(scope="module")
+def python_fmus(tmp_path_factory) -> tuple[Path, Path]:
+    out = tmp_path_factory.mktemp("robot_fmus")
+    plant, controller = build_robot_fmus(ROBOT, out)
+    return plant, controller
+
+
+def host_run(plant: Path, controller: Path, block: bool, cwd: Path) -> dict:
+    proc = subprocess.run([sys.executable, "-c", HOST, str(plant), str(controller),
+                           "block" if block else "keep"], cwd=cwd, capture_output=True,
+                          text=True, timeout=600, env={**os.environ, "PYTHONPATH": ""})
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    return json.loads(proc.stdout.strip().splitlines()[-1])
+
+
+def test_the_pythonfmu_robot_fmus_run_in_a_host_without_lxml(python_fmus, tmp_path) -> None:
+    """Instantiated and stepped in closed loop with lxml refused: the same trajectory as with
+    lxml present, the closure held, the controller driving the plant."""
+    plant, controller = python_fmus
+    without = host_run(plant, controller, block=True, cwd=tmp_path)
+    assert not without["lxml_loaded"]
+    assert without["measured"] == ["theta11", "theta21", "theta11_rate", "theta21_rate"]
+    assert without["driven"] == ["tau1", "tau2"]
+    assert max(s["residual"] for s in without["trace"]) <= 1e-12
+    assert any(abs(x) > 1e-6 for s in without["trace"] for x in s["u"])  # torques applied
+    with_lxml = host_run(plant, controller, block=False, cwd=tmp_path)
+    assert without["trace"] == with_lxml["trace"]
