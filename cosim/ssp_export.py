@@ -8,6 +8,9 @@ The archive holds
   stop) and, in an annotation, the communication step (SSP 1.0's DefaultExperiment has no
   step) and the scenario's [scene] and [summary] tables, for `fivebar run system.ssp`;
 - `resources/*.fmu`: the FMUs, byte for byte;
+- `resources/robot.xml`: a robot scenario's drawn robot file ([scene] robot), byte for byte,
+  its [scene] entry rewritten to that name in the archive: the archive is self-contained, a
+  copy runs where the file it was exported from is gone (ssp_import extracts it);
 - `resources/<instance>.ssv`: every parameter the scenario sets on that instance, typed
   (ssv:Real, ssv:Integer, ssv:Boolean, ssv:String), then the start value of each of its
   connected inputs, as our master hands it over at t_0 after initialising the system. Every
@@ -125,6 +128,22 @@ def resource_names(scenario: Scenario) -> dict[str, str]:
     return names
 
 
+SCENE_ROBOT = "resources/robot.xml"  # the [scene] robot file inside the archive
+
+
+def scene_robot(scenario: Scenario) -> bytes | None:
+    """The bytes of the scenario's [scene] robot file (None without one), read now, before
+    anything is written: a file gone since the scenario was loaded is one clear line."""
+    robot = (scenario.scene or {}).get("robot")
+    if robot is None:
+        return None
+    try:
+        return Path(robot).read_bytes()
+    except OSError as exc:
+        raise ScenarioError(f"[scene] robot = {robot}: cannot read the robot file to put into "
+                            f"the SSP ({exc.strerror}); give the path of its MJCF file") from None
+
+
 def system_description(scenario: Scenario, plan: SystemPlan,
                        resources: dict[str, str]) -> bytes:
     root = etree.Element(SSD + "SystemStructureDescription",
@@ -155,6 +174,8 @@ def system_description(scenario: Scenario, plan: SystemPlan,
     etree.SubElement(fb, FB + "FixedStepMaster", stepSize=_xsd_double(scenario.step))
     for section in ("scene", "summary"):
         table = getattr(scenario, section)
+        if section == "scene" and table is not None and "robot" in table:
+            table = {**table, "robot": SCENE_ROBOT}  # the copy in the archive, not this path
         if table is not None:
             etree.SubElement(fb, FB + section.capitalize()).text = json.dumps(table)
     etree.SubElement(root, SSD + "DefaultExperiment", startTime=_xsd_double(scenario.start_time),
@@ -169,6 +190,7 @@ def export_ssp(scenario: Scenario, out: Path, verbose: bool = False) -> Path:
     if out.is_dir():
         raise ScenarioError(f"--out {out} is a directory; give the archive's file name, e.g. "
                             f"--out {out / 'system.ssp'}")
+    robot = scene_robot(scenario)
     plan = build_system(scenario, open_archives(scenario), observe_all=False)
     starts = consistent_start(scenario, plan, verbose)
     resources = resource_names(scenario)
@@ -179,6 +201,8 @@ def export_ssp(scenario: Scenario, out: Path, verbose: bool = False) -> Path:
     try:
         with zipfile.ZipFile(partial, "w", zipfile.ZIP_DEFLATED) as zf:
             zf.writestr(SSD_NAME, ssd)
+            if robot is not None:
+                zf.writestr(SCENE_ROBOT, robot)
             for name in plan.instances:
                 zf.writestr(ssv_name(name), parameter_set(scenario, plan, name, starts))
             written = set()

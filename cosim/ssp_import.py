@@ -229,7 +229,24 @@ def read_ssp(path: Path, into: Path, stop_time: str | None = None,
             element = note.find(f"{{{FIVEBAR_NS}}}{section.capitalize()}")
             if element is not None:
                 data[section] = json.loads(element.text)
+    scene = data.get("scene")
+    if isinstance(scene, dict) and "robot" in scene:
+        scene["robot"] = _scene_robot(path, scene["robot"], into)
     return parse_scenario(data, path=path)
+
+
+def _scene_robot(path: Path, robot: Any, into: Path) -> Any:
+    """The [scene] robot file: a name in the archive (ssp_export.SCENE_ROBOT) is extracted
+    into `into`, beside the FMUs; an absolute path (an archive of an older export) is left as
+    it is, for parse_scenario's checks."""
+    if not isinstance(robot, str) or not robot or Path(robot).is_absolute():
+        return robot
+    name = _resolve("", robot, path, "the scene's robot file")
+    file = into / ".scene" / PurePosixPath(name).name
+    file.parent.mkdir(parents=True, exist_ok=True)
+    with zipfile.ZipFile(path) as zf:
+        file.write_bytes(_member(zf, path, name, "the scene's robot file"))
+    return str(file)
 
 
 def _check_connector(path: Path, text: str, declared: dict[str, list[str]], element: str,

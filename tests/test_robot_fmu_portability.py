@@ -106,3 +106,46 @@ def test_the_pythonfmu_robot_fmus_run_in_a_host_without_lxml(python_fmus, tmp_pa
     assert any(abs(x) > 1e-6 for s in without["trace"] for x in s["u"])  # torques applied
     with_lxml = host_run(plant, controller, block=False, cwd=tmp_path)
     assert without["trace"] == with_lxml["trace"]
+
+
+# ---------------------------------------------------------------------------- SSP
+def fivebar(*args: str, cwd: Path, cache: Path) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "cosim.cli", *args], cwd=cwd,
+                          capture_output=True, text=True, timeout=900,
+                          env={**os.environ, "FIVEBAR_CACHE_DIR": str(cache)})
+
+
+def test_a_robot_ssp_carries_its_robot_file_and_runs_after_a_move(tmp_path) -> None:
+    """Exported from a robot file in one folder, moved to another with that folder and the
+    FMU cache gone: the archive's own robot.xml draws the run's scene, body for body."""
+    import zipfile
+
+    from mcap.reader import make_reader
+
+    from fmu_src.robot import load_model
+
+    home, elsewhere = tmp_path / "home", tmp_path / "elsewhere"
+    home.mkdir()
+    elsewhere.mkdir()
+    robot = home / "my_robot.xml"
+    robot.write_bytes(ROBOT.read_bytes())
+    proc = fivebar("export-ssp", "--robot", str(robot), "--out", "s.ssp", cwd=home,
+                   cache=home / "cache")
+    assert proc.returncode == 0, proc.stderr
+    with zipfile.ZipFile(home / "s.ssp") as zf:
+        assert zf.read("resources/robot.xml") == ROBOT.read_bytes()
+        assert str(home) not in zf.read("SystemStructure.ssd").decode()  # no path of here
+    (home / "s.ssp").rename(elsewhere / "s.ssp")
+    for path in sorted(home.rglob("*"), reverse=True):  # the robot file and the cache gone
+        path.rmdir() if path.is_dir() else path.unlink()
+    home.rmdir()
+    proc = fivebar("run", "s.ssp", "--stop-time", "0.05", "--log-encoding", "json", "--out",
+                   "run.mcap", cwd=elsewhere, cache=tmp_path / "other_cache")
+    assert proc.returncode == 0, proc.stderr
+    assert "largest |closure_residual[k]|" in proc.stdout
+    with open(elsewhere / "run.mcap", "rb") as f:
+        scenes = [json.loads(m.data) for _, c, m in make_reader(f).iter_messages()
+                  if c.topic == "/scene"]
+    assert scenes
+    drawn = [e["id"] for e in scenes[0]["entities"] if e["id"].startswith("body/")]
+    assert drawn == [f"body/{b.name}" for b in load_model(ROBOT).bodies]
