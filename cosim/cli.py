@@ -27,9 +27,13 @@ def load_robot(path: str | Path):
     """The robot file's model; a file outside the MJCF subset is refused in one line naming
     file:line and the fix (exit 2), before any output is made."""
     from fmu_src.robot import RobotError, load_model
+    from fmu_src.robot.interface import KINDS, variables
 
     try:
-        return load_model(Path(path))
+        model = load_model(Path(path))
+        for kind in KINDS:  # the FMUs' tables: names that collide, no default circle
+            variables(model, kind)
+        return model
     except RobotError as exc:
         raise ScenarioError(str(exc)) from None
 

@@ -13,11 +13,12 @@ metadata (protobuf), see cosim/runlog.py.
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import numpy as np
 
-from .errors import CosimError
+from .errors import CosimError, ScenarioError
 from .runlog import RunLog, read_run
 
 DPI = 130
@@ -225,10 +226,30 @@ def plot_file(path: Path, out_dir: Path, robot=None) -> tuple[list[Path], list[s
     if not any(t.count for t in log.topics.values()):
         raise CosimError(f"{path} holds no messages to plot")
     if robot is not None:
+        check_run_of_robot(log, robot)
         written, skipped = plot_robot_run(log, robot, out_dir)
     else:
         written, skipped = plot_run(log, out_dir)
     return written, skipped, ends_early(log)
+
+
+def check_run_of_robot(log: RunLog, model) -> None:
+    """`plot RUN --robot R.xml`: the run's FMUs (its fivebar.run metadata) must include this
+    robot's generic plant or controller; another robot's run would be drawn under this one's
+    names (its tau1, tau2 of three) or not at all. A log without that record is not judged."""
+    from fmu_src.robot.interface import KINDS, model_identifier
+
+    try:
+        fmus = json.loads(log.metadata.get("fivebar.run", {}).get("fmus", "{}"))
+        logged = {name: f["model_identifier"] for name, f in fmus.items()}
+    except (ValueError, TypeError, KeyError, AttributeError):
+        return
+    own = [model_identifier(model, kind) for kind in KINDS]
+    if logged and not set(own) & set(logged.values()):
+        ran = ", ".join(f"{name} = {ident}" for name, ident in logged.items())
+        raise ScenarioError(f"{log.path} is a run of {ran}, not of robot {model.name} "
+                            f"({' / '.join(own)}); give --robot the file the run was made "
+                            "from, or plot it without --robot")
 
 
 def plot_robot_run(log: RunLog, model, out_dir: Path) -> tuple[list[Path], list[str]]:

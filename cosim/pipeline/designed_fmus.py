@@ -143,12 +143,16 @@ def ensure_robot_fmus(robot: Path, say: Callable[[str], None] = print,
     paper's baseline); `fivebar design --robot` designs others."""
     from cosim.scenario import robot_scenario_text
     from fmu_src.robot import load_model
+    from fmu_src.robot.interface import model_identifier
 
     robot = Path(robot)
     model = load_model(robot)  # a bad file is refused before anything is built
     root = cache_root()
     kind = "native " if native else ""
-    target = root / f"{'native-' if native else ''}robot-{model.name}-{_robot_key(robot, native)}"
+    # the FMUs' <Model> (a C identifier), not the file's free-text name: model="../x" stays
+    # a folder of the cache
+    name = model_identifier(model, "plant").removesuffix("Plant")
+    target = root / f"{'native-' if native else ''}robot-{name}-{_robot_key(robot, native)}"
     if (target / ROBOT_SCENARIO).is_file():  # written last: the entry is complete
         return target
     if native:

@@ -24,6 +24,7 @@ where its start tag opens).
 from __future__ import annotations
 
 import math
+import string
 from dataclasses import dataclass
 from pathlib import Path
 from xml.parsers import expat
@@ -538,7 +539,13 @@ def read_mjcf(path: str | Path) -> RobotSpec:
     r = _Reader(path)
     if root.tag != "mujoco":
         raise r.fail(root, "is not an MJCF file (the root element must be <mujoco>)")
-    model = root.get("model", path.stem)
+    model = root.get("model") or path.stem  # model="" names nothing: as without one
+    if not model[:1] or model[0] not in string.ascii_letters + string.digits:
+        # <Model>Plant.fmu is the name made a C identifier (non-alphanumerics -> _), which
+        # must start with a letter (the FMI model identifier, the log's protobuf message)
+        raise r.fail(root, f"model=\"{model}\" must start with a letter or digit: the FMUs are "
+                           "named <Model>Plant and <Model>Controller after it; give e.g. "
+                           "model=\"MyRobot\"")
     sections: dict[str, list] = {}
     for child in root:
         sections.setdefault(child.tag, []).append(child)

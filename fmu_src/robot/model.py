@@ -151,8 +151,12 @@ def compile_model(spec: RobotSpec) -> RobotModel:
             raise RobotFileError(f"{_where(spec, c.line)} <connect> joins site "
                                  f"\"{c.site1}\" to itself; name two sites")
         closures.append((site_of[c.site1], site_of[c.site2]))
-    actuated = []
+    actuated, motor_names = [], set()
     for a in spec.motors:
+        if a.name in motor_names:  # each names an input of the plant, an output of the control
+            raise RobotFileError(f"{_where(spec, a.line)} <motor name=\"{a.name}\"> repeats an "
+                                 "actuator name; give every motor its own name")
+        motor_names.add(a.name)
         if a.joint not in joint_of:
             raise RobotFileError(f"{_where(spec, a.line)} <motor name=\"{a.name}\"> joint="
                                  f"\"{a.joint}\" names no joint; use one of "

@@ -1,0 +1,290 @@
+"""Hostile input on every `--robot` command (issue 17, as a new user meets it): a path that is
+no robot file, a file outside the planar MJCF subset, a robot whose names break its FMUs, and
+`--robot` with the five-bar's own options. Each is one line on stderr naming the quantity and
+the fix, exit 2, nothing on stdout, no traceback, no file or cache entry left behind, from
+build, info, run, export-ssp, plot, sweep and design alike."""
+
+from __future__ import annotations
+
+import os
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from cosim.cli import main
+from fmu_src.robot import load_model
+
+ROOT = Path(__file__).resolve().parents[1]
+ROBOTS = ROOT / "fmu_src" / "robots"
+FIVEBAR = (ROBOTS / "fivebar.xml").read_text()
+THREERRR = ROBOTS / "threerrr.xml"
+STUDY = ROOT / "cosim" / "studies" / "mass_mismatch.toml"
+PAPER = ROOT / "cosim" / "scenarios" / "paper.toml"
+WAYPOINTS = ROOT / "cosim" / "scenarios" / "pick_and_place.csv"
+
+
+def edited(old: str, new: str) -> str:
+    assert old in FIVEBAR, old
+    return FIVEBAR.replace(old, new, 1)
+
+
+MOTOR2 = '<motor name="tau2" joint="theta21" gear="1"/>'
+HINGE12 = '<joint name="theta12" type="hinge" axis="0 0 1"/>'
+KEY = '<key qpos="2.3 -0.93 1.1 0.93"/>'
+MASS = '<inertial mass="0.8" pos="0.05 0 0"'
+
+# (case, the file (text, bytes, "DIR" for a directory, None for no file), text on the line
+# the message must name (None: the message names the file only), words of the message)
+CASES = [
+    ("missing file", None, None, ["cannot read the robot file", "No such file"]),
+    ("a directory", "DIR", None, ["cannot read the robot file", "Is a directory"]),
+    ("empty file", "", None, [":1: not well-formed XML", "must be MJCF"]),
+    ("not XML", "this is a robot, trust me\n", None, [":1: not well-formed XML"]),
+    ("binary", b"\x89PNG\r\n\x1a\n\x00\x00", None, [":1: not well-formed XML"]),
+    ("another XML root", '<robot name="r"/>', '<robot', ["root element must be <mujoco>"]),
+    ("no worldbody", "<mujoco/>", None, ["needs exactly one <worldbody>"]),
+    ("an XML entity", '<!DOCTYPE m [<!ENTITY a "b">]>\n<mujoco model="x"><worldbody/></mujoco>',
+     "<!DOCTYPE", ["declares an XML entity", "remove the <!DOCTYPE>"]),
+    ("free joint", edited(HINGE12, '<freejoint name="theta12"/>'), "<freejoint",
+     ["free joint, not planar", "hinge"]),
+    ("3-D hinge axis", edited(HINGE12, '<joint name="theta12" type="hinge" axis="0 1 1"/>'),
+     'name="theta12"', ['axis="0 1 1" is not along z', 'axis="0 0 1"']),
+    ("connect in the body/anchor form",
+     edited('<connect site1="tip1" site2="tip2"/>',
+            '<connect body1="link12" body2="link22" anchor="0.18 0 0"/>'),
+     "<connect", ["body1/body2/anchor", 'site1=".."']),
+    ("two motors on one joint",
+     edited(MOTOR2, '<motor name="tau2" joint="theta11" gear="1"/>'), 'name="tau2"',
+     ['joint "theta11" a second time', "one motor per joint"]),
+    ("motor on a missing joint",
+     edited(MOTOR2, '<motor name="tau2" joint="elbow" gear="1"/>'), 'name="tau2"',
+     ['joint="elbow" names no joint', "theta11, theta12, theta21, theta22"]),
+    ("two motors of one name",
+     edited(MOTOR2, '<motor name="tau1" joint="theta21" gear="1"/>'), 'joint="theta21"',
+     ["repeats an actuator name", "its own name"]),
+    ("a motor named as a joint",
+     edited(MOTOR2, '<motor name="theta21" joint="theta21" gear="1"/>'), None,
+     ["two variables named 'theta21'", "rename"]),
+    ("gear 0", edited(MOTOR2, '<motor name="tau2" joint="theta21" gear="0"/>'), 'name="tau2"',
+     ['gear="0" transmits no torque']),
+    ("ctrlrange reversed",
+     edited(MOTOR2, '<motor name="tau2" joint="theta21" gear="1" ctrlrange="1 -1"/>'),
+     'name="tau2"', ['ctrlrange="1 -1" needs lower < upper']),
+    ("joint range reversed",
+     edited('<joint name="theta11" type="hinge" axis="0 0 1"/>',
+            '<joint name="theta11" type="hinge" axis="0 0 1" range="1 -1"/>'),
+     'name="theta11"', ['range="1 -1" needs lower < upper']),
+    ("keyframe qpos too long", edited(KEY, '<key qpos="2.3 -0.93 1.1 0.93 0"/>'), "<key ",
+     ["qpos has 5 numbers for 4 joint coordinates", "one per joint"]),
+    ("keyframe qvel too short", edited(KEY, '<key qpos="2.3 -0.93 1.1 0.93" qvel="0"/>'),
+     "<key ", ["qvel has 1 numbers for 4 joint coordinates"]),
+    ("NaN in the keyframe", edited(KEY, '<key qpos="2.3 nan 1.1 0.93"/>'), "<key ",
+     ["is not finite"]),
+    ("NaN mass", edited(MASS, '<inertial mass="nan" pos="0.05 0 0"'), '<inertial mass="nan"',
+     ['mass="nan" is not finite']),
+    ("infinite mass", edited(MASS, '<inertial mass="inf" pos="0.05 0 0"'), '<inertial mass="inf"',
+     ['mass="inf" is not finite']),
+    ("zero mass", edited(MASS, '<inertial mass="0" pos="0.05 0 0"'), '<inertial mass="0"',
+     ["must be positive"]),
+    ("NaN gravity", edited('<option gravity="0 0 -9.81"/>', '<option gravity="nan 0 0"/>'),
+     "<option", ['gravity="nan 0 0" is not finite']),
+    ("overflowing damping",
+     edited('<joint name="theta11" type="hinge" axis="0 0 1"/>',
+            '<joint name="theta11" type="hinge" axis="0 0 1" damping="1e400"/>'),
+     'name="theta11"', ["is not finite"]),
+    ("no end effector", FIVEBAR.replace('name="end_effector"', 'name="tool"'), None,
+     ['no <site name="end_effector"/>']),
+    ("an include", edited("<worldbody>", '<include file="arm.xml"/>\n  <worldbody>'),
+     "<include", ["outside the supported MJCF subset"]),
+    ("a model name that makes no identifier",
+     FIVEBAR.replace('model="FiveBar"', 'model="../../etc robot"'), "<mujoco model",
+     ["must start with a letter or digit", "<Model>Plant"]),
+]
+IDS = [c[0] for c in CASES]
+# what only the FMUs' variable tables refuse (fmu_src/robot/interface.py): the design, which
+# builds no FMU, takes the file (it designs the gains of a well-defined model)
+FMU_ONLY = {"a motor named as a joint": ("design",)}
+
+
+def write_case(tmp: Path, content) -> Path:
+    path = tmp / "robot.xml"
+    if content == "DIR":
+        path.mkdir()
+    elif isinstance(content, bytes):
+        path.write_bytes(content)
+    elif content is not None:
+        path.write_text(content)
+    return path
+
+
+def where(path: Path, content, marker: str | None) -> str:
+    """The message's start: `error: FILE:LINE:` (the line holding `marker`) or `error: FILE`."""
+    if marker is None:
+        return f"error: {path}"
+    text = content if isinstance(content, str) else content.decode()
+    line = next(i for i, s in enumerate(text.splitlines(), start=1) if marker in s)
+    return f"error: {path}:{line}:"
+
+
+def commands(path: Path, tmp: Path) -> dict[str, list[str]]:
+    return {
+        "build": ["build", "--robot", str(path), "--out", str(tmp / "fmus")],
+        "info": ["info", "--robot", str(path)],
+        "run": ["run", "--robot", str(path), "--out", str(tmp / "run.mcap")],
+        "export-ssp": ["export-ssp", "--robot", str(path), "--out", str(tmp / "s.ssp")],
+        "plot": ["plot", str(tmp / "run.mcap"), "--robot", str(path), "--out",
+                 str(tmp / "figures")],
+        "sweep": ["sweep", str(STUDY), "--robot", str(path), "--out", str(tmp / "r.parquet")],
+        "design": ["design", "--robot", str(path), "--method", "lyapunov", "--out",
+                   str(tmp / "design.json")],
+    }
+
+
+# what the master says it is about to do (the scenario and its FMUs) before a check that
+# needs the FMUs refuses the command; everything else on stderr must be the one error line
+PROGRESS = re.compile(r"^fivebar: (running|exporting|the study runs) ")
+
+
+def one_line_refusal(capsys, argv: list[str], start: str, words: list[str], tmp: Path,
+                     progress: bool = False) -> str:
+    """main(argv) is exit 2 with one stderr line from `start`, naming `words` (after the
+    master's progress lines if `progress`); nothing new in tmp (no partial file, no output
+    folder, no cache entry)."""
+    before = sorted(p.name for p in tmp.iterdir())
+    capsys.readouterr()
+    code = main(argv)
+    out, err = capsys.readouterr()
+    lines = [x for x in err.strip().splitlines() if not (progress and PROGRESS.match(x))]
+    assert code == 2, (argv, err)
+    assert len(lines) == 1, (argv, err)
+    line = re.sub(r"^fivebar design: ", "", lines[0])
+    assert line.startswith(start), (argv, line)
+    for word in words:
+        assert word in line, (argv, word, line)
+    assert out == "", argv
+    assert sorted(p.name for p in tmp.iterdir()) == before, argv
+    return line
+
+
+@pytest.mark.parametrize("case, content, marker, words", CASES, ids=IDS)
+def test_every_robot_command_refuses_the_file_in_one_line(tmp_path, capsys, monkeypatch, case,
+                                                          content, marker, words) -> None:
+    path = write_case(tmp_path, content)
+    monkeypatch.setenv("FIVEBAR_CACHE_DIR", str(tmp_path / "cache"))
+    start = where(path, content, marker)
+    for name, argv in commands(path, tmp_path).items():
+        if name in FMU_ONLY.get(case, ()):
+            continue
+        one_line_refusal(capsys, argv, start, words, tmp_path)
+    assert not (tmp_path / "cache").exists()
+
+
+@pytest.mark.parametrize("case", ["missing file", "a directory", "empty file", "not XML",
+                                  "two motors of one name", "a motor named as a joint"])
+def test_the_installed_command_prints_no_traceback(tmp_path, case) -> None:
+    """The same through `python -m cosim.cli` in a subprocess (what a user's shell sees)."""
+    _, content, marker, words = CASES[IDS.index(case)]
+    path = write_case(tmp_path, content)
+    for argv in (["build", "--robot", str(path), "--out", "out"], ["info", "--robot", str(path)]):
+        proc = subprocess.run([sys.executable, "-m", "cosim.cli", *argv], cwd=tmp_path,
+                              capture_output=True, text=True, timeout=300,
+                              env={**os.environ, "FIVEBAR_CACHE_DIR": str(tmp_path / "c")})
+        assert proc.returncode == 2, proc.stderr
+        assert "Traceback" not in proc.stderr and proc.stdout == ""
+        (line,) = proc.stderr.strip().splitlines()
+        assert line.startswith(where(path, content, marker)) and all(w in line for w in words)
+    assert not (tmp_path / "out").exists() and not (tmp_path / "c").exists()
+
+
+def test_an_empty_model_name_is_the_file_name(tmp_path) -> None:
+    """model="" names nothing (as MuJoCo's default would): the FMUs take the file's name,
+    not an empty one."""
+    path = tmp_path / "Arm5.xml"
+    path.write_text(FIVEBAR.replace('model="FiveBar"', 'model=""'))
+    assert load_model(path).name == "Arm5"
+
+
+def test_a_model_name_with_a_path_stays_inside_the_cache(tmp_path, monkeypatch) -> None:
+    """model="a/../../b" names the cache folder by the FMUs' identifier, never a path."""
+    from cosim.pipeline.designed_fmus import ensure_robot_fmus
+
+    cache = tmp_path / "deep" / "cache"
+    monkeypatch.setenv("FIVEBAR_CACHE_DIR", str(cache))
+    path = tmp_path / "robot.xml"
+    path.write_text(FIVEBAR.replace('model="FiveBar"', 'model="a/../../b"'))
+    target = ensure_robot_fmus(path, say=lambda _: None)
+    assert target.parent == cache and target.name.startswith("robot-a_______b-")
+    assert sorted(p.name for p in target.iterdir())[:2] == ["a_______bController.fmu",
+                                                           "a_______bPlant.fmu"]
+    assert sorted(p.name for p in (tmp_path / "deep").iterdir()) == ["cache"]
+
+
+# ------------------------------------------------------------ --robot with the five-bar's options
+@pytest.fixture(scope="module")
+def threerrr_run(tmp_path_factory) -> tuple[Path, Path]:
+    """A short run of the 3-RRR's default scenario: (its MCAP, its FMU cache folder)."""
+    work = tmp_path_factory.mktemp("threerrr_run")
+    env = {**os.environ, "FIVEBAR_CACHE_DIR": str(work / "cache")}
+    proc = subprocess.run([sys.executable, "-m", "cosim.cli", "run", "--robot", str(THREERRR),
+                           "--stop-time", "0.02", "--quiet", "--out", "run.mcap"], cwd=work,
+                          capture_output=True, text=True, timeout=600, env=env)
+    assert proc.returncode == 0, proc.stderr
+    (entry,) = (work / "cache").glob("robot-ThreeRRR-*")
+    return work / "run.mcap", entry
+
+
+def option_cases(run: Path, fmus: Path, tmp: Path) -> list[tuple[list[str], str, list[str]]]:
+    """(argv, start of the line, words): --robot with what only the five-bar (or a scenario
+    of one's own) takes."""
+    fb = str(ROBOTS / "fivebar.xml")
+    rrr = str(THREERRR)
+    copy = tmp / "copy.xml"
+    return [
+        (["build", "--robot", rrr, "--reference", str(WAYPOINTS), "--out", str(tmp / "o")],
+         "error: --reference", ["drop --reference"]),
+        (["run", str(PAPER), "--robot", rrr, "--out", str(tmp / "r.mcap")], "error: --robot",
+         ["give no scenario file"]),
+        (["run", "--robot", rrr, "--fmu-dir", str(fmus), "--out", str(tmp / "r.mcap")],
+         "error: --robot", ["no --fmu-dir"]),
+        (["run", "--robot", rrr, "--set", "plant.m11=1", "--out", str(tmp / "r.mcap")],
+         "error: plant.m11", ["ThreeRRRPlant.fmu has no variable 'm11'"]),
+        (["run", "--robot", str(copy), "--out", str(copy)], "error: --out", ["input file"]),
+        (["export-ssp", str(PAPER), "--robot", rrr, "--out", str(tmp / "s.ssp")],
+         "error: --robot", ["give no scenario file"]),
+        (["export-ssp", "--robot", rrr, "--fmu-dir", str(fmus), "--out", str(tmp / "s.ssp")],
+         "error: --robot", ["no --fmu-dir"]),
+        (["sweep", str(STUDY), "--robot", rrr, "--fmu-dir", str(fmus), "--out",
+          str(tmp / "r.parquet")], "error: --robot", ["no --fmu-dir"]),
+        (["info", str(run), "--robot", rrr], "error: fivebar info", ["one of the two"]),
+        (["plot", str(run), "--robot", fb, "--out", str(tmp / "figures")], f"error: {run}",
+         ["ThreeRRRPlant", "not of robot FiveBar", "the file the run was made from"]),
+        (["design", "--robot", rrr, "--reference", str(WAYPOINTS)], "error: --reference",
+         ["the five-bar's option"]),
+        (["design", "--robot", rrr, "--mass-uncertainty", "0.2"], "error: --mass-uncertainty",
+         ["the five-bar's option"]),
+        (["design", "--robot", fb, "--controller", str(fmus / "ThreeRRRController.fmu")],
+         "error: ", ["ThreeRRRController", "not of robot FiveBar"]),
+    ]
+
+
+def test_robot_with_the_five_bars_options_is_one_line(tmp_path, capsys, monkeypatch,
+                                                      threerrr_run) -> None:
+    run, fmus = threerrr_run
+    monkeypatch.setenv("FIVEBAR_CACHE_DIR", str(fmus.parent))
+    (tmp_path / "copy.xml").write_bytes(THREERRR.read_bytes())
+    controller = (fmus / "ThreeRRRController.fmu").read_bytes()
+    for argv, start, words in option_cases(run, fmus, tmp_path):
+        one_line_refusal(capsys, argv, start, words, tmp_path, progress=True)
+    assert (fmus / "ThreeRRRController.fmu").read_bytes() == controller  # not rewritten
+
+
+def test_plot_of_the_runs_own_robot_draws_it(tmp_path, capsys, threerrr_run) -> None:
+    """The check of the run's robot refuses only another robot's run: the 3-RRR's own file
+    draws its three actuators."""
+    run, _ = threerrr_run
+    assert main(["plot", str(run), "--robot", str(THREERRR), "--out", str(tmp_path / "f")]) == 0
+    written = {p.name for p in (tmp_path / "f").iterdir()}
+    assert {"torques.png", "closure_residual.png"} <= written
