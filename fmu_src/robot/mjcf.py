@@ -24,6 +24,7 @@ where its start tag opens).
 from __future__ import annotations
 
 import math
+import re
 import string
 from dataclasses import dataclass
 from pathlib import Path
@@ -109,6 +110,8 @@ _IGNORED_IN_BODY = {"geom", "light", "camera"}
 # Attributes read elsewhere or without effect on the planar rigid-body model
 _COSMETIC = {"name", "class", "group", "rgba", "user", "material", "size", "type"}
 _TOL = 1e-9  # "about z only", "in the plane": tolerance on the out-of-plane components
+# an FMI 2.0 structured name without array subscripts (its "name.name" and identifiers)
+_FMI_NAME = re.compile(r"[A-Za-z_][A-Za-z0-9_]*(\.[A-Za-z_][A-Za-z0-9_]*)*\Z")
 
 
 class _Reader:
@@ -164,6 +167,19 @@ class _Reader:
                                     f"planar subset; remove it (only {key}=\"0\" is supported)")
             raise self.fail(el, f"attribute {key}=\"{value}\" is outside the supported MJCF "
                                 "subset (docs/robots.md); remove it")
+
+    def fmi_name(self, el, name: str) -> str:
+        """A name the FMUs' variables are made of (`<joint>_rate`, `<body>.mass`,
+        `<site>.pos_x`, `error_<joint>`, the motor's input): it must keep them legal FMI
+        structured names, so identifiers (ASCII letters, digits, _; not starting with a digit)
+        joined by dots."""
+        if not _FMI_NAME.match(name):
+            parts = [re.sub(r"[^A-Za-z0-9_]", "_", p) or "_" for p in name.split(".")]
+            fix = ".".join("_" + p if p[0].isdigit() else p for p in parts)
+            raise self.fail(el, f"name \"{name}\" would make FMU variable names that FMI does "
+                                "not allow (letters, digits and _, not starting with a digit, "
+                                f"parts joined by \".\"); rename it, e.g. \"{fix}\"")
+        return name
 
     # ------------------------------------------------------------------ orientation
     def planar_angle(self, el, attrs: dict[str, str]) -> float:
@@ -281,6 +297,7 @@ class _Reader:
         if not name:
             raise self.fail(el, "needs a name (closures and the end effector refer to sites "
                                 "by name)")
+        self.fmi_name(el, name)
         pos = self.floats(el, attrs, "pos", 3, (0.0, 0.0, 0.0))
         self.only(el, attrs, {"pos", "quat", "euler", "axisangle", "xyaxes", "zaxis",
                               "fromto"})
@@ -300,6 +317,7 @@ class _Reader:
             raise self.fail(el, f"type=\"{kind}\" must be hinge or slide")
         if not name:
             raise self.fail(el, "needs a name (joint coordinates are named after joints)")
+        self.fmi_name(el, name)
         pos = self.floats(el, attrs, "pos", 3, (0.0, 0.0, 0.0))
         ax, ay, az = self.floats(el, attrs, "axis", 3, (0.0, 0.0, 1.0))
         norm = math.sqrt(ax * ax + ay * ay + az * az)
@@ -377,6 +395,7 @@ class _Reader:
         name = attrs.get("name")
         if not name:
             raise self.fail(el, "needs a name (parameters are named after bodies)")
+        self.fmi_name(el, name)
         cls = attrs.get("childclass", cls)
         pos = self.floats(el, attrs, "pos", 3, (0.0, 0.0, 0.0))
         angle = self.planar_angle(el, attrs)
@@ -440,6 +459,7 @@ class _Reader:
             name = attrs.get("name")
             if not name:  # the FMUs name each actuator's input: <joint>_motor then
                 name = f"{attrs.get('joint', '')}_motor"
+            self.fmi_name(child, name)
             if "joint" not in attrs:
                 raise self.fail(child, "needs joint=\"..\" (motors on tendons or sites are not "
                                        "supported)")
