@@ -38,6 +38,16 @@ def load_robot(path: str | Path):
         raise ScenarioError(str(exc)) from None
 
 
+def robot_option(text: str) -> str:
+    """argparse type of every --robot: an empty path would read as no --robot at all (the
+    five-bar's FMUs built, run or drawn instead), so it is refused (ScenarioError passes
+    through argparse: one line, exit 2)."""
+    if not text.strip():
+        raise ScenarioError("--robot needs the path of a robot file (MJCF), e.g. --robot "
+                            "fmu_src/robots/threerrr.xml; it was empty")
+    return text
+
+
 def _cmd_build(args: argparse.Namespace) -> int:
     from .output_paths import check_output_dir
 
@@ -419,7 +429,7 @@ def make_parser() -> argparse.ArgumentParser:
     build.add_argument("--reference", metavar="FILE",
                        help="waypoints (CSV t,x,y or t,theta11,theta21, or TOML) carried in the "
                             "controller and trajectory FMUs as their default reference")
-    build.add_argument("--robot", metavar="R.xml",
+    build.add_argument("--robot", metavar="R.xml", type=robot_option,
                        help="build <Model>Plant.fmu and <Model>Controller.fmu of any planar "
                             "robot given as an MJCF file (docs/robots.md) instead of the "
                             "five-bar's FMUs")
@@ -447,7 +457,7 @@ def make_parser() -> argparse.ArgumentParser:
     run.add_argument("--native", action="store_true",
                      help="run the shipped paper scenario with the native (C) FMUs, built and "
                           "designed into the per-user cache on first use")
-    run.add_argument("--robot", metavar="R.xml",
+    run.add_argument("--robot", metavar="R.xml", type=robot_option,
                      help="run the default scenario of any planar robot given as an MJCF file "
                           "(its FMUs built into the per-user cache on first use; "
                           "docs/robots.md)")
@@ -504,7 +514,7 @@ def make_parser() -> argparse.ArgumentParser:
     sweep.add_argument("--native", action="store_true",
                        help="run the study's shipped paper scenario on the native (C) FMUs, "
                             "built and designed into the per-user cache")
-    sweep.add_argument("--robot", metavar="R.xml",
+    sweep.add_argument("--robot", metavar="R.xml", type=robot_option,
                        help="run the study (scenario = \"paper\") on the default scenario of "
                             "this robot file instead, its FMUs built into the per-user cache")
     sweep.add_argument("--figures", metavar="DIR",
@@ -529,7 +539,7 @@ def make_parser() -> argparse.ArgumentParser:
                         help="SSP file to write (default: system.ssp)")
     export.add_argument("--native", action="store_true",
                         help="export native FMUs (no Python inside) instead of pythonfmu ones")
-    export.add_argument("--robot", metavar="R.xml",
+    export.add_argument("--robot", metavar="R.xml", type=robot_option,
                         help="export the default scenario of this robot file (as run --robot)")
     export.add_argument("--stop-time", metavar="SECONDS",
                         help="override the scenario's stop time [s]")
@@ -545,14 +555,14 @@ def make_parser() -> argparse.ArgumentParser:
     plot = sub.add_parser("plot", help="draw the paper's figures from a run's MCAP file")
     plot.add_argument("run", metavar="RUN.mcap")
     plot.add_argument("--out", default="figures", help="output directory (default: figures)")
-    plot.add_argument("--robot", metavar="R.xml",
+    plot.add_argument("--robot", metavar="R.xml", type=robot_option,
                       help="the robot file of the run: draw its joint errors and torques per "
                            "actuator and its closure residuals")
     plot.set_defaults(func=_cmd_plot)
 
     info = sub.add_parser("info", help="topics, counts and summary of a run's MCAP file")
     info.add_argument("run", metavar="RUN.mcap", nargs="?")
-    info.add_argument("--robot", metavar="R.xml",
+    info.add_argument("--robot", metavar="R.xml", type=robot_option,
                       help="describe a robot file instead: joints (actuated, passive), "
                            "restrictions, degrees of freedom, parameters, the FMUs' variables")
     info.set_defaults(func=_cmd_info)

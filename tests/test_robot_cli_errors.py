@@ -298,3 +298,18 @@ def test_plot_of_the_runs_own_robot_draws_it(tmp_path, capsys, threerrr_run) -> 
     assert main(["plot", str(run), "--robot", str(THREERRR), "--out", str(tmp_path / "f")]) == 0
     written = {p.name for p in (tmp_path / "f").iterdir()}
     assert {"torques.png", "closure_residual.png"} <= written
+
+
+def test_an_empty_robot_path_is_refused_not_read_as_no_robot(tmp_path, capsys,
+                                                             monkeypatch) -> None:
+    """`--robot ""` (an unset shell variable) was taken as no --robot: the five-bar's FMUs
+    built, its paper scenario exported, its figures drawn; `info` was a traceback."""
+    monkeypatch.setenv("FIVEBAR_CACHE_DIR", str(tmp_path / "cache"))
+    (tmp_path / "run.mcap").write_bytes(b"")  # plot refuses the option before the file
+    for name, argv in commands(Path(""), tmp_path).items():
+        if name == "design":  # design's own parser: Path("") is "." (a directory, refused)
+            continue
+        argv = [a if a != "." else "" for a in argv]
+        one_line_refusal(capsys, argv, "error: --robot needs the path of a robot file",
+                         ["it was empty"], tmp_path)
+    assert not (tmp_path / "cache").exists()
