@@ -25,17 +25,27 @@ def say(message: str) -> None:
 # ---------------------------------------------------------------------------- build / design
 def load_robot(path: str | Path):
     """The robot file's model; a file outside the MJCF subset is refused in one line naming
-    file:line and the fix (exit 2), before any output is made."""
+    file:line and the fix (exit 2), before any output is made; so is one that the generic
+    FMUs cannot run (colliding names, no closure, a degree of freedom count the controller's
+    circle cannot drive)."""
     from fmu_src.robot import RobotError, load_model
+    from fmu_src.robot.control import task_rows
     from fmu_src.robot.interface import KINDS, variables
 
     try:
         model = load_model(Path(path))
         for kind in KINDS:  # the FMUs' tables: names that collide, no default circle
             variables(model, kind)
+        if not model.closures:  # the plant's reduction and singularity measures need them
+            raise RobotError(f"{model.path}: no <equality><connect site1=\"..\" site2=\"..\"/> "
+                             "closure; the FMUs are of parallel robots (closed chains), not "
+                             "serial ones: close the chain with a connect of two sites")
+        task_rows(model)  # the controller's circle: 2 or 3 degrees of freedom
         return model
-    except RobotError as exc:
-        raise ScenarioError(str(exc)) from None
+    except RobotError as exc:  # every message names the file (those of the model its name)
+        message = str(exc)
+        raise ScenarioError(message if message.startswith(str(Path(path))) else
+                            f"{path}: {message}") from None
 
 
 def robot_option(text: str) -> str:

@@ -113,10 +113,42 @@ CASES = [
      FIVEBAR.replace('model="FiveBar"', 'model="../../etc robot"'), "<mujoco model",
      ["must start with a letter or digit", "<Model>Plant"]),
 ]
+SERIAL_ARM = """<mujoco model="Arm">
+  <worldbody>
+    <body name="l1"><joint name="q1" type="hinge" axis="0 0 1"/>
+      <inertial mass="1" pos="0.1 0 0" diaginertia="1e-3 1e-3 1e-3"/>
+      <site name="end_effector" pos="0.2 0 0"/></body>
+  </worldbody>
+  <actuator><motor name="u1" joint="q1" gear="1"/></actuator>
+</mujoco>"""
+# the five-bar with its second distal link welded at the paper's start angle: a four-bar
+# (3 coordinates, 2 restrictions, 1 degree of freedom), which the plant integrates but the
+# controller's end-effector circle (2 or 3 task rows) cannot drive
+FOUR_BAR = edited('<body name="link22" pos="0.102 0 0">\n        ' + HINGE12.replace("12", "22"),
+                  '<body name="link22" pos="0.102 0 0" euler="0 0 0.9257">').replace(
+    "\n    " + MOTOR2, "").replace(KEY, '<key qpos="2.3 -0.93 1.1"/>')
+CASES += [
+    ("a serial arm (no closure)", SERIAL_ARM, None,
+     ["no <equality><connect", "parallel robots (closed chains)"]),
+    ("no joints", SERIAL_ARM.replace('<joint name="q1" type="hinge" axis="0 0 1"/>', "")
+     .replace('<motor name="u1" joint="q1" gear="1"/>', ""), None,
+     ["0 joint coordinates - 0 closure restrictions leave 0 degrees of freedom"]),
+    ("a rigid closed chain (no degree of freedom)",
+     edited('<connect site1="tip1" site2="tip2"/>',
+            '<connect site1="tip1" site2="tip2"/>\n    '
+            '<connect site1="tip1" site2="end_effector"/>'),
+     'site2="end_effector"', ["leave 0 degrees of freedom", "remove a connect"]),
+    ("a keyframe at a parallel singularity",
+     edited(KEY, '<key qpos="1.5707963 0 1.5707963 0"/>'), "<key ",
+     ["parallel singularity", "move its actuated coordinates away"]),
+    ("a one-degree-of-freedom four-bar", FOUR_BAR, None,
+     ["1 degrees of freedom", "needs 2 (x, y) or 3"]),
+]
 IDS = [c[0] for c in CASES]
 # what only the FMUs' variable tables refuse (fmu_src/robot/interface.py): the design, which
 # builds no FMU, takes the file (it designs the gains of a well-defined model)
-FMU_ONLY = {"a motor named as a joint": ("design",)}
+FMU_ONLY = {"a motor named as a joint": ("design",), "a serial arm (no closure)": ("design",),
+            "a one-degree-of-freedom four-bar": ("design",)}  # its own words: robot_design
 
 
 def write_case(tmp: Path, content) -> Path:

@@ -166,6 +166,12 @@ def compile_model(spec: RobotSpec) -> RobotModel:
                                  f"joint \"{a.joint}\" a second time; one motor per joint")
         actuated.append(joint_of[a.joint])
     n, m, na = len(joints), 2 * len(closures), len(actuated)
+    if n - m < 1:
+        where = f"{_where(spec, spec.connects[-1].line)} <connect>:" if spec.connects else (
+            f"{spec.path}:")
+        raise RobotFileError(
+            f"{where} {n} joint coordinates - {m} closure restrictions leave {n - m} degrees "
+            "of freedom; the robot cannot move: add joints or remove a connect")
     if na != n - m:
         line = spec.motors[-1].line if spec.motors else 1
         more = "more" if na > n - m else "fewer"
@@ -222,15 +228,18 @@ def _length_scale(bodies, joints, sites) -> float:
 def load_model(path) -> RobotModel:
     """Read and compile a robot file, and check that its start (the first keyframe, or the
     joints' refs) can be assembled: every error is a one-line RobotFileError."""
-    from .errors import RobotError
+    from .errors import RobotError, SingularConfiguration
     from .simulation import consistent_start  # the start's solve sits above the model
 
     model = compile_model(read_mjcf(path))
+    where = (f"{model.path}:{model.keyframe_line}: <key>" if model.keyframe_line
+             else f"{model.path}: the joints' ref values (no <keyframe>)")
     try:
         consistent_start(model)
+    except SingularConfiguration as exc:
+        raise RobotFileError(f"{where} is no start: {exc}; move its actuated coordinates away "
+                             "from the singularity") from None
     except RobotError as exc:
-        where = (f"{model.path}:{model.keyframe_line}: <key>" if model.keyframe_line
-                 else f"{model.path}: the joints' ref values (no <keyframe>)")
         raise RobotFileError(f"{where} cannot be assembled: {exc}; give a keyframe qpos "
                              "whose actuated coordinates the closure can reach, with "
                              "passive entries near a solution") from None

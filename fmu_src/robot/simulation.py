@@ -63,13 +63,18 @@ def consistent_start(model: RobotModel, qpos=None, qvel=None) -> Start:
     qd_a, _ = split(model, qvel)
     q, _, it = newton_closure(model, q_a, guess)
     measure = parallel_singularity_measure(model, q)
+    singular = SingularConfiguration(f"robot {model.name}: the start is at a parallel "
+                                     "singularity (Phi_p singular)")
     if measure == 0.0:
-        raise SingularConfiguration(f"robot {model.name}: the start is at a parallel "
-                                    "singularity (Phi_p singular)")
+        raise singular
     qd = list(q)
     for k, v in zip(model.actuated, qd_a, strict=True):
         qd[k] = v
-    for k, v in zip(model.passive, passive_rates(model, q, qd_a), strict=True):
+    try:  # the measure is a rounded sigma_min: an exactly singular Phi_p may pass it
+        rates = passive_rates(model, q, qd_a)
+    except np.linalg.LinAlgError:
+        raise singular from None
+    for k, v in zip(model.passive, rates, strict=True):
         qd[k] = float(v)
     phi_p = np.array(closure_jacobian(model, q), dtype=float).reshape(model.nc, model.nq)
     phi_p = phi_p[:, list(model.passive)]
