@@ -149,3 +149,37 @@ def test_a_robot_ssp_carries_its_robot_file_and_runs_after_a_move(tmp_path) -> N
     assert scenes
     drawn = [e["id"] for e in scenes[0]["entities"] if e["id"].startswith("body/")]
     assert drawn == [f"body/{b.name}" for b in load_model(ROBOT).bodies]
+
+
+def _rewrite(ssp: Path, out: Path, scene_robot: str | None, drop: str | None) -> None:
+    """A copy of the archive whose [scene] robot names `scene_robot`, without member `drop`."""
+    import zipfile
+
+    with zipfile.ZipFile(ssp) as src, zipfile.ZipFile(out, "w") as dst:
+        for item in src.infolist():
+            if item.filename == drop:
+                continue
+            data = src.read(item.filename)
+            if item.filename == "SystemStructure.ssd" and scene_robot is not None:
+                data = data.replace(b'"robot": "resources/robot.xml"',
+                                    f'"robot": "{scene_robot}"'.encode())
+            dst.writestr(item, data)
+
+
+def test_a_robot_ssp_whose_robot_file_is_gone_or_outside_is_one_line(tmp_path) -> None:
+    """An archive damaged by hand: its robot file missing, or named outside the archive, is
+    one line naming it, exit 2, before any FMU runs."""
+    proc = fivebar("export-ssp", "--robot", str(ROBOT), "--out", "s.ssp", cwd=tmp_path,
+                   cache=tmp_path / "cache")
+    assert proc.returncode == 0, proc.stderr
+    for name, scene_robot, drop, words in (
+            ("missing.ssp", None, "resources/robot.xml",
+             ["the scene's robot file 'resources/robot.xml' is not in the archive"]),
+            ("outside.ssp", "../robot.xml", None,
+             ["the scene's robot file '../robot.xml' climbs out of the archive"])):
+        _rewrite(tmp_path / "s.ssp", tmp_path / name, scene_robot, drop)
+        proc = fivebar("run", name, "--out", "run.mcap", cwd=tmp_path, cache=tmp_path / "cache")
+        assert proc.returncode == 2, proc.stderr
+        (line,) = proc.stderr.strip().splitlines()
+        assert line.startswith(f"error: {name}: ") and all(w in line for w in words), line
+        assert not (tmp_path / "run.mcap").exists()
