@@ -144,6 +144,11 @@ CASES += [
     ("a one-degree-of-freedom four-bar", FOUR_BAR, None,
      ["1 degrees of freedom", "needs 2 (x, y) or 3"]),
 ]
+DEEP = ('<mujoco model="Deep">\n<worldbody>\n' + "".join(
+    f'<body name="b{i}"><inertial mass="1" pos="0 0 0" diaginertia="1 1 1"/>\n'
+    for i in range(1200)) + "</body>" * 1200 + "\n</worldbody>\n</mujoco>\n")
+CASES.append(("bodies nested deeper than the reader recurses", DEEP, 'name="b100"',
+              ["nested 101 bodies deep", "flatten the tree"]))  # 1200: a RecursionError once
 IDS = [c[0] for c in CASES]
 # what only the FMUs' variable tables refuse (fmu_src/robot/interface.py): the design, which
 # builds no FMU, takes the file (it designs the gains of a well-defined model)

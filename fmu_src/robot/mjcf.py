@@ -107,6 +107,7 @@ class RobotSpec:
 _IGNORED_TOP = {"asset", "visual", "statistic", "sensor", "size", "extension"}
 REFERENCE_CIRCLE = "reference_circle"  # the one <custom><numeric> entry read (5 numbers)
 _IGNORED_IN_BODY = {"geom", "light", "camera"}
+MAX_DEPTH = 100  # bodies nested in bodies (the reader and the model recurse over the tree)
 # Attributes read elsewhere or without effect on the planar rigid-body model
 _COSMETIC = {"name", "class", "group", "rgba", "user", "material", "size", "type"}
 _TOL = 1e-9  # "about z only", "in the plane": tolerance on the out-of-plane components
@@ -390,7 +391,11 @@ class _Reader:
             self.planar_angle(el, attrs)  # z rotations leave Izz unchanged; others refused
         return d[2]
 
-    def body(self, el, parent: str | None, cls: str, out: list[BodySpec]) -> None:
+    def body(self, el, parent: str | None, cls: str, out: list[BodySpec],
+             depth: int = 1) -> None:
+        if depth > MAX_DEPTH:  # the reader recurses over the tree: refuse before Python does
+            raise self.fail(el, f"is nested {depth} bodies deep; a planar parallel robot's "
+                                f"chains have at most {MAX_DEPTH} links: flatten the tree")
         attrs = dict(el.attrib)
         name = attrs.get("name")
         if not name:
@@ -428,7 +433,7 @@ class _Reader:
         out.append(BodySpec(name, parent, (pos[0], pos[1]), angle, mass, com, izz,
                             tuple(joints), tuple(sites), el.sourceline))
         for child in children:
-            self.body(child, name, cls, out)
+            self.body(child, name, cls, out, depth + 1)
 
     def equality(self, el) -> list[ConnectSpec]:
         out = []
