@@ -286,12 +286,33 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
     if args.robot:  # its FMUs and default scenario in place of the paper's
         from .pipeline.designed_fmus import ensure_robot_fmus
 
-        load_robot(args.robot)
+        _check_named_gains(Path(args.study), load_robot(args.robot))
         robot = Path(args.robot)
 
         def ensure_fmus(say, native=False):  # noqa: F811 (the robot's, for sweep.load)
             return ensure_robot_fmus(robot, say, native=native)
     return sweep_main(args, say, ensure_fmus=ensure_fmus)
+
+
+def _check_named_gains(study: Path, model) -> None:
+    """sweep --robot: the study's named gain sets ("baseline", "paper") are the five-bar's
+    2 x 2 Kp, Kv; on a robot with another number of actuators they would set a corner of its
+    gains and leave the rest (a run under a name it does not have), so they are refused. A
+    study file that does not read is left to the study's own checks."""
+    import tomllib
+
+    n = len(model.actuated)
+    try:
+        gains = tomllib.loads(study.read_text()).get("gains", {})
+    except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError):
+        return
+    named = [f"{k} = {v!r}" for k, v in gains.items() if isinstance(v, str)] if (
+        isinstance(gains, dict) and n != 2) else []
+    if named:
+        raise ScenarioError(f"{study}: [gains] {named[0]}: the named gain sets are the "
+                            f"five-bar's 2 x 2 Kp, Kv and robot {model.name} has {n} actuators; "
+                            "give its gains as a table of the controller's parameters "
+                            "({\"Kp[1,1]\" = 1.5, ...}), or {} for the FMU's own")
 
 
 # ---------------------------------------------------------------------------- export-ssp

@@ -303,8 +303,11 @@ def option_cases(run: Path, fmus: Path, tmp: Path) -> list[tuple[list[str], str,
          "error: --robot", ["give no scenario file"]),
         (["export-ssp", "--robot", rrr, "--fmu-dir", str(fmus), "--out", str(tmp / "s.ssp")],
          "error: --robot", ["no --fmu-dir"]),
-        (["sweep", str(STUDY), "--robot", rrr, "--fmu-dir", str(fmus), "--out",
+        (["sweep", str(tmp / "own.toml"), "--robot", rrr, "--fmu-dir", str(fmus), "--out",
           str(tmp / "r.parquet")], "error: --robot", ["no --fmu-dir"]),
+        (["sweep", str(tmp / "study.toml"), "--robot", rrr, "--out", str(tmp / "r.parquet")],
+         f"error: {tmp / 'study.toml'}: [gains] paper = 'paper'",
+         ["five-bar's 2 x 2 Kp, Kv", "3 actuators", "table of the controller's parameters"]),
         (["info", str(run), "--robot", rrr], "error: fivebar info", ["one of the two"]),
         (["plot", str(run), "--robot", fb, "--out", str(tmp / "figures")], f"error: {run}",
          ["ThreeRRRPlant", "not of robot FiveBar", "the file the run was made from"]),
@@ -322,6 +325,12 @@ def test_robot_with_the_five_bars_options_is_one_line(tmp_path, capsys, monkeypa
     run, fmus = threerrr_run
     monkeypatch.setenv("FIVEBAR_CACHE_DIR", str(fmus.parent))
     (tmp_path / "copy.xml").write_bytes(THREERRR.read_bytes())
+    # the five-bar's named gains on three actuators: a 2 x 2 corner of Kp, Kv (ran, as "paper")
+    (tmp_path / "study.toml").write_text('scenario = "paper"\nsamples = 2\nseed = 1\n'
+                                         '[vary]\n"plant.platform.mass" = "±20%"\n'
+                                         '[gains]\npaper = "paper"\n')
+    (tmp_path / "own.toml").write_text('scenario = "paper"\nsamples = 2\nseed = 1\n'
+                                       '[vary]\n"plant.platform.mass" = "±20%"\n')
     controller = (fmus / "ThreeRRRController.fmu").read_bytes()
     for argv, start, words in option_cases(run, fmus, tmp_path):
         one_line_refusal(capsys, argv, start, words, tmp_path, progress=True)
