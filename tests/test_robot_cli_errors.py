@@ -52,6 +52,9 @@ CASES = [
      ["free joint, not planar", "hinge"]),
     ("3-D hinge axis", edited(HINGE12, '<joint name="theta12" type="hinge" axis="0 1 1"/>'),
      'name="theta12"', ['axis="0 1 1" is not along z', 'axis="0 0 1"']),
+    ("a bad attribute of a tag written over two lines",  # the line where the tag opens
+     edited(HINGE12, '<joint name="theta12"\n               type="hinge" axis="1 0 0"/>'),
+     '<joint name="theta12"', ['axis="1 0 0" is not along z']),
     ("connect in the body/anchor form",
      edited('<connect site1="tip1" site2="tip2"/>',
             '<connect body1="link12" body2="link22" anchor="0.18 0 0"/>'),
