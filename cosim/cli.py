@@ -24,13 +24,37 @@ def say(message: str) -> None:
 # ---------------------------------------------------------------------------- build / design
 def load_robot(path: str | Path):
     """The robot file's model; a file outside the MJCF subset is refused in one line naming
-    file:line and the fix (exit 2), before any output is made."""
+    file:line and the fix (exit 2), before any output is made; so is one that the generic
+    FMUs cannot run (colliding names, no closure, a degree of freedom count the controller's
+    circle cannot drive)."""
     from fmu_src.robot import RobotError, load_model
+    from fmu_src.robot.control import task_rows
+    from fmu_src.robot.interface import KINDS, variables
 
     try:
-        return load_model(Path(path))
-    except RobotError as exc:
-        raise ScenarioError(str(exc)) from None
+        model = load_model(Path(path))
+        for kind in KINDS:  # the FMUs' tables: names that collide, no default circle
+            variables(model, kind)
+        if not model.closures:  # the plant's reduction and singularity measures need them
+            raise RobotError(f"{model.path}: no <equality><connect site1=\"..\" site2=\"..\"/> "
+                             "closure; the FMUs are of parallel robots (closed chains), not "
+                             "serial ones: close the chain with a connect of two sites")
+        task_rows(model)  # the controller's circle: 2 or 3 degrees of freedom
+        return model
+    except RobotError as exc:  # every message names the file (those of the model its name)
+        message = str(exc)
+        raise ScenarioError(message if message.startswith(str(Path(path))) else
+                            f"{path}: {message}") from None
+
+
+def robot_option(text: str) -> str:
+    """argparse type of every --robot: an empty path would read as no --robot at all (the
+    five-bar's FMUs built, run or drawn instead), so it is refused (ScenarioError passes
+    through argparse: one line, exit 2)."""
+    if not text.strip():
+        raise ScenarioError("--robot needs the path of a robot file (MJCF), e.g. --robot "
+                            "fmu_src/robots/threerrr.xml; it was empty")
+    return text
 
 
 def _cmd_build(args: argparse.Namespace) -> int:
@@ -268,12 +292,33 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
     if args.robot:  # its FMUs and default scenario in place of the paper's
         from .pipeline.designed_fmus import ensure_robot_fmus
 
-        load_robot(args.robot)
+        _check_named_gains(Path(args.study), load_robot(args.robot))
         robot = Path(args.robot)
 
         def ensure_fmus(say, native=False):  # noqa: F811 (the robot's, for sweep.load)
             return ensure_robot_fmus(robot, say, native=native)
     return sweep_main(args, say, ensure_fmus=ensure_fmus)
+
+
+def _check_named_gains(study: Path, model) -> None:
+    """sweep --robot: the study's named gain sets ("baseline", "paper") are the five-bar's
+    2 x 2 Kp, Kv; on a robot with another number of actuators they would set a corner of its
+    gains and leave the rest (a run under a name it does not have), so they are refused. A
+    study file that does not read is left to the study's own checks."""
+    import tomllib
+
+    n = len(model.actuated)
+    try:
+        gains = tomllib.loads(study.read_text()).get("gains", {})
+    except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError):
+        return
+    named = [f"{k} = {v!r}" for k, v in gains.items() if isinstance(v, str)] if (
+        isinstance(gains, dict) and n != 2) else []
+    if named:
+        raise ScenarioError(f"{study}: [gains] {named[0]}: the named gain sets are the "
+                            f"five-bar's 2 x 2 Kp, Kv and robot {model.name} has {n} actuators; "
+                            "give its gains as a table of the controller's parameters "
+                            "({\"Kp[1,1]\" = 1.5, ...}), or {} for the FMU's own")
 
 
 # ---------------------------------------------------------------------------- export-ssp
@@ -423,7 +468,7 @@ def make_parser() -> argparse.ArgumentParser:
     build.add_argument("--reference", metavar="FILE",
                        help="waypoints (CSV t,x,y or t,theta11,theta21, or TOML) carried in the "
                             "controller and trajectory FMUs as their default reference")
-    build.add_argument("--robot", metavar="R.xml",
+    build.add_argument("--robot", metavar="R.xml", type=robot_option,
                        help="build <Model>Plant.fmu and <Model>Controller.fmu of any planar "
                             "robot given as an MJCF file (docs/robots.md) instead of the "
                             "five-bar's FMUs")
@@ -451,7 +496,7 @@ def make_parser() -> argparse.ArgumentParser:
     run.add_argument("--native", action="store_true",
                      help="run the shipped paper scenario with the native (C) FMUs, built and "
                           "designed into the per-user cache on first use")
-    run.add_argument("--robot", metavar="R.xml",
+    run.add_argument("--robot", metavar="R.xml", type=robot_option,
                      help="run the default scenario of any planar robot given as an MJCF file "
                           "(its FMUs built into the per-user cache on first use; "
                           "docs/robots.md)")
@@ -508,7 +553,7 @@ def make_parser() -> argparse.ArgumentParser:
     sweep.add_argument("--native", action="store_true",
                        help="run the study's shipped paper scenario on the native (C) FMUs, "
                             "built and designed into the per-user cache")
-    sweep.add_argument("--robot", metavar="R.xml",
+    sweep.add_argument("--robot", metavar="R.xml", type=robot_option,
                        help="run the study (scenario = \"paper\") on the default scenario of "
                             "this robot file instead, its FMUs built into the per-user cache")
     sweep.add_argument("--figures", metavar="DIR",
@@ -533,7 +578,7 @@ def make_parser() -> argparse.ArgumentParser:
                         help="SSP file to write (default: system.ssp)")
     export.add_argument("--native", action="store_true",
                         help="export native FMUs (no Python inside) instead of pythonfmu ones")
-    export.add_argument("--robot", metavar="R.xml",
+    export.add_argument("--robot", metavar="R.xml", type=robot_option,
                         help="export the default scenario of this robot file (as run --robot)")
     export.add_argument("--stop-time", metavar="SECONDS",
                         help="override the scenario's stop time [s]")
@@ -549,14 +594,14 @@ def make_parser() -> argparse.ArgumentParser:
     plot = sub.add_parser("plot", help="draw the paper's figures from a run's MCAP file")
     plot.add_argument("run", metavar="RUN.mcap")
     plot.add_argument("--out", default="figures", help="output directory (default: figures)")
-    plot.add_argument("--robot", metavar="R.xml",
+    plot.add_argument("--robot", metavar="R.xml", type=robot_option,
                       help="the robot file of the run: draw its joint errors and torques per "
                            "actuator and its closure residuals")
     plot.set_defaults(func=_cmd_plot)
 
     info = sub.add_parser("info", help="topics, counts and summary of a run's MCAP file")
     info.add_argument("run", metavar="RUN.mcap", nargs="?")
-    info.add_argument("--robot", metavar="R.xml",
+    info.add_argument("--robot", metavar="R.xml", type=robot_option,
                       help="describe a robot file instead: joints (actuated, passive), "
                            "restrictions, degrees of freedom, parameters, the FMUs' variables")
     info.set_defaults(func=_cmd_info)
