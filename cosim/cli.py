@@ -28,18 +28,11 @@ def load_robot(path: str | Path):
     FMUs cannot run (colliding names, no closure, a degree of freedom count the controller's
     circle cannot drive)."""
     from fmu_src.robot import RobotError, load_model
-    from fmu_src.robot.control import task_rows
-    from fmu_src.robot.interface import KINDS, variables
+    from fmu_src.robot.interface import check_runnable
 
     try:
         model = load_model(Path(path))
-        for kind in KINDS:  # the FMUs' tables: names that collide, no default circle
-            variables(model, kind)
-        if not model.closures:  # the plant's reduction and singularity measures need them
-            raise RobotError(f"{model.path}: no <equality><connect site1=\"..\" site2=\"..\"/> "
-                             "closure; the FMUs are of parallel robots (closed chains), not "
-                             "serial ones: close the chain with a connect of two sites")
-        task_rows(model)  # the controller's circle: 2 or 3 degrees of freedom
+        check_runnable(model)
         return model
     except RobotError as exc:  # every message names the file (those of the model its name)
         message = str(exc)

@@ -39,7 +39,7 @@ from fmu_src.build import (
     publish_validated,
 )
 from fmu_src.robot import load_model
-from fmu_src.robot.interface import KINDS, model_identifier, variables
+from fmu_src.robot.interface import KINDS, check_runnable, model_identifier, variables
 from fmu_src.robot.model import RobotModel
 
 SOURCE_DIR = Path(__file__).resolve().parent
@@ -236,14 +236,14 @@ def build_robot_fmus(robot_xml: Path, out_dir: Path, native: bool = False,
                      kinds: tuple[str, ...] = KINDS) -> list[Path]:
     """Build `<Model>Plant.fmu` / `<Model>Controller.fmu` for the robot file into out_dir.
 
-    A bad robot file raises its one-line RobotFileError, a missing part RobotBuildError,
-    both before any FMU is written."""
+    A bad robot file raises its one-line RobotFileError, one the FMUs cannot run (colliding
+    names, no closure, not 2 or 3 DOF) a RobotError, a missing part RobotBuildError, all
+    before any FMU is written."""
     for kind in kinds:
         if kind not in KINDS:
             raise RobotBuildError(f"robot FMU kind {kind!r} must be one of {', '.join(KINDS)}")
     robot_xml = Path(robot_xml)
     model = load_model(robot_xml)  # RobotFileError: one line naming file, element, line
-    for kind in kinds:
-        variables(model, kind)  # a name collision is a RobotFileError too
+    check_runnable(model)  # names that collide, no closure, 2 or 3 DOF: RobotError
     builders = [(kind, BACKENDS[(kind, bool(native))]()) for kind in kinds]
     return [builder(robot_xml, kind, Path(out_dir)) for kind, builder in builders]

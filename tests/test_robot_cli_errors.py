@@ -362,3 +362,19 @@ def test_an_empty_robot_path_is_refused_not_read_as_no_robot(tmp_path, capsys,
         one_line_refusal(capsys, argv, "error: --robot needs the path of a robot file",
                          ["it was empty"], tmp_path)
     assert not (tmp_path / "cache").exists()
+
+
+@pytest.mark.parametrize("case", list(FMU_ONLY))
+def test_the_library_build_refuses_what_the_fmus_cannot_run(tmp_path, case) -> None:
+    """build_robot_fmus called as a library (no command line) refuses the same robots the
+    `--robot` commands refuse, before any FMU is written: the check lives in the FMUs'
+    interface (fmu_src/robot/interface.py check_runnable), not in the command line."""
+    from fmu_src.robot import RobotError
+    from fmu_src.robot_build import build_robot_fmus
+
+    _, content, marker, words = CASES[IDS.index(case)]
+    path = write_case(tmp_path, content)
+    with pytest.raises(RobotError) as caught:
+        build_robot_fmus(path, tmp_path / "out")
+    assert all(w in str(caught.value) for w in words), str(caught.value)
+    assert not (tmp_path / "out").exists()

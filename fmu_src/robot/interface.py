@@ -22,7 +22,8 @@ import math
 import re
 from dataclasses import dataclass
 
-from .errors import RobotFileError
+from .control import task_rows
+from .errors import RobotError, RobotFileError
 from .model import RobotModel, parameters
 
 INPUT = "input"
@@ -335,3 +336,18 @@ def variables(model: RobotModel, kind: str) -> list[Variable]:
     if kind == "controller":
         return controller_variables(model)
     raise ValueError(f"FMU kind {kind!r} must be one of {', '.join(KINDS)}")
+
+
+def check_runnable(model: RobotModel) -> None:
+    """Refuse, with the reason (RobotError), a robot file the generic FMUs cannot run: names
+    that collide in their variable tables or lack a default circle, no closure (the plant's
+    reduction and singularity measures are of closed chains), a degree-of-freedom count the
+    controller's circle cannot drive (2 or 3). The build and every `--robot` command call it
+    before anything is made."""
+    for kind in KINDS:
+        variables(model, kind)
+    if not model.closures:
+        raise RobotError(f"{model.path}: no <equality><connect site1=\"..\" site2=\"..\"/> "
+                         "closure; the FMUs are of parallel robots (closed chains), not "
+                         "serial ones: close the chain with a connect of two sites")
+    task_rows(model)
