@@ -7,7 +7,8 @@ variables are fmu_src/robot/interface.py's (the single source of truth for both 
 per robot the build generates
 
 - robot_model.c: the CasADi functions of fmu_src/robot/codegen.py (math.h only), which take
-  the model parameters at run time, so every FMU parameter stays tunable;
+  the model parameters at run time, so every FMU parameter stays tunable (the plant's take
+  the sines and cosines of its angle table as an input, which robot_plant.c caches);
 - robot_config.h: the robot's sizes and tables (partition, gears, names, the parameters'
   checks and length-scale terms) and the value references of each group of variables;
 - modelDescription.xml, then model_config.h and model_variables.c from it (description.py),
@@ -92,6 +93,8 @@ def plant_config(model: RobotModel, variables: list[interface.Variable], sizes) 
         f"#define RB_NC {nc} /* closure restrictions = passive joints */",
         f"#define RB_NC_ALLOC {max(nc, 1)}",
         f"#define RB_NP {len(names)} /* model parameters */",
+        f"#define RB_NANG {codegen.angle_count(model)} /* the angle table (codegen.py) */",
+        "#define RB_NANG_ALLOC (RB_NANG ? RB_NANG : 1)",
         f"#define RB_TASK_ROWS {3 if interface.has_orientation(model) else 2}",
         f"#define RB_N_OUTPUTS {len(outputs)}",
         f"#define RB_SZ_W {sz_w} /* the generated functions' work arrays */",

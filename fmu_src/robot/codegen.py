@@ -14,11 +14,20 @@ parameter (`dynamics_terms` skips G when the gravity is zero) is avoided by supe
 linear in g, so G(g) = g_x G(e_x) + g_y G(e_y). casadi is imported lazily: nothing else in
 the package needs it.
 
-The generated functions (all take p [n_p] last; matrices column-major):
+The generated functions (all take p [n_p]; matrices column-major):
     <prefix>closure(q, p) -> (Phi [m], Phi_p [m x m])                     Newton's residual
     <prefix>reduced(q, qd_a, p) -> (M~, V~, G~, F~ q_a', q', Phi_p)        eq. 7
     <prefix>outputs(q, qd, p) -> (M [n x n], V + G + F q' [n], Phi_q [m x n], gamma [m],
                                   Phi [m], (x_E, y_E, phi_E), J_E [3 x n], U)
+
+The plant's copies (`plant_functions`) take the sines and cosines as an input instead:
+    <prefix>angles(q, p) -> theta [K]     the K body angles the frames pass turns by
+and closure, reduced and outputs_terms each take sc = (cos theta_1, sin theta_1, ...) [2K]
+after p. The sines and cosines were about a quarter of the plant's step, and most of them
+are of an angle already evaluated: Newton moves the passive coordinates only (the actuated
+joints' angles stay), and the reduced terms and the outputs come at Newton's converged q.
+robot_plant.c keeps the last theta and its (cos, sin) per angle and recomputes only the
+angles that changed (the same values: the same expression for theta, the same libm call).
 """
 
 from __future__ import annotations
@@ -90,6 +99,59 @@ def _function(ca, name: str, inputs, outputs, in_names, out_names):
                        _FUNCTION_OPTIONS)
 
 
+class _AngleTable:
+    """sin and cos for `frames` that hand out symbols: each angle theta the frames pass turns
+    by gets two entries (cos theta, sin theta) of an input sc, in the order the pass meets
+    them (the same for every function traced from the same model). `frames` asks for
+    cos(theta) and then sin(theta) of the same theta; a constant angle (a body's fixed
+    `angle` alone) stays a constant."""
+
+    def __init__(self, ca) -> None:
+        self.ca = ca
+        self.angles: list = []
+        self.symbols: list = []
+
+    def cos(self, theta):
+        ca = self.ca
+        if not isinstance(theta, ca.SX) or theta.is_constant():
+            return ca.cos(theta)
+        k = len(self.angles)
+        c, s = ca.SX.sym(f"c{k}"), ca.SX.sym(f"s{k}")
+        self.angles.append(theta)
+        self.symbols += [c, s]
+        return c
+
+    def sin(self, theta):
+        ca = self.ca
+        if not isinstance(theta, ca.SX) or theta.is_constant():
+            return ca.sin(theta)
+        if not self.angles or not ca.is_equal(theta, self.angles[-1], 64):
+            raise ValueError("frames asked for sin(theta) without cos(theta) of the same angle "
+                             "just before it: the angle table cannot pair them")
+        return self.symbols[-1]
+
+    def input(self):
+        return self.ca.vertcat(*self.symbols) if self.symbols else self.ca.SX(0, 1)
+
+
+class _Trig:
+    """CasADi's own sin and cos (the functions' default: theta traced inline)."""
+
+    def __init__(self, ca) -> None:
+        self.sin, self.cos = ca.sin, ca.cos
+
+
+def _trig(ca, angle_table: bool):
+    return _AngleTable(ca) if angle_table else _Trig(ca)
+
+
+def _with_table(trig, inputs, in_names):
+    """The inputs (and names) of a function, with sc appended when traced on a table."""
+    if isinstance(trig, _AngleTable):
+        return [*inputs, trig.input()], [*in_names, "sc"]
+    return inputs, in_names
+
+
 def _symbols(ca, model: RobotModel):
     n, np_ = model.nq, len(parameters(model))
     qs, ps = ca.SX.sym("q", n), ca.SX.sym("p", np_)
@@ -101,27 +163,49 @@ def _jacobian(ca, model: RobotModel, fr):
         else ca.SX(0, model.nq)
 
 
-def closure_function(model: RobotModel, name: str = "closure"):
-    """casadi.Function (q [n], p) -> (Phi [m], Phi_p [m x m]): one Newton iteration's data."""
+def closure_function(model: RobotModel, name: str = "closure", angle_table: bool = False):
+    """casadi.Function (q [n], p) -> (Phi [m], Phi_p [m x m]): one Newton iteration's data
+    (angle_table: the sines and cosines an input sc after p, see the module's notes)."""
     import casadi as ca
 
     qs, ps, sym, q = _symbols(ca, model)
-    fr = frames(sym, q, ca.sin, ca.cos)
+    trig = _trig(ca, angle_table)
+    fr = frames(sym, q, trig.sin, trig.cos)
     phi = ca.vertcat(*closure_from_frames(sym, fr)) if model.nc else ca.SX(0, 1)
     phi_p = _jacobian(ca, sym, fr)[:, list(model.passive)]
-    return _function(ca, name, [qs, ps], [phi, phi_p], ["q", "p"], ["Phi", "Phi_p"])
+    inputs, names = _with_table(trig, [qs, ps], ["q", "p"])
+    return _function(ca, name, inputs, [phi, phi_p], names, ["Phi", "Phi_p"])
 
 
-def reduced_terms_function(model: RobotModel, name: str = "reduced_terms"):
+def angles_function(model: RobotModel, name: str = "angles"):
+    """casadi.Function (q [n], p) -> theta [K]: the angles whose (cos, sin) are the input sc
+    of the functions traced on an angle table, in its order."""
+    import casadi as ca
+
+    qs, ps, sym, q = _symbols(ca, model)
+    table = _AngleTable(ca)
+    frames(sym, q, table.sin, table.cos)
+    theta = ca.vertcat(*table.angles) if table.angles else ca.SX(0, 1)
+    return _function(ca, name, [qs, ps], [theta], ["q", "p"], ["theta"])
+
+
+def angle_count(model: RobotModel) -> int:
+    """K: the number of angles of the plant's angle table."""
+    return angles_function(model).size1_out(0)
+
+
+def reduced_terms_function(model: RobotModel, name: str = "reduced_terms",
+                           angle_table: bool = False):
     """casadi.Function (q [n], qd_a [n_a], p) -> (M~ [n_a x n_a], V~, G~, F~ q_a' [n_a],
-    q' [n], Phi_p [m x m])."""
+    q' [n], Phi_p [m x m]) (angle_table: sc an input after p)."""
     import casadi as ca
 
     n, na = model.nq, len(model.actuated)
     act, pas = list(model.actuated), list(model.passive)
     qs, ps, sym, q = _symbols(ca, model)
     qda = ca.SX.sym("qd_a", na)
-    fr = frames(sym, q, ca.sin, ca.cos)
+    trig = _trig(ca, angle_table)
+    fr = frames(sym, q, trig.sin, trig.cos)
     jac = _jacobian(ca, sym, fr)
     s = ca.SX.zeros(n, na)
     for i, k in enumerate(act):
@@ -143,21 +227,24 @@ def reduced_terms_function(model: RobotModel, name: str = "reduced_terms"):
     vt = s.T @ (mass @ c + v)
     gt = s.T @ g
     ft = s.T @ (damping * qd_sx)
-    return _function(ca, name, [qs, qda, ps], [mt, vt, gt, ft, qd_sx, phi_p],
-                     ["q", "qd_a", "p"], ["M", "V", "G", "Fqd", "qd", "Phi_p"])
+    inputs, names = _with_table(trig, [qs, qda, ps], ["q", "qd_a", "p"])
+    return _function(ca, name, inputs, [mt, vt, gt, ft, qd_sx, phi_p], names,
+                     ["M", "V", "G", "Fqd", "qd", "Phi_p"])
 
 
-def outputs_function(model: RobotModel, name: str = "outputs"):
+def outputs_function(model: RobotModel, name: str = "outputs", angle_table: bool = False):
     """casadi.Function (q [n], qd [n], p) -> (M [n x n], V + G + F q' [n], Phi_q [m x n],
     gamma [m], Phi [m], (x_E, y_E, phi_E), J_E [3 x n], U): the KKT solve's pieces (the
-    constraint forces), the residuals, the end effector and what the measures need."""
+    constraint forces), the residuals, the end effector and what the measures need
+    (angle_table: sc an input after p)."""
     import casadi as ca
 
     n = model.nq
     qs, ps, sym, q = _symbols(ca, model)
     qds = ca.SX.sym("qd", n)
     qd = [qds[i] for i in range(n)]
-    fr = frames(sym, q, ca.sin, ca.cos)
+    trig = _trig(ca, angle_table)
+    fr = frames(sym, q, trig.sin, trig.cos)
     mo = motion(sym, fr, qd)
     mass, v, _ = dynamics_terms(replace(sym, gravity=(0.0, 0.0)), fr, mo)  # G: below
     damping = ca.vertcat(*[j.damping for j in sym.joints])
@@ -173,12 +260,13 @@ def outputs_function(model: RobotModel, name: str = "outputs"):
     pose = ca.vertcat(x, y, fr[0][site.body][2] if site.body >= 0 else 0.0)
     task = _matrix(ca, end_effector_jacobian_from_frames(sym, fr))
     energy = potential_energy_from_frames(sym, fr)
-    return _function(ca, name, [qs, qds, ps],
+    inputs, names = _with_table(trig, [qs, qds, ps], ["q", "qd", "p"])
+    return _function(ca, name, inputs,
                      [_matrix(ca, mass), h, jac, gamma, phi, pose, task, energy],
-                     ["q", "qd", "p"], ["M", "h", "Phi_q", "gamma", "Phi", "pose", "J_E", "U"])
+                     names, ["M", "h", "Phi_q", "gamma", "Phi", "pose", "J_E", "U"])
 
 
-# the plant's functions: (suffix, builder); the native build's per-kind table names these
+# the plant's functions on the angle table: (suffix, builder); robot_plant.c calls them
 PLANT_FUNCTIONS = (("closure", closure_function), ("reduced", reduced_terms_function),
                    ("outputs_terms", outputs_function))
 
@@ -211,8 +299,14 @@ def generate_functions(functions, directory: Path, name: str,
 
 
 def plant_functions(model: RobotModel, prefix: str = "rb_") -> list:
-    """The plant's casadi Functions, named <prefix>closure, <prefix>reduced, <prefix>outputs."""
-    return [build(model, f"{prefix}{suffix}") for suffix, build in PLANT_FUNCTIONS]
+    """The plant's casadi Functions: <prefix>angles, then <prefix>closure, <prefix>reduced,
+    <prefix>outputs_terms on the angle table (sc their last input)."""
+    angles = angles_function(model, f"{prefix}angles")
+    functions = [build(model, f"{prefix}{suffix}", angle_table=True)
+                 for suffix, build in PLANT_FUNCTIONS]
+    k = angles.size1_out(0)
+    assert all(fn.size1_in(fn.n_in() - 1) == 2 * k for fn in functions), "angle tables differ"
+    return [angles, *functions]
 
 
 def work_sizes(functions) -> dict[str, tuple[int, int, int, int]]:

@@ -35,6 +35,7 @@
 
 /* the generated model (robot_model.c; column-major dense outputs) */
 typedef long long int casadi_int_t;
+int rb_angles(const double **arg, double **res, casadi_int_t *iw, double *w, int mem);
 int rb_closure(const double **arg, double **res, casadi_int_t *iw, double *w, int mem);
 int rb_reduced(const double **arg, double **res, casadi_int_t *iw, double *w, int mem);
 int rb_outputs_terms(const double **arg, double **res, casadi_int_t *iw, double *w, int mem);
@@ -313,9 +314,33 @@ double rb_jacobi_sigma_min(const double *a, int rows, int cols) {
 }
 
 /* ------------------------------------------------------------------ the model's terms */
-static void closure(const RobotDae *d, const double q[RB_NQ], double phi[RB_NC_ALLOC],
-                    double phi_p[RB_NC_ALLOC * RB_NC_ALLOC]) {
+/* (cos theta_k, sin theta_k) of the angle table at q (the generated functions' input sc):
+ * only an angle that differs from the cached one is evaluated again. Newton moves the passive
+ * coordinates only, so the actuated joints' angles hit, and the reduced terms and the
+ * outputs come at Newton's converged q, where every angle hits. A NaN angle never equals
+ * itself: it is evaluated (NaN), as before. */
+static const double *trig(RobotDae *d, const double q[RB_NQ]) {
+    double theta[RB_NANG_ALLOC], w[RB_SZ_W];
     const double *arg[2] = {q, d->param};
+    double *res[1] = {theta};
+    casadi_int_t iw[RB_SZ_IW];
+    rb_angles(arg, res, iw, w, 0);
+    for (int k = 0; k < RB_NANG; k++)
+        if (theta[k] != d->theta[k]) {
+            d->theta[k] = theta[k];
+            d->sc[2 * k] = cos(theta[k]);
+            d->sc[2 * k + 1] = sin(theta[k]);
+        }
+    return d->sc;
+}
+
+static void trig_forget(RobotDae *d) {
+    for (int k = 0; k < RB_NANG_ALLOC; k++) d->theta[k] = NAN;
+}
+
+static void closure(RobotDae *d, const double q[RB_NQ], double phi[RB_NC_ALLOC],
+                    double phi_p[RB_NC_ALLOC * RB_NC_ALLOC]) {
+    const double *arg[3] = {q, d->param, trig(d, q)};
     double *res[2] = {phi, phi_p}, w[RB_SZ_W];
     casadi_int_t iw[RB_SZ_IW];
     rb_closure(arg, res, iw, w, 0);
@@ -334,10 +359,10 @@ static void append_list(char *text, size_t size, const double *v, int n) {
 }
 
 /* reduced_terms at a q on the closure; SingularConfiguration where Phi_p is singular */
-static RbStatus reduced(const RobotDae *d, const double q[RB_NQ], const double *qd_a,
+static RbStatus reduced(RobotDae *d, const double q[RB_NQ], const double *qd_a,
                         Terms *t, char *why) {
     double cm[RB_NC_ALLOC * RB_NC_ALLOC], w[RB_SZ_W];
-    const double *arg[3] = {q, qd_a, d->param};
+    const double *arg[4] = {q, qd_a, d->param, trig(d, q)};
     double *res[6] = {t->mt, t->vt, t->gt, t->ft, t->qd, cm};
     casadi_int_t iw[RB_SZ_IW];
     rb_reduced(arg, res, iw, w, 0);
@@ -356,7 +381,7 @@ static RbStatus reduced(const RobotDae *d, const double q[RB_NQ], const double *
 }
 
 /* newton_closure: full q with Phi(q_a, q_p) = 0 by damped Newton from the guess */
-static RbStatus newton(const RobotDae *d, const double *q_a, const double *guess,
+static RbStatus newton(RobotDae *d, const double *q_a, const double *guess,
                        double q[RB_NQ], int *iterations, char *why) {
     double phi[RB_NC_ALLOC], phi_p[RB_NC_ALLOC * RB_NC_ALLOC], step[RB_NC_ALLOC];
     for (int i = 0; i < RB_NA; i++) q[RB_ACTUATED[i]] = q_a[i];
@@ -408,7 +433,7 @@ static RbStatus newton(const RobotDae *d, const double *q_a, const double *guess
 /* _evaluate: the reduced terms at the actuated state y through the closure, in the mode.
  * on_closure: guess is Newton's converged solution at y already, where Newton would stop at
  * once with q = (y, guess) after one closure evaluation: that evaluation is skipped */
-static RbStatus evaluate(const RobotDae *d, const double *y, const double *guess, int on_closure,
+static RbStatus evaluate(RobotDae *d, const double *y, const double *guess, int on_closure,
                          Terms *t, double q[RB_NQ], char *why) {
     RbStatus s = RB_OK;
     if (on_closure) {
@@ -468,7 +493,7 @@ static RbStatus check_serial(const RobotDae *d, double measure, double time, cha
 }
 
 /* _rhs: (q_a', q_a'') of the coordinate-partitioned ODE */
-static RbStatus rhs(const RobotDae *d, const double *y, const double *u, const double *guess,
+static RbStatus rhs(RobotDae *d, const double *y, const double *u, const double *guess,
                     double time, const Terms *known, Terms *keep, double *out, char *why) {
     Terms fresh;
     const Terms *t = known; /* the terms at (y, guess) when already evaluated and checked */
@@ -499,7 +524,7 @@ static RbStatus rhs(const RobotDae *d, const double *y, const double *u, const d
 #define NY (2 * RB_NA)
 
 /* _merson_step: one Kutta-Merson 4(3) step, y_new and the error relative to 1 + |y| */
-static RbStatus merson_step(const RobotDae *d, const double *y, double h, const double *u,
+static RbStatus merson_step(RobotDae *d, const double *y, double h, const double *u,
                             double t, const double *guess, const Terms *first,
                             double *y_new, double *err, double *predicted, char *why) {
     double k1[NY], k2[NY], k3[NY], k4[NY], k5[NY], z[NY], g[RB_NC_ALLOC];
@@ -535,7 +560,7 @@ static RbStatus merson_step(const RobotDae *d, const double *y, double h, const 
     return RB_OK;
 }
 
-static RbStatus communication_point(const RobotDae *d, const double *y, const double *guess,
+static RbStatus communication_point(RobotDae *d, const double *y, const double *guess,
                                     const double *held, double time,
                                     double out[RB_N_OUTPUTS], Terms *terms, char *why);
 
@@ -642,12 +667,12 @@ static double serial_measure(const RobotDae *d, const double *phi_q_cm, const do
 }
 
 /* plant_outputs at a state on the closure (q, its reduced terms t), with the inputs held */
-static RbStatus outputs_at(const RobotDae *d, const double q[RB_NQ], const Terms *t,
+static RbStatus outputs_at(RobotDae *d, const double q[RB_NQ], const Terms *t,
                            const double *held, double out[RB_N_OUTPUTS], char *why) {
     double mass[RB_NQ * RB_NQ], h[RB_NQ], phi_q[RB_NC_ALLOC * RB_NQ];
     double gamma[RB_NC_ALLOC], phi[RB_NC_ALLOC], pose[3], task[3 * RB_NQ], u_pot, w[RB_SZ_W];
     casadi_int_t iw[RB_SZ_IW];
-    const double *arg[3] = {q, t->qd, d->param};
+    const double *arg[4] = {q, t->qd, d->param, trig(d, q)};
     double *res[8] = {mass, h, phi_q, gamma, phi, pose, task, &u_pot};
     rb_outputs_terms(arg, res, iw, w, 0);
     /* the constraint forces from the reduced solution, as plant_outputs does (not a KKT
@@ -717,7 +742,7 @@ static RbStatus outputs_at(const RobotDae *d, const double q[RB_NQ], const Terms
 
 /* _communication_point: the outputs at (y, guess, time), refusing a parallel singularity and
  * then a serial one (the dynamics stay defined there, so it is not checked at every stage) */
-static RbStatus communication_point(const RobotDae *d, const double *y, const double *guess,
+static RbStatus communication_point(RobotDae *d, const double *y, const double *guess,
                                     const double *held, double time,
                                     double out[RB_N_OUTPUTS], Terms *terms, char *why) {
     Terms t;
@@ -771,6 +796,7 @@ RbStatus rb_initialise(RobotDae *d, const double param[RB_NP], const double qpos
                        const double qvel[RB_NQ], double tolerance, double threshold,
                        double start_time, int *iterations, double *moved, char *why) {
     memset(d, 0, sizeof *d);
+    trig_forget(d);
     if (!(tolerance > 0.0 && isfinite(tolerance))) {
         format_message(why, MESSAGE_CAPACITY, "integrator tolerance = {r} must be a positive "
                        "number", tolerance);

@@ -31,6 +31,9 @@ typedef struct {
     long internal_steps, rejected_steps;
     double at[RB_N_OUTPUTS]; /* the outputs at the current communication point */
     RbTerms first; /* the reduced terms there: the next step's first stage (a cache) */
+    /* the angle table's cache (codegen.py): the last theta of each angle and its (cos, sin);
+     * values only, never state: a hit gives the very numbers a fresh evaluation would */
+    double theta[RB_NANG_ALLOC], sc[2 * RB_NANG_ALLOC];
 } RobotDae;
 
 /* PlanarDAE(model, tolerance, singularity_threshold).initialise(qpos, qvel, start_time)
@@ -40,7 +43,8 @@ typedef struct {
 RbStatus rb_initialise(RobotDae *d, const double param[RB_NP], const double qpos[RB_NQ],
                        const double qvel[RB_NQ], double tolerance, double threshold,
                        double start_time, int *iterations, double *moved, char *why);
-/* PlanarDAE.step: advance by step_size with the inputs u held; on failure d is unchanged */
+/* PlanarDAE.step: advance by step_size with the inputs u held; on failure d is unchanged
+ * (but for the angle table's cache, whose entries stay exact sines and cosines) */
 RbStatus rb_step(RobotDae *d, const double u[RB_NA], double step_size, char *why);
 /* PlanarDAE.outputs, computed at each communication point (by rb_initialise and rb_step,
  * which refuse a parallel or a serial singularity there), in the interface's order: q, q',
