@@ -327,3 +327,42 @@ def test_the_robot_fmus_carry_nothing_of_the_five_bars_model(tmp_path) -> None:
             sources = [n for n in z.namelist() if n.startswith("sources/")]
         assert sources, kind
         assert not [n for n in sources if "five_bar" in n], (kind, sources)
+
+
+@pytest.mark.parametrize("name", ["fivebar.xml", "threerrr.xml"])
+def test_a_changed_parameter_takes_the_run_time_model_and_agrees_with_pythonfmu(
+        fmus, name, tmp_path) -> None:
+    """The native plant runs the model specialised to the built parameter values (p folded
+    in as constants) only while every parameter has its built value: a changed mass, offset
+    and damping take the run-time-p model, and every output of 0.5 s then equals the
+    pythonfmu plant's with the same change to 1e-10; the file's values take the folded one."""
+    from fmu_src.native.robot_build import DaeLibrary
+
+    build = pytest.importorskip("fmu_src.robot_build")
+    model = load_model(ROBOTS / name)
+    known = parameters(model)
+    body = model.bodies[-1].name
+    changes = {f"{body}.mass": 1.3 * known[f"{body}.mass"],
+               f"{body}.com_x": known[f"{body}.com_x"] + 0.01,
+               f"{model.joints[model.actuated[0]].name}.damping": 0.02}
+    dae = DaeLibrary(model, tmp_path / "dae")
+    dae.initialise()
+    assert dae._lib.rb_specialised(dae._state) == 1
+    dae.initialise(param=list(parameters(with_parameters(model, changes)).values()))
+    assert dae._lib.rb_specialised(dae._state) == 0
+    python_fmu = build.build_python_robot_fmu(ROBOTS / name, "plant", tmp_path)
+    outputs = [v.name for v in interface.plant_variables(model) if v.causality == "output"]
+    instances = [Instance(fmu, "robot") for fmu in (python_fmu, fmus[name])]
+    for inst in instances:
+        inst.initialise(**changes)
+        inst.set(**dict(zip(interface.actuator_names(model), HELD[name], strict=True)))
+    worst = 0.0
+    for k in range(501):
+        if k:
+            for inst in instances:
+                inst.step(1e-3)
+        ours, theirs = (np.array(inst.get(*outputs)) for inst in instances)
+        worst = max(worst, float(np.max(np.abs(ours - theirs) / np.maximum(1.0, np.abs(ours)))))
+    for inst in instances:
+        inst.close()
+    assert worst <= 1e-10

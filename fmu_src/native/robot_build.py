@@ -107,6 +107,9 @@ def plant_config(model: RobotModel, variables: list[interface.Variable], sizes) 
         "static const char *const RB_ACTUATOR_NAMES[RB_NA] = "
         f"{_strings(interface.actuator_names(model))};",
         f"static const char *const RB_PARAMETER_NAMES[RB_NP] = {_strings(names)};",
+        "/* the values the *_built functions of robot_model.c have folded in */",
+        f"static const double RB_BUILT_PARAMETERS[RB_NP] = "
+        f"{_doubles(parameters(model).values())};",
         "/* with_parameters' checks: 1 positive (a mass), 2 not negative (Izz, damping) */",
         f"static const int RB_PARAMETER_CHECK[RB_NP] = {_ints(check)};",
         "/* _length_scale: the bodies' and sites' offsets (parameter indices), the joints' */",

@@ -28,6 +28,10 @@ are of an angle already evaluated: Newton moves the passive coordinates only (th
 joints' angles stay), and the reduced terms and the outputs come at Newton's converged q.
 robot_plant.c keeps the last theta and its (cos, sin) per angle and recomputes only the
 angles that changed (the same values: the same expression for theta, the same libm call).
+Each of the three also comes specialised to the file's parameter values (`specialised`,
+suffix `_built`: p folded in as constants), the version robot_plant.c runs while the FMU's
+parameters are the built ones; a changed parameter takes the run-time-p version. Both are
+traced from the same derivation.
 """
 
 from __future__ import annotations
@@ -298,15 +302,35 @@ def generate_functions(functions, directory: Path, name: str,
     return path
 
 
+def specialised(fn, values, name: str):
+    """fn with its input p replaced by the numbers `values` (the same signature: p is read no
+    more). CasADi folds every operation on constants alone when the function is built, with
+    the same IEEE operations the run-time version does on them, and drops the terms of the
+    parameters that are zero (most offsets' y, the centres of mass): about a third fewer
+    operations in the five-bar's and the 3-RRR's terms."""
+    import casadi as ca
+
+    inputs = fn.sx_in()
+    k = fn.index_in("p")
+    outputs = fn.call(inputs)
+    folded = ca.substitute(outputs, [inputs[k]], [ca.DM([float(v) for v in values])])
+    return ca.Function(name, inputs, [ca.densify(o) for o in folded], fn.name_in(),
+                       fn.name_out(), _FUNCTION_OPTIONS)
+
+
 def plant_functions(model: RobotModel, prefix: str = "rb_") -> list:
     """The plant's casadi Functions: <prefix>angles, then <prefix>closure, <prefix>reduced,
-    <prefix>outputs_terms on the angle table (sc their last input)."""
+    <prefix>outputs_terms on the angle table (sc their last input), then the same three
+    specialised to the model's own parameter values (suffix `_built`), which robot_plant.c
+    calls while every parameter has its built value (the run-time-p ones otherwise)."""
     angles = angles_function(model, f"{prefix}angles")
     functions = [build(model, f"{prefix}{suffix}", angle_table=True)
                  for suffix, build in PLANT_FUNCTIONS]
     k = angles.size1_out(0)
     assert all(fn.size1_in(fn.n_in() - 1) == 2 * k for fn in functions), "angle tables differ"
-    return [angles, *functions]
+    values = list(parameters(model).values())
+    built = [specialised(fn, values, f"{fn.name()}_built") for fn in functions]
+    return [angles, *functions, *built]
 
 
 def work_sizes(functions) -> dict[str, tuple[int, int, int, int]]:

@@ -39,6 +39,11 @@ int rb_angles(const double **arg, double **res, casadi_int_t *iw, double *w, int
 int rb_closure(const double **arg, double **res, casadi_int_t *iw, double *w, int mem);
 int rb_reduced(const double **arg, double **res, casadi_int_t *iw, double *w, int mem);
 int rb_outputs_terms(const double **arg, double **res, casadi_int_t *iw, double *w, int mem);
+/* the same three with the built parameter values folded in (codegen.specialised) */
+int rb_closure_built(const double **arg, double **res, casadi_int_t *iw, double *w, int mem);
+int rb_reduced_built(const double **arg, double **res, casadi_int_t *iw, double *w, int mem);
+int rb_outputs_terms_built(const double **arg, double **res, casadi_int_t *iw, double *w,
+                           int mem);
 
 static inline double py_min_(double a, double b) { return b < a ? b : a; }
 static inline double py_max_(double a, double b) { return b > a ? b : a; }
@@ -313,6 +318,8 @@ double rb_jacobi_sigma_min(const double *a, int rows, int cols) {
     return sigma_min_(a, rows, cols);
 }
 
+int rb_specialised(const RobotDae *d) { return d->built; }
+
 /* ------------------------------------------------------------------ the model's terms */
 /* (cos theta_k, sin theta_k) of the angle table at q (the generated functions' input sc):
  * only an angle that differs from the cached one is evaluated again. Newton moves the passive
@@ -343,7 +350,7 @@ static void closure(RobotDae *d, const double q[RB_NQ], double phi[RB_NC_ALLOC],
     const double *arg[3] = {q, d->param, trig(d, q)};
     double *res[2] = {phi, phi_p}, w[RB_SZ_W];
     casadi_int_t iw[RB_SZ_IW];
-    rb_closure(arg, res, iw, w, 0);
+    (d->built ? rb_closure_built : rb_closure)(arg, res, iw, w, 0);
 }
 
 typedef RbTerms Terms; /* reduced_terms' tuple (robot_plant.h) */
@@ -365,7 +372,7 @@ static RbStatus reduced(RobotDae *d, const double q[RB_NQ], const double *qd_a,
     const double *arg[4] = {q, qd_a, d->param, trig(d, q)};
     double *res[6] = {t->mt, t->vt, t->gt, t->ft, t->qd, cm};
     casadi_int_t iw[RB_SZ_IW];
-    rb_reduced(arg, res, iw, w, 0);
+    (d->built ? rb_reduced_built : rb_reduced)(arg, res, iw, w, 0);
     for (int i = 0; i < RB_NC; i++)
         for (int j = 0; j < RB_NC; j++) t->phi_p[i * RB_NC + j] = cm[j * RB_NC + i];
     t->det = RB_NC ? solve(RB_NC, t->phi_p, NULL, 0, NULL) : 1.0;
@@ -674,7 +681,7 @@ static RbStatus outputs_at(RobotDae *d, const double q[RB_NQ], const Terms *t,
     casadi_int_t iw[RB_SZ_IW];
     const double *arg[4] = {q, t->qd, d->param, trig(d, q)};
     double *res[8] = {mass, h, phi_q, gamma, phi, pose, task, &u_pot};
-    rb_outputs_terms(arg, res, iw, w, 0);
+    (d->built ? rb_outputs_terms_built : rb_outputs_terms)(arg, res, iw, w, 0);
     /* the constraint forces from the reduced solution, as plant_outputs does (not a KKT
      * solve of size n + m): q_a'' from eq. 7, q'' = S q_a'' + c with S_p = -Phi_p^-1 Phi_a and
      * c_p = -Phi_p^-1 gamma, then Phi_p^T lambda = (M q'' + V + G + F q')_p */
@@ -781,6 +788,8 @@ static RbStatus take_parameters(RobotDae *d, const double param[RB_NP], char *wh
         }
         d->param[i] = v;
     }
+    /* bit for bit (a -0.0 for a 0.0 is a change): the folded model is exact for these only */
+    d->built = memcmp(d->param, RB_BUILT_PARAMETERS, sizeof d->param) == 0;
     double bodies = 0.0, sites = 0.0;
     for (int i = 0; i < RB_N_BODY_OFFSETS; i++)
         bodies += hypot(param[RB_BODY_OFFSETS[i][0]], param[RB_BODY_OFFSETS[i][1]]);

@@ -23,6 +23,7 @@ typedef struct { /* reduced_terms' tuple; phi_p row-major, det from the eliminat
 /* PlanarDAE's data: plain values, no pointers (the FMU state is a memcpy) */
 typedef struct {
     double param[RB_NP]; /* fmu_src.robot.model.parameters(model) order */
+    int built; /* every parameter has its built value: the *_built (folded) model runs */
     double length_scale, tolerance, singularity_threshold;
     double time, h, sign; /* sign of det Phi_p: the assembly mode fixed at the start */
     double y[2 * RB_NA];  /* (q_a, q_a') */
@@ -57,6 +58,8 @@ const double *rb_outputs(const RobotDae *d);
 double rb_equilibrated_sigma_min(const double *a, int rows, int cols);
 /* the same by the one-sided Jacobi alone (absolute error a few n eps) */
 double rb_jacobi_sigma_min(const double *a, int rows, int cols);
+/* 1 while the model runs its version specialised to the built parameter values */
+int rb_specialised(const RobotDae *d);
 
 #ifndef ROBOT_PLANT_DAE_ONLY
 typedef struct {
