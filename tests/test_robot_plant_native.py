@@ -239,12 +239,20 @@ def _native_measure(tmp_path):
     for f in (lib.rb_equilibrated_sigma_min, lib.rb_jacobi_sigma_min):
         f.argtypes, f.restype = [dbl, ctypes.c_int, ctypes.c_int], ctypes.c_double
         fns.append(f)
+    lib.rb_warm_sigma_min.argtypes = [dbl, ctypes.c_int, dbl]
+    lib.rb_warm_sigma_min.restype = ctypes.c_double
 
     def call(f, a):
         a = np.ascontiguousarray(a, dtype=float)
         return f(a.ctypes.data_as(dbl), a.shape[0], a.shape[1])
 
-    return [lambda a, f=f: call(f, a) for f in fns]
+    def warm(a, x):
+        """(sigma_min, the vector to start from next); x: the last one (zeros: none)"""
+        a = np.ascontiguousarray(a, dtype=float)
+        x = np.array(x, dtype=float)
+        return lib.rb_warm_sigma_min(a.ctypes.data_as(dbl), a.shape[0], x.ctypes.data_as(dbl)), x
+
+    return [lambda a, f=f: call(f, a) for f in fns] + [warm]
 
 
 def test_the_native_measure_matches_numpys_svd_to_round_off(tmp_path) -> None:
@@ -255,7 +263,7 @@ def test_the_native_measure_matches_numpys_svd_to_round_off(tmp_path) -> None:
     one-sided Jacobi) -- i.e. a relative 1e-11 at the threshold 1e-3."""
     from fmu_src.robot.reduction import equilibrated_smallest_singular_value as reference
 
-    gram, jacobi = _native_measure(tmp_path)
+    gram, jacobi, warm = _native_measure(tmp_path)
     rng = np.random.default_rng(17)
     for n in range(1, 10):
         for trial in range(120):
@@ -270,11 +278,36 @@ def test_the_native_measure_matches_numpys_svd_to_round_off(tmp_path) -> None:
                 s[-2:] = (1e-3, 1e-7)  # two small: the Jacobi fallback
                 a = (u * s) @ vt
             expected = reference(a)
-            for f in (gram, jacobi):
+            for f in (gram, jacobi, lambda a: warm(a, np.zeros(len(a)))[0]):
                 assert abs(f(a) - expected) <= 1e-14, (n, trial, f(a), expected)
             tall = np.vstack([a, rng.standard_normal((2, n))])
             assert abs(gram(tall) - reference(tall)) <= 1e-14
     assert gram(np.zeros((3, 3))) == 0.0 and gram(np.eye(3)) == 1.0
+
+
+def test_the_warm_measure_follows_a_moving_matrix_to_round_off(tmp_path) -> None:
+    """The plant's measures at a communication point start their Rayleigh quotient iteration
+    from the last point's singular vector: along slowly moving matrices of each size -- past
+    a near-singularity, and where the two smallest singular values cross (the vector carried
+    over then belongs to the second smallest: the certification must catch it) -- each value
+    equals numpy's SVD of the column-equilibrated matrix to an absolute 1e-14."""
+    from fmu_src.robot.reduction import equilibrated_smallest_singular_value as reference
+
+    *_, warm = _native_measure(tmp_path)
+    rng = np.random.default_rng(29)
+    for n in range(3, 10):
+        u = np.linalg.qr(rng.standard_normal((n, n)))[0]
+        v = np.linalg.qr(rng.standard_normal((n, n)))[0]
+        turn = np.linalg.qr(np.eye(n) + 0.01 * rng.standard_normal((n, n)))[0]
+        x = np.zeros(n)
+        for k in range(200):
+            s = np.linspace(2.0, 0.6, n)
+            s[-1] = 1e-9 + abs(0.3 * np.cos(k * np.pi / 100.0))  # down to 1e-9 at k = 50, 150
+            s[-2] = 0.35 + 0.3 * np.sin(k * np.pi / 8.0)  # crosses s[-1] in big strides
+            a = (u * s) @ v.T * rng.uniform(0.5, 2.0, n) if k == 0 else (u * s) @ v.T
+            got, x = warm(a, x)
+            assert abs(got - reference(a)) <= 1e-14, (n, k, got, reference(a))
+            v = v @ turn
 
 
 @pytest.mark.parametrize("name", ("fivebar.xml", "threerrr.xml"))

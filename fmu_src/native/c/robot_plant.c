@@ -310,6 +310,155 @@ static inline double measure_(const double *a, int rows, int cols) {
     return sigma >= 0.0 ? sigma : sigma_min_(a, rows, cols);
 }
 
+/* Cholesky of the symmetric n x n s (row-major; overwritten): 1 where every pivot is
+ * positive, i.e. s is positive definite to working precision */
+static int positive_definite_(int n, double *s) {
+    for (int j = 0; j < n; j++) {
+        double dj = s[j * n + j];
+        for (int k = 0; k < j; k++) dj -= s[j * n + k] * s[j * n + k];
+        if (!(dj > 0.0)) return 0;
+        dj = sqrt(dj);
+        s[j * n + j] = dj;
+        double inv = 1.0 / dj;
+        for (int i = j + 1; i < n; i++) {
+            double v = s[i * n + j];
+            for (int k = 0; k < j; k++) v -= s[i * n + k] * s[j * n + k];
+            s[i * n + j] = v * inv;
+        }
+    }
+    return 1;
+}
+
+/* sigma_min of the square n x n a (row-major, no zero column, inv its columns' reciprocal
+ * norms) by Rayleigh quotient iteration on the Gram matrix G = (A D)^T (A D), from x: the
+ * right singular vector of the last call at this place (the matrices move little from one
+ * communication point to the next), or none (x = 0: two inverse iterations from ones).
+ * Each iteration solves (G - mu I) y = x (the elimination of `solve`), mu = |A D x|^2 (from
+ * A D itself, not G: sigma_min = |A D x| keeps its absolute accuracy of a few n eps near
+ * zero, the error of x entering squared); converged when mu moves by less than 4 eps, in
+ * one or two iterations from the last vector (cubic convergence). That mu is the smallest
+ * eigenvalue is then certified: G - (mu - 1e-13) I + 2n x x^T (x's eigenvalue moved far up)
+ * must be positive definite, i.e. no other eigenvalue lies below mu - 1e-13 -- the one-sided
+ * error left (two eigenvalues within 1e-13 and the larger found) is below 5e-14 / sigma_min.
+ * Returns -1 where it fails or cannot certify (the caller takes the Gram route); x holds the
+ * new vector on success. About a quarter of the Gram route's time (its QL iteration is a
+ * chain of square roots and divisions): the five-bar's 4 x 4 serial measure 0.5 -> 0.12 us. */
+static double rqi_sigma_min_(const double *a, int n, const double *inv, double *x,
+                             double hint) {
+    double ad[RB_NK * RB_NK], g[RB_NK * RB_NK], m[RB_NK * RB_NK], y[RB_NK], r[RB_NK];
+    for (int i = 0; i < n; i++)
+        for (int j = 0; j < n; j++) ad[i * n + j] = a[i * n + j] * inv[j];
+    for (int i = 0; i < n; i++) {
+        g[i * n + i] = 1.0;
+        for (int j = 0; j < i; j++) {
+            double s = 0.0;
+            for (int k = 0; k < n; k++) s += ad[k * n + i] * ad[k * n + j];
+            g[i * n + j] = g[j * n + i] = s;
+        }
+    }
+    double v[RB_NK], norm = 0.0;
+    for (int i = 0; i < n; i++) norm += x[i] * x[i];
+    double mu = 0.0;
+    int have_mu = 0;
+    if (hint >= 0.0) { /* cold, with sigma_min^2 known: shifted there from ones */
+        for (int i = 0; i < n; i++) v[i] = 1.0 / sqrt((double)n);
+        mu = hint;
+        have_mu = 1;
+    } else if (!(norm > 0.0 && isfinite(norm))) { /* cold: inverse iteration pulls to it */
+        for (int i = 0; i < n; i++) v[i] = 1.0;
+        for (int it = 0; it < 2; it++) {
+            if (solve(n, g, v, 1, y) == 0.0) return -1.0;
+            norm = 0.0;
+            for (int i = 0; i < n; i++) norm += y[i] * y[i];
+            if (!(norm > 0.0 && isfinite(norm))) return -1.0;
+            double scale = 1.0 / sqrt(norm);
+            for (int i = 0; i < n; i++) v[i] = y[i] * scale;
+        }
+    } else {
+        double scale = 1.0 / sqrt(norm);
+        for (int i = 0; i < n; i++) v[i] = x[i] * scale;
+    }
+    for (int i = 0; i < n && !have_mu; i++) {
+        r[i] = dot_(ad + i * n, v, n);
+        mu += r[i] * r[i];
+    }
+    int converged = 0;
+    for (int it = 0; it < 6 && !converged; it++) {
+        for (int i = 0; i < n * n; i++) m[i] = g[i];
+        for (int i = 0; i < n; i++) m[i * n + i] -= mu;
+        if (solve(n, m, v, 1, y) == 0.0) { /* mu an eigenvalue to the last bit: v stands */
+            converged = 1;
+            break;
+        }
+        norm = 0.0;
+        for (int i = 0; i < n; i++) norm += y[i] * y[i];
+        if (!(norm > 0.0 && isfinite(norm))) return -1.0;
+        double scale = 1.0 / sqrt(norm), next = 0.0;
+        for (int i = 0; i < n; i++) v[i] = y[i] * scale;
+        for (int i = 0; i < n; i++) {
+            r[i] = dot_(ad + i * n, v, n);
+            next += r[i] * r[i];
+        }
+        converged = fabs(next - mu) <= 0x1p-50 * py_max_(next, 0x1p-50);
+        mu = next;
+    }
+    if (!converged || !(mu >= 0.0)) return -1.0;
+    if (mu < 1e-4) {
+        /* near zero, G's own round-off leaves a part c ~ n eps / g of the next singular
+         * vector in v (g = sigma_2^2 - sigma_min^2), which shows as g c^2 / (2 sigma_min) in
+         * sigma_min = |A D v|: up to ~1e-14 for sigma_min ~ 1e-9 (below 1e-15 for
+         * sigma_min >= 1e-2 unless g < 1e-13, where the two are equal to 1e-13 anyway). One
+         * inverse iteration on A D itself, v = (A D)^-1 (A D)^-T v, whose error is eps / the
+         * gap of the singular values, removes it. */
+        double adt[RB_NK * RB_NK], z[RB_NK];
+        for (int i = 0; i < n; i++)
+            for (int j = 0; j < n; j++) adt[i * n + j] = ad[j * n + i];
+        if (solve(n, adt, v, 1, z) == 0.0 || solve(n, ad, z, 1, y) == 0.0) return -1.0;
+        norm = 0.0;
+        for (int i = 0; i < n; i++) norm += y[i] * y[i];
+        if (!(norm > 0.0 && isfinite(norm))) return -1.0;
+        double scale = 1.0 / sqrt(norm);
+        mu = 0.0;
+        for (int i = 0; i < n; i++) v[i] = y[i] * scale;
+        for (int i = 0; i < n; i++) {
+            r[i] = dot_(ad + i * n, v, n);
+            mu += r[i] * r[i];
+        }
+    }
+    double shift = mu - 1e-13, lift = 2.0 * n;
+    for (int i = 0; i < n; i++)
+        for (int j = 0; j < n; j++)
+            m[i * n + j] = g[i * n + j] + lift * v[i] * v[j] - (i == j ? shift : 0.0);
+    if (!positive_definite_(n, m)) return -1.0;
+    memcpy(x, v, sizeof(double) * (size_t)n);
+    return sqrt(mu);
+}
+
+/* the measure with a warm vector x (the last right singular vector here, 0 for none; see
+ * rqi_sigma_min_): measure_'s value, by Rayleigh quotient iteration for n >= 3 */
+static double warm_measure_(const double *a, int n, double *x) {
+    if (n < 3) return measure_(a, n, n); /* 1 x 1: 1; 2 x 2: closed form */
+    double inv[RB_NK];
+    for (int j = 0; j < n; j++) {
+        double s = 0.0;
+        for (int i = 0; i < n; i++) s += a[i * n + j] * a[i * n + j];
+        if (s == 0.0) return 0.0;
+        inv[j] = 1.0 / sqrt(s);
+    }
+    double sigma = rqi_sigma_min_(a, n, inv, x, -1.0);
+    if (sigma >= 0.0) return sigma;
+    /* the Gram route, and its sigma_min^2 as the shift that finds the vector for next time */
+    sigma = measure_(a, n, n);
+    double seed[RB_NK] = {0.0};
+    if (rqi_sigma_min_(a, n, inv, seed, sigma * sigma) >= 0.0)
+        memcpy(x, seed, sizeof(double) * (size_t)n);
+    else
+        for (int i = 0; i < n; i++) x[i] = 0.0;
+    return sigma;
+}
+
+double rb_warm_sigma_min(const double *a, int n, double *x) { return warm_measure_(a, n, x); }
+
 double rb_equilibrated_sigma_min(const double *a, int rows, int cols) {
     return measure_(a, rows, cols);
 }
@@ -660,7 +809,8 @@ RbStatus rb_step(RobotDae *d, const double u[RB_NA], double step_size, char *why
 }
 
 /* serial_singularity_measure: [Phi_q; J_E] with the angle row scaled by the robot's size */
-static double serial_measure(const RobotDae *d, const double *phi_q_cm, const double *task_cm) {
+static double serial_measure(const RobotDae *d, const double *phi_q_cm, const double *task_cm,
+                             double *x) {
     enum { R = RB_NC + RB_TASK_ROWS };
     double a[R * RB_NQ];
     for (int i = 0; i < RB_NC; i++)
@@ -670,12 +820,13 @@ static double serial_measure(const RobotDae *d, const double *phi_q_cm, const do
             double v = task_cm[j * 3 + i];
             a[(RB_NC + i) * RB_NQ + j] = i == 2 ? v * d->length_scale : v;
         }
-    return measure_(a, R, RB_NQ);
+    return R == RB_NQ ? warm_measure_(a, R, x) : measure_(a, R, RB_NQ);
 }
 
 /* plant_outputs at a state on the closure (q, its reduced terms t), with the inputs held */
 static RbStatus outputs_at(RobotDae *d, const double q[RB_NQ], const Terms *t,
-                           const double *held, double out[RB_N_OUTPUTS], char *why) {
+                           const double *held, double out[RB_N_OUTPUTS], double *x_parallel,
+                           double *x_serial, char *why) {
     double mass[RB_NQ * RB_NQ], h[RB_NQ], phi_q[RB_NC_ALLOC * RB_NQ];
     double gamma[RB_NC_ALLOC], phi[RB_NC_ALLOC], pose[3], task[3 * RB_NQ], u_pot, w[RB_SZ_W];
     casadi_int_t iw[RB_SZ_IW];
@@ -742,8 +893,8 @@ static RbStatus outputs_at(RobotDae *d, const double q[RB_NQ], const Terms *t,
     double pp[RB_NC_ALLOC * RB_NC_ALLOC];
     for (int i = 0; i < RB_NC; i++)
         for (int j = 0; j < RB_NC; j++) pp[i * RB_NC + j] = phi_q[RB_PASSIVE[j] * RB_NC + i];
-    out[k++] = measure_(pp, RB_NC, RB_NC);
-    out[k++] = serial_measure(d, phi_q, task);
+    out[k++] = warm_measure_(pp, RB_NC, x_parallel);
+    out[k++] = serial_measure(d, phi_q, task, x_serial);
     return RB_OK;
 }
 
@@ -753,13 +904,20 @@ static RbStatus communication_point(RobotDae *d, const double *y, const double *
                                     const double *held, double time,
                                     double out[RB_N_OUTPUTS], Terms *terms, char *why) {
     Terms t;
-    double q[RB_NQ];
+    double q[RB_NQ], x_parallel[RB_NC_ALLOC], x_serial[RB_NQ];
+    /* the measures' warm vectors move on with the state only (a refused step keeps them) */
+    memcpy(x_parallel, d->x_parallel, sizeof x_parallel);
+    memcpy(x_serial, d->x_serial, sizeof x_serial);
     /* both callers pass Newton's solution at y (the accepted step's, the start's) */
     RbStatus s = evaluate(d, y, guess, 1, &t, q, why);
     if (s == RB_OK) s = check(d, &t, time, why);
-    if (s == RB_OK) s = outputs_at(d, q, &t, held, out, why);
+    if (s == RB_OK) s = outputs_at(d, q, &t, held, out, x_parallel, x_serial, why);
     if (s == RB_OK) *terms = t;
     if (s == RB_OK) s = check_serial(d, out[RB_N_OUTPUTS - 1], time, why);
+    if (s == RB_OK) {
+        memcpy(d->x_parallel, x_parallel, sizeof x_parallel);
+        memcpy(d->x_serial, x_serial, sizeof x_serial);
+    }
     return s;
 }
 

@@ -35,6 +35,8 @@ typedef struct {
     /* the angle table's cache (codegen.py): the last theta of each angle and its (cos, sin);
      * values only, never state: a hit gives the very numbers a fresh evaluation would */
     double theta[RB_NANG_ALLOC], sc[2 * RB_NANG_ALLOC];
+    /* the measures' last right singular vectors (Rayleigh quotient iteration's start) */
+    double x_parallel[RB_NC_ALLOC], x_serial[RB_NQ];
 } RobotDae;
 
 /* PlanarDAE(model, tolerance, singularity_threshold).initialise(qpos, qvel, start_time)
@@ -58,6 +60,9 @@ const double *rb_outputs(const RobotDae *d);
 double rb_equilibrated_sigma_min(const double *a, int rows, int cols);
 /* the same by the one-sided Jacobi alone (absolute error a few n eps) */
 double rb_jacobi_sigma_min(const double *a, int rows, int cols);
+/* the square n x n measure from a warm vector x (n entries, in/out; zeros: none): the same
+ * value as rb_equilibrated_sigma_min, by Rayleigh quotient iteration from x */
+double rb_warm_sigma_min(const double *a, int n, double *x);
 /* 1 while the model runs its version specialised to the built parameter values */
 int rb_specialised(const RobotDae *d);
 
