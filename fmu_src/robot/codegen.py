@@ -27,7 +27,8 @@ after p. The sines and cosines were about a quarter of the plant's step, and mos
 are of an angle already evaluated: Newton moves the passive coordinates only (the actuated
 joints' angles stay), and the reduced terms and the outputs come at Newton's converged q.
 robot_plant.c keeps the last theta and its (cos, sin) per angle and recomputes only the
-angles that changed (the same values: the same expression for theta, the same libm call).
+angles that changed (the same expression for theta; a small change turns the cached pair by
+the series of sin and cos of the difference, to an ulp or two of libm's values).
 Each of the three also comes specialised to the file's parameter values (`specialised`,
 suffix `_built`: p folded in as constants), the version robot_plant.c runs while the FMU's
 parameters are the built ones; a changed parameter takes the run-time-p version. Both are

@@ -312,7 +312,7 @@ static inline double measure_(const double *a, int rows, int cols) {
 
 /* Cholesky of the symmetric n x n s (row-major; overwritten): 1 where every pivot is
  * positive, i.e. s is positive definite to working precision */
-static int positive_definite_(int n, double *s) {
+static inline __attribute__((always_inline)) int positive_definite_(int n, double *s) {
     for (int j = 0; j < n; j++) {
         double dj = s[j * n + j];
         for (int k = 0; k < j; k++) dj -= s[j * n + k] * s[j * n + k];
@@ -343,8 +343,9 @@ static int positive_definite_(int n, double *s) {
  * Returns -1 where it fails or cannot certify (the caller takes the Gram route); x holds the
  * new vector on success. About a quarter of the Gram route's time (its QL iteration is a
  * chain of square roots and divisions): the five-bar's 4 x 4 serial measure 0.5 -> 0.12 us. */
-static double rqi_sigma_min_(const double *a, int n, const double *inv, double *x,
-                             double hint) {
+static inline __attribute__((always_inline)) double rqi_sigma_min_(const double *a, int n,
+                                                                   const double *inv,
+                                                                   double *x, double hint) {
     double ad[RB_NK * RB_NK], g[RB_NK * RB_NK], m[RB_NK * RB_NK], y[RB_NK], r[RB_NK];
     for (int i = 0; i < n; i++)
         for (int j = 0; j < n; j++) ad[i * n + j] = a[i * n + j] * inv[j];
@@ -436,7 +437,10 @@ static double rqi_sigma_min_(const double *a, int n, const double *inv, double *
 
 /* the measure with a warm vector x (the last right singular vector here, 0 for none; see
  * rqi_sigma_min_): measure_'s value, by Rayleigh quotient iteration for n >= 3 */
-static double warm_measure_(const double *a, int n, double *x) {
+/* always inlined (as its helpers): its callers pass the robot's sizes as constants, so that
+ * the compiler unrolls the short loops (the five-bar's step 6 % shorter) */
+static inline __attribute__((always_inline)) double warm_measure_(const double *a, int n,
+                                                                  double *x) {
     if (n < 3) return measure_(a, n, n); /* 1 x 1: 1; 2 x 2: closed form */
     double inv[RB_NK];
     for (int j = 0; j < n; j++) {
@@ -473,20 +477,43 @@ int rb_specialised(const RobotDae *d) { return d->built; }
 /* (cos theta_k, sin theta_k) of the angle table at q (the generated functions' input sc):
  * only an angle that differs from the cached one is evaluated again. Newton moves the passive
  * coordinates only, so the actuated joints' angles hit, and the reduced terms and the
- * outputs come at Newton's converged q, where every angle hits. A NaN angle never equals
- * itself: it is evaluated (NaN), as before. */
+ * outputs come at Newton's converged q, where every angle hits. An angle that moved a little
+ * has its pair turned instead of evaluated (to an ulp or two of libm's values: the plant
+ * agrees with PlanarDAE as before, to round-off). A NaN angle never equals itself: it is
+ * evaluated (NaN), as before. */
+#define TRIG_TURNS 8
 static const double *trig(RobotDae *d, const double q[RB_NQ]) {
     double theta[RB_NANG_ALLOC], w[RB_SZ_W];
     const double *arg[2] = {q, d->param};
     double *res[1] = {theta};
     casadi_int_t iw[RB_SZ_IW];
     rb_angles(arg, res, iw, w, 0);
-    for (int k = 0; k < RB_NANG; k++)
-        if (theta[k] != d->theta[k]) {
-            d->theta[k] = theta[k];
+    for (int k = 0; k < RB_NANG; k++) {
+        if (theta[k] == d->theta[k]) continue;
+        double delta = theta[k] - d->theta[k];
+        if (d->turns[k] < TRIG_TURNS && fabs(delta) <= 1e-2) {
+            /* a small change (Newton's updates, a stage's move): the cached pair turned by
+             * delta, with sin delta and cos delta - 1 from their series (to delta^9, far
+             * below round-off for |delta| <= 1e-2); each turn adds about an ulp, and after
+             * TRIG_TURNS of them the pair is evaluated afresh */
+            /* (products with the reciprocals: a division by a constant stays a division
+             * without -ffast-math; their rounding is below round-off of the small terms) */
+            double d2 = delta * delta;
+            double sd = delta * (1.0 - d2 * (1.0 / 6.0) * (1.0 - d2 * (1.0 / 20.0)
+                                                             * (1.0 - d2 * (1.0 / 42.0))));
+            double cm1 = -0.5 * d2 * (1.0 - d2 * (1.0 / 12.0) * (1.0 - d2 * (1.0 / 30.0)
+                                                                  * (1.0 - d2 * (1.0 / 56.0))));
+            double c = d->sc[2 * k], s = d->sc[2 * k + 1];
+            d->sc[2 * k] = c + (c * cm1 - s * sd);
+            d->sc[2 * k + 1] = s + (s * cm1 + c * sd);
+            d->turns[k] += 1;
+        } else {
             d->sc[2 * k] = cos(theta[k]);
             d->sc[2 * k + 1] = sin(theta[k]);
+            d->turns[k] = 0;
         }
+        d->theta[k] = theta[k];
+    }
     return d->sc;
 }
 
@@ -720,7 +747,26 @@ static RbStatus communication_point(RobotDae *d, const double *y, const double *
                                     const double *held, double time,
                                     double out[RB_N_OUTPUTS], Terms *terms, char *why);
 
+static RbStatus step_(RobotDae *d, const double u[RB_NA], double step_size, char *why);
+
+/* on failure the state is the step's start's, the angle table's cache included (its turned
+ * pairs depend on the way they came: a refused step then leaves no trace in later numbers) */
 RbStatus rb_step(RobotDae *d, const double u[RB_NA], double step_size, char *why) {
+    double theta[RB_NANG_ALLOC], sc[2 * RB_NANG_ALLOC];
+    int turns[RB_NANG_ALLOC];
+    memcpy(theta, d->theta, sizeof theta);
+    memcpy(sc, d->sc, sizeof sc);
+    memcpy(turns, d->turns, sizeof turns);
+    RbStatus s = step_(d, u, step_size, why);
+    if (s != RB_OK) {
+        memcpy(d->theta, theta, sizeof theta);
+        memcpy(d->sc, sc, sizeof sc);
+        memcpy(d->turns, turns, sizeof turns);
+    }
+    return s;
+}
+
+static RbStatus step_(RobotDae *d, const double u[RB_NA], double step_size, char *why) {
     for (int i = 0; i < RB_NA; i++) {
         if (!isfinite(u[i])) {
             char list[MESSAGE_CAPACITY] = "", names[MESSAGE_CAPACITY] = "";

@@ -32,9 +32,10 @@ typedef struct {
     long internal_steps, rejected_steps;
     double at[RB_N_OUTPUTS]; /* the outputs at the current communication point */
     RbTerms first; /* the reduced terms there: the next step's first stage (a cache) */
-    /* the angle table's cache (codegen.py): the last theta of each angle and its (cos, sin);
-     * values only, never state: a hit gives the very numbers a fresh evaluation would */
+    /* the angle table's cache (codegen.py): the last theta of each angle, its (cos, sin),
+     * and how many small turns that pair has had since it was evaluated by libm */
     double theta[RB_NANG_ALLOC], sc[2 * RB_NANG_ALLOC];
+    int turns[RB_NANG_ALLOC];
     /* the measures' last right singular vectors (Rayleigh quotient iteration's start) */
     double x_parallel[RB_NC_ALLOC], x_serial[RB_NQ];
 } RobotDae;
@@ -46,8 +47,7 @@ typedef struct {
 RbStatus rb_initialise(RobotDae *d, const double param[RB_NP], const double qpos[RB_NQ],
                        const double qvel[RB_NQ], double tolerance, double threshold,
                        double start_time, int *iterations, double *moved, char *why);
-/* PlanarDAE.step: advance by step_size with the inputs u held; on failure d is unchanged
- * (but for the angle table's cache, whose entries stay exact sines and cosines) */
+/* PlanarDAE.step: advance by step_size with the inputs u held; on failure d is unchanged */
 RbStatus rb_step(RobotDae *d, const double u[RB_NA], double step_size, char *why);
 /* PlanarDAE.outputs, computed at each communication point (by rb_initialise and rb_step,
  * which refuse a parallel or a serial singularity there), in the interface's order: q, q',
