@@ -335,14 +335,16 @@ static inline __attribute__((always_inline)) int positive_definite_(int n, doubl
  * communication point to the next), or none (x = 0: two inverse iterations from ones).
  * Each iteration solves (G - mu I) y = x (the elimination of `solve`), mu = |A D x|^2 (from
  * A D itself, not G: sigma_min = |A D x| keeps its absolute accuracy of a few n eps near
- * zero, the error of x entering squared); converged when mu moves by less than 4 eps, in
- * one or two iterations from the last vector (cubic convergence). That mu is the smallest
+ * zero, the error of x entering squared); converged when mu moves by less than 4 eps (two
+ * iterations from the last vector: cubic convergence), or after the first where its residual
+ * and a certified gap bound its error below eps / 2 (most steps). That mu is the smallest
  * eigenvalue is then certified: G - (mu - 1e-13) I + 2n x x^T (x's eigenvalue moved far up)
  * must be positive definite, i.e. no other eigenvalue lies below mu - 1e-13 -- the one-sided
  * error left (two eigenvalues within 1e-13 and the larger found) is below 5e-14 / sigma_min.
  * Returns -1 where it fails or cannot certify (the caller takes the Gram route); x holds the
- * new vector on success. About a quarter of the Gram route's time (its QL iteration is a
- * chain of square roots and divisions): the five-bar's 4 x 4 serial measure 0.5 -> 0.12 us. */
+ * new vector on success. A fraction of the Gram route's time (its QL iteration is a chain
+ * of square roots and divisions): the five-bar's step 1.63 -> 1.40 us, the 3-RRR's 4.9 ->
+ * 4.0 us with two iterations, 1.31 -> 1.16 and 3.8 -> 3.4 us with the early exit. */
 static inline __attribute__((always_inline)) double rqi_sigma_min_(const double *a, int n,
                                                                    const double *inv,
                                                                    double *x, double hint) {
@@ -402,6 +404,29 @@ static inline __attribute__((always_inline)) double rqi_sigma_min_(const double 
         }
         converged = fabs(next - mu) <= 0x1p-50 * py_max_(next, 0x1p-50);
         mu = next;
+        if (!converged && it == 0 && mu >= 1e-4) {
+            /* after one iteration from the last vector: the residual res = G v - mu v bounds
+             * the error of mu by |res|^2 / gap (Kato-Temple), and a certificate at mu + gap
+             * with gap = mu / 4 proves every other eigenvalue at least that far above: both
+             * holding, mu is the smallest eigenvalue to below eps / 2 relative, and the
+             * second iteration is not needed */
+            double res = 0.0, gap = 0.25 * mu;
+            for (int i = 0; i < n; i++) {
+                double e = dot_(g + i * n, v, n) - mu * v[i];
+                res += e * e;
+            }
+            if (res <= 0x1p-53 * mu * gap) {
+                double lift = 2.0 * n;
+                for (int i = 0; i < n; i++)
+                    for (int j = 0; j < n; j++)
+                        m[i * n + j] = g[i * n + j] + lift * v[i] * v[j]
+                                       - (i == j ? mu + gap : 0.0);
+                if (positive_definite_(n, m)) {
+                    memcpy(x, v, sizeof(double) * (size_t)n);
+                    return sqrt(mu);
+                }
+            }
+        }
     }
     if (!converged || !(mu >= 0.0)) return -1.0;
     if (mu < 1e-4) {
