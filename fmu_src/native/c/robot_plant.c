@@ -7,9 +7,12 @@
  * same internal steps and step control, the same assembly check (sign of det Phi_p), the
  * same singularity checks and messages. The model's terms are the CasADi-generated
  * functions of fmu_src/robot/codegen.py (robot_model.c), which take the parameters at run
- * time; the linear algebra here is smalllinalg.solve's elimination and,
- * for the measures, the Gram matrix's eigenvalues with det (a one-sided Jacobi SVD where that
- * is not accurate): not numpy's SVD, equal to it to round-off.
+ * time (or have the built values folded in, while the parameters are those) and the sines
+ * and cosines of the frames' angles (cached here, see trig); the linear algebra here is
+ * smalllinalg.solve's elimination and, for the measures, Rayleigh quotient iteration from
+ * the last communication point's singular vector, the Gram matrix's eigenvalues with det
+ * where it cannot certify its result, a one-sided Jacobi SVD for tall matrices: not numpy's
+ * SVD, equal to it to round-off.
  *
  * Compiled with -DROBOT_PLANT_DAE_ONLY it is the DAE alone (no FMI callbacks), for a C host.
  */
@@ -50,10 +53,11 @@ static inline double py_max_(double a, double b) { return b > a ? b : a; }
 
 /* ------------------------------------------------------------------ linear algebra */
 /* smalllinalg.solve: A X = B (A n x n, B n x k, both row-major) by Gaussian elimination with
- * partial pivoting, operation for operation; returns det A (0.0: singular, X untouched) */
+ * partial pivoting, its pivots and det operation for operation (the back substitution by
+ * reciprocals); returns det A (0.0: singular, X untouched) */
 static inline __attribute__((always_inline)) double solve(int n, const double *a,
                                                            const double *b, int k, double *x) {
-    double m[RB_NK * (RB_NK + RB_NK)];
+    double m[RB_NK * (RB_NK + RB_NK)], inverse[RB_NK];
     int width = n + k;
     for (int r = 0; r < n; r++) {
         for (int j = 0; j < n; j++) m[r * width + j] = a[r * n + j];
@@ -79,17 +83,20 @@ static inline __attribute__((always_inline)) double solve(int n, const double *a
         }
         det *= pivot;
         double inv = 1.0 / pivot;
+        inverse[c] = inv;
         for (int r = c + 1; r < n; r++) {
             double f = m[r * width + c] * inv;
             if (f != 0.0)
                 for (int j = c; j < width; j++) m[r * width + j] -= f * m[c * width + j];
         }
     }
+    /* the back substitution by the pivots' reciprocals from the elimination, not divisions
+     * (smalllinalg divides: a difference of an ulp; the divisions were a tenth of the step) */
     for (int r = n - 1; r >= 0; r--) {
         for (int j = 0; j < k; j++) {
             double s = m[r * width + n + j];
             for (int i = r + 1; i < n; i++) s -= m[r * width + i] * x[i * k + j];
-            x[r * k + j] = s / m[r * width + r];
+            x[r * k + j] = s * inverse[r];
         }
     }
     return det;
