@@ -317,19 +317,20 @@ static inline double measure_(const double *a, int rows, int cols) {
     return sigma >= 0.0 ? sigma : sigma_min_(a, rows, cols);
 }
 
-/* Cholesky of the symmetric n x n s (row-major; overwritten): 1 where every pivot is
- * positive, i.e. s is positive definite to working precision */
+/* The symmetric n x n s (row-major; overwritten) factored as L D L^T (a Cholesky without its
+ * square roots): 1 where every pivot is positive, i.e. s is positive definite to working
+ * precision */
 static inline __attribute__((always_inline)) int positive_definite_(int n, double *s) {
+    double dg[RB_NK];
     for (int j = 0; j < n; j++) {
         double dj = s[j * n + j];
-        for (int k = 0; k < j; k++) dj -= s[j * n + k] * s[j * n + k];
+        for (int k = 0; k < j; k++) dj -= s[j * n + k] * s[j * n + k] * dg[k];
         if (!(dj > 0.0)) return 0;
-        dj = sqrt(dj);
-        s[j * n + j] = dj;
+        dg[j] = dj;
         double inv = 1.0 / dj;
         for (int i = j + 1; i < n; i++) {
             double v = s[i * n + j];
-            for (int k = 0; k < j; k++) v -= s[i * n + k] * s[j * n + k];
+            for (int k = 0; k < j; k++) v -= s[i * n + k] * s[j * n + k] * dg[k];
             s[i * n + j] = v * inv;
         }
     }
