@@ -239,12 +239,20 @@ def _native_measure(tmp_path):
     for f in (lib.rb_equilibrated_sigma_min, lib.rb_jacobi_sigma_min):
         f.argtypes, f.restype = [dbl, ctypes.c_int, ctypes.c_int], ctypes.c_double
         fns.append(f)
+    lib.rb_warm_sigma_min.argtypes = [dbl, ctypes.c_int, dbl]
+    lib.rb_warm_sigma_min.restype = ctypes.c_double
 
     def call(f, a):
         a = np.ascontiguousarray(a, dtype=float)
         return f(a.ctypes.data_as(dbl), a.shape[0], a.shape[1])
 
-    return [lambda a, f=f: call(f, a) for f in fns]
+    def warm(a, x):
+        """(sigma_min, the vector to start from next); x: the last one (zeros: none)"""
+        a = np.ascontiguousarray(a, dtype=float)
+        x = np.array(x, dtype=float)
+        return lib.rb_warm_sigma_min(a.ctypes.data_as(dbl), a.shape[0], x.ctypes.data_as(dbl)), x
+
+    return [lambda a, f=f: call(f, a) for f in fns] + [warm]
 
 
 def test_the_native_measure_matches_numpys_svd_to_round_off(tmp_path) -> None:
@@ -255,7 +263,7 @@ def test_the_native_measure_matches_numpys_svd_to_round_off(tmp_path) -> None:
     one-sided Jacobi) -- i.e. a relative 1e-11 at the threshold 1e-3."""
     from fmu_src.robot.reduction import equilibrated_smallest_singular_value as reference
 
-    gram, jacobi = _native_measure(tmp_path)
+    gram, jacobi, warm = _native_measure(tmp_path)
     rng = np.random.default_rng(17)
     for n in range(1, 10):
         for trial in range(120):
@@ -270,11 +278,36 @@ def test_the_native_measure_matches_numpys_svd_to_round_off(tmp_path) -> None:
                 s[-2:] = (1e-3, 1e-7)  # two small: the Jacobi fallback
                 a = (u * s) @ vt
             expected = reference(a)
-            for f in (gram, jacobi):
+            for f in (gram, jacobi, lambda a: warm(a, np.zeros(len(a)))[0]):
                 assert abs(f(a) - expected) <= 1e-14, (n, trial, f(a), expected)
             tall = np.vstack([a, rng.standard_normal((2, n))])
             assert abs(gram(tall) - reference(tall)) <= 1e-14
     assert gram(np.zeros((3, 3))) == 0.0 and gram(np.eye(3)) == 1.0
+
+
+def test_the_warm_measure_follows_a_moving_matrix_to_round_off(tmp_path) -> None:
+    """The plant's measures at a communication point start their Rayleigh quotient iteration
+    from the last point's singular vector: along slowly moving matrices of each size -- past
+    a near-singularity, and where the two smallest singular values cross (the vector carried
+    over then belongs to the second smallest: the certification must catch it) -- each value
+    equals numpy's SVD of the column-equilibrated matrix to an absolute 1e-14."""
+    from fmu_src.robot.reduction import equilibrated_smallest_singular_value as reference
+
+    *_, warm = _native_measure(tmp_path)
+    rng = np.random.default_rng(29)
+    for n in range(3, 10):
+        u = np.linalg.qr(rng.standard_normal((n, n)))[0]
+        v = np.linalg.qr(rng.standard_normal((n, n)))[0]
+        turn = np.linalg.qr(np.eye(n) + 0.01 * rng.standard_normal((n, n)))[0]
+        x = np.zeros(n)
+        for k in range(200):
+            s = np.linspace(2.0, 0.6, n)
+            s[-1] = 1e-9 + abs(0.3 * np.cos(k * np.pi / 100.0))  # down to 1e-9 at k = 50, 150
+            s[-2] = 0.35 + 0.3 * np.sin(k * np.pi / 8.0)  # crosses s[-1] in big strides
+            a = (u * s) @ v.T * rng.uniform(0.5, 2.0, n) if k == 0 else (u * s) @ v.T
+            got, x = warm(a, x)
+            assert abs(got - reference(a)) <= 1e-14, (n, k, got, reference(a))
+            v = v @ turn
 
 
 @pytest.mark.parametrize("name", ("fivebar.xml", "threerrr.xml"))
@@ -327,3 +360,42 @@ def test_the_robot_fmus_carry_nothing_of_the_five_bars_model(tmp_path) -> None:
             sources = [n for n in z.namelist() if n.startswith("sources/")]
         assert sources, kind
         assert not [n for n in sources if "five_bar" in n], (kind, sources)
+
+
+@pytest.mark.parametrize("name", ["fivebar.xml", "threerrr.xml"])
+def test_a_changed_parameter_takes_the_run_time_model_and_agrees_with_pythonfmu(
+        fmus, name, tmp_path) -> None:
+    """The native plant runs the model specialised to the built parameter values (p folded
+    in as constants) only while every parameter has its built value: a changed mass, offset
+    and damping take the run-time-p model, and every output of 0.5 s then equals the
+    pythonfmu plant's with the same change to 1e-10; the file's values take the folded one."""
+    from fmu_src.native.robot_build import DaeLibrary
+
+    build = pytest.importorskip("fmu_src.robot_build")
+    model = load_model(ROBOTS / name)
+    known = parameters(model)
+    body = model.bodies[-1].name
+    changes = {f"{body}.mass": 1.3 * known[f"{body}.mass"],
+               f"{body}.com_x": known[f"{body}.com_x"] + 0.01,
+               f"{model.joints[model.actuated[0]].name}.damping": 0.02}
+    dae = DaeLibrary(model, tmp_path / "dae")
+    dae.initialise()
+    assert dae._lib.rb_specialised(dae._state) == 1
+    dae.initialise(param=list(parameters(with_parameters(model, changes)).values()))
+    assert dae._lib.rb_specialised(dae._state) == 0
+    python_fmu = build.build_python_robot_fmu(ROBOTS / name, "plant", tmp_path)
+    outputs = [v.name for v in interface.plant_variables(model) if v.causality == "output"]
+    instances = [Instance(fmu, "robot") for fmu in (python_fmu, fmus[name])]
+    for inst in instances:
+        inst.initialise(**changes)
+        inst.set(**dict(zip(interface.actuator_names(model), HELD[name], strict=True)))
+    worst = 0.0
+    for k in range(501):
+        if k:
+            for inst in instances:
+                inst.step(1e-3)
+        ours, theirs = (np.array(inst.get(*outputs)) for inst in instances)
+        worst = max(worst, float(np.max(np.abs(ours - theirs) / np.maximum(1.0, np.abs(ours)))))
+    for inst in instances:
+        inst.close()
+    assert worst <= 1e-10

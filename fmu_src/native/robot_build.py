@@ -7,7 +7,8 @@ variables are fmu_src/robot/interface.py's (the single source of truth for both 
 per robot the build generates
 
 - robot_model.c: the CasADi functions of fmu_src/robot/codegen.py (math.h only), which take
-  the model parameters at run time, so every FMU parameter stays tunable;
+  the model parameters at run time, so every FMU parameter stays tunable (the plant's take
+  the sines and cosines of its angle table as an input, which robot_plant.c caches);
 - robot_config.h: the robot's sizes and tables (partition, gears, names, the parameters'
   checks and length-scale terms) and the value references of each group of variables;
 - modelDescription.xml, then model_config.h and model_variables.c from it (description.py),
@@ -92,6 +93,8 @@ def plant_config(model: RobotModel, variables: list[interface.Variable], sizes) 
         f"#define RB_NC {nc} /* closure restrictions = passive joints */",
         f"#define RB_NC_ALLOC {max(nc, 1)}",
         f"#define RB_NP {len(names)} /* model parameters */",
+        f"#define RB_NANG {codegen.angle_count(model)} /* the angle table (codegen.py) */",
+        "#define RB_NANG_ALLOC (RB_NANG ? RB_NANG : 1)",
         f"#define RB_TASK_ROWS {3 if interface.has_orientation(model) else 2}",
         f"#define RB_N_OUTPUTS {len(outputs)}",
         f"#define RB_SZ_W {sz_w} /* the generated functions' work arrays */",
@@ -104,6 +107,9 @@ def plant_config(model: RobotModel, variables: list[interface.Variable], sizes) 
         "static const char *const RB_ACTUATOR_NAMES[RB_NA] = "
         f"{_strings(interface.actuator_names(model))};",
         f"static const char *const RB_PARAMETER_NAMES[RB_NP] = {_strings(names)};",
+        "/* the values the *_built functions of robot_model.c have folded in */",
+        f"static const double RB_BUILT_PARAMETERS[RB_NP] = "
+        f"{_doubles(parameters(model).values())};",
         "/* with_parameters' checks: 1 positive (a mass), 2 not negative (Izz, damping) */",
         f"static const int RB_PARAMETER_CHECK[RB_NP] = {_ints(check)};",
         "/* _length_scale: the bodies' and sites' offsets (parameter indices), the joints' */",

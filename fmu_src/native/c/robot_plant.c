@@ -7,9 +7,12 @@
  * same internal steps and step control, the same assembly check (sign of det Phi_p), the
  * same singularity checks and messages. The model's terms are the CasADi-generated
  * functions of fmu_src/robot/codegen.py (robot_model.c), which take the parameters at run
- * time; the linear algebra here is smalllinalg.solve's elimination and,
- * for the measures, the Gram matrix's eigenvalues with det (a one-sided Jacobi SVD where that
- * is not accurate): not numpy's SVD, equal to it to round-off.
+ * time (or have the built values folded in, while the parameters are those) and the sines
+ * and cosines of the frames' angles (cached here, see trig); the linear algebra here is
+ * smalllinalg.solve's elimination and, for the measures, Rayleigh quotient iteration from
+ * the last communication point's singular vector, the Gram matrix's eigenvalues with det
+ * where it cannot certify its result, a one-sided Jacobi SVD for tall matrices: not numpy's
+ * SVD, equal to it to round-off.
  *
  * Compiled with -DROBOT_PLANT_DAE_ONLY it is the DAE alone (no FMI callbacks), for a C host.
  */
@@ -35,19 +38,26 @@
 
 /* the generated model (robot_model.c; column-major dense outputs) */
 typedef long long int casadi_int_t;
+int rb_angles(const double **arg, double **res, casadi_int_t *iw, double *w, int mem);
 int rb_closure(const double **arg, double **res, casadi_int_t *iw, double *w, int mem);
 int rb_reduced(const double **arg, double **res, casadi_int_t *iw, double *w, int mem);
 int rb_outputs_terms(const double **arg, double **res, casadi_int_t *iw, double *w, int mem);
+/* the same three with the built parameter values folded in (codegen.specialised) */
+int rb_closure_built(const double **arg, double **res, casadi_int_t *iw, double *w, int mem);
+int rb_reduced_built(const double **arg, double **res, casadi_int_t *iw, double *w, int mem);
+int rb_outputs_terms_built(const double **arg, double **res, casadi_int_t *iw, double *w,
+                           int mem);
 
 static inline double py_min_(double a, double b) { return b < a ? b : a; }
 static inline double py_max_(double a, double b) { return b > a ? b : a; }
 
 /* ------------------------------------------------------------------ linear algebra */
 /* smalllinalg.solve: A X = B (A n x n, B n x k, both row-major) by Gaussian elimination with
- * partial pivoting, operation for operation; returns det A (0.0: singular, X untouched) */
+ * partial pivoting, its pivots and det operation for operation (the back substitution by
+ * reciprocals); returns det A (0.0: singular, X untouched) */
 static inline __attribute__((always_inline)) double solve(int n, const double *a,
                                                            const double *b, int k, double *x) {
-    double m[RB_NK * (RB_NK + RB_NK)];
+    double m[RB_NK * (RB_NK + RB_NK)], inverse[RB_NK];
     int width = n + k;
     for (int r = 0; r < n; r++) {
         for (int j = 0; j < n; j++) m[r * width + j] = a[r * n + j];
@@ -73,17 +83,20 @@ static inline __attribute__((always_inline)) double solve(int n, const double *a
         }
         det *= pivot;
         double inv = 1.0 / pivot;
+        inverse[c] = inv;
         for (int r = c + 1; r < n; r++) {
             double f = m[r * width + c] * inv;
             if (f != 0.0)
                 for (int j = c; j < width; j++) m[r * width + j] -= f * m[c * width + j];
         }
     }
+    /* the back substitution by the pivots' reciprocals from the elimination, not divisions
+     * (smalllinalg divides: a difference of an ulp; the divisions were a tenth of the step) */
     for (int r = n - 1; r >= 0; r--) {
         for (int j = 0; j < k; j++) {
             double s = m[r * width + n + j];
             for (int i = r + 1; i < n; i++) s -= m[r * width + i] * x[i * k + j];
-            x[r * k + j] = s / m[r * width + r];
+            x[r * k + j] = s * inverse[r];
         }
     }
     return det;
@@ -304,6 +317,185 @@ static inline double measure_(const double *a, int rows, int cols) {
     return sigma >= 0.0 ? sigma : sigma_min_(a, rows, cols);
 }
 
+/* The symmetric n x n s (row-major; overwritten) factored as L D L^T (a Cholesky without its
+ * square roots): 1 where every pivot is positive, i.e. s is positive definite to working
+ * precision */
+static inline __attribute__((always_inline)) int positive_definite_(int n, double *s) {
+    double dg[RB_NK];
+    for (int j = 0; j < n; j++) {
+        double dj = s[j * n + j];
+        for (int k = 0; k < j; k++) dj -= s[j * n + k] * s[j * n + k] * dg[k];
+        if (!(dj > 0.0)) return 0;
+        dg[j] = dj;
+        double inv = 1.0 / dj;
+        for (int i = j + 1; i < n; i++) {
+            double v = s[i * n + j];
+            for (int k = 0; k < j; k++) v -= s[i * n + k] * s[j * n + k] * dg[k];
+            s[i * n + j] = v * inv;
+        }
+    }
+    return 1;
+}
+
+/* sigma_min of the square n x n a (row-major, no zero column, inv its columns' reciprocal
+ * norms) by Rayleigh quotient iteration on the Gram matrix G = (A D)^T (A D), from x: the
+ * right singular vector of the last call at this place (the matrices move little from one
+ * communication point to the next), or none (x = 0: two inverse iterations from ones).
+ * Each iteration solves (G - mu I) y = x (the elimination of `solve`), mu = |A D x|^2 (from
+ * A D itself, not G: sigma_min = |A D x| keeps its absolute accuracy of a few n eps near
+ * zero, the error of x entering squared); converged when mu moves by less than 4 eps (two
+ * iterations from the last vector: cubic convergence), or after the first where its residual
+ * and a certified gap bound its error below eps / 2 (most steps). That mu is the smallest
+ * eigenvalue is then certified: G - (mu - 1e-13) I + 2n x x^T (x's eigenvalue moved far up)
+ * must be positive definite, i.e. no other eigenvalue lies below mu - 1e-13 -- the one-sided
+ * error left (two eigenvalues within 1e-13 and the larger found) is below 5e-14 / sigma_min.
+ * Returns -1 where it fails or cannot certify (the caller takes the Gram route); x holds the
+ * new vector on success. A fraction of the Gram route's time (its QL iteration is a chain
+ * of square roots and divisions): the five-bar's step 1.63 -> 1.40 us, the 3-RRR's 4.9 ->
+ * 4.0 us with two iterations, 1.31 -> 1.16 and 3.8 -> 3.4 us with the early exit. */
+static inline __attribute__((always_inline)) double rqi_sigma_min_(const double *a, int n,
+                                                                   const double *inv,
+                                                                   double *x, double hint) {
+    double ad[RB_NK * RB_NK], g[RB_NK * RB_NK], m[RB_NK * RB_NK], y[RB_NK], r[RB_NK];
+    for (int i = 0; i < n; i++)
+        for (int j = 0; j < n; j++) ad[i * n + j] = a[i * n + j] * inv[j];
+    for (int i = 0; i < n; i++) {
+        g[i * n + i] = 1.0;
+        for (int j = 0; j < i; j++) {
+            double s = 0.0;
+            for (int k = 0; k < n; k++) s += ad[k * n + i] * ad[k * n + j];
+            g[i * n + j] = g[j * n + i] = s;
+        }
+    }
+    double v[RB_NK], norm = 0.0;
+    for (int i = 0; i < n; i++) norm += x[i] * x[i];
+    double mu = 0.0;
+    int have_mu = 0;
+    if (hint >= 0.0) { /* cold, with sigma_min^2 known: shifted there from ones */
+        for (int i = 0; i < n; i++) v[i] = 1.0 / sqrt((double)n);
+        mu = hint;
+        have_mu = 1;
+    } else if (!(norm > 0.0 && isfinite(norm))) { /* cold: inverse iteration pulls to it */
+        for (int i = 0; i < n; i++) v[i] = 1.0;
+        for (int it = 0; it < 2; it++) {
+            if (solve(n, g, v, 1, y) == 0.0) return -1.0;
+            norm = 0.0;
+            for (int i = 0; i < n; i++) norm += y[i] * y[i];
+            if (!(norm > 0.0 && isfinite(norm))) return -1.0;
+            double scale = 1.0 / sqrt(norm);
+            for (int i = 0; i < n; i++) v[i] = y[i] * scale;
+        }
+    } else {
+        double scale = 1.0 / sqrt(norm);
+        for (int i = 0; i < n; i++) v[i] = x[i] * scale;
+    }
+    for (int i = 0; i < n && !have_mu; i++) {
+        r[i] = dot_(ad + i * n, v, n);
+        mu += r[i] * r[i];
+    }
+    int converged = 0;
+    for (int it = 0; it < 6 && !converged; it++) {
+        for (int i = 0; i < n * n; i++) m[i] = g[i];
+        for (int i = 0; i < n; i++) m[i * n + i] -= mu;
+        if (solve(n, m, v, 1, y) == 0.0) { /* mu an eigenvalue to the last bit: v stands */
+            converged = 1;
+            break;
+        }
+        norm = 0.0;
+        for (int i = 0; i < n; i++) norm += y[i] * y[i];
+        if (!(norm > 0.0 && isfinite(norm))) return -1.0;
+        double scale = 1.0 / sqrt(norm), next = 0.0;
+        for (int i = 0; i < n; i++) v[i] = y[i] * scale;
+        for (int i = 0; i < n; i++) {
+            r[i] = dot_(ad + i * n, v, n);
+            next += r[i] * r[i];
+        }
+        converged = fabs(next - mu) <= 0x1p-50 * py_max_(next, 0x1p-50);
+        mu = next;
+        if (!converged && it == 0 && mu >= 1e-4) {
+            /* after one iteration from the last vector: the residual res = G v - mu v bounds
+             * the error of mu by |res|^2 / gap (Kato-Temple), and a certificate at mu + gap
+             * with gap = mu / 4 proves every other eigenvalue at least that far above: both
+             * holding, mu is the smallest eigenvalue to below eps / 2 relative, and the
+             * second iteration is not needed */
+            double res = 0.0, gap = 0.25 * mu;
+            for (int i = 0; i < n; i++) {
+                double e = dot_(g + i * n, v, n) - mu * v[i];
+                res += e * e;
+            }
+            if (res <= 0x1p-53 * mu * gap) {
+                double lift = 2.0 * n;
+                for (int i = 0; i < n; i++)
+                    for (int j = 0; j < n; j++)
+                        m[i * n + j] = g[i * n + j] + lift * v[i] * v[j]
+                                       - (i == j ? mu + gap : 0.0);
+                if (positive_definite_(n, m)) {
+                    memcpy(x, v, sizeof(double) * (size_t)n);
+                    return sqrt(mu);
+                }
+            }
+        }
+    }
+    if (!converged || !(mu >= 0.0)) return -1.0;
+    if (mu < 1e-4) {
+        /* near zero, G's own round-off leaves a part c ~ n eps / g of the next singular
+         * vector in v (g = sigma_2^2 - sigma_min^2), which shows as g c^2 / (2 sigma_min) in
+         * sigma_min = |A D v|: up to ~1e-14 for sigma_min ~ 1e-9 (below 1e-15 for
+         * sigma_min >= 1e-2 unless g < 1e-13, where the two are equal to 1e-13 anyway). One
+         * inverse iteration on A D itself, v = (A D)^-1 (A D)^-T v, whose error is eps / the
+         * gap of the singular values, removes it. */
+        double adt[RB_NK * RB_NK], z[RB_NK];
+        for (int i = 0; i < n; i++)
+            for (int j = 0; j < n; j++) adt[i * n + j] = ad[j * n + i];
+        if (solve(n, adt, v, 1, z) == 0.0 || solve(n, ad, z, 1, y) == 0.0) return -1.0;
+        norm = 0.0;
+        for (int i = 0; i < n; i++) norm += y[i] * y[i];
+        if (!(norm > 0.0 && isfinite(norm))) return -1.0;
+        double scale = 1.0 / sqrt(norm);
+        mu = 0.0;
+        for (int i = 0; i < n; i++) v[i] = y[i] * scale;
+        for (int i = 0; i < n; i++) {
+            r[i] = dot_(ad + i * n, v, n);
+            mu += r[i] * r[i];
+        }
+    }
+    double shift = mu - 1e-13, lift = 2.0 * n;
+    for (int i = 0; i < n; i++)
+        for (int j = 0; j < n; j++)
+            m[i * n + j] = g[i * n + j] + lift * v[i] * v[j] - (i == j ? shift : 0.0);
+    if (!positive_definite_(n, m)) return -1.0;
+    memcpy(x, v, sizeof(double) * (size_t)n);
+    return sqrt(mu);
+}
+
+/* the measure with a warm vector x (the last right singular vector here, 0 for none; see
+ * rqi_sigma_min_): measure_'s value, by Rayleigh quotient iteration for n >= 3 */
+/* always inlined (as its helpers): its callers pass the robot's sizes as constants, so that
+ * the compiler unrolls the short loops (the five-bar's step 6 % shorter) */
+static inline __attribute__((always_inline)) double warm_measure_(const double *a, int n,
+                                                                  double *x) {
+    if (n < 3) return measure_(a, n, n); /* 1 x 1: 1; 2 x 2: closed form */
+    double inv[RB_NK];
+    for (int j = 0; j < n; j++) {
+        double s = 0.0;
+        for (int i = 0; i < n; i++) s += a[i * n + j] * a[i * n + j];
+        if (s == 0.0) return 0.0;
+        inv[j] = 1.0 / sqrt(s);
+    }
+    double sigma = rqi_sigma_min_(a, n, inv, x, -1.0);
+    if (sigma >= 0.0) return sigma;
+    /* the Gram route, and its sigma_min^2 as the shift that finds the vector for next time */
+    sigma = measure_(a, n, n);
+    double seed[RB_NK] = {0.0};
+    if (rqi_sigma_min_(a, n, inv, seed, sigma * sigma) >= 0.0)
+        memcpy(x, seed, sizeof(double) * (size_t)n);
+    else
+        for (int i = 0; i < n; i++) x[i] = 0.0;
+    return sigma;
+}
+
+double rb_warm_sigma_min(const double *a, int n, double *x) { return warm_measure_(a, n, x); }
+
 double rb_equilibrated_sigma_min(const double *a, int rows, int cols) {
     return measure_(a, rows, cols);
 }
@@ -312,13 +504,62 @@ double rb_jacobi_sigma_min(const double *a, int rows, int cols) {
     return sigma_min_(a, rows, cols);
 }
 
+int rb_specialised(const RobotDae *d) { return d->built; }
+
 /* ------------------------------------------------------------------ the model's terms */
-static void closure(const RobotDae *d, const double q[RB_NQ], double phi[RB_NC_ALLOC],
-                    double phi_p[RB_NC_ALLOC * RB_NC_ALLOC]) {
+/* (cos theta_k, sin theta_k) of the angle table at q (the generated functions' input sc):
+ * only an angle that differs from the cached one is evaluated again. Newton moves the passive
+ * coordinates only, so the actuated joints' angles hit, and the reduced terms and the
+ * outputs come at Newton's converged q, where every angle hits. An angle that moved a little
+ * has its pair turned instead of evaluated (to an ulp or two of libm's values: the plant
+ * agrees with PlanarDAE as before, to round-off). A NaN angle never equals itself: it is
+ * evaluated (NaN), as before. */
+#define TRIG_TURNS 8
+static const double *trig(RobotDae *d, const double q[RB_NQ]) {
+    double theta[RB_NANG_ALLOC], w[RB_SZ_W];
     const double *arg[2] = {q, d->param};
+    double *res[1] = {theta};
+    casadi_int_t iw[RB_SZ_IW];
+    rb_angles(arg, res, iw, w, 0);
+    for (int k = 0; k < RB_NANG; k++) {
+        if (theta[k] == d->theta[k]) continue;
+        double delta = theta[k] - d->theta[k];
+        if (d->turns[k] < TRIG_TURNS && fabs(delta) <= 1e-2) {
+            /* a small change (Newton's updates, a stage's move): the cached pair turned by
+             * delta, with sin delta and cos delta - 1 from their series (to delta^9, far
+             * below round-off for |delta| <= 1e-2); each turn adds about an ulp, and after
+             * TRIG_TURNS of them the pair is evaluated afresh */
+            /* (products with the reciprocals: a division by a constant stays a division
+             * without -ffast-math; their rounding is below round-off of the small terms) */
+            double d2 = delta * delta;
+            double sd = delta * (1.0 - d2 * (1.0 / 6.0) * (1.0 - d2 * (1.0 / 20.0)
+                                                             * (1.0 - d2 * (1.0 / 42.0))));
+            double cm1 = -0.5 * d2 * (1.0 - d2 * (1.0 / 12.0) * (1.0 - d2 * (1.0 / 30.0)
+                                                                  * (1.0 - d2 * (1.0 / 56.0))));
+            double c = d->sc[2 * k], s = d->sc[2 * k + 1];
+            d->sc[2 * k] = c + (c * cm1 - s * sd);
+            d->sc[2 * k + 1] = s + (s * cm1 + c * sd);
+            d->turns[k] += 1;
+        } else {
+            d->sc[2 * k] = cos(theta[k]);
+            d->sc[2 * k + 1] = sin(theta[k]);
+            d->turns[k] = 0;
+        }
+        d->theta[k] = theta[k];
+    }
+    return d->sc;
+}
+
+static void trig_forget(RobotDae *d) {
+    for (int k = 0; k < RB_NANG_ALLOC; k++) d->theta[k] = NAN;
+}
+
+static void closure(RobotDae *d, const double q[RB_NQ], double phi[RB_NC_ALLOC],
+                    double phi_p[RB_NC_ALLOC * RB_NC_ALLOC]) {
+    const double *arg[3] = {q, d->param, trig(d, q)};
     double *res[2] = {phi, phi_p}, w[RB_SZ_W];
     casadi_int_t iw[RB_SZ_IW];
-    rb_closure(arg, res, iw, w, 0);
+    (d->built ? rb_closure_built : rb_closure)(arg, res, iw, w, 0);
 }
 
 typedef RbTerms Terms; /* reduced_terms' tuple (robot_plant.h) */
@@ -334,13 +575,13 @@ static void append_list(char *text, size_t size, const double *v, int n) {
 }
 
 /* reduced_terms at a q on the closure; SingularConfiguration where Phi_p is singular */
-static RbStatus reduced(const RobotDae *d, const double q[RB_NQ], const double *qd_a,
+static RbStatus reduced(RobotDae *d, const double q[RB_NQ], const double *qd_a,
                         Terms *t, char *why) {
     double cm[RB_NC_ALLOC * RB_NC_ALLOC], w[RB_SZ_W];
-    const double *arg[3] = {q, qd_a, d->param};
+    const double *arg[4] = {q, qd_a, d->param, trig(d, q)};
     double *res[6] = {t->mt, t->vt, t->gt, t->ft, t->qd, cm};
     casadi_int_t iw[RB_SZ_IW];
-    rb_reduced(arg, res, iw, w, 0);
+    (d->built ? rb_reduced_built : rb_reduced)(arg, res, iw, w, 0);
     for (int i = 0; i < RB_NC; i++)
         for (int j = 0; j < RB_NC; j++) t->phi_p[i * RB_NC + j] = cm[j * RB_NC + i];
     t->det = RB_NC ? solve(RB_NC, t->phi_p, NULL, 0, NULL) : 1.0;
@@ -356,7 +597,7 @@ static RbStatus reduced(const RobotDae *d, const double q[RB_NQ], const double *
 }
 
 /* newton_closure: full q with Phi(q_a, q_p) = 0 by damped Newton from the guess */
-static RbStatus newton(const RobotDae *d, const double *q_a, const double *guess,
+static RbStatus newton(RobotDae *d, const double *q_a, const double *guess,
                        double q[RB_NQ], int *iterations, char *why) {
     double phi[RB_NC_ALLOC], phi_p[RB_NC_ALLOC * RB_NC_ALLOC], step[RB_NC_ALLOC];
     for (int i = 0; i < RB_NA; i++) q[RB_ACTUATED[i]] = q_a[i];
@@ -408,7 +649,7 @@ static RbStatus newton(const RobotDae *d, const double *q_a, const double *guess
 /* _evaluate: the reduced terms at the actuated state y through the closure, in the mode.
  * on_closure: guess is Newton's converged solution at y already, where Newton would stop at
  * once with q = (y, guess) after one closure evaluation: that evaluation is skipped */
-static RbStatus evaluate(const RobotDae *d, const double *y, const double *guess, int on_closure,
+static RbStatus evaluate(RobotDae *d, const double *y, const double *guess, int on_closure,
                          Terms *t, double q[RB_NQ], char *why) {
     RbStatus s = RB_OK;
     if (on_closure) {
@@ -468,7 +709,7 @@ static RbStatus check_serial(const RobotDae *d, double measure, double time, cha
 }
 
 /* _rhs: (q_a', q_a'') of the coordinate-partitioned ODE */
-static RbStatus rhs(const RobotDae *d, const double *y, const double *u, const double *guess,
+static RbStatus rhs(RobotDae *d, const double *y, const double *u, const double *guess,
                     double time, const Terms *known, Terms *keep, double *out, char *why) {
     Terms fresh;
     const Terms *t = known; /* the terms at (y, guess) when already evaluated and checked */
@@ -499,7 +740,7 @@ static RbStatus rhs(const RobotDae *d, const double *y, const double *u, const d
 #define NY (2 * RB_NA)
 
 /* _merson_step: one Kutta-Merson 4(3) step, y_new and the error relative to 1 + |y| */
-static RbStatus merson_step(const RobotDae *d, const double *y, double h, const double *u,
+static RbStatus merson_step(RobotDae *d, const double *y, double h, const double *u,
                             double t, const double *guess, const Terms *first,
                             double *y_new, double *err, double *predicted, char *why) {
     double k1[NY], k2[NY], k3[NY], k4[NY], k5[NY], z[NY], g[RB_NC_ALLOC];
@@ -535,11 +776,30 @@ static RbStatus merson_step(const RobotDae *d, const double *y, double h, const 
     return RB_OK;
 }
 
-static RbStatus communication_point(const RobotDae *d, const double *y, const double *guess,
+static RbStatus communication_point(RobotDae *d, const double *y, const double *guess,
                                     const double *held, double time,
                                     double out[RB_N_OUTPUTS], Terms *terms, char *why);
 
+static RbStatus step_(RobotDae *d, const double u[RB_NA], double step_size, char *why);
+
+/* on failure the state is the step's start's, the angle table's cache included (its turned
+ * pairs depend on the way they came: a refused step then leaves no trace in later numbers) */
 RbStatus rb_step(RobotDae *d, const double u[RB_NA], double step_size, char *why) {
+    double theta[RB_NANG_ALLOC], sc[2 * RB_NANG_ALLOC];
+    int turns[RB_NANG_ALLOC];
+    memcpy(theta, d->theta, sizeof theta);
+    memcpy(sc, d->sc, sizeof sc);
+    memcpy(turns, d->turns, sizeof turns);
+    RbStatus s = step_(d, u, step_size, why);
+    if (s != RB_OK) {
+        memcpy(d->theta, theta, sizeof theta);
+        memcpy(d->sc, sc, sizeof sc);
+        memcpy(d->turns, turns, sizeof turns);
+    }
+    return s;
+}
+
+static RbStatus step_(RobotDae *d, const double u[RB_NA], double step_size, char *why) {
     for (int i = 0; i < RB_NA; i++) {
         if (!isfinite(u[i])) {
             char list[MESSAGE_CAPACITY] = "", names[MESSAGE_CAPACITY] = "";
@@ -628,7 +888,8 @@ RbStatus rb_step(RobotDae *d, const double u[RB_NA], double step_size, char *why
 }
 
 /* serial_singularity_measure: [Phi_q; J_E] with the angle row scaled by the robot's size */
-static double serial_measure(const RobotDae *d, const double *phi_q_cm, const double *task_cm) {
+static double serial_measure(const RobotDae *d, const double *phi_q_cm, const double *task_cm,
+                             double *x) {
     enum { R = RB_NC + RB_TASK_ROWS };
     double a[R * RB_NQ];
     for (int i = 0; i < RB_NC; i++)
@@ -638,18 +899,19 @@ static double serial_measure(const RobotDae *d, const double *phi_q_cm, const do
             double v = task_cm[j * 3 + i];
             a[(RB_NC + i) * RB_NQ + j] = i == 2 ? v * d->length_scale : v;
         }
-    return measure_(a, R, RB_NQ);
+    return R == RB_NQ ? warm_measure_(a, R, x) : measure_(a, R, RB_NQ);
 }
 
 /* plant_outputs at a state on the closure (q, its reduced terms t), with the inputs held */
-static RbStatus outputs_at(const RobotDae *d, const double q[RB_NQ], const Terms *t,
-                           const double *held, double out[RB_N_OUTPUTS], char *why) {
+static RbStatus outputs_at(RobotDae *d, const double q[RB_NQ], const Terms *t,
+                           const double *held, double out[RB_N_OUTPUTS], double *x_parallel,
+                           double *x_serial, char *why) {
     double mass[RB_NQ * RB_NQ], h[RB_NQ], phi_q[RB_NC_ALLOC * RB_NQ];
     double gamma[RB_NC_ALLOC], phi[RB_NC_ALLOC], pose[3], task[3 * RB_NQ], u_pot, w[RB_SZ_W];
     casadi_int_t iw[RB_SZ_IW];
-    const double *arg[3] = {q, t->qd, d->param};
+    const double *arg[4] = {q, t->qd, d->param, trig(d, q)};
     double *res[8] = {mass, h, phi_q, gamma, phi, pose, task, &u_pot};
-    rb_outputs_terms(arg, res, iw, w, 0);
+    (d->built ? rb_outputs_terms_built : rb_outputs_terms)(arg, res, iw, w, 0);
     /* the constraint forces from the reduced solution, as plant_outputs does (not a KKT
      * solve of size n + m): q_a'' from eq. 7, q'' = S q_a'' + c with S_p = -Phi_p^-1 Phi_a and
      * c_p = -Phi_p^-1 gamma, then Phi_p^T lambda = (M q'' + V + G + F q')_p */
@@ -710,24 +972,31 @@ static RbStatus outputs_at(const RobotDae *d, const double q[RB_NQ], const Terms
     double pp[RB_NC_ALLOC * RB_NC_ALLOC];
     for (int i = 0; i < RB_NC; i++)
         for (int j = 0; j < RB_NC; j++) pp[i * RB_NC + j] = phi_q[RB_PASSIVE[j] * RB_NC + i];
-    out[k++] = measure_(pp, RB_NC, RB_NC);
-    out[k++] = serial_measure(d, phi_q, task);
+    out[k++] = warm_measure_(pp, RB_NC, x_parallel);
+    out[k++] = serial_measure(d, phi_q, task, x_serial);
     return RB_OK;
 }
 
 /* _communication_point: the outputs at (y, guess, time), refusing a parallel singularity and
  * then a serial one (the dynamics stay defined there, so it is not checked at every stage) */
-static RbStatus communication_point(const RobotDae *d, const double *y, const double *guess,
+static RbStatus communication_point(RobotDae *d, const double *y, const double *guess,
                                     const double *held, double time,
                                     double out[RB_N_OUTPUTS], Terms *terms, char *why) {
     Terms t;
-    double q[RB_NQ];
+    double q[RB_NQ], x_parallel[RB_NC_ALLOC], x_serial[RB_NQ];
+    /* the measures' warm vectors move on with the state only (a refused step keeps them) */
+    memcpy(x_parallel, d->x_parallel, sizeof x_parallel);
+    memcpy(x_serial, d->x_serial, sizeof x_serial);
     /* both callers pass Newton's solution at y (the accepted step's, the start's) */
     RbStatus s = evaluate(d, y, guess, 1, &t, q, why);
     if (s == RB_OK) s = check(d, &t, time, why);
-    if (s == RB_OK) s = outputs_at(d, q, &t, held, out, why);
+    if (s == RB_OK) s = outputs_at(d, q, &t, held, out, x_parallel, x_serial, why);
     if (s == RB_OK) *terms = t;
     if (s == RB_OK) s = check_serial(d, out[RB_N_OUTPUTS - 1], time, why);
+    if (s == RB_OK) {
+        memcpy(d->x_parallel, x_parallel, sizeof x_parallel);
+        memcpy(d->x_serial, x_serial, sizeof x_serial);
+    }
     return s;
 }
 
@@ -756,6 +1025,8 @@ static RbStatus take_parameters(RobotDae *d, const double param[RB_NP], char *wh
         }
         d->param[i] = v;
     }
+    /* bit for bit (a -0.0 for a 0.0 is a change): the folded model is exact for these only */
+    d->built = memcmp(d->param, RB_BUILT_PARAMETERS, sizeof d->param) == 0;
     double bodies = 0.0, sites = 0.0;
     for (int i = 0; i < RB_N_BODY_OFFSETS; i++)
         bodies += hypot(param[RB_BODY_OFFSETS[i][0]], param[RB_BODY_OFFSETS[i][1]]);
@@ -771,6 +1042,7 @@ RbStatus rb_initialise(RobotDae *d, const double param[RB_NP], const double qpos
                        const double qvel[RB_NQ], double tolerance, double threshold,
                        double start_time, int *iterations, double *moved, char *why) {
     memset(d, 0, sizeof *d);
+    trig_forget(d);
     if (!(tolerance > 0.0 && isfinite(tolerance))) {
         format_message(why, MESSAGE_CAPACITY, "integrator tolerance = {r} must be a positive "
                        "number", tolerance);

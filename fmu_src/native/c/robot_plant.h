@@ -23,6 +23,7 @@ typedef struct { /* reduced_terms' tuple; phi_p row-major, det from the eliminat
 /* PlanarDAE's data: plain values, no pointers (the FMU state is a memcpy) */
 typedef struct {
     double param[RB_NP]; /* fmu_src.robot.model.parameters(model) order */
+    int built; /* every parameter has its built value: the *_built (folded) model runs */
     double length_scale, tolerance, singularity_threshold;
     double time, h, sign; /* sign of det Phi_p: the assembly mode fixed at the start */
     double y[2 * RB_NA];  /* (q_a, q_a') */
@@ -31,6 +32,12 @@ typedef struct {
     long internal_steps, rejected_steps;
     double at[RB_N_OUTPUTS]; /* the outputs at the current communication point */
     RbTerms first; /* the reduced terms there: the next step's first stage (a cache) */
+    /* the angle table's cache (codegen.py): the last theta of each angle, its (cos, sin),
+     * and how many small turns that pair has had since it was evaluated by libm */
+    double theta[RB_NANG_ALLOC], sc[2 * RB_NANG_ALLOC];
+    int turns[RB_NANG_ALLOC];
+    /* the measures' last right singular vectors (Rayleigh quotient iteration's start) */
+    double x_parallel[RB_NC_ALLOC], x_serial[RB_NQ];
 } RobotDae;
 
 /* PlanarDAE(model, tolerance, singularity_threshold).initialise(qpos, qvel, start_time)
@@ -53,6 +60,11 @@ const double *rb_outputs(const RobotDae *d);
 double rb_equilibrated_sigma_min(const double *a, int rows, int cols);
 /* the same by the one-sided Jacobi alone (absolute error a few n eps) */
 double rb_jacobi_sigma_min(const double *a, int rows, int cols);
+/* the square n x n measure from a warm vector x (n entries, in/out; zeros: none): the same
+ * value as rb_equilibrated_sigma_min, by Rayleigh quotient iteration from x */
+double rb_warm_sigma_min(const double *a, int n, double *x);
+/* 1 while the model runs its version specialised to the built parameter values */
+int rb_specialised(const RobotDae *d);
 
 #ifndef ROBOT_PLANT_DAE_ONLY
 typedef struct {
