@@ -13,8 +13,6 @@ terminated and freed.
 
 from __future__ import annotations
 
-import signal
-import sys
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -24,9 +22,10 @@ import numpy as np
 
 from .algorithm import CompiledSteps, FixedStepAlgorithm
 from .errors import CosimError, Interrupted, SimulationError
-from .fmu import WARNING, Slave
+from .fmu import Slave
 from .manipulators import Manipulator
 from .observers import Observer
+from .run_setup import RunSetUp, print_fmu_log
 from .scenario import Scenario
 from .system import SystemPlan
 
@@ -61,17 +60,9 @@ class RunResult:
         return self.error is None
 
 
-def print_fmu_log(instance: str, status: int, message: str, verbose: bool = False) -> None:
-    """Default printer: warnings always, other lines when verbose (errors go in the failure
-    message)."""
-    if status == WARNING or verbose:
-        label = {0: "info", 1: "warning", 2: "discard", 3: "error", 4: "fatal"}.get(status, "log")
-        prefix = f"{instance}: "
-        text = message[len(prefix):] if message.startswith(prefix) else message
-        print(f"{label}: {instance}: {text}", file=sys.stderr)
+class Execution(RunSetUp):
+    slave_class = Slave
 
-
-class Execution:
     def __init__(self, scenario: Scenario, plan: SystemPlan,
                  observers: Sequence[Observer] = (), manipulators: Sequence[Manipulator] = (),
                  log_printer: LogPrinter | None = print_fmu_log,
@@ -110,61 +101,6 @@ class Execution:
             self.log_printer(instance, status, message)
         for o in self.observers:
             o.fmu_log(instance, status, message)
-
-    # ------------------------------------------------------------------ set-up
-    def initialize(self) -> None:
-        """Load, set the parameters, initialise. A bad set-up is usually refused by the first
-        call that needs the FMU's model: for this project's FMUs that is fmi2GetReal in
-        initialisation mode (the master reads the outputs to feed the inputs before
-        fmi2ExitInitializationMode), and the failure message says which call it was."""
-        s = self.scenario
-        self.warn_free_inputs()
-        for name, inst in self.plan.instances.items():
-            slave = Slave(name, inst.archive, on_log=self._on_log)
-            self.slaves[name] = slave
-            slave.phase = "during set-up, before initialisation"
-            slave.load()
-            for pname, value in inst.parameters.items():
-                slave.set_value(inst.variable(pname), value)
-        self.algorithm = FixedStepAlgorithm(self.plan, self.slaves, s.start_time, s.step)
-        for slave in self.slaves.values():
-            slave.call("fmi2SetupExperiment", 0, 0.0, s.start_time, 1, s.stop_time,
-                       time=s.start_time)
-        for slave in self.slaves.values():
-            slave.call("fmi2EnterInitializationMode", time=s.start_time)
-            slave.initialised = True
-            slave.phase = "during set-up, in initialisation mode"
-        self.algorithm.transfer(s.start_time)
-        for slave in self.slaves.values():
-            slave.call("fmi2ExitInitializationMode", time=s.start_time)
-        for slave in self.slaves.values():
-            slave.phase = "during set-up, after initialisation"
-        self.algorithm.read_unconnected_inputs()
-        self.algorithm.transfer(s.start_time)
-        for name, inst in self.plan.instances.items():
-            md = inst.archive.model_description
-            params = [v for v in md.modelVariables if v.causality == "parameter"]
-            self.parameter_values[name] = self.slaves[name].get_values(params)
-        for slave in self.slaves.values():
-            slave.phase = ""
-
-    def warn_free_inputs(self) -> None:
-        """Warn once, at the start, for every input that nothing drives: it keeps its start
-        value for the whole run, which is rarely what a scenario means."""
-        from .system import unused_inputs
-
-        for name, inst in self.plan.instances.items():
-            unused = unused_inputs(inst)  # e.g. the external reference's, kind != 'external'
-            for var in inst.archive.model_description.modelVariables:
-                if var.causality != "input" or var.name in inst.connected_inputs or (
-                        var.name in inst.parameters) or var.name in unused:
-                    continue
-                unit = var.unit or (var.declaredType.unit if var.declaredType else None)
-                start = " ".join(str(x) for x in (var.start, unit) if x is not None)
-                self._on_log(name, WARNING,
-                             f"(master) input {var.name} is driven by no connection and set by "
-                             f"no parameter: it keeps its start value {start or '(none)'} for "
-                             "the whole run; connect it or set it in the scenario")
 
     # ------------------------------------------------------------------ stepping
     def step(self) -> None:
@@ -281,11 +217,6 @@ class Execution:
             self._deliver()
         return time.perf_counter() - started
 
-    def _check_stop(self) -> None:
-        if self._stop_signal is not None:
-            raise Interrupted(f"stopped by {signal.Signals(self._stop_signal).name} at "
-                              f"t = {self.t:.9g} s")
-
     def _manipulate(self, k: int, due: list[int]) -> int:
         """Before the step from t_k: the observers have every point up to t_k, the
         manipulators due at k act; returns the next step at which one is due."""
@@ -357,29 +288,6 @@ class Execution:
                 plan.op += 1  # a warning: the step goes on after that call
             elif legacy:
                 self._deliver()
-
-    # ------------------------------------------------------------------ signals
-    def _install_signal_handlers(self) -> dict[int, Any]:
-        """SIGINT and SIGTERM set a flag the loop checks between steps: never interrupt an
-        FMU in the middle of a call (pythonfmu runs the FMU's Python code in this thread)."""
-        previous: dict[int, Any] = {}
-
-        def handler(signum, frame) -> None:
-            if self._stop_signal is not None and signum == signal.SIGINT:
-                raise KeyboardInterrupt  # a second Ctrl-C: stop now
-            self._stop_signal = signum
-
-        try:
-            for sig in (signal.SIGINT, signal.SIGTERM):
-                previous[sig] = signal.signal(sig, handler)
-        except ValueError:  # not the main thread: leave signals alone
-            pass
-        return previous
-
-    def _restore_signal_handlers(self, previous: dict[int, Any]) -> None:
-        for sig, old in previous.items():
-            signal.signal(sig, old)
-
 
 def describe_failure(error: BaseException) -> str:
     if isinstance(error, SimulationError | CosimError):

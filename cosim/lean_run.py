@@ -22,16 +22,15 @@ from __future__ import annotations
 import ctypes
 import math
 import os
-import signal
-import sys
 import time
 from typing import Any
 
-from .errors import CosimError, Interrupted, ScenarioError
-from .fmu import WARNING, Slave
+from .errors import CosimError, Interrupted
+from .fmu import Slave
+from .run_setup import RunSetUp, print_fmu_log, summary_variables
 from .scenario import Scenario
 from .summary import SummarySpec, _g
-from .system import SystemPlan, build_system, unused_inputs
+from .system import SystemPlan, build_system
 
 BLOCK_STEPS = 250  # steps per call of the core, as the master's blocks (signals between)
 
@@ -57,28 +56,6 @@ class LeanOutcome:
     def __init__(self, result: LeanResult, summary: dict[str, str],
                  execution: LeanExecution) -> None:
         self.result, self.summary, self.execution = result, summary, execution
-
-
-def print_fmu_log(instance: str, status: int, message: str, verbose: bool = False) -> None:
-    """cosim.execution.print_fmu_log (that module imports numpy): warnings always, other
-    lines when verbose."""
-    if status == WARNING or verbose:
-        label = {0: "info", 1: "warning", 2: "discard", 3: "error", 4: "fatal"}.get(status, "log")
-        prefix = f"{instance}: "
-        text = message[len(prefix):] if message.startswith(prefix) else message
-        print(f"{label}: {instance}: {text}", file=sys.stderr)
-
-
-def summary_variables(spec: SummarySpec, plan: SystemPlan) -> set[tuple[str, str]]:
-    """cosim.observers.summary.summary_variables (that module imports numpy)."""
-    wanted = set()
-    for name in spec.variables:
-        inst, _, var = name.partition(".")
-        if inst not in plan.instances or var not in plan.instances[inst].outputs:
-            raise ScenarioError(f"[summary] {name}: not a Real output of the scenario's "
-                                "instances")
-        wanted.add((inst, var))
-    return wanted
 
 
 def run_lean(scenario: Scenario, progress: bool = True, verbose: bool = False,
@@ -117,7 +94,7 @@ def run_lean(scenario: Scenario, progress: bool = True, verbose: bool = False,
     return LeanOutcome(result, execution.summary, execution)
 
 
-class LeanExecution:
+class LeanExecution(RunSetUp):
     """cosim.execution.Execution for one observer (the summary) and a progress bar, the
     compiled core only."""
 
@@ -139,61 +116,18 @@ class LeanExecution:
 
             self.progress = ProgressBar()
 
+    @property
+    def slave_class(self):  # imported here: the module is read by every `fivebar run`
+        from .fmi2_ctypes import LeanSlave
+
+        return LeanSlave
+
     # ------------------------------------------------------------------ as Execution's
     def _on_log(self, instance: str, status: int, message: str) -> None:
         if self._core_plan is not None:  # inside a call of the core: at step plan.k
             self.k = self._core_plan.k
             self.t = self.scenario.start_time + self.k * self.scenario.step
         print_fmu_log(instance, status, message, self.verbose)
-
-    def initialize(self) -> None:
-        from .algorithm import FixedStepAlgorithm
-        from .fmi2_ctypes import LeanSlave
-
-        s = self.scenario
-        self.warn_free_inputs()
-        for name, inst in self.plan.instances.items():
-            slave = LeanSlave(name, inst.archive, on_log=self._on_log)
-            self.slaves[name] = slave
-            slave.phase = "during set-up, before initialisation"
-            slave.load()
-            for pname, value in inst.parameters.items():
-                slave.set_value(inst.variable(pname), value)
-        self.algorithm = FixedStepAlgorithm(self.plan, self.slaves, s.start_time, s.step)
-        for slave in self.slaves.values():
-            slave.call("fmi2SetupExperiment", 0, 0.0, s.start_time, 1, s.stop_time,
-                       time=s.start_time)
-        for slave in self.slaves.values():
-            slave.call("fmi2EnterInitializationMode", time=s.start_time)
-            slave.initialised = True
-            slave.phase = "during set-up, in initialisation mode"
-        self.algorithm.transfer(s.start_time)
-        for slave in self.slaves.values():
-            slave.call("fmi2ExitInitializationMode", time=s.start_time)
-        for slave in self.slaves.values():
-            slave.phase = "during set-up, after initialisation"
-        self.algorithm.read_unconnected_inputs()
-        self.algorithm.transfer(s.start_time)
-        for name, inst in self.plan.instances.items():
-            md = inst.archive.model_description
-            params = [v for v in md.modelVariables if v.causality == "parameter"]
-            self.parameter_values[name] = self.slaves[name].get_values(params)
-        for slave in self.slaves.values():
-            slave.phase = ""
-
-    def warn_free_inputs(self) -> None:
-        for name, inst in self.plan.instances.items():
-            unused = unused_inputs(inst)
-            for var in inst.archive.model_description.modelVariables:
-                if var.causality != "input" or var.name in inst.connected_inputs or (
-                        var.name in inst.parameters) or var.name in unused:
-                    continue
-                unit = var.unit or (var.declaredType.unit if var.declaredType else None)
-                start = " ".join(str(x) for x in (var.start, unit) if x is not None)
-                self._on_log(name, WARNING,
-                             f"(master) input {var.name} is driven by no connection and set by "
-                             f"no parameter: it keeps its start value {start or '(none)'} for "
-                             "the whole run; connect it or set it in the scenario")
 
     def run(self) -> LeanResult:
         error: BaseException | None = None
@@ -276,11 +210,6 @@ class LeanExecution:
                 self.algorithm.report(plan.k, plan.op, plan.status)
                 plan.op += 1  # a warning: the step goes on after that call
         return time.perf_counter() - started
-
-    def _check_stop(self) -> None:
-        if self._stop_signal is not None:
-            raise Interrupted(f"stopped by {signal.Signals(self._stop_signal).name} at "
-                              f"t = {self.t:.9g} s")
 
     # ------------------------------------------------------------------ the summary
     def _column(self, j: int) -> int:
@@ -366,23 +295,3 @@ class LeanExecution:
             return t, data[index[name]], self.units[name]
 
         return summarize(self.spec, column)
-
-    # ------------------------------------------------------------------ signals
-    def _install_signal_handlers(self) -> dict[int, Any]:
-        previous: dict[int, Any] = {}
-
-        def handler(signum, frame) -> None:
-            if self._stop_signal is not None and signum == signal.SIGINT:
-                raise KeyboardInterrupt  # a second Ctrl-C: stop now
-            self._stop_signal = signum
-
-        try:
-            for sig in (signal.SIGINT, signal.SIGTERM):
-                previous[sig] = signal.signal(sig, handler)
-        except ValueError:  # not the main thread
-            pass
-        return previous
-
-    def _restore_signal_handlers(self, previous: dict[int, Any]) -> None:
-        for sig, old in previous.items():
-            signal.signal(sig, old)

@@ -106,8 +106,8 @@ def check_run_size(scenario: Scenario, plan: SystemPlan, log: bool,
 
 def prepare(scenario: Scenario, log: bool = True) -> tuple[SystemPlan, SummarySpec]:
     """All checks that need no FMU loaded: files, archives, names, types, causality, loops."""
-    from .observers.summary import summary_variables
     from .reference_check import check_references
+    from .run_setup import summary_variables
     from .summary import SummarySpec
     from .system import build_system, open_archives
 
@@ -155,9 +155,10 @@ def run(scenario: Scenario, out: Path | None, background_log: bool | None = None
     if writer is not None and (out is None or background_log is False):
         writer.close()
         raise ValueError("a writer process was given to a run without a background log")
-    from .execution import Execution, print_fmu_log
+    from .execution import Execution
     from .observers.progress import ProgressBar
     from .observers.summary import SummaryObserver
+    from .run_setup import print_fmu_log
 
     try:
         if background_log is None:

@@ -38,7 +38,8 @@ from typing import Any
 from lxml import etree
 
 from .errors import ScenarioError
-from .execution import Execution, print_fmu_log
+from .execution import Execution
+from .run_setup import print_fmu_log
 from .scenario import Scenario, Value
 from .ssp import ANNOTATION_TYPE, FIVEBAR_NS, FMU_TYPE, NS, SSD_NAME, SSP_TYPES, SSV_TYPE
 from .system import SystemPlan, build_system, open_archives, unused_inputs

@@ -7,25 +7,11 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from ..errors import ScenarioError
 from ..summary import SummarySpec, metric_values, summarize
 from . import Observer
 
 if TYPE_CHECKING:
     from ..execution import Execution
-    from ..system import SystemPlan
-
-
-def summary_variables(spec: SummarySpec, plan: SystemPlan) -> set[tuple[str, str]]:
-    """The outputs the summary reads, checked against the system (before anything runs)."""
-    wanted = set()
-    for name in spec.variables:
-        inst, _, var = name.partition(".")
-        if inst not in plan.instances or var not in plan.instances[inst].outputs:
-            raise ScenarioError(f"[summary] {name}: not a Real output of the scenario's "
-                                "instances")
-        wanted.add((inst, var))
-    return wanted
 
 
 class SummaryObserver(Observer):
