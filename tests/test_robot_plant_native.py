@@ -311,11 +311,15 @@ def test_the_warm_measure_follows_a_moving_matrix_to_round_off(tmp_path) -> None
 
 
 @pytest.mark.parametrize("name", ("fivebar.xml", "threerrr.xml"))
-def test_the_stages_newton_guess_is_second_order_in_the_step(name) -> None:
-    """Each Kutta-Merson stage's Newton starts from guess + c h q_p' (PlanarDAE, mirrored by
-    robot_plant.c): the guess at t + h misses the solution there by O(h^2), so halving h
-    quarters the miss (from the plain guess it would only halve)."""
-    from fmu_src.robot.reduction import newton_closure
+def test_the_stages_newton_guess_is_fifth_order_at_the_accepted_step(name) -> None:
+    """The passive coordinates are carried through a Kutta-Merson step by the stage formula
+    along the stages' own passive rates (PlanarDAE, mirrored by robot_plant.c), so the guess
+    for the accepted step's Newton at t + h is off the closure by the method's local error,
+    O(h^5): halving h divides the closure residual there by ~32 (by 4 from the start's rates
+    alone, the earlier guess), and at the 1 ms step it is on the closure to Newton's
+    tolerance already (Newton stops without an iteration)."""
+    from fmu_src.robot.kinematics import closure
+    from fmu_src.robot.reduction import NEWTON_TOLERANCE
 
     model = load_model(ROBOTS / name)
     dae = PlanarDAE(model)
@@ -323,13 +327,18 @@ def test_the_stages_newton_guess_is_second_order_in_the_step(name) -> None:
     for _ in range(50):  # get moving: the passive rates are not zero
         dae.step(list(HELD[name]), 1e-3)
     y, guess, na = dae._y, dae._passive, len(model.actuated)
-    misses = []
-    for h in (4e-3, 2e-3, 1e-3):
+
+    def residual(h: float) -> float:
         y_new, _, predicted = dae._merson_step(y, h, list(HELD[name]), dae.time, guess)
-        q = newton_closure(model, y_new[:na], predicted)[0]
-        misses.append(max(abs(q[k] - p) for k, p in zip(model.passive, predicted, strict=True)))
+        q = np.zeros(model.nq)
+        q[list(model.actuated)] = y_new[:na]
+        q[list(model.passive)] = predicted
+        return max(abs(float(v)) for v in closure(model, q))
+
+    misses = [residual(h) for h in (128e-3, 64e-3, 32e-3)]
     ratios = [misses[i] / misses[i + 1] for i in range(len(misses) - 1)]
-    assert all(3.0 < r < 5.0 for r in ratios), (misses, ratios)
+    assert all(24.0 < r < 64.0 for r in ratios), (misses, ratios)
+    assert residual(1e-3) <= NEWTON_TOLERANCE * model.length_scale
 
 
 def test_the_plants_generated_model_reads_its_inputs_without_null_tests(tmp_path) -> None:

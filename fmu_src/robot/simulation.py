@@ -198,21 +198,35 @@ class PlanarDAE:
         """One Kutta-Merson 4(3) step: (y_new, error estimate relative to 1 + |y|, the
         passive coordinates predicted at t + h).
 
-        Each later stage's Newton starts from the passive coordinates predicted along their
-        rates at the step's start, guess + c h q_p' (c the stage's time fraction): a guess
-        off by O(h^2) instead of O(h), so fewer iterations to the same solution."""
+        Each later stage's Newton starts from the passive coordinates carried along by the
+        same stage formula as the actuated ones, from the stages' own passive rates: a guess
+        off by the stage's local error (O(h^2) at the second stage, O(h^3) from the third,
+        O(h^5) at t + h) instead of O(h^2) along the start's rates alone, so fewer
+        iterations to the same solution (robot_plant.c's merson_step the same)."""
         f = self._rhs
-        k1, red = f(y, u, guess, t)
-        rates = [red.qd[k] for k in self.model.passive]
+        passive = self.model.passive
+        g0 = guess
 
-        def ahead(c):
-            return [g + (c * h) * r for g, r in zip(guess, rates, strict=True)]
+        def rates(red):
+            return [red.qd[k] for k in passive]
 
-        third, half, whole = ahead(1.0 / 3.0), ahead(0.5), ahead(1.0)
-        k2 = f(y + (h / 3.0) * k1, u, third, t + h / 3.0)[0]
-        k3 = f(y + (h / 6.0) * (k1 + k2), u, third, t + h / 3.0)[0]
-        k4 = f(y + (h / 8.0) * (k1 + 3.0 * k3), u, half, t + 0.5 * h)[0]
-        k5 = f(y + h * (0.5 * k1 - 1.5 * k3 + 2.0 * k4), u, whole, t + h)[0]
+        k1, red = f(y, u, g0, t)
+        r1 = rates(red)
+        g = [p + (h / 3.0) * a for p, a in zip(g0, r1, strict=True)]
+        k2, red = f(y + (h / 3.0) * k1, u, g, t + h / 3.0)
+        r2 = rates(red)
+        g = [p + (h / 6.0) * (a + b) for p, a, b in zip(g0, r1, r2, strict=True)]
+        k3, red = f(y + (h / 6.0) * (k1 + k2), u, g, t + h / 3.0)
+        r3 = rates(red)
+        g = [p + (h / 8.0) * (a + 3.0 * c) for p, a, c in zip(g0, r1, r3, strict=True)]
+        k4, red = f(y + (h / 8.0) * (k1 + 3.0 * k3), u, g, t + 0.5 * h)
+        r4 = rates(red)
+        g = [p + h * (0.5 * a - 1.5 * c + 2.0 * e)
+             for p, a, c, e in zip(g0, r1, r3, r4, strict=True)]
+        k5, red = f(y + h * (0.5 * k1 - 1.5 * k3 + 2.0 * k4), u, g, t + h)
+        r5 = rates(red)
+        whole = [p + (h / 6.0) * (a + 4.0 * e + b)
+                 for p, a, e, b in zip(g0, r1, r4, r5, strict=True)]
         y_new = y + (h / 6.0) * (k1 + 4.0 * k4 + k5)
         err = float(np.max(np.abs((h / 30.0) * (2.0 * k1 - 9.0 * k3 + 8.0 * k4 - k5))
                            / (1.0 + np.abs(y))))

@@ -2,8 +2,8 @@
  * Kutta-Merson 4(3) (see robot_plant.h).
  *
  * A mirror of fmu_src/robot/simulation.py (PlanarDAE) and reduction.py (newton_closure, the
- * measures), step for step: the same damped Newton from the same guesses (the previous
- * passive solution moved along its rates to each stage) with the same convergence rule, the
+ * measures), step for step: the same damped Newton from the same guesses (the passive
+ * coordinates carried by the stage formula along the stages' rates) with the same rule, the
  * same internal steps and step control, the same assembly check (sign of det Phi_p), the
  * same singularity checks and messages. The model's terms are the CasADi-generated
  * functions of fmu_src/robot/codegen.py (robot_model.c), which take the parameters at run
@@ -710,7 +710,8 @@ static RbStatus check_serial(const RobotDae *d, double measure, double time, cha
 
 /* _rhs: (q_a', q_a'') of the coordinate-partitioned ODE */
 static RbStatus rhs(RobotDae *d, const double *y, const double *u, const double *guess,
-                    double time, const Terms *known, Terms *keep, double *out, char *why) {
+                    double time, const Terms *known, Terms *keep, double *out,
+                    double *rates, char *why) {
     Terms fresh;
     const Terms *t = known; /* the terms at (y, guess) when already evaluated and checked */
     double q[RB_NQ], mt[RB_NA * RB_NA], b[RB_NA], acc[RB_NA];
@@ -734,6 +735,7 @@ static RbStatus rhs(RobotDae *d, const double *y, const double *u, const double 
         out[i] = y[RB_NA + i];
         out[RB_NA + i] = acc[i];
     }
+    for (int i = 0; i < RB_NC; i++) rates[i] = t->qd[RB_PASSIVE[i]]; /* the passive q_p' */
     return RB_OK;
 }
 
@@ -744,27 +746,30 @@ static RbStatus merson_step(RobotDae *d, const double *y, double h, const double
                             double t, const double *guess, const Terms *first,
                             double *y_new, double *err, double *predicted, char *why) {
     double k1[NY], k2[NY], k3[NY], k4[NY], k5[NY], z[NY], g[RB_NC_ALLOC];
-    Terms start;
+    double r1[RB_NC_ALLOC], r2[RB_NC_ALLOC], r3[RB_NC_ALLOC], r4[RB_NC_ALLOC], r5[RB_NC_ALLOC];
     RbStatus s;
-    if ((s = rhs(d, y, u, guess, t, first, &start, k1, why)) != RB_OK) return s;
-    const double *qd = first ? first->qd : start.qd;
-    /* each stage's Newton starts from the passive coordinates predicted along their rates at
-     * the step's start, guess + c h q_p' (as PlanarDAE._merson_step) */
-#define PREDICT(c) for (int i = 0; i < RB_NC; i++) g[i] = guess[i] + ((c) * h) * qd[RB_PASSIVE[i]]
+    if ((s = rhs(d, y, u, guess, t, first, NULL, k1, r1, why)) != RB_OK) return s;
+    /* each stage's Newton starts from the passive coordinates carried along by the same
+     * stage formula as the actuated ones, from the stages' passive rates (as
+     * PlanarDAE._merson_step): off by the stage's local error, O(h^3) from the third stage
+     * on and O(h^5) at the accepted step, instead of O(h^2) by the rates at the start */
     for (int i = 0; i < NY; i++) z[i] = y[i] + (h / 3.0) * k1[i];
-    PREDICT(1.0 / 3.0);
-    if ((s = rhs(d, z, u, g, t + h / 3.0, NULL, NULL, k2, why)) != RB_OK) return s;
+    for (int i = 0; i < RB_NC; i++) g[i] = guess[i] + (h / 3.0) * r1[i];
+    if ((s = rhs(d, z, u, g, t + h / 3.0, NULL, NULL, k2, r2, why)) != RB_OK) return s;
     for (int i = 0; i < NY; i++) z[i] = y[i] + (h / 6.0) * (k1[i] + k2[i]);
-    if ((s = rhs(d, z, u, g, t + h / 3.0, NULL, NULL, k3, why)) != RB_OK) return s;
+    for (int i = 0; i < RB_NC; i++) g[i] = guess[i] + (h / 6.0) * (r1[i] + r2[i]);
+    if ((s = rhs(d, z, u, g, t + h / 3.0, NULL, NULL, k3, r3, why)) != RB_OK) return s;
     for (int i = 0; i < NY; i++) z[i] = y[i] + (h / 8.0) * (k1[i] + 3.0 * k3[i]);
-    PREDICT(0.5);
-    if ((s = rhs(d, z, u, g, t + 0.5 * h, NULL, NULL, k4, why)) != RB_OK) return s;
+    for (int i = 0; i < RB_NC; i++) g[i] = guess[i] + (h / 8.0) * (r1[i] + 3.0 * r3[i]);
+    if ((s = rhs(d, z, u, g, t + 0.5 * h, NULL, NULL, k4, r4, why)) != RB_OK) return s;
     for (int i = 0; i < NY; i++)
         z[i] = y[i] + h * (0.5 * k1[i] - 1.5 * k3[i] + 2.0 * k4[i]);
-    PREDICT(1.0);
-    if ((s = rhs(d, z, u, g, t + h, NULL, NULL, k5, why)) != RB_OK) return s;
-#undef PREDICT
-    memcpy(predicted, g, sizeof g); /* at t + h: the accepted step's Newton starts there */
+    for (int i = 0; i < RB_NC; i++)
+        g[i] = guess[i] + h * (0.5 * r1[i] - 1.5 * r3[i] + 2.0 * r4[i]);
+    if ((s = rhs(d, z, u, g, t + h, NULL, NULL, k5, r5, why)) != RB_OK) return s;
+    /* at t + h: the accepted step's Newton starts there */
+    for (int i = 0; i < RB_NC; i++)
+        predicted[i] = guess[i] + (h / 6.0) * (r1[i] + 4.0 * r4[i] + r5[i]);
     double e = -INFINITY;
     for (int i = 0; i < NY; i++) {
         y_new[i] = y[i] + (h / 6.0) * (k1[i] + 4.0 * k4[i] + k5[i]);
