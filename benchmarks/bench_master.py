@@ -271,7 +271,7 @@ def main() -> None:
                 pieces[name].append(start_piece(piece, str(native)))
             fresh = {**PROCESS_ENV, "FIVEBAR_CACHE_DIR": str(tmp / f"fresh-cache-{i}")}
             pieces["open, fresh cache"].append(start_piece(code, str(native), env=fresh))
-        for _ in range(max(1, args.repeats // 2)):
+        for _ in range(args.repeats):  # the min of as many as the others: one pair is 2.5 s
             t["pyfmu logged"].append(master(python_fmus, "auto", log=tmp / "py.mcap")[0])
             started = time.perf_counter()
             closed_loop(20.0, 1e-3, outputs=True, record=False)
