@@ -10,7 +10,6 @@ every call and raise on the status; the master checks the status itself).
 from __future__ import annotations
 
 import atexit
-import contextlib
 import ctypes
 import hashlib
 import io
@@ -28,6 +27,7 @@ from typing import Any
 from fmu_src import archive
 
 from .errors import FmuArchiveError, SimulationError
+from .markers import touch_marker
 
 STATUS_NAMES = ("OK", "Warning", "Discard", "Error", "Fatal", "Pending")
 # what reading a damaged zip entry raises: bad CRC, bad deflate data, truncated data, an
@@ -218,7 +218,7 @@ class FmuArchive:
                 f"{md.fmiVersion}{'' if md.coSimulation else ' without co-simulation'}"
             )
         if not known_good and marker is not None:
-            _mark_validated(marker)
+            touch_marker(marker, VALIDATED_KEPT)
         archive = cls(path=path, sha256=sha256, model_description=md,
                       variables={v.name: v for v in md.modelVariables}, resources=resources)
         if key is not None:
@@ -247,20 +247,6 @@ def _validated_marker(sha256: str) -> Path | None:
         return cache_root() / VALIDATED_DIR / f"{sha256}-fmpy{fmpy_version}"
     except (OSError, RuntimeError):  # no home directory to put a cache in
         return None
-
-
-def _mark_validated(marker: Path) -> None:
-    try:
-        marker.parent.mkdir(parents=True, exist_ok=True)
-        marker.touch()
-        entries = list(marker.parent.iterdir())
-        if len(entries) > VALIDATED_KEPT:  # drop the oldest: each only costs a validation
-            entries.sort(key=lambda p: p.stat().st_mtime)
-            for old in entries[:len(entries) - VALIDATED_KEPT]:
-                with contextlib.suppress(OSError):
-                    old.unlink()
-    except OSError:
-        pass
 
 
 # archives checked and described in this process, by file identity (path, device, inode,

@@ -16,13 +16,13 @@ costs the check.
 
 from __future__ import annotations
 
-import contextlib
 import hashlib
 import json
 from pathlib import Path
 from typing import Any
 
 from .errors import ScenarioError
+from .markers import touch_marker
 from .system import SystemPlan
 
 
@@ -59,7 +59,7 @@ def check_references(plan: SystemPlan) -> None:
             raise ScenarioError(f"{name}: the reference is not feasible, nothing was run: "
                                 f"{exc}") from None
         if marker is not None:
-            _record(marker)
+            touch_marker(marker, VERDICTS_KEPT)
 
 
 VERDICTS_DIR = "feasible-references"
@@ -87,17 +87,4 @@ def _verdict_marker(values: dict[str, Any]) -> Path | None:
     except (OSError, RuntimeError, TypeError, ValueError):
         return None
 
-
-def _record(marker: Path) -> None:
-    try:
-        marker.parent.mkdir(parents=True, exist_ok=True)
-        marker.touch()
-        entries = list(marker.parent.iterdir())
-        if len(entries) > VERDICTS_KEPT:  # drop the oldest: each only costs a check again
-            entries.sort(key=lambda p: p.stat().st_mtime)
-            for old in entries[:len(entries) - VERDICTS_KEPT]:
-                with contextlib.suppress(OSError):
-                    old.unlink()
-    except OSError:
-        pass
 

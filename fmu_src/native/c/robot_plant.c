@@ -258,6 +258,23 @@ static int symmetric_eigenvalues_(int n, double *g, double *lam) {
     return 1;
 }
 
+/* AD = A diag(inv) (the columns scaled to unit norm) and its Gram matrix G = (AD)^T AD, whose
+ * diagonal is 1 by that scaling: the matrix both square measures below work on */
+static inline __attribute__((always_inline)) void scaled_gram_(const double *a, int n,
+                                                               const double *inv, double *ad,
+                                                               double *g) {
+    for (int i = 0; i < n; i++)
+        for (int j = 0; j < n; j++) ad[i * n + j] = a[i * n + j] * inv[j];
+    for (int i = 0; i < n; i++) {
+        g[i * n + i] = 1.0;
+        for (int j = 0; j < i; j++) {
+            double s = 0.0;
+            for (int r = 0; r < n; r++) s += ad[r * n + i] * ad[r * n + j];
+            g[i * n + j] = g[j * n + i] = s;
+        }
+    }
+}
+
 /* sigma_min of a square n x n a (row-major) with unit columns, from the Gram matrix
  * G = (A D)^T (A D) (unit diagonal): its eigenvalues lam_1 <= ... <= lam_n are the squared
  * singular values, each to an absolute error of a few n eps. sqrt(lam_1) alone would lose
@@ -271,16 +288,7 @@ static int symmetric_eigenvalues_(int n, double *g, double *lam) {
  * took its step from 9.3 to 8.0 us). */
 static double gram_sigma_min_(const double *a, int n, const double *inv) {
     double ad[RB_NK * RB_NK], g[RB_NK * RB_NK], lam[RB_NK];
-    for (int i = 0; i < n; i++)
-        for (int j = 0; j < n; j++) ad[i * n + j] = a[i * n + j] * inv[j];
-    for (int i = 0; i < n; i++) {
-        g[i * n + i] = 1.0;
-        for (int j = 0; j < i; j++) {
-            double s = 0.0;
-            for (int r = 0; r < n; r++) s += ad[r * n + i] * ad[r * n + j];
-            g[i * n + j] = g[j * n + i] = s;
-        }
-    }
+    scaled_gram_(a, n, inv, ad, g);
     if (!symmetric_eigenvalues_(n, g, lam)) return -1.0;
     int low = 0;
     for (int i = 1; i < n; i++)
@@ -357,16 +365,7 @@ static inline __attribute__((always_inline)) double rqi_sigma_min_(const double 
                                                                    const double *inv,
                                                                    double *x, double hint) {
     double ad[RB_NK * RB_NK], g[RB_NK * RB_NK], m[RB_NK * RB_NK], y[RB_NK], r[RB_NK];
-    for (int i = 0; i < n; i++)
-        for (int j = 0; j < n; j++) ad[i * n + j] = a[i * n + j] * inv[j];
-    for (int i = 0; i < n; i++) {
-        g[i * n + i] = 1.0;
-        for (int j = 0; j < i; j++) {
-            double s = 0.0;
-            for (int k = 0; k < n; k++) s += ad[k * n + i] * ad[k * n + j];
-            g[i * n + j] = g[j * n + i] = s;
-        }
-    }
+    scaled_gram_(a, n, inv, ad, g);
     double v[RB_NK], norm = 0.0;
     for (int i = 0; i < n; i++) norm += x[i] * x[i];
     double mu = 0.0;
