@@ -27,9 +27,12 @@ COMMON_HEADERS = ("portable.h", "text_format.h", "five_bar.h", "fmi2_glue.h", "m
 MODEL_FILES = {"plant": ("plant_model.c", "plant_model.h"),
                "controller": ("controller_model.c", "controller_model.h"),
                "trajectory": ("trajectory_model.c", "trajectory_model.h")}
-# the reference parameters' reading, shared by the controller and the trajectory FMU
-EXTRA_SOURCES = {"controller": ("reference_config.c",), "trajectory": ("reference_config.c",)}
-EXTRA_HEADERS = {"controller": ("reference_config.h",), "trajectory": ("reference_config.h",)}
+# the reference parameters' reading, shared by the controller and the trajectory FMU; the
+# controller's gains.json numbers (json_numbers.c, also any robot's controller's)
+EXTRA_SOURCES = {"controller": ("reference_config.c", "json_numbers.c"),
+                 "trajectory": ("reference_config.c",)}
+EXTRA_HEADERS = {"controller": ("reference_config.h", "json_numbers.h"),
+                 "trajectory": ("reference_config.h",)}
 FMI_HEADERS = ("fmi2Functions.h", "fmi2FunctionTypes.h", "fmi2TypesPlatform.h")
 GENERATED = ("five_bar_parameters.h", "model_config.h", "model_variables.c")
 # ISO C99 and no contraction into fused multiply-adds: the same rounding as the Python model,

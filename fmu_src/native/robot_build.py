@@ -155,7 +155,8 @@ KINDS: dict[str, RobotKind] = {
                        "Plant (coordinate-partitioned DAE, Kutta-Merson 4(3)) of robot",
                        feedthrough=False),
     # computed torque on the reduced model (fmu_src/robot/control.py, mirrored in C)
-    "controller": RobotKind("controller", ("robot_controller.c",), ("robot_controller.h",),
+    "controller": RobotKind("controller", ("robot_controller.c", "json_numbers.c"),
+                            ("robot_controller.h", "json_numbers.h"),
                             "robot_controller.h", interface.controller_variables,
                             codegen_control.control_functions, controller_config,
                             "Computed-torque controller (paper eq. 8, reduced model) of robot",

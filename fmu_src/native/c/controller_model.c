@@ -11,6 +11,7 @@
 #include <string.h>
 
 #include "fmi2_glue.h"
+#include "json_numbers.h"
 #include "messages.h"
 #include "reference_config.h"
 #include "step_check.h"
@@ -27,38 +28,10 @@ static const char *const EXTERNAL_NAMES[6] = {"theta11_d", "theta21_d", "omega11
                                               "omega21_d", "alpha11_d", "alpha21_d"};
 
 /* ------------------------------------------------------------------ resources/gains.json */
-static const char *skip_space(const char *s) {
-    while (*s == ' ' || *s == '\t' || *s == '\n' || *s == '\r') s++;
-    return s;
-}
-
-static const char *expect(const char *s, char c) {
-    s = skip_space(s);
-    return *s == c ? s + 1 : NULL;
-}
-
 /* {"Kp": [[a, b], [c, d]], "Kv": [[...], [...]]}: the matrix named key, row-major */
 static int parse_matrix(const char *text, const char *key, double out[4]) {
-    char quoted[8];
-    snprintf(quoted, sizeof quoted, "\"%s\"", key);
-    const char *s = strstr(text, quoted);
-    if (s == NULL) return 0;
-    s = expect(s + strlen(quoted), ':');
-    if (s) s = expect(s, '[');
-    for (int i = 0; s && i < 2; i++) {
-        if (i == 1) s = expect(s, ',');
-        if (s) s = expect(s, '[');
-        for (int j = 0; s && j < 2; j++) {
-            if (j == 1) s = expect(s, ',');
-            if (s == NULL) break;
-            char *end;
-            out[2 * i + j] = strtod(skip_space(s), &end);
-            s = end == skip_space(s) ? NULL : end;
-        }
-        if (s) s = expect(s, ']');
-    }
-    if (s) s = expect(s, ']');
-    return s != NULL;
+    const char *s = json_find_key(text, key);
+    return s != NULL && json_number_rows(json_expect(s, ':'), 2, 2, out) != NULL;
 }
 
 static fmi2Status read_default_gains(ModelInstance *m) {
@@ -85,7 +58,7 @@ static fmi2Status read_default_gains(ModelInstance *m) {
         return fmi2Error;
     }
     double ki[4] = {0.0, 0.0, 0.0, 0.0};
-    if (strstr(text, "\"Ki\"") != NULL && !parse_matrix(text, "Ki", ki)) {
+    if (json_find_key(text, "Ki") != NULL && !parse_matrix(text, "Ki", ki)) {
         format_message(message, sizeof message, MSG_GAINS_FILE, m->name, path,
                        "expected \"Ki\": [[., .], [., .]]");
         log_message(m, fmi2Error, message);

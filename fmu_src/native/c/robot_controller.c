@@ -23,6 +23,7 @@
 #include <string.h>
 
 #include "fmi2_glue.h"
+#include "json_numbers.h"
 #include "messages.h"
 #include "step_check.h"
 
@@ -607,42 +608,14 @@ fmi2Status model_update_outputs(ModelInstance *m) {
 }
 
 /* ------------------------------------------------------------------ resources/gains.json */
-static const char *skip_space(const char *s) {
-    while (*s == ' ' || *s == '\t' || *s == '\n' || *s == '\r') s++;
-    return s;
-}
-
-static const char *expect(const char *s, char c) {
-    s = skip_space(s);
-    return *s == c ? s + 1 : NULL;
-}
-
 /* {"Kp": [[.., ..], ...], ...}: the matrix named key, RC_NA x RC_NA numbers row-major into
  * out. 1: read; 0: no such key; -1: not RC_NA x RC_NA numbers (reason in why); -2: a
  * number is not finite (why). */
 static int read_gain_matrix(const char *text, const char *key, double out[RC_NA * RC_NA],
                             char *why) {
-    char quoted[8];
-    snprintf(quoted, sizeof quoted, "\"%s\"", key);
-    const char *s = strstr(text, quoted);
+    const char *s = json_find_key(text, key);
     if (s == NULL) return 0;
-    s = expect(s + strlen(quoted), ':');
-    if (s) s = expect(s, '[');
-    for (int i = 0; s && i < RC_NA; i++) {
-        if (i > 0) s = expect(s, ',');
-        if (s) s = expect(s, '[');
-        for (int j = 0; s && j < RC_NA; j++) {
-            if (j > 0) s = expect(s, ',');
-            if (s == NULL) break;
-            const char *start = skip_space(s);
-            char *end;
-            out[i * RC_NA + j] = strtod(start, &end);
-            s = end == start ? NULL : end;
-        }
-        if (s) s = expect(s, ']');
-    }
-    if (s) s = expect(s, ']');
-    if (s == NULL) {
+    if (json_number_rows(json_expect(s, ':'), RC_NA, RC_NA, out) == NULL) {
         format_message(why, MESSAGE_CAPACITY, RC_MSG_GAINS_SHAPE, key, RC_NA, RC_NA);
         return -1;
     }
@@ -661,20 +634,9 @@ static int read_gain_matrix(const char *text, const char *key, double out[RC_NA 
  * modelDescription's start values even when the importer sets none). 1: read; 0: no such key;
  * -1 / -2: not 5 numbers / not finite (why). */
 static int read_circle(const char *text, double out[5], char *why) {
-    const char *s = strstr(text, "\"circle\"");
+    const char *s = json_find_key(text, "circle");
     if (s == NULL) return 0;
-    s = expect(s + strlen("\"circle\""), ':');
-    if (s) s = expect(s, '[');
-    for (int i = 0; s && i < 5; i++) {
-        if (i > 0) s = expect(s, ',');
-        if (s == NULL) break;
-        const char *start = skip_space(s);
-        char *end;
-        out[i] = strtod(start, &end);
-        s = end == start ? NULL : end;
-    }
-    if (s) s = expect(s, ']');
-    if (s == NULL) {
+    if (json_numbers(json_expect(s, ':'), 5, out) == NULL) {
         format_message(why, MESSAGE_CAPACITY, RC_MSG_CIRCLE_SHAPE);
         return -1;
     }
