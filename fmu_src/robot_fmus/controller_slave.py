@@ -67,12 +67,20 @@ def _gain_matrix(data: dict, name: str, n: int) -> list[list[float]]:
     return [[float(x) for x in r] for r in rows]
 
 
-def load_default_gains(resources: str | None, n: int) -> dict[str, list[list[float]]] | None:
-    """resources/gains.json's {"Kp", "Kv"[, "Ki"]} as n x n lists, or None without the file
-    (then the interface's start values stand). ValueError with the reason if it is bad."""
+CIRCLE_KEY = "circle"  # gains.json's [center_x, center_y, radius, rate, phase] (optional)
+
+
+def load_defaults(resources: str | None, n: int
+                  ) -> tuple[dict[str, list[list[float]]] | None, tuple[float, ...] | None]:
+    """resources/gains.json's {"Kp", "Kv"[, "Ki"]} as n x n lists and its "circle" (the
+    reference circle the gains were designed on: the design writes it beside the gains so that
+    the instance starts on the modelDescription's start values even when the importer sets
+    none), each None when absent (then the interface's start values stand: the baseline gains,
+    the robot file's circle). ValueError with the reason if the file is bad (the native
+    controller's read_default_gains says the same)."""
     path = Path(resources) / GAINS_FILE if resources else None
     if path is None or not path.is_file():
-        return None
+        return None, None
     try:
         data = json.loads(path.read_text())
     except (OSError, UnicodeDecodeError) as exc:
@@ -87,24 +95,10 @@ def load_default_gains(resources: str | None, n: int) -> dict[str, list[list[flo
                              'optionally "Ki")')
     gains = {name: _gain_matrix(data, name, n) for name in GAIN_MATRICES if name in data}
     gains.setdefault("Ki", [[0.0] * n for _ in range(n)])
-    return gains
+    return gains, _circle(data) if CIRCLE_KEY in data else None
 
 
-CIRCLE_KEY = "circle"  # gains.json's [center_x, center_y, radius, rate, phase] (optional)
-
-
-def load_default_circle(resources: str | None) -> tuple[float, ...] | None:
-    """resources/gains.json's "circle", the reference circle the gains were designed on, or
-    None when the file or the key is absent (then the interface's start values stand: the
-    robot file's circle). The design writes it beside the gains so that the instance starts on
-    the modelDescription's start values even when the importer sets none. ValueError with the
-    reason if it is bad (the native controller's read_circle says the same)."""
-    path = Path(resources) / GAINS_FILE if resources else None
-    if path is None or not path.is_file():
-        return None
-    data = json.loads(path.read_text())  # load_default_gains has read it first
-    if not isinstance(data, dict) or CIRCLE_KEY not in data:
-        return None
+def _circle(data: dict) -> tuple[float, ...]:
     c = data[CIRCLE_KEY]
     if not (isinstance(c, list) and len(c) == len(CIRCLE)
             and all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in c)):
@@ -159,8 +153,7 @@ class RobotController(glue.ConfiguredSlave):
                 self.declare_parameter(v.name, v.unit, v.description,
                                        tunable=v.variability == interface.TUNABLE)
         try:
-            designed = load_default_gains(self.resources, na)
-            circle = load_default_circle(self.resources)
+            designed, circle = load_defaults(self.resources, na)
         except ValueError as exc:
             message = (f"{self.instance_name}: cannot read the default gains from "
                        f"{Path(self.resources) / GAINS_FILE}: {exc}")

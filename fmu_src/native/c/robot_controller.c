@@ -15,7 +15,7 @@
  * fmi2DoStep advances the time and the integral z (held while a control is clipped).
  * The default gains are resources/gains.json's when the FMU carries one, read at
  * instantiation into the start values (so fmi2Reset restores them), as the five-bar's
- * controller_model.c and the pythonfmu slave's load_default_gains do.
+ * controller_model.c and the pythonfmu slave's load_defaults do (with the circle the design wrote, if any).
  */
 #include <math.h>
 #include <stdio.h>
@@ -35,7 +35,7 @@
 
 /* the messages: fmu_src/robot/control.py's wording, behind "<instance>: at t = ... s: " */
 #define RC_MSG_AT "{s}: at t = {g6} s: {s}"
-/* controller_slave.py load_default_gains and _gain_matrix (MSG_GAINS_FILE in front) */
+/* controller_slave.py load_defaults, _gain_matrix and _circle (MSG_GAINS_FILE in front) */
 #define RC_MSG_GAINS_SHAPE "\"{s}\" must be a {d} x {d} list of numbers (actuator order)"
 #define RC_MSG_GAINS_FINITE "{s}[{d},{d}] = {r} is not finite"
 #define RC_MSG_CIRCLE_SHAPE \
