@@ -15,7 +15,8 @@
  * fmi2DoStep advances the time and the integral z (held while a control is clipped).
  * The default gains are resources/gains.json's when the FMU carries one, read at
  * instantiation into the start values (so fmi2Reset restores them), as the five-bar's
- * controller_model.c and the pythonfmu slave's load_defaults do (with the circle the design wrote, if any).
+ * controller_model.c and the pythonfmu slave's load_defaults do, with the circle the design
+ * wrote beside them, if any.
  */
 #include <math.h>
 #include <stdio.h>
