@@ -32,6 +32,7 @@ from .fmu import (
     Slave,
     check_zip_entries,
     run_dir,
+    validated_marker,
 )
 
 # fmpy's default `initial` for FMI 2.0, by variability and causality
@@ -155,8 +156,6 @@ def open_validated(path: Path, wanted_resources: tuple[str, ...] = ("design.json
     its model description is this module's, which only this path reads."""
     import hashlib
 
-    from .cache import cache_root
-
     path = Path(path)
     version, folder = fmpy_version(), binary_platform()
     if version is None or folder is None:
@@ -167,7 +166,8 @@ def open_validated(path: Path, wanted_resources: tuple[str, ...] = ("design.json
         return None
     sha256 = hashlib.sha256(data).hexdigest()
     try:
-        if not (cache_root() / "validated-fmus" / f"{sha256}-fmpy{version}").is_file():
+        marker = validated_marker(sha256, version)
+        if marker is None or not marker.is_file():
             return None
         with zipfile.ZipFile(io.BytesIO(data)) as zf:
             check_zip_entries(path, zf)

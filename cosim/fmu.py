@@ -190,7 +190,7 @@ class FmuArchive:
         except OSError as exc:
             raise FmuArchiveError(f"{path}: cannot read the FMU: {exc.strerror}") from None
         sha256 = hashlib.sha256(data).hexdigest()
-        marker = _validated_marker(sha256)
+        marker = validated_marker(sha256)
         known_good = marker is not None and marker.is_file()
         try:
             with zipfile.ZipFile(io.BytesIO(data)) as zf:
@@ -238,11 +238,13 @@ VALIDATED_DIR = "validated-fmus"
 VALIDATED_KEPT = 256
 
 
-def _validated_marker(sha256: str) -> Path | None:
-    from fmpy import __version__ as fmpy_version
-
+def validated_marker(sha256: str, fmpy_version: str | None = None) -> Path | None:
+    """The marker of these bytes' validation by this fmpy version (imported for its version
+    unless given: the lean start reads it without importing fmpy), None without a cache."""
     from .cache import cache_root
 
+    if fmpy_version is None:
+        from fmpy import __version__ as fmpy_version
     try:
         return cache_root() / VALIDATED_DIR / f"{sha256}-fmpy{fmpy_version}"
     except (OSError, RuntimeError):  # no home directory to put a cache in
