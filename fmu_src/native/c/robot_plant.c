@@ -304,18 +304,27 @@ static double gram_sigma_min_(const double *a, int n, const double *inv) {
     return fabs(det) / sqrt(rest);
 }
 
+/* inv[j] = 1 / |column j of a (rows x cols)|, the equilibration of both measures; 0 when a
+ * column is zero (the measure is then 0) */
+static inline __attribute__((always_inline)) int inverse_column_norms_(const double *a,
+                                                                       int rows, int cols,
+                                                                       double *inv) {
+    for (int j = 0; j < cols; j++) {
+        double s = 0.0;
+        for (int i = 0; i < rows; i++) s += a[i * cols + j] * a[i * cols + j];
+        if (s == 0.0) return 0;
+        inv[j] = 1.0 / sqrt(s);
+    }
+    return 1;
+}
+
 /* the measure: sigma_min of a (rows x cols) with unit columns (equilibrated_smallest_
  * singular_value): the Gram route for a square a, the one-sided Jacobi otherwise */
 static inline double measure_(const double *a, int rows, int cols) {
     if (rows == 0 || cols == 0) return 1.0;
     if (rows != cols) return sigma_min_(a, rows, cols);
     double inv[RB_NK];
-    for (int j = 0; j < cols; j++) {
-        double s = 0.0;
-        for (int i = 0; i < rows; i++) s += a[i * cols + j] * a[i * cols + j];
-        if (s == 0.0) return 0.0;
-        inv[j] = 1.0 / sqrt(s);
-    }
+    if (!inverse_column_norms_(a, rows, cols, inv)) return 0.0;
     if (cols == 1) return 1.0;
     if (cols == 2) { /* G = [[1, c], [c, 1]]: sigma_max = sqrt(1 + |c|), sigma_min = |det| / it */
         double u0 = a[0] * inv[0], u1 = a[2] * inv[0], v0 = a[1] * inv[1], v1 = a[3] * inv[1];
@@ -475,12 +484,7 @@ static inline __attribute__((always_inline)) double warm_measure_(const double *
                                                                   double *x) {
     if (n < 3) return measure_(a, n, n); /* 1 x 1: 1; 2 x 2: closed form */
     double inv[RB_NK];
-    for (int j = 0; j < n; j++) {
-        double s = 0.0;
-        for (int i = 0; i < n; i++) s += a[i * n + j] * a[i * n + j];
-        if (s == 0.0) return 0.0;
-        inv[j] = 1.0 / sqrt(s);
-    }
+    if (!inverse_column_norms_(a, n, n, inv)) return 0.0;
     double sigma = rqi_sigma_min_(a, n, inv, x, -1.0);
     if (sigma >= 0.0) return sigma;
     /* the Gram route, and its sigma_min^2 as the shift that finds the vector for next time */
