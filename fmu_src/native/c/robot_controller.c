@@ -662,8 +662,9 @@ static char *read_text(FILE *f) {
     return text;
 }
 
-/* resources/gains.json's Kp, Kv (and Ki, else 0) and its circle (if any) into the start values: the defaults the
- * instance starts from and fmi2Reset restores; no file: the interface's starts stand */
+/* resources/gains.json's Kp, Kv (and Ki, else 0) and its circle (if any) into the start
+ * values: the defaults the instance starts from and fmi2Reset restores; no file: the
+ * interface's starts stand */
 static fmi2Status read_default_gains(ModelInstance *m) {
     if (m->resources == NULL) return fmi2OK;
     size_t size = strlen(m->resources) + sizeof "/gains.json";
