@@ -1,7 +1,7 @@
 """The five-bar's contract parameters set the right parameters of fmu_src/robots/fivebar.xml:
 at the defaults the file's own values, and for asymmetric values the file's derivation has the
 hand-written five-bar's geometry, mass matrix and kinetic energy (the paper's absolute angles
-(th11, th21, th12, th22) are the file's (theta11, theta21, theta11 + theta12, theta21 + theta22))."""
+(th11, th21, th12, th22) are the file's theta11, theta21, theta11 + theta12, theta21 + theta22)."""
 
 from __future__ import annotations
 
@@ -60,7 +60,7 @@ def test_geometry_mass_matrix_and_energy_agree_with_the_hand_written_model(seed)
     w_abs = rng.normal(size=4)
     q = _relative(q_abs)
     # the file's sites: both chain tips and the end effector
-    sites = dict(zip([s.name for s in model.sites], site_positions(model, q)))
+    sites = dict(zip([s.name for s in model.sites], site_positions(model, q), strict=True))
     e1x, e1y, e2x, e2y = hand_kinematics.chain_tips(p, q_abs)
     assert sites["tip1"] == pytest.approx((e1x, e1y), abs=1e-15)
     assert sites["end_effector"] == pytest.approx((e1x, e1y), abs=1e-15)
@@ -68,9 +68,8 @@ def test_geometry_mass_matrix_and_energy_agree_with_the_hand_written_model(seed)
     # q_rel = T q_abs, so M_abs = T^T M_rel T and T = w_rel / w_abs's linear map
     index = {name: i for i, name in enumerate(order)}
     t = np.zeros((4, 4))
-    for row, (name, columns) in enumerate(
-            (("theta11", {0: 1.0}), ("theta21", {1: 1.0}),
-             ("theta12", {2: 1.0, 0: -1.0}), ("theta22", {3: 1.0, 1: -1.0}))):
+    for name, columns in (("theta11", {0: 1.0}), ("theta21", {1: 1.0}),
+                          ("theta12", {2: 1.0, 0: -1.0}), ("theta22", {3: 1.0, 1: -1.0})):
         for column, value in columns.items():
             t[index[name], column] = value
     m_rel = np.array(file_dynamics.mass_matrix(model, q))
