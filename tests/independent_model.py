@@ -65,8 +65,12 @@ def velocity_and_friction(p: FiveBarParameters, q, w) -> np.ndarray:
                   * math.sin(q[a] - q[b]))
         v[a] = beta_s * w[b] ** 2
         v[b] = -beta_s * w[a] ** 2
-    friction = np.array([p.friction11, p.friction21, p.friction12, p.friction22])
-    return v + friction * np.asarray(w, dtype=float)
+    # each joint's viscous torque on its own rate: the passive hinge i2 on w_i2 - w_i1, with
+    # its reaction on link i1 (the joint's power f (w_i2 - w_i1)^2)
+    w = np.asarray(w, dtype=float)
+    relative = np.array([w[0], w[1], w[2] - w[0], w[3] - w[1]])
+    torque = np.array([p.friction11, p.friction21, p.friction12, p.friction22]) * relative
+    return v + torque @ np.array([[1, 0, 0, 0], [0, 1, 0, 0], [-1, 0, 1, 0], [0, -1, 0, 1]])
 
 
 def tips(p: FiveBarParameters, q) -> np.ndarray:

@@ -152,7 +152,8 @@ def test_energy_balance_with_torque_and_friction_on_every_joint() -> None:
 
     def loss() -> float:
         o = dae.outputs()
-        return float(friction @ np.array([o[n] for n in STATE[4:]]) ** 2)
+        w11, w21, w12, w22 = (o[n] for n in STATE[4:])
+        return float(friction @ np.array([w11, w21, w12 - w11, w22 - w21]) ** 2)
 
     h, work, dissipated = 1e-3, 0.0, 0.0
     t0 = dae.outputs()["kinetic_energy"]

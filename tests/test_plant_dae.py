@@ -19,7 +19,8 @@ def fold(dae: FiveBarDAE, h: float = 1e-3) -> None:
 
 
 def test_friction_dissipates_exactly_the_power_it_takes() -> None:
-    """T(t) - T(0) = sum tau.dq - integral of w^T F w (trapezoid), friction on all joints."""
+    """T(t) - T(0) = -integral of each joint's f (its own rate)^2 (trapezoid), friction on
+    all joints: the passive hinges' on w12 - w11, w22 - w21."""
     p = FiveBarParameters(friction11=0.002, friction21=0.001, friction12=0.0005,
                           friction22=0.0007)
     dae = FiveBarDAE(p)
@@ -29,7 +30,8 @@ def test_friction_dissipates_exactly_the_power_it_takes() -> None:
     def loss() -> float:
         o = dae.outputs()
         return (p.friction11 * o["omega11"] ** 2 + p.friction21 * o["omega21"] ** 2
-                + p.friction12 * o["omega12"] ** 2 + p.friction22 * o["omega22"] ** 2)
+                + p.friction12 * (o["omega12"] - o["omega11"]) ** 2
+                + p.friction22 * (o["omega22"] - o["omega21"]) ** 2)
 
     t0 = dae.outputs()["kinetic_energy"]
     for _ in range(2000):

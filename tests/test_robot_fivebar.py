@@ -10,7 +10,6 @@ written model's absolute, so th12_abs = theta11 + theta12 and th22_abs = theta21
 from __future__ import annotations
 
 import math
-from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -27,9 +26,8 @@ from fmu_src.robot.reduction import reduced_dynamics, solve_passive
 from fmu_src.robot.simulation import PlanarDAE, consistent_start
 
 FIVEBAR = Path(__file__).resolve().parents[1] / "fmu_src" / "robots" / "fivebar.xml"
-# the hand-written model's friction acts on absolute passive rates, MJCF damping on the
-# joint's own (relative) rate: the two agree where the passive joints have none
-P_ASYM_ACTUATED_FRICTION = replace(P_ASYM, friction12=0.0, friction22=0.0)
+# the hand-written model's friction acts on each joint's own rate, as MJCF damping does
+# (the passive hinges' on w12 - w11, w22 - w21): P_ASYM has friction on all four joints
 
 
 def fivebar_mjcf(p: FiveBarParameters) -> str:
@@ -70,8 +68,8 @@ def pair(request, tmp_path_factory):
     if request.param == "paper":
         return load_model(FIVEBAR), FiveBarParameters()
     path = tmp_path_factory.mktemp("asym") / "fivebar_asym.xml"
-    path.write_text(fivebar_mjcf(P_ASYM_ACTUATED_FRICTION))
-    return load_model(path), P_ASYM_ACTUATED_FRICTION
+    path.write_text(fivebar_mjcf(P_ASYM))
+    return load_model(path), P_ASYM
 
 
 def to_absolute(q) -> tuple[float, float, float, float]:
@@ -172,5 +170,5 @@ def test_trajectories_match_the_hand_written_plant(pair, torque) -> None:
         worst = max(worst, *(abs(a - out[n]) for a, n in
                              zip(mine, ("theta11", "theta21", "theta12", "theta22"),
                                  strict=True)))
-    assert np.max(np.abs(ours.q - np.array(start.q))) > 0.15  # it moved
+    assert np.max(np.abs(ours.q - np.array(start.q))) > 0.1  # it moved (friction slows it)
     assert worst < 1e-10

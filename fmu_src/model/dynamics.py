@@ -6,6 +6,16 @@ Two formulations of the same mechanics, kept side by side on purpose:
 - the reduced model M~ q~'' + V~ = tau in the active angles q~ = (th11, th21)
   (paper eqs. 7-8, docs/method.md section 3), scalar code used by the plant's integrator and by
   the controller. The tests check that both give the same active accelerations.
+
+Friction (viscous, N.m.s/rad) acts on each joint's own rate, as a real joint's and MJCF's
+hinge `damping` do (fmu_src/robots/fivebar.xml, whose derivation the tests hold this model
+to): joint 11 (21) on th11' (th21') against the base; joint 12 (22), the passive hinge
+between the two links of a chain, on the relative rate w12 - w11 (w22 - w21), its torque
+-f12 (w12 - w11) on link 12 and the reaction +f12 (w12 - w11) on link 11. In the absolute
+angles q that is F q' = [f11 w11 - f12 (w12 - w11), f21 w21 - f22 (w22 - w21),
+f12 (w12 - w11), f22 (w22 - w21)], dissipating f11 w11^2 + f12 (w12 - w11)^2 + ...
+(Before issue 17 friction12/friction22 acted on the absolute rates w12, w22: a damper from
+each distal link to the ground, which no joint of the mechanism is.)
 """
 
 from __future__ import annotations
@@ -38,10 +48,11 @@ def chain_velocity_terms(p: FiveBarParameters, q, w) -> np.ndarray:
 
 
 def friction_forces(p: FiveBarParameters, w) -> np.ndarray:
-    """Viscous joint friction F q' (a generalised force opposing the rates)."""
-    return np.array(
-        [p.friction11 * w[0], p.friction21 * w[1], p.friction12 * w[2], p.friction22 * w[3]]
-    )
+    """Viscous joint friction F q' in the absolute angles: each joint on its own (relative)
+    rate, the passive joints' reaction on the proximal links (module docstring)."""
+    f12 = p.friction12 * (w[2] - w[0])  # joint 12's torque on link 12 is -f12
+    f22 = p.friction22 * (w[3] - w[1])
+    return np.array([p.friction11 * w[0] - f12, p.friction21 * w[1] - f22, f12, f22])
 
 
 def kinetic_energy(p: FiveBarParameters, q, w) -> float:
@@ -172,11 +183,14 @@ def reduced_terms_trig(
     mt11 = a1 + 2.0 * bc1 * g11 + d1 * g11 * g11 + d2 * g21 * g21
     mt12 = bc1 * g12 + bc2 * g21 + d1 * g11 * g12 + d2 * g21 * g22
     mt22 = a2 + 2.0 * bc2 * g22 + d1 * g12 * g12 + d2 * g22 * g22
-    # r = M [0; c] + V + F q', split in active (ra) and passive (rp) rows; V~ = ra + G^T rp
-    ra1 = bc1 * cp1 + bs1 * sq12 + p.friction11 * w11
-    ra2 = bc2 * cp2 + bs2 * sq22 + p.friction21 * w21
-    rp1 = d1 * cp1 - bs1 * sq11 + p.friction12 * w12
-    rp2 = d2 * cp2 - bs2 * sq21 + p.friction22 * w22
+    # r = M [0; c] + V + F q', split in active (ra) and passive (rp) rows; V~ = ra + G^T rp.
+    # Friction on each joint's own rate: the passive hinges' on w12 - w11 (friction_forces)
+    f12 = p.friction12 * (w12 - w11)
+    f22 = p.friction22 * (w22 - w21)
+    ra1 = bc1 * cp1 + bs1 * sq12 + (p.friction11 * w11 - f12)
+    ra2 = bc2 * cp2 + bs2 * sq22 + (p.friction21 * w21 - f22)
+    rp1 = d1 * cp1 - bs1 * sq11 + f12
+    rp2 = d2 * cp2 - bs2 * sq21 + f22
     return (
         mt11, mt12, mt22, ra1 + g11 * rp1 + g21 * rp2, ra2 + g12 * rp1 + g22 * rp2,
         g11, g12, g21, g22, cp1, cp2, w12, w22,
@@ -192,8 +206,8 @@ def constraint_force_from_reduced(
     a12, a22 = red.passive_accelerations(a11, a21)
     r1 = b1 * math.cos(th11 - th12) * a11 + d1 * a12 - b1 * math.sin(th11 - th12) * w[0] ** 2
     r2 = b2 * math.cos(th21 - th22) * a21 + d2 * a22 - b2 * math.sin(th21 - th22) * w[1] ** 2
-    r1 += p.friction12 * w[2]
-    r2 += p.friction22 * w[3]
+    r1 += p.friction12 * (w[2] - w[0])  # the passive hinges' friction on their own rates
+    r2 += p.friction22 * (w[3] - w[1])
     # Phi_p^T = [[-l12 s12, l12 c12], [l22 s22, -l22 c22]]
     m11, m12 = -p.l12 * math.sin(th12), p.l12 * math.cos(th12)
     m21, m22 = p.l22 * math.sin(th22), -p.l22 * math.cos(th22)

@@ -258,11 +258,14 @@ FbStatus fb_reduced_terms_trig(const FiveBarParams *p, double s11, double c11, d
     double mt11 = a1 + 2.0 * bc1 * g11 + d1 * g11 * g11 + d2 * g21 * g21;
     double mt12 = bc1 * g12 + bc2 * g21 + d1 * g11 * g12 + d2 * g21 * g22;
     double mt22 = a2 + 2.0 * bc2 * g22 + d1 * g12 * g12 + d2 * g22 * g22;
-    /* r = M [0; c] + V + F q' in active (ra) and passive (rp) rows; V~ = ra + G^T rp */
-    double ra1 = bc1 * cp1 + bs1 * sq12 + p->friction11 * w11;
-    double ra2 = bc2 * cp2 + bs2 * sq22 + p->friction21 * w21;
-    double rp1 = d1 * cp1 - bs1 * sq11 + p->friction12 * w12;
-    double rp2 = d2 * cp2 - bs2 * sq21 + p->friction22 * w22;
+    /* r = M [0; c] + V + F q' in active (ra) and passive (rp) rows; V~ = ra + G^T rp;
+     * friction on each joint's own rate: the passive hinges' on w12 - w11, w22 - w21 */
+    double f12 = p->friction12 * (w12 - w11);
+    double f22 = p->friction22 * (w22 - w21);
+    double ra1 = bc1 * cp1 + bs1 * sq12 + (p->friction11 * w11 - f12);
+    double ra2 = bc2 * cp2 + bs2 * sq22 + (p->friction21 * w21 - f22);
+    double rp1 = d1 * cp1 - bs1 * sq11 + f12;
+    double rp2 = d2 * cp2 - bs2 * sq21 + f22;
     t[0] = mt11; t[1] = mt12; t[2] = mt22;
     t[3] = ra1 + g11 * rp1 + g21 * rp2;
     t[4] = ra2 + g12 * rp1 + g22 * rp2;
@@ -293,8 +296,8 @@ FbStatus fb_constraint_force(const FiveBarParams *p, const double q[4], const do
     double a22 = t[7] * a11 + t[8] * a21 + t[10];
     double r1 = b1 * cos(q[0] - q[2]) * a11 + d1 * a12 - b1 * sin(q[0] - q[2]) * py_square(w[0]);
     double r2 = b2 * cos(q[1] - q[3]) * a21 + d2 * a22 - b2 * sin(q[1] - q[3]) * py_square(w[1]);
-    r1 += p->friction12 * w[2];
-    r2 += p->friction22 * w[3];
+    r1 += p->friction12 * (w[2] - w[0]); /* the passive hinges' friction on their own rates */
+    r2 += p->friction22 * (w[3] - w[1]);
     /* Phi_p^T = [[-l12 s12, l12 c12], [l22 s22, -l22 c22]] */
     double m11 = -p->l12 * sin(q[2]), m12 = p->l12 * cos(q[2]);
     double m21 = p->l22 * sin(q[3]), m22 = -p->l22 * cos(q[3]);
