@@ -1,6 +1,17 @@
-"""The hand-written C model (fmu_src/native/c/five_bar.c and the plant's integrator) held to
-the Python model at thousands of random states: every output to 1e-12 relative, every
-refusal with the same class and message."""
+"""The native five-bar model held to the Python model and to the derivation of
+fmu_src/robots/fivebar.xml at thousands of random states.
+
+- five_bar.c (the closed-form kinematics, the reference, the plant's dynamics) against
+  fmu_src/model: every output to 1e-12 relative, every refusal with the same class and
+  message;
+- the controller's dynamics are generated from fivebar.xml (five_bar_torque_model.c):
+  M~ and h = V~ + G~ + F~ q_a' equal the Python derivation (fmu_src/robot, parameters through
+  file_parameters) to 1e-12 of the terms' scale, and the torque equals control.py's to 1e-12
+  of its terms' scale (|M~| |a| + |h|: the sum may cancel), the other outputs as before;
+- the closed forms (passive angles, inverse kinematics, the reference's rates and
+  accelerations, the task of the joint-space reference) against the file's closure Newton
+  and task Newton at asymmetric parameters, rates and phases (the five-bar's fast path,
+  which issue 17 allows only held to the generic one)."""
 
 from __future__ import annotations
 
@@ -45,18 +56,21 @@ class Reference(ctypes.Structure):
     _fields_ = [(n, D) for n in ("center_x", "center_y", "radius", "angular_rate", "phase")]
 
 
+MODEL_SOURCES = ("five_bar.c", "text_format.c", "five_bar_control.c", "five_bar_torque_model.c")
+
+
 @pytest.fixture(scope="module")
 def lib(native_dir: Path, tmp_path_factory) -> ctypes.CDLL:  # noqa: F811
-    """five_bar.c compiled from the native FMU's own sources, every function visible."""
+    """five_bar.c, the law and its generated dynamics compiled from the native controller
+    FMU's own sources, every function visible."""
     src = tmp_path_factory.mktemp("five_bar")
-    with zipfile.ZipFile(native_dir / "FiveBarPlant.fmu") as z:
+    with zipfile.ZipFile(native_dir / "FiveBarController.fmu") as z:
         for name in z.namelist():
             if name.startswith("sources/"):
                 (src / Path(name).name).write_bytes(z.read(name))
     out = src / "five_bar_test.so"
     subprocess.run([find_compiler(), *ROUNDING_FLAGS, "-fPIC", "-shared", f"-I{src}", "-o",
-                    str(out), str(src / "five_bar.c"), str(src / "text_format.c"), "-lm"],
-                   check=True)
+                    str(out), *(str(src / f) for f in MODEL_SOURCES), "-lm"], check=True)
     return ctypes.CDLL(str(out))
 
 
@@ -238,7 +252,13 @@ def test_reference_and_control_law_agree_at_random_states(lib) -> None:
             qd, qd_dot, qd_ddot, up, D(tau_max), D(1e-3), out, why)
         assert same_kind(status, kind), (status, kind)
         if kind is None:
-            assert close(list(out), [*py.tau, *py.error, *py.error_rate, *py.u, *py.passive])
+            assert close(list(out)[2:], [*py.error, *py.error_rate, *py.u, *py.passive])
+            # the dynamics are the file's derivation, not the Python mirror's operations
+            th = (q[0], q[1], *py.passive)
+            t = dynamics.reduced_terms(p, th, w[0], w[1])
+            a = np.array(result[2]) - np.array(py.u)
+            scale = np.abs(np.array([[t[0], t[1]], [t[1], t[2]]])) @ np.abs(a) + np.abs(t[3:5])
+            assert np.all(np.abs(np.array(out[:2]) - py.tau) <= 1e-12 * scale)
         else:
             assert why.value.decode() == py
 
@@ -403,3 +423,169 @@ def test_the_controller_fmu_agrees_with_the_python_slave_at_random_states(
             native.doStep(t, h)
             t += h
     assert compared > 800 and refused > 50
+
+
+# ------------------------------------------------------------------ against fivebar.xml
+# d q_abs / d q_file: the file's passive hinges are relative (theta12 = th12 - th11), its
+# order (theta11, theta12, theta21, theta22); the hand-written model's absolute
+TO_ABSOLUTE = np.array([[1, 0, 0, 0], [0, 0, 1, 0], [1, 1, 0, 0], [0, 0, 1, 1]], dtype=float)
+TERMS_TOLERANCE = 1e-12  # of the terms' scale (generated C against the Python derivation)
+
+
+def file_model(p: FiveBarParameters):
+    """fivebar.xml with p's values through the table (the derivation the C is generated
+    from)."""
+    from fmu_src.model.file_parameters import FIVEBAR_FILE, file_parameters
+    from fmu_src.robot import load_model
+    from fmu_src.robot.model import with_parameters
+
+    return with_parameters(load_model(FIVEBAR_FILE), file_parameters(p))
+
+
+def c_torque_terms(lib, cp, q, w) -> tuple[np.ndarray, np.ndarray]:
+    m, h, why = (D * 3)(), (D * 2)(), ctypes.create_string_buffer(2048)
+    assert lib.fb_torque_terms(ctypes.byref(cp), (D * 4)(*q), D(w[0]), D(w[1]), m, h,
+                               why) == 0, why.value
+    return np.array([[m[0], m[1]], [m[1], m[2]]]), np.array(list(h))
+
+
+def call_generated(lib, name: str, q, w, values) -> list[float]:
+    """One of the generated CasADi functions called directly: (M~ column-major, h)."""
+    fn = getattr(lib, name)
+    mass, h = (D * 4)(), (D * 2)()
+    args = (DP * 3)(ctypes.cast((D * 4)(*q), DP), ctypes.cast((D * 2)(*w), DP),
+                    ctypes.cast((D * 21)(*values), DP))
+    res = (DP * 2)(ctypes.cast(mass, DP), ctypes.cast(h, DP))
+    fn(args, res, (ctypes.c_longlong * 8)(), (D * 4096)(), 0)
+    return [*mass, *h]
+
+
+def test_the_controllers_dynamics_are_the_files_derivation(lib) -> None:
+    """The generated M~ and h = V~ + G~ + F~ q_a' at random parameters (run-time p; friction
+    on all four joints) and at the defaults (the built version) equal fmu_src/robot's
+    reduced_dynamics of fivebar.xml with the table's parameters to 1e-12 of their scale."""
+    from fmu_src.robot.reduction import reduced_dynamics
+
+    rng = np.random.default_rng(11)
+    compared = 0
+    for k in range(300):
+        p = random_parameters(rng) if k % 3 else FiveBarParameters()
+        th11, th21 = rng.uniform(-math.pi, math.pi, 2)
+        try:
+            th12, th22 = kinematics.passive_angles(p, th11, th21, "up" if k % 2 else "down")
+        except ModelError:
+            continue
+        if abs(math.sin(th12 - th22)) < 1e-2:
+            continue
+        q, w = (th11, th21, th12, th22), tuple(rng.normal(0.0, 2.0, 2))
+        mass, h = c_torque_terms(lib, c_params(lib, p), q, w)
+        red = reduced_dynamics(file_model(p), np.linalg.solve(TO_ABSOLUTE, q), w)
+        theirs = red.V + red.G + red.F @ red.qd_a
+        assert np.all(np.abs(mass - red.M) <= TERMS_TOLERANCE * np.max(np.abs(red.M)))
+        assert np.all(np.abs(h - theirs) <= TERMS_TOLERANCE * max(
+            float(np.max(np.abs(theirs))), float(np.max(np.abs(red.M))) * max(map(abs, w)) ** 2))
+        compared += 1
+    assert compared > 200
+
+
+def test_the_built_version_runs_exactly_at_the_built_parameters(lib) -> None:
+    """fb_torque_terms takes the version with the parameters folded in while every value is
+    bit for bit the default one, the run-time-p version otherwise (a study's
+    `--set controller.m11=...` takes effect); the two agree to round-off."""
+    defaults = FiveBarParameters()
+    values = [getattr(defaults, n) for n in PARAMETER_NAMES]
+    q = (2.3, 1.1, *kinematics.passive_angles(defaults, 2.3, 1.1, "up"))
+    w = (0.4, -0.7)
+    mass, h = c_torque_terms(lib, c_params(lib, defaults), q, w)
+    ours = [mass[0, 0], mass[1, 0], mass[0, 1], mass[1, 1], *h]
+    built = call_generated(lib, "fbg_torque_terms_built", q, w, values)
+    run_time = call_generated(lib, "fbg_torque_terms", q, w, values)
+    assert ours[0] == built[0] and ours[2:] == built[2:]
+    assert np.allclose(built, run_time, rtol=1e-14, atol=1e-17)
+    changed = FiveBarParameters(m11=1.3, friction12=0.01)
+    q = (2.3, 1.1, *kinematics.passive_angles(changed, 2.3, 1.1, "up"))
+    mass, h = c_torque_terms(lib, c_params(lib, changed), q, w)
+    values = [getattr(changed, n) for n in PARAMETER_NAMES]
+    run_time = call_generated(lib, "fbg_torque_terms", q, w, values)
+    assert [mass[0, 0], mass[0, 1], mass[1, 1], *h] == [run_time[k] for k in (0, 2, 3, 4, 5)]
+    t = dynamics.reduced_terms(changed, q, *w)
+    assert np.allclose([mass[0, 0], mass[0, 1], mass[1, 1], *h], t[:5], rtol=1e-12)
+
+
+def assembled(model, q_a, guess_abs) -> tuple[float, float]:
+    """The file's closure Newton at the actuated angles from absolute passive guesses;
+    the passive angles back in the absolute convention."""
+    from fmu_src.robot.reduction import solve_passive
+
+    q_p, _ = solve_passive(model, q_a, (guess_abs[0] - q_a[0], guess_abs[1] - q_a[1]))
+    return q_a[0] + q_p[0], q_a[1] + q_p[1]
+
+
+def test_the_closed_form_passive_angles_are_the_files_closure_newton(lib) -> None:
+    """fb_passive_angles (both assembly modes) equals Newton on fivebar.xml's closure from a
+    guess 0.1 rad off, at random asymmetric parameters with bases apart."""
+    rng = np.random.default_rng(12)
+    th12, th22, why = D(), D(), ctypes.create_string_buffer(2048)
+    compared = 0
+    while compared < 200:
+        p = random_parameters(rng)
+        th11, th21 = rng.uniform(-math.pi, math.pi, 2)
+        up = int(rng.integers(0, 2))
+        if lib.fb_passive_angles(ctypes.byref(c_params(lib, p)), D(th11), D(th21), up,
+                                 ctypes.byref(th12), ctypes.byref(th22), why) != 0:
+            continue
+        if abs(math.sin(th12.value - th22.value)) < 0.05:
+            continue
+        guess = (th12.value + rng.choice([-0.1, 0.1]), th22.value + rng.choice([-0.1, 0.1]))
+        newton = assembled(file_model(p), (th11, th21), guess)
+        assert abs(math.remainder(newton[0] - th12.value, 2 * math.pi)) < 1e-13
+        assert abs(math.remainder(newton[1] - th22.value, 2 * math.pi)) < 1e-13
+        compared += 1
+
+
+def test_the_closed_form_reference_is_the_files_task_newton(lib) -> None:
+    """fb_desired_active (the chains' inverse kinematics and its derivatives, working modes
+    left/right) along asymmetric circles with rates 1.7 and -0.6 rad/s and phases 0.4 and
+    -2 rad equals the generic reference of fivebar.xml (task Newton from the previous
+    solution, rates and accelerations from the differentiated closure) at the asymmetric
+    parameters: angles to 1e-12 rad, rates and accelerations to 1e-10 relative; and
+    fb_task_of_active (the joint-space reference's task outputs) the file's end effector."""
+    from independent_model import P_ASYM, REF_ASYM
+
+    from fmu_src.robot import control as rc
+    from fmu_src.robot import kinematics as rk
+    from fmu_src.robot.reduction import merge, newton_closure
+
+    model = file_model(P_ASYM)
+    cp = c_params(lib, P_ASYM)
+    qd, qd_dot, qd_ddot, task = (D * 2)(), (D * 2)(), (D * 2)(), (D * 6)()
+    why = ctypes.create_string_buffer(2048)
+    other = reference.CircleReference(center_x=-0.01, center_y=0.21, radius=0.015,
+                                      angular_rate=-0.6, phase=-2.0)
+    for ref in (REF_ASYM, other):
+        cref = c_reference(lib, ref)
+        circle = rc.Circle(ref.center_x, ref.center_y, ref.radius, ref.angular_rate, ref.phase)
+        assert lib.fb_desired_active(ctypes.byref(cp), ctypes.byref(cref), D(0.0), 1, 0, qd,
+                                     qd_dot, qd_ddot, why) == 0, why.value
+        # the generic reference starts 0.05 rad off the closed form's t = 0 posture (its
+        # continuation reaches the circle itself), in the closed form's assembly mode
+        q_a = (qd[0] + 0.05, qd[1] - 0.05)
+        th12, th22 = kinematics.passive_angles(P_ASYM, *q_a, "up")
+        q_start, _, _ = newton_closure(model, q_a, (th12 - q_a[0], th22 - q_a[1]))
+        state = rc.reference_start(model, q_start)
+        for t in np.linspace(0.0, 6.0, 25):
+            assert lib.fb_desired_active(ctypes.byref(cp), ctypes.byref(cref), D(t), 1, 0, qd,
+                                         qd_dot, qd_ddot, why) == 0, why.value
+            generic = rc.reference_at(model, circle, float(t), state)
+            state = generic.state
+            q_ref, w_ref, a_ref = generic.actuated(model)
+            assert np.allclose(list(qd), q_ref, rtol=0, atol=1e-12)
+            assert np.allclose(list(qd_dot), w_ref, rtol=1e-10, atol=1e-14)
+            assert np.allclose(list(qd_ddot), a_ref, rtol=1e-10, atol=1e-14)
+            # the joint-space reference's task outputs at these active angles
+            assert lib.fb_task_of_active(ctypes.byref(cp), qd, qd_dot, qd_ddot, 1, task,
+                                         why) == 0, why.value
+            q = merge(model, list(qd), [generic.q[k] for k in model.passive])
+            x, y, _ = rk.end_effector_pose(model, q)
+            point = circle.point(float(t))
+            assert np.allclose(list(task), [x, y, *point[2:]], rtol=1e-10, atol=1e-13)

@@ -29,10 +29,13 @@ MODEL_FILES = {"plant": ("plant_model.c", "plant_model.h"),
                "trajectory": ("trajectory_model.c", "trajectory_model.h")}
 # the reference parameters' reading, shared by the controller and the trajectory FMU; the
 # controller's gains.json numbers (json_numbers.c, also any robot's controller's)
-EXTRA_SOURCES = {"controller": ("reference_config.c", "json_numbers.c"),
+EXTRA_SOURCES = {"controller": ("reference_config.c", "json_numbers.c", "five_bar_control.c"),
                  "trajectory": ("reference_config.c",)}
-EXTRA_HEADERS = {"controller": ("reference_config.h", "json_numbers.h"),
+EXTRA_HEADERS = {"controller": ("reference_config.h", "json_numbers.h", "five_bar_control.h"),
                  "trajectory": ("reference_config.h",)}
+# C generated at build time from fmu_src/robots/fivebar.xml (fmu_src/native/five_bar_torque.py):
+# the controller's reduced dynamics, M~ and V~ + G~ + F~ q_a' of the file's derivation
+GENERATED_SOURCES = {"controller": ("five_bar_torque_model.c",)}
 FMI_HEADERS = ("fmi2Functions.h", "fmi2FunctionTypes.h", "fmi2TypesPlatform.h")
 GENERATED = ("five_bar_parameters.h", "model_config.h", "model_variables.c")
 # ISO C99 and no contraction into fused multiply-adds: the same rounding as the Python model,
@@ -96,14 +99,26 @@ def fmi_headers_dir() -> Path:
 
 def source_files(kind: str) -> list[str]:
     """The C files of one FMU, as listed in its <SourceFiles> (compile these, nothing else)."""
-    return [*COMMON_SOURCES, *EXTRA_SOURCES.get(kind, ()), MODEL_FILES[kind][0],
-            "model_variables.c"]
+    return [*COMMON_SOURCES, *EXTRA_SOURCES.get(kind, ()), *GENERATED_SOURCES.get(kind, ()),
+            MODEL_FILES[kind][0], "model_variables.c"]
+
+
+def _derivation_files() -> list[Path]:
+    """What the generated controller dynamics come from: the robot file, its reader and
+    derivation (fmu_src/robot) and the parameter table."""
+    from fmu_src.model.file_parameters import FIVEBAR_FILE
+
+    robot = Path(__file__).resolve().parent.parent / "robot"
+    return [FIVEBAR_FILE, FIVEBAR_FILE.parent.parent / "model" / "file_parameters.py",
+            *sorted(robot.glob("*.py"))]
 
 
 def sources_digest() -> str:
-    """SHA-256 over the C sources and the generators (for the GUID and the cache key)."""
+    """SHA-256 over the C sources and the generators (for the GUID and the cache key),
+    the derivation the controller's generated C comes from included."""
     h = hashlib.sha256()
-    for path in sorted(C_DIR.glob("*.[ch]")) + sorted(Path(__file__).parent.glob("*.py")):
+    for path in (sorted(C_DIR.glob("*.[ch]")) + sorted(Path(__file__).parent.glob("*.py"))
+                 + _derivation_files()):
         h.update(path.name.encode() + b"\0" + path.read_bytes())
     return h.hexdigest()
 
@@ -142,12 +157,22 @@ def _stage_sources(kind: python_build.FmuKind, python_xml: bytes, sources: Path)
         shutil.copy2(C_DIR / name, sources / name)
     for name in FMI_HEADERS:
         shutil.copy2(fmi_headers_dir() / name, sources / name)
+    _generate_sources(kind.kind, sources)
     xml = description.native_model_description(python_xml, source_files(kind.kind),
                                                sources_digest())
     (sources / "five_bar_parameters.h").write_text(description.parameters_header())
     (sources / "model_config.h").write_text(description.config_header(xml, model_h))
     (sources / "model_variables.c").write_text(description.variables_source(xml))
     return xml
+
+
+def _generate_sources(kind: str, sources: Path) -> None:
+    """Write the kind's GENERATED_SOURCES (and their headers) into `sources`."""
+    if kind == "controller":
+        from fmu_src.native.five_bar_torque import write_torque_model
+
+        written = write_torque_model(sources)
+        assert tuple(written) == GENERATED_SOURCES[kind], written
 
 
 def build_native_fmu(kind: python_build.FmuKind, out_dir: Path,

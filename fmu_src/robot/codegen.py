@@ -271,6 +271,29 @@ def outputs_function(model: RobotModel, name: str = "outputs", angle_table: bool
                      names, ["M", "h", "Phi_q", "gamma", "Phi", "pose", "J_E", "U"])
 
 
+def torque_terms_function(model: RobotModel, name: str = "torque_terms"):
+    """casadi.Function (q [n], qd_a [n_a], p) -> (M~ [n_a x n_a], h = V~ + G~ + F~ q_a'
+    [n_a]): the two terms of the computed-torque law (eq. 8, tau = M~ a + h), from
+    reduced_terms_function's eq. 7."""
+    import casadi as ca
+
+    fn = reduced_terms_function(model, f"{name}_reduced")
+    q, qda, p = fn.sx_in()
+    mt, vt, gt, ft, _, _ = fn.call([q, qda, p])
+    return _function(ca, name, [q, qda, p], [mt, vt + gt + ft], ["q", "qd_a", "p"],
+                     ["M", "h"])
+
+
+def substituted_inputs(fn, name: str, inputs, in_names, arguments):
+    """fn called on `arguments`, SX expressions of the new symbols `inputs` (named
+    `in_names`): e.g. a robot's terms in another coordinate set or parameter table. The same
+    outputs and output names; one function, its common subexpressions merged."""
+    import casadi as ca
+
+    outputs = fn.call(list(arguments))
+    return _function(ca, name, list(inputs), outputs, list(in_names), fn.name_out())
+
+
 # the plant's functions on the angle table: (suffix, builder); robot_plant.c calls them
 PLANT_FUNCTIONS = (("closure", closure_function), ("reduced", reduced_terms_function),
                    ("outputs_terms", outputs_function))

@@ -2,7 +2,7 @@
 #ifndef FIVEBAR_CONTROLLER_MODEL_H
 #define FIVEBAR_CONTROLLER_MODEL_H
 
-#include "five_bar.h"
+#include "five_bar_control.h"
 
 /* the key of the reference check: the parameters, the circle (5), the threshold, the kind,
  * the assembly mode, the waypoint count and the waypoints (t, a, b) */

@@ -113,12 +113,6 @@ FbStatus fb_point_of_active(const FiveBarParams *p, const double qd[2], int up, 
 FbStatus fb_task_of_active(const FiveBarParams *p, const double qd[2], const double qd_dot[2],
                            const double qd_ddot[2], int up, double out[6], char *why);
 
-/* control.py: computed torque; out = (tau1, tau2, e1, e2, ed1, ed2, u1, u2, th12, th22) */
-#define FB_N_CONTROL 10
-FbStatus fb_computed_torque(const FiveBarParams *p, const double kp[4], const double kv[4],
-                            const double q[2], const double w[2], const double qd[2],
-                            const double qd_dot[2], const double qd_ddot[2], int up,
-                            double tau_max, double singularity_threshold,
-                            double out[FB_N_CONTROL], char *why);
+/* control.py's law: five_bar_control.h (on the dynamics generated from fivebar.xml) */
 
 #endif
