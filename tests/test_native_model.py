@@ -56,18 +56,22 @@ class Reference(ctypes.Structure):
     _fields_ = [(n, D) for n in ("center_x", "center_y", "radius", "angular_rate", "phase")]
 
 
-MODEL_SOURCES = ("five_bar.c", "text_format.c", "five_bar_control.c", "five_bar_torque_model.c")
+# five_bar.c (kinematics, reference), the plant's hand-written dynamics, the controller's law
+# and its dynamics generated from fivebar.xml
+MODEL_SOURCES = ("five_bar.c", "text_format.c", "five_bar_dynamics.c", "five_bar_control.c",
+                 "five_bar_torque_model.c")
 
 
 @pytest.fixture(scope="module")
 def lib(native_dir: Path, tmp_path_factory) -> ctypes.CDLL:  # noqa: F811
-    """five_bar.c, the law and its generated dynamics compiled from the native controller
-    FMU's own sources, every function visible."""
+    """MODEL_SOURCES compiled from the native plant's and controller's own sources, every
+    function visible."""
     src = tmp_path_factory.mktemp("five_bar")
-    with zipfile.ZipFile(native_dir / "FiveBarController.fmu") as z:
-        for name in z.namelist():
-            if name.startswith("sources/"):
-                (src / Path(name).name).write_bytes(z.read(name))
+    for fmu in ("FiveBarPlant.fmu", "FiveBarController.fmu"):
+        with zipfile.ZipFile(native_dir / fmu) as z:
+            for name in z.namelist():
+                if name.startswith("sources/"):
+                    (src / Path(name).name).write_bytes(z.read(name))
     out = src / "five_bar_test.so"
     subprocess.run([find_compiler(), *ROUNDING_FLAGS, "-fPIC", "-shared", f"-I{src}", "-o",
                     str(out), *(str(src / f) for f in MODEL_SOURCES), "-lm"], check=True)
@@ -589,3 +593,27 @@ def test_the_closed_form_reference_is_the_files_task_newton(lib) -> None:
             x, y, _ = rk.end_effector_pose(model, q)
             point = circle.point(float(t))
             assert np.allclose(list(task), [x, y, *point[2:]], rtol=1e-10, atol=1e-13)
+
+
+def source_files_of(fmu: Path) -> list[str]:
+    """<SourceFiles> of an FMU's modelDescription.xml."""
+    import xml.etree.ElementTree as ET
+
+    with zipfile.ZipFile(fmu) as z:
+        root = ET.fromstring(z.read("modelDescription.xml"))
+    return [f.get("name") for f in root.iter("File")]
+
+
+def test_no_hand_written_dynamics_in_the_controller_and_trajectory(native_dir: Path) -> None:  # noqa: F811
+    """The controller compiles its dynamics generated from fivebar.xml and neither it nor the
+    trajectory FMU compiles the plant's hand-written ones (five_bar_dynamics.c)."""
+    from fmu_src.build import KINDS
+    from fmu_src.native.build import build_native_fmu
+
+    trajectory = build_native_fmu(next(k for k in KINDS if k.kind == "trajectory"),
+                                  native_dir / "trajectory")
+    controller = source_files_of(native_dir / "FiveBarController.fmu")
+    assert "five_bar_torque_model.c" in controller and "five_bar_control.c" in controller
+    for files in (controller, source_files_of(trajectory)):
+        assert "five_bar_dynamics.c" not in files
+    assert "five_bar_dynamics.c" in source_files_of(native_dir / "FiveBarPlant.fmu")

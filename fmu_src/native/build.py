@@ -30,7 +30,9 @@ MODEL_FILES = {"plant": ("plant_model.c", "plant_model.h"),
 # the reference parameters' reading, shared by the controller and the trajectory FMU; the
 # controller's gains.json numbers (json_numbers.c, also any robot's controller's)
 EXTRA_SOURCES = {"controller": ("reference_config.c", "json_numbers.c", "five_bar_control.c"),
-                 "trajectory": ("reference_config.c",)}
+                 "trajectory": ("reference_config.c",),
+                 # the plant's hand-written dynamics (plant_model.c's alone)
+                 "plant": ("five_bar_dynamics.c",)}
 EXTRA_HEADERS = {"controller": ("reference_config.h", "json_numbers.h", "five_bar_control.h"),
                  "trajectory": ("reference_config.h",)}
 # C generated at build time from fmu_src/robots/fivebar.xml (fmu_src/native/five_bar_torque.py):

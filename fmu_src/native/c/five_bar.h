@@ -1,9 +1,13 @@
-/* The five-bar's mechanics in C: kinematics, reduced dynamics, reference and control law.
+/* The five-bar's closed-form kinematics and reference in C (and the plant's dynamics).
  *
- * A line-by-line mirror of fmu_src/model/{parameters,kinematics,dynamics,reference,control}.py
+ * A line-by-line mirror of fmu_src/model/{parameters,kinematics,reference,trajectory}.py
  * (same formulas, same order of floating-point operations, same checks and messages), held
- * to the Python model by tests/test_native_model.py at thousands of random states. The
- * parameter list itself is generated from the Python dataclass (five_bar_parameters.h).
+ * to the Python model by tests/test_native_model.py at thousands of random states, and to
+ * the generic closure and task Newton of fmu_src/robots/fivebar.xml (the five-bar's fast
+ * path). The parameter list itself is generated from the Python dataclass
+ * (five_bar_parameters.h). The controller's dynamics are not here: five_bar_control.c runs
+ * them generated from fivebar.xml. The plant's hand-written dynamics (dynamics.py's mirror,
+ * five_bar_dynamics.c) are declared here for plant_model.c alone.
  *
  * Functions that can fail return a FbStatus and write the reason into `why`
  * (MESSAGE_CAPACITY bytes), as the Python model raises an exception with that text.
@@ -25,7 +29,8 @@ typedef struct {
 #define FB_FIELD(name, unit) double name;
     FB_PARAMETERS(FB_FIELD)
 #undef FB_FIELD
-    /* chain_inertia_constants: T_i = 1/2 alpha_i w1^2 + beta_i C_i w1 w2 + 1/2 delta_i w2^2 */
+    /* chain_inertia_constants: T_i = 1/2 alpha_i w1^2 + beta_i C_i w1 w2 + 1/2 delta_i w2^2
+     * (five_bar_dynamics.c's, the plant's) */
     double alpha1, beta1, delta1, alpha2, beta2, delta2;
 } FiveBarParams;
 
@@ -67,8 +72,9 @@ void fb_velocity_residual(const FiveBarParams *p, const double q[4], const doubl
                           double v[2]);
 double fb_wrap_near(double angle, double reference);
 
-/* dynamics.py: reduced_terms_trig as (M~11, M~12, M~22, V~1, V~2, G11, G12, G21, G22, c1, c2,
- * w12, w22), the constraint force and the kinetic energy */
+/* dynamics.py, for plant_model.c only (five_bar_dynamics.c, compiled into FiveBarPlant):
+ * reduced_terms_trig as (M~11, M~12, M~22, V~1, V~2, G11, G12, G21, G22, c1, c2, w12, w22),
+ * the constraint force and the kinetic energy */
 #define FB_N_TERMS 13
 FbStatus fb_reduced_terms_trig(const FiveBarParams *p, double s11, double c11, double s21,
                                double c21, double s12, double c12, double s22, double c22,

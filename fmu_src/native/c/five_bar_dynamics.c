@@ -1,0 +1,110 @@
+/* The plant's hand-written reduced dynamics (fmu_src/model/dynamics.py, line by line):
+ * compiled into FiveBarPlant only, for plant_model.c. The controller's dynamics are
+ * generated from fmu_src/robots/fivebar.xml (five_bar_control.c); this file goes with
+ * plant_model.c when the plant is the generic one (issue 17). */
+#include <math.h>
+
+#include "five_bar.h"
+#include "messages.h"
+
+/* Python's x**2 calls libm's pow, which may differ from x * x in the last bit; a call
+ * through a volatile pointer cannot be folded into x * x by any compiler or flag. */
+static double (*volatile const libm_pow)(double, double) = pow;
+static double py_square(double x) { return libm_pow(x, 2.0); }
+
+/* ------------------------------------------------------------------ dynamics.py */
+FbStatus fb_reduced_terms_trig(const FiveBarParams *p, double s11, double c11, double s21,
+                               double c21, double s12, double c12, double s22, double c22,
+                               double w11, double w21, double t[FB_N_TERMS], char *why) {
+    double l11 = p->l11, l12 = p->l12, l21 = p->l21, l22 = p->l22;
+    double det = l12 * l22 * (s12 * c22 - c12 * s22); /* det Phi_p = l12 l22 sin(th12 - th22) */
+    if (det == 0.0) {
+        format_message(why, MESSAGE_CAPACITY, "reduced model undefined: distal links are "
+                                              "aligned");
+        return FB_SINGULAR;
+    }
+    /* -Phi_p^{-1} = [[l22 c22, l22 s22], [l12 c12, l12 s12]] / det; G = -Phi_p^{-1} Phi_a */
+    double i11 = l22 * c22 / det, i12 = l22 * s22 / det;
+    double i21 = l12 * c12 / det, i22 = l12 * s12 / det;
+    double g11 = i11 * (-l11 * s11) + i12 * (l11 * c11);
+    double g12 = i11 * (l21 * s21) + i12 * (-l21 * c21);
+    double g21 = i21 * (-l11 * s11) + i22 * (l11 * c11);
+    double g22 = i21 * (l21 * s21) + i22 * (-l21 * c21);
+    double w12 = g11 * w11 + g12 * w21;
+    double w22 = g21 * w11 + g22 * w21;
+    /* gamma = (d/dt Phi_q) q';  c = -Phi_p^{-1} gamma */
+    double sq11 = w11 * w11, sq21 = w21 * w21, sq12 = w12 * w12, sq22 = w22 * w22;
+    double gx = -(l11 * c11 * sq11 - l21 * c21 * sq21 + l12 * c12 * sq12 - l22 * c22 * sq22);
+    double gy = -(l11 * s11 * sq11 - l21 * s21 * sq21 + l12 * s12 * sq12 - l22 * s22 * sq22);
+    double cp1 = i11 * gx + i12 * gy;
+    double cp2 = i21 * gx + i22 * gy;
+    double a1 = p->alpha1, b1 = p->beta1, d1 = p->delta1;
+    double a2 = p->alpha2, b2 = p->beta2, d2 = p->delta2;
+    double bc1 = b1 * (c11 * c12 + s11 * s12); /* b1 cos(th11 - th12) */
+    double bc2 = b2 * (c21 * c22 + s21 * s22);
+    double bs1 = b1 * (s11 * c12 - c11 * s12); /* b1 sin(th11 - th12) */
+    double bs2 = b2 * (s21 * c22 - c21 * s22);
+    /* M~ = diag(a) + Db G + G^T Db + G^T diag(d) G (paper eq. 8) */
+    double mt11 = a1 + 2.0 * bc1 * g11 + d1 * g11 * g11 + d2 * g21 * g21;
+    double mt12 = bc1 * g12 + bc2 * g21 + d1 * g11 * g12 + d2 * g21 * g22;
+    double mt22 = a2 + 2.0 * bc2 * g22 + d1 * g12 * g12 + d2 * g22 * g22;
+    /* r = M [0; c] + V + F q' in active (ra) and passive (rp) rows; V~ = ra + G^T rp;
+     * friction on each joint's own rate: the passive hinges' on w12 - w11, w22 - w21 */
+    double f12 = p->friction12 * (w12 - w11);
+    double f22 = p->friction22 * (w22 - w21);
+    double ra1 = bc1 * cp1 + bs1 * sq12 + (p->friction11 * w11 - f12);
+    double ra2 = bc2 * cp2 + bs2 * sq22 + (p->friction21 * w21 - f22);
+    double rp1 = d1 * cp1 - bs1 * sq11 + f12;
+    double rp2 = d2 * cp2 - bs2 * sq21 + f22;
+    t[0] = mt11; t[1] = mt12; t[2] = mt22;
+    t[3] = ra1 + g11 * rp1 + g21 * rp2;
+    t[4] = ra2 + g12 * rp1 + g22 * rp2;
+    t[5] = g11; t[6] = g12; t[7] = g21; t[8] = g22;
+    t[9] = cp1; t[10] = cp2; t[11] = w12; t[12] = w22;
+    return FB_OK;
+}
+
+FbStatus fb_reduced_terms(const FiveBarParams *p, const double q[4], double w11, double w21,
+                          double terms[FB_N_TERMS], char *why) {
+    return fb_reduced_terms_trig(p, sin(q[0]), cos(q[0]), sin(q[1]), cos(q[1]), sin(q[2]),
+                                 cos(q[2]), sin(q[3]), cos(q[3]), w11, w21, terms, why);
+}
+
+void fb_reduced_accelerations(const double t[FB_N_TERMS], double tau1, double tau2,
+                              double *a11, double *a21) {
+    double r1 = tau1 - t[3], r2 = tau2 - t[4];
+    double det = t[0] * t[2] - t[1] * t[1];
+    *a11 = (t[2] * r1 - t[1] * r2) / det;
+    *a21 = (t[0] * r2 - t[1] * r1) / det;
+}
+
+FbStatus fb_constraint_force(const FiveBarParams *p, const double q[4], const double w[4],
+                             const double t[FB_N_TERMS], double a11, double a21,
+                             double lambda[2], char *why) {
+    double b1 = p->beta1, d1 = p->delta1, b2 = p->beta2, d2 = p->delta2;
+    double a12 = t[5] * a11 + t[6] * a21 + t[9];
+    double a22 = t[7] * a11 + t[8] * a21 + t[10];
+    double r1 = b1 * cos(q[0] - q[2]) * a11 + d1 * a12 - b1 * sin(q[0] - q[2]) * py_square(w[0]);
+    double r2 = b2 * cos(q[1] - q[3]) * a21 + d2 * a22 - b2 * sin(q[1] - q[3]) * py_square(w[1]);
+    r1 += p->friction12 * (w[2] - w[0]); /* the passive hinges' friction on their own rates */
+    r2 += p->friction22 * (w[3] - w[1]);
+    /* Phi_p^T = [[-l12 s12, l12 c12], [l22 s22, -l22 c22]] */
+    double m11 = -p->l12 * sin(q[2]), m12 = p->l12 * cos(q[2]);
+    double m21 = p->l22 * sin(q[3]), m22 = -p->l22 * cos(q[3]);
+    double det = m11 * m22 - m12 * m21;
+    if (det == 0.0) {
+        format_message(why, MESSAGE_CAPACITY, "constraint force undetermined: distal links are "
+                                              "aligned");
+        return FB_SINGULAR;
+    }
+    lambda[0] = (m22 * r1 - m12 * r2) / det;
+    lambda[1] = (m11 * r2 - m21 * r1) / det;
+    return FB_OK;
+}
+
+double fb_kinetic_energy(const FiveBarParams *p, const double q[4], const double w[4]) {
+    return (0.5 * p->alpha1 * w[0] * w[0] + p->beta1 * cos(q[0] - q[2]) * w[0] * w[2]
+            + 0.5 * p->delta1 * w[2] * w[2]
+            + 0.5 * p->alpha2 * w[1] * w[1] + p->beta2 * cos(q[1] - q[3]) * w[1] * w[3]
+            + 0.5 * p->delta2 * w[3] * w[3]);
+}
