@@ -58,4 +58,6 @@ def test_design_writes_into_a_native_controller_which_runs_the_gains(
     python.parent.mkdir()
     shutil.copy2(controller_fmu, python)
     write_gains(python, np.array(record["gains"]["Kp"]), np.array(record["gains"]["Kv"]), record)
-    assert torques(python) == designed
+    same = torques(python)
+    assert same[:8] == designed[:8]  # the gains exactly; the torques to round-off (the native
+    assert np.allclose(same[8:], designed[8:], rtol=1e-12, atol=1e-15)  # M~, V~ generated)

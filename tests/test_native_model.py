@@ -617,3 +617,62 @@ def test_no_hand_written_dynamics_in_the_controller_and_trajectory(native_dir: P
     for files in (controller, source_files_of(trajectory)):
         assert "five_bar_dynamics.c" not in files
     assert "five_bar_dynamics.c" in source_files_of(native_dir / "FiveBarPlant.fmu")
+
+
+def test_native_and_python_controllers_close_the_same_loop_with_friction(
+        native_dir: Path, tmp_path) -> None:  # noqa: F811
+    """2 s of closed loop at 1 ms on the asymmetric five-bar with friction on all four joints
+    (plant FiveBarDAE, the controller's model the plant's: the run-time-p path), the paper's
+    gains, an asymmetric circle (rate 1.7 rad/s, phase 0.4): the native controller FMU and
+    the pythonfmu slave give the same torques and joint angles to 1e-10."""
+    from independent_model import P_ASYM, REF_ASYM, START_ASYM
+
+    from fmu_src.controller_slave import FiveBarController
+
+    fmu = native_dir / "FiveBarController.fmu"
+    md = read_model_description(str(fmu))
+    vr = {v.name: v.valueReference for v in md.modelVariables}
+    reals = {**P_ASYM.as_dict(), "center_x": REF_ASYM.center_x,
+             "center_y": REF_ASYM.center_y, "radius": REF_ASYM.radius,
+             "angular_rate": REF_ASYM.angular_rate, "phase": REF_ASYM.phase,
+             **{f"Kp[{i},{j}]": control.PAPER_KP[i - 1][j - 1] for i in (1, 2) for j in (1, 2)},
+             **{f"Kv[{i},{j}]": control.PAPER_KV[i - 1][j - 1] for i in (1, 2) for j in (1, 2)}}
+    native = FMU2Slave(guid=md.guid, unzipDirectory=extract(str(fmu), str(tmp_path)),
+                       modelIdentifier=md.coSimulation.modelIdentifier, instanceName="n")
+    native.instantiate(loggingOn=False)
+    native.setupExperiment(startTime=0.0)
+    native.enterInitializationMode()
+    native.setReal([vr[n] for n in reals], list(reals.values()))
+    native.exitInitializationMode()
+    python = FiveBarController(instance_name="p", resources=None)
+    python.enter_initialization_mode()
+    python.set_real([vr[n] for n in reals], list(reals.values()))
+    python.exit_initialization_mode()
+    measured = [vr[n] for n in ("theta11", "theta21", "omega11", "omega21")]
+    torques = [vr["tau1"], vr["tau2"]]
+    plants = (FiveBarDAE(P_ASYM), FiveBarDAE(P_ASYM))
+    for plant in plants:
+        plant.initialise(*START_ASYM)
+    worst_tau = worst_q = 0.0
+    h = 1e-3
+    for k in range(2000):
+        t = k * h
+        taus = []
+        for plant, set_, get in ((plants[0], native.setReal, native.getReal),
+                                 (plants[1], python.set_real, python.get_real)):
+            o = plant.outputs()
+            set_(measured, [o["theta11"], o["theta21"], o["omega11"], o["omega21"]])
+            taus.append(get(torques))
+        worst_tau = max(worst_tau, *(abs(a - b) for a, b in zip(*taus, strict=True)))
+        for plant, tau in zip(plants, taus, strict=True):
+            plant.step(tau[0], tau[1], h)
+        native.doStep(t, h)
+        python.do_step(t, h)
+        worst_q = max(worst_q, *(abs(a - b) for a, b in
+                                 zip(plants[0].state, plants[1].state, strict=True)))
+    native.terminate()
+    native.freeInstance()
+    assert worst_tau < 1e-10 and worst_q < 1e-10, (worst_tau, worst_q)
+    # it tracked: the loop is a closed one, not two plants at rest
+    assert abs(plants[0].outputs()["theta11"] - START_ASYM[0]) > 0.05
+    print(f"max |tau_native - tau_python| {worst_tau:.2g} N m, max |q - q| {worst_q:.2g} rad")

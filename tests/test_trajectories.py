@@ -147,7 +147,8 @@ def test_trajectory_fmus_output_the_model_reference_in_both_back_ends(
 @pytest.mark.parametrize("kind", ["waypoints", "joint", "external"])
 def test_controller_kinds_equal_in_both_back_ends_and_external_equals_internal(
         kind: str, fmu_dir: Path, native_dir: Path) -> None:  # noqa: F811
-    """The same measured states and times give the same torques, pythonfmu and native; the
+    """The same measured states and times give the same torques, pythonfmu and native (to
+    round-off: the native M~, V~ are generated from fivebar.xml); the
     external kind fed with the trajectory's joint outputs gives the internal kind's torque."""
     path = JOINT_ASYM if kind == "joint" else TASK_ASYM
     internal = "joint" if kind == "joint" else "waypoints"
@@ -172,7 +173,8 @@ def test_controller_kinds_equal_in_both_back_ends_and_external_equals_internal(
             t += h
         inst.close()
         runs[directory] = np.array(rows)
-    assert np.array_equal(runs[fmu_dir], runs[native_dir])
+    # the native controller's M~, V~ are generated from fivebar.xml: equal to round-off
+    assert np.allclose(runs[native_dir], runs[fmu_dir], rtol=1e-12, atol=1e-15)
     if kind == "external":  # against the internal kind on the same inputs (torques bitwise)
         rng = np.random.default_rng(5)
         inst = _controller(fmu_dir / "FiveBarController.fmu", "waypoints",
