@@ -457,8 +457,9 @@ def call_generated(lib, name: str, q, w, values) -> list[float]:
     """One of the generated CasADi functions called directly: (M~ column-major, h)."""
     fn = getattr(lib, name)
     mass, h = (D * 4)(), (D * 2)()
-    args = (DP * 3)(ctypes.cast((D * 4)(*q), DP), ctypes.cast((D * 2)(*w), DP),
-                    ctypes.cast((D * 21)(*values), DP))
+    sc = [f(q[k]) for k in (0, 2, 1, 3) for f in (math.cos, math.sin)]
+    args = (DP * 3)(ctypes.cast((D * 2)(*w), DP), ctypes.cast((D * 21)(*values), DP),
+                    ctypes.cast((D * 8)(*sc), DP))
     res = (DP * 2)(ctypes.cast(mass, DP), ctypes.cast(h, DP))
     fn(args, res, (ctypes.c_longlong * 8)(), (D * 4096)(), 0)
     return [*mass, *h]

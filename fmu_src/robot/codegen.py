@@ -271,17 +271,17 @@ def outputs_function(model: RobotModel, name: str = "outputs", angle_table: bool
                      names, ["M", "h", "Phi_q", "gamma", "Phi", "pose", "J_E", "U"])
 
 
-def torque_terms_function(model: RobotModel, name: str = "torque_terms"):
+def torque_terms_function(model: RobotModel, name: str = "torque_terms",
+                          angle_table: bool = False):
     """casadi.Function (q [n], qd_a [n_a], p) -> (M~ [n_a x n_a], h = V~ + G~ + F~ q_a'
     [n_a]): the two terms of the computed-torque law (eq. 8, tau = M~ a + h), from
-    reduced_terms_function's eq. 7."""
+    reduced_terms_function's eq. 7 (angle_table: sc an input after p)."""
     import casadi as ca
 
-    fn = reduced_terms_function(model, f"{name}_reduced")
-    q, qda, p = fn.sx_in()
-    mt, vt, gt, ft, _, _ = fn.call([q, qda, p])
-    return _function(ca, name, [q, qda, p], [mt, vt + gt + ft], ["q", "qd_a", "p"],
-                     ["M", "h"])
+    fn = reduced_terms_function(model, f"{name}_reduced", angle_table)
+    inputs = fn.sx_in()
+    mt, vt, gt, ft, _, _ = fn.call(inputs)
+    return _function(ca, name, inputs, [mt, vt + gt + ft], fn.name_in(), ["M", "h"])
 
 
 def substituted_inputs(fn, name: str, inputs, in_names, arguments):

@@ -8,8 +8,8 @@
 #include "five_bar_torque_model.h"
 #include "messages.h"
 
-FbStatus fb_torque_terms(const FiveBarParams *p, const double q[4], double w11, double w21,
-                         double m[3], double h[2], char *why) {
+FbStatus fb_torque_terms_sc(const FiveBarParams *p, const double sc[8], double w11,
+                            double w21, double m[3], double h[2], char *why) {
 #define FB_VALUE(name, unit) p->name,
     const double values[FB_N_PARAMETERS] = {FB_PARAMETERS(FB_VALUE)};
 #undef FB_VALUE
@@ -17,7 +17,7 @@ FbStatus fb_torque_terms(const FiveBarParams *p, const double q[4], double w11, 
     const double rates[2] = {w11, w21};
     double mass[4], work[FBG_SZ_W];
     long long int iwork[FBG_SZ_IW];
-    const double *arg[FBG_SZ_ARG] = {q, rates, values};
+    const double *arg[FBG_SZ_ARG] = {rates, values, sc};
     double *res[FBG_SZ_RES] = {mass, h};
     /* bit for bit (memcmp): -0.0 is not 0.0 to the folded constants' signs */
     if (memcmp(values, built, sizeof values) == 0)
@@ -37,6 +37,13 @@ FbStatus fb_torque_terms(const FiveBarParams *p, const double q[4], double w11, 
     return FB_OK;
 }
 
+FbStatus fb_torque_terms(const FiveBarParams *p, const double q[4], double w11, double w21,
+                         double m[3], double h[2], char *why) {
+    const double sc[8] = {cos(q[0]), sin(q[0]), cos(q[2]), sin(q[2]),
+                          cos(q[1]), sin(q[1]), cos(q[3]), sin(q[3])};
+    return fb_torque_terms_sc(p, sc, w11, w21, m, h, why);
+}
+
 FbStatus fb_computed_torque(const FiveBarParams *p, const double kp[4], const double kv[4],
                             const double q[2], const double w[2], const double qd[2],
                             const double qd_dot[2], const double qd_ddot[2], int up,
@@ -51,16 +58,20 @@ FbStatus fb_computed_torque(const FiveBarParams *p, const double kp[4], const do
             return FB_MODEL_ERROR;
         }
     }
-    double th12, th22, m[3], h[2];
-    FbStatus status = fb_passive_angles(p, q[0], q[1], up, &th12, &th22, why);
+    /* fb_passive_angles, keeping the sines and cosines for the dynamics: those of the
+     * measured angles and the distal links' directions (c12, s12, c22, s22) */
+    double s11 = sin(q[0]), c11 = cos(q[0]), s21 = sin(q[1]), c21 = cos(q[1]), dir[4];
+    double m[3], h[2];
+    FbStatus status = fb_passive_directions(p, s11, c11, s21, c21, up, dir, why);
     if (status != FB_OK) return status;
+    double th12 = atan2(dir[1], dir[0]), th22 = atan2(dir[3], dir[2]);
     double measure = fabs(sin(th12 - th22));
     if (measure < singularity_threshold) {
         format_message(why, MESSAGE_CAPACITY, MSG_MEASURED_SINGULAR, q[0], q[1], measure);
         return FB_SINGULAR;
     }
-    const double full[4] = {q[0], q[1], th12, th22};
-    status = fb_torque_terms(p, full, w[0], w[1], m, h, why);
+    const double sc[8] = {c11, s11, dir[0], dir[1], c21, s21, dir[2], dir[3]};
+    status = fb_torque_terms_sc(p, sc, w[0], w[1], m, h, why);
     if (status != FB_OK) return status;
     /* the shortest angular difference: a reference crossing pi is no 2 pi jump */
     double e1 = remainder(qd[0] - q[0], TWO_PI);

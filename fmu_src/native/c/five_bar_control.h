@@ -8,9 +8,13 @@
 
 #include "five_bar.h"
 
-/* M~ (m11, m12, m22) and h (h1, h2) at the absolute angles q and the actuated rates
- * (w11, w21), from the generated model: the version with p's values folded in while they
- * are bit for bit the built ones (FiveBarParameters' defaults), the run-time-p one else. */
+/* M~ (m11, m12, m22) and h (h1, h2) at the absolute angles' cosines and sines
+ * sc = (c11, s11, c12, s12, c21, s21, c22, s22) and the actuated rates (w11, w21), from the
+ * generated model: the version with p's values folded in while they are bit for bit the
+ * built ones (FiveBarParameters' defaults), the run-time-p one else. */
+FbStatus fb_torque_terms_sc(const FiveBarParams *p, const double sc[8], double w11,
+                            double w21, double m[3], double h[2], char *why);
+/* the same at the absolute angles q = (th11, th21, th12, th22) */
 FbStatus fb_torque_terms(const FiveBarParams *p, const double q[4], double w11, double w21,
                          double m[3], double h[2], char *why);
 
