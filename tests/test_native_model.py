@@ -493,12 +493,18 @@ def test_the_controllers_dynamics_are_the_files_derivation(lib) -> None:
     assert compared > 200
 
 
-def test_the_built_version_runs_exactly_at_the_built_parameters(lib) -> None:
+def test_the_built_version_runs_exactly_at_the_built_parameters(lib, native_dir) -> None:  # noqa: F811
     """fb_torque_terms takes the version with the parameters folded in while every value is
     bit for bit the default one, the run-time-p version otherwise (a study's
     `--set controller.m11=...` takes effect); the two agree to round-off."""
+    from fmu_src.native.five_bar_torque import built_values
+
     defaults = FiveBarParameters()
     values = [getattr(defaults, n) for n in PARAMETER_NAMES]
+    # the built values are the FMU's start values: an FMU left at its defaults runs them
+    fmu = read_model_description(str(native_dir / "FiveBarController.fmu"))
+    starts = {v.name: float(v.start) for v in fmu.modelVariables if v.name in PARAMETER_NAMES}
+    assert built_values() == values == [starts[n] for n in PARAMETER_NAMES]
     q = (2.3, 1.1, *kinematics.passive_angles(defaults, 2.3, 1.1, "up"))
     w = (0.4, -0.7)
     mass, h = c_torque_terms(lib, c_params(lib, defaults), q, w)

@@ -3,18 +3,17 @@
 The computed-torque law needs M~ and h = V~ + G~ + F~ q_a' (paper eqs. 7-8). They are not
 written by hand for the five-bar: fmu_src/robot/codegen.py traces the generic derivation of
 the robot file (`torque_terms_function`) and this module puts it in the controller's terms:
-- coordinates: the controller's absolute angles q = (th11, th21, th12, th22) become the
-  file's (theta11, theta12, theta21, theta22), its passive hinges relative to the proximal
-  links (theta12 = th12 - th11);
+- coordinates: the file's joints are (theta11, theta12, theta21, theta22), its passive
+  hinges relative to the proximal links (theta12 = th12 - th11 in the controller's absolute
+  angles); its frames turn by theta11, theta11 + theta12, theta21, theta21 + theta22, which
+  are the absolute angles (checked here symbolically). Their (cos, sin) are an input sc
+  (codegen's angle table), so the controller passes the closed form's own: sin and cos of
+  the measured th11, th21 and the distal links' directions, and the generated code calls no
+  trigonometric function;
 - parameters: the 21 FiveBarParameters values (the FMU's contract names) become the file's
   parameters through the one table, fmu_src/model/file_parameters.py, traced on symbols
   (so it is the table itself, not a copy, that the C applies); what it does not set keeps
   the file's value.
-- sines and cosines: the frames of the file turn by theta11, theta11 + theta12, theta21,
-  theta21 + theta22, which are the absolute angles; their (cos, sin) are an input sc (the
-  angle table of codegen), so the controller passes the closed form's own: sin and cos of
-  the measured th11, th21 and the distal links' directions, and the generated code calls no
-  trigonometric function.
 Two versions, from the same derivation: `fbg_torque_terms` with the 21 values a run-time
 input (a study's `--set controller.m11=...` takes effect), and `fbg_torque_terms_built`
 with the defaults (the FMU's start values) folded in, which five_bar_control.c runs while
