@@ -5,6 +5,11 @@ kind is built first (in a temporary directory) and its modelDescription.xml is t
 every variable's declaration (description.py); the C sources in c/ are copied into the FMU's
 sources/ folder, listed in <SourceFiles>, and compiled with the system's C compiler into
 binaries/<platform>/<modelIdentifier>.<so|dylib> against libc and libm only.
+
+The plant's model is the generic derivation of fmu_src/robots/fivebar.xml (the generated C
+of fmu_src/robot/codegen.py and c/robot_plant.c, as `fivebar build --robot fivebar.xml`)
+behind today's variables, through the contract layer c/contract_plant.c and its tables
+(plant_contract.py); the controller and the trajectory run c/five_bar.c.
 """
 
 from __future__ import annotations
@@ -24,9 +29,15 @@ C_DIR = Path(__file__).resolve().parent / "c"
 COMMON_SOURCES = ("text_format.c", "five_bar.c", "fmi2_glue.c", "step_check.c")
 COMMON_HEADERS = ("portable.h", "text_format.h", "five_bar.h", "fmi2_glue.h", "messages.h",
                   "step_check.h")
-MODEL_FILES = {"plant": ("plant_model.c", "plant_model.h"),
+MODEL_FILES = {"plant": ("contract_plant.c", "contract_plant.h"),
                "controller": ("controller_model.c", "controller_model.h"),
                "trajectory": ("trajectory_model.c", "trajectory_model.h")}
+# the plant: the glue's helpers (text_format.c, fmi2_glue.c, step_check.c) and the generic
+# robot plant with its generated model (robot_model.c), not five_bar.c
+PLANT_SOURCES = ("text_format.c", "fmi2_glue.c", "step_check.c", "robot_plant.c",
+                 "robot_model.c")
+PLANT_HEADERS = ("portable.h", "text_format.h", "fmi2_glue.h", "messages.h", "step_check.h",
+                 "robot_plant.h")
 # the reference parameters' reading, shared by the controller and the trajectory FMU; the
 # controller's gains.json numbers (json_numbers.c, also any robot's controller's)
 EXTRA_SOURCES = {"controller": ("reference_config.c", "json_numbers.c"),
@@ -96,14 +107,24 @@ def fmi_headers_dir() -> Path:
 
 def source_files(kind: str) -> list[str]:
     """The C files of one FMU, as listed in its <SourceFiles> (compile these, nothing else)."""
-    return [*COMMON_SOURCES, *EXTRA_SOURCES.get(kind, ()), MODEL_FILES[kind][0],
-            "model_variables.c"]
+    common = PLANT_SOURCES if kind == "plant" else COMMON_SOURCES
+    return [*common, *EXTRA_SOURCES.get(kind, ()), MODEL_FILES[kind][0], "model_variables.c"]
+
+
+def derivation_files() -> list[Path]:
+    """What the plant's generated model is made from: the robot file, the derivation and its
+    generator (fmu_src/robot), and the table of today's parameter names."""
+    robot = Path(__file__).resolve().parent.parent / "robot"
+    from_model = robot.parent / "model" / "file_parameters.py"
+    return [robot.parent / "robots" / "fivebar.xml", from_model, *sorted(robot.glob("*.py"))]
 
 
 def sources_digest() -> str:
-    """SHA-256 over the C sources and the generators (for the GUID and the cache key)."""
+    """SHA-256 over the C sources and the generators, the plant's robot file and derivation
+    included (for the GUID and the cache key)."""
     h = hashlib.sha256()
-    for path in sorted(C_DIR.glob("*.[ch]")) + sorted(Path(__file__).parent.glob("*.py")):
+    for path in (sorted(C_DIR.glob("*.[ch]")) + sorted(Path(__file__).parent.glob("*.py"))
+                 + derivation_files()):
         h.update(path.name.encode() + b"\0" + path.read_bytes())
     return h.hexdigest()
 
@@ -137,17 +158,44 @@ def _stage_sources(kind: python_build.FmuKind, python_xml: bytes, sources: Path)
 
     sources.mkdir(parents=True)
     model_c, model_h = MODEL_FILES[kind.kind]
-    for name in (*COMMON_SOURCES, *COMMON_HEADERS, *EXTRA_SOURCES.get(kind.kind, ()),
-                 *EXTRA_HEADERS.get(kind.kind, ()), model_c, model_h):
+    if kind.kind == "plant":
+        _stage_plant(python_xml, sources)
+        copied: tuple[str, ...] = (model_c, model_h)
+    else:
+        copied = (*COMMON_SOURCES, *COMMON_HEADERS, *EXTRA_SOURCES.get(kind.kind, ()),
+                  *EXTRA_HEADERS.get(kind.kind, ()), model_c, model_h)
+    for name in copied:
         shutil.copy2(C_DIR / name, sources / name)
     for name in FMI_HEADERS:
         shutil.copy2(fmi_headers_dir() / name, sources / name)
     xml = description.native_model_description(python_xml, source_files(kind.kind),
                                                sources_digest())
-    (sources / "five_bar_parameters.h").write_text(description.parameters_header())
+    if kind.kind != "plant":
+        (sources / "five_bar_parameters.h").write_text(description.parameters_header())
     (sources / "model_config.h").write_text(description.config_header(xml, model_h))
     (sources / "model_variables.c").write_text(description.variables_source(xml))
     return xml
+
+
+def _stage_plant(python_xml: bytes, sources: Path) -> None:
+    """The plant's generic sources: robot_plant.c and the glue, the generated model of
+    fivebar.xml (robot_model.c, robot_config.h) and the contract's tables
+    (contract_config.h, from today's value references in the pythonfmu description)."""
+    from fmu_src.native import description, plant_contract, robot_build
+    from fmu_src.robot import codegen, interface
+
+    model = plant_contract.model()
+    row = robot_build.KINDS["plant"]
+    for name in (*PLANT_SOURCES, *PLANT_HEADERS):
+        if name != "robot_model.c":
+            shutil.copy2(C_DIR / name, sources / name)
+    functions = row.functions(model)
+    codegen.generate_functions(functions, sources, "robot_model", inputs_given=True)
+    (sources / "robot_config.h").write_text(robot_build.plant_config(
+        model, interface.plant_variables(model), codegen.work_sizes(functions),
+        options=plant_contract.robot_options()))
+    vr = {v.name: v.value_reference for v in description.variables(python_xml)}
+    (sources / "contract_config.h").write_text(plant_contract.contract_header(model, vr))
 
 
 def build_native_fmu(kind: python_build.FmuKind, out_dir: Path,

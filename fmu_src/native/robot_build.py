@@ -68,8 +68,10 @@ def plant_output_names(model: RobotModel) -> list[str]:
     return [v.name for v in interface.plant_variables(model) if v.causality == interface.OUTPUT]
 
 
-def plant_config(model: RobotModel, variables: list[interface.Variable], sizes) -> str:
-    """robot_config.h of the plant: sizes (always), tables (under ROBOT_CONFIG_TABLES)."""
+def plant_config(model: RobotModel, variables: list[interface.Variable], sizes,
+                 options: list[str] | tuple[str, ...] = ()) -> str:
+    """robot_config.h of the plant: sizes (always), tables (under ROBOT_CONFIG_TABLES);
+    options: lines that set robot_plant.h's options (plant_contract.robot_options)."""
     names = list(parameters(model))
     index = {n: i for i, n in enumerate(names)}
     vr = {v.name: i for i, v in enumerate(variables)}
@@ -98,7 +100,7 @@ def plant_config(model: RobotModel, variables: list[interface.Variable], sizes) 
         f"#define RB_TASK_ROWS {3 if interface.has_orientation(model) else 2}",
         f"#define RB_N_OUTPUTS {len(outputs)}",
         f"#define RB_SZ_W {sz_w} /* the generated functions' work arrays */",
-        f"#define RB_SZ_IW {sz_iw}", "",
+        f"#define RB_SZ_IW {sz_iw}", *options, "",
         "#ifdef ROBOT_CONFIG_TABLES",
         f"static const int RB_ACTUATED[RB_NA] = {_ints(model.actuated)};",
         f"static const int RB_PASSIVE[RB_NC_ALLOC] = {_ints(model.passive or [0])};",

@@ -14,15 +14,17 @@
  * where it cannot certify its result, a one-sided Jacobi SVD for tall matrices: not numpy's
  * SVD, equal to it to round-off.
  *
- * Compiled with -DROBOT_PLANT_DAE_ONLY it is the DAE alone (no FMI callbacks), for a C host.
+ * Compiled with -DROBOT_PLANT_DAE_ONLY it is the DAE alone (no FMI callbacks), for a C host;
+ * with RB_CONTRACT (robot_config.h) likewise, for contract_plant.c's callbacks.
  */
 #include <math.h>
 #include <stdio.h>
 #include <string.h>
 
 #define ROBOT_CONFIG_TABLES
-#ifdef ROBOT_PLANT_DAE_ONLY
 #include "robot_plant.h"
+#if defined(ROBOT_PLANT_DAE_ONLY) || RB_CONTRACT
+#define RB_NO_CALLBACKS_ 1
 #else
 #include "fmi2_glue.h"
 #include "messages.h"
@@ -672,33 +674,53 @@ static RbStatus evaluate(RobotDae *d, const double *y, const double *guess, int 
     return RB_OK;
 }
 
-/* _check: refuse a state whose parallel measure is below the threshold; |det| of the
- * column-equilibrated Phi_p bounds the measure from below, so the measure runs only when that
- * bound fails */
-static RbStatus check(const RobotDae *d, const Terms *t, double time, char *why) {
+/* |det| of Phi_p with its columns scaled to unit norm (0 for a zero column; 1 without
+ * closures): a parallel measure of any square Phi_p, between 0 (singular) and 1 (orthogonal
+ * columns), below the smallest singular value times m^((m-1)/2) (Hadamard); for the
+ * five-bar |sin| of the angle between the distal links */
+static double parallel_det(const Terms *t) {
     const int m = RB_NC;
-    if (m == 0) return RB_OK;
+    if (m == 0) return 1.0;
     double norms = 1.0;
     for (int j = 0; j < m; j++) {
         double s = 0.0;
         for (int i = 0; i < m; i++) s += t->phi_p[i * m + j] * t->phi_p[i * m + j];
         norms *= sqrt(s);
     }
-    if (norms > 0.0 && fabs(t->det) / norms >= d->singularity_threshold
-                                                   * pow((double)m, 0.5 * (m - 1)))
+    return norms > 0.0 ? fabs(t->det) / norms : 0.0;
+}
+
+#ifndef RB_PARALLEL_REFUSAL /* the message of a refused parallel singularity */
+#define RB_PARALLEL_REFUSAL(why, time, measure, threshold)                                   \
+    format_message(why, MESSAGE_CAPACITY, "at t = {g6} s robot {s} reached a parallel "     \
+                   "singularity (Phi_p singular): measure {g3} < singularity_threshold = "  \
+                   "{g6}; the passive rates are not determined there. Reduce the inputs or " \
+                   "change the trajectory so that it stays clear of it", time, RB_MODEL_NAME, \
+                   measure, threshold)
+#endif
+
+/* _check: refuse a state whose parallel measure is below the threshold; |det| of the
+ * column-equilibrated Phi_p bounds the measure from below, so the measure runs only when that
+ * bound fails (RB_PARALLEL_DET: that |det| is the measure) */
+static RbStatus check(const RobotDae *d, const Terms *t, double time, char *why) {
+    const int m = RB_NC;
+    if (m == 0) return RB_OK;
+    double det_measure = parallel_det(t);
+#if RB_PARALLEL_DET
+    double measure = det_measure;
+#else
+    if (det_measure >= d->singularity_threshold * pow((double)m, 0.5 * (m - 1)))
         return RB_OK;
     double measure = measure_(t->phi_p, RB_NC, RB_NC);
+#endif
     if (measure < d->singularity_threshold) {
-        format_message(why, MESSAGE_CAPACITY, "at t = {g6} s robot {s} reached a parallel "
-                       "singularity (Phi_p singular): measure {g3} < singularity_threshold = "
-                       "{g6}; the passive rates are not determined there. Reduce the inputs or "
-                       "change the trajectory so that it stays clear of it", time, RB_MODEL_NAME,
-                       measure, d->singularity_threshold);
+        RB_PARALLEL_REFUSAL(why, time, measure, d->singularity_threshold);
         return RB_SINGULAR;
     }
     return RB_OK;
 }
 
+__attribute__((unused))
 static RbStatus check_serial(const RobotDae *d, double measure, double time, char *why) {
     if (measure < d->singularity_threshold) {
         format_message(why, MESSAGE_CAPACITY, "at t = {g6} s robot {s} reached a serial "
@@ -786,7 +808,7 @@ static RbStatus merson_step(RobotDae *d, const double *y, double h, const double
 
 static RbStatus communication_point(RobotDae *d, const double *y, const double *guess,
                                     const double *held, double time,
-                                    double out[RB_N_OUTPUTS], Terms *terms, char *why);
+                                    double out[RB_N_SLOTS], Terms *terms, char *why);
 
 static RbStatus step_(RobotDae *d, const double u[RB_NA], double step_size, char *why);
 
@@ -848,6 +870,9 @@ static RbStatus step_(RobotDae *d, const double u[RB_NA], double step_size, char
                 memcpy(why, stage_error, MESSAGE_CAPACITY);
                 return stage_status;
             }
+            d->refused_t = t;
+            d->refused_h = h_try;
+            d->refused_steps = steps;
             format_message(why, MESSAGE_CAPACITY, "at t = {g9} s the integrator needed "
                            "internal steps below {g3} s ({d} in this communication step) to "
                            "meet tolerance {g6}; check the inputs or take a shorter "
@@ -879,7 +904,7 @@ static RbStatus step_(RobotDae *d, const double u[RB_NA], double step_size, char
             rejected += 1;
         }
     }
-    double at[RB_N_OUTPUTS];
+    double at[RB_N_SLOTS];
     Terms terms;
     RbStatus s = communication_point(d, y, guess, u, t_end, at, &terms, why);
     if (s != RB_OK) return s;
@@ -896,7 +921,7 @@ static RbStatus step_(RobotDae *d, const double u[RB_NA], double step_size, char
 }
 
 /* serial_singularity_measure: [Phi_q; J_E] with the angle row scaled by the robot's size */
-static double serial_measure(const RobotDae *d, const double *phi_q_cm, const double *task_cm,
+__attribute__((unused)) static double serial_measure(const RobotDae *d, const double *phi_q_cm, const double *task_cm,
                              double *x) {
     enum { R = RB_NC + RB_TASK_ROWS };
     double a[R * RB_NQ];
@@ -981,7 +1006,13 @@ static RbStatus outputs_at(RobotDae *d, const double q[RB_NQ], const Terms *t,
     for (int i = 0; i < RB_NC; i++)
         for (int j = 0; j < RB_NC; j++) pp[i * RB_NC + j] = phi_q[RB_PASSIVE[j] * RB_NC + i];
     out[k++] = warm_measure_(pp, RB_NC, x_parallel);
+#if RB_SERIAL_MEASURE
     out[k++] = serial_measure(d, phi_q, task, x_serial);
+#else
+    (void)task;
+    (void)x_serial;
+    out[k++] = NAN;
+#endif
     return RB_OK;
 }
 
@@ -989,7 +1020,7 @@ static RbStatus outputs_at(RobotDae *d, const double q[RB_NQ], const Terms *t,
  * then a serial one (the dynamics stay defined there, so it is not checked at every stage) */
 static RbStatus communication_point(RobotDae *d, const double *y, const double *guess,
                                     const double *held, double time,
-                                    double out[RB_N_OUTPUTS], Terms *terms, char *why) {
+                                    double out[RB_N_SLOTS], Terms *terms, char *why) {
     Terms t;
     double q[RB_NQ], x_parallel[RB_NC_ALLOC], x_serial[RB_NQ];
     /* the measures' warm vectors move on with the state only (a refused step keeps them) */
@@ -1000,7 +1031,10 @@ static RbStatus communication_point(RobotDae *d, const double *y, const double *
     if (s == RB_OK) s = check(d, &t, time, why);
     if (s == RB_OK) s = outputs_at(d, q, &t, held, out, x_parallel, x_serial, why);
     if (s == RB_OK) *terms = t;
+    if (s == RB_OK) out[RB_SLOT_PARALLEL_DET] = parallel_det(&t);
+#if RB_SERIAL_MEASURE
     if (s == RB_OK) s = check_serial(d, out[RB_N_OUTPUTS - 1], time, why);
+#endif
     if (s == RB_OK) {
         memcpy(d->x_parallel, x_parallel, sizeof x_parallel);
         memcpy(d->x_serial, x_serial, sizeof x_serial);
@@ -1009,6 +1043,16 @@ static RbStatus communication_point(RobotDae *d, const double *y, const double *
 }
 
 const double *rb_outputs(const RobotDae *d) { return d->at; }
+
+RbStatus rb_accelerations(const RobotDae *d, const double u[RB_NA], double acc[RB_NA]) {
+    const Terms *t = &d->first;
+    double mt[RB_NA * RB_NA], b[RB_NA];
+    for (int i = 0; i < RB_NA; i++) {
+        b[i] = u[i] * RB_GEAR[i] - t->vt[i] - t->gt[i] - t->ft[i];
+        for (int j = 0; j < RB_NA; j++) mt[i * RB_NA + j] = t->mt[j * RB_NA + i];
+    }
+    return solve(RB_NA, mt, b, 1, acc) == 0.0 ? RB_SINGULAR : RB_OK;
+}
 
 
 /* ------------------------------------------------------------------ the start */
@@ -1102,7 +1146,7 @@ RbStatus rb_initialise(RobotDae *d, const double param[RB_NP], const double qpos
 size_t rb_dae_size(void) { return sizeof(RobotDae); }
 #endif
 
-#ifndef ROBOT_PLANT_DAE_ONLY
+#ifndef RB_NO_CALLBACKS_
 /* ------------------------------------------------------------------ model callbacks */
 static fmi2Status initialise(ModelInstance *m) {
     char why[MESSAGE_CAPACITY], text[MESSAGE_CAPACITY];

@@ -8,6 +8,27 @@
 #include "robot_config.h"
 #include "text_format.h"
 
+/* Options a robot_config.h may set (fmu_src/native/plant_contract.py does, for an FMU whose
+ * variables are a contract other than fmu_src/robot/interface.py's, e.g. today's
+ * FiveBarPlant): RB_CONTRACT 1 leaves the FMI callbacks to another file (contract_plant.c);
+ * RB_PARALLEL_DET 1 refuses a state by the parallel slot RB_SLOT_PARALLEL_DET (|det| of
+ * Phi_p with unit columns) instead of its smallest singular value; RB_SERIAL_MEASURE 0
+ * neither computes nor refuses the serial measure (its output is NaN). */
+#ifndef RB_CONTRACT
+#define RB_CONTRACT 0
+#endif
+#ifndef RB_PARALLEL_DET
+#define RB_PARALLEL_DET 0
+#endif
+#ifndef RB_SERIAL_MEASURE
+#define RB_SERIAL_MEASURE 1
+#endif
+/* the outputs' slots: the interface's outputs, then |det| of Phi_p with its columns scaled to
+ * unit norm (1 without closures): a parallel measure of any square Phi_p, not an output of
+ * the interface (for a contract that names it) */
+#define RB_SLOT_PARALLEL_DET RB_N_OUTPUTS
+#define RB_N_SLOTS (RB_N_OUTPUTS + 1)
+
 typedef enum { /* fmu_src/robot/errors.py's classes */
     RB_OK = 0,
     RB_ERROR,    /* RobotError: bad input, integrator gave up */
@@ -30,7 +51,11 @@ typedef struct {
     double passive[RB_NC_ALLOC];
     double held[RB_NA];   /* the inputs held over the last step (constraint forces) */
     long internal_steps, rejected_steps;
-    double at[RB_N_OUTPUTS]; /* the outputs at the current communication point */
+    double at[RB_N_SLOTS]; /* the output slots at the current communication point */
+    /* where and why the last refused step gave up (diagnostics only): its time, its last
+     * trial step and how many it tried */
+    double refused_t, refused_h;
+    int refused_steps;
     RbTerms first; /* the reduced terms there: the next step's first stage (a cache) */
     /* the angle table's cache (codegen.py): the last theta of each angle, its (cos, sin),
      * and how many small turns that pair has had since it was evaluated by libm */
@@ -52,8 +77,11 @@ RbStatus rb_step(RobotDae *d, const double u[RB_NA], double step_size, char *why
 /* PlanarDAE.outputs, computed at each communication point (by rb_initialise and rb_step,
  * which refuse a parallel or a serial singularity there), in the interface's order: q, q',
  * x_E, y_E (phi_E for three or more DOF), Phi, Phi_q q', lambda, kinetic and potential
- * energy, parallel and serial measures */
+ * energy, parallel and serial measures; then the slot RB_SLOT_PARALLEL_DET (RB_N_SLOTS) */
 const double *rb_outputs(const RobotDae *d);
+/* q_a'' at the current communication point with the inputs u (eq. 7 on its reduced terms):
+ * RB_OK, or RB_SINGULAR where the reduced mass matrix is singular */
+RbStatus rb_accelerations(const RobotDae *d, const double u[RB_NA], double acc[RB_NA]);
 /* equilibrated_smallest_singular_value of the rows x cols matrix a (row-major): for a square
  * a from the Gram matrix's eigenvalues and det a (absolute error a few n eps, as an SVD's),
  * by the one-sided Jacobi otherwise or where two singular values are near zero */
@@ -66,7 +94,7 @@ double rb_warm_sigma_min(const double *a, int n, double *x);
 /* 1 while the model runs its version specialised to the built parameter values */
 int rb_specialised(const RobotDae *d);
 
-#ifndef ROBOT_PLANT_DAE_ONLY
+#if !defined(ROBOT_PLANT_DAE_ONLY) && !RB_CONTRACT
 typedef struct {
     int have_dae; /* built from the parameters on first need (init mode or later) */
     int outputs_valid;
