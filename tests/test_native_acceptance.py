@@ -81,8 +81,14 @@ def test_the_open_loop_run_stops_at_the_same_step_with_the_same_message(
         native_dir: Path, plant_fmu: Path) -> None:  # noqa: F811
     native, python = (open_loop_until_refused(native_dir / NAMES[0]),
                       open_loop_until_refused(plant_fmu))
-    assert native == python
-    assert 6000 < native[0] < 7000 and "the branch point" in native[1]
+    # the same step, the same time and measure; the native plant (the generic model of
+    # fivebar.xml) names it a parallel singularity, where today's hand-written one can tell
+    # the branch point by its elbows
+    assert native[0] == python[0] and 6000 < native[0] < 7000
+    assert "the branch point" in python[1]
+    same = "the mechanism reached a parallel singularity (distal links aligned)"
+    assert native[1] == python[1].replace(python[1][python[1].index("the mechanism reached "):
+                                                     python[1].index(": |sin(")], same)
 
 
 @pytest.mark.parametrize("name", NAMES)

@@ -84,5 +84,8 @@ def test_demo_shows_both_back_ends_side_by_side(tmp_path: Path) -> None:
     assert "designed gains" in header and "designed, native FMUs" in header
     wall = next(line for line in proc.stdout.splitlines() if line.startswith("wall time"))
     assert len(re.findall(r"[\d.]+ s", wall)) == 3
-    assert "largest difference in the tracking error 0 rad" in proc.stdout
+    # the native plant is the generic model of fivebar.xml, the pythonfmu plant today's
+    # hand-written one: the same trajectories to round-off, no longer bit for bit
+    gap = re.search(r"largest difference in the tracking error (\S+) rad", proc.stdout)
+    assert gap is not None and float(gap.group(1)) < 1e-12, proc.stdout
     assert generation_tool(tmp_path / "out" / "native" / "FiveBarPlant.fmu") == GENERATION_TOOL

@@ -123,19 +123,43 @@ CONTROLLER_STEPS = {
 }
 
 
-def _compare(native: Path, python: Path, script, expected: int) -> str:
+# The native plant is the generic derivation of fmu_src/robots/fivebar.xml (behind today's
+# variables); the pythonfmu plant is today's hand-written model. Where today's words come
+# from the hand-written closed-form assembly (the two circles about the elbows, the branch
+# point where the elbows coincide), the native plant refuses the same set-up in the generic
+# plant's words (fmu_src/robot/simulation.py's): these phrases.
+PLANT_FILE_WORDS = {
+    "no assembly": "no assembly found near the passive guess",
+    "elbows coincide": "reached a parallel singularity (distal links aligned): "
+                       "|sin(theta12 - theta22)| = ",
+    "start at the branch point": "reached a parallel singularity (distal links aligned): "
+                                 "|sin(theta12 - theta22)| = 5.67e-05 < singularity_threshold",
+}
+# the generic integrator reaches its time resolution by another sequence of trial steps (its
+# stages lose the closure on the way, retried at h / 4, where the closed form never fails):
+# the same words, another smallest step and count
+GRIND = re.compile(r"internal steps below \S+ s \(\d+ in this communication step\)")
+
+
+def _compare(native: Path, python: Path, script, expected: int,
+             file_words: str | None = None) -> str:
     n_status, n_lines = run_case(native, script)
     p_status, p_lines = run_case(python, script)
     assert p_status == expected, p_lines
     assert n_status == expected, n_lines
-    assert n_lines == p_lines
     assert n_lines, "the refusal must say why"
+    if file_words is not None:
+        assert len(n_lines) == 1 and file_words in n_lines[0][1], n_lines
+    else:
+        assert ([(s, GRIND.sub("GRIND", m)) for s, m in n_lines]
+                == [(s, GRIND.sub("GRIND", m)) for s, m in p_lines])
     return n_lines[-1][1]
 
 
 @pytest.mark.parametrize("case", PLANT_SETUP)
 def test_plant_set_up_errors(native_dir: Path, plant_fmu: Path, case: str) -> None:  # noqa: F811
-    _compare(native_dir / "FiveBarPlant.fmu", plant_fmu, set_up(**PLANT_SETUP[case]), ERROR)
+    _compare(native_dir / "FiveBarPlant.fmu", plant_fmu, set_up(**PLANT_SETUP[case]), ERROR,
+             PLANT_FILE_WORDS.get(case))
 
 
 @pytest.mark.parametrize("case", PLANT_STEPS)

@@ -4,6 +4,8 @@ refusal with the same class and message."""
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import ctypes
 import math
 import subprocess
@@ -47,9 +49,10 @@ class Reference(ctypes.Structure):
 
 @pytest.fixture(scope="module")
 def lib(native_dir: Path, tmp_path_factory) -> ctypes.CDLL:  # noqa: F811
-    """five_bar.c compiled from the native FMU's own sources, every function visible."""
+    """five_bar.c compiled from the native controller FMU's own sources (the plant runs the
+    generic model of fivebar.xml), every function visible."""
     src = tmp_path_factory.mktemp("five_bar")
-    with zipfile.ZipFile(native_dir / "FiveBarPlant.fmu") as z:
+    with zipfile.ZipFile(native_dir / "FiveBarController.fmu") as z:
         for name in z.namelist():
             if name.startswith("sources/"):
                 (src / Path(name).name).write_bytes(z.read(name))
@@ -294,8 +297,14 @@ def test_the_plant_integrator_agrees_with_the_python_dae(native_dir: Path, tmp_p
     rng = np.random.default_rng(6)
     plant = Slave(native_dir / "FiveBarPlant.fmu", tmp_path)
     compared = failed = 0
+    worst = np.zeros(len(OUTPUT_NAMES))  # |native - python| / max(1, |python|) per output
     while compared < 600:
-        p = random_parameters(rng)
+        # NEEDS fb-control-file (FiveBarDAE's passive friction on the relative rate, as the
+        # file's hinge damping the native plant now runs): until it lands, the passive
+        # friction is 0 here, where both semantics agree; nonzero passive friction is held
+        # against the generic PlanarDAE in tests/test_native_plant_file.py. Afterwards:
+        # p = random_parameters(rng) alone.
+        p = replace(random_parameters(rng), friction12=0.0, friction22=0.0)
         start = dict(theta11_start=rng.uniform(1.6, 3.0), theta21_start=rng.uniform(0.1, 1.5),
                      omega11_start=rng.normal(0, 0.5), omega21_start=rng.normal(0, 0.5),
                      theta12_start=rng.uniform(0.5, 1.5), theta22_start=rng.uniform(1.5, 2.5))
@@ -317,9 +326,14 @@ def test_the_plant_integrator_agrees_with_the_python_dae(native_dir: Path, tmp_p
                 failed += 1
                 break
             assert status == 0
-            assert close(plant.get(OUTPUT_NAMES), list(dae.outputs().values()))
+            got, want = np.array(plant.get(OUTPUT_NAMES)), np.array(list(dae.outputs().values()))
+            worst = np.maximum(worst, np.abs(got - want) / np.maximum(1.0, np.abs(want)))
             compared += 1
     assert compared >= 600
+    # the native plant is the generic model of fivebar.xml (its closure by Newton to 1e-14 of
+    # the robot's size, the hand-written one's in closed form): equal to round-off, no longer
+    # operation for operation (measured: 2.2e-13 at most, lambda_y; the residuals 8e-15 m)
+    assert np.all(worst <= 1e-11), dict(zip(OUTPUT_NAMES, worst))
 
 
 # ------------------------------------------------------------------ the controller, via the FMU

@@ -64,6 +64,9 @@ INPUT_UNIT = "N.m"
 THRESHOLD_MIN = 1e-6  # today's lower end of singularity_threshold
 MEASURE_LABEL = "|sin(theta12 - theta22)|"  # today's name of the parallel measure
 NEAR_SINGULARITY = 0.05
+# today's start polished the closed-form assembly nearest the guesses: the generic start
+# reaches the closure from them in steps of at most this [rad] (robot_plant.c, start_path)
+START_STEP_LIMIT = 0.1
 MAX_PHYSICAL_INPUT = 1e9
 MAX_PHYSICAL_ACCELERATION = 1e9
 # today's words (fmu_src/model/simulation.py, FiveBarDAE), the measure's name filled in
@@ -226,6 +229,7 @@ def robot_options() -> list[str]:
     return ["#define RB_CONTRACT 1 /* FMI callbacks: contract_plant.c */",
             "#define RB_PARALLEL_DET 1 /* refuse by |det Phi_p| with unit columns */",
             "#define RB_SERIAL_MEASURE 0 /* today's plant neither outputs nor checks it */",
+            f"#define RB_START_STEP_LIMIT {START_STEP_LIMIT!r} /* the nearest assembly */",
             "#define RB_PARALLEL_REFUSAL(why, time, measure, threshold) \\",
             f"    format_message(why, MESSAGE_CAPACITY, {_c_string(message)}, \\",
             "                   time, measure, threshold)"]

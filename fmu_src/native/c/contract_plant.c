@@ -145,10 +145,12 @@ static fmi2Status initialise(ModelInstance *m, int log_report) {
 /* why the DAE's error control gave up, in the contract's words (FiveBarDAE._refused_step's
  * order): inputs beyond any physical range, a singularity (only near one), accelerations
  * beyond any physical range, too many internal steps, dynamics too fast for the tolerance.
- * The measure and the accelerations are the step's start's (the communication point's
- * reduced terms), not those where the integrator gave up: the same words, numbers of the
- * step's start. */
-static void refused_step(const RobotDae *d, const double *u, double step_size, char *why) {
+ * staged: a trial stage's own refusal was pending (the closure lost along the way), whose
+ * message stands unless the inputs or the accelerations are beyond any physical range (the
+ * cause then). The measure and the accelerations are the step's start's (the communication
+ * point's reduced terms), not those where the integrator gave up. */
+static void refused_step(const RobotDae *d, const double *u, double step_size, int staged,
+                         char *why) {
     const double *slot = rb_outputs(d);
     double measure = slot[RB_SLOT_PARALLEL_DET], tol = d->tolerance, t = d->refused_t;
     double acc[RB_NA], peak = 0.0, largest = 0.0;
@@ -164,7 +166,7 @@ static void refused_step(const RobotDae *d, const double *u, double step_size, c
     named_list(inputs, sizeof inputs, CT_INPUT_NAMES, u, RB_NA, CT_INPUT_ITEM);
     if (largest > CT_MAX_PHYSICAL_INPUT) {
         format_message(why, MESSAGE_CAPACITY, CT_MSG_INPUT_BEYOND_PHYSICAL, t, inputs, grind);
-    } else if (measure < CT_NEAR_SINGULARITY) {
+    } else if (!staged && measure < CT_NEAR_SINGULARITY) {
         format_message(why, MESSAGE_CAPACITY, CT_MSG_AT_SINGULARITY, t, grind, measure);
     } else if (peak > CT_MAX_PHYSICAL_ACCELERATION) {
         if (isfinite(peak))
@@ -173,6 +175,8 @@ static void refused_step(const RobotDae *d, const double *u, double step_size, c
             format_message(size, sizeof size, MSG_ACCELERATION_NOT_FINITE);
         format_message(why, MESSAGE_CAPACITY, CT_MSG_ACCELERATION_BEYOND_PHYSICAL, t, inputs,
                        size, grind);
+    } else if (staged) {
+        return; /* the stage's refusal, as the DAE said it */
     } else if (d->refused_steps > 100000) {
         format_message(why, MESSAGE_CAPACITY, MSG_TOO_MANY_INTERNAL_STEPS, t, step_size,
                        d->refused_h, tol);
@@ -253,8 +257,9 @@ fmi2Status model_do_step(ModelInstance *m, double current_time, double step_size
     if (!refused) {
         md->dae.refused_steps = 0;
         RbStatus s = rb_step(&md->dae, u, step_size, why);
-        /* the error control gave up (not a refusal of its own): say why, as the contract */
-        if (s == RB_ERROR && md->dae.refused_steps > 0) refused_step(&md->dae, u, step_size, why);
+        /* the error control gave up: say why, as the contract does */
+        if (s != RB_OK && md->dae.refused_steps > 0)
+            refused_step(&md->dae, u, step_size, s != RB_ERROR, why);
         refused = s != RB_OK;
     }
     if (refused) {

@@ -866,13 +866,13 @@ static RbStatus step_(RobotDae *d, const double u[RB_NA], double step_size, char
         double h_try = last ? remaining : h;
         steps += 1;
         if (steps > MAX_INTERNAL_STEPS || h_try < TIME_RESOLUTION * py_max_(1.0, fabs(t))) {
+            d->refused_t = t;
+            d->refused_h = h_try;
+            d->refused_steps = steps;
             if (stage_status != RB_OK) {
                 memcpy(why, stage_error, MESSAGE_CAPACITY);
                 return stage_status;
             }
-            d->refused_t = t;
-            d->refused_h = h_try;
-            d->refused_steps = steps;
             format_message(why, MESSAGE_CAPACITY, "at t = {g9} s the integrator needed "
                            "internal steps below {g3} s ({d} in this communication step) to "
                            "meet tolerance {g6}; check the inputs or take a shorter "
@@ -960,7 +960,7 @@ static RbStatus outputs_at(RobotDae *d, const double q[RB_NQ], const Terms *t,
         return RB_SINGULAR;
     }
     double ag[RB_NC_ALLOC * W], x[RB_NC_ALLOC * W], r_p[RB_NC_ALLOC], pt[RB_NC_ALLOC * RB_NC_ALLOC];
-    double sol[RB_NC_ALLOC];
+    double sol[RB_NC_ALLOC] = {0.0}; /* (set by the solve; -Wmaybe-uninitialized) */
     for (int i = 0; i < RB_NC; i++) {
         for (int j = 0; j < RB_NA; j++) ag[i * W + j] = phi_q[RB_ACTUATED[j] * RB_NC + i];
         ag[i * W + RB_NA] = gamma[i];
@@ -1090,6 +1090,34 @@ static RbStatus take_parameters(RobotDae *d, const double param[RB_NP], char *wh
     return RB_OK;
 }
 
+#ifdef RB_START_STEP_LIMIT
+/* The start's guess moved onto the closure along Newton's directions in steps of at most
+ * RB_START_STEP_LIMIT per passive coordinate (a damped path, before the full Newton of
+ * consistent_start): from a guess far from the closure, full Newton steps can jump into the
+ * basin of another assembly; the short steps follow the residual down to the assembly the
+ * guess lies nearest to (a contract's start semantics: today's five-bar polished the
+ * closed-form assembly nearest its guesses). guess is updated in place; where the path
+ * stalls (a singular Phi_p, no decrease), it stops and Newton goes on from there. */
+static void start_path(RobotDae *d, const double *q_a, double *guess) {
+    double q[RB_NQ], phi[RB_NC_ALLOC], phi_p[RB_NC_ALLOC * RB_NC_ALLOC], step[RB_NC_ALLOC];
+    double a[RB_NC_ALLOC * RB_NC_ALLOC];
+    for (int i = 0; i < RB_NA; i++) q[RB_ACTUATED[i]] = q_a[i];
+    for (int it = 0; it < 1000; it++) {
+        for (int i = 0; i < RB_NC; i++) q[RB_PASSIVE[i]] = guess[i];
+        closure(d, q, phi, phi_p);
+        for (int i = 0; i < RB_NC; i++)
+            for (int j = 0; j < RB_NC; j++) a[i * RB_NC + j] = phi_p[j * RB_NC + i];
+        if (solve(RB_NC, a, phi, 1, step) == 0.0) return;
+        double largest = 0.0;
+        for (int i = 0; i < RB_NC; i++) largest = py_max_(largest, fabs(step[i]));
+        if (!isfinite(largest)) return;
+        double scale = largest > RB_START_STEP_LIMIT ? RB_START_STEP_LIMIT / largest : 1.0;
+        for (int i = 0; i < RB_NC; i++) guess[i] -= scale * step[i];
+        if (scale == 1.0) return; /* within one short step of the closure: Newton's now */
+    }
+}
+#endif
+
 RbStatus rb_initialise(RobotDae *d, const double param[RB_NP], const double qpos[RB_NQ],
                        const double qvel[RB_NQ], double tolerance, double threshold,
                        double start_time, int *iterations, double *moved, char *why) {
@@ -1117,6 +1145,9 @@ RbStatus rb_initialise(RobotDae *d, const double param[RB_NP], const double qpos
     }
     for (int i = 0; i < RB_NC; i++) guess[i] = qpos[RB_PASSIVE[i]];
     /* consistent_start */
+#ifdef RB_START_STEP_LIMIT
+    start_path(d, q_a, guess);
+#endif
     if ((s = newton(d, q_a, guess, q, iterations, why)) != RB_OK) return s;
     double phi[RB_NC_ALLOC], phi_p[RB_NC_ALLOC * RB_NC_ALLOC], pp[RB_NC_ALLOC * RB_NC_ALLOC];
     closure(d, q, phi, phi_p);
