@@ -130,8 +130,7 @@ CONTROLLER_STEPS = {
 # plant's words (fmu_src/robot/simulation.py's): these phrases.
 PLANT_FILE_WORDS = {
     "no assembly": "no assembly found near the passive guess",
-    "elbows coincide": "reached a parallel singularity (distal links aligned): "
-                       "|sin(theta12 - theta22)| = ",
+    "elbows coincide": "the start is at a parallel singularity (Phi_p singular)",
     "start at the branch point": "reached a parallel singularity (distal links aligned): "
                                  "|sin(theta12 - theta22)| = 5.67e-05 < singularity_threshold",
 }

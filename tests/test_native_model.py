@@ -4,12 +4,11 @@ refusal with the same class and message."""
 
 from __future__ import annotations
 
-from dataclasses import replace
-
 import ctypes
 import math
 import subprocess
 import zipfile
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -333,7 +332,7 @@ def test_the_plant_integrator_agrees_with_the_python_dae(native_dir: Path, tmp_p
     # the native plant is the generic model of fivebar.xml (its closure by Newton to 1e-14 of
     # the robot's size, the hand-written one's in closed form): equal to round-off, no longer
     # operation for operation (measured: 2.2e-13 at most, lambda_y; the residuals 8e-15 m)
-    assert np.all(worst <= 1e-11), dict(zip(OUTPUT_NAMES, worst))
+    assert np.all(worst <= 1e-11), dict(zip(OUTPUT_NAMES, worst, strict=True))
 
 
 # ------------------------------------------------------------------ the controller, via the FMU
