@@ -1,13 +1,16 @@
-"""Native robot plant FMUs (issue 17) next to today's native FiveBarPlant, in one run.
+"""Native robot plant FMUs (issue 17) next to the native FiveBarPlant, in one run.
 
 Run: .venv/bin/python benchmarks/bench_robot_fmus.py [--steps N] [--rounds R]
 Per robot: the native `<Model>Plant` step with all outputs (fmi2SetReal of the held inputs,
 fmi2DoStep of 1 ms, fmi2GetReal of every output), timed in a C loop over the FMU's binary
-(no Python in it) and per call through fmpy/ctypes, side by side with today's native
-FiveBarPlant (`fivebar build --native`) under the same harness; and the build time of each
-back-end's robot FMU. Targets: the five-bar robot plant <= 1.3x today's native plant; the
-3-RRR plant step <= 5 us native; building the 3-RRR FMUs < 30 s (both back-ends).
-Prints absolute times [us of CPU time per step] and ratios; build times are wall time.
+(no Python in it) and per call through fmpy/ctypes, side by side with the retired
+hand-written native FiveBarPlant (plant_model.c, the baseline: benchmarks/handwritten_plant.py)
+and with today's native FiveBarPlant (`fivebar build --native`: the generic plant of
+fivebar.xml behind today's variables) under the same harness; and the build time of each
+back-end's robot FMU and of `build_native_fmu(PLANT)`. Targets: the five-bar robot plant
+<= 1.3x the hand-written plant; the 3-RRR plant step <= 5 us native; building the 3-RRR FMUs
+< 30 s (both back-ends). Prints absolute times [us of CPU time per step] and ratios; build
+times are wall time.
 """
 
 from __future__ import annotations
@@ -22,6 +25,7 @@ from pathlib import Path
 
 from fmpy import extract, platform, read_model_description, sharedLibraryExtension
 from fmpy.fmi2 import FMU2Slave
+from handwritten_plant import build_handwritten_plant
 
 from fmu_src import build as python_build
 from fmu_src.native import build as native_build
@@ -169,10 +173,14 @@ def main() -> int:
     work = Path(tempfile.mkdtemp(prefix="bench_robot_fmus_"))
     exe = harness(work)
     t0 = time.perf_counter()
+    handwritten = build_handwritten_plant(work / "handwritten")
+    handwritten_build = time.perf_counter() - t0
+    t0 = time.perf_counter()
     today = native_build.build_native_fmu(python_build.PLANT, work / "today")
     today_build = time.perf_counter() - t0
     py_build = python_robot_build()
-    plants = {"today": (today, HELD["fivebar.xml"], today_build, math.nan, "")}
+    plants = {"handwritten": (handwritten, HELD["fivebar.xml"], handwritten_build, math.nan, ""),
+              "today": (today, HELD["fivebar.xml"], today_build, math.nan, "")}
     for name, u in HELD.items():
         model = load_model(ROBOTS / name)
         t0 = time.perf_counter()
@@ -191,15 +199,17 @@ def main() -> int:
         for key, (fmu, u, *_rest) in plants.items():
             c_us[key] = min(c_us[key], per_step_c(exe, fmu, u, args.steps))
     py_us = {key: per_step_fmpy(fmu, u, args.steps) for key, (fmu, u, *_rest) in plants.items()}
-    print(f"today's native FiveBarPlant: {c_us['today']:.2f} us/step from C, "
-          f"{py_us['today']:.2f} us/step through fmpy (built in {today_build:.1f} s)")
-    print(f"{'robot':<22} {'C loop [us]':>11} {'fmpy [us]':>10} {'vs today (C)':>13} "
-          f"{'vs today (fmpy)':>16} {'native build [s]':>17} {'pythonfmu build [s]':>20}")
-    for name in HELD:
+    base = "handwritten"
+    print(f"retired hand-written native FiveBarPlant (baseline): {c_us[base]:.2f} us/step from "
+          f"C, {py_us[base]:.2f} us/step through fmpy (built in {handwritten_build:.1f} s)")
+    print(f"{'plant':<30} {'C loop [us]':>11} {'fmpy [us]':>10} {'vs hand (C)':>12} "
+          f"{'vs hand (fmpy)':>15} {'native build [s]':>17} {'pythonfmu build [s]':>20}")
+    labels = {"today": "FiveBarPlant (fivebar.xml)"}
+    for name in ("today", *HELD):
         _, _, native_time, py_time, identifier = plants[name]
-        label = f"{name} ({identifier})"
-        print(f"{label:<22} {c_us[name]:>11.2f} {py_us[name]:>10.2f} "
-              f"{c_us[name] / c_us['today']:>12.2f}x {py_us[name] / py_us['today']:>15.2f}x "
+        label = labels.get(name, f"{name} ({identifier})")
+        print(f"{label:<30} {c_us[name]:>11.2f} {py_us[name]:>10.2f} "
+              f"{c_us[name] / c_us[base]:>11.2f}x {py_us[name] / py_us[base]:>14.2f}x "
               f"{native_time:>17.1f} {py_time:>20.1f}")
     return 0
 
