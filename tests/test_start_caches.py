@@ -141,6 +141,7 @@ def test_the_stamped_inputs_cover_every_file_the_key_hashes(monkeypatch) -> None
               + sorted((cache.PROJECT / "design").glob("*.py"))
               + sorted(native_build.C_DIR.glob("*.[ch]"))
               + sorted(Path(native_build.__file__).parent.glob("*.py"))
+              + native_build.derivation_files()  # the native plant's robot file, derivation
               + [cache.PROJECT / "fmu_src" / n for n in ("build.py", "exit_fix.py",
                                                        "wrapper_guard.py", "wrapper_guard.c")])
     assert {p.resolve() for p in hashed if p.is_file()} <= {p.resolve() for p in inputs}

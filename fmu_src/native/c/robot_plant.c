@@ -720,7 +720,7 @@ static RbStatus check(const RobotDae *d, const Terms *t, double time, char *why)
     return RB_OK;
 }
 
-__attribute__((unused))
+__attribute__((unused)) /* without RB_SERIAL_MEASURE */
 static RbStatus check_serial(const RobotDae *d, double measure, double time, char *why) {
     if (measure < d->singularity_threshold) {
         format_message(why, MESSAGE_CAPACITY, "at t = {g6} s robot {s} reached a serial "
@@ -921,7 +921,8 @@ static RbStatus step_(RobotDae *d, const double u[RB_NA], double step_size, char
 }
 
 /* serial_singularity_measure: [Phi_q; J_E] with the angle row scaled by the robot's size */
-__attribute__((unused)) static double serial_measure(const RobotDae *d, const double *phi_q_cm, const double *task_cm,
+__attribute__((unused)) /* without RB_SERIAL_MEASURE */
+static double serial_measure(const RobotDae *d, const double *phi_q_cm, const double *task_cm,
                              double *x) {
     enum { R = RB_NC + RB_TASK_ROWS };
     double a[R * RB_NQ];
