@@ -14,7 +14,8 @@
  * RB_PARALLEL_DET 1 refuses a state by the parallel slot RB_SLOT_PARALLEL_DET (|det| of
  * Phi_p with unit columns) instead of its smallest singular value; RB_SERIAL_MEASURE 0
  * neither computes nor refuses the serial measure (its output is NaN); RB_START_STEP_LIMIT
- * (when defined) moves the start's guess onto the closure in steps of at most that much (start_path). */
+ * (when defined) moves the start's guess onto the closure in steps of at most that much
+ * (start_path). */
 #ifndef RB_CONTRACT
 #define RB_CONTRACT 0
 #endif
