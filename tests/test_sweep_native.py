@@ -1,5 +1,5 @@
 """`fivebar sweep --native`: the same study on the native (C) FMUs gives the same rows as on
-the pythonfmu FMUs (the two back-ends agree to the bit on the paper's closed loop)."""
+the pythonfmu FMUs (the two back-ends agree to round-off, 1e-12, on the paper's closed loop)."""
 
 from __future__ import annotations
 
