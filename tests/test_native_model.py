@@ -56,22 +56,20 @@ class Reference(ctypes.Structure):
     _fields_ = [(n, D) for n in ("center_x", "center_y", "radius", "angular_rate", "phase")]
 
 
-# five_bar.c (kinematics, reference), the plant's hand-written dynamics, the controller's law
-# and its dynamics generated from fivebar.xml
-MODEL_SOURCES = ("five_bar.c", "text_format.c", "five_bar_dynamics.c", "five_bar_control.c",
-                 "five_bar_torque_model.c")
+# five_bar.c (kinematics, reference), the controller's law and its dynamics generated from
+# fivebar.xml
+MODEL_SOURCES = ("five_bar.c", "text_format.c", "five_bar_control.c", "five_bar_torque_model.c")
 
 
 @pytest.fixture(scope="module")
 def lib(native_dir: Path, tmp_path_factory) -> ctypes.CDLL:  # noqa: F811
-    """MODEL_SOURCES compiled from the native plant's and controller's own sources, every
-    function visible."""
+    """five_bar.c compiled from the native controller FMU's own sources (the plant runs the
+    generic model of fivebar.xml), every function visible."""
     src = tmp_path_factory.mktemp("five_bar")
-    for fmu in ("FiveBarPlant.fmu", "FiveBarController.fmu"):
-        with zipfile.ZipFile(native_dir / fmu) as z:
-            for name in z.namelist():
-                if name.startswith("sources/"):
-                    (src / Path(name).name).write_bytes(z.read(name))
+    with zipfile.ZipFile(native_dir / "FiveBarController.fmu") as z:
+        for name in z.namelist():
+            if name.startswith("sources/"):
+                (src / Path(name).name).write_bytes(z.read(name))
     out = src / "five_bar_test.so"
     subprocess.run([find_compiler(), *ROUNDING_FLAGS, "-fPIC", "-shared", f"-I{src}", "-o",
                     str(out), *(str(src / f) for f in MODEL_SOURCES), "-lm"], check=True)
@@ -148,28 +146,14 @@ def test_parameters_and_their_checks_agree(lib) -> None:
             assert why.value.decode() == text
 
 
-def test_kinematics_and_reduced_dynamics_agree_at_random_states(lib) -> None:
+def test_kinematics_agree_at_random_states(lib) -> None:
     rng = np.random.default_rng(2)
-    why = ctypes.create_string_buffer(2048)
-    terms, out4, out2 = (D * 13)(), (D * 4)(), (D * 2)()
+    out4, out2 = (D * 4)(), (D * 2)()
     for _ in range(N_STATES):
         p = random_parameters(rng)
         cp = c_params(lib, p)
         q = tuple(rng.uniform(-math.pi, math.pi, 4))
         w = tuple(rng.normal(0.0, 2.0, 4))
-        assert lib.fb_reduced_terms(ctypes.byref(cp), (D * 4)(*q), D(w[0]), D(w[1]), terms,
-                                    why) == 0
-        py_terms = dynamics.reduced_terms(p, q, w[0], w[1])
-        assert close(list(terms), py_terms)
-        red = dynamics.reduced_model(p, q, w[0], w[1])
-        a = tuple(rng.normal(0.0, 5.0, 2))
-        full_w = (w[0], w[1], *py_terms[11:13])
-        assert lib.fb_constraint_force(ctypes.byref(cp), (D * 4)(*q), (D * 4)(*full_w), terms,
-                                       D(a[0]), D(a[1]), out2, why) == 0
-        assert close(list(out2), dynamics.constraint_force_from_reduced(p, q, full_w, red, *a))
-        lib.fb_kinetic_energy.restype = D
-        assert close(lib.fb_kinetic_energy(ctypes.byref(cp), (D * 4)(*q), (D * 4)(*w)),
-                     dynamics.kinetic_energy(p, q, w))
         lib.fb_velocity_residual(ctypes.byref(cp), (D * 4)(*q), (D * 4)(*w), out2)
         assert close(list(out2), kinematics.velocity_residual(p, q, w))
         lib.fb_chain_tips(ctypes.byref(cp), (D * 4)(*q), out4)
@@ -318,6 +302,7 @@ def test_the_plant_integrator_agrees_with_the_python_dae(native_dir: Path, tmp_p
     rng = np.random.default_rng(6)
     plant = Slave(native_dir / "FiveBarPlant.fmu", tmp_path)
     compared = failed = 0
+    worst = np.zeros(len(OUTPUT_NAMES))  # |native - python| / max(1, |python|) per output
     while compared < 600:
         p = random_parameters(rng)
         start = dict(theta11_start=rng.uniform(1.6, 3.0), theta21_start=rng.uniform(0.1, 1.5),
@@ -341,9 +326,14 @@ def test_the_plant_integrator_agrees_with_the_python_dae(native_dir: Path, tmp_p
                 failed += 1
                 break
             assert status == 0
-            assert close(plant.get(OUTPUT_NAMES), list(dae.outputs().values()))
+            got, want = np.array(plant.get(OUTPUT_NAMES)), np.array(list(dae.outputs().values()))
+            worst = np.maximum(worst, np.abs(got - want) / np.maximum(1.0, np.abs(want)))
             compared += 1
     assert compared >= 600
+    # the native plant is the generic model of fivebar.xml (its closure by Newton to 1e-14 of
+    # the robot's size, the hand-written one's in closed form): equal to round-off, no longer
+    # operation for operation (measured: 2.2e-13 at most, lambda_y; the residuals 8e-15 m)
+    assert np.all(worst <= 1e-11), dict(zip(OUTPUT_NAMES, worst, strict=True))
 
 
 # ------------------------------------------------------------------ the controller, via the FMU
@@ -611,9 +601,10 @@ def source_files_of(fmu: Path) -> list[str]:
     return [f.get("name") for f in root.iter("File")]
 
 
-def test_no_hand_written_dynamics_in_the_controller_and_trajectory(native_dir: Path) -> None:  # noqa: F811
-    """The controller compiles its dynamics generated from fivebar.xml and neither it nor the
-    trajectory FMU compiles the plant's hand-written ones (five_bar_dynamics.c)."""
+def test_no_hand_written_dynamics_in_the_fmus(native_dir: Path) -> None:  # noqa: F811
+    """The controller compiles its dynamics generated from fivebar.xml, the plant the generic
+    model of fivebar.xml, and no FMU compiles the hand-written dynamics (five_bar_dynamics.c,
+    kept as the retired plant's, benchmarks/c/handwritten_plant/)."""
     from fmu_src.build import KINDS
     from fmu_src.native.build import build_native_fmu
 
@@ -621,9 +612,10 @@ def test_no_hand_written_dynamics_in_the_controller_and_trajectory(native_dir: P
                                   native_dir / "trajectory")
     controller = source_files_of(native_dir / "FiveBarController.fmu")
     assert "five_bar_torque_model.c" in controller and "five_bar_control.c" in controller
-    for files in (controller, source_files_of(trajectory)):
+    plant = source_files_of(native_dir / "FiveBarPlant.fmu")
+    assert "robot_model.c" in plant and "five_bar.c" not in plant
+    for files in (controller, source_files_of(trajectory), plant):
         assert "five_bar_dynamics.c" not in files
-    assert "five_bar_dynamics.c" in source_files_of(native_dir / "FiveBarPlant.fmu")
 
 
 def test_native_and_python_controllers_close_the_same_loop_with_friction(

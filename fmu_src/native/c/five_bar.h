@@ -1,4 +1,4 @@
-/* The five-bar's closed-form kinematics and reference in C (and the plant's dynamics).
+/* The five-bar's closed-form kinematics and reference in C.
  *
  * A line-by-line mirror of fmu_src/model/{parameters,kinematics,reference,trajectory}.py
  * (same formulas, same order of floating-point operations, same checks and messages), held
@@ -6,8 +6,8 @@
  * the generic closure and task Newton of fmu_src/robots/fivebar.xml (the five-bar's fast
  * path). The parameter list itself is generated from the Python dataclass
  * (five_bar_parameters.h). The controller's dynamics are not here: five_bar_control.c runs
- * them generated from fivebar.xml. The plant's hand-written dynamics (dynamics.py's mirror,
- * five_bar_dynamics.c) are declared here for plant_model.c alone.
+ * them generated from fivebar.xml, and the plant is the generic plant of fivebar.xml; the
+ * retired plant's hand-written dynamics live with it in benchmarks/c/handwritten_plant/.
  *
  * Functions that can fail return a FbStatus and write the reason into `why`
  * (MESSAGE_CAPACITY bytes), as the Python model raises an exception with that text.
@@ -30,7 +30,8 @@ typedef struct {
     FB_PARAMETERS(FB_FIELD)
 #undef FB_FIELD
     /* chain_inertia_constants: T_i = 1/2 alpha_i w1^2 + beta_i C_i w1 w2 + 1/2 delta_i w2^2
-     * (five_bar_dynamics.c's, the plant's) */
+     * (parameters.py's; used only by the retired hand-written plant, the benchmarks' and
+     * tests' oracle in benchmarks/c/handwritten_plant/) */
     double alpha1, beta1, delta1, alpha2, beta2, delta2;
 } FiveBarParams;
 
@@ -71,22 +72,6 @@ void fb_chain_tips(const FiveBarParams *p, const double q[4], double e[4]);
 void fb_velocity_residual(const FiveBarParams *p, const double q[4], const double w[4],
                           double v[2]);
 double fb_wrap_near(double angle, double reference);
-
-/* dynamics.py, for plant_model.c only (five_bar_dynamics.c, compiled into FiveBarPlant):
- * reduced_terms_trig as (M~11, M~12, M~22, V~1, V~2, G11, G12, G21, G22, c1, c2, w12, w22),
- * the constraint force and the kinetic energy */
-#define FB_N_TERMS 13
-FbStatus fb_reduced_terms_trig(const FiveBarParams *p, double s11, double c11, double s21,
-                               double c21, double s12, double c12, double s22, double c22,
-                               double w11, double w21, double terms[FB_N_TERMS], char *why);
-FbStatus fb_reduced_terms(const FiveBarParams *p, const double q[4], double w11, double w21,
-                          double terms[FB_N_TERMS], char *why);
-void fb_reduced_accelerations(const double terms[FB_N_TERMS], double tau1, double tau2,
-                              double *a11, double *a21);
-FbStatus fb_constraint_force(const FiveBarParams *p, const double q[4], const double w[4],
-                             const double terms[FB_N_TERMS], double a11, double a21,
-                             double lambda[2], char *why);
-double fb_kinetic_energy(const FiveBarParams *p, const double q[4], const double w[4]);
 
 /* reference.py; working modes: 1 = "left", 0 = "right" */
 FbStatus fb_make_reference(CircleReference *ref, const double values[5], char *why);

@@ -2,7 +2,7 @@
 #ifndef FIVEBAR_PLANT_MODEL_H
 #define FIVEBAR_PLANT_MODEL_H
 
-#include "five_bar.h"
+#include "five_bar_dynamics.h"
 
 /* fmu_src/model/simulation.py, FiveBarDAE: the integrator's state */
 typedef struct {

@@ -1,10 +1,8 @@
-/* The plant's hand-written reduced dynamics (fmu_src/model/dynamics.py, line by line):
- * compiled into FiveBarPlant only, for plant_model.c. The controller's dynamics are
- * generated from fmu_src/robots/fivebar.xml (five_bar_control.c); this file goes with
- * plant_model.c when the plant is the generic one (issue 17). */
+/* The retired hand-written plant's reduced dynamics (fmu_src/model/dynamics.py, line by
+ * line), for plant_model.c alone: the oracle and baseline of the generic FiveBarPlant. */
 #include <math.h>
 
-#include "five_bar.h"
+#include "five_bar_dynamics.h"
 #include "messages.h"
 
 /* Python's x**2 calls libm's pow, which may differ from x * x in the last bit; a call

@@ -1,0 +1,25 @@
+/* The retired hand-written plant's reduced dynamics (fmu_src/model/dynamics.py's mirror,
+ * five_bar_dynamics.c): the oracle of tests/test_native_plant_file.py and the benchmarks'
+ * baseline, no longer in any FMU (the plant is the generic plant of fivebar.xml). */
+#ifndef FIVEBAR_FIVE_BAR_DYNAMICS_H
+#define FIVEBAR_FIVE_BAR_DYNAMICS_H
+
+#include "five_bar.h"
+
+/* dynamics.py:
+ * reduced_terms_trig as (M~11, M~12, M~22, V~1, V~2, G11, G12, G21, G22, c1, c2, w12, w22),
+ * the constraint force and the kinetic energy */
+#define FB_N_TERMS 13
+FbStatus fb_reduced_terms_trig(const FiveBarParams *p, double s11, double c11, double s21,
+                               double c21, double s12, double c12, double s22, double c22,
+                               double w11, double w21, double terms[FB_N_TERMS], char *why);
+FbStatus fb_reduced_terms(const FiveBarParams *p, const double q[4], double w11, double w21,
+                          double terms[FB_N_TERMS], char *why);
+void fb_reduced_accelerations(const double terms[FB_N_TERMS], double tau1, double tau2,
+                              double *a11, double *a21);
+FbStatus fb_constraint_force(const FiveBarParams *p, const double q[4], const double w[4],
+                             const double terms[FB_N_TERMS], double a11, double a21,
+                             double lambda[2], char *why);
+double fb_kinetic_energy(const FiveBarParams *p, const double q[4], const double w[4]);
+
+#endif
