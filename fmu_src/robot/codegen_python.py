@@ -1,0 +1,165 @@
+"""Python source of a robot's model, from the same CasADi SX functions the C comes from.
+
+The pythonfmu robot FMUs cannot carry casadi (their host has only the FMU's resources and
+numpy), and the scalar core (kinematics, dynamics, reduction) evaluated in plain Python walks
+the tree, builds lists and calls small helpers at every evaluation: about 100 us for the
+five-bar's reduced terms. The traced functions of codegen.py (closure, reduced terms, the
+outputs' terms) and codegen_control.py (the controller's kinematics, bias, reduced terms,
+length scale) are a few hundred scalar operations each. This module walks each SX
+Function's algorithm (`n_instructions`, `instruction_id/input/output/constant`) and writes
+it as one straight-line Python function: a local per work entry, constants inlined, the
+inputs read once, the dense outputs returned as tuples (column-major). Evaluating it costs
+what its operations cost (5-10 us for the five-bar's reduced terms).
+
+Each function comes twice, as in the C: with the parameters a run-time input `p`, and
+specialised to the file's values (`codegen.specialised`, suffix `_built`; it ignores `p`),
+which fmu_src/robot/kernel.py runs while every parameter is bit for bit the built value.
+The functions are the ones without the C's angle table (sines and cosines inline): the table
+saves libm calls in C, in Python a call to math.sin is a small part of an evaluation.
+
+The generated module (`python_module_source`) holds the functions, the parameter names and
+built values and a structure signature of the model, so that kernel.py can refuse a module
+that does not belong to the model it is given. casadi is needed to generate it, never to run
+it. Build time only: the FMU build bundles the generated source, not this file.
+"""
+
+from __future__ import annotations
+
+import math
+
+from . import codegen, codegen_control
+from .model import RobotModel, parameters
+
+# work entries named w<k>; the inputs read once into them; constants inlined
+_BINARY = {"OP_ADD": "({a}+{b})", "OP_SUB": "({a}-{b})", "OP_MUL": "({a}*{b})",
+           "OP_DIV": "({a}/{b})", "OP_POW": "pow({a},{b})", "OP_CONSTPOW": "pow({a},{b})",
+           "OP_ATAN2": "atan2({a},{b})", "OP_HYPOT": "hypot({a},{b})",
+           "OP_COPYSIGN": "copysign({a},{b})", "OP_FMIN": "min({a},{b})",
+           "OP_FMAX": "max({a},{b})",
+           "OP_LT": "(1.0 if {a}<{b} else 0.0)", "OP_LE": "(1.0 if {a}<={b} else 0.0)",
+           "OP_EQ": "(1.0 if {a}=={b} else 0.0)", "OP_NE": "(1.0 if {a}!={b} else 0.0)",
+           "OP_AND": "(1.0 if ({a} and {b}) else 0.0)",
+           "OP_OR": "(1.0 if ({a} or {b}) else 0.0)",
+           # CasADi's C: (a ? b : 0); a NaN condition is true there and here
+           "OP_IF_ELSE_ZERO": "({b} if {a} else 0.0)"}
+_UNARY = {"OP_ASSIGN": "{a}", "OP_NEG": "(-{a})", "OP_SQ": "({a}*{a})",
+          "OP_TWICE": "(2.0*{a})", "OP_INV": "(1.0/{a})", "OP_SQRT": "sqrt({a})",
+          "OP_SIN": "sin({a})", "OP_COS": "cos({a})", "OP_TAN": "tan({a})",
+          "OP_EXP": "exp({a})", "OP_LOG": "log({a})", "OP_FABS": "abs({a})",
+          "OP_ASIN": "asin({a})", "OP_ACOS": "acos({a})", "OP_ATAN": "atan({a})",
+          "OP_TANH": "tanh({a})", "OP_FLOOR": "float(floor({a}))",
+          "OP_CEIL": "float(ceil({a}))", "OP_NOT": "(0.0 if {a} else 1.0)"}
+# what the generated module imports from math (every name the templates use)
+_MATH_NAMES = ("acos", "asin", "atan", "atan2", "ceil", "copysign", "cos", "exp", "floor",
+               "hypot", "log", "sin", "sqrt", "tan", "tanh")
+
+
+def _literal(value: float) -> str:
+    if math.isnan(value):
+        return "nan"
+    if math.isinf(value):
+        return "inf" if value > 0 else "(-inf)"
+    return repr(float(value))
+
+
+def function_source(fn, name: str | None = None) -> str:
+    """`def <name>(<inputs>): ...` for a casadi SX Function: its algorithm as straight-line
+    Python over floats (inputs: sequences of the dense input entries, column-major; returns
+    one tuple per output, dense, column-major). The same operations in the same order as the
+    C CasADi generates from the same Function (with common subexpressions merged once)."""
+    import casadi as ca
+
+    names = {getattr(ca, k): k for k in dir(ca) if k.startswith("OP_")}
+    # one work entry per instruction (no reuse), so that an output names its entry at the end
+    fn = ca.Function(fn.name(), fn.sx_in(), fn.call(fn.sx_in()), fn.name_in(), fn.name_out(),
+                     {"cse": True, "live_variables": False})
+    args = list(fn.name_in())
+    consts: dict[int, str] = {}
+    lines: list[str] = []
+    outputs = [[None] * fn.nnz_out(i) for i in range(fn.n_out())]
+
+    def ref(w: int) -> str:
+        return consts.get(w, f"w{w}")
+
+    for k in range(fn.n_instructions()):
+        op = names.get(fn.instruction_id(k), str(fn.instruction_id(k)))
+        ins, outs = fn.instruction_input(k), fn.instruction_output(k)
+        if op == "OP_INPUT":
+            lines.append(f"w{outs[0]} = {args[ins[0]]}[{ins[1]}]")
+        elif op == "OP_OUTPUT":
+            outputs[outs[0]][outs[1]] = ref(ins[0])
+        elif op == "OP_CONST":
+            consts[outs[0]] = _literal(fn.instruction_constant(k))
+        elif op in _BINARY:
+            lines.append(f"w{outs[0]} = " + _BINARY[op].format(a=ref(ins[0]), b=ref(ins[1])))
+        elif op in _UNARY:
+            lines.append(f"w{outs[0]} = " + _UNARY[op].format(a=ref(ins[0])))
+        else:
+            raise ValueError(f"{fn.name()}: CasADi operation {op} has no Python form in "
+                             "codegen_python (add it to _BINARY or _UNARY)")
+    for out in outputs:
+        for j, v in enumerate(out):
+            if v is None:  # an entry the algorithm never writes is a zero
+                out[j] = "0.0"
+    body = [f"    {line}" for line in lines]
+    returned = ", ".join("(" + "".join(f"{v}, " for v in out) + ")" for out in outputs)
+    body.append(f"    return {returned}," if outputs else "    return ()")
+    head = f"def {name or fn.name()}({', '.join(args)}):"
+    doc = (f'    """{fn.name()}({", ".join(args)}) -> ({", ".join(fn.name_out())}), '
+           f'generated: {fn.n_instructions()} instructions."""')
+    return "\n".join([head, doc, *body]) + "\n"
+
+
+def structure(model: RobotModel) -> dict:
+    """What a generated module must agree with to be run on `model`: sizes, partition and the
+    parameter names in order (the values may differ: the run-time-p functions take them)."""
+    return {"name": model.name, "nq": model.nq, "nc": model.nc,
+            "actuated": list(model.actuated), "passive": list(model.passive),
+            "joints": list(model.joint_names), "parameters": list(parameters(model))}
+
+
+def kernel_functions(model: RobotModel) -> list[tuple[str, object]]:
+    """(name, casadi.Function) of everything kernel.py evaluates, run-time-p versions: the
+    plant's closure, reduced terms and outputs' terms (codegen.py), the controller's
+    kinematics, bias, reduced terms and length scale (codegen_control.py)."""
+    plant = [("closure", codegen.closure_function(model)),
+             ("reduced", codegen.reduced_terms_function(model)),
+             ("outputs", codegen.outputs_function(model))]
+    control = list(zip(("kin", "bias", "control_reduced", "scale"),
+                       codegen_control.control_functions(model), strict=True))
+    return plant + control
+
+
+def python_module_source(model: RobotModel) -> str:
+    """The generated module for `model`: every kernel function twice (`<name>(..., p)` and
+    `<name>_built(..., p)` with p folded in), STRUCTURE, BUILT (the parameter values the
+    `_built` functions were specialised to) and the operation counts."""
+    values = list(parameters(model).values())
+    parts = [
+        f'"""Generated by fmu_src/robot/codegen_python.py for robot {model.name}: do not '
+        'edit.\n\nStraight-line Python from the CasADi SX functions of codegen.py and '
+        'codegen_control.py\n(the C back-end\'s derivation); see fmu_src/robot/kernel.py."""',
+        "# ruff: noqa",
+        f"from math import {', '.join(_MATH_NAMES)}, inf, nan",
+        "",
+        f"STRUCTURE = {structure(model)!r}",
+        f"BUILT = ({''.join(_literal(v) + ', ' for v in values)})",
+    ]
+    counts = {}
+    for name, fn in kernel_functions(model):
+        built = codegen.specialised(fn, values, f"{name}_built")
+        counts[name] = (fn.n_instructions(), built.n_instructions())
+        parts += ["", function_source(fn, name), function_source(built, f"{name}_built")]
+    parts.insert(6, f"INSTRUCTIONS = {counts!r}  # (run-time p, built) per function")
+    return "\n".join(parts) + "\n"
+
+
+def load_python_module(model: RobotModel, name: str | None = None):
+    """The generated module for `model`, compiled in this process (needs casadi): what the
+    FMU build bundles, for in-process use and the tests."""
+    import types
+
+    source = python_module_source(model)
+    module = types.ModuleType(name or f"robot_kernel_{model.name}")
+    exec(compile(source, f"<generated kernel of {model.name}>", "exec"), module.__dict__)
+    return module
