@@ -118,13 +118,90 @@ def structure(model: RobotModel) -> dict:
             "joints": list(model.joint_names), "parameters": list(parameters(model))}
 
 
+def _column_norms_product(ca, a):
+    out = 1.0
+    for j in range(a.size2()):
+        out = out * ca.sqrt(ca.sumsqr(a[:, j]))
+    return out
+
+
+def _closure_terms(ca, model: RobotModel, qs, ps):
+    """(Phi, Phi_p) at q: codegen.closure_function's, to be inlined."""
+    return codegen.closure_function(model)(qs, ps)
+
+
+def stage_function(model: RobotModel, name: str = "stage"):
+    """casadi.Function (q [n], qd_a [n_a], u [n_a], p) -> (Phi [m], Phi_p [m x m],
+    q_a'' [n_a], q' [n], det Phi_p, prod_j |Phi_p column j|): one Kutta-Merson stage.
+
+    Phi and Phi_p come first: the caller evaluates the stage at Newton's guess and keeps the
+    rest when Phi is within Newton's tolerance there (where Newton would stop without an
+    iteration: most stages at 1 ms), else runs Newton from these and evaluates again. The
+    right-hand side is q_a'' = M~^-1 (gear u - V~ - G~ - F~ q_a') with
+    codegen.reduced_terms_function's terms (the C's eq. 7, inlined) and CasADi's solve; det
+    Phi_p labels the assembly mode and with the column norms bounds the parallel measure
+    (PlanarDAE._check_parallel)."""
+    import casadi as ca
+
+    qs, ps, _, _ = codegen._symbols(ca, model)
+    na = len(model.actuated)
+    qda, us = ca.SX.sym("qd_a", na), ca.SX.sym("u", na)
+    phi, _ = _closure_terms(ca, model, qs, ps)
+    mt, vt, gt, ft, qd, phi_p = codegen.reduced_terms_function(model)(qs, qda, ps)
+    gear = ca.vertcat(*[a.gear for a in model.actuators])
+    acc = ca.solve(mt, gear * us - vt - gt - ft)
+    return codegen._function(
+        ca, name, [qs, qda, us, ps],
+        [phi, phi_p, acc, qd, ca.det(phi_p), _column_norms_product(ca, phi_p)],
+        ["q", "qd_a", "u", "p"], ["Phi", "Phi_p", "qdd_a", "qd", "det", "norms"])
+
+
+def point_function(model: RobotModel, name: str = "point"):
+    """casadi.Function (q [n], qd_a [n_a], u [n_a], p) -> the plant's outputs at a
+    communication point but the two singular values: (Phi [m], Phi_p [m x m], q' [n],
+    (x_E, y_E, phi_E), Phi_q q' [m], lambda [m], (T, U), det Phi_p, prod of Phi_p's column
+    norms, [Phi_q; J_E position rows; L * angle row for 3 DOF] [n_s x n]); Phi and Phi_p
+    first as in stage_function (Newton's test at the guess).
+
+    The terms are codegen.py's reduced and outputs' terms (inlined; common subexpressions
+    merged); lambda from the reduced solution as simulation.plant_outputs: q_a'' from eq. 7,
+    q_p'' = -Phi_p^-1 (Phi_a q_a'' + gamma), lambda = Phi_p^-T (M q'' + V + G + F q')_p."""
+    import casadi as ca
+
+    qs, ps, _, _ = codegen._symbols(ca, model)
+    act, pas = list(model.actuated), list(model.passive)
+    n, na = model.nq, len(act)
+    qda, us = ca.SX.sym("qd_a", na), ca.SX.sym("u", na)
+    mt, vt, gt, ft, qd, phi_p = codegen.reduced_terms_function(model)(qs, qda, ps)
+    mass, h, jac, gamma, phi, pose, je, energy = codegen.outputs_function(model)(qs, qd, ps)
+    gear = ca.vertcat(*[a.gear for a in model.actuators])
+    acc = ca.solve(mt, gear * us - vt - gt - ft)
+    qdd = ca.SX.zeros(n, 1)
+    qdd[act] = acc
+    qdd[pas] = -ca.solve(phi_p, jac[:, act] @ acc + gamma)
+    lam = ca.solve(phi_p.T, (mass @ qdd + h)[pas])
+    kinetic = 0.5 * ca.dot(qd, mass @ qd)
+    rows = [jac, je[0:2, :]]
+    if model.dof >= 3:
+        rows.append(model.length_scale * je[2, :])
+    return codegen._function(
+        ca, name, [qs, qda, us, ps],
+        [phi, phi_p, qd, pose, jac @ qd, lam, ca.vertcat(kinetic, energy), ca.det(phi_p),
+         _column_norms_product(ca, phi_p), ca.vertcat(*rows)],
+        ["q", "qd_a", "u", "p"],
+        ["Phi", "Phi_p", "qd", "pose", "Phi_qd", "lambda", "energy", "det", "norms",
+         "serial"])
+
+
 def kernel_functions(model: RobotModel) -> list[tuple[str, object]]:
     """(name, casadi.Function) of everything kernel.py evaluates, run-time-p versions: the
-    plant's closure, reduced terms and outputs' terms (codegen.py), the controller's
-    kinematics, bias, reduced terms and length scale (codegen_control.py)."""
+    plant's closure, reduced terms and outputs' terms (codegen.py) and its stage and
+    communication point (above, from the same terms), the controller's kinematics, bias,
+    reduced terms and length scale (codegen_control.py)."""
     plant = [("closure", codegen.closure_function(model)),
              ("reduced", codegen.reduced_terms_function(model)),
-             ("outputs", codegen.outputs_function(model))]
+             ("outputs", codegen.outputs_function(model)),
+             ("stage", stage_function(model)), ("point", point_function(model))]
     control = list(zip(("kin", "bias", "control_reduced", "scale"),
                        codegen_control.control_functions(model), strict=True))
     return plant + control

@@ -100,15 +100,63 @@ def newton_closure(model: RobotModel, q_a, guess_p, tol: float = NEWTON_TOLERANC
             break
         for k, d in zip(passive, step, strict=True):
             q[k] -= float(d)
+    raise _no_assembly(model, q_a, guess_p, best)
+
+
+def _no_assembly(model: RobotModel, q_a, guess_p, best: float) -> AssemblyError:
     guess = ", ".join(f"{model.joints[k].name} = {g:.6g}"
-                      for k, g in zip(passive, guess_p, strict=True))
+                      for k, g in zip(model.passive, guess_p, strict=True))
     given = ", ".join(f"{model.joints[k].name} = {v:.6g}"
                       for k, v in zip(model.actuated, q_a, strict=True))
-    raise AssemblyError(
+    return AssemblyError(
         f"robot {model.name}: no assembly found near the passive guess ({guess}) for the "
         f"actuated coordinates ({given}): closure residual {best:.3g} m after Newton; the "
         "actuated coordinates may be outside the workspace, or the guess too far from a "
         "solution")
+
+
+def newton_closure_kernel(model: RobotModel, kernel, q_a, guess_p,
+                          tol: float = NEWTON_TOLERANCE,
+                          max_iter: int = NEWTON_MAX_ITERATIONS,
+                          first=None) -> tuple[list[float], int]:
+    """newton_closure on the generated closure (fmu_src/robot/kernel.py): the same damped
+    Newton, the same back-off and convergence test, one generated evaluation of (Phi, Phi_p)
+    per iteration and the step by smalllinalg's elimination. `first`: (Phi, Phi_p
+    column-major) at the guess when already evaluated. Returns (full q, iterations)."""
+    q = [0.0] * kernel.n  # merge's work, on floats already
+    passive = model.passive
+    for k, v in zip(model.actuated, q_a, strict=True):
+        q[k] = v
+    for k, v in zip(passive, guess_p, strict=True):
+        q[k] = v
+    m = kernel.m
+    limit = tol * model.length_scale
+    closure = kernel.closure
+    best = math.inf
+    step = None
+    t = 1.0
+    for it in range(max_iter + 1):
+        if first is not None:
+            (phi, flat), first = first, None
+        else:
+            phi, flat = closure(q)
+        r = max(map(abs, phi)) if phi else 0.0
+        if r <= limit:
+            return q, it
+        if not math.isfinite(r) or (step is not None and r >= best):
+            if step is None or t < 1e-6:
+                break
+            t *= 0.5  # back off along the last direction
+            for k, d in zip(passive, step, strict=True):
+                q[k] += t * d
+            continue
+        best, t = r, 1.0
+        step, det = smalllinalg.solve_vector([list(flat[i::m]) for i in range(m)], phi)
+        if det == 0.0 or not math.isfinite(det):
+            break
+        for k, d in zip(passive, step, strict=True):
+            q[k] -= d
+    raise _no_assembly(model, q_a, guess_p, best)
 
 
 def passive_rates(model: RobotModel, q, qd_a) -> list[float]:
@@ -144,6 +192,78 @@ def equilibrated_smallest_singular_value(a) -> float:
         inv.append(1.0 / norm)
     scaled = [[v * f for v, f in zip(row, inv, strict=True)] for row in rows]
     return float(np.linalg.svd(scaled, compute_uv=False)[-1])
+
+
+def _unit_columns(rows) -> list[list[float]] | float:
+    """rows with every column scaled to unit length, or the measure itself when decided
+    without an SVD (1.0 for an empty matrix, 0.0 for a zero column)."""
+    if not rows or not rows[0]:
+        return 1.0
+    inv = []
+    for j in range(len(rows[0])):
+        norm = math.sqrt(sum(row[j] * row[j] for row in rows))
+        if norm == 0.0:
+            return 0.0
+        inv.append(1.0 / norm)
+    return [[v * f for v, f in zip(row, inv, strict=True)] for row in rows]
+
+
+def _smallest_singular_value_2x2(a) -> float:
+    """sigma_min of a 2 x 2 matrix in closed form: sigma_max = Q + R (Q, R the lengths of
+    the rotation and reflection parts, no cancellation), sigma_min = |det| / sigma_max, to
+    an absolute error of a few eps ||A|| like LAPACK's."""
+    (p, q), (r, s) = a
+    big = math.hypot(0.5 * (p + s), 0.5 * (r - q)) + math.hypot(0.5 * (p - s), 0.5 * (r + q))
+    return abs(p * s - q * r) / big if big > 0.0 else 0.0
+
+
+try:  # numpy's own gufunc under np.linalg.svd(a, compute_uv=False), without its wrapper
+    from numpy.linalg import _umath_linalg
+
+    _SVD_GUFUNC = getattr(_umath_linalg, "svd", None) or getattr(_umath_linalg, "svd_n", None)
+except ImportError:  # pragma: no cover - another numpy layout: the public call
+    _SVD_GUFUNC = None
+
+
+def _singular_values(stack: np.ndarray) -> np.ndarray:
+    """np.linalg.svd(stack, compute_uv=False) for a float64 stack: the LAPACK gufunc called
+    directly (the public wrapper's checks and error state are most of the cost on 4 x 4),
+    the public call when that is not there or did not converge (it then raises)."""
+    if _SVD_GUFUNC is not None:
+        with_values = _SVD_GUFUNC(stack, signature="d->d")
+        if np.all(np.isfinite(with_values)):
+            return with_values
+    return np.linalg.svd(stack, compute_uv=False)
+
+
+def equilibrated_smallest_singular_values(matrices) -> list[float]:
+    """equilibrated_smallest_singular_value of each matrix (lists of rows), the square ones
+    in one numpy call: each is put in the diagonal block of a k x k identity (k the largest
+    size), whose smallest singular value is the matrix's (a matrix with unit columns has
+    sigma_min <= 1), and the stack goes to one batched SVD. numpy's per-call overhead is
+    most of the cost of these few-by-few SVDs (the plant's outputs need two)."""
+    scaled = [_unit_columns(a) for a in matrices]
+    out = [a if isinstance(a, float) else None for a in scaled]
+    for i, a in enumerate(scaled):
+        if out[i] is None and len(a) == 2 == len(a[0]):
+            out[i] = _smallest_singular_value_2x2(a)
+    square = [i for i, a in enumerate(scaled) if out[i] is None and len(a) == len(a[0])]
+    if square:
+        k = max(len(scaled[i]) for i in square)
+        stack = np.zeros((len(square), k, k))
+        for s, i in enumerate(square):
+            a = scaled[i]
+            d = len(a)
+            stack[s, :d, :d] = a
+            for j in range(d, k):
+                stack[s, j, j] = 1.0
+        values = _singular_values(stack)[:, -1]
+        for s, i in enumerate(square):
+            out[i] = float(values[s])
+    for i, a in enumerate(out):
+        if a is None:
+            out[i] = float(np.linalg.svd(scaled[i], compute_uv=False)[-1])
+    return out
 
 
 def parallel_singularity_measure(model: RobotModel, q) -> float:

@@ -27,9 +27,12 @@ from .interface import plant_output_names
 from .kinematics import closure_from_frames, closure_jacobian, point_position
 from .model import RobotModel
 from .reduction import (
+    NEWTON_TOLERANCE,
     ReducedState,
     equilibrated_smallest_singular_value,
+    equilibrated_smallest_singular_values,
     newton_closure,
+    newton_closure_kernel,
     parallel_singularity_measure,
     passive_rates,
     reduce_state,
@@ -89,29 +92,40 @@ class PlanarDAE:
     """One simulated instance of a robot model: its state and its integrator."""
 
     def __init__(self, model: RobotModel, tolerance: float = 1e-10,
-                 singularity_threshold: float = 1e-3, refuse_serial: bool = False) -> None:
+                 singularity_threshold: float = 1e-3, refuse_serial: bool = False,
+                 kernel=None) -> None:
         """`refuse_serial`: also refuse a communication point whose serial measure is below
         the threshold (the plant FMU's contract). The dynamics stay well defined there (only
         the end effector's map from the actuated joints loses rank), so a plain simulation
-        may pass through one: a hanging robot swinging freely stretches its legs."""
+        may pass through one: a hanging robot swinging freely stretches its legs.
+        `kernel`: the generated Python of the model (fmu_src/robot/kernel.Kernel bound to
+        this model), evaluated instead of the scalar core (the reference) when given."""
         if not (tolerance > 0.0 and math.isfinite(tolerance)):
             raise RobotError(f"integrator tolerance = {tolerance} must be a positive number")
         if not (0.0 < singularity_threshold < 1.0):
             raise RobotError(f"singularity_threshold = {singularity_threshold} must lie in "
                              "(0, 1)")
+        if kernel is not None and kernel.model is not model:
+            raise RobotError("the kernel is bound to another model than the DAE's")
         self.model = model
+        self.kernel = kernel
+        self._newton_limit = NEWTON_TOLERANCE * model.length_scale
+        # per evaluation slot (0: the communication point, 1-5: the stages): was the last
+        # guess there on the closure already (_solve_at's route)
+        self._guess_on_closure = [True] * 6
         self.tolerance = tolerance
         self.singularity_threshold = singularity_threshold
         self.refuse_serial = refuse_serial
         self.na = len(model.actuated)
         self.time = 0.0
-        self._y = np.zeros(2 * self.na)
+        self._y: list[float] = [0.0] * (2 * self.na)
         self._passive: list[float] = []
         self._sign = 1.0
         self._h = 1e-3
-        self._held = np.zeros(self.na)
+        self._held: list[float] = [0.0] * self.na
         self._output_names = plant_output_names(model)
         self._at: dict[str, float] = {}  # the outputs at the current communication point
+        self._red_at = None  # the evaluation there: the next step's first stage
         self._gear = [a.gear for a in model.actuators]
         self.internal_steps = 0
         self.rejected_steps = 0
@@ -122,38 +136,48 @@ class PlanarDAE:
         start = consistent_start(self.model, qpos, qvel)
         q_a, q_p = split(self.model, start.q)
         qd_a, _ = split(self.model, start.qd)
-        y = np.array(q_a + qd_a, dtype=float)
+        y = [float(v) for v in q_a + qd_a]
         self._sign = start.assembly_sign
-        self._held = np.zeros(self.na)
-        at = self._communication_point(y, q_p, float(start_time))
+        self._held = [0.0] * self.na
+        at, red, q_p = self._communication_point(y, q_p, float(start_time))
         self._y, self._passive, self.time, self._at = y, q_p, float(start_time), at
+        self._red_at = red
         return start
 
     # ------------------------------------------------------------------ dynamics
-    def _evaluate(self, y, guess) -> tuple[ReducedState, list[float], list]:
-        """(reduced state, passive solution, positions pass) at the actuated state y."""
+    def _evaluate(self, y, guess) -> tuple:
+        """(reduced state, passive solution, positions pass) at the actuated state y (the
+        scalar core's; the kernel's path is _solve_at)."""
         na = self.na
         q, fr, _ = newton_closure(self.model, y[:na], guess)
         red = reduce_state(self.model, fr, q, [float(v) for v in y[na:]])
-        if red.det * self._sign <= 0.0:
+        self._check_mode(red.det)
+        return red, [q[k] for k in self.model.passive], fr
+
+    def _check_mode(self, det: float) -> None:
+        if det * self._sign <= 0.0:
             raise AssemblyError(
                 f"robot {self.model.name}: the closure solve left the assembly mode fixed at "
                 "the start (det Phi_p changed sign): the motion crossed or jumped past a "
                 "parallel singularity")
-        return red, [q[k] for k in self.model.passive], fr
 
-    def _check(self, red: ReducedState, time: float) -> None:
-        """Refuse a state whose parallel measure is below the threshold. |det| of the
-        column-equilibrated Phi_p bounds the measure from below (sigma_min >= |det| /
-        sqrt(m)^(m-1) for unit columns), so the SVD is only computed when that bound fails."""
-        phi_p, det = red.phi_p, red.det
-        m = len(phi_p)
+    def _check(self, red, time: float) -> None:
+        """Refuse a state whose parallel measure is below the threshold (_check_parallel)."""
+        phi_p = red.phi_p
         norms = 1.0
-        for j in range(m):
+        for j in range(len(phi_p)):
             norms *= math.sqrt(sum(row[j] * row[j] for row in phi_p))
+        self._check_parallel(red.det, norms, lambda: phi_p, time)
+
+    def _check_parallel(self, det: float, norms: float, phi_p, time: float) -> None:
+        """Refuse a state whose parallel measure is below the threshold. |det| of the
+        column-equilibrated Phi_p (|det Phi_p| / the product of its column norms) bounds
+        the measure from below (sigma_min >= |det| / sqrt(m)^(m-1) for unit columns), so the
+        SVD (of phi_p(), Phi_p's rows) is only computed when that bound fails."""
+        m = self.model.nc
         if norms > 0.0 and abs(det) / norms >= self.singularity_threshold * m ** (0.5 * (m - 1)):
             return
-        measure = equilibrated_smallest_singular_value(phi_p)
+        measure = equilibrated_smallest_singular_value(phi_p())
         if measure < self.singularity_threshold:
             raise SingularConfiguration(
                 f"at t = {time:.6g} s robot {self.model.name} reached a parallel singularity "
@@ -161,14 +185,19 @@ class PlanarDAE:
                 f"{self.singularity_threshold:g}; the passive rates are not determined there. "
                 "Reduce the inputs or change the trajectory so that it stays clear of it")
 
-    def _communication_point(self, y, guess, time: float) -> dict[str, float]:
+    def _communication_point(self, y, guess, time: float) -> tuple[dict[str, float], object,
+                                                                    list[float]]:
         """The outputs at a communication point (computed once, from the evaluation that
-        checks it), after refusing a parallel singularity there, and a serial one when asked
-        (refuse_serial: it leaves the dynamics well defined, so it is checked at the
-        communication points only, not at every stage)."""
-        red, _, fr = self._evaluate(y, guess)
-        self._check(red, time)
-        out = plant_outputs(self.model, fr, red, self._held, self._output_names)
+        checks it), that evaluation (the scalar core's) and the passive solution, after
+        refusing a parallel singularity there, and a
+        serial one when asked (refuse_serial: it leaves the dynamics well defined, so it is
+        checked at the communication points only, not at every stage)."""
+        if self.kernel is not None:
+            (out, guess), red = self._kernel_point(y, guess, time), None
+        else:
+            red, _, fr = self._evaluate(y, guess)
+            self._check(red, time)
+            out = plant_outputs(self.model, fr, red, self._held, self._output_names)
         serial = out["singularity_serial"]
         if self.refuse_serial and serial < self.singularity_threshold:
             raise SingularConfiguration(
@@ -177,73 +206,170 @@ class PlanarDAE:
                 f"rank): measure {serial:.3g} < singularity_threshold = "
                 f"{self.singularity_threshold:g}. Reduce the inputs or change the trajectory "
                 "so that it stays clear of it")
-        return out
+        return out, red, guess
 
-    def _rhs(self, y: np.ndarray, u, guess, time: float) -> tuple[np.ndarray, ReducedState]:
-        """(q_a', q_a'') at y and the reduced state they came from."""
-        red, _, _ = self._evaluate(y, guess)
-        self._check(red, time)
-        rhs = [[w * g - a - b - c] for w, g, a, b, c in zip(u, self._gear, red.vt, red.gt,
-                                                             red.ft, strict=True)]
-        acc, det = smalllinalg.solve(red.mt, rhs)
+    def _rhs(self, y, u, guess, time: float, red=None, slot: int = 1
+             ) -> tuple[list, list, list]:
+        """(q_a', q_a'') at y, the full q' and q there (`red`: the reduced state already
+        evaluated and checked at y from the same guess, the scalar core's; `slot`: which
+        stage, 1 to 5, for the kernel's choice of route in _solve_at)."""
+        if self.kernel is not None:
+            return self._kernel_rhs(y, u, guess, time, slot)
+        if red is None:
+            red, _, _ = self._evaluate(y, guess)
+            self._check(red, time)
+        rhs = [w * g - a - b - c for w, g, a, b, c in zip(u, self._gear, red.vt, red.gt,
+                                                           red.ft, strict=True)]
+        acc, det = smalllinalg.solve_vector(red.mt, rhs)
         if det == 0.0:
             raise SingularConfiguration(f"robot {self.model.name}: the reduced mass matrix is "
                                         "singular (a body without inertia?)")
-        out = np.empty(2 * self.na)
-        out[: self.na] = y[self.na:]
-        out[self.na:] = [row[0] for row in acc]
-        return out, red
+        return y[self.na:] + acc, red.qd, red.q
 
-    def _merson_step(self, y, h, u, t, guess):
+    # ------------------------------------------------------------------ the generated path
+    def _kernel_phi_p(self, q):
+        """Phi_p's rows at q, evaluated only when called (the rare SVD of _check_parallel)."""
+        def rows():
+            m, flat = self.model.nc, self.kernel.closure(q)[1]
+            return [list(flat[i::m]) for i in range(m)]
+        return rows
+
+    def _kernel_checks(self, q, det: float, norms: float, time: float) -> None:
+        if det == 0.0 or not math.isfinite(det):
+            raise SingularConfiguration(
+                f"robot {self.model.name}: Phi_p is singular at q = {q} (a parallel "
+                "singularity): the passive rates are not determined there")
+        self._check_mode(det)
+        self._check_parallel(det, norms, self._kernel_phi_p(q), time)
+
+    def _solve_at(self, y, guess, evaluate, u, slot: int) -> tuple[list[float], tuple]:
+        """(q on the closure from the passive guess, evaluate(q, q_a', u)), `evaluate` the
+        generated stage or point function (Phi and Phi_p its first outputs).
+
+        Two routes to the same q: Newton (newton_closure_kernel) and then `evaluate`; or
+        `evaluate` at the guess, kept when Newton would stop there without an iteration
+        (max|Phi| within its tolerance), else Newton continued from that evaluation and
+        `evaluate` again at its solution. The second saves the closure evaluation where the
+        guess is on the closure already (the stage formula's guesses are off by the stage's
+        local error: at 1 ms the later stages and the communication point are) and wastes
+        an evaluation elsewhere (the second stage, off by O(h^2)), so each stage (`slot`)
+        takes the route that its last solve would have wanted."""
+        na = self.na
+        qd_a = y[na:]
+        if not self._guess_on_closure[slot]:
+            q, it = newton_closure_kernel(self.model, self.kernel, y[:na], guess)
+            self._guess_on_closure[slot] = it == 0
+            return q, evaluate(q, qd_a, u)
+        q = [0.0] * self.model.nq
+        for k, v in zip(self.model.actuated, y[:na], strict=True):
+            q[k] = v
+        for k, v in zip(self.model.passive, guess, strict=True):
+            q[k] = v
+        try:
+            out = evaluate(q, qd_a, u)
+        except SingularConfiguration:  # singular at the guess: Newton first, then again
+            out = None
+        if out is not None and max(map(abs, out[0])) <= self._newton_limit:
+            return q, out
+        self._guess_on_closure[slot] = False
+        first = None if out is None else (out[0], out[1])
+        q, _ = newton_closure_kernel(self.model, self.kernel, y[:na], guess, first=first)
+        return q, evaluate(q, qd_a, u)
+
+    def _kernel_rhs(self, y, u, guess, time: float, slot: int) -> tuple[list, tuple, list]:
+        """_rhs on the generated stage function: the closure's solution, then q_a'', q',
+        det Phi_p and its column norms in one evaluation (_solve_at)."""
+        q, (_, _, acc, qd, (det,), (norms,)) = self._solve_at(y, guess, self.kernel.stage, u,
+                                                              slot)
+        self._kernel_checks(q, det, norms, time)
+        if not all(map(math.isfinite, acc)):
+            raise SingularConfiguration(f"robot {self.model.name}: the reduced mass matrix is "
+                                        "singular (a body without inertia?)")
+        return y[self.na:] + list(acc), qd, q
+
+    def _kernel_point(self, y, guess, time: float) -> tuple[dict[str, float], list[float]]:
+        """The outputs at a communication point from the generated point function (one
+        evaluation, _solve_at) and both singular values, and the passive solution."""
+        model = self.model
+        q, (phi, pp, qd, pose, phi_qd, lam, (kinetic, potential), (det,), (norms,),
+            serial) = self._solve_at(y, guess, self.kernel.point, self._held, 0)
+        self._kernel_checks(q, det, norms, time)
+        m, n = model.nc, model.nq
+        values = q + list(qd) + [pose[0], pose[1]]
+        if model.dof >= 3:
+            values.append(pose[2])
+        values += phi
+        values += phi_qd
+        values += lam
+        values += [kinetic, potential]
+        values += equilibrated_smallest_singular_values(
+            [[list(pp[i::m]) for i in range(m)],
+             [list(serial[i::n]) for i in range(len(serial) // n)]])
+        return dict(zip(self._output_names, values, strict=True)), [q[k] for k in model.passive]
+
+    def _merson_step(self, y, h, u, t, guess, red0=None):
         """One Kutta-Merson 4(3) step: (y_new, error estimate relative to 1 + |y|, the
-        passive coordinates predicted at t + h).
+        passive coordinates predicted at t + h). `red0`: the evaluation at (y, guess) when
+        already made (the communication point's), the first stage's.
 
         Each later stage's Newton starts from the passive coordinates carried along by the
         same stage formula as the actuated ones, from the stages' own passive rates: a guess
         off by the stage's local error (O(h^2) at the second stage, O(h^3) from the third,
         O(h^5) at t + h) instead of O(h^2) along the start's rates alone, so fewer
-        iterations to the same solution (robot_plant.c's merson_step the same)."""
+        iterations to the same solution (robot_plant.c's merson_step the same). Lists, not
+        numpy: on a state of four or six numbers numpy's per-call cost is the step's."""
         f = self._rhs
         passive = self.model.passive
         g0 = guess
 
-        def rates(red):
-            return [red.qd[k] for k in passive]
+        def rates(qd):
+            return [qd[k] for k in passive]
 
-        k1, red = f(y, u, g0, t)
-        r1 = rates(red)
-        g = [p + (h / 3.0) * a for p, a in zip(g0, r1, strict=True)]
-        k2, red = f(y + (h / 3.0) * k1, u, g, t + h / 3.0)
-        r2 = rates(red)
-        g = [p + (h / 6.0) * (a + b) for p, a, b in zip(g0, r1, r2, strict=True)]
-        k3, red = f(y + (h / 6.0) * (k1 + k2), u, g, t + h / 3.0)
-        r3 = rates(red)
-        g = [p + (h / 8.0) * (a + 3.0 * c) for p, a, c in zip(g0, r1, r3, strict=True)]
-        k4, red = f(y + (h / 8.0) * (k1 + 3.0 * k3), u, g, t + 0.5 * h)
-        r4 = rates(red)
-        g = [p + h * (0.5 * a - 1.5 * c + 2.0 * e)
-             for p, a, c, e in zip(g0, r1, r3, r4, strict=True)]
-        k5, red = f(y + h * (0.5 * k1 - 1.5 * k3 + 2.0 * k4), u, g, t + h)
-        r5 = rates(red)
-        whole = [p + (h / 6.0) * (a + 4.0 * e + b)
-                 for p, a, e, b in zip(g0, r1, r4, r5, strict=True)]
-        y_new = y + (h / 6.0) * (k1 + 4.0 * k4 + k5)
-        err = float(np.max(np.abs((h / 30.0) * (2.0 * k1 - 9.0 * k3 + 8.0 * k4 - k5))
-                           / (1.0 + np.abs(y))))
+        k1, qd, q1 = f(y, u, g0, t, red0, 1)
+        g0 = [q1[k] for k in passive]  # the guess polished onto the closure by stage 1
+        r1 = rates(qd)
+        a = h / 3.0
+        g = [p + a * v for p, v in zip(g0, r1, strict=True)]
+        k2, qd, _ = f([p + a * v for p, v in zip(y, k1, strict=True)], u, g, t + a, None, 2)
+        r2 = rates(qd)
+        a = h / 6.0
+        g = [p + a * (v + w) for p, v, w in zip(g0, r1, r2, strict=True)]
+        k3, qd, _ = f([p + a * (v + w) for p, v, w in zip(y, k1, k2, strict=True)], u, g,
+                      t + h / 3.0, None, 3)
+        r3 = rates(qd)
+        a = h / 8.0
+        g = [p + a * (v + 3.0 * w) for p, v, w in zip(g0, r1, r3, strict=True)]
+        k4, qd, _ = f([p + a * (v + 3.0 * w) for p, v, w in zip(y, k1, k3, strict=True)], u,
+                      g, t + 0.5 * h, None, 4)
+        r4 = rates(qd)
+        g = [p + h * (0.5 * v - 1.5 * w + 2.0 * x)
+             for p, v, w, x in zip(g0, r1, r3, r4, strict=True)]
+        k5, qd, _ = f([p + h * (0.5 * v - 1.5 * w + 2.0 * x)
+                     for p, v, w, x in zip(y, k1, k3, k4, strict=True)], u, g, t + h, None, 5)
+        r5 = rates(qd)
+        a = h / 6.0
+        whole = [p + a * (v + 4.0 * x + z) for p, v, x, z in zip(g0, r1, r4, r5, strict=True)]
+        y_new = [p + a * (v + 4.0 * x + z) for p, v, x, z in zip(y, k1, k4, k5, strict=True)]
+        a = h / 30.0
+        err = max(abs(a * (2.0 * v - 9.0 * w + 8.0 * x - z)) / (1.0 + abs(p))
+                  for p, v, w, x, z in zip(y, k1, k3, k4, k5, strict=True))
         return y_new, err, whole
 
     def step(self, u, step_size: float) -> None:
         """Advance by step_size [s] with the actuator inputs u held (zero-order hold).
 
         On failure the state is left at the start of the step and the error is raised."""
-        u = np.asarray(u, dtype=float)
-        if u.shape != (self.na,) or not np.all(np.isfinite(u)):
+        try:
+            u_list = [float(v) for v in u]
+        except (TypeError, ValueError):
+            u_list = None
+        if u_list is None or len(u_list) != self.na or not all(map(math.isfinite, u_list)):
             raise RobotError(f"inputs {list(u)} must be {self.na} finite numbers (one per "
                              f"actuator: {', '.join(a.name for a in self.model.actuators)})")
         if not (step_size > 0.0 and math.isfinite(step_size)):
             raise RobotError(f"communication step {step_size} s must be positive and finite")
-        u_list = [float(v) for v in u]
         t, y, h, guess = self.time, self._y, self._h, self._passive
+        red0 = self._red_at  # the evaluation at (y, guess): valid until a step is taken
         t_end = t + step_size
         tol = self.tolerance
         steps, stage_error = 0, None
@@ -260,7 +386,7 @@ class PlanarDAE:
                     f"{h_try:.3g} s ({steps} in this communication step) to meet tolerance "
                     f"{tol:g}; check the inputs or take a shorter communication step")
             try:
-                y_new, err, predicted = self._merson_step(y, h_try, u_list, t, guess)
+                y_new, err, predicted = self._merson_step(y, h_try, u_list, t, guess, red0)
             except RobotError as exc:  # a trial stage left the assembly: retry smaller
                 stage_error = exc
                 h = 0.25 * h_try
@@ -269,9 +395,12 @@ class PlanarDAE:
             if err <= tol:
                 t = t_end if last else t + h_try
                 y = y_new
-                q_new = newton_closure(self.model, y[: self.na], predicted)[0]
-                guess = [q_new[k] for k in self.model.passive]
-                stage_error = None
+                if self.kernel is None:
+                    q_new = newton_closure(self.model, y[: self.na], predicted)[0]
+                    guess = [q_new[k] for k in self.model.passive]
+                else:  # the next evaluation polishes it (_solve_at: the same Newton)
+                    guess = predicted
+                red0 = stage_error = None
                 self.internal_steps += 1
                 grow = 4.0 if err == 0.0 else min(4.0, 0.9 * (tol / err) ** 0.2)
                 proposal = h_try * grow
@@ -281,13 +410,14 @@ class PlanarDAE:
             else:
                 h = h_try * max(0.2, 0.9 * (tol / err) ** 0.2)
                 self.rejected_steps += 1
-        held, self._held = self._held, u
+        held, self._held = self._held, u_list
         try:
-            at = self._communication_point(y, guess, t_end)
+            at, red, guess = self._communication_point(y, guess, t_end)
         except RobotError:
             self._held = held
             raise
         self._y, self._h, self.time, self._passive, self._at = y, h, t_end, guess, at
+        self._red_at = red
 
     # ------------------------------------------------------------------ state and outputs
     @property
@@ -351,3 +481,4 @@ def plant_outputs(model: RobotModel, fr, red: ReducedState, u, names) -> dict[st
     values.append(equilibrated_smallest_singular_value(red.phi_p))
     values.append(serial_singularity_measure(model, q, fr, red.jac))
     return dict(zip(names, values, strict=True))
+
