@@ -39,6 +39,7 @@ from fmu_src.build import (
     publish_validated,
 )
 from fmu_src.robot import load_model
+from fmu_src.robot.codegen_python import python_module_source
 from fmu_src.robot.interface import KINDS, check_runnable, model_identifier, variables
 from fmu_src.robot.model import RobotModel
 
@@ -72,7 +73,9 @@ def default_gains_json(model: RobotModel) -> str:
 
 
 # ---------------------------------------------------------------------- pythonfmu back-end
-NOT_BUNDLED = ("codegen.py",)  # the C back-end's generator: build-time only (CasADi)
+# the generators: build-time only (CasADi); the generated Python goes in instead
+NOT_BUNDLED = ("codegen.py", "codegen_control.py", "codegen_python.py")
+GENERATED = "robot/generated_kernel.py"  # in the bundle: codegen_python's module of the robot
 
 
 def _bundled_sources(source_dir: Path) -> list[Path]:
@@ -94,10 +97,16 @@ def _python_slave(kind: str, source_dir: Path = SOURCE_DIR) -> Path:
     return path
 
 
+def _generator_sources(source_dir: Path) -> list[Path]:
+    return [source_dir / "robot" / name for name in NOT_BUNDLED]
+
+
 def robot_digest(model_path: Path, kind: str, source_dir: Path = SOURCE_DIR) -> str:
-    """SHA-256 (hex) over the bundled sources, the kind's slave and the robot file."""
+    """SHA-256 (hex) over the bundled sources, the generators of the bundled generated
+    Python (which changes with them), the kind's slave and the robot file."""
     h = hashlib.sha256()
-    for path in _bundled_sources(source_dir) + [_python_slave(kind, source_dir)]:
+    for path in (_bundled_sources(source_dir) + _generator_sources(source_dir)
+                 + [_python_slave(kind, source_dir)]):
         h.update(path.relative_to(source_dir).as_posix().encode() + b"\0" + path.read_bytes())
     h.update(b"robot\0" + Path(model_path).read_bytes())
     return h.hexdigest()
@@ -130,6 +139,8 @@ def build_python_robot_fmu(model_path: Path, kind: str, out_dir: Path,
             dest = pkg_dir / src.relative_to(SOURCE_DIR)
             dest.parent.mkdir(parents=True, exist_ok=True)
             shutil.copy2(src, dest)
+        # the model's straight-line Python, from the CasADi functions the C comes from
+        (pkg_dir / GENERATED).write_text(python_module_source(model))
         (pkg_dir / "__init__.py").write_text(
             f'"""Model code bundled into {identifier} (sources {digest[:16]})."""\n')
         slave = stage / f"fivebar_robot_{kind}_{digest[:16]}.py"

@@ -80,7 +80,7 @@ from .kinematics import (
     point_position,
 )
 from .model import RobotModel
-from .reduction import newton_closure, reduced_terms
+from .reduction import newton_closure, newton_closure_kernel, reduced_terms
 
 TASK_TOLERANCE = 1e-14  # max |residual| relative to the length scale L
 TASK_MAX_ITERATIONS = 50
@@ -149,12 +149,18 @@ def _sign(v: float) -> float:
     return 1.0 if v > 0.0 else (-1.0 if v < 0.0 else 0.0)
 
 
-def mode_labels(model: RobotModel, q) -> tuple[float, float]:
+def mode_labels(model: RobotModel, q, kernel=None) -> tuple[float, float]:
     """(s_A, s_P) = (sign det [Phi_q; J_T], sign det Phi_p) at q: the working mode (with s_P)
-    and the assembly mode; 0 marks a singular matrix."""
+    and the assembly mode; 0 marks a singular matrix. `kernel`: the generated model
+    (fmu_src/robot/kernel.py) instead of the scalar core."""
     task_rows(model)
-    fr = frames(model, q)
-    a = _task_matrix(model, fr)
+    if kernel is not None:
+        return _labels_of(model, _kernel_task(model, kernel, q)[2])
+    return _labels_of(model, _task_matrix(model, frames(model, q)))
+
+
+def _labels_of(model: RobotModel, a) -> tuple[float, float]:
+    """mode_labels from A = [Phi_q; J_T] (rows)."""
     n = model.nq
     det_a = smalllinalg.solve(a, [[0.0] for _ in range(n)])[1]
     phi_p = [[row[k] for k in model.passive] for row in a[: model.nc]]
@@ -162,9 +168,24 @@ def mode_labels(model: RobotModel, q) -> tuple[float, float]:
     return _sign(det_a), _sign(det_p)
 
 
-def solve_task(model: RobotModel, q0, target) -> tuple[list[float], int]:
+def _kernel_task(model: RobotModel, kernel, q) -> tuple[list, list, list[list[float]]]:
+    """(Phi, E_T, A) from the generated kinematics (rc_kin's terms): A's angle row scaled by
+    L as _task_matrix's."""
+    phi, e, a = kernel.kin(q)
+    if model.dof == 3:
+        a[-1] = [model.length_scale * v for v in a[-1]]
+    return list(phi), list(e), a
+
+
+def solve_task(model: RobotModel, q0, target, kernel=None) -> tuple[list[float], int]:
     """q with Phi(q) = 0 and E_T(q) = target (x, y[, phi]) by damped Newton from q0
     (module docstring, step 3). Returns (q, iterations); AssemblyError when it fails."""
+    q, it, _ = _solve_task(model, q0, target, kernel)
+    return q, it
+
+
+def _solve_task(model: RobotModel, q0, target, kernel=None):
+    """solve_task and, with a kernel, the generated A at the solution (None otherwise)."""
     k = task_rows(model)
     scale = model.length_scale
     weights = [1.0, 1.0, scale][:k]
@@ -172,13 +193,15 @@ def solve_task(model: RobotModel, q0, target) -> tuple[list[float], int]:
     limit = TASK_TOLERANCE * scale
     best, step, t = math.inf, None, 1.0
     for it in range(TASK_MAX_ITERATIONS + 1):
-        fr = frames(model, q)
-        value = _task_value(model, fr)
-        r = closure_from_frames(model, fr) + [w * (v - x) for w, v, x in
-                                              zip(weights, value, target, strict=True)]
+        if kernel is not None:
+            phi, value, a = _kernel_task(model, kernel, q)
+        else:
+            fr = frames(model, q)
+            phi, value, a = closure_from_frames(model, fr), _task_value(model, fr), None
+        r = phi + [w * (v - x) for w, v, x in zip(weights, value, target, strict=True)]
         size = max(abs(v) for v in r)
         if size <= limit:
-            return q, it
+            return q, it, a
         if not math.isfinite(size) or (step is not None and size >= best):
             if step is None or t < 1e-6:
                 break
@@ -187,10 +210,10 @@ def solve_task(model: RobotModel, q0, target) -> tuple[list[float], int]:
                 q[i] += t * d
             continue
         best, t = size, 1.0
-        x, det = smalllinalg.solve(_task_matrix(model, fr), [[v] for v in r])
+        step, det = smalllinalg.solve_vector(a if a is not None else _task_matrix(model, fr),
+                                             r)
         if det == 0.0 or not math.isfinite(det):
             break
-        step = [row[0] for row in x]
         for i, d in enumerate(step):
             q[i] -= d
     where = ", ".join(f"{v:.6g}" for v in target)
@@ -245,50 +268,56 @@ def reference_start(model: RobotModel, q_start) -> ReferenceState:
     return ReferenceState(tuple(float(v) for v in q_start), labels, float(phi))
 
 
-def _solve_in_mode(model: RobotModel, q0, target, labels, t: float) -> list[float]:
-    q, _ = solve_task(model, q0, target)
-    here = mode_labels(model, q)
+def _solve_in_mode(model: RobotModel, q0, target, labels, t: float, kernel=None):
+    """(q, A at q or None): solve_task, refused when it changed a mode label."""
+    q, _, a = _solve_task(model, q0, target, kernel)
+    here = _labels_of(model, a) if a is not None else mode_labels(model, q)
     if here != labels:
         kind = "assembly" if here[1] != labels[1] else "working"
         raise SingularConfiguration(
             f"at t = {t:.6g} s the reference of robot {model.name} changes {kind} mode (sign "
             f"of det {'Phi_p' if kind == 'assembly' else '[Phi_q; J_E]'} flipped): the circle "
             "crosses or comes too near a singularity; shrink or move it")
-    return q
+    return q, a
 
 
 def reference_at(model: RobotModel, circle: Circle, t: float,
-                 state: ReferenceState) -> Reference:
-    """The reference at time t from `state` (module docstring, step 4)."""
+                 state: ReferenceState, kernel=None) -> Reference:
+    """The reference at time t from `state` (module docstring, step 4). `kernel`: the
+    generated model (fmu_src/robot/kernel.py) instead of the scalar core."""
     k = task_rows(model)
     x, y, xd, yd, xdd, ydd = circle.point(t)
     target = [x, y, state.phi][:k]
     if state.started:
-        q = _solve_in_mode(model, state.q, target, state.labels, t)
+        q, a = _solve_in_mode(model, state.q, target, state.labels, t, kernel)
     else:
         q = list(state.q)
-        first = _task_value(model, frames(model, q))
+        first = (_kernel_task(model, kernel, q)[1] if kernel is not None
+                 else _task_value(model, frames(model, q)))
         for s in range(1, START_CONTINUATION_STEPS + 1):
             f = s / START_CONTINUATION_STEPS
             step_target = [a + f * (b - a) for a, b in zip(first, target, strict=True)]
-            q = _solve_in_mode(model, q, step_target, state.labels, t)
-    fr = frames(model, q)
-    a = _task_matrix(model, fr)
+            q, a = _solve_in_mode(model, q, step_target, state.labels, t, kernel)
+    if kernel is None:
+        fr = frames(model, q)
+        a = _task_matrix(model, fr)
     m = model.nc
     rhs = [0.0] * m + [xd, yd, 0.0][:k]
-    sol, det = smalllinalg.solve(a, [[v] for v in rhs])
+    qd, det = smalllinalg.solve_vector(a, rhs)
     if det == 0.0:
         raise SingularConfiguration(f"at t = {t:.6g} s the reference of robot {model.name} "
                                     "is at a singularity ([Phi_q; J_E] singular)")
-    qd = [row[0] for row in sol]
-    mo = motion(model, fr, qd)
-    gamma = closure_bias_from_frames(model, fr, mo)
-    site = model.sites[model.end_effector]
-    bx, by = point_bias_acceleration(fr, mo, site.body, *point_position(fr, site.body,
-                                                                          site.pos))
+    if kernel is not None:
+        b = kernel.bias(q, qd)  # [gamma; a_E at q'' = 0; 0 for the angle]
+        gamma, bx, by = b[:m], b[m], b[m + 1]
+    else:
+        mo = motion(model, fr, qd)
+        gamma = closure_bias_from_frames(model, fr, mo)
+        site = model.sites[model.end_effector]
+        bx, by = point_bias_acceleration(fr, mo, site.body, *point_position(fr, site.body,
+                                                                              site.pos))
     rhs = [-g for g in gamma] + [xdd - bx, ydd - by, 0.0][:k]
-    sol, _ = smalllinalg.solve(a, [[v] for v in rhs])
-    qdd = [row[0] for row in sol]
+    qdd, _ = smalllinalg.solve_vector(a, rhs)
     return Reference(tuple(q), tuple(qd), tuple(qdd), x, y, state.phi,
                      ReferenceState(tuple(q), state.labels, state.phi, True))
 
@@ -305,16 +334,24 @@ def assembly_label(model: RobotModel, q_a, guess_p) -> tuple[list[float], float]
     return [q[k] for k in model.passive], s_p
 
 
-def reconstruct(model: RobotModel, q_a, qd_a, guess_p, label: float):
+def reconstruct(model: RobotModel, q_a, qd_a, guess_p, label: float, kernel=None):
     """(q, reduced terms) from the measured actuated coordinates (module docstring, step 5):
     reduced_terms' tuple (M~, V~, G~, F~ q_a', S, c, q', Phi_p, det Phi_p) at the
-    reconstructed q. AssemblyError when Newton fails or the assembly mode changed."""
+    reconstructed q (with a kernel, S and c are None). AssemblyError when Newton fails or
+    the assembly mode changed."""
     try:
-        q, fr, _ = newton_closure(model, q_a, guess_p)
+        if kernel is not None:
+            q, _ = newton_closure_kernel(model, kernel, [float(v) for v in q_a],
+                                         [float(v) for v in guess_p])
+        else:
+            q, fr, _ = newton_closure(model, q_a, guess_p)
     except AssemblyError as exc:
         raise AssemblyError(f"the passive coordinates cannot be reconstructed from the "
                             f"measured ones: {exc}") from None
-    terms = reduced_terms(model, fr, q, [float(v) for v in qd_a])
+    if kernel is not None:
+        terms = _kernel_reduced(model, kernel, q, [float(v) for v in qd_a])
+    else:
+        terms = reduced_terms(model, fr, q, [float(v) for v in qd_a])
     if _sign(terms[8]) != label:
         given = ", ".join(f"{model.joints[k].name} = {v:.6g}"
                           for k, v in zip(model.actuated, q_a, strict=True))
@@ -323,6 +360,19 @@ def reconstruct(model: RobotModel, q_a, qd_a, guess_p, label: float):
             "the assembly mode fixed at initialisation (det Phi_p changed sign): the robot "
             "crossed or jumped past a parallel singularity")
     return q, terms
+
+
+def _kernel_reduced(model: RobotModel, kernel, q, qd_a) -> tuple:
+    """reduced_terms' tuple from the generated reduced terms (S and c None)."""
+    na, m = len(model.actuated), model.nc
+    mt, vt, gt, ft, qd, flat = kernel.reduced(q, qd_a)
+    phi_p = [list(flat[i::m]) for i in range(m)]
+    det = smalllinalg.determinant(phi_p)
+    if det == 0.0 or not math.isfinite(det):
+        raise SingularConfiguration(
+            f"robot {model.name}: Phi_p is singular at q = {q} (a parallel singularity): the "
+            "passive rates are not determined there")
+    return ([list(mt[i::na]) for i in range(na)], vt, gt, ft, None, None, qd, phi_p, det)
 
 
 # ---------------------------------------------------------------------- the law
@@ -349,8 +399,10 @@ def check_gains(name: str, gain, na: int) -> None:
 
 
 def control_law(model: RobotModel, kp, kv, ki, q_a, qd_a, guess_p, label: float,
-                ref_a, ref_rate_a, ref_acc_a, z, ctrl_min, ctrl_max) -> LawOutput:
-    """Paper eq. 8 on the reduced model (module docstring, steps 5 and 6)."""
+                ref_a, ref_rate_a, ref_acc_a, z, ctrl_min, ctrl_max,
+                kernel=None) -> LawOutput:
+    """Paper eq. 8 on the reduced model (module docstring, steps 5 and 6); `kernel`: the
+    generated model instead of the scalar core."""
     act = model.actuated
     for j, v, w in zip(act, q_a, qd_a, strict=True):
         name = model.joints[j].name
@@ -358,7 +410,7 @@ def control_law(model: RobotModel, kp, kv, ki, q_a, qd_a, guess_p, label: float,
             if not math.isfinite(value):
                 raise RobotError(f"measurement {what} = {value} is not finite; check the "
                                  "plant")
-    q, terms = reconstruct(model, q_a, qd_a, guess_p, label)
+    q, terms = reconstruct(model, q_a, qd_a, guess_p, label, kernel)
     mt, vt, gt, ft = terms[:4]
     na = len(act)
     e, ed = [], []

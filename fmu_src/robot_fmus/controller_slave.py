@@ -34,6 +34,16 @@ robot_model = glue.own_module(MODEL_PACKAGE, "robot.model", __file__)
 interface = glue.own_module(MODEL_PACKAGE, "robot.interface", __file__)
 control = glue.own_module(MODEL_PACKAGE, "robot.control", __file__)
 errors = glue.own_module(MODEL_PACKAGE, "robot.errors", __file__)
+kernel = glue.own_module(MODEL_PACKAGE, "robot.kernel", __file__)
+GENERATED = "robot.generated_kernel"  # the build's generated Python (plant_slave.py's)
+
+
+def generated_module():
+    """The bundled generated module, or None (the source tree has none: the scalar core)."""
+    try:
+        return glue.own_module(MODEL_PACKAGE, GENERATED, __file__)
+    except ModuleNotFoundError:
+        return None
 
 ROBOT_FILE = "robot.xml"  # resources/robot.xml: the MJCF file the FMU was built from
 GAINS_FILE = "gains.json"  # resources/gains.json: the internal default gains (design writes it)
@@ -206,7 +216,9 @@ class RobotController(glue.ConfiguredSlave):
         except errors.RobotError as exc:
             self.log_error(f"{self.instance_name}: invalid controller set-up: {exc}")
             raise
+        module = generated_module()
         return {"model": model, "circle": circle, "gains": gains, "lo": lo, "hi": hi,
+                "kernel": None if module is None else kernel.Kernel(module, model),
                 "ref_start": ref_start, "passive_start": passive_start,
                 "assembly": assembly,
                 "integral": any(x != 0.0 for row in gains["Ki"] for x in row)}
@@ -222,14 +234,14 @@ class RobotController(glue.ConfiguredSlave):
         model, v, t = c["model"], self.values, self.time
         try:
             state = self._ref_state or c["ref_start"]
-            ref = control.reference_at(model, c["circle"], t, state)
+            ref = control.reference_at(model, c["circle"], t, state, c["kernel"])
             q_ref, rate_ref, accel_ref = ref.actuated(model)
             guess = self._passive if self._passive is not None else c["passive_start"]
             g = c["gains"]
             out = control.control_law(
                 model, g["Kp"], g["Kv"], g["Ki"], [v[n] for n in self.q_names],
                 [v[n] for n in self.rate_names], guess, c["assembly"], q_ref, rate_ref,
-                accel_ref, self.integral, c["lo"], c["hi"])
+                accel_ref, self.integral, c["lo"], c["hi"], c["kernel"])
         except errors.RobotError as exc:
             self.log_error(f"{self.instance_name}: at t = {t:.6g} s: {exc}")
             raise

@@ -24,6 +24,18 @@ glue = importlib.import_module(f"{MODEL_PACKAGE}.fmi_glue")
 robot = glue.own_module(MODEL_PACKAGE, "robot.model", __file__)
 interface = glue.own_module(MODEL_PACKAGE, "robot.interface", __file__)
 simulation = glue.own_module(MODEL_PACKAGE, "robot.simulation", __file__)
+kernel = glue.own_module(MODEL_PACKAGE, "robot.kernel", __file__)
+# the model's generated Python (fmu_src/robot/codegen_python.py), which the build writes into
+# the bundle; absent when the slave runs from the source tree (then the scalar core runs)
+GENERATED = "robot.generated_kernel"
+
+
+def generated_module():
+    """The bundled generated module, or None (the source tree has none)."""
+    try:
+        return glue.own_module(MODEL_PACKAGE, GENERATED, __file__)
+    except ModuleNotFoundError:
+        return None
 
 
 def robot_file(resources: str | None) -> Path:
@@ -84,9 +96,12 @@ class RobotPlant(glue.DaeSlave):
             qvel = [0.0] * model.nq  # the passive rates follow from the closure
             for k in model.actuated:
                 qvel[k] = v[f"{self.joint_names[k]}_rate_start"]
+            module = generated_module()
             dae = simulation.PlanarDAE(model, tolerance=v["tolerance"],
                                        singularity_threshold=v["singularity_threshold"],
-                                       refuse_serial=True)
+                                       refuse_serial=True,
+                                       kernel=None if module is None
+                                       else kernel.Kernel(module, model))
             self.report = dae.initialise(qpos, qvel, start_time=self._start_time)
         except ValueError as exc:  # RobotError, and with_parameters' bad values
             self.log_error(f"{self.instance_name}: cannot initialise the plant: {exc}")
