@@ -269,9 +269,17 @@ def reference_start(model: RobotModel, q_start) -> ReferenceState:
 
 
 def _solve_in_mode(model: RobotModel, q0, target, labels, t: float, kernel=None):
-    """(q, A at q or None): solve_task, refused when it changed a mode label."""
+    """(q, A at q factored (smalllinalg.factor) or None): solve_task, refused when it
+    changed a mode label. With a kernel, det A comes from the factors the rates and the
+    accelerations are solved with (the same elimination as smalllinalg.solve's)."""
     q, _, a = _solve_task(model, q0, target, kernel)
-    here = _labels_of(model, a) if a is not None else mode_labels(model, q)
+    if a is not None:
+        lu = smalllinalg.factor(a)
+        phi_p = [[row[k] for k in model.passive] for row in a[: model.nc]]
+        here = (_sign(lu[2]), _sign(smalllinalg.determinant(phi_p)) if phi_p else 1.0)
+        a = lu
+    else:
+        here = mode_labels(model, q)
     if here != labels:
         kind = "assembly" if here[1] != labels[1] else "working"
         raise SingularConfiguration(
@@ -298,12 +306,15 @@ def reference_at(model: RobotModel, circle: Circle, t: float,
             f = s / START_CONTINUATION_STEPS
             step_target = [a + f * (b - a) for a, b in zip(first, target, strict=True)]
             q, a = _solve_in_mode(model, q, step_target, state.labels, t, kernel)
+    m = model.nc
+    rhs = [0.0] * m + [xd, yd, 0.0][:k]
     if kernel is None:
         fr = frames(model, q)
         a = _task_matrix(model, fr)
-    m = model.nc
-    rhs = [0.0] * m + [xd, yd, 0.0][:k]
-    qd, det = smalllinalg.solve_vector(a, rhs)
+        qd, det = smalllinalg.solve_vector(a, rhs)
+    else:  # a: the factors of A at q
+        det = a[2]
+        qd = smalllinalg.factored_solve(a, rhs) if det != 0.0 else []
     if det == 0.0:
         raise SingularConfiguration(f"at t = {t:.6g} s the reference of robot {model.name} "
                                     "is at a singularity ([Phi_q; J_E] singular)")
@@ -317,7 +328,8 @@ def reference_at(model: RobotModel, circle: Circle, t: float,
         bx, by = point_bias_acceleration(fr, mo, site.body, *point_position(fr, site.body,
                                                                               site.pos))
     rhs = [-g for g in gamma] + [xdd - bx, ydd - by, 0.0][:k]
-    qdd, _ = smalllinalg.solve_vector(a, rhs)
+    qdd = (smalllinalg.solve_vector(a, rhs)[0] if kernel is None
+           else smalllinalg.factored_solve(a, rhs))
     return Reference(tuple(q), tuple(qd), tuple(qdd), x, y, state.phi,
                      ReferenceState(tuple(q), state.labels, state.phi, True))
 

@@ -90,3 +90,58 @@ def solve_vector(a: list[list[float]], b: list[float]) -> tuple[list[float], flo
 def determinant(a: list[list[float]]) -> float:
     """det A by solve's elimination (0.0 when singular to working precision)."""
     return solve_vector(a, [0.0] * len(a))[1]
+
+
+def factor(a: list[list[float]]) -> tuple[list[list[float]], list[int], float]:
+    """(the eliminated rows with the multipliers below the diagonal, the row order, det A):
+    solve_vector's elimination kept for several right-hand sides (factored_solve gives
+    solve_vector's x for each, the same operations). det = 0.0 when A is singular."""
+    n = len(a)
+    m = [list(row) for row in a]
+    order = list(range(n))
+    det = 1.0
+    for c in range(n):
+        p, best = c, abs(m[c][c])
+        for i in range(c + 1, n):
+            v = abs(m[i][c])
+            if v > best:
+                p, best = i, v
+        pivot = m[p][c]
+        if pivot == 0.0:
+            return m, order, 0.0
+        if p != c:
+            m[c], m[p] = m[p], m[c]
+            order[c], order[p] = order[p], order[c]
+            det = -det
+        det *= pivot
+        row_c = m[c]
+        inv = 1.0 / pivot
+        for i in range(c + 1, n):
+            row = m[i]
+            f = row[c] * inv
+            if f != 0.0:
+                for j in range(c + 1, n):
+                    row[j] -= f * row_c[j]
+            row[c] = f  # the multiplier (0.0: nothing done to this row)
+    return m, order, det
+
+
+def factored_solve(lu: tuple[list[list[float]], list[int], float], b: list[float]) -> list[float]:
+    """x with A x = b from factor(A) (det != 0)."""
+    m, order, _ = lu
+    n = len(m)
+    r = [b[k] for k in order]
+    for c in range(n):
+        rc = r[c]
+        for i in range(c + 1, n):
+            f = m[i][c]
+            if f != 0.0:
+                r[i] -= f * rc
+    x = [0.0] * n
+    for i in range(n - 1, -1, -1):
+        row = m[i]
+        s = r[i]
+        for k in range(i + 1, n):
+            s -= row[k] * x[k]
+        x[i] = s / row[i]
+    return x
