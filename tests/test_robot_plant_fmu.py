@@ -15,7 +15,9 @@ from fmu_helpers import Instance
 
 from fmu_src import robot_build
 from fmu_src.robot import RobotFileError, load_model, parameters, with_parameters
+from fmu_src.robot.codegen_python import load_python_module
 from fmu_src.robot.interface import model_identifier, plant_variables
+from fmu_src.robot.kernel import Kernel
 from fmu_src.robot.reduction import reduced_dynamics
 from fmu_src.robot.simulation import PlanarDAE
 from fmu_src.robot_build import RobotBuildError, build_robot_fmus
@@ -171,7 +173,10 @@ def test_every_parameter_changes_the_model_as_with_parameters(plants) -> None:
                        **start_values(model, qvel), **settings)
     plain = open_plant(plants[name], model, "plain")
     changed = with_parameters(model, changes)
-    dae = PlanarDAE(changed, tolerance=1e-11, singularity_threshold=2e-3, refuse_serial=True)
+    # the FMU runs the robot's generated Python (fmu_src/robot/codegen_python.py): so does this
+    kernel = Kernel(load_python_module(model), changed)
+    dae = PlanarDAE(changed, tolerance=1e-11, singularity_threshold=2e-3, refuse_serial=True,
+                    kernel=kernel)
     dae.initialise(qpos, qvel)
     outputs = [v.name for v in plant_variables(model) if v.causality == "output"]
     for p in (plant, plain):

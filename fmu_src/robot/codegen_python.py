@@ -160,7 +160,7 @@ def point_function(model: RobotModel, name: str = "point"):
     """casadi.Function (q [n], qd_a [n_a], u [n_a], p) -> the plant's outputs at a
     communication point but the two singular values: (Phi [m], Phi_p [m x m], q' [n],
     (x_E, y_E, phi_E), Phi_q q' [m], lambda [m], (T, U), det Phi_p, prod of Phi_p's column
-    norms, [Phi_q; J_E position rows; L * angle row for 3 DOF] [n_s x n]); Phi and Phi_p
+    norms, [Phi_q; J_E position rows; angle row for 3 DOF] [n_s x n]); Phi and Phi_p
     first as in stage_function (Newton's test at the guess).
 
     The terms are codegen.py's reduced and outputs' terms (inlined; common subexpressions
@@ -182,8 +182,8 @@ def point_function(model: RobotModel, name: str = "point"):
     lam = ca.solve(phi_p.T, (mass @ qdd + h)[pas])
     kinetic = 0.5 * ca.dot(qd, mass @ qd)
     rows = [jac, je[0:2, :]]
-    if model.dof >= 3:
-        rows.append(model.length_scale * je[2, :])
+    if model.dof >= 3:  # its scaling by L is the caller's (L depends on the parameters)
+        rows.append(je[2, :])
     return codegen._function(
         ca, name, [qs, qda, us, ps],
         [phi, phi_p, qd, pose, jac @ qd, lam, ca.vertcat(kinetic, energy), ca.det(phi_p),

@@ -302,9 +302,11 @@ class PlanarDAE:
         values += phi_qd
         values += lam
         values += [kinetic, potential]
+        rows = [list(serial[i::n]) for i in range(len(serial) // n)]
+        if model.dof >= 3:  # the angle row in m: scaled by the robot's size
+            rows[-1] = [v * model.length_scale for v in rows[-1]]
         values += equilibrated_smallest_singular_values(
-            [[list(pp[i::m]) for i in range(m)],
-             [list(serial[i::n]) for i in range(len(serial) // n)]])
+            [[list(pp[i::m]) for i in range(m)], rows])
         return dict(zip(self._output_names, values, strict=True)), [q[k] for k in model.passive]
 
     def _merson_step(self, y, h, u, t, guess, red0=None):
