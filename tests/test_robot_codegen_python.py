@@ -253,3 +253,36 @@ def test_the_pythonfmu_robot_fmus_bundle_the_generated_python(tmp_path, kind) ->
     text = zipfile.ZipFile(fmu).read(generated[0]).decode()
     assert "STRUCTURE = {'name': 'FiveBar'" in text
     assert not [n for n in names if n.rsplit("/", 1)[-1].startswith("codegen")]
+
+
+def test_the_measures_from_column_major_entries_are_numpys_svd() -> None:
+    """reduction.unit_column_measures (the kernel's path: 2 x 2 in closed form, square ones
+    padded into one LAPACK call) against equilibrated_smallest_singular_value (numpy's SVD
+    of the column-scaled rows): random, near-singular and singular, 2 to 7, a zero column,
+    an empty matrix, the last row scaled first."""
+    from fmu_src.robot.reduction import (
+        equilibrated_smallest_singular_value,
+        unit_column_measures,
+    )
+
+    rng = np.random.default_rng(5)
+    cases = []
+    for size in (2, 2, 4, 7):
+        a = rng.normal(size=(size, size))
+        near = a.copy()
+        near[:, 1] = near[:, 0] * 2.0 + 1e-9 * rng.normal(size=size)
+        cases += [a, near, np.vstack([a[:-1], a[:1]])]
+    zero = rng.normal(size=(3, 3))
+    zero[:, 2] = 0.0
+    for a in cases + [zero]:
+        for last in (1.0, 0.37):
+            scaled = a.copy()
+            scaled[-1] *= last
+            (got,) = unit_column_measures([(list(a.ravel(order="F")), a.shape[0], last)])
+            want = equilibrated_smallest_singular_value(scaled)
+            assert abs(got - want) <= 1e-14, (a.shape, got, want)
+    batch = unit_column_measures([(list(a.ravel(order="F")), a.shape[0], 1.0)
+                                  for a in cases])
+    assert batch == pytest.approx([equilibrated_smallest_singular_value(a) for a in cases],
+                                  abs=1e-14)
+    assert unit_column_measures([((), 0, 1.0)]) == [1.0]

@@ -56,6 +56,12 @@ class Kernel:
         self._bias = getattr(module, f"bias{suffix}")
         self.n, self.m, self.na = model.nq, model.nc, len(model.actuated)
 
+    def functions(self, *names: str) -> tuple:
+        """The chosen (built or run-time-p) generated functions by name, each called as
+        f(..., kernel.p) and raising ZeroDivisionError where Phi_p or M~ is singular: for
+        the hot loops, without a method call around each evaluation."""
+        return tuple(getattr(self, f"_{name}") for name in names)
+
     # ------------------------------------------------------------------ the plant's
     def closure(self, q) -> tuple[tuple, tuple]:
         """(Phi [m], Phi_p column-major [m x m]) at q."""

@@ -231,7 +231,7 @@ def _singular_values(stack: np.ndarray) -> np.ndarray:
     the public call when that is not there or did not converge (it then raises)."""
     if _SVD_GUFUNC is not None:
         with_values = _SVD_GUFUNC(stack, signature="d->d")
-        if np.all(np.isfinite(with_values)):
+        if math.isfinite(float(with_values.sum())):  # LAPACK's failure leaves NaN
             return with_values
     return np.linalg.svd(stack, compute_uv=False)
 
@@ -248,22 +248,72 @@ def equilibrated_smallest_singular_values(matrices) -> list[float]:
         if out[i] is None and len(a) == 2 == len(a[0]):
             out[i] = _smallest_singular_value_2x2(a)
     square = [i for i, a in enumerate(scaled) if out[i] is None and len(a) == len(a[0])]
-    if square:
-        k = max(len(scaled[i]) for i in square)
-        stack = np.zeros((len(square), k, k))
-        for s, i in enumerate(square):
-            a = scaled[i]
-            d = len(a)
-            stack[s, :d, :d] = a
-            for j in range(d, k):
-                stack[s, j, j] = 1.0
-        values = _singular_values(stack)[:, -1]
-        for s, i in enumerate(square):
-            out[i] = float(values[s])
+    for i, v in zip(square, _smallest_of_unit_squares([scaled[i] for i in square]),
+                    strict=True):
+        out[i] = v
     for i, a in enumerate(out):
         if a is None:
             out[i] = float(np.linalg.svd(scaled[i], compute_uv=False)[-1])
     return out
+
+
+def unit_column_measures(matrices) -> list[float]:
+    """equilibrated_smallest_singular_values of matrices given as (column-major entries,
+    rows, last row's factor) (the generated functions' layout; the factor scales the last
+    row before the columns are normalised, the serial measure's L on the angle row): each
+    column scaled to unit length (math.hypot), then sigma_min of the transpose, whose rows
+    are those columns (the same singular values), 2 x 2 in closed form, the rest in one
+    LAPACK call; 0 for a zero column, 1 for an empty matrix."""
+    out: list = []
+    pending = []
+    for flat, rows, last in matrices:
+        if not rows or not flat:
+            out.append(1.0)
+            continue
+        columns = []
+        for j in range(0, len(flat), rows):
+            col = list(flat[j:j + rows])
+            if last != 1.0:
+                col[-1] *= last
+            norm = math.hypot(*col)
+            if norm == 0.0:
+                break
+            f = 1.0 / norm
+            columns.append([v * f for v in col])
+        else:
+            if len(columns) == 2 == rows:
+                out.append(_smallest_singular_value_2x2(columns))
+            else:
+                pending.append((len(out), columns))
+                out.append(None)
+            continue
+        out.append(0.0)
+    square = [(i, a) for i, a in pending if len(a) == len(a[0])]
+    for i, v in zip([i for i, _ in square], _smallest_of_unit_squares([a for _, a in square]),
+                    strict=True):
+        out[i] = v
+    for i, a in pending:
+        if out[i] is None:  # not square: a call of its own
+            out[i] = float(_singular_values(np.array(a))[-1])
+    return out
+
+
+def _smallest_of_unit_squares(matrices) -> list[float]:
+    """sigma_min of square matrices with unit columns, in one LAPACK call: each put in the
+    diagonal block of a k x k identity (k the largest size), whose smallest singular value
+    is the matrix's (sigma_min <= 1 for unit columns)."""
+    if not matrices:
+        return []
+    if len(matrices) == 1:
+        return [float(_singular_values(np.array(matrices[0]))[-1])]
+    k = max(len(a) for a in matrices)
+    stack = np.zeros((len(matrices), k, k))
+    for s, a in enumerate(matrices):
+        d = len(a)
+        stack[s, :d, :d] = a
+        for j in range(d, k):
+            stack[s, j, j] = 1.0
+    return [float(v) for v in _singular_values(stack)[:, -1]]
 
 
 def parallel_singularity_measure(model: RobotModel, q) -> float:

@@ -30,7 +30,6 @@ from .reduction import (
     NEWTON_TOLERANCE,
     ReducedState,
     equilibrated_smallest_singular_value,
-    equilibrated_smallest_singular_values,
     newton_closure,
     newton_closure_kernel,
     parallel_singularity_measure,
@@ -38,6 +37,7 @@ from .reduction import (
     reduce_state,
     serial_singularity_measure,
     split,
+    unit_column_measures,
 )
 
 MAX_INTERNAL_STEPS = 100_000
@@ -109,6 +109,10 @@ class PlanarDAE:
             raise RobotError("the kernel is bound to another model than the DAE's")
         self.model = model
         self.kernel = kernel
+        if kernel is not None:  # the generated functions themselves (no wrapper per call)
+            self._stage, self._point = kernel.functions("stage", "point")
+        self._act, self._pas, self._nq = model.actuated, model.passive, model.nq
+        self._parallel_bound = singularity_threshold * model.nc ** (0.5 * (model.nc - 1))
         self._newton_limit = NEWTON_TOLERANCE * model.length_scale
         # per evaluation slot (0: the communication point, 1-5: the stages): was the last
         # guess there on the closure already (_solve_at's route)
@@ -214,7 +218,7 @@ class PlanarDAE:
         evaluated and checked at y from the same guess, the scalar core's; `slot`: which
         stage, 1 to 5, for the kernel's choice of route in _solve_at)."""
         if self.kernel is not None:
-            return self._kernel_rhs(y, u, guess, time, slot)
+            return self._kernel_rhs(y, u, guess, time, None, slot)
         if red is None:
             red, _, _ = self._evaluate(y, guess)
             self._check(red, time)
@@ -235,6 +239,10 @@ class PlanarDAE:
         return rows
 
     def _kernel_checks(self, q, det: float, norms: float, time: float) -> None:
+        """The assembly label and the parallel check (_check_mode, _check_parallel) with the
+        cheap test first: the usual point passes on two comparisons."""
+        if det * self._sign > 0.0 and norms > 0.0 and abs(det) / norms >= self._parallel_bound:
+            return
         if det == 0.0 or not math.isfinite(det):
             raise SingularConfiguration(
                 f"robot {self.model.name}: Phi_p is singular at q = {q} (a parallel "
@@ -243,8 +251,8 @@ class PlanarDAE:
         self._check_parallel(det, norms, self._kernel_phi_p(q), time)
 
     def _solve_at(self, y, guess, evaluate, u, slot: int) -> tuple[list[float], tuple]:
-        """(q on the closure from the passive guess, evaluate(q, q_a', u)), `evaluate` the
-        generated stage or point function (Phi and Phi_p its first outputs).
+        """(q on the closure from the passive guess, evaluate(q, q_a', u, p)), `evaluate`
+        the generated stage or point function (Phi and Phi_p its first outputs).
 
         Two routes to the same q: Newton (newton_closure_kernel) and then `evaluate`; or
         `evaluate` at the guess, kept when Newton would stop there without an iteration
@@ -254,33 +262,41 @@ class PlanarDAE:
         local error: at 1 ms the later stages and the communication point are) and wastes
         an evaluation elsewhere (the second stage, off by O(h^2)), so each stage (`slot`)
         takes the route that its last solve would have wanted."""
-        na = self.na
+        na, p = self.na, self.kernel.p
         qd_a = y[na:]
         if not self._guess_on_closure[slot]:
             q, it = newton_closure_kernel(self.model, self.kernel, y[:na], guess)
             self._guess_on_closure[slot] = it == 0
-            return q, evaluate(q, qd_a, u)
-        q = [0.0] * self.model.nq
-        for k, v in zip(self.model.actuated, y[:na], strict=True):
+            return q, self._evaluated(evaluate, q, qd_a, u)
+        q = [0.0] * self._nq
+        for k, v in zip(self._act, y, strict=False):  # y: q_a then q_a'
             q[k] = v
-        for k, v in zip(self.model.passive, guess, strict=True):
+        for k, v in zip(self._pas, guess, strict=True):
             q[k] = v
         try:
-            out = evaluate(q, qd_a, u)
-        except SingularConfiguration:  # singular at the guess: Newton first, then again
+            out = evaluate(q, qd_a, u, p)
+        except ZeroDivisionError:  # singular at the guess: Newton first, then again
             out = None
         if out is not None and max(map(abs, out[0])) <= self._newton_limit:
             return q, out
         self._guess_on_closure[slot] = False
         first = None if out is None else (out[0], out[1])
         q, _ = newton_closure_kernel(self.model, self.kernel, y[:na], guess, first=first)
-        return q, evaluate(q, qd_a, u)
+        return q, self._evaluated(evaluate, q, qd_a, u)
 
-    def _kernel_rhs(self, y, u, guess, time: float, slot: int) -> tuple[list, tuple, list]:
+    def _evaluated(self, evaluate, q, qd_a, u) -> tuple:
+        try:
+            return evaluate(q, qd_a, u, self.kernel.p)
+        except ZeroDivisionError:
+            raise SingularConfiguration(
+                f"robot {self.model.name}: Phi_p is singular at q = {q} (a parallel "
+                "singularity): the passive rates are not determined there") from None
+
+    def _kernel_rhs(self, y, u, guess, time: float, red=None, slot: int = 1
+                    ) -> tuple[list, tuple, list]:
         """_rhs on the generated stage function: the closure's solution, then q_a'', q',
         det Phi_p and its column norms in one evaluation (_solve_at)."""
-        q, (_, _, acc, qd, (det,), (norms,)) = self._solve_at(y, guess, self.kernel.stage, u,
-                                                              slot)
+        q, (_, _, acc, qd, (det,), (norms,)) = self._solve_at(y, guess, self._stage, u, slot)
         self._kernel_checks(q, det, norms, time)
         if not all(map(math.isfinite, acc)):
             raise SingularConfiguration(f"robot {self.model.name}: the reduced mass matrix is "
@@ -292,7 +308,7 @@ class PlanarDAE:
         evaluation, _solve_at) and both singular values, and the passive solution."""
         model = self.model
         q, (phi, pp, qd, pose, phi_qd, lam, (kinetic, potential), (det,), (norms,),
-            serial) = self._solve_at(y, guess, self.kernel.point, self._held, 0)
+            serial) = self._solve_at(y, guess, self._point, self._held, 0)
         self._kernel_checks(q, det, norms, time)
         m, n = model.nc, model.nq
         values = q + list(qd) + [pose[0], pose[1]]
@@ -302,11 +318,10 @@ class PlanarDAE:
         values += phi_qd
         values += lam
         values += [kinetic, potential]
-        rows = [list(serial[i::n]) for i in range(len(serial) // n)]
-        if model.dof >= 3:  # the angle row in m: scaled by the robot's size
-            rows[-1] = [v * model.length_scale for v in rows[-1]]
-        values += equilibrated_smallest_singular_values(
-            [[list(pp[i::m]) for i in range(m)], rows])
+        # the angle row of the serial matrix in m: scaled by the robot's size
+        values += unit_column_measures(
+            [(pp, m, 1.0), (serial, len(serial) // n,
+                            model.length_scale if model.dof >= 3 else 1.0)])
         return dict(zip(self._output_names, values, strict=True)), [q[k] for k in model.passive]
 
     def _merson_step(self, y, h, u, t, guess, red0=None):
@@ -320,7 +335,7 @@ class PlanarDAE:
         O(h^5) at t + h) instead of O(h^2) along the start's rates alone, so fewer
         iterations to the same solution (robot_plant.c's merson_step the same). Lists, not
         numpy: on a state of four or six numbers numpy's per-call cost is the step's."""
-        f = self._rhs
+        f = self._rhs if self.kernel is None else self._kernel_rhs
         passive = self.model.passive
         g0 = guess
 
