@@ -193,6 +193,65 @@ def point_function(model: RobotModel, name: str = "point"):
          "serial"])
 
 
+def _task_matrix(ca, model: RobotModel, a, scale):
+    """A = [Phi_q; J_T] with the angle row (3 DOF) scaled by L (control._task_matrix)."""
+    if model.dof == 3:
+        a = ca.vertcat(a[:-1, :], scale * a[-1, :])
+    return a
+
+
+def task_functions(model: RobotModel) -> list[tuple[str, object]]:
+    """The controller's reference, traced from codegen_control's rc_kin and rc_bias (the
+    native controller's functions), L = the controller model's length scale an input:
+
+    task_step(q, target, scale, p) -> (r [n], A^-1 r [n]): one iteration of the task Newton
+        (control.solve_task), r = [Phi; x_E - x; y_E - y; L (phi_E - phi)];
+    task_point(q, rate, accel, scale, p) -> ((det A, det Phi_p), q' [n], q'' [n]) at the
+        solution: the labels, A q' = [0; x_d'], A q'' = [-gamma; x_d'' - a_E] (rate, accel:
+        the task's x_d', x_d'', the angle's entries 0), control.reference_at's step 4.
+    CasADi's symbolic solve (as the plant's eq. 7 terms) instead of smalllinalg's
+    elimination: the same solutions to round-off."""
+    import casadi as ca
+
+    kin, bias = codegen_control.control_functions(model)[:2]
+    qs, ps, _, _ = codegen._symbols(ca, model)
+    k, m = codegen_control.task_count(model), model.nc
+    target, rate, accel = (ca.SX.sym(n, k) for n in ("target", "rate", "accel"))
+    scale = ca.SX.sym("scale")
+    phi, e, a = kin(qs, ps)
+    a = _task_matrix(ca, model, a, scale)
+    weights = ca.vertcat(*([1.0, 1.0, scale][:k]))
+    r = ca.vertcat(phi, weights * (e - target)) if m else weights * (e - target)
+    step = codegen._function(ca, "task_step", [qs, target, scale, ps], [r, ca.solve(a, r)],
+                             ["q", "target", "scale", "p"], ["r", "delta"])
+    zeros = ca.SX.zeros(m, 1)
+    qd = ca.solve(a, ca.vertcat(zeros, rate))
+    b = bias(qs, qd, ps)
+    qdd = ca.solve(a, ca.vertcat(-b[:m], accel - b[m:]))
+    phi_p = a[:m, list(model.passive)]
+    labels = ca.vertcat(ca.det(a), ca.det(phi_p) if m else 1.0)
+    point = codegen._function(ca, "task_point", [qs, rate, accel, scale, ps],
+                              [labels, qd, qdd], ["q", "rate", "accel", "scale", "p"],
+                              ["labels", "qd", "qdd"])
+    return [("task_step", step), ("task_point", point)]
+
+
+def law_function(model: RobotModel, name: str = "law"):
+    """casadi.Function (q [n], qd_a [n_a], p) -> (Phi [m], Phi_p [m x m], M~ [n_a x n_a],
+    V~ + G~ + F~ q_a' [n_a], det Phi_p): the reconstruction's Newton data at the guess and
+    the law's reduced terms (control.reconstruct and control_law), Phi and Phi_p first as
+    in stage_function."""
+    import casadi as ca
+
+    qs, ps, _, _ = codegen._symbols(ca, model)
+    qda = ca.SX.sym("qd_a", len(model.actuated))
+    phi, _ = _closure_terms(ca, model, qs, ps)
+    mt, vt, gt, ft, _, phi_p = codegen.reduced_terms_function(model)(qs, qda, ps)
+    return codegen._function(ca, name, [qs, qda, ps], [phi, phi_p, mt, vt + gt + ft,
+                                                      ca.det(phi_p)],
+                             ["q", "qd_a", "p"], ["Phi", "Phi_p", "M", "bias", "det"])
+
+
 def kernel_functions(model: RobotModel) -> list[tuple[str, object]]:
     """(name, casadi.Function) of everything kernel.py evaluates, run-time-p versions: the
     plant's closure, reduced terms and outputs' terms (codegen.py) and its stage and
@@ -204,7 +263,7 @@ def kernel_functions(model: RobotModel) -> list[tuple[str, object]]:
              ("stage", stage_function(model)), ("point", point_function(model))]
     control = list(zip(("kin", "bias", "control_reduced", "scale"),
                        codegen_control.control_functions(model), strict=True))
-    return plant + control
+    return plant + control + task_functions(model) + [("law", law_function(model))]
 
 
 def python_module_source(model: RobotModel) -> str:

@@ -80,7 +80,11 @@ from .kinematics import (
     point_position,
 )
 from .model import RobotModel
-from .reduction import newton_closure, newton_closure_kernel, reduced_terms
+from .reduction import (
+    newton_closure,
+    newton_closure_kernel,
+    reduced_terms,
+)
 
 TASK_TOLERANCE = 1e-14  # max |residual| relative to the length scale L
 TASK_MAX_ITERATIONS = 50
@@ -184,8 +188,51 @@ def solve_task(model: RobotModel, q0, target, kernel=None) -> tuple[list[float],
     return q, it
 
 
+def _solve_task_kernel(model: RobotModel, q0, target, kernel):
+    """solve_task's Newton on the generated task_step (r and A^-1 r in one evaluation; the
+    same iterations, back-off and test); where A is singular the residual alone
+    (kin) decides, as solve_task stops there."""
+    (step_fn, kin) = kernel.functions("task_step", "kin")
+    p, scale = kernel.p, model.length_scale
+    weights = [1.0, 1.0, scale][:task_rows(model)]
+    target = [float(v) for v in target]
+    s = [scale]
+    q = [float(v) for v in q0]
+    limit = TASK_TOLERANCE * scale
+    best, step, t = math.inf, None, 1.0
+    for it in range(TASK_MAX_ITERATIONS + 1):
+        try:
+            r, delta = step_fn(q, target, s, p)
+        except ZeroDivisionError:  # A singular: the residual alone
+            phi, value, _ = kin(q, p)
+            r, delta = list(phi) + [w * (v - x) for w, v, x in
+                                    zip(weights, value, target, strict=True)], None
+        size = max(map(abs, r))
+        if size <= limit:
+            return q, it, None
+        if not math.isfinite(size) or (step is not None and size >= best):
+            if step is None or t < 1e-6:
+                break
+            t *= 0.5  # back off along the last direction
+            for i, d in enumerate(step):
+                q[i] += t * d
+            continue
+        if delta is None or not all(map(math.isfinite, delta)):
+            break
+        best, t, step = size, 1.0, delta
+        for i, d in enumerate(step):
+            q[i] -= d
+    where = ", ".join(f"{v:.6g}" for v in target)
+    raise AssemblyError(
+        f"robot {model.name}: the inverse kinematics found no posture for the reference "
+        f"({where}) near the previous one: residual {best:.3g} m after Newton; the circle "
+        "may leave the workspace (shrink or move it)")
+
+
 def _solve_task(model: RobotModel, q0, target, kernel=None):
-    """solve_task and, with a kernel, the generated A at the solution (None otherwise)."""
+    """(q, iterations, None): solve_task's work, on the kernel when given."""
+    if kernel is not None:
+        return _solve_task_kernel(model, q0, target, kernel)
     k = task_rows(model)
     scale = model.length_scale
     weights = [1.0, 1.0, scale][:k]
@@ -193,15 +240,13 @@ def _solve_task(model: RobotModel, q0, target, kernel=None):
     limit = TASK_TOLERANCE * scale
     best, step, t = math.inf, None, 1.0
     for it in range(TASK_MAX_ITERATIONS + 1):
-        if kernel is not None:
-            phi, value, a = _kernel_task(model, kernel, q)
-        else:
-            fr = frames(model, q)
-            phi, value, a = closure_from_frames(model, fr), _task_value(model, fr), None
-        r = phi + [w * (v - x) for w, v, x in zip(weights, value, target, strict=True)]
+        fr = frames(model, q)
+        value = _task_value(model, fr)
+        r = closure_from_frames(model, fr) + [w * (v - x) for w, v, x in
+                                              zip(weights, value, target, strict=True)]
         size = max(abs(v) for v in r)
         if size <= limit:
-            return q, it, a
+            return q, it, None
         if not math.isfinite(size) or (step is not None and size >= best):
             if step is None or t < 1e-6:
                 break
@@ -210,8 +255,7 @@ def _solve_task(model: RobotModel, q0, target, kernel=None):
                 q[i] += t * d
             continue
         best, t = size, 1.0
-        step, det = smalllinalg.solve_vector(a if a is not None else _task_matrix(model, fr),
-                                             r)
+        step, det = smalllinalg.solve_vector(_task_matrix(model, fr), r)
         if det == 0.0 or not math.isfinite(det):
             break
         for i, d in enumerate(step):
@@ -268,16 +312,24 @@ def reference_start(model: RobotModel, q_start) -> ReferenceState:
     return ReferenceState(tuple(float(v) for v in q_start), labels, float(phi))
 
 
-def _solve_in_mode(model: RobotModel, q0, target, labels, t: float, kernel=None):
-    """(q, A at q factored (smalllinalg.factor) or None): solve_task, refused when it
-    changed a mode label. With a kernel, det A comes from the factors the rates and the
-    accelerations are solved with (the same elimination as smalllinalg.solve's)."""
-    q, _, a = _solve_task(model, q0, target, kernel)
-    if a is not None:
-        lu = smalllinalg.factor(a)
-        phi_p = [[row[k] for k in model.passive] for row in a[: model.nc]]
-        here = (_sign(lu[2]), _sign(smalllinalg.determinant(phi_p)) if phi_p else 1.0)
-        a = lu
+def _solve_in_mode(model: RobotModel, q0, target, labels, t: float, kernel=None,
+                   motion_of=((0.0,) * 3, (0.0,) * 3)):
+    """(q, (q', q'') or None): solve_task, refused when it changed a mode label. With a
+    kernel, the labels come from the generated task_point at the solution, which also
+    gives q' and q'' for the task rates and accelerations `motion_of` (step 4)."""
+    q, _, _ = _solve_task(model, q0, target, kernel)
+    rates = None
+    if kernel is not None:
+        k = task_rows(model)
+        (point,) = kernel.functions("task_point")
+        try:
+            dets, qd, qdd = point(q, list(motion_of[0][:k]), list(motion_of[1][:k]),
+                                  [model.length_scale], kernel.p)
+        except ZeroDivisionError:
+            raise SingularConfiguration(
+                f"at t = {t:.6g} s the reference of robot {model.name} is at a singularity "
+                "([Phi_q; J_E] singular)") from None
+        here, rates = (_sign(dets[0]), _sign(dets[1])), (list(qd), list(qdd))
     else:
         here = mode_labels(model, q)
     if here != labels:
@@ -286,7 +338,7 @@ def _solve_in_mode(model: RobotModel, q0, target, labels, t: float, kernel=None)
             f"at t = {t:.6g} s the reference of robot {model.name} changes {kind} mode (sign "
             f"of det {'Phi_p' if kind == 'assembly' else '[Phi_q; J_E]'} flipped): the circle "
             "crosses or comes too near a singularity; shrink or move it")
-    return q, a
+    return q, rates
 
 
 def reference_at(model: RobotModel, circle: Circle, t: float,
@@ -296,40 +348,38 @@ def reference_at(model: RobotModel, circle: Circle, t: float,
     k = task_rows(model)
     x, y, xd, yd, xdd, ydd = circle.point(t)
     target = [x, y, state.phi][:k]
+    task_motion = ((xd, yd, 0.0), (xdd, ydd, 0.0))
     if state.started:
-        q, a = _solve_in_mode(model, state.q, target, state.labels, t, kernel)
+        q, rates = _solve_in_mode(model, state.q, target, state.labels, t, kernel,
+                                  task_motion)
     else:
         q = list(state.q)
-        first = (_kernel_task(model, kernel, q)[1] if kernel is not None
+        first = (kernel.kin(q)[1] if kernel is not None
                  else _task_value(model, frames(model, q)))
         for s in range(1, START_CONTINUATION_STEPS + 1):
             f = s / START_CONTINUATION_STEPS
             step_target = [a + f * (b - a) for a, b in zip(first, target, strict=True)]
-            q, a = _solve_in_mode(model, q, step_target, state.labels, t, kernel)
+            q, rates = _solve_in_mode(model, q, step_target, state.labels, t, kernel,
+                                      task_motion)
+    if kernel is not None:  # q' and q'' from the generated task_point at q
+        qd, qdd = rates
+        return Reference(tuple(q), tuple(qd), tuple(qdd), x, y, state.phi,
+                         ReferenceState(tuple(q), state.labels, state.phi, True))
+    fr = frames(model, q)
+    a = _task_matrix(model, fr)
     m = model.nc
     rhs = [0.0] * m + [xd, yd, 0.0][:k]
-    if kernel is None:
-        fr = frames(model, q)
-        a = _task_matrix(model, fr)
-        qd, det = smalllinalg.solve_vector(a, rhs)
-    else:  # a: the factors of A at q
-        det = a[2]
-        qd = smalllinalg.factored_solve(a, rhs) if det != 0.0 else []
+    qd, det = smalllinalg.solve_vector(a, rhs)
     if det == 0.0:
         raise SingularConfiguration(f"at t = {t:.6g} s the reference of robot {model.name} "
                                     "is at a singularity ([Phi_q; J_E] singular)")
-    if kernel is not None:
-        b = kernel.bias(q, qd)  # [gamma; a_E at q'' = 0; 0 for the angle]
-        gamma, bx, by = b[:m], b[m], b[m + 1]
-    else:
-        mo = motion(model, fr, qd)
-        gamma = closure_bias_from_frames(model, fr, mo)
-        site = model.sites[model.end_effector]
-        bx, by = point_bias_acceleration(fr, mo, site.body, *point_position(fr, site.body,
-                                                                              site.pos))
+    mo = motion(model, fr, qd)
+    gamma = closure_bias_from_frames(model, fr, mo)
+    site = model.sites[model.end_effector]
+    bx, by = point_bias_acceleration(fr, mo, site.body, *point_position(fr, site.body,
+                                                                          site.pos))
     rhs = [-g for g in gamma] + [xdd - bx, ydd - by, 0.0][:k]
-    qdd = (smalllinalg.solve_vector(a, rhs)[0] if kernel is None
-           else smalllinalg.factored_solve(a, rhs))
+    qdd, _ = smalllinalg.solve_vector(a, rhs)
     return Reference(tuple(q), tuple(qd), tuple(qdd), x, y, state.phi,
                      ReferenceState(tuple(q), state.labels, state.phi, True))
 
@@ -353,17 +403,15 @@ def reconstruct(model: RobotModel, q_a, qd_a, guess_p, label: float, kernel=None
     the assembly mode changed."""
     try:
         if kernel is not None:
-            q, _ = newton_closure_kernel(model, kernel, [float(v) for v in q_a],
-                                         [float(v) for v in guess_p])
+            q, terms = _kernel_reconstruct(model, kernel, [float(v) for v in q_a],
+                                           [float(v) for v in qd_a],
+                                           [float(v) for v in guess_p])
         else:
             q, fr, _ = newton_closure(model, q_a, guess_p)
+            terms = reduced_terms(model, fr, q, [float(v) for v in qd_a])
     except AssemblyError as exc:
         raise AssemblyError(f"the passive coordinates cannot be reconstructed from the "
                             f"measured ones: {exc}") from None
-    if kernel is not None:
-        terms = _kernel_reduced(model, kernel, q, [float(v) for v in qd_a])
-    else:
-        terms = reduced_terms(model, fr, q, [float(v) for v in qd_a])
     if _sign(terms[8]) != label:
         given = ", ".join(f"{model.joints[k].name} = {v:.6g}"
                           for k, v in zip(model.actuated, q_a, strict=True))
@@ -374,17 +422,26 @@ def reconstruct(model: RobotModel, q_a, qd_a, guess_p, label: float, kernel=None
     return q, terms
 
 
-def _kernel_reduced(model: RobotModel, kernel, q, qd_a) -> tuple:
-    """reduced_terms' tuple from the generated reduced terms (S and c None)."""
-    na, m = len(model.actuated), model.nc
-    mt, vt, gt, ft, qd, flat = kernel.reduced(q, qd_a)
-    phi_p = [list(flat[i::m]) for i in range(m)]
-    det = smalllinalg.determinant(phi_p)
-    if det == 0.0 or not math.isfinite(det):
+def _kernel_reconstruct(model: RobotModel, kernel, q_a, qd_a, guess_p):
+    """(q, terms): Newton on the generated closure (newton_closure_kernel: the guess, the last
+    step's solution, is off by about h q_p', so Newton iterates: the cheap closure first),
+    then the generated law function at the solution. terms: (M~, V~ + G~ + F~ q_a', 0, 0,
+    None, None, None, None, det Phi_p), reduced_terms' places."""
+    (law,) = kernel.functions("law")
+    na = len(model.actuated)
+    q, _ = newton_closure_kernel(model, kernel, q_a, guess_p)
+    try:
+        out = law(q, qd_a, kernel.p)
+    except ZeroDivisionError:
+        out = None
+    if out is None or out[4][0] == 0.0 or not math.isfinite(out[4][0]):
         raise SingularConfiguration(
             f"robot {model.name}: Phi_p is singular at q = {q} (a parallel singularity): the "
             "passive rates are not determined there")
-    return ([list(mt[i::na]) for i in range(na)], vt, gt, ft, None, None, qd, phi_p, det)
+    _, _, mt, bias, (det,) = out
+    zeros = [0.0] * na
+    return q, ([list(mt[i::na]) for i in range(na)], bias, zeros, zeros, None, None, None,
+               None, det)
 
 
 # ---------------------------------------------------------------------- the law

@@ -54,6 +54,9 @@ class Kernel:
         self._point = getattr(module, f"point{suffix}")
         self._kin = getattr(module, f"kin{suffix}")
         self._bias = getattr(module, f"bias{suffix}")
+        self._task_step = getattr(module, f"task_step{suffix}")
+        self._task_point = getattr(module, f"task_point{suffix}")
+        self._law = getattr(module, f"law{suffix}")
         self.n, self.m, self.na = model.nq, model.nc, len(model.actuated)
 
     def functions(self, *names: str) -> tuple:
