@@ -162,8 +162,8 @@ def test_the_plant_on_the_kernel_follows_the_scalar_core(modules, name) -> None:
     """PlanarDAE with the generated kernel against PlanarDAE on the scalar core, 0.3 s of held
     asymmetric inputs at 1 ms, the built and a changed model: every output at every point to
     1e-10 (relative to max(1, |value|); the contract between the back-ends), the joints to
-    1e-12 rad (seen: outputs 2e-15 .. 8e-12, the changed 3-RRR's constraint forces of 50 N
-    the largest; joints 4e-16 .. 2e-13)."""
+    1e-12 rad (seen: outputs 2e-16 .. 2e-15 on the built models, up to 8e-12 on the changed
+    3-RRR, its constraint forces of 50 N; joints 0 on the built models, up to 4e-13 rad)."""
     base = load_model(ROBOTS / name)
     for model in (base, changed(base)):
         ref = PlanarDAE(model, refuse_serial=True)
