@@ -286,3 +286,28 @@ def test_the_measures_from_column_major_entries_are_numpys_svd() -> None:
     assert batch == pytest.approx([equilibrated_smallest_singular_value(a) for a in cases],
                                   abs=1e-14)
     assert unit_column_measures([((), 0, 1.0)]) == [1.0]
+
+
+@pytest.mark.parametrize("name", SHIPPED)
+def test_inlining_the_entries_read_once_changes_no_bit(monkeypatch, name) -> None:
+    """codegen_python writes an entry read once into its reader's expression; the functions
+    without that (every entry a local) give the same bits at random inputs."""
+    import random
+
+    from fmu_src.robot import codegen_python
+
+    model = load_model(ROBOTS / name)
+    functions = codegen_python.kernel_functions(model)
+    inlined = {n: codegen_python.function_source(f, n) for n, f in functions}
+    monkeypatch.setattr(codegen_python, "MAX_INLINE_DEPTH", 0)
+    plain = {n: codegen_python.function_source(f, n) for n, f in functions}
+    rng = random.Random(11)
+    for n, fn in functions:
+        assert inlined[n] != plain[n] or n == "scale"
+        spaces: list[dict] = [{}, {}]
+        for space, source in zip(spaces, (inlined[n], plain[n]), strict=True):
+            exec("from math import *\n" + source, space)
+        args = [[rng.uniform(-1.0, 1.0) for _ in range(fn.nnz_in(i))]
+                for i in range(fn.n_in())]
+        args[fn.index_in("p")] = list(parameters(model).values())
+        assert spaces[0][n](*args) == spaces[1][n](*args), n
