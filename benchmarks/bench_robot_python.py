@@ -8,7 +8,7 @@ Run: .venv/bin/python benchmarks/bench_robot_python.py [--steps N] [--repeats R]
    controller's evaluation (the measurements set, every output read, fmi2DoStep), for today's
    FiveBarPlant / FiveBarController (`fivebar build`) and each shipped robot's
    `<Model>Plant` / `<Model>Controller` (`fivebar build --robot`); CPU time of this process,
-   the best of 5 rounds (other processes' load only adds).
+   the best of 5 rounds, each the same steps from a reset (other processes' load only adds).
 2. The 20 s closed loop through the master, whole processes: `fivebar run --no-log` against
    `fivebar run --robot R.xml --no-log` (FMUs from the per-user cache, filled by a first run
    that is not timed); the summary's "wall time" of the simulation and the process's CPU
@@ -42,10 +42,13 @@ LOOP_ROBOTS = ("fivebar.xml", "threerrr.xml")
 ROBOTS_PER_CALL = ("fivebar.xml", "threerrr.xml", "fivebar_vertical.xml")
 
 
-def cpu_per_call(fn, steps: int, rounds: int = 5) -> float:
-    """Microseconds of this process's CPU time per call: the best of `rounds` rounds."""
+def cpu_per_call(fn, steps: int, rounds: int = 5, restart=None) -> float:
+    """Microseconds of this process's CPU time per call: the best of `rounds` rounds, each
+    after `restart()` (not timed) when given."""
     best = float("inf")
     for _ in range(rounds):
+        if restart is not None:
+            restart()
         t0 = time.process_time()
         for _ in range(steps):
             fn()
@@ -85,7 +88,14 @@ def pair(plant_fmu: Path, controller_fmu: Path, steps: int) -> tuple[float, floa
         ctrl.fmu.getReal(c_out)
         ctrl.step(H)
 
-    rows = cpu_per_call(plant_step, steps), cpu_per_call(controller_step, steps)
+    def restart(inst: Instance) -> None:  # every round the same steps from the start
+        inst.fmu.reset()
+        inst.fmu.setupExperiment(startTime=0.0)
+        inst.time = 0.0
+        inst.initialise()
+
+    rows = (cpu_per_call(plant_step, steps, restart=lambda: restart(plant)),
+            cpu_per_call(controller_step, steps, restart=lambda: restart(ctrl)))
     plant.close()
     ctrl.close()
     return rows

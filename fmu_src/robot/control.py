@@ -60,6 +60,14 @@ The task has k = dof rows: (x, y) for 2 DOF, (x, y, phi) for 3 DOF (other DOF: r
    ctrl_i >= ctrl_max_i or ctrl_i <= ctrl_min_i; ctrl_i clipped to [ctrl_min_i, ctrl_max_i].
    The integral z (per actuated joint) is the slave's: z <- z + h e at each step from the
    error at the step's start, not advanced when that evaluation saturated (anti-windup).
+
+With a kernel (fmu_src/robot/kernel.py: the robot's generated Python, what the pythonfmu
+controller runs), steps 3 to 5 evaluate generated functions of the same derivation as the
+native controller's (codegen_python.task_functions, law_function): the same iterations,
+tests, back-off and labels, but each Newton step A^-1 r, the rates and the accelerations
+are CasADi's symbolic solves of the generated code instead of smalllinalg's elimination
+(the same solutions to round-off; tests/test_robot_codegen_python.py holds them to the
+scalar core to 1e-12), and the labels' determinants CasADi's expansions.
 """
 
 from __future__ import annotations
