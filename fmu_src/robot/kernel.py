@@ -115,20 +115,4 @@ class Kernel:
         return self._bias(q, qd, self.p)[0]
 
 
-def load(module_name: str, model: RobotModel, import_module) -> Kernel | None:
-    """The Kernel of the generated module `module_name` imported by `import_module` (the
-    slave's own_module), None when the module is not there (the slave runs from the source
-    tree: the scalar core)."""
-    try:
-        module = import_module(module_name)
-    except ModuleNotFoundError:
-        return None
-    return Kernel(module, model)
-
-
-def rows(flat, nrows: int, ncols: int) -> list[list[float]]:
-    """Public form of the column-major unpacking (for callers outside this module)."""
-    return _rows(flat, nrows, ncols)
-
-
-__all__ = ["Kernel", "load", "rows"]
+__all__ = ["Kernel"]

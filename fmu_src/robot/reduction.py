@@ -236,29 +236,8 @@ def _singular_values(stack: np.ndarray) -> np.ndarray:
     return np.linalg.svd(stack, compute_uv=False)
 
 
-def equilibrated_smallest_singular_values(matrices) -> list[float]:
-    """equilibrated_smallest_singular_value of each matrix (lists of rows), the square ones
-    in one numpy call: each is put in the diagonal block of a k x k identity (k the largest
-    size), whose smallest singular value is the matrix's (a matrix with unit columns has
-    sigma_min <= 1), and the stack goes to one batched SVD. numpy's per-call overhead is
-    most of the cost of these few-by-few SVDs (the plant's outputs need two)."""
-    scaled = [_unit_columns(a) for a in matrices]
-    out = [a if isinstance(a, float) else None for a in scaled]
-    for i, a in enumerate(scaled):
-        if out[i] is None and len(a) == 2 == len(a[0]):
-            out[i] = _smallest_singular_value_2x2(a)
-    square = [i for i, a in enumerate(scaled) if out[i] is None and len(a) == len(a[0])]
-    for i, v in zip(square, _smallest_of_unit_squares([scaled[i] for i in square]),
-                    strict=True):
-        out[i] = v
-    for i, a in enumerate(out):
-        if a is None:
-            out[i] = float(np.linalg.svd(scaled[i], compute_uv=False)[-1])
-    return out
-
-
 def unit_column_measures(matrices) -> list[float]:
-    """equilibrated_smallest_singular_values of matrices given as (column-major entries,
+    """equilibrated_smallest_singular_value of each matrix given as (column-major entries,
     rows, last row's factor) (the generated functions' layout; the factor scales the last
     row before the columns are normalised, the serial measure's L on the angle row): each
     column scaled to unit length (math.hypot), then sigma_min of the transpose, whose rows
