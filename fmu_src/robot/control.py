@@ -60,6 +60,14 @@ The task has k = dof rows: (x, y) for 2 DOF, (x, y, phi) for 3 DOF (other DOF: r
    ctrl_i >= ctrl_max_i or ctrl_i <= ctrl_min_i; ctrl_i clipped to [ctrl_min_i, ctrl_max_i].
    The integral z (per actuated joint) is the slave's: z <- z + h e at each step from the
    error at the step's start, not advanced when that evaluation saturated (anti-windup).
+
+With a kernel (fmu_src/robot/kernel.py: the robot's generated Python, what the pythonfmu
+controller runs), steps 3 to 5 evaluate generated functions of the same derivation as the
+native controller's (codegen_python.task_functions, law_function): the same iterations,
+tests, back-off and labels, but each Newton step A^-1 r, the rates and the accelerations
+are CasADi's symbolic solves of the generated code instead of smalllinalg's elimination
+(the same solutions to round-off; tests/test_robot_codegen_python.py holds them to the
+scalar core to 1e-12), and the labels' determinants CasADi's expansions.
 """
 
 from __future__ import annotations
@@ -80,7 +88,11 @@ from .kinematics import (
     point_position,
 )
 from .model import RobotModel
-from .reduction import newton_closure, reduced_terms
+from .reduction import (
+    newton_closure,
+    newton_closure_kernel,
+    reduced_terms,
+)
 
 TASK_TOLERANCE = 1e-14  # max |residual| relative to the length scale L
 TASK_MAX_ITERATIONS = 50
@@ -149,12 +161,18 @@ def _sign(v: float) -> float:
     return 1.0 if v > 0.0 else (-1.0 if v < 0.0 else 0.0)
 
 
-def mode_labels(model: RobotModel, q) -> tuple[float, float]:
+def mode_labels(model: RobotModel, q, kernel=None) -> tuple[float, float]:
     """(s_A, s_P) = (sign det [Phi_q; J_T], sign det Phi_p) at q: the working mode (with s_P)
-    and the assembly mode; 0 marks a singular matrix."""
+    and the assembly mode; 0 marks a singular matrix. `kernel`: the generated model
+    (fmu_src/robot/kernel.py) instead of the scalar core."""
     task_rows(model)
-    fr = frames(model, q)
-    a = _task_matrix(model, fr)
+    if kernel is not None:
+        return _labels_of(model, _kernel_task(model, kernel, q)[2])
+    return _labels_of(model, _task_matrix(model, frames(model, q)))
+
+
+def _labels_of(model: RobotModel, a) -> tuple[float, float]:
+    """mode_labels from A = [Phi_q; J_T] (rows)."""
     n = model.nq
     det_a = smalllinalg.solve(a, [[0.0] for _ in range(n)])[1]
     phi_p = [[row[k] for k in model.passive] for row in a[: model.nc]]
@@ -162,9 +180,67 @@ def mode_labels(model: RobotModel, q) -> tuple[float, float]:
     return _sign(det_a), _sign(det_p)
 
 
-def solve_task(model: RobotModel, q0, target) -> tuple[list[float], int]:
+def _kernel_task(model: RobotModel, kernel, q) -> tuple[list, list, list[list[float]]]:
+    """(Phi, E_T, A) from the generated kinematics (rc_kin's terms): A's angle row scaled by
+    L as _task_matrix's."""
+    phi, e, a = kernel.kin(q)
+    if model.dof == 3:
+        a[-1] = [model.length_scale * v for v in a[-1]]
+    return list(phi), list(e), a
+
+
+def solve_task(model: RobotModel, q0, target, kernel=None) -> tuple[list[float], int]:
     """q with Phi(q) = 0 and E_T(q) = target (x, y[, phi]) by damped Newton from q0
     (module docstring, step 3). Returns (q, iterations); AssemblyError when it fails."""
+    q, it, _ = _solve_task(model, q0, target, kernel)
+    return q, it
+
+
+def _solve_task_kernel(model: RobotModel, q0, target, kernel):
+    """solve_task's Newton on the generated task_step (r and A^-1 r in one evaluation; the
+    same iterations, back-off and test); where A is singular the residual alone
+    (kin) decides, as solve_task stops there."""
+    (step_fn, kin) = kernel.functions("task_step", "kin")
+    p, scale = kernel.p, model.length_scale
+    weights = [1.0, 1.0, scale][:task_rows(model)]
+    target = [float(v) for v in target]
+    s = [scale]
+    q = [float(v) for v in q0]
+    limit = TASK_TOLERANCE * scale
+    best, step, t = math.inf, None, 1.0
+    for it in range(TASK_MAX_ITERATIONS + 1):
+        try:
+            r, delta = step_fn(q, target, s, p)
+        except ZeroDivisionError:  # A singular: the residual alone
+            phi, value, _ = kin(q, p)
+            r, delta = list(phi) + [w * (v - x) for w, v, x in
+                                    zip(weights, value, target, strict=True)], None
+        size = max(map(abs, r))
+        if size <= limit:
+            return q, it, None
+        if not math.isfinite(size) or (step is not None and size >= best):
+            if step is None or t < 1e-6:
+                break
+            t *= 0.5  # back off along the last direction
+            for i, d in enumerate(step):
+                q[i] += t * d
+            continue
+        if delta is None or not all(map(math.isfinite, delta)):
+            break
+        best, t, step = size, 1.0, delta
+        for i, d in enumerate(step):
+            q[i] -= d
+    where = ", ".join(f"{v:.6g}" for v in target)
+    raise AssemblyError(
+        f"robot {model.name}: the inverse kinematics found no posture for the reference "
+        f"({where}) near the previous one: residual {best:.3g} m after Newton; the circle "
+        "may leave the workspace (shrink or move it)")
+
+
+def _solve_task(model: RobotModel, q0, target, kernel=None):
+    """(q, iterations, None): solve_task's work, on the kernel when given."""
+    if kernel is not None:
+        return _solve_task_kernel(model, q0, target, kernel)
     k = task_rows(model)
     scale = model.length_scale
     weights = [1.0, 1.0, scale][:k]
@@ -178,7 +254,7 @@ def solve_task(model: RobotModel, q0, target) -> tuple[list[float], int]:
                                               zip(weights, value, target, strict=True)]
         size = max(abs(v) for v in r)
         if size <= limit:
-            return q, it
+            return q, it, None
         if not math.isfinite(size) or (step is not None and size >= best):
             if step is None or t < 1e-6:
                 break
@@ -187,10 +263,9 @@ def solve_task(model: RobotModel, q0, target) -> tuple[list[float], int]:
                 q[i] += t * d
             continue
         best, t = size, 1.0
-        x, det = smalllinalg.solve(_task_matrix(model, fr), [[v] for v in r])
+        step, det = smalllinalg.solve_vector(_task_matrix(model, fr), r)
         if det == 0.0 or not math.isfinite(det):
             break
-        step = [row[0] for row in x]
         for i, d in enumerate(step):
             q[i] -= d
     where = ", ".join(f"{v:.6g}" for v in target)
@@ -245,50 +320,74 @@ def reference_start(model: RobotModel, q_start) -> ReferenceState:
     return ReferenceState(tuple(float(v) for v in q_start), labels, float(phi))
 
 
-def _solve_in_mode(model: RobotModel, q0, target, labels, t: float) -> list[float]:
-    q, _ = solve_task(model, q0, target)
-    here = mode_labels(model, q)
+def _solve_in_mode(model: RobotModel, q0, target, labels, t: float, kernel=None,
+                   motion_of=((0.0,) * 3, (0.0,) * 3)):
+    """(q, (q', q'') or None): solve_task, refused when it changed a mode label. With a
+    kernel, the labels come from the generated task_point at the solution, which also
+    gives q' and q'' for the task rates and accelerations `motion_of` (step 4)."""
+    q, _, _ = _solve_task(model, q0, target, kernel)
+    rates = None
+    if kernel is not None:
+        k = task_rows(model)
+        (point,) = kernel.functions("task_point")
+        try:
+            dets, qd, qdd = point(q, list(motion_of[0][:k]), list(motion_of[1][:k]),
+                                  [model.length_scale], kernel.p)
+        except ZeroDivisionError:
+            raise SingularConfiguration(
+                f"at t = {t:.6g} s the reference of robot {model.name} is at a singularity "
+                "([Phi_q; J_E] singular)") from None
+        here, rates = (_sign(dets[0]), _sign(dets[1])), (list(qd), list(qdd))
+    else:
+        here = mode_labels(model, q)
     if here != labels:
         kind = "assembly" if here[1] != labels[1] else "working"
         raise SingularConfiguration(
             f"at t = {t:.6g} s the reference of robot {model.name} changes {kind} mode (sign "
             f"of det {'Phi_p' if kind == 'assembly' else '[Phi_q; J_E]'} flipped): the circle "
             "crosses or comes too near a singularity; shrink or move it")
-    return q
+    return q, rates
 
 
 def reference_at(model: RobotModel, circle: Circle, t: float,
-                 state: ReferenceState) -> Reference:
-    """The reference at time t from `state` (module docstring, step 4)."""
+                 state: ReferenceState, kernel=None) -> Reference:
+    """The reference at time t from `state` (module docstring, step 4). `kernel`: the
+    generated model (fmu_src/robot/kernel.py) instead of the scalar core."""
     k = task_rows(model)
     x, y, xd, yd, xdd, ydd = circle.point(t)
     target = [x, y, state.phi][:k]
+    task_motion = ((xd, yd, 0.0), (xdd, ydd, 0.0))
     if state.started:
-        q = _solve_in_mode(model, state.q, target, state.labels, t)
+        q, rates = _solve_in_mode(model, state.q, target, state.labels, t, kernel,
+                                  task_motion)
     else:
         q = list(state.q)
-        first = _task_value(model, frames(model, q))
+        first = (kernel.kin(q)[1] if kernel is not None
+                 else _task_value(model, frames(model, q)))
         for s in range(1, START_CONTINUATION_STEPS + 1):
             f = s / START_CONTINUATION_STEPS
             step_target = [a + f * (b - a) for a, b in zip(first, target, strict=True)]
-            q = _solve_in_mode(model, q, step_target, state.labels, t)
+            q, rates = _solve_in_mode(model, q, step_target, state.labels, t, kernel,
+                                      task_motion)
+    if kernel is not None:  # q' and q'' from the generated task_point at q
+        qd, qdd = rates
+        return Reference(tuple(q), tuple(qd), tuple(qdd), x, y, state.phi,
+                         ReferenceState(tuple(q), state.labels, state.phi, True))
     fr = frames(model, q)
     a = _task_matrix(model, fr)
     m = model.nc
     rhs = [0.0] * m + [xd, yd, 0.0][:k]
-    sol, det = smalllinalg.solve(a, [[v] for v in rhs])
+    qd, det = smalllinalg.solve_vector(a, rhs)
     if det == 0.0:
         raise SingularConfiguration(f"at t = {t:.6g} s the reference of robot {model.name} "
                                     "is at a singularity ([Phi_q; J_E] singular)")
-    qd = [row[0] for row in sol]
     mo = motion(model, fr, qd)
     gamma = closure_bias_from_frames(model, fr, mo)
     site = model.sites[model.end_effector]
     bx, by = point_bias_acceleration(fr, mo, site.body, *point_position(fr, site.body,
                                                                           site.pos))
     rhs = [-g for g in gamma] + [xdd - bx, ydd - by, 0.0][:k]
-    sol, _ = smalllinalg.solve(a, [[v] for v in rhs])
-    qdd = [row[0] for row in sol]
+    qdd, _ = smalllinalg.solve_vector(a, rhs)
     return Reference(tuple(q), tuple(qd), tuple(qdd), x, y, state.phi,
                      ReferenceState(tuple(q), state.labels, state.phi, True))
 
@@ -305,16 +404,22 @@ def assembly_label(model: RobotModel, q_a, guess_p) -> tuple[list[float], float]
     return [q[k] for k in model.passive], s_p
 
 
-def reconstruct(model: RobotModel, q_a, qd_a, guess_p, label: float):
+def reconstruct(model: RobotModel, q_a, qd_a, guess_p, label: float, kernel=None):
     """(q, reduced terms) from the measured actuated coordinates (module docstring, step 5):
     reduced_terms' tuple (M~, V~, G~, F~ q_a', S, c, q', Phi_p, det Phi_p) at the
-    reconstructed q. AssemblyError when Newton fails or the assembly mode changed."""
+    reconstructed q (with a kernel, S and c are None). AssemblyError when Newton fails or
+    the assembly mode changed."""
     try:
-        q, fr, _ = newton_closure(model, q_a, guess_p)
+        if kernel is not None:
+            q, terms = _kernel_reconstruct(model, kernel, [float(v) for v in q_a],
+                                           [float(v) for v in qd_a],
+                                           [float(v) for v in guess_p])
+        else:
+            q, fr, _ = newton_closure(model, q_a, guess_p)
+            terms = reduced_terms(model, fr, q, [float(v) for v in qd_a])
     except AssemblyError as exc:
         raise AssemblyError(f"the passive coordinates cannot be reconstructed from the "
                             f"measured ones: {exc}") from None
-    terms = reduced_terms(model, fr, q, [float(v) for v in qd_a])
     if _sign(terms[8]) != label:
         given = ", ".join(f"{model.joints[k].name} = {v:.6g}"
                           for k, v in zip(model.actuated, q_a, strict=True))
@@ -323,6 +428,28 @@ def reconstruct(model: RobotModel, q_a, qd_a, guess_p, label: float):
             "the assembly mode fixed at initialisation (det Phi_p changed sign): the robot "
             "crossed or jumped past a parallel singularity")
     return q, terms
+
+
+def _kernel_reconstruct(model: RobotModel, kernel, q_a, qd_a, guess_p):
+    """(q, terms): Newton on the generated closure (newton_closure_kernel: the guess, the last
+    step's solution, is off by about h q_p', so Newton iterates: the cheap closure first),
+    then the generated law function at the solution. terms: (M~, V~ + G~ + F~ q_a', 0, 0,
+    None, None, None, None, det Phi_p), reduced_terms' places."""
+    (law,) = kernel.functions("law")
+    na = len(model.actuated)
+    q, _ = newton_closure_kernel(model, kernel, q_a, guess_p)
+    try:
+        out = law(q, qd_a, kernel.p)
+    except ZeroDivisionError:
+        out = None
+    if out is None or out[4][0] == 0.0 or not math.isfinite(out[4][0]):
+        raise SingularConfiguration(
+            f"robot {model.name}: Phi_p is singular at q = {q} (a parallel singularity): the "
+            "passive rates are not determined there")
+    _, _, mt, bias, (det,) = out
+    zeros = [0.0] * na
+    return q, ([list(mt[i::na]) for i in range(na)], bias, zeros, zeros, None, None, None,
+               None, det)
 
 
 # ---------------------------------------------------------------------- the law
@@ -349,8 +476,10 @@ def check_gains(name: str, gain, na: int) -> None:
 
 
 def control_law(model: RobotModel, kp, kv, ki, q_a, qd_a, guess_p, label: float,
-                ref_a, ref_rate_a, ref_acc_a, z, ctrl_min, ctrl_max) -> LawOutput:
-    """Paper eq. 8 on the reduced model (module docstring, steps 5 and 6)."""
+                ref_a, ref_rate_a, ref_acc_a, z, ctrl_min, ctrl_max,
+                kernel=None) -> LawOutput:
+    """Paper eq. 8 on the reduced model (module docstring, steps 5 and 6); `kernel`: the
+    generated model instead of the scalar core."""
     act = model.actuated
     for j, v, w in zip(act, q_a, qd_a, strict=True):
         name = model.joints[j].name
@@ -358,7 +487,7 @@ def control_law(model: RobotModel, kp, kv, ki, q_a, qd_a, guess_p, label: float,
             if not math.isfinite(value):
                 raise RobotError(f"measurement {what} = {value} is not finite; check the "
                                  "plant")
-    q, terms = reconstruct(model, q_a, qd_a, guess_p, label)
+    q, terms = reconstruct(model, q_a, qd_a, guess_p, label, kernel)
     mt, vt, gt, ft = terms[:4]
     na = len(act)
     e, ed = [], []
