@@ -495,6 +495,9 @@ def run_robot_design(args: argparse.Namespace, vertex_runner: VertexRunner | Non
             if given and method != "robust":
                 raise SpecificationError(f"{flag} is for --method robust")
         model = load_model(args.robot)
+        # what the FMUs cannot run is refused before any solve: gains designed for a
+        # well-defined model are of no use in a controller FMU the robot cannot have
+        _check_runnable(model, args.robot)
         design_function = robot_design_function(method)
         if args.out is not None:
             check_writable(args.out, "the design record")
@@ -526,6 +529,20 @@ def run_robot_design(args: argparse.Namespace, vertex_runner: VertexRunner | Non
             return EXIT_ERROR
         print(f"wrote {args.out}")
     return EXIT_OK
+
+
+def _check_runnable(model, path: Path) -> None:
+    """fmu_src/robot/interface.py's check_runnable (the build's and `fivebar run`'s check),
+    its message naming the file as theirs does (cosim/cli.py load_robot)."""
+    from fmu_src.robot import RobotError
+    from fmu_src.robot.interface import check_runnable
+
+    try:
+        check_runnable(model)
+    except RobotError as exc:
+        message = str(exc)
+        raise RobotError(message if message.startswith(str(Path(path))) else
+                         f"{path}: {message}") from None
 
 
 def _robot_lyapunov(design_robot, args: argparse.Namespace, method: str):

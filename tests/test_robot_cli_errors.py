@@ -153,10 +153,12 @@ DEEP = ('<mujoco model="Deep">\n<worldbody>\n' + "".join(
 CASES.append(("bodies nested deeper than the reader recurses", DEEP, 'name="b100"',
               ["nested 101 bodies deep", "flatten the tree"]))  # 1200: a RecursionError once
 IDS = [c[0] for c in CASES]
-# what only the FMUs' variable tables refuse (fmu_src/robot/interface.py): the design, which
-# builds no FMU, takes the file (it designs the gains of a well-defined model)
-FMU_ONLY = {"a motor named as a joint": ("design",), "a serial arm (no closure)": ("design",),
-            "a one-degree-of-freedom four-bar": ("design",)}  # its own words: robot_design
+# what only the FMUs' variable tables refuse (fmu_src/robot/interface.py check_runnable):
+# every command refuses it, the design too (tests/test_robot_design_runnable.py: before any
+# solve); the values are the commands that would not
+FMU_ONLY: dict[str, tuple[str, ...]] = {"a motor named as a joint": (),
+                                         "a serial arm (no closure)": (),
+                                         "a one-degree-of-freedom four-bar": ()}
 
 
 def write_case(tmp: Path, content) -> Path:
