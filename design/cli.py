@@ -39,11 +39,18 @@ def _vertex_runner() -> RunVertices:
     return vertex_runner()
 
 
+def _robot_vertex_runner(robot) -> RunVertices:
+    # the same for a robot file: its FMUs found or built when the robust design asks
+    from cosim.pipeline.robust_vertices import robot_vertex_runner
+
+    return robot_vertex_runner(robot)
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="fivebar design", description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     add_design_arguments(parser)
-    return run_design(parser.parse_args(argv), _vertex_runner)
+    return run_design(parser.parse_args(argv), _vertex_runner, _robot_vertex_runner)
 
 
 if __name__ == "__main__":

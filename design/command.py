@@ -389,16 +389,18 @@ def _tradeoff_lines(r: dict) -> list[str]:
     return lines
 
 
-def run_design(args: argparse.Namespace, vertex_runner: VertexRunner | None = None) -> int:
+def run_design(args: argparse.Namespace, vertex_runner: VertexRunner | None = None,
+               robot_runner=None) -> int:
     """Run `fivebar design` with parsed arguments; returns the exit code. vertex_runner: the
-    robust design's co-simulation at the vertices (design.api.design)."""
+    robust design's co-simulation at the vertices (design.api.design); robot_runner: the
+    same for a robot file (design/robot_runs.py RobotRunner, given the file)."""
     from .api import design
     from .fmu_writer import check_controller_fmu, write_gains
     from .output import check_writable
     from .record import write_record
 
     if getattr(args, "robot", None) is not None:
-        return run_robot_design(args, vertex_runner)
+        return run_robot_design(args, robot_runner)
     if getattr(args, "robust_form", None) is not None:  # the five-bar's is the polytope
         print("fivebar design: error: --robust-form is for --robot (the five-bar's robust "
               "design uses the polytope of its 2 x 2 Delta)", file=sys.stderr)
@@ -471,11 +473,13 @@ def robot_design_function(method: str):
     return found
 
 
-def run_robot_design(args: argparse.Namespace, vertex_runner: VertexRunner | None = None) -> int:
+def run_robot_design(args: argparse.Namespace, vertex_runner=None) -> int:
     """`fivebar design --robot R.xml`: the robot file is checked (one line naming file:line,
-    exit 2), every output before the work, then the method's design for n actuated joints
-    (design/robot_design.py, design/robot_theorem1.py); the gains go into --controller (the
-    robot's <Model>Controller.fmu) and the record into --out."""
+    exit 2; also what the FMUs cannot run), every output before the work, then the method's
+    design for n actuated joints (design/robot_design.py, design/robot_theorem1.py); the
+    gains go into --controller (the robot's <Model>Controller.fmu) and the record into
+    --out. vertex_runner: the robust design's co-simulations (design/robot_runs.py's
+    RobotRunner; the command line passes cosim/pipeline/robust_vertices.py's)."""
     import json
 
     from fmu_src.robot import RobotError, load_model
@@ -504,7 +508,7 @@ def run_robot_design(args: argparse.Namespace, vertex_runner: VertexRunner | Non
         if method == "theorem1":
             report, record = _robot_theorem1(design_function, model, args)
         else:
-            report, record = _robot_lyapunov(design_function, args, method)
+            report, record = _robot_lyapunov(design_function, args, method, vertex_runner)
     except RobotError as exc:
         print(f"fivebar design: error: {exc}", file=sys.stderr)
         return EXIT_ERROR
@@ -545,7 +549,7 @@ def _check_runnable(model, path: Path) -> None:
                          f"{path}: {message}") from None
 
 
-def _robot_lyapunov(design_robot, args: argparse.Namespace, method: str):
+def _robot_lyapunov(design_robot, args: argparse.Namespace, method: str, vertex_runner=None):
     """design.robot_design.design_robot with this command line's options (it checks the
     controller FMU before solving and writes the gains after the verification)."""
     from design.robot_design import RobotDesignOptions
@@ -568,7 +572,7 @@ def _robot_lyapunov(design_robot, args: argparse.Namespace, method: str):
         options["robust_form"] = args.robust_form
     options["integral"] = bool(args.integral)
     result = design_robot(args.robot, method, RobotDesignOptions(**options),
-                          controller=args.controller)
+                          controller=args.controller, vertex_runner=vertex_runner)
     return result.report(), result.record()
 
 
@@ -585,13 +589,26 @@ def _robot_theorem1(theorem1_robot, model, args: argparse.Namespace):
                             margin=args.margin,
                             solver=(args.solver or "clarabel").upper(),
                             say=lambda line: print(line, flush=True))
+    # the controls the gains ask along the file's circle (the controller's default) from the
+    # start error, against ctrlrange (design/robot_torque.py), before anything is written
+    from design.robot_reference import default_circle, start_error
+    from design.robot_torque import check_nominal_controls, nominal_controls
+
+    circle = default_circle(model)
+    controls = nominal_controls(model, circle, result.Kp, result.Kv, None,
+                                start_error(model, circle))
+    warnings = check_nominal_controls(model, controls)
     record = {"robot": result.robot, "file": str(model.path), "method": "theorem1",
               "choice": result.choice, "coordinates": list(result.coordinates),
               "Kp": result.Kp.tolist(), "Kv": result.Kv.tolist(),
               "decay_rate": result.decay_rate, "lmis": result.n_lmis,
-              "verification": {"passed": result.verification.passed}}
+              "verification": {"passed": result.verification.passed},
+              "nominal_controls": [c.record() for c in controls], "warnings": warnings}
     if args.controller is not None:
         from design.robot_fmu_writer import write_robot_gains
 
         write_robot_gains(args.controller, result.Kp, result.Kv, None, record)
-    return result.report().split("\n", 1)[1], record  # its first line, the count, was said
+    report = result.report().split("\n", 1)[1]  # its first line, the count, was said
+    report += "\n  nominal closed loop along the reference (controls from the start error " \
+              "to 20 s):" + "".join(f"\n    {c.text()}" for c in controls)
+    return report + "".join(f"\n  warning: {w}" for w in warnings), record

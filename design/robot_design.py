@@ -21,7 +21,14 @@ Robust (method "robust"): design/robust.py's LMIs on the robot's mismatch polyto
 (design/robot_mismatch.py; the uncertainty named by the robot's own parameters), verified in
 numpy (design/robust_verify.py with design/robot_robust.py's samples): the entry-wise
 polytope of Delta for two actuated joints, the norm ball ||Delta||_2 <= delta for more (the
-polytope's 2^(n^2) vertices: 512 for three joints).
+polytope's 2^(n^2) vertices: 512 for three joints). Then, given a `vertex_runner` (the command
+line gives cosim/pipeline/robust_vertices.py's), the certified bound is checked by
+co-simulation at the nominal plant and the parameter box's vertices or sampled extremes
+(design/robot_runs.py), as the five-bar's robust design checks its bound.
+
+Every method's gains are checked against the motors' ctrlrange along the reference: the
+nominal closed loop's controls (design/robot_torque.py: refused when they clip on the
+settle window, reported when the transient clips), and the co-simulated plants' controls.
 """
 
 from __future__ import annotations
@@ -43,10 +50,13 @@ from .robot_fmu_writer import check_robot_controller, write_robot_gains
 from .robot_mismatch import RobotMismatch, RobotParameterBox, mismatch_bounds
 from .robot_reference import Circle, JointReference, start_error
 from .robot_robust import check_form, choose_form, robot_sampler
+from .robot_runs import RobotRunner, run_and_check, runs_record, runs_report
+from .robot_torque import ControlRange, check_nominal_controls, nominal_controls
 from .robust import RobustOptions, build_robust
 from .robust_verify import verify_robust
 from .solving import Attempt
 from .verify import Verification, ellipsoid_peak_input, verify_lyapunov
+from .vertex_runs import VertexRun
 
 ROBOT_METHODS = ("lyapunov", "robust")  # theorem1 for robot files: not here
 N_REFERENCE_SAMPLES = 256  # points of one reference period for the torque rule (also
@@ -117,6 +127,13 @@ class RobotDesignResult:
     bound: float | None = None  # robust: certified ultimate max |e|_2 [rad]
     mismatch: dict | None = None  # robust: the polytope's description
     robust_mismatch: RobotMismatch | None = None  # robust: the bounds the LMIs were posed on
+    # the nominal closed loop's controls along the reference against ctrlrange
+    controls: list[ControlRange] = field(default_factory=list)
+    warnings: list[str] = field(default_factory=list)
+    # robust: the co-simulated plants (design/robot_runs.py); None: not co-simulated
+    runs: list[VertexRun] | None = None
+    runs_plants: str = ""  # which plants they are
+    runs_fmus: str = ""  # the FMUs' back-end
 
     @property
     def n(self) -> int:
@@ -136,6 +153,10 @@ class RobotDesignResult:
             "max_input": self.max_input, "start_error": self.start_error.tolist(),
             "reference_circle": [c.center_x, c.center_y, c.radius, c.rate, c.phase],
             "torque_rule": None if self.torque_rule is None else self.torque_rule.record(),
+            "nominal_controls": [c.record() for c in self.controls],
+            "warnings": list(self.warnings),
+            "measured": None if self.runs is None else runs_record(
+                self.runs, self.runs_plants, self.runs_fmus, self.bound, self._model()),
             "verification": {"passed": self.verification.passed,
                              "min_margin": self.verification.min_margin,
                              "checks": [{"name": k.name, "passed": k.passed, "value": k.value}
@@ -176,10 +197,24 @@ class RobotDesignResult:
                                                         else ())
         for name, g in gains:
             lines.append(f"  {name} = {np.array2string(g, precision=6)}".replace("\n", " "))
+        if self.controls:
+            lines.append("  nominal closed loop along the reference (controls from the start "
+                         "error to 20 s):")
+            lines += [f"    {c.text()}" for c in self.controls]
+        if self.runs is not None:
+            lines += runs_report(self.runs, self.runs_plants, self.runs_fmus, self.bound,
+                                 self._model())
+        elif self.method == "robust" and self.bound is not None:
+            lines.append("  not co-simulated (no vertex runner given: `fivebar design --robot` "
+                         "co-simulates)")
         verdict = "passed" if self.verification.passed else "FAILED"
         lines.append(f"  independent verification: {verdict} "
                      f"(min margin {self.verification.min_margin:.3g})")
+        lines += [f"  warning: {w}" for w in self.warnings]
         return "\n".join(lines)
+
+    def _model(self) -> RobotModel:
+        return load_model(Path(self.path))
 
 
 # ---------------------------------------------------------------------- inputs
@@ -309,11 +344,14 @@ def _best_decay_rate(model, options, x0, u_max, hi: float) -> float | None:
 
 def design_robot(robot_xml, method: str = "lyapunov",
                  options: RobotDesignOptions | None = None,
-                 controller=None) -> RobotDesignResult:
+                 controller=None, vertex_runner: RobotRunner | None = None
+                 ) -> RobotDesignResult:
     """Gains Kp, Kv (n x n, actuator order; Ki = 0) for the robot in `robot_xml`, verified;
     with `controller` (the robot's `<Model>Controller.fmu`) checked before solving and the
     gains, the reference circle and the record written into it after the verification
-    (design/robot_fmu_writer.py).
+    (design/robot_fmu_writer.py). vertex_runner (robust, with an uncertainty): called with
+    the robot file before the solve; the co-simulations of design/robot_runs.py check the
+    certified bound (without it they are not run, and the report says so).
 
     The decay rate is options.decay_rate, raised by factors of 1.25 (up to MAX_DECAY_RATE)
     until the predicted hold floor (hold_floor) is <= options.max_error, when given.
@@ -322,7 +360,9 @@ def design_robot(robot_xml, method: str = "lyapunov",
     unreachable reference, a torque limit the reference already exceeds),
     InfeasibleSpecification (no certificate at the asked decay rate, or no decay rate meets
     max_error; names the best value found) or DesignRejected (the independent verification
-    failed): all DesignErrors, the CLI's exit 2 (3 for DesignRejected)."""
+    failed, a co-simulation included): all DesignErrors, the CLI's exit 2 (3 for
+    DesignRejected); SpecificationError too when the designed closed loop's controls clip
+    at ctrlrange on the settle window (design/robot_torque.py)."""
     options = options or RobotDesignOptions()
     if method not in ROBOT_METHODS:
         raise SpecificationError(
@@ -344,7 +384,8 @@ def design_robot(robot_xml, method: str = "lyapunov",
     u_max = options.max_input if rule is None else rule.u_max
     w = hold_disturbance(profile, options.step)
     if method == "robust":
-        result = _design_robust(model, options, reference.circle, x0, u_max, w, rule)
+        result = _design_robust(model, options, reference.circle, x0, u_max, w, rule,
+                                vertex_runner)
         if controller is not None:
             _write(controller, result)
         return result
@@ -396,15 +437,25 @@ def design_robot(robot_xml, method: str = "lyapunov",
         circle=reference.circle, verification=verification, values=v, torque_rule=rule,
         requested_decay_rate=float(options.decay_rate), step=options.step,
         predicted_floor=floor, max_error=options.max_error)
+    _check_controls(model, result)
     if controller is not None:
         _write(controller, result)
     return result
 
 
+def _check_controls(model: RobotModel, result: RobotDesignResult) -> None:
+    """The nominal closed loop's controls against ctrlrange (design/robot_torque.py)."""
+    result.controls = nominal_controls(model, result.circle, result.Kp, result.Kv,
+                                       result.Ki, result.start_error)
+    result.warnings += check_nominal_controls(model, result.controls)
+
+
 def _design_robust(model: RobotModel, options: RobotDesignOptions, circle: Circle,
                    x0: np.ndarray, u_max: float | None, w: np.ndarray,
-                   rule: TorqueRule | None) -> RobotDesignResult:
-    """design/robust.py's synthesis on the robot's mismatch polytope, verified in numpy."""
+                   rule: TorqueRule | None, vertex_runner: RobotRunner | None = None
+                   ) -> RobotDesignResult:
+    """design/robust.py's synthesis on the robot's mismatch polytope, verified in numpy,
+    then by co-simulation when a vertex_runner is given."""
     box = RobotParameterBox(tuple((str(n), float(f)) for n, f in options.uncertainty))
     box.check(model)
     n = len(model.actuated)
@@ -412,6 +463,8 @@ def _design_robust(model: RobotModel, options: RobotDesignOptions, circle: Circl
         check_form(n, options.robust_form)
     except SpecificationError as exc:
         raise SpecificationError(f"robot {model.name}: {exc}") from None
+    # the FMUs first: a build that cannot be made is said before the sampling and solving
+    run_vertices = None if vertex_runner is None or box.is_zero else vertex_runner(model.path)
     mismatch = choose_form(mismatch_bounds(model, box, circle), options.robust_form)
     alpha = float(options.decay_rate)
     problem = build_robust(mismatch, RobustOptions(options.diagonal, options.margin),
@@ -432,7 +485,7 @@ def _design_robust(model: RobotModel, options: RobotDesignOptions, circle: Circl
     if not verification.passed:
         raise DesignRejected(f"robot {model.name}: the robust design failed the independent "
                              f"verification: {verification.explanation()}")
-    return RobotDesignResult(
+    result = RobotDesignResult(
         robot=model.name, path=str(model.path),
         actuators=tuple(a.name for a in model.actuators),
         joints=tuple(model.joints[k].name for k in model.actuated),
@@ -443,6 +496,16 @@ def _design_robust(model: RobotModel, options: RobotDesignOptions, circle: Circl
         predicted_floor=hold_floor(v["Kp"], w), max_error=None, method="robust",
         bound=None if box.is_zero else float(v["bound"]), mismatch=mismatch.describe(),
         robust_mismatch=mismatch)
+    _check_controls(model, result)  # cheap, before the co-simulations
+    if run_vertices is not None:
+        result.runs, result.runs_plants = run_and_check(run_vertices, model, mismatch, circle,
+                                                        v, result.bound, verification)
+        result.runs_fmus = getattr(run_vertices, "backend", "")
+        if not verification.passed:
+            raise DesignRejected(f"robot {model.name}: the robust design failed the "
+                                 "co-simulation of its certified bound: "
+                                 f"{verification.explanation()}")
+    return result
 
 
 def _write(controller, result: RobotDesignResult) -> None:

@@ -137,6 +137,10 @@ class RobotMismatch:
     grid_wbar: float
     grid_norm: float = 0.0  # the samples' max ||Delta||_2
     norm_bound: float | None = None  # delta of the norm-bounded form; None: the polytope
+    # the parameter points (rows of d) at which the grid found each Delta entry's smallest
+    # and largest value, ||Delta||_2's and |w|'s largest (distinct rows, first found first):
+    # where the co-simulations of design/robot_runs.py look beyond the box's vertices
+    extreme_points: np.ndarray | None = None
 
     @property
     def n(self) -> int:
@@ -279,10 +283,15 @@ def mismatch_bounds(model: RobotModel, box: RobotParameterBox, circle: Circle | 
     lo, hi = flat.min(axis=0), flat.max(axis=0)
     pad = BOUND_INFLATION * (hi - lo) + 1e-6
     grid_wbar = float(max(ws))
-    grid_norm = float(np.max(np.linalg.norm(flat.reshape(-1, n, n), 2, axis=(1, 2))))
+    norms = np.linalg.norm(flat.reshape(-1, n, n), 2, axis=(1, 2))
+    grid_norm = float(np.max(norms))
+    # the plant is the innermost loop above: sample i is plant i % len(plants)
+    at = [*flat.argmin(axis=0), *flat.argmax(axis=0), int(np.argmax(norms)), int(np.argmax(ws))]
+    extremes = np.unique(ds[[i % len(plants) for i in at]], axis=0, return_index=True)
     return RobotMismatch(box, np.stack([lo - pad, hi + pad], axis=1),
                          grid_wbar * (1.0 + BOUND_INFLATION), error_box, len(ws),
-                         np.stack([lo, hi], axis=1), grid_wbar, grid_norm)
+                         np.stack([lo, hi], axis=1), grid_wbar, grid_norm,
+                         extreme_points=extremes[0][np.argsort(extremes[1])])
 
 
 def random_mismatch(model: RobotModel, box: RobotParameterBox, circle: Circle | None,

@@ -8,7 +8,7 @@ The runner itself co-simulates through the master, a layer the design stage does
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from typing import Protocol
 
@@ -34,15 +34,19 @@ class VertexRun:
     # (fmi2GetReal), "plant.NAME" and "controller.NAME": the plant must hold the vertex's
     # values, the controller the nominal model
     received: dict[str, float] | None = None
+    # (min, max) of each input the controller drives the plant with (the five-bar's tau_k, a
+    # robot's actuator controls) over the whole run and on the settle window
+    input_range: tuple[tuple[float, float], ...] | None = None
+    settle_input_range: tuple[tuple[float, float], ...] | None = None
 
 
 class RunVertices(Protocol):
     """Co-simulate the gains on every plant of `vertices` (rows of relative errors d over
-    `names` from `nominal`); extra: more `--set`-style assignments for every run (e.g.
-    'controller.tau_max=0.1')."""
+    `names` from `nominal`: the five-bar's parameters, or a robot's `parameters(model)`);
+    extra: more `--set`-style assignments for every run (e.g. 'controller.tau_max=0.1')."""
 
     def __call__(self, kp: np.ndarray, kv: np.ndarray, names: tuple[str, ...],
-                 vertices: np.ndarray, nominal: FiveBarParameters, *,
+                 vertices: np.ndarray, nominal: FiveBarParameters | Mapping[str, float], *,
                  ki: np.ndarray | None = None, extra: tuple[str, ...] = ()) -> list[VertexRun]:
         ...
 
