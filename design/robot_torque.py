@@ -95,6 +95,23 @@ def nominal_controls(model: RobotModel, circle: Circle, kp, kv, ki, x0: np.ndarr
                      ) -> list[ControlRange]:
     """The controls the designed closed loop asks on the nominal plant (module docstring),
     per actuator; ki None or zero: no integral action."""
+    reference = JointReference(model, circle)
+    rate = abs(reference.circle.rate)
+    times = sample_times(2.0 * math.pi / rate if rate > 0.0 else 1.0)
+    controls = control_history(model, reference, kp, kv, ki, x0, times)
+    late = times >= SETTLE_TIME - 1e-12
+    peak_at = np.argmax(np.abs(controls), axis=0)
+    return [ControlRange(name, (float(controls[:, j].min()), float(controls[:, j].max())),
+                         (float(controls[late, j].min()), float(controls[late, j].max())),
+                         lim, float(times[peak_at[j]]))
+            for j, (name, lim) in enumerate(zip(actuator_names(model), ctrlranges(model),
+                                                strict=True))]
+
+
+def control_history(model: RobotModel, reference: JointReference, kp, kv, ki,
+                    x0: np.ndarray, times: np.ndarray) -> np.ndarray:
+    """(len(times), n) the unclipped controls (torque / gear) of the nominal closed loop at
+    increasing, close `times` (the reference's Newton follows), x(t) = expm(A_cl t) x0."""
     n = len(model.actuated)
     kp, kv = np.asarray(kp, dtype=float), np.asarray(kv, dtype=float)
     integral = ki is not None and bool(np.any(ki))
@@ -103,9 +120,6 @@ def nominal_controls(model: RobotModel, circle: Circle, kp, kv, ki, x0: np.ndarr
     k = np.hstack(([ki] if integral else []) + [kp, kv])
     a_cl = a - b @ k
     x_start = np.concatenate([np.zeros(i), np.asarray(x0, dtype=float)])
-    reference = JointReference(model, circle)
-    rate = abs(reference.circle.rate)
-    times = sample_times(2.0 * math.pi / rate if rate > 0.0 else 1.0)
     act, pas = list(model.actuated), list(model.passive)
     unlimited = [-UNLIMITED] * n, [UNLIMITED] * n
     gears = np.array([a.gear for a in model.actuators])
@@ -123,13 +137,7 @@ def nominal_controls(model: RobotModel, circle: Circle, kp, kv, ki, x0: np.ndarr
                           qd[act].tolist(), qdd[act].tolist(), list(z), *unlimited)
         guess = [law.q[j] for j in pas]
         controls[s] = np.array(law.tau) / gears
-    late = times >= SETTLE_TIME - 1e-12
-    peak_at = np.argmax(np.abs(controls), axis=0)
-    return [ControlRange(name, (float(controls[:, j].min()), float(controls[:, j].max())),
-                         (float(controls[late, j].min()), float(controls[late, j].max())),
-                         lim, float(times[peak_at[j]]))
-            for j, (name, lim) in enumerate(zip(actuator_names(model), ctrlranges(model),
-                                                strict=True))]
+    return controls
 
 
 def check_nominal_controls(model: RobotModel, ranges: list[ControlRange]) -> list[str]:
@@ -141,8 +149,9 @@ def check_nominal_controls(model: RobotModel, ranges: list[ControlRange]) -> lis
                 f"robot {model.name}: the designed closed loop asks {r.name} from "
                 f"{r.window[0]:.4g} to {r.window[1]:.4g} on [{SETTLE_TIME:g}, {STOP_TIME:g}] s "
                 f"along the reference (nominal plant), reaching its ctrlrange [{r.limits[0]:g}, "
-                f"{r.limits[1]:g}]: the controller would clip while tracking; give a slower "
-                "or smaller reference circle, a wider ctrlrange or a smaller --max-input")
+                f"{r.limits[1]:g}]: the controller would clip while tracking (the error has "
+                "decayed there: it is the reference's own torque); give a slower or smaller "
+                "reference circle or a wider ctrlrange")
     return [f"the transient from the start error asks |{r.name}| up to {r.peak:.4g} at "
             f"t = {r.peak_time:.3g} s, beyond its ctrlrange [{r.limits[0]:g}, "
             f"{r.limits[1]:g}]: the controller clips it there (not certified: measured only, "
