@@ -45,10 +45,12 @@ def add_design_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--integral", action="store_true",
                         help="robust: integral action u = -Kp e - Kv e' - Ki int(e), the "
                              "error state augmented with int(e); Ki is written with the gains")
-    parser.add_argument("--robust-form", choices=("auto", "polytope", "norm"),
+    parser.add_argument("--robust-form", choices=("auto", "polytope", "norm", "structured"),
                         help="robust with --robot: Delta as the entry-wise polytope (2^(n^2) "
-                             "vertices) or the norm ball ||Delta||_2 <= delta; auto (default): "
-                             "the polytope for two actuated joints, the ball for more")
+                             "vertices), the norm ball ||Delta||_2 <= delta, or structured "
+                             "(the entry box, one S-procedure multiplier per entry); auto "
+                             "(default): the polytope for two actuated joints, the ball for "
+                             "more")
     parser.add_argument("--restrictions", choices=RESTRICTION_KINDS,
                         help="theorem1's restriction: the paper's Taylor R1, its exact "
                              "sum-to-product factorisation, or none (default: paper)")

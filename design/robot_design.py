@@ -177,6 +177,9 @@ class RobotDesignResult:
                          f"every plant of {dict(self.mismatch['parameters'])}")
             mm = self.mismatch
             lines.append(
+                f"  Delta structured: its {len(mm['delta_bounds'])} entry intervals, one "
+                f"multiplier each (the polytope would have {mm['polytope_vertices']} "
+                f"vertices), |w| <= {mm['wbar']:.4g} rad/s^2" if mm["form"] == "structured" else
                 f"  Delta as the polytope of {mm['polytope_vertices']} vertices" if
                 mm["norm_bound"] is None else
                 f"  Delta norm-bounded, ||Delta||_2 <= {mm['norm_bound']:.4g} (sampled max "

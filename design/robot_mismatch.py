@@ -23,6 +23,12 @@ with delta = max((1 + NORM_INFLATION) x the sampled max ||Delta||_2, || |Delta|_
 least ||Delta||_2 for every Delta of the entry box (the spectral norm is monotone in the
 entries' absolute values, Perron-Frobenius), so the ball holds the polytope: the norm-bounded
 certificate is never less conservative than the polytope's, and needs 2 LMIs, not 2^(n^2 + 1).
+
+Structured form (`structured_form()`, design/robust.py's (R10s), (R11s)): the entry box
+itself, Delta = Delta_c + E diag(theta) F with the intervals' centres Delta_c, one scalar
+|theta_k| <= 1 per entry scaled by its half-width (`entry_structure`), and one S-procedure
+multiplier per entry (a diagonal scaling): 2 LMIs of size 2n + n^2 (3n + n^2 with w), n^2
+multipliers each; it takes only the sampled extremes, not a ball around them.
 """
 
 from __future__ import annotations
@@ -141,6 +147,9 @@ class RobotMismatch:
     # and largest value, ||Delta||_2's and |w|'s largest (distinct rows, first found first):
     # where the co-simulations of design/robot_runs.py look beyond the box's vertices
     extreme_points: np.ndarray | None = None
+    # the structured form (design/robust.py (R10s), (R11s)): the entry box itself,
+    # Delta = Delta_c + E diag(theta) F, one |theta_k| <= 1 per entry, diagonal multipliers
+    structured: bool = False
 
     @property
     def n(self) -> int:
@@ -150,7 +159,7 @@ class RobotMismatch:
     def n_vertices(self) -> int:
         """Vertices of the Delta polytope (eq. 13's rewriting of each entry): 2^(n^2); the
         norm-bounded form has one LMI pair."""
-        if self.box.is_zero or self.norm_bound is not None:
+        if self.box.is_zero or self.norm_bound is not None or self.structured:
             return 1
         return 2 ** self.delta_bounds.shape[0]
 
@@ -171,6 +180,24 @@ class RobotMismatch:
             return self
         delta = max((1.0 + NORM_INFLATION) * self.grid_norm, self.entry_box_norm())
         return replace(self, norm_bound=delta)
+
+    def structured_form(self) -> RobotMismatch:
+        """The same mismatch in the structured form (module docstring)."""
+        if self.box.is_zero:
+            return self
+        return replace(self, structured=True, norm_bound=None)
+
+    def entry_structure(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(Delta_c, E, F) with the entry box = {Delta_c + E diag(theta) F : |theta_k| <= 1}:
+        Delta_c the intervals' centres (n x n), and for entry k = (i, j) (row-major) E's
+        column k = e_i (n x n^2), F's row k = r_ij e_j' (n^2 x n), r_ij the half-width."""
+        n = self.n
+        lo, hi = self.delta_bounds[:, 0], self.delta_bounds[:, 1]
+        e, f = np.zeros((n, n * n)), np.zeros((n * n, n))
+        for k in range(n * n):
+            e[k // n, k] = 1.0
+            f[k, k % n] = 0.5 * (hi[k] - lo[k])
+        return (0.5 * (lo + hi)).reshape(n, n), e, f
 
     def vertex_deltas(self) -> list[np.ndarray]:
         """Vertex v's binary digits (entry 11 first, row-major) pick each entry's lower (0)
@@ -209,7 +236,8 @@ class RobotMismatch:
                 self.delta_bounds.tolist(), "wbar": self.wbar, "grid_wbar": self.grid_wbar,
                 "error_box": list(self.error_box), "n_samples": self.n_samples,
                 "n_vertices": self.n_vertices, "inflation": BOUND_INFLATION,
-                "form": "polytope" if self.norm_bound is None else "norm-bounded",
+                "form": ("structured" if self.structured else
+                         "polytope" if self.norm_bound is None else "norm-bounded"),
                 "norm_bound": self.norm_bound, "grid_norm": self.grid_norm,
                 "polytope_vertices": self.polytope_vertices}
 

@@ -8,7 +8,8 @@ decays at alpha for every G = I - Delta, {V <= 1} is invariant and attracting un
 |u_k| <= U on the invariant ellipsoid holding the start error. Delta is the entry-wise
 polytope (one LMI pair per vertex, 2^(n^2) vertices) up to MAX_VERTICES, and above it
 (three or more actuated joints) the norm ball ||Delta||_2 <= delta (design/robust.py's
-(R10n), (R11n)); `form="norm"` asks for the ball at any n (to compare it with the polytope).
+(R10n), (R11n)); `form="norm"` asks for the ball at any n (to compare it with the polytope),
+`form="structured"` the entry box with one multiplier per entry ((R10s), (R11s)).
 Not here (docs/design.md, "Design for any robot"): the five-bar's closed-loop runs at every
 vertex of the parameter box through the master.
 """
@@ -23,7 +24,7 @@ from .robust_verify import Sampler
 MAX_VERTICES = 16  # polytope vertices (2^(n^2)): two actuated joints; above: norm-bounded
 N_FRESH = 100  # fresh random samples of the boxes (each a closure solve per model: slow)
 FRESH_SEED = 12345
-FORMS = ("auto", "polytope", "norm")
+FORMS = ("auto", "polytope", "norm", "structured")
 
 
 def robot_sampler(model, mismatch: RobotMismatch, circle: Circle, count: int = N_FRESH,
@@ -49,10 +50,14 @@ def check_form(n: int, form: str) -> None:
 
 def choose_form(mismatch: RobotMismatch, form: str = "auto") -> RobotMismatch:
     """The polytope when it has at most MAX_VERTICES vertices (auto) or when asked, else the
-    norm-bounded form (check_form refuses the polytope above the limit)."""
+    norm-bounded form (auto above the limit, or asked), or the structured one when asked
+    (check_form refuses the polytope above the limit). The structured form is not auto's:
+    on the 3-RRR it certifies the ball's bound to 1e-4 (docs/robust.md section 10)."""
     check_form(mismatch.n, form)
     if mismatch.box.is_zero:
         return mismatch
+    if form == "structured":
+        return mismatch.structured_form()
     if form == "norm" or (form == "auto" and mismatch.polytope_vertices > MAX_VERTICES):
         return mismatch.norm_bounded()
     return mismatch

@@ -27,6 +27,21 @@ state feedback, Y = K Q; Khargonekar, Petersen, Zhou, IEEE TAC 35(3), 1990):
 eps_d, eps_b > 0 decision variables; (R9), (R12), (R14) unchanged. Every G of the ball
 satisfies the vertex LMIs (R10), (R11) then, so a ball holding the polytope is at least as
 conservative as the polytope (tests/test_robot_design_norm.py).
+
+Structured Delta (a mismatch with `structured`, design/robot_mismatch.py): the entry box
+itself, Delta = Delta_c + E Theta F, Theta = diag(theta_k), |theta_k| <= 1, one scalar per
+entry (E's columns e_i, F's rows r_ij e_j', r_ij the half-widths). Then B G Y = B G_c Y -
+B E Theta F Y with G_c = I - Delta_c, and for every diagonal S > 0 (which commutes with
+Theta: a diagonal scaling D Theta D^-1 = Theta), -He(B E Theta F Y) <= B E S E' B' +
+Y' F' S^-1 F Y; with the Schur complement:
+  (R10s) [[He(A Q + B G_c Y) + 2 alpha Q + B E S_d E' B', Y' F'], [F Y, -S_d]] < 0
+  (R11s) [[He(A Q + B G_c Y) + lam Q + B E S_b E' B', wbar B, Y' F'],
+          [wbar B', -lam I, 0], [F Y, 0, -S_b]] <= 0
+S_d, S_b diagonal (n^2 entries each). The norm-bounded form is the case G_c = I, E = I,
+F = delta I, S = eps I (one multiplier: a full block admits no other). With Delta_c = 0 and
+r_ij = max(|lo_ij|, |hi_ij|) the structured form is never more conservative than the ball
+of radius || |Delta|_max ||_2: S_ij = eps r_ij v_j / (R v)_i, v the Perron vector of R' R,
+gives B E S E' B' <= eps B B' and F' S^-1 F <= ||R||_2^2 / eps I (the Schur test).
 """
 
 from __future__ import annotations
@@ -221,26 +236,63 @@ def _box_lmis(q: cp.Expression, polytope: MismatchPolytope, gamma: cp.Expression
         + [q[k, k] <= rho_v**2 - margin for k in range(i + na, i + 2 * na)]
 
 
-def _norm_decay_lmi(q: cp.Expression, y: cp.Expression, eps: cp.Variable, alpha: cp.Parameter,
-                    delta: float, a: np.ndarray, b: np.ndarray, margin: float
-                    ) -> cp.Constraint:
-    """(R10n): [[He(A Q + B Y) + 2 alpha Q + eps B B', delta Y'], [delta Y, -eps I]] < 0."""
-    n, na = a.shape[0], b.shape[1]
-    top = he(a @ q + b @ y) + 2 * alpha * q + eps * (b @ b.T)
-    return cp.bmat([[top, delta * y.T], [delta * y, -eps * np.eye(na)]]) \
-        << -margin * np.eye(n + na)
+@dataclass(frozen=True)
+class Inclusion:
+    """Delta = Delta_c + E Theta F (module docstring): G_c = I - Delta_c, B E, F, and whether
+    Theta is one full block (the norm ball: one multiplier) or diagonal (one per entry)."""
+
+    gc: np.ndarray
+    be: np.ndarray
+    f: np.ndarray
+    full_block: bool
+
+    @property
+    def size(self) -> int:
+        return self.f.shape[0]
 
 
-def _norm_bound_lmi(q: cp.Expression, y: cp.Expression, eps: cp.Variable, lam: cp.Parameter,
-                    delta: float, wbar: float, a: np.ndarray, b: np.ndarray, margin: float
-                    ) -> cp.Constraint:
-    """(R11n): the S-procedure on |w| <= wbar and |Delta u| <= delta |u| (module docstring)."""
-    n, na = a.shape[0], b.shape[1]
-    z = np.zeros((na, na))
-    top = he(a @ q + b @ y) + lam * q + eps * (b @ b.T)
-    return cp.bmat([[top, wbar * b, delta * y.T],
-                    [wbar * b.T, -lam * np.eye(na), z],
-                    [delta * y, z, -eps * np.eye(na)]]) << -margin * np.eye(n + 2 * na)
+def inclusion(polytope, b: np.ndarray) -> Inclusion | None:
+    """The norm-bounded or structured form's terms, or None for the polytope form."""
+    na = b.shape[1]
+    delta = getattr(polytope, "norm_bound", None)
+    if delta is not None:
+        return Inclusion(np.eye(na), b, delta * np.eye(na), True)
+    if getattr(polytope, "structured", False):
+        dc, e, f = polytope.entry_structure()
+        return Inclusion(np.eye(na) - dc, b @ e, f, False)
+    return None
+
+
+def _multipliers(inc: Inclusion, name: str) -> tuple[cp.Variable, cp.Expression]:
+    """The S-procedure's multipliers and S: eps I for a full block, diag(s) for entries."""
+    if inc.full_block:
+        eps = cp.Variable(nonneg=True, name=name)
+        return eps, eps * np.eye(inc.size)
+    s = cp.Variable(inc.size, nonneg=True, name=name)
+    return s, cp.diag(s)
+
+
+def _inclusion_decay_lmi(q: cp.Expression, y: cp.Expression, s: cp.Expression,
+                         alpha: cp.Parameter, inc: Inclusion, a: np.ndarray, b: np.ndarray,
+                         margin: float) -> cp.Constraint:
+    """(R10n) / (R10s): [[He(A Q + B G_c Y) + 2 alpha Q + B E S E' B', Y' F'],
+    [F Y, -S]] < 0."""
+    n, r = a.shape[0], inc.size
+    top = he(a @ q + b @ inc.gc @ y) + 2 * alpha * q + inc.be @ s @ inc.be.T
+    fy = inc.f @ y
+    return cp.bmat([[top, fy.T], [fy, -s]]) << -margin * np.eye(n + r)
+
+
+def _inclusion_bound_lmi(q: cp.Expression, y: cp.Expression, s: cp.Expression,
+                         lam: cp.Parameter, wbar: float, inc: Inclusion, a: np.ndarray,
+                         b: np.ndarray, margin: float) -> cp.Constraint:
+    """(R11n) / (R11s): the S-procedure on |w| <= wbar and on Delta (module docstring)."""
+    n, na, r = a.shape[0], b.shape[1], inc.size
+    top = he(a @ q + b @ inc.gc @ y) + lam * q + inc.be @ s @ inc.be.T
+    fy = inc.f @ y
+    return cp.bmat([[top, wbar * b, fy.T],
+                    [wbar * b.T, -lam * np.eye(na), np.zeros((na, r))],
+                    [fy, np.zeros((r, na)), -s]]) << -margin * np.eye(n + na + r)
 
 
 def build_robust(polytope: MismatchPolytope, options: RobustOptions,
@@ -248,13 +300,15 @@ def build_robust(polytope: MismatchPolytope, options: RobustOptions,
                  integral: bool = False) -> RobustProblem:
     """Synthesis (module docstring); integral: on the state [z; e; e'] (z(0) = 0). A
     polytope with a `norm_bound` delta (not None) is posed as the norm-bounded (R10n),
-    (R11n) instead of one LMI pair per vertex."""
+    (R11n), a structured one as (R10s), (R11s), instead of one LMI pair per vertex."""
     start = time.perf_counter()
     m = options.margin
-    delta = getattr(polytope, "norm_bound", None)
-    gains = [np.eye(polytope.n)] if delta is not None else polytope.vertex_gains()
+    structured = getattr(polytope, "norm_bound", None) is not None \
+        or getattr(polytope, "structured", False)
+    gains = [np.eye(polytope.n)] if structured else polytope.vertex_gains()
     na = gains[0].shape[0]  # actuated joints (2: the five-bar)
     a, b, i = error_system(integral, na)
+    inc = inclusion(polytope, b)
     n = a.shape[0]
     q = cp.Variable((n, n), symmetric=True, name="Q")
     y = cp.Variable((na, n), name="Y")
@@ -262,10 +316,10 @@ def build_robust(polytope: MismatchPolytope, options: RobustOptions,
     parameters = {"alpha": alpha}
     expressions = {"Q": q, "Y": y}
     constraints = [q >> m * np.eye(n)]
-    if delta is not None:  # (R10n)
-        eps_d = cp.Variable(nonneg=True, name="eps_decay")
+    if inc is not None:  # (R10n) / (R10s)
+        eps_d, s_d = _multipliers(inc, "eps_decay")
         expressions["eps_decay"] = eps_d
-        constraints.append(_norm_decay_lmi(q, y, eps_d, alpha, delta, a, b, m))
+        constraints.append(_inclusion_decay_lmi(q, y, s_d, alpha, inc, a, b, m))
     else:
         for g in gains:  # (R10): B G_v Y = B (G_v Y)
             constraints += decay_lmi(q, g @ y, alpha, m, a, b)
@@ -288,10 +342,11 @@ def build_robust(polytope: MismatchPolytope, options: RobustOptions,
         parameters.update(lam=lam, c0=c0, u2_over_c0=u2c)
         gamma = cp.Variable(nonneg=True, name="gamma")
         coupling = polytope.wbar * b
-        if delta is not None:  # (R11n)
-            eps_b = cp.Variable(nonneg=True, name="eps_bound")
+        if inc is not None:  # (R11n) / (R11s)
+            eps_b, s_b = _multipliers(inc, "eps_bound")
             expressions["eps_bound"] = eps_b
-            constraints.append(_norm_bound_lmi(q, y, eps_b, lam, delta, polytope.wbar, a, b, m))
+            constraints.append(_inclusion_bound_lmi(q, y, s_b, lam, polytope.wbar, inc, a, b,
+                                                    m))
         else:
             for g in gains:
                 constraints.append(_bound_lmi(he(a @ q + b @ g @ y), lam * q, coupling, lam,

@@ -26,7 +26,7 @@ import numpy as np
 from fmu_src.model.parameters import FiveBarParameters
 from fmu_src.model.reference import CircleReference
 
-from .robust import error_system, full_gain
+from .robust import Inclusion, error_system, full_gain, inclusion
 from .uncertainty import MismatchPolytope, random_mismatch
 from .verify import (
     EIG_TOL,
@@ -94,23 +94,29 @@ def ball_deltas(n: int, delta: float, count: int = N_BALL, seed: int = BALL_SEED
     return out
 
 
-def norm_decay_lmi(p: np.ndarray, a_nom: np.ndarray, b: np.ndarray, k: np.ndarray,
-                   alpha: float, delta: float, eps: float) -> np.ndarray:
-    """(R10n) in the P form, its -eps I block eliminated (Schur complement, equivalent as
-    eps > 0): He(P A_nom) + 2 alpha P + eps P B B' P + (delta^2 / eps) K' K <= 0. This form
-    is at the scale of P, where the block form's eigenvalues near -eps (1e-4) would hide a
-    violation below the round-off allowance."""
-    pb = p @ b
-    return he(p @ a_nom) + 2.0 * alpha * p + eps * pb @ pb.T + delta**2 / eps * k.T @ k
+def inclusion_decay_lmi(p: np.ndarray, a_c: np.ndarray, inc: Inclusion, k: np.ndarray,
+                        alpha: float, s: np.ndarray) -> np.ndarray:
+    """(R10n) / (R10s) in the P form, the -S block eliminated (Schur complement, equivalent
+    as S > 0): He(P A_c) + 2 alpha P + P B E S E' B' P + K' F' S^-1 F K <= 0, A_c = A + B G_c K
+    (the norm ball: G_c = I, E = I, F = delta I, S = eps I). This form is at the scale of P,
+    where the block form's eigenvalues near -eps (1e-4) would hide a violation below the
+    round-off allowance."""
+    pbe, fk = p @ inc.be, inc.f @ k
+    return he(p @ a_c) + 2.0 * alpha * p + (pbe * s) @ pbe.T + fk.T @ (fk / s[:, None])
 
 
-def norm_bound_lmi(p: np.ndarray, a_nom: np.ndarray, b: np.ndarray, k: np.ndarray,
-                   lam: float, wbar: float, delta: float, eps: float) -> np.ndarray:
-    """(R11n) in the P form, its -lam I and -eps I blocks eliminated (Schur complement):
-    He(P A_nom) + lam P + (eps + wbar^2 / lam) P B B' P + (delta^2 / eps) K' K <= 0."""
-    pb = p @ b
-    return (he(p @ a_nom) + lam * p + (eps + wbar**2 / lam) * pb @ pb.T
-            + delta**2 / eps * k.T @ k)
+def inclusion_bound_lmi(p: np.ndarray, a_c: np.ndarray, b: np.ndarray, inc: Inclusion,
+                        k: np.ndarray, lam: float, wbar: float, s: np.ndarray) -> np.ndarray:
+    """(R11n) / (R11s) in the P form, its -lam I and -S blocks eliminated (Schur complement):
+    He(P A_c) + lam P + P B E S E' B' P + (wbar^2 / lam) P B B' P + K' F' S^-1 F K <= 0."""
+    pbe, pb, fk = p @ inc.be, p @ b, inc.f @ k
+    return (he(p @ a_c) + lam * p + (pbe * s) @ pbe.T + wbar**2 / lam * pb @ pb.T
+            + fk.T @ (fk / s[:, None]))
+
+
+def _multipliers(values: dict[str, np.ndarray], name: str, inc: Inclusion) -> np.ndarray:
+    """The returned S-procedure multipliers as the diagonal of S (eps for a full block)."""
+    return np.broadcast_to(np.asarray(values[name], dtype=float), (inc.size,)).copy()
 
 
 def verify_robust(values: dict[str, np.ndarray], polytope, alpha: float, status: str,
@@ -129,7 +135,8 @@ def verify_robust(values: dict[str, np.ndarray], polytope, alpha: float, status:
     if ki is not None:  # the integral starts at 0
         initial_errors = np.hstack([np.zeros((len(initial_errors), n)), initial_errors])
     delta = getattr(polytope, "norm_bound", None)
-    if delta is None:
+    inc = inclusion(polytope, b)
+    if delta is None:  # the polytope, or the structured form's entry box: every vertex
         gains, where = polytope.vertex_gains(), "every vertex"
         sets = f"the {len(gains)} vertices"
     else:  # the ball ||Delta||_2 <= delta: the LMIs at its sphere's samples
@@ -158,21 +165,24 @@ def verify_robust(values: dict[str, np.ndarray], polytope, alpha: float, status:
                  f"He(P A_cl,v) + 2 alpha P < 0 at {sets}")
     q = np.linalg.inv(p)
     kx = -full_gain({g: values[g] for g in ("Kp", "Kv", "Ki") if g in values})  # u = -kx x
-    a_nom = a_open - b @ kx  # the nominal closed loop A + B K, K = -kx
-    if delta is not None:
-        scale = REL_TOL * lam_max(p)
-        check_margin(v, "norm-bounded decay (R10n)",
-                     -lam_max(norm_decay_lmi(p, a_nom, b, -kx, alpha, delta,
-                                             float(values["eps_decay"]))), -scale,
-                     f"delta = {delta:.6g}, eps_d = {float(values['eps_decay']):.6g}")
+    form, tag = ("norm-bounded", "n") if delta is not None else ("structured", "s")
+    if inc is not None:
+        a_c = a_open - b @ inc.gc @ kx  # the closed loop at Delta_c (A + B G_c K)
+        s_d = _multipliers(values, "eps_decay", inc)
+        what = f"delta = {delta:.6g}" if delta is not None else f"{inc.size} entry blocks"
+        check_margin(v, f"{form} decay (R10{tag})",
+                     -lam_max(inclusion_decay_lmi(p, a_c, inc, -kx, alpha, s_d)),
+                     -REL_TOL * lam_max(p),
+                     f"{what}, multipliers {float(np.min(s_d)):.6g} .. {float(np.max(s_d)):.6g}")
     if not polytope.box.is_zero:
-        if delta is not None:
-            check_margin(v, "norm-bounded ultimate bound (R11n)",
-                         -lam_max(norm_bound_lmi(p, a_nom, b, -kx, lam, polytope.wbar, delta,
-                                                 float(values["eps_bound"]))),
+        if inc is not None:
+            s_b = _multipliers(values, "eps_bound", inc)
+            check_margin(v, f"{form} ultimate bound (R11{tag})",
+                         -lam_max(inclusion_bound_lmi(p, a_c, b, inc, -kx, lam, polytope.wbar,
+                                                      s_b)),
                          -REL_TOL * lam_max(p),
-                         f"lam = {lam:.6g}, wbar = {polytope.wbar:.6g}, delta = {delta:.6g}, "
-                         f"eps_b = {float(values['eps_bound']):.6g}")
+                         f"lam = {lam:.6g}, wbar = {polytope.wbar:.6g}, {what}, multipliers "
+                         f"{float(np.min(s_b)):.6g} .. {float(np.max(s_b)):.6g}")
         check_margin(v, f"ultimate bound (R11) at {where}",
                      min(-lam_max(bound_lmi(p, a, lam, polytope.wbar, b)) for a in loops),
                      -REL_TOL * lam_max(p), f"lam = {lam:.6g}, wbar = {polytope.wbar:.6g}")
