@@ -10,8 +10,8 @@ polytope (one LMI pair per vertex, 2^(n^2) vertices) up to MAX_VERTICES, and abo
 (three or more actuated joints) the norm ball ||Delta||_2 <= delta (design/robust.py's
 (R10n), (R11n)); `form="norm"` asks for the ball at any n (to compare it with the polytope),
 `form="structured"` the entry box with one multiplier per entry ((R10s), (R11s)).
-Not here (docs/design.md, "Design for any robot"): the five-bar's closed-loop runs at every
-vertex of the parameter box through the master.
+The closed-loop runs that check the certified bound through the master are
+design/robot_runs.py's (design/robot_design.py calls them when given a vertex runner).
 """
 
 from __future__ import annotations
