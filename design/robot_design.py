@@ -132,8 +132,8 @@ class RobotDesignResult:
     warnings: list[str] = field(default_factory=list)
     # robust: the co-simulated plants (design/robot_runs.py); None: not co-simulated
     runs: list[VertexRun] | None = None
-    runs_plants: str = ""  # which plants they are
-    runs_fmus: str = ""  # the FMUs' back-end
+    measured: dict | None = None  # their record (design/robot_runs.py runs_record)
+    measured_lines: list[str] = field(default_factory=list)  # and their report
 
     @property
     def n(self) -> int:
@@ -155,8 +155,7 @@ class RobotDesignResult:
             "torque_rule": None if self.torque_rule is None else self.torque_rule.record(),
             "nominal_controls": [c.record() for c in self.controls],
             "warnings": list(self.warnings),
-            "measured": None if self.runs is None else runs_record(
-                self.runs, self.runs_plants, self.runs_fmus, self.bound, self._model()),
+            "measured": self.measured,
             "verification": {"passed": self.verification.passed,
                              "min_margin": self.verification.min_margin,
                              "checks": [{"name": k.name, "passed": k.passed, "value": k.value}
@@ -205,8 +204,7 @@ class RobotDesignResult:
                          "error to 20 s):")
             lines += [f"    {c.text()}" for c in self.controls]
         if self.runs is not None:
-            lines += runs_report(self.runs, self.runs_plants, self.runs_fmus, self.bound,
-                                 self._model())
+            lines += self.measured_lines
         elif self.method == "robust" and self.bound is not None:
             lines.append("  not co-simulated (no vertex runner given: `fivebar design --robot` "
                          "co-simulates)")
@@ -215,9 +213,6 @@ class RobotDesignResult:
                      f"(min margin {self.verification.min_margin:.3g})")
         lines += [f"  warning: {w}" for w in self.warnings]
         return "\n".join(lines)
-
-    def _model(self) -> RobotModel:
-        return load_model(Path(self.path))
 
 
 # ---------------------------------------------------------------------- inputs
@@ -501,9 +496,11 @@ def _design_robust(model: RobotModel, options: RobotDesignOptions, circle: Circl
         robust_mismatch=mismatch)
     _check_controls(model, result)  # cheap, before the co-simulations
     if run_vertices is not None:
-        result.runs, result.runs_plants = run_and_check(run_vertices, model, mismatch, circle,
-                                                        v, result.bound, verification)
-        result.runs_fmus = getattr(run_vertices, "backend", "")
+        result.runs, plants = run_and_check(run_vertices, model, mismatch, circle, v,
+                                            result.bound, verification)
+        fmus = getattr(run_vertices, "backend", "the given runner's")
+        result.measured = runs_record(result.runs, plants, fmus, result.bound, model)
+        result.measured_lines = runs_report(result.runs, plants, fmus, result.bound, model)
         if not verification.passed:
             raise DesignRejected(f"robot {model.name}: the robust design failed the "
                                  "co-simulation of its certified bound: "
