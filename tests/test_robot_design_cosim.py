@@ -172,3 +172,37 @@ def test_the_grid_records_where_delta_and_w_are_extreme() -> None:
     delta, _ = mismatch_at(model, box.plant(model, pts[0]), q[act], qd[act], qdd[act], q[pas])
     lo, hi = mm.grid_delta_bounds[:, 0], mm.grid_delta_bounds[:, 1]
     assert np.all(delta.ravel() >= lo - 1e-9) and np.all(delta.ravel() <= hi + 1e-9)
+
+
+def test_without_a_compiler_the_runs_take_the_pythonfmu_fmus_and_say_so(tmp_path,
+                                                                        monkeypatch) -> None:
+    """No native FMUs (MissingToolError from the native build): the runner is the pythonfmu
+    FMUs' (their cache entry), and a line says so; a build that fails otherwise is one
+    SpecificationError line."""
+    import cosim.pipeline.designed_fmus as designed
+    from cosim.errors import CosimError, MissingToolError
+    from cosim.pipeline.robust_vertices import robot_fmu_dir
+    from design.errors import SpecificationError
+
+    monkeypatch.setenv("FIVEBAR_CACHE_DIR", str(tmp_path / "cache"))
+    real = designed.ensure_robot_fmus
+
+    def no_native(robot, say=print, native=False):
+        if native:
+            raise MissingToolError("no C compiler (cc, gcc or clang) on PATH")
+        return real(robot, say, native=False)
+
+    monkeypatch.setattr(designed, "ensure_robot_fmus", no_native)
+    said: list[str] = []
+    fmu_dir, backend = robot_fmu_dir(THREERRR, said.append)
+    assert backend == "pythonfmu"
+    assert (fmu_dir / "ThreeRRRPlant.fmu").is_file() and (fmu_dir / "scenario.toml").is_file()
+    assert not fmu_dir.name.startswith("native-")
+    assert any("no C compiler" in s and "pythonfmu FMUs" in s for s in said)
+
+    def broken(robot, say=print, native=False):
+        raise CosimError("the build of robot ThreeRRR made nothing")
+
+    monkeypatch.setattr(designed, "ensure_robot_fmus", broken)
+    with pytest.raises(SpecificationError, match="could not be built: the build of robot"):
+        robot_fmu_dir(THREERRR, said.append)
