@@ -41,7 +41,10 @@ S_d, S_b diagonal (n^2 entries each). The norm-bounded form is the case G_c = I,
 F = delta I, S = eps I (one multiplier: a full block admits no other). With Delta_c = 0 and
 r_ij = max(|lo_ij|, |hi_ij|) the structured form is never more conservative than the ball
 of radius || |Delta|_max ||_2: S_ij = eps r_ij v_j / (R v)_i, v the Perron vector of R' R,
-gives B E S E' B' <= eps B B' and F' S^-1 F <= ||R||_2^2 / eps I (the Schur test).
+gives B E S E' B' <= eps B B' and F' S^-1 F <= ||R||_2^2 / eps I (the Schur test). The form
+posed here centres the box (Delta_c the midpoints, r_ij the half-widths), a smaller set but
+not covered by that argument; tests/test_robot_design_structured.py holds its bound to the
+ball's on the 3-RRR.
 """
 
 from __future__ import annotations
