@@ -130,7 +130,9 @@ CONTROLLER_STEPS = {
 # plant's words (fmu_src/robot/simulation.py's): these phrases.
 PLANT_FILE_WORDS = {
     "no assembly": "no assembly found near the passive guess",
-    "elbows coincide": "the start is at a parallel singularity (Phi_p singular)",
+    # every assembly is aligned: the nearest found is refused by its measure
+    "elbows coincide": "reached a parallel singularity (distal links aligned): "
+                       "|sin(theta12 - theta22)| = ",
     "start at the branch point": "reached a parallel singularity (distal links aligned): "
                                  "|sin(theta12 - theta22)| = 5.67e-05 < singularity_threshold",
 }

@@ -121,8 +121,9 @@ static int start_dae(ModelInstance *m, RobotDae *d, char *why, char *report) {
                "{s} = {g12} rad");
     named_list(rate_list, sizeof rate_list, CT_REPORT_RATE_NAMES, rates, RB_NC, "{s} = {g6}");
     format_message(report, MESSAGE_CAPACITY, "{s}: consistent start: assembly mode of sign "
-                   "det Phi_p = {s}; passive angles {s} after {d} Newton iterations from the "
-                   "guesses; passive rates {s} rad/s from Phi_q q' = 0", m->name,
+                   "det Phi_p = {s}; passive angles {s} after {d} Newton iterations to the "
+                   "assembly nearest the guesses; passive rates {s} rad/s from Phi_q q' = 0",
+                   m->name,
                    d->sign > 0.0 ? "+1" : "-1", angle_list, iterations, rate_list);
     return 1;
 }

@@ -1117,6 +1117,42 @@ static void start_path(RobotDae *d, const double *q_a, double *guess) {
         if (scale == 1.0) return; /* within one short step of the closure: Newton's now */
     }
 }
+
+/* The assembly nearest the guess (the contract's start: today's five-bar took the nearer of
+ * its two closed-form assemblies, by the summed wrapped distance of the passive angles): the
+ * damped path and Newton from the guess and from a grid of RB_START_GRID^nc points about it
+ * (one turn per passive hinge), each solution measured by that distance; guess is set to the
+ * nearest, wrapped near the guess. The damped path alone keeps the nearest only when the
+ * residual falls towards it (a guess in the other assembly's basin, or where Phi_p is
+ * singular, went to the far one or to none). Where no start converges, guess is kept (Newton
+ * then says why). Returns the Newton iterations that found the nearest. */
+#define RB_START_GRID 8
+#define RB_TURN 6.283185307179586 /* 2 pi */
+static int nearest_assembly(RobotDae *d, const double *q_a, double *guess) {
+    double best[RB_NC_ALLOC], best_distance = INFINITY, q[RB_NQ], start[RB_NC_ALLOC];
+    char ignored[MESSAGE_CAPACITY];
+    int n = 1, iterations = 0, best_iterations = 0;
+    for (int i = 0; i < RB_NC; i++) n *= RB_START_GRID;
+    for (int k = -1; k < n; k++) { /* k = -1: the guess itself */
+        for (int i = 0, rest = k; i < RB_NC; i++, rest /= RB_START_GRID)
+            start[i] = guess[i] + (k < 0 ? 0.0 : RB_TURN * (rest % RB_START_GRID)
+                                                 / RB_START_GRID);
+        start_path(d, q_a, start);
+        if (newton(d, q_a, start, q, &iterations, ignored) != RB_OK) continue;
+        double distance = 0.0;
+        for (int i = 0; i < RB_NC; i++)
+            distance += fabs(remainder(q[RB_PASSIVE[i]] - guess[i], RB_TURN));
+        if (distance < best_distance) {
+            best_distance = distance;
+            best_iterations = iterations;
+            for (int i = 0; i < RB_NC; i++) /* wrapped near the guess */
+                best[i] = guess[i] + remainder(q[RB_PASSIVE[i]] - guess[i], RB_TURN);
+        }
+    }
+    if (isfinite(best_distance))
+        for (int i = 0; i < RB_NC; i++) guess[i] = best[i];
+    return best_iterations;
+}
 #endif
 
 RbStatus rb_initialise(RobotDae *d, const double param[RB_NP], const double qpos[RB_NQ],
@@ -1146,10 +1182,12 @@ RbStatus rb_initialise(RobotDae *d, const double param[RB_NP], const double qpos
     }
     for (int i = 0; i < RB_NC; i++) guess[i] = qpos[RB_PASSIVE[i]];
     /* consistent_start */
+    int found = 0;
 #ifdef RB_START_STEP_LIMIT
-    start_path(d, q_a, guess);
+    found = nearest_assembly(d, q_a, guess);
 #endif
     if ((s = newton(d, q_a, guess, q, iterations, why)) != RB_OK) return s;
+    if (iterations) *iterations += found;
     double phi[RB_NC_ALLOC], phi_p[RB_NC_ALLOC * RB_NC_ALLOC], pp[RB_NC_ALLOC * RB_NC_ALLOC];
     closure(d, q, phi, phi_p);
     for (int i = 0; i < RB_NC; i++)
