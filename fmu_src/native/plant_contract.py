@@ -65,7 +65,8 @@ THRESHOLD_MIN = 1e-6  # today's lower end of singularity_threshold
 MEASURE_LABEL = "|sin(theta12 - theta22)|"  # today's name of the parallel measure
 NEAR_SINGULARITY = 0.05
 # today's start polished the closed-form assembly nearest the guesses: the generic start
-# reaches the closure from them in steps of at most this [rad] (robot_plant.c, start_path)
+# takes the nearest of the solutions Newton reaches, in steps of at most this [rad], from the
+# guesses and a grid about them (robot_plant.c, nearest_assembly)
 START_STEP_LIMIT = 0.1
 MAX_PHYSICAL_INPUT = 1e9
 MAX_PHYSICAL_ACCELERATION = 1e9
