@@ -7,6 +7,7 @@ from __future__ import annotations
 import math
 from pathlib import Path
 
+import numpy as np
 import pytest
 from fmu_helpers import Instance
 from native_helpers import native_dir  # noqa: F401  (fixture)
@@ -38,3 +39,34 @@ def test_the_start_is_the_assembly_nearest_the_guesses(native_dir: Path,  # noqa
     native, python = start(native_dir, **values), start(fmu_dir, **values)
     for name, a, b in zip(PASSIVE, native, python, strict=True):
         assert abs(a - b) <= 1e-12, (name, a, b)
+
+
+RECORDED = [f"plant.{n}" for n in ("theta11", "theta21", "theta12", "theta22", "omega11",
+                                   "omega21", "omega12", "omega22", "tau1", "tau2",
+                                   "lambda_x", "lambda_y", "singularity_measure")]
+
+
+# what a user sets with `fivebar run --set`, on the plant and the controller alike
+@pytest.mark.parametrize("overrides", [
+    ["plant.l11=0.11", "controller.l11=0.11"],
+    ["plant.base_distance=0.05", "controller.base_distance=0.05"],
+    ["plant.l21=0.13", "plant.l22=0.18", "controller.l21=0.13", "controller.l22=0.18"],
+    ["plant.m12=0.3", "plant.Iz22=0.002", "controller.m12=0.3"],
+    ["plant.friction12=0.01", "plant.friction22=0.02", "controller.friction12=0.01",
+     "controller.friction22=0.02"],
+    ["plant.theta12_start=2.5", "plant.theta22_start=0.2", "plant.omega11_start=0.5"],
+    ["plant.theta12_start=-1.1", "plant.theta22_start=-1.8"],
+], ids=["l11", "base distance", "asymmetric", "masses", "passive friction",
+        "guesses in the other basin", "down assembly"])
+def test_the_closed_loop_with_changed_parameters_equals_the_pythonfmu_run(
+        native_dir: Path, fmu_dir: Path, tmp_path: Path, overrides) -> None:  # noqa: F811
+    from fmu_helpers import run_shipped_scenario
+    from native_helpers import mixed_dir
+
+    native = run_shipped_scenario(mixed_dir(tmp_path, native_dir, native_dir), 20.0,
+                                  overrides, RECORDED)
+    python = run_shipped_scenario(fmu_dir, 20.0, overrides, RECORDED)
+    for name in RECORDED:
+        difference = float(np.max(np.abs(native[name] - python[name])))
+        assert difference <= 1e-10, (name, difference)
+    assert np.max(np.abs(np.diff(native["plant.theta11"]))) > 1e-5  # the loop moves
