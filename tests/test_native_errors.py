@@ -129,7 +129,8 @@ CONTROLLER_STEPS = {
 # point where the elbows coincide), the native plant refuses the same set-up in the generic
 # plant's words (fmu_src/robot/simulation.py's): these phrases.
 PLANT_FILE_WORDS = {
-    "no assembly": "no assembly found near the passive guess",
+    "no assembly": "no assembly found for theta11_start = 2.3, theta21_start = 1.1 rad, "
+                   "neither near the guesses theta12_start = 0.7, theta22_start = 1.9 rad",
     # every assembly is aligned: the nearest found is refused by its measure
     "elbows coincide": "reached a parallel singularity (distal links aligned): "
                        "|sin(theta12 - theta22)| = ",

@@ -70,3 +70,29 @@ def test_the_closed_loop_with_changed_parameters_equals_the_pythonfmu_run(
         difference = float(np.max(np.abs(native[name] - python[name])))
         assert difference <= 1e-10, (name, difference)
     assert np.max(np.abs(np.diff(native["plant.theta11"]))) > 1e-5  # the loop moves
+
+
+def refusal(fmu: Path, **values: float) -> str:
+    plant = Instance(fmu / "FiveBarPlant.fmu")
+    try:
+        with pytest.raises(Exception, match="fmi2ExitInitializationMode failed with status 3"):
+            plant.initialise(**values)
+        return plant.messages()
+    finally:
+        plant.close()
+
+
+@pytest.mark.parametrize("values", [{"base_distance": 1.0}, {"l12": 0.05, "l22": 0.05},
+                                    {"l11": 0.3, "theta11_start": 0.0, "theta21_start": 3.1,
+                                     "theta12_start": -4.0}])
+def test_a_start_with_no_assembly_is_refused_in_the_users_start_angles(
+        native_dir: Path, fmu_dir: Path, values) -> None:  # noqa: F811
+    native, python = refusal(native_dir, **values), refusal(fmu_dir, **values)
+    theta11, theta21 = values.get("theta11_start", 2.3), values.get("theta21_start", 1.1)
+    # the same actuated angles as today's words, by today's names, with the values given
+    assert f"th11 = {theta11:g} rad, th21 = {theta21:g} rad" in python, python
+    assert (f"no assembly found for theta11_start = {theta11:g}, theta21_start = {theta21:g} "
+            "rad") in native, native
+    guesses = f"theta12_start = {values.get('theta12_start', 0.7):g}, theta22_start = 1.9 rad"
+    assert f"neither near the guesses {guesses}" in native, native
+    assert native.count("\n") == 0 and "closure residual" in native

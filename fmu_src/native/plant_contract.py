@@ -77,6 +77,11 @@ MESSAGES = {
                 "determined there. Reduce the torques or change the trajectory so that it "
                 "stays clear of it",
     "THRESHOLD": "singularity_threshold = {r} must lie in [1e-6, 1)",
+    # the start's search (robot_plant.c, nearest_assembly) found no closed configuration
+    "NO_ASSEMBLY": "no assembly found for {s} rad, neither near the guesses {s} rad nor from "
+                   "a grid of starts about them (closure residual {g3} m): the actuated start "
+                   "angles may be outside the workspace (the links cannot close there); choose "
+                   "angles inside it",
     "INPUT_NOT_FINITE": "input {s} = {r} N.m is not finite at t = {g6} s; check the "
                         "controller's output",
     "INPUT_BEYOND_PHYSICAL": "at t = {g9} s the input torque ({s}) is beyond any physical "
@@ -258,6 +263,11 @@ def contract_header(m: RobotModel, vr: dict[str, int]) -> str:
                   if OUTPUTS[o] == ("absolute", k)]
     rate_rows = [outputs.index(o) for k in passive for o in outputs
                  if OUTPUTS[o] == ("absolute rate", k)]
+    # the position starts of the actuated and of the passive joints (the no-assembly words)
+    position = [(i, m.joint_names.index(j)) for i, (kind, j) in enumerate(STARTS.values())
+                if kind == "position"]
+    actuated_starts = [i for i, j in position if j in m.actuated]
+    passive_starts = [i for i, j in position if j in m.passive]
     if len(angle_rows) != m.nc or len(rate_rows) != m.nc:
         raise ValueError("the contract must output every passive joint's angle and rate")
     msg = {k: v.replace("LABEL", MEASURE_LABEL) for k, v in MESSAGES.items()}
@@ -297,6 +307,10 @@ def contract_header(m: RobotModel, vr: dict[str, int]) -> str:
         _table("int", "CT_REPORT_RATE_ROWS", rate_rows),
         _table("char *const", "CT_REPORT_RATE_NAMES", (outputs[i] for i in rate_rows),
                _c_string),
+        f"#define CT_N_ACTUATED_STARTS {len(actuated_starts)}",
+        _table("int", "CT_ACTUATED_STARTS", actuated_starts),
+        f"#define CT_N_PASSIVE_STARTS {len(passive_starts)}",
+        _table("int", "CT_PASSIVE_STARTS", passive_starts),
         f"#define CT_VR_TOLERANCE {vr['tolerance']}",
         f"#define CT_VR_THRESHOLD {vr['singularity_threshold']}",
         f"#define CT_THRESHOLD_MIN {THRESHOLD_MIN!r}",

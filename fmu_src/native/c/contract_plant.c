@@ -73,6 +73,25 @@ static void named_list(char *text, size_t size, const char *const *names, const 
     }
 }
 
+/* no assembly: in the contract's starts (the generic words name the file's relative
+ * coordinates, which are not today's angles) */
+static void no_assembly(const double *start, double residual, char *why) {
+    const char *a_names[CT_N_STARTS], *p_names[CT_N_STARTS];
+    double a[CT_N_STARTS], p[CT_N_STARTS];
+    char actuated[MESSAGE_CAPACITY], passive[MESSAGE_CAPACITY];
+    for (int i = 0; i < CT_N_ACTUATED_STARTS; i++) {
+        a_names[i] = CT_START_NAMES[CT_ACTUATED_STARTS[i]];
+        a[i] = start[CT_ACTUATED_STARTS[i]];
+    }
+    for (int i = 0; i < CT_N_PASSIVE_STARTS; i++) {
+        p_names[i] = CT_START_NAMES[CT_PASSIVE_STARTS[i]];
+        p[i] = start[CT_PASSIVE_STARTS[i]];
+    }
+    named_list(actuated, sizeof actuated, a_names, a, CT_N_ACTUATED_STARTS, "{s} = {g6}");
+    named_list(passive, sizeof passive, p_names, p, CT_N_PASSIVE_STARTS, "{s} = {g6}");
+    format_message(why, MESSAGE_CAPACITY, CT_MSG_NO_ASSEMBLY, actuated, passive, residual);
+}
+
 /* the contract's consistent start: parameters, tolerance, threshold and starts checked as
  * the contract checks them, then the DAE's start from their images; report for the log */
 static int start_dae(ModelInstance *m, RobotDae *d, char *why, char *report) {
@@ -105,9 +124,10 @@ static int start_dae(ModelInstance *m, RobotDae *d, char *why, char *report) {
     linear_map(RB_NQ, NULL, CT_N_QVEL_TERMS, CT_QVEL_TERM_INDEX, CT_QVEL_TERM_COEF, start,
                qvel);
     int iterations = 0;
-    if (rb_initialise(d, param, qpos, qvel, tolerance, threshold, m->data.model.start_time,
-                      &iterations, NULL, why) != RB_OK)
-        return 0;
+    RbStatus s = rb_initialise(d, param, qpos, qvel, tolerance, threshold,
+                               m->data.model.start_time, &iterations, NULL, why);
+    if (s == RB_ASSEMBLY) no_assembly(start, d->start_residual, why);
+    if (s != RB_OK) return 0;
     /* the report names the passive joints by the contract's outputs */
     double out[CT_N_OUTPUT_SLOTS], angles[RB_NC_ALLOC], rates[RB_NC_ALLOC];
     linear_map(CT_N_OUTPUT_SLOTS, NULL, CT_N_OUTPUT_TERMS, CT_OUTPUT_TERM_INDEX,

@@ -648,6 +648,7 @@ static RbStatus newton(RobotDae *d, const double *q_a, const double *guess,
                    "({s}) for the actuated coordinates ({s}): closure residual {g3} m after "
                    "Newton; the actuated coordinates may be outside the workspace, or the guess "
                    "too far from a solution", RB_MODEL_NAME, guesses, given, best);
+    d->start_residual = best;
     return RB_ASSEMBLY;
 }
 
@@ -1129,7 +1130,7 @@ static void start_path(RobotDae *d, const double *q_a, double *guess) {
 #define RB_START_GRID 8
 #define RB_TURN 6.283185307179586 /* 2 pi */
 static int nearest_assembly(RobotDae *d, const double *q_a, double *guess) {
-    double best[RB_NC_ALLOC], best_distance = INFINITY, q[RB_NQ], start[RB_NC_ALLOC];
+    double best[RB_NC_ALLOC] = {0}, best_distance = INFINITY, q[RB_NQ], start[RB_NC_ALLOC];
     char ignored[MESSAGE_CAPACITY];
     int n = 1, iterations = 0, best_iterations = 0;
     for (int i = 0; i < RB_NC; i++) n *= RB_START_GRID;

@@ -58,6 +58,7 @@ typedef struct {
      * trial step and how many it tried */
     double refused_t, refused_h;
     int refused_steps;
+    double start_residual; /* the closure residual where the start found no assembly */
     RbTerms first; /* the reduced terms there: the next step's first stage (a cache) */
     /* the angle table's cache (codegen.py): the last theta of each angle, its (cos, sin),
      * and how many small turns that pair has had since it was evaluated by libm */
