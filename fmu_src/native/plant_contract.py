@@ -80,8 +80,8 @@ MESSAGES = {
     # the start's search (robot_plant.c, nearest_assembly) found no closed configuration
     "NO_ASSEMBLY": "no assembly found for {s} rad, neither near the guesses {s} rad nor from "
                    "a grid of starts about them (closure residual {g3} m): the actuated start "
-                   "angles may be outside the workspace (the links cannot close there); choose "
-                   "angles inside it",
+                   "angles may be outside the workspace (the links cannot close there), or a "
+                   "guess too large for its angle to be resolved; choose angles inside it",
     "INPUT_NOT_FINITE": "input {s} = {r} N.m is not finite at t = {g6} s; check the "
                         "controller's output",
     "INPUT_BEYOND_PHYSICAL": "at t = {g9} s the input torque ({s}) is beyond any physical "
