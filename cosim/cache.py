@@ -9,7 +9,9 @@ the versions of the tools that generate or solve (pythonfmu, cvxpy, clarabel, nu
 changed checkout never runs stale FMUs. A directory is only ever published complete (built
 in a temporary sibling, then renamed); an incomplete one (say, a file deleted by hand) is
 rebuilt. The native (C) FMUs (`fivebar run --native`) live beside them in
-`native-fmus-<key>`, whose key also hashes the C sources and the compiler used.
+`native-fmus-<key>`, whose key also hashes the C sources and their generators, the robot file
+their plant and controller dynamics are generated from (fmu_src/robots/fivebar.xml: any edit,
+a comment included, rebuilds them; the pythonfmu FMUs do not read it) and the compiler used.
 
 Here: where the cache is, its keys and the sweep workers' FMU cache. Filling it (building
 the FMUs, then designing their gains: `ensure_fmus`, `design_gains`) is
