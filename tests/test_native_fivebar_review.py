@@ -96,3 +96,41 @@ def test_a_start_with_no_assembly_is_refused_in_the_users_start_angles(
     guesses = f"theta12_start = {values.get('theta12_start', 0.7):g}, theta22_start = 1.9 rad"
     assert f"neither near the guesses {guesses}" in native, native
     assert native.count("\n") == 0 and "closure residual" in native
+
+
+def test_random_starts_take_todays_assembly(native_dir: Path, fmu_dir: Path) -> None:  # noqa: F811
+    """300 random actuated starts and guesses: the native start is the pythonfmu one's (the
+    damped path alone differed in 136 of them), except where the two assemblies lie equally
+    near the guesses (a tie round-off decides)."""
+    import random
+
+    from fmu_src.model.kinematics import passive_angles
+    from fmu_src.model.parameters import FiveBarParameters
+
+    p, rng = FiveBarParameters(), random.Random(3)
+    plants = {k: Instance(d / "FiveBarPlant.fmu", k) for k, d in
+              (("native", native_dir), ("python", fmu_dir))}
+    compared = 0
+    try:
+        for _ in range(300):
+            v = {"theta11_start": rng.uniform(1.2, 3.0), "theta21_start": rng.uniform(0.2, 2.0),
+                 "theta12_start": rng.uniform(-4, 7), "theta22_start": rng.uniform(-4, 7)}
+            distances = [sum(abs(math.remainder(a - g, 2 * math.pi)) for a, g in
+                             zip(passive_angles(p, v["theta11_start"], v["theta21_start"], mode),
+                                 (v["theta12_start"], v["theta22_start"]), strict=True))
+                         for mode in ("up", "down")]
+            if abs(distances[0] - distances[1]) < 1e-9:
+                continue
+            got = {}
+            for k, plant in plants.items():
+                plant.fmu.reset()
+                plant.fmu.setupExperiment(startTime=0.0)
+                plant.initialise(**v)
+                got[k] = plant.get("theta12", "theta22")
+            # the same assembly (near a singularity Newton's round-off is larger than 1e-12)
+            assert max(abs(a - b) for a, b in zip(*got.values(), strict=True)) <= 1e-9, (v, got)
+            compared += 1
+    finally:
+        for plant in plants.values():
+            plant.close()
+    assert compared >= 290
