@@ -6,17 +6,35 @@ Ki = 0 (the default). z = int(e) is the controller's integral state (docs/robust
 integral action), held by the FMU and advanced by its do_step.
 Only the active joints are measured: the passive angles and rates are reconstructed from
 the closure with the controller's own parameters, in a given assembly mode.
+
+M~ and h = V~ + G~ + F~ q_a' are not the hand-written dynamics.reduced_terms: they are
+generated from fmu_src/robots/fivebar.xml (generated_torque.py, the same CasADi functions
+as the native controller's five_bar_torque_model.c, at the closed form's sines and cosines
+as there), so both back-ends run one derivation. The version with the defaults folded in
+runs while the 21 parameters are bit for bit FiveBarParameters' defaults, the run-time-p
+one otherwise (a study's `--set controller.m11=...` takes effect), as five_bar_control.c.
 """
 
 from __future__ import annotations
 
 import math
+import struct
 from dataclasses import dataclass
+from operator import attrgetter
 
-from .dynamics import reduced_terms
+from . import generated_torque
 from .errors import InvalidParameter, ModelError, SingularConfiguration
-from .kinematics import passive_angles
-from .parameters import FiveBarParameters
+from .kinematics import passive_directions
+from .parameters import PARAMETER_NAMES, FiveBarParameters
+
+if generated_torque.PARAMETER_NAMES != PARAMETER_NAMES:  # a module generated for another table
+    raise ImportError("fmu_src/model/generated_torque.py is stale (its parameter names are "
+                      "not FiveBarParameters'): regenerate it with `python -m "
+                      "fmu_src.native.five_bar_torque --python`")
+# bit for bit, as the C's memcmp: -0.0 is not 0.0 to the folded constants' signs
+_PACK = struct.Struct(f"{len(PARAMETER_NAMES)}d").pack
+_BUILT_BITS = _PACK(*generated_torque.BUILT)
+_VALUES = attrgetter(*PARAMETER_NAMES)
 
 Matrix2 = tuple[tuple[float, float], tuple[float, float]]
 
@@ -80,7 +98,10 @@ def computed_torque(
                         ("omega11", w[0]), ("omega21", w[1])):
         if not math.isfinite(value):
             raise ModelError(f"measurement {name} = {value} is not finite; check the plant")
-    th12, th22 = passive_angles(p, q[0], q[1], assembly_mode)
+    # kinematics.passive_angles, keeping the sines and cosines for the dynamics
+    s11, c11, s21, c21 = math.sin(q[0]), math.cos(q[0]), math.sin(q[1]), math.cos(q[1])
+    c12, s12, c22, s22 = passive_directions(p, s11, c11, s21, c21, assembly_mode == "up")
+    th12, th22 = math.atan2(s12, c12), math.atan2(s22, c22)
     measure = abs(math.sin(th12 - th22))
     if measure < singularity_threshold:
         raise SingularConfiguration(
@@ -88,7 +109,7 @@ def computed_torque(
             f"singularity (|sin(theta12 - theta22)| = {measure:.3g}): the passive angles "
             "cannot be reconstructed reliably there"
         )
-    m11, m12, m22, v1, v2 = reduced_terms(p, (q[0], q[1], th12, th22), w[0], w[1])[:5]
+    m11, m12, m22, v1, v2 = torque_terms(p, (c11, s11, c12, s12, c21, s21, c22, s22), w)
     # the IK gives desired angles in (-pi, pi] while the plant's angles are continuous: the
     # error is the shortest angular difference, so a reference crossing pi is no 2 pi jump
     e1 = math.remainder(qd[0] - q[0], 2.0 * math.pi)
@@ -113,3 +134,21 @@ def computed_torque(
         tau2 = max(-tau_max, min(tau_max, tau2))
     return ControlOutput((tau1, tau2), (e1, e2), (ed1, ed2), (u1, u2), (th12, th22),
                          saturated)
+
+
+def torque_terms(p: FiveBarParameters, sc, w) -> tuple[float, float, float, float, float]:
+    """(M~11, M~12, M~22, h1, h2) from the generated derivation at sc = (c11, s11, c12, s12,
+    c21, s21, c22, s22) of the absolute angles and the active rates w; the built version
+    while p's values are bit for bit the defaults. Raises SingularConfiguration where the
+    terms are undefined (distal links aligned: Phi_p^-1 is inside), as the C."""
+    values = _VALUES(p)
+    terms = (generated_torque.torque_terms_built if _PACK(*values) == _BUILT_BITS
+             else generated_torque.torque_terms)
+    try:
+        (m11, _, m12, m22), (h1, h2) = terms(w, values, sc)
+    except ZeroDivisionError:
+        m11 = math.nan
+    if not (math.isfinite(m11) and math.isfinite(m12) and math.isfinite(m22)
+            and math.isfinite(h1) and math.isfinite(h2)):
+        raise SingularConfiguration("reduced model undefined: distal links are aligned")
+    return m11, m12, m22, h1, h2
