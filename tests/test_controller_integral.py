@@ -18,8 +18,8 @@ from cosim.execution import Execution
 from cosim.observers.memory import MemoryRecorder
 from cosim.scenario import load_scenario, with_overrides
 from cosim.system import build_system, open_archives
-from fmu_src.model.dynamics import reduced_terms
-from fmu_src.model.kinematics import passive_angles
+from fmu_src.model.control import torque_terms
+from fmu_src.model.kinematics import passive_directions
 from fmu_src.model.parameters import FiveBarParameters
 from fmu_src.model.reference import CircleReference, desired_active
 
@@ -29,10 +29,12 @@ P = FiveBarParameters()
 
 
 def todays_torque(q, w, t: float) -> tuple[float, float]:
-    """The law before integral action, in its operation order (baseline gains)."""
+    """The law before integral action, in its operation order (baseline gains), on the
+    dynamics generated from fivebar.xml at the closed form's sines and cosines."""
     qd, qd_dot, qd_ddot = desired_active(P, CircleReference(), t)
-    th12, th22 = passive_angles(P, q[0], q[1], "up")
-    m11, m12, m22, v1, v2 = reduced_terms(P, (q[0], q[1], th12, th22), w[0], w[1])[:5]
+    s11, c11, s21, c21 = math.sin(q[0]), math.cos(q[0]), math.sin(q[1]), math.cos(q[1])
+    c12, s12, c22, s22 = passive_directions(P, s11, c11, s21, c21, True)
+    m11, m12, m22, v1, v2 = torque_terms(P, (c11, s11, c12, s12, c21, s21, c22, s22), w)
     e1 = math.remainder(qd[0] - q[0], 2.0 * math.pi)
     e2 = math.remainder(qd[1] - q[1], 2.0 * math.pi)
     ed1, ed2 = qd_dot[0] - w[0], qd_dot[1] - w[1]
@@ -66,7 +68,7 @@ def test_ki_zero_is_todays_law_to_the_bit(backend, controller_fmu, native_dir): 
         tau = c.get("tau1", "tau2")
         if backend == "python":
             assert tuple(tau) == todays_torque(q, w, c.time), k
-        else:  # M~, V~ generated from fivebar.xml: today's law to round-off, not to the bit
+        else:  # the C's operations may round differently: to round-off, not to the bit
             assert np.allclose(tau, todays_torque(q, w, c.time), rtol=1e-12, atol=1e-15), k
         c.step(1e-2)
     c.close()
