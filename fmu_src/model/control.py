@@ -136,19 +136,33 @@ def computed_torque(
                          saturated)
 
 
+def _values(p: FiveBarParameters) -> tuple[tuple[float, ...], bool]:
+    """(p's 21 values, whether they are bit for bit the built ones), kept for the last p
+    seen: FiveBarParameters is frozen and a loop passes the same object at every step, so
+    the check (3 us, about as much as the terms) is made once per parameter set."""
+    global _last
+    last = _last  # one read: another thread may replace it meanwhile
+    if last[0] is not p:
+        values = _VALUES(p)
+        last = _last = (p, values, _PACK(*values) == _BUILT_BITS)
+    return last[1], last[2]
+
+
+_last: tuple = (None, (), False)
+
+
 def torque_terms(p: FiveBarParameters, sc, w) -> tuple[float, float, float, float, float]:
     """(M~11, M~12, M~22, h1, h2) from the generated derivation at sc = (c11, s11, c12, s12,
     c21, s21, c22, s22) of the absolute angles and the active rates w; the built version
     while p's values are bit for bit the defaults. Raises SingularConfiguration where the
     terms are undefined (distal links aligned: Phi_p^-1 is inside), as the C."""
-    values = _VALUES(p)
-    terms = (generated_torque.torque_terms_built if _PACK(*values) == _BUILT_BITS
-             else generated_torque.torque_terms)
+    values, built = _values(p)
+    terms = generated_torque.torque_terms_built if built else generated_torque.torque_terms
     try:
         (m11, _, m12, m22), (h1, h2) = terms(w, values, sc)
     except ZeroDivisionError:
         m11 = math.nan
-    if not (math.isfinite(m11) and math.isfinite(m12) and math.isfinite(m22)
-            and math.isfinite(h1) and math.isfinite(h2)):
+    # one test for all five: a sum with a NaN or an infinity in it is not finite
+    if not math.isfinite(m11 + m12 + m22 + h1 + h2):
         raise SingularConfiguration("reduced model undefined: distal links are aligned")
     return m11, m12, m22, h1, h2
