@@ -14,6 +14,7 @@ import math
 from pathlib import Path
 
 import numpy as np
+import pytest
 from native_helpers import native_dir  # noqa: F401  (fixture)
 from test_native_model import (
     TERMS_TOLERANCE,
@@ -200,3 +201,15 @@ def test_the_generated_module_needs_only_math() -> None:
     modules = {a.name for n in ast.walk(tree) if isinstance(n, ast.Import) for a in n.names}
     modules |= {n.module for n in ast.walk(tree) if isinstance(n, ast.ImportFrom)}
     assert modules == {"math"}
+
+
+def test_a_torque_limit_names_the_first_of_peaks_equal_to_round_off() -> None:
+    """check_torques' worst point is the first of the peaks within round-off of the largest
+    (a symmetric path's two joints tie; the generated and hand-written terms differ there by
+    an ulp), so the message does not depend on the derivation's rounding."""
+    from fmu_src.model.feasibility import TorqueLimitExceeded, check_torques
+
+    peaks = {0.0: (0.005, 0.0), 1.0: (0.024482263992910203, 0.0),
+             2.0: (0.0, -0.024482263992910206)}
+    with pytest.raises(TorqueLimitExceeded, match="t = 1 s the torque on tau1 would be 0.0245"):
+        check_torques(peaks, lambda t: (t,), lambda t: peaks[t], (0.01, 0.01), ("tau1", "tau2"))

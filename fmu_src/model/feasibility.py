@@ -43,16 +43,17 @@ def check_torques(
 
     `desired(t)` -> (q, q', q'') of the actuated joints, `inverse_dynamics(q, q', q'')` ->
     torques; both are the robot's."""
-    worst = None
+    over = []
     for t in samples:
         tau = inverse_dynamics(*desired(t))
         for k, (value, limit) in enumerate(zip(tau, limits, strict=True)):
             if limit > 0.0 and abs(value) > limit:
-                ratio = abs(value) / limit
-                if worst is None or ratio > worst[0]:
-                    worst = (ratio, t, k, value)
-    if worst is not None:
-        _, t, k, value = worst
+                over.append((abs(value) / limit, t, k, value))
+    if over:
+        # the first (in time, then joint) of the peaks equal to round-off: a symmetric path's
+        # peaks on two joints tie, and which is an ulp larger is no property of the path
+        top = max(r for r, _, _, _ in over)
+        _, t, k, value = next(w for w in over if w[0] >= top * (1.0 - 1e-12))
         raise TorqueLimitExceeded(
             f"at t = {t:.4g} s the torque on {names[k]} would be {value:.3g} N.m, above its "
             f"limit {limits[k]:g} N.m (the worst point of the path); slow the path down or "
