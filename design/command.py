@@ -500,6 +500,11 @@ def run_robot_design(args: argparse.Namespace, vertex_runner=None) -> int:
                             ("--robust-form", args.robust_form is not None)):
             if given and method != "robust":
                 raise SpecificationError(f"{flag} is for --method robust")
+        if method == "theorem1" and args.max_input is not None:
+            # the robot's Theorem 1 certifies no input bound: refused rather than ignored
+            raise SpecificationError("--max-input is for --method lyapunov or robust with "
+                                     "--robot (the robot's Theorem 1 certifies no input "
+                                     "bound); drop it")
         model = load_model(args.robot)
         # what the FMUs cannot run is refused before any solve: gains designed for a
         # well-defined model are of no use in a controller FMU the robot cannot have

@@ -7,7 +7,7 @@ controller FMU the robot cannot have. The bad robots are tests/test_robot_cli_er
 from __future__ import annotations
 
 import pytest
-from test_robot_cli_errors import CASES, FMU_ONLY, IDS, where, write_case
+from test_robot_cli_errors import CASES, FMU_ONLY, IDS, ROBOTS, where, write_case
 
 from cosim.cli import main
 
@@ -39,3 +39,15 @@ def test_design_refuses_a_robot_the_fmus_cannot_run(tmp_path, capsys, monkeypatc
     assert all(w in lines[0] for w in words), lines[0]
     assert "Traceback" not in captured.err and captured.out == ""
     assert sorted(p.name for p in tmp_path.iterdir()) == before  # no record, no partial file
+
+
+def test_max_input_is_refused_for_the_robots_theorem1(capsys, tmp_path):
+    """The robot's Theorem 1 certifies no input bound: --max-input is refused in one line
+    (exit 2, nothing written), not silently ignored."""
+    out = tmp_path / "design.json"
+    code = main(["design", "--robot", str(ROBOTS / "fivebar.xml"), "--method", "theorem1",
+                 "--max-input", "5", "--out", str(out)])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2 and len(err) == 1 and "--max-input is for --method lyapunov or robust" \
+        in err[0]
+    assert not out.exists()
