@@ -181,16 +181,9 @@ def equilibrated_smallest_singular_value(a) -> float:
     (0 for a zero column; 1 for an empty A: a robot without closures has no parallel
     singularity). The scaling is done on lists and numpy called once: on these few-by-few
     matrices numpy's per-call overhead is most of the cost (the plant's outputs need two)."""
-    rows = a.tolist() if isinstance(a, np.ndarray) else a
-    if not rows or not rows[0]:
-        return 1.0
-    inv = []
-    for j in range(len(rows[0])):
-        norm = math.sqrt(sum(row[j] * row[j] for row in rows))
-        if norm == 0.0:
-            return 0.0
-        inv.append(1.0 / norm)
-    scaled = [[v * f for v, f in zip(row, inv, strict=True)] for row in rows]
+    scaled = _unit_columns(a.tolist() if isinstance(a, np.ndarray) else a)
+    if isinstance(scaled, float):
+        return scaled
     return float(np.linalg.svd(scaled, compute_uv=False)[-1])
 
 
