@@ -97,7 +97,9 @@ double rb_warm_sigma_min(const double *a, int n, double *x);
 /* 1 while the model runs its version specialised to the built parameter values */
 int rb_specialised(const RobotDae *d);
 
-#if !defined(ROBOT_PLANT_DAE_ONLY) && !RB_CONTRACT
+/* the FMU's model data, the same for the generic callbacks (robot_plant.c) and a
+ * contract's (contract_plant.c) */
+#if !defined(ROBOT_PLANT_DAE_ONLY)
 typedef struct {
     int have_dae; /* built from the parameters on first need (init mode or later) */
     int outputs_valid;
