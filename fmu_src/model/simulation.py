@@ -2,10 +2,19 @@
 
 Method (docs/method.md section 2): coordinate partitioning. The active angles and rates
 (th11, th21, w11, w21) are integrated as an ODE whose right-hand side solves the constrained
-dynamics (the reduced model, identical to the index-1 solve, see dynamics.py); the passive
+dynamics (the reduced model M~ q_a'' = tau - h, identical to the index-1 solve); the passive
 angles and rates are recomputed from the closure Phi = 0 and from Phi_q q' = 0 at every
 evaluation, in the assembly mode fixed at initialisation. The closure therefore holds to
 round-off at every communication point by construction, with no drift to project away.
+
+The dynamics are not written by hand for the five-bar: M~ and h = V~ + G~ + F~ q_a' are the
+controller's generated_torque.torque_terms, and every output beyond the state (passive
+rates, lambda, kinetic energy, E, the residuals) is generated_plant.plant_outputs, both
+traced from fmu_src/robots/fivebar.xml's derivation (fmu_src/native/five_bar_torque.py and
+five_bar_plant_outputs.py), the one the native FiveBarPlant runs. The passive angles come from
+the closed form (kinematics.passive_directions, the five-bar's fast path), whose sines and
+cosines are the generated functions' input sc. As in control.py, the version with the
+defaults folded in runs while the 21 parameters are bit for bit the defaults.
 
 The integrator is Kutta-Merson 4(3) with adaptive internal steps (error per step below
 `tolerance`), so any communication step the master asks for is integrated accurately.
@@ -14,26 +23,30 @@ The integrator is Kutta-Merson 4(3) with adaptive internal steps (error per step
 from __future__ import annotations
 
 import math
+import struct
 from dataclasses import dataclass
+from operator import attrgetter
 
-from .dynamics import (
-    ReducedModel,
-    constraint_force_from_reduced,
-    kinetic_energy,
-    reduced_terms_trig,
-)
+from . import generated_plant, generated_torque
 from .errors import ModelError, SingularConfiguration, UnreachablePose
 from .kinematics import (
-    chain_tips,
     elbows,
     passive_angles,
     passive_directions,
-    passive_rates,
     solve_passive_newton,
-    velocity_residual,
     wrap_near,
 )
-from .parameters import FiveBarParameters
+from .parameters import PARAMETER_NAMES, FiveBarParameters
+
+for _module in (generated_torque, generated_plant):  # generated for another table: stale
+    if _module.PARAMETER_NAMES != PARAMETER_NAMES or _module.BUILT != generated_torque.BUILT:
+        raise ImportError(f"{_module.__name__} is stale (its parameter names or built values "
+                          "are not FiveBarParameters'): regenerate it with `python -m "
+                          "fmu_src.native.five_bar_torque --python`")
+# bit for bit, as control.py: -0.0 is not 0.0 to the folded constants' signs
+_PACK = struct.Struct(f"{len(PARAMETER_NAMES)}d").pack
+_BUILT_BITS = _PACK(*generated_torque.BUILT)
+_VALUES = attrgetter(*PARAMETER_NAMES)
 
 MAX_INTERNAL_STEPS = 100_000  # per communication step: beyond this the step is refused
 # internal steps shorter than this (relative to max(1 s, |t|)) are below what float64 time
@@ -97,6 +110,13 @@ class FiveBarDAE:
                 f"singularity_threshold = {singularity_threshold} must lie in [1e-6, 1)"
             )
         self.params = params
+        # the generated functions for these parameters (FiveBarParameters is frozen)
+        self._values = _VALUES(params)
+        built = _PACK(*self._values) == _BUILT_BITS
+        self._torque_terms = (generated_torque.torque_terms_built if built
+                              else generated_torque.torque_terms)
+        self._plant_outputs = (generated_plant.plant_outputs_built if built
+                               else generated_plant.plant_outputs)
         self.tolerance = tolerance
         self.singularity_threshold = singularity_threshold
         self.time = 0.0
@@ -144,7 +164,9 @@ class FiveBarDAE:
         th12, th22 = wrap_near(th12, guess12), wrap_near(th22, guess22)
         q = (theta11, theta21, th12, th22)
         self._check_singularity(q, start_time)
-        w12, w22 = passive_rates(p, q, omega11, omega21)
+        sc = tuple(f(a) for a in (theta11, th12, theta21, th22) for f in (math.cos, math.sin))
+        # Phi_q q' = 0 through the generated S (the rates do not depend on the torque)
+        (w12, w22), *_ = self._plant_outputs((omega11, omega21), self._values, sc, (0.0, 0.0))
         self._mode_up = math.sin(th22 - th12) > 0.0
         self._y = (float(theta11), float(theta21), float(omega11), float(omega21))
         self._passive = (th12, th22)
@@ -180,24 +202,31 @@ class FiveBarDAE:
                 "trajectory so that it stays clear of it"
             )
 
+    def _table(self, th11: float, th21: float, time: float) -> tuple[float, ...]:
+        """sc = (c11, s11, c12, s12, c21, s21, c22, s22) of the absolute angles, the passive
+        ones from the closed form in the fixed assembly mode; refuses a singular posture."""
+        s11, c11, s21, c21 = math.sin(th11), math.cos(th11), math.sin(th21), math.cos(th21)
+        c12, s12, c22, s22 = passive_directions(self.params, s11, c11, s21, c21,
+                                                self._mode_up)
+        if abs(s12 * c22 - c12 * s22) < self.singularity_threshold:  # |sin(th12 - th22)|
+            self._check_singularity(
+                (th11, th21, math.atan2(s12, c12), math.atan2(s22, c22)), time)
+        return c11, s11, c12, s12, c21, s21, c22, s22
+
     def _terms(self, th11: float, th21: float, w11: float, w21: float, time: float):
-        """reduced_terms at an active state, through the closure in the fixed assembly mode.
+        """(M~11, M~12, M~22, h1, h2) at an active state (generated_torque's derivation).
 
         The one path by which the integrator and the outputs evaluate the dynamics, so that
         reusing the outputs' evaluation as the next step's first stage changes no bit.
         """
-        p = self.params
-        s11, c11, s21, c21 = math.sin(th11), math.cos(th11), math.sin(th21), math.cos(th21)
-        c12, s12, c22, s22 = passive_directions(p, s11, c11, s21, c21, self._mode_up)
-        if abs(s12 * c22 - c12 * s22) < self.singularity_threshold:  # |sin(th12 - th22)|
-            self._check_singularity(
-                (th11, th21, math.atan2(s12, c12), math.atan2(s22, c22)), time)
-        return reduced_terms_trig(p, s11, c11, s21, c21, s12, c12, s22, c22, w11, w21)
+        (m11, _, m12, m22), (h1, h2) = self._torque_terms(
+            (w11, w21), self._values, self._table(th11, th21, time))
+        return m11, m12, m22, h1, h2
 
     def _rhs(self, th11: float, th21: float, w11: float, w21: float,
              tau1: float, tau2: float, time: float) -> tuple[float, float, float, float]:
         """(th11', th21', w11', w21') of the coordinate-partitioned ODE."""
-        m11, m12, m22, v1, v2 = self._terms(th11, th21, w11, w21, time)[:5]
+        m11, m12, m22, v1, v2 = self._terms(th11, th21, w11, w21, time)
         r1, r2 = tau1 - v1, tau2 - v2
         det = m11 * m22 - m12 * m12
         return w11, w21, (m22 * r1 - m12 * r2) / det, (m11 * r2 - m12 * r1) / det
@@ -207,7 +236,7 @@ class FiveBarDAE:
 
         The state is (th11, th21, w11, w21) and the angles' derivatives are the rates, so
         those components are written out instead of looping over four entries. `terms0`,
-        when given, are the reduced terms at y (from the outputs): the first stage then costs
+        when given, are the terms M~, h at y (from the outputs): the first stage then costs
         a 2x2 solve instead of an evaluation of the dynamics.
         """
         f = self._rhs
@@ -378,23 +407,19 @@ class FiveBarDAE:
         (the left limit), so that no output depends on the current input.
         """
         if self._outputs is None:
-            p = self.params
-            q = self._full_angles(self._y)
-            th11, th21, th12, th22 = q
-            w11, w21 = self._y[2], self._y[3]
-            terms = self._terms(th11, th21, w11, w21, self.time)
-            self._terms_at_state = terms[:5]
-            red = ReducedModel(*terms[:5], g=terms[5:9], c=terms[9:11],
-                               passive_rates=terms[11:13])
-            w12, w22 = red.passive_rates
-            w = (w11, w21, w12, w22)
-            a11, a21 = red.accelerations(*self._held_tau)
-            lam = constraint_force_from_reduced(p, q, w, red, a11, a21)
-            vphi = velocity_residual(p, q, w)
-            ex, ey, ex2, ey2 = chain_tips(p, q)  # Phi = E1 - E2 (eq. 20)
+            th11, th21, w11, w21 = self._y
+            sc = self._table(th11, th21, self.time)
+            w = (w11, w21)
+            (m11, _, m12, m22), (h1, h2) = self._torque_terms(w, self._values, sc)
+            self._terms_at_state = (m11, m12, m22, h1, h2)
+            (w12, w22), lam, (energy,), (ex, ey), phi, vphi = self._plant_outputs(
+                w, self._values, sc, self._held_tau)
+            th12 = wrap_near(math.atan2(sc[3], sc[2]), self._passive[0])
+            th22 = wrap_near(math.atan2(sc[7], sc[6]), self._passive[1])
             self._outputs = dict(zip(OUTPUT_NAMES, (
-                th11, th21, th12, th22, w11, w21, w12, w22, ex, ey, ex - ex2, ey - ey2,
-                vphi[0], vphi[1], lam[0], lam[1], kinetic_energy(p, q, w),
+                th11, th21, th12, th22, w11, w21, w12, w22, ex, ey, phi[0], phi[1],
+                vphi[0], vphi[1], lam[0], lam[1], energy,
+                # |det Phi_p| with unit columns (the native plant's measure)
                 abs(math.sin(th12 - th22)),
             ), strict=True))
         return self._outputs

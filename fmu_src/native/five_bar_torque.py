@@ -42,10 +42,15 @@ def built_values() -> list[float]:
     return [float(getattr(defaults, n)) for n in PARAMETER_NAMES]
 
 
-def torque_functions() -> list:
-    """[fbg_torque_terms, fbg_torque_terms_built]: (w [2], p [21], sc [8]) -> (M~ [2 x 2],
-    h [2]) with w = (w11, w21), p the FiveBarParameters values, sc = (c11, s11, c12, s12,
-    c21, s21, c22, s22) the cosines and sines of the absolute angles."""
+def file_symbols() -> SimpleNamespace:
+    """fivebar.xml's model and the controller's coordinates on it, as CasADi symbols: q [4]
+    (th11, th21, th12, th22 absolute), w [2] (w11, w21), p [21] (FiveBarParameters'
+    values), sc [8] (c11, s11, c12, s12, c21, s21, c22, s22), and q_file, p_file: the file's
+    joints (passive hinges relative) and its parameters (p through file_parameters.py's
+    table, the rest the file's values). Checked: the joints and actuators are the expected
+    ones, the table names only file parameters, and the angle table's angles are the
+    absolute ones (so sc is their sines and cosines). Shared by the controller's terms here
+    and the plant's outputs (five_bar_plant_outputs.py)."""
     import casadi as ca
 
     from fmu_src.robot import codegen, load_model
@@ -72,12 +77,22 @@ def torque_functions() -> list:
                                         for k in range(4)):
         raise ValueError(f"{FIVEBAR_FILE}: the frames' angles are not the absolute joint "
                          "angles (the controller passes their sines and cosines)")
-    sc = ca.SX.sym("sc", 8)
-    terms = codegen.torque_terms_function(model, f"{PREFIX}file_torque_terms",
+    return SimpleNamespace(model=model, q=q, w=w, p=p, sc=ca.SX.sym("sc", 8), q_file=q_file,
+                           p_file=p_file)
+
+
+def torque_functions() -> list:
+    """[fbg_torque_terms, fbg_torque_terms_built]: (w [2], p [21], sc [8]) -> (M~ [2 x 2],
+    h [2]) with w = (w11, w21), p the FiveBarParameters values, sc = (c11, s11, c12, s12,
+    c21, s21, c22, s22) the cosines and sines of the absolute angles."""
+    from fmu_src.robot import codegen
+
+    s = file_symbols()
+    terms = codegen.torque_terms_function(s.model, f"{PREFIX}file_torque_terms",
                                           angle_table=True)
     # q enters the hinge frames only through the table: the function's inputs are w, p, sc
-    run_time = codegen.substituted_inputs(terms, f"{PREFIX}torque_terms", [w, p, sc],
-                                          ["w", "p", "sc"], [q_file, w, p_file, sc])
+    run_time = codegen.substituted_inputs(terms, f"{PREFIX}torque_terms", [s.w, s.p, s.sc],
+                                          ["w", "p", "sc"], [s.q_file, s.w, s.p_file, s.sc])
     built = codegen.specialised(run_time, built_values(), f"{PREFIX}torque_terms_built")
     return [run_time, built]
 
@@ -160,16 +175,23 @@ def python_module_source() -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """`python -m fmu_src.native.five_bar_torque --python`: rewrite PYTHON_MODULE."""
+    """`python -m fmu_src.native.five_bar_torque --python`: rewrite PYTHON_MODULE and the
+    plant's generated_plant.py (five_bar_plant_outputs.py): both come from fivebar.xml's
+    derivation and go stale together."""
     import argparse
+
+    from . import five_bar_plant_outputs as plant
 
     parser = argparse.ArgumentParser(prog="python -m fmu_src.native.five_bar_torque",
                                      description=__doc__.splitlines()[0])
     parser.add_argument("--python", action="store_true", required=True,
-                        help=f"write {PYTHON_MODULE.name} (the pythonfmu controller's copy)")
+                        help=f"write {PYTHON_MODULE.name} (the pythonfmu controller's copy) "
+                             f"and {plant.PYTHON_MODULE.name} (the pythonfmu plant's outputs)")
     parser.parse_args(argv)
-    PYTHON_MODULE.write_text(python_module_source())
-    print(f"wrote {PYTHON_MODULE}")
+    for path, source in ((PYTHON_MODULE, python_module_source),
+                         (plant.PYTHON_MODULE, plant.python_module_source)):
+        path.write_text(source())
+        print(f"wrote {path}")
     return 0
 
 
