@@ -263,11 +263,12 @@ def test_fmus_built_from_different_sources_run_their_own_code(plant_fmu, tmp_pat
     """pythonfmu shares sys.path between FMUs: a modified copy must not run the original."""
     source = tmp_path / "fmu_src_modified"
     shutil.copytree(SOURCE_DIR, source, ignore=shutil.ignore_patterns("__pycache__"))
-    dynamics = source / "model" / "dynamics.py"
-    text = dynamics.read_text()
-    assert "    return (\n        0.5 * a1 * w11 * w11" in text
-    dynamics.write_text(text.replace("    return (\n        0.5 * a1 * w11 * w11",
-                                     "    return 2.0 * (\n        0.5 * a1 * w11 * w11"))
+    generated = source / "model" / "generated_plant.py"
+    # the copy's plant reports twice the kinetic energy (its outputs' third entry)
+    generated.write_text(generated.read_text() + "".join(
+        f"\n_{name} = {name}\n\ndef {name}(w, p, sc, tau):\n"
+        f"    r = _{name}(w, p, sc, tau)\n    return (*r[:2], (2.0 * r[2][0],), *r[3:])\n"
+        for name in ("plant_outputs", "plant_outputs_built")))
     modified = build_fmu(PLANT, tmp_path / "out", source)
     original, twin = Instance(plant_fmu, "original"), Instance(modified, "modified")
     for inst in (original, twin):
