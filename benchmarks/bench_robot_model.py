@@ -1,5 +1,6 @@
 """Per-call cost of the generic robot layer (fmu_src/robot) for every shipped robot, next to
-the hand-written five-bar model (fmu_src/model) measured in the same run.
+the five-bar model (fmu_src/model; its reduced terms row is the hand-written derivation, now
+the tests' oracle tests/handwritten_dynamics.py) measured in the same run.
 
 Run: .venv/bin/python benchmarks/bench_robot_model.py [--casadi]
 Prints absolute times [us per call] and, for the five-bar, the ratio generic / hand-written.
@@ -10,19 +11,22 @@ from __future__ import annotations
 
 import argparse
 import math
+import sys
 import time
 from pathlib import Path
 
 import numpy as np
 
-from fmu_src.model.dynamics import reduced_terms as hand_reduced_terms
-from fmu_src.model.parameters import FiveBarParameters
-from fmu_src.model.simulation import FiveBarDAE
-from fmu_src.robot import load_model
-from fmu_src.robot.dynamics import mass_matrix
-from fmu_src.robot.kinematics import closure_from_frames, closure_jacobian_from_frames, frames
-from fmu_src.robot.reduction import newton_closure, reduced_terms, split
-from fmu_src.robot.simulation import PlanarDAE
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
+from handwritten_dynamics import reduced_terms as hand_reduced_terms  # noqa: E402
+
+from fmu_src.model.parameters import FiveBarParameters  # noqa: E402
+from fmu_src.model.simulation import FiveBarDAE  # noqa: E402
+from fmu_src.robot import load_model  # noqa: E402
+from fmu_src.robot.dynamics import mass_matrix  # noqa: E402
+from fmu_src.robot.kinematics import closure_from_frames, closure_jacobian_from_frames, frames  # noqa: E402
+from fmu_src.robot.reduction import newton_closure, reduced_terms, split  # noqa: E402
+from fmu_src.robot.simulation import PlanarDAE  # noqa: E402
 
 ROBOTS = Path(__file__).resolve().parents[1] / "fmu_src" / "robots"
 H = 1e-3

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import ctypes
 import subprocess
+import sys
 import tempfile
 import textwrap
 from pathlib import Path
@@ -18,10 +19,12 @@ from pathlib import Path
 import numpy as np
 import sympy as sp
 
-from fmu_src.model.dynamics import reduced_terms_trig
-from fmu_src.model.parameters import FiveBarParameters
-from fmu_src.native.build import ROUNDING_FLAGS, find_compiler
-from fmu_src.native.description import parameters_header
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
+from handwritten_dynamics import chain_inertia_constants, reduced_terms_trig  # noqa: E402
+
+from fmu_src.model.parameters import FiveBarParameters  # noqa: E402
+from fmu_src.native.build import ROUNDING_FLAGS, find_compiler  # noqa: E402
+from fmu_src.native.description import parameters_header  # noqa: E402
 
 C_DIR = Path(__file__).resolve().parents[1] / "fmu_src" / "native" / "c"
 N = 1_000_000
@@ -75,7 +78,7 @@ def main() -> None:
     trig = np.column_stack([np.sin(angles[:, 0]), np.cos(angles[:, 0]), np.sin(angles[:, 1]),
                             np.cos(angles[:, 1]), np.sin(angles[:, 2]), np.cos(angles[:, 2]),
                             np.sin(angles[:, 3]), np.cos(angles[:, 3]), rates])
-    (a1, b1, d1), (a2, b2, d2) = p.chain_inertia_constants
+    (a1, b1, d1), (a2, b2, d2) = chain_inertia_constants(p)
     constants = [p.l11, p.l12, p.l21, p.l22, a1, b1, d1, a2, b2, d2, 0.0, 0.0, 0.0, 0.0]
     driver = textwrap.dedent(f"""
         #define _POSIX_C_SOURCE 199309L

@@ -8,6 +8,7 @@ from __future__ import annotations
 import math
 from pathlib import Path
 
+import handwritten_dynamics as d
 import numpy as np
 import pytest
 from fmu_helpers import Instance
@@ -28,7 +29,6 @@ from independent_model import (
     velocity_and_friction,
 )
 
-from fmu_src.model import dynamics as d
 from fmu_src.model import kinematics as k
 from fmu_src.model.reference import check_reference_reachable, desired_active
 from fmu_src.model.simulation import FiveBarDAE

@@ -11,13 +11,13 @@ from fmpy import read_model_description
 from fmpy.fmi1 import FMICallException
 from fmpy.validation import validate_fmu
 from fmu_helpers import Instance
+from handwritten_dynamics import constrained_accelerations
 from scipy.linalg import expm
 from test_plant_fmu import c_host, host_signal, run_in_c_host  # noqa: F401  (fixture)
 
 from cosim.reference_loop import closed_loop
 from fmu_src.model import kinematics as k
 from fmu_src.model.control import PAPER_KP, PAPER_KV, Gains, computed_torque
-from fmu_src.model.dynamics import constrained_accelerations
 from fmu_src.model.parameters import FiveBarParameters
 from fmu_src.model.reference import CircleReference, desired_active
 

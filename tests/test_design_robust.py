@@ -12,6 +12,7 @@ import zipfile
 
 import numpy as np
 import pytest
+from handwritten_dynamics import reduced_model
 from test_design_cli import run
 
 from cosim.pipeline.robust_vertices import run_vertices, vertex_runner
@@ -31,7 +32,6 @@ from design.uncertainty import (
 from design.verify import Verification
 from design.vertex_runs import VertexRun
 from fmu_src.model.control import Gains, computed_torque
-from fmu_src.model.dynamics import reduced_model
 from fmu_src.model.kinematics import passive_angles
 from fmu_src.model.parameters import FiveBarParameters
 from fmu_src.model.reference import CircleReference, desired_active

@@ -8,10 +8,10 @@ from __future__ import annotations
 import math
 from dataclasses import fields
 
+import handwritten_dynamics as hand_dynamics
 import numpy as np
 import pytest
 
-from fmu_src.model import dynamics as hand_dynamics
 from fmu_src.model import kinematics as hand_kinematics
 from fmu_src.model.file_parameters import FIVEBAR_FILE, contract_names, file_parameters
 from fmu_src.model.parameters import FiveBarParameters

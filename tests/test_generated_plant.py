@@ -75,7 +75,7 @@ def test_the_plant_is_the_native_plant_output_by_output(native_dir: Path, p) -> 
     native FiveBarPlant's (fivebar.xml's generic plant) to 1e-10, at asymmetric parameters
     with friction on all four joints (the run-time-p functions) and at the defaults (the
     built ones). Mutation: the plant's lambda from tau = 0 instead of the held torque
-    (outputs() passing (0.0, 0.0)): lambda_x, lambda_y part by ~1e-2."""
+    (outputs() passing (0.0, 0.0)): lambda_x, lambda_y part by 4e-2, 5e-2 N."""
     ours = run_dae(p, 3000)
     native = run_native(native_dir / "FiveBarPlant.fmu", p, 3000)
     gap = np.max(np.abs(ours - native), axis=0)
@@ -114,9 +114,8 @@ def test_the_generated_outputs_equal_the_hand_written_oracle() -> None:
     """At 200 random asymmetric states with friction: the passive rates, lambda (from the
     torque given, through the reduced model and from the full KKT solve), the kinetic energy,
     E and the residuals of plant_outputs (run-time p) equal tests/handwritten_dynamics.py and
-    the closed-form kinematics to 1e-12 of their scale. Mutation: friction12 dropped from the
-    passive rows in five_bar_plant_outputs (h's passive rows without the damping): lambda
-    parts by ~1e-3 relative."""
+    the closed-form kinematics to 1e-12 of their scale. Mutation: lambda = Phi_p^-1 (...)
+    instead of Phi_p^-T in five_bar_plant_outputs (regenerated): lambda parts at once."""
     for p, q, (w11, w21), tau in random_states(200, 11):
         (w12, w22), lam, (energy,), e, phi, phi_rate = generated_plant.plant_outputs(
             (w11, w21), values_of(p), sines_and_cosines(q), tau)
@@ -252,7 +251,8 @@ def test_the_checked_in_module_is_what_the_generator_writes(tmp_path, monkeypatc
 
 def test_the_plant_fmu_bundles_the_generated_modules(plant_fmu: Path) -> None:
     """The pythonfmu FiveBarPlant.fmu carries generated_plant.py and generated_torque.py
-    beside simulation.py."""
+    beside simulation.py. Mutation: build._stage skipping generated_plant.py: the FMU's
+    build fails on the import (the fixture errors)."""
     with zipfile.ZipFile(plant_fmu) as z:
         names = z.namelist()
     for module in ("generated_plant.py", "generated_torque.py"):

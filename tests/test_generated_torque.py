@@ -13,6 +13,7 @@ from __future__ import annotations
 import math
 from pathlib import Path
 
+import handwritten_dynamics as dynamics
 import numpy as np
 import pytest
 from native_helpers import native_dir  # noqa: F401  (fixture)
@@ -27,7 +28,7 @@ from test_native_model import (
     random_parameters,
 )
 
-from fmu_src.model import control, dynamics, generated_torque, kinematics
+from fmu_src.model import control, generated_torque, kinematics
 from fmu_src.model.errors import ModelError
 from fmu_src.model.parameters import PARAMETER_NAMES, FiveBarParameters
 
@@ -170,12 +171,14 @@ def test_control_imports_no_hand_written_dynamics() -> None:
 def test_the_checked_in_module_is_what_the_generator_writes(tmp_path, monkeypatch) -> None:
     """generated_torque.py's text is what `python -m fmu_src.native.five_bar_torque
     --python` writes from today's fivebar.xml, table and codegen (it cannot go stale)."""
-    from fmu_src.native import five_bar_torque
+    from fmu_src.native import five_bar_plant_outputs, five_bar_torque
 
     checked_in = five_bar_torque.PYTHON_MODULE
     assert checked_in == Path(generated_torque.__file__).resolve()
     target = tmp_path / "generated_torque.py"
     monkeypatch.setattr(five_bar_torque, "PYTHON_MODULE", target)
+    # the same command writes the plant's module (test_generated_plant.py checks it)
+    monkeypatch.setattr(five_bar_plant_outputs, "PYTHON_MODULE", tmp_path / "generated_plant.py")
     assert five_bar_torque.main(["--python"]) == 0
     assert target.read_text() == checked_in.read_text(), (
         "fmu_src/model/generated_torque.py is stale: regenerate it with "

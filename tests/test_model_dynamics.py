@@ -2,9 +2,9 @@
 
 import math
 
+import handwritten_dynamics as d
 import numpy as np
 
-from fmu_src.model import dynamics as d
 from fmu_src.model import kinematics as k
 from fmu_src.model.parameters import FiveBarParameters
 

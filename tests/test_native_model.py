@@ -21,6 +21,7 @@ import subprocess
 import zipfile
 from pathlib import Path
 
+import handwritten_dynamics as dynamics
 import numpy as np
 import pytest
 from fmpy import calloc, extract, free, read_model_description
@@ -31,9 +32,10 @@ from fmpy.fmi2 import (
     fmi2CallbackFunctions,
     fmi2CallbackLoggerTYPE,
 )
+from handwritten_dynamics import chain_inertia_constants
 from native_helpers import native_dir  # noqa: F401  (fixture)
 
-from fmu_src.model import control, dynamics, kinematics, reference
+from fmu_src.model import control, kinematics, reference
 from fmu_src.model.errors import ModelError, SingularConfiguration, UnreachablePose
 from fmu_src.model.parameters import PARAMETER_NAMES, FiveBarParameters
 from fmu_src.model.simulation import OUTPUT_NAMES, FiveBarDAE
@@ -139,7 +141,7 @@ def test_parameters_and_their_checks_agree(lib) -> None:
             ctypes.byref(out), (D * 21)(*(values[n] for n in PARAMETER_NAMES)), why)
         assert same_kind(status, kind), (status, kind)
         if kind is None:
-            derived = [x for chain in text.chain_inertia_constants for x in chain]
+            derived = [x for chain in chain_inertia_constants(text) for x in chain]
             assert [getattr(out, n) for n in ("alpha1", "beta1", "delta1", "alpha2", "beta2",
                                               "delta2")] == derived
         else:

@@ -12,11 +12,11 @@ from __future__ import annotations
 import math
 from pathlib import Path
 
+import handwritten_dynamics as hd
 import numpy as np
 import pytest
 from independent_model import P_ASYM
 
-from fmu_src.model import dynamics as hd
 from fmu_src.model import kinematics as hk
 from fmu_src.model.parameters import FiveBarParameters
 from fmu_src.model.simulation import FiveBarDAE
