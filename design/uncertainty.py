@@ -17,7 +17,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from fmu_src.model.dynamics import reduced_terms
+from fmu_src.model.control import torque_terms
 from fmu_src.model.errors import ModelError
 from fmu_src.model.kinematics import passive_angles
 from fmu_src.model.parameters import INERTIAS, MASSES, FiveBarParameters
@@ -116,14 +116,18 @@ class ConfigurationSamples:
 
     m_hat: np.ndarray  # (C, 2, 2)
     m_k: np.ndarray  # (C, n, 2, 2): dM/d(d_k)
-    v_k: np.ndarray  # (C, n, 2, 3): dV/d(d_k) = a r1^2 + b r1 r2 + c r2^2, per component
+    # (C, n, 2, 4): dh/d(d_k) = a r1^2 + b r1 r2 + c r2^2 + g, per component (g: gravity,
+    # zero for the horizontal paper robot; friction does not depend on d and cancels)
+    v_k: np.ndarray
     qd_dot: np.ndarray  # (C, 2)
     qd_ddot: np.ndarray  # (C, 2)
     singularity: float  # smallest |sin(th12 - th22)| met
 
 
-def _terms(p: FiveBarParameters, q4, r1: float, r2: float) -> np.ndarray:
-    return np.array(reduced_terms(p, q4, r1, r2)[:5])
+def _terms(p: FiveBarParameters, sc, r1: float, r2: float) -> np.ndarray:
+    """(M~11, M~12, M~22, h1, h2): the reduced model generated from the robot file
+    (fmu_src/model/generated_torque.py, the controllers' own), h = V~ + G~ + F~ q~'."""
+    return np.array(torque_terms(p, sc, (r1, r2)))
 
 
 def sample_configurations(nominal: FiveBarParameters, reference: CircleReference,
@@ -133,7 +137,9 @@ def sample_configurations(nominal: FiveBarParameters, reference: CircleReference
     unit = [replace(nominal, **{n: 2.0 * getattr(nominal, n)}) for n in box.names]
     rows: dict[str, list] = {k: [] for k in ("mh", "mk", "vk", "qd", "qdd")}
     worst = 1.0
-    rates = ((1.0, 0.0), (0.0, 1.0), (1.0, 1.0))
+    # h is quadratic in the rates through V~ plus rate-free G~ (and F~, independent of d):
+    # four rates separate the monomials r1^2, r1 r2, r2^2 and 1 of its d-derivative
+    rates = ((1.0, 0.0), (0.0, 1.0), (1.0, 1.0), (0.0, 0.0))
     for t in times:
         qd, qd_dot, qd_ddot = desired_active(nominal, reference, float(t), *MODES[:2])
         for e in angle_errors:
@@ -145,16 +151,18 @@ def sample_configurations(nominal: FiveBarParameters, reference: CircleReference
                     f"the error box |e_k| <= {ERROR_BOX[0]} rad around the reference reaches "
                     f"a configuration the mechanism cannot assemble: {exc}") from None
             worst = min(worst, abs(math.sin(th12 - th22)))
-            q4 = (th11, th21, th12, th22)
-            base = [_terms(nominal, q4, *r) for r in rates]
+            sc = (math.cos(th11), math.sin(th11), math.cos(th12), math.sin(th12),
+                  math.cos(th21), math.sin(th21), math.cos(th22), math.sin(th22))
+            base = [_terms(nominal, sc, *r) for r in rates]
             mk, vk = [], []
             for p in unit:  # linear in theta: the difference with theta_k doubled is dM/dd_k
-                diff = [_terms(p, q4, *r) - b for r, b in zip(rates, base, strict=True)]
+                diff = [_terms(p, sc, *r) - b for r, b in zip(rates, base, strict=True)]
                 m = diff[0][:3]
                 mk.append([[m[0], m[1]], [m[1], m[2]]])
-                a, c = diff[0][3:5], diff[1][3:5]
-                b = diff[2][3:5] - a - c
-                vk.append(np.stack([a, b, c], axis=-1))
+                g = diff[3][3:5]
+                a, c = diff[0][3:5] - g, diff[1][3:5] - g
+                b = diff[2][3:5] - g - a - c
+                vk.append(np.stack([a, b, c, g], axis=-1))
             m = base[0][:3]
             rows["mh"].append([[m[0], m[1]], [m[1], m[2]]])
             rows["mk"].append(mk)
@@ -164,7 +172,7 @@ def sample_configurations(nominal: FiveBarParameters, reference: CircleReference
     n = len(box.names)
     return ConfigurationSamples(
         np.array(rows["mh"]), np.array(rows["mk"]).reshape(-1, n, 2, 2),
-        np.array(rows["vk"]).reshape(-1, n, 2, 3), np.array(rows["qd"]),
+        np.array(rows["vk"]).reshape(-1, n, 2, 4), np.array(rows["qd"]),
         np.array(rows["qdd"]), worst)
 
 
@@ -180,8 +188,9 @@ def mismatch(s: ConfigurationSamples, d: np.ndarray, rate_errors: np.ndarray
     delta = np.eye(2) - m_inv @ s.m_hat[:, None]
     base = (delta @ s.qd_ddot[:, None, :, None])[..., 0]  # (C, T, 2)
     r = s.qd_dot[:, None, :] - rate_errors[None]  # (C, R, 2): q~' = q~d' - e'
-    mono = np.stack([r[..., 0] ** 2, r[..., 0] * r[..., 1], r[..., 1] ** 2], axis=1)
-    vk = np.matmul(s.v_k.reshape(c, 2 * n, 3), mono)  # (C, 2n, R): dV/dd_k at each rate
+    mono = np.stack([r[..., 0] ** 2, r[..., 0] * r[..., 1], r[..., 1] ** 2,
+                     np.ones_like(r[..., 0])], axis=1)
+    vk = np.matmul(s.v_k.reshape(c, 2 * n, 4), mono)  # (C, 2n, R): dh/dd_k at each rate
     dv = np.matmul(d, vk.reshape(c, n, -1)).reshape(c, t, 2, -1)  # V - V^, (C, T, 2, R)
     w = base[..., None] + m_inv @ dv
     return delta, np.max(np.linalg.norm(w, axis=2), axis=-1)

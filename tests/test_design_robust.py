@@ -67,10 +67,39 @@ def test_the_reduced_model_is_linear_in_the_masses_and_inertias():
             true, hat = reduced_model(plant, q4, *r), reduced_model(NOMINAL, q4, *r)
             m = s.m_hat[c] + np.tensordot(d, s.m_k[c], axes=1)
             assert np.allclose(m, true.mass, rtol=1e-12, atol=1e-15)
-            mono = np.array([r[0] ** 2, r[0] * r[1], r[1] ** 2])
+            mono = np.array([r[0] ** 2, r[0] * r[1], r[1] ** 2, 1.0])
             dv = np.tensordot(d, s.v_k[c] @ mono, axes=1)
             assert np.allclose(dv, true.velocity - hat.velocity, rtol=1e-10, atol=1e-16)
             assert np.max(np.abs(true.velocity - hat.velocity)) > 1e-6  # not vacuous
+
+
+def test_the_mismatch_basis_keeps_a_rate_free_term(monkeypatch):
+    """h = V~ + G~ + F~ q~': a gravity term, linear in the masses and free of the rates, is
+    rebuilt by the basis too (the paper's robot is horizontal, so the generated h has none:
+    one is added here, m12 g cos(th11) and -m22 g, as a vertical robot's would be)."""
+    import design.uncertainty as U
+
+    generated = U.torque_terms
+
+    def with_gravity(p, sc, w):
+        m11, m12, m22, h1, h2 = generated(p, sc, w)
+        return m11, m12, m22, h1 + 9.81 * p.m12 * sc[0], h2 - 9.81 * p.m22
+
+    monkeypatch.setattr(U, "torque_terms", with_gravity)
+    box = ParameterBox((("m12", 0.3), ("m22", 0.2), ("Iz12", 0.3)))
+    s = sample_configurations(NOMINAL, REF, box, np.array([1.3]), np.array([[0.02, -0.01]]))
+    qd = desired_active(NOMINAL, REF, 1.3)[0]
+    th11, th21 = qd[0] - 0.02, qd[1] + 0.01
+    th12, th22 = passive_angles(NOMINAL, th11, th21, "up")
+    sc = tuple(f(a) for a in (th11, th12, th21, th22) for f in (math.cos, math.sin))
+    rng = np.random.default_rng(5)
+    for _ in range(4):
+        d, r = (2 * rng.random(3) - 1) * 0.2, rng.normal(size=2)
+        true = np.array(with_gravity(box.plant(NOMINAL, d), sc, r)[3:])
+        hat = np.array(with_gravity(NOMINAL, sc, r)[3:])
+        mono = np.array([r[0] ** 2, r[0] * r[1], r[1] ** 2, 1.0])
+        assert np.allclose(np.tensordot(d, s.v_k[0] @ mono, axes=1), true - hat,
+                           rtol=1e-10, atol=1e-14)
 
 
 def test_the_error_system_with_mismatch_is_what_the_plant_does():
@@ -96,7 +125,7 @@ def test_the_error_system_with_mismatch_is_what_the_plant_does():
         s = sample_configurations(NOMINAL, REF, box, np.array([t]), e[None])
         delta, w_norm = mismatch(s, d[None], ed[None])
         m = s.m_hat[0] + np.tensordot(d, s.m_k[0], axes=1)
-        mono = np.array([w[0] ** 2, w[0] * w[1], w[1] ** 2])
+        mono = np.array([w[0] ** 2, w[0] * w[1], w[1] ** 2, 1.0])
         dist = delta[0, 0] @ qd_ddot + np.linalg.solve(m, np.tensordot(d, s.v_k[0] @ mono,
                                                                        axes=1))
         u = np.array(out.u)

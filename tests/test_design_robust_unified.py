@@ -5,7 +5,12 @@ report and certified input are byte-identical to the former five-bar-only functi
 tests/data/robust_verify_fivebar.json was written by that former function (before the
 unification) from fixed inputs: the designed values as exact doubles (float.hex), for four
 cases (m12, m22 ±20 %; the same with integral action; m12 ±10 % without an input bound; no
-uncertainty). The polytope and the fresh samples are recomputed here (deterministic numpy)."""
+uncertainty). The polytope and the fresh samples are recomputed here (deterministic numpy).
+
+Since the design stage's reduced model is the generated one of fivebar.xml (issue 17) rather
+than the hand-written one the file was written with, the two differ at round-off: the
+report's words are held exactly, its numbers to 1e-9 relative (they agreed to the bit until
+then)."""
 
 from __future__ import annotations
 
@@ -27,7 +32,7 @@ def _array(d: dict) -> np.ndarray:
 
 
 @pytest.mark.parametrize("case", GOLDEN, ids=[c["name"] for c in GOLDEN])
-def test_fivebar_report_and_certified_input_are_byte_identical(case):
+def test_fivebar_report_and_certified_input_match_the_former_functions(case):
     config = DesignConfig()
     poly = mismatch_polytope(config.params, config.reference,
                              ParameterBox(tuple(tuple(f) for f in case["fractions"])))
@@ -36,14 +41,18 @@ def test_fivebar_report_and_certified_input_are_byte_identical(case):
     v = verify_robust(values, poly, 0.5, "optimal", 1e-6, x0, case["u_max"],
                       fivebar_sampler(config.params, config.reference, poly))
     out = case["output"]
-    got = [[c.name, c.passed, None if c.value is None else float(c.value).hex(), c.detail]
-           for c in v.checks]
-    assert got == out["checks"]
+    got = [[c.name, c.passed, c.detail] for c in v.checks]
+    assert got == [[name, passed, detail] for name, passed, _, detail in out["checks"]]
+    for c, (*_, value, _) in zip(v.checks, out["checks"], strict=True):
+        assert (c.value is None) == (value is None), c.name
+        if value is not None:
+            assert float(c.value) == pytest.approx(float.fromhex(value), rel=1e-9, abs=1e-15)
     assert v.explanation() == out["explanation"]
     eig = out["eigenvalues"]
-    np.testing.assert_array_equal(v.eigenvalues.real, _array(eig["re"]))
-    np.testing.assert_array_equal(v.eigenvalues.imag, _array(eig["im"]))
+    np.testing.assert_allclose(v.eigenvalues.real, _array(eig["re"]), rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(v.eigenvalues.imag, _array(eig["im"]), rtol=1e-9, atol=1e-12)
     if out["certified_input"] is None:
         assert "certified_input" not in values
     else:
-        assert float(values["certified_input"]).hex() == out["certified_input"]
+        assert float(values["certified_input"]) == pytest.approx(
+            float.fromhex(out["certified_input"]), rel=1e-9)
