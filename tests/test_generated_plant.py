@@ -214,6 +214,7 @@ def test_the_plant_imports_no_hand_written_dynamics() -> None:
     assert not any(m.split(".")[-1] == "dynamics" for m in imported), imported
     assert {"generated_plant", "generated_torque"} <= {
         a.name for n in ast.walk(tree) if isinstance(n, ast.ImportFrom) for a in n.names}
+    assert not (Path(simulation.__file__).parent / "dynamics.py").exists()
 
 
 def test_the_built_version_runs_exactly_at_the_defaults() -> None:

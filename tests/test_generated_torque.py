@@ -129,9 +129,10 @@ def test_the_built_version_runs_exactly_at_the_defaults(monkeypatch) -> None:
 
 
 def test_the_pythonfmu_controller_runs_no_hand_written_dynamics(monkeypatch) -> None:
-    """With dynamics.py's reduced terms made to raise (and any name control.py could have
-    bound them to), the pythonfmu FiveBarController (in-process) initialises, gives its
-    outputs and steps; its torque is the generated terms' law."""
+    """With the hand-written reduced terms (tests/handwritten_dynamics.py) made to raise
+    (and any name control.py could have bound them to), the pythonfmu FiveBarController
+    (in-process) initialises, gives its outputs and steps; its torque is the generated
+    terms' law."""
     from fmu_src.controller_slave import FiveBarController
 
     def hand_written(*args, **kwargs):
@@ -159,7 +160,7 @@ def test_the_pythonfmu_controller_runs_no_hand_written_dynamics(monkeypatch) -> 
 
 
 def test_control_imports_no_hand_written_dynamics() -> None:
-    """fmu_src/model/control.py (bundled into the FMU) does not import dynamics.py."""
+    """fmu_src/model/control.py (bundled into the FMU) imports no dynamics module."""
     import ast
 
     tree = ast.parse(Path(control.__file__).read_text())

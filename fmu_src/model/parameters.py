@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import math
 from dataclasses import asdict, dataclass, fields
-from functools import cached_property
 
 from .errors import InvalidParameter
 
@@ -98,23 +97,6 @@ class FiveBarParameters:
 
     def as_dict(self) -> dict[str, float]:
         return asdict(self)
-
-    @cached_property
-    def chain_inertia_constants(self) -> tuple[tuple[float, ...], tuple[float, ...]]:
-        """((alpha1, beta1, delta1), (alpha2, beta2, delta2)) of docs/method.md section 1:
-        T_i = 1/2 alpha_i w_i1^2 + beta_i C_i w_i1 w_i2 + 1/2 delta_i w_i2^2."""
-        return (
-            (
-                self.m11 * self.r11**2 + self.Iz11 + self.m12 * self.l11**2,
-                self.m12 * self.l11 * self.r12,
-                self.m12 * self.r12**2 + self.Iz12,
-            ),
-            (
-                self.m21 * self.r21**2 + self.Iz21 + self.m22 * self.l21**2,
-                self.m22 * self.l21 * self.r22,
-                self.m22 * self.r22**2 + self.Iz22,
-            ),
-        )
 
 
 PARAMETER_NAMES: tuple[str, ...] = tuple(f.name for f in fields(FiveBarParameters))
