@@ -3,7 +3,8 @@
 Run: .venv/bin/python benchmarks/sympy_vs_handwritten.py   (needs sympy; not run by run_all)
 Derives the reduced dynamics (M~, V~ of paper eqs. 7-8) symbolically from the cut-open
 chains (docs/method.md sections 1-3), generates C with common-subexpression elimination, and
-times it against the hand-written fb_reduced_terms_trig (fmu_src/native/c/five_bar.c) on
+times it against the hand-written fb_reduced_terms_trig (the retired plant's, in
+benchmarks/c/handwritten_plant/five_bar_dynamics.c) on
 the same random states, reporting the difference from the Python model.
 """
 
@@ -24,6 +25,7 @@ from fmu_src.native.build import ROUNDING_FLAGS, find_compiler
 from fmu_src.native.description import parameters_header
 
 C_DIR = Path(__file__).resolve().parents[1] / "fmu_src" / "native" / "c"
+HANDWRITTEN_DIR = Path(__file__).resolve().parent / "c" / "handwritten_plant"
 N = 1_000_000
 
 
@@ -80,7 +82,7 @@ def main() -> None:
     driver = textwrap.dedent(f"""
         #define _POSIX_C_SOURCE 199309L
         #include <time.h>
-        #include "five_bar.h"
+        #include "five_bar_dynamics.h"
         void generated(double out[5], {", ".join(f"double {x}" for x in inputs)});
         static double now(void) {{
             struct timespec t; clock_gettime(CLOCK_MONOTONIC, &t);
@@ -90,11 +92,13 @@ def main() -> None:
         void run(const FiveBarParams *p, const double *x, int n, const double *k,
                  double *out_hand, double *out_gen, double *ns) {{
             char why[MESSAGE_CAPACITY];
+            ChainInertia inertia;
+            fb_chain_inertia(p, &inertia);
             double t[FB_N_TERMS], a = now();
             for (int i = 0; i < n; i++) {{
                 const double *s = x + 10 * i;
-                fb_reduced_terms_trig(p, s[0], s[1], s[2], s[3], s[4], s[5], s[6], s[7], s[8],
-                                      s[9], t, why);
+                fb_reduced_terms_trig(p, &inertia, s[0], s[1], s[2], s[3], s[4], s[5], s[6],
+                                      s[7], s[8], s[9], t, why);
                 for (int j = 0; j < 5; j++) out_hand[5 * i + j] = t[j];
             }}
             double b = now();
@@ -115,13 +119,14 @@ def main() -> None:
         (work / "five_bar_parameters.h").write_text(parameters_header())
         lib = work / "compare.so"
         subprocess.run([find_compiler(), *ROUNDING_FLAGS, "-fPIC", "-shared", f"-I{C_DIR}",
-                        f"-I{work}", "-o", str(lib), str(work / "driver.c"),
-                        str(work / "generated.c"), str(C_DIR / "five_bar.c"),
+                        f"-I{HANDWRITTEN_DIR}", f"-I{work}", "-o", str(lib),
+                        str(work / "driver.c"), str(work / "generated.c"),
+                        str(HANDWRITTEN_DIR / "five_bar_dynamics.c"), str(C_DIR / "five_bar.c"),
                         str(C_DIR / "text_format.c"), "-lm"], check=True)
         so = ctypes.CDLL(str(lib))
 
         class Params(ctypes.Structure):
-            _fields_ = [(f"f{i}", ctypes.c_double) for i in range(27)]
+            _fields_ = [(f"f{i}", ctypes.c_double) for i in range(21)]  # FiveBarParams
 
         params, why = Params(), ctypes.create_string_buffer(2048)
         from fmu_src.model.parameters import PARAMETER_NAMES

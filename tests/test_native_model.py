@@ -1,7 +1,7 @@
 """The native five-bar model held to the Python model and to the derivation of
 fmu_src/robots/fivebar.xml at thousands of random states.
 
-- five_bar.c (the closed-form kinematics, the reference, the plant's dynamics) against
+- five_bar.c (the closed-form kinematics and the reference; no dynamics) against
   fmu_src/model: every output to 1e-12 relative, every refusal with the same class and
   message;
 - the controller's dynamics are generated from fivebar.xml (five_bar_torque_model.c):
@@ -48,8 +48,7 @@ DP = ctypes.POINTER(ctypes.c_double)
 
 
 class Params(ctypes.Structure):
-    _fields_ = [(n, D) for n in PARAMETER_NAMES] + [
-        (n, D) for n in ("alpha1", "beta1", "delta1", "alpha2", "beta2", "delta2")]
+    _fields_ = [(n, D) for n in PARAMETER_NAMES]  # five_bar.h's FiveBarParams: nothing derived
 
 
 class Reference(ctypes.Structure):
@@ -139,9 +138,8 @@ def test_parameters_and_their_checks_agree(lib) -> None:
             ctypes.byref(out), (D * 21)(*(values[n] for n in PARAMETER_NAMES)), why)
         assert same_kind(status, kind), (status, kind)
         if kind is None:
-            derived = [x for chain in text.chain_inertia_constants for x in chain]
-            assert [getattr(out, n) for n in ("alpha1", "beta1", "delta1", "alpha2", "beta2",
-                                              "delta2")] == derived
+            assert [getattr(out, n) for n in PARAMETER_NAMES] == [values[n] for n in
+                                                                  PARAMETER_NAMES]
         else:
             assert why.value.decode() == text
 

@@ -10,10 +10,21 @@
 static double (*volatile const libm_pow)(double, double) = pow;
 static double py_square(double x) { return libm_pow(x, 2.0); }
 
+/* ------------------------------------------------------------------ parameters.py */
+void fb_chain_inertia(const FiveBarParams *p, ChainInertia *k) {
+    k->alpha1 = p->m11 * py_square(p->r11) + p->Iz11 + p->m12 * py_square(p->l11);
+    k->beta1 = p->m12 * p->l11 * p->r12;
+    k->delta1 = p->m12 * py_square(p->r12) + p->Iz12;
+    k->alpha2 = p->m21 * py_square(p->r21) + p->Iz21 + p->m22 * py_square(p->l21);
+    k->beta2 = p->m22 * p->l21 * p->r22;
+    k->delta2 = p->m22 * py_square(p->r22) + p->Iz22;
+}
+
 /* ------------------------------------------------------------------ dynamics.py */
-FbStatus fb_reduced_terms_trig(const FiveBarParams *p, double s11, double c11, double s21,
-                               double c21, double s12, double c12, double s22, double c22,
-                               double w11, double w21, double t[FB_N_TERMS], char *why) {
+FbStatus fb_reduced_terms_trig(const FiveBarParams *p, const ChainInertia *k, double s11,
+                               double c11, double s21, double c21, double s12, double c12,
+                               double s22, double c22, double w11, double w21,
+                               double t[FB_N_TERMS], char *why) {
     double l11 = p->l11, l12 = p->l12, l21 = p->l21, l22 = p->l22;
     double det = l12 * l22 * (s12 * c22 - c12 * s22); /* det Phi_p = l12 l22 sin(th12 - th22) */
     if (det == 0.0) {
@@ -36,8 +47,8 @@ FbStatus fb_reduced_terms_trig(const FiveBarParams *p, double s11, double c11, d
     double gy = -(l11 * s11 * sq11 - l21 * s21 * sq21 + l12 * s12 * sq12 - l22 * s22 * sq22);
     double cp1 = i11 * gx + i12 * gy;
     double cp2 = i21 * gx + i22 * gy;
-    double a1 = p->alpha1, b1 = p->beta1, d1 = p->delta1;
-    double a2 = p->alpha2, b2 = p->beta2, d2 = p->delta2;
+    double a1 = k->alpha1, b1 = k->beta1, d1 = k->delta1;
+    double a2 = k->alpha2, b2 = k->beta2, d2 = k->delta2;
     double bc1 = b1 * (c11 * c12 + s11 * s12); /* b1 cos(th11 - th12) */
     double bc2 = b2 * (c21 * c22 + s21 * s22);
     double bs1 = b1 * (s11 * c12 - c11 * s12); /* b1 sin(th11 - th12) */
@@ -62,9 +73,9 @@ FbStatus fb_reduced_terms_trig(const FiveBarParams *p, double s11, double c11, d
     return FB_OK;
 }
 
-FbStatus fb_reduced_terms(const FiveBarParams *p, const double q[4], double w11, double w21,
-                          double terms[FB_N_TERMS], char *why) {
-    return fb_reduced_terms_trig(p, sin(q[0]), cos(q[0]), sin(q[1]), cos(q[1]), sin(q[2]),
+FbStatus fb_reduced_terms(const FiveBarParams *p, const ChainInertia *k, const double q[4],
+                          double w11, double w21, double terms[FB_N_TERMS], char *why) {
+    return fb_reduced_terms_trig(p, k, sin(q[0]), cos(q[0]), sin(q[1]), cos(q[1]), sin(q[2]),
                                  cos(q[2]), sin(q[3]), cos(q[3]), w11, w21, terms, why);
 }
 
@@ -76,10 +87,10 @@ void fb_reduced_accelerations(const double t[FB_N_TERMS], double tau1, double ta
     *a21 = (t[0] * r2 - t[1] * r1) / det;
 }
 
-FbStatus fb_constraint_force(const FiveBarParams *p, const double q[4], const double w[4],
-                             const double t[FB_N_TERMS], double a11, double a21,
-                             double lambda[2], char *why) {
-    double b1 = p->beta1, d1 = p->delta1, b2 = p->beta2, d2 = p->delta2;
+FbStatus fb_constraint_force(const FiveBarParams *p, const ChainInertia *k, const double q[4],
+                             const double w[4], const double t[FB_N_TERMS], double a11,
+                             double a21, double lambda[2], char *why) {
+    double b1 = k->beta1, d1 = k->delta1, b2 = k->beta2, d2 = k->delta2;
     double a12 = t[5] * a11 + t[6] * a21 + t[9];
     double a22 = t[7] * a11 + t[8] * a21 + t[10];
     double r1 = b1 * cos(q[0] - q[2]) * a11 + d1 * a12 - b1 * sin(q[0] - q[2]) * py_square(w[0]);
@@ -100,9 +111,9 @@ FbStatus fb_constraint_force(const FiveBarParams *p, const double q[4], const do
     return FB_OK;
 }
 
-double fb_kinetic_energy(const FiveBarParams *p, const double q[4], const double w[4]) {
-    return (0.5 * p->alpha1 * w[0] * w[0] + p->beta1 * cos(q[0] - q[2]) * w[0] * w[2]
-            + 0.5 * p->delta1 * w[2] * w[2]
-            + 0.5 * p->alpha2 * w[1] * w[1] + p->beta2 * cos(q[1] - q[3]) * w[1] * w[3]
-            + 0.5 * p->delta2 * w[3] * w[3]);
+double fb_kinetic_energy(const ChainInertia *k, const double q[4], const double w[4]) {
+    return (0.5 * k->alpha1 * w[0] * w[0] + k->beta1 * cos(q[0] - q[2]) * w[0] * w[2]
+            + 0.5 * k->delta1 * w[2] * w[2]
+            + 0.5 * k->alpha2 * w[1] * w[1] + k->beta2 * cos(q[1] - q[3]) * w[1] * w[3]
+            + 0.5 * k->delta2 * w[3] * w[3]);
 }

@@ -50,8 +50,8 @@ static FbStatus dae_terms(const PlantDae *d, double th11, double th21, double w1
         status = check_singularity(d, q, time, why);
         if (status != FB_OK) return status;
     }
-    return fb_reduced_terms_trig(p, s11, c11, s21, c21, s12, c12, s22, c22, w11, w21, terms,
-                                 why);
+    return fb_reduced_terms_trig(p, &d->inertia, s11, c11, s21, c21, s12, c12, s22, c22, w11,
+                                 w21, terms, why);
 }
 
 /* _rhs: the active accelerations of the coordinate-partitioned ODE */
@@ -258,12 +258,13 @@ static FbStatus dae_outputs(PlantDae *d, double out[18], char *why) {
     d->terms_valid = 1;
     const double w[4] = {d->y[2], d->y[3], t[11], t[12]};
     fb_reduced_accelerations(t, d->held_tau[0], d->held_tau[1], &a11, &a21);
-    if ((status = fb_constraint_force(p, q, w, t, a11, a21, lambda, why)) != FB_OK) return status;
+    status = fb_constraint_force(p, &d->inertia, q, w, t, a11, a21, lambda, why);
+    if (status != FB_OK) return status;
     fb_velocity_residual(p, q, w, v);
     fb_chain_tips(p, q, e); /* Phi = E1 - E2 (paper eq. 20) */
     const double values[18] = {q[0], q[1], q[2], q[3], w[0], w[1], w[2], w[3], e[0], e[1],
                                e[0] - e[2], e[1] - e[3], v[0], v[1], lambda[0], lambda[1],
-                               fb_kinetic_energy(p, q, w), fabs(sin(q[2] - q[3]))};
+                               fb_kinetic_energy(&d->inertia, q, w), fabs(sin(q[2] - q[3]))};
     memmove(out, values, sizeof values);
     return FB_OK;
 }
@@ -276,6 +277,7 @@ static FbStatus dae_initialise(ModelInstance *m, PlantDae *d, char *why, char *r
     for (int i = 0; i < FB_N_PARAMETERS; i++) values[i] = r[parameter_vrs[i]];
     FbStatus status = fb_make_parameters(&d->params, values, why);
     if (status != FB_OK) return status;
+    fb_chain_inertia(&d->params, &d->inertia);
     const FiveBarParams *p = &d->params;
     double tolerance = r[vr_tolerance], threshold = r[vr_singularity_threshold];
     if (!(tolerance > 0.0 && isfinite(tolerance))) {
@@ -329,7 +331,7 @@ static FbStatus dae_initialise(ModelInstance *m, PlantDae *d, char *why, char *r
     if ((status = check_singularity(d, q, m->data.model.start_time, why)) != FB_OK) return status;
     /* the passive rates of the report: the model's own (Phi_q q' = 0, as in every step) */
     double terms[FB_N_TERMS];
-    if ((status = fb_reduced_terms(p, q, start[2], start[3], terms, why)) != FB_OK)
+    if ((status = fb_reduced_terms(p, &d->inertia, q, start[2], start[3], terms, why)) != FB_OK)
         return status;
     double w12 = terms[11], w22 = terms[12];
     d->mode_up = sin(th22 - th12) > 0.0;

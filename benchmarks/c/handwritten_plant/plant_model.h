@@ -7,6 +7,7 @@
 /* fmu_src/model/simulation.py, FiveBarDAE: the integrator's state */
 typedef struct {
     FiveBarParams params;
+    ChainInertia inertia; /* from params (fb_chain_inertia) */
     double tolerance, singularity_threshold;
     double time;
     double y[4]; /* (theta11, theta21, omega11, omega21) */

@@ -1,15 +1,11 @@
-/* The five-bar's mechanics: a mirror of the modules of fmu_src/model (see five_bar.h). */
+/* The five-bar's closed-form kinematics and reference: a mirror of fmu_src/model's
+ * (see five_bar.h); no dynamics here. */
 #include "five_bar.h"
 
 #include <math.h>
 #include <string.h>
 
 #include "messages.h"
-
-/* Python's x**2 calls libm's pow, which may differ from x * x in the last bit; a call
- * through a volatile pointer cannot be folded into x * x by any compiler or flag. */
-static double (*volatile const libm_pow)(double, double) = pow;
-static double py_square(double x) { return libm_pow(x, 2.0); }
 
 /* ------------------------------------------------------------------ parameters.py */
 static const char *const PARAMETER_NAMES[FB_N_PARAMETERS] = {
@@ -53,12 +49,6 @@ FbStatus fb_make_parameters(FiveBarParams *p, const double values[FB_N_PARAMETER
 #define FB_ASSIGN(name, unit) p->name = values[i++];
     FB_PARAMETERS(FB_ASSIGN)
 #undef FB_ASSIGN
-    p->alpha1 = p->m11 * py_square(p->r11) + p->Iz11 + p->m12 * py_square(p->l11);
-    p->beta1 = p->m12 * p->l11 * p->r12;
-    p->delta1 = p->m12 * py_square(p->r12) + p->Iz12;
-    p->alpha2 = p->m21 * py_square(p->r21) + p->Iz21 + p->m22 * py_square(p->l21);
-    p->beta2 = p->m22 * p->l21 * p->r22;
-    p->delta2 = p->m22 * py_square(p->r22) + p->Iz22;
     return FB_OK;
 }
 

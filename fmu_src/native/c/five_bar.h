@@ -29,11 +29,7 @@ typedef struct {
 #define FB_FIELD(name, unit) double name;
     FB_PARAMETERS(FB_FIELD)
 #undef FB_FIELD
-    /* chain_inertia_constants: T_i = 1/2 alpha_i w1^2 + beta_i C_i w1 w2 + 1/2 delta_i w2^2
-     * (parameters.py's; used only by the retired hand-written plant, the benchmarks' and
-     * tests' oracle in benchmarks/c/handwritten_plant/) */
-    double alpha1, beta1, delta1, alpha2, beta2, delta2;
-} FiveBarParams;
+} FiveBarParams; /* the parameters alone: nothing here is derived from the masses */
 
 typedef struct {
     double center_x, center_y, radius, angular_rate, phase;
@@ -54,7 +50,8 @@ typedef struct {
 static inline double py_min(double a, double b) { return b < a ? b : a; }
 static inline double py_max(double a, double b) { return b > a ? b : a; }
 
-/* parameters.py */
+/* parameters.py's checks (the values as given; the retired plant derives its chain inertia
+ * constants itself, benchmarks/c/handwritten_plant/five_bar_dynamics.h) */
 FbStatus fb_make_parameters(FiveBarParams *p, const double values[FB_N_PARAMETERS], char *why);
 
 /* kinematics.py */
