@@ -58,20 +58,25 @@ class Reference(ctypes.Structure):
 # five_bar.c (kinematics, reference), the controller's law and its dynamics generated from
 # fivebar.xml
 MODEL_SOURCES = ("five_bar.c", "text_format.c", "five_bar_control.c", "five_bar_torque_model.c")
+# the retired plant's closure Newton and velocity residual (no longer in any FMU), held to
+# the Python model with the rest
+RETIRED_DIR = Path(__file__).resolve().parents[1] / "benchmarks" / "c" / "handwritten_plant"
 
 
 @pytest.fixture(scope="module")
 def lib(native_dir: Path, tmp_path_factory) -> ctypes.CDLL:  # noqa: F811
     """five_bar.c compiled from the native controller FMU's own sources (the plant runs the
-    generic model of fivebar.xml), every function visible."""
+    generic model of fivebar.xml) with the retired plant's five_bar_dynamics.c, every
+    function visible."""
     src = tmp_path_factory.mktemp("five_bar")
     with zipfile.ZipFile(native_dir / "FiveBarController.fmu") as z:
         for name in z.namelist():
             if name.startswith("sources/"):
                 (src / Path(name).name).write_bytes(z.read(name))
     out = src / "five_bar_test.so"
-    subprocess.run([find_compiler(), *ROUNDING_FLAGS, "-fPIC", "-shared", f"-I{src}", "-o",
-                    str(out), *(str(src / f) for f in MODEL_SOURCES), "-lm"], check=True)
+    subprocess.run([find_compiler(), *ROUNDING_FLAGS, "-fPIC", "-shared", f"-I{src}",
+                    f"-I{RETIRED_DIR}", "-o", str(out), *(str(src / f) for f in MODEL_SOURCES),
+                    str(RETIRED_DIR / "five_bar_dynamics.c"), "-lm"], check=True)
     return ctypes.CDLL(str(out))
 
 

@@ -1,10 +1,19 @@
 /* The retired hand-written plant's reduced dynamics (fmu_src/model/dynamics.py's mirror,
- * five_bar_dynamics.c): the oracle of tests/test_native_plant_file.py and the benchmarks'
+ * five_bar_dynamics.c) and the kinematics only it uses: the oracle of tests/test_native_plant_file.py and the benchmarks'
  * baseline, no longer in any FMU (the plant is the generic plant of fivebar.xml). */
 #ifndef FIVEBAR_FIVE_BAR_DYNAMICS_H
 #define FIVEBAR_FIVE_BAR_DYNAMICS_H
 
 #include "five_bar.h"
+
+/* kinematics.py's, used by the retired plant alone: Newton on the closure from guesses
+ * (th12, th22, iterations), the velocity residual Phi_q q', an angle wrapped near another */
+FbStatus fb_solve_passive_newton(const FiveBarParams *p, double th11, double th21,
+                                 double guess12, double guess22, double *th12, double *th22,
+                                 int *iterations, char *why);
+void fb_velocity_residual(const FiveBarParams *p, const double q[4], const double w[4],
+                          double v[2]);
+double fb_wrap_near(double angle, double reference);
 
 /* parameters.py's chain_inertia_constants, T_i = 1/2 alpha_i w_i1^2 + beta_i cos(th_i1 - th_i2)
  * w_i1 w_i2 + 1/2 delta_i w_i2^2 (docs/method.md section 1): the hand-written dynamics' own

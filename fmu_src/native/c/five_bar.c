@@ -133,58 +133,9 @@ void fb_chain_tips(const FiveBarParams *p, const double q[4], double e[4]) {
     e[3] = a[3] + p->l22 * sin(q[3]);
 }
 
-static void closure_residual(const FiveBarParams *p, const double q[4], double *rx, double *ry) {
-    double e[4];
-    fb_chain_tips(p, q, e);
-    *rx = e[0] - e[2];
-    *ry = e[1] - e[3];
-}
-
-FbStatus fb_solve_passive_newton(const FiveBarParams *p, double th11, double th21,
-                                 double guess12, double guess22, double *th12_out,
-                                 double *th22_out, int *iterations, char *why) {
-    const double tol = 1e-15;
-    const int max_iter = 50;
-    double th12 = guess12, th22 = guess22, rx, ry;
-    double scale = p->l11 + p->l12 + p->l21 + p->l22;
-    for (int it = 1; it <= max_iter; it++) {
-        double q[4] = {th11, th21, th12, th22};
-        closure_residual(p, q, &rx, &ry);
-        double s12 = sin(th12), c12 = cos(th12), s22 = sin(th22), c22 = cos(th22);
-        double det = p->l12 * p->l22 * sin(th12 - th22);
-        if (fabs(det) < 1e-14 * p->l12 * p->l22) break;
-        double d12 = (-p->l22 * c22 * rx - p->l22 * s22 * ry) / det;
-        double d22 = (-p->l12 * c12 * rx - p->l12 * s12 * ry) / det;
-        double norm = hypot(d12, d22); /* cap the step: Newton may jump between branches */
-        if (norm > 0.5) {
-            d12 = 0.5 * d12 / norm;
-            d22 = 0.5 * d22 / norm;
-        }
-        th12 -= d12;
-        th22 -= d22;
-        if (hypot(rx, ry) <= tol * scale && norm < 1e-12) {
-            *th12_out = th12;
-            *th22_out = th22;
-            *iterations = it;
-            return FB_OK;
-        }
-    }
-    double q[4] = {th11, th21, th12, th22};
-    closure_residual(p, q, &rx, &ry);
-    if (hypot(rx, ry) <= 1e-13 * scale) {
-        *th12_out = th12;
-        *th22_out = th22;
-        *iterations = max_iter;
-        return FB_OK;
-    }
-    format_message(why, MESSAGE_CAPACITY, MSG_NEWTON_FAILED, guess12, guess22, th11, th21,
-                   hypot(rx, ry));
-    return FB_UNREACHABLE;
-}
-
 /* Passive rates from Phi_q q' = 0 (docs/method.md section 2); used by the joint-space
  * reference's task-space outputs (fb_task_of_active), held to the Python model by
- * tests/test_trajectories.py. */
+ * tests/test_trajectories.py and to the file's S(q) by tests/test_fivebar_fast_paths.py. */
 FbStatus fb_passive_rates(const FiveBarParams *p, const double q[4], double w11, double w21,
                           double *w12, double *w22, char *why) {
     double det = p->l12 * p->l22 * sin(q[2] - q[3]);
@@ -198,18 +149,6 @@ FbStatus fb_passive_rates(const FiveBarParams *p, const double q[4], double w11,
     *w12 = (p->l22 * cos(q[3]) * vx + p->l22 * sin(q[3]) * vy) / det;
     *w22 = (p->l12 * cos(q[2]) * vx + p->l12 * sin(q[2]) * vy) / det;
     return FB_OK;
-}
-
-void fb_velocity_residual(const FiveBarParams *p, const double q[4], const double w[4],
-                          double v[2]) {
-    v[0] = (-p->l11 * sin(q[0]) * w[0] + p->l21 * sin(q[1]) * w[1]
-            - p->l12 * sin(q[2]) * w[2] + p->l22 * sin(q[3]) * w[3]);
-    v[1] = (p->l11 * cos(q[0]) * w[0] - p->l21 * cos(q[1]) * w[1]
-            + p->l12 * cos(q[2]) * w[2] - p->l22 * cos(q[3]) * w[3]);
-}
-
-double fb_wrap_near(double angle, double reference) {
-    return reference + remainder(angle - reference, TWO_PI);
 }
 
 /* ------------------------------------------------------------------ reference.py */

@@ -3,11 +3,13 @@
  * A line-by-line mirror of fmu_src/model/{parameters,kinematics,reference,trajectory}.py
  * (same formulas, same order of floating-point operations, same checks and messages), held
  * to the Python model by tests/test_native_model.py at thousands of random states, and to
- * the generic closure and task Newton of fmu_src/robots/fivebar.xml (the five-bar's fast
- * path). The parameter list itself is generated from the Python dataclass
- * (five_bar_parameters.h). The controller's dynamics are not here: five_bar_control.c runs
- * them generated from fivebar.xml, and the plant is the generic plant of fivebar.xml; the
- * retired plant's hand-written dynamics live with it in benchmarks/c/handwritten_plant/.
+ * the generic closure, S(q) and task Newton of fmu_src/robots/fivebar.xml at asymmetric
+ * robots and circles by tests/test_fivebar_fast_paths.py (the five-bar's fast path, which
+ * issue 17 allows only so held). The parameter list itself is generated from the Python
+ * dataclass (five_bar_parameters.h). No dynamics are here: five_bar_control.c runs the
+ * controller's generated from fivebar.xml, and the plant is the generic plant of
+ * fivebar.xml; the retired plant's hand-written dynamics, chain inertia constants and
+ * closure Newton live with it in benchmarks/c/handwritten_plant/.
  *
  * Functions that can fail return a FbStatus and write the reason into `why`
  * (MESSAGE_CAPACITY bytes), as the Python model raises an exception with that text.
@@ -59,16 +61,10 @@ FbStatus fb_passive_directions(const FiveBarParams *p, double s11, double c11, d
                                double c21, int up, double dir[4], char *why);
 FbStatus fb_passive_angles(const FiveBarParams *p, double th11, double th21, int up,
                            double *th12, double *th22, char *why);
-FbStatus fb_solve_passive_newton(const FiveBarParams *p, double th11, double th21,
-                                 double guess12, double guess22, double *th12, double *th22,
-                                 int *iterations, char *why);
 FbStatus fb_passive_rates(const FiveBarParams *p, const double q[4], double w11, double w21,
                           double *w12, double *w22, char *why);
 void fb_elbows(const FiveBarParams *p, double th11, double th21, double a[4]);
 void fb_chain_tips(const FiveBarParams *p, const double q[4], double e[4]);
-void fb_velocity_residual(const FiveBarParams *p, const double q[4], const double w[4],
-                          double v[2]);
-double fb_wrap_near(double angle, double reference);
 
 /* reference.py; working modes: 1 = "left", 0 = "right" */
 FbStatus fb_make_reference(CircleReference *ref, const double values[5], char *why);
