@@ -83,7 +83,10 @@ def test_reference_rates_and_accelerations_match_central_differences(name):
 
 def test_fivebar_reference_equals_the_hand_written_one():
     """fivebar.xml's reference from the keyframe's working mode is today's controller's
-    (working modes left/right) on the paper's circle, joint by joint, over 20 s."""
+    (working modes left/right) on the paper's circle, joint by joint, over 20 s. At
+    asymmetric robots, other circles, rates and phases and every working mode (where a
+    base or length mix-up shows, which the paper's symmetric robot hides):
+    tests/test_fivebar_fast_paths.py."""
     model = load_model(ROBOTS / "fivebar.xml")
     p = FiveBarParameters()
     state = C.reference_start(model, C.start_posture(model))
