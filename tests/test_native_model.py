@@ -1,7 +1,7 @@
 """The native five-bar model held to the Python model and to the derivation of
 fmu_src/robots/fivebar.xml at thousands of random states.
 
-- five_bar.c (the closed-form kinematics, the reference, the plant's dynamics) against
+- five_bar.c (the closed-form kinematics and the reference; no dynamics) against
   fmu_src/model: every output to 1e-12 relative, every refusal with the same class and
   message;
 - the controller's dynamics are generated from fivebar.xml (five_bar_torque_model.c):
@@ -32,7 +32,6 @@ from fmpy.fmi2 import (
     fmi2CallbackFunctions,
     fmi2CallbackLoggerTYPE,
 )
-from handwritten_dynamics import chain_inertia_constants
 from native_helpers import native_dir  # noqa: F401  (fixture)
 
 from fmu_src.model import control, kinematics, reference
@@ -50,8 +49,7 @@ DP = ctypes.POINTER(ctypes.c_double)
 
 
 class Params(ctypes.Structure):
-    _fields_ = [(n, D) for n in PARAMETER_NAMES] + [
-        (n, D) for n in ("alpha1", "beta1", "delta1", "alpha2", "beta2", "delta2")]
+    _fields_ = [(n, D) for n in PARAMETER_NAMES]  # five_bar.h's FiveBarParams: nothing derived
 
 
 class Reference(ctypes.Structure):
@@ -61,20 +59,25 @@ class Reference(ctypes.Structure):
 # five_bar.c (kinematics, reference), the controller's law and its dynamics generated from
 # fivebar.xml
 MODEL_SOURCES = ("five_bar.c", "text_format.c", "five_bar_control.c", "five_bar_torque_model.c")
+# the retired plant's closure Newton and velocity residual (no longer in any FMU), held to
+# the Python model with the rest
+RETIRED_DIR = Path(__file__).resolve().parents[1] / "benchmarks" / "c" / "handwritten_plant"
 
 
 @pytest.fixture(scope="module")
 def lib(native_dir: Path, tmp_path_factory) -> ctypes.CDLL:  # noqa: F811
     """five_bar.c compiled from the native controller FMU's own sources (the plant runs the
-    generic model of fivebar.xml), every function visible."""
+    generic model of fivebar.xml) with the retired plant's five_bar_dynamics.c, every
+    function visible."""
     src = tmp_path_factory.mktemp("five_bar")
     with zipfile.ZipFile(native_dir / "FiveBarController.fmu") as z:
         for name in z.namelist():
             if name.startswith("sources/"):
                 (src / Path(name).name).write_bytes(z.read(name))
     out = src / "five_bar_test.so"
-    subprocess.run([find_compiler(), *ROUNDING_FLAGS, "-fPIC", "-shared", f"-I{src}", "-o",
-                    str(out), *(str(src / f) for f in MODEL_SOURCES), "-lm"], check=True)
+    subprocess.run([find_compiler(), *ROUNDING_FLAGS, "-fPIC", "-shared", f"-I{src}",
+                    f"-I{RETIRED_DIR}", "-o", str(out), *(str(src / f) for f in MODEL_SOURCES),
+                    str(RETIRED_DIR / "five_bar_dynamics.c"), "-lm"], check=True)
     return ctypes.CDLL(str(out))
 
 
@@ -141,9 +144,8 @@ def test_parameters_and_their_checks_agree(lib) -> None:
             ctypes.byref(out), (D * 21)(*(values[n] for n in PARAMETER_NAMES)), why)
         assert same_kind(status, kind), (status, kind)
         if kind is None:
-            derived = [x for chain in chain_inertia_constants(text) for x in chain]
-            assert [getattr(out, n) for n in ("alpha1", "beta1", "delta1", "alpha2", "beta2",
-                                              "delta2")] == derived
+            assert [getattr(out, n) for n in PARAMETER_NAMES] == [values[n] for n in
+                                                                  PARAMETER_NAMES]
         else:
             assert why.value.decode() == text
 
