@@ -15,14 +15,10 @@ In one run, interleaved, minimum of the repeats (median in brackets):
 from __future__ import annotations
 
 import argparse
-import os
-import statistics
-import subprocess
-import sys
-import time
 from pathlib import Path
 
-HERE = Path(__file__).resolve().parents[1]
+from tree_compare import HERE, closed_loop, evaluation, fmt
+
 EVALUATION = r"""
 import timeit
 from fmu_src.model.control import Gains, computed_torque
@@ -32,27 +28,6 @@ for p in (FiveBarParameters(), FiveBarParameters(m11=0.9)):
     n = 20000
     print(min(timeit.repeat(lambda: computed_torque(*args), number=n, repeat=5)) / n)
 """
-
-
-def _env(tree: Path) -> dict[str, str]:
-    return {**os.environ, "PYTHONPATH": str(tree)}
-
-
-def evaluation(tree: Path) -> list[float]:
-    out = subprocess.run([sys.executable, "-c", EVALUATION], cwd=tree, env=_env(tree),
-                         capture_output=True, text=True, check=True).stdout
-    return [float(x) for x in out.split()]
-
-
-def closed_loop(tree: Path) -> float:
-    start = time.perf_counter()
-    subprocess.run([sys.executable, "-m", "cosim.cli", "run", "--no-log"], cwd=tree,
-                   env=_env(tree), capture_output=True, check=True)
-    return time.perf_counter() - start
-
-
-def fmt(values: list[float], unit: float, suffix: str) -> str:
-    return f"{min(values) / unit:7.2f} {suffix} [{statistics.median(values) / unit:.2f}]"
 
 
 def main() -> None:
@@ -69,7 +44,7 @@ def main() -> None:
     loop = {k: [] for k in trees}
     for _ in range(args.repeats):
         for name, tree in trees.items():
-            b, r = evaluation(tree)
+            b, r = evaluation(tree, EVALUATION)
             built[name].append(b)
             run_time[name].append(r)
             loop[name].append(closed_loop(tree))

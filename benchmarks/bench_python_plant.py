@@ -18,14 +18,10 @@ In one run, interleaved, minimum of the repeats (median in brackets), ratio now 
 from __future__ import annotations
 
 import argparse
-import os
-import statistics
-import subprocess
-import sys
-import time
 from pathlib import Path
 
-HERE = Path(__file__).resolve().parents[1]
+from tree_compare import HERE, closed_loop, evaluation, fmt
+
 EVALUATION = r"""
 import math, time, timeit
 from fmu_src.model.parameters import FiveBarParameters
@@ -57,27 +53,6 @@ for p in (FiveBarParameters(), asym):
 """
 
 
-def _env(tree: Path) -> dict[str, str]:
-    return {**os.environ, "PYTHONPATH": str(tree)}
-
-
-def evaluation(tree: Path) -> list[float]:
-    out = subprocess.run([sys.executable, "-c", EVALUATION], cwd=tree, env=_env(tree),
-                         capture_output=True, text=True, check=True).stdout
-    return [float(x) for x in out.split()]
-
-
-def closed_loop(tree: Path) -> float:
-    start = time.perf_counter()
-    subprocess.run([sys.executable, "-m", "cosim.cli", "run", "--no-log"], cwd=tree,
-                   env=_env(tree), capture_output=True, check=True)
-    return time.perf_counter() - start
-
-
-def fmt(values: list[float], unit: float, suffix: str) -> str:
-    return f"{min(values) / unit:7.2f} {suffix} [{statistics.median(values) / unit:.2f}]"
-
-
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--before", type=Path, required=True,
@@ -91,7 +66,7 @@ def main() -> None:
     loop = {k: [] for k in trees}
     for _ in range(args.repeats):
         for name, tree in trees.items():
-            rows[name].append(evaluation(tree))
+            rows[name].append(evaluation(tree, EVALUATION))
             loop[name].append(closed_loop(tree))
     labels = ("step + outputs", "_rhs", "outputs()")
     print("FiveBarDAE per 1 ms step, min [median] of the repeats: defaults (built) | "
