@@ -81,6 +81,36 @@ BAD = [
     ("a weld closure",
      edited('<connect site1="tip1" site2="tip2"/>', '<weld body1="link12" body2="link22"/>'),
      "<weld", ["<connect site1"]),
+    # MJCF's namespaces are separate, but <body>.pos_x and <site>.pos_x are one parameter:
+    # with_parameters gave the body link22 the site's position (0.18 for 0.102 m)
+    ("a site named as a body",
+     edited('<site name="tip2"', '<site name="link22"').replace('site2="tip2"',
+                                                                 'site2="link22"'),
+     '<site name="link22"', ["has the name of a body", "link22.pos_x", "rename the site"]),
+    # an unknown class gave no defaults: the class's attributes silently dropped (MuJoCo
+    # refuses it)
+    ("a class that is not defined",
+     edited('<joint name="theta11" type="hinge"', '<joint name="theta11" class="arm" '
+                                                  'type="hinge"'),
+     'name="theta11"', ['class="arm" names no <default class="arm">']),
+    ("a childclass that is not defined",
+     edited('<body name="link11">', '<body name="link11" childclass="arm">'),
+     'name="link11"', ['childclass="arm" names no <default class="arm">']),
+    ("ctrllimited without a ctrlrange",
+     edited('<motor name="tau2" joint="theta21" gear="1"/>',
+            '<motor name="tau2" joint="theta21" gear="1" ctrllimited="true"/>'),
+     'name="tau2"', ['ctrllimited="true" needs ctrlrange']),
+    # an end effector that cannot move: the plant started at a "serial singularity"
+    ("an end effector on the world",
+     edited('<site name="end_effector" pos="0.18 0 0"/>', '').replace(
+         "<worldbody>", '<worldbody>\n    <site name="end_effector" pos="0 0.19 0"/>'),
+     '<site name="end_effector"', ["cannot move", "on the world"]),
+    ("an end effector on a body welded to the world",
+     edited('<site name="end_effector" pos="0.18 0 0"/>', '').replace(
+         "</worldbody>", '  <body name="stand" pos="0 0.2 0">\n      <inertial mass="1" '
+         'pos="0 0 0" diaginertia="1 1 1"/>\n      <site name="end_effector"/>\n    </body>'
+         "\n  </worldbody>"),
+     '<site name="end_effector"', ["cannot move", "body stand, welded to the world"]),
     ("a position actuator",
      edited('<motor name="tau2" joint="theta21" gear="1"/>',
             '<position name="tau2" joint="theta21" kp="10"/>'),

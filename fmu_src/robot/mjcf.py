@@ -131,9 +131,20 @@ class _Reader:
     # ------------------------------------------------------------------ attributes
     def attrs(self, el, cls: str) -> dict[str, str]:
         """The element's attributes over its default class's (MJCF default inheritance)."""
+        self.known_class(el, "class")
         merged = dict(self.defaults.get(el.get("class", cls), {}).get(el.tag, {}))
         merged.update({k: v for k, v in el.attrib.items()})
         return merged
+
+    def known_class(self, el, key: str) -> None:
+        """A class= or childclass= naming no <default class>: MuJoCo refuses it; taking no
+        defaults instead would silently drop the attributes the user meant the class to give
+        (a slide's axis, a damping). "main" is the top default, always defined."""
+        name = el.get(key)
+        if name is not None and name != "main" and name not in self.defaults:
+            defined = ", ".join(sorted(set(self.defaults) - {"main"})) or "none"
+            raise self.fail(el, f"{key}=\"{name}\" names no <default class=\"{name}\">; "
+                                f"define it or use one of the classes defined ({defined})")
 
     def floats(self, el, attrs: dict[str, str], key: str, count: int | None,
                default: tuple[float, ...] | None = None) -> tuple[float, ...]:
@@ -401,6 +412,7 @@ class _Reader:
         if not name:
             raise self.fail(el, "needs a name (parameters are named after bodies)")
         self.fmi_name(el, name)
+        self.known_class(el, "childclass")
         cls = attrs.get("childclass", cls)
         pos = self.floats(el, attrs, "pos", 3, (0.0, 0.0, 0.0))
         angle = self.planar_angle(el, attrs)
@@ -475,6 +487,11 @@ class _Reader:
             if gear[0] == 0.0:
                 raise self.fail(child, "gear=\"0\" transmits no torque")
             rng = None
+            if attrs.get("ctrllimited") == "true" and "ctrlrange" not in attrs:
+                # MuJoCo refuses it (its default range 0 0 is empty); running unlimited
+                # would drop the limit the user asked for
+                raise self.fail(child, "ctrllimited=\"true\" needs ctrlrange=\"lower upper\" "
+                                       "(the input's limits); give it, or drop ctrllimited")
             if "ctrlrange" in attrs and attrs.get("ctrllimited", "auto") != "false":
                 lo, hi = self.floats(child, attrs, "ctrlrange", 2)
                 if not lo < hi:
@@ -546,6 +563,38 @@ def _parse_xml(path: Path) -> _Element:
     return roots[0]
 
 
+def _check_sites(path: Path, bodies: list[BodySpec], world_sites: list[SiteSpec]) -> None:
+    """Two rules MJCF's separate namespaces do not give but the model needs: a site may not
+    share a body's name (both make the parameters `<name>.pos_x/pos_y`, the body's origin
+    and the site's position: one would silently take the other's value in every
+    `with_parameters`, so the FMUs would integrate another robot), and the end effector
+    must move (on the world, or on a body welded to it, it has no task Jacobian: the
+    controller's circle cannot be tracked and the plant starts at a serial singularity)."""
+    body_of = {b.name: b for b in bodies}
+    for site in [*world_sites, *(x for b in bodies for x in b.sites)]:
+        if site.name in body_of:
+            raise RobotFileError(
+                f"{path}:{site.line}: <site name=\"{site.name}\"> has the name of a body: "
+                f"both would name the parameters {site.name}.pos_x, {site.name}.pos_y (the "
+                "body's origin and the site's position); rename the site")
+    fixed = "the world"
+    if not any(x.name == "end_effector" for x in world_sites):
+        carrier = next((b for b in bodies for x in b.sites if x.name == "end_effector"), None)
+        if carrier is None:  # no end effector at all: the model's check says so
+            return
+        fixed = f"body {carrier.name}, welded to the world (no joint on its path)"
+        body: BodySpec | None = carrier
+        while body is not None:
+            if body.joints:
+                return
+            body = body_of.get(body.parent) if body.parent is not None else None
+    line = next(x.line for x in [*world_sites, *(x for b in bodies for x in b.sites)]
+                if x.name == "end_effector")
+    raise RobotFileError(f"{path}:{line}: <site name=\"end_effector\"> cannot move: it is on "
+                         f"{fixed}; put it on the body that carries the task point (a distal "
+                         "link, the platform)")
+
+
 def read_mjcf(path: str | Path) -> RobotSpec:
     """Parse the file into a RobotSpec; RobotFileError (one line) outside the subset."""
     path = Path(path)
@@ -610,6 +659,7 @@ def read_mjcf(path: str | Path) -> RobotSpec:
                                 "remove it")
     if not bodies:
         raise r.fail(worlds[0], "has no body")
+    _check_sites(path, bodies, world_sites)
     connects = [c for el in sections.get("equality", []) for c in r.equality(el)]
     motors = [m for el in sections.get("actuator", []) for m in r.actuators(el)]
     qpos = qvel = None
