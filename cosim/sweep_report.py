@@ -64,12 +64,13 @@ def run_command(study: Study, assignments: tuple[str, ...], *, native: bool = Fa
     if scenario_file is not None:  # its own FMUs, grid and settle time
         words.append(str(scenario_file))
     else:
-        if study.scenario_argument not in (None, "paper"):
+        shipped = study.scenario_argument in (None, "paper")
+        if not shipped:
             words.append(str(Path(study.scenario_path).resolve()))
         if fmu_dir is not None:
             words += ["--fmu-dir", str(Path(fmu_dir).resolve())]
-        if native:
-            words.append("--native")
+        if native and shipped:  # a scenario file (a robot's cached one) names its own FMUs,
+            words.append("--native")  # and `run FILE --native` is refused
         words += ["--stop-time", repr(study.scenario.stop_time), "--step",
                   repr(study.scenario.step)]
     if assignments:

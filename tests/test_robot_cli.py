@@ -438,6 +438,31 @@ def test_sweep_robot_runs_the_study_on_the_robots_scenario(tmp_path, cache) -> N
     assert all(0 < r["max_closure"] < 1e-12 for r in rows)
 
 
+def test_sweep_robots_run_it_alone_line_runs_and_gives_the_row(tmp_path, cache,
+                                                              monkeypatch) -> None:
+    """The "run it alone with" line of `sweep --robot --native` ran the robot's cached
+    scenario file with --native, which `fivebar run FILE --native` refuses (exit 2): the
+    file names its native FMUs itself. The printed line must run and give the row again."""
+    from test_hardening_studies import printed_runs, rerun_metrics
+
+    _builder()
+    monkeypatch.setenv("FIVEBAR_CACHE_DIR", str(cache))
+    (tmp_path / "study.toml").write_text(  # no settle_time of its own: the options say it all
+        'scenario = "paper"\nstop_time = 0.05\nsamples = 2\nseed = 2\n[vary]\n'
+        '"plant.platform.mass" = "±10%"\n')
+    proc = fivebar("sweep", "study.toml", "--robot", str(THREERRR), "--native", "--workers",
+                   "1", "--out", "r.parquet", "--quiet", cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    import pyarrow.parquet as pq
+
+    rows = {r["sample"]: r for r in pq.read_table(tmp_path / "r.parquet").to_pylist()}
+    ((sample, _, words),) = printed_runs(proc.stdout)
+    assert "--native" not in words and "scenario.toml" in " ".join(words), words
+    again = rerun_metrics(words, tmp_path / "alone.mcap")
+    assert again["final_error"] == pytest.approx(rows[sample]["final_error"], rel=1e-12)
+    assert again["max_closure"] == pytest.approx(rows[sample]["max_closure"], rel=1e-9)
+
+
 def test_run_robot_with_pythonfmu_fmus_a_short_horizon(tmp_path, cache) -> None:
     _builder()
     proc = fivebar("run", "--robot", str(THREERRR), "--stop-time", "0.02", "--no-log",

@@ -577,6 +577,8 @@ def _check_sites(path: Path, bodies: list[BodySpec], world_sites: list[SiteSpec]
                 f"{path}:{site.line}: <site name=\"{site.name}\"> has the name of a body: "
                 f"both would name the parameters {site.name}.pos_x, {site.name}.pos_y (the "
                 "body's origin and the site's position); rename the site")
+    if not any(b.joints for b in bodies):  # nothing moves: the model's count says so
+        return
     fixed = "the world"
     if not any(x.name == "end_effector" for x in world_sites):
         carrier = next((b for b in bodies for x in b.sites if x.name == "end_effector"), None)
