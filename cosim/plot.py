@@ -220,17 +220,36 @@ def _after(series: tuple[np.ndarray, np.ndarray, str], seconds: float) -> float:
 
 
 def plot_file(path: Path, out_dir: Path, robot=None) -> tuple[list[Path], list[str], list[str]]:
-    """(figures written, figures skipped, notes on where the data stops early); robot: the
-    run's robot model (fmu_src/robot), whose joints and actuators name the figures' data."""
+    """(figures written, figures skipped, notes: where the data stops early, or that a
+    robot's run needs --robot); robot: the run's robot model (fmu_src/robot), whose joints
+    and actuators name the figures' data."""
     log = read_run(path)
     if not any(t.count for t in log.topics.values()):
         raise CosimError(f"{path} holds no messages to plot")
     if robot is not None:
         check_run_of_robot(log, robot)
         written, skipped = plot_robot_run(log, robot, out_dir)
-    else:
-        written, skipped = plot_run(log, out_dir)
+        return written, skipped, ends_early(log)
+    written, skipped = plot_run(log, out_dir)
+    hint = robot_run_hint(log)
+    if hint:  # the five-bar's figures' notes would send the user after variables never logged
+        return written, [], [hint, *ends_early(log)]
     return written, skipped, ends_early(log)
+
+
+def robot_run_hint(log: RunLog) -> str | None:
+    """Without --robot, a run of a robot file's generic FMUs (its controller's
+    `error_<joint>` outputs, not the five-bar's error1, error2) gets only its end-effector
+    path: say which option draws the rest."""
+    fields = {f for t in log.topics.values() if t.name not in ("/scene", "/log")
+              for f in t.fields}
+    errors = sorted(f for f in fields
+                    if f.startswith("error_") and not f.startswith("error_rate_"))
+    if not errors or "error1" in fields:
+        return None
+    return (f"{log.path} is a run of a robot file's FMUs ({', '.join(errors)}): give "
+            "--robot R.xml, the file it was made from, to draw its joint errors, actuator "
+            "inputs and closure residuals")
 
 
 def check_run_of_robot(log: RunLog, model) -> None:

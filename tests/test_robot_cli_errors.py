@@ -351,6 +351,21 @@ def test_plot_of_the_runs_own_robot_draws_it(tmp_path, capsys, threerrr_run) -> 
     assert {"torques.png", "closure_residual.png"} <= written
 
 
+def test_plot_of_a_robots_run_without_robot_says_to_give_it(tmp_path, capsys,
+                                                            threerrr_run) -> None:
+    """Without --robot a robot's run drew its end-effector path and said the other figures
+    were "skipped: needs theta11, theta21 and their references", the five-bar's variables:
+    the note now names the run's joint errors and the option that draws them."""
+    run, _ = threerrr_run
+    capsys.readouterr()
+    assert main(["plot", str(run), "--out", str(tmp_path / "f")]) == 0
+    _, err = capsys.readouterr()
+    assert [p.name for p in (tmp_path / "f").iterdir()] == ["end_effector.png"]
+    (line,) = err.strip().splitlines()
+    assert "error_a1, error_a2, error_a3" in line and "give --robot R.xml" in line, line
+    assert "theta11" not in err
+
+
 def test_an_empty_robot_path_is_refused_not_read_as_no_robot(tmp_path, capsys,
                                                              monkeypatch) -> None:
     """`--robot ""` (an unset shell variable) was taken as no --robot: the five-bar's FMUs
