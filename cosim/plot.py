@@ -269,6 +269,14 @@ def check_run_of_robot(log: RunLog, model) -> None:
         raise ScenarioError(f"{log.path} is a run of {ran}, not of robot {model.name} "
                             f"({' / '.join(own)}); give --robot the file the run was made "
                             "from, or plot it without --robot")
+    # the five-bar's own FMUs share fivebar.xml's identifiers (FiveBarPlant,
+    # FiveBarController) but not its generic variables: their error1, error2 say which
+    fields = {f for t in log.topics.values() for f in t.fields}
+    errors = [f"error_{model.joints[k].name}" for k in model.actuated]
+    if "error1" in fields and not any(e in fields for e in errors):
+        raise ScenarioError(f"{log.path} is a run of the five-bar's own FMUs (error1, error2), "
+                            f"not of the generic FMUs of {model.path} ({', '.join(errors)}); "
+                            "plot it without --robot")
 
 
 def plot_robot_run(log: RunLog, model, out_dir: Path) -> tuple[list[Path], list[str]]:

@@ -366,6 +366,23 @@ def test_plot_of_a_robots_run_without_robot_says_to_give_it(tmp_path, capsys,
     assert "theta11" not in err
 
 
+def test_plot_robot_of_the_five_bars_own_run_says_to_drop_it(tmp_path, capsys,
+                                                             fmu_dir) -> None:
+    """`plot RUN --robot fivebar.xml` of the shipped five-bar scenario's run (the same FMU
+    identifiers, FiveBarPlant / FiveBarController) drew two of four figures and skipped the
+    rest for error_theta11, closure_residual[1], which that run never had."""
+    from cosim.runner import run
+    from cosim.scenario import load_scenario, with_overrides
+
+    scenario = with_overrides(load_scenario(PAPER, fmu_dir=fmu_dir), [], stop_time=0.02)
+    log = tmp_path / "paper.mcap"
+    assert run(scenario, log, background_log=False, progress=False).result.error is None
+    one_line_refusal(capsys, ["plot", str(log), "--robot", str(ROBOTS / "fivebar.xml"),
+                              "--out", str(tmp_path / "figures")], f"error: {log}",
+                     ["five-bar's own FMUs", "plot it without --robot"], tmp_path)
+    assert main(["plot", str(log), "--out", str(tmp_path / "figures")]) == 0
+
+
 def test_an_empty_robot_path_is_refused_not_read_as_no_robot(tmp_path, capsys,
                                                              monkeypatch) -> None:
     """`--robot ""` (an unset shell variable) was taken as no --robot: the five-bar's FMUs
