@@ -97,7 +97,14 @@ def _build_robot(args: argparse.Namespace) -> int:
         except NoCompilerError as exc:
             print(f"error: {exc}", file=sys.stderr)
             return 2
-    for path in build(robot, out, native=args.native):
+    created = not out.exists()
+    try:
+        paths = build(robot, out, native=args.native)
+    except CosimError:
+        if created and out.is_dir() and not any(out.iterdir()):
+            out.rmdir()  # the folder the failed build made, empty: not left behind
+        raise
+    for path in paths:
         print(f"wrote {path}")
     return 0
 

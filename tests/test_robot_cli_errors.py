@@ -383,6 +383,30 @@ def test_plot_robot_of_the_five_bars_own_run_says_to_drop_it(tmp_path, capsys,
     assert main(["plot", str(log), "--out", str(tmp_path / "figures")]) == 0
 
 
+def test_a_compiler_that_fails_is_one_line_and_leaves_nothing(tmp_path, capsys,
+                                                              monkeypatch) -> None:
+    """CC set to a program that runs but compiles nothing passed the check for a compiler and
+    failed inside the robot's native build: a traceback (exit 1) from build and run, and
+    build's --out folder left behind, empty."""
+    cache = tmp_path / "cache"
+    cache.mkdir()  # the cache's root (its key stamps) may be made; no entry in it
+    monkeypatch.setenv("FIVEBAR_CACHE_DIR", str(cache))
+    monkeypatch.setenv("CC", "/bin/false")
+    for argv in (["build", "--robot", str(THREERRR), "--native", "--out", str(tmp_path / "o")],
+                 ["run", "--robot", str(THREERRR), "--native", "--out",
+                  str(tmp_path / "r.mcap")]):
+        before = sorted(p.name for p in tmp_path.iterdir())
+        capsys.readouterr()
+        code = main(argv)
+        _, err = capsys.readouterr()
+        lines = [x for x in err.strip().splitlines() if not x.startswith("fivebar: building")]
+        assert code == 2 and len(lines) == 1, (argv, err)
+        assert lines[0].startswith("error: compiling ThreeRRR"), lines
+        assert "/bin/false failed" in lines[0] and "working C compiler" in lines[0]
+        assert sorted(p.name for p in tmp_path.iterdir()) == before, argv  # no --out left
+        assert not list(cache.glob("*robot-*")), list(cache.iterdir())
+
+
 def test_an_empty_robot_path_is_refused_not_read_as_no_robot(tmp_path, capsys,
                                                              monkeypatch) -> None:
     """`--robot ""` (an unset shell variable) was taken as no --robot: the five-bar's FMUs

@@ -110,10 +110,14 @@ def robot_builder() -> Callable[..., list[Path]]:
                          "nothing was built") from None
 
     def build(robot: Path, out: Path, native: bool = False) -> list[Path]:
+        from fmu_src.native.build import NoCompilerError
+
         try:
             return build_robot_fmus(robot, out, native=native)
         except RobotBuildError as exc:
             raise MissingToolError(f"{exc}; nothing was built") from None
+        except NoCompilerError as exc:  # found on the PATH but failing (CC=/bin/false): the
+            raise MissingToolError(str(exc)) from None  # check before the build passed it
 
     return build
 
@@ -170,7 +174,7 @@ def ensure_robot_fmus(robot: Path, say: Callable[[str], None] = print,
     try:
         try:
             built = build(robot, staging, native=native)
-        except ImportError as exc:  # NoCompilerError is handled above
+        except ImportError as exc:  # NoCompilerError is the builder's MissingToolError
             raise CosimError(f"building the robot FMUs failed: {exc}") from None
         shutil.copyfile(robot, staging / ROBOT_FILE)
         plant, controller = _plant_and_controller([Path(p) for p in built], model.name)
