@@ -55,7 +55,9 @@ def _cmd_build(args: argparse.Namespace) -> int:
 
     if args.robot:
         return _build_robot(args)
-    check_output_dir(Path(args.out), "--out")
+    from .cache import FMU_NAMES
+
+    check_output_dir(Path(args.out), "--out", files=FMU_NAMES)
     from fmu_src.build import reference_csv
     from fmu_src.model.errors import InvalidParameter
 
@@ -84,10 +86,13 @@ def _build_robot(args: argparse.Namespace) -> int:
     if args.reference:
         raise ScenarioError("--reference is the five-bar's waypoint file; a robot's controller "
                             "takes its circle from the robot file (drop --reference)")
+    from fmu_src.robot.interface import KINDS, model_identifier
+
     robot = Path(args.robot)
-    load_robot(robot)
+    model = load_robot(robot)
     out = Path(args.out)
-    check_output_dir(out, "--out", (robot,))
+    check_output_dir(out, "--out", (robot,),
+                     files=tuple(f"{model_identifier(model, kind)}.fmu" for kind in KINDS))
     build = robot_builder()
     if args.native:
         from fmu_src.native.build import NoCompilerError, compiler_command

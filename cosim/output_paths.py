@@ -63,14 +63,20 @@ def check_output_file(path: Path, flag: str, what: str = "a file name",
     _check_folder_for(path, flag, path.parent)
 
 
-def check_output_dir(path: Path, flag: str, inputs: tuple[Path, ...] = ()) -> None:
+def check_output_dir(path: Path, flag: str, inputs: tuple[Path, ...] = (),
+                     files: tuple[str, ...] = ()) -> None:
     """`path` can be used as an output folder: it is a directory that takes files, or it
-    can be created."""
+    can be created; none of the `files` to be written into it is a directory (the build
+    would fail at its last rename, a traceback with the partial file left beside it)."""
     path = Path(path)
     _check_not_input(path, flag, inputs)
     if path.exists() and not path.is_dir():
         raise ScenarioError(f"{flag} {path} is a file, not a directory; give a folder for "
                             "the output (it is created if missing)")
+    for name in files:
+        if (path / name).is_dir():
+            raise ScenarioError(f"{flag} {path}: {path / name} is a directory, where the "
+                                f"build writes {name}; remove it or give another {flag}")
     _check_folder_for(path, flag, path)
 
 

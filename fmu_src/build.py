@@ -160,7 +160,11 @@ def publish_validated(partial: Path, target: Path, label: str) -> Path:
     if problems:
         partial.unlink()
         raise RuntimeError(f"{label}: fmpy validation failed: {problems}")
-    partial.replace(target)
+    try:
+        partial.replace(target)
+    except OSError:  # e.g. a directory in the FMU's place: no partial FMU left beside it
+        partial.unlink(missing_ok=True)
+        raise
     return target
 
 

@@ -407,6 +407,36 @@ def test_a_compiler_that_fails_is_one_line_and_leaves_nothing(tmp_path, capsys,
         assert not list(cache.glob("*robot-*")), list(cache.iterdir())
 
 
+@pytest.mark.parametrize("native", [False, True], ids=["pythonfmu", "native"])
+def test_a_directory_where_the_fmu_goes_is_one_line_and_no_partial(tmp_path, capsys,
+                                                                   native) -> None:
+    """A folder named ThreeRRRPlant.fmu in --out: the build ran to its last rename and
+    failed there, a traceback with .ThreeRRRPlant[.native].partial.fmu left in --out. Now
+    refused before anything is built; the library build, which the command line no longer
+    reaches there, leaves no partial file either."""
+    from fmu_src.robot_build import build_robot_fmus
+
+    out = tmp_path / "fmus"
+    (out / "ThreeRRRPlant.fmu").mkdir(parents=True)
+    argv = ["build", "--robot", str(THREERRR), "--out", str(out)] + (["--native"] * native)
+    one_line_refusal(capsys, argv, f"error: --out {out}: {out / 'ThreeRRRPlant.fmu'} is a "
+                     "directory", ["remove it or give another --out"], tmp_path)
+    assert sorted(p.name for p in out.iterdir()) == ["ThreeRRRPlant.fmu"]
+    with pytest.raises(OSError):
+        build_robot_fmus(THREERRR, out, native=native)
+    assert [p.name for p in out.iterdir()] == ["ThreeRRRPlant.fmu"]  # the plant is first
+
+
+def test_the_five_bars_build_refuses_a_directory_where_an_fmu_goes(tmp_path, capsys) -> None:
+    """The same for `fivebar build` without --robot (its three FMUs), before any build."""
+    out = tmp_path / "fmus"
+    (out / "FiveBarTrajectory.fmu").mkdir(parents=True)
+    one_line_refusal(capsys, ["build", "--out", str(out)], f"error: --out {out}: "
+                     f"{out / 'FiveBarTrajectory.fmu'} is a directory", ["give another --out"],
+                     tmp_path)
+    assert [p.name for p in out.iterdir()] == ["FiveBarTrajectory.fmu"]
+
+
 def test_an_empty_robot_path_is_refused_not_read_as_no_robot(tmp_path, capsys,
                                                              monkeypatch) -> None:
     """`--robot ""` (an unset shell variable) was taken as no --robot: the five-bar's FMUs
