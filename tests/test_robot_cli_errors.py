@@ -351,6 +351,92 @@ def test_plot_of_the_runs_own_robot_draws_it(tmp_path, capsys, threerrr_run) -> 
     assert {"torques.png", "closure_residual.png"} <= written
 
 
+def test_plot_of_a_robots_run_without_robot_says_to_give_it(tmp_path, capsys,
+                                                            threerrr_run) -> None:
+    """Without --robot a robot's run drew its end-effector path and said the other figures
+    were "skipped: needs theta11, theta21 and their references", the five-bar's variables:
+    the note now names the run's joint errors and the option that draws them."""
+    run, _ = threerrr_run
+    capsys.readouterr()
+    assert main(["plot", str(run), "--out", str(tmp_path / "f")]) == 0
+    _, err = capsys.readouterr()
+    assert [p.name for p in (tmp_path / "f").iterdir()] == ["end_effector.png"]
+    (line,) = err.strip().splitlines()
+    assert "error_a1, error_a2, error_a3" in line and "give --robot R.xml" in line, line
+    assert "theta11" not in err
+
+
+def test_plot_robot_of_the_five_bars_own_run_says_to_drop_it(tmp_path, capsys,
+                                                             fmu_dir) -> None:
+    """`plot RUN --robot fivebar.xml` of the shipped five-bar scenario's run (the same FMU
+    identifiers, FiveBarPlant / FiveBarController) drew two of four figures and skipped the
+    rest for error_theta11, closure_residual[1], which that run never had."""
+    from cosim.runner import run
+    from cosim.scenario import load_scenario, with_overrides
+
+    scenario = with_overrides(load_scenario(PAPER, fmu_dir=fmu_dir), [], stop_time=0.02)
+    log = tmp_path / "paper.mcap"
+    assert run(scenario, log, background_log=False, progress=False).result.error is None
+    one_line_refusal(capsys, ["plot", str(log), "--robot", str(ROBOTS / "fivebar.xml"),
+                              "--out", str(tmp_path / "figures")], f"error: {log}",
+                     ["five-bar's own FMUs", "plot it without --robot"], tmp_path)
+    assert main(["plot", str(log), "--out", str(tmp_path / "figures")]) == 0
+
+
+def test_a_compiler_that_fails_is_one_line_and_leaves_nothing(tmp_path, capsys,
+                                                              monkeypatch) -> None:
+    """CC set to a program that runs but compiles nothing passed the check for a compiler and
+    failed inside the robot's native build: a traceback (exit 1) from build and run, and
+    build's --out folder left behind, empty."""
+    cache = tmp_path / "cache"
+    cache.mkdir()  # the cache's root (its key stamps) may be made; no entry in it
+    monkeypatch.setenv("FIVEBAR_CACHE_DIR", str(cache))
+    monkeypatch.setenv("CC", "/bin/false")
+    for argv in (["build", "--robot", str(THREERRR), "--native", "--out", str(tmp_path / "o")],
+                 ["run", "--robot", str(THREERRR), "--native", "--out",
+                  str(tmp_path / "r.mcap")]):
+        before = sorted(p.name for p in tmp_path.iterdir())
+        capsys.readouterr()
+        code = main(argv)
+        _, err = capsys.readouterr()
+        lines = [x for x in err.strip().splitlines() if not x.startswith("fivebar: building")]
+        assert code == 2 and len(lines) == 1, (argv, err)
+        assert lines[0].startswith("error: compiling ThreeRRR"), lines
+        assert "/bin/false failed" in lines[0] and "working C compiler" in lines[0]
+        assert sorted(p.name for p in tmp_path.iterdir()) == before, argv  # no --out left
+        assert not list(cache.glob("*robot-*")), list(cache.iterdir())
+
+
+@pytest.mark.parametrize("native", [False, True], ids=["pythonfmu", "native"])
+def test_a_directory_where_the_fmu_goes_is_one_line_and_no_partial(tmp_path, capsys,
+                                                                   native) -> None:
+    """A folder named ThreeRRRPlant.fmu in --out: the build ran to its last rename and
+    failed there, a traceback with .ThreeRRRPlant[.native].partial.fmu left in --out. Now
+    refused before anything is built; the library build, which the command line no longer
+    reaches there, leaves no partial file either."""
+    from fmu_src.robot_build import build_robot_fmus
+
+    out = tmp_path / "fmus"
+    (out / "ThreeRRRPlant.fmu").mkdir(parents=True)
+    argv = ["build", "--robot", str(THREERRR), "--out", str(out)] + (["--native"] * native)
+    one_line_refusal(capsys, argv, f"error: --out {out}: {out / 'ThreeRRRPlant.fmu'} is a "
+                     "directory", ["remove it or give another --out"], tmp_path)
+    assert sorted(p.name for p in out.iterdir()) == ["ThreeRRRPlant.fmu"]
+    with pytest.raises(OSError):
+        build_robot_fmus(THREERRR, out, native=native)
+    assert [p.name for p in out.iterdir()] == ["ThreeRRRPlant.fmu"]  # the plant is first
+
+
+def test_the_five_bars_build_refuses_a_directory_where_an_fmu_goes(tmp_path, capsys) -> None:
+    """The same for `fivebar build` without --robot (its three FMUs), before any build."""
+    out = tmp_path / "fmus"
+    (out / "FiveBarTrajectory.fmu").mkdir(parents=True)
+    one_line_refusal(capsys, ["build", "--out", str(out)], f"error: --out {out}: "
+                     f"{out / 'FiveBarTrajectory.fmu'} is a directory", ["give another --out"],
+                     tmp_path)
+    assert [p.name for p in out.iterdir()] == ["FiveBarTrajectory.fmu"]
+
+
 def test_an_empty_robot_path_is_refused_not_read_as_no_robot(tmp_path, capsys,
                                                              monkeypatch) -> None:
     """`--robot ""` (an unset shell variable) was taken as no --robot: the five-bar's FMUs
