@@ -124,6 +124,19 @@ def add_design_arguments(parser: argparse.ArgumentParser) -> None:
                         help="design for any planar robot given as an MJCF file (issue 17; "
                              "--controller: its <Model>Controller.fmu from `fivebar build "
                              "--robot`); default method: lyapunov")
+    # the robot's Theorem 1 (design/robot_theorem1.py) on the reduced error system: the
+    # count guard's ways out, given on the command line (issue 17)
+    from .robot_restrictions import LMI_LIMIT
+
+    parser.add_argument("--joint-box", nargs="+", metavar="JOINT:LO:HI",
+                        help="--robot --method theorem1: the box [rad] of these joints (the "
+                             "robot file's joint names) instead of their range; LO = HI fixes "
+                             "a joint, its terms become constants: fewer LMIs. The error is in "
+                             "the actuated joints (the reduced system: the controller takes "
+                             "actuated-joint gains)")
+    parser.add_argument("--lmi-limit", type=int, metavar="N",
+                        help="--robot --method theorem1: refuse, before building anything, "
+                             f"more than N grouped LMIs (3^terms; default {LMI_LIMIT})")
 
 
 def _unused_flags(args: argparse.Namespace) -> list[str]:
@@ -403,6 +416,12 @@ def run_design(args: argparse.Namespace, vertex_runner: VertexRunner | None = No
 
     if getattr(args, "robot", None) is not None:
         return run_robot_design(args, robot_runner)
+    theorem1_flags = _robot_theorem1_flags(args)
+    if theorem1_flags:
+        print(f"fivebar design: error: {theorem1_flags} for --robot R.xml --method theorem1 "
+              "(the five-bar's Theorem 1 takes --box and --restrictions); drop it or give "
+              "--robot", file=sys.stderr)
+        return EXIT_ERROR
     if getattr(args, "robust_form", None) is not None:  # the five-bar's is the polytope
         print("fivebar design: error: --robust-form is for --robot (the five-bar's robust "
               "design uses the polytope of its 2 x 2 Delta)", file=sys.stderr)
@@ -500,6 +519,10 @@ def run_robot_design(args: argparse.Namespace, vertex_runner=None) -> int:
                             ("--robust-form", args.robust_form is not None)):
             if given and method != "robust":
                 raise SpecificationError(f"{flag} is for --method robust")
+        theorem1_flags = _robot_theorem1_flags(args)
+        if theorem1_flags and method != "theorem1":
+            raise SpecificationError(f"{theorem1_flags} for --method theorem1 (the count "
+                                     f"guard of its LMIs), not --method {method}; drop it")
         if method == "theorem1" and args.max_input is not None:
             # the robot's Theorem 1 certifies no input bound: refused rather than ignored
             raise SpecificationError("--max-input is for --method lyapunov or robust with "
@@ -540,6 +563,13 @@ def run_robot_design(args: argparse.Namespace, vertex_runner=None) -> int:
             return EXIT_ERROR
         print(f"wrote {args.out}")
     return EXIT_OK
+
+
+def _robot_theorem1_flags(args: argparse.Namespace) -> str:
+    """'--joint-box / --lmi-limit are' (those given), or '' when neither is."""
+    given = [flag for flag, name in (("--joint-box", "joint_box"), ("--lmi-limit", "lmi_limit"))
+             if getattr(args, name, None) is not None]
+    return f"{' and '.join(given)} {'is' if len(given) == 1 else 'are'}" if given else ""
 
 
 def _check_runnable(model, path: Path) -> None:
@@ -585,17 +615,31 @@ def _robot_lyapunov(design_robot, args: argparse.Namespace, method: str, vertex_
 
 def _robot_theorem1(theorem1_robot, model, args: argparse.Namespace):
     """design.robot_theorem1.theorem1_robot on the reduced error system (the actuated
-    joints: the gains the controller takes); the count of LMIs is said before solving."""
+    joints: the gains the controller takes), on --joint-box, under --lmi-limit; the count of
+    LMIs is said before solving, and a count above the limit is refused with this command
+    line's ways out."""
+    from design.robot_restrictions import CLI_WAYS, LMI_LIMIT, TooManyLmis
+    from design.robot_theorem1 import parse_box
+
+    box = None if args.joint_box is None else parse_box(args.joint_box, "--joint-box",
+                                                        model.joint_names)
+    limit = LMI_LIMIT if args.lmi_limit is None else args.lmi_limit
+    if limit < 1:
+        raise SpecificationError(f"--lmi-limit {limit}: give at least 1 (the grouped LMIs "
+                                 f"allowed; default {LMI_LIMIT})")
     if args.controller is not None:
         from design.robot_fmu_writer import check_robot_controller
 
         check_robot_controller(args.controller, len(model.actuated))
-    result = theorem1_robot(args.robot, None, "reduced", finsler=not args.no_finsler,
-                            diagonal=args.diagonal,
-                            decay_rate=None if args.max_decay else args.decay_rate,
-                            margin=args.margin,
-                            solver=(args.solver or "clarabel").upper(),
-                            say=lambda line: print(line, flush=True))
+    try:
+        result = theorem1_robot(args.robot, box, "reduced", limit, finsler=not args.no_finsler,
+                                diagonal=args.diagonal,
+                                decay_rate=None if args.max_decay else args.decay_rate,
+                                margin=args.margin,
+                                solver=(args.solver or "clarabel").upper(),
+                                say=lambda line: print(line, flush=True))
+    except TooManyLmis as exc:  # the library names its keywords; this reader types flags
+        raise SpecificationError(exc.spelled(CLI_WAYS)) from None
     # the controls the gains ask along the file's circle (the controller's default) from the
     # start error, against ctrlrange (design/robot_torque.py), before anything is written
     from design.robot_reference import default_circle, start_error
@@ -607,6 +651,7 @@ def _robot_theorem1(theorem1_robot, model, args: argparse.Namespace):
     warnings = check_nominal_controls(model, controls)
     record = {"robot": result.robot, "file": str(model.path), "method": "theorem1",
               "choice": result.choice, "coordinates": list(result.coordinates),
+              "box": result.as_record()["box"],
               "Kp": result.Kp.tolist(), "Kv": result.Kv.tolist(),
               "decay_rate": result.decay_rate, "lmis": result.n_lmis,
               "verification": {"passed": result.verification.passed},

@@ -369,8 +369,28 @@ def load_robot(robot_xml) -> RobotModel:
 
 
 # ------------------------------------------------------------------------ the count guard
+# how the ways out of the count guard are spelled: theorem1_robot's keywords for library
+# callers (the default), `fivebar design --robot`'s flags for the command line, which rewords
+# the refusal with TooManyLmis.spelled(CLI_WAYS): each reader is told what they can type
+LIBRARY_WAYS = {"box": "box={joint: (lo, lo)}", "finsler": "finsler=False",
+                "limit": "limit="}
+CLI_WAYS = {"box": "--joint-box JOINT:LO:LO", "finsler": "--no-finsler",
+            "limit": "--lmi-limit N"}
+
+
 class TooManyLmis(SpecificationError):
-    """3^p grouped LMIs above the limit: refused before anything is built."""
+    """3^p grouped LMIs above the limit: refused before anything is built. str() names the
+    library's keywords; spelled(CLI_WAYS) the same one line with the command line's flags."""
+
+    def __init__(self, head: str, other: str = "", count: int = 0, limit: int = 0) -> None:
+        self.head, self.other, self.count, self.limit = head, other, count, limit
+        super().__init__(self.spelled(LIBRARY_WAYS))
+
+    def spelled(self, ways: dict[str, str]) -> str:
+        return (f"{self.head}; use fewer terms: {self.other}a box that fixes joints "
+                f"({ways['box']}: lo = hi, their terms become constants), no Finsler "
+                f"multipliers ({ways['finsler']}: N = 0, one LMI), or raise the limit "
+                f"({ways['limit']}) if you can afford it")
 
 
 def count_line(rr: RobotRestrictions, finsler: bool = True) -> str:
@@ -398,6 +418,4 @@ def guard_count(rr: RobotRestrictions, limit: int = LMI_LIMIT, finsler: bool = T
         f"Theorem 1 for {rr.model.name} ({rr.choice}): {rr.p} bounded terms give 3^{rr.p} = "
         f"{count} grouped LMIs, above the limit {limit} (eq. 15 poses one LMI of size "
         f"{2 * rr.n} per group and the groups grow as 3^p: the five-bar's 6561 did not "
-        "finish compiling in 25 min); use fewer terms: "
-        f"{other}a box that fixes joints (lo = hi, their terms become constants), no "
-        "Finsler multipliers (N = 0: one LMI), or raise limit= if you can afford it")
+        "finish compiling in 25 min)", other, count, limit)

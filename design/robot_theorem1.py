@@ -448,14 +448,35 @@ def assess_relaxation(robot_xml, box=None, choice: str = "reduced", limit: int =
 
 
 # ------------------------------------------------------------------------ command line
-def _parse_box(items: list[str]) -> dict[str, tuple[float, float]]:
-    out = {}
+def parse_box(items: list[str], flag: str = "--box",
+              joints: tuple[str, ...] | None = None) -> dict[str, tuple[float, float]]:
+    """JOINT:LO:HI [rad] items as theorem1_robot's box; one SpecificationError naming `flag`
+    per bad item (the module's --box and `fivebar design --joint-box` share it). joints: the
+    robot's joint names, to refuse an unknown one by naming them (robot_box does too, but
+    without the flag)."""
+    import math
+
+    out: dict[str, tuple[float, float]] = {}
     for item in items:
         try:
             name, lo, hi = item.split(":")
-            out[name] = (float(lo), float(hi))
+            interval = (float(lo), float(hi))
         except ValueError:
-            raise SpecificationError(f"--box {item!r}: give JOINT:LO:HI in rad") from None
+            raise SpecificationError(f"{flag} {item!r}: give JOINT:LO:HI in rad") from None
+        if joints is not None and name not in joints:
+            raise SpecificationError(f"{flag} {item!r}: no joint named {name!r}; the robot's "
+                                     f"joints are {', '.join(joints)}")
+        if name in out:
+            raise SpecificationError(f"{flag} {item!r}: joint {name} is given twice; give "
+                                     "each joint once")
+        if not all(math.isfinite(v) for v in interval):
+            raise SpecificationError(f"{flag} {item!r}: LO and HI must be finite numbers "
+                                     "[rad]")
+        if interval[0] > interval[1]:
+            raise SpecificationError(f"{flag} {item!r}: LO {interval[0]:g} > HI "
+                                     f"{interval[1]:g}; give LO <= HI (LO = HI fixes the "
+                                     "joint)")
+        out[name] = interval
     return out
 
 
@@ -474,7 +495,7 @@ def main(argv: list[str] | None = None) -> int:
                     help="vacuous, unsound or useful (four bisections and a probe)")
     args = ap.parse_args(argv)
     try:
-        box = _parse_box(args.box)
+        box = parse_box(args.box)
         if args.assess:
             print("\n".join(assess_relaxation(args.robot, box, args.choice, args.limit).lines()))
             return 0
