@@ -416,11 +416,11 @@ def run_design(args: argparse.Namespace, vertex_runner: VertexRunner | None = No
 
     if getattr(args, "robot", None) is not None:
         return run_robot_design(args, robot_runner)
-    theorem1_flags = _robot_theorem1_flags(args)
+    theorem1_flags, them = _robot_theorem1_flags(args)
     if theorem1_flags:
         print(f"fivebar design: error: {theorem1_flags} for --robot R.xml --method theorem1 "
-              "(the five-bar's Theorem 1 takes --box and --restrictions); drop it or give "
-              "--robot", file=sys.stderr)
+              f"(the five-bar's Theorem 1 takes --box and --restrictions); drop {them} or "
+              "give --robot", file=sys.stderr)
         return EXIT_ERROR
     if getattr(args, "robust_form", None) is not None:  # the five-bar's is the polytope
         print("fivebar design: error: --robust-form is for --robot (the five-bar's robust "
@@ -519,10 +519,11 @@ def run_robot_design(args: argparse.Namespace, vertex_runner=None) -> int:
                             ("--robust-form", args.robust_form is not None)):
             if given and method != "robust":
                 raise SpecificationError(f"{flag} is for --method robust")
-        theorem1_flags = _robot_theorem1_flags(args)
+        theorem1_flags, them = _robot_theorem1_flags(args)
         if theorem1_flags and method != "theorem1":
             raise SpecificationError(f"{theorem1_flags} for --method theorem1 (the count "
-                                     f"guard of its LMIs), not --method {method}; drop it")
+                                     f"guard of its LMIs), not --method {method}; drop "
+                                     f"{them}")
         if method == "theorem1" and args.max_input is not None:
             # the robot's Theorem 1 certifies no input bound: refused rather than ignored
             raise SpecificationError("--max-input is for --method lyapunov or robust with "
@@ -565,11 +566,14 @@ def run_robot_design(args: argparse.Namespace, vertex_runner=None) -> int:
     return EXIT_OK
 
 
-def _robot_theorem1_flags(args: argparse.Namespace) -> str:
-    """'--joint-box / --lmi-limit are' (those given), or '' when neither is."""
+def _robot_theorem1_flags(args: argparse.Namespace) -> tuple[str, str]:
+    """('--joint-box and --lmi-limit are', 'them') for those given, or ('', '')."""
     given = [flag for flag, name in (("--joint-box", "joint_box"), ("--lmi-limit", "lmi_limit"))
              if getattr(args, name, None) is not None]
-    return f"{' and '.join(given)} {'is' if len(given) == 1 else 'are'}" if given else ""
+    if not given:
+        return "", ""
+    one = len(given) == 1
+    return f"{' and '.join(given)} {'is' if one else 'are'}", "it" if one else "them"
 
 
 def _check_runnable(model, path: Path) -> None:
