@@ -625,9 +625,9 @@ def _robot_theorem1(theorem1_robot, model, args: argparse.Namespace):
     from design.robot_restrictions import CLI_WAYS, LMI_LIMIT, TooManyLmis
     from design.robot_theorem1 import parse_box
 
-    box = None if args.joint_box is None else parse_box(args.joint_box, "--joint-box",
-                                                        model.joint_names)
-    limit = LMI_LIMIT if args.lmi_limit is None else args.lmi_limit
+    joint_box, lmi_limit = getattr(args, "joint_box", None), getattr(args, "lmi_limit", None)
+    box = None if joint_box is None else parse_box(joint_box, "--joint-box", model.joint_names)
+    limit = LMI_LIMIT if lmi_limit is None else lmi_limit
     if limit < 1:
         raise SpecificationError(f"--lmi-limit {limit}: give at least 1 (the grouped LMIs "
                                  f"allowed; default {LMI_LIMIT})")
