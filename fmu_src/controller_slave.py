@@ -1,7 +1,7 @@
 """FiveBarController: computed torque with full 2x2 gains as an FMI 2.0 co-simulation slave.
 
 Only FMI glue lives here; the control law and the reference are in model/ (control.py,
-reference.py), built on the same kinematics and dynamics as the plant.
+reference.py), built on the same closed forms and generated dynamics as the plant.
 
 The torque is a direct-feedthrough output: getters compute it from the current inputs and the
 controller's current time, so a master can evaluate controller then plant within one

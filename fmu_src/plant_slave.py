@@ -1,6 +1,7 @@
 """FiveBarPlant: the five-bar DAE as an FMI 2.0 co-simulation slave (pythonfmu).
 
-Only FMI glue lives here; the mechanics are in model/ (kinematics, dynamics, simulation).
+Only FMI glue lives here; the mechanics are in model/ (simulation.py, running the dynamics
+generated from fmu_src/robots/fivebar.xml and kinematics.py's closed forms).
 """
 
 from __future__ import annotations

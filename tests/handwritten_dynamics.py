@@ -91,7 +91,7 @@ def constrained_accelerations(
     (docs/method.md section 2).
     lambda is the force [N] that chain 2 exerts on chain 1 at E (chain 2 feels -lambda).
     """
-    from fmu_src.model.kinematics import closure_acceleration_term, closure_jacobian
+    from handwritten_kinematics import closure_acceleration_term, closure_jacobian
 
     m = chain_mass_matrices(p, q)
     jac = closure_jacobian(p, q)

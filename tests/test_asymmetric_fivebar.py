@@ -9,6 +9,7 @@ import math
 from pathlib import Path
 
 import handwritten_dynamics as d
+import handwritten_kinematics as hand_kin
 import numpy as np
 import pytest
 from fmu_helpers import Instance
@@ -61,7 +62,7 @@ def test_the_geometry_is_asymmetric_and_the_reference_reachable() -> None:
 
 
 # ------------------------------------------------------------------ kinematics
-@pytest.mark.parametrize("mode", k.ASSEMBLY_MODES)
+@pytest.mark.parametrize("mode", hand_kin.ASSEMBLY_MODES)
 def test_passive_angles_and_rates_match_the_independent_closure(mode) -> None:
     h = 1e-6
     for q, w in states(mode, 40):
@@ -69,7 +70,7 @@ def test_passive_angles_and_rates_match_the_independent_closure(mode) -> None:
                            rtol=0, atol=1e-12)
         rates = k.passive_rates(P_ASYM, q, w[0], w[1])
         assert np.allclose(rates, w[2:], rtol=1e-12, atol=1e-12)
-        assert max(map(abs, k.velocity_residual(P_ASYM, q, (*w[:2], *rates)))) < 1e-15
+        assert max(map(abs, hand_kin.velocity_residual(P_ASYM, q, (*w[:2], *rates)))) < 1e-15
         # and they are the time derivative of the passive angles along th_a(t) = th_a + t w_a
         ahead = k.passive_angles(P_ASYM, q[0] + h * w[0], q[1] + h * w[1], mode)
         behind = k.passive_angles(P_ASYM, q[0] - h * w[0], q[1] - h * w[1], mode)
@@ -80,14 +81,14 @@ def test_passive_angles_and_rates_match_the_independent_closure(mode) -> None:
 
 def test_jacobian_and_tips_match_the_independent_ones() -> None:
     for q, _ in states("up", 20):
-        assert np.allclose(k.closure_jacobian(P_ASYM, q), jacobian(P_ASYM, q), atol=1e-15)
-        e1x, e1y, e2x, e2y = k.chain_tips(P_ASYM, q)
+        assert np.allclose(hand_kin.closure_jacobian(P_ASYM, q), jacobian(P_ASYM, q), atol=1e-15)
+        e1x, e1y, e2x, e2y = hand_kin.chain_tips(P_ASYM, q)
         assert np.allclose((e1x, e1y, e2x, e2y), tips(P_ASYM, q), atol=1e-15)
         assert np.allclose(k.end_effector(P_ASYM, q), tips(P_ASYM, q)[2:], atol=1e-14)
 
 
 # ------------------------------------------------------------------ dynamics
-@pytest.mark.parametrize("mode", k.ASSEMBLY_MODES)
+@pytest.mark.parametrize("mode", hand_kin.ASSEMBLY_MODES)
 def test_model_dynamics_match_the_independent_kkt_solve(mode) -> None:
     for q, w in states(mode):
         tau = RNG.normal(scale=0.05, size=2)

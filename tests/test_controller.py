@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 from pathlib import Path
 
+import handwritten_kinematics as hand_kin
 import numpy as np
 import pytest
 from fmpy import read_model_description
@@ -39,7 +40,7 @@ def test_reference_stays_on_the_circle_and_its_derivatives_match_finite_differen
         qd, qd_dot, qd_ddot = desired_active(P, REF, t)
         th12 = k.chain_inverse_kinematics(P, 1, *REF.point(t)[:2], "left")[1]
         th22 = k.chain_inverse_kinematics(P, 2, *REF.point(t)[:2], "right")[1]
-        e1x, e1y, e2x, e2y = k.chain_tips(P, (qd[0], qd[1], th12, th22))
+        e1x, e1y, e2x, e2y = hand_kin.chain_tips(P, (qd[0], qd[1], th12, th22))
         for x, y in ((e1x, e1y), (e2x, e2y)):
             assert abs(math.hypot(x - REF.center_x, y - REF.center_y) - REF.radius) < 1e-12
         before, after = desired_active(P, REF, t - h), desired_active(P, REF, t + h)

@@ -9,10 +9,10 @@ import math
 from dataclasses import fields
 
 import handwritten_dynamics as hand_dynamics
+import handwritten_kinematics as hand_kinematics
 import numpy as np
 import pytest
 
-from fmu_src.model import kinematics as hand_kinematics
 from fmu_src.model.file_parameters import FIVEBAR_FILE, contract_names, file_parameters
 from fmu_src.model.parameters import FiveBarParameters
 from fmu_src.robot import dynamics as file_dynamics

@@ -18,6 +18,7 @@ import zipfile
 from pathlib import Path
 
 import handwritten_dynamics as hd
+import handwritten_kinematics as hand_kin
 import numpy as np
 import pytest
 from fmu_helpers import Instance
@@ -104,7 +105,7 @@ def random_states(count: int, seed: int):
         except Exception:
             continue
         q = (th11, th21, *passive)
-        if kinematics.singularity_measure(q) < 0.1:
+        if hand_kin.singularity_measure(q) < 0.1:
             continue
         out.append((p, q, tuple(rng.uniform(-2, 2, 2)), tuple(rng.uniform(-0.1, 0.1, 2))))
     return out
@@ -128,7 +129,7 @@ def test_the_generated_outputs_equal_the_hand_written_oracle() -> None:
         assert np.allclose(lam, expected, rtol=0, atol=1e-12 * scale), (lam, expected)
         assert np.allclose(lam, kkt, rtol=0, atol=1e-11 * scale), (lam, kkt)
         assert energy == pytest.approx(hd.kinetic_energy(p, q, w), rel=1e-12)
-        tips = kinematics.chain_tips(p, q)
+        tips = hand_kin.chain_tips(p, q)
         assert np.allclose(e, tips[:2], rtol=0, atol=1e-15)
         assert np.allclose(phi, (tips[0] - tips[2], tips[1] - tips[3]), rtol=0, atol=1e-15)
         assert np.max(np.abs(phi_rate)) <= 1e-14

@@ -3,6 +3,7 @@
 import math
 
 import handwritten_dynamics as d
+import handwritten_kinematics as hand_kin
 import numpy as np
 
 from fmu_src.model import kinematics as k
@@ -44,8 +45,8 @@ def test_reduced_and_full_dynamics_give_the_same_accelerations() -> None:
             lam_red = d.constraint_force_from_reduced(p, q, w, red, *a)
             assert np.max(np.abs(np.array(lam_red) - lam)) < 1e-9 * max(1.0, np.max(abs(lam)))
             # the constrained accelerations keep the closure at acceleration level
-            jac = k.closure_jacobian(p, q)
-            gamma = np.array(k.closure_acceleration_term(p, q, w))
+            jac = hand_kin.closure_jacobian(p, q)
+            gamma = np.array(hand_kin.closure_acceleration_term(p, q, w))
             assert np.max(np.abs(jac @ qdd + gamma)) < 1e-12 * scale
 
 

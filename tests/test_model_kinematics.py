@@ -1,7 +1,12 @@
-"""Kinematics: FK/IK round trips, Jacobians against finite differences, assembly modes."""
+"""Kinematics: FK/IK round trips, Jacobians against finite differences, assembly modes.
+
+The closed forms (fmu_src/model/kinematics.py) checked against the hand-derived closure and
+modes (tests/handwritten_kinematics.py), and that oracle's Jacobians against finite differences.
+"""
 
 import math
 
+import handwritten_kinematics as hand_kin
 import numpy as np
 import pytest
 
@@ -29,11 +34,11 @@ def random_assembly(p: FiveBarParameters, mode: str, n: int = 50):
 
 
 @pytest.mark.parametrize("p", [P, P_SEPARATED])
-@pytest.mark.parametrize("mode", k.ASSEMBLY_MODES)
+@pytest.mark.parametrize("mode", hand_kin.ASSEMBLY_MODES)
 def test_passive_angles_close_the_chain_in_the_requested_mode(p, mode) -> None:
     for q in random_assembly(p, mode):
-        assert max(map(abs, k.closure_residual(p, q))) < 1e-15
-        assert k.assembly_mode(q) == mode
+        assert max(map(abs, hand_kin.closure_residual(p, q))) < 1e-15
+        assert hand_kin.assembly_mode(q) == mode
 
 
 @pytest.mark.parametrize("p", [P, P_SEPARATED])
@@ -45,14 +50,15 @@ def test_fk_ik_round_trip_in_every_working_mode(p, mode1, mode2) -> None:
         th11, th12 = k.chain_inverse_kinematics(p, 1, x, y, mode1)
         th21, th22 = k.chain_inverse_kinematics(p, 2, x, y, mode2)
         q_ik = (th11, th21, th12, th22)
-        e1x, e1y, e2x, e2y = k.chain_tips(p, q_ik)
+        e1x, e1y, e2x, e2y = hand_kin.chain_tips(p, q_ik)
         assert max(abs(e1x - x), abs(e1y - y), abs(e2x - x), abs(e2y - y)) < 1e-12
-        assert k.working_mode(p, 1, q_ik) == mode1 and k.working_mode(p, 2, q_ik) == mode2
+        assert hand_kin.working_mode(p, 1, q_ik) == mode1
+        assert hand_kin.working_mode(p, 2, q_ik) == mode2
         # a chain that is in the same working mode as q recovers q's angles
-        if k.working_mode(p, 1, q) == mode1:
+        if hand_kin.working_mode(p, 1, q) == mode1:
             assert abs(math.remainder(th11 - q[0], 2 * math.pi)) < 1e-12
             assert abs(math.remainder(th12 - q[2], 2 * math.pi)) < 1e-12
-        if k.working_mode(p, 2, q) == mode2:
+        if hand_kin.working_mode(p, 2, q) == mode2:
             assert abs(math.remainder(th21 - q[1], 2 * math.pi)) < 1e-12
             assert abs(math.remainder(th22 - q[3], 2 * math.pi)) < 1e-12
 
@@ -62,33 +68,33 @@ def test_jacobian_and_its_rate_term_match_finite_differences() -> None:
     for q in random_assembly(P_SEPARATED, "up", 20):
         q = np.array(q)
         w = RNG.normal(size=4)
-        jac = k.closure_jacobian(P_SEPARATED, q)
+        jac = hand_kin.closure_jacobian(P_SEPARATED, q)
         fd = np.column_stack([
-            (np.array(k.closure_residual(P_SEPARATED, q + h * e))
-             - np.array(k.closure_residual(P_SEPARATED, q - h * e))) / (2 * h)
+            (np.array(hand_kin.closure_residual(P_SEPARATED, q + h * e))
+             - np.array(hand_kin.closure_residual(P_SEPARATED, q - h * e))) / (2 * h)
             for e in np.eye(4)])
         assert np.max(np.abs(jac - fd)) < 1e-9
         # gamma = d/dt(Phi_q) q' along q(t) = q + t w
-        jdot = (k.closure_jacobian(P_SEPARATED, q + h * w)
-                - k.closure_jacobian(P_SEPARATED, q - h * w)) / (2 * h)
+        jdot = (hand_kin.closure_jacobian(P_SEPARATED, q + h * w)
+                - hand_kin.closure_jacobian(P_SEPARATED, q - h * w)) / (2 * h)
         assert np.max(np.abs(jdot @ w - np.array(
-            k.closure_acceleration_term(P_SEPARATED, q, w)))) < 1e-8
+            hand_kin.closure_acceleration_term(P_SEPARATED, q, w)))) < 1e-8
 
 
 def test_passive_rates_satisfy_the_velocity_constraint() -> None:
     for q in random_assembly(P, "down", 20):
         w11, w21 = RNG.normal(size=2)
         w = (w11, w21, *k.passive_rates(P, q, w11, w21))
-        assert max(map(abs, k.velocity_residual(P, q, w))) < 1e-15
+        assert max(map(abs, hand_kin.velocity_residual(P, q, w))) < 1e-15
 
 
 def test_newton_from_the_papers_guess_finds_the_up_assembly() -> None:
     th12, th22, iterations = k.solve_passive_newton(P, 2.3, 1.1, 0.7, 1.9)
     q = (2.3, 1.1, th12, th22)
-    assert max(map(abs, k.closure_residual(P, q))) < 1e-15
-    assert k.assembly_mode(q) == "up" and iterations < 20
+    assert max(map(abs, hand_kin.closure_residual(P, q))) < 1e-15
+    assert hand_kin.assembly_mode(q) == "up" and iterations < 20
     # the paper's q(0) = [2.3 1.1 0.7 1.9] violates its own eq. 20 by centimetres
-    assert math.hypot(*k.closure_residual(P, (2.3, 1.1, 0.7, 1.9))) > 0.05
+    assert math.hypot(*hand_kin.closure_residual(P, (2.3, 1.1, 0.7, 1.9))) > 0.05
 
 
 def test_unreachable_pose_is_an_error_naming_the_distance() -> None:
@@ -99,5 +105,5 @@ def test_unreachable_pose_is_an_error_naming_the_distance() -> None:
 
 
 def test_singularity_measure_vanishes_when_distal_links_align() -> None:
-    assert k.singularity_measure((0.0, 0.0, 1.0, 1.0)) == 0.0
-    assert k.singularity_measure((0.0, 0.0, 0.0, math.pi / 2)) == pytest.approx(1.0)
+    assert hand_kin.singularity_measure((0.0, 0.0, 1.0, 1.0)) == 0.0
+    assert hand_kin.singularity_measure((0.0, 0.0, 0.0, math.pi / 2)) == pytest.approx(1.0)

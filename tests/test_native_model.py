@@ -22,6 +22,7 @@ import zipfile
 from pathlib import Path
 
 import handwritten_dynamics as dynamics
+import handwritten_kinematics as hand_kin
 import numpy as np
 import pytest
 from fmpy import calloc, extract, free, read_model_description
@@ -159,9 +160,9 @@ def test_kinematics_agree_at_random_states(lib) -> None:
         q = tuple(rng.uniform(-math.pi, math.pi, 4))
         w = tuple(rng.normal(0.0, 2.0, 4))
         lib.fb_velocity_residual(ctypes.byref(cp), (D * 4)(*q), (D * 4)(*w), out2)
-        assert close(list(out2), kinematics.velocity_residual(p, q, w))
+        assert close(list(out2), hand_kin.velocity_residual(p, q, w))
         lib.fb_chain_tips(ctypes.byref(cp), (D * 4)(*q), out4)
-        assert close(list(out4), kinematics.chain_tips(p, q))
+        assert close(list(out4), hand_kin.chain_tips(p, q))
 
 
 def test_assembly_and_newton_agree_including_refusals(lib) -> None:

@@ -13,6 +13,7 @@ import math
 from pathlib import Path
 
 import handwritten_dynamics as hd
+import handwritten_kinematics as hand_kin
 import numpy as np
 import pytest
 from independent_model import P_ASYM
@@ -114,9 +115,9 @@ def test_closure_and_its_jacobian_match_the_hand_written_model(pair) -> None:
     for _ in range(30):
         q = rng.uniform(-math.pi, math.pi, 4)
         qa = to_absolute(q)
-        assert np.allclose(kin.closure(model, q), hk.closure_residual(p, qa), rtol=0,
+        assert np.allclose(kin.closure(model, q), hand_kin.closure_residual(p, qa), rtol=0,
                            atol=1e-15)
-        assert np.allclose(kin.closure_jacobian(model, q), hk.closure_jacobian(p, qa) @ t,
+        assert np.allclose(kin.closure_jacobian(model, q), hand_kin.closure_jacobian(p, qa) @ t,
                            rtol=0, atol=1e-15)
 
 

@@ -7,10 +7,11 @@ integral action), held by the FMU and advanced by its do_step.
 Only the active joints are measured: the passive angles and rates are reconstructed from
 the closure with the controller's own parameters, in a given assembly mode.
 
-M~ and h = V~ + G~ + F~ q_a' are not the hand-written dynamics.reduced_terms: they are
-generated from fmu_src/robots/fivebar.xml (generated_torque.py, the same CasADi functions
-as the native controller's five_bar_torque_model.c, at the closed form's sines and cosines
-as there), so both back-ends run one derivation. The version with the defaults folded in
+M~ and h = V~ + G~ + F~ q_a' come from generated_torque.py, generated from
+fmu_src/robots/fivebar.xml (the same CasADi functions as the native controller's
+five_bar_torque_model.c, at the closed form's sines and cosines as there), so both back-ends
+run one derivation; the hand-written reduced terms are the tests' oracle
+(tests/handwritten_dynamics.py). The version with the defaults folded in
 runs while the 21 parameters are bit for bit FiveBarParameters' defaults, the run-time-p
 one otherwise (a study's `--set controller.m11=...` takes effect), as five_bar_control.c.
 """

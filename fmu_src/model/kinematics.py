@@ -1,7 +1,19 @@
-"""Kinematics of the five-bar: closure (paper eq. 20), its Jacobians, assembly and working modes.
+"""The five-bar's closed-form kinematics: its fast path beside the generic derivation.
+
+The plant and controller run the generated derivation of fmu_src/robots/fivebar.xml for the
+closure, its Jacobians and rates (generated_plant.py, generated_torque.py); what stays here is
+the five-bar's closed forms they use instead of a Newton solve or a linear solve: the passive
+directions and angles in an assembly mode (circle intersection), the chain inverse kinematics in
+a working mode, the passive rates, the elbows (the plant's branch-point message), the Newton
+polish of the start, and wrap_near. tests/test_fivebar_fast_paths.py holds the closed forms
+(passive directions and angles, chain inverse kinematics, passive rates) to the generic
+derivation of fivebar.xml at asymmetric parameters. The hand
+derivation of the closure itself (eq. 20) and its derivatives is the tests' oracle,
+tests/handwritten_kinematics.py.
 
 Joint vector q = (th11, th21, th12, th22), absolute angles from the x axis; th11, th21 are
-actuated, th12, th22 passive (docs/method.md section 1). Everything here is scalar `math` code on
+actuated, th12, th22 passive (docs/method.md section 1); assembly mode "up" puts E left of the
+vector elbow1 -> elbow2 (sin(th22 - th12) > 0). Everything here is scalar `math` code on
 floats: the plant evaluates it thousands of times per simulated second, and numpy's per-call
 overhead on 2-vectors would dominate.
 """
@@ -10,12 +22,9 @@ from __future__ import annotations
 
 import math
 
-import numpy as np
-
 from .errors import SingularConfiguration, UnreachablePose
 from .parameters import FiveBarParameters
 
-ASSEMBLY_MODES = ("up", "down")  # "up": E left of elbow1->elbow2, sin(th22 - th12) > 0
 WORKING_MODES = ("left", "right")  # elbow left/right of the vector base_i -> E
 
 
@@ -36,63 +45,25 @@ def elbows(p: FiveBarParameters, th11: float, th21: float) -> tuple[float, float
     )
 
 
-def chain_tips(p: FiveBarParameters, q) -> tuple[float, float, float, float]:
-    """Tips of the cut-open chains E1, E2 as (E1x, E1y, E2x, E2y)."""
-    th11, th21, th12, th22 = q
-    a1x, a1y, a2x, a2y = elbows(p, th11, th21)
-    return (
-        a1x + p.l12 * math.cos(th12),
-        a1y + p.l12 * math.sin(th12),
-        a2x + p.l22 * math.cos(th22),
-        a2y + p.l22 * math.sin(th22),
-    )
-
 
 def end_effector(p: FiveBarParameters, q) -> tuple[float, float]:
     """E, taken as the tip of chain 1 (equal to chain 2's tip when the closure holds)."""
-    e1x, e1y, _, _ = chain_tips(p, q)
-    return e1x, e1y
+    a1x, a1y, _, _ = elbows(p, q[0], q[1])
+    return a1x + p.l12 * math.cos(q[2]), a1y + p.l12 * math.sin(q[2])
 
 
-def closure_residual(p: FiveBarParameters, q) -> tuple[float, float]:
-    """Phi(q) = E1 - E2 (paper eq. 20) [m]."""
-    e1x, e1y, e2x, e2y = chain_tips(p, q)
-    return e1x - e2x, e1y - e2y
-
-
-def closure_jacobian(p: FiveBarParameters, q) -> np.ndarray:
-    """Phi_q (2x4), columns ordered as q = (th11, th21, th12, th22)."""
+def _closure_residual(p: FiveBarParameters, q) -> tuple[float, float]:
+    """Phi(q) = E1 - E2 (paper eq. 20) [m]: the Newton polish's residual only (the plant's and
+    controller's closure outputs come from the generated code)."""
     th11, th21, th12, th22 = q
-    return np.array(
-        [
-            [-p.l11 * math.sin(th11), p.l21 * math.sin(th21),
-             -p.l12 * math.sin(th12), p.l22 * math.sin(th22)],
-            [p.l11 * math.cos(th11), -p.l21 * math.cos(th21),
-             p.l12 * math.cos(th12), -p.l22 * math.cos(th22)],
-        ]
-    )
+    a1x, a1y, a2x, a2y = elbows(p, th11, th21)
+    return (a1x + p.l12 * math.cos(th12) - (a2x + p.l22 * math.cos(th22)),
+            a1y + p.l12 * math.sin(th12) - (a2y + p.l22 * math.sin(th22)))
 
 
-def closure_acceleration_term(p: FiveBarParameters, q, w) -> tuple[float, float]:
-    """gamma = (d/dt Phi_q) q', the velocity-product part of the second derivative of Phi."""
-    th11, th21, th12, th22 = q
-    w11, w21, w12, w22 = w
-    sq11, sq21, sq12, sq22 = w11 * w11, w21 * w21, w12 * w12, w22 * w22
-    gx = -(p.l11 * math.cos(th11) * sq11 - p.l21 * math.cos(th21) * sq21
-           + p.l12 * math.cos(th12) * sq12 - p.l22 * math.cos(th22) * sq22)
-    gy = -(p.l11 * math.sin(th11) * sq11 - p.l21 * math.sin(th21) * sq21
-           + p.l12 * math.sin(th12) * sq12 - p.l22 * math.sin(th22) * sq22)
-    return gx, gy
 
 
-def singularity_measure(q) -> float:
-    """|sin(th12 - th22)| = |det Phi_p| / (l12 l22): 0 at the parallel singularity, 1 at best."""
-    return abs(math.sin(q[2] - q[3]))
 
-
-def assembly_mode(q) -> str:
-    """'up' when E is left of the vector elbow1 -> elbow2, i.e. sin(th22 - th12) > 0."""
-    return "up" if math.sin(q[3] - q[2]) > 0.0 else "down"
 
 
 def _circle_intersection(
@@ -166,7 +137,7 @@ def solve_passive_newton(
     scale = p.l11 + p.l12 + p.l21 + p.l22
     for it in range(1, max_iter + 1):
         q = (th11, th21, th12, th22)
-        rx, ry = closure_residual(p, q)
+        rx, ry = _closure_residual(p, q)
         # Phi_p = [[-l12 s12, l22 s22], [l12 c12, -l22 c22]], det = l12 l22 sin(th12 - th22)
         s12, c12, s22, c22 = math.sin(th12), math.cos(th12), math.sin(th22), math.cos(th22)
         det = p.l12 * p.l22 * math.sin(th12 - th22)
@@ -182,7 +153,7 @@ def solve_passive_newton(
         th22 -= d22
         if math.hypot(rx, ry) <= tol * scale and norm < 1e-12:
             return th12, th22, it
-    rx, ry = closure_residual(p, (th11, th21, th12, th22))
+    rx, ry = _closure_residual(p, (th11, th21, th12, th22))
     if math.hypot(rx, ry) <= 1e-13 * scale:
         return th12, th22, max_iter
     raise UnreachablePose(
@@ -207,16 +178,6 @@ def passive_rates(p: FiveBarParameters, q, w11: float, w21: float) -> tuple[floa
     return w12, w22
 
 
-def velocity_residual(p: FiveBarParameters, q, w) -> tuple[float, float]:
-    """Phi_q q' [m/s] (the product written out: it is evaluated at every output)."""
-    th11, th21, th12, th22 = q
-    w11, w21, w12, w22 = w
-    vx = (-p.l11 * math.sin(th11) * w11 + p.l21 * math.sin(th21) * w21
-          - p.l12 * math.sin(th12) * w12 + p.l22 * math.sin(th22) * w22)
-    vy = (p.l11 * math.cos(th11) * w11 - p.l21 * math.cos(th21) * w21
-          + p.l12 * math.cos(th12) * w12 - p.l22 * math.cos(th22) * w22)
-    return vx, vy
-
 
 def chain_inverse_kinematics(
     p: FiveBarParameters, chain: int, x: float, y: float, mode: str
@@ -235,15 +196,6 @@ def chain_inverse_kinematics(
     ax, ay = elbow
     return math.atan2(ay - by, ax - bx), math.atan2(y - ay, x - ax)
 
-
-def working_mode(p: FiveBarParameters, chain: int, q) -> str:
-    """'left' when chain i's elbow is left of the vector base_i -> E."""
-    b1x, b1y, b2x, b2y = base_points(p)
-    a1x, a1y, a2x, a2y = elbows(p, q[0], q[1])
-    ex, ey = end_effector(p, q)
-    bx, by, ax, ay = (b1x, b1y, a1x, a1y) if chain == 1 else (b2x, b2y, a2x, a2y)
-    cross = (ex - bx) * (ay - by) - (ey - by) * (ax - bx)
-    return "left" if cross > 0.0 else "right"
 
 
 def wrap_near(angle: float, reference: float) -> float:
