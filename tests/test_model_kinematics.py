@@ -107,3 +107,48 @@ def test_unreachable_pose_is_an_error_naming_the_distance() -> None:
 def test_singularity_measure_vanishes_when_distal_links_align() -> None:
     assert hand_kin.singularity_measure((0.0, 0.0, 1.0, 1.0)) == 0.0
     assert hand_kin.singularity_measure((0.0, 0.0, 0.0, math.pi / 2)) == pytest.approx(1.0)
+
+
+def test_the_product_kinematics_holds_only_what_the_product_runs() -> None:
+    """Issue 17: fmu_src/model/kinematics.py is the five-bar's closed-form fast path; a
+    hand-written function no product module (fmu_src, design, cosim) runs belongs in the
+    tests' oracle (tests/handwritten_kinematics.py), not here. Every public name must be
+    imported by a product module or reached from one that is."""
+    import ast
+    from pathlib import Path
+
+    root = Path(k.__file__).resolve().parents[2]
+    tree = ast.parse(Path(k.__file__).read_text())
+    public = {}
+    for node in tree.body:
+        targets = [node.name] if isinstance(node, ast.FunctionDef) else [
+            t.id for t in getattr(node, "targets", []) if isinstance(t, ast.Name)]
+        for name in targets:
+            public[name] = {n.id for n in ast.walk(node) if isinstance(n, ast.Name)}
+    imported = set()
+    for path in [p for d in ("fmu_src", "design", "cosim") for p in (root / d).rglob("*.py")]:
+        if path == Path(k.__file__).resolve():
+            continue
+        package = ".".join(path.relative_to(root).parent.parts)
+        for node in ast.walk(ast.parse(path.read_text())):
+            if not isinstance(node, ast.ImportFrom):
+                continue
+            module = node.module or ""
+            if node.level:  # relative: resolve against the importing module's package
+                base = package.split(".")[:len(package.split(".")) - node.level + 1]
+                module = ".".join([*base, module] if module else base)
+            if module == "fmu_src.model.kinematics":
+                imported |= {a.name for a in node.names}
+            elif module == "fmu_src.model" and any(a.name == "kinematics" for a in node.names):
+                raise AssertionError(f"{path} imports the whole module, whose attribute uses "
+                                     "this test does not trace: import the names")
+    reached, todo = set(), [n for n in imported if n in public]
+    while todo:
+        name = todo.pop()
+        if name not in reached:
+            reached.add(name)
+            todo += [n for n in public[name] if n in public]
+    unused = sorted(n for n in public if not n.startswith("_") and n not in reached)
+    assert not unused, f"no product module runs {unused}: move them to the tests' oracle"
+    assert {"passive_directions", "chain_inverse_kinematics", "passive_rates",
+            "solve_passive_newton"} <= reached
