@@ -7,9 +7,8 @@ directions and angles in an assembly mode (circle intersection), the chain inver
 a working mode, the passive rates, the elbows (the plant's branch-point message), the Newton
 polish of the start, and wrap_near. tests/test_fivebar_fast_paths.py holds the closed forms
 (passive directions and angles, chain inverse kinematics, passive rates) to the generic
-derivation of fivebar.xml at asymmetric parameters. The hand
-derivation of the closure itself (eq. 20) and its derivatives is the tests' oracle,
-tests/handwritten_kinematics.py.
+derivation of fivebar.xml at asymmetric parameters. The hand derivation of the closure itself
+(eq. 20) and its derivatives is the tests' oracle, tests/handwritten_kinematics.py.
 
 Joint vector q = (th11, th21, th12, th22), absolute angles from the x axis; th11, th21 are
 actuated, th12, th22 passive (docs/method.md section 1); assembly mode "up" puts E left of the
@@ -45,7 +44,6 @@ def elbows(p: FiveBarParameters, th11: float, th21: float) -> tuple[float, float
     )
 
 
-
 def end_effector(p: FiveBarParameters, q) -> tuple[float, float]:
     """E, taken as the tip of chain 1 (equal to chain 2's tip when the closure holds)."""
     a1x, a1y, _, _ = elbows(p, q[0], q[1])
@@ -59,11 +57,6 @@ def _closure_residual(p: FiveBarParameters, q) -> tuple[float, float]:
     a1x, a1y, a2x, a2y = elbows(p, th11, th21)
     return (a1x + p.l12 * math.cos(th12) - (a2x + p.l22 * math.cos(th22)),
             a1y + p.l12 * math.sin(th12) - (a2y + p.l22 * math.sin(th22)))
-
-
-
-
-
 
 
 def _circle_intersection(
@@ -178,7 +171,6 @@ def passive_rates(p: FiveBarParameters, q, w11: float, w21: float) -> tuple[floa
     return w12, w22
 
 
-
 def chain_inverse_kinematics(
     p: FiveBarParameters, chain: int, x: float, y: float, mode: str
 ) -> tuple[float, float]:
@@ -195,7 +187,6 @@ def chain_inverse_kinematics(
         raise _no_intersection(elbow, f"tip ({x:.6g}, {y:.6g}) m from the base of chain {chain}")
     ax, ay = elbow
     return math.atan2(ay - by, ax - bx), math.atan2(y - ay, x - ax)
-
 
 
 def wrap_near(angle: float, reference: float) -> float:
