@@ -41,6 +41,8 @@ BASELINE_KP, BASELINE_KV, BASELINE_KI = 1.5, 2.5, 0.0
 UNLIMITED = 1e300  # ctrl_min/ctrl_max of a motor without ctrlrange
 # the reference circle's radius without <custom><numeric name="reference_circle">
 DEFAULT_RADIUS_FRACTION = 0.1
+DEFAULT_RADIUS_HALVINGS = 10  # ... halved until reachable: down to 1e-4 x the length scale
+REACH_SAMPLES = 720  # points per revolution of the reachability check (0.5 degree)
 
 
 @dataclass(frozen=True)
@@ -305,10 +307,20 @@ def controller_variables(model: RobotModel) -> list[Variable]:
 
 def default_reference_circle(model: RobotModel) -> ReferenceCircle:
     """The file's `<custom><numeric name="reference_circle" data="cx cy r rate phase"/>`, else
-    a circle of radius 0.1 x the model's length scale centred on the end effector at the
-    keyframe (the start polished onto the closure), rate 1 rad/s, phase 0."""
+    the default: centred on the end effector at the keyframe (the start polished onto the
+    closure), rate 1 rad/s, phase 0, radius DEFAULT_RADIUS_FRACTION x the model's length
+    scale, halved (at most DEFAULT_RADIUS_HALVINGS times) until the whole circle is
+    reachable (circle_unreachable, with the serial measure held too). Why: a fixed fraction
+    of the length scale (the sum of all offsets) can be larger than the workspace around the
+    keyframe (the five-bar without <custom> left it at t = 0.37 s); the keyframe is a posture
+    the file declares assembled, so a small enough circle about it stays in its working mode.
+    The FMUs' start values, the design (design/robot_reference.py) and the run all take it
+    from here."""
     if model.reference_circle is not None:
         return ReferenceCircle(*(float(v) for v in model.reference_circle))
+    cached = _DEFAULT_CIRCLES.get(id(model))
+    if cached is not None and cached[0] is model:
+        return cached[1]
     from .kinematics import end_effector_pose
     from .simulation import consistent_start  # the polish sits above the model
 
@@ -318,7 +330,98 @@ def default_reference_circle(model: RobotModel) -> ReferenceCircle:
         raise RobotFileError(f"{model.path}: no default reference circle (end effector at "
                              f"({x}, {y}), radius {radius}); give <custom><numeric "
                              "name=\"reference_circle\" data=\"cx cy r rate phase\"/></custom>")
-    return ReferenceCircle(float(x), float(y), radius, 1.0, 0.0)
+    for _ in range(DEFAULT_RADIUS_HALVINGS + 1):
+        circle = ReferenceCircle(float(x), float(y), radius, 1.0, 0.0)
+        if circle_unreachable(model, circle, serial=True) is None:
+            _DEFAULT_CIRCLES[id(model)] = (model, circle)
+            return circle
+        radius *= 0.5
+    raise RobotFileError(
+        f"{model.path}: no default reference circle: none of radius down to {2 * radius:.3g} m "
+        f"about the end effector's keyframe position ({x:.6g}, {y:.6g}) m is reachable clear "
+        "of singularities; give <custom><numeric name=\"reference_circle\" data=\"cx cy r "
+        "rate phase\"/></custom>")
+
+
+# the default circle per model object (the search costs a few hundred inverse kinematics
+# solves; the variable tables ask for it at every build, check and FMU start)
+_DEFAULT_CIRCLES: dict[int, tuple[RobotModel, ReferenceCircle]] = {}
+
+
+@dataclass(frozen=True)
+class Unreachable:
+    """Where a reference circle first fails: the time, the circle angle there, the reason."""
+
+    time: float  # [s]
+    angle: float  # rate t + phase [rad]
+    reason: str
+
+
+def circle_unreachable(model: RobotModel, circle: ReferenceCircle,
+                       samples: int = REACH_SAMPLES, serial: bool = False,
+                       q_start=None) -> Unreachable | None:
+    """The first point of one revolution of `circle` the controller's reference cannot
+    follow, else None. The controller's own numerics (control.reference_start/reference_at:
+    the continuation from the start posture at t = 0, then each Newton from the previous
+    solution, the working mode of the keyframe held), at `samples` equal steps of the angle
+    (0.5 degree by default: finer than the controller's step on the shipped circles
+    would add solves, not points, as a circle is smooth), plus the plant's refusal: a
+    parallel measure below SINGULARITY_THRESHOLD; `serial` also requires the serial measure
+    above it (the default circle's margin). `q_start`: the controller's start posture
+    (default: the keyframe polished onto the closure)."""
+    from .control import Circle, reference_at, reference_start, start_posture
+    from .errors import AssemblyError, SingularConfiguration
+    from .reduction import parallel_singularity_measure, serial_singularity_measure
+
+    c = Circle(circle.center_x, circle.center_y, circle.radius, circle.rate, circle.phase)
+    period = 2.0 * math.pi / abs(c.rate) if c.rate != 0.0 else 0.0
+    count = samples if period > 0.0 and c.radius > 0.0 else 1
+    try:
+        state = reference_start(model, start_posture(model) if q_start is None else q_start)
+    except (AssemblyError, SingularConfiguration) as exc:
+        return Unreachable(0.0, c.phase, str(exc))
+    for i in range(count + 1 if count > 1 else 1):
+        t = period * i / count
+        angle = c.rate * t + c.phase
+        try:
+            ref = reference_at(model, c, t, state)
+        except (AssemblyError, SingularConfiguration) as exc:
+            return Unreachable(t, angle, str(exc))
+        state = ref.state
+        measure = parallel_singularity_measure(model, ref.q)
+        if measure < SINGULARITY_THRESHOLD:
+            return Unreachable(t, angle, f"parallel singularity measure {measure:.3g} < "
+                               f"{SINGULARITY_THRESHOLD:g} (the plant refuses it)")
+        if serial:
+            measure = serial_singularity_measure(model, ref.q)
+            if measure < SINGULARITY_THRESHOLD:
+                return Unreachable(t, angle, f"serial singularity measure {measure:.3g} < "
+                                   f"{SINGULARITY_THRESHOLD:g}")
+    return None
+
+
+def check_circle_reachable(model: RobotModel, circle: ReferenceCircle | None = None,
+                           source: str | None = None) -> None:
+    """Refuse (RobotError, one line) a reference circle the controller cannot follow for
+    one revolution (circle_unreachable): naming the file, the circle, the first failing
+    time and angle, and what to change. `circle`: the one the run takes (default: the
+    file's or the default); `source`: where it came from, when not the file."""
+    circle = default_reference_circle(model) if circle is None else circle
+    where = circle_unreachable(model, circle)
+    if where is None:
+        return
+    fix = (f"change {source}" if source is not None else
+           "change <custom><numeric name=\"reference_circle\" data=\"cx cy r rate phase\"/>"
+           " in the file" if model.reference_circle is not None else
+           "give <custom><numeric name=\"reference_circle\" data=\"cx cy r rate phase\"/>"
+           "</custom> in the file")
+    reason = _bare_reason(model, where.reason)
+    raise RobotError(
+        f"{model.path}: the reference circle (centre ({circle.center_x:.6g}, "
+        f"{circle.center_y:.6g}) m, radius {circle.radius:.6g} m, rate {circle.rate:g} rad/s, "
+        f"phase {circle.phase:g} rad) is not reachable at t = {where.time:.6g} s (angle "
+        f"{math.degrees(where.angle):.4g} deg): {reason}; {fix} (a smaller radius or a "
+        "centre nearer the end effector's keyframe position)")
 
 
 def keyframe_orientation(model: RobotModel) -> float:
@@ -338,12 +441,21 @@ def variables(model: RobotModel, kind: str) -> list[Variable]:
     raise ValueError(f"FMU kind {kind!r} must be one of {', '.join(KINDS)}")
 
 
+def _bare_reason(model: RobotModel, text: str) -> str:
+    """The controller's message without what check_circle_reachable's line says already
+    (the robot's name, the time, the advice to shrink or move the circle)."""
+    text = re.sub(rf"^(at t = \S+ s )?(the reference of )?robot {re.escape(model.name)}:? ",
+                  "", text)
+    return re.split(r"[:;] (the circle may leave|the circle crosses)", text)[0].rstrip(";: ")
+
+
 def check_runnable(model: RobotModel) -> None:
     """Refuse, with the reason (RobotError), a robot file the generic FMUs cannot run: names
     that collide in their variable tables or lack a default circle, no closure (the plant's
     reduction and singularity measures are of closed chains), a degree-of-freedom count the
-    controller's circle cannot drive (2 or 3). The build and every `--robot` command call it
-    before anything is made."""
+    controller's circle cannot drive (2 or 3), a reference circle (the file's or the
+    default) the controller cannot follow for one revolution (check_circle_reachable). The
+    build and every `--robot` command call it before anything is made."""
     for kind in KINDS:
         variables(model, kind)
     if not model.closures:
@@ -351,3 +463,4 @@ def check_runnable(model: RobotModel) -> None:
                          "closure; the FMUs are of parallel robots (closed chains), not "
                          "serial ones: close the chain with a connect of two sites")
     task_rows(model)
+    check_circle_reachable(model)
