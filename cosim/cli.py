@@ -40,6 +40,42 @@ def load_robot(path: str | Path):
                             f"{path}: {message}") from None
 
 
+def _check_circle_overrides(model, path: str | Path, assignments: list[str] | None) -> None:
+    """The circle a `--robot` run takes when --set moves it (controller.center_x, center_y,
+    radius, rate, phase over the file's), checked for one revolution as load_robot checks
+    the file's (interface.check_circle_reachable): refused in one line before any FMU is
+    built. A value that is not a number is left to the FMU's typing, which refuses it."""
+    from fmu_src.robot import RobotError
+    from fmu_src.robot.interface import (
+        CIRCLE_NAMES,
+        ReferenceCircle,
+        check_circle_reachable,
+        default_reference_circle,
+    )
+
+    from .scenario import parse_assignment
+
+    given: dict[str, float] = {}
+    for text in assignments or []:
+        instance, name, value = parse_assignment(text)
+        if instance == "controller" and name in CIRCLE_NAMES:
+            try:
+                given[name] = float(value)
+            except ValueError:
+                return
+    if not given:
+        return
+    values = vars(default_reference_circle(model)) | given
+    source = ", ".join(f"--set controller.{name}" for name in given)
+    try:
+        check_circle_reachable(model, ReferenceCircle(*(values[n] for n in CIRCLE_NAMES)),
+                               source)
+    except RobotError as exc:
+        message = str(exc)
+        raise ScenarioError(message if message.startswith(str(Path(path))) else
+                            f"{path}: {message}") from None
+
+
 def robot_option(text: str) -> str:
     """argparse type of every --robot: an empty path would read as no --robot at all (the
     five-bar's FMUs built, run or drawn instead), so it is refused (ScenarioError passes
@@ -190,7 +226,8 @@ def _robot_scenario(args: argparse.Namespace, native: bool, verb: str):
         raise ScenarioError(f"--robot runs the default scenario of {args.robot}; give no "
                             "scenario file and no --fmu-dir with it (or run a scenario file "
                             "without --robot)")
-    load_robot(args.robot)  # a bad file: one line, before anything is built
+    model = load_robot(args.robot)  # a bad file: one line, before anything is built
+    _check_circle_overrides(model, args.robot, args.set)
     fmu_dir = ensure_robot_fmus(Path(args.robot), say, native=native)
     scenario = with_overrides(load_scenario(fmu_dir / ROBOT_SCENARIO), args.set,
                               args.stop_time, args.step)

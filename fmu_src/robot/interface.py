@@ -416,11 +416,14 @@ def check_circle_reachable(model: RobotModel, circle: ReferenceCircle | None = N
            "give <custom><numeric name=\"reference_circle\" data=\"cx cy r rate phase\"/>"
            "</custom> in the file")
     reason = _bare_reason(model, where.reason)
+    x = circle.center_x + circle.radius * math.cos(where.angle)
+    y = circle.center_y + circle.radius * math.sin(where.angle)
     raise RobotError(
         f"{model.path}: the reference circle (centre ({circle.center_x:.6g}, "
         f"{circle.center_y:.6g}) m, radius {circle.radius:.6g} m, rate {circle.rate:g} rad/s, "
         f"phase {circle.phase:g} rad) is not reachable at t = {where.time:.6g} s (angle "
-        f"{math.degrees(where.angle):.4g} deg): {reason}; {fix} (a smaller radius or a "
+        f"{math.degrees(where.angle):.4g} deg, point ({x:.6g}, {y:.6g}) m): {reason}; {fix} "
+        "(a smaller radius or a "
         "centre nearer the end effector's keyframe position)")
 
 
