@@ -171,7 +171,8 @@ def test_default_reference_circle_without_and_with_custom(tmp_path) -> None:
     circle = default_reference_circle(model)
     x, y, _ = end_effector_pose(model, consistent_start(model).q)
     assert (circle.center_x, circle.center_y) == (x, y)
-    assert circle.radius == pytest.approx(0.1 * model.length_scale)
+    # 0.1 x the length scale, halved until reachable (tests/test_robot_reference_reach.py)
+    assert 0.0 < circle.radius <= 0.1 * model.length_scale
     assert (circle.rate, circle.phase) == (1.0, 0.0)
     src = bare.read_text().replace(
         "<keyframe>", '<custom><numeric name="other" data="1 2"/><text name="t" data="x"/>'
