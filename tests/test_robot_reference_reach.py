@@ -148,3 +148,24 @@ def test_the_shipped_robots_keep_their_circles(path) -> None:
     model = load_model(path)
     assert tuple(vars(default_reference_circle(model)).values()) == written
     assert circle_unreachable(model, default_reference_circle(model)) is None
+
+
+@pytest.mark.parametrize("damping, refused", [("1e300", True), ("2e12", True), ("1e12", False),
+                                              ("0.02", False)])
+def test_absurd_damping_is_refused_by_the_file_check(tmp_path, damping, refused) -> None:
+    """damping="1e300" overflowed the plant's forces, which then reported a singular mass
+    matrix ("a body without inertia?"): the file check names the damping instead."""
+    from fmu_src.robot.errors import RobotFileError
+
+    path = tmp_path / "damped.xml"
+    path.write_text(FIVEBAR.read_text().replace(
+        '<joint name="theta12" type="hinge" axis="0 0 1"/>',
+        f'<joint name="theta12" type="hinge" axis="0 0 1" damping="{damping}"/>'))
+    if not refused:
+        assert load_model(path).joints[1].damping == float(damping)
+        return
+    with pytest.raises(RobotFileError, match=rf'damped\.xml:\d+: .*damping="{damping}" is '
+                                             r"above 1e\+12 \(N m s/rad\)"):
+        load_model(path)
+    line = refusal(["info", "--robot", str(path)], tmp_path)
+    assert "damping" in line and "inertia" in line

@@ -107,6 +107,10 @@ class RobotSpec:
 _IGNORED_TOP = {"asset", "visual", "statistic", "sensor", "size", "extension"}
 REFERENCE_CIRCLE = "reference_circle"  # the one <custom><numeric> entry read (5 numbers)
 _IGNORED_IN_BODY = {"geom", "light", "camera"}
+# a joint's viscous damping [N m s/rad or N s/m] above this is refused: with a 1 g cm^2
+# inertia (1e-7 kg m^2) its time constant would be 1e-19 s, and 1e300 overflows the forces
+# (the plant then reported a singular mass matrix, naming the wrong cause)
+MAX_DAMPING = 1e12
 MAX_DEPTH = 100  # bodies nested in bodies (the reader and the model recurse over the tree)
 # Attributes read elsewhere or without effect on the planar rigid-body model
 _COSMETIC = {"name", "class", "group", "rgba", "user", "material", "size", "type"}
@@ -357,6 +361,11 @@ class _Reader:
         damping = self.floats(el, attrs, "damping", 1, (0.0,))[0]
         if damping < 0.0:
             raise self.fail(el, f"damping=\"{attrs['damping']}\" must not be negative")
+        if damping > MAX_DAMPING:
+            raise self.fail(el, f"damping=\"{attrs['damping']}\" is above {MAX_DAMPING:g} "
+                                f"({'N m s/rad' if kind == 'hinge' else 'N s/m'}): against any "
+                                "body's inertia its time constant is far below an integrator "
+                                "step and the forces overflow; give a physical damping")
         ref = self.floats(el, attrs, "ref", 1, (0.0,))[0] * scale
         self.only(el, attrs, {"pos", "axis", "range", "limited", "damping", "ref",
                               "springref", "margin", "solreflimit", "solimplimit",
