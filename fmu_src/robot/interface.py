@@ -330,6 +330,8 @@ def default_reference_circle(model: RobotModel) -> ReferenceCircle:
         raise RobotFileError(f"{model.path}: no default reference circle (end effector at "
                              f"({x}, {y}), radius {radius}); give <custom><numeric "
                              "name=\"reference_circle\" data=\"cx cy r rate phase\"/></custom>")
+    if not model.closures or model.dof not in (2, 3):  # check_runnable refuses these: the
+        return ReferenceCircle(float(x), float(y), radius, 1.0, 0.0)  # search cannot run
     for _ in range(DEFAULT_RADIUS_HALVINGS + 1):
         circle = ReferenceCircle(float(x), float(y), radius, 1.0, 0.0)
         if circle_unreachable(model, circle, serial=True) is None:
