@@ -39,6 +39,7 @@ from robot_loop import run_loop  # noqa: E402
 ROBOTS = Path(__file__).resolve().parent.parent / "fmu_src" / "robots"
 FIVEBAR = ROBOTS / "fivebar.xml"
 SHIPPED = sorted(ROBOTS.glob("*.xml"))
+STUDY = ROBOTS.parent.parent / "cosim" / "studies" / "mass_mismatch.toml"
 
 
 def bare_fivebar(tmp_path: Path) -> Path:
@@ -105,7 +106,9 @@ def commands(path: Path, tmp: Path) -> dict[str, list[str]]:
             "run": ["run", "--robot", str(path), "--out", str(tmp / "run.mcap")],
             "run --native": ["run", "--robot", str(path), "--native",
                              "--out", str(tmp / "run.mcap")],
-            "design": ["design", "--robot", str(path), "--out", str(tmp / "design.json")]}
+            "design": ["design", "--robot", str(path), "--out", str(tmp / "design.json")],
+            "sweep": ["sweep", str(STUDY), "--robot", str(path),
+                      "--out", str(tmp / "results.parquet")]}
 
 
 def refusal(argv: list[str], tmp: Path) -> str:
