@@ -176,16 +176,17 @@ def _design(argv: list[str]) -> int:
 
 # ---------------------------------------------------------------------------- run
 def _scenario_from_args(args: argparse.Namespace, stack: contextlib.ExitStack | None = None,
-                        verb: str = "running"):
+                        verb: str = "running", robot_model=None):
     """The scenario with the command line's overrides, every check that needs no FMU done
     before the shipped scenario's FMUs are built into the cache. An .ssp file's FMUs are
-    extracted into a directory that `stack` removes."""
+    extracted into a directory that `stack` removes. `robot_model`: the --robot file's
+    model when the caller has loaded and checked it already (load_robot)."""
     from .pipeline.designed_fmus import ensure_fmus
     from .scenario import load_scenario, with_overrides
     fmu_dir = Path(args.fmu_dir) if args.fmu_dir else None
     native = getattr(args, "native", False)
     if getattr(args, "robot", None):
-        return _robot_scenario(args, native, verb)
+        return _robot_scenario(args, native, verb, robot_model)
     if native and (args.scenario or fmu_dir):
         raise ScenarioError("--native runs the shipped paper scenario with native FMUs from the "
                             "cache; give no scenario file and no --fmu-dir with it")
@@ -216,9 +217,10 @@ def _scenario_from_args(args: argparse.Namespace, stack: contextlib.ExitStack | 
     return scenario
 
 
-def _robot_scenario(args: argparse.Namespace, native: bool, verb: str):
+def _robot_scenario(args: argparse.Namespace, native: bool, verb: str, model=None):
     """The default scenario of the --robot file (contract of issue 17): its generic FMUs and
-    scenario.toml built into the per-user cache on first use."""
+    scenario.toml built into the per-user cache on first use. `model`: the file's model,
+    already through load_robot (its checks, the reach check among them, are not repeated)."""
     from .pipeline.designed_fmus import ROBOT_SCENARIO, ensure_robot_fmus
     from .scenario import load_scenario, with_overrides
 
@@ -226,7 +228,8 @@ def _robot_scenario(args: argparse.Namespace, native: bool, verb: str):
         raise ScenarioError(f"--robot runs the default scenario of {args.robot}; give no "
                             "scenario file and no --fmu-dir with it (or run a scenario file "
                             "without --robot)")
-    model = load_robot(args.robot)  # a bad file: one line, before anything is built
+    if model is None:
+        model = load_robot(args.robot)  # a bad file: one line, before anything is built
     _check_circle_overrides(model, args.robot, args.set)
     fmu_dir = ensure_robot_fmus(Path(args.robot), say, native=native)
     scenario = with_overrides(load_scenario(fmu_dir / ROBOT_SCENARIO), args.set,
@@ -247,15 +250,15 @@ def _run(args: argparse.Namespace, stack: contextlib.ExitStack) -> int:
 
     out = None if args.no_log else Path(args.out)
     live = _live_options(args)
-    if args.robot:  # a bad robot file: one line, before the writer or anything else starts
-        load_robot(args.robot)
+    # a bad robot file: one line, before the writer or anything else starts
+    robot_model = load_robot(args.robot) if args.robot else None
     if out is not None:
         check_out_path(out, inputs=tuple(Path(p) for p in (args.scenario, args.robot) if p))
     # the writer process boots while the scenario loads (and, for the shipped scenario, its
     # FMUs are checked in the cache): its start-up then costs the run nothing
     writer = start_writer(out, inline=args.inline_log)
     try:
-        scenario = _scenario_from_args(args, stack)
+        scenario = _scenario_from_args(args, stack, robot_model=robot_model)
     except BaseException:
         if writer is not None:
             writer.close()
