@@ -14,10 +14,7 @@ In one run, interleaved, minimum of the repeats (median in brackets):
 
 from __future__ import annotations
 
-import argparse
-from pathlib import Path
-
-from tree_compare import HERE, closed_loop, evaluation, fmt
+from tree_compare import fmt, interleaved
 
 EVALUATION = r"""
 import timeit
@@ -31,23 +28,9 @@ for p in (FiveBarParameters(), FiveBarParameters(m11=0.9)):
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--before", type=Path, required=True,
-                        help="a checkout of the tree to compare with")
-    parser.add_argument("--repeats", type=int, default=5)
-    args = parser.parse_args()
-    trees = {"before": args.before.resolve(), "now": HERE}
-    for tree in trees.values():  # fill each tree's FMU cache outside the timing
-        closed_loop(tree)
-    built = {k: [] for k in trees}
-    run_time = {k: [] for k in trees}
-    loop = {k: [] for k in trees}
-    for _ in range(args.repeats):
-        for name, tree in trees.items():
-            b, r = evaluation(tree, EVALUATION)
-            built[name].append(b)
-            run_time[name].append(r)
-            loop[name].append(closed_loop(tree))
+    trees, numbers, loop = interleaved(__doc__.splitlines()[0], EVALUATION)
+    built = {k: [r[0] for r in numbers[k]] for k in trees}
+    run_time = {k: [r[1] for r in numbers[k]] for k in trees}
     print("computed_torque, one evaluation (defaults | m11 changed); fivebar run --no-log")
     for name in trees:
         print(f"  {name:6s} {fmt(built[name], 1e-6, 'us')} | {fmt(run_time[name], 1e-6, 'us')}"

@@ -17,10 +17,7 @@ In one run, interleaved, minimum of the repeats (median in brackets), ratio now 
 
 from __future__ import annotations
 
-import argparse
-from pathlib import Path
-
-from tree_compare import HERE, closed_loop, evaluation, fmt
+from tree_compare import fmt, interleaved
 
 EVALUATION = r"""
 import math, time, timeit
@@ -54,27 +51,15 @@ for p in (FiveBarParameters(), asym):
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--before", type=Path, required=True,
-                        help="a copy of the tree to compare with")
-    parser.add_argument("--repeats", type=int, default=5)
-    args = parser.parse_args()
-    trees = {"before": args.before.resolve(), "now": HERE}
-    for tree in trees.values():  # fill each tree's FMU cache outside the timing
-        closed_loop(tree)
-    rows = {k: [] for k in trees}  # per repeat: step, rhs, outputs at (defaults, asym)
-    loop = {k: [] for k in trees}
-    for _ in range(args.repeats):
-        for name, tree in trees.items():
-            rows[name].append(evaluation(tree, EVALUATION))
-            loop[name].append(closed_loop(tree))
+    trees, rows, loop = interleaved(__doc__.splitlines()[0], EVALUATION)
+    # per repeat: (step, rhs, outputs) at the defaults, then the same asymmetric
     labels = ("step + outputs", "_rhs", "outputs()")
     print("FiveBarDAE per 1 ms step, min [median] of the repeats: defaults (built) | "
           "asymmetric with friction (run-time p)")
     for i, label in enumerate(labels):
         for name in trees:
-            b = [r[3 * 0 + i] for r in rows[name]]
-            a = [r[3 * 1 + i] for r in rows[name]]
+            b = [r[i] for r in rows[name]]
+            a = [r[3 + i] for r in rows[name]]
             print(f"  {label:15s} {name:6s} {fmt(b, 1e-6, 'us')} | {fmt(a, 1e-6, 'us')}")
         ratio = [min(r[3 * j + i] for r in rows["now"]) / min(r[3 * j + i] for r in
                                                                rows["before"]) for j in (0, 1)]
@@ -83,6 +68,7 @@ def main() -> None:
     for name in trees:
         print(f"  {name:6s} {fmt(loop[name], 1.0, 's')}")
     print(f"  now / before: {min(loop['now']) / min(loop['before']):.2f}")
+
 
 if __name__ == "__main__":
     main()

@@ -7,6 +7,7 @@ that the former tree needs no install of its own.
 
 from __future__ import annotations
 
+import argparse
 import os
 import statistics
 import subprocess
@@ -39,3 +40,24 @@ def closed_loop(tree: Path) -> float:
 def fmt(values: list[float], unit: float, suffix: str) -> str:
     """Minimum of the repeats in `unit`, median in brackets."""
     return f"{min(values) / unit:7.2f} {suffix} [{statistics.median(values) / unit:.2f}]"
+
+
+def interleaved(description: str, script: str):
+    """The command line (--before DIR, --repeats N) and the interleaved measurement: each
+    tree's FMU cache filled outside the timing, then per repeat and tree `script`'s numbers
+    and one closed loop. Returns (trees, {tree: [numbers per repeat]}, {tree: [loop s]})."""
+    parser = argparse.ArgumentParser(description=description)
+    parser.add_argument("--before", type=Path, required=True,
+                        help="a checkout of the tree to compare with")
+    parser.add_argument("--repeats", type=int, default=5)
+    args = parser.parse_args()
+    trees = {"before": args.before.resolve(), "now": HERE}
+    for tree in trees.values():
+        closed_loop(tree)
+    numbers: dict[str, list[list[float]]] = {k: [] for k in trees}
+    loop: dict[str, list[float]] = {k: [] for k in trees}
+    for _ in range(args.repeats):
+        for name, tree in trees.items():
+            numbers[name].append(evaluation(tree, script))
+            loop[name].append(closed_loop(tree))
+    return trees, numbers, loop
