@@ -71,6 +71,18 @@ def fivebar(*args: str, cwd: Path, env: dict | None = None) -> subprocess.Comple
 
 # ---------------------------------------------------------------------------- bad files
 @pytest.mark.parametrize("kind, text, marker, fix", BAD, ids=IDS)
+
+def assert_gains_are_start_values(controller: Path, record: dict) -> None:
+    """The design record's Kp and Kv are the controller FMU's start values, entry by entry."""
+    from fmpy import read_model_description
+
+    starts = {v.name: float(v.start) for v in read_model_description(str(controller))
+              .modelVariables if v.name.startswith(("Kp[", "Kv["))}
+    for gain in ("Kp", "Kv"):
+        for i, row in enumerate(record[gain]):
+            for j, value in enumerate(row):
+                assert starts[f"{gain}[{i + 1},{j + 1}]"] == value
+
 def test_a_bad_robot_file_is_one_line_exit_2_and_nothing_built(tmp_path, kind, text, marker,
                                                                fix) -> None:
     """Through the installed command line, in a subprocess: no traceback, no --out folder."""
@@ -525,8 +537,6 @@ def test_design_robot_theorem1_writes_its_gains_into_the_robots_controller(tmp_p
     pytest.importorskip("design.robot_theorem1", reason="design/robot_theorem1.py is not in "
                         "this checkout yet")
     _builder()
-    from fmpy import read_model_description
-
     fivebar_xml = ROBOTS / "fivebar.xml"
     assert main(["build", "--robot", str(fivebar_xml), "--out", str(tmp_path)]) == 0
     controller = tmp_path / "FiveBarController.fmu"
@@ -538,12 +548,7 @@ def test_design_robot_theorem1_writes_its_gains_into_the_robots_controller(tmp_p
     assert printed.count("grouped LMIs of size") == 1 and "passes the verification" in printed
     record = json.loads(out.read_text())
     assert record["method"] == "theorem1" and record["verification"]["passed"]
-    starts = {v.name: float(v.start) for v in read_model_description(str(controller))
-              .modelVariables if v.name.startswith(("Kp[", "Kv["))}
-    for gain in ("Kp", "Kv"):
-        for i in range(2):
-            for j in range(2):
-                assert starts[f"{gain}[{i + 1},{j + 1}]"] == record[gain][i][j]
+    assert_gains_are_start_values(controller, record)
 
 
 def test_a_missing_part_of_the_build_is_one_line_exit_2(tmp_path, capsys, monkeypatch) -> None:

@@ -11,6 +11,7 @@ import shutil
 from pathlib import Path
 
 import pytest
+from test_robot_cli import assert_gains_are_start_values
 
 from cosim.cli import main
 from design.robot_restrictions import (
@@ -104,8 +105,6 @@ def test_a_joint_box_fixing_a_joint_reduces_the_said_count_and_the_design_verifi
     """theta11 fixed at the start (lo = hi): link11's two terms become constants, 2 terms,
     3^2 = 9 grouped LMIs, the library's count for that box; under --lmi-limit 9 (which the
     file's box, 81, exceeds) it designs, verifies and writes the gains."""
-    from fmpy import read_model_description
-
     controller = tmp_path / "FiveBarController.fmu"
     shutil.copy(controller_dir / "FiveBarController.fmu", controller)
     out = tmp_path / "design.json"
@@ -127,12 +126,7 @@ def test_a_joint_box_fixing_a_joint_reduces_the_said_count_and_the_design_verifi
     assert record["verification"]["passed"] and record["lmis"] == count
     assert record["box"]["theta11"] == [q11, q11]
     assert record["coordinates"] == ["theta11", "theta21"]  # the actuated joints' gains
-    starts = {v.name: float(v.start) for v in read_model_description(str(controller))
-              .modelVariables if v.name.startswith(("Kp[", "Kv["))}
-    for gain in ("Kp", "Kv"):
-        for i in range(2):
-            for j in range(2):
-                assert starts[f"{gain}[{i + 1},{j + 1}]"] == record[gain][i][j]
+    assert_gains_are_start_values(controller, record)
 
 
 ROBOT_T1 = ["--robot", str(FIVEBAR), "--method", "theorem1"]
