@@ -137,15 +137,22 @@ def computed_torque(
                          saturated)
 
 
+def generated_values(p: FiveBarParameters) -> tuple[tuple[float, ...], bool]:
+    """(p's 21 values in PARAMETER_NAMES' order, the generated functions' p; whether they
+    are bit for bit the BUILT ones, so that the `_built` versions apply). The generated
+    modules share one table and one BUILT (simulation.py checks generated_plant's)."""
+    values = _VALUES(p)
+    return values, _PACK(*values) == _BUILT_BITS
+
+
 def _values(p: FiveBarParameters) -> tuple[tuple[float, ...], bool]:
-    """(p's 21 values, whether they are bit for bit the built ones), kept for the last p
-    seen: FiveBarParameters is frozen and a loop passes the same object at every step, so
-    the check (3 us, about as much as the terms) is made once per parameter set."""
+    """generated_values, kept for the last p seen: FiveBarParameters is frozen and a loop
+    passes the same object at every step, so the check (3 us, about as much as the terms)
+    is made once per parameter set."""
     global _last
     last = _last  # one read: another thread may replace it meanwhile
     if last[0] is not p:
-        values = _VALUES(p)
-        last = _last = (p, values, _PACK(*values) == _BUILT_BITS)
+        last = _last = (p, *generated_values(p))
     return last[1], last[2]
 
 

@@ -23,11 +23,10 @@ The integrator is Kutta-Merson 4(3) with adaptive internal steps (error per step
 from __future__ import annotations
 
 import math
-import struct
 from dataclasses import dataclass
-from operator import attrgetter
 
 from . import generated_plant, generated_torque
+from .control import generated_values
 from .errors import ModelError, SingularConfiguration, UnreachablePose
 from .kinematics import (
     elbows,
@@ -43,10 +42,6 @@ for _module in (generated_torque, generated_plant):  # generated for another tab
         raise ImportError(f"{_module.__name__} is stale (its parameter names or built values "
                           "are not FiveBarParameters'): regenerate it with `python -m "
                           "fmu_src.native.five_bar_torque --python`")
-# bit for bit, as control.py: -0.0 is not 0.0 to the folded constants' signs
-_PACK = struct.Struct(f"{len(PARAMETER_NAMES)}d").pack
-_BUILT_BITS = _PACK(*generated_torque.BUILT)
-_VALUES = attrgetter(*PARAMETER_NAMES)
 
 MAX_INTERNAL_STEPS = 100_000  # per communication step: beyond this the step is refused
 # internal steps shorter than this (relative to max(1 s, |t|)) are below what float64 time
@@ -111,8 +106,7 @@ class FiveBarDAE:
             )
         self.params = params
         # the generated functions for these parameters (FiveBarParameters is frozen)
-        self._values = _VALUES(params)
-        built = _PACK(*self._values) == _BUILT_BITS
+        self._values, built = generated_values(params)
         self._torque_terms = (generated_torque.torque_terms_built if built
                               else generated_torque.torque_terms)
         self._plant_outputs = (generated_plant.plant_outputs_built if built
