@@ -69,9 +69,6 @@ def fivebar(*args: str, cwd: Path, env: dict | None = None) -> subprocess.Comple
                           env={**os.environ, **(env or {})})
 
 
-# ---------------------------------------------------------------------------- bad files
-@pytest.mark.parametrize("kind, text, marker, fix", BAD, ids=IDS)
-
 def assert_gains_are_start_values(controller: Path, record: dict) -> None:
     """The design record's Kp and Kv are the controller FMU's start values, entry by entry."""
     from fmpy import read_model_description
@@ -83,6 +80,9 @@ def assert_gains_are_start_values(controller: Path, record: dict) -> None:
             for j, value in enumerate(row):
                 assert starts[f"{gain}[{i + 1},{j + 1}]"] == value
 
+
+# ---------------------------------------------------------------------------- bad files
+@pytest.mark.parametrize("kind, text, marker, fix", BAD, ids=IDS)
 def test_a_bad_robot_file_is_one_line_exit_2_and_nothing_built(tmp_path, kind, text, marker,
                                                                fix) -> None:
     """Through the installed command line, in a subprocess: no traceback, no --out folder."""
